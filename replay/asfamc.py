@@ -1,0 +1,374 @@
+"""Acclaim ASF (skeleton) and AMC (motion), as written by Vicon for CMU and HDM05.
+
+Conventions, from the Acclaim format and the CMU parsers:
+
+- A bone rotates about its start, the end of its parent bone. Each bone
+  becomes a joint at its start, so joints match BVH conversions of the same
+  data (``lfemur`` is the hip, like BVH's ``LeftUpLeg``); each leaf bone also
+  gets an end site at its tip, named ``<bone>_end``.
+- ``direction`` and ``length`` are in the global rest frame; ``axis ax ay az
+  XYZ`` gives the bone's frame C, rotations applied in the order of the
+  letters (X first: ``C = Rz Ry Rx``). A bone's ``dof`` values are applied in
+  the order listed, likewise. The joint's local rotation is ``C M C^-1``.
+- The root's ``order`` lists its AMC values (``TX TY TZ RX RY RZ``); its
+  frame comes from ``orientation`` with the root ``axis`` order.
+- ``:units length L`` means lengths are inches / L (CMU: 0.45); ``angle
+  deg|rad`` applies to ``axis`` and, unless the AMC says ``:RADIANS`` or
+  ``:DEGREES``, to the motion.
+- Comment lines (``#``) may appear anywhere; files are read as Latin-1.
+- AMC files carry no frame rate: 120 Hz (CMU, HDM05) unless told otherwise.
+
+Every problem raises :class:`~replay.errors.MocapFormatError` with the line.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .errors import MocapFormatError
+from .kinematics import IDENTITY_QUAT, euler_to_quat, forward_kinematics_joint_major, quat_mul
+from .skeleton import Motion, Skeleton, body_height
+
+__all__ = ["AMC_DEFAULT_FPS", "Asf", "parse_asf", "read_amc", "read_asf"]
+
+AMC_DEFAULT_FPS = 120.0
+
+_ROT = {"rx": "X", "ry": "Y", "rz": "Z"}
+_TRANS = {"tx": 0, "ty": 1, "tz": 2}
+_BVH_ROOT_CHANNELS = ("Xposition", "Yposition", "Zposition", "Zrotation", "Yrotation", "Xrotation")
+_BVH_JOINT_CHANNELS = ("Zrotation", "Yrotation", "Xrotation")
+
+
+@dataclass
+class _Bone:
+    name: str
+    line: int
+    direction: NDArray = field(default_factory=lambda: np.zeros(3))
+    length: float = 0.0
+    axis: NDArray = field(default_factory=lambda: np.zeros(3))
+    axis_order: str = "XYZ"
+    dof: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class Asf:
+    """A parsed ASF: the joint skeleton plus what reading an AMC needs.
+
+    ``dof[name]`` lists a bone's AMC values in file order (``("rx", "rz")``);
+    the root's is its ``order`` in lower case.
+    """
+
+    skeleton: Skeleton
+    path: str
+    length_unit: float
+    degrees: bool
+    dof: dict[str, tuple[str, ...]]
+    joint_of: dict[str, int]
+    frame_quat: dict[str, NDArray]  # bone frame C as a quaternion
+
+
+def _read_lines(path: str | os.PathLike) -> list[str]:
+    try:
+        return Path(path).read_bytes().decode("latin-1").splitlines()
+    except OSError as e:
+        raise MocapFormatError(path, e.strerror or str(e)) from None
+
+
+def _floats(words: list[str], n: int, path: str, line: int, what: str) -> NDArray:
+    if len(words) < n:
+        raise MocapFormatError(path, f"{what}: expected {n} numbers, found {len(words)}", line)
+    try:
+        return np.array([float(w) for w in words[:n]])
+    except ValueError:
+        bad = next(w for w in words[:n] if not _is_float(w))
+        raise MocapFormatError(path, f"{what}: non-numeric value {bad!r}", line) from None
+
+
+def _is_float(word: str) -> bool:
+    try:
+        float(word)
+        return True
+    except ValueError:
+        return False
+
+
+def _extrinsic_quat(angles_deg: NDArray, order: str) -> NDArray:
+    """Rotations applied in the order of ``order`` (first letter first), (..., n) -> (..., 4)."""
+    return euler_to_quat(angles_deg[..., ::-1], order[::-1])
+
+
+def _conj(q: NDArray) -> NDArray:
+    return q * np.array([-1.0, -1.0, -1.0, 1.0])
+
+
+def read_asf(path: str | os.PathLike) -> Asf:
+    """Read an ASF skeleton."""
+    return parse_asf(_read_lines(path), str(path))
+
+
+def parse_asf(lines: list[str], path: str = "<string>") -> Asf:
+    """Parse the lines of an ASF file."""
+    section = ""
+    length_unit = 1.0
+    degrees = True
+    root_order: tuple[str, ...] = ()
+    root_axis = "XYZ"
+    root_position = np.zeros(3)
+    root_orientation = np.zeros(3)
+    bones: dict[str, _Bone] = {}
+    bone: _Bone | None = None
+    children: dict[str, list[str]] = {"root": []}
+    seen_hierarchy = False
+    for number, raw in enumerate(lines, 1):
+        words = raw.split()
+        if not words or words[0].startswith("#"):
+            continue
+        key = words[0].lower()
+        if key.startswith(":"):
+            section = key
+            if section == ":hierarchy":
+                seen_hierarchy = True
+            continue
+        if section == ":units":
+            if key == "length":
+                length_unit = float(_floats(words[1:], 1, path, number, "length")[0])
+            elif key == "angle":
+                degrees = not (len(words) > 1 and words[1].lower().startswith("rad"))
+        elif section == ":root":
+            if key == "order":
+                root_order = tuple(w.lower() for w in words[1:])
+                unknown = [w for w in root_order if w not in _ROT and w not in _TRANS]
+                if unknown:
+                    raise MocapFormatError(path, f"root order: unknown value {unknown[0]!r}", number)
+            elif key == "axis":
+                root_axis = words[1].upper() if len(words) > 1 else "XYZ"
+            elif key == "position":
+                root_position = _floats(words[1:], 3, path, number, "root position")
+            elif key == "orientation":
+                root_orientation = _floats(words[1:], 3, path, number, "root orientation")
+        elif section == ":bonedata":
+            if key == "begin":
+                bone = _Bone(name="", line=number)
+            elif key == "end":
+                if bone is None or not bone.name:
+                    raise MocapFormatError(path, "bone without a name", number)
+                if bone.name in bones or bone.name == "root":
+                    raise MocapFormatError(path, f"bone {bone.name!r} defined twice", number)
+                bones[bone.name] = bone
+                bone = None
+            elif bone is None:
+                raise MocapFormatError(path, f"{words[0]!r} outside a begin/end block", number)
+            elif key == "name":
+                bone.name = words[1] if len(words) > 1 else ""
+            elif key == "direction":
+                bone.direction = _floats(words[1:], 3, path, number, "direction")
+            elif key == "length":
+                bone.length = float(_floats(words[1:], 1, path, number, "length")[0])
+            elif key == "axis":
+                bone.axis = _floats(words[1:], 3, path, number, "axis")
+                bone.axis_order = words[4].upper() if len(words) > 4 else "XYZ"
+            elif key == "dof":
+                dof = tuple(w.lower() for w in words[1:])
+                bad = [d for d in dof if d not in _ROT and d not in _TRANS]
+                if bad:
+                    raise MocapFormatError(path, f"bone {bone.name!r}: unsupported dof {bad[0]!r}", number)
+                bone.dof = dof
+            # id, limits and their continuation lines, bodymass, cofmass: not needed
+        elif section == ":hierarchy":
+            if key in ("begin", "end"):
+                continue
+            parent = words[0]
+            if parent != "root" and parent not in bones:
+                raise MocapFormatError(path, f"hierarchy names unknown bone {parent!r}", number)
+            for child in words[1:]:
+                if child not in bones:
+                    raise MocapFormatError(path, f"hierarchy names unknown bone {child!r}", number)
+                children.setdefault(parent, []).append(child)
+    if bone is not None:
+        raise MocapFormatError(path, "bone block not closed with 'end'", len(lines))
+    if not seen_hierarchy:
+        raise MocapFormatError(path, "no :hierarchy section", len(lines))
+    if not root_order:
+        raise MocapFormatError(path, "no root order in :root", len(lines))
+    scale = 1.0 if degrees else np.rad2deg(1.0)
+
+    names: list[str] = ["root"]
+    parents: list[int] = [-1]
+    offsets: list[NDArray] = [root_position]
+    channels: list[tuple[str, ...]] = [_BVH_ROOT_CHANNELS]
+    end_site: list[bool] = [False]
+    joint_of = {"root": 0}
+    frame_quat = {"root": _extrinsic_quat(root_orientation * scale, root_axis)}
+    dof = {"root": root_order}
+    placed: set[str] = {"root"}
+
+    def add(name: str, parent_joint: int, offset: NDArray) -> None:
+        if name in placed:
+            raise MocapFormatError(path, f"bone {name!r} has two parents in :hierarchy", bones[name].line)
+        placed.add(name)
+        b = bones[name]
+        joint_of[name] = len(names)
+        names.append(name)
+        parents.append(parent_joint)
+        offsets.append(offset)
+        channels.append(_BVH_JOINT_CHANNELS)
+        end_site.append(False)
+        frame_quat[name] = _extrinsic_quat(b.axis * scale, b.axis_order)
+        dof[name] = b.dof
+        tip = b.direction * b.length
+        kids = children.get(name, [])
+        for child in kids:
+            add(child, joint_of[name], tip)
+        if not kids:
+            names.append(f"{name}_end")
+            parents.append(joint_of[name])
+            offsets.append(tip)
+            channels.append(())
+            end_site.append(True)
+
+    for child in children["root"]:
+        add(child, 0, np.zeros(3))
+    loose = [n for n in bones if n not in placed]
+    if loose:
+        raise MocapFormatError(path, f"bone {loose[0]!r} is not in the :hierarchy", bones[loose[0]].line)
+    skeleton = Skeleton(tuple(names), np.array(parents), np.array(offsets), tuple(channels), np.array(end_site))
+    return Asf(skeleton, path, length_unit, degrees, dof, joint_of, frame_quat)
+
+
+def read_amc(path: str | os.PathLike, asf: Asf | str | os.PathLike, fps: float | None = None) -> Motion:
+    """Read an AMC trial on its ASF skeleton (an :class:`Asf` or a path)."""
+    if not isinstance(asf, Asf):
+        asf = read_asf(asf)
+    path = str(path)
+    lines = _read_lines(path)
+    degrees = asf.degrees
+    first = None
+    for i, raw in enumerate(lines):
+        s = raw.strip()
+        if not s or s.startswith("#"):
+            continue
+        if s.startswith(":"):
+            if s.upper().startswith(":RADIANS"):
+                degrees = False
+            elif s.upper().startswith(":DEGREES"):
+                degrees = True
+            continue
+        first = i
+        break
+    if first is None:
+        raise MocapFormatError(path, "no frames", len(lines))
+    values, frames = _amc_frames(lines, first, asf, path)
+    if not degrees:
+        for name in values:
+            rot = [k for k, d in enumerate(asf.dof[name]) if d in _ROT]
+            values[name][:, rot] = np.rad2deg(values[name][:, rot])
+    return _motion(asf, values, frames, fps or AMC_DEFAULT_FPS, path)
+
+
+def _amc_frames(lines: list[str], first: int, asf: Asf, path: str) -> tuple[dict[str, NDArray], int]:
+    """Per bone, the AMC values of every frame, (T, len(dof))."""
+    rows: dict[str, list[list[str]]] = {name: [] for name, d in asf.dof.items() if d}
+    expected_frame = None
+    frame_line = 0
+    count = 0
+    in_frame: set[str] = set()
+
+    def close_frame() -> None:
+        missing = [n for n in rows if n not in in_frame]
+        if missing:
+            raise MocapFormatError(path, f"frame {expected_frame - 1} has no values for bone {missing[0]!r}", frame_line)
+
+    for number in range(first + 1, len(lines) + 1):
+        words = lines[number - 1].split()
+        if not words or words[0].startswith("#"):
+            continue
+        head = words[0]
+        if len(words) == 1 and head.isdigit():
+            frame = int(head)
+            if expected_frame is not None:
+                close_frame()
+                if frame != expected_frame:
+                    raise MocapFormatError(path, f"frame {frame} follows frame {expected_frame - 1}", number)
+            expected_frame = frame + 1
+            frame_line = number
+            count += 1
+            in_frame = set()
+            continue
+        if expected_frame is None:
+            raise MocapFormatError(path, f"expected a frame number, found {head!r}", number)
+        if head not in asf.dof:
+            raise MocapFormatError(path, f"bone {head!r} is not in the skeleton {asf.path}", number)
+        n = len(asf.dof[head])
+        if len(words) - 1 != n:
+            raise MocapFormatError(path, f"bone {head!r} needs {n} values, found {len(words) - 1}", number)
+        if head in in_frame:
+            raise MocapFormatError(path, f"bone {head!r} appears twice in frame {expected_frame - 1}", number)
+        in_frame.add(head)
+        rows[head].append(words[1:])
+    if expected_frame is None:
+        raise MocapFormatError(path, "no frames", len(lines))
+    close_frame()
+    values: dict[str, NDArray] = {}
+    for name, r in rows.items():
+        try:
+            values[name] = np.array(r, dtype=np.float64).reshape(count, -1)
+        except ValueError:
+            values[name] = _locate_bad_value(lines, first, name, path)
+        bad = ~np.isfinite(values[name])
+        if bad.any():
+            frame = int(np.flatnonzero(bad.any(axis=1))[0])
+            raise MocapFormatError(path, f"bone {name!r}: non-finite value in frame {frame + 1}", None)
+    return values, count
+
+
+def _locate_bad_value(lines: list[str], first: int, name: str, path: str) -> NDArray:
+    for number in range(first + 1, len(lines) + 1):
+        words = lines[number - 1].split()
+        if words and words[0] == name:
+            for w in words[1:]:
+                if not _is_float(w):
+                    raise MocapFormatError(path, f"bone {name!r}: non-numeric value {w!r}", number)
+    raise MocapFormatError(path, f"bone {name!r}: unreadable values", None)
+
+
+def _motion(asf: Asf, values: dict[str, NDArray], frames: int, fps: float, path: str) -> Motion:
+    skeleton = asf.skeleton
+    translations = np.empty((skeleton.n_joints, frames, 3))
+    translations[:] = skeleton.offsets[:, None, :]
+    rotations = np.empty((skeleton.n_joints, frames, 4))
+    rotations[:] = IDENTITY_QUAT
+    for name, v in values.items():
+        j = asf.joint_of[name]
+        dof = asf.dof[name]
+        rot = [k for k, d in enumerate(dof) if d in _ROT]
+        for k, d in enumerate(dof):
+            if d in _TRANS:
+                if name == "root":
+                    translations[j, :, _TRANS[d]] = v[:, k]
+                else:
+                    translations[j, :, _TRANS[d]] += v[:, k]
+        if rot:
+            c = asf.frame_quat[name]
+            m = _extrinsic_quat(v[:, rot], "".join(_ROT[dof[k]] for k in rot))
+            rotations[j] = quat_mul(quat_mul(c, m), _conj(c))  # C M C^-1
+    positions, _ = forward_kinematics_joint_major(skeleton.parents, translations, rotations)
+    positions = np.ascontiguousarray(np.swapaxes(positions, 0, 1))
+    translations, rotations = np.swapaxes(translations, 0, 1), np.swapaxes(rotations, 0, 1)
+    unit = {0.45: "cmu", 1.0: "in"}.get(round(asf.length_unit, 9), f"in/{asf.length_unit:g}")
+    return Motion(
+        skeleton,
+        positions,
+        rotations,
+        translations,
+        fps=fps,
+        unit=unit,
+        metres_per_unit=0.0254 / asf.length_unit,
+        unit_guessed=False,
+        source=path,
+        height=body_height(skeleton, positions, translations),
+    )

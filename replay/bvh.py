@@ -1,0 +1,380 @@
+"""Biovision BVH: read a file into a :class:`~replay.skeleton.Motion`, write one back.
+
+The reader follows the format, not one exporter:
+
+- any whitespace (tabs, trailing spaces) and line ends (LF, CRLF, CR);
+  keywords in any case; braces on their own line or after the keyword;
+- any channel subset and order per joint (``CHANNELS 6`` on non-root joints,
+  rotation orders mixed within one file); rotations are intrinsic in channel
+  order (``Zrotation Xrotation Yrotation`` is ``Rz @ Rx @ Ry``);
+- position channels give the joint's local translation and replace the
+  OFFSET on their axes (as for the root, whose OFFSET is often the first
+  frame's position);
+- ``Frame Time: .0083333``-style numbers;
+- ``End Site`` blocks become end-site joints named ``<parent>_End``.
+
+Every problem raises :class:`~replay.errors.MocapFormatError` with the line.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import re
+from collections.abc import Iterator
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .errors import MocapFormatError
+from .kinematics import IDENTITY_QUAT, euler_to_quat, forward_kinematics_joint_major, quat_to_euler
+from .skeleton import UNITS, Motion, Skeleton, body_height, guess_unit
+
+__all__ = ["parse_bvh", "read_bvh", "write_bvh", "read_text"]
+
+_CHANNEL = re.compile(r"^([XYZ])(position|rotation)$", re.IGNORECASE)
+
+
+def read_text(path: str | os.PathLike) -> str:
+    """A text file's contents: UTF-8, or Latin-1 where it is not valid UTF-8."""
+    data = Path(path).read_bytes()
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError:
+        return data.decode("latin-1")
+
+
+def read_bvh(path: str | os.PathLike, fps: float | None = None) -> Motion:
+    """Read a BVH file. ``fps`` overrides the file's ``Frame Time``."""
+    try:
+        text = read_text(path)
+    except OSError as e:
+        raise MocapFormatError(path, e.strerror or str(e)) from None
+    return parse_bvh(text, str(path), fps=fps)
+
+
+class _Tokens:
+    """Whitespace tokens of the hierarchy with their line numbers."""
+
+    def __init__(self, lines: list[str], path: str) -> None:
+        self.lines = lines
+        self.path = path
+        self.items: list[tuple[int, str]] = []
+        self.motion_line: int | None = None  # index into lines of the MOTION keyword
+        for i, line in enumerate(lines):
+            words = line.split()
+            if words and words[0].upper() == "MOTION":
+                self.motion_line = i
+                break
+            self.items.extend((i + 1, w) for w in words)
+        self.pos = 0
+
+    def error(self, reason: str, line: int | None = None) -> MocapFormatError:
+        if line is None:
+            line = self.items[self.pos][0] if self.pos < len(self.items) else len(self.lines)
+        return MocapFormatError(self.path, reason, line)
+
+    def peek(self) -> str | None:
+        return self.items[self.pos][1] if self.pos < len(self.items) else None
+
+    def next(self, what: str) -> tuple[int, str]:
+        if self.pos >= len(self.items):
+            where = "before MOTION" if self.motion_line is not None else "at end of file"
+            raise self.error(f"expected {what} {where}")
+        item = self.items[self.pos]
+        self.pos += 1
+        return item
+
+    def expect(self, word: str) -> int:
+        line, tok = self.next(repr(word))
+        if tok.upper() != word.upper():
+            raise self.error(f"expected {word!r}, found {tok!r}", line)
+        return line
+
+    def number(self, what: str) -> float:
+        line, tok = self.next(what)
+        try:
+            return float(tok)
+        except ValueError:
+            raise self.error(f"{what}: non-numeric value {tok!r}", line) from None
+
+    def name(self) -> str:
+        """A joint name: the rest of its line, without a trailing ``{``."""
+        line, first = self.next("a joint name")
+        parts = [first]
+        while self.pos < len(self.items) and self.items[self.pos][0] == line and self.items[self.pos][1] != "{":
+            parts.append(self.items[self.pos][1])
+            self.pos += 1
+        if first == "{":
+            raise self.error("missing joint name", line)
+        return " ".join(parts)
+
+
+def _parse_hierarchy(tok: _Tokens):
+    names: list[str] = []
+    parents: list[int] = []
+    offsets: list[list[float]] = []
+    channels: list[tuple[str, ...]] = []
+    end_site: list[bool] = []
+
+    tok.expect("HIERARCHY")
+    line, word = tok.next("ROOT")
+    if word.upper() != "ROOT":
+        raise tok.error(f"expected 'ROOT', found {word!r}", line)
+
+    def joint(parent: int, is_end: bool, name: str) -> None:
+        index = len(names)
+        names.append(name)
+        parents.append(parent)
+        tok.expect("{")
+        tok.expect("OFFSET")
+        offsets.append([tok.number("OFFSET") for _ in range(3)])
+        chans: tuple[str, ...] = ()
+        if not is_end:
+            line, word = tok.next("CHANNELS")
+            if word.upper() != "CHANNELS":
+                raise tok.error(f"expected 'CHANNELS' for joint {name!r}, found {word!r}", line)
+            line, count = tok.next("a channel count")
+            if not count.isdigit():
+                raise tok.error(f"channel count must be a whole number, not {count!r}", line)
+            found = []
+            for _ in range(int(count)):
+                line, c = tok.next("a channel name")
+                m = _CHANNEL.match(c)
+                if not m:
+                    raise tok.error(f"joint {name!r}: unknown channel {c!r} (CHANNELS says {count})", line)
+                found.append(m.group(1).upper() + m.group(2).lower())
+            if len(set(found)) != len(found):
+                raise tok.error(f"joint {name!r}: repeated channel", line)
+            chans = tuple(found)
+        channels.append(chans)
+        end_site.append(is_end)
+        while True:
+            line, word = tok.next("'}'")
+            key = word.upper()
+            if word == "}":
+                return
+            if is_end:
+                raise tok.error(f"End Site of {names[parent]!r}: expected '}}', found {word!r}", line)
+            if key == "JOINT":
+                joint(index, False, tok.name())
+            elif key == "END":
+                if (tok.peek() or "").upper() == "SITE":
+                    tok.next("Site")
+                base = f"{name}_End"
+                end_name, n = base, 1
+                while end_name in names:
+                    n += 1
+                    end_name = f"{base}{n}"
+                joint(index, True, end_name)
+            else:
+                raise tok.error(f"joint {name!r}: expected JOINT, End Site or '}}', found {word!r}", line)
+
+    joint(-1, False, tok.name())
+    if tok.peek() is not None:
+        line, word = tok.next("")
+        if word.upper() == "ROOT":
+            raise tok.error("more than one ROOT is not supported", line)
+        raise tok.error(f"unexpected {word!r} after the hierarchy", line)
+    if len(set(names)) != len(names):
+        dup = next(n for n in names if names.count(n) > 1)
+        raise tok.error(f"joint name {dup!r} appears twice")
+    return names, parents, offsets, channels, end_site
+
+
+def _motion_header(lines: list[str], start: int, path: str) -> tuple[int, float, int]:
+    """Frame count, frame time and the index of the first data line."""
+    values: dict[str, tuple[int, str]] = {}
+    i = start + 1
+    for key in ("frames", "frame time"):
+        while i < len(lines) and not lines[i].strip():
+            i += 1
+        if i >= len(lines):
+            raise MocapFormatError(path, f"missing '{key.title()}:' after MOTION", len(lines))
+        label, _, value = lines[i].partition(":")
+        if " ".join(label.split()).lower() != key or not value.strip():
+            raise MocapFormatError(path, f"expected '{key.title()}: <value>', found {lines[i].strip()!r}", i + 1)
+        values[key] = (i + 1, value.strip())
+        i += 1
+    line, frames = values["frames"]
+    if not frames.isdigit():
+        raise MocapFormatError(path, f"Frames must be a whole number, not {frames!r}", line)
+    line, frame_time = values["frame time"]
+    try:
+        dt = float(frame_time)
+    except ValueError:
+        raise MocapFormatError(path, f"Frame Time: non-numeric value {frame_time!r}", line) from None
+    if not (np.isfinite(dt) and dt > 0):
+        raise MocapFormatError(path, f"Frame Time must be positive, not {frame_time!r}", line)
+    return int(frames), dt, i
+
+
+def _find_bad_line(lines: list[str], first: int, width: int, path: str) -> MocapFormatError:
+    """The slow path after the fast parse failed: name the first bad data line."""
+    for i in range(first, len(lines)):
+        words = lines[i].split()
+        if not words:
+            continue
+        if len(words) != width:
+            hint = " (truncated?)" if len(words) < width and i == len(lines) - 1 else ""
+            return MocapFormatError(path, f"expected {width} channel values, found {len(words)}{hint}", i + 1)
+        for w in words:
+            try:
+                float(w)
+            except ValueError:
+                return MocapFormatError(path, f"non-numeric value {w!r}", i + 1)
+    return MocapFormatError(path, "unreadable motion data", first + 1)
+
+
+def _parse_values(lines: list[str], first: int, width: int, frames: int, path: str) -> NDArray:
+    data = lines[first:]
+    if width == 0:
+        return np.zeros((frames, 0))
+    try:
+        values = np.loadtxt(data, dtype=np.float64, ndmin=2, comments=None)
+    except ValueError:
+        raise _find_bad_line(lines, first, width, path) from None
+    if values.size == 0:
+        values = values.reshape(0, width)
+    if values.shape[1] != width:
+        raise _find_bad_line(lines, first, width, path)
+    if values.shape[0] != frames:
+        found = values.shape[0]
+        state = "truncated: " if found < frames else ""
+        raise MocapFormatError(path, f"{state}Frames says {frames}, the file has {found} frames of data", len(lines))
+    bad = ~np.isfinite(values)
+    if bad.any():
+        row = int(np.flatnonzero(bad.any(axis=1))[0])
+        nonblank = [i for i, s in enumerate(data) if s.strip()]
+        raise MocapFormatError(path, "non-finite value (nan or inf)", first + nonblank[row] + 1)
+    return values
+
+
+def parse_bvh(text: str, path: str = "<string>", fps: float | None = None) -> Motion:
+    """Parse BVH text. ``path`` is only used in error messages and ``Motion.source``."""
+    lines = text.splitlines()
+    tok = _Tokens(lines, path)
+    if not tok.items:
+        raise MocapFormatError(path, "empty file, expected HIERARCHY", 1)
+    names, parents, offsets, channels, end_site = _parse_hierarchy(tok)
+    if tok.motion_line is None:
+        raise MocapFormatError(path, "no MOTION section", len(lines))
+    frames, dt, first = _motion_header(lines, tok.motion_line, path)
+    width = sum(len(c) for c in channels)
+    values = _parse_values(lines, first, width, frames, path)
+    skeleton = Skeleton(tuple(names), np.array(parents), np.array(offsets), tuple(channels), np.array(end_site))
+    translations, rotations = channels_to_local(skeleton, values)
+    positions, _ = forward_kinematics_joint_major(skeleton.parents, translations, rotations)
+    positions = np.ascontiguousarray(np.swapaxes(positions, 0, 1))
+    translations, rotations = np.swapaxes(translations, 0, 1), np.swapaxes(rotations, 0, 1)
+    height = body_height(skeleton, positions, translations) if frames else 1.0
+    unit = guess_unit(height)
+    return Motion(
+        skeleton,
+        positions,
+        rotations,
+        translations,
+        fps=fps if fps else 1.0 / dt,
+        unit=unit,
+        metres_per_unit=UNITS[unit],
+        unit_guessed=True,
+        source=path,
+        height=height,
+    )
+
+
+def _layout(skeleton: Skeleton) -> Iterator[tuple[int, list[int], list[int], list[int], str]]:
+    """Per joint: its index, the columns of its position channels with their
+    axes, and the columns of its rotation channels with their axis letters."""
+    col = 0
+    for j, chans in enumerate(skeleton.channels):
+        pos_cols, pos_axes, rot_cols, rot_axes = [], [], [], ""
+        for c in chans:
+            if c.endswith("position"):
+                pos_cols.append(col)
+                pos_axes.append("XYZ".index(c[0]))
+            else:
+                rot_cols.append(col)
+                rot_axes += c[0]
+            col += 1
+        yield j, pos_cols, pos_axes, rot_cols, rot_axes
+
+
+def channels_to_local(skeleton: Skeleton, values: NDArray) -> tuple[NDArray, NDArray]:
+    """Local translations (J, T, 3) and rotations (J, T, 4), joint-major, from channel values (T, C)."""
+    t = values.shape[0]
+    translations = np.empty((skeleton.n_joints, t, 3))
+    translations[:] = skeleton.offsets[:, None, :]
+    rotations = np.empty((skeleton.n_joints, t, 4))
+    rotations[:] = IDENTITY_QUAT
+    by_order: dict[str, tuple[list[int], list[list[int]]]] = {}
+    for j, pos_cols, pos_axes, rot_cols, rot_axes in _layout(skeleton):
+        if pos_cols:
+            translations[j][:, pos_axes] = values[:, pos_cols]
+        if rot_axes:
+            joints, cols = by_order.setdefault(rot_axes, ([], []))
+            joints.append(j)
+            cols.append(rot_cols)
+    for axes, (joints, cols) in by_order.items():
+        angles = values.T[np.array(cols)]  # (n, len(axes), T)
+        rotations[joints] = euler_to_quat(np.swapaxes(angles, 1, 2), axes)
+    return translations, rotations
+
+
+def local_to_channels(skeleton: Skeleton, translations: NDArray, rotations: NDArray) -> NDArray:
+    """Channel values (T, C) that reproduce local translations and rotations."""
+    t = translations.shape[0]
+    width = sum(len(c) for c in skeleton.channels)
+    values = np.zeros((t, width))
+    for j, pos_cols, pos_axes, rot_cols, rot_axes in _layout(skeleton):
+        if pos_cols:
+            values[:, pos_cols] = translations[:, j, pos_axes]
+        if rot_axes:
+            # complete a partial order (say "Z") to three axes and keep its leading angles
+            full = rot_axes + "".join(a for a in "XYZ" if a not in rot_axes) if len(rot_axes) < 3 else rot_axes
+            values[:, rot_cols] = quat_to_euler(rotations[:, j], full)[:, : len(rot_axes)]
+    return values
+
+
+def write_bvh(path_or_file, motion: Motion, frames: NDArray | None = None) -> None:
+    """Write ``motion`` (or only the given frame indices) as BVH with its hierarchy."""
+    skeleton = motion.skeleton
+    index = np.arange(motion.n_frames) if frames is None else np.asarray(frames, dtype=np.intp)
+    out = io.StringIO()
+    out.write("HIERARCHY\n")
+    depth = np.zeros(skeleton.n_joints, dtype=int)
+    open_blocks: list[int] = []
+
+    def close_to(level: int) -> None:
+        while open_blocks and depth[open_blocks[-1]] >= level:
+            j = open_blocks.pop()
+            out.write("\t" * depth[j] + "}\n")
+
+    for j in range(skeleton.n_joints):
+        p = skeleton.parents[j]
+        depth[j] = 0 if p < 0 else depth[p] + 1
+        close_to(depth[j])
+        pad = "\t" * depth[j]
+        if p < 0:
+            out.write(f"ROOT {skeleton.names[j]}\n")
+        elif skeleton.end_site[j]:
+            out.write(f"{pad}End Site\n")
+        else:
+            out.write(f"{pad}JOINT {skeleton.names[j]}\n")
+        out.write(f"{pad}{{\n")
+        out.write(f"{pad}\tOFFSET " + " ".join(f"{v:.6f}" for v in skeleton.offsets[j]) + "\n")
+        if not skeleton.end_site[j]:
+            chans = skeleton.channels[j]
+            out.write(f"{pad}\tCHANNELS {len(chans)}" + "".join(f" {c}" for c in chans) + "\n")
+        open_blocks.append(j)
+    close_to(0)
+    values = local_to_channels(skeleton, motion.translations[index], motion.rotations[index])
+    out.write(f"MOTION\nFrames: {len(index)}\nFrame Time: {1.0 / motion.fps:.8f}\n")
+    if values.shape[1]:
+        np.savetxt(out, values, fmt="%.6f")
+    text = out.getvalue()
+    if hasattr(path_or_file, "write"):
+        path_or_file.write(text)
+    else:
+        Path(path_or_file).write_text(text)

@@ -1,0 +1,143 @@
+"""Rotations and forward kinematics, vectorised over frames.
+
+Shapes::
+
+    q          quaternion (..., 4), scalar last (x, y, z, w), as scipy's Rotation
+    R          rotation matrix (..., 3, 3), acting on column vectors
+    parents    (J,) joint indices, -1 for the root, parents[j] < j
+    t          local translation (T, J, 3): offset from the parent, in the parent's frame
+    positions  world joint positions (T, J, 3)
+
+Quaternions follow scipy's ``Rotation`` (scalar last), which converts them to
+matrices and Euler angles. Building them from Euler angles and composing them
+is plain numpy, because ``Rotation.from_euler`` with three axes and
+``Rotation.__mul__`` cost about 1 µs and 0.5 µs a rotation here (measured:
+142 ms and 66 ms for 142,000 rotations), as much as parsing the file.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+from scipy.spatial.transform import Rotation
+
+__all__ = [
+    "IDENTITY_QUAT",
+    "euler_to_quat",
+    "forward_kinematics",
+    "forward_kinematics_joint_major",
+    "depth_levels",
+    "quat_mul",
+    "quat_rotate",
+    "quat_to_matrix",
+    "quat_to_euler",
+]
+
+IDENTITY_QUAT = np.array([0.0, 0.0, 0.0, 1.0])
+
+
+def quat_mul(a: NDArray, b: NDArray) -> NDArray:
+    """Hamilton product ``a * b`` (apply ``b`` first, then ``a``), shapes (..., 4)."""
+    ax, ay, az, aw = np.moveaxis(a, -1, 0)
+    bx, by, bz, bw = np.moveaxis(b, -1, 0)
+    return np.stack(
+        [
+            aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx,
+            aw * bz + ax * by - ay * bx + az * bw,
+            aw * bw - ax * bx - ay * by - az * bz,
+        ],
+        axis=-1,
+    )
+
+
+def euler_to_quat(angles_deg: NDArray, axes: str) -> NDArray:
+    """Quaternions for intrinsic rotations about ``axes`` in the order given.
+
+    ``axes`` is a string over ``"XYZ"`` such as ``"ZXY"`` (BVH's
+    ``Zrotation Xrotation Yrotation``): the matrix is ``Rz @ Rx @ Ry``, the
+    same as ``Rotation.from_euler("ZXY", ...)`` (a test holds them equal).
+    Each factor is ``cos(a/2) + sin(a/2) u``, so multiplying by it is a
+    scaled signed permutation of the components, done here on whole columns;
+    this is several times faster than ``from_euler``. An empty string gives
+    identities. ``angles_deg`` has shape (..., len(axes)), in degrees.
+    Returns (..., 4).
+    """
+    angles = np.asarray(angles_deg, dtype=np.float64)
+    shape = angles.shape[:-1]
+    x, y, z, w = np.zeros(shape), np.zeros(shape), np.zeros(shape), np.ones(shape)
+    for k, axis in enumerate(axes.upper()):
+        half = np.deg2rad(angles[..., k]) * 0.5
+        c, s = np.cos(half), np.sin(half)
+        if axis == "X":
+            x, y, z, w = c * x + s * w, c * y + s * z, c * z - s * y, c * w - s * x
+        elif axis == "Y":
+            x, y, z, w = c * x - s * z, c * y + s * w, c * z + s * x, c * w - s * y
+        else:
+            x, y, z, w = c * x + s * y, c * y - s * x, c * z + s * w, c * w - s * z
+    return np.stack([x, y, z, w], axis=-1)
+
+
+def quat_to_euler(q: NDArray, axes: str) -> NDArray:
+    """Inverse of :func:`euler_to_quat` for three distinct axes: (N, 4) -> (N, 3) degrees."""
+    return Rotation.from_quat(np.asarray(q).reshape(-1, 4)).as_euler(axes.upper(), degrees=True)
+
+
+def quat_to_matrix(q: NDArray) -> NDArray:
+    """Rotation matrices (..., 3, 3) for quaternions (..., 4)."""
+    q = np.asarray(q)
+    return Rotation.from_quat(q.reshape(-1, 4)).as_matrix().reshape(q.shape[:-1] + (3, 3))
+
+
+def quat_rotate(q: NDArray, v: NDArray) -> NDArray:
+    """Rotate vectors ``v`` (..., 3) by unit quaternions ``q`` (..., 4)."""
+    u = q[..., :3]
+    w = q[..., 3:]
+    uv = np.cross(u, v)
+    return v + 2.0 * (w * uv + np.cross(u, uv))
+
+
+def depth_levels(parents: NDArray) -> list[NDArray]:
+    """Joint indices grouped by depth in the tree: [roots, their children, ...]."""
+    parents = np.asarray(parents)
+    depth = np.zeros(len(parents), dtype=np.intp)
+    for j, p in enumerate(parents):
+        depth[j] = 0 if p < 0 else depth[p] + 1
+    return [np.flatnonzero(depth == d) for d in range(int(depth.max()) + 1)] if len(parents) else []
+
+
+def forward_kinematics_joint_major(parents: NDArray, translations: NDArray, rotations: NDArray) -> tuple[NDArray, NDArray]:
+    """:func:`forward_kinematics` on joint-major arrays: (J, T, 3) and (J, T, 4) in and out."""
+    parents = np.asarray(parents)
+    positions = np.empty(translations.shape, dtype=np.float64)
+    world = np.empty(rotations.shape, dtype=np.float64)
+    for level in depth_levels(parents):
+        p = parents[level]
+        if p[0] < 0:
+            positions[level] = translations[level]
+            world[level] = rotations[level]
+        else:
+            wp = world[p]
+            positions[level] = positions[p] + quat_rotate(wp, translations[level])
+            world[level] = quat_mul(wp, rotations[level])
+    return positions, world
+
+
+def forward_kinematics(parents: NDArray, translations: NDArray, rotations: NDArray) -> tuple[NDArray, NDArray]:
+    """World positions and world rotations of every joint.
+
+    ``translations`` (T, J, 3) and ``rotations`` (T, J, 4) are local to the
+    parent (for the root: to the world). Joint ``j`` is at
+    ``p[parent] + R[parent] t[j]`` with world rotation ``R[parent] L[j]``.
+    One loop over tree depth (about ten steps for a body), each step over all
+    joints of that depth and all frames at once, on quaternions; the arrays
+    are joint-major inside so that every gather is contiguous.
+
+    Returns ``positions`` (T, J, 3) and ``world_rotations`` (T, J, 4).
+    """
+    positions, world = forward_kinematics_joint_major(
+        parents,
+        np.ascontiguousarray(np.swapaxes(translations, 0, 1), dtype=np.float64),
+        np.ascontiguousarray(np.swapaxes(rotations, 0, 1), dtype=np.float64),
+    )
+    return np.ascontiguousarray(np.swapaxes(positions, 0, 1)), np.ascontiguousarray(np.swapaxes(world, 0, 1))
