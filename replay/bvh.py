@@ -10,7 +10,8 @@ The reader follows the format, not one exporter:
 - position channels give the joint's local translation and replace the
   OFFSET on their axes (as for the root, whose OFFSET is often the first
   frame's position);
-- ``Frame Time: .0083333``-style numbers;
+- ``Frame Time: .0083333``-style numbers; a frame rate within 0.01% of a
+  whole number is taken as that number (the file rounds the frame time);
 - ``End Site`` blocks become end-site joints named ``<parent>_End``.
 
 Every problem raises :class:`~replay.errors.MocapFormatError` with the line.
@@ -275,13 +276,21 @@ def parse_bvh(text: str, path: str = "<string>", fps: float | None = None) -> Mo
         positions,
         rotations,
         translations,
-        fps=fps if fps else 1.0 / dt,
+        fps=fps if fps else _frame_rate(dt),
         unit=unit,
         metres_per_unit=UNITS[unit],
         unit_guessed=True,
         source=path,
         height=height,
     )
+
+
+def _frame_rate(frame_time: float) -> float:
+    """``1 / frame_time``, snapped to a whole number within 0.01% (``Frame Time:
+    .0083333`` is 120 fps, rounded in the file, not 120.0005)."""
+    fps = 1.0 / frame_time
+    whole = round(fps)
+    return float(whole) if whole > 0 and abs(fps - whole) <= 1e-4 * fps else fps
 
 
 def _layout(skeleton: Skeleton) -> Iterator[tuple[int, list[int], list[int], list[int], str]]:

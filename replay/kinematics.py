@@ -19,7 +19,6 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import NDArray
-from scipy.spatial.transform import Rotation
 
 __all__ = [
     "IDENTITY_QUAT",
@@ -80,11 +79,15 @@ def euler_to_quat(angles_deg: NDArray, axes: str) -> NDArray:
 
 def quat_to_euler(q: NDArray, axes: str) -> NDArray:
     """Inverse of :func:`euler_to_quat` for three distinct axes: (N, 4) -> (N, 3) degrees."""
+    from scipy.spatial.transform import Rotation  # imported when needed: it takes half a second
+
     return Rotation.from_quat(np.asarray(q).reshape(-1, 4)).as_euler(axes.upper(), degrees=True)
 
 
 def quat_to_matrix(q: NDArray) -> NDArray:
     """Rotation matrices (..., 3, 3) for quaternions (..., 4)."""
+    from scipy.spatial.transform import Rotation
+
     q = np.asarray(q)
     return Rotation.from_quat(q.reshape(-1, 4)).as_matrix().reshape(q.shape[:-1] + (3, 3))
 

@@ -1,0 +1,392 @@
+"""Linear rotation-invariant (LRI) coordinates of a skeleton, per frame.
+
+Lipman et al. (2005) give every vertex of a mesh a local frame built from its
+1-ring and describe the mesh by how neighbouring frames relate. The thesis
+treats the joints of each frame as such a mesh; here the mesh is the bone
+graph. For a joint ``i`` with neighbours (parent first, then children):
+
+- ``N``, the normal. Three or more neighbours: the normalised fan sum
+  ``sum_k e_k x e_(k+1)`` over consecutive neighbour edges, cyclically, in a
+  fixed order (the neighbours' angular order around the joint in the rest
+  pose, so the fan is a simple polygon and never a bow-tie that cancels).
+  Two neighbours: the bend-plane normal ``a x b`` of the incoming and the
+  outgoing bone, blended towards a normal carried from the parent (below).
+  Edges are unit bone directions, so bone lengths do not weight the normal.
+- ``b1``, the edge to the reference neighbour (the parent; for the root, its
+  first child with a frame) projected on the tangent plane and normalised;
+  ``b2 = N x b1``. ``F_i = [b1, b2, N]`` (columns) is a rotation.
+- The joint's 9 values: the connection coefficients ``vec(F_ref^T F_i)``.
+  Optionally 3 more, the edge coefficients ``F_ref^T (x_i - x_ref)``.
+- A leaf (one neighbour) has no normal of its own: it carries its bone
+  direction in its neighbour's frame, 3 values.
+
+All values depend only on relative geometry, so they are invariant to a
+global rotation and translation; all but the edge coefficients are also
+invariant to scale.
+
+Straight limbs. The bend normal ``n = a x b`` of unit bones has length
+``sin(theta)``; it vanishes, then flips, as a limb passes through straight.
+Some blend with a reference is needed, and topology limits what any blend
+can do: a normal that is continuous for every pose and equals the bend
+normal (with its own sign) for every large bend cannot exist (the map from
+bend to normal would have to wind once around the boundary circle of the
+disk of bends and still extend over the disk). Blends that keep the bend
+normal's sign (``n + lambda m``) move the problem to one bend where the sum
+vanishes, and blends that align its sign with a reference (``(n.m) n +
+lambda^2 m``) to a band where the sign switches; on the shared data both
+made 5 to 25 times more frame-to-frame jumps than the carried normal alone
+(a swing at 20 degrees of bend, feet and hands whose bend axis is
+perpendicular to the carried normal). The normal used keeps the sum away
+from zero instead:
+
+    N = normalise(n + (lambda + |n|) m),    lambda = 1,
+
+where ``m`` is the parent's normal carried to this joint (parallel
+transport along the chain: rotated by the smallest rotation taking the
+parent's bone to this one; from a branching parent, projected on the plane
+normal to the bone). Since ``|n| < lambda + |n|``, the sum never vanishes:
+
+- as the bend goes to zero, ``N`` goes to ``m``; where the bend normal is
+  parallel to ``m`` (either sign), ``N`` is the bend normal;
+- otherwise ``N`` is ``m`` tilted towards the bend normal, by at most
+  ``atan(1 / sqrt(lambda (2 + lambda)))`` (30 degrees for ``lambda = 1``);
+- it is Lipschitz in the pose: ``|d(sum)| <= 2 |dn|`` and ``|sum| >=
+  lambda``, so ``N`` turns at most ``2 / lambda`` radians per radian that
+  the bend turns, through straight or anywhere else.
+
+``blend=0`` gives the plain bend normal, which flips.
+
+Shapes: ``positions`` (T, J, 3) -> features (T, D), D = 9 x joints with a
+reference frame + 3 x leaves (+ 3 x joints with a frame, with edges).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from replay.skeleton import Skeleton, body_root
+
+__all__ = ["BLEND", "LRI", "feature_graph", "feature_joints"]
+
+#: ``lambda`` of the straight-limb blend (see the module docstring).
+BLEND = 1.0
+_EPS = 1e-12
+
+
+def feature_graph(
+    skeleton: Skeleton, end_sites: bool = False, zero_length: bool = False
+) -> tuple[NDArray[np.intp], NDArray[np.intp]]:
+    """The joints that are vertices of the feature mesh, and their parents.
+
+    Returns ``joints`` (V,), skeleton indices in skeleton order, and
+    ``parent`` (V,), the vertex each hangs from (-1 for the body root).
+
+    Left out: the chain above the pelvis (:func:`~replay.skeleton.body_root`,
+    e.g. Bandai's static ``joint_Root``) and end sites (unless ``end_sites``).
+    Joints that always sit where another vertex is are merged into it (unless
+    ``zero_length``): a zero-length bone into its parent, and siblings with the
+    same offset into the first of them (ASF skeletons start the neck and both
+    clavicles at the same point of the thorax). Their children hang from the
+    vertex they were merged into.
+    """
+    root = body_root(skeleton)
+    n = skeleton.n_joints
+    below = np.zeros(n, dtype=bool)
+    below[root] = True
+    for j in range(root + 1, n):
+        below[j] = below[skeleton.parents[j]]
+    candidate = below if end_sites else below & ~skeleton.end_site
+    scale = max(float(np.linalg.norm(skeleton.offsets, axis=1).max()), _EPS)
+    tol = 1e-6 * scale
+    vertex_of = np.full(n, -1, dtype=np.intp)  # joint -> the vertex it is (or was merged into)
+    joints: list[int] = []
+    parent: list[int] = []
+    for j in range(root, n):
+        if not candidate[j]:
+            continue
+        p = skeleton.parents[j]
+        while p >= 0 and vertex_of[p] < 0:
+            p = skeleton.parents[p]
+        pv = int(vertex_of[p]) if p >= 0 and j != root else -1
+        if pv >= 0 and not zero_length:
+            offset = skeleton.offsets[j]
+            if np.linalg.norm(offset) <= tol:
+                vertex_of[j] = pv
+                continue
+            twin = next(
+                (
+                    v
+                    for v, (jj, pp) in enumerate(zip(joints, parent))
+                    if pp == pv and skeleton.parents[jj] == skeleton.parents[j]
+                    and np.linalg.norm(skeleton.offsets[jj] - offset) <= tol
+                ),
+                None,
+            )
+            if twin is not None:
+                vertex_of[j] = twin
+                continue
+        vertex_of[j] = len(joints)
+        joints.append(j)
+        parent.append(pv)
+    return np.array(joints, dtype=np.intp), np.array(parent, dtype=np.intp)
+
+
+def feature_joints(skeleton: Skeleton, end_sites: bool = False, zero_length: bool = False) -> NDArray[np.intp]:
+    """The skeleton joints that are vertices of the feature mesh (:func:`feature_graph`)."""
+    return feature_graph(skeleton, end_sites, zero_length)[0]
+
+
+# Vectors are stored component-major, (3, n, T): component, vertex, frame,
+# so that gathering vertices is contiguous and dot and cross products are a
+# few whole-array operations.
+
+
+def _dot(a: NDArray, b: NDArray) -> NDArray:
+    """(3, ...) . (3, ...) -> (...)."""
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+def _cross(a: NDArray, b: NDArray) -> NDArray:
+    return np.stack([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+
+
+def _perpendicular(a: NDArray) -> NDArray:
+    """Some unit vector perpendicular to each ``a`` (3, ...): a deterministic last resort."""
+    use_x = np.abs(a[0]) < 0.9
+    axis = np.stack([use_x * 1.0, ~use_x * 1.0, np.zeros_like(a[0])])
+    c = _cross(a, axis)
+    n = np.sqrt(_dot(c, c))
+    return np.where(n > _EPS, c / np.where(n > _EPS, n, 1.0), np.array([0.0, 0.0, 1.0]).reshape((3,) + (1,) * (a.ndim - 1)))
+
+
+def _unit(v: NDArray, fallback) -> NDArray:
+    """``v / |v|`` over the first axis; where ``|v|`` is ~0, ``fallback``: an array
+    broadcastable to ``v``, or a function of nothing that returns one (called
+    only when needed)."""
+    n = np.sqrt(_dot(v, v))
+    small = n < _EPS
+    out = v / np.where(small, 1.0, n)
+    if small.any():
+        fb = fallback() if callable(fallback) else fallback
+        out = np.where(small, np.broadcast_to(fb, v.shape), out)
+    return out
+
+
+def _transport(a: NDArray, b: NDArray, v: NDArray) -> NDArray:
+    """Rotate ``v`` by the smallest rotation taking unit ``a`` to unit ``b``."""
+    c = _dot(a, b)
+    w = _cross(a, b)
+    return c * v + _cross(w, v) + _dot(w, v) * w / np.maximum(1.0 + c, 1e-9)
+
+
+@dataclass(frozen=True, eq=False)
+class _Level:
+    """Joints with two neighbours at one depth: their normals need their parents' first."""
+
+    v: NDArray  # vertex
+    p: NDArray  # parent vertex
+    c: NDArray  # child vertex
+    pp: NDArray  # parent's parent (only meaningful where transport)
+    transport: NDArray  # (n, 1) bool: parent is a chain joint with a parent itself
+
+
+class LRI:
+    """LRI features for one skeleton; call it on positions (T, J, 3).
+
+    ``end_sites`` and ``zero_length`` keep joints :func:`feature_joints`
+    leaves out; ``edges`` adds the 3 edge coefficients per framed joint;
+    ``blend`` is ``lambda`` of the straight-limb blend.
+    """
+
+    def __init__(
+        self,
+        skeleton: Skeleton,
+        *,
+        end_sites: bool = False,
+        zero_length: bool = False,
+        edges: bool = False,
+        blend: float = BLEND,
+    ) -> None:
+        self.skeleton = skeleton
+        self.joints, parent = feature_graph(skeleton, end_sites=end_sites, zero_length=zero_length)
+        self.edges = edges
+        self.blend = float(blend)
+        nv = len(self.joints)
+        self.parent = parent
+        children = [list(np.flatnonzero(parent == k)) for k in range(nv)]
+        neighbours = [([int(parent[k])] if parent[k] >= 0 else []) + [int(c) for c in children[k]] for k in range(nv)]
+        degree = np.array([len(n) for n in neighbours])
+        self.degree = degree
+
+        rest = self._rest_positions()
+        # unit fallback directions for coincident joints: the rest-pose bone
+        rest_dir = np.zeros((nv, 3))
+        for k in range(nv):
+            if parent[k] >= 0:
+                rest_dir[k] = rest[k] - rest[parent[k]]
+        rest_dir = _unit(rest_dir, np.array([0.0, 1.0, 0.0]))
+        self._rest_dir = rest_dir
+
+        # branching joints: fan pairs in rest-pose angular order
+        branch = np.flatnonzero(degree >= 3)
+        owner, first, second = [], [], []
+        for row, k in enumerate(branch):
+            ring = self._angular_order(rest, int(k), neighbours[int(k)])
+            for a, b in zip(ring, ring[1:] + ring[:1]):
+                owner.append(row)
+                first.append(a)
+                second.append(b)
+        self._branch = branch
+        self._fan_owner = np.array(owner, dtype=np.intp)
+        self._fan_a = np.array(first, dtype=np.intp)
+        self._fan_b = np.array(second, dtype=np.intp)
+        self._fan_sum = np.zeros((len(branch), len(owner)))
+        self._fan_sum[self._fan_owner, np.arange(len(owner))] = 1.0
+
+        # two-neighbour joints, grouped by depth (parents first)
+        depth = np.zeros(nv, dtype=np.intp)
+        for k in range(1, nv):
+            depth[k] = depth[parent[k]] + 1
+        chain = [k for k in range(nv) if degree[k] == 2]
+        self._chain_roots = np.array([k for k in chain if parent[k] < 0], dtype=np.intp)
+        self._chain_root_nb = np.array([neighbours[k] for k in self._chain_roots], dtype=np.intp).reshape(-1, 2)
+        self._levels: list[_Level] = []
+        for d in sorted({int(depth[k]) for k in chain if parent[k] >= 0}):
+            vs = [k for k in chain if parent[k] >= 0 and depth[k] == d]
+            ps = [int(parent[k]) for k in vs]
+            cs = [int(children[k][0]) for k in vs]
+            transport = [degree[p] == 2 and parent[p] >= 0 for p in ps]
+            pps = [int(parent[p]) if t else 0 for p, t in zip(ps, transport)]
+            self._levels.append(
+                _Level(np.array(vs), np.array(ps), np.array(cs), np.array(pps), np.array(transport)[:, None])
+            )
+
+        # reference neighbour of each framed joint
+        framed = degree >= 2
+        ref = np.full(nv, -1, dtype=np.intp)
+        for k in range(nv):
+            if not framed[k]:
+                continue
+            if parent[k] >= 0 and framed[parent[k]]:
+                ref[k] = parent[k]
+            else:
+                ref[k] = next((int(c) for c in children[k] if framed[c]), -1)
+        self._framed = np.flatnonzero(framed)
+        self._coef = np.flatnonzero(ref >= 0)
+        self._coef_ref = ref[self._coef]
+        self._ref = ref
+        self._leaves = np.flatnonzero(degree == 1)
+        self._leaf_nb = np.array([neighbours[k][0] for k in self._leaves], dtype=np.intp)
+
+    @property
+    def n_features(self) -> int:
+        return 9 * len(self._coef) + 3 * len(self._leaves) + (3 * len(self._coef) if self.edges else 0)
+
+    def _rest_positions(self) -> NDArray:
+        """Rest-pose (zero rotation) positions of the feature joints, (V, 3)."""
+        s = self.skeleton
+        pos = np.zeros((s.n_joints, 3))
+        for j in range(1, s.n_joints):
+            pos[j] = pos[s.parents[j]] + s.offsets[j]
+        return pos[self.joints]
+
+    @staticmethod
+    def _angular_order(rest: NDArray, k: int, ring: list[int]) -> list[int]:
+        """Neighbours sorted by angle around the joint in the rest pose's best-fit plane."""
+        e = rest[ring] - rest[k]
+        e = e / np.maximum(np.linalg.norm(e, axis=1, keepdims=True), _EPS)
+        _, s, vt = np.linalg.svd(e)  # best-fit plane through the joint
+        if len(s) < 2 or s[1] < 1e-6:
+            return ring  # collinear rest pose: keep the file's order
+        u, w = vt[0], vt[1]
+        angle = np.arctan2(e @ w, e @ u)
+        start = int(np.argmin(angle))
+        order = list(np.argsort(angle))
+        order = order[order.index(start) :] + order[: order.index(start)]
+        return [ring[i] for i in order]
+
+    def _vertices(self, positions: NDArray) -> NDArray:
+        """Feature-joint positions, component-major (3, V, T)."""
+        positions = np.asarray(positions, dtype=np.float64)
+        if positions.ndim == 2:
+            positions = positions[None]
+        return np.ascontiguousarray(positions[:, self.joints].transpose(2, 1, 0))
+
+    def _frames(self, x: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+        """``b1``, ``b2``, ``N`` (each (3, V, T)) of all feature joints (zero for leaves)."""
+        _, nv, t = x.shape
+        rest_dir = self._rest_dir.T[:, :, None]  # (3, V, 1)
+
+        def direction(a: NDArray, b: NDArray) -> NDArray:
+            """Unit vectors from vertices a to vertices b, (3, n, T)."""
+            return _unit(x[:, b] - x[:, a], rest_dir[:, b])
+
+        N = np.zeros((3, nv, t))
+        bone = np.zeros((3, nv, t))  # unit direction from each joint's graph parent
+        has_parent = np.flatnonzero(self.parent >= 0)
+        bone[:, has_parent] = direction(self.parent[has_parent], has_parent)
+        if len(self._branch):
+            owner = self._branch[self._fan_owner]
+            fan_terms = _cross(direction(owner, self._fan_a), direction(owner, self._fan_b))  # (3, P, T)
+            fan = np.einsum("bp,cpt->cbt", self._fan_sum, fan_terms)
+            N[:, self._branch] = _unit(fan, lambda: _perpendicular(bone[:, self._branch]))
+        if len(self._chain_roots):
+            a = direction(self._chain_roots, self._chain_root_nb[:, 0])
+            b = direction(self._chain_roots, self._chain_root_nb[:, 1])
+            N[:, self._chain_roots] = _unit(_cross(a, b), lambda: _perpendicular(a))
+        for lv in self._levels:
+            a = bone[:, lv.v]
+            n = _cross(a, direction(lv.v, lv.c))
+            n_parent = N[:, lv.p]
+            projected = n_parent - _dot(n_parent, a) * a
+            if lv.transport.any():
+                carried = np.where(lv.transport[None], _transport(bone[:, lv.p], a, n_parent), projected)
+            else:
+                carried = projected
+            m = _unit(carried, lambda: _perpendicular(a))
+            if self.blend > 0:
+                N[:, lv.v] = _unit(n + (self.blend + np.sqrt(_dot(n, n))) * m, m)
+            else:  # the plain bend normal, for comparison: flips through straight
+                N[:, lv.v] = _unit(n, m)
+
+        b1 = np.zeros((3, nv, t))
+        b2 = np.zeros((3, nv, t))
+        fr = self._framed
+        if len(fr):
+            ref = self._ref[fr]
+            normal = N[:, fr]
+            e = x[:, np.where(ref >= 0, ref, fr)] - x[:, fr]
+            tangent = e - _dot(e, normal) * normal
+            u = _unit(tangent, lambda: _perpendicular(normal))
+            b1[:, fr] = u
+            b2[:, fr] = _cross(normal, u)
+        return b1, b2, N
+
+    def frames(self, positions: NDArray) -> NDArray:
+        """Local frames ``F = [b1, b2, N]`` (T, V, 3, 3), columns, of all
+        feature joints (zero for leaves, which have none)."""
+        b1, b2, N = self._frames(self._vertices(positions))
+        return np.stack([b1, b2, N], axis=-1).transpose(2, 1, 0, 3)  # (3, V, T, 3) -> (T, V, 3, 3)
+
+    def __call__(self, positions: NDArray) -> NDArray:
+        """LRI features (T, D) of positions (T, J, 3)."""
+        x = self._vertices(positions)
+        F = self._frames(x)
+        t = x.shape[2]
+        parts = []
+        # vec(F_ref^T F_i): entry (r, c) is the dot product of column r of F_ref with column c of F_i
+        ref = [f[:, self._coef_ref] for f in F]
+        own = [f[:, self._coef] for f in F]
+        coef = np.stack([_dot(ref[r], own[c]) for r in range(3) for c in range(3)], axis=1)  # (n, 9, T)
+        parts.append(coef.reshape(-1, t))
+        if len(self._leaves):
+            nb = [f[:, self._leaf_nb] for f in F]
+            d = _unit(x[:, self._leaves] - x[:, self._leaf_nb], self._rest_dir.T[:, self._leaves, None])
+            parts.append(np.stack([_dot(nb[r], d) for r in range(3)], axis=1).reshape(-1, t))
+        if self.edges:
+            rel = x[:, self._coef] - x[:, self._coef_ref]
+            parts.append(np.stack([_dot(ref[r], rel) for r in range(3)], axis=1).reshape(-1, t))
+        return np.ascontiguousarray(np.concatenate(parts, axis=0).T)
