@@ -1,0 +1,102 @@
+"""The kfm command run as a user runs it: a subprocess, exit codes, output."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import DATA
+from replay import load_motion, read_bvh
+from replay.data import DEMO_CLIP
+
+KFM = shutil.which("kfm", path=str(Path(sys.executable).parent)) or shutil.which("kfm")
+
+
+def kfm(*args: str) -> subprocess.CompletedProcess:
+    assert KFM, "the kfm console script is not installed (pip install -e .)"
+    return subprocess.run([KFM, *map(str, args)], capture_output=True, text=True, timeout=120)
+
+
+@pytest.mark.parametrize("command", [[], ["info"], ["extract"]])
+def test_help(command):
+    r = kfm(*command, "--help")
+    assert r.returncode == 0 and r.stdout.startswith("usage: kfm")
+    if command:
+        assert "--asf" in r.stdout and "--fps" in r.stdout
+
+
+def test_info_on_bvh_and_amc():
+    r = kfm("info", DATA / "bvh" / "cmu_13_29.bvh")
+    assert r.returncode == 0, r.stderr
+    out = dict(line.split(None, 1) for line in r.stdout.splitlines())
+    assert out["frames"] == "4593" and out["fps"] == "120" and out["duration"] == "38.267 s"
+    assert out["units"].startswith("cmu (0.0564444 m per unit, guessed")
+    assert out["joints"].startswith("38 (31 with channels, 7 end sites)")
+    r = kfm("info", DATA / "asfamc" / "hdm05" / "HDM_dg_06-03_03_120.amc", "--fps", "60")
+    assert r.returncode == 0, r.stderr
+    assert "fps       60\n" in r.stdout and "guessed" not in r.stdout
+
+
+def test_extract_writes_json_and_key_poses(tmp_path):
+    out, poses = tmp_path / "k.json", tmp_path / "poses.bvh"
+    r = kfm("extract", DEMO_CLIP, "-k", "4", "--json", out, "--poses-bvh", poses)
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(out.read_text())
+    assert {"file", "frames", "fps", "features", "k", "pca_dims", "keyframes"} <= set(doc)
+    assert doc["frames"] == 471 and doc["fps"] == 120 and doc["k"] == 4 and doc["features"] == "lri"
+    keys = doc["keyframes"]
+    assert len(keys) == 4 and all({"index", "time", "cluster", "cluster_size"} <= set(k) for k in keys)
+    idx = [k["index"] for k in keys]
+    assert idx == sorted(idx)
+    # the printed table has the same rows
+    rows = [line.split() for line in r.stdout.splitlines()[2:]]
+    assert [int(row[0]) for row in rows] == idx
+    assert f"PCA {doc['pca_dims']} dims" in r.stdout
+    # the key poses load back in our reader and reproduce the poses
+    motion, back = load_motion(DEMO_CLIP), read_bvh(poses)
+    assert back.skeleton.names == motion.skeleton.names and back.n_frames == 4
+    np.testing.assert_allclose(back.positions, motion.positions[idx], atol=1e-4 * motion.height)
+
+
+def test_extract_amc_with_cartesian_features(tmp_path):
+    out = tmp_path / "k.json"
+    folder = DATA / "asfamc" / "cmu_135"
+    r = kfm("extract", folder / "135_06-martialArts.amc", "--features", "cartesian", "-k", "3", "--json", out,
+            "--asf", folder / "135-martialArts.asf")
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(out.read_text())
+    assert doc["features"] == "cartesian" and doc["frames"] == 3261 and len(doc["keyframes"]) == 3
+
+
+def _one_line_error(r: subprocess.CompletedProcess) -> str:
+    assert r.returncode == 2
+    assert "Traceback" not in r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("kfm: error: "), r.stderr
+    return lines[0]
+
+
+def test_bad_file_is_one_line_and_exit_2(tmp_path):
+    bad = tmp_path / "bad.bvh"
+    text = (DATA / "bvh" / "bandai_1_bow_normal_001.bvh").read_text().splitlines()
+    text[140] = text[140].replace(" ", " oops ", 1).replace("\t", "\toops\t", 1)
+    bad.write_text("\n".join(text) + "\n")
+    line = _one_line_error(kfm("extract", bad))
+    assert f"{bad}:141:" in line
+    assert f"{tmp_path / 'none.bvh'}: no such file" in _one_line_error(kfm("info", tmp_path / "none.bvh"))
+    (tmp_path / "x.amc").write_text("1\n")
+    assert "no .asf skeleton" in _one_line_error(kfm("info", tmp_path / "x.amc"))
+    assert "-k 900 is more than its 471 frames" in _one_line_error(kfm("extract", DEMO_CLIP, "-k", "900"))
+    (tmp_path / "notes.txt").write_text("hello\n")
+    assert "unknown motion format '.txt'" in _one_line_error(kfm("info", tmp_path / "notes.txt"))
+
+
+def test_argument_errors_exit_2():
+    r = kfm("extract", DEMO_CLIP, "--features", "angles")
+    assert r.returncode == 2 and "invalid choice" in r.stderr
