@@ -31,7 +31,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .errors import MocapFormatError
-from .kinematics import IDENTITY_QUAT, euler_to_quat, forward_kinematics_joint_major, quat_mul
+from .kinematics import IDENTITY_QUAT, euler_to_quat, forward_kinematics_components, quat_mul
 from .skeleton import Motion, Skeleton, body_height
 
 __all__ = ["AMC_DEFAULT_FPS", "Asf", "parse_asf", "read_amc", "read_asf"]
@@ -262,12 +262,58 @@ def read_amc(path: str | os.PathLike, asf: Asf | str | os.PathLike, fps: float |
         break
     if first is None:
         raise MocapFormatError(path, "no frames", len(lines))
-    values, frames = _amc_frames(lines, first, asf, path)
+    fast = _amc_frames_regular(lines, first, asf)
+    values, frames = fast if fast is not None else _amc_frames(lines, first, asf, path)
     if not degrees:
         for name in values:
             rot = [k for k, d in enumerate(asf.dof[name]) if d in _ROT]
             values[name][:, rot] = np.rad2deg(values[name][:, rot])
     return _motion(asf, values, frames, fps or AMC_DEFAULT_FPS, path)
+
+
+def _amc_frames_regular(lines: list[str], first: int, asf: Asf) -> tuple[dict[str, NDArray], int] | None:
+    """The fast path: every frame lists the same bones in the same order, as
+    Vicon writes them. Tokens are split once and converted as one array.
+    Returns None when the file is not that regular (or not valid), and the
+    line-by-line reader then parses it and names any bad line."""
+    body = lines[first:]
+    while body and not body[-1].strip():
+        body = body[:-1]
+    if not body or not body[0].strip().isdigit():
+        return None
+    try:
+        per_frame = next(i for i, line in enumerate(body[1:], 1) if line.strip().isdigit())
+    except StopIteration:
+        per_frame = len(body)
+    if len(body) % per_frame:
+        return None
+    count = len(body) // per_frame
+    bones = [line.split(None, 1)[0] if line.strip() else "" for line in body[1:per_frame]]
+    if sorted(bones) != sorted(n for n, d in asf.dof.items() if d):
+        return None
+    widths = [1] + [1 + len(asf.dof[b]) for b in bones]
+    tokens = " ".join(body).split()
+    if len(tokens) != count * sum(widths):
+        return None
+    table = np.array(tokens, dtype=object).reshape(count, sum(widths))
+    starts = np.cumsum([0] + widths[:-1])
+    if not (table[:, starts[1:]] == np.array(bones, dtype=object)).all():
+        return None
+    try:
+        numbers = table[:, 0].astype(np.int64)
+    except ValueError:
+        return None
+    if not (numbers == numbers[0] + np.arange(count)).all():
+        return None
+    values = {}
+    try:
+        for b, start, width in zip(bones, starts[1:], widths[1:]):
+            values[b] = table[:, start + 1 : start + width].astype(np.float64)
+    except ValueError:
+        return None
+    if not all(np.isfinite(v).all() for v in values.values()):
+        return None
+    return values, count
 
 
 def _amc_frames(lines: list[str], first: int, asf: Asf, path: str) -> tuple[dict[str, NDArray], int]:
@@ -338,10 +384,10 @@ def _locate_bad_value(lines: list[str], first: int, name: str, path: str) -> NDA
 
 def _motion(asf: Asf, values: dict[str, NDArray], frames: int, fps: float, path: str) -> Motion:
     skeleton = asf.skeleton
-    translations = np.empty((skeleton.n_joints, frames, 3))
-    translations[:] = skeleton.offsets[:, None, :]
-    rotations = np.empty((skeleton.n_joints, frames, 4))
-    rotations[:] = IDENTITY_QUAT
+    translations = np.empty((3, skeleton.n_joints, frames))  # component-major, as the FK core wants
+    translations[:] = skeleton.offsets.T[:, :, None]
+    rotations = np.empty((4, skeleton.n_joints, frames))
+    rotations[:] = IDENTITY_QUAT[:, None, None]
     for name, v in values.items():
         j = asf.joint_of[name]
         dof = asf.dof[name]
@@ -349,16 +395,16 @@ def _motion(asf: Asf, values: dict[str, NDArray], frames: int, fps: float, path:
         for k, d in enumerate(dof):
             if d in _TRANS:
                 if name == "root":
-                    translations[j, :, _TRANS[d]] = v[:, k]
+                    translations[_TRANS[d], j] = v[:, k]
                 else:
-                    translations[j, :, _TRANS[d]] += v[:, k]
+                    translations[_TRANS[d], j] += v[:, k]
         if rot:
             c = asf.frame_quat[name]
             m = _extrinsic_quat(v[:, rot], "".join(_ROT[dof[k]] for k in rot))
-            rotations[j] = quat_mul(quat_mul(c, m), _conj(c))  # C M C^-1
-    positions, _ = forward_kinematics_joint_major(skeleton.parents, translations, rotations)
-    positions = np.ascontiguousarray(np.swapaxes(positions, 0, 1))
-    translations, rotations = np.swapaxes(translations, 0, 1), np.swapaxes(rotations, 0, 1)
+            rotations[:, j] = quat_mul(quat_mul(c, m), _conj(c)).T  # C M C^-1
+    positions, _ = forward_kinematics_components(skeleton.parents, translations, rotations)
+    positions = np.ascontiguousarray(positions.transpose(2, 1, 0))
+    translations, rotations = translations.transpose(2, 1, 0), rotations.transpose(2, 1, 0)
     unit = {0.45: "cmu", 1.0: "in"}.get(round(asf.length_unit, 9), f"in/{asf.length_unit:g}")
     return Motion(
         skeleton,

@@ -29,7 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from .errors import MocapFormatError
-from .kinematics import IDENTITY_QUAT, euler_to_quat, forward_kinematics_joint_major, quat_to_euler
+from .kinematics import IDENTITY_QUAT, euler_components, forward_kinematics_components, quat_to_euler
 from .skeleton import UNITS, Motion, Skeleton, body_height, guess_unit
 
 __all__ = ["parse_bvh", "read_bvh", "write_bvh", "read_text"]
@@ -266,9 +266,9 @@ def parse_bvh(text: str, path: str = "<string>", fps: float | None = None) -> Mo
     values = _parse_values(lines, first, width, frames, path)
     skeleton = Skeleton(tuple(names), np.array(parents), np.array(offsets), tuple(channels), np.array(end_site))
     translations, rotations = channels_to_local(skeleton, values)
-    positions, _ = forward_kinematics_joint_major(skeleton.parents, translations, rotations)
-    positions = np.ascontiguousarray(np.swapaxes(positions, 0, 1))
-    translations, rotations = np.swapaxes(translations, 0, 1), np.swapaxes(rotations, 0, 1)
+    positions, _ = forward_kinematics_components(skeleton.parents, translations, rotations)
+    positions = np.ascontiguousarray(positions.transpose(2, 1, 0))
+    translations, rotations = translations.transpose(2, 1, 0), rotations.transpose(2, 1, 0)  # (T, J, .) views
     height = body_height(skeleton, positions, translations) if frames else 1.0
     unit = guess_unit(height)
     return Motion(
@@ -311,23 +311,24 @@ def _layout(skeleton: Skeleton) -> Iterator[tuple[int, list[int], list[int], lis
 
 
 def channels_to_local(skeleton: Skeleton, values: NDArray) -> tuple[NDArray, NDArray]:
-    """Local translations (J, T, 3) and rotations (J, T, 4), joint-major, from channel values (T, C)."""
+    """Local translations (3, J, T) and rotations (4, J, T), component-major, from channel values (T, C)."""
     t = values.shape[0]
-    translations = np.empty((skeleton.n_joints, t, 3))
-    translations[:] = skeleton.offsets[:, None, :]
-    rotations = np.empty((skeleton.n_joints, t, 4))
-    rotations[:] = IDENTITY_QUAT
+    columns = np.ascontiguousarray(values.T)  # (C, T): one row per channel
+    translations = np.empty((3, skeleton.n_joints, t))
+    translations[:] = skeleton.offsets.T[:, :, None]
+    rotations = np.empty((4, skeleton.n_joints, t))
+    rotations[:] = IDENTITY_QUAT[:, None, None]
     by_order: dict[str, tuple[list[int], list[list[int]]]] = {}
     for j, pos_cols, pos_axes, rot_cols, rot_axes in _layout(skeleton):
         if pos_cols:
-            translations[j][:, pos_axes] = values[:, pos_cols]
+            translations[pos_axes, j] = columns[pos_cols]
         if rot_axes:
             joints, cols = by_order.setdefault(rot_axes, ([], []))
             joints.append(j)
             cols.append(rot_cols)
     for axes, (joints, cols) in by_order.items():
-        angles = values.T[np.array(cols)]  # (n, len(axes), T)
-        rotations[joints] = euler_to_quat(np.swapaxes(angles, 1, 2), axes)
+        angles = columns[np.array(cols).T]  # (len(axes), n, T)
+        rotations[:, joints] = euler_components(list(angles), axes)
     return translations, rotations
 
 

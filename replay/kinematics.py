@@ -8,6 +8,10 @@ Shapes::
     t          local translation (T, J, 3): offset from the parent, in the parent's frame
     positions  world joint positions (T, J, 3)
 
+Inside, the hot loops work component-major, (4, J, T) and (3, J, T): one
+contiguous row per component, so a Hamilton product or a rotated vector is a
+handful of whole-array multiply-adds.
+
 Quaternions follow scipy's ``Rotation`` (scalar last), which converts them to
 matrices and Euler angles. Building them from Euler angles and composing them
 is plain numpy, because ``Rotation.from_euler`` with three axes and
@@ -22,32 +26,76 @@ from numpy.typing import NDArray
 
 __all__ = [
     "IDENTITY_QUAT",
+    "depth_levels",
     "euler_to_quat",
     "forward_kinematics",
-    "forward_kinematics_joint_major",
-    "depth_levels",
+    "forward_kinematics_components",
     "quat_mul",
     "quat_rotate",
-    "quat_to_matrix",
     "quat_to_euler",
+    "quat_to_matrix",
 ]
 
 IDENTITY_QUAT = np.array([0.0, 0.0, 0.0, 1.0])
 
 
-def quat_mul(a: NDArray, b: NDArray) -> NDArray:
-    """Hamilton product ``a * b`` (apply ``b`` first, then ``a``), shapes (..., 4)."""
-    ax, ay, az, aw = np.moveaxis(a, -1, 0)
-    bx, by, bz, bw = np.moveaxis(b, -1, 0)
+def _mul(a, b) -> NDArray:
+    """Hamilton product of component sequences ``a = (x, y, z, w)`` and ``b``: (4, ...)."""
+    ax, ay, az, aw = a
+    bx, by, bz, bw = b
     return np.stack(
         [
             aw * bx + ax * bw + ay * bz - az * by,
             aw * by - ax * bz + ay * bw + az * bx,
             aw * bz + ax * by - ay * bx + az * bw,
             aw * bw - ax * bx - ay * by - az * bz,
-        ],
-        axis=-1,
+        ]
     )
+
+
+def _rotate(q, v) -> NDArray:
+    """Rotate component vectors ``v = (x, y, z)`` by unit quaternions ``q``: (3, ...)."""
+    qx, qy, qz, qw = q
+    vx, vy, vz = v
+    # t = 2 u x v; v' = v + w t + u x t
+    tx = 2.0 * (qy * vz - qz * vy)
+    ty = 2.0 * (qz * vx - qx * vz)
+    tz = 2.0 * (qx * vy - qy * vx)
+    return np.stack(
+        [
+            vx + qw * tx + (qy * tz - qz * ty),
+            vy + qw * ty + (qz * tx - qx * tz),
+            vz + qw * tz + (qx * ty - qy * tx),
+        ]
+    )
+
+
+def quat_mul(a: NDArray, b: NDArray) -> NDArray:
+    """Hamilton product ``a * b`` (apply ``b`` first, then ``a``), shapes (..., 4)."""
+    return np.moveaxis(_mul(np.moveaxis(a, -1, 0), np.moveaxis(b, -1, 0)), 0, -1)
+
+
+def quat_rotate(q: NDArray, v: NDArray) -> NDArray:
+    """Rotate vectors ``v`` (..., 3) by unit quaternions ``q`` (..., 4)."""
+    return np.moveaxis(_rotate(np.moveaxis(q, -1, 0), np.moveaxis(v, -1, 0)), 0, -1)
+
+
+def euler_components(angles_deg: list[NDArray], axes: str) -> NDArray:
+    """Quaternion components (4, ...) of intrinsic rotations, one angle array per axis."""
+    shape = np.shape(angles_deg[0]) if len(axes) else ()
+    x, y, z, w = np.zeros(shape), np.zeros(shape), np.zeros(shape), np.ones(shape)
+    for k, axis in enumerate(axes.upper()):
+        half = np.deg2rad(angles_deg[k]) * 0.5
+        c, s = np.cos(half), np.sin(half)
+        if k == 0:  # the product so far is the identity
+            x, y, z, w = (s if axis == "X" else x, s if axis == "Y" else y, s if axis == "Z" else z, c)
+        elif axis == "X":
+            x, y, z, w = c * x + s * w, c * y + s * z, c * z - s * y, c * w - s * x
+        elif axis == "Y":
+            x, y, z, w = c * x - s * z, c * y + s * w, c * z + s * x, c * w - s * y
+        else:
+            x, y, z, w = c * x + s * y, c * y - s * x, c * z + s * w, c * w - s * z
+    return np.stack([x, y, z, w])
 
 
 def euler_to_quat(angles_deg: NDArray, axes: str) -> NDArray:
@@ -57,28 +105,19 @@ def euler_to_quat(angles_deg: NDArray, axes: str) -> NDArray:
     ``Zrotation Xrotation Yrotation``): the matrix is ``Rz @ Rx @ Ry``, the
     same as ``Rotation.from_euler("ZXY", ...)`` (a test holds them equal).
     Each factor is ``cos(a/2) + sin(a/2) u``, so multiplying by it is a
-    scaled signed permutation of the components, done here on whole columns;
-    this is several times faster than ``from_euler``. An empty string gives
+    scaled signed permutation of the components, done on whole arrays; this
+    is several times faster than ``from_euler``. An empty string gives
     identities. ``angles_deg`` has shape (..., len(axes)), in degrees.
     Returns (..., 4).
     """
     angles = np.asarray(angles_deg, dtype=np.float64)
-    shape = angles.shape[:-1]
-    x, y, z, w = np.zeros(shape), np.zeros(shape), np.zeros(shape), np.ones(shape)
-    for k, axis in enumerate(axes.upper()):
-        half = np.deg2rad(angles[..., k]) * 0.5
-        c, s = np.cos(half), np.sin(half)
-        if axis == "X":
-            x, y, z, w = c * x + s * w, c * y + s * z, c * z - s * y, c * w - s * x
-        elif axis == "Y":
-            x, y, z, w = c * x - s * z, c * y + s * w, c * z + s * x, c * w - s * y
-        else:
-            x, y, z, w = c * x + s * y, c * y - s * x, c * z + s * w, c * w - s * z
-    return np.stack([x, y, z, w], axis=-1)
+    if not axes:
+        return np.broadcast_to(IDENTITY_QUAT, angles.shape[:-1] + (4,)).copy()
+    return np.moveaxis(euler_components([angles[..., k] for k in range(len(axes))], axes), 0, -1)
 
 
 def quat_to_euler(q: NDArray, axes: str) -> NDArray:
-    """Inverse of :func:`euler_to_quat` for three distinct axes: (N, 4) -> (N, 3) degrees."""
+    """Inverse of :func:`euler_to_quat` for three axes: (N, 4) -> (N, 3) degrees."""
     from scipy.spatial.transform import Rotation  # imported when needed: it takes half a second
 
     return Rotation.from_quat(np.asarray(q).reshape(-1, 4)).as_euler(axes.upper(), degrees=True)
@@ -92,14 +131,6 @@ def quat_to_matrix(q: NDArray) -> NDArray:
     return Rotation.from_quat(q.reshape(-1, 4)).as_matrix().reshape(q.shape[:-1] + (3, 3))
 
 
-def quat_rotate(q: NDArray, v: NDArray) -> NDArray:
-    """Rotate vectors ``v`` (..., 3) by unit quaternions ``q`` (..., 4)."""
-    u = q[..., :3]
-    w = q[..., 3:]
-    uv = np.cross(u, v)
-    return v + 2.0 * (w * uv + np.cross(u, uv))
-
-
 def depth_levels(parents: NDArray) -> list[NDArray]:
     """Joint indices grouped by depth in the tree: [roots, their children, ...]."""
     parents = np.asarray(parents)
@@ -109,20 +140,20 @@ def depth_levels(parents: NDArray) -> list[NDArray]:
     return [np.flatnonzero(depth == d) for d in range(int(depth.max()) + 1)] if len(parents) else []
 
 
-def forward_kinematics_joint_major(parents: NDArray, translations: NDArray, rotations: NDArray) -> tuple[NDArray, NDArray]:
-    """:func:`forward_kinematics` on joint-major arrays: (J, T, 3) and (J, T, 4) in and out."""
+def forward_kinematics_components(parents: NDArray, translations: NDArray, rotations: NDArray) -> tuple[NDArray, NDArray]:
+    """:func:`forward_kinematics` on component-major arrays: (3, J, T) and (4, J, T) in and out."""
     parents = np.asarray(parents)
     positions = np.empty(translations.shape, dtype=np.float64)
     world = np.empty(rotations.shape, dtype=np.float64)
     for level in depth_levels(parents):
         p = parents[level]
         if p[0] < 0:
-            positions[level] = translations[level]
-            world[level] = rotations[level]
+            positions[:, level] = translations[:, level]
+            world[:, level] = rotations[:, level]
         else:
-            wp = world[p]
-            positions[level] = positions[p] + quat_rotate(wp, translations[level])
-            world[level] = quat_mul(wp, rotations[level])
+            wp = world[:, p]
+            positions[:, level] = positions[:, p] + _rotate(wp, translations[:, level])
+            world[:, level] = _mul(wp, rotations[:, level])
     return positions, world
 
 
@@ -133,14 +164,13 @@ def forward_kinematics(parents: NDArray, translations: NDArray, rotations: NDArr
     parent (for the root: to the world). Joint ``j`` is at
     ``p[parent] + R[parent] t[j]`` with world rotation ``R[parent] L[j]``.
     One loop over tree depth (about ten steps for a body), each step over all
-    joints of that depth and all frames at once, on quaternions; the arrays
-    are joint-major inside so that every gather is contiguous.
+    joints of that depth and all frames at once.
 
     Returns ``positions`` (T, J, 3) and ``world_rotations`` (T, J, 4).
     """
-    positions, world = forward_kinematics_joint_major(
+    positions, world = forward_kinematics_components(
         parents,
-        np.ascontiguousarray(np.swapaxes(translations, 0, 1), dtype=np.float64),
-        np.ascontiguousarray(np.swapaxes(rotations, 0, 1), dtype=np.float64),
+        np.ascontiguousarray(np.transpose(translations, (2, 1, 0)), dtype=np.float64),
+        np.ascontiguousarray(np.transpose(rotations, (2, 1, 0)), dtype=np.float64),
     )
-    return np.ascontiguousarray(np.swapaxes(positions, 0, 1)), np.ascontiguousarray(np.swapaxes(world, 0, 1))
+    return np.ascontiguousarray(positions.transpose(2, 1, 0)), np.ascontiguousarray(world.transpose(2, 1, 0))

@@ -135,7 +135,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(run=_info)
 
     p = sub.add_parser("extract", help="the thesis' keyframes of a motion file",
-                       description="Pick k keyframes: features, standardise, PCA to 95%% of the variance, "
+                       description="Pick k keyframes: features, standardise, PCA to 95% of the variance, "
                        "K-means, and in each cluster the frame where the motion turns most.")
     _add_motion_args(p)
     p.add_argument("-k", type=int, default=5, help="number of keyframes (clusters), default 5")

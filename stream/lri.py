@@ -31,13 +31,14 @@ can do: a normal that is continuous for every pose and equals the bend
 normal (with its own sign) for every large bend cannot exist (the map from
 bend to normal would have to wind once around the boundary circle of the
 disk of bends and still extend over the disk). Blends that keep the bend
-normal's sign (``n + lambda m``) move the problem to one bend where the sum
+normal's sign (``n + 0.34 m``) move the problem to one bend where the sum
 vanishes, and blends that align its sign with a reference (``(n.m) n +
-lambda^2 m``) to a band where the sign switches; on the shared data both
-made 5 to 25 times more frame-to-frame jumps than the carried normal alone
-(a swing at 20 degrees of bend, feet and hands whose bend axis is
-perpendicular to the carried normal). The normal used keeps the sum away
-from zero instead:
+0.34^2 m``) to a band where the sign switches. Measured over all shared
+files (steps of more than 0.5 in any coefficient between consecutive
+frames): 745 and 1922 such jumps for those two, 221 for the blend below, 82
+for the carried normal alone; they sat at 20 degrees of bend, and at feet
+and hands whose bend axis is perpendicular to the carried normal. The
+normal used keeps the sum away from zero instead:
 
     N = normalise(n + (lambda + |n|) m),    lambda = 1,
 

@@ -171,3 +171,17 @@ def test_cmu_16_15_amc_and_motionbuilder_bvh_agree():
 
 def test_cross_format_files_exist():
     assert {p.name for p in BVH_FILES} >= {"cmu_01_01.bvh", "cmu_16_15_mb75.bvh"}
+
+
+def test_fast_and_line_by_line_amc_paths_agree():
+    from replay.asfamc import _amc_frames, _amc_frames_regular
+
+    path = ASFAMC / "hdm05" / "HDM_dg_06-03_03_120.amc"
+    asf = read_asf(ASFAMC / "hdm05" / "HDM_dg.asf")
+    lines = path.read_bytes().decode("latin-1").splitlines()
+    first = next(i for i, line in enumerate(lines) if line.strip().isdigit())
+    fast, slow = _amc_frames_regular(lines, first, asf), _amc_frames(lines, first, asf, str(path))
+    assert fast is not None and fast[1] == slow[1] == 202
+    assert fast[0].keys() == slow[0].keys()
+    for name in fast[0]:
+        np.testing.assert_array_equal(fast[0][name], slow[0][name])

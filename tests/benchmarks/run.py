@@ -1,0 +1,99 @@
+"""Benchmarks (``make bench``): print the numbers the README quotes, and each goal.
+
+Each timing is the best of several runs, so that a busy moment of the
+machine does not count. Run from the repository root; the data is
+``../shared/data`` (or ``KFM_DATA``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[2]
+DATA = Path(os.environ.get("KFM_DATA", ROOT.parent / "shared" / "data"))
+CLIP = DATA / "bvh" / "cmu_13_29.bvh"
+
+
+def best_of(fn, repeat: int) -> float:
+    """Shortest wall time of ``repeat`` calls, seconds."""
+    fn()  # warm caches and imports
+    times = []
+    for _ in range(repeat):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return min(times)
+
+
+def report(name: str, value: str, goal: str, ok: bool) -> bool:
+    print(f"{name:<46} {value:>14}   goal {goal:<12} {'ok' if ok else 'MISSED'}")
+    return ok
+
+
+def bench_parse(repeat: int) -> bool:
+    from replay import read_bvh
+
+    text = CLIP.read_text()
+    start = text.index("\n", text.index("Frame Time")) + 1
+    body = text[start:]
+    lines = body.splitlines()
+    # numpy's own fastest way to turn the motion numbers into floats, from text already in memory
+    numpy_floats = min(
+        best_of(lambda: np.loadtxt(lines), repeat),
+        best_of(lambda: np.fromstring(body, sep=" "), repeat),
+    )
+    ours = best_of(lambda: read_bvh(CLIP), repeat)
+    ratio = ours / numpy_floats
+    print(f"{CLIP.name}: {len(lines)} frames, {CLIP.stat().st_size / 1e6:.1f} MB")
+    report("numpy: motion text -> floats", f"{numpy_floats * 1e3:.1f} ms", "", True)
+    report("read_bvh: read, parse, forward kinematics", f"{ours * 1e3:.1f} ms", "", True)
+    return report("read_bvh / numpy", f"{ratio:.2f}x", "<= 2x", ratio <= 2.0)
+
+
+def bench_pipeline(repeat: int) -> bool:
+    from replay import read_bvh
+    from stream import extract_keyframes
+
+    ok = True
+    for features in ("lri", "cartesian"):
+        t = best_of(lambda: extract_keyframes(read_bvh(CLIP), k=5, features=features), repeat)
+        ok &= report(f"parse + thesis pipeline, {features}, k=5", f"{t * 1e3:.0f} ms", "<= 250 ms", t <= 0.25)
+    return ok
+
+
+def bench_features(repeat: int) -> bool:
+    from replay import read_bvh
+    from stream import LRI
+
+    m = read_bvh(CLIP)
+    lri = LRI(m.skeleton)
+    t = best_of(lambda: lri(m.positions), repeat)
+    report(f"LRI features, {m.n_frames} frames", f"{m.n_frames / t:,.0f} fr/s", "", True)
+    one = m.positions[100:101]
+    t1 = best_of(lambda: lri(one), repeat * 20)
+    report("LRI features, one frame", f"{t1 * 1e6:.0f} us", "", True)
+    return True
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeat", type=int, default=7, help="runs per timing (the best counts), default 7")
+    args = parser.parse_args(argv)
+    if not CLIP.is_file():
+        print(f"no benchmark data: {CLIP}", file=sys.stderr)
+        return 2
+    print(f"python {sys.version.split()[0]}, numpy {np.__version__}, {os.cpu_count()} cores")
+    ok = bench_parse(args.repeat)
+    ok &= bench_pipeline(args.repeat)
+    ok &= bench_features(args.repeat)
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
