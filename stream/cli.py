@@ -1,4 +1,4 @@
-"""The ``kfm`` command line: ``kfm info`` and ``kfm extract``.
+"""The ``kfm`` command line: ``info``, ``extract``, ``replay``, ``monitor``, ``listen``.
 
 Bad input (a malformed file, an impossible ``-k``) prints one line,
 ``kfm: error: FILE:LINE: reason``, on stderr and exits with status 2.
@@ -10,6 +10,7 @@ import argparse
 import json
 import math
 import sys
+import time
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -121,6 +122,125 @@ def _extract(args: argparse.Namespace) -> int:
     return 0
 
 
+def _replay(args: argparse.Namespace) -> int:
+    from replay.replayer import OscSender, Replayer, ZmqSender, parse_host_port, terminal_progress
+
+    if args.speed < 0:
+        raise UsageError(f"--speed must be 0 (unpaced) or positive, not {args.speed:g}")
+    m = _load(args)
+    if args.osc:
+        try:
+            sender = OscSender(*parse_host_port(args.osc))
+        except ValueError as e:
+            raise UsageError(f"--osc: {e}") from None
+        if m.skeleton.n_joints > 118:
+            raise UsageError(f"{args.file}: {m.skeleton.n_joints} joints do not fit a safe OSC datagram; use --zmq")
+    else:
+        sender = ZmqSender(args.zmq)
+    replayer = Replayer(m, sender, stream=args.stream, speed=args.speed, loop=args.loop, frames=args.frames)
+    where = args.osc or args.zmq
+    print(f"kfm replay: {args.file} as stream {args.stream!r} (instance {replayer.instance}) to {where}, "
+          f"{m.n_frames} frames at {m.fps:g} fps x {args.speed:g}{', looping' if args.loop else ''}", file=sys.stderr)
+    if not sender.wait_for_subscriber(args.wait):
+        print(f"kfm replay: no subscriber after {args.wait:g} s, sending anyway", file=sys.stderr)
+    progress = terminal_progress if sys.stderr.isatty() else None
+    try:
+        stats = replayer.run(progress=progress)
+    except KeyboardInterrupt:
+        stats = replayer.stats
+    finally:
+        sender.close()
+    if progress:
+        sys.stderr.write("\n")
+    print(f"kfm replay: sent {stats.frames} frames in {stats.elapsed:.3f} s ({stats.rate:,.0f} fr/s), "
+          f"{stats.skeletons} skeleton messages, max lag {stats.max_lag * 1000:.2f} ms", file=sys.stderr)
+    return 0
+
+
+def _processor_config(args: argparse.Namespace):
+    from .processor import ProcessorConfig
+
+    try:
+        return ProcessorConfig(k=args.k, refit=args.refit, max_latency=args.max_latency, persist=args.persist,
+                               seed=args.seed)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+
+
+def _monitor(args: argparse.Namespace) -> int:
+    from replay.replayer import DEFAULT_ZMQ, parse_host_port
+
+    from .monitor import Monitor
+    from .server import ServerConfig, serve
+
+    events_osc = None
+    if args.events_osc:
+        try:
+            events_osc = parse_host_port(args.events_osc)
+        except ValueError as e:
+            raise UsageError(f"--events-osc: {e}") from None
+    zmq_in = args.zmq if args.zmq else (None if args.osc_port is not None else DEFAULT_ZMQ)
+    cfg = ServerConfig(zmq=zmq_in, osc_port=args.osc_port, events=args.events or None, events_osc=events_osc,
+                       stats_every=args.stats_every, until_end=args.until_end, idle_exit=args.idle_exit)
+    monitor = Monitor(_processor_config(args),
+                      warn=lambda line: print(f"kfm monitor: {line}", file=sys.stderr, flush=True))
+
+    def ready(bound: dict) -> None:
+        print(f"kfm monitor: listening on {', '.join(f'{k} {v}' for k, v in bound.items())}", file=sys.stderr,
+              flush=True)
+
+    def print_events(events: list[dict]) -> None:
+        for e in events:
+            print(json.dumps({k: v for k, v in e.items() if k != "pose"}), flush=True)
+
+    try:
+        serve(monitor, cfg, ready=ready, also=print_events if args.print_events else None)
+    except KeyboardInterrupt:
+        pass
+    except OSError as e:
+        raise UsageError(f"cannot open sockets: {e}") from None
+    return 0
+
+
+def _listen(args: argparse.Namespace) -> int:
+    import zmq
+
+    ctx = zmq.Context.instance()
+    sub = ctx.socket(zmq.SUB)
+    sub.setsockopt(zmq.LINGER, 0)
+    sub.setsockopt(zmq.SUBSCRIBE, args.topic.encode())
+    try:
+        sub.connect(args.endpoint)
+    except zmq.ZMQError as e:
+        raise UsageError(f"{args.endpoint}: {e}") from None
+    seen = 0
+    deadline = None if args.timeout is None else time.monotonic() + args.timeout
+    try:
+        while args.count is None or seen < args.count:
+            wait = 1000 if deadline is None else max(0, int((deadline - time.monotonic()) * 1000))
+            if not sub.poll(wait):
+                if deadline is not None and time.monotonic() >= deadline:
+                    break
+                continue
+            parts = sub.recv_multipart()
+            try:
+                doc = json.loads(parts[1]) if len(parts) > 1 else None
+            except ValueError:
+                doc = None
+            if not isinstance(doc, dict):
+                print(f"kfm listen: skipped a message that is not JSON on topic {parts[0][:60]!r}", file=sys.stderr)
+                continue
+            if args.no_pose:
+                doc.pop("pose", None)
+            print(json.dumps(doc), flush=True)
+            seen += 1
+    except KeyboardInterrupt:
+        pass
+    finally:
+        sub.close()
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="kfm",
@@ -144,6 +264,55 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", metavar="OUT", help="write the keyframes as JSON ('-' for stdout)")
     p.add_argument("--poses-bvh", metavar="OUT", help="write the key poses as a BVH, one frame per keyframe")
     p.set_defaults(run=_extract)
+
+    from replay.replayer import DEFAULT_ZMQ
+
+    from .server import DEFAULT_EVENTS
+
+    p = sub.add_parser("replay", help="stream a motion file over ZeroMQ or OSC as if it came from a stage",
+                       description="Send a motion file frame by frame, paced at its frame rate times --speed. "
+                       "Frame n leaves at t0 + n / (fps x speed).")
+    _add_motion_args(p)
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--zmq", metavar="ENDPOINT", default=DEFAULT_ZMQ,
+                       help=f"connect to a monitor at this ZeroMQ endpoint (default {DEFAULT_ZMQ})")
+    where.add_argument("--osc", metavar="HOST:PORT", help="send OSC over UDP instead")
+    p.add_argument("--speed", type=float, default=1.0, help="time scale; 0 sends as fast as possible (default 1)")
+    p.add_argument("--loop", action="store_true", help="start over at the end, until Ctrl-C")
+    p.add_argument("--frames", type=int, metavar="N", help="stop after N frames")
+    p.add_argument("--stream", default="mocap", help="stream name (default mocap)")
+    p.add_argument("--wait", type=float, default=2.0, metavar="S",
+                   help="seconds to wait for a ZeroMQ subscriber before sending (default 2)")
+    p.set_defaults(run=_replay)
+
+    p = sub.add_parser("monitor", help="pick keyframes of live streams and publish them as events",
+                       description="Receive mocap streams, run one live keyframe processor per stream, publish "
+                       "keyframe events. Counts print every --stats-every seconds and at exit.")
+    p.add_argument("--zmq", metavar="ENDPOINT",
+                   help=f"bind this ZeroMQ endpoint for mocap input (default {DEFAULT_ZMQ} unless --osc-port)")
+    p.add_argument("--osc-port", type=int, metavar="PORT", help="also (or only) take OSC input on this UDP port")
+    p.add_argument("--events", metavar="ENDPOINT", default=DEFAULT_EVENTS,
+                   help=f"bind this ZeroMQ endpoint for keyframe events (default {DEFAULT_EVENTS}; '' for none)")
+    p.add_argument("--events-osc", metavar="HOST:PORT", help="also send /keyframe OSC messages there")
+    p.add_argument("-k", type=int, default=8, help="clusters per stream (default 8)")
+    p.add_argument("--refit", type=float, default=2.0, metavar="S", help="seconds of stream between model updates")
+    p.add_argument("--max-latency", type=float, default=1.0, metavar="S", help="longest wait for an event (default 1)")
+    p.add_argument("--persist", type=int, default=3, metavar="N", help="frames a cluster change must hold (default 3)")
+    p.add_argument("--seed", type=int, default=0, help="MiniBatchKMeans seed")
+    p.add_argument("--stats-every", type=float, default=5.0, metavar="S", help="seconds between count lines (0: at exit)")
+    p.add_argument("--print-events", action="store_true", help="also print events (without poses) as JSON lines")
+    p.add_argument("--until-end", action="store_true", help="exit when every stream seen has ended")
+    p.add_argument("--idle-exit", type=float, metavar="S", help="exit after S seconds without input")
+    p.set_defaults(run=_monitor)
+
+    p = sub.add_parser("listen", help="print keyframe events as JSON lines",
+                       description="Subscribe to a monitor's events and print each as one JSON line.")
+    p.add_argument("endpoint", nargs="?", default=DEFAULT_EVENTS, help=f"default {DEFAULT_EVENTS}")
+    p.add_argument("--topic", default="keyframe.", help="topic prefix (default 'keyframe.'; 'keyframe.walk' for one stream)")
+    p.add_argument("--count", type=int, metavar="N", help="exit after N events")
+    p.add_argument("--timeout", type=float, metavar="S", help="exit after S seconds")
+    p.add_argument("--no-pose", action="store_true", help="leave the pose out of each line")
+    p.set_defaults(run=_listen)
     return parser
 
 

@@ -1,0 +1,228 @@
+"""The monitor's core: route decoded messages to one processor per stream, count everything.
+
+No sockets here (see :mod:`stream.server`): :meth:`Monitor.handle_zmq` and
+:meth:`Monitor.handle_osc` take raw messages with their arrival times, so
+tests and the socket loop drive the same code.
+
+A stream's processor is created when its skeleton arrives and replaced when
+the stream's instance id (a new replay) or skeleton changes. Nothing is
+dropped without being counted:
+
+- ``decode_errors``: not our protocol (garbage, wrong sizes, nan or inf);
+- ``no_skeleton``: frames of a stream (or of a new instance) whose skeleton
+  has not arrived yet: a late subscriber loses at most a second of them;
+- ``unknown_skeleton``: frames naming another skeleton than the stream's;
+- ``late``: frames whose seq is not after the last one processed
+  (out of order or repeated);
+- ``gaps``: frames missing between two processed ones (by seq).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field, fields
+
+import numpy as np
+
+from replay import protocol
+from replay.protocol import EndMessage, FrameMessage, ProtocolError, SkeletonMessage
+
+from .processor import KeyframeProcessor, ProcessorConfig
+
+__all__ = ["Counts", "LatencyHistogram", "Monitor"]
+
+
+@dataclass
+class Counts:
+    frames: int = 0
+    gaps: int = 0
+    decode_errors: int = 0
+    no_skeleton: int = 0
+    unknown_skeleton: int = 0
+    late: int = 0
+    resets: int = 0
+    ended: int = 0
+    events: int = 0
+
+    def as_dict(self) -> dict:
+        return {f.name: getattr(self, f.name) for f in fields(self)}
+
+
+class LatencyHistogram:
+    """Log-spaced bins from 1 µs to 100 s: quantiles within 2% in fixed memory."""
+
+    def __init__(self) -> None:
+        self.edges = np.geomspace(1e-6, 100.0, 931)  # 1.02x per bin
+        self.counts = np.zeros(len(self.edges) + 1, dtype=np.int64)
+
+    def add(self, seconds: np.ndarray) -> None:
+        self.counts += np.bincount(np.searchsorted(self.edges, seconds), minlength=len(self.counts))
+
+    @property
+    def n(self) -> int:
+        return int(self.counts.sum())
+
+    def quantile(self, q: float) -> float:
+        """Seconds (the upper edge of the bin holding the quantile); nan when empty."""
+        n = self.n
+        if n == 0:
+            return math.nan
+        i = int(np.searchsorted(np.cumsum(self.counts), q * n, side="left"))
+        return float(self.edges[min(i, len(self.edges) - 1)])
+
+
+@dataclass
+class _Stream:
+    name: str
+    instance: int
+    skeleton_id: int
+    processor: KeyframeProcessor
+    last_seq: int = -1
+    ended: bool = False
+    frames: int = 0
+    events: int = 0
+
+
+@dataclass
+class _Batch:
+    """Frames of one stream gathered from one drain of the sockets."""
+
+    positions: list = field(default_factory=list)
+    seq: list = field(default_factory=list)
+    arrival: list = field(default_factory=list)
+
+
+class Monitor:
+    """Many streams, one processor each. ``on_event(events)`` receives every
+    batch of keyframe events; ``warn(line)`` every problem (rate-limited)."""
+
+    WARN_FIRST = 10  # problems of one kind printed in full before they are only counted
+
+    def __init__(self, config: ProcessorConfig | None = None, on_event=None, warn=None) -> None:
+        self.config = config or ProcessorConfig()
+        self.on_event = on_event or (lambda events: None)
+        self.warn = warn or (lambda line: None)
+        self.counts = Counts()
+        self.latency = LatencyHistogram()
+        self.streams: dict[str, _Stream] = {}
+        self._warned: dict[str, int] = {}
+        self._osc_parts = protocol.SkeletonAssembler()
+
+    # -- input ------------------------------------------------------------------------------------
+
+    def handle_zmq(self, batch: list[tuple[list[bytes], float]]) -> None:
+        """Messages as ``(parts, arrival)`` pairs, in arrival order."""
+        self._handle([(self._decode(protocol.decode_zmq, parts), t) for parts, t in batch])
+
+    def handle_osc(self, batch: list[tuple[bytes, float]]) -> None:
+        """Datagrams as ``(dgram, arrival)`` pairs, in arrival order."""
+        self._handle([(self._decode(lambda d: protocol.decode_osc(d, self._osc_parts), d), t) for d, t in batch])
+
+    def _decode(self, decode, raw):
+        try:
+            return decode(raw)
+        except ProtocolError as e:
+            self.counts.decode_errors += 1
+            self._problem("decode", f"bad message: {e}")
+            return None
+
+    def _problem(self, kind: str, line: str) -> None:
+        n = self._warned.get(kind, 0) + 1
+        self._warned[kind] = n
+        if n <= self.WARN_FIRST:
+            self.warn(line if n < self.WARN_FIRST else f"{line} (further {kind} problems are only counted)")
+
+    def _handle(self, decoded: list) -> None:
+        pending: dict[str, _Batch] = {}
+        for msg, arrival in decoded:
+            if msg is None:
+                continue
+            if isinstance(msg, SkeletonMessage):
+                self._process(pending)  # frames before a reset belong to the old processor
+                pending = {}
+                self._skeleton(msg)
+            elif isinstance(msg, FrameMessage):
+                self._frame(msg, arrival, pending)
+            elif isinstance(msg, EndMessage):
+                self._process(pending)
+                pending = {}
+                self._end(msg)
+        self._process(pending)
+
+    def _skeleton(self, msg: SkeletonMessage) -> None:
+        s = self.streams.get(msg.stream)
+        if s is not None and s.instance == msg.instance and s.skeleton_id == msg.skeleton_id:
+            return  # the periodic re-send
+        if s is not None:
+            self.counts.resets += 1
+            self.warn(f"stream {msg.stream!r}: new {'skeleton' if s.instance == msg.instance else 'replay'}"
+                      f" (instance {msg.instance}), starting over")
+        processor = KeyframeProcessor(msg.skeleton, msg.fps, msg.stream, self.config, instance=msg.instance)
+        self.streams[msg.stream] = _Stream(msg.stream, msg.instance, msg.skeleton_id, processor)
+
+    def _frame(self, msg: FrameMessage, arrival: float, pending: dict[str, _Batch]) -> None:
+        s = self.streams.get(msg.stream)
+        if s is None or s.instance != msg.instance:
+            self.counts.no_skeleton += 1
+            self._problem("skeleton", f"stream {msg.stream!r}: frame {msg.seq} before its skeleton (waiting for it)")
+            return
+        if msg.skeleton_id != s.skeleton_id:
+            self.counts.unknown_skeleton += 1
+            self._problem("skeleton_id", f"stream {msg.stream!r}: frame {msg.seq} names unknown skeleton "
+                                         f"{msg.skeleton_id}")
+            return
+        if msg.positions.shape[0] != s.processor.skeleton.n_joints:
+            self.counts.decode_errors += 1
+            self._problem("decode", f"stream {msg.stream!r}: frame {msg.seq} has {msg.positions.shape[0]} joints, "
+                                    f"the skeleton {s.processor.skeleton.n_joints}")
+            return
+        if msg.seq <= s.last_seq:
+            self.counts.late += 1
+            self._problem("late", f"stream {msg.stream!r}: frame {msg.seq} after {s.last_seq} (late or repeated)")
+            return
+        if s.last_seq >= 0 and msg.seq > s.last_seq + 1:
+            self.counts.gaps += msg.seq - s.last_seq - 1
+        s.last_seq = msg.seq
+        b = pending.setdefault(msg.stream, _Batch())
+        b.positions.append(msg.positions)
+        b.seq.append(msg.seq)
+        b.arrival.append(arrival)
+
+    def _end(self, msg: EndMessage) -> None:
+        s = self.streams.get(msg.stream)
+        if s is None or s.instance != msg.instance or s.ended:
+            return
+        s.ended = True
+        self.counts.ended += 1
+        self._emit(s, s.processor.flush())
+
+    def _process(self, pending: dict[str, _Batch]) -> None:
+        for name, b in pending.items():
+            s = self.streams[name]
+            events = s.processor.learn_many(np.stack(b.positions), np.array(b.seq), np.array(b.arrival))
+            self.latency.add(time.perf_counter() - np.array(b.arrival))
+            n = len(b.seq)
+            s.frames += n
+            self.counts.frames += n
+            self._emit(s, events)
+
+    def _emit(self, s: _Stream, events: list[dict]) -> None:
+        if events:
+            s.events += len(events)
+            self.counts.events += len(events)
+            self.on_event(events)
+
+    # -- reporting ----------------------------------------------------------------------------------
+
+    def summary(self) -> str:
+        """One line: the counts and the processing latency."""
+        c = self.counts.as_dict()
+        p50, p99 = self.latency.quantile(0.5), self.latency.quantile(0.99)
+        parts = [f"{k} {v}" for k, v in c.items()]
+        parts.append(f"latency p50 {p50 * 1e3:.3f} ms p99 {p99 * 1e3:.3f} ms" if self.latency.n else "latency -")
+        parts.append(f"streams {len(self.streams)}")
+        return ", ".join(parts)
+
+    def all_ended(self) -> bool:
+        return bool(self.streams) and all(s.ended for s in self.streams.values())

@@ -1,0 +1,350 @@
+"""The live keyframe processor: the thesis pipeline, one frame at a time, causally.
+
+Per frame (numpy on cached arrays, no scikit-learn call): LRI features (the
+same :class:`~stream.lri.LRI` as offline), standardisation with running
+statistics, projection on the current PCA basis, the nearest K-means centre,
+and the thesis' cosine score on consecutive difference vectors,
+``S(y_t - y_(t-1), y_(t+1) - y_t)``, known once frame ``t + 1`` is in.
+Frames then go to the :class:`~stream.segments.Segmenter`, whose closed
+segments become keyframe events.
+
+Every ``refit_every`` frames (after a warm-up of ``warmup`` frames, all of
+which are then labelled too), the model learns from the frames since the
+last refit:
+
+- the running mean and variance take them in (Chan's parallel update);
+- ``IncrementalPCA.partial_fit`` on them, standardised; the dimension used is
+  re-chosen to keep ``variance`` of the variance; each component's sign is
+  aligned with the previous basis;
+- the K-means centres are carried into the new basis (through feature space,
+  so they stay where they were in pose space) and
+  ``MiniBatchKMeans.partial_fit`` (``reassignment_ratio=0``: no centre is
+  re-seeded at random) moves them, so cluster ids stay stable.
+
+Refits happen at fixed frame counts and every per-frame step is elementwise,
+so the events do not depend on how frames are batched: feeding a file in one
+call or frame by frame over a socket gives the same events. Positions are
+rounded to float32 on the way in, as they are on the wire.
+
+Memory is bounded: the frames since the last refit, a ring of the last
+``ring`` frames (for the poses of pending keyframes), the model.
+
+Events are dicts, the JSON of the wire protocol::
+
+    stream, seq, time, cluster, score, segment_start, segment_end,
+    latency_frames, latency_ms, pose ((J, 3) list, file units), instance
+"""
+
+from __future__ import annotations
+
+import math
+import time as _time
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from replay.skeleton import Skeleton
+
+from .lri import LRI
+from .reduction import components_for
+from .segments import Segmenter
+
+__all__ = ["KeyframeProcessor", "ProcessorConfig", "warm_up"]
+
+
+_CONTROLLER = []
+
+
+def warm_up() -> None:
+    """Import scikit-learn and set up the thread controller now (about a second), so
+    that the first refit of a live stream does not stall it."""
+    _one_thread()
+
+
+def _one_thread():
+    """BLAS and OpenMP on one thread while the processor works: the matrices are small,
+    and on two cores threads made refits four times slower (4,400 vs 18,000 frames/s)."""
+    if not _CONTROLLER:
+        # load the libraries first: a controller only knows the thread pools loaded before it
+        import sklearn.cluster  # noqa: F401
+        import sklearn.decomposition  # noqa: F401
+        from threadpoolctl import ThreadpoolController
+
+        _CONTROLLER.append(ThreadpoolController())
+    return _CONTROLLER[0].limit(limits=1)
+
+
+@dataclass(frozen=True)
+class ProcessorConfig:
+    """Hyperparameters. Times are in seconds of stream time and become frame
+    counts at the stream's own rate.
+
+    ``k`` clusters; ``refit`` seconds between model updates (the B of the
+    design: 240 frames at 120 Hz); ``warmup`` seconds before the first fit
+    (at least ``k`` frames); ``max_components`` the IncrementalPCA size (the
+    dimension used is at most this); ``persist`` frames a label change must
+    hold; ``max_latency`` seconds from a keyframe to its event; ``seed`` for
+    MiniBatchKMeans.
+    """
+
+    k: int = 8
+    refit: float = 2.0
+    warmup: float = 0.5
+    max_components: int = 24
+    variance: float = 0.95
+    persist: int = 3
+    max_latency: float = 1.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        if self.k < 1 or self.persist < 1 or self.max_components < 1:
+            raise ValueError("k, persist and max_components must be positive")
+        if not (self.refit > 0 and self.warmup > 0 and self.max_latency > 0):
+            raise ValueError("refit, warmup and max_latency must be positive")
+        if not 0 < self.variance <= 1:
+            raise ValueError("variance must be in (0, 1]")
+
+    def frames(self, fps: float) -> tuple[int, int, int]:
+        """(refit_every, warmup, max_latency) in frames at ``fps``."""
+        refit_every = max(int(round(self.refit * fps)), 1)
+        warmup = max(int(round(self.warmup * fps)), self.k, 2)
+        latency = max(int(round(self.max_latency * fps)), self.persist + 1)
+        return refit_every, warmup, latency
+
+
+class KeyframeProcessor:
+    """One stream's live keyframe picker. ``learn_many`` / ``learn_one`` feed
+    it frames in sequence order and return the events they complete;
+    ``flush`` ends the stream."""
+
+    def __init__(self, skeleton: Skeleton, fps: float, stream: str = "", config: ProcessorConfig | None = None,
+                 instance: int = 0) -> None:
+        self.config = config or ProcessorConfig()
+        self.skeleton = skeleton
+        self.fps = float(fps)
+        self.stream = stream
+        self.instance = instance
+        self.lri = LRI(skeleton)
+        c = self.config
+        d = self.lri.n_features
+        self.refit_every, self.warmup, latency_frames = c.frames(self.fps)
+        self._n_components = min(d, c.max_components, self.warmup)
+        self.segmenter = Segmenter(c.persist, latency_frames)
+        # frames since the last refit (raw features), bounded by max(warmup, refit_every)
+        self._fit_rows = np.empty((max(self.warmup, self.refit_every), d))
+        self._fit_n = 0
+        self._fitted = False
+        # frames waiting for the first model: (seq, positions, arrival)
+        self._backlog: list[tuple[NDArray, NDArray, NDArray, NDArray]] = []
+        # running statistics of the raw features
+        self._count = 0
+        self._mean = np.zeros(d)
+        self._m2 = np.zeros(d)
+        self._scale = np.ones(d)
+        # the model, as plain arrays
+        self._ipca = None
+        self._kmeans = None
+        self._pca_mean = np.zeros(d)
+        self._components = np.zeros((0, d))  # (n_components, D), sign-aligned
+        self.pca_dims = 0
+        self.centres = np.zeros((c.k, 0))  # (k, pca_dims)
+        # the last two frames' raw features, for the cosine score across chunks
+        self._tail_x = np.zeros((0, d))
+        self._tail_seq = np.zeros(0, dtype=np.int64)
+        self._tail_label = np.zeros(0, dtype=np.intp)
+        # a ring of recent frames for the poses of keyframes still to be emitted
+        self._ring_size = latency_frames + c.persist + self.refit_every + self.warmup + 8
+        self._ring_pos = np.zeros((self._ring_size, skeleton.n_joints, 3), dtype=np.float32)
+        self._ring_arrival = np.zeros(self._ring_size)
+        self._ring_seq = np.full(self._ring_size, -1, dtype=np.int64)
+        self.last_seq = -1
+        self.frames = 0
+        self.events = 0
+        self.refits = 0
+        # for viewers: the latest frame's PCA coordinates and cluster
+        self.latest_y = np.zeros(0)
+        self.latest_label = -1
+
+    # -- public API -----------------------------------------------------------------------
+
+    def learn_one(self, positions: NDArray, seq: int | None = None, arrival: float | None = None) -> list[dict]:
+        """One frame (J, 3); ``seq`` defaults to the next one."""
+        return self.learn_many(np.asarray(positions)[None], None if seq is None else [seq],
+                               None if arrival is None else [arrival])
+
+    def learn_many(self, positions: NDArray, seq=None, arrival=None) -> list[dict]:
+        """Frames (n, J, 3) in increasing ``seq`` order (default: consecutive after the
+        last); ``arrival`` (n,) perf_counter seconds, default now. Returns events."""
+        with _one_thread():
+            return self._learn_many(positions, seq, arrival)
+
+    def _learn_many(self, positions: NDArray, seq, arrival) -> list[dict]:
+        positions = np.asarray(positions, dtype=np.float32)
+        n = len(positions)
+        if n == 0:
+            return []
+        seq = np.arange(self.last_seq + 1, self.last_seq + 1 + n) if seq is None else np.asarray(seq, dtype=np.int64)
+        if seq[0] <= self.last_seq or np.any(np.diff(seq) <= 0):
+            raise ValueError("frames must come in increasing seq order")
+        arrival = np.full(n, _time.perf_counter()) if arrival is None else np.asarray(arrival, dtype=np.float64)
+        self.last_seq = int(seq[-1])
+        self.frames += n
+        events: list[dict] = []
+        x = self.lri(positions.astype(np.float64))
+        i = 0
+        while i < n:  # split at refit boundaries, which fall at fixed frame counts
+            target = self.refit_every if self._fitted else self.warmup
+            j = min(n, i + target - self._fit_n)
+            slot = seq[i:j] % self._ring_size  # chunks are short enough that the ring keeps pending keyframes
+            self._ring_pos[slot] = positions[i:j]
+            self._ring_arrival[slot] = arrival[i:j]
+            self._ring_seq[slot] = seq[i:j]
+            self._fit_rows[self._fit_n : self._fit_n + (j - i)] = x[i:j]
+            self._fit_n += j - i
+            if self._fitted:
+                events += self._label(x[i:j], seq[i:j])
+            else:
+                self._backlog.append((x[i:j], seq[i:j]))
+            if self._fit_n == target:
+                self._refit()
+                events += self._label_backlog()
+            i = j
+        return events
+
+    def _label_backlog(self) -> list[dict]:
+        if not self._backlog:
+            return []
+        backlog, self._backlog = self._backlog, []
+        return self._label(np.concatenate([b[0] for b in backlog]), np.concatenate([b[1] for b in backlog]))
+
+    def flush(self) -> list[dict]:
+        """End of stream: label what waits, close the open segment."""
+        with _one_thread():
+            return self._flush()
+
+    def _flush(self) -> list[dict]:
+        events: list[dict] = []
+        if not self._fitted and self._fit_n >= max(self.config.k, self._n_components, 2):
+            self._refit()  # a stream shorter than the warm-up: fit on what there is
+            events += self._label_backlog()
+        if self._fitted and len(self._tail_seq):
+            # the last frame has no successor: it joins with an unknown score
+            closed = self.segmenter.push(self._tail_seq[-1:], self._tail_label[-1:], np.array([np.nan]))
+            events += self._events(closed)
+            self._tail_seq = self._tail_seq[:0]
+        events += self._events(self.segmenter.flush(self.last_seq))
+        return events
+
+    # -- the model ------------------------------------------------------------------------------
+
+    def _project(self, x: NDArray) -> NDArray:
+        z = (x - self._mean) / self._scale
+        return (z - self._pca_mean) @ self._components[: self.pca_dims].T
+
+    def _refit(self) -> None:
+        from sklearn.cluster import MiniBatchKMeans
+        from sklearn.decomposition import IncrementalPCA
+
+        c = self.config
+        rows = self._fit_rows[: self._fit_n]
+        self._fit_n = 0
+        old = (self._mean.copy(), self._scale.copy(), self._pca_mean.copy(), self._components[: self.pca_dims].copy())
+        # Chan et al.'s parallel update of the running mean and variance
+        n_b = len(rows)
+        mean_b = rows.mean(axis=0)
+        m2_b = ((rows - mean_b) ** 2).sum(axis=0)
+        n_a = self._count
+        delta = mean_b - self._mean
+        total = n_a + n_b
+        self._mean = self._mean + delta * (n_b / total)
+        self._m2 = self._m2 + m2_b + delta**2 * (n_a * n_b / total)
+        self._count = total
+        std = np.sqrt(self._m2 / max(total - 1, 1))
+        self._scale = np.where(std > 1e-9 * max(float(std.max()), 1e-300), std, 1.0)
+        z = (rows - self._mean) / self._scale
+        if self._ipca is None:
+            self._ipca = IncrementalPCA(n_components=self._n_components)
+        self._ipca.partial_fit(z)
+        comps = self._ipca.components_.copy()
+        if len(self._components):
+            signs = np.sign(np.einsum("ij,ij->i", comps, self._components))
+            comps *= np.where(signs == 0, 1.0, signs)[:, None]
+        self._components = comps
+        self._pca_mean = self._ipca.mean_.copy()
+        new_dims = components_for(self._ipca.explained_variance_ratio_, c.variance)
+        y = None
+        if self._kmeans is None:
+            self.pca_dims = new_dims
+            y = self._project(rows)
+            self._kmeans = MiniBatchKMeans(n_clusters=c.k, random_state=c.seed, reassignment_ratio=0.0, n_init=1,
+                                           batch_size=max(self.refit_every, self.warmup))
+        else:
+            # carry the centres through feature space into the new basis
+            mean0, scale0, pmean0, comps0 = old
+            x_centres = (self.centres @ comps0 + pmean0) * scale0 + mean0
+            self.pca_dims = new_dims
+            carried = self._project(x_centres)
+            if carried.shape[1] == self._kmeans.cluster_centers_.shape[1]:
+                self._kmeans.cluster_centers_ = carried
+            else:  # the dimension changed: a new model that starts from the carried centres
+                self._kmeans = MiniBatchKMeans(n_clusters=c.k, random_state=c.seed, reassignment_ratio=0.0,
+                                               n_init=1, init=carried, batch_size=max(self.refit_every, self.warmup))
+            y = self._project(rows)
+        self._kmeans.partial_fit(y)
+        self.centres = self._kmeans.cluster_centers_.copy()
+        self._fitted = True
+        self.refits += 1
+
+    # -- per frame ------------------------------------------------------------------------------
+
+    def _label(self, x: NDArray, seq: NDArray) -> list[dict]:
+        """Project, label and score frames; push those whose score is known."""
+        y = self._project(np.concatenate([self._tail_x, x]))
+        d2 = ((y[:, None, :] - self.centres[None]) ** 2).sum(axis=2)
+        labels = np.argmin(d2, axis=1)
+        t = len(self._tail_x)
+        labels[:t] = self._tail_label  # a frame keeps the label it got when it came
+        seqs = np.concatenate([self._tail_seq, seq])
+        scores = np.full(len(y), np.nan)
+        if len(y) >= 3:
+            v = np.diff(y, axis=0)
+            a, b = v[:-1], v[1:]
+            na, nb = np.linalg.norm(a, axis=1), np.linalg.norm(b, axis=1)
+            ok = (na > 1e-12) & (nb > 1e-12)
+            s = np.ones(len(a))  # an undefined similarity (no motion) counts as 1, as offline
+            s[ok] = np.einsum("ij,ij->i", a[ok], b[ok]) / (na[ok] * nb[ok])
+            scores[1:-1] = s
+        # the tail holds up to two earlier frames: the newer one still waits for its score, the
+        # older (if two) was pushed already and only gives the difference vector
+        ready = slice(1 if t == 2 else 0, len(y) - 1)
+        closed = self.segmenter.push(seqs[ready], labels[ready], scores[ready])
+        keep = min(2, len(y))
+        self._tail_x = np.concatenate([self._tail_x, x])[-keep:]
+        self._tail_seq = seqs[-keep:]
+        self._tail_label = labels[-keep:]
+        self.latest_y = y[-1]
+        self.latest_label = int(labels[-1])
+        return self._events(closed)
+
+    def _events(self, closed) -> list[dict]:
+        now = _time.perf_counter()
+        events = []
+        for c in closed:
+            slot = c.seq % self._ring_size
+            assert self._ring_seq[slot] == c.seq, "keyframe left the ring before it was emitted"
+            events.append({
+                "stream": self.stream,
+                "instance": self.instance,
+                "seq": int(c.seq),
+                "time": c.seq / self.fps,
+                "cluster": int(c.cluster),
+                "score": None if math.isnan(c.score) else round(float(c.score), 6),
+                "segment_start": int(c.start),
+                "segment_end": int(c.end),
+                "latency_frames": int(c.decided + 1 - c.seq),
+                "latency_ms": round((now - self._ring_arrival[slot]) * 1000.0, 3),
+                "pose": self._ring_pos[slot].astype(float).round(4).tolist(),
+            })
+        self.events += len(events)
+        return events
