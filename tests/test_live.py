@@ -1,0 +1,318 @@
+"""The live pipeline over real loopback sockets: ZeroMQ, OSC, liblo's oscsend and oscdump."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from replay import load_motion, protocol
+from replay.data import DEMO_CLIP
+from replay.replayer import OscSender, Replayer, ZmqSender
+from stream.monitor import Monitor
+from stream.processor import KeyframeProcessor, ProcessorConfig
+from stream.server import ServerConfig, serve
+
+KFM = shutil.which("kfm", path=str(Path(sys.executable).parent)) or shutil.which("kfm")
+TIMEOUT = 60
+
+
+@lru_cache(maxsize=None)
+def demo():
+    return load_motion(DEMO_CLIP)
+
+
+def free_port(kind=socket.SOCK_STREAM) -> int:
+    with socket.socket(socket.AF_INET, kind) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Served:
+    """A monitor serving in a thread; ``bound`` has its endpoints once started."""
+
+    def __init__(self, cfg: ServerConfig, config: ProcessorConfig | None = None) -> None:
+        self.warnings: list[str] = []
+        self.events: list[dict] = []
+        self.monitor = Monitor(config, warn=self.warnings.append)
+        self.bound: dict = {}
+        self.stop = threading.Event()
+        started = threading.Event()
+
+        def ready(bound):
+            self.bound.update(bound)
+            started.set()
+
+        self.thread = threading.Thread(
+            target=serve, args=(self.monitor, cfg),
+            kwargs=dict(stop=self.stop, ready=ready, also=self.events.extend, log=lambda line: None), daemon=True)
+        self.thread.start()
+        assert started.wait(TIMEOUT), "monitor did not start"
+
+    def join(self) -> Monitor:
+        self.thread.join(TIMEOUT)
+        alive = self.thread.is_alive()
+        self.stop.set()
+        assert not alive, "monitor did not finish"
+        return self.monitor
+
+
+def key(e: dict) -> tuple:
+    return (e["seq"], e["cluster"], e["score"], e["segment_start"], e["segment_end"], e["latency_frames"],
+            json.dumps(e["pose"]))
+
+
+def test_in_process_and_over_zeromq_give_the_same_events():
+    m = demo()
+    config = ProcessorConfig()
+    local = KeyframeProcessor(m.skeleton, m.fps, "walk", config)
+    expected = local.learn_many(m.positions) + local.flush()
+    assert len(expected) > 5
+
+    served = Served(ServerConfig(zmq="tcp://127.0.0.1:0", events=None, until_end=True, stats_every=0), config)
+    sender = ZmqSender(served.bound["zmq"])
+    assert sender.wait_for_subscriber(TIMEOUT)
+    stats = Replayer(m, sender, stream="walk", speed=0).run()
+    monitor = served.join()
+    sender.close()
+    assert stats.frames == m.n_frames
+    assert monitor.counts.frames == m.n_frames and monitor.counts.gaps == 0 and monitor.counts.ended == 1
+    assert [key(e) for e in served.events] == [key(e) for e in expected]
+    for e in served.events:
+        assert set(e) >= {"stream", "seq", "time", "cluster", "score", "segment_start", "segment_end",
+                          "latency_frames", "latency_ms", "pose"}
+        assert e["segment_start"] <= e["seq"] <= e["segment_end"]
+        assert e["latency_frames"] <= round(config.max_latency * m.fps)
+        assert np.array(e["pose"]).shape == (m.skeleton.n_joints, 3)
+
+
+def test_faults_are_counted_and_no_valid_frame_is_lost():
+    import zmq
+
+    m = demo()
+    served = Served(ServerConfig(zmq="tcp://127.0.0.1:0", events=None, until_end=True, stats_every=0))
+    pub = zmq.Context.instance().socket(zmq.XPUB)
+    pub.setsockopt(zmq.LINGER, 1000)
+    pub.connect(served.bound["zmq"])
+    assert pub.poll(TIMEOUT * 1000)
+    pub.recv()  # the subscription: the monitor is connected
+
+    def header(instance):
+        return protocol.skeleton_header("a", instance, m.skeleton, m.fps, m.unit, m.metres_per_unit)
+
+    h1, h2 = header(1), header(2)
+    sid = h1["skeleton_id"]
+    send = pub.send_multipart
+
+    def frame(instance, seq, positions=None, skeleton_id=sid):
+        return protocol.encode_frame("a", instance, seq, m.fps, skeleton_id, m.positions[seq] if positions is None
+                                     else positions)
+
+    send(frame(1, 0))  # before any skeleton
+    send([b"mocap.frame.a", b"not json", b""])  # garbage
+    send(protocol.encode_skeleton(h1))
+    valid_1 = 0
+    for seq in range(100):
+        if 70 <= seq < 73:
+            continue  # lost frames: a gap of 3
+        send(frame(1, seq))
+        valid_1 += 1
+        if seq == 10:
+            send(frame(1, 11, positions=m.positions[11, :5]))  # wrong size: the header says all joints
+            bad = frame(1, 11)
+            bad[2] = np.full((m.skeleton.n_joints, 3), np.nan, dtype="<f4").tobytes()
+            send(bad)  # nan positions
+            send(frame(1, 11, skeleton_id=sid + 1))  # a skeleton nobody announced
+        if seq == 50:
+            send(frame(1, 50))  # repeated
+        if seq == 60:
+            send(frame(1, 40))  # out of order
+    send(protocol.encode_skeleton(h2))  # a replay restarted mid-stream
+    for seq in range(80):
+        send(frame(2, seq))
+    send(protocol.encode_end("a", 2, 79))
+    monitor = served.join()
+    pub.close()
+    c = monitor.counts
+    assert (c.no_skeleton, c.decode_errors, c.unknown_skeleton, c.late, c.gaps, c.resets, c.ended) == (
+        1, 3, 1, 2, 3, 1, 1)
+    assert c.frames == valid_1 + 80  # every valid frame, before and after the faults, was processed
+    assert monitor.streams["a"].instance == 2 and monitor.streams["a"].frames == 80
+    assert any("frame 11 has 5 joints, the skeleton" in w for w in served.warnings)
+    assert any("before its skeleton" in w for w in served.warnings)
+    assert all("\n" not in w for w in served.warnings)
+
+
+def test_a_late_monitor_syncs_within_a_second():
+    m = demo()
+    port = free_port()
+    endpoint = f"tcp://127.0.0.1:{port}"
+    sender = ZmqSender(endpoint)  # connects before anyone listens; ZeroMQ reconnects when the monitor binds
+    sending = threading.Event()
+    replayer = Replayer(m, sender, stream="late", speed=1.0, frames=3 * 120)
+    thread = threading.Thread(
+        target=replayer.run, kwargs=dict(progress=lambda s, lag: sending.set() if s.frames > 30 else None), daemon=True)
+    thread.start()
+    assert sending.wait(TIMEOUT)  # the replay is well under way
+    served = Served(ServerConfig(zmq=endpoint, events=None, until_end=True, stats_every=0))
+    monitor = served.join()
+    thread.join(TIMEOUT)
+    sender.close()
+    c = monitor.counts
+    assert c.frames > 0 and c.ended == 1
+    assert c.no_skeleton <= m.fps + 1  # at most a second of frames waited for the skeleton's re-send
+    assert replayer.stats.skeletons >= 2
+
+
+def _wait_for_line(proc, pattern: str, deadline: float) -> str:
+    while time.monotonic() < deadline:
+        line = proc.stdout.readline()
+        if not line:
+            break
+        if pattern in line:
+            return line
+    raise AssertionError(f"no line with {pattern!r}")
+
+
+@pytest.mark.skipif(shutil.which("oscdump") is None, reason="needs liblo-tools (installed by .ci/run)")
+def test_osc_in_from_oscsend_and_out_to_oscdump():
+    m = demo()
+    dump_port = free_port(socket.SOCK_DGRAM)
+    dump = subprocess.Popen(["oscdump", "-L", str(dump_port)], stdout=subprocess.PIPE, text=True)
+    try:
+        # oscdump is a real peer: send probes until it prints one, so it is surely listening
+        probe = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        deadline = time.monotonic() + TIMEOUT
+        got = threading.Event()
+        reader = threading.Thread(target=lambda: (_wait_for_line(dump, "/probe", deadline), got.set()), daemon=True)
+        reader.start()
+        from pythonosc.osc_message_builder import OscMessageBuilder
+
+        ping = OscMessageBuilder("/probe")
+        ping.add_arg(1, "i")
+        while not got.is_set() and time.monotonic() < deadline:
+            probe.sendto(ping.build().dgram, ("127.0.0.1", dump_port))
+            got.wait(0.05)
+        probe.close()
+        assert got.is_set()
+
+        served = Served(ServerConfig(osc_port=0, events=None, events_osc=("127.0.0.1", dump_port), until_end=True,
+                                     stats_every=0))
+        port = str(served.bound["osc_port"])
+        # oscsend drives our input: the skeleton in parts, a malformed frame, and at the end /mocap/end
+        instance = 77
+        header = protocol.skeleton_header("walk", instance, m.skeleton, m.fps, m.unit, m.metres_per_unit)
+        text = json.dumps(header, separators=(",", ":"))
+        pieces = [text[i : i + 1000] for i in range(0, len(text), 1000)]
+        for k, piece in enumerate(pieces):
+            subprocess.run(["oscsend", "localhost", port, "/mocap/skeleton", "siiiis", "walk", str(instance),
+                            str(header["skeleton_id"]), str(k), str(len(pieces)), piece], check=True, timeout=30)
+        subprocess.run(["oscsend", "localhost", port, "/mocap/frame", "sif", "walk", "1", "0.5"], check=True,
+                       timeout=30)
+        sender = OscSender("127.0.0.1", int(port))
+        for seq in range(m.n_frames):  # frames carry a blob, which oscsend cannot type
+            sender.frame("walk", instance, seq, m.fps, header["skeleton_id"], m.positions[seq])
+        subprocess.run(["oscsend", "localhost", port, "/mocap/end", "sii", "walk", str(instance),
+                        str(m.n_frames - 1)], check=True, timeout=30)
+        monitor = served.join()
+        sender.close()
+        assert monitor.counts.decode_errors == 1
+        assert any("unexpected OSC message /mocap/frame ,sif" in w for w in served.warnings)
+        assert monitor.counts.frames == m.n_frames  # loopback UDP with a 4 MB buffer loses nothing here
+        assert len(served.events) > 5
+        lines = [_wait_for_line(dump, "/keyframe", time.monotonic() + TIMEOUT) for _ in served.events]
+        for line, e in zip(lines, served.events):
+            words = line.split()
+            i = words.index("/keyframe")
+            assert words[i + 1] == "sifif" and words[i + 2] == '"walk"'
+            assert int(words[i + 3]) == e["seq"] and int(words[i + 5]) == e["cluster"]
+            assert float(words[i + 4]) == pytest.approx(e["time"], abs=1e-5)
+    finally:
+        dump.terminate()
+        dump.wait(10)
+        dump.stdout.close()
+
+
+def test_replay_keeps_its_schedule():
+    m = demo()
+
+    class Clocked:
+        """Records when each frame left (a sink, not a socket)."""
+
+        def __init__(self):
+            self.times = []
+
+        def wait_for_subscriber(self, timeout):
+            return True
+
+        def skeleton(self, header):
+            pass
+
+        def frame(self, *args):
+            self.times.append(time.perf_counter())
+
+        def end(self, *args):
+            pass
+
+    sink = Clocked()
+    r = Replayer(m, sink, speed=2.0, frames=240)
+    r.run()
+    t = np.array(sink.times)
+    due = r.stats.started + np.arange(240) / (m.fps * 2.0)
+    assert np.all(t >= due - 1e-4)
+    assert (t - due).max() < 0.02 and abs(t[-1] - due[-1]) < 0.02  # no drift over the run
+    fast = Clocked()
+    stats = Replayer(m, fast, speed=0, frames=5000, loop=True).run()
+    assert stats.frames == 5000 and stats.rate > 5000
+
+
+def _kfm(*args, **kw):
+    assert KFM, "the kfm console script is not installed"
+    return subprocess.Popen([KFM, *map(str, args)], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, **kw)
+
+
+def test_cli_replay_monitor_listen():
+    mocap, events = f"tcp://127.0.0.1:{free_port()}", f"tcp://127.0.0.1:{free_port()}"
+    monitor = _kfm("monitor", "--zmq", mocap, "--events", events, "--until-end", "--stats-every", "0")
+    try:
+        line = monitor.stderr.readline()
+        assert "listening on" in line, line
+        listen = _kfm("listen", events, "--topic", "keyframe.walk", "--count", "3", "--timeout", str(TIMEOUT),
+                      "--no-pose")
+        replay = _kfm("replay", DEMO_CLIP, "--zmq", mocap, "--stream", "walk", "--speed", "4", "--loop")
+        out, err = listen.communicate(timeout=TIMEOUT + 10)
+        assert listen.returncode == 0, err
+        docs = [json.loads(x) for x in out.splitlines()]
+        assert len(docs) == 3 and all(d["stream"] == "walk" and "pose" not in d for d in docs)
+        replay.send_signal(signal.SIGINT)  # Ctrl-C: a clean end, with an end-of-stream message
+        r_out, r_err = replay.communicate(timeout=TIMEOUT)
+        assert replay.returncode == 0 and "Traceback" not in r_err and "kfm replay: sent" in r_err
+        m_out, m_err = monitor.communicate(timeout=TIMEOUT)
+        assert monitor.returncode == 0, m_err
+        summary = m_err.strip().splitlines()[-1]
+        assert "ended 1" in summary and "gaps 0" in summary and "decode_errors 0" in summary
+    finally:
+        for p in (monitor,):
+            if p.poll() is None:
+                p.kill()
+
+
+@pytest.mark.parametrize("command", ["replay", "monitor", "listen"])
+def test_live_commands_have_help(command):
+    r = subprocess.run([KFM, command, "--help"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and r.stdout.startswith(f"usage: kfm {command}")
+
+
+def test_bad_endpoint_is_one_line_exit_2():
+    r = subprocess.run([KFM, "listen", "nowhere"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and r.stderr.startswith("kfm: error: nowhere:") and "Traceback" not in r.stderr
