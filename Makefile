@@ -24,6 +24,7 @@ demo: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python tests/benchmarks/run.py
+	$(BIN)/python tests/benchmarks/live.py
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache

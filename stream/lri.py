@@ -145,13 +145,18 @@ def feature_joints(skeleton: Skeleton, end_sites: bool = False, zero_length: boo
 # few whole-array operations.
 
 
+_NEXT = np.array([1, 2, 0])
+_PREV = np.array([2, 0, 1])
+
+
 def _dot(a: NDArray, b: NDArray) -> NDArray:
     """(3, ...) . (3, ...) -> (...)."""
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+    return (a * b).sum(axis=0)
 
 
 def _cross(a: NDArray, b: NDArray) -> NDArray:
-    return np.stack([a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]])
+    """(3, ...) x (3, ...) -> (3, ...); the permuted form is a few whole-array operations."""
+    return a[_NEXT] * b[_PREV] - a[_PREV] * b[_NEXT]
 
 
 def _perpendicular(a: NDArray) -> NDArray:
@@ -167,12 +172,11 @@ def _unit(v: NDArray, fallback) -> NDArray:
     """``v / |v|`` over the first axis; where ``|v|`` is ~0, ``fallback``: an array
     broadcastable to ``v``, or a function of nothing that returns one (called
     only when needed)."""
-    n = np.sqrt(_dot(v, v))
-    small = n < _EPS
-    out = v / np.where(small, 1.0, n)
-    if small.any():
+    n = np.sqrt((v * v).sum(axis=0))
+    out = v / np.maximum(n, _EPS)
+    if n.min(initial=np.inf) < _EPS:
         fb = fallback() if callable(fallback) else fallback
-        out = np.where(small, np.broadcast_to(fb, v.shape), out)
+        out = np.where(n < _EPS, np.broadcast_to(fb, v.shape), out)
     return out
 
 
@@ -282,6 +286,48 @@ class LRI:
         self._leaves = np.flatnonzero(degree == 1)
         self._leaf_nb = np.array([neighbours[k][0] for k in self._leaves], dtype=np.intp)
 
+        self._build_tables()
+
+    def _build_tables(self) -> None:
+        """Index tables for :meth:`_frames`: every edge direction it needs is gathered,
+        differenced and normalised in one go, and chain joints are sorted by depth."""
+        edges: dict[tuple[int, int], int] = {}
+
+        def edge(a: int, b: int) -> int:
+            return edges.setdefault((int(a), int(b)), len(edges))
+
+        nv = len(self.joints)
+        self._bone_e = np.array([edge(self.parent[k], k) if self.parent[k] >= 0 else edge(k, k) for k in range(nv)])
+        owner = self._branch[self._fan_owner] if len(self._branch) else np.zeros(0, dtype=np.intp)
+        self._fan_ea = np.array([edge(o, a) for o, a in zip(owner, self._fan_a)], dtype=np.intp)
+        self._fan_eb = np.array([edge(o, b) for o, b in zip(owner, self._fan_b)], dtype=np.intp)
+        self._root_ea = np.array([edge(v, nb[0]) for v, nb in zip(self._chain_roots, self._chain_root_nb)], dtype=np.intp)
+        self._root_eb = np.array([edge(v, nb[1]) for v, nb in zip(self._chain_roots, self._chain_root_nb)], dtype=np.intp)
+        # chain joints in depth order; each level is a contiguous slice
+        order = [lv for lv in self._levels]
+        cv = np.concatenate([lv.v for lv in order]) if order else np.zeros(0, dtype=np.intp)
+        self._chain_v = cv
+        self._chain_p = np.concatenate([lv.p for lv in order]) if order else cv
+        self._chain_in = self._bone_e[cv] if len(cv) else cv
+        self._chain_out = np.array([edge(v, c) for lv in order for v, c in zip(lv.v, lv.c)], dtype=np.intp)
+        self._chain_parent_in = self._bone_e[self._chain_p] if len(cv) else cv
+        transport = np.concatenate([lv.transport[:, 0] for lv in order]) if order else np.zeros(0, dtype=bool)
+        self._chain_transport = transport
+        bounds = np.cumsum([0] + [len(lv.v) for lv in order])
+        self._slices = [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
+        fr = self._framed
+        ref = self._ref[fr]
+        self._ref_e = np.array([edge(v, r if r >= 0 else v) for v, r in zip(fr, ref)], dtype=np.intp)
+        self._leaf_e = np.array([edge(nb, v) for v, nb in zip(self._leaves, self._leaf_nb)], dtype=np.intp)
+        pairs = np.array(list(edges), dtype=np.intp).reshape(-1, 2)
+        self._e_from, self._e_to = pairs[:, 0], pairs[:, 1]
+        # fallback direction of a zero-length edge: the rest pose's
+        rest = self._rest_positions()
+        d = rest[self._e_to] - rest[self._e_from]
+        n = np.linalg.norm(d, axis=1, keepdims=True)
+        d = np.where(n > _EPS, d / np.where(n > _EPS, n, 1.0), np.array([0.0, 1.0, 0.0]))
+        self._e_fallback = d.T[:, :, None]  # (3, E, 1)
+
     @property
     def n_features(self) -> int:
         return 9 * len(self._coef) + 3 * len(self._leaves) + (3 * len(self._coef) if self.edges else 0)
@@ -316,78 +362,78 @@ class LRI:
             positions = positions[None]
         return np.ascontiguousarray(positions[:, self.joints].transpose(2, 1, 0))
 
-    def _frames(self, x: NDArray) -> tuple[NDArray, NDArray, NDArray]:
-        """``b1``, ``b2``, ``N`` (each (3, V, T)) of all feature joints (zero for leaves)."""
+    def _frames(self, x: NDArray) -> tuple[NDArray, NDArray, NDArray, NDArray]:
+        """``b1``, ``b2``, ``N`` (each (3, V, T)) of all feature joints (zero for leaves),
+        and the unit edge directions ``U`` (3, E, T)."""
         _, nv, t = x.shape
-        rest_dir = self._rest_dir.T[:, :, None]  # (3, V, 1)
-
-        def direction(a: NDArray, b: NDArray) -> NDArray:
-            """Unit vectors from vertices a to vertices b, (3, n, T)."""
-            return _unit(x[:, b] - x[:, a], rest_dir[:, b])
-
+        U = _unit(x[:, self._e_to] - x[:, self._e_from], self._e_fallback)
         N = np.zeros((3, nv, t))
-        bone = np.zeros((3, nv, t))  # unit direction from each joint's graph parent
-        has_parent = np.flatnonzero(self.parent >= 0)
-        bone[:, has_parent] = direction(self.parent[has_parent], has_parent)
         if len(self._branch):
-            owner = self._branch[self._fan_owner]
-            fan_terms = _cross(direction(owner, self._fan_a), direction(owner, self._fan_b))  # (3, P, T)
-            fan = np.einsum("bp,cpt->cbt", self._fan_sum, fan_terms)
-            N[:, self._branch] = _unit(fan, lambda: _perpendicular(bone[:, self._branch]))
+            fan = np.einsum("bp,cpt->cbt", self._fan_sum, _cross(U[:, self._fan_ea], U[:, self._fan_eb]))
+            N[:, self._branch] = _unit(fan, lambda: _perpendicular(U[:, self._bone_e[self._branch]]))
         if len(self._chain_roots):
-            a = direction(self._chain_roots, self._chain_root_nb[:, 0])
-            b = direction(self._chain_roots, self._chain_root_nb[:, 1])
-            N[:, self._chain_roots] = _unit(_cross(a, b), lambda: _perpendicular(a))
-        for lv in self._levels:
-            a = bone[:, lv.v]
-            n = _cross(a, direction(lv.v, lv.c))
-            n_parent = N[:, lv.p]
-            projected = n_parent - _dot(n_parent, a) * a
-            if lv.transport.any():
-                carried = np.where(lv.transport[None], _transport(bone[:, lv.p], a, n_parent), projected)
-            else:
-                carried = projected
-            m = _unit(carried, lambda: _perpendicular(a))
-            if self.blend > 0:
-                N[:, lv.v] = _unit(n + (self.blend + np.sqrt(_dot(n, n))) * m, m)
-            else:  # the plain bend normal, for comparison: flips through straight
-                N[:, lv.v] = _unit(n, m)
+            a = U[:, self._root_ea]
+            N[:, self._chain_roots] = _unit(_cross(a, U[:, self._root_eb]), lambda: _perpendicular(a))
+        if len(self._chain_v):
+            a = U[:, self._chain_in]  # incoming bone of every chain joint
+            n = _cross(a, U[:, self._chain_out])  # bend normals, all at once
+            size = np.sqrt(_dot(n, n))
+            ap = U[:, self._chain_parent_in]  # the parent's incoming bone, for the transport
+            # the linear map that carries the parent's normal to each joint, built for all joints at
+            # once: the smallest rotation from the parent's bone to this one (c I + [w]x + w w^T / (1 + c)),
+            # or, below a branching joint, the projection off this bone (I - a a^T)
+            c = _dot(ap, a)
+            w = _cross(ap, a)
+            k = 1.0 / np.maximum(1.0 + c, 1e-9)
+            eye = np.eye(3)[:, :, None, None]
+            rot = c * eye + w[:, None] * w[None] * k
+            rot[1, 0] += w[2]
+            rot[0, 1] -= w[2]
+            rot[0, 2] += w[1]
+            rot[2, 0] -= w[1]
+            rot[2, 1] += w[0]
+            rot[1, 2] -= w[0]
+            proj = eye - a[:, None] * a[None]
+            carry = np.where(self._chain_transport[:, None], rot, proj)  # (3, 3, C, T)
+            reach = self.blend + size
+            for sl in self._slices:  # one step per depth: a joint needs its parent's normal first
+                ai = a[:, sl]
+                m = _unit(np.einsum("ijct,jct->ict", carry[:, :, sl], N[:, self._chain_p[sl]]),
+                          lambda: _perpendicular(ai))
+                ni = n[:, sl]
+                if self.blend > 0:
+                    N[:, self._chain_v[sl]] = _unit(ni + reach[sl] * m, m)
+                else:  # the plain bend normal, for comparison: flips through straight
+                    N[:, self._chain_v[sl]] = _unit(ni, m)
 
         b1 = np.zeros((3, nv, t))
         b2 = np.zeros((3, nv, t))
         fr = self._framed
         if len(fr):
-            ref = self._ref[fr]
             normal = N[:, fr]
-            e = x[:, np.where(ref >= 0, ref, fr)] - x[:, fr]
-            tangent = e - _dot(e, normal) * normal
-            u = _unit(tangent, lambda: _perpendicular(normal))
+            e = U[:, self._ref_e]
+            u = _unit(e - _dot(e, normal) * normal, lambda: _perpendicular(normal))
             b1[:, fr] = u
             b2[:, fr] = _cross(normal, u)
-        return b1, b2, N
+        return b1, b2, N, U
 
     def frames(self, positions: NDArray) -> NDArray:
         """Local frames ``F = [b1, b2, N]`` (T, V, 3, 3), columns, of all
         feature joints (zero for leaves, which have none)."""
-        b1, b2, N = self._frames(self._vertices(positions))
+        b1, b2, N, _ = self._frames(self._vertices(positions))
         return np.stack([b1, b2, N], axis=-1).transpose(2, 1, 0, 3)  # (3, V, T, 3) -> (T, V, 3, 3)
 
     def __call__(self, positions: NDArray) -> NDArray:
         """LRI features (T, D) of positions (T, J, 3)."""
         x = self._vertices(positions)
-        F = self._frames(x)
+        b1, b2, N, U = self._frames(x)
+        F = np.stack([b1, b2, N])  # (column, component, V, T)
         t = x.shape[2]
-        parts = []
         # vec(F_ref^T F_i): entry (r, c) is the dot product of column r of F_ref with column c of F_i
-        ref = [f[:, self._coef_ref] for f in F]
-        own = [f[:, self._coef] for f in F]
-        coef = np.stack([_dot(ref[r], own[c]) for r in range(3) for c in range(3)], axis=1)  # (n, 9, T)
-        parts.append(coef.reshape(-1, t))
+        parts = [np.einsum("rkvt,ckvt->vrct", F[:, :, self._coef_ref], F[:, :, self._coef]).reshape(-1, t)]
         if len(self._leaves):
-            nb = [f[:, self._leaf_nb] for f in F]
-            d = _unit(x[:, self._leaves] - x[:, self._leaf_nb], self._rest_dir.T[:, self._leaves, None])
-            parts.append(np.stack([_dot(nb[r], d) for r in range(3)], axis=1).reshape(-1, t))
+            parts.append(np.einsum("rkvt,kvt->vrt", F[:, :, self._leaf_nb], U[:, self._leaf_e]).reshape(-1, t))
         if self.edges:
             rel = x[:, self._coef] - x[:, self._coef_ref]
-            parts.append(np.stack([_dot(ref[r], rel) for r in range(3)], axis=1).reshape(-1, t))
+            parts.append(np.einsum("rkvt,kvt->vrt", F[:, :, self._coef_ref], rel).reshape(-1, t))
         return np.ascontiguousarray(np.concatenate(parts, axis=0).T)

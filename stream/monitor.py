@@ -82,6 +82,8 @@ class _Stream:
     ended: bool = False
     frames: int = 0
     events: int = 0
+    first_time: float = math.nan  # arrival of its first processed frame (perf_counter s)
+    last_time: float = math.nan  # when its latest frames were processed
 
 
 @dataclass
@@ -201,7 +203,11 @@ class Monitor:
         for name, b in pending.items():
             s = self.streams[name]
             events = s.processor.learn_many(np.stack(b.positions), np.array(b.seq), np.array(b.arrival))
-            self.latency.add(time.perf_counter() - np.array(b.arrival))
+            done = time.perf_counter()
+            self.latency.add(done - np.array(b.arrival))
+            if s.frames == 0:
+                s.first_time = b.arrival[0]
+            s.last_time = done
             n = len(b.seq)
             s.frames += n
             self.counts.frames += n

@@ -49,6 +49,7 @@ from replay.skeleton import Skeleton
 from .lri import LRI
 from .reduction import components_for
 from .segments import Segmenter
+from .selection import cosine_turn
 
 __all__ = ["KeyframeProcessor", "ProcessorConfig", "warm_up"]
 
@@ -63,7 +64,7 @@ def warm_up() -> None:
 
 
 def _one_thread():
-    """BLAS and OpenMP on one thread while the processor works: the matrices are small,
+    """BLAS and OpenMP on one thread while the model learns: the matrices are small,
     and on two cores threads made refits four times slower (4,400 vs 18,000 frames/s)."""
     if not _CONTROLLER:
         # load the libraries first: a controller only knows the thread pools loaded before it
@@ -85,11 +86,15 @@ class ProcessorConfig:
     (at least ``k`` frames); ``max_components`` the IncrementalPCA size (the
     dimension used is at most this); ``persist`` frames a label change must
     hold; ``max_latency`` seconds from a keyframe to its event; ``seed`` for
-    MiniBatchKMeans.
+    MiniBatchKMeans. ``fit_rate``: the partial fits see at most this many frames
+    per second of stream (every second frame at 120 Hz, all at 30 Hz):
+    consecutive frames at 120 Hz are near duplicates, and the fits are the
+    processor's main cost (the running statistics still take every frame).
     """
 
     k: int = 8
     refit: float = 2.0
+    fit_rate: float = 60.0
     warmup: float = 0.5
     max_components: int = 24
     variance: float = 0.95
@@ -100,8 +105,8 @@ class ProcessorConfig:
     def __post_init__(self) -> None:
         if self.k < 1 or self.persist < 1 or self.max_components < 1:
             raise ValueError("k, persist and max_components must be positive")
-        if not (self.refit > 0 and self.warmup > 0 and self.max_latency > 0):
-            raise ValueError("refit, warmup and max_latency must be positive")
+        if not (self.refit > 0 and self.warmup > 0 and self.max_latency > 0 and self.fit_rate > 0):
+            raise ValueError("refit, warmup, max_latency and fit_rate must be positive")
         if not 0 < self.variance <= 1:
             raise ValueError("variance must be in (0, 1]")
 
@@ -129,7 +134,8 @@ class KeyframeProcessor:
         c = self.config
         d = self.lri.n_features
         self.refit_every, self.warmup, latency_frames = c.frames(self.fps)
-        self._n_components = min(d, c.max_components, self.warmup)
+        self._stride = max(int(round(self.fps / c.fit_rate)), 1)
+        self._n_components = min(d, c.max_components, -(-self.warmup // self._stride))
         self.segmenter = Segmenter(c.persist, latency_frames)
         # frames since the last refit (raw features), bounded by max(warmup, refit_every)
         self._fit_rows = np.empty((max(self.warmup, self.refit_every), d))
@@ -176,8 +182,7 @@ class KeyframeProcessor:
     def learn_many(self, positions: NDArray, seq=None, arrival=None) -> list[dict]:
         """Frames (n, J, 3) in increasing ``seq`` order (default: consecutive after the
         last); ``arrival`` (n,) perf_counter seconds, default now. Returns events."""
-        with _one_thread():
-            return self._learn_many(positions, seq, arrival)
+        return self._learn_many(positions, seq, arrival)
 
     def _learn_many(self, positions: NDArray, seq, arrival) -> list[dict]:
         positions = np.asarray(positions, dtype=np.float32)
@@ -220,8 +225,7 @@ class KeyframeProcessor:
 
     def flush(self) -> list[dict]:
         """End of stream: label what waits, close the open segment."""
-        with _one_thread():
-            return self._flush()
+        return self._flush()
 
     def _flush(self) -> list[dict]:
         events: list[dict] = []
@@ -243,6 +247,10 @@ class KeyframeProcessor:
         return (z - self._pca_mean) @ self._components[: self.pca_dims].T
 
     def _refit(self) -> None:
+        with _one_thread():
+            self._refit_model()
+
+    def _refit_model(self) -> None:
         from sklearn.cluster import MiniBatchKMeans
         from sklearn.decomposition import IncrementalPCA
 
@@ -262,6 +270,7 @@ class KeyframeProcessor:
         self._count = total
         std = np.sqrt(self._m2 / max(total - 1, 1))
         self._scale = np.where(std > 1e-9 * max(float(std.max()), 1e-300), std, 1.0)
+        rows = rows[:: self._stride]
         z = (rows - self._mean) / self._scale
         if self._ipca is None:
             self._ipca = IncrementalPCA(n_components=self._n_components)
@@ -300,29 +309,20 @@ class KeyframeProcessor:
 
     def _label(self, x: NDArray, seq: NDArray) -> list[dict]:
         """Project, label and score frames; push those whose score is known."""
-        y = self._project(np.concatenate([self._tail_x, x]))
-        d2 = ((y[:, None, :] - self.centres[None]) ** 2).sum(axis=2)
-        labels = np.argmin(d2, axis=1)
-        t = len(self._tail_x)
-        labels[:t] = self._tail_label  # a frame keeps the label it got when it came
+        t = len(self._tail_seq)
+        xs = np.concatenate([self._tail_x, x])
         seqs = np.concatenate([self._tail_seq, seq])
+        y = self._project(xs)
+        labels = np.argmin(((y[:, None, :] - self.centres[None]) ** 2).sum(axis=2), axis=1)
+        labels[:t] = self._tail_label  # a frame keeps the label it got when it came
         scores = np.full(len(y), np.nan)
         if len(y) >= 3:
-            v = np.diff(y, axis=0)
-            a, b = v[:-1], v[1:]
-            na, nb = np.linalg.norm(a, axis=1), np.linalg.norm(b, axis=1)
-            ok = (na > 1e-12) & (nb > 1e-12)
-            s = np.ones(len(a))  # an undefined similarity (no motion) counts as 1, as offline
-            s[ok] = np.einsum("ij,ij->i", a[ok], b[ok]) / (na[ok] * nb[ok])
-            scores[1:-1] = s
+            scores[1:-1] = cosine_turn(y)  # the thesis' S on consecutive difference vectors
         # the tail holds up to two earlier frames: the newer one still waits for its score, the
         # older (if two) was pushed already and only gives the difference vector
         ready = slice(1 if t == 2 else 0, len(y) - 1)
         closed = self.segmenter.push(seqs[ready], labels[ready], scores[ready])
-        keep = min(2, len(y))
-        self._tail_x = np.concatenate([self._tail_x, x])[-keep:]
-        self._tail_seq = seqs[-keep:]
-        self._tail_label = labels[-keep:]
+        self._tail_x, self._tail_seq, self._tail_label = xs[-2:], seqs[-2:], labels[-2:]
         self.latest_y = y[-1]
         self.latest_label = int(labels[-1])
         return self._events(closed)

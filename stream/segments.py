@@ -145,8 +145,8 @@ class Segmenter:
         scores = np.asarray(scores, dtype=np.float64)
         if not len(seq):
             return out
-        bounds = np.flatnonzero(np.diff(labels)) + 1
-        for a, b in zip(np.r_[0, bounds], np.r_[bounds, len(seq)]):  # one step per run of equal labels
+        bounds = (np.flatnonzero(labels[1:] != labels[:-1]) + 1).tolist()
+        for a, b in zip([0] + bounds, bounds + [len(seq)]):  # one step per run of equal labels
             label = int(labels[a])
             s, sc = seq[a:b], scores[a:b]
             if self._seg is None:

@@ -34,8 +34,8 @@ def cosine_turn(points: NDArray) -> NDArray:
     """
     v = np.diff(np.asarray(points, dtype=np.float64), axis=0)
     a, b = v[:-1], v[1:]
-    na = np.linalg.norm(a, axis=1)
-    nb = np.linalg.norm(b, axis=1)
+    na = np.sqrt((a * a).sum(axis=1))
+    nb = np.sqrt((b * b).sum(axis=1))
     ok = (na > _TINY) & (nb > _TINY)
     out = np.ones(len(a))
     out[ok] = np.einsum("ij,ij->i", a[ok], b[ok]) / (na[ok] * nb[ok])

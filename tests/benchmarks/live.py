@@ -1,0 +1,161 @@
+"""Live benchmarks (``make bench``): the processor in-process, and the monitor fed by
+``kfm replay`` processes over ZeroMQ loopback. Prints each number and its goal."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import resource
+import shutil
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[2]
+DATA = Path(os.environ.get("KFM_DATA", ROOT.parent / "shared" / "data"))
+CLIP = DATA / "bvh" / "cmu_13_29.bvh"  # 31 joints with channels, 4593 frames at 120 Hz
+KFM = shutil.which("kfm", path=str(Path(sys.executable).parent)) or "kfm"
+
+
+def report(name: str, value: str, goal: str = "", ok: bool = True) -> bool:
+    print(f"{name:<52} {value:>16}   goal {goal:<14} {'ok' if ok else 'MISSED'}", flush=True)
+    return ok
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def rss_mb() -> float:
+    with open("/proc/self/statm") as f:
+        return int(f.read().split()[1]) * resource.getpagesize() / 2**20
+
+
+def bench_in_process() -> bool:
+    from replay import read_bvh
+    from stream.processor import KeyframeProcessor, warm_up
+
+    warm_up()
+    m = read_bvh(CLIP)
+    best = 0.0
+    for _ in range(3):
+        p = KeyframeProcessor(m.skeleton, m.fps, "bench")
+        t0 = time.perf_counter()
+        p.learn_many(m.positions)
+        best = max(best, m.n_frames / (time.perf_counter() - t0))
+    report(f"in-process, one batch ({m.n_frames} frames, 31-joint CMU)", f"{best:,.0f} fr/s")
+    p = KeyframeProcessor(m.skeleton, m.fps, "bench")
+    p.learn_many(m.positions[:600])
+    t = []
+    for i in range(600, 1800):
+        t0 = time.perf_counter()
+        p.learn_one(m.positions[i])
+        t.append(time.perf_counter() - t0)
+    t = np.array(t) * 1e3
+    return report("in-process, frame by frame: p50 / p99", f"{np.median(t):.3f} / {np.percentile(t, 99):.3f} ms")
+
+
+class Monitoring:
+    """A monitor serving in this process, fed by replay subprocesses."""
+
+    def __init__(self) -> None:
+        from stream.monitor import Monitor
+        from stream.server import ServerConfig, serve
+
+        self.endpoint = f"tcp://127.0.0.1:{free_port()}"
+        self.monitor = Monitor()
+        self.stop = threading.Event()
+        started = threading.Event()
+        cfg = ServerConfig(zmq=self.endpoint, events=f"tcp://127.0.0.1:{free_port()}", until_end=True, stats_every=0)
+        self.thread = threading.Thread(target=serve, args=(self.monitor, cfg),
+                                       kwargs=dict(stop=self.stop, ready=lambda b: started.set(), log=lambda s: None))
+        self.thread.start()
+        started.wait(30)
+
+    def replay(self, *args: str) -> subprocess.Popen:
+        return subprocess.Popen([KFM, "replay", str(CLIP), "--zmq", self.endpoint, *args],
+                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+
+    def finish(self, procs, timeout=600.0):
+        for p in procs:
+            p.wait(timeout)
+        self.thread.join(timeout)
+        self.stop.set()
+        return self.monitor
+
+
+def bench_end_to_end(frames: int) -> bool:
+    mon = Monitoring()
+    t0 = time.perf_counter()
+    m = mon.finish([mon.replay("--speed", "0", "--loop", "--frames", str(frames), "--stream", "fast")])
+    c = m.counts
+    s = m.streams["fast"]
+    rate = c.frames / (s.last_time - s.first_time)
+    ok = report(f"end to end over ZeroMQ, --speed 0, {frames:,} frames", f"{rate:,.0f} fr/s", ">= 20,000",
+                rate >= 20_000)
+    return ok & report("  gaps / decode errors", f"{c.gaps} / {c.decode_errors}", "0", c.gaps == 0 and
+                       c.frames == frames) and time.perf_counter() - t0 > 0
+
+
+def bench_paced(seconds: float) -> bool:
+    mon = Monitoring()
+    m = mon.finish([mon.replay("--speed", "1", "--frames", str(int(seconds * 120)), "--stream", "paced")])
+    p50, p99 = m.latency.quantile(0.5), m.latency.quantile(0.99)
+    return report(f"paced at 120 Hz, {seconds:g} s: latency p50 / p99", f"{p50 * 1e3:.3f} / {p99 * 1e3:.3f} ms",
+                  "p99 <= 2 ms", p99 <= 0.002)
+
+
+def bench_streams(n: int, seconds: float) -> bool:
+    mon = Monitoring()
+    procs = [mon.replay("--speed", "1", "--frames", str(int(seconds * 120)), "--stream", f"s{i:02d}")
+             for i in range(n)]
+    m = mon.finish(procs)
+    c = m.counts
+    ok = c.gaps == 0 and c.ended == n and c.frames == n * int(seconds * 120)
+    return report(f"{n} streams at 120 Hz, {seconds:g} s: frames, gaps", f"{c.frames:,}, {c.gaps}", "0 gaps", ok)
+
+
+def bench_memory(minutes: float) -> bool:
+    frames = int(minutes * 60 * 120)
+    mon = Monitoring()
+    samples = []
+
+    def sample():
+        while mon.thread.is_alive():
+            samples.append((mon.monitor.counts.frames, rss_mb()))
+            time.sleep(0.25)
+
+    sampler = threading.Thread(target=sample, daemon=True)
+    sampler.start()
+    m = mon.finish([mon.replay("--speed", "0", "--loop", "--frames", str(frames), "--stream", "long")])
+    samples.append((m.counts.frames, rss_mb()))
+    after_warmup = next(r for f, r in samples if f >= 20_000)
+    growth = samples[-1][1] - after_warmup
+    return report(f"{minutes:g} min of 120 Hz stream ({frames:,} frames): RSS growth", f"{growth:+.1f} MB",
+                  "<= 10 MB", growth <= 10 and m.counts.frames == frames)
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--quick", action="store_true", help="shorter runs")
+    args = parser.parse_args(argv)
+    if not CLIP.is_file():
+        print(f"no benchmark data: {CLIP}", file=sys.stderr)
+        return 2
+    ok = bench_in_process()
+    ok &= bench_end_to_end(50_000 if args.quick else 200_000)
+    ok &= bench_paced(5 if args.quick else 20)
+    ok &= bench_streams(16, 5 if args.quick else 20)
+    ok &= bench_memory(5 if args.quick else 30)
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
