@@ -115,7 +115,12 @@ class Monitor:
 
     def handle_zmq(self, batch: list[tuple[list[bytes], float]]) -> None:
         """Messages as ``(parts, arrival)`` pairs, in arrival order."""
-        self._handle([(self._decode(protocol.decode_zmq, parts), t) for parts, t in batch])
+        decoded = protocol.decode_zmq_many([parts for parts, _ in batch])
+        for k, msg in enumerate(decoded):
+            if isinstance(msg, ProtocolError):
+                self._bad(msg)
+                decoded[k] = None
+        self._handle([(msg, t) for msg, (_, t) in zip(decoded, batch)])
 
     def handle_osc(self, batch: list[tuple[bytes, float]]) -> None:
         """Datagrams as ``(dgram, arrival)`` pairs, in arrival order."""
@@ -125,9 +130,12 @@ class Monitor:
         try:
             return decode(raw)
         except ProtocolError as e:
-            self.counts.decode_errors += 1
-            self._problem("decode", f"bad message: {e}")
+            self._bad(e)
             return None
+
+    def _bad(self, error: ProtocolError) -> None:
+        self.counts.decode_errors += 1
+        self._problem("decode", f"bad message: {error}")
 
     def _problem(self, kind: str, line: str) -> None:
         n = self._warned.get(kind, 0) + 1

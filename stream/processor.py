@@ -87,14 +87,15 @@ class ProcessorConfig:
     dimension used is at most this); ``persist`` frames a label change must
     hold; ``max_latency`` seconds from a keyframe to its event; ``seed`` for
     MiniBatchKMeans. ``fit_rate``: the partial fits see at most this many frames
-    per second of stream (every second frame at 120 Hz, all at 30 Hz):
-    consecutive frames at 120 Hz are near duplicates, and the fits are the
-    processor's main cost (the running statistics still take every frame).
+    per second of stream (every fourth frame at 120 Hz, all at 30 Hz):
+    neighbouring frames at 120 Hz are near duplicates, and the fits are the
+    processor's main cost (an SVD of 145 x 159 takes 2.7 ms here); the
+    running statistics still take every frame.
     """
 
     k: int = 8
     refit: float = 2.0
-    fit_rate: float = 60.0
+    fit_rate: float = 30.0
     warmup: float = 0.5
     max_components: int = 24
     variance: float = 0.95
@@ -196,7 +197,6 @@ class KeyframeProcessor:
         self.last_seq = int(seq[-1])
         self.frames += n
         events: list[dict] = []
-        x = self.lri(positions.astype(np.float64))
         i = 0
         while i < n:  # split at refit boundaries, which fall at fixed frame counts
             target = self.refit_every if self._fitted else self.warmup
@@ -205,12 +205,13 @@ class KeyframeProcessor:
             self._ring_pos[slot] = positions[i:j]
             self._ring_arrival[slot] = arrival[i:j]
             self._ring_seq[slot] = seq[i:j]
-            self._fit_rows[self._fit_n : self._fit_n + (j - i)] = x[i:j]
+            x = self.lri(positions[i:j].astype(np.float64))  # chunk by chunk: small arrays stay in cache
+            self._fit_rows[self._fit_n : self._fit_n + (j - i)] = x
             self._fit_n += j - i
             if self._fitted:
-                events += self._label(x[i:j], seq[i:j])
+                events += self._label(x, seq[i:j])
             else:
-                self._backlog.append((x[i:j], seq[i:j]))
+                self._backlog.append((x, seq[i:j]))
             if self._fit_n == target:
                 self._refit()
                 events += self._label_backlog()
