@@ -149,9 +149,12 @@ _NEXT = np.array([1, 2, 0])
 _PREV = np.array([2, 0, 1])
 
 
+_SUM = np.add.reduce  # the ufunc itself: ndarray.sum adds a Python layer that costs a microsecond a call
+
+
 def _dot(a: NDArray, b: NDArray) -> NDArray:
     """(3, ...) . (3, ...) -> (...)."""
-    return (a * b).sum(axis=0)
+    return _SUM(a * b, axis=0)
 
 
 def _cross(a: NDArray, b: NDArray) -> NDArray:
@@ -172,9 +175,9 @@ def _unit(v: NDArray, fallback) -> NDArray:
     """``v / |v|`` over the first axis; where ``|v|`` is ~0, ``fallback``: an array
     broadcastable to ``v``, or a function of nothing that returns one (called
     only when needed)."""
-    n = np.sqrt((v * v).sum(axis=0))
+    n = np.sqrt(_SUM(v * v, axis=0))
     out = v / np.maximum(n, _EPS)
-    if n.min(initial=np.inf) < _EPS:
+    if n.size and np.minimum.reduce(n, axis=None) < _EPS:
         fb = fallback() if callable(fallback) else fallback
         out = np.where(n < _EPS, np.broadcast_to(fb, v.shape), out)
     return out
@@ -297,7 +300,10 @@ class LRI:
             return edges.setdefault((int(a), int(b)), len(edges))
 
         nv = len(self.joints)
-        self._bone_e = np.array([edge(self.parent[k], k) if self.parent[k] >= 0 else edge(k, k) for k in range(nv)])
+        # each joint's incoming bone; the root has none and borrows its first child's (only ever a fallback)
+        first_child = {int(self.parent[k]): k for k in range(nv - 1, 0, -1)}
+        self._bone_e = np.array([edge(self.parent[k], k) if self.parent[k] >= 0 else edge(k, first_child.get(k, k))
+                                 for k in range(nv)])
         owner = self._branch[self._fan_owner] if len(self._branch) else np.zeros(0, dtype=np.intp)
         self._fan_ea = np.array([edge(o, a) for o, a in zip(owner, self._fan_a)], dtype=np.intp)
         self._fan_eb = np.array([edge(o, b) for o, b in zip(owner, self._fan_b)], dtype=np.intp)
