@@ -47,16 +47,23 @@ class ZmqSender:
 
     XPUB rather than PUB so that :meth:`wait_for_subscriber` can see the
     subscription arrive instead of sleeping and hoping (the slow joiner).
+    A PUB drops messages once ``HWM`` are queued for a slow subscriber, as a
+    stage would; ``block=True`` (``kfm replay --speed 0``) waits for room
+    instead, so an unpaced replay is sent "as fast as the socket takes" and
+    loses nothing.
     """
 
-    def __init__(self, endpoint: str = DEFAULT_ZMQ, bind: bool = False, context=None) -> None:
+    def __init__(self, endpoint: str = DEFAULT_ZMQ, bind: bool = False, context=None, block: bool = False) -> None:
         import zmq
 
         self._zmq = zmq
-        self.context = context or zmq.Context.instance()
+        self._own_context = context is None
+        self.context = context or zmq.Context()
         self.socket = self.context.socket(zmq.XPUB)
         self.socket.setsockopt(zmq.SNDHWM, HWM)
-        self.socket.setsockopt(zmq.LINGER, 2000)
+        self.block = block
+        if block:  # wait for room instead of dropping when the subscriber's queue is full
+            self.socket.setsockopt(zmq.XPUB_NODROP, 1)
         (self.socket.bind if bind else self.socket.connect)(endpoint)
         self.endpoint = endpoint
 
@@ -76,8 +83,14 @@ class ZmqSender:
     def end(self, stream, instance, seq) -> None:
         self.socket.send_multipart(protocol.encode_end(stream, instance, seq))
 
-    def close(self) -> None:
-        self.socket.close()
+    def close(self, linger: float | None = None) -> None:
+        """Close; queued messages get ``linger`` seconds to leave (default: 30 when
+        blocking, so an unpaced replay's tail and its end message are not lost, else 2)."""
+        if linger is None:
+            linger = 30.0 if self.block else 2.0
+        self.socket.close(linger=int(linger * 1000))
+        if self._own_context:
+            self.context.term()  # returns once the queue has left (or lingered out); exiting without it loses the tail
 
 
 class OscSender:
@@ -100,7 +113,7 @@ class OscSender:
     def end(self, stream, instance, seq) -> None:
         self.socket.sendto(protocol.end_osc(stream, instance, seq), self.address)
 
-    def close(self) -> None:
+    def close(self, linger: float | None = None) -> None:
         self.socket.close()
 
 
@@ -146,7 +159,9 @@ class Replayer:
         """Send until done or ``stop`` is set; ``progress(stats, lag)`` is called about 5 times a second."""
         stop = stop or threading.Event()
         m, send = self.motion, self.sender
-        total = self.limit if self.limit is not None else (None if self.loop else m.n_frames)
+        total = None if self.loop else m.n_frames
+        if self.limit is not None:
+            total = self.limit if total is None else min(self.limit, total)
         period = 0.0 if self.speed == 0 else 1.0 / (m.fps * self.speed)
         s = self.stats
         s.started = time.perf_counter()

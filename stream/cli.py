@@ -136,7 +136,7 @@ def _replay(args: argparse.Namespace) -> int:
         if m.skeleton.n_joints > 118:
             raise UsageError(f"{args.file}: {m.skeleton.n_joints} joints do not fit a safe OSC datagram; use --zmq")
     else:
-        sender = ZmqSender(args.zmq)
+        sender = ZmqSender(args.zmq, block=args.speed == 0)
     replayer = Replayer(m, sender, stream=args.stream, speed=args.speed, loop=args.loop, frames=args.frames)
     where = args.osc or args.zmq
     print(f"kfm replay: {args.file} as stream {args.stream!r} (instance {replayer.instance}) to {where}, "
@@ -144,12 +144,13 @@ def _replay(args: argparse.Namespace) -> int:
     if not sender.wait_for_subscriber(args.wait):
         print(f"kfm replay: no subscriber after {args.wait:g} s, sending anyway", file=sys.stderr)
     progress = terminal_progress if sys.stderr.isatty() else None
+    interrupted = False
     try:
         stats = replayer.run(progress=progress)
     except KeyboardInterrupt:
-        stats = replayer.stats
+        stats, interrupted = replayer.stats, True
     finally:
-        sender.close()
+        sender.close(linger=2.0 if interrupted else None)
     if progress:
         sys.stderr.write("\n")
     print(f"kfm replay: sent {stats.frames} frames in {stats.elapsed:.3f} s ({stats.rate:,.0f} fr/s), "
