@@ -136,7 +136,7 @@ class KeyframeProcessor:
         d = self.lri.n_features
         self.refit_every, self.warmup, latency_frames = c.frames(self.fps)
         self._stride = max(int(round(self.fps / c.fit_rate)), 1)
-        self._n_components = min(d, c.max_components, -(-self.warmup // self._stride))
+        self._n_components = min(d, c.max_components, self.warmup)
         self.segmenter = Segmenter(c.persist, latency_frames)
         # frames since the last refit (raw features), bounded by max(warmup, refit_every)
         self._fit_rows = np.empty((max(self.warmup, self.refit_every), d))
@@ -230,7 +230,7 @@ class KeyframeProcessor:
 
     def _flush(self) -> list[dict]:
         events: list[dict] = []
-        if not self._fitted and self._fit_n >= max(self.config.k, self._n_components, 2):
+        if not self._fitted and self._fit_n >= max(self.config.k, 2):
             self._refit()  # a stream shorter than the warm-up: fit on what there is
             events += self._label_backlog()
         if self._fitted and len(self._tail_seq):
@@ -271,10 +271,11 @@ class KeyframeProcessor:
         self._count = total
         std = np.sqrt(self._m2 / max(total - 1, 1))
         self._scale = np.where(std > 1e-9 * max(float(std.max()), 1e-300), std, 1.0)
-        rows = rows[:: self._stride]
+        if self._fitted:
+            rows = rows[:: self._stride]  # the first fit takes every warm-up frame
         z = (rows - self._mean) / self._scale
         if self._ipca is None:
-            self._ipca = IncrementalPCA(n_components=self._n_components)
+            self._ipca = IncrementalPCA(n_components=min(self._n_components, len(z)))
         self._ipca.partial_fit(z)
         comps = self._ipca.components_.copy()
         if len(self._components):

@@ -34,7 +34,8 @@ def test_public_api_is_pinned():
         "find_asf", "forward_kinematics", "load_motion", "parse_bvh", "read_amc", "read_asf", "read_bvh", "write_bvh",
     ]
     assert sorted(stream.__all__) == [
-        "BLEND", "Cartesian", "FEATURES", "Keyframes", "LRI", "PCA", "components_for", "cosine_turn",
+        "BLEND", "Cartesian", "FEATURES", "KeyframeProcessor", "Keyframes", "LRI", "PCA", "ProcessorConfig",
+        "components_for", "cosine_turn",
         "extract_keyframes", "feature_graph", "feature_joints", "fit_pca", "pose_features", "select_in_clusters",
         "standardize",
     ]

@@ -134,11 +134,13 @@ def bench_memory(minutes: float) -> bool:
 
     sampler = threading.Thread(target=sample, daemon=True)
     sampler.start()
-    m = mon.finish([mon.replay("--speed", "0", "--loop", "--frames", str(frames), "--stream", "long")])
+    # x100 (12,000 fr/s) is well within the monitor's rate, so the socket queue stays empty and the
+    # growth measured is the monitor's own state, not a backlog of unread messages
+    m = mon.finish([mon.replay("--speed", "100", "--loop", "--frames", str(frames), "--stream", "long")])
     samples.append((m.counts.frames, rss_mb()))
     after_warmup = next(r for f, r in samples if f >= 20_000)
     growth = samples[-1][1] - after_warmup
-    return report(f"{minutes:g} min of 120 Hz stream ({frames:,} frames): RSS growth", f"{growth:+.1f} MB",
+    return report(f"{minutes:g} min of 120 Hz stream at x100 ({frames:,} frames): RSS growth", f"{growth:+.1f} MB",
                   "<= 10 MB", growth <= 10 and m.counts.frames == frames)
 
 

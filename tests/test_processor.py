@@ -1,0 +1,94 @@
+"""The live processor in-process: what its model updates promise, bounded state, batching."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import DATA
+from replay import load_motion
+from stream import KeyframeProcessor, ProcessorConfig
+
+
+class Watched(KeyframeProcessor):
+    """Records the model around every refit (instrumentation only; the work is the real one)."""
+
+    def __init__(self, *a, probe=None, **kw):
+        super().__init__(*a, **kw)
+        self.probe = probe  # raw features of fixed frames, labelled by every model
+        self.history = []
+
+    def _refit_model(self):
+        before = None
+        if self._fitted:
+            before = (self._components.copy(), self._labels(self.probe))
+        super()._refit_model()
+        self.history.append((before, self._components.copy(), self._labels(self.probe)))
+
+    def _labels(self, x):
+        y = self._project(x)
+        return np.argmin(((y[:, None] - self.centres[None]) ** 2).sum(axis=2), axis=1)
+
+
+@pytest.fixture(scope="module")
+def jumping():
+    return load_motion(DATA / "bvh" / "cmu_13_29.bvh")
+
+
+def test_refits_keep_signs_and_cluster_ids(jumping):
+    m = jumping
+    lri_probe = KeyframeProcessor(m.skeleton, m.fps).lri(m.positions[::40])
+    p = Watched(m.skeleton, m.fps, probe=lri_probe)
+    p.learn_many(m.positions)
+    assert p.refits == len(p.history) >= 15
+    agree = []
+    for before, comps, labels in p.history[1:]:
+        old_comps, old_labels = before
+        n = min(len(old_comps), len(comps))
+        # each component keeps the sign it had: no flips between partial fits
+        assert np.all(np.einsum("ij,ij->i", old_comps[:n], comps[:n]) >= 0)
+        agree.append(np.mean(old_labels == labels))
+    # carried centres (no random reassignment) keep ids: frames from the whole clip, most of it not
+    # learnt yet, mostly keep their cluster over a refit (measured: median 0.83, least 0.61; unrelated
+    # ids would agree on about 1 in k = 8)
+    assert np.median(agree) >= 0.75 and min(agree) >= 0.5
+
+
+def test_state_is_bounded(jumping):
+    m = jumping
+    p = KeyframeProcessor(m.skeleton, m.fps)
+    sizes = []
+    for _ in range(3):  # the file three times over: 13,779 frames
+        p.learn_many(m.positions, seq=np.arange(p.last_seq + 1, p.last_seq + 1 + m.n_frames))
+        sizes.append((p._fit_rows.nbytes, p._ring_pos.nbytes, len(p._backlog), len(p._tail_seq)))
+    assert sizes[0] == sizes[1] == sizes[2]
+    assert p.frames == 3 * m.n_frames and 1 <= p.pca_dims <= 24
+
+
+def test_events_do_not_depend_on_batching(jumping):
+    m = jumping.frames(slice(0, 1500))
+    whole = KeyframeProcessor(m.skeleton, m.fps, "s")
+    a = whole.learn_many(m.positions) + whole.flush()
+    parts = KeyframeProcessor(m.skeleton, m.fps, "s")
+    b = []
+    rng = np.random.default_rng(1)
+    cuts = np.sort(rng.choice(np.arange(1, m.n_frames), 60, replace=False))
+    for lo, hi in zip(np.r_[0, cuts], np.r_[cuts, m.n_frames]):
+        b += parts.learn_many(m.positions[lo:hi])
+    b += parts.flush()
+    strip = lambda es: [{k: v for k, v in e.items() if k != "latency_ms"} for e in es]  # noqa: E731
+    assert strip(a) == strip(b) and len(a) > 10
+
+
+def test_short_streams_and_bad_input(jumping):
+    m = jumping
+    p = KeyframeProcessor(m.skeleton, m.fps)
+    assert p.learn_many(m.positions[:20]) == []  # still warming up
+    events = p.flush()  # a stream shorter than the warm-up still gets its keyframes
+    assert events and all(0 <= e["seq"] < 20 for e in events)
+    with pytest.raises(ValueError, match="increasing seq"):
+        p.learn_many(m.positions[:2], seq=[5, 5])
+    with pytest.raises(ValueError, match="must be positive"):
+        ProcessorConfig(refit=0)
+    with pytest.raises(ValueError, match="variance"):
+        ProcessorConfig(variance=1.5)
