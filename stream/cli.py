@@ -136,7 +136,12 @@ def _replay(args: argparse.Namespace) -> int:
         if m.skeleton.n_joints > 118:
             raise UsageError(f"{args.file}: {m.skeleton.n_joints} joints do not fit a safe OSC datagram; use --zmq")
     else:
-        sender = ZmqSender(args.zmq, block=args.speed == 0)
+        import zmq
+
+        try:
+            sender = ZmqSender(args.zmq, block=args.speed == 0)
+        except zmq.ZMQError as e:
+            raise UsageError(f"--zmq {args.zmq}: {e}") from None
     replayer = Replayer(m, sender, stream=args.stream, speed=args.speed, loop=args.loop, frames=args.frames)
     where = args.osc or args.zmq
     print(f"kfm replay: {args.file} as stream {args.stream!r} (instance {replayer.instance}) to {where}, "
@@ -194,11 +199,13 @@ def _monitor(args: argparse.Namespace) -> int:
         for e in events:
             print(json.dumps({k: v for k, v in e.items() if k != "pose"}), flush=True)
 
+    import zmq
+
     try:
         serve(monitor, cfg, ready=ready, also=print_events if args.print_events else None)
     except KeyboardInterrupt:
         pass
-    except OSError as e:
+    except (OSError, zmq.ZMQError) as e:
         raise UsageError(f"cannot open sockets: {e}") from None
     return 0
 

@@ -58,6 +58,7 @@ def serve(monitor: Monitor, cfg: ServerConfig, stop: threading.Event | None = No
     poller = zmq.Poller()
     sub = pub = udp = osc_out = None
     bound = {}
+    running = False
     try:
         if cfg.zmq:
             sub = ctx.socket(zmq.SUB)
@@ -95,6 +96,7 @@ def serve(monitor: Monitor, cfg: ServerConfig, stop: threading.Event | None = No
         monitor.on_event = publish
         if ready is not None:
             ready(bound)
+        running = True
         last_stats = last_input = time.perf_counter()
         seen_input = False
         while not stop.is_set():
@@ -128,7 +130,8 @@ def serve(monitor: Monitor, cfg: ServerConfig, stop: threading.Event | None = No
             if cfg.idle_exit is not None and seen_input and now - last_input >= cfg.idle_exit:
                 break
     finally:
-        log(f"kfm monitor: {monitor.summary()}")
+        if running:
+            log(f"kfm monitor: {monitor.summary()}")
         for s in (sub, pub):
             if s is not None:
                 s.close()
