@@ -142,8 +142,8 @@ class KeyframeProcessor:
         self._fit_rows = np.empty((max(self.warmup, self.refit_every), d))
         self._fit_n = 0
         self._fitted = False
-        # frames waiting for the first model: (seq, positions, arrival)
-        self._backlog: list[tuple[NDArray, NDArray, NDArray, NDArray]] = []
+        # frames waiting for the first model: (features, seq) chunks
+        self._backlog: list[tuple[NDArray, NDArray]] = []
         # running statistics of the raw features
         self._count = 0
         self._mean = np.zeros(d)
@@ -183,9 +183,6 @@ class KeyframeProcessor:
     def learn_many(self, positions: NDArray, seq=None, arrival=None) -> list[dict]:
         """Frames (n, J, 3) in increasing ``seq`` order (default: consecutive after the
         last); ``arrival`` (n,) perf_counter seconds, default now. Returns events."""
-        return self._learn_many(positions, seq, arrival)
-
-    def _learn_many(self, positions: NDArray, seq, arrival) -> list[dict]:
         positions = np.asarray(positions, dtype=np.float32)
         n = len(positions)
         if n == 0:
@@ -226,9 +223,6 @@ class KeyframeProcessor:
 
     def flush(self) -> list[dict]:
         """End of stream: label what waits, close the open segment."""
-        return self._flush()
-
-    def _flush(self) -> list[dict]:
         events: list[dict] = []
         if not self._fitted and self._fit_n >= max(self.config.k, 2):
             self._refit()  # a stream shorter than the warm-up: fit on what there is
