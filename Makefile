@@ -3,7 +3,6 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
-DEMO_CLIP := replay/data/cmu_16_15_mb75.bvh
 
 .PHONY: test demo bench clean
 
@@ -20,7 +19,7 @@ test: $(STAMP)
 	exit $$status
 
 demo: $(STAMP)
-	$(BIN)/kfm extract $(DEMO_CLIP) -k 5
+	$(BIN)/kfm demo
 
 bench: $(STAMP)
 	$(BIN)/python tests/benchmarks/run.py

@@ -188,8 +188,9 @@ def _monitor(args: argparse.Namespace) -> int:
     zmq_in = args.zmq if args.zmq else (None if args.osc_port is not None else DEFAULT_ZMQ)
     cfg = ServerConfig(zmq=zmq_in, osc_port=args.osc_port, events=args.events or None, events_osc=events_osc,
                        stats_every=args.stats_every, until_end=args.until_end, idle_exit=args.idle_exit)
+    rec, sink = _rerun(args)
     monitor = Monitor(_processor_config(args),
-                      warn=lambda line: print(f"kfm monitor: {line}", file=sys.stderr, flush=True))
+                      warn=lambda line: print(f"kfm monitor: {line}", file=sys.stderr, flush=True), sink=sink)
 
     def ready(bound: dict) -> None:
         print(f"kfm monitor: listening on {', '.join(f'{k} {v}' for k, v in bound.items())}", file=sys.stderr,
@@ -207,7 +208,33 @@ def _monitor(args: argparse.Namespace) -> int:
         pass
     except (OSError, zmq.ZMQError) as e:
         raise UsageError(f"cannot open sockets: {e}") from None
+    finally:
+        _close_rerun(rec, sink)
     return 0
+
+
+def _rerun(args: argparse.Namespace):
+    """The recording and sink for ``--rerun MODE [ARG]``; (None, None) for none."""
+    mode, arg = _rerun_mode(args.rerun)
+    if mode == "none":
+        return None, None
+    from .viewer import RerunSink, open_recording
+
+    try:
+        rec, where = open_recording(mode, arg)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    print(f"kfm: {where}", file=sys.stderr, flush=True)
+    return rec, RerunSink(rec)
+
+
+def _close_rerun(rec, sink) -> None:
+    if sink is not None:
+        sink.flush()
+        sink.send_blueprint()
+    if rec is not None:
+        rec.flush()
+        rec.disconnect()
 
 
 def _listen(args: argparse.Namespace) -> int:
@@ -246,6 +273,95 @@ def _listen(args: argparse.Namespace) -> int:
         pass
     finally:
         sub.close()
+    return 0
+
+
+def _compare(args: argparse.Namespace) -> int:
+    from .compare import log_comparison
+    from .viewer import open_recording
+
+    m = _load(args)
+    if not 1 <= args.k <= m.n_frames:
+        raise UsageError(f"{args.file}: -k {args.k} must be between 1 and its {m.n_frames} frames")
+    try:
+        lri = extract_keyframes(m, k=args.k, features="lri", seed=args.seed)
+        cart = extract_keyframes(m, k=args.k, features="cartesian", seed=args.seed)
+    except ValueError as e:
+        raise UsageError(f"{args.file}: {e}") from None
+    mode, arg = _rerun_mode(args.rerun, default=("save", f"{Path(args.file).stem}_compare.rrd"))
+    try:
+        rec, where = open_recording(mode, arg)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    if rec is None:
+        raise UsageError("kfm compare needs a Rerun output (spawn, save PATH, serve or connect)")
+    log_comparison(rec, m, lri, cart, loops=args.loops)
+    rec.flush()
+    rec.disconnect()
+    print(f"LRI keyframes:       {' '.join(map(str, lri.indices))} (PCA {lri.pca_dims} dims)")
+    print(f"Cartesian keyframes: {' '.join(map(str, cart.indices))} (PCA {cart.pca_dims} dims)")
+    print(f"kfm: {where}", file=sys.stderr)
+    return 0
+
+
+def _rerun_mode(spec: list[str] | None, default=("none", None)) -> tuple[str, str | None]:
+    if not spec:
+        return default
+    if len(spec) > 2:
+        raise UsageError(f"--rerun takes a mode and at most one argument, not {' '.join(spec)}")
+    return spec[0], (spec[1] if len(spec) > 1 else None)
+
+
+def _demo(args: argparse.Namespace) -> int:
+    import os
+    import threading
+
+    from replay.data import DEMO_CLIP
+    from replay.replayer import Replayer, ZmqSender
+
+    from .monitor import Monitor
+    from .server import ServerConfig, serve
+    from .viewer import RerunSink, open_recording
+
+    m = load_motion(DEMO_CLIP)
+    display = bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    default = ("spawn", None) if display else ("save", args.save)
+    mode, arg = _rerun_mode(args.rerun, default=default)
+    try:
+        rec, where = open_recording(mode, arg, blueprint_streams=["demo"])
+    except ValueError as e:
+        raise UsageError(str(e)) from None
+    sink = RerunSink(rec) if rec is not None else None
+    events: list[dict] = []
+    monitor = Monitor(_processor_config(args), sink=sink)
+    bound: dict = {}
+    started = threading.Event()
+    cfg = ServerConfig(zmq="tcp://127.0.0.1:0", events="tcp://127.0.0.1:0", until_end=True, stats_every=0)
+    thread = threading.Thread(target=serve, args=(monitor, cfg), daemon=True,
+                              kwargs=dict(ready=lambda b: (bound.update(b), started.set()), also=events.extend,
+                                          log=lambda line: None))
+    thread.start()
+    if not started.wait(60):
+        raise UsageError("the monitor did not start")
+    sender = ZmqSender(bound["zmq"])
+    print(f"kfm demo: {DEMO_CLIP.name} ({m.n_frames} frames at {m.fps:g} fps) -> monitor on {bound['zmq']} "
+          f"at x{args.speed:g}", file=sys.stderr)
+    sender.wait_for_subscriber(10)
+    Replayer(m, sender, stream="demo", speed=args.speed).run()
+    sender.close()
+    thread.join(120)
+    _close_rerun(rec, sink)
+    print(f"{'seq':>6} {'time (s)':>9} {'cluster':>8} {'score':>7} {'segment':>11} {'latency':>8}")
+    for e in events:
+        score = "-" if e["score"] is None else f"{e['score']:.3f}"
+        print(f"{e['seq']:>6} {e['time']:>9.3f} {e['cluster']:>8} {score:>7} "
+              f"{e['segment_start']:>5}-{e['segment_end']:<5} {e['latency_frames']:>5} fr")
+    print(f"kfm demo: {len(events)} keyframes; {monitor.summary()}", file=sys.stderr)
+    if mode == "save":
+        print(f"kfm demo: saved {arg}; open it with `.venv/bin/rerun {arg}`, or serve it to a browser with "
+              f"`.venv/bin/rerun --web-viewer --bind 127.0.0.1 {arg}`", file=sys.stderr)
+    else:
+        print(f"kfm: {where}", file=sys.stderr)
     return 0
 
 
@@ -311,7 +427,35 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--print-events", action="store_true", help="also print events (without poses) as JSON lines")
     p.add_argument("--until-end", action="store_true", help="exit when every stream seen has ended")
     p.add_argument("--idle-exit", type=float, metavar="S", help="exit after S seconds without input")
+    p.add_argument("--rerun", nargs="+", metavar="MODE", help="show it in Rerun: spawn | save PATH | serve [PORT] | "
+                   "connect [URL] | none (the default)")
     p.set_defaults(run=_monitor)
+
+    rerun_help = "spawn | save PATH | serve [PORT] | connect [URL] | none"
+    p = sub.add_parser("compare", help="a Rerun recording: the motion between its LRI and Cartesian keyframes",
+                       description="Extract LRI and Cartesian keyframes and show them flanking the original motion, "
+                       "looping, as in the thesis' survey (LRI left, Cartesian right).")
+    _add_motion_args(p)
+    p.add_argument("-k", type=int, default=5, help="keyframes per set, default 5")
+    p.add_argument("--seed", type=int, default=0, help="K-means seed, default 0")
+    p.add_argument("--loops", type=int, default=2, help="passes over the motion, default 2")
+    p.add_argument("--rerun", nargs="+", metavar="MODE", help=f"{rerun_help} (default: save FILE_compare.rrd)")
+    p.set_defaults(run=_compare)
+
+    p = sub.add_parser("demo", help="the embedded clip through the live monitor into Rerun",
+                       description="Replay the embedded CMU walk over a loopback ZeroMQ socket into the live "
+                       "monitor, show it in Rerun (a viewer when there is a display, else demo.rrd) and print "
+                       "the keyframes found.")
+    p.add_argument("--speed", type=float, default=2.0, help="replay speed, default 2")
+    p.add_argument("--save", default="demo.rrd", metavar="PATH", help="where to save without a display")
+    p.add_argument("--rerun", nargs="+", metavar="MODE", help=f"{rerun_help} (default: spawn with a display, "
+                   "else save)")
+    p.add_argument("-k", type=int, default=8, help="clusters, default 8")
+    p.add_argument("--refit", type=float, default=2.0, metavar="S", help=argparse.SUPPRESS)
+    p.add_argument("--max-latency", type=float, default=1.0, metavar="S", help=argparse.SUPPRESS)
+    p.add_argument("--persist", type=int, default=3, metavar="N", help=argparse.SUPPRESS)
+    p.add_argument("--seed", type=int, default=0, help=argparse.SUPPRESS)
+    p.set_defaults(run=_demo)
 
     p = sub.add_parser("listen", help="print keyframe events as JSON lines",
                        description="Subscribe to a monitor's events and print each as one JSON line.")

@@ -86,6 +86,22 @@ class _Stream:
     last_time: float = math.nan  # when its latest frames were processed
 
 
+class _Observer:
+    """Forwards one stream's processor callbacks to the viewer sink."""
+
+    def __init__(self, sink, stream: str) -> None:
+        self.sink, self.stream = sink, stream
+
+    def frames(self, seq, positions, y, labels, pca_dims) -> None:
+        self.sink.frames(self.stream, seq, positions, y, labels, pca_dims)
+
+    def scores(self, seq, scores) -> None:
+        self.sink.scores(self.stream, seq, scores)
+
+    def refit(self, seq, centres) -> None:
+        self.sink.refit(self.stream, seq, centres)
+
+
 @dataclass
 class _Batch:
     """Frames of one stream gathered from one drain of the sockets."""
@@ -101,8 +117,9 @@ class Monitor:
 
     WARN_FIRST = 10  # problems of one kind printed in full before they are only counted
 
-    def __init__(self, config: ProcessorConfig | None = None, on_event=None, warn=None) -> None:
+    def __init__(self, config: ProcessorConfig | None = None, on_event=None, warn=None, sink=None) -> None:
         self.config = config or ProcessorConfig()
+        self.sink = sink  # a viewer (stream.viewer.RerunSink) or None
         self.on_event = on_event or (lambda events: None)
         self.warn = warn or (lambda line: None)
         self.counts = Counts()
@@ -170,6 +187,9 @@ class Monitor:
                       f" (instance {msg.instance}), starting over")
         processor = KeyframeProcessor(msg.skeleton, msg.fps, msg.stream, self.config, instance=msg.instance)
         self.streams[msg.stream] = _Stream(msg.stream, msg.instance, msg.skeleton_id, processor)
+        if self.sink is not None:
+            self.sink.skeleton(msg.stream, msg.skeleton, msg.fps, msg.metres_per_unit)
+            processor.observer = _Observer(self.sink, msg.stream)
 
     def _frame(self, msg: FrameMessage, arrival: float, pending: dict[str, _Batch]) -> None:
         s = self.streams.get(msg.stream)
@@ -212,7 +232,11 @@ class Monitor:
             s = self.streams[name]
             events = s.processor.learn_many(np.stack(b.positions), np.array(b.seq), np.array(b.arrival))
             done = time.perf_counter()
-            self.latency.add(done - np.array(b.arrival))
+            latency = done - np.array(b.arrival)
+            self.latency.add(latency)
+            if self.sink is not None:
+                rate = len(b.seq) / (done - s.last_time) if s.frames else math.nan
+                self.sink.timing(name, np.array(b.seq), latency * 1e3, rate)
             if s.frames == 0:
                 s.first_time = b.arrival[0]
             s.last_time = done
@@ -226,6 +250,8 @@ class Monitor:
             s.events += len(events)
             self.counts.events += len(events)
             self.on_event(events)
+            if self.sink is not None:
+                self.sink.events(events)
 
     # -- reporting ----------------------------------------------------------------------------------
 

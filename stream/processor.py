@@ -169,9 +169,11 @@ class KeyframeProcessor:
         self.frames = 0
         self.events = 0
         self.refits = 0
-        # for viewers: the latest frame's PCA coordinates and cluster
+        # for viewers: the latest frame's PCA coordinates and cluster, and an optional observer,
+        # duck-typed: frames(seq, positions, y, labels, pca_dims), scores(seq, scores), refit(seq, centres)
         self.latest_y = np.zeros(0)
         self.latest_label = -1
+        self.observer = None
 
     # -- public API -----------------------------------------------------------------------
 
@@ -244,6 +246,8 @@ class KeyframeProcessor:
     def _refit(self) -> None:
         with _one_thread():
             self._refit_model()
+        if self.observer is not None:
+            self.observer.refit(self.last_seq, self.centres)
 
     def _refit_model(self) -> None:
         from sklearn.cluster import MiniBatchKMeans
@@ -318,6 +322,9 @@ class KeyframeProcessor:
         # older (if two) was pushed already and only gives the difference vector
         ready = slice(1 if t == 2 else 0, len(y) - 1)
         closed = self.segmenter.push(seqs[ready], labels[ready], scores[ready])
+        if self.observer is not None:
+            self.observer.frames(seq, self._ring_pos[seq % self._ring_size], y[t:], labels[t:], self.pca_dims)
+            self.observer.scores(seqs[ready], scores[ready])
         self._tail_x, self._tail_seq, self._tail_label = xs[-2:], seqs[-2:], labels[-2:]
         self.latest_y = y[-1]
         self.latest_label = int(labels[-1])

@@ -65,12 +65,18 @@ def bench_in_process() -> bool:
 class Monitoring:
     """A monitor serving in this process, fed by replay subprocesses."""
 
-    def __init__(self) -> None:
+    def __init__(self, rrd: str | None = None) -> None:
         from stream.monitor import Monitor
         from stream.server import ServerConfig, serve
 
         self.endpoint = f"tcp://127.0.0.1:{free_port()}"
-        self.monitor = Monitor()
+        self.rec = self.sink = None
+        if rrd:
+            from stream.viewer import RerunSink, open_recording
+
+            self.rec, _ = open_recording("save", rrd)
+            self.sink = RerunSink(self.rec)
+        self.monitor = Monitor(sink=self.sink)
         self.stop = threading.Event()
         started = threading.Event()
         cfg = ServerConfig(zmq=self.endpoint, events=f"tcp://127.0.0.1:{free_port()}", until_end=True, stats_every=0)
@@ -88,6 +94,10 @@ class Monitoring:
             p.wait(timeout)
         self.thread.join(timeout)
         self.stop.set()
+        if self.sink is not None:
+            self.sink.flush()
+            self.rec.flush()
+            self.rec.disconnect()
         return self.monitor
 
 
@@ -104,12 +114,22 @@ def bench_end_to_end(frames: int) -> bool:
                        c.frames == frames) and time.perf_counter() - t0 > 0
 
 
-def bench_paced(seconds: float) -> bool:
-    mon = Monitoring()
+def bench_paced(seconds: float, rrd: str | None = None) -> bool:
+    mon = Monitoring(rrd)
     m = mon.finish([mon.replay("--speed", "1", "--frames", str(int(seconds * 120)), "--stream", "paced")])
     p50, p99 = m.latency.quantile(0.5), m.latency.quantile(0.99)
-    return report(f"paced at 120 Hz, {seconds:g} s: latency p50 / p99", f"{p50 * 1e3:.3f} / {p99 * 1e3:.3f} ms",
-                  "p99 <= 2 ms", p99 <= 0.002)
+    label = "with the Rerun sink (saving an .rrd)" if rrd else ""
+    return report(f"paced at 120 Hz, {seconds:g} s{', ' + label if label else ''}: latency p50 / p99",
+                  f"{p50 * 1e3:.3f} / {p99 * 1e3:.3f} ms", "" if rrd else "p99 <= 2 ms", rrd is not None or p99 <= 0.002)
+
+
+def bench_rerun_throughput(frames: int, rrd: str) -> bool:
+    mon = Monitoring(rrd)
+    m = mon.finish([mon.replay("--speed", "0", "--loop", "--frames", str(frames), "--stream", "fast")])
+    s = m.streams["fast"]
+    rate = m.counts.frames / (s.last_time - s.first_time)
+    return report(f"  with the Rerun sink, --speed 0, {frames:,} frames", f"{rate:,.0f} fr/s", ">= 120 (real time)",
+                  rate >= 120)
 
 
 def bench_streams(n: int, seconds: float) -> bool:
@@ -154,6 +174,11 @@ def main(argv=None) -> int:
     ok = bench_in_process()
     ok &= bench_end_to_end(50_000 if args.quick else 200_000)
     ok &= bench_paced(5 if args.quick else 20)
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as tmp:
+        ok &= bench_paced(5 if args.quick else 20, rrd=f"{tmp}/paced.rrd")
+        ok &= bench_rerun_throughput(20_000 if args.quick else 50_000, rrd=f"{tmp}/fast.rrd")
     ok &= bench_streams(16, 5 if args.quick else 20)
     ok &= bench_memory(5 if args.quick else 30)
     return 0 if ok else 1

@@ -1,0 +1,125 @@
+"""Rerun: recordings read back, verified, and rendered by a real headless viewer."""
+
+from __future__ import annotations
+
+import os
+import re
+import shutil
+import subprocess
+import sys
+import time
+from collections import Counter
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from conftest import DATA
+
+ROOT = Path(__file__).resolve().parents[1]
+BIN = Path(sys.executable).parent
+KFM, RERUN = str(BIN / "kfm"), str(BIN / "rerun")
+
+
+def read_rrd(path: Path) -> dict[str, list]:
+    """Entity path -> its non-static record batches."""
+    from rerun.chunk import RrdReader
+
+    out: dict[str, list] = {}
+    for chunk in RrdReader(str(path)).stream():
+        if not chunk.is_static:
+            out.setdefault(chunk.entity_path, []).append(chunk.to_record_batch())
+    return out
+
+
+def column(batches, name) -> list:
+    return [v for b in batches if name in b.schema.names for v in b.column(name).to_pylist()]
+
+
+def no_display() -> dict:
+    return {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    out = tmp_path_factory.mktemp("demo") / "demo.rrd"
+    r = subprocess.run([KFM, "demo", "--save", str(out)], capture_output=True, text=True, timeout=120, env=no_display())
+    assert r.returncode == 0, r.stderr
+    return out, r
+
+
+def test_demo_recording_holds_what_the_monitor_saw(demo):
+    path, run = demo
+    events = [line.split() for line in run.stdout.splitlines()[1:]]
+    seqs = [int(e[0]) for e in events]
+    assert len(seqs) > 5 and f"{len(seqs)} keyframes" in run.stderr
+    data = read_rrd(path)
+    for entity in ("/demo/skeleton", "/demo/pose_space/frames", "/demo/pose_space/centres", "/demo/pose_space/trail",
+                   "/demo/series/score", "/demo/series/motion_energy", "/demo/series/cluster", "/demo/series/pca_dims",
+                   "/demo/series/latency_ms", "/demo/series/keyframe", "/demo/log"):
+        assert entity in data, entity
+    frames = column(data["/demo/skeleton"], "frame")
+    assert sorted(frames) == list(range(471))  # one skeleton row per processed frame
+    ghosts = sorted(int(p.rsplit("/", 1)[1]) for p in data if p.startswith("/demo/keyframes/"))
+    assert ghosts == list(range(len(seqs)))
+    ghost_frames = sorted(column(data[f"/demo/keyframes/{g}"], "frame")[0] for g in ghosts)
+    assert ghost_frames == sorted(seqs)  # each ghost at its keyframe's time
+    lines = column(data["/demo/log"], "TextLog:text")
+    assert sorted(int(re.match(r"\['?keyframe (\d+)", str(x)).group(1)) for x in lines) == sorted(seqs)
+    ids = np.concatenate([np.asarray(x, dtype=int) for x in column(data["/demo/pose_space/frames"], "Points3D:class_ids")])
+    assert ids.min() >= 0 and ids.max() < 8  # valid cluster ids, k = 8
+    r = subprocess.run([RERUN, "rrd", "verify", str(path)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0 and "verified without error" in (r.stdout + r.stderr)
+
+
+def _screenshot(rrd: Path, png: Path) -> np.ndarray:
+    from PIL import Image
+
+    r = subprocess.run([RERUN, "--headless", "--screenshot-to", str(png), "--window-size", "1280x720", str(rrd)],
+                       capture_output=True, text=True, timeout=180, env=no_display())
+    assert r.returncode == 0 and png.is_file(), r.stderr[-2000:]
+    return np.asarray(Image.open(png).convert("L"), dtype=float)
+
+
+@pytest.mark.skipif(shutil.which("vulkaninfo") is None and not Path("/usr/share/vulkan/icd.d").is_dir(),
+                    reason="needs Mesa's Vulkan drivers (installed by .ci/run)")
+def test_a_real_viewer_renders_the_monitor_and_compare_recordings(demo, tmp_path):
+    path, _ = demo
+    pixels = _screenshot(path, tmp_path / "monitor.png")
+    assert pixels.std() > 10  # not blank: a skeleton, plots, a log
+    cmp = tmp_path / "cmp.rrd"
+    r = subprocess.run([KFM, "compare", str(DATA / "bvh" / "bandai_1_kick_normal_001.bvh"), "--rerun", "save", str(cmp)],
+                       capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.startswith("LRI keyframes:") and "Cartesian keyframes:" in r.stdout
+    data = read_rrd(cmp)
+    assert {"/lri/skeleton", "/original/skeleton", "/cartesian/skeleton"} <= set(data)
+    assert _screenshot(cmp, tmp_path / "compare.png").std() > 10
+
+
+def test_make_demo_from_a_clean_state_within_a_minute():
+    target = ROOT / "demo.rrd"
+    target.unlink(missing_ok=True)
+    t0 = time.monotonic()
+    r = subprocess.run(["make", "-s", "demo"], cwd=ROOT, capture_output=True, text=True, timeout=120, env=no_display())
+    elapsed = time.monotonic() - t0
+    assert r.returncode == 0, r.stderr
+    assert elapsed < 60 and target.is_file()
+    assert "keyframes" in r.stderr and "open it with" in r.stderr
+    target.unlink()
+
+
+def test_monitor_rerun_flag_and_help():
+    r = subprocess.run([KFM, "monitor", "--rerun", "bogus"], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and "unknown mode 'bogus'" in r.stderr and "Traceback" not in r.stderr
+    for cmd in ("demo", "compare"):
+        r = subprocess.run([KFM, cmd, "--help"], capture_output=True, text=True, timeout=60)
+        assert r.returncode == 0 and r.stdout.startswith(f"usage: kfm {cmd}")
+
+
+def test_the_processor_never_imports_rerun():
+    code = ("import sys, numpy as np; from replay import load_motion; from replay.data import DEMO_CLIP; "
+            "from stream import KeyframeProcessor; m = load_motion(DEMO_CLIP); p = KeyframeProcessor(m.skeleton, m.fps); "
+            "p.learn_many(m.positions); p.flush(); print('rerun' in sys.modules)")
+    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert r.stdout.strip() == "False", r.stderr
