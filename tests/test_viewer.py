@@ -72,21 +72,32 @@ def test_demo_recording_holds_what_the_monitor_saw(demo):
     assert r.returncode == 0 and "verified without error" in (r.stdout + r.stderr)
 
 
-def _screenshot(rrd: Path, png: Path) -> np.ndarray:
+def _drawn(rrd: Path, png: Path) -> float:
+    """Share of bright pixels in the main 3D view of a headless viewer's screenshot.
+
+    The viewer loads a file in the background and may take its screenshot before anything
+    is drawn (then only the dim floor grid shows), so it gets three tries."""
     from PIL import Image
 
-    r = subprocess.run([RERUN, "--headless", "--screenshot-to", str(png), "--window-size", "1280x720", str(rrd)],
-                       capture_output=True, text=True, timeout=180, env=no_display())
-    assert r.returncode == 0 and png.is_file(), r.stderr[-2000:]
-    return np.asarray(Image.open(png).convert("L"), dtype=float)
+    share = 0.0
+    for _ in range(3):
+        r = subprocess.run([RERUN, "--headless", "--screenshot-to", str(png), "--window-size", "1280x720", str(rrd)],
+                           capture_output=True, text=True, timeout=180, env=no_display())
+        assert r.returncode == 0 and png.is_file(), r.stderr[-2000:]
+        rgb = np.asarray(Image.open(png).convert("RGB"), dtype=float)
+        h, w = rgb.shape[:2]
+        view = rgb[int(0.08 * h) : int(0.93 * h), : int(0.58 * w)]  # below the menu bar, left of the side panels
+        share = float((view.max(axis=2) > 150).mean())
+        if share > 0.003:
+            break
+    return share
 
 
 @pytest.mark.skipif(shutil.which("vulkaninfo") is None and not Path("/usr/share/vulkan/icd.d").is_dir(),
                     reason="needs Mesa's Vulkan drivers (installed by .ci/run)")
 def test_a_real_viewer_renders_the_monitor_and_compare_recordings(demo, tmp_path):
     path, _ = demo
-    pixels = _screenshot(path, tmp_path / "monitor.png")
-    assert pixels.std() > 10  # not blank: a skeleton, plots, a log
+    assert _drawn(path, tmp_path / "monitor.png") > 0.003  # skeletons drawn, not a blank view (measured ~2%)
     cmp = tmp_path / "cmp.rrd"
     r = subprocess.run([KFM, "compare", str(DATA / "bvh" / "bandai_1_kick_normal_001.bvh"), "--rerun", "save", str(cmp)],
                        capture_output=True, text=True, timeout=120)
@@ -94,7 +105,7 @@ def test_a_real_viewer_renders_the_monitor_and_compare_recordings(demo, tmp_path
     assert r.stdout.startswith("LRI keyframes:") and "Cartesian keyframes:" in r.stdout
     data = read_rrd(cmp)
     assert {"/lri/skeleton", "/original/skeleton", "/cartesian/skeleton"} <= set(data)
-    assert _screenshot(cmp, tmp_path / "compare.png").std() > 10
+    assert _drawn(cmp, tmp_path / "compare.png") > 0.003
 
 
 def test_make_demo_from_a_clean_state_within_a_minute():
