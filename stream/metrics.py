@@ -1,0 +1,56 @@
+"""Keyframe quality: how well the key poses reconstruct the motion. Pure functions.
+
+Reconstruction: joint positions are interpolated linearly between consecutive
+keyframes (before the first and after the last keyframe, its pose is held)
+and compared with the original, frame by frame. Shapes: ``positions`` (T, J, 3)
+world positions in file units, ``keys`` (k,) frame indices.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["Reconstruction", "interpolate", "reconstruction_error"]
+
+
+def interpolate(positions: NDArray, keys: NDArray) -> NDArray:
+    """The motion rebuilt from its key poses: (T, J, 3)."""
+    positions = np.asarray(positions, dtype=np.float64)
+    keys = np.unique(np.asarray(keys, dtype=np.intp))
+    t = np.arange(len(positions))
+    if len(keys) == 0:
+        raise ValueError("no keyframes")
+    if len(keys) == 1:
+        return np.broadcast_to(positions[keys[0]], positions.shape).copy()
+    right = np.clip(np.searchsorted(keys, t, side="right"), 1, len(keys) - 1)
+    k0, k1 = keys[right - 1], keys[right]
+    a = np.clip((t - k0) / (k1 - k0), 0.0, 1.0)[:, None, None]  # 0 before the first key, 1 after the last
+    return (1.0 - a) * positions[k0] + a * positions[k1]
+
+
+@dataclass(frozen=True)
+class Reconstruction:
+    """``mpjpe`` mean per-joint position error (file units) and ``mpjpe_pct`` in % of body
+    height; ``rmse`` root mean square of the per-joint errors; ``max_frame_error`` the worst
+    frame's mean per-joint error, at ``worst_frame``."""
+
+    mpjpe: float
+    mpjpe_pct: float
+    rmse: float
+    max_frame_error: float
+    worst_frame: int
+
+
+def reconstruction_error(positions: NDArray, keys: NDArray, height: float, joints: NDArray | None = None) -> Reconstruction:
+    """Errors of the linear reconstruction from ``keys``; ``joints`` selects joints (default all)."""
+    positions = np.asarray(positions, dtype=np.float64)
+    if joints is not None:
+        positions = positions[:, joints]
+    d = np.linalg.norm(interpolate(positions, keys) - positions, axis=-1)  # (T, J)
+    per_frame = d.mean(axis=1)
+    mpjpe = float(d.mean())
+    worst = int(np.argmax(per_frame))
+    return Reconstruction(mpjpe, 100.0 * mpjpe / height, float(np.sqrt((d**2).mean())), float(per_frame[worst]), worst)
