@@ -225,8 +225,8 @@ RERUN_MODES = ("none", "spawn", "save", "serve", "connect")
 def open_recording(mode: str, arg: str | None = None, application_id: str = "kfm", blueprint_streams=None):
     """A ``RecordingStream`` for ``--rerun MODE [ARG]`` (None for ``none``), and a line saying where it goes.
 
-    ``spawn`` starts a native viewer; ``save PATH`` writes an .rrd; ``serve`` hosts a gRPC server on
-    127.0.0.1 and a web viewer; ``connect URL`` streams to a running viewer (default: the local one).
+    ``spawn`` starts a native viewer; ``save PATH`` writes an .rrd; ``serve [PORT]`` hosts a gRPC server
+    and a web viewer, both on 127.0.0.1; ``connect URL`` streams to a running viewer (default: the local one).
     """
     if mode == "none":
         return None, ""
@@ -243,11 +243,26 @@ def open_recording(mode: str, arg: str | None = None, application_id: str = "kfm
         rec.save(arg, default_blueprint=bp)
         return rec, f"rerun: saving to {arg} (open it with: rerun {arg})"
     if mode == "serve":
-        sink = rr.GrpcServerSink(bind_ip="127.0.0.1", port=int(arg) if arg else 9876)
-        rec.set_sinks(sink)
-        rec.send_blueprint(bp)
-        rr.serve_web_viewer(open_browser=False, connect_to=sink.uri)
-        return rec, f"rerun: serving {sink.uri}; web viewer at http://127.0.0.1:9090/?url={sink.uri}"
+        # rr.serve_web_viewer binds every interface; the rerun CLI takes --bind, so it hosts both the gRPC
+        # server and the web viewer on 127.0.0.1, and the recording streams to it
+        import atexit
+        import os
+        import shutil
+        import signal
+        import subprocess
+        import sys
+        from pathlib import Path
+
+        port = int(arg) if arg else 9876
+        cli = shutil.which("rerun", path=str(Path(sys.executable).parent)) or shutil.which("rerun") or "rerun"
+        server = subprocess.Popen([cli, "--serve-web", "--bind", "127.0.0.1", "--port", str(port),
+                                   "--web-viewer-port", "9090"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                  start_new_session=True)
+        # the rerun script runs the viewer binary as a child: end the whole process group with us
+        atexit.register(lambda: os.killpg(server.pid, signal.SIGTERM) if server.poll() is None else None)
+        url = f"rerun+http://127.0.0.1:{port}/proxy"
+        rec.connect_grpc(url, default_blueprint=bp)
+        return rec, f"rerun: serving {url}; web viewer at http://127.0.0.1:9090/?url={url} (until this process ends)"
     if mode == "connect":
         rec.connect_grpc(arg, default_blueprint=bp) if arg else rec.connect_grpc(default_blueprint=bp)
         return rec, f"rerun: connected to {arg or 'the local viewer'}"

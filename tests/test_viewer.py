@@ -134,3 +134,40 @@ def test_the_processor_never_imports_rerun():
             "p.learn_many(m.positions); p.flush(); print('rerun' in sys.modules)")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.stdout.strip() == "False", r.stderr
+
+
+def test_serve_binds_loopback_and_ends_with_the_monitor():
+    import socket
+    import urllib.request
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        grpc_port = s.getsockname()[1]
+    mocap = f"tcp://127.0.0.1:{grpc_port + 1 if grpc_port < 65000 else grpc_port - 1}"
+    mon = subprocess.Popen([KFM, "monitor", "--zmq", mocap, "--events", "", "--until-end", "--stats-every", "0",
+                            "--rerun", "serve", str(grpc_port)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                           text=True, env=no_display())
+    try:
+        line = mon.stderr.readline()
+        assert f"serving rerun+http://127.0.0.1:{grpc_port}/proxy" in line and "http://127.0.0.1:9090/" in line
+        deadline = time.monotonic() + 60
+        while True:  # the web viewer answers on loopback once its server is up
+            try:
+                with urllib.request.urlopen("http://127.0.0.1:9090/", timeout=5) as page:
+                    assert page.status == 200
+                break
+            except OSError:
+                assert time.monotonic() < deadline, "no web viewer on 127.0.0.1:9090"
+                time.sleep(0.2)
+        r = subprocess.run([KFM, "replay", str(ROOT / "replay" / "data" / "cmu_16_15_mb75.bvh"), "--zmq", mocap,
+                            "--speed", "8"], capture_output=True, text=True, timeout=120)
+        assert r.returncode == 0, r.stderr
+        mon.wait(60)
+        assert mon.returncode == 0
+    finally:
+        if mon.poll() is None:
+            mon.kill()
+        mon.stdout.close()
+        mon.stderr.close()
+    left = subprocess.run(["pgrep", "-f", f"--port {grpc_port}"], capture_output=True, text=True)
+    assert left.stdout.strip() == ""  # the viewer server ended with the monitor
