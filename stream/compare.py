@@ -43,7 +43,7 @@ def log_comparison(rec, motion: Motion, lri: Keyframes, cartesian: Keyframes, lo
     for name, keys in sets.items():
         frames[name] = keys[(t // hold).astype(int) % len(keys)]
     for k, name in enumerate(colours):
-        pos = motion.positions[frames[name]] - centre + shift[name]
+        pos = (motion.positions[frames[name]] - centre + shift[name]) * motion.metres_per_unit  # metres, +Y up
         rec.send_columns(
             f"{name}/skeleton",
             indexes=[rr.TimeColumn("frame", sequence=seq), rr.TimeColumn("stream_time", duration=t)],

@@ -11,7 +11,7 @@ cloud is a snapshot per flush).
 Entity tree, per stream ``<s>``, on timelines ``frame`` (sequence) and
 ``stream_time`` (duration)::
 
-    <s>/skeleton            Points3D with keypoint ids; bones from the AnnotationContext
+    <s>/skeleton            Points3D with keypoint ids, in metres, +Y up; bones from the AnnotationContext
     <s>/keyframes/<n>       each keyframe's pose, a ghost skeleton kept from its time on
     <s>/log                 TextLog, one line per keyframe
     <s>/pose_space/frames   first three PCA coordinates of recent frames, coloured by cluster
@@ -152,7 +152,7 @@ class RerunSink:
             n, j = positions.shape[:2]
             times = self._columns(seq, fps)
             rec.send_columns(f"{stream}/skeleton", indexes=times, columns=rr.Points3D.columns(
-                positions=positions.reshape(-1, 3), keypoint_ids=np.tile(np.arange(j), n),
+                positions=positions.reshape(-1, 3) * st["scale"], keypoint_ids=np.tile(np.arange(j), n),
                 class_ids=np.zeros(n * j, dtype=np.uint16)).partition(np.full(n, j)))
             # motion energy: mean joint speed in m/s, against the previous frame
             prev = st["last_pos"] if st["last_pos"] is not None else positions[0]
@@ -208,9 +208,9 @@ class RerunSink:
             self._flush(e["stream"])
             rec.set_time("frame", sequence=int(e["seq"]))
             rec.set_time("stream_time", duration=float(e["time"]))
-            pose = np.asarray(e["pose"])
+            pose = np.asarray(e["pose"]) * st["scale"]
             rec.log(f"{e['stream']}/keyframes/{st['keys']}", rr.Points3D(
-                pose, keypoint_ids=np.arange(len(pose)), class_ids=np.ones(len(pose), dtype=np.uint16), radii=0.6))
+                pose, keypoint_ids=np.arange(len(pose)), class_ids=np.ones(len(pose), dtype=np.uint16)))
             st["keys"] += 1
             score = "-" if e["score"] is None else f"{e['score']:.3f}"
             rec.log(f"{e['stream']}/log", rr.TextLog(
