@@ -45,7 +45,7 @@ def _looping_replay(endpoint: str, stop: threading.Event) -> threading.Thread:
     def go():
         sender.wait_for_subscriber(30)
         Replayer(m, sender, stream="walk", speed=4.0, loop=True).run(stop)
-        sender.close()
+        sender.close(linger=0)  # the test is over: a lingering sender would reconnect to the next test's port
 
     t = threading.Thread(target=go, daemon=True)
     t.start()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 import shutil
 import signal
 import socket
@@ -84,7 +85,7 @@ def test_in_process_and_over_zeromq_give_the_same_events():
     assert sender.wait_for_subscriber(TIMEOUT)
     stats = Replayer(m, sender, stream="walk", speed=0).run()
     monitor = served.join()
-    sender.close()
+    sender.close(linger=0)  # everything arrived
     assert stats.frames == m.n_frames
     assert monitor.counts.frames == m.n_frames and monitor.counts.gaps == 0 and monitor.counts.ended == 1
     assert [key(e) for e in served.events] == [key(e) for e in expected]
@@ -102,7 +103,6 @@ def test_faults_are_counted_and_no_valid_frame_is_lost():
     m = demo()
     served = Served(ServerConfig(zmq="tcp://127.0.0.1:0", events=None, until_end=True, stats_every=0))
     pub = zmq.Context.instance().socket(zmq.XPUB)
-    pub.setsockopt(zmq.LINGER, 1000)
     pub.connect(served.bound["zmq"])
     assert pub.poll(TIMEOUT * 1000)
     pub.recv()  # the subscription: the monitor is connected
@@ -142,7 +142,7 @@ def test_faults_are_counted_and_no_valid_frame_is_lost():
         send(frame(2, seq))
     send(protocol.encode_end("a", 2, 79))
     monitor = served.join()
-    pub.close()
+    pub.close(linger=0)  # all was delivered; a lingering socket would reconnect to whoever binds this port next
     c = monitor.counts
     assert (c.no_skeleton, c.decode_errors, c.unknown_skeleton, c.late, c.gaps, c.resets, c.ended) == (
         1, 3, 1, 2, 3, 1, 1)
@@ -167,7 +167,7 @@ def test_a_late_monitor_syncs_within_a_second():
     served = Served(ServerConfig(zmq=endpoint, events=None, until_end=True, stats_every=0))
     monitor = served.join()
     thread.join(TIMEOUT)
-    sender.close()
+    sender.close(linger=0)
     c = monitor.counts
     assert c.frames > 0 and c.ended == 1
     assert c.no_skeleton <= m.fps + 1  # at most a second of frames waited for the skeleton's re-send
@@ -282,11 +282,14 @@ def _kfm(*args, **kw):
 
 
 def test_cli_replay_monitor_listen():
-    mocap, events = f"tcp://127.0.0.1:{free_port()}", f"tcp://127.0.0.1:{free_port()}"
-    monitor = _kfm("monitor", "--zmq", mocap, "--events", events, "--until-end", "--stats-every", "0")
+    # port 0: the monitor takes fresh ports from the kernel and says which
+    monitor = _kfm("monitor", "--zmq", "tcp://127.0.0.1:0", "--events", "tcp://127.0.0.1:0", "--until-end",
+                   "--stats-every", "0")
+    listen = replay = None
     try:
         line = monitor.stderr.readline()
         assert "listening on" in line, line
+        mocap, events = re.search(r"zmq (tcp://\S+), events (tcp://\S+)", line).groups()
         listen = _kfm("listen", events, "--topic", "keyframe.walk", "--count", "3", "--timeout", str(TIMEOUT),
                       "--no-pose")
         replay = _kfm("replay", DEMO_CLIP, "--zmq", mocap, "--stream", "walk", "--speed", "4", "--loop")
@@ -302,9 +305,13 @@ def test_cli_replay_monitor_listen():
         summary = m_err.strip().splitlines()[-1]
         assert "ended 1" in summary and "gaps 0" in summary and "decode_errors 0" in summary
     finally:
-        for p in (monitor,):
+        for p in (q for q in (monitor, listen, replay) if q is not None):
             if p.poll() is None:
                 p.kill()
+                p.wait(30)
+            for pipe in (p.stdout, p.stderr):
+                if pipe is not None:
+                    pipe.close()
 
 
 @pytest.mark.parametrize("command", ["replay", "monitor", "listen"])

@@ -75,11 +75,11 @@ def _drawn(rrd: Path, png: Path) -> float:
     """Share of bright pixels in the main 3D view of a headless viewer's screenshot.
 
     The viewer loads a file in the background and may take its screenshot before anything
-    is drawn (then only the dim floor grid shows), so it gets three tries."""
+    is drawn (then only the dim floor grid shows; more often on a busy machine), so it gets six tries."""
     from PIL import Image
 
     share = 0.0
-    for _ in range(3):
+    for _ in range(6):
         r = subprocess.run([RERUN, "--headless", "--screenshot-to", str(png), "--window-size", "1280x720", str(rrd)],
                            capture_output=True, text=True, timeout=180, env=no_display())
         assert r.returncode == 0 and png.is_file(), r.stderr[-2000:]
