@@ -290,7 +290,8 @@ def _compare(args: argparse.Namespace) -> int:
         raise UsageError(f"{args.file}: {e}") from None
     mode, arg = _rerun_mode(args.rerun, default=("save", f"{Path(args.file).stem}_compare.rrd"))
     try:
-        rec, where = open_recording(mode, arg)
+        # its own application id: a viewer keeps one active blueprint per application
+        rec, where = open_recording(mode, arg, application_id="kfm compare")
     except ValueError as e:
         raise UsageError(str(e)) from None
     if rec is None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import re
 import shutil
+import socket
 import subprocess
 import sys
 import time
@@ -71,24 +72,44 @@ def test_demo_recording_holds_what_the_monitor_saw(demo):
     assert r.returncode == 0 and "verified without error" in (r.stdout + r.stderr)
 
 
-def _drawn(rrd: Path, png: Path) -> float:
-    """Share of bright pixels in the main 3D view of a headless viewer's screenshot.
-
-    The viewer loads a file in the background and may take its screenshot before anything
-    is drawn (then only the dim floor grid shows; more often on a busy machine), so it gets six tries."""
+def _bright_share(png: Path) -> float:
+    """Share of bright pixels in the main 3D view (below the menu bar, left of the side panels)."""
     from PIL import Image
 
-    share = 0.0
-    for _ in range(6):
-        r = subprocess.run([RERUN, "--headless", "--screenshot-to", str(png), "--window-size", "1280x720", str(rrd)],
-                           capture_output=True, text=True, timeout=180, env=no_display())
-        assert r.returncode == 0 and png.is_file(), r.stderr[-2000:]
-        rgb = np.asarray(Image.open(png).convert("RGB"), dtype=float)
-        h, w = rgb.shape[:2]
-        view = rgb[int(0.08 * h) : int(0.93 * h), : int(0.58 * w)]  # below the menu bar, left of the side panels
-        share = float((view.max(axis=2) > 150).mean())
-        if share > 0.003:
-            break
+    rgb = np.asarray(Image.open(png).convert("RGB"), dtype=float)
+    h, w = rgb.shape[:2]
+    view = rgb[int(0.08 * h) : int(0.93 * h), : int(0.58 * w)]
+    return float((view.max(axis=2) > 150).mean())
+
+
+def _drawn(rrd: Path, png: Path, frame: int = 200) -> float:
+    """Render ``rrd`` in a real headless viewer and return :func:`_bright_share` of it.
+
+    First the CLI the issue names, ``rerun --headless --screenshot-to``: it must exit 0 with a PNG. It
+    shoots after a fixed number of frames, while the viewer may still be fetching chunks (then only the
+    dim floor grid shows), so the drawing itself is checked through the viewer's own client: open the
+    file, stop at ``frame``, and take screenshots until the chunks have arrived (about a second)."""
+    import rerun.experimental as rx
+
+    r = subprocess.run([RERUN, "--headless", "--screenshot-to", str(png), "--window-size", "1280x720", str(rrd)],
+                       capture_output=True, text=True, timeout=180, env=no_display())
+    assert r.returncode == 0 and png.is_file() and png.stat().st_size > 10_000, r.stderr[-2000:]
+    share = _bright_share(png)
+    if share > 0.003:
+        return share
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    viewer = rx.ViewerClient.spawn(headless=True, port=port, hide_welcome_screen=True, executable_path=RERUN)
+    try:
+        viewer.open(str(rrd))
+        viewer.set_time("frame", sequence=frame, play_state="paused")
+        deadline = time.monotonic() + 60
+        while share <= 0.003 and time.monotonic() < deadline:
+            viewer.save_screenshot(str(png))  # blocks until painted
+            share = _bright_share(png)
+    finally:
+        viewer.quit()
     return share
 
 
