@@ -15,7 +15,7 @@ import socket
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -124,7 +124,6 @@ class ReplayStats:
     started: float = 0.0
     elapsed: float = 0.0
     max_lag: float = 0.0  # seconds a frame left after its scheduled time, at most
-    lags: list = field(default_factory=list, repr=False)
 
     @property
     def rate(self) -> float:

@@ -183,13 +183,6 @@ def _unit(v: NDArray, fallback) -> NDArray:
     return out
 
 
-def _transport(a: NDArray, b: NDArray, v: NDArray) -> NDArray:
-    """Rotate ``v`` by the smallest rotation taking unit ``a`` to unit ``b``."""
-    c = _dot(a, b)
-    w = _cross(a, b)
-    return c * v + _cross(w, v) + _dot(w, v) * w / np.maximum(1.0 + c, 1e-9)
-
-
 @dataclass(frozen=True, eq=False)
 class _Level:
     """Joints with two neighbours at one depth: their normals need their parents' first."""
@@ -197,7 +190,6 @@ class _Level:
     v: NDArray  # vertex
     p: NDArray  # parent vertex
     c: NDArray  # child vertex
-    pp: NDArray  # parent's parent (only meaningful where transport)
     transport: NDArray  # (n, 1) bool: parent is a chain joint with a parent itself
 
 
@@ -267,9 +259,8 @@ class LRI:
             ps = [int(parent[k]) for k in vs]
             cs = [int(children[k][0]) for k in vs]
             transport = [degree[p] == 2 and parent[p] >= 0 for p in ps]
-            pps = [int(parent[p]) if t else 0 for p, t in zip(ps, transport)]
             self._levels.append(
-                _Level(np.array(vs), np.array(ps), np.array(cs), np.array(pps), np.array(transport)[:, None])
+                _Level(np.array(vs), np.array(ps), np.array(cs), np.array(transport)[:, None])
             )
 
         # reference neighbour of each framed joint

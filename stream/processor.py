@@ -169,10 +169,8 @@ class KeyframeProcessor:
         self.frames = 0
         self.events = 0
         self.refits = 0
-        # for viewers: the latest frame's PCA coordinates and cluster, and an optional observer,
-        # duck-typed: frames(seq, positions, y, labels, pca_dims), scores(seq, scores), refit(seq, centres)
-        self.latest_y = np.zeros(0)
-        self.latest_label = -1
+        # an optional observer (a viewer), duck-typed:
+        # frames(seq, positions, y, labels, pca_dims), scores(seq, scores), refit(seq, centres)
         self.observer = None
 
     # -- public API -----------------------------------------------------------------------
@@ -326,8 +324,6 @@ class KeyframeProcessor:
             self.observer.frames(seq, self._ring_pos[seq % self._ring_size], y[t:], labels[t:], self.pca_dims)
             self.observer.scores(seqs[ready], scores[ready])
         self._tail_x, self._tail_seq, self._tail_label = xs[-2:], seqs[-2:], labels[-2:]
-        self.latest_y = y[-1]
-        self.latest_label = int(labels[-1])
         return self._events(closed)
 
     def _events(self, closed) -> list[dict]:
