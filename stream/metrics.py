@@ -2,8 +2,14 @@
 
 Reconstruction: joint positions are interpolated linearly between consecutive
 keyframes (before the first and after the last keyframe, its pose is held)
-and compared with the original, frame by frame. Shapes: ``positions`` (T, J, 3)
-world positions in file units, ``keys`` (k,) frame indices.
+and compared with the original, frame by frame.
+
+Coverage, for summaries of a few key poses (the thesis' use): how far each
+frame's pose is from the nearest key pose, root-relative (where the body
+stands does not count, how it is posed does).
+
+Shapes: ``positions`` (T, J, 3) world positions in file units, ``keys`` (k,)
+frame indices.
 """
 
 from __future__ import annotations
@@ -13,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["Reconstruction", "interpolate", "reconstruction_error"]
+__all__ = ["Reconstruction", "coverage", "interpolate", "reconstruction_error"]
 
 
 def interpolate(positions: NDArray, keys: NDArray) -> NDArray:
@@ -54,3 +60,25 @@ def reconstruction_error(positions: NDArray, keys: NDArray, height: float, joint
     mpjpe = float(d.mean())
     worst = int(np.argmax(per_frame))
     return Reconstruction(mpjpe, 100.0 * mpjpe / height, float(np.sqrt((d**2).mean())), float(per_frame[worst]), worst)
+
+
+def coverage(positions: NDArray, keys: NDArray, root: int, joints: NDArray | None = None) -> tuple[NDArray, NDArray]:
+    """For every frame, the mean per-joint distance (file units) from its root-relative
+    pose to the nearest root-relative key pose, and which key that is: ((T,), (T,) index
+    into ``keys``). ``root`` is the joint subtracted (the pelvis); ``joints`` as above."""
+    positions = np.asarray(positions, dtype=np.float64)
+    rel = positions - positions[:, root : root + 1]
+    if joints is not None:
+        rel = rel[:, joints]
+    keys = np.asarray(keys, dtype=np.intp)
+    if len(keys) == 0:
+        raise ValueError("no keyframes")
+    K = rel[keys]  # (k, J, 3)
+    block = max(1, 4_000_000 // K.size)
+    dist = np.empty(len(rel))
+    nearest = np.empty(len(rel), dtype=np.intp)
+    for r in range(0, len(rel), block):  # bounded (block, k, J) temporaries
+        d = np.linalg.norm(rel[r : r + block, None] - K[None], axis=-1).mean(axis=-1)
+        nearest[r : r + block] = np.argmin(d, axis=1)
+        dist[r : r + block] = d[np.arange(len(d)), nearest[r : r + block]]
+    return dist, nearest

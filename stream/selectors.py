@@ -1,0 +1,266 @@
+"""Reference keyframe selectors, to measure the others against. Pure functions.
+
+Each takes joint positions ``positions`` (T, J, 3) (file units; pass the
+joints you evaluate on) and a keyframe count ``k`` and returns the sorted
+keyframe indices, (k,) int (fewer only when the motion has fewer frames).
+
+- :func:`optimal`: the exact k frames that minimise the total squared error
+  of the linear reconstruction of :func:`stream.metrics.interpolate` (linear
+  between consecutive keys, first and last key held outside them), by dynamic
+  programming over frames. :func:`optimal_path` gives every count up to k at once.
+- :func:`uniform`: evenly spaced frames, first and last included.
+- :func:`greedy`: Lim and Thalmann's curve simplification (2001): start from
+  the first and last frame and insert, k - 2 times, the frame farthest from
+  the chord of the pose-space curve between its neighbouring keys.
+- :func:`minimax`: a dynamic programme in the style of Salient Poses (Roberts
+  et al. 2018): first and last frame are keys, and the k keys minimise the
+  largest distance from any frame to the chord between its keys.
+
+Distances are Euclidean in pose space: a pose is the (3 J,) vector of its
+joint positions.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["OptimalPath", "chord_distance", "greedy", "minimax", "optimal", "optimal_path", "segment_costs",
+           "total_squared_error", "uniform"]
+
+
+def _flat(positions: NDArray) -> NDArray:
+    X = np.asarray(positions, dtype=np.float64)
+    X = X.reshape(len(X), -1)
+    return X - X.mean(axis=0)  # centred: smaller numbers in the prefix sums
+
+
+def total_squared_error(positions: NDArray, keys: NDArray) -> float:
+    """Sum over frames and joints of the squared distance between the linear
+    reconstruction from ``keys`` and the motion (file units squared)."""
+    from .metrics import interpolate
+
+    p = np.asarray(positions, dtype=np.float64)
+    return float(((interpolate(p, keys) - p) ** 2).sum())
+
+
+# -- the exact optimum ------------------------------------------------------------------------
+
+def segment_costs(positions: NDArray, rows: slice | None = None) -> NDArray:
+    """``C[i, j]``: squared error of the frames in [i, j] rebuilt by interpolating
+    linearly from key i to key j (i < j; +inf elsewhere), (T, T) or the ``rows``
+    block of it.
+
+    O(J) per pair from prefix sums of ``|x_t|^2``, ``x_t`` and ``t x_t``, evaluated
+    as matrix products. With ``L = j - i`` and ``d = x_j - x_i``::
+
+        C = sum_t |x_t - x_i|^2 - (2 / L) sum_t (t - i) <x_t - x_i, d> + |d|^2 (L + 1)(2 L + 1) / (6 L)
+    """
+    X = _flat(positions)
+    T = len(X)
+    rows = rows or slice(0, T)
+    i = np.arange(T)[rows]
+    t = np.arange(T, dtype=np.float64)
+    sq = np.einsum("td,td->t", X, X)
+    Q = np.concatenate([[0.0], np.cumsum(sq)])          # Q[p] = sum_{t<p} |x_t|^2
+    S = np.vstack([np.zeros(X.shape[1]), np.cumsum(X, axis=0)])
+    W = np.vstack([np.zeros(X.shape[1]), np.cumsum(t[:, None] * X, axis=0)])
+    Xi, Si, Wi = X[i], S[i], W[i]
+    fi = i.astype(np.float64)[:, None]
+    L = t[None, :] - fi                                  # (b, T)
+    XX = Xi @ X.T                                        # x_i . x_j
+    XS = Xi @ S[1:].T                                    # x_i . S[j+1]
+    XW = Xi @ W[1:].T                                    # x_i . W[j+1]
+    WX = Wi @ X.T                                        # W[i] . x_j
+    SX = Si @ X.T                                        # S[i] . x_j
+    sqi = sq[i][:, None]
+    si_xi = np.einsum("td,td->t", Si, Xi)[:, None]
+    wi_xi = np.einsum("td,td->t", Wi, Xi)[:, None]
+    a_j = np.einsum("td,td->t", W[1:], X)[None, :]      # W[j+1] . x_j
+    b_j = np.einsum("td,td->t", S[1:], X)[None, :]      # S[j+1] . x_j
+    n = L + 1
+    term1 = (Q[1:][None, :] - Q[i][:, None]) - 2.0 * (XS - si_xi) + n * sqi
+    g_d = (a_j - XW - WX + wi_xi) - fi * (b_j - XS - SX + si_xi)  # sum (t - i) x_t . d
+    xi_d = XX - sqi
+    d2 = sq[None, :] - 2.0 * XX + sqi
+    with np.errstate(divide="ignore", invalid="ignore"):
+        C = term1 - (2.0 / L) * (g_d - (L * n / 2.0) * xi_d) + d2 * n * (2.0 * L + 1.0) / (6.0 * L)
+    C = np.maximum(C, 0.0)
+    C[L <= 1] = 0.0  # neighbours (and i == j): nothing between them
+    C[L < 1] = np.inf
+    return C
+
+
+@dataclass(frozen=True)
+class OptimalPath:
+    """The dynamic programme's table for every count up to ``k_max``: ``cost[k]`` the
+    least total squared error with k keys (index 0 unused), ``keys(k)`` those keys."""
+
+    cost: NDArray
+    arg: NDArray       # (k_max + 1, T) best previous key of a last key j with m keys
+    last: NDArray      # (k_max + 1,) best last key with m keys
+
+    def keys(self, k: int) -> NDArray:
+        k = min(k, len(self.cost) - 1)
+        out = [int(self.last[k])]
+        for m in range(k, 1, -1):
+            out.append(int(self.arg[m, out[-1]]))
+        return np.array(out[::-1], dtype=np.intp)
+
+
+def optimal_path(positions: NDArray, k_max: int, block: int = 512) -> OptimalPath:
+    """Exact optima for every count 1..``k_max`` (at most T).
+
+    ``E_1[j]`` holds key j's pose over the frames before it; ``E_m[j] = min_i
+    E_(m-1)[i] + C[i, j]``; the best k-key cost is ``min_j E_k[j] + tail(j)``
+    (key j held after it). Time O(T^2 (J + k_max)), memory one (T, T) float32 table.
+    """
+    X = _flat(positions)
+    T = len(X)
+    k_max = max(1, min(int(k_max), T))
+    CT = np.empty((T, T), dtype=np.float32)  # CT[j, i] = C[i, j]: a row is contiguous for the min over i
+    for r in range(0, T, block):
+        CT[:, r : r + block] = segment_costs(positions, slice(r, r + block)).T
+    sq = np.einsum("td,td->t", X, X)
+    Q = np.concatenate([[0.0], np.cumsum(sq)])
+    S = np.vstack([np.zeros(X.shape[1]), np.cumsum(X, axis=0)])
+    j = np.arange(T)
+    head = Q[j] - 2.0 * np.einsum("td,td->t", S[j], X) + j * sq                     # sum_{t<j} |x_t - x_j|^2
+    tail = (Q[T] - Q[j + 1]) - 2.0 * np.einsum("td,td->t", S[T] - S[j + 1], X) + (T - 1 - j) * sq
+    head, tail = np.maximum(head, 0.0), np.maximum(tail, 0.0)
+    cost = np.full(k_max + 1, np.inf)
+    last = np.zeros(k_max + 1, dtype=np.intp)
+    arg = np.zeros((k_max + 1, T), dtype=np.int32)
+    E = head.astype(np.float32)
+    for m in range(1, k_max + 1):
+        if m > 1:
+            new = np.full(T, np.inf, dtype=np.float32)
+            for r in range(m - 1, T, block):  # last key j in [r, r + block) needs earlier keys i < r + block
+                hi = min(r + block, T)
+                vals = CT[r:hi, :hi] + E[None, :hi]
+                a = np.argmin(vals, axis=1)
+                arg[m, r:hi] = a
+                new[r:hi] = vals[np.arange(hi - r), a]
+            E = new
+        total = E.astype(np.float64) + tail
+        last[m] = int(np.argmin(total))
+        cost[m] = float(total[last[m]])
+    return OptimalPath(cost, arg, last)
+
+
+def optimal(positions: NDArray, k: int) -> NDArray:
+    """The exact k keys of least total squared reconstruction error."""
+    return optimal_path(positions, k).keys(k)
+
+
+# -- baselines ---------------------------------------------------------------------------------
+
+def uniform(n_frames: int, k: int) -> NDArray:
+    """k evenly spaced frames of ``n_frames``, first and last included."""
+    if n_frames < 1 or k < 1:
+        raise ValueError("need at least one frame and one key")
+    if k == 1:
+        return np.array([(n_frames - 1) // 2], dtype=np.intp)
+    return np.unique(np.round(np.linspace(0, n_frames - 1, min(k, n_frames))).astype(np.intp))
+
+
+def chord_distance(X: NDArray, i: int, j: int) -> NDArray:
+    """Distance from each pose x_t, i < t < j, to the segment from x_i to x_j in pose
+    space, (j - i - 1,). ``X`` (T, D)."""
+    a, b = X[i], X[j]
+    d = b - a
+    y = X[i + 1 : j] - a
+    dd = float(d @ d)
+    s = np.clip(y @ d / dd, 0.0, 1.0) if dd > 0 else np.zeros(len(y))
+    return np.linalg.norm(y - s[:, None] * d, axis=1)
+
+
+def greedy(positions: NDArray, k: int) -> NDArray:
+    """Lim and Thalmann's curve simplification: insert the farthest frame until k keys."""
+    X = _flat(positions)
+    T = len(X)
+    if T <= 2 or k >= T:
+        return np.arange(T, dtype=np.intp)
+    keys = [0, T - 1]
+    # worst frame and its distance for every segment, keyed by its start
+    worst: dict[int, tuple[float, int, int]] = {}
+
+    def measure(i, j):
+        if j - i > 1:
+            dist = chord_distance(X, i, j)
+            w = int(np.argmax(dist))
+            worst[i] = (float(dist[w]), i + 1 + w, j)
+        else:
+            worst.pop(i, None)
+
+    measure(0, T - 1)
+    while len(keys) < k and worst:
+        i = max(worst, key=lambda s: worst[s][0])
+        _, t, j = worst.pop(i)
+        keys.append(t)
+        measure(i, t)
+        measure(t, j)
+    return np.array(sorted(keys), dtype=np.intp)
+
+
+def minimax(positions: NDArray, k: int, max_work: float = 4e8) -> NDArray:
+    """Keys (first and last frame among them) minimising the largest distance from a
+    frame to the chord between its keys, by dynamic programming over a table of
+    every chord's worst distance.
+
+    The table costs O(T L^2 J) for segments up to L frames. Segments are limited to
+    four times the mean key spacing, and when that is still over ``max_work``, the
+    candidate keys (and the frames measured) are every s-th frame, s as small as fits.
+    Salient Poses builds the full O(T^3) table on a GPU; this is its CPU compromise.
+    """
+    X = _flat(positions)
+    T = len(X)
+    if k >= T or T <= 2:
+        return np.arange(T, dtype=np.intp)
+    k = max(k, 2)
+    span = min(T - 1, int(np.ceil(4 * (T - 1) / (k - 1))))
+    s = 1
+    while (T / s) * (span / s) ** 2 * X.shape[1] > max_work:
+        s += 1
+    idx = np.unique(np.r_[np.arange(0, T, s), T - 1])
+    Y = X[idx]
+    M = len(Y)
+    Lmax = max(1, min(M - 1, int(np.ceil(span / s))))
+    # err[i, l - 1]: worst distance on the chord from candidate i to i + l
+    err = np.full((M, Lmax), np.inf)
+    err[:, 0] = 0.0
+    for length in range(2, Lmax + 1):
+        step = max(1, 4_000_000 // ((length - 1) * X.shape[1]))  # bounded temporaries
+        for lo in range(0, M - length, step):
+            start = np.arange(lo, min(lo + step, M - length))
+            a, b = Y[start], Y[start + length]
+            d = b - a
+            dd = np.einsum("nd,nd->n", d, d)
+            y = Y[start[:, None] + np.arange(1, length)[None, :]] - a[:, None, :]  # (n, l - 1, D)
+            u = np.divide(1.0, dd, out=np.zeros_like(dd), where=dd > 0)
+            proj = np.clip(np.einsum("nld,nd->nl", y, d) * u[:, None], 0.0, 1.0)
+            r = y - proj[..., None] * d[:, None, :]
+            err[start, length - 1] = np.sqrt(np.einsum("nld,nld->nl", r, r).max(axis=1))
+    kk = min(k, M)
+    E = np.full(M, np.inf)
+    E[0] = 0.0
+    arg = np.zeros((kk + 1, M), dtype=np.intp)
+    lengths = np.arange(1, Lmax + 1)
+    for m in range(2, kk + 1):
+        # new[j] = min over l of max(E[j - l], err[j - l, l - 1])
+        j = np.arange(M)[:, None]
+        i = j - lengths[None, :]
+        ok = i >= 0
+        ic = np.where(ok, i, 0)
+        prev = np.where(ok, np.maximum(E[ic], err[ic, lengths[None, :] - 1]), np.inf)
+        best = np.argmin(prev, axis=1)
+        arg[m] = j[:, 0] - lengths[best]
+        E = prev[np.arange(M), best]
+    if not np.isfinite(E[M - 1]):  # too few keys for the span limit cannot happen (span >= mean spacing)
+        raise RuntimeError("minimax: no path within the span limit")
+    out = [M - 1]
+    for m in range(kk, 1, -1):
+        out.append(int(arg[m, out[-1]]))
+    return idx[np.array(out[::-1])].astype(np.intp)
