@@ -5,8 +5,20 @@ same :class:`~stream.lri.LRI` as offline), standardisation with running
 statistics, projection on the current PCA basis, the nearest K-means centre,
 and the thesis' cosine score on consecutive difference vectors,
 ``S(y_t - y_(t-1), y_(t+1) - y_t)``, known once frame ``t + 1`` is in.
-Frames then go to the :class:`~stream.segments.Segmenter`, whose closed
-segments become keyframe events.
+
+Which frames become keyframe events is the ``selector``'s choice:
+
+- ``"error"`` (the default): the :class:`~stream.keyer.Keyer` on the joint
+  positions, the keys of least linear-reconstruction error for their number,
+  each key costing ``key_error`` (a fraction of body height): a key must
+  save the squared error of one second of every joint off by that much.
+  Measured on the shared data (``make eval``), its error is within a few per
+  cent of the exact optimum with as many keys.
+- ``"thesis"``: the thesis' rule made causal: the
+  :class:`~stream.segments.Segmenter` cuts the stream into runs of one
+  cluster, and each run's frame with the lowest cosine score is its key.
+
+Either way an event carries the key frame's cluster and score.
 
 Every ``refit_every`` frames (after a warm-up of ``warmup`` frames, all of
 which are then labelled too), the model learns from the frames since the
@@ -44,14 +56,17 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from replay.skeleton import Skeleton
+from replay.skeleton import Skeleton, body_height
 
+from .keyer import Keyer
 from .lri import LRI
 from .reduction import components_for
-from .segments import Segmenter
+from .segments import Closed, Segmenter
 from .selection import cosine_turn
 
-__all__ = ["KeyframeProcessor", "ProcessorConfig", "warm_up"]
+__all__ = ["KeyframeProcessor", "ProcessorConfig", "SELECTORS", "warm_up"]
+
+SELECTORS = ("error", "thesis")
 
 
 _CONTROLLER = []
@@ -91,6 +106,12 @@ class ProcessorConfig:
     neighbouring frames at 120 Hz are near duplicates, and the fits are the
     processor's main cost (an SVD of 145 x 159 takes 2.7 ms here); the
     running statistics still take every frame.
+
+    ``selector``: ``"error"`` or ``"thesis"`` (see the module). For ``"error"``,
+    ``key_error`` is the fraction of body height that prices a key and
+    ``max_span`` the longest interval between two keys, in seconds; keys are
+    committed ``max_latency`` after they happen. ``persist`` is the thesis
+    selector's.
     """
 
     k: int = 8
@@ -102,8 +123,15 @@ class ProcessorConfig:
     persist: int = 3
     max_latency: float = 1.0
     seed: int = 0
+    selector: str = "error"
+    key_error: float = 0.01
+    max_span: float = 2.0
 
     def __post_init__(self) -> None:
+        if self.selector not in SELECTORS:
+            raise ValueError(f"unknown selector {self.selector!r}; expected one of {', '.join(SELECTORS)}")
+        if not (self.key_error > 0 and self.max_span > self.max_latency):
+            raise ValueError("key_error must be positive and max_span longer than max_latency")
         if self.k < 1 or self.persist < 1 or self.max_components < 1:
             raise ValueError("k, persist and max_components must be positive")
         if not (self.refit > 0 and self.warmup > 0 and self.max_latency > 0 and self.fit_rate > 0):
@@ -138,6 +166,10 @@ class KeyframeProcessor:
         self._stride = max(int(round(self.fps / c.fit_rate)), 1)
         self._n_components = min(d, c.max_components, self.warmup)
         self.segmenter = Segmenter(c.persist, latency_frames)
+        self._joints = np.flatnonzero(~skeleton.end_site)  # the keyer's joints, as evaluated
+        self._latency_frames = latency_frames
+        self.keyer: Keyer | None = None  # made at the first frame, which gives the body height
+        self._last_key = -1
         # frames since the last refit (raw features), bounded by max(warmup, refit_every)
         self._fit_rows = np.empty((max(self.warmup, self.refit_every), d))
         self._fit_n = 0
@@ -165,6 +197,8 @@ class KeyframeProcessor:
         self._ring_pos = np.zeros((self._ring_size, skeleton.n_joints, 3), dtype=np.float32)
         self._ring_arrival = np.zeros(self._ring_size)
         self._ring_seq = np.full(self._ring_size, -1, dtype=np.int64)
+        self._ring_label = np.zeros(self._ring_size, dtype=np.intp)
+        self._ring_score = np.full(self._ring_size, np.nan)
         self.last_seq = -1
         self.frames = 0
         self.events = 0
@@ -191,6 +225,8 @@ class KeyframeProcessor:
         if seq[0] <= self.last_seq or np.any(np.diff(seq) <= 0):
             raise ValueError("frames must come in increasing seq order")
         arrival = np.full(n, _time.perf_counter()) if arrival is None else np.asarray(arrival, dtype=np.float64)
+        if self.keyer is None and self.config.selector == "error":
+            self._make_keyer(positions[0])
         self.last_seq = int(seq[-1])
         self.frames += n
         events: list[dict] = []
@@ -215,6 +251,29 @@ class KeyframeProcessor:
             i = j
         return events
 
+    def _make_keyer(self, first: NDArray) -> None:
+        c = self.config
+        height = body_height(self.skeleton, first[None].astype(np.float64), self.skeleton.offsets[None])
+        key_cost = len(self._joints) * (c.key_error * height) ** 2 * self.fps
+        span = max(int(round(c.max_span * self.fps)), self._latency_frames + 1)
+        self.keyer = Keyer(3 * len(self._joints), key_cost, self._latency_frames - 1, span)
+
+    def _keyer_push(self, seq: NDArray) -> list:
+        """Frames whose score is known go to the keyer; its keys become segments."""
+        if not len(seq):
+            return []
+        x = self._ring_pos[seq % self._ring_size][:, self._joints].reshape(len(seq), -1)
+        return self._keys(self.keyer.push(x, seq))
+
+    def _keys(self, keys: list[tuple[int, int]]) -> list[Closed]:
+        out = []
+        for key, decided in keys:
+            slot = key % self._ring_size
+            out.append(Closed(key, float(self._ring_score[slot]), int(self._ring_label[slot]), self._last_key + 1,
+                              key, decided))
+            self._last_key = key
+        return out
+
     def _label_backlog(self) -> list[dict]:
         if not self._backlog:
             return []
@@ -229,10 +288,18 @@ class KeyframeProcessor:
             events += self._label_backlog()
         if self._fitted and len(self._tail_seq):
             # the last frame has no successor: it joins with an unknown score
-            closed = self.segmenter.push(self._tail_seq[-1:], self._tail_label[-1:], np.array([np.nan]))
-            events += self._events(closed)
+            last = self._tail_seq[-1:]
+            slot = last % self._ring_size
+            self._ring_label[slot], self._ring_score[slot] = self._tail_label[-1], np.nan
+            if self.config.selector == "thesis":
+                events += self._events(self.segmenter.push(last, self._tail_label[-1:], np.array([np.nan])))
+            else:
+                events += self._events(self._keyer_push(last))
             self._tail_seq = self._tail_seq[:0]
-        events += self._events(self.segmenter.flush(self.last_seq))
+        if self.config.selector == "thesis":
+            events += self._events(self.segmenter.flush(self.last_seq))
+        elif self.keyer is not None:
+            events += self._events(self._keys(self.keyer.flush()))
         return events
 
     # -- the model ------------------------------------------------------------------------------
@@ -319,7 +386,12 @@ class KeyframeProcessor:
         # the tail holds up to two earlier frames: the newer one still waits for its score, the
         # older (if two) was pushed already and only gives the difference vector
         ready = slice(1 if t == 2 else 0, len(y) - 1)
-        closed = self.segmenter.push(seqs[ready], labels[ready], scores[ready])
+        slot = seqs[ready] % self._ring_size
+        self._ring_label[slot], self._ring_score[slot] = labels[ready], scores[ready]
+        if self.config.selector == "thesis":
+            closed = self.segmenter.push(seqs[ready], labels[ready], scores[ready])
+        else:
+            closed = self._keyer_push(seqs[ready])
         if self.observer is not None:
             self.observer.frames(seq, self._ring_pos[seq % self._ring_size], y[t:], labels[t:], self.pca_dims)
             self.observer.scores(seqs[ready], scores[ready])

@@ -96,15 +96,17 @@ def segment_costs(positions: NDArray, rows: slice | None = None) -> NDArray:
 @dataclass(frozen=True)
 class OptimalPath:
     """The dynamic programme's table for every count up to ``k_max``: ``cost[k]`` the
-    least total squared error with k keys (index 0 unused), ``keys(k)`` those keys."""
+    least total squared error with k keys (index 0 unused), ``keys(k)`` those keys;
+    ``cost_to_end[k]`` and ``keys(k, to_end=True)`` the same with the last frame a key."""
 
     cost: NDArray
+    cost_to_end: NDArray
     arg: NDArray       # (k_max + 1, T) best previous key of a last key j with m keys
     last: NDArray      # (k_max + 1,) best last key with m keys
 
-    def keys(self, k: int) -> NDArray:
+    def keys(self, k: int, to_end: bool = False) -> NDArray:
         k = min(k, len(self.cost) - 1)
-        out = [int(self.last[k])]
+        out = [self.arg.shape[1] - 1 if to_end else int(self.last[k])]
         for m in range(k, 1, -1):
             out.append(int(self.arg[m, out[-1]]))
         return np.array(out[::-1], dtype=np.intp)
@@ -131,6 +133,7 @@ def optimal_path(positions: NDArray, k_max: int, block: int = 512) -> OptimalPat
     tail = (Q[T] - Q[j + 1]) - 2.0 * np.einsum("td,td->t", S[T] - S[j + 1], X) + (T - 1 - j) * sq
     head, tail = np.maximum(head, 0.0), np.maximum(tail, 0.0)
     cost = np.full(k_max + 1, np.inf)
+    to_end = np.full(k_max + 1, np.inf)
     last = np.zeros(k_max + 1, dtype=np.intp)
     arg = np.zeros((k_max + 1, T), dtype=np.int32)
     E = head.astype(np.float32)
@@ -147,7 +150,8 @@ def optimal_path(positions: NDArray, k_max: int, block: int = 512) -> OptimalPat
         total = E.astype(np.float64) + tail
         last[m] = int(np.argmin(total))
         cost[m] = float(total[last[m]])
-    return OptimalPath(cost, arg, last)
+        to_end[m] = float(E[T - 1])
+    return OptimalPath(cost, to_end, arg, last)
 
 
 def optimal(positions: NDArray, k: int) -> NDArray:

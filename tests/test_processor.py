@@ -8,6 +8,7 @@ import pytest
 from conftest import DATA
 from replay import load_motion
 from stream import KeyframeProcessor, ProcessorConfig
+from stream.processor import SELECTORS
 
 
 class Watched(KeyframeProcessor):
@@ -65,11 +66,13 @@ def test_state_is_bounded(jumping):
     assert p.frames == 3 * m.n_frames and 1 <= p.pca_dims <= 24
 
 
-def test_events_do_not_depend_on_batching(jumping):
+@pytest.mark.parametrize("selector", SELECTORS)
+def test_events_do_not_depend_on_batching(jumping, selector):
     m = jumping.frames(slice(0, 1500))
-    whole = KeyframeProcessor(m.skeleton, m.fps, "s")
+    config = ProcessorConfig(selector=selector)
+    whole = KeyframeProcessor(m.skeleton, m.fps, "s", config)
     a = whole.learn_many(m.positions) + whole.flush()
-    parts = KeyframeProcessor(m.skeleton, m.fps, "s")
+    parts = KeyframeProcessor(m.skeleton, m.fps, "s", config)
     b = []
     rng = np.random.default_rng(1)
     cuts = np.sort(rng.choice(np.arange(1, m.n_frames), 60, replace=False))

@@ -42,6 +42,13 @@ def test_optimal_is_the_brute_force_optimum(T, k, seed):
     keys = optimal(p, k)
     assert len(keys) == k and np.all(np.diff(keys) > 0)
     assert total_squared_error(p, keys) == pytest.approx(best, rel=1e-9, abs=1e-9)
+    # with the last frame a key
+    best_end = min(total_squared_error(p, (*c, T - 1)) for c in itertools.combinations(range(T - 1), k - 1))
+    path = optimal_path(p, k)
+    end = path.keys(k, to_end=True)
+    assert end[-1] == T - 1 and len(end) == k
+    assert total_squared_error(p, end) == pytest.approx(best_end, rel=1e-6)
+    assert path.cost_to_end[k] == pytest.approx(best_end, rel=1e-6)
 
 
 def test_optimal_on_real_motion_against_brute_force(kick):
