@@ -26,8 +26,13 @@ delay:
 Frames are placed in time by their ``seq``, so lost frames are handled: a gap is
 interpolated across like the frames around it.
 
+Keys are taken from every ``stride``-th frame (the candidates; every frame
+still counts in the error): at 120 Hz, neighbouring frames are near
+duplicates, and the work per frame falls with the square of the stride.
+
 The recursion is sequential in t: :meth:`Keyer.push` computes every segment cost
-a chunk needs as matrix products, then takes one vectorised minimum per frame.
+a chunk needs as one matrix product (each candidate's factors are computed
+once, when it arrives), then takes one vectorised minimum per candidate.
 """
 
 from __future__ import annotations
@@ -38,47 +43,68 @@ from numpy.typing import NDArray
 __all__ = ["Keyer"]
 
 _CHUNK = 64
+_NEVER = np.iinfo(np.int64).max
 
 
 class Keyer:
     """Online least-error keys of a (T, D) pose stream (D = 3 x joints, file units).
 
-    ``key_cost`` in squared file units; ``commit_after`` and ``max_span`` in frames.
-    :meth:`push` and :meth:`flush` return ``(key_seq, decided_seq)`` pairs, keys in
-    increasing order; ``decided_seq`` is the newest frame seen when the key was committed.
+    ``key_cost`` in squared file units; ``commit_after`` and ``max_span`` in frames;
+    candidates are the frames whose ``seq`` is a multiple of ``stride`` (and the
+    last frame); the recursion runs once per ``group`` frames. :meth:`push` and
+    :meth:`flush` return ``(key_seq, decided_seq)`` pairs, keys in increasing order;
+    ``decided_seq`` is the frame whose arrival emitted the key: without lost frames, at
+    most ``commit_after + stride - 1 + group`` after it.
     """
 
-    def __init__(self, n_dims: int, key_cost: float, commit_after: int, max_span: int) -> None:
-        if not key_cost > 0 or commit_after < 1 or max_span <= commit_after:
-            raise ValueError("key_cost must be positive, commit_after >= 1 and max_span > commit_after")
+    def __init__(self, n_dims: int, key_cost: float, commit_after: int, max_span: int, stride: int = 1,
+                 group: int = 1) -> None:
+        if not key_cost > 0 or commit_after < 1 or max_span <= commit_after or stride < 1 or group < 1:
+            raise ValueError("key_cost must be positive, commit_after >= 1, max_span > commit_after, "
+                             "stride and group >= 1")
+        self.group = int(group)
+        self._pending: list[tuple[NDArray, NDArray]] = []
         self.key_cost = float(key_cost)
         self.commit_after = int(commit_after)
         self.max_span = int(max_span)
-        self.D = int(n_dims)
-        cap = 2 * (self.max_span + self.commit_after + _CHUNK) + 8
+        self.stride = int(stride)
+        self.D = D = int(n_dims)
+        cap = 2 * (self.max_span + self.commit_after + self.stride + _CHUNK) + 8
+        # every frame: its seq, pose (relative to the origin pose), time, and prefix sums over rows
         self._seq = np.zeros(cap, dtype=np.int64)
-        self._x = np.zeros((cap, self.D))          # poses, relative to the origin pose
-        self._tau = np.zeros(cap)                   # seq - origin seq
-        # prefix sums over rows: P[p] = sum of rows < p
-        self._p1 = np.zeros(cap + 1)
+        self._x = np.zeros((cap, D))
+        self._tau = np.zeros(cap)                     # seq - origin seq
+        self._p1 = np.zeros(cap + 1)                  # P[p] = sum over rows < p
         self._pt = np.zeros(cap + 1)
         self._ptt = np.zeros(cap + 1)
         self._pxx = np.zeros(cap + 1)
-        self._px = np.zeros((cap + 1, self.D))
-        self._ptx = np.zeros((cap + 1, self.D))
-        self._F = np.full(cap, np.inf)              # best cost with a key at the row
-        self._bp = np.full(cap, -1, dtype=np.int64)  # its previous key's row; -1: held from the start
-        self._anc = np.zeros(cap, dtype=np.int64)   # its first key after the root (the committed key)
+        self._px = np.zeros((cap + 1, D))
+        self._ptx = np.zeros((cap + 1, D))
         self._n = 0
-        self._root = -1                             # row of the last committed key; -1: none yet
-        self._origin = None                         # (seq, pose) the rows are relative to
+        # candidate frames (nodes): their row, the factors of their segment costs, the recursion
+        ncap = cap // self.stride + 2 * _CHUNK + 2
+        self._row = np.zeros(ncap, dtype=np.int64)
+        self._left = np.zeros((ncap, 3 * D))          # [x_b, tau_b x_b, ptx[b] - tau_b px[b]]
+        self._scal = np.zeros((ncap, 8))              # tau_b, p1, pt, ptt, pxx at b, |x_b|^2, x_b.px[b], row term
+        # ... and as the far end t of a segment: [-ptx[t+1], px[t+1], -x_t], [px[t+1]; x_t] and scalars
+        self._right = np.zeros((ncap, 3 * D))
+        self._right2 = np.zeros((ncap, 2, D))
+        self._cscal = np.zeros((ncap, 8))             # tau_t, p1, pt, ptt, pxx at t+1, ptx.x_t, px.x_t, |x_t|^2
+        self._F = np.full(ncap, np.inf)               # least cost with a key at the node
+        self._bp = np.full(ncap, -1, dtype=np.int64)  # previous key's node; -1: held from the start
+        self._anc = np.zeros(ncap, dtype=np.int64)    # first key after the committed one on its path
+        self._aseq = np.zeros(ncap, dtype=np.int64)   # ... and its seq
+        self._nn = 0
+        self._root = -1                               # node of the last committed key; -1: none yet
+        self._origin = None                           # (seq, pose) the rows are relative to
+        self._prev = None                             # seq of the previous candidate handled
         self.committed = 0
 
     # -- storage ------------------------------------------------------------------------------
 
     def _append(self, x: NDArray, seq: NDArray) -> tuple[int, int]:
         m = len(x)
-        if self._n + m > len(self._seq):
+        if self._n + m > len(self._seq) or self._nn + m > len(self._row):
             self._compact()
         if self._origin is None:
             self._origin = (int(seq[0]), x[0].copy())
@@ -95,67 +121,96 @@ class Keyer:
         self._pxx[lo + 1 : hi + 1] = self._pxx[lo] + np.cumsum(np.einsum("nd,nd->n", xr, xr))
         self._px[lo + 1 : hi + 1] = self._px[lo] + np.cumsum(xr, axis=0)
         self._ptx[lo + 1 : hi + 1] = self._ptx[lo] + np.cumsum(tau[:, None] * xr, axis=0)
-        self._F[lo:hi] = np.inf
         self._n = hi
         return lo, hi
 
+    def _add_nodes(self, rows: NDArray) -> tuple[int, int]:
+        """Make frames ``rows`` candidates: their cost factors, computed once."""
+        lo, hi = self._nn, self._nn + len(rows)
+        D = self.D
+        xb, tb = self._x[rows], self._tau[rows][:, None]
+        pxb, ptxb = self._px[rows], self._ptx[rows]
+        left = self._left[lo:hi]
+        left[:, :D] = xb
+        left[:, D : 2 * D] = tb * xb
+        left[:, 2 * D :] = ptxb - tb * pxb
+        sc = self._scal[lo:hi]
+        sc[:, 0] = tb[:, 0]
+        sc[:, 1], sc[:, 2], sc[:, 3], sc[:, 4] = self._p1[rows], self._pt[rows], self._ptt[rows], self._pxx[rows]
+        sc[:, 5] = np.einsum("nd,nd->n", xb, xb)
+        sc[:, 6] = np.einsum("nd,nd->n", xb, pxb)
+        sc[:, 7] = np.einsum("nd,nd->n", ptxb, xb) - tb[:, 0] * sc[:, 6]
+        self._row[lo:hi] = rows
+        nx = rows + 1
+        px_t, ptx_t = self._px[nx], self._ptx[nx]
+        right = self._right[lo:hi]
+        right[:, :D], right[:, D : 2 * D], right[:, 2 * D :] = -ptx_t, px_t, -xb
+        self._right2[lo:hi, 0], self._right2[lo:hi, 1] = px_t, xb
+        cs = self._cscal[lo:hi]
+        cs[:, 0] = tb[:, 0]
+        cs[:, 1], cs[:, 2], cs[:, 3], cs[:, 4] = self._p1[nx], self._pt[nx], self._ptt[nx], self._pxx[nx]
+        cs[:, 5] = np.einsum("nd,nd->n", ptx_t, xb)
+        cs[:, 6] = np.einsum("nd,nd->n", px_t, xb)
+        cs[:, 7] = sc[:, 5]
+        self._F[lo:hi] = np.inf
+        self._nn = hi
+        return lo, hi
+
     def _compact(self) -> None:
-        """Drop rows no path can reach any more; re-origin at the first kept row."""
-        keep = max(self._root, 0)  # rows before the committed key are never used again
-        n = self._n - keep
-        if n + _CHUNK > len(self._seq):
+        """Drop what no path can reach any more (before the committed key); re-origin."""
+        keep_node = max(self._root, 0)
+        keep_row = int(self._row[keep_node]) if self._nn else self._n
+        if self._root < 0:
+            keep_node, keep_row = 0, 0
+        seq, x = self._seq[keep_row : self._n].copy(), self._x[keep_row : self._n] + self._origin[1]
+        nodes = slice(keep_node, self._nn)
+        rows = self._row[nodes] - keep_row
+        F, bp, anc = self._F[nodes].copy(), self._bp[nodes] - keep_node, self._anc[nodes] - keep_node
+        aseq = self._aseq[nodes].copy()
+        if len(seq) + _CHUNK > len(self._seq) or len(rows) + _CHUNK > len(self._row):
             raise RuntimeError("keyer buffer overflow")  # cannot happen: rows since the root are bounded
-        seq, x = self._seq[keep : self._n].copy(), self._x[keep : self._n] + self._origin[1]
-        F, bp, anc = self._F[keep : self._n].copy(), self._bp[keep : self._n] - keep, self._anc[keep : self._n] - keep
-        self._n, self._origin = 0, None
-        if n:
+        self._n, self._nn, self._origin = 0, 0, None
+        if len(seq):
             self._append(x, seq)
-        self._F[:n], self._bp[:n], self._anc[:n] = F, np.where(bp < 0, -1, bp), anc
+            self._add_nodes(rows)
+        k = len(rows)
+        self._F[:k], self._bp[:k], self._anc[:k], self._aseq[:k] = F, np.where(bp < 0, -1, bp), anc, aseq
         if self._root >= 0:
-            self._root -= keep
+            self._root -= keep_node
 
     # -- costs ----------------------------------------------------------------------------------
 
-    def _costs(self, b: NDArray, t: NDArray) -> NDArray:
-        """C[b, t] (len(b), len(t)): squared error of rows b..t interpolated from b to t.
+    def _costs(self, b: slice, t: slice) -> NDArray:
+        """C[b, t] (nodes b and t): squared error of the frames from node b's to node t's
+        interpolated linearly between them.
 
         With y_s = x_s - x_b, d = x_t - x_b, u_s = tau_s - tau_b, L = tau_t - tau_b, over s in [b, t]:
-        C = sum |y|^2 - (2 / L) sum u (y . d) + |d|^2 sum u^2 / L^2, every sum from prefix sums;
-        the products between a row b and a column t are two matrix products.
+        C = sum |y|^2 - (2 / L) sum u (y . d) + |d|^2 sum u^2 / L^2, every sum from prefix sums,
+        the products between b and t two matrix products of factors made when the nodes came.
         """
-        X, tau = self._x, self._tau
-        xb, xt = X[b], X[t]
-        tb, tt = tau[b][:, None], tau[t][None, :]
-        pxb, ptxb = self._px[b], self._ptx[b]
-        px_t, ptx_t = self._px[t + 1], self._ptx[t + 1]
-        n = self._p1[t + 1][None, :] - self._p1[b][:, None]
-        St = self._pt[t + 1][None, :] - self._pt[b][:, None]
-        Stt = self._ptt[t + 1][None, :] - self._ptt[b][:, None]
-        Sxx = self._pxx[t + 1][None, :] - self._pxx[b][:, None]
-        m = len(t)
-        two = xb @ np.vstack([px_t, xt]).T                       # x_b . px[t + 1], x_b . x_t
+        left = self._left[b]
+        cross = left @ self._right[t].T                                   # sum u (x_s - x_b) . x_t, in part
+        r2 = self._right2[t]
+        m = len(r2)
+        two = left[:, : self.D] @ r2.transpose(1, 0, 2).reshape(2 * m, self.D).T
         xb_pxt, xb_xt = two[:, :m], two[:, m:]
-        # sum u (x_s - x_b) . x_t minus its row and column parts, in one product
-        cross = np.hstack([xb, tb * xb, ptxb - tb * pxb]) @ np.hstack([-ptx_t, px_t, -xt]).T
-        sqb = np.einsum("nd,nd->n", xb, xb)[:, None]
-        xb_pxb = np.einsum("nd,nd->n", xb, pxb)[:, None]
-        row = np.einsum("nd,nd->n", ptxb, xb)[:, None] - tb * xb_pxb
-        col_t = np.einsum("nd,nd->n", ptx_t, xt)[None, :]
-        col_x = np.einsum("nd,nd->n", px_t, xt)[None, :]
-        sqt = np.einsum("nd,nd->n", xt, xt)[None, :]
-        yy = Sxx - 2.0 * (xb_pxt - xb_pxb) + n * sqb              # sum |y|^2
+        tb, p1b, ptb, pttb, pxxb, sqb, xb_pxb, row = self._scal[b].T[:, :, None]
+        tt, p1t, ptt, pttt, pxxt, col_t, col_x, sqt = self._cscal[t].T[:, None, :]
+        n = p1t - p1b
+        St = ptt - ptb
+        yy = (pxxt - pxxb) - 2.0 * (xb_pxt - xb_pxb) + n * sqb            # sum |y|^2
         xb_d = xb_xt - sqb
-        u_yd = col_t - tb * col_x + cross + row - xb_d * (St - n * tb)  # sum u (y . d)
+        u_yd = col_t - tb * col_x + cross + row - xb_d * (St - n * tb)    # sum u (y . d)
         d2 = sqt - 2.0 * xb_xt + sqb
         L = tt - tb
         with np.errstate(divide="ignore", invalid="ignore"):
-            C = yy - (2.0 / L) * u_yd + d2 * (Stt - 2.0 * tb * St + n * tb * tb) / (L * L)
+            C = yy - (2.0 / L) * u_yd + d2 * ((pttt - pttb) - 2.0 * tb * St + n * tb * tb) / (L * L)
         C = np.maximum(C, 0.0)
         C[L <= 0] = np.inf
         return C
 
     def _head(self, t: NDArray) -> NDArray:
-        """Squared error of rows 0..t-1 holding row t's pose: (len(t),)."""
+        """Squared error of the frames before row t holding its pose: (len(t),)."""
         xt = self._x[t]
         sq = np.einsum("nd,nd->n", xt, xt)
         return np.maximum(self._pxx[t] - 2.0 * np.einsum("nd,nd->n", self._px[t], xt) + self._p1[t] * sq, 0.0)
@@ -163,80 +218,119 @@ class Keyer:
     # -- the recursion ------------------------------------------------------------------------
 
     def push(self, x: NDArray, seq: NDArray) -> list[tuple[int, int]]:
-        """Frames (m, D) with increasing ``seq`` (m,). Returns the keys committed."""
+        """Frames (m, D) with increasing ``seq`` (m,). Returns the keys committed.
+
+        The recursion runs on whole groups of ``group`` frames (by ``seq // group``), when
+        the first frame of a later group arrives; that frame is the keys' ``decided_seq``.
+        So the keys and their ``decided_seq`` do not depend on how frames are batched.
+        """
         x = np.asarray(x, dtype=np.float64).reshape(len(x), self.D)
         seq = np.asarray(seq, dtype=np.int64)
+        if not len(seq):
+            return []
+        if self._pending and seq[-1] // self.group == self._pending[-1][1][0] // self.group:
+            self._pending.append((x, seq))  # the group is not complete yet
+            return []
+        if self._pending:
+            x = np.concatenate([p[0] for p in self._pending] + [x])
+            seq = np.concatenate([p[1] for p in self._pending] + [seq])
+        g = seq // self.group
+        ready = int(np.searchsorted(g, g[-1]))  # frames of complete groups
+        self._pending = [(x[ready:], seq[ready:])] if ready < len(seq) else []
+        if ready == 0:
+            return []
         out: list[tuple[int, int]] = []
-        for c in range(0, len(x), _CHUNK):
-            out += self._push(x[c : c + _CHUNK], seq[c : c + _CHUNK])
-        return out
+        for c in range(0, ready, _CHUNK):
+            hi = min(c + _CHUNK, ready)
+            out += self._push(x[c:hi], seq[c:hi])
+        # each key is emitted when the group after its deciding frame's begins
+        return [(key, int(seq[np.searchsorted(g, at // self.group, side="right")])) for key, at in out]
 
-    def _push(self, x: NDArray, seq: NDArray) -> list[tuple[int, int]]:
-        lo, hi = self._append(x, seq)
-        first = max(0, lo - self.max_span, self._root)  # no path starts before the committed key
-        b = np.arange(first, hi)
-        t = np.arange(lo, hi)
-        C = self._costs(b, t)                      # (hi - first, m)
-        head = self._head(t) if self._root < 0 else None
-        F, bp, anc = self._F, self._bp, self._anc
+    def _push(self, x: NDArray, seq: NDArray, last: bool = False) -> list[tuple[int, int]]:
+        lo, hi = self._append(x, seq) if len(x) else (self._n, self._n)
+        rows = np.arange(lo, hi)
+        rows = rows[self._seq[rows] % self.stride == 0]
+        if last and self._n and (not self._nn or self._row[self._nn - 1] != self._n - 1):
+            rows = np.r_[rows, self._n - 1]  # the last frame is a candidate
+        if not len(rows):
+            return []
+        n0, n1 = self._add_nodes(rows)
+        first = c0 = max(0, self._root)
+        C = self._costs(slice(c0, n1), slice(n0, n1))  # (n1 - c0, len(rows))
+        head = self._head(rows) if self._root < 0 else None
+        F, bp, anc, aseq, nseq = self._F, self._bp, self._anc, self._aseq, self._seq[self._row[:n1]]
+        starts = np.searchsorted(nseq[c0:n1], nseq[n0:n1] - self.max_span) + c0  # segments <= max_span
         out = []
-        for c, r in enumerate(range(lo, hi)):
-            start = max(first, r - self.max_span, self._root if self._root >= 0 else first)
-            cand = F[start:r] + C[start - first : r - first, c]
-            # a path whose first key was due at the previous frame and not committed is dead:
-            # extending it could only emit that key late
-            late = self._seq[r - 1] - self._seq[anc[start:r]] >= self.commit_after
-            if self._root >= start:
-                late[self._root - start] = False  # from the committed key, the first key is r
-            cand[late] = np.inf
+        for c, r in enumerate(range(n0, n1)):
+            s = int(nseq[r])
+            start = max(int(starts[c]), first)
+            cand = F[start:r] + C[start - c0 : r - c0, c]
+            if self._prev is not None:
+                # a path whose first key was due at the previous candidate and not committed is
+                # dead: extending it could only emit that key late (the root's aseq is never due)
+                cand[aseq[start:r] <= self._prev - self.commit_after] = np.inf
             best = int(np.argmin(cand)) if len(cand) else -1
             value = cand[best] if best >= 0 else np.inf
-            if head is not None and r <= self.max_span and head[c] <= value:
-                F[r], bp[r], anc[r] = self.key_cost + head[c], -1, r
-            elif best >= 0 and np.isfinite(value):
+            self._prev = s
+            if head is not None and s - self._origin[0] <= self.max_span and head[c] <= value:
+                F[r], bp[r], anc[r], aseq[r] = self.key_cost + head[c], -1, r, s
+            elif value < np.inf:
                 p = start + best
                 F[r], bp[r] = self.key_cost + value, p
-                anc[r] = r if p == self._root else anc[p]
+                if p == self._root:
+                    anc[r], aseq[r] = r, s
+                else:
+                    anc[r], aseq[r] = anc[p], aseq[p]
             else:
-                F[r] = np.inf
                 continue
-            a = int(anc[r])
-            if self._seq[r] - self._seq[a] >= self.commit_after:
-                out.append((int(self._seq[a]), int(self._seq[r])))
-                self._commit(a, r)
+            if s - aseq[r] >= self.commit_after and not last:
+                out.append((int(aseq[r]), s))
+                self._commit(int(anc[r]), r)
+                first = max(first, self._root)
                 head = None
         return out
 
     def _commit(self, a: int, newest: int) -> None:
-        """Key row ``a`` is final: keep the paths through it, re-anchor them on it."""
+        """Key node ``a`` is final: keep the paths through it (their costs stay: they count
+        from the same start), re-anchor them on it."""
         F, bp, anc = self._F, self._bp, self._anc
-        rows = np.arange(a + 1, newest + 1)
-        keep = anc[rows] == a  # F[a] stays: the survivors' costs count from the same start
-        F[rows[~keep]] = np.inf
-        F[: a] = np.inf
-        # new first key after a of each kept row: walk up until the parent is a (pointer jumping)
-        kept = rows[keep]
-        f = np.where(bp[kept] == a, kept, bp[kept])
+        nodes = np.arange(a + 1, newest + 1)
+        keep = anc[nodes] == a
+        F[nodes[~keep]] = np.inf
+        F[:a] = np.inf
+        kept = nodes[keep]
+        # new first key after a of each kept node: walk up until the parent is a (pointer jumping)
         table = np.arange(len(F))
-        table[kept] = f
+        table[kept] = np.where(bp[kept] == a, kept, bp[kept])
         for _ in range(int(np.ceil(np.log2(max(len(kept), 1)))) + 1):
             table[kept] = table[table[kept]]
         anc[kept] = table[kept]
+        self._aseq[kept] = self._seq[self._row[anc[kept]]]
+        self._aseq[a] = _NEVER  # paths from the committed key: their first key is the next one
         self._root = a
         self.committed += 1
 
     def flush(self) -> list[tuple[int, int]]:
         """End of stream: every key not yet committed on the best path to the last frame
-        (a key too: so no key waits longer than ``commit_after``)."""
+        (a key too: so no key waits longer than the bound)."""
+        out = []
+        if self._pending:
+            x = np.concatenate([p[0] for p in self._pending])
+            seq = np.concatenate([p[1] for p in self._pending])
+            newest = int(seq[-1])
+            for c in range(0, len(seq), _CHUNK):
+                out += [(key, newest) for key, _ in self._push(x[c : c + _CHUNK], seq[c : c + _CHUNK])]
+        self._pending = []
         if self._n == 0:
-            return []
-        j = self._n - 1
-        newest = int(self._seq[j])
+            return out
+        self._push(np.zeros((0, self.D)), np.zeros(0, dtype=np.int64), last=True)
+        j = self._nn - 1
+        newest = int(self._seq[self._n - 1])
         path = []
         while j >= 0 and j != self._root:
             path.append(j)
             j = int(self._bp[j])
-        out = [(int(self._seq[r]), newest) for r in reversed(path)]
-        self.committed += len(out)
-        self._n, self._root, self._origin = 0, -1, None
+        out += [(int(self._seq[self._row[r]]), newest) for r in reversed(path)]
+        self.committed += len(path)
+        self._n, self._nn, self._root, self._origin, self._prev = 0, 0, -1, None, None
         return out

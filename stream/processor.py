@@ -109,9 +109,11 @@ class ProcessorConfig:
 
     ``selector``: ``"error"`` or ``"thesis"`` (see the module). For ``"error"``,
     ``key_error`` is the fraction of body height that prices a key and
-    ``max_span`` the longest interval between two keys, in seconds; keys are
-    committed ``max_latency`` after they happen. ``persist`` is the thesis
-    selector's.
+    ``max_span`` the longest interval between two keys, in seconds;
+    ``key_rate`` how many frames per second may be keys (every second frame at
+    120 Hz, all at 60 Hz and below: the keyer's work falls with the square of
+    that stride). Keys are committed at most ``max_latency`` after they happen.
+    ``persist`` is the thesis selector's.
     """
 
     k: int = 8
@@ -126,12 +128,13 @@ class ProcessorConfig:
     selector: str = "error"
     key_error: float = 0.01
     max_span: float = 2.0
+    key_rate: float = 30.0
 
     def __post_init__(self) -> None:
         if self.selector not in SELECTORS:
             raise ValueError(f"unknown selector {self.selector!r}; expected one of {', '.join(SELECTORS)}")
-        if not (self.key_error > 0 and self.max_span > self.max_latency):
-            raise ValueError("key_error must be positive and max_span longer than max_latency")
+        if not (self.key_error > 0 and self.key_rate > 0 and self.max_span > self.max_latency):
+            raise ValueError("key_error and key_rate must be positive and max_span longer than max_latency")
         if self.k < 1 or self.persist < 1 or self.max_components < 1:
             raise ValueError("k, persist and max_components must be positive")
         if not (self.refit > 0 and self.warmup > 0 and self.max_latency > 0 and self.fit_rate > 0):
@@ -221,6 +224,8 @@ class KeyframeProcessor:
         n = len(positions)
         if n == 0:
             return []
+        if not np.isfinite(positions.sum(dtype=np.float64)):  # one reduction: nan and inf propagate
+            raise ValueError("positions contain nan or inf")
         seq = np.arange(self.last_seq + 1, self.last_seq + 1 + n) if seq is None else np.asarray(seq, dtype=np.int64)
         if seq[0] <= self.last_seq or np.any(np.diff(seq) <= 0):
             raise ValueError("frames must come in increasing seq order")
@@ -254,12 +259,23 @@ class KeyframeProcessor:
     def _make_keyer(self, first: NDArray) -> None:
         c = self.config
         height = body_height(self.skeleton, first[None].astype(np.float64), self.skeleton.offsets[None])
-        key_cost = len(self._joints) * (c.key_error * height) ** 2 * self.fps
-        span = max(int(round(c.max_span * self.fps)), self._latency_frames + 1)
-        self.keyer = Keyer(3 * len(self._joints), key_cost, self._latency_frames - 1, span)
+        # the keyer sees every stride-th frame (its candidates and the samples of its error, which
+        # at 120 Hz is the same as every frame's to a few per cent), so a key is priced for those
+        self._key_stride = stride = max(int(round(self.fps / c.key_rate)), 1)
+        key_cost = len(self._joints) * (c.key_error * height) ** 2 * self.fps / stride
+        # the recursion runs five times a second: its fixed cost per run (about 0.2 ms of numpy calls)
+        # shared by a fifth of a second of frames
+        group = max(int(round(self.fps / 5.0)), 1)
+        # committed at a candidate (up to stride - 1 late), emitted with the next group (up to group later)
+        commit = max(self._latency_frames - stride - group, 1)
+        span = max(int(round(c.max_span * self.fps)), commit + 1)
+        self.keyer = Keyer(3 * len(self._joints), key_cost, commit, span, 1, group)
 
-    def _keyer_push(self, seq: NDArray) -> list:
-        """Frames whose score is known go to the keyer; its keys become segments."""
+    def _keyer_push(self, seq: NDArray, last: bool = False) -> list:
+        """Frames whose score is known go to the keyer (every stride-th, and the last of the
+        stream); its keys become segments."""
+        if not last:
+            seq = seq[seq % self._key_stride == 0]
         if not len(seq):
             return []
         x = self._ring_pos[seq % self._ring_size][:, self._joints].reshape(len(seq), -1)
@@ -294,7 +310,7 @@ class KeyframeProcessor:
             if self.config.selector == "thesis":
                 events += self._events(self.segmenter.push(last, self._tail_label[-1:], np.array([np.nan])))
             else:
-                events += self._events(self._keyer_push(last))
+                events += self._events(self._keyer_push(last, last=True))
             self._tail_seq = self._tail_seq[:0]
         if self.config.selector == "thesis":
             events += self._events(self.segmenter.flush(self.last_seq))
@@ -309,7 +325,11 @@ class KeyframeProcessor:
         return (z - self._pca_mean) @ self._components[: self.pca_dims].T
 
     def _refit(self) -> None:
-        with _one_thread():
+        import sklearn
+
+        # the rows are finite (checked on the way in) and the parameters fixed: skip
+        # scikit-learn's per-call validation, a third of a refit's time here
+        with _one_thread(), sklearn.config_context(assume_finite=True, skip_parameter_validation=True):
             self._refit_model()
         if self.observer is not None:
             self.observer.refit(self.last_seq, self.centres)

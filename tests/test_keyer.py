@@ -18,8 +18,8 @@ def slash():
     return m, m.positions[:, ~m.skeleton.end_site]
 
 
-def run(p, key_cost, commit_after, max_span, cuts=None):
-    k = Keyer(p.shape[1] * 3, key_cost, commit_after, max_span)
+def run(p, key_cost, commit_after, max_span, cuts=None, stride=1, group=1):
+    k = Keyer(p.shape[1] * 3, key_cost, commit_after, max_span, stride, group)
     x, seq = p.reshape(len(p), -1), np.arange(len(p))
     out = []
     for lo, hi in zip(*(cuts or ([0], [len(p)]))):
@@ -44,10 +44,11 @@ def test_a_delay_bound_costs_little_and_is_kept(slash):
     m, p = slash
     lam = p.shape[1] * (0.01 * m.height) ** 2 * m.fps
     bound = int(0.5 * m.fps)
-    out = run(p, lam, bound, 2 * int(m.fps))
+    out = run(p, lam, bound, 2 * int(m.fps), stride=2, group=3)
     keys = np.array([s for s, _ in out])
     assert np.all(np.diff(keys) > 0) and keys[-1] == len(p) - 1
-    assert max(d - s for s, d in out) <= bound
+    assert np.all(keys[:-1] % 2 == 0)  # candidates: every second frame, and the last
+    assert max(d - s for s, d in out) <= bound + 2 - 1 + 3
     k = len(keys)
     opt = optimal_path(p, k).cost[k]
     sse = total_squared_error(p, keys)
@@ -55,13 +56,14 @@ def test_a_delay_bound_costs_little_and_is_kept(slash):
     assert sse < total_squared_error(p, uniform(len(p), k))
 
 
-def test_batching_does_not_change_keys(slash):
+@pytest.mark.parametrize("stride,group", [(1, 1), (2, 4)])
+def test_batching_does_not_change_keys(slash, stride, group):
     m, p = slash
     lam = p.shape[1] * (0.01 * m.height) ** 2 * m.fps
-    whole = run(p, lam, 30, 60)
+    whole = run(p, lam, 30, 60, stride=stride, group=group)
     cuts = np.sort(np.random.default_rng(0).choice(np.arange(1, len(p)), 50, replace=False))
-    parts = run(p, lam, 30, 60, (np.r_[0, cuts], np.r_[cuts, len(p)]))
-    ones = run(p, lam, 30, 60, (np.arange(len(p)), np.arange(1, len(p) + 1)))
+    parts = run(p, lam, 30, 60, (np.r_[0, cuts], np.r_[cuts, len(p)]), stride=stride, group=group)
+    ones = run(p, lam, 30, 60, (np.arange(len(p)), np.arange(1, len(p) + 1)), stride=stride, group=group)
     assert whole == parts == ones and len(whole) > 10
 
 
