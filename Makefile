@@ -1,10 +1,12 @@
-# make test | make demo | make bench -- each sets itself up in .venv from a bare python3.
+# make test | make demo | make bench | make eval -- each sets itself up in .venv from a bare python3.
 PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 
-.PHONY: test demo bench clean
+EVAL_DATA ?= ../shared/data
+
+.PHONY: test demo bench eval clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -24,6 +26,10 @@ demo: $(STAMP)
 bench: $(STAMP)
 	$(BIN)/python tests/benchmarks/run.py
 	$(BIN)/python tests/benchmarks/live.py
+
+# every selector on every shared clip at 5% keyframes, the table and examples/evaluation.png
+eval: $(STAMP)
+	$(BIN)/kfm evaluate $(EVAL_DATA) --ratio 0.05 --json evaluation.json --plot examples/evaluation.png
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache

@@ -1,4 +1,5 @@
-"""The ``kfm`` command line: ``info``, ``extract``, ``replay``, ``monitor``, ``listen``.
+"""The ``kfm`` command line: ``info``, ``extract``, ``evaluate``, ``replay``, ``monitor``, ``listen``,
+``compare``, ``demo``.
 
 Bad input (a malformed file, an impossible ``-k``) prints one line,
 ``kfm: error: FILE:LINE: reason``, on stderr and exits with status 2.
@@ -169,9 +170,117 @@ def _processor_config(args: argparse.Namespace):
 
     try:
         return ProcessorConfig(k=args.k, refit=args.refit, max_latency=args.max_latency, persist=args.persist,
-                               seed=args.seed)
+                               seed=args.seed, selector=args.selector, key_error=args.key_error)
     except ValueError as e:
         raise UsageError(str(e)) from None
+
+
+def _add_selector_args(p: argparse.ArgumentParser) -> None:
+    from .processor import SELECTORS
+
+    p.add_argument("--selector", choices=SELECTORS, default="error",
+                   help="which frames become keyframes: 'error' (least reconstruction error, the default) or "
+                   "'thesis' (per cluster run, where the motion turns most)")
+    p.add_argument("--key-error", type=float, default=0.01, metavar="F",
+                   help="the error selector's price of a key, as a fraction of body height (default 0.01; "
+                   "larger: fewer keys)")
+
+
+def _motion_files(paths: Sequence[str]) -> list[Path]:
+    """Files named, and the .bvh / .amc files under folders named, in sorted order."""
+    from replay.load import MOTION_SUFFIXES
+
+    files: list[Path] = []
+    for p in map(Path, paths):
+        if p.is_dir():
+            found = sorted(f for f in p.rglob("*") if f.suffix.lower() in MOTION_SUFFIXES and f.is_file())
+            if not found:
+                raise UsageError(f"{p}: no .bvh or .amc files in this folder")
+            files += found
+        else:
+            files.append(p)  # a missing or unknown file is reported when it is read
+    return files
+
+
+class _Progress:
+    """A bar over files on stderr (a line per file when stderr is not a terminal)."""
+
+    def __init__(self, total: int) -> None:
+        self.total, self.tty, self.t0 = total, sys.stderr.isatty(), time.perf_counter()
+
+    def show(self, done: int, name: str, step: str = "") -> None:
+        width = 24
+        bar = "#" * (width * done // max(self.total, 1))
+        line = f"[{bar:<{width}}] {done}/{self.total} {name} {step}"
+        if self.tty:
+            sys.stderr.write(f"\r{line[:100]:<100}")
+        elif not step:
+            sys.stderr.write(f"kfm evaluate: {line}\n")
+        sys.stderr.flush()
+
+    def close(self) -> None:
+        if self.tty:
+            sys.stderr.write("\n")
+        sys.stderr.write(f"kfm evaluate: {self.total} files in {time.perf_counter() - self.t0:.1f} s\n")
+
+
+def _evaluate(args: argparse.Namespace) -> int:
+    from .evaluate import METHODS, PLOT_RATIOS, evaluate_motion, summarize
+    from .report import clip_table, plot_curves, summary_table
+
+    methods = [m for spec in args.methods for m in spec.split(",") if m] if args.methods else list(METHODS)
+    unknown = [m for m in methods if m not in METHODS]
+    if unknown:
+        raise UsageError(f"unknown method {unknown[0]!r}; expected some of {', '.join(METHODS)}")
+    if "optimal" not in methods:
+        methods.insert(0, "optimal")  # every ratio is to it
+    if args.ratio is not None and not 0 < args.ratio <= 1:
+        raise UsageError(f"--ratio must be in (0, 1], not {args.ratio:g}")
+    if args.k < 1:
+        raise UsageError(f"-k must be at least 1, not {args.k}")
+    if args.plot:
+        try:
+            import matplotlib  # noqa: F401
+        except ImportError:
+            raise UsageError("--plot needs matplotlib: pip install 'kfm[plot]' (make eval installs it)") from None
+    files = _motion_files(args.paths)
+    progress = _Progress(len(files))
+    clips: list[dict] = []
+    failed: list[dict] = []
+    for i, f in enumerate(files):
+        progress.show(i, f.name)
+        try:
+            m = load_motion(f)
+            result = evaluate_motion(m, k=args.k, ratio=args.ratio, methods=methods,
+                                     curve_ratios=PLOT_RATIOS if args.plot else (),
+                                     on_method=lambda step, i=i, f=f: progress.show(i, f.name, step))
+        except (MocapFormatError, ValueError) as e:
+            message = str(e) if isinstance(e, MocapFormatError) else f"{f}: {e}"
+            print(f"\nkfm: error: {message}" if progress.tty else f"kfm: error: {message}", file=sys.stderr)
+            failed.append({"file": str(f), "error": message})
+            continue
+        clips.append({"file": str(f), **result})
+        if not args.quiet:
+            print(clip_table(str(f), clips[-1]), flush=True)
+    progress.show(len(files), "")
+    progress.close()
+    summary = summarize(clips) if clips else {}
+    if clips:
+        print(summary_table(summary, len(clips)))
+    if failed:
+        print(f"kfm evaluate: {len(failed)} of {len(files)} files failed", file=sys.stderr)
+    if args.json:
+        doc = {"methods": methods, "k": None if args.ratio is not None else args.k, "ratio": args.ratio,
+               "clips": clips, "summary": summary, "failed": failed}
+        text = json.dumps(doc, indent=1)
+        if args.json == "-":
+            print(text)
+        else:
+            Path(args.json).write_text(text + "\n")
+    if args.plot and clips:
+        plot_curves(clips, args.plot, title=f"{len(clips)} clips")
+        print(f"kfm evaluate: wrote {args.plot}", file=sys.stderr)
+    return 2 if failed or not clips else 0
 
 
 def _monitor(args: argparse.Namespace) -> int:
@@ -391,6 +500,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--poses-bvh", metavar="OUT", help="write the key poses as a BVH, one frame per keyframe")
     p.set_defaults(run=_extract)
 
+    from .evaluate import METHODS
+
+    p = sub.add_parser("evaluate", help="keyframe quality of every selector against the exact optimum",
+                       description="Measure each method's keyframes on motion files: reconstruction error "
+                       "(linear interpolation between keys), coverage, and the ratio to the exact optimum "
+                       "with as many keys. The stream methods run the live processor and pick their own count.")
+    p.add_argument("paths", nargs="+", metavar="PATH", help="motion files or folders (searched for .bvh and .amc)")
+    p.add_argument("-k", type=int, default=5, help="keyframes per clip (default 5)")
+    p.add_argument("--ratio", type=float, metavar="R", help="keyframes as a fraction of each clip's frames "
+                   "(instead of -k), e.g. 0.05")
+    p.add_argument("--methods", nargs="+", metavar="NAME", help="some of: " + ", ".join(METHODS)
+                   + " (default all; optimal is always included)")
+    p.add_argument("--json", metavar="OUT", help="write every number as JSON ('-' for stdout)")
+    p.add_argument("--plot", metavar="OUT.png", help="also draw error against keyframe ratio (2.5, 5, 10, 20%%) "
+                   "per method (needs matplotlib)")
+    p.add_argument("-q", "--quiet", action="store_true", help="only the summary, not a table per clip")
+    p.set_defaults(run=_evaluate)
+
     from replay.replayer import DEFAULT_ZMQ
 
     from .server import DEFAULT_EVENTS
@@ -429,6 +556,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--print-events", action="store_true", help="also print events (without poses) as JSON lines")
     p.add_argument("--until-end", action="store_true", help="exit when every stream seen has ended")
     p.add_argument("--idle-exit", type=float, metavar="S", help="exit after S seconds without input")
+    _add_selector_args(p)
     p.add_argument("--rerun", nargs="+", metavar="MODE", help="show it in Rerun: spawn | save PATH | serve [PORT] | "
                    "connect [URL] | none (the default)")
     p.set_defaults(run=_monitor)
@@ -457,6 +585,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-latency", type=float, default=1.0, metavar="S", help=argparse.SUPPRESS)
     p.add_argument("--persist", type=int, default=3, metavar="N", help=argparse.SUPPRESS)
     p.add_argument("--seed", type=int, default=0, help=argparse.SUPPRESS)
+    _add_selector_args(p)
     p.set_defaults(run=_demo)
 
     p = sub.add_parser("listen", help="print keyframe events as JSON lines",

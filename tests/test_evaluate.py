@@ -1,0 +1,102 @@
+"""`kfm evaluate`: every method against the optimum, the JSON, the figure, bad input."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from conftest import DATA
+from replay import load_motion
+from stream.evaluate import METHODS, evaluate_motion, summarize
+
+FIELDS = {"keys", "mpjpe", "mpjpe_pct", "rmse", "max_frame_error", "coverage_pct", "ratio_to_optimal"}
+
+
+def kfm(*args, timeout=300):
+    return subprocess.run([sys.executable, "-m", "stream.cli", *map(str, args)], capture_output=True, text=True,
+                          timeout=timeout)
+
+
+@pytest.fixture(scope="module")
+def walk():
+    return load_motion(DATA / "asfamc" / "cmu_16" / "16_15.amc")
+
+
+def test_every_method_against_the_optimum(walk):
+    r = evaluate_motion(walk, k=6, curve_ratios=(0.05,))
+    assert r["frames"] == 471 and r["k"] == 6 and set(r["methods"]) == set(METHODS)
+    for name, m in r["methods"].items():
+        assert FIELDS <= set(m), name
+        assert m["ratio_to_optimal"] >= 1 - 1e-5, name  # nothing beats the exact optimum with as many keys
+        if not name.startswith("stream"):
+            assert m["keys"] == 6 == len(m["frames"])
+    assert r["methods"]["optimal"]["ratio_to_optimal"] == pytest.approx(1.0, abs=1e-5)
+    s = r["methods"]["stream"]
+    assert s["uniform_rmse"] > s["rmse"] >= s["optimal_rmse"] * (1 - 1e-5)  # the live selector earns its place
+    assert s["ratio_to_optimal"] < 1.25
+    assert set(r["curve"]["0.05"]) == set(METHODS) - {"stream", "stream-thesis"}
+    assert r["curve"]["0.05"]["optimal"]["keys"] == round(0.05 * 471)
+
+
+def test_summary_medians_and_means():
+    clips = [{"frames": 10, "fps": 10, "methods": {"uniform": {"keys": k, "mpjpe_pct": e, "coverage_pct": 1.0,
+                                                               "ratio_to_optimal": r}}}
+             for k, e, r in [(2, 1.0, 1.5), (4, 2.0, 2.0), (6, 6.0, 1.0)]]
+    s = summarize(clips)["uniform"]
+    assert s["clips"] == 3
+    assert s["mpjpe_pct"] == {"median": 2.0, "mean": 3.0}
+    assert s["ratio_to_optimal"] == {"median": 1.5, "mean": 1.5}
+    assert s["keys"]["median"] == 4.0
+
+
+def test_cli_folder_bad_file_json_and_plot(tmp_path):
+    bad = tmp_path / "broken.bvh"
+    bad.write_text("HIERARCHY\nROOT Hips\n{\n  OFFSET 0 0\n")
+    out, png = tmp_path / "eval.json", tmp_path / "eval.png"
+    r = kfm("evaluate", DATA / "asfamc" / "cmu_16", bad, DATA / "bvh" / "bandai_1_bow_normal_001.bvh",
+            "--ratio", "0.05", "--methods", "uniform,greedy", "stream", "--json", out, "--plot", png)
+    assert r.returncode == 2, r.stderr
+    errors = [line for line in r.stderr.splitlines() if line.startswith("kfm: error:")]
+    assert len(errors) == 1 and "broken.bvh" in errors[0]  # named, on one line; the others went on
+    assert "3/3" in r.stderr and "1 of 3 files failed" in r.stderr
+    doc = json.loads(out.read_text())
+    assert [c["file"].split("/")[-1] for c in doc["clips"]] == ["16_15.amc", "bandai_1_bow_normal_001.bvh"]
+    assert doc["failed"][0]["file"].endswith("broken.bvh")
+    for c in doc["clips"]:
+        assert set(c["methods"]) == {"optimal", "uniform", "greedy", "stream"}
+        assert c["k"] == max(2, round(0.05 * c["frames"]))
+        for m in c["methods"].values():
+            assert FIELDS <= set(m)
+    assert set(doc["summary"]) == {"optimal", "uniform", "greedy", "stream"}
+    assert doc["summary"]["stream"]["beats_uniform"] == 2
+    assert "summary over 2 clips" in r.stdout and "x optimum" in r.stdout
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
+
+
+@pytest.mark.parametrize("args,message", [
+    (["--methods", "best"], "unknown method 'best'; expected some of " + ", ".join(METHODS)),
+    (["--ratio", "1.5"], "--ratio must be in (0, 1], not 1.5"),
+    (["-k", "0"], "-k must be at least 1, not 0"),
+])
+def test_cli_bad_arguments_are_one_line_exit_2(args, message):
+    r = kfm("evaluate", DATA / "bvh" / "bandai_1_bow_normal_001.bvh", *args)
+    assert r.returncode == 2 and r.stderr.strip().splitlines() == [f"kfm: error: {message}"]
+
+
+def test_cli_empty_folder(tmp_path):
+    r = kfm("evaluate", tmp_path)
+    assert r.returncode == 2 and r.stderr.strip() == f"kfm: error: {tmp_path}: no .bvh or .amc files in this folder"
+
+
+def test_nan_input_is_refused(walk):
+    from stream import KeyframeProcessor
+
+    p = KeyframeProcessor(walk.skeleton, walk.fps)
+    x = walk.positions[:10].copy()
+    x[3, 2, 1] = np.nan
+    with pytest.raises(ValueError, match="nan or inf"):
+        p.learn_many(x)
