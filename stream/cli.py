@@ -243,6 +243,12 @@ def _evaluate(args: argparse.Namespace) -> int:
             import matplotlib  # noqa: F401
         except ImportError:
             raise UsageError("--plot needs matplotlib: pip install 'kfm[plot]' (make eval installs it)") from None
+    from .processor import ProcessorConfig
+
+    try:
+        stream_config = ProcessorConfig(max_latency=args.max_latency, key_error=args.key_error)
+    except ValueError as e:
+        raise UsageError(str(e)) from None
     files = _motion_files(args.paths)
     progress = _Progress(len(files))
     clips: list[dict] = []
@@ -253,7 +259,8 @@ def _evaluate(args: argparse.Namespace) -> int:
             m = load_motion(f)
             result = evaluate_motion(m, k=args.k, ratio=args.ratio, methods=methods,
                                      curve_ratios=PLOT_RATIOS if args.plot else (),
-                                     on_method=lambda step, i=i, f=f: progress.show(i, f.name, step))
+                                     on_method=lambda step, i=i, f=f: progress.show(i, f.name, step),
+                                     stream_config=stream_config)
         except (MocapFormatError, ValueError) as e:
             message = str(e) if isinstance(e, MocapFormatError) else f"{f}: {e}"
             print(f"\nkfm: error: {message}" if progress.tty else f"kfm: error: {message}", file=sys.stderr)
@@ -271,6 +278,7 @@ def _evaluate(args: argparse.Namespace) -> int:
         print(f"kfm evaluate: {len(failed)} of {len(files)} files failed", file=sys.stderr)
     if args.json:
         doc = {"methods": methods, "k": None if args.ratio is not None else args.k, "ratio": args.ratio,
+               "stream_config": {"max_latency": args.max_latency, "key_error": args.key_error},
                "clips": clips, "summary": summary, "failed": failed}
         text = json.dumps(doc, indent=1)
         if args.json == "-":
@@ -515,6 +523,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", metavar="OUT", help="write every number as JSON ('-' for stdout)")
     p.add_argument("--plot", metavar="OUT.png", help="also draw error against keyframe ratio (2.5, 5, 10, 20%%) "
                    "per method (needs matplotlib)")
+    p.add_argument("--max-latency", type=float, default=1.0, metavar="S",
+                   help="the stream methods' --max-latency (default 1)")
+    p.add_argument("--key-error", type=float, default=0.01, metavar="F", help="the stream method's --key-error "
+                   "(default 0.01)")
     p.add_argument("-q", "--quiet", action="store_true", help="only the summary, not a table per clip")
     p.set_defaults(run=_evaluate)
 

@@ -39,18 +39,22 @@ STREAM_METHODS = ("stream", "stream-thesis")
 PLOT_RATIOS = (0.025, 0.05, 0.10, 0.20)
 
 
-def stream_keys(motion: Motion, selector: str = "error") -> NDArray:
+def stream_keys(motion: Motion, selector: str = "error", config=None) -> NDArray:
     """The keyframes the live processor emits on ``motion`` fed in one go (the events do
-    not depend on batching), with the default configuration and ``selector``."""
+    not depend on batching), with ``config`` (a :class:`~stream.processor.ProcessorConfig`,
+    default the defaults) and ``selector``."""
+    from dataclasses import replace
+
     from .processor import KeyframeProcessor, ProcessorConfig
 
-    proc = KeyframeProcessor(motion.skeleton, motion.fps, config=ProcessorConfig(selector=selector))
+    config = replace(config or ProcessorConfig(), selector=selector)
+    proc = KeyframeProcessor(motion.skeleton, motion.fps, config=config)
     events = proc.learn_many(motion.positions) + proc.flush()
     return np.unique(np.array([e["seq"] for e in events], dtype=np.intp))
 
 
-def select(method: str, motion: Motion, k: int, joints: NDArray) -> NDArray:
-    """Sorted keys of one method (the stream methods ignore ``k``)."""
+def select(method: str, motion: Motion, k: int, joints: NDArray, stream_config=None) -> NDArray:
+    """Sorted keys of one method (the stream methods ignore ``k`` and use ``stream_config``)."""
     p = motion.positions[:, joints]
     if method == "uniform":
         return uniform(motion.n_frames, k)
@@ -63,9 +67,9 @@ def select(method: str, motion: Motion, k: int, joints: NDArray) -> NDArray:
 
         return extract_keyframes(motion, k=k, features=method.split("-")[1]).indices
     if method == "stream":
-        return stream_keys(motion, "error")
+        return stream_keys(motion, "error", stream_config)
     if method == "stream-thesis":
-        return stream_keys(motion, "thesis")
+        return stream_keys(motion, "thesis", stream_config)
     raise ValueError(f"unknown method {method!r}; expected one of {', '.join(METHODS)}")
 
 
@@ -96,7 +100,7 @@ def _measure(motion: Motion, keys: NDArray, joints: NDArray, root: int, optimal_
 
 
 def evaluate_motion(motion: Motion, k: int | None = 5, ratio: float | None = None, methods=METHODS,
-                    curve_ratios=(), on_method: Callable[[str], None] | None = None) -> dict:
+                    curve_ratios=(), on_method: Callable[[str], None] | None = None, stream_config=None) -> dict:
     """Every method on one motion at k keys (or ``ratio`` of its frames), and, for each of
     ``curve_ratios``, every method but the stream ones at that ratio.
 
@@ -122,7 +126,7 @@ def evaluate_motion(motion: Motion, k: int | None = 5, ratio: float | None = Non
         if m in STREAM_METHODS:
             if on_method:
                 on_method(m)
-            keys[m] = select(m, motion, k, joints)
+            keys[m] = select(m, motion, k, joints, stream_config)
     counts = {k, *(count(r) for r in curve_ratios), *(len(v) for v in keys.values())}
     if on_method:
         on_method("optimal")

@@ -74,20 +74,25 @@ def plot_curves(clips: list[dict], out: str | Path, title: str = "") -> None:
 
         axes[0].plot(np.array(ratios) * 100, med("mpjpe_pct"), marker="o", label=m)
         axes[1].plot(np.array(ratios) * 100, med("ratio_to_optimal"), marker="o", label=m)
-    for m in ("stream", "stream-thesis"):
+    for m, colour, marker in (("stream", "black", "x"), ("stream-thesis", "tab:gray", "+")):
         pts = [(c["methods"][m]["keys"] / c["frames"] * 100, c["methods"][m]["mpjpe_pct"],
                 c["methods"][m]["ratio_to_optimal"]) for c in clips if m in c["methods"]]
         if pts:
             x, y, r = np.array(pts).T
-            axes[0].scatter(x, y, marker="x", label=f"{m} (per clip)")
-            axes[1].scatter(x, r, marker="x", label=f"{m} (per clip)")
+            axes[0].scatter(x, y, marker=marker, color=colour, label=f"{m} (per clip, its own count)")
+            axes[1].scatter(x, r, marker=marker, color=colour, label=f"{m} (per clip, its own count)")
     for ax, label in zip(axes, ("MPJPE, % of body height (median over clips)", "RMSE / optimum's RMSE (median)")):
         ax.set_xscale("log")
         ax.set_xlabel("keyframes, % of frames")
         ax.set_ylabel(label)
         ax.grid(True, which="both", alpha=0.3)
-    axes[1].set_yscale("log")
-    axes[0].set_yscale("log")
+    from matplotlib.ticker import ScalarFormatter
+
+    for ax in axes:
+        ax.set_yscale("log")
+        for axis in (ax.xaxis, ax.yaxis):
+            axis.set_major_formatter(ScalarFormatter())
+            axis.set_minor_formatter(ScalarFormatter() if axis is ax.yaxis and ax is axes[1] else plt.NullFormatter())
     axes[0].legend(fontsize=8)
     if title:
         fig.suptitle(title)

@@ -81,6 +81,7 @@ def test_cli_folder_bad_file_json_and_plot(tmp_path):
     (["--methods", "best"], "unknown method 'best'; expected some of " + ", ".join(METHODS)),
     (["--ratio", "1.5"], "--ratio must be in (0, 1], not 1.5"),
     (["-k", "0"], "-k must be at least 1, not 0"),
+    (["--key-error", "0"], "key_error and key_rate must be positive and max_span longer than max_latency"),
 ])
 def test_cli_bad_arguments_are_one_line_exit_2(args, message):
     r = kfm("evaluate", DATA / "bvh" / "bandai_1_bow_normal_001.bvh", *args)

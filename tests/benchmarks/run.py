@@ -81,6 +81,51 @@ def bench_features(repeat: int) -> bool:
     return True
 
 
+def bench_optimal() -> bool:
+    """The exact optimum at 5% keyframes: the table of segment costs and 230 layers."""
+    from replay import read_bvh
+    from stream.selectors import greedy, minimax, optimal_path, uniform
+
+    m = read_bvh(CLIP)
+    p = m.positions[:, ~m.skeleton.end_site]
+    k = round(0.05 * m.n_frames)
+    t0 = time.perf_counter()
+    path = optimal_path(p, k)
+    t = time.perf_counter() - t0
+    ok = report(f"optimal: {m.n_frames} frames, k={k} (5%)", f"{t:.2f} s", "<= 10 s", t <= 10 and len(path.keys(k)) == k)
+    for name, fn in (("uniform", lambda: uniform(m.n_frames, k)), ("greedy", lambda: greedy(p, k)),
+                     ("minimax", lambda: minimax(p, k))):
+        t = best_of(fn, 3)
+        report(f"{name}: same clip and k", f"{t * 1e3:.0f} ms", "", True)
+    return ok
+
+
+def bench_keyer(repeat: int) -> bool:
+    """The live error selector alone, fed the clip in one go and frame by frame."""
+    from replay import read_bvh
+    from stream import KeyframeProcessor, ProcessorConfig
+
+    m = read_bvh(CLIP)
+    proc = KeyframeProcessor(m.skeleton, m.fps, config=ProcessorConfig())
+    proc.learn_many(m.positions[:2])  # builds the keyer, as the first frame does
+    x = m.positions[:, proc._joints].reshape(m.n_frames, -1)
+    seq = np.arange(m.n_frames)
+    keep = seq % proc._key_stride == 0
+
+    def run(chunk):
+        proc._make_keyer(m.positions[0])
+        k = proc.keyer
+        for lo in range(0, m.n_frames, chunk):
+            s = seq[lo : lo + chunk]
+            k.push(x[lo : lo + chunk][keep[lo : lo + chunk]], s[keep[lo : lo + chunk]])
+        k.flush()
+
+    t = best_of(lambda: run(m.n_frames), repeat)
+    report("error selector (keyer), one batch", f"{m.n_frames / t:,.0f} fr/s", "", True)
+    t = best_of(lambda: run(1), repeat)
+    return report("error selector (keyer), frame by frame", f"{t / m.n_frames * 1e6:.1f} us/frame", "", True)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=7, help="runs per timing (the best counts), default 7")
@@ -92,6 +137,8 @@ def main(argv: list[str] | None = None) -> int:
     ok = bench_parse(args.repeat)
     ok &= bench_pipeline(args.repeat)
     ok &= bench_features(args.repeat)
+    ok &= bench_keyer(args.repeat)
+    ok &= bench_optimal()
     return 0 if ok else 1
 
 
