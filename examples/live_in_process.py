@@ -28,7 +28,7 @@ def main(argv=None):
     for start in range(0, motion.n_frames, args.batch):
         chunk = motion.positions[start : start + args.batch]
         show(processor.learn_one(chunk[0]) if len(chunk) == 1 else processor.learn_many(chunk))
-    show(processor.flush())  # the end of the stream closes the last segment
+    show(processor.flush())  # the end of the stream emits the keyframes still pending
     print(f"{processor.frames} frames, {processor.events} keyframes, PCA {processor.pca_dims} dims, "
           f"{processor.refits} model updates")
     return 0

@@ -20,6 +20,7 @@ ROOT = Path(__file__).resolve().parents[2]
 DATA = Path(os.environ.get("KFM_DATA", ROOT.parent / "shared" / "data"))
 CLIP = DATA / "bvh" / "cmu_13_29.bvh"  # 31 joints with channels, 4593 frames at 120 Hz
 KFM = shutil.which("kfm", path=str(Path(sys.executable).parent)) or "kfm"
+SELECTOR = "error"  # --selector
 
 
 def report(name: str, value: str, goal: str = "", ok: bool = True) -> bool:
@@ -38,6 +39,12 @@ def rss_mb() -> float:
         return int(f.read().split()[1]) * resource.getpagesize() / 2**20
 
 
+def config():
+    from stream.processor import ProcessorConfig
+
+    return ProcessorConfig(selector=SELECTOR)
+
+
 def bench_in_process() -> bool:
     from replay import read_bvh
     from stream.processor import KeyframeProcessor, warm_up
@@ -46,12 +53,12 @@ def bench_in_process() -> bool:
     m = read_bvh(CLIP)
     best = 0.0
     for _ in range(3):
-        p = KeyframeProcessor(m.skeleton, m.fps, "bench")
+        p = KeyframeProcessor(m.skeleton, m.fps, "bench", config())
         t0 = time.perf_counter()
         p.learn_many(m.positions)
         best = max(best, m.n_frames / (time.perf_counter() - t0))
     report(f"in-process, one batch ({m.n_frames} frames, 31-joint CMU)", f"{best:,.0f} fr/s")
-    p = KeyframeProcessor(m.skeleton, m.fps, "bench")
+    p = KeyframeProcessor(m.skeleton, m.fps, "bench", config())
     p.learn_many(m.positions[:600])
     t = []
     for i in range(600, 1800):
@@ -76,7 +83,7 @@ class Monitoring:
 
             self.rec, _ = open_recording("save", rrd)
             self.sink = RerunSink(self.rec)
-        self.monitor = Monitor(sink=self.sink)
+        self.monitor = Monitor(config(), sink=self.sink)
         self.stop = threading.Event()
         started = threading.Event()
         cfg = ServerConfig(zmq=self.endpoint, events=f"tcp://127.0.0.1:{free_port()}", until_end=True, stats_every=0)
@@ -167,7 +174,12 @@ def bench_memory(minutes: float) -> bool:
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="shorter runs")
+    parser.add_argument("--selector", choices=("error", "thesis"), default="error",
+                        help="the processors' keyframe selector (default error)")
     args = parser.parse_args(argv)
+    global SELECTOR
+    SELECTOR = args.selector
+    print(f"selector: {SELECTOR}")
     if not CLIP.is_file():
         print(f"no benchmark data: {CLIP}", file=sys.stderr)
         return 2
