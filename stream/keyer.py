@@ -11,7 +11,8 @@ delay:
 
 - ``F[t]`` is the least cost of the motion so far with a key at frame t:
   ``F[t] = key_cost + min_b F[b] + C(b, t)``, over the frames b at most
-  ``max_span`` frames back (``C`` as in :func:`stream.selectors.segment_costs`,
+  ``max_span`` frames back, and always the previous one (across a long gap)
+  (``C`` as in :func:`stream.selectors.segment_costs`,
   from prefix sums). Before the first key is committed, frames before t may
   instead hold t's pose (as the reconstruction does before its first key).
 - The best path to the newest frame says which frames are keys. Its first key
@@ -153,6 +154,7 @@ class Keyer:
         cs[:, 6] = np.einsum("nd,nd->n", px_t, xb)
         cs[:, 7] = sc[:, 5]
         self._F[lo:hi] = np.inf
+        self._bp[lo:hi] = -1
         self._nn = hi
         return lo, hi
 
@@ -263,7 +265,7 @@ class Keyer:
         out = []
         for c, r in enumerate(range(n0, n1)):
             s = int(nseq[r])
-            start = max(int(starts[c]), first)
+            start = min(max(int(starts[c]), first), r - 1)  # the previous candidate, even across a long gap
             cand = F[start:r] + C[start - c0 : r - c0, c]
             if self._prev is not None:
                 # a path whose first key was due at the previous candidate and not committed is
@@ -281,9 +283,11 @@ class Keyer:
                     anc[r], aseq[r] = r, s
                 else:
                     anc[r], aseq[r] = anc[p], aseq[p]
-            else:
+            else:  # cannot happen: the previous candidate is always a live predecessor (below)
                 continue
-            if s - aseq[r] >= self.commit_after and not last:
+            # commit every key on r's path that is due (one, unless frames were lost), so that r's
+            # first key is never due at the next candidate: r stays a live predecessor
+            while s - aseq[r] >= self.commit_after and not last:
                 out.append((int(aseq[r]), s))
                 self._commit(int(anc[r]), r)
                 first = max(first, self._root)

@@ -39,7 +39,9 @@ call or frame by frame over a socket gives the same events. Positions are
 rounded to float32 on the way in, as they are on the wire.
 
 Memory is bounded: the frames since the last refit, a ring of the last
-``ring`` frames (for the poses of pending keyframes), the model.
+``ring`` frames (for the poses of pending keyframes), the model, the keyer's
+frames since its last committed key (at most ``max_span`` and
+``max_latency`` worth).
 
 Events are dicts, the JSON of the wire protocol::
 
@@ -110,9 +112,10 @@ class ProcessorConfig:
     ``selector``: ``"error"`` or ``"thesis"`` (see the module). For ``"error"``,
     ``key_error`` is the fraction of body height that prices a key and
     ``max_span`` the longest interval between two keys, in seconds;
-    ``key_rate`` how many frames per second may be keys (every second frame at
-    120 Hz, all at 60 Hz and below: the keyer's work falls with the square of
-    that stride). Keys are committed at most ``max_latency`` after they happen.
+    ``key_rate`` how many frames per second the keyer sees, as candidate keys
+    and as samples of the error (every fourth frame at 120 Hz, all at 30 Hz and
+    below; its work falls with the square of that stride). Keys are emitted at
+    most ``max_latency`` after they happen.
     ``persist`` is the thesis selector's.
     """
 
@@ -328,7 +331,7 @@ class KeyframeProcessor:
         import sklearn
 
         # the rows are finite (checked on the way in) and the parameters fixed: skip
-        # scikit-learn's per-call validation, a third of a refit's time here
+        # scikit-learn's per-call validation
         with _one_thread(), sklearn.config_context(assume_finite=True, skip_parameter_validation=True):
             self._refit_model()
         if self.observer is not None:

@@ -99,3 +99,16 @@ def test_processor_selectors(slash):
     assert total_squared_error(p, thesis) > 1.5**2 * optimal_path(p, len(thesis)).cost[len(thesis)]
     with pytest.raises(ValueError, match="unknown selector"):
         ProcessorConfig(selector="best")
+
+
+def test_a_long_gap_does_not_stall_it(slash):
+    m, p = slash
+    lam = p.shape[1] * (0.01 * m.height) ** 2 * m.fps
+    seq = np.r_[np.arange(0, 150), np.arange(300, len(p))]  # 5 s of frames lost
+    k = Keyer(p.shape[1] * 3, lam, 15, 60)
+    out = k.push(p[seq].reshape(len(seq), -1), seq) + k.flush()
+    keys = np.array([s for s, _ in out])
+    assert np.all(np.diff(keys) > 0) and set(keys) <= set(seq)
+    assert (keys > 300).sum() > 5 and keys[-1] == len(p) - 1  # it goes on after the gap
+    late = [d - s for s, d in out if s >= 300]
+    assert max(late) <= 15 + 1  # away from the gap the bound (commit_after + stride - 1 + group) holds again
