@@ -267,12 +267,12 @@ def _evaluate(args: argparse.Namespace) -> int:
             failed.append({"file": str(f), "error": message})
             continue
         clips.append({"file": str(f), **result})
-        if not args.quiet:
+        if not args.quiet and args.json != "-":  # with --json -, stdout is the JSON alone
             print(clip_table(str(f), clips[-1]), flush=True)
     progress.show(len(files), "")
     progress.close()
     summary = summarize(clips) if clips else {}
-    if clips:
+    if clips and args.json != "-":
         print(summary_table(summary, len(clips)))
     if failed:
         print(f"kfm evaluate: {len(failed)} of {len(files)} files failed", file=sys.stderr)
@@ -520,7 +520,7 @@ def build_parser() -> argparse.ArgumentParser:
                    "(instead of -k), e.g. 0.05")
     p.add_argument("--methods", nargs="+", metavar="NAME", help="some of: " + ", ".join(METHODS)
                    + " (default all; optimal is always included)")
-    p.add_argument("--json", metavar="OUT", help="write every number as JSON ('-' for stdout)")
+    p.add_argument("--json", metavar="OUT", help="write every number as JSON ('-': to stdout, instead of the tables)")
     p.add_argument("--plot", metavar="OUT.png", help="also draw error against keyframe ratio (2.5, 5, 10, 20%%) "
                    "per method (needs matplotlib)")
     p.add_argument("--max-latency", type=float, default=1.0, metavar="S",

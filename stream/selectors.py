@@ -27,7 +27,9 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["OptimalPath", "chord_distance", "greedy", "minimax", "optimal", "optimal_path", "segment_costs",
+MAX_OPTIMAL_FRAMES = 16_000  # the table is T^2 float32: 1 GB at this length
+
+__all__ = ["MAX_OPTIMAL_FRAMES", "OptimalPath", "chord_distance", "greedy", "minimax", "optimal", "optimal_path", "segment_costs",
            "total_squared_error", "uniform"]
 
 
@@ -121,6 +123,9 @@ def optimal_path(positions: NDArray, k_max: int, block: int = 512) -> OptimalPat
     """
     X = _flat(positions)
     T = len(X)
+    if T > MAX_OPTIMAL_FRAMES:
+        raise ValueError(f"{T} frames: the exact optimum's table needs T^2 x 4 bytes "
+                         f"({T * T * 4 / 2**30:.1f} GB); at most {MAX_OPTIMAL_FRAMES} frames")
     k_max = max(1, min(int(k_max), T))
     CT = np.empty((T, T), dtype=np.float32)  # CT[j, i] = C[i, j]: a row is contiguous for the min over i
     for r in range(0, T, block):

@@ -101,3 +101,11 @@ def test_nan_input_is_refused(walk):
     x[3, 2, 1] = np.nan
     with pytest.raises(ValueError, match="nan or inf"):
         p.learn_many(x)
+
+
+def test_cli_json_to_stdout_is_the_json_alone():
+    r = kfm("evaluate", DATA / "bvh" / "bandai_1_bow_normal_001.bvh", "-k", "4", "--methods", "uniform", "--json", "-")
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    m = doc["clips"][0]["methods"]
+    assert doc["k"] == 4 and m["uniform"]["frames"] == [0, 46, 91, 137] and m["optimal"]["ratio_to_optimal"] == 1.0

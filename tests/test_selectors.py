@@ -119,3 +119,10 @@ def test_coverage_exact_and_root_relative():
     assert nearest.tolist() == [0, 0, 1, 1]
     moved = p + np.arange(4)[:, None, None] * np.array([5.0, -2, 1])  # the whole body travels
     np.testing.assert_allclose(coverage(moved, [0, 3], root=0)[0], dist)
+
+
+def test_too_long_for_the_table_is_refused():
+    from stream.selectors import MAX_OPTIMAL_FRAMES
+
+    with pytest.raises(ValueError, match=f"at most {MAX_OPTIMAL_FRAMES} frames"):
+        optimal_path(np.zeros((MAX_OPTIMAL_FRAMES + 1, 1, 3)), 3)
