@@ -8,6 +8,8 @@ in % of body height (so clips in different units compare):
 
 - ``mpjpe``, ``mpjpe_pct``, ``rmse``, ``max_frame_error``: the linear
   reconstruction from the keys (:func:`stream.metrics.reconstruction_error`);
+- ``mpjpe_rot``, ``mpjpe_rot_pct``: the same MPJPE when the keys are played
+  back in rotation space (:func:`stream.metrics.rotation_reconstruction_error`);
 - ``coverage``, ``coverage_pct``: mean distance of a root-relative pose to the
   nearest root-relative key pose (:func:`stream.metrics.coverage`);
 - ``ratio_to_optimal``: RMSE over the RMSE of the exact optimum with the same
@@ -29,7 +31,7 @@ from numpy.typing import NDArray
 
 from replay.skeleton import Motion, body_root
 
-from .metrics import coverage, reconstruction_error
+from .metrics import coverage, reconstruction_error, rotation_reconstruction_error
 from .selectors import greedy, minimax, optimal_path, uniform
 
 __all__ = ["METHODS", "PLOT_RATIOS", "evaluate_motion", "select", "stream_keys", "summarize"]
@@ -79,6 +81,8 @@ def _number(x: float) -> float | None:
 
 def _measure(motion: Motion, keys: NDArray, joints: NDArray, root: int, optimal_rmse: float) -> dict:
     rec = reconstruction_error(motion.positions, keys, motion.height, joints)
+    rot = rotation_reconstruction_error(motion.skeleton.parents, motion.rotations, motion.translations,
+                                        motion.positions, keys, motion.height, joints)
     cov, _ = coverage(motion.positions, keys, root, joints)
     c = float(cov.mean())
     if optimal_rmse > 0:
@@ -93,6 +97,8 @@ def _measure(motion: Motion, keys: NDArray, joints: NDArray, root: int, optimal_
         "rmse": _number(rec.rmse),
         "max_frame_error": _number(rec.max_frame_error),
         "worst_frame": rec.worst_frame,
+        "mpjpe_rot": _number(rot.mpjpe),
+        "mpjpe_rot_pct": _number(rot.mpjpe_pct),
         "coverage": _number(c),
         "coverage_pct": _number(100.0 * c / motion.height),
         "ratio_to_optimal": _number(ratio),
@@ -163,7 +169,7 @@ def evaluate_motion(motion: Motion, k: int | None = 5, ratio: float | None = Non
 
 
 def summarize(clips: list[dict]) -> dict:
-    """Median and mean over clips, per method, of keys, mpjpe_pct, coverage_pct and
+    """Median and mean over clips, per method, of keys, mpjpe_pct, mpjpe_rot_pct, coverage_pct and
     ratio_to_optimal (and, for the stream methods, ratio_to_uniform and on how many clips
     they beat uniform sampling with as many keys)."""
     names = []
@@ -173,7 +179,7 @@ def summarize(clips: list[dict]) -> dict:
     for m in names:
         rows = [c["methods"][m] for c in clips if m in c["methods"] and "error" not in c["methods"][m]]
         s = {"clips": len(rows)}
-        fields = ["keys", "mpjpe_pct", "coverage_pct", "ratio_to_optimal"]
+        fields = ["keys", "mpjpe_pct", "mpjpe_rot_pct", "coverage_pct", "ratio_to_optimal"]
         if m in STREAM_METHODS:
             fields += ["ratio_to_uniform", "keys_per_second"]
             s["beats_uniform"] = sum(1 for r in rows if r["rmse"] < r["uniform_rmse"])

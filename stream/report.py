@@ -17,7 +17,7 @@ def clip_table(name: str, clip: dict) -> str:
     lines = [f"{name}: {clip['frames']} frames at {clip['fps']:g} fps, height {clip['height']:.4g} {clip['unit']}, "
              f"k={clip['k']}",
              f"  {'method':<17}{'keys':>6}{'MPJPE':>10}{'% height':>10}{'RMSE':>10}{'worst fr':>10}"
-             f"{'cover %':>9}{'x optimum':>11}"]
+             f"{'rot %':>8}{'cover %':>9}{'x optimum':>11}"]
     for m, r in clip["methods"].items():
         if "error" in r:
             lines.append(f"  {m:<17}{r['keys']:>6}  failed: {r['error']}")
@@ -27,7 +27,8 @@ def clip_table(name: str, clip: dict) -> str:
             extra = f"   (uniform with as many keys: x{_f(r['uniform_rmse'] / r['optimal_rmse'], '.2f')})" \
                 if r.get("optimal_rmse") else ""
         lines.append(f"  {m:<17}{r['keys']:>6}{_f(r['mpjpe'], '.3f'):>10}{_f(r['mpjpe_pct'], '.2f'):>10}"
-                     f"{_f(r['rmse'], '.3f'):>10}{_f(r['max_frame_error'], '.3f'):>10}{_f(r['coverage_pct'], '.2f'):>9}"
+                     f"{_f(r['rmse'], '.3f'):>10}{_f(r['max_frame_error'], '.3f'):>10}{_f(r['mpjpe_rot_pct'], '.2f'):>8}"
+                     f"{_f(r['coverage_pct'], '.2f'):>9}"
                      f"{_f(r['ratio_to_optimal'], '.3f'):>11}{extra}")
     return "\n".join(lines)
 
@@ -35,14 +36,16 @@ def clip_table(name: str, clip: dict) -> str:
 def summary_table(summary: dict, n_clips: int) -> str:
     """Median and mean over clips per method."""
     lines = [f"summary over {n_clips} clips: median (mean)",
-             f"  {'method':<17}{'keys':>14}{'MPJPE % height':>18}{'coverage %':>18}{'x optimum':>18}"]
+             f"  {'method':<17}{'keys':>14}{'MPJPE % height':>18}{'rotation space %':>18}{'coverage %':>18}"
+             f"{'x optimum':>18}"]
 
     def mm(s, spec):
         return f"{_f(s['median'], spec)} ({_f(s['mean'], spec)})"
 
     for m, s in summary.items():
         lines.append(f"  {m:<17}{mm(s['keys'], '.1f'):>14}{mm(s['mpjpe_pct'], '.2f'):>18}"
-                     f"{mm(s['coverage_pct'], '.2f'):>18}{mm(s['ratio_to_optimal'], '.3f'):>18}")
+                     f"{mm(s['mpjpe_rot_pct'], '.2f'):>18}{mm(s['coverage_pct'], '.2f'):>18}"
+                     f"{mm(s['ratio_to_optimal'], '.3f'):>18}")
     for m, s in summary.items():
         if "beats_uniform" in s:
             lines.append(f"  {m}: {_f(s['keys_per_second']['median'], '.2f')} keys/s; beats uniform sampling with as "

@@ -13,7 +13,7 @@ from conftest import DATA
 from replay import load_motion
 from stream.evaluate import METHODS, evaluate_motion, summarize
 
-FIELDS = {"keys", "mpjpe", "mpjpe_pct", "rmse", "max_frame_error", "coverage_pct", "ratio_to_optimal"}
+FIELDS = {"keys", "mpjpe", "mpjpe_pct", "rmse", "max_frame_error", "coverage_pct", "ratio_to_optimal", "mpjpe_rot_pct"}
 
 
 def kfm(*args, timeout=300):

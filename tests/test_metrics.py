@@ -29,3 +29,40 @@ def test_every_frame_as_a_key_is_exact():
     assert e.mpjpe == 0.0 and e.rmse == 0.0
     fewer = reconstruction_error(m.positions, np.arange(0, m.n_frames, 10), m.height)
     assert 0 < fewer.mpjpe < fewer.rmse * 1.0001 + 1e-12 and fewer.mpjpe_pct < 5
+
+
+def test_slerp_endpoints_halfway_and_shorter_arc():
+    from stream.metrics import slerp
+
+    q0 = np.array([0.0, 0, 0, 1])
+    q1 = np.array([0.0, 0, np.sin(np.pi / 4), np.cos(np.pi / 4)])  # 90 degrees about z
+    a = np.array([0.0, 0.5, 1.0])
+    q = slerp(np.broadcast_to(q0, (3, 4)), np.broadcast_to(q1, (3, 4)), a)
+    np.testing.assert_allclose(q[0], q0, atol=1e-12)
+    np.testing.assert_allclose(q[2], q1, atol=1e-12)
+    np.testing.assert_allclose(q[1], [0, 0, np.sin(np.pi / 8), np.cos(np.pi / 8)], atol=1e-12)  # 45 degrees
+    np.testing.assert_allclose(slerp(q0, -q1, np.array(0.5)), q[1], atol=1e-12)  # -q1 is the same rotation
+    np.testing.assert_allclose(slerp(q0, q0, np.array(0.3)), q0)
+
+
+def test_rotation_space_reconstruction():
+    from replay.kinematics import forward_kinematics
+    from stream.metrics import rotation_reconstruction_error
+
+    m = load_motion(DATA / "asfamc" / "cmu_16" / "16_15.amc")
+    s = m.skeleton
+    np.testing.assert_allclose(forward_kinematics(s.parents, m.translations, m.rotations)[0], m.positions, atol=1e-9)
+    every = rotation_reconstruction_error(s.parents, m.rotations, m.translations, m.positions, np.arange(m.n_frames),
+                                          m.height)
+    assert every.mpjpe < 1e-9
+    keys = np.arange(0, m.n_frames, 12)
+    rot = rotation_reconstruction_error(s.parents, m.rotations, m.translations, m.positions, keys, m.height)
+    lin = reconstruction_error(m.positions, keys, m.height)
+    assert 0 < rot.mpjpe_pct < 1 and 0.5 < rot.mpjpe / lin.mpjpe < 2  # both small, of the same size (measured ~1)
+    # a body that only travels (one rotation held, the root moving at constant speed) is exact from its ends
+    T = 50
+    rots = np.broadcast_to(m.rotations[100], (T, s.n_joints, 4))
+    trans = np.broadcast_to(m.translations[100], (T, s.n_joints, 3)).copy()
+    trans[:, 0] = m.translations[100, 0] + np.arange(T)[:, None] * np.array([0.3, 0.0, -0.1])
+    pos, _ = forward_kinematics(s.parents, trans, rots)
+    assert rotation_reconstruction_error(s.parents, rots, trans, pos, [0, T - 1], m.height).mpjpe < 1e-9
