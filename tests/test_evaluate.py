@@ -12,6 +12,7 @@ import pytest
 from conftest import DATA
 from replay import load_motion
 from stream.evaluate import METHODS, evaluate_motion, summarize
+from stream.metrics import interpolate
 
 FIELDS = {"keys", "mpjpe", "mpjpe_pct", "rmse", "max_frame_error", "coverage_pct", "ratio_to_optimal", "mpjpe_rot_pct"}
 
@@ -109,3 +110,31 @@ def test_cli_json_to_stdout_is_the_json_alone():
     doc = json.loads(r.stdout)
     m = doc["clips"][0]["methods"]
     assert doc["k"] == 4 and m["uniform"]["frames"] == [0, 46, 91, 137] and m["optimal"]["ratio_to_optimal"] == 1.0
+
+
+def test_the_live_selector_earns_its_place_on_the_shared_clips():
+    """The issue's bar on every shared clip up to 1200 frames (13 of 19; make eval runs all):
+    at its own count it beats uniform sampling on most, its median RMSE is at most 1.25 times
+    the optimum's, and no event comes later than max_latency."""
+    from stream import KeyframeProcessor, ProcessorConfig
+    from stream.selectors import optimal_path, uniform
+
+    files = sorted((DATA / "bvh").glob("*.bvh")) + sorted((DATA / "asfamc").glob("*/*.amc"))
+    ratios, beats = [], 0
+    for f in files:
+        m = load_motion(f)
+        if m.n_frames > 1200:
+            continue
+        config = ProcessorConfig()
+        proc = KeyframeProcessor(m.skeleton, m.fps, config=config)
+        events = proc.learn_many(m.positions) + proc.flush()
+        assert max(e["latency_frames"] for e in events) <= round(config.max_latency * m.fps), f.name
+        keys = np.array([e["seq"] for e in events])
+        body = m.positions[:, ~m.skeleton.end_site]
+        n = body[..., 0].size
+        rmse = lambda k: np.sqrt(((interpolate(body, k) - body) ** 2).sum() / n)  # noqa: E731
+        opt = np.sqrt(optimal_path(body, len(keys)).cost[len(keys)] / n)
+        ratios.append(rmse(keys) / opt)
+        beats += rmse(keys) < rmse(uniform(m.n_frames, len(keys)))
+    assert len(ratios) == 13
+    assert np.median(ratios) <= 1.25 and beats >= 11  # measured: median 1.03, 13 of 13
