@@ -479,7 +479,7 @@ def _demo(args: argparse.Namespace) -> int:
     if mode == "save":
         print(f"kfm demo: saved {arg}; open it with `.venv/bin/rerun {arg}`, or serve it to a browser with "
               f"`.venv/bin/rerun --web-viewer --bind 127.0.0.1 {arg}`", file=sys.stderr)
-    else:
+    elif where:
         print(f"kfm: {where}", file=sys.stderr)
     return 0
 
