@@ -153,6 +153,9 @@ def evaluate_motion(motion: Motion, k: int | None = 5, ratio: float | None = Non
     for m in methods:
         if m in STREAM_METHODS:
             kk = max(len(keys[m]), 1)
+            if not len(keys[m]):  # a stream shorter than the processor's warm-up needs
+                out["methods"][m] = {"keys": 0, "error": "the live processor emitted no keyframes"}
+                continue
             r = _measure(motion, keys[m], joints, root, opt_rmse[kk])
             u = reconstruction_error(motion.positions, uniform(T, kk), motion.height, joints).rmse
             r.update(optimal_rmse=_number(opt_rmse[kk]), uniform_rmse=_number(u),

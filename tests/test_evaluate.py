@@ -138,3 +138,13 @@ def test_the_live_selector_earns_its_place_on_the_shared_clips():
         beats += rmse(keys) < rmse(uniform(m.n_frames, len(keys)))
     assert len(ratios) == 13
     assert np.median(ratios) <= 1.25 and beats >= 11  # measured: median 1.03, 13 of 13
+
+
+def test_a_clip_too_short_for_the_live_processor(walk):
+    from stream.report import clip_table, summary_table
+
+    r = evaluate_motion(walk.frames(slice(0, 6)), k=2)
+    assert r["methods"]["stream"] == {"keys": 0, "error": "the live processor emitted no keyframes"}
+    assert r["methods"]["uniform"]["frames"] == [0, 5]
+    assert "failed: the live processor emitted no keyframes" in clip_table("short", r)
+    assert summarize([r])["stream"]["clips"] == 0 and "stream" in summary_table(summarize([r]), 1)
