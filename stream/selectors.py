@@ -222,7 +222,7 @@ def minimax(positions: NDArray, k: int, max_work: float = 4e8) -> NDArray:
     The table costs O(T L^2 J) for segments up to L frames. Segments are limited to
     four times the mean key spacing, and when that is still over ``max_work``, the
     candidate keys (and the frames measured) are every s-th frame, s as small as fits.
-    Salient Poses builds the full O(T^3) table on a GPU; this is its CPU compromise.
+    The full table is O(T^3 J) work (about 10^12 operations for 4593 frames); this is the compromise.
     """
     X = _flat(positions)
     T = len(X)
