@@ -12,8 +12,7 @@ delay:
 - ``F[t]`` is the least cost of the motion so far with a key at frame t:
   ``F[t] = key_cost + min_b F[b] + C(b, t)``, over the frames b at most
   ``max_span`` frames back, and always the previous one (across a long gap)
-  (``C`` as in :func:`stream.selectors.segment_costs`,
-  from prefix sums). Before the first key is committed, frames before t may
+  (``C`` from :mod:`stream.segment_cost`, as offline). Before the first key is committed, frames before t may
   instead hold t's pose (as the reconstruction does before its first key).
 - The best path to the newest frame says which frames are keys. Its first key
   after the last committed one is committed (emitted) once it is
@@ -40,6 +39,8 @@ from __future__ import annotations
 
 import numpy as np
 from numpy.typing import NDArray
+
+from .segment_cost import Prefix, factors, held, pair_costs, prefix_sums
 
 __all__ = ["Keyer"]
 
@@ -82,12 +83,12 @@ class Keyer:
         self._px = np.zeros((cap + 1, D))
         self._ptx = np.zeros((cap + 1, D))
         self._n = 0
-        # candidate frames (nodes): their row, the factors of their segment costs, the recursion
+        # candidate frames (nodes): their row, the factors of their segment costs (the fields of
+        # stream.segment_cost.Factors), the recursion
         ncap = cap // self.stride + 2 * _CHUNK + 2
         self._row = np.zeros(ncap, dtype=np.int64)
-        self._left = np.zeros((ncap, 3 * D))          # [x_b, tau_b x_b, ptx[b] - tau_b px[b]]
-        self._scal = np.zeros((ncap, 8))              # tau_b, p1, pt, ptt, pxx at b, |x_b|^2, x_b.px[b], row term
-        # ... and as the far end t of a segment: [-ptx[t+1], px[t+1], -x_t], [px[t+1]; x_t] and scalars
+        self._left = np.zeros((ncap, 3 * D))
+        self._scal = np.zeros((ncap, 8))
         self._right = np.zeros((ncap, 3 * D))
         self._right2 = np.zeros((ncap, 2, D))
         self._cscal = np.zeros((ncap, 8))             # tau_t, p1, pt, ptt, pxx at t+1, ptx.x_t, px.x_t, |x_t|^2
@@ -116,43 +117,21 @@ class Keyer:
         self._seq[lo:hi] = seq
         self._x[lo:hi] = xr
         self._tau[lo:hi] = tau
-        self._p1[lo + 1 : hi + 1] = self._p1[lo] + np.arange(1, m + 1)
-        self._pt[lo + 1 : hi + 1] = self._pt[lo] + np.cumsum(tau)
-        self._ptt[lo + 1 : hi + 1] = self._ptt[lo] + np.cumsum(tau * tau)
-        self._pxx[lo + 1 : hi + 1] = self._pxx[lo] + np.cumsum(np.einsum("nd,nd->n", xr, xr))
-        self._px[lo + 1 : hi + 1] = self._px[lo] + np.cumsum(xr, axis=0)
-        self._ptx[lo + 1 : hi + 1] = self._ptx[lo] + np.cumsum(tau[:, None] * xr, axis=0)
+        for total, chunk in zip(self._prefix(), prefix_sums(xr, tau)):  # the running sums go on
+            total[lo + 1 : hi + 1] = total[lo] + chunk[1:]
         self._n = hi
         return lo, hi
+
+    def _prefix(self) -> Prefix:
+        return Prefix(self._p1, self._pt, self._ptt, self._pxx, self._px, self._ptx)
 
     def _add_nodes(self, rows: NDArray) -> tuple[int, int]:
         """Make frames ``rows`` candidates: their cost factors, computed once."""
         lo, hi = self._nn, self._nn + len(rows)
-        D = self.D
-        xb, tb = self._x[rows], self._tau[rows][:, None]
-        pxb, ptxb = self._px[rows], self._ptx[rows]
-        left = self._left[lo:hi]
-        left[:, :D] = xb
-        left[:, D : 2 * D] = tb * xb
-        left[:, 2 * D :] = ptxb - tb * pxb
-        sc = self._scal[lo:hi]
-        sc[:, 0] = tb[:, 0]
-        sc[:, 1], sc[:, 2], sc[:, 3], sc[:, 4] = self._p1[rows], self._pt[rows], self._ptt[rows], self._pxx[rows]
-        sc[:, 5] = np.einsum("nd,nd->n", xb, xb)
-        sc[:, 6] = np.einsum("nd,nd->n", xb, pxb)
-        sc[:, 7] = np.einsum("nd,nd->n", ptxb, xb) - tb[:, 0] * sc[:, 6]
+        f = factors(self._x, self._tau, self._prefix(), rows)
+        self._left[lo:hi], self._scal[lo:hi], self._right[lo:hi] = f.left, f.scal, f.right
+        self._right2[lo:hi], self._cscal[lo:hi] = f.right2, f.cscal
         self._row[lo:hi] = rows
-        nx = rows + 1
-        px_t, ptx_t = self._px[nx], self._ptx[nx]
-        right = self._right[lo:hi]
-        right[:, :D], right[:, D : 2 * D], right[:, 2 * D :] = -ptx_t, px_t, -xb
-        self._right2[lo:hi, 0], self._right2[lo:hi, 1] = px_t, xb
-        cs = self._cscal[lo:hi]
-        cs[:, 0] = tb[:, 0]
-        cs[:, 1], cs[:, 2], cs[:, 3], cs[:, 4] = self._p1[nx], self._pt[nx], self._ptt[nx], self._pxx[nx]
-        cs[:, 5] = np.einsum("nd,nd->n", ptx_t, xb)
-        cs[:, 6] = np.einsum("nd,nd->n", px_t, xb)
-        cs[:, 7] = sc[:, 5]
         self._F[lo:hi] = np.inf
         self._bp[lo:hi] = -1
         self._nn = hi
@@ -160,10 +139,10 @@ class Keyer:
 
     def _compact(self) -> None:
         """Drop what no path can reach any more (before the committed key); re-origin."""
-        keep_node = max(self._root, 0)
-        keep_row = int(self._row[keep_node]) if self._nn else self._n
         if self._root < 0:
-            keep_node, keep_row = 0, 0
+            keep_node = keep_row = 0  # the frames before the first key still count (held)
+        else:
+            keep_node, keep_row = self._root, int(self._row[self._root])
         seq, x = self._seq[keep_row : self._n].copy(), self._x[keep_row : self._n] + self._origin[1]
         nodes = slice(keep_node, self._nn)
         rows = self._row[nodes] - keep_row
@@ -184,38 +163,12 @@ class Keyer:
 
     def _costs(self, b: slice, t: slice) -> NDArray:
         """C[b, t] (nodes b and t): squared error of the frames from node b's to node t's
-        interpolated linearly between them.
-
-        With y_s = x_s - x_b, d = x_t - x_b, u_s = tau_s - tau_b, L = tau_t - tau_b, over s in [b, t]:
-        C = sum |y|^2 - (2 / L) sum u (y . d) + |d|^2 sum u^2 / L^2, every sum from prefix sums,
-        the products between b and t two matrix products of factors made when the nodes came.
-        """
-        left = self._left[b]
-        cross = left @ self._right[t].T                                   # sum u (x_s - x_b) . x_t, in part
-        r2 = self._right2[t]
-        m = len(r2)
-        two = left[:, : self.D] @ r2.transpose(1, 0, 2).reshape(2 * m, self.D).T
-        xb_pxt, xb_xt = two[:, :m], two[:, m:]
-        tb, p1b, ptb, pttb, pxxb, sqb, xb_pxb, row = self._scal[b].T[:, :, None]
-        tt, p1t, ptt, pttt, pxxt, col_t, col_x, sqt = self._cscal[t].T[:, None, :]
-        n = p1t - p1b
-        St = ptt - ptb
-        yy = (pxxt - pxxb) - 2.0 * (xb_pxt - xb_pxb) + n * sqb            # sum |y|^2
-        xb_d = xb_xt - sqb
-        u_yd = col_t - tb * col_x + cross + row - xb_d * (St - n * tb)    # sum u (y . d)
-        d2 = sqt - 2.0 * xb_xt + sqb
-        L = tt - tb
-        with np.errstate(divide="ignore", invalid="ignore"):
-            C = yy - (2.0 / L) * u_yd + d2 * ((pttt - pttb) - 2.0 * tb * St + n * tb * tb) / (L * L)
-        C = np.maximum(C, 0.0)
-        C[L <= 0] = np.inf
-        return C
+        interpolated linearly between them (:func:`stream.segment_cost.pair_costs`)."""
+        return pair_costs(self._left[b], self._scal[b], self._right[t], self._right2[t], self._cscal[t])
 
     def _head(self, t: NDArray) -> NDArray:
         """Squared error of the frames before row t holding its pose: (len(t),)."""
-        xt = self._x[t]
-        sq = np.einsum("nd,nd->n", xt, xt)
-        return np.maximum(self._pxx[t] - 2.0 * np.einsum("nd,nd->n", self._px[t], xt) + self._p1[t] * sq, 0.0)
+        return held(self._prefix(), np.zeros(len(t), dtype=np.intp), t, self._x[t])
 
     # -- the recursion ------------------------------------------------------------------------
 

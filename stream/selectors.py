@@ -27,6 +27,8 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from .segment_cost import Factors, Prefix, factors, held, pair_costs, prefix_sums
+
 MAX_OPTIMAL_FRAMES = 16_000  # the table is T^2 float32: 1 GB at this length
 
 __all__ = ["MAX_OPTIMAL_FRAMES", "OptimalPath", "chord_distance", "greedy", "minimax", "optimal", "optimal_path", "segment_costs",
@@ -50,49 +52,29 @@ def total_squared_error(positions: NDArray, keys: NDArray) -> float:
 
 # -- the exact optimum ------------------------------------------------------------------------
 
+def _table(positions: NDArray) -> tuple[NDArray, Prefix, Factors]:
+    """Centred poses (T, D) at times 0, 1, 2, ..., their prefix sums and segment-cost factors."""
+    X = _flat(positions)
+    tau = np.arange(len(X), dtype=np.float64)
+    prefix = prefix_sums(X, tau)
+    return X, prefix, factors(X, tau, prefix, np.arange(len(X)))
+
+
+def _block(f: Factors, rows: slice) -> NDArray:
+    C = pair_costs(f.left[rows], f.scal[rows], f.right, f.right2, f.cscal)
+    i = np.arange(len(f.left))[rows]
+    ok = i + 1 < len(f.left)
+    C[np.flatnonzero(ok), i[ok] + 1] = 0.0  # neighbours: nothing between them, exactly 0
+    return C
+
+
 def segment_costs(positions: NDArray, rows: slice | None = None) -> NDArray:
     """``C[i, j]``: squared error of the frames in [i, j] rebuilt by interpolating
     linearly from key i to key j (i < j; +inf elsewhere), (T, T) or the ``rows``
-    block of it.
-
-    O(J) per pair from prefix sums of ``|x_t|^2``, ``x_t`` and ``t x_t``, evaluated
-    as matrix products. With ``L = j - i`` and ``d = x_j - x_i``::
-
-        C = sum_t |x_t - x_i|^2 - (2 / L) sum_t (t - i) <x_t - x_i, d> + |d|^2 (L + 1)(2 L + 1) / (6 L)
-    """
-    X = _flat(positions)
-    T = len(X)
-    rows = rows or slice(0, T)
-    i = np.arange(T)[rows]
-    t = np.arange(T, dtype=np.float64)
-    sq = np.einsum("td,td->t", X, X)
-    Q = np.concatenate([[0.0], np.cumsum(sq)])          # Q[p] = sum_{t<p} |x_t|^2
-    S = np.vstack([np.zeros(X.shape[1]), np.cumsum(X, axis=0)])
-    W = np.vstack([np.zeros(X.shape[1]), np.cumsum(t[:, None] * X, axis=0)])
-    Xi, Si, Wi = X[i], S[i], W[i]
-    fi = i.astype(np.float64)[:, None]
-    L = t[None, :] - fi                                  # (b, T)
-    XX = Xi @ X.T                                        # x_i . x_j
-    XS = Xi @ S[1:].T                                    # x_i . S[j+1]
-    XW = Xi @ W[1:].T                                    # x_i . W[j+1]
-    WX = Wi @ X.T                                        # W[i] . x_j
-    SX = Si @ X.T                                        # S[i] . x_j
-    sqi = sq[i][:, None]
-    si_xi = np.einsum("td,td->t", Si, Xi)[:, None]
-    wi_xi = np.einsum("td,td->t", Wi, Xi)[:, None]
-    a_j = np.einsum("td,td->t", W[1:], X)[None, :]      # W[j+1] . x_j
-    b_j = np.einsum("td,td->t", S[1:], X)[None, :]      # S[j+1] . x_j
-    n = L + 1
-    term1 = (Q[1:][None, :] - Q[i][:, None]) - 2.0 * (XS - si_xi) + n * sqi
-    g_d = (a_j - XW - WX + wi_xi) - fi * (b_j - XS - SX + si_xi)  # sum (t - i) x_t . d
-    xi_d = XX - sqi
-    d2 = sq[None, :] - 2.0 * XX + sqi
-    with np.errstate(divide="ignore", invalid="ignore"):
-        C = term1 - (2.0 / L) * (g_d - (L * n / 2.0) * xi_d) + d2 * n * (2.0 * L + 1.0) / (6.0 * L)
-    C = np.maximum(C, 0.0)
-    C[L <= 1] = 0.0  # neighbours (and i == j): nothing between them
-    C[L < 1] = np.inf
-    return C
+    block of it. O(J) per pair from prefix sums, as matrix products
+    (:mod:`stream.segment_cost`)."""
+    _, _, f = _table(positions)
+    return _block(f, rows or slice(0, len(f.left)))
 
 
 @dataclass(frozen=True)
@@ -121,22 +103,18 @@ def optimal_path(positions: NDArray, k_max: int, block: int = 512) -> OptimalPat
     E_(m-1)[i] + C[i, j]``; the best k-key cost is ``min_j E_k[j] + tail(j)``
     (key j held after it). Time O(T^2 (J + k_max)), memory one (T, T) float32 table.
     """
-    X = _flat(positions)
-    T = len(X)
+    T = len(positions)
     if T > MAX_OPTIMAL_FRAMES:
         raise ValueError(f"{T} frames: the exact optimum's table needs T^2 x 4 bytes "
                          f"({T * T * 4 / 2**30:.1f} GB); at most {MAX_OPTIMAL_FRAMES} frames")
     k_max = max(1, min(int(k_max), T))
     CT = np.empty((T, T), dtype=np.float32)  # CT[j, i] = C[i, j]: a row is contiguous for the min over i
+    X, prefix, f = _table(positions)
     for r in range(0, T, block):
-        CT[:, r : r + block] = segment_costs(positions, slice(r, r + block)).T
-    sq = np.einsum("td,td->t", X, X)
-    Q = np.concatenate([[0.0], np.cumsum(sq)])
-    S = np.vstack([np.zeros(X.shape[1]), np.cumsum(X, axis=0)])
+        CT[:, r : r + block] = _block(f, slice(r, r + block)).T
     j = np.arange(T)
-    head = Q[j] - 2.0 * np.einsum("td,td->t", S[j], X) + j * sq                     # sum_{t<j} |x_t - x_j|^2
-    tail = (Q[T] - Q[j + 1]) - 2.0 * np.einsum("td,td->t", S[T] - S[j + 1], X) + (T - 1 - j) * sq
-    head, tail = np.maximum(head, 0.0), np.maximum(tail, 0.0)
+    head = held(prefix, np.zeros(T, dtype=np.intp), j, X)       # frames before key j hold its pose
+    tail = held(prefix, j + 1, np.full(T, T), X)                # and after it
     cost = np.full(k_max + 1, np.inf)
     to_end = np.full(k_max + 1, np.inf)
     last = np.zeros(k_max + 1, dtype=np.intp)
