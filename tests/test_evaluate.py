@@ -12,7 +12,7 @@ import pytest
 from conftest import DATA
 from replay import load_motion
 from stream.evaluate import METHODS, evaluate_motion, summarize
-from stream.metrics import interpolate
+from stream.metrics import reconstruction_error
 
 FIELDS = {"keys", "mpjpe", "mpjpe_pct", "rmse", "max_frame_error", "coverage_pct", "ratio_to_optimal", "mpjpe_rot_pct"}
 
@@ -130,10 +130,10 @@ def test_the_live_selector_earns_its_place_on_the_shared_clips():
         events = proc.learn_many(m.positions) + proc.flush()
         assert max(e["latency_frames"] for e in events) <= round(config.max_latency * m.fps), f.name
         keys = np.array([e["seq"] for e in events])
-        body = m.positions[:, ~m.skeleton.end_site]
-        n = body[..., 0].size
-        rmse = lambda k: np.sqrt(((interpolate(body, k) - body) ** 2).sum() / n)  # noqa: E731
-        opt = np.sqrt(optimal_path(body, len(keys)).cost[len(keys)] / n)
+        joints = ~m.skeleton.end_site
+        body = m.positions[:, joints]
+        rmse = lambda k: reconstruction_error(m.positions, k, m.height, joints).rmse  # noqa: E731
+        opt = np.sqrt(optimal_path(body, len(keys)).cost[len(keys)] / body[..., 0].size)
         ratios.append(rmse(keys) / opt)
         beats += rmse(keys) < rmse(uniform(m.n_frames, len(keys)))
     assert len(ratios) == 13
