@@ -32,6 +32,7 @@ from numpy.typing import NDArray
 
 from .errors import MocapFormatError
 from .kinematics import IDENTITY_QUAT, euler_to_quat, forward_kinematics_components, quat_mul
+from .limits import MAX_JOINTS, ascii_float, ascii_int, check_size, number_problem, within_bounds
 from .skeleton import Motion, Skeleton, body_height
 
 __all__ = ["AMC_DEFAULT_FPS", "Asf", "parse_asf", "read_amc", "read_asf"]
@@ -79,22 +80,26 @@ def _read_lines(path: str | os.PathLike) -> list[str]:
         raise MocapFormatError(path, e.strerror or str(e)) from None
 
 
+#: ``:units length L`` (lengths are inches / L) from 1e-6 to 1e6
+LENGTH_UNIT_RANGE = (1e-6, 1e6)
+
+
 def _floats(words: list[str], n: int, path: str, line: int, what: str) -> NDArray:
     if len(words) < n:
         raise MocapFormatError(path, f"{what}: expected {n} numbers, found {len(words)}", line)
-    try:
-        return np.array([float(w) for w in words[:n]])
-    except ValueError:
-        bad = next(w for w in words[:n] if not _is_float(w))
-        raise MocapFormatError(path, f"{what}: non-numeric value {bad!r}", line) from None
+    values = [ascii_float(w) for w in words[:n]]
+    if None in values:
+        bad = words[values.index(None)]
+        raise MocapFormatError(path, f"{what}: {number_problem(bad)}", line)
+    return np.array(values)
 
 
-def _is_float(word: str) -> bool:
-    try:
-        float(word)
-        return True
-    except ValueError:
-        return False
+def _axis_order(words: list[str], k: int, path: str, line: int, what: str) -> str:
+    """The rotation order at ``words[k]`` (XYZ when absent): a permutation of XYZ."""
+    order = words[k].upper() if len(words) > k else "XYZ"
+    if sorted(order) != ["X", "Y", "Z"]:
+        raise MocapFormatError(path, f"{what}: axis order {words[k]!r} is not a permutation of XYZ", line)
+    return order
 
 
 def _extrinsic_quat(angles_deg: NDArray, order: str) -> NDArray:
@@ -137,16 +142,19 @@ def parse_asf(lines: list[str], path: str = "<string>") -> Asf:
         if section == ":units":
             if key == "length":
                 length_unit = float(_floats(words[1:], 1, path, number, "length")[0])
+                low, high = LENGTH_UNIT_RANGE
+                if not low <= length_unit <= high:
+                    raise MocapFormatError(path, f"length unit {words[1]} is outside {low:g} to {high:g}", number)
             elif key == "angle":
-                degrees = not (len(words) > 1 and words[1].lower().startswith("rad"))
+                unit = words[1].lower() if len(words) > 1 else ""
+                if unit not in ("deg", "degree", "degrees", "rad", "radian", "radians"):
+                    raise MocapFormatError(path, f"angle unit {' '.join(words[1:])!r}: expected deg or rad", number)
+                degrees = unit.startswith("deg")
         elif section == ":root":
             if key == "order":
-                root_order = tuple(w.lower() for w in words[1:])
-                unknown = [w for w in root_order if w not in _ROT and w not in _TRANS]
-                if unknown:
-                    raise MocapFormatError(path, f"root order: unknown value {unknown[0]!r}", number)
+                root_order = _dof(words, path, number, "root order")
             elif key == "axis":
-                root_axis = words[1].upper() if len(words) > 1 else "XYZ"
+                root_axis = _axis_order(words, 1, path, number, "root axis")
             elif key == "position":
                 root_position = _floats(words[1:], 3, path, number, "root position")
             elif key == "orientation":
@@ -169,15 +177,13 @@ def parse_asf(lines: list[str], path: str = "<string>") -> Asf:
                 bone.direction = _floats(words[1:], 3, path, number, "direction")
             elif key == "length":
                 bone.length = float(_floats(words[1:], 1, path, number, "length")[0])
+                if bone.length < 0:
+                    raise MocapFormatError(path, f"bone {bone.name!r}: negative length {words[1]}", number)
             elif key == "axis":
                 bone.axis = _floats(words[1:], 3, path, number, "axis")
-                bone.axis_order = words[4].upper() if len(words) > 4 else "XYZ"
+                bone.axis_order = _axis_order(words, 4, path, number, f"bone {bone.name!r}")
             elif key == "dof":
-                dof = tuple(w.lower() for w in words[1:])
-                bad = [d for d in dof if d not in _ROT and d not in _TRANS]
-                if bad:
-                    raise MocapFormatError(path, f"bone {bone.name!r}: unsupported dof {bad[0]!r}", number)
-                bone.dof = dof
+                bone.dof = _dof(words, path, number, f"bone {bone.name!r}: dof")
             # id, limits and their continuation lines, bodymass, cofmass: not needed
         elif section == ":hierarchy":
             if key in ("begin", "end"):
@@ -189,12 +195,15 @@ def parse_asf(lines: list[str], path: str = "<string>") -> Asf:
                 if child not in bones:
                     raise MocapFormatError(path, f"hierarchy names unknown bone {child!r}", number)
                 children.setdefault(parent, []).append(child)
+    last = max(len(lines), 1)
     if bone is not None:
-        raise MocapFormatError(path, "bone block not closed with 'end'", len(lines))
+        raise MocapFormatError(path, "bone block not closed with 'end'", last)
     if not seen_hierarchy:
-        raise MocapFormatError(path, "no :hierarchy section", len(lines))
+        raise MocapFormatError(path, "no :hierarchy section" if bones or root_order else "empty file", last)
     if not root_order:
-        raise MocapFormatError(path, "no root order in :root", len(lines))
+        raise MocapFormatError(path, "no root order in :root", last)
+    if 2 * len(bones) + 1 > MAX_JOINTS:
+        raise MocapFormatError(path, f"{len(bones)} bones: more than {MAX_JOINTS} joints", last)
     scale = 1.0 if degrees else np.rad2deg(1.0)
 
     names: list[str] = ["root"]
@@ -207,7 +216,10 @@ def parse_asf(lines: list[str], path: str = "<string>") -> Asf:
     dof = {"root": root_order}
     placed: set[str] = {"root"}
 
-    def add(name: str, parent_joint: int, offset: NDArray) -> None:
+    # depth first in file order, with an explicit stack (a long chain must not exhaust Python's stack)
+    stack: list[tuple[str, int, NDArray]] = [(child, 0, np.zeros(3)) for child in reversed(children["root"])]
+    while stack:
+        name, parent_joint, offset = stack.pop()
         if name in placed:
             raise MocapFormatError(path, f"bone {name!r} has two parents in :hierarchy", bones[name].line)
         placed.add(name)
@@ -222,22 +234,30 @@ def parse_asf(lines: list[str], path: str = "<string>") -> Asf:
         dof[name] = b.dof
         tip = b.direction * b.length
         kids = children.get(name, [])
-        for child in kids:
-            add(child, joint_of[name], tip)
         if not kids:
             names.append(f"{name}_end")
             parents.append(joint_of[name])
             offsets.append(tip)
             channels.append(())
             end_site.append(True)
+        stack.extend((child, joint_of[name], tip) for child in reversed(kids))
 
-    for child in children["root"]:
-        add(child, 0, np.zeros(3))
     loose = [n for n in bones if n not in placed]
     if loose:
         raise MocapFormatError(path, f"bone {loose[0]!r} is not in the :hierarchy", bones[loose[0]].line)
     skeleton = Skeleton(tuple(names), np.array(parents), np.array(offsets), tuple(channels), np.array(end_site))
     return Asf(skeleton, path, length_unit, degrees, dof, joint_of, frame_quat)
+
+
+def _dof(words: list[str], path: str, line: int, what: str) -> tuple[str, ...]:
+    """Degrees of freedom (``rx``, ``tz``, ...) after the keyword, each at most once."""
+    dof = tuple(w.lower() for w in words[1:])
+    bad = [d for d in dof if d not in _ROT and d not in _TRANS]
+    if bad:
+        raise MocapFormatError(path, f"{what}: unsupported value {bad[0]!r}", line)
+    if len(set(dof)) != len(dof):
+        raise MocapFormatError(path, f"{what}: a value appears twice", line)
+    return dof
 
 
 def read_amc(path: str | os.PathLike, asf: Asf | str | os.PathLike, fps: float | None = None) -> Motion:
@@ -261,8 +281,8 @@ def read_amc(path: str | os.PathLike, asf: Asf | str | os.PathLike, fps: float |
         first = i
         break
     if first is None:
-        raise MocapFormatError(path, "no frames", len(lines))
-    fast = _amc_frames_regular(lines, first, asf)
+        raise MocapFormatError(path, "no frames" if lines else "empty file", max(len(lines), 1))
+    fast = _amc_frames_regular(lines, first, asf, path)
     values, frames = fast if fast is not None else _amc_frames(lines, first, asf, path)
     if not degrees:
         for name in values:
@@ -271,7 +291,7 @@ def read_amc(path: str | os.PathLike, asf: Asf | str | os.PathLike, fps: float |
     return _motion(asf, values, frames, fps or AMC_DEFAULT_FPS, path)
 
 
-def _amc_frames_regular(lines: list[str], first: int, asf: Asf) -> tuple[dict[str, NDArray], int] | None:
+def _amc_frames_regular(lines: list[str], first: int, asf: Asf, path: str) -> tuple[dict[str, NDArray], int] | None:
     """The fast path: every frame lists the same bones in the same order, as
     Vicon writes them. Tokens are split once and converted as one array.
     Returns None when the file is not that regular (or not valid), and the
@@ -279,15 +299,16 @@ def _amc_frames_regular(lines: list[str], first: int, asf: Asf) -> tuple[dict[st
     body = lines[first:]
     while body and not body[-1].strip():
         body = body[:-1]
-    if not body or not body[0].strip().isdigit():
+    if not body or ascii_int(body[0].strip()) is None:
         return None
     try:
-        per_frame = next(i for i, line in enumerate(body[1:], 1) if line.strip().isdigit())
+        per_frame = next(i for i, line in enumerate(body[1:], 1) if ascii_int(line.strip()) is not None)
     except StopIteration:
         per_frame = len(body)
     if len(body) % per_frame:
         return None
     count = len(body) // per_frame
+    check_size(path, count, asf.skeleton.n_joints, sum(map(len, body)), first + 1)
     bones = [line.split(None, 1)[0] if line.strip() else "" for line in body[1:per_frame]]
     if sorted(bones) != sorted(n for n, d in asf.dof.items() if d):
         return None
@@ -306,19 +327,24 @@ def _amc_frames_regular(lines: list[str], first: int, asf: Asf) -> tuple[dict[st
     if not (numbers == numbers[0] + np.arange(count)).all():
         return None
     values = {}
+    columns = [table[:, start + 1 : start + width] for start, width in zip(starts[1:], widths[1:])]
+    text = "".join("".join(c.ravel()) for c in columns)
+    if not text.isascii() or "_" in text:  # Python's float takes other scripts' digits and 1_000
+        return None
     try:
-        for b, start, width in zip(bones, starts[1:], widths[1:]):
-            values[b] = table[:, start + 1 : start + width].astype(np.float64)
+        for b, c in zip(bones, columns):
+            values[b] = c.astype(np.float64)
     except ValueError:
         return None
-    if not all(np.isfinite(v).all() for v in values.values()):
+    if not all(within_bounds(v).all() for v in values.values()):
         return None
     return values, count
 
 
 def _amc_frames(lines: list[str], first: int, asf: Asf, path: str) -> tuple[dict[str, NDArray], int]:
     """Per bone, the AMC values of every frame, (T, len(dof))."""
-    rows: dict[str, list[list[str]]] = {name: [] for name, d in asf.dof.items() if d}
+    rows: dict[str, list[list[float | None]]] = {name: [] for name, d in asf.dof.items() if d}
+    n_bytes = sum(map(len, lines[first:]))
     expected_frame = None
     frame_line = 0
     count = 0
@@ -334,8 +360,8 @@ def _amc_frames(lines: list[str], first: int, asf: Asf, path: str) -> tuple[dict
         if not words or words[0].startswith("#"):
             continue
         head = words[0]
-        if len(words) == 1 and head.isdigit():
-            frame = int(head)
+        frame = ascii_int(head) if len(words) == 1 else None
+        if frame is not None:
             if expected_frame is not None:
                 close_frame()
                 if frame != expected_frame:
@@ -343,6 +369,7 @@ def _amc_frames(lines: list[str], first: int, asf: Asf, path: str) -> tuple[dict
             expected_frame = frame + 1
             frame_line = number
             count += 1
+            check_size(path, count, asf.skeleton.n_joints, n_bytes, number)
             in_frame = set()
             continue
         if expected_frame is None:
@@ -355,31 +382,16 @@ def _amc_frames(lines: list[str], first: int, asf: Asf, path: str) -> tuple[dict
         if head in in_frame:
             raise MocapFormatError(path, f"bone {head!r} appears twice in frame {expected_frame - 1}", number)
         in_frame.add(head)
-        rows[head].append(words[1:])
+        row = [ascii_float(w) for w in words[1:]]
+        if None in row:
+            bad = words[1 + row.index(None)]
+            raise MocapFormatError(path, f"bone {head!r}: {number_problem(bad)}", number)
+        rows[head].append(row)
     if expected_frame is None:
-        raise MocapFormatError(path, "no frames", len(lines))
+        raise MocapFormatError(path, "no frames", max(len(lines), 1))
     close_frame()
-    values: dict[str, NDArray] = {}
-    for name, r in rows.items():
-        try:
-            values[name] = np.array(r, dtype=np.float64).reshape(count, -1)
-        except ValueError:
-            values[name] = _locate_bad_value(lines, first, name, path)
-        bad = ~np.isfinite(values[name])
-        if bad.any():
-            frame = int(np.flatnonzero(bad.any(axis=1))[0])
-            raise MocapFormatError(path, f"bone {name!r}: non-finite value in frame {frame + 1}", None)
+    values = {name: np.array(r, dtype=np.float64).reshape(count, -1) for name, r in rows.items()}
     return values, count
-
-
-def _locate_bad_value(lines: list[str], first: int, name: str, path: str) -> NDArray:
-    for number in range(first + 1, len(lines) + 1):
-        words = lines[number - 1].split()
-        if words and words[0] == name:
-            for w in words[1:]:
-                if not _is_float(w):
-                    raise MocapFormatError(path, f"bone {name!r}: non-numeric value {w!r}", number)
-    raise MocapFormatError(path, f"bone {name!r}: unreadable values", None)
 
 
 def _motion(asf: Asf, values: dict[str, NDArray], frames: int, fps: float, path: str) -> Motion:

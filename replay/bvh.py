@@ -30,6 +30,7 @@ from numpy.typing import NDArray
 
 from .errors import MocapFormatError
 from .kinematics import IDENTITY_QUAT, euler_components, forward_kinematics_components, quat_to_euler
+from .limits import MAX_JOINTS, ascii_float, ascii_int, check_size, fps_problem, number_problem, within_bounds
 from .skeleton import UNITS, Motion, Skeleton, body_height, guess_unit
 
 __all__ = ["parse_bvh", "read_bvh", "write_bvh", "read_text"]
@@ -95,10 +96,10 @@ class _Tokens:
 
     def number(self, what: str) -> float:
         line, tok = self.next(what)
-        try:
-            return float(tok)
-        except ValueError:
-            raise self.error(f"{what}: non-numeric value {tok!r}", line) from None
+        x = ascii_float(tok)
+        if x is None:
+            raise self.error(f"{what}: {number_problem(tok)}", line)
+        return x
 
     def name(self) -> str:
         """A joint name: the rest of its line, without a trailing ``{``."""
@@ -124,8 +125,11 @@ def _parse_hierarchy(tok: _Tokens):
     if word.upper() != "ROOT":
         raise tok.error(f"expected 'ROOT', found {word!r}", line)
 
-    def joint(parent: int, is_end: bool, name: str) -> None:
+    def open_joint(parent: int, is_end: bool, name: str) -> int:
+        """Read a joint's header (through its CHANNELS); its children follow."""
         index = len(names)
+        if index == MAX_JOINTS:
+            raise tok.error(f"more than {MAX_JOINTS} joints")
         names.append(name)
         parents.append(parent)
         tok.expect("{")
@@ -137,10 +141,11 @@ def _parse_hierarchy(tok: _Tokens):
             if word.upper() != "CHANNELS":
                 raise tok.error(f"expected 'CHANNELS' for joint {name!r}, found {word!r}", line)
             line, count = tok.next("a channel count")
-            if not count.isdigit():
-                raise tok.error(f"channel count must be a whole number, not {count!r}", line)
+            n = ascii_int(count)
+            if n is None or n > 6:
+                raise tok.error(f"channel count must be a whole number from 0 to 6, not {count!r}", line)
             found = []
-            for _ in range(int(count)):
+            for _ in range(n):
                 line, c = tok.next("a channel name")
                 m = _CHANNEL.match(c)
                 if not m:
@@ -151,41 +156,49 @@ def _parse_hierarchy(tok: _Tokens):
             chans = tuple(found)
         channels.append(chans)
         end_site.append(is_end)
-        while True:
-            line, word = tok.next("'}'")
-            key = word.upper()
-            if word == "}":
-                return
-            if is_end:
-                raise tok.error(f"End Site of {names[parent]!r}: expected '}}', found {word!r}", line)
-            if key == "JOINT":
-                joint(index, False, tok.name())
-            elif key == "END":
-                if (tok.peek() or "").upper() == "SITE":
-                    tok.next("Site")
-                base = f"{name}_End"
-                end_name, n = base, 1
-                while end_name in names:
-                    n += 1
-                    end_name = f"{base}{n}"
-                joint(index, True, end_name)
-            else:
-                raise tok.error(f"joint {name!r}: expected JOINT, End Site or '}}', found {word!r}", line)
+        return index
 
-    joint(-1, False, tok.name())
+    # an explicit stack of open joints, so that nesting depth is bounded by the file, not by Python's stack
+    stack = [open_joint(-1, False, tok.name())]
+    taken = {names[0]}
+    while stack:
+        index = stack[-1]
+        name, is_end = names[index], end_site[index]
+        line, word = tok.next("'}'")
+        key = word.upper()
+        if word == "}":
+            stack.pop()
+        elif is_end:
+            raise tok.error(f"End Site of {names[parents[index]]!r}: expected '}}', found {word!r}", line)
+        elif key == "JOINT":
+            stack.append(open_joint(index, False, tok.name()))
+            taken.add(names[-1])
+        elif key == "END":
+            if (tok.peek() or "").upper() == "SITE":
+                tok.next("Site")
+            base = f"{name}_End"
+            end_name, n = base, 1
+            while end_name in taken:
+                n += 1
+                end_name = f"{base}{n}"
+            taken.add(end_name)
+            stack.append(open_joint(index, True, end_name))
+        else:
+            raise tok.error(f"joint {name!r}: expected JOINT, End Site or '}}', found {word!r}", line)
     if tok.peek() is not None:
         line, word = tok.next("")
         if word.upper() == "ROOT":
             raise tok.error("more than one ROOT is not supported", line)
         raise tok.error(f"unexpected {word!r} after the hierarchy", line)
     if len(set(names)) != len(names):
-        dup = next(n for n in names if names.count(n) > 1)
+        seen: set[str] = set()
+        dup = next(n for n in names if n in seen or seen.add(n))  # type: ignore[func-returns-value]
         raise tok.error(f"joint name {dup!r} appears twice")
     return names, parents, offsets, channels, end_site
 
 
-def _motion_header(lines: list[str], start: int, path: str) -> tuple[int, float, int]:
-    """Frame count, frame time and the index of the first data line."""
+def _motion_header(lines: list[str], start: int, path: str) -> tuple[int, float, int, int]:
+    """Frame count, frame time, the index of the first data line and the line number of ``Frames:``."""
     values: dict[str, tuple[int, str]] = {}
     i = start + 1
     for key in ("frames", "frame time"):
@@ -198,17 +211,20 @@ def _motion_header(lines: list[str], start: int, path: str) -> tuple[int, float,
             raise MocapFormatError(path, f"expected '{key.title()}: <value>', found {lines[i].strip()!r}", i + 1)
         values[key] = (i + 1, value.strip())
         i += 1
-    line, frames = values["frames"]
-    if not frames.isdigit():
-        raise MocapFormatError(path, f"Frames must be a whole number, not {frames!r}", line)
+    frames_line, text = values["frames"]
+    frames = ascii_int(text)
+    if frames is None:
+        raise MocapFormatError(path, f"Frames must be a whole number, not {text!r}", frames_line)
     line, frame_time = values["frame time"]
-    try:
-        dt = float(frame_time)
-    except ValueError:
-        raise MocapFormatError(path, f"Frame Time: non-numeric value {frame_time!r}", line) from None
-    if not (np.isfinite(dt) and dt > 0):
+    dt = ascii_float(frame_time)
+    if dt is None:
+        raise MocapFormatError(path, f"Frame Time: {number_problem(frame_time)}", line)
+    if not dt > 0:
         raise MocapFormatError(path, f"Frame Time must be positive, not {frame_time!r}", line)
-    return int(frames), dt, i
+    problem = fps_problem(1.0 / dt)
+    if problem:
+        raise MocapFormatError(path, f"Frame Time {frame_time}: {problem}", line)
+    return frames, dt, i, frames_line
 
 
 def _find_bad_line(lines: list[str], first: int, width: int, path: str) -> MocapFormatError:
@@ -221,17 +237,22 @@ def _find_bad_line(lines: list[str], first: int, width: int, path: str) -> Mocap
             hint = " (truncated?)" if len(words) < width and i == len(lines) - 1 else ""
             return MocapFormatError(path, f"expected {width} channel values, found {len(words)}{hint}", i + 1)
         for w in words:
-            try:
-                float(w)
-            except ValueError:
-                return MocapFormatError(path, f"non-numeric value {w!r}", i + 1)
+            if ascii_float(w) is None:
+                return MocapFormatError(path, number_problem(w), i + 1)
     return MocapFormatError(path, "unreadable motion data", first + 1)
 
 
-def _parse_values(lines: list[str], first: int, width: int, frames: int, path: str) -> NDArray:
+def _parse_values(lines: list[str], first: int, width: int, frames: int, path: str, frames_line: int) -> NDArray:
     data = lines[first:]
+    # every frame is one line: a count beyond the lines there are is an error before anything is allocated
+    rows = sum(1 for line in data if line.strip())
+    if rows != frames:
+        state = "truncated: " if rows < frames else ""
+        raise MocapFormatError(path, f"{state}Frames says {frames}, the file has {rows} frames of data",
+                               frames_line)
     if width == 0:
-        return np.zeros((frames, 0))
+        raise MocapFormatError(path, "no joint has channels (CHANNELS 0 everywhere): the file holds no motion",
+                               first)
     try:
         values = np.loadtxt(data, dtype=np.float64, ndmin=2, comments=None)
     except ValueError:
@@ -240,20 +261,22 @@ def _parse_values(lines: list[str], first: int, width: int, frames: int, path: s
         values = values.reshape(0, width)
     if values.shape[1] != width:
         raise _find_bad_line(lines, first, width, path)
-    if values.shape[0] != frames:
-        found = values.shape[0]
-        state = "truncated: " if found < frames else ""
-        raise MocapFormatError(path, f"{state}Frames says {frames}, the file has {found} frames of data", len(lines))
-    bad = ~np.isfinite(values)
-    if bad.any():
-        row = int(np.flatnonzero(bad.any(axis=1))[0])
+    ok = within_bounds(values)
+    if not ok.all():
+        row = int(np.flatnonzero(~ok)[0])
         nonblank = [i for i, s in enumerate(data) if s.strip()]
-        raise MocapFormatError(path, "non-finite value (nan or inf)", first + nonblank[row] + 1)
+        bad = next(w for w in data[nonblank[row]].split() if ascii_float(w) is None)
+        raise MocapFormatError(path, number_problem(bad), first + nonblank[row] + 1)
     return values
 
 
 def parse_bvh(text: str, path: str = "<string>", fps: float | None = None) -> Motion:
-    """Parse BVH text. ``path`` is only used in error messages and ``Motion.source``."""
+    """Parse BVH text. ``path`` is only used in error messages and ``Motion.source``.
+
+    Bounds (:mod:`replay.limits`): every number ASCII decimal, finite, within
+    1e9; the frame rate from 0.1 to 10,000 Hz; ``Frames`` equal to the data
+    lines there are; frames x joints bounded by the text's length.
+    """
     lines = text.splitlines()
     tok = _Tokens(lines, path)
     if not tok.items:
@@ -261,9 +284,10 @@ def parse_bvh(text: str, path: str = "<string>", fps: float | None = None) -> Mo
     names, parents, offsets, channels, end_site = _parse_hierarchy(tok)
     if tok.motion_line is None:
         raise MocapFormatError(path, "no MOTION section", len(lines))
-    frames, dt, first = _motion_header(lines, tok.motion_line, path)
+    frames, dt, first, frames_line = _motion_header(lines, tok.motion_line, path)
     width = sum(len(c) for c in channels)
-    values = _parse_values(lines, first, width, frames, path)
+    values = _parse_values(lines, first, width, frames, path, frames_line)
+    check_size(path, frames, len(names), len(text), first)
     skeleton = Skeleton(tuple(names), np.array(parents), np.array(offsets), tuple(channels), np.array(end_site))
     translations, rotations = channels_to_local(skeleton, values)
     positions, _ = forward_kinematics_components(skeleton.parents, translations, rotations)

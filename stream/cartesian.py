@@ -23,7 +23,7 @@ class Cartesian:
     def __init__(self, skeleton: Skeleton, *, end_sites: bool = False, zero_length: bool = False) -> None:
         self.skeleton = skeleton
         self.joints = feature_graph(skeleton, end_sites=end_sites, zero_length=zero_length)[0]
-        self._root = self.joints[0]
+        self._root = self.joints[0] if len(self.joints) else 0  # no joints: no features
         self._others = self.joints[1:]
 
     @property

@@ -64,15 +64,26 @@ def fit_pca(Z: NDArray, variance: float = 0.95) -> PCA:
 
     Eigen-decomposition of the D x D covariance: for T >> D (thousands of
     frames, a few hundred features) it is several times faster than an SVD
-    of the data and as accurate as the thesis needs.
+    of the data and as accurate as the thesis needs. With fewer frames than
+    features (a short clip of a large rig) it decomposes the T x T Gram
+    matrix instead, so time and memory follow the smaller side.
     """
     Z = np.asarray(Z, dtype=np.float64)
     mean = Z.mean(axis=0)
     C = Z - mean
-    cov = C.T @ C / max(Z.shape[0] - 1, 1)
-    values, vectors = np.linalg.eigh(cov)
-    values = np.clip(values[::-1], 0.0, None)
-    vectors = vectors[:, ::-1].T
+    t, d = C.shape
+    if t < d:
+        values, u = np.linalg.eigh(C @ C.T / max(t - 1, 1))
+        values, u = np.clip(values[::-1], 0.0, None), u[:, ::-1]
+        keep = values > values[0] * 1e-12 if values[0] > 0 else np.zeros(t, dtype=bool)
+        vectors = np.zeros((t, d))
+        vectors[keep] = (C.T @ u[:, keep]).T / np.sqrt(values[keep] * max(t - 1, 1))[:, None]
+        values = np.r_[np.where(keep, values, 0.0), np.zeros(d - t)]
+    else:
+        cov = C.T @ C / max(t - 1, 1)
+        values, vectors = np.linalg.eigh(cov)
+        values = np.clip(values[::-1], 0.0, None)
+        vectors = vectors[:, ::-1].T
     total = values.sum()
     ratio = values / total if total > 0 else np.r_[1.0, np.zeros(len(values) - 1)]
     n = components_for(ratio, variance)

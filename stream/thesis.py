@@ -66,6 +66,8 @@ def extract_keyframes(motion: Motion, k: int = 5, features: str = "lri", seed: i
     """
     X = pose_features(motion, features)
     n = X.shape[0]
+    if X.shape[1] == 0:
+        raise ValueError(f"its {motion.skeleton.n_joints} joints give no {features} features (too few joints)")
     if not 1 <= k <= n:
         raise ValueError(f"k must be between 1 and the number of frames ({n}), not {k}")
     Z, _, _ = standardize(X)

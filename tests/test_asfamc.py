@@ -180,7 +180,7 @@ def test_fast_and_line_by_line_amc_paths_agree():
     asf = read_asf(ASFAMC / "hdm05" / "HDM_dg.asf")
     lines = path.read_bytes().decode("latin-1").splitlines()
     first = next(i for i, line in enumerate(lines) if line.strip().isdigit())
-    fast, slow = _amc_frames_regular(lines, first, asf), _amc_frames(lines, first, asf, str(path))
+    fast, slow = _amc_frames_regular(lines, first, asf, str(path)), _amc_frames(lines, first, asf, str(path))
     assert fast is not None and fast[1] == slow[1] == 202
     assert fast[0].keys() == slow[0].keys()
     for name in fast[0]:
