@@ -49,6 +49,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
+from .limits import MAX_JOINTS, MAX_VALUE, fps_problem, within_bounds
 from .skeleton import Skeleton
 
 __all__ = [
@@ -74,6 +75,15 @@ __all__ = [
 ]
 
 PROTOCOL_VERSION = 1
+#: Bounds a decoder enforces (see the module docstring): header bytes of a frame or end message, of a
+#: skeleton message (ZeroMQ, or the joined OSC parts), names' length, ids and sequence numbers.
+MAX_HEADER = 4096
+MAX_SKELETON_HEADER = 1 << 20
+MAX_NAME = 256
+MAX_ID = 2**31 - 1
+MAX_SEQ = 2**53
+#: Skeletons being assembled from OSC parts at once (one per stream); a further one drops the oldest.
+MAX_ASSEMBLING = 16
 #: Largest OSC datagram we send: an Ethernet MTU (1500) less IP and UDP headers.
 OSC_SAFE_DATAGRAM = 1472
 _F32 = np.dtype("<f4")
@@ -151,37 +161,101 @@ def encode_event(event: dict) -> list[bytes]:
     return [f"keyframe.{event['stream']}".encode(), _json(event)]
 
 
+# Decoding: every failure is a ProtocolError naming the field ------------------------------------
+
+
+def _int(h: dict, key: str, low: int, high: int) -> int:
+    v = h.get(key)
+    if type(v) is not int or not low <= v <= high:
+        raise ProtocolError(f"{key} {_short(v)}: expected a whole number from {low} to {high}")
+    return v
+
+
+def _number(h: dict, key: str, low: float, high: float) -> float:
+    v = h.get(key)
+    if type(v) not in (int, float) or not low <= v <= high:  # nan compares False
+        raise ProtocolError(f"{key} {_short(v)}: expected a number from {low:g} to {high:g}")
+    return float(v)
+
+
+def _text(h: dict, key: str, longest: int = MAX_NAME) -> str:
+    v = h.get(key)
+    if type(v) is not str or not 0 < len(v) <= longest:
+        raise ProtocolError(f"{key} {_short(v)}: expected a string of 1 to {longest} characters")
+    return v
+
+
+def _short(v) -> str:
+    text = repr(v)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
 def _skeleton_from_header(h: dict) -> SkeletonMessage:
     try:
-        names = h["names"]
-        skeleton = Skeleton(
-            tuple(str(n) for n in names),
-            np.array(h["parents"], dtype=np.intp),
-            np.array(h["offsets"], dtype=np.float64).reshape(len(names), 3),
-            tuple(() for _ in names),
-            np.array(h["end_site"], dtype=bool),
-        )
-        msg = SkeletonMessage(str(h["stream"]), int(h["instance"]), int(h["skeleton_id"]), float(h["fps"]),
-                              str(h["unit"]), float(h["metres_per_unit"]), skeleton)
-    except (KeyError, TypeError, ValueError) as e:
+        return _skeleton_fields(h)
+    except ProtocolError as e:
         raise ProtocolError(f"bad skeleton message: {e}") from None
-    if not (np.isfinite(msg.fps) and msg.fps > 0):
-        raise ProtocolError(f"bad skeleton message: fps {msg.fps}")
-    return msg
 
 
-_DECODE = json.JSONDecoder().decode
+def _skeleton_fields(h: dict) -> SkeletonMessage:
+    stream = _text(h, "stream")
+    instance, skeleton_id = _int(h, "instance", 0, MAX_ID), _int(h, "skeleton_id", 0, MAX_ID)
+    fps = h.get("fps")
+    problem = fps_problem(fps) if type(fps) in (int, float) else f"fps {_short(fps)}: not a number"
+    if problem:
+        raise ProtocolError(problem)
+    unit = _text(h, "unit", 32)
+    metres_per_unit = _number(h, "metres_per_unit", 1e-9, 1e9)
+    names, parents, offsets, end_site = (h.get(k) for k in ("names", "parents", "offsets", "end_site"))
+    if type(names) is not list or not 0 < len(names) <= MAX_JOINTS:
+        raise ProtocolError(f"names: expected a list of 1 to {MAX_JOINTS} joint names")
+    j = len(names)
+    if not all(type(n) is str and 0 < len(n) <= MAX_NAME for n in names) or len(set(names)) != j:
+        raise ProtocolError(f"names: expected {j} different strings of 1 to {MAX_NAME} characters")
+    if (type(parents) is not list or len(parents) != j or parents[0] != -1
+            or not all(type(p) is int and 0 <= p < k for k, p in enumerate(parents[1:], 1))):
+        raise ProtocolError(f"parents: expected {j} indices, -1 first, then each before its joint")
+    if (type(offsets) is not list or len(offsets) != j
+            or not all(type(row) is list and len(row) == 3
+                       and all(type(v) in (int, float) and -MAX_VALUE <= v <= MAX_VALUE for v in row)
+                       for row in offsets)):
+        raise ProtocolError(f"offsets: expected {j} rows of 3 numbers, each finite and within +-{MAX_VALUE:g}")
+    rest = np.array(offsets, dtype=np.float64)
+    if type(end_site) is not list or len(end_site) != j or not all(type(e) is bool for e in end_site):
+        raise ProtocolError(f"end_site: expected {j} booleans")
+    skeleton = Skeleton(tuple(names), np.array(parents, dtype=np.intp), rest, tuple(() for _ in names),
+                        np.array(end_site, dtype=bool))
+    return SkeletonMessage(stream, instance, skeleton_id, float(fps), unit, metres_per_unit, skeleton)
 
 
-def _header(part: bytes) -> dict:
+def _frame_fields(h: dict) -> tuple[str, int, int, float, int, int]:
+    """(stream, instance, seq, time, skeleton_id, joints) of a frame header."""
+    return (_text(h, "stream"), _int(h, "instance", 0, MAX_ID), _int(h, "seq", 0, MAX_SEQ),
+            _number(h, "time", 0.0, 1e300), _int(h, "skeleton_id", 0, MAX_ID), _int(h, "joints", 1, MAX_JOINTS))
+
+
+def _refuse_constant(name: str):
+    raise ValueError(f"{name} is not a JSON number")
+
+
+_DECODE = json.JSONDecoder(parse_constant=_refuse_constant).decode
+
+
+def _header(part: bytes, limit: int = MAX_SKELETON_HEADER) -> dict:
+    if len(part) > limit:
+        raise ProtocolError(f"header of {len(part)} bytes, over the limit of {limit}")
     try:
-        h = _DECODE(part.decode() if isinstance(part, (bytes, bytearray)) else bytes(part).decode())
-    except (UnicodeDecodeError, ValueError):
-        raise ProtocolError("header is not JSON") from None
-    if not isinstance(h, dict):
+        h = _DECODE(bytes(part).decode())
+    except UnicodeDecodeError:
+        raise ProtocolError("header is not JSON (not UTF-8 text)") from None
+    except ValueError as e:  # JSONDecodeError, NaN or Infinity, an integer of over 4300 digits
+        raise ProtocolError(f"header is not JSON: {str(e)[:80]}") from None
+    except RecursionError:
+        raise ProtocolError("header is nested too deeply") from None
+    if type(h) is not dict:
         raise ProtocolError("header is not a JSON object")
-    if h.get("v") != PROTOCOL_VERSION:
-        raise ProtocolError(f"protocol version {h.get('v')!r}, expected {PROTOCOL_VERSION}")
+    if h.get("v") != PROTOCOL_VERSION or type(h.get("v")) is not int:
+        raise ProtocolError(f"protocol version {_short(h.get('v'))}, expected {PROTOCOL_VERSION}")
     return h
 
 
@@ -190,28 +264,28 @@ _TOPIC_PREFIX = {"frame": b"mocap.frame.", "skeleton": b"mocap.skeleton.", "end"
 
 def decode_zmq(parts: list[bytes]) -> SkeletonMessage | FrameMessage | EndMessage:
     """Decode one ZeroMQ message; :class:`ProtocolError` says what is wrong."""
-    if len(parts) < 2:
-        raise ProtocolError(f"{len(parts)} message part(s), expected a topic and a header")
+    if not 2 <= len(parts) <= 3:
+        raise ProtocolError(f"{len(parts)} message part(s), expected a topic, a header and for frames a payload")
     topic = bytes(parts[0])
-    h = _header(parts[1])
+    kind_hint = topic[:15]
+    h = _header(parts[1], MAX_SKELETON_HEADER if kind_hint.startswith(b"mocap.skeleton.") else MAX_HEADER)
     kind = h.get("type")
-    if not topic.startswith(_TOPIC_PREFIX.get(kind, b"\0")):
+    if type(kind) is not str or kind not in _TOPIC_PREFIX:
+        raise ProtocolError(f"unknown message type {_short(kind)}")
+    if not topic.startswith(_TOPIC_PREFIX[kind]):
         raise ProtocolError(f"topic {topic[:60]!r} does not match message type {kind!r}")
     if kind == "skeleton":
         return _skeleton_from_header(h)
-    try:
-        stream, instance, seq = str(h["stream"]), int(h["instance"]), int(h["seq"])
-    except (KeyError, TypeError, ValueError) as e:
-        raise ProtocolError(f"bad {kind} header: {e}") from None
     if kind == "end":
-        return EndMessage(stream, instance, seq)
-    if kind != "frame":
-        raise ProtocolError(f"unknown message type {kind!r}")
+        try:
+            return EndMessage(_text(h, "stream"), _int(h, "instance", 0, MAX_ID), _int(h, "seq", 0, MAX_SEQ))
+        except ProtocolError as e:
+            raise ProtocolError(f"bad end header: {e}") from None
     if len(parts) != 3:
         raise ProtocolError(f"frame has {len(parts)} parts, expected 3")
     try:
-        joints, skeleton_id, time = int(h["joints"]), int(h["skeleton_id"]), float(h["time"])
-    except (KeyError, TypeError, ValueError) as e:
+        stream, instance, seq, time, skeleton_id, joints = _frame_fields(h)
+    except ProtocolError as e:
         raise ProtocolError(f"bad frame header: {e}") from None
     return FrameMessage(stream, instance, seq, time, skeleton_id, _positions(parts[2], joints))
 
@@ -232,15 +306,13 @@ def decode_zmq_many(messages: list[list[bytes]]) -> list:
             out[i] = e
 
     def flush_run() -> None:
-        if len(run) > 1 and _frames_together(messages, run, out):
-            pass
-        else:
+        if len(run) < 2 or not _frames_together(messages, run, out):
             for i in run:
                 one(i)
         run.clear()
 
     for i, parts in enumerate(messages):
-        if len(parts) == 3 and bytes(parts[0]).startswith(b"mocap.frame."):
+        if len(parts) == 3 and bytes(parts[0]).startswith(b"mocap.frame.") and len(parts[1]) <= MAX_HEADER:
             run.append(i)
         else:
             flush_run()
@@ -250,35 +322,44 @@ def decode_zmq_many(messages: list[list[bytes]]) -> list:
 
 
 def _frames_together(messages: list, run: list[int], out: list) -> bool:
+    """Decode a run of frames at once; False (nothing written) if any of them is unusual."""
     try:
         headers = _DECODE("[" + ",".join(bytes(messages[i][1]).decode() for i in run) + "]")
-        first = headers[0]
-        joints = first["joints"]
-        if not all(type(h) is dict and h.get("v") == PROTOCOL_VERSION and h.get("type") == "frame"
-                   and h.get("joints") == joints for h in headers):
-            return False
-        payload = b"".join(bytes(messages[i][2]) for i in run)
-        if not isinstance(joints, int) or len(payload) != 12 * joints * len(run) or joints <= 0:
-            return False
-        positions = np.frombuffer(payload, dtype=_F32).reshape(len(run), joints, 3)
-        finite = np.isfinite(positions.sum(axis=(1, 2), dtype=np.float64))
-        for k, (i, h) in enumerate(zip(run, headers)):
-            if not finite[k]:
-                out[i] = ProtocolError("positions contain nan or inf")
-                continue
-            out[i] = FrameMessage(str(h["stream"]), int(h["instance"]), int(h["seq"]), float(h["time"]),
-                                  int(h["skeleton_id"]), positions[k])
-        return True
-    except (UnicodeDecodeError, ValueError, KeyError, TypeError, IndexError):
+    except (UnicodeDecodeError, ValueError, RecursionError):
         return False
+    if len(headers) != len(run):
+        return False
+    fields = []
+    for h in headers:
+        if type(h) is not dict or h.get("v") != PROTOCOL_VERSION or h.get("type") != "frame":
+            return False
+        try:
+            fields.append(_frame_fields(h))
+        except ProtocolError:
+            return False
+    joints = fields[0][5]
+    if any(f[5] != joints for f in fields):
+        return False
+    payload = b"".join(bytes(messages[i][2]) for i in run)
+    if len(payload) != 12 * joints * len(run) or any(len(messages[i][2]) != 12 * joints for i in run):
+        return False
+    positions = np.frombuffer(payload, dtype=_F32).reshape(len(run), joints, 3)
+    ok = within_bounds(positions)
+    for k, (i, (stream, instance, seq, time, skeleton_id, _)) in enumerate(zip(run, fields)):
+        out[i] = (FrameMessage(stream, instance, seq, time, skeleton_id, positions[k]) if ok[k]
+                  else ProtocolError(_BAD_POSITIONS))
+    return True
+
+
+_BAD_POSITIONS = f"positions contain nan or inf, or values beyond +-{MAX_VALUE:g}"
 
 
 def _positions(payload: bytes, joints: int) -> NDArray[np.float32]:
     if len(payload) != 12 * joints:
         raise ProtocolError(f"payload of {len(payload)} bytes, expected {12 * joints} for {joints} joints")
     p = np.frombuffer(payload, dtype=_F32).reshape(joints, 3)
-    if not math.isfinite(p.sum(dtype=np.float64)):  # one reduction: nan and inf propagate into the sum
-        raise ProtocolError("positions contain nan or inf")
+    if not within_bounds(p[None])[0]:
+        raise ProtocolError(_BAD_POSITIONS)
     return p
 
 
@@ -332,7 +413,13 @@ def event_osc(event: dict) -> bytes:
 
 
 class SkeletonAssembler:
-    """Joins ``/mocap/skeleton`` parts; keeps only the newest (instance, id) per stream."""
+    """Joins ``/mocap/skeleton`` parts; keeps only the newest (instance, id) per stream.
+
+    At most :data:`MAX_ASSEMBLING` streams are assembled at once and their
+    parts hold at most :data:`MAX_SKELETON_HEADER` characters: a part beyond
+    either bound raises :class:`ProtocolError` (the oldest assembly is
+    dropped to make room), so a peer cannot make it hold memory without bound.
+    """
 
     def __init__(self) -> None:
         self._parts: dict[str, tuple[tuple[int, int], dict[int, str], int]] = {}
@@ -340,12 +427,25 @@ class SkeletonAssembler:
     def add(self, stream: str, instance: int, skeleton_id: int, part: int, parts: int, text: str) -> SkeletonMessage | None:
         if not 0 <= part < parts <= 1024:
             raise ProtocolError(f"skeleton part {part} of {parts}")
+        if not 0 < len(stream) <= MAX_NAME or not (0 <= instance <= MAX_ID and 0 <= skeleton_id <= MAX_ID):
+            raise ProtocolError(f"skeleton part: bad stream name or ids ({_short(stream)}, {instance}, {skeleton_id})")
         key = (instance, skeleton_id)
         held = self._parts.get(stream)
         if held is None or held[0] != key or held[2] != parts:
             held = (key, {}, parts)
+            self._parts.pop(stream, None)
+            dropped = None
+            if len(self._parts) >= MAX_ASSEMBLING:
+                dropped = next(iter(self._parts))
+                del self._parts[dropped]
             self._parts[stream] = held
+            if dropped is not None:
+                raise ProtocolError(f"more than {MAX_ASSEMBLING} skeletons in assembly: dropped stream "
+                                    f"{_short(dropped)}'s parts")
         held[1][part] = text
+        if sum(map(len, held[1].values())) > MAX_SKELETON_HEADER:
+            del self._parts[stream]
+            raise ProtocolError(f"skeleton parts of stream {_short(stream)} exceed {MAX_SKELETON_HEADER} characters")
         if len(held[1]) < parts:
             return None
         del self._parts[stream]
@@ -358,22 +458,32 @@ class SkeletonAssembler:
 
 def decode_osc(dgram: bytes, assembler: SkeletonAssembler) -> SkeletonMessage | FrameMessage | EndMessage | None:
     """Decode one OSC datagram (None: a skeleton part, waiting for the others)."""
-    from pythonosc.osc_message import OscMessage, ParseError
+    from pythonosc.osc_message import OscMessage
 
     try:
         msg = OscMessage(dgram)
         address, args = msg.address, list(msg.params)
-    except (ParseError, IndexError, ValueError, TypeError, UnicodeDecodeError) as e:
-        raise ProtocolError(f"not an OSC message: {e}") from None
-    types = "".join("s" if isinstance(a, str) else "b" if isinstance(a, bytes) else "f" if isinstance(a, float)
-                    else "i" if isinstance(a, int) else "?" for a in args)
+    except Exception as e:  # python-osc's parser raises several types (ParseError, struct.error, IndexError, ...)
+        raise ProtocolError(f"not an OSC message: {type(e).__name__}: {e}"[:200]) from None
+    types = "".join("s" if type(a) is str else "b" if type(a) is bytes else "f" if type(a) is float
+                    else "i" if type(a) is int else "?" for a in args)
     if address == "/mocap/frame" and types == "sifbii":
         stream, seq, time, blob, instance, skeleton_id = args
-        if len(blob) % 12:
-            raise ProtocolError(f"frame blob of {len(blob)} bytes is not a whole number of joints")
-        return FrameMessage(stream, instance, seq, float(time), skeleton_id, _positions(blob, len(blob) // 12))
+        if len(blob) % 12 or not 0 < len(blob) <= 12 * MAX_JOINTS:
+            raise ProtocolError(f"frame blob of {len(blob)} bytes is not 1 to {MAX_JOINTS} joints of 12 bytes")
+        h = {"stream": stream, "seq": seq, "time": time, "instance": instance, "skeleton_id": skeleton_id,
+             "joints": len(blob) // 12}
+        try:
+            fields = _frame_fields(h)
+        except ProtocolError as e:
+            raise ProtocolError(f"bad /mocap/frame: {e}") from None
+        return FrameMessage(*fields[:5], _positions(blob, fields[5]))
     if address == "/mocap/skeleton" and types == "siiiis":
         return assembler.add(*args)
     if address == "/mocap/end" and types == "sii":
-        return EndMessage(args[0], args[1], args[2])
-    raise ProtocolError(f"unexpected OSC message {address} ,{types}")
+        h = {"stream": args[0], "instance": args[1], "seq": args[2]}
+        try:
+            return EndMessage(_text(h, "stream"), _int(h, "instance", 0, MAX_ID), _int(h, "seq", 0, MAX_SEQ))
+        except ProtocolError as e:
+            raise ProtocolError(f"bad /mocap/end: {e}") from None
+    raise ProtocolError(f"unexpected OSC message {address[:60]} ,{types[:20]}")

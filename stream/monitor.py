@@ -14,7 +14,18 @@ dropped without being counted:
 - ``unknown_skeleton``: frames naming another skeleton than the stream's;
 - ``late``: frames whose seq is not after the last one processed
   (out of order or repeated);
-- ``gaps``: frames missing between two processed ones (by seq).
+- ``gaps``: frames missing between two processed ones (by seq);
+- ``refused``: valid skeletons the monitor cannot take: too few joints for
+  features, buffers over the processor's limit (many joints at a high rate),
+  more than :data:`MAX_STREAMS` streams or :data:`MEMORY_BUDGET` bytes of
+  buffers in all; the stream's frames then count as ``no_skeleton``;
+- ``errors``: a stream's processor raised while learning (an input it
+  cannot handle, or a bug): the line is printed, the stream is dropped and
+  starts over with its next skeleton (a sender re-sends it every second).
+
+Whatever a peer sends, the monitor goes on: decoders raise only
+:class:`~replay.protocol.ProtocolError`, and the processor's own failures
+are caught here, per stream.
 """
 
 from __future__ import annotations
@@ -28,9 +39,13 @@ import numpy as np
 from replay import protocol
 from replay.protocol import EndMessage, FrameMessage, ProtocolError, SkeletonMessage
 
-from .processor import KeyframeProcessor, ProcessorConfig
+from .processor import MAX_PROCESSOR_BYTES, KeyframeProcessor, ProcessorConfig
 
-__all__ = ["Counts", "LatencyHistogram", "Monitor"]
+__all__ = ["MAX_STREAMS", "MEMORY_BUDGET", "Counts", "LatencyHistogram", "Monitor"]
+
+#: Streams one monitor runs at once, and the buffers all their processors may hold together.
+MAX_STREAMS = 256
+MEMORY_BUDGET = 2 << 30
 
 
 @dataclass
@@ -42,6 +57,8 @@ class Counts:
     unknown_skeleton: int = 0
     late: int = 0
     resets: int = 0
+    refused: int = 0
+    errors: int = 0
     ended: int = 0
     events: int = 0
 
@@ -181,11 +198,22 @@ class Monitor:
         s = self.streams.get(msg.stream)
         if s is not None and s.instance == msg.instance and s.skeleton_id == msg.skeleton_id:
             return  # the periodic re-send
+        if s is None and len(self.streams) >= MAX_STREAMS:
+            self.counts.refused += 1
+            self._problem("refused", f"stream {msg.stream!r}: refused, the monitor runs {MAX_STREAMS} streams already")
+            return
+        used = sum(t.processor.memory_bytes for name, t in self.streams.items() if name != msg.stream)
+        try:
+            processor = KeyframeProcessor(msg.skeleton, msg.fps, msg.stream, self.config, instance=msg.instance,
+                                          max_bytes=min(MAX_PROCESSOR_BYTES, MEMORY_BUDGET - used))
+        except ValueError as e:
+            self.counts.refused += 1
+            self._problem("refused", f"stream {msg.stream!r}: skeleton refused: {e}")
+            return
         if s is not None:
             self.counts.resets += 1
             self.warn(f"stream {msg.stream!r}: new {'skeleton' if s.instance == msg.instance else 'replay'}"
                       f" (instance {msg.instance}), starting over")
-        processor = KeyframeProcessor(msg.skeleton, msg.fps, msg.stream, self.config, instance=msg.instance)
         self.streams[msg.stream] = _Stream(msg.stream, msg.instance, msg.skeleton_id, processor)
         if self.sink is not None:
             self.sink.skeleton(msg.stream, msg.skeleton, msg.fps, msg.metres_per_unit)
@@ -225,12 +253,17 @@ class Monitor:
             return
         s.ended = True
         self.counts.ended += 1
-        self._emit(s, s.processor.flush())
+        events = self._guarded(s, s.processor.flush)
+        if events is not None:
+            self._emit(s, events)
 
     def _process(self, pending: dict[str, _Batch]) -> None:
         for name, b in pending.items():
             s = self.streams[name]
-            events = s.processor.learn_many(np.stack(b.positions), np.array(b.seq), np.array(b.arrival))
+            events = self._guarded(s, lambda: s.processor.learn_many(np.stack(b.positions), np.array(b.seq),
+                                                                     np.array(b.arrival)))
+            if events is None:
+                continue
             done = time.perf_counter()
             latency = done - np.array(b.arrival)
             self.latency.add(latency)
@@ -244,6 +277,18 @@ class Monitor:
             s.frames += n
             self.counts.frames += n
             self._emit(s, events)
+
+    def _guarded(self, s: _Stream, work):
+        """``work()``, or None when the stream's processor raised: counted, printed, the stream dropped."""
+        try:
+            return work()
+        except Exception as e:  # the monitor outlives any one stream's failure
+            self.counts.errors += 1
+            self._problem("errors", f"stream {s.name!r}: processing failed ({type(e).__name__}: {e}); "
+                                    "dropped until its next skeleton")
+            if self.streams.get(s.name) is s:
+                del self.streams[s.name]
+            return None
 
     def _emit(self, s: _Stream, events: list[dict]) -> None:
         if events:

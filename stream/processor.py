@@ -66,9 +66,11 @@ from .reduction import components_for
 from .segments import Closed, Segmenter
 from .selection import cosine_turn
 
-__all__ = ["KeyframeProcessor", "ProcessorConfig", "SELECTORS", "warm_up"]
+__all__ = ["MAX_PROCESSOR_BYTES", "KeyframeProcessor", "ProcessorConfig", "SELECTORS", "warm_up"]
 
 SELECTORS = ("error", "thesis")
+#: Largest buffers one processor may allocate (31 joints at 120 Hz take about 1 MiB).
+MAX_PROCESSOR_BYTES = 256 << 20
 
 
 _CONTROLLER = []
@@ -159,7 +161,7 @@ class KeyframeProcessor:
     ``flush`` ends the stream."""
 
     def __init__(self, skeleton: Skeleton, fps: float, stream: str = "", config: ProcessorConfig | None = None,
-                 instance: int = 0) -> None:
+                 instance: int = 0, max_bytes: int = MAX_PROCESSOR_BYTES) -> None:
         self.config = config or ProcessorConfig()
         self.skeleton = skeleton
         self.fps = float(fps)
@@ -174,6 +176,14 @@ class KeyframeProcessor:
         self.segmenter = Segmenter(c.persist, latency_frames)
         self._joints = np.flatnonzero(~skeleton.end_site)  # the keyer's joints, as evaluated
         self._latency_frames = latency_frames
+        ring_size = latency_frames + c.persist + self.refit_every + self.warmup + 8
+        # the two buffers that grow with rate and joints: the rows since the last refit, the ring of frames
+        self.memory_bytes = 8 * d * max(self.warmup, self.refit_every) + 12 * skeleton.n_joints * ring_size
+        if d == 0:
+            raise ValueError(f"its {skeleton.n_joints} joints give no LRI features (too few joints)")
+        if self.memory_bytes > max_bytes:
+            raise ValueError(f"{skeleton.n_joints} joints at {self.fps:g} Hz need {self.memory_bytes / 2**20:.0f} MiB "
+                             f"of buffers, over the limit of {max_bytes / 2**20:.0f} MiB")
         self.keyer: Keyer | None = None  # made at the first frame, which gives the body height
         self._last_key = -1
         # frames since the last refit (raw features), bounded by max(warmup, refit_every)
@@ -199,7 +209,7 @@ class KeyframeProcessor:
         self._tail_seq = np.zeros(0, dtype=np.int64)
         self._tail_label = np.zeros(0, dtype=np.intp)
         # a ring of recent frames for the poses of keyframes still to be emitted
-        self._ring_size = latency_frames + c.persist + self.refit_every + self.warmup + 8
+        self._ring_size = ring_size
         self._ring_pos = np.zeros((self._ring_size, skeleton.n_joints, 3), dtype=np.float32)
         self._ring_arrival = np.zeros(self._ring_size)
         self._ring_seq = np.full(self._ring_size, -1, dtype=np.int64)

@@ -1,0 +1,193 @@
+"""Whatever a peer sends, decoders raise only ProtocolError and the monitor counts it and goes on.
+
+Each malformed class (tests/wire_garbage.py) is one decode error; the valid frames around it are
+all processed. The soak runs a real ``kfm monitor`` over loopback.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from replay import load_motion, protocol
+from replay.data import DEMO_CLIP
+from replay.protocol import ProtocolError, SkeletonAssembler
+from stream.monitor import Monitor
+from stream.processor import ProcessorConfig
+from wire_garbage import FRAME_HEADER, PAYLOAD, osc_garbage, skeleton_header, zmq_garbage
+
+ZMQ_GARBAGE = zmq_garbage()
+OSC_GARBAGE = osc_garbage()
+KFM = shutil.which("kfm", path=str(Path(sys.executable).parent)) or shutil.which("kfm")
+TIMEOUT = 60
+
+
+@pytest.mark.parametrize("name", list(ZMQ_GARBAGE))
+def test_every_malformed_zmq_message_is_one_protocol_error(name):
+    parts = ZMQ_GARBAGE[name]
+    with pytest.raises(ProtocolError) as info:
+        protocol.decode_zmq(parts)
+    assert "\n" not in str(info.value) and len(str(info.value)) < 300
+    # the batched decoder gives the same verdict, alone and inside a run of valid frames
+    good = [b"mocap.frame.walk", json.dumps(FRAME_HEADER).encode(), PAYLOAD]
+    out = protocol.decode_zmq_many([good, parts, good])
+    assert isinstance(out[1], ProtocolError)
+    assert all(isinstance(m, protocol.FrameMessage) for m in (out[0], out[2]))
+
+
+@pytest.mark.parametrize("name", list(OSC_GARBAGE))
+def test_every_malformed_osc_datagram_is_one_protocol_error(name):
+    with pytest.raises(ProtocolError) as info:
+        protocol.decode_osc(OSC_GARBAGE[name], SkeletonAssembler())
+    assert "\n" not in str(info.value)
+
+
+def test_valid_skeleton_and_frame_still_decode():
+    sk = protocol.decode_zmq(protocol.encode_skeleton(skeleton_header()))
+    assert sk.fps == 120.0 and sk.skeleton.n_joints == 2
+    fr = protocol.decode_zmq([b"mocap.frame.walk", json.dumps(FRAME_HEADER).encode(), PAYLOAD])
+    assert fr.seq == 3 and fr.positions.shape == (2, 3)
+
+
+def test_osc_skeleton_assembly_is_bounded_per_stream_and_in_count():
+    asm = SkeletonAssembler()
+    for k in range(protocol.MAX_ASSEMBLING):
+        assert asm.add(f"s{k}", 1, 1, 0, 2, "{") is None
+    with pytest.raises(ProtocolError, match="dropped stream 's0'"):
+        asm.add("one too many", 1, 1, 0, 2, "{")
+    assert len(asm._parts) == protocol.MAX_ASSEMBLING
+    asm = SkeletonAssembler()
+    with pytest.raises(ProtocolError, match="exceed"):
+        for k in range(1000):
+            asm.add("big", 1, 1, k, 1000, "x" * 2000)
+
+
+def _valid_messages(n: int, stream: str = "walk"):
+    m = load_motion(DEMO_CLIP)
+    header = protocol.skeleton_header(stream, 5, m.skeleton, m.fps, m.unit, m.metres_per_unit)
+    frames = [protocol.encode_frame(stream, 5, k, m.fps, header["skeleton_id"], m.positions[k]) for k in range(n)]
+    return protocol.encode_skeleton(header), frames, protocol.encode_end(stream, 5, n - 1)
+
+
+def test_monitor_counts_each_bad_message_once_and_processes_every_valid_frame():
+    skeleton, frames, end = _valid_messages(300)
+    garbage = list(ZMQ_GARBAGE.values())
+    batch, k = [skeleton], 0
+    for i, f in enumerate(frames):
+        batch.append(f)
+        if i % 4 == 0 and k < len(garbage):
+            batch.append(garbage[k])
+            k += 1
+    batch += garbage[k:] + [end]
+    lines: list[str] = []
+    monitor = Monitor(ProcessorConfig(), warn=lines.append)
+    for start in range(0, len(batch), 37):  # in drains of any size
+        monitor.handle_zmq([(parts, 0.0) for parts in batch[start:start + 37]])
+    c = monitor.counts
+    assert c.frames == 300 and c.decode_errors == len(garbage) and c.ended == 1
+    assert (c.no_skeleton, c.late, c.gaps, c.errors, c.refused) == (0, 0, 0, 0, 0)
+    assert all("\n" not in line for line in lines) and len(lines) <= 2 * Monitor.WARN_FIRST
+
+
+def test_monitor_counts_malformed_osc_and_goes_on():
+    m = load_motion(DEMO_CLIP)
+    header = protocol.skeleton_header("walk", 5, m.skeleton, m.fps, m.unit, m.metres_per_unit)
+    valid = protocol.skeleton_osc(header) + [protocol.frame_osc("walk", 5, k, m.fps, header["skeleton_id"],
+                                                                m.positions[k]) for k in range(50)]
+    garbage = list(OSC_GARBAGE.values())
+    mixed = valid[:-50]
+    for k, frame in enumerate(valid[-50:]):
+        mixed += [frame] + ([garbage[k]] if k < len(garbage) else [])
+    monitor = Monitor(ProcessorConfig())
+    monitor.handle_osc([(d, 0.0) for d in mixed])
+    assert monitor.counts.frames == 50
+    assert monitor.counts.decode_errors == len(garbage)
+
+
+def test_a_skeleton_the_processor_cannot_take_is_refused_and_counted():
+    from replay.skeleton import Skeleton
+
+    tiny = Skeleton(("a", "b"), np.array([-1, 0]), np.array([[0.0, 0, 0], [0, 1, 0]]), ((), ()),
+                    np.array([False, True]))
+    header = protocol.skeleton_header("tiny", 1, tiny, 120.0, "m", 1.0)
+    frame = protocol.encode_frame("tiny", 1, 0, 120.0, header["skeleton_id"], np.zeros((2, 3)))
+    lines: list[str] = []
+    monitor = Monitor(ProcessorConfig(), warn=lines.append)
+    monitor.handle_zmq([(protocol.encode_skeleton(header), 0.0), (frame, 0.0)])
+    assert monitor.counts.refused == 1 and monitor.counts.no_skeleton == 1 and "no LRI features" in lines[0]
+    parents = np.r_[-1, 0, np.arange(0, 3998)]  # two chains from the root
+    offsets = np.where(np.arange(4000)[:, None] % 2 == 0, [1.0, 1, 0], [-1.0, 1, 0])
+    big = Skeleton(tuple(f"j{k}" for k in range(4000)), parents, offsets, ((),) * 4000, np.zeros(4000, dtype=bool))
+    monitor.handle_zmq([(protocol.encode_skeleton(protocol.skeleton_header("big", 1, big, 10_000.0, "m", 1.0)), 0.0)])
+    assert monitor.counts.refused == 2 and "MiB of buffers" in lines[-1]
+
+
+def test_a_stream_whose_processor_fails_is_dropped_counted_and_restarted_by_its_next_skeleton():
+    skeleton, frames, _ = _valid_messages(200)
+    lines: list[str] = []
+    monitor = Monitor(ProcessorConfig(), warn=lines.append)
+    monitor.handle_zmq([(skeleton, 0.0)] + [(f, 0.0) for f in frames[:100]])
+
+    def broken(*args, **kwargs):
+        raise FloatingPointError("injected")
+
+    monitor.streams["walk"].processor.learn_many = broken
+    monitor.handle_zmq([(f, 0.0) for f in frames[100:110]])
+    assert monitor.counts.errors == 1 and "walk" not in monitor.streams and "injected" in lines[-1]
+    monitor.handle_zmq([(f, 0.0) for f in frames[110:120]] + [(skeleton, 0.0)] + [(f, 0.0) for f in frames[120:]])
+    assert monitor.counts.no_skeleton == 10 and monitor.streams["walk"].frames == 80
+
+
+def test_monitor_soak_against_garbage_over_loopback_stays_up_with_exact_counts():
+    """A real kfm monitor; one sender interleaves every malformed class and random bytes with valid frames
+    (ZeroMQ keeps one sender's order); the final count line is exact."""
+    import zmq
+
+    rng = np.random.default_rng(7)
+    skeleton, frames, end = _valid_messages(471)
+    garbage = list(ZMQ_GARBAGE.values()) + [[bytes(rng.integers(0, 256, rng.integers(1, 200), dtype=np.uint8))
+                                             for _ in range(rng.integers(1, 4))] for _ in range(200)]
+    monitor = subprocess.Popen([KFM, "monitor", "--zmq", "tcp://127.0.0.1:0", "--events", "tcp://127.0.0.1:0",
+                                "--until-end", "--stats-every", "0"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                               text=True)
+    ctx = zmq.Context()
+    try:
+        line = monitor.stderr.readline()
+        endpoint = re.search(r"zmq (tcp://[^\s,]+)", line).group(1)
+        pub = ctx.socket(zmq.XPUB)
+        pub.setsockopt(zmq.LINGER, 5000)
+        pub.connect(endpoint)
+        assert pub.poll(TIMEOUT * 1000), "the monitor never subscribed"
+        pub.recv()
+        # only messages whose topic starts with the monitor's subscription reach it: count those
+        reach = [g for g in garbage if g and g[0].startswith(b"mocap.")]
+        stray = [g for g in garbage if not (g and g[0].startswith(b"mocap."))]
+        pub.send_multipart(skeleton)
+        k = 0
+        for i, f in enumerate(frames):
+            pub.send_multipart(f)
+            if k < len(garbage) and i % 2 == 0:
+                pub.send_multipart(garbage[k])
+                k += 1
+        for g in garbage[k:]:
+            pub.send_multipart(g)
+        pub.send_multipart(end)
+        _, err = monitor.communicate(timeout=TIMEOUT)
+    finally:
+        if monitor.poll() is None:
+            monitor.kill()
+            monitor.wait(30)
+        ctx.destroy(linger=0)
+    assert monitor.returncode == 0, err
+    summary = err.strip().splitlines()[-1]
+    counts = dict(re.findall(r"(\w+) (\d+)", summary))
+    assert counts["frames"] == "471" and counts["decode_errors"] == str(len(reach)), (summary, len(stray))
+    assert counts["ended"] == "1" and counts["gaps"] == "0" and counts["errors"] == "0"
+    assert "Traceback" not in err
