@@ -42,7 +42,6 @@ OSC over UDP carries the same content in plain OSC types:
 from __future__ import annotations
 
 import json
-import math
 import zlib
 from typing import NamedTuple
 

@@ -8,8 +8,10 @@ Bad input (a malformed file, an impossible ``-k``) prints one line,
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
+import os
 import signal
 import sys
 import time
@@ -18,6 +20,7 @@ from pathlib import Path
 
 from replay import MocapFormatError, Motion, load_motion, write_bvh
 from replay.asfamc import AMC_DEFAULT_FPS
+from replay.limits import MAX_FPS, MIN_FPS
 
 from . import __version__
 from .thesis import FEATURES, Keyframes, extract_keyframes
@@ -29,21 +32,57 @@ class UsageError(Exception):
     """Bad input from the user: reported on one line, exit status 2."""
 
 
+class _Parser(argparse.ArgumentParser):
+    """argparse, with its errors on one line (``kfm: error: argument -k: ...``) and exit status 2."""
+
+    def error(self, message: str):
+        self.exit(2, f"kfm: error: {message} (see {self.prog} --help)\n")
+
+
+def _number_type(kind, low=None, high=None, low_open=False, what=""):
+    """An argparse type: a finite number of ``kind`` within [low, high] (low excluded if ``low_open``)."""
+
+    def parse(text: str):
+        try:
+            value = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {what}, not {text!r}") from None
+        if (kind is float and not math.isfinite(value)) or (low is not None and (value < low or (low_open and value == low))) \
+                or (high is not None and value > high):
+            raise argparse.ArgumentTypeError(f"expected {what}, not {text!r}")
+        return value
+
+    return parse
+
+
+POSITIVE_INT = _number_type(int, 1, what="a whole number of at least 1")
+POSITIVE = _number_type(float, 0.0, low_open=True, what="a positive number")
+NON_NEGATIVE = _number_type(float, 0.0, what="0 or a positive number")
+SEED = _number_type(int, 0, 2**32 - 1, what="a whole number from 0 to 4294967295")
+PORT = _number_type(int, 0, 65535, what="a port from 0 (any free one) to 65535")
+FPS = _number_type(float, MIN_FPS, MAX_FPS, what=f"a frame rate from {MIN_FPS:g} to {MAX_FPS:g} Hz")
+
+
 def _add_motion_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("file", help="a .bvh file or an .amc trial")
     p.add_argument("--asf", metavar="PATH", help="skeleton of an .amc trial (default: the one .asf in its folder)")
     p.add_argument(
         "--fps",
-        type=float,
+        type=FPS,
         metavar="HZ",
-        help=f"frame rate; AMC files carry none (default {AMC_DEFAULT_FPS:g}), BVH files have their own",
+        help=f"frame rate; AMC files carry none (default {AMC_DEFAULT_FPS:g}); for a BVH it overrides the file's",
     )
 
 
 def _load(args: argparse.Namespace) -> Motion:
-    if args.fps is not None and not (math.isfinite(args.fps) and args.fps > 0):
-        raise UsageError(f"--fps must be positive, not {args.fps:g}")
-    return load_motion(args.file, asf=args.asf, fps=args.fps)
+    is_bvh = Path(args.file).suffix.lower() == ".bvh"
+    if args.asf is not None and is_bvh:
+        raise UsageError(f"--asf is for .amc trials; {args.file} is a BVH file, which holds its own skeleton")
+    m = load_motion(args.file, asf=args.asf, fps=None if is_bvh else args.fps)
+    if args.fps is not None and is_bvh:
+        print(f"kfm: note: --fps {args.fps:g} overrides the file's {m.fps:g} fps", file=sys.stderr)
+        m = dataclasses.replace(m, fps=args.fps)
+    return m
 
 
 def _info(args: argparse.Namespace) -> int:
@@ -96,8 +135,6 @@ def keyframes_json(path: str, motion: Motion, result: Keyframes, seed: int) -> d
 
 
 def _extract(args: argparse.Namespace) -> int:
-    if args.k < 1:
-        raise UsageError(f"-k must be at least 1, not {args.k}")
     m = _load(args)
     if args.k > m.n_frames:
         raise UsageError(f"{args.file}: -k {args.k} is more than its {m.n_frames} frames")
@@ -105,14 +142,15 @@ def _extract(args: argparse.Namespace) -> int:
         result = extract_keyframes(m, k=args.k, features=args.features, seed=args.seed)
     except ValueError as e:
         raise UsageError(f"{args.file}: {e}") from None
-    print(
-        f"{Path(args.file).name}: {m.n_frames} frames at {m.fps:g} fps; {args.features} features, "
-        f"PCA {result.pca_dims} dims (95% of the variance), k={args.k}"
-    )
-    print(f"{'index':>7} {'time (s)':>9} {'cluster':>8} {'size':>6} {'score':>7}")
-    for i, t, c, n, sc in zip(result.indices, result.times, result.clusters, result.cluster_sizes, result.scores):
-        score = "-" if math.isnan(sc) else f"{sc:.3f}"
-        print(f"{i:>7} {t:>9.3f} {c:>8} {n:>6} {score:>7}")
+    if args.json != "-":  # with --json -, stdout is the JSON alone
+        print(
+            f"{Path(args.file).name}: {m.n_frames} frames at {m.fps:g} fps; {args.features} features, "
+            f"PCA {result.pca_dims} dims (95% of the variance), k={args.k}"
+        )
+        print(f"{'index':>7} {'time (s)':>9} {'cluster':>8} {'size':>6} {'score':>7}")
+        for i, t, c, n, sc in zip(result.indices, result.times, result.clusters, result.cluster_sizes, result.scores):
+            score = "-" if math.isnan(sc) else f"{sc:.3f}"
+            print(f"{i:>7} {t:>9.3f} {c:>8} {n:>6} {score:>7}")
     if args.json:
         doc = json.dumps(keyframes_json(str(args.file), m, result, args.seed), indent=2)
         if args.json == "-":
@@ -127,8 +165,6 @@ def _extract(args: argparse.Namespace) -> int:
 def _replay(args: argparse.Namespace) -> int:
     from replay.replayer import OscSender, Replayer, ZmqSender, parse_host_port, terminal_progress
 
-    if args.speed < 0:
-        raise UsageError(f"--speed must be 0 (unpaced) or positive, not {args.speed:g}")
     m = _load(args)
     if args.osc:
         try:
@@ -143,13 +179,15 @@ def _replay(args: argparse.Namespace) -> int:
         try:
             sender = ZmqSender(args.zmq, block=args.speed == 0)
         except zmq.ZMQError as e:
-            raise UsageError(f"--zmq {args.zmq}: {e}") from None
+            raise UsageError(f"--zmq {args.zmq}: {e}{_endpoint_hint(args.zmq)}") from None
     replayer = Replayer(m, sender, stream=args.stream, speed=args.speed, loop=args.loop, frames=args.frames)
     where = args.osc or args.zmq
     print(f"kfm replay: {args.file} as stream {args.stream!r} (instance {replayer.instance}) to {where}, "
           f"{m.n_frames} frames at {m.fps:g} fps x {args.speed:g}{', looping' if args.loop else ''}", file=sys.stderr)
-    if not sender.wait_for_subscriber(args.wait):
-        print(f"kfm replay: no subscriber after {args.wait:g} s, sending anyway", file=sys.stderr)
+    if args.wait > 0 and not sender.wait_for_subscriber(args.wait):
+        sender.close(linger=0)
+        raise UsageError(f"no monitor subscribed at {args.zmq} within {args.wait:g} s; start `kfm monitor` first, "
+                         "or --wait 0 to send to whoever listens")
     progress = terminal_progress if sys.stderr.isatty() else None
     interrupted = False
     try:
@@ -165,14 +203,20 @@ def _replay(args: argparse.Namespace) -> int:
     return 0
 
 
+def _endpoint_hint(endpoint: str) -> str:
+    """A hint for a ZeroMQ endpoint without its transport."""
+    return "" if "://" in endpoint else f" (a ZeroMQ endpoint names its transport: tcp://{endpoint})"
+
+
 def _processor_config(args: argparse.Namespace):
     from .processor import ProcessorConfig
 
-    try:
-        return ProcessorConfig(k=args.k, refit=args.refit, max_latency=args.max_latency, persist=args.persist,
-                               seed=args.seed, selector=args.selector, key_error=args.key_error)
-    except ValueError as e:
-        raise UsageError(str(e)) from None
+    if args.max_latency >= ProcessorConfig.max_span:
+        raise UsageError(f"--max-latency must be under {ProcessorConfig.max_span:g} s (the longest interval between "
+                         f"keys), not {args.max_latency:g}")
+    # every other limit is the flags' own type
+    return ProcessorConfig(k=args.k, refit=args.refit, max_latency=args.max_latency, persist=args.persist,
+                           seed=args.seed, selector=args.selector, key_error=args.key_error)
 
 
 def _add_selector_args(p: argparse.ArgumentParser) -> None:
@@ -234,10 +278,8 @@ def _evaluate(args: argparse.Namespace) -> int:
         raise UsageError(f"unknown method {unknown[0]!r}; expected some of {', '.join(METHODS)}")
     if "optimal" not in methods:
         methods.insert(0, "optimal")  # every ratio is to it
-    if args.ratio is not None and not 0 < args.ratio <= 1:
-        raise UsageError(f"--ratio must be in (0, 1], not {args.ratio:g}")
-    if args.k < 1:
-        raise UsageError(f"-k must be at least 1, not {args.k}")
+    if args.k is None and args.ratio is None:
+        args.k = 5
     if args.plot:
         try:
             import matplotlib  # noqa: F401
@@ -245,10 +287,9 @@ def _evaluate(args: argparse.Namespace) -> int:
             raise UsageError("--plot needs matplotlib: pip install 'kfm[plot]' (make eval installs it)") from None
     from .processor import ProcessorConfig
 
-    try:
-        stream_config = ProcessorConfig(max_latency=args.max_latency, key_error=args.key_error)
-    except ValueError as e:
-        raise UsageError(str(e)) from None
+    if args.max_latency >= ProcessorConfig.max_span:
+        raise UsageError(f"--max-latency must be under {ProcessorConfig.max_span:g} s, not {args.max_latency:g}")
+    stream_config = ProcessorConfig(max_latency=args.max_latency, key_error=args.key_error)
     files = _motion_files(args.paths)
     progress = _Progress(len(files))
     clips: list[dict] = []
@@ -306,8 +347,9 @@ def _monitor(args: argparse.Namespace) -> int:
     zmq_in = args.zmq if args.zmq else (None if args.osc_port is not None else DEFAULT_ZMQ)
     cfg = ServerConfig(zmq=zmq_in, osc_port=args.osc_port, events=args.events or None, events_osc=events_osc,
                        stats_every=args.stats_every, until_end=args.until_end, idle_exit=args.idle_exit)
+    config = _processor_config(args)
     rec, sink = _rerun(args)
-    monitor = Monitor(_processor_config(args),
+    monitor = Monitor(config,
                       warn=lambda line: print(f"kfm monitor: {line}", file=sys.stderr, flush=True), sink=sink)
 
     def ready(bound: dict) -> None:
@@ -320,14 +362,16 @@ def _monitor(args: argparse.Namespace) -> int:
 
     import zmq
 
+    interrupted = False
     try:
         serve(monitor, cfg, ready=ready, also=print_events if args.print_events else None)
     except KeyboardInterrupt:
-        pass
+        interrupted = True
     except (OSError, zmq.ZMQError) as e:
-        raise UsageError(f"cannot open sockets: {e}") from None
+        hint = next((h for h in (_endpoint_hint(x) for x in (cfg.zmq or "", cfg.events or "") if x) if h), "")
+        raise UsageError(f"cannot open sockets: {e}{hint}") from None
     finally:
-        _close_rerun(rec, sink)
+        _close_rerun(rec, sink, timeout=0.5 if interrupted else None)
     return 0
 
 
@@ -336,23 +380,48 @@ def _rerun(args: argparse.Namespace):
     mode, arg = _rerun_mode(args.rerun)
     if mode == "none":
         return None, None
-    from .viewer import RerunSink, open_recording
+    from .viewer import RerunSink
+
+    rec, where = _open_viewer(mode, arg)
+    return rec, (RerunSink(rec) if rec is not None else None)
+
+
+def _open_viewer(mode: str, arg: str | None, required: bool = False, **kwargs):
+    """``open_recording``; a viewer that cannot be started or reached is one line, and then the command goes
+    on without it (exit 2 if ``required``). Returns (recording or None, where)."""
+    from .viewer import ViewerUnavailable, open_recording
 
     try:
-        rec, where = open_recording(mode, arg)
+        rec, where = open_recording(mode, arg, **kwargs)
     except ValueError as e:
         raise UsageError(str(e)) from None
-    print(f"kfm: {where}", file=sys.stderr, flush=True)
-    return rec, RerunSink(rec)
+    except ViewerUnavailable as e:
+        if required:
+            raise UsageError(f"rerun: {e}") from None
+        print(f"kfm: rerun: {e}; going on without the viewer", file=sys.stderr, flush=True)
+        return None, ""
+    if where:
+        print(f"kfm: {where}", file=sys.stderr, flush=True)
+    return rec, where
 
 
-def _close_rerun(rec, sink) -> None:
+_ABANDONED = []  # set when a viewer did not take its recording: main() then exits without waiting for it
+
+
+def _close_rerun(rec, sink, timeout: float | None = None) -> None:
+    """Send what is buffered and close, within a bounded time whatever the viewer does."""
+    from .viewer import CLOSE_TIMEOUT, close_recording
+
+    if rec is None:
+        return
     if sink is not None:
         sink.flush()
         sink.send_blueprint()
-    if rec is not None:
-        rec.flush()
-        rec.disconnect()
+    timeout = CLOSE_TIMEOUT if timeout is None else timeout
+    if not close_recording(rec, timeout):
+        print(f"kfm: rerun: the viewer did not take the recording within {timeout:g} s; not waiting for it",
+              file=sys.stderr, flush=True)
+        _ABANDONED.append(rec)
 
 
 def _listen(args: argparse.Namespace) -> int:
@@ -365,7 +434,8 @@ def _listen(args: argparse.Namespace) -> int:
     try:
         sub.connect(args.endpoint)
     except zmq.ZMQError as e:
-        raise UsageError(f"{args.endpoint}: {e}") from None
+        raise UsageError(f"{args.endpoint}: {e}{_endpoint_hint(args.endpoint)}") from None
+    print(f"kfm listen: subscribed to {args.endpoint}, topic {args.topic!r}", file=sys.stderr, flush=True)
     seen = 0
     deadline = None if args.timeout is None else time.monotonic() + args.timeout
     try:
@@ -396,7 +466,7 @@ def _listen(args: argparse.Namespace) -> int:
 
 def _compare(args: argparse.Namespace) -> int:
     from .compare import log_comparison
-    from .viewer import open_recording
+    from .viewer import open_hint
 
     m = _load(args)
     if not 1 <= args.k <= m.n_frames:
@@ -406,20 +476,18 @@ def _compare(args: argparse.Namespace) -> int:
         cart = extract_keyframes(m, k=args.k, features="cartesian", seed=args.seed)
     except ValueError as e:
         raise UsageError(f"{args.file}: {e}") from None
+    # in the current folder: the motion's own folder may be read-only (a shared data set)
     mode, arg = _rerun_mode(args.rerun, default=("save", f"{Path(args.file).stem}_compare.rrd"))
-    try:
-        # its own application id: a viewer keeps one active blueprint per application
-        rec, where = open_recording(mode, arg, application_id="kfm compare")
-    except ValueError as e:
-        raise UsageError(str(e)) from None
-    if rec is None:
+    if mode == "none":
         raise UsageError("kfm compare needs a Rerun output (spawn, save PATH, serve or connect)")
+    # its own application id: a viewer keeps one active blueprint per application
+    rec, where = _open_viewer(mode, arg, required=True, application_id="kfm compare")
     log_comparison(rec, m, lri, cart, loops=args.loops)
-    rec.flush()
-    rec.disconnect()
+    _close_rerun(rec, None)
     print(f"LRI keyframes:       {' '.join(map(str, lri.indices))} (PCA {lri.pca_dims} dims)")
     print(f"Cartesian keyframes: {' '.join(map(str, cart.indices))} (PCA {cart.pca_dims} dims)")
-    print(f"kfm: {where}", file=sys.stderr)
+    if mode == "save":
+        print(f"kfm compare: saved {arg}; {open_hint(arg)}", file=sys.stderr)
     return 0
 
 
@@ -440,52 +508,61 @@ def _demo(args: argparse.Namespace) -> int:
 
     from .monitor import Monitor
     from .server import ServerConfig, serve
-    from .viewer import RerunSink, open_recording
+    from .viewer import RerunSink, open_hint
 
     m = load_motion(DEMO_CLIP)
     display = bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
     default = ("spawn", None) if display else ("save", args.save)
     mode, arg = _rerun_mode(args.rerun, default=default)
-    try:
-        rec, where = open_recording(mode, arg, blueprint_streams=["demo"])
-    except ValueError as e:
-        raise UsageError(str(e)) from None
+    config = _processor_config(args)
+    rec, where = _open_viewer(mode, arg, blueprint_streams=["demo"])
     sink = RerunSink(rec) if rec is not None else None
     events: list[dict] = []
-    monitor = Monitor(_processor_config(args), sink=sink)
+    monitor = Monitor(config, sink=sink)
     bound: dict = {}
-    started = threading.Event()
+    started, stop = threading.Event(), threading.Event()
     cfg = ServerConfig(zmq="tcp://127.0.0.1:0", events="tcp://127.0.0.1:0", until_end=True, stats_every=0)
-    thread = threading.Thread(target=serve, args=(monitor, cfg), daemon=True,
+    thread = threading.Thread(target=serve, args=(monitor, cfg, stop), daemon=True,
                               kwargs=dict(ready=lambda b: (bound.update(b), started.set()), also=events.extend,
                                           log=lambda line: None))
-    thread.start()
-    if not started.wait(60):
-        raise UsageError("the monitor did not start")
-    sender = ZmqSender(bound["zmq"])
-    print(f"kfm demo: {DEMO_CLIP.name} ({m.n_frames} frames at {m.fps:g} fps) -> monitor on {bound['zmq']} "
-          f"at x{args.speed:g}", file=sys.stderr)
-    sender.wait_for_subscriber(10)
-    Replayer(m, sender, stream="demo", speed=args.speed).run()
-    sender.close()
-    thread.join(120)
-    _close_rerun(rec, sink)
+    sender = None
+    try:
+        thread.start()
+        if not started.wait(60):
+            raise UsageError("the monitor did not start")
+        sender = ZmqSender(bound["zmq"])
+        print(f"kfm demo: {DEMO_CLIP.name} ({m.n_frames} frames at {m.fps:g} fps) -> monitor on {bound['zmq']} "
+              f"at x{args.speed:g}", file=sys.stderr)
+        if not sender.wait_for_subscriber(10):
+            raise UsageError("the monitor did not subscribe within 10 s")
+        Replayer(m, sender, stream="demo", speed=args.speed).run()
+        sender.close()
+        sender = None
+        while thread.is_alive():  # join in short steps: a signal is handled at once
+            thread.join(0.1)
+        _close_rerun(rec, sink)
+    except BaseException:  # Ctrl-C, SIGTERM or an error: end everything within a bounded time
+        stop.set()
+        if sender is not None:
+            sender.close(linger=0)
+        thread.join(1.0)
+        _close_rerun(rec, None, timeout=0.2)
+        raise
     print(f"{'seq':>6} {'time (s)':>9} {'cluster':>8} {'score':>7} {'segment':>11} {'latency':>8}")
     for e in events:
         score = "-" if e["score"] is None else f"{e['score']:.3f}"
         print(f"{e['seq']:>6} {e['time']:>9.3f} {e['cluster']:>8} {score:>7} "
               f"{e['segment_start']:>5}-{e['segment_end']:<5} {e['latency_frames']:>5} fr")
     print(f"kfm demo: {len(events)} keyframes; {monitor.summary()}", file=sys.stderr)
-    if mode == "save":
-        print(f"kfm demo: saved {arg}; open it with `.venv/bin/rerun {arg}`, or serve it to a browser with "
-              f"`.venv/bin/rerun --web-viewer --bind 127.0.0.1 {arg}`", file=sys.stderr)
+    if mode == "save" and rec is not None:
+        print(f"kfm demo: saved {arg}; {open_hint(arg)}", file=sys.stderr)
     elif where:
         print(f"kfm: {where}", file=sys.stderr)
     return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="kfm",
         description="Keyframes of skeletal motion: LRI coordinates, PCA and K-means (the thesis method).",
     )
@@ -501,9 +578,9 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Pick k keyframes: features, standardise, PCA to 95% of the variance, "
                        "K-means, and in each cluster the frame where the motion turns most.")
     _add_motion_args(p)
-    p.add_argument("-k", type=int, default=5, help="number of keyframes (clusters), default 5")
+    p.add_argument("-k", type=POSITIVE_INT, default=5, help="number of keyframes (clusters), default 5")
     p.add_argument("--features", choices=FEATURES, default="lri", help="pose features, default lri")
-    p.add_argument("--seed", type=int, default=0, help="K-means seed, default 0")
+    p.add_argument("--seed", type=SEED, default=0, help="K-means seed, default 0")
     p.add_argument("--json", metavar="OUT", help="write the keyframes as JSON ('-' for stdout)")
     p.add_argument("--poses-bvh", metavar="OUT", help="write the key poses as a BVH, one frame per keyframe")
     p.set_defaults(run=_extract)
@@ -515,17 +592,18 @@ def build_parser() -> argparse.ArgumentParser:
                        "(linear interpolation between keys), coverage, and the ratio to the exact optimum "
                        "with as many keys. The stream methods run the live processor and pick their own count.")
     p.add_argument("paths", nargs="+", metavar="PATH", help="motion files or folders (searched for .bvh and .amc)")
-    p.add_argument("-k", type=int, default=5, help="keyframes per clip (default 5)")
-    p.add_argument("--ratio", type=float, metavar="R", help="keyframes as a fraction of each clip's frames "
+    count = p.add_mutually_exclusive_group()
+    count.add_argument("-k", type=POSITIVE_INT, help="keyframes per clip (default 5)")
+    count.add_argument("--ratio", type=_number_type(float, 0.0, 1.0, low_open=True, what="a fraction in (0, 1]"), metavar="R", help="keyframes as a fraction of each clip's frames "
                    "(instead of -k), e.g. 0.05")
     p.add_argument("--methods", nargs="+", metavar="NAME", help="some of: " + ", ".join(METHODS)
                    + " (default all; optimal is always included)")
     p.add_argument("--json", metavar="OUT", help="write every number as JSON ('-': to stdout, instead of the tables)")
     p.add_argument("--plot", metavar="OUT.png", help="also draw error against keyframe ratio (2.5, 5, 10, 20%%) "
                    "per method (needs matplotlib)")
-    p.add_argument("--max-latency", type=float, default=1.0, metavar="S",
+    p.add_argument("--max-latency", type=POSITIVE, default=1.0, metavar="S",
                    help="the stream methods' --max-latency (default 1)")
-    p.add_argument("--key-error", type=float, default=0.01, metavar="F", help="the stream method's --key-error "
+    p.add_argument("--key-error", type=POSITIVE, default=0.01, metavar="F", help="the stream method's --key-error "
                    "(default 0.01)")
     p.add_argument("-q", "--quiet", action="store_true", help="only the summary, not a table per clip")
     p.set_defaults(run=_evaluate)
@@ -542,12 +620,13 @@ def build_parser() -> argparse.ArgumentParser:
     where.add_argument("--zmq", metavar="ENDPOINT", default=DEFAULT_ZMQ,
                        help=f"connect to a monitor at this ZeroMQ endpoint (default {DEFAULT_ZMQ})")
     where.add_argument("--osc", metavar="HOST:PORT", help="send OSC over UDP instead")
-    p.add_argument("--speed", type=float, default=1.0, help="time scale; 0 sends as fast as possible (default 1)")
+    p.add_argument("--speed", type=NON_NEGATIVE, default=1.0, help="time scale; 0 sends as fast as possible (default 1)")
     p.add_argument("--loop", action="store_true", help="start over at the end, until Ctrl-C")
-    p.add_argument("--frames", type=int, metavar="N", help="stop after N frames")
+    p.add_argument("--frames", type=POSITIVE_INT, metavar="N", help="stop after N frames")
     p.add_argument("--stream", default="mocap", help="stream name (default mocap)")
-    p.add_argument("--wait", type=float, default=2.0, metavar="S",
-                   help="seconds to wait for a ZeroMQ subscriber before sending (default 2)")
+    p.add_argument("--wait", type=NON_NEGATIVE, default=2.0, metavar="S",
+                   help="seconds to wait for a ZeroMQ subscriber (a monitor) before sending; none by then is an "
+                   "error (default 2; 0: send at once, to whoever listens)")
     p.set_defaults(run=_replay)
 
     p = sub.add_parser("monitor", help="pick keyframes of live streams and publish them as events",
@@ -555,32 +634,32 @@ def build_parser() -> argparse.ArgumentParser:
                        "keyframe events. Counts print every --stats-every seconds and at exit.")
     p.add_argument("--zmq", metavar="ENDPOINT",
                    help=f"bind this ZeroMQ endpoint for mocap input (default {DEFAULT_ZMQ} unless --osc-port)")
-    p.add_argument("--osc-port", type=int, metavar="PORT", help="also (or only) take OSC input on this UDP port")
+    p.add_argument("--osc-port", type=PORT, metavar="PORT", help="also (or only) take OSC input on this UDP port")
     p.add_argument("--events", metavar="ENDPOINT", default=DEFAULT_EVENTS,
                    help=f"bind this ZeroMQ endpoint for keyframe events (default {DEFAULT_EVENTS}; '' for none)")
     p.add_argument("--events-osc", metavar="HOST:PORT", help="also send /keyframe OSC messages there")
-    p.add_argument("-k", type=int, default=8, help="clusters per stream (default 8)")
-    p.add_argument("--refit", type=float, default=2.0, metavar="S", help="seconds of stream between model updates")
-    p.add_argument("--max-latency", type=float, default=1.0, metavar="S", help="longest wait for an event (default 1)")
-    p.add_argument("--persist", type=int, default=3, metavar="N", help="frames a cluster change must hold (default 3)")
-    p.add_argument("--seed", type=int, default=0, help="MiniBatchKMeans seed")
-    p.add_argument("--stats-every", type=float, default=5.0, metavar="S", help="seconds between count lines (0: at exit)")
+    p.add_argument("-k", type=POSITIVE_INT, default=8, help="clusters per stream (default 8)")
+    p.add_argument("--refit", type=POSITIVE, default=2.0, metavar="S", help="seconds of stream between model updates")
+    p.add_argument("--max-latency", type=POSITIVE, default=1.0, metavar="S", help="longest wait for an event (default 1)")
+    p.add_argument("--persist", type=POSITIVE_INT, default=3, metavar="N", help="frames a cluster change must hold (default 3)")
+    p.add_argument("--seed", type=SEED, default=0, help="MiniBatchKMeans seed")
+    p.add_argument("--stats-every", type=NON_NEGATIVE, default=5.0, metavar="S", help="seconds between count lines (0: at exit)")
     p.add_argument("--print-events", action="store_true", help="also print events (without poses) as JSON lines")
     p.add_argument("--until-end", action="store_true", help="exit when every stream seen has ended")
-    p.add_argument("--idle-exit", type=float, metavar="S", help="exit after S seconds without input")
+    p.add_argument("--idle-exit", type=POSITIVE, metavar="S", help="exit after S seconds without input (counted from the start until input comes)")
     _add_selector_args(p)
-    p.add_argument("--rerun", nargs="+", metavar="MODE", help="show it in Rerun: spawn | save PATH | serve [PORT] | "
+    p.add_argument("--rerun", nargs="+", metavar="MODE", help="show it in Rerun: spawn [PORT] | save PATH | serve [PORT] | "
                    "connect [URL] | none (the default)")
     p.set_defaults(run=_monitor)
 
-    rerun_help = "spawn | save PATH | serve [PORT] | connect [URL] | none"
+    rerun_help = "spawn [PORT] | save PATH | serve [PORT] | connect [URL] | none"
     p = sub.add_parser("compare", help="a Rerun recording: the motion between its LRI and Cartesian keyframes",
                        description="Extract LRI and Cartesian keyframes and show them flanking the original motion, "
                        "looping, as in the thesis' survey (LRI left, Cartesian right).")
     _add_motion_args(p)
-    p.add_argument("-k", type=int, default=5, help="keyframes per set, default 5")
-    p.add_argument("--seed", type=int, default=0, help="K-means seed, default 0")
-    p.add_argument("--loops", type=int, default=2, help="passes over the motion, default 2")
+    p.add_argument("-k", type=POSITIVE_INT, default=5, help="keyframes per set, default 5")
+    p.add_argument("--seed", type=SEED, default=0, help="K-means seed, default 0")
+    p.add_argument("--loops", type=POSITIVE_INT, default=2, help="passes over the motion, default 2")
     p.add_argument("--rerun", nargs="+", metavar="MODE", help=f"{rerun_help} (default: save FILE_compare.rrd)")
     p.set_defaults(run=_compare)
 
@@ -588,15 +667,15 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Replay the embedded CMU walk over a loopback ZeroMQ socket into the live "
                        "monitor, show it in Rerun (a viewer when there is a display, else demo.rrd) and print "
                        "the keyframes found.")
-    p.add_argument("--speed", type=float, default=2.0, help="replay speed, default 2")
+    p.add_argument("--speed", type=NON_NEGATIVE, default=2.0, help="replay speed, default 2")
     p.add_argument("--save", default="demo.rrd", metavar="PATH", help="where to save without a display")
     p.add_argument("--rerun", nargs="+", metavar="MODE", help=f"{rerun_help} (default: spawn with a display, "
                    "else save)")
-    p.add_argument("-k", type=int, default=8, help="clusters, default 8")
-    p.add_argument("--refit", type=float, default=2.0, metavar="S", help=argparse.SUPPRESS)
-    p.add_argument("--max-latency", type=float, default=1.0, metavar="S", help=argparse.SUPPRESS)
-    p.add_argument("--persist", type=int, default=3, metavar="N", help=argparse.SUPPRESS)
-    p.add_argument("--seed", type=int, default=0, help=argparse.SUPPRESS)
+    p.add_argument("-k", type=POSITIVE_INT, default=8, help="clusters, default 8")
+    p.add_argument("--refit", type=POSITIVE, default=2.0, metavar="S", help=argparse.SUPPRESS)
+    p.add_argument("--max-latency", type=POSITIVE, default=1.0, metavar="S", help=argparse.SUPPRESS)
+    p.add_argument("--persist", type=POSITIVE_INT, default=3, metavar="N", help=argparse.SUPPRESS)
+    p.add_argument("--seed", type=SEED, default=0, help=argparse.SUPPRESS)
     _add_selector_args(p)
     p.set_defaults(run=_demo)
 
@@ -604,8 +683,8 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Subscribe to a monitor's events and print each as one JSON line.")
     p.add_argument("endpoint", nargs="?", default=DEFAULT_EVENTS, help=f"default {DEFAULT_EVENTS}")
     p.add_argument("--topic", default="keyframe.", help="topic prefix (default 'keyframe.'; 'keyframe.walk' for one stream)")
-    p.add_argument("--count", type=int, metavar="N", help="exit after N events")
-    p.add_argument("--timeout", type=float, metavar="S", help="exit after S seconds")
+    p.add_argument("--count", type=POSITIVE_INT, metavar="N", help="exit after N events")
+    p.add_argument("--timeout", type=NON_NEGATIVE, metavar="S", help="exit after S seconds")
     p.add_argument("--no-pose", action="store_true", help="leave the pose out of each line")
     p.set_defaults(run=_listen)
     return parser
@@ -622,6 +701,15 @@ def main(argv: Sequence[str] | None = None) -> int:
     # for its background jobs (Python keeps an inherited "ignore")
     signal.signal(signal.SIGINT, _interrupt)
     signal.signal(signal.SIGTERM, _interrupt)
+    status = _run(args)
+    if _ABANDONED:  # a viewer holds the recording's gRPC client: exit without waiting for it
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(status)
+    return status
+
+
+def _run(args: argparse.Namespace) -> int:
     try:
         return args.run(args)
     except (MocapFormatError, UsageError) as e:

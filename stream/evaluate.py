@@ -126,7 +126,9 @@ def evaluate_motion(motion: Motion, k: int | None = 5, ratio: float | None = Non
     def count(r: float) -> int:
         return int(min(T, max(2, round(r * T))))
 
-    k = count(ratio) if ratio is not None else int(min(T, max(1, k)))
+    if ratio is None and not 1 <= k <= T:
+        raise ValueError(f"-k {k} is more than its {T} frames" if k > T else f"k must be at least 1, not {k}")
+    k = count(ratio) if ratio is not None else int(k)
     keys: dict[str, NDArray] = {}
     for m in methods:
         if m in STREAM_METHODS:

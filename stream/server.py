@@ -36,7 +36,7 @@ class ServerConfig:
     events_osc: tuple[str, int] | None = None  # where to send /keyframe
     stats_every: float = 5.0  # seconds between count lines (0: only at exit)
     until_end: bool = False  # stop once every stream seen has ended
-    idle_exit: float | None = None  # stop after this many seconds without input (once input came)
+    idle_exit: float | None = None  # stop after this many seconds without input (from the start, until input comes)
 
 
 def serve(monitor: Monitor, cfg: ServerConfig, stop: threading.Event | None = None, log=None, ready=None,
@@ -98,7 +98,6 @@ def serve(monitor: Monitor, cfg: ServerConfig, stop: threading.Event | None = No
             ready(bound)
         running = True
         last_stats = last_input = time.perf_counter()
-        seen_input = False
         while not stop.is_set():
             ready_socks = dict(poller.poll(100))
             if sub is not None and sub in ready_socks:
@@ -110,7 +109,7 @@ def serve(monitor: Monitor, cfg: ServerConfig, stop: threading.Event | None = No
                         break
                     batch.append((parts, time.perf_counter()))
                 monitor.handle_zmq(batch)
-                seen_input, last_input = True, time.perf_counter()
+                last_input = time.perf_counter()
             if udp is not None and (udp in ready_socks or udp.fileno() in ready_socks):
                 batch = []
                 while len(batch) < _DRAIN:
@@ -120,14 +119,14 @@ def serve(monitor: Monitor, cfg: ServerConfig, stop: threading.Event | None = No
                         break
                     batch.append((dgram, time.perf_counter()))
                 monitor.handle_osc(batch)
-                seen_input, last_input = True, time.perf_counter()
+                last_input = time.perf_counter()
             now = time.perf_counter()
             if cfg.stats_every and now - last_stats >= cfg.stats_every:
                 log(f"kfm monitor: {monitor.summary()}")
                 last_stats = now
             if cfg.until_end and monitor.all_ended():
                 break
-            if cfg.idle_exit is not None and seen_input and now - last_input >= cfg.idle_exit:
+            if cfg.idle_exit is not None and now - last_input >= cfg.idle_exit:
                 break
     finally:
         if running:

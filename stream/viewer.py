@@ -220,50 +220,210 @@ class RerunSink:
 
 
 RERUN_MODES = ("none", "spawn", "save", "serve", "connect")
+#: Rerun's own defaults: the viewer's gRPC port and the web viewer's HTTP port.
+VIEWER_PORT = 9876
+WEB_VIEWER_PORT = 9090
+#: How long a viewer gets to start listening, and to take what is left at exit.
+START_TIMEOUT = 10.0
+CLOSE_TIMEOUT = 1.0
+
+
+class ViewerUnavailable(Exception):
+    """The viewer could not be started or reached; ``str()`` is one line."""
+
+
+def viewer_executable() -> str:
+    """The ``rerun`` CLI installed with the package (beside ``sys.executable``: a venv's
+    ``bin`` need not be on PATH), else the one on PATH."""
+    import shutil
+    import sys
+    from pathlib import Path
+
+    found = shutil.which("rerun", path=str(Path(sys.executable).parent)) or shutil.which("rerun")
+    if not found:
+        raise ViewerUnavailable("no rerun executable beside this Python or on PATH (pip install rerun-sdk)")
+    return found
+
+
+def open_hint(path: str) -> str:
+    """How to open a saved recording: the viewer command (as installed) and the browser variant."""
+    import os
+
+    exe = viewer_executable() if _has_viewer() else "rerun"
+    rel = os.path.relpath(exe)
+    exe = rel if not rel.startswith("..") else exe
+    return f"open it with `{exe} {path}`, or serve it to a browser with `{exe} --web-viewer --bind 127.0.0.1 {path}`"
+
+
+def _has_viewer() -> bool:
+    try:
+        viewer_executable()
+        return True
+    except ViewerUnavailable:
+        return False
+
+
+def _listening(host: str, port: int, timeout: float = 0.5) -> bool:
+    import socket
+
+    try:
+        with socket.create_connection((host, port), timeout=timeout):
+            return True
+    except OSError:
+        return False
+
+
+def _wait_listening(host: str, port: int, seconds: float, process=None) -> None:
+    """Return once ``host:port`` accepts connections; ViewerUnavailable after ``seconds`` or when
+    ``process`` exits first."""
+    import time
+
+    deadline = time.monotonic() + seconds
+    while not _listening(host, port):
+        if process is not None and process.poll() is not None:
+            raise ViewerUnavailable(f"the viewer exited at start (status {process.returncode}){_last_words(process)}")
+        if time.monotonic() >= deadline:
+            raise ViewerUnavailable(f"nothing listens on {host}:{port} after {seconds:g} s")
+        time.sleep(0.05)
+
+
+def _start_viewer(args: list[str]):
+    """The viewer process (its own session: it outlives us, as ``rr.spawn``'s does); its stderr goes to a
+    temporary file, so that a viewer that fails at start can say why."""
+    import subprocess
+    import tempfile
+
+    errors = tempfile.TemporaryFile()
+    process = subprocess.Popen([viewer_executable(), *args], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                               stderr=errors, start_new_session=True)
+    process.errors = errors  # type: ignore[attr-defined]
+    return process
+
+
+def _last_words(process) -> str:
+    """The last line the viewer wrote to stderr, as ``: line`` (empty if none)."""
+    import re
+
+    errors = getattr(process, "errors", None)
+    if errors is None:
+        return ""
+    errors.seek(0)
+    lines = [re.sub(r"\x1b\[[0-9;]*m", "", line).strip() for line in errors.read()[-4000:].decode(errors="replace")
+             .splitlines()]
+    lines = [line for line in lines if line]
+    return f": {lines[-1][:200]}" if lines else ""
+
+
+def _grpc_address(url: str | None) -> tuple[str, int, str]:
+    """(host, port, url) of a ``rerun+http://HOST:PORT/proxy`` URL (default: the local viewer)."""
+    from urllib.parse import urlparse
+
+    url = url or f"rerun+http://127.0.0.1:{VIEWER_PORT}/proxy"
+    u = urlparse(url)
+    try:
+        port = u.port or VIEWER_PORT
+    except ValueError:
+        raise ValueError(f"--rerun connect: bad URL {url!r}; expected rerun+http://HOST:PORT/proxy") from None
+    if u.scheme not in ("rerun+http", "rerun+https", "rerun") or not u.hostname:
+        raise ValueError(f"--rerun connect: bad URL {url!r}; expected rerun+http://HOST:PORT/proxy")
+    return u.hostname, port, url
+
+
+def _port(arg: str | None, mode: str) -> int:
+    if not arg:
+        return VIEWER_PORT
+    try:
+        port = int(arg)
+    except ValueError:
+        raise ValueError(f"--rerun {mode}: port {arg!r} is not a number") from None
+    if not 0 < port < 65536:
+        raise ValueError(f"--rerun {mode}: port {port} out of range")
+    return port
+
+
+def close_recording(rec, timeout: float = CLOSE_TIMEOUT) -> bool:
+    """Flush and disconnect within about ``timeout`` seconds. False when that did not finish in time: the
+    gRPC client of a viewer that went away waits 5 s for it, of one that never answers for ever (even at
+    interpreter exit), so the work runs on a daemon thread and the caller should then end the process
+    without waiting for it (:func:`os._exit`)."""
+    if rec is None:
+        return True
+    import threading
+
+    ok = []
+
+    def close() -> None:
+        try:
+            rec.flush(timeout_sec=timeout)
+        except RuntimeError:  # "Flush timed out - not all log messages were sent"
+            return
+        rec.disconnect()
+        ok.append(True)
+
+    worker = threading.Thread(target=close, name="rerun-close", daemon=True)
+    worker.start()
+    worker.join(timeout + 0.5)
+    return bool(ok)
 
 
 def open_recording(mode: str, arg: str | None = None, application_id: str = "kfm", blueprint_streams=None):
     """A ``RecordingStream`` for ``--rerun MODE [ARG]`` (None for ``none``), and a line saying where it goes.
 
-    ``spawn`` starts a native viewer; ``save PATH`` writes an .rrd; ``serve [PORT]`` hosts a gRPC server
-    and a web viewer, both on 127.0.0.1; ``connect URL`` streams to a running viewer (default: the local one).
+    ``spawn [PORT]`` starts a native viewer (the ``rerun`` installed with the package) or uses one already
+    listening on PORT (default 9876); ``save PATH`` writes an .rrd; ``serve [PORT]`` hosts a gRPC server and a web
+    viewer, both on 127.0.0.1; ``connect URL`` streams to a running viewer (default: the local one).
+    ValueError for a bad argument; :class:`ViewerUnavailable` when a viewer cannot be started or reached
+    (within :data:`START_TIMEOUT`): the caller decides whether to go on without it.
     """
     if mode == "none":
         return None, ""
+    if mode not in RERUN_MODES:
+        raise ValueError(f"--rerun: unknown mode {mode!r}; one of {', '.join(RERUN_MODES)}")
+    import os
+    from pathlib import Path
+
     import rerun as rr
 
-    rec = rr.RecordingStream(application_id)
     bp = blueprint(blueprint_streams or [])
-    if mode == "spawn":
-        rec.spawn(default_blueprint=bp)
-        return rec, "rerun: spawned a viewer"
     if mode == "save":
         if not arg:
             raise ValueError("--rerun save needs a PATH")
+        folder = Path(arg).resolve().parent
+        if not folder.is_dir() or not os.access(folder, os.W_OK):
+            raise ValueError(f"cannot save {arg}: {folder} is not a writable folder")
+        rec = rr.RecordingStream(application_id)
         rec.save(arg, default_blueprint=bp)
-        return rec, f"rerun: saving to {arg} (open it with: rerun {arg})"
-    if mode == "serve":
-        # rr.serve_web_viewer binds every interface; the rerun CLI takes --bind, so it hosts both the gRPC
-        # server and the web viewer on 127.0.0.1, and the recording streams to it
-        import atexit
-        import os
-        import shutil
-        import signal
-        import subprocess
-        import sys
-        from pathlib import Path
-
-        port = int(arg) if arg else 9876
-        cli = shutil.which("rerun", path=str(Path(sys.executable).parent)) or shutil.which("rerun") or "rerun"
-        server = subprocess.Popen([cli, "--serve-web", "--bind", "127.0.0.1", "--port", str(port),
-                                   "--web-viewer-port", "9090"], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                                  start_new_session=True)
-        # the rerun script runs the viewer binary as a child: end the whole process group with us
-        atexit.register(lambda: os.killpg(server.pid, signal.SIGTERM) if server.poll() is None else None)
-        url = f"rerun+http://127.0.0.1:{port}/proxy"
-        rec.connect_grpc(url, default_blueprint=bp)
-        return rec, f"rerun: serving {url}; web viewer at http://127.0.0.1:9090/?url={url} (until this process ends)"
+        return rec, f"rerun: saving to {arg} ({open_hint(arg)})"
     if mode == "connect":
-        rec.connect_grpc(arg, default_blueprint=bp) if arg else rec.connect_grpc(default_blueprint=bp)
-        return rec, f"rerun: connected to {arg or 'the local viewer'}"
-    raise ValueError(f"--rerun: unknown mode {mode!r}; one of {', '.join(RERUN_MODES)}")
+        host, port, url = _grpc_address(arg)
+        if not _listening(host, port, timeout=1.0):
+            raise ViewerUnavailable(f"no Rerun viewer listening at {url}")
+        rec = rr.RecordingStream(application_id)
+        rec.connect_grpc(url, default_blueprint=bp)
+        return rec, f"rerun: connected to {url}"
+    if mode == "spawn":
+        port = _port(arg, "spawn")
+        if not _listening("127.0.0.1", port):
+            viewer = _start_viewer(["--port", str(port), "--bind", "127.0.0.1", "--memory-limit", "75%",
+                                    "--expect-data-soon"])
+            _wait_listening("127.0.0.1", port, START_TIMEOUT, viewer)
+        url = f"rerun+http://127.0.0.1:{port}/proxy"
+        rec = rr.RecordingStream(application_id)
+        rec.connect_grpc(url, default_blueprint=bp)
+        return rec, f"rerun: viewer at {url}"
+    # serve: rr.serve_web_viewer binds every interface; the rerun CLI takes --bind, so it hosts both the gRPC
+    # server and the web viewer on 127.0.0.1, and the recording streams to it
+    import atexit
+    import signal
+
+    port = _port(arg, "serve")
+    server = _start_viewer(["--serve-web", "--bind", "127.0.0.1", "--port", str(port), "--web-viewer-port",
+                            str(WEB_VIEWER_PORT)])
+    # the rerun script runs the viewer binary as a child: end the whole process group with us
+    atexit.register(lambda: os.killpg(server.pid, signal.SIGTERM) if server.poll() is None else None)
+    _wait_listening("127.0.0.1", port, START_TIMEOUT, server)
+    url = f"rerun+http://127.0.0.1:{port}/proxy"
+    rec = rr.RecordingStream(application_id)
+    rec.connect_grpc(url, default_blueprint=bp)
+    return rec, (f"rerun: serving {url}; web viewer at http://127.0.0.1:{WEB_VIEWER_PORT}/?url={url} "
+                 "(until this process ends)")

@@ -80,13 +80,20 @@ def test_cli_folder_bad_file_json_and_plot(tmp_path):
 
 @pytest.mark.parametrize("args,message", [
     (["--methods", "best"], "unknown method 'best'; expected some of " + ", ".join(METHODS)),
-    (["--ratio", "1.5"], "--ratio must be in (0, 1], not 1.5"),
-    (["-k", "0"], "-k must be at least 1, not 0"),
-    (["--key-error", "0"], "key_error and key_rate must be positive and max_span longer than max_latency"),
+    (["--ratio", "1.5"], "argument --ratio: expected a fraction in (0, 1], not '1.5' (see kfm evaluate --help)"),
+    (["-k", "0"], "argument -k: expected a whole number of at least 1, not '0' (see kfm evaluate --help)"),
+    (["--key-error", "0"], "argument --key-error: expected a positive number, not '0' (see kfm evaluate --help)"),
+    (["-k", "3", "--ratio", "0.1"], "argument --ratio: not allowed with argument -k (see kfm evaluate --help)"),
 ])
 def test_cli_bad_arguments_are_one_line_exit_2(args, message):
     r = kfm("evaluate", DATA / "bvh" / "bandai_1_bow_normal_001.bvh", *args)
     assert r.returncode == 2 and r.stderr.strip().splitlines() == [f"kfm: error: {message}"]
+
+
+def test_cli_k_beyond_a_clips_frames_fails_that_clip_with_one_line():
+    clip = DATA / "bvh" / "bandai_1_bow_normal_001.bvh"
+    r = kfm("evaluate", clip, "-k", "600")
+    assert r.returncode == 2 and f"kfm: error: {clip}: -k 600 is more than its 138 frames" in r.stderr.splitlines()
 
 
 def test_cli_empty_folder(tmp_path):
