@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed-stamp
 
 EVAL_DATA ?= ../shared/data
 
-.PHONY: test demo bench eval clean
+.PHONY: test demo bench eval fuzz clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -30,6 +30,13 @@ bench: $(STAMP)
 # every selector on every shared clip at 5% keyframes, the table and examples/evaluation.png
 eval: $(STAMP)
 	$(BIN)/kfm evaluate $(EVAL_DATA) --ratio 0.05 --json evaluation.json --plot examples/evaluation.png
+
+# coverage-guided fuzzing (atheris) of the BVH reader, the ASF/AMC reader and the wire decoders, FUZZ_SECONDS each;
+# an input that fails is saved under tests/data/fuzz-crashes/ and `make test` replays it from then on
+FUZZ_SECONDS ?= 60
+fuzz: $(STAMP)
+	$(BIN)/python -m pip install --quiet 'atheris>=2.3'
+	for target in bvh asfamc wire; do $(BIN)/python tests/fuzz/run.py $$target $(FUZZ_SECONDS) || exit 1; done
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache

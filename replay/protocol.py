@@ -455,15 +455,28 @@ class SkeletonAssembler:
         return _skeleton_from_header(h)
 
 
+_OSC_TAGS = {b"/mocap/frame": b",sifbii", b"/mocap/skeleton": b",siiiis", b"/mocap/end": b",sii"}
+
+
 def decode_osc(dgram: bytes, assembler: SkeletonAssembler) -> SkeletonMessage | FrameMessage | EndMessage | None:
     """Decode one OSC datagram (None: a skeleton part, waiting for the others)."""
     from pythonosc.osc_message import OscMessage
 
+    # our three messages' address and type tags, checked before python-osc parses (it logs a warning on the
+    # root logger for every unknown type tag: a flood of garbage would flood stderr)
+    head = bytes(dgram[:64])
+    address, _, rest = head.partition(b"\0")
+    tags = rest.lstrip(b"\0").partition(b"\0")[0]
+    if not address.startswith(b"/") or not tags.startswith(b","):
+        raise ProtocolError("not an OSC message: no address and type tags")
+    if _OSC_TAGS.get(address) != tags:
+        text = f"{address.decode('latin-1')} {tags.decode('latin-1')}"
+        raise ProtocolError(f"unexpected OSC message {' '.join(text.split())[:80]}")
     try:
         msg = OscMessage(dgram)
         address, args = msg.address, list(msg.params)
     except Exception as e:  # python-osc's parser raises several types (ParseError, struct.error, IndexError, ...)
-        raise ProtocolError(f"not an OSC message: {type(e).__name__}: {e}"[:200]) from None
+        raise ProtocolError(" ".join(f"not an OSC message: {type(e).__name__}: {e}".split())[:200]) from None
     types = "".join("s" if type(a) is str else "b" if type(a) is bytes else "f" if type(a) is float
                     else "i" if type(a) is int else "?" for a in args)
     if address == "/mocap/frame" and types == "sifbii":

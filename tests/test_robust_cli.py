@@ -76,6 +76,18 @@ def test_bad_flags_are_one_line_naming_the_flag_exit_2(args, needle):
     assert needle in one_line_error(kfm(*args))
 
 
+def test_files_the_readers_refuse_are_one_line_from_every_command(tmp_path):
+    from test_robust_files import tiny_bvh
+
+    two = tmp_path / "two.bvh"
+    two.write_text(tiny_bvh(frames="2", data="0 0 0\n10 0 0\n"))
+    assert "give no lri features" in one_line_error(kfm("extract", two, "-k", "2"))
+    bad = tmp_path / "nan.bvh"
+    bad.write_text(tiny_bvh().replace("OFFSET 0 1 0", "OFFSET nan 1 0", 1))
+    for command in ("info", "extract", "compare"):
+        assert f"{bad}:8: OFFSET: non-finite value 'nan'" in one_line_error(kfm(command, bad))
+
+
 def test_zmq_endpoint_without_its_transport_gets_a_hint():
     line = one_line_error(kfm("replay", DEMO_CLIP, "--zmq", "127.0.0.1:5570"))
     assert "tcp://127.0.0.1:5570" in line

@@ -217,6 +217,14 @@ def test_asf_bone_values_are_finite_and_lengths_not_negative(leg):
     assert e.line == 26
 
 
+@pytest.mark.parametrize("direction", ["1e999 0 0", "nan 1 0", "0 \u00b2 0"])
+def test_asf_direction_is_finite_ascii_numbers(direction):
+    lines = asf_lines()
+    lines[24] = f"     direction {direction}"
+    e = error_of(lambda: parse_asf(lines, "d.asf"))
+    assert e.line == 25 and e.reason.startswith("direction:")
+
+
 def test_empty_asf_and_amc_are_reported_at_line_1(tmp_path):
     (tmp_path / "e.asf").write_text("")
     (tmp_path / "e.amc").write_text("")

@@ -1,0 +1,134 @@
+"""Fuzz targets: raw bytes in, "a clean error or a valid result" out; anything else raises.
+
+One function per surface, shared by the property-based tests (tests/test_fuzz.py), the coverage-guided
+fuzzer (``make fuzz``: tests/fuzz/run.py, atheris) and the replay of saved crash inputs
+(tests/data/fuzz-crashes/<target>/), so a crash found once stays a regression test.
+
+Input framing: ``asfamc`` takes the ASF and the AMC text separated by :data:`SPLIT`; ``wire`` takes a
+first byte (even: ZeroMQ, odd: OSC) and, for ZeroMQ, message parts separated by :data:`SPLIT`.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import tempfile
+
+import numpy as np
+
+SPLIT = b"\n--8<--\n"
+
+
+def _check_motion(m) -> None:
+    from replay.limits import MAX_FPS, MIN_FPS
+
+    assert m.positions.shape == (m.n_frames, m.skeleton.n_joints, 3)
+    assert np.isfinite(m.positions).all() and np.isfinite(m.rotations).all()
+    assert MIN_FPS <= m.fps <= MAX_FPS
+    assert math.isfinite(m.height) and m.height > 0
+
+
+def bvh(data: bytes) -> None:
+    from replay import MocapFormatError
+    from replay.bvh import parse_bvh
+
+    text = data.decode("utf-8", errors="replace")
+    try:
+        m = parse_bvh(text, "fuzz.bvh")
+    except MocapFormatError as e:
+        assert "\n" not in str(e) and str(e).startswith("fuzz.bvh")
+        return
+    _check_motion(m)
+
+
+def asfamc(data: bytes) -> None:
+    from replay import MocapFormatError
+    from replay.asfamc import parse_asf, read_amc
+
+    asf_bytes, _, amc_bytes = data.partition(SPLIT)
+    try:
+        asf = parse_asf(asf_bytes.decode("latin-1").splitlines(), "fuzz.asf")
+    except MocapFormatError as e:
+        assert "\n" not in str(e) and str(e).startswith("fuzz.asf")
+        return
+    fd, path = tempfile.mkstemp(suffix=".amc")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(amc_bytes)
+        try:
+            m = read_amc(path, asf)
+        except MocapFormatError as e:
+            assert "\n" not in str(e) and str(e).startswith(path)
+            return
+    finally:
+        os.unlink(path)
+    _check_motion(m)
+
+
+def wire(data: bytes) -> None:
+    from replay import protocol
+    from replay.protocol import EndMessage, FrameMessage, ProtocolError, SkeletonAssembler, SkeletonMessage
+
+    if not data:
+        return
+    kind, body = data[0], data[1:]
+    try:
+        if kind % 2 == 0:
+            parts = body.split(SPLIT)
+            msg = protocol.decode_zmq(parts)
+            many = protocol.decode_zmq_many([parts, parts])
+            assert all(type(x) is type(msg) for x in many)
+        else:
+            asm = SkeletonAssembler()
+            msg = None
+            for dgram in body.split(SPLIT):
+                msg = protocol.decode_osc(dgram, asm) or msg
+    except ProtocolError as e:
+        assert "\n" not in str(e)
+        return
+    if isinstance(msg, FrameMessage):
+        assert np.isfinite(msg.positions).all() and msg.seq >= 0 and math.isfinite(msg.time)
+    elif isinstance(msg, SkeletonMessage):
+        assert math.isfinite(msg.fps) and msg.metres_per_unit > 0 and np.isfinite(msg.skeleton.offsets).all()
+    else:
+        assert msg is None or isinstance(msg, EndMessage)
+
+
+TARGETS = {"bvh": bvh, "asfamc": asfamc, "wire": wire}
+
+
+def seeds(target: str) -> list[bytes]:
+    """Valid inputs to start from: the demo clip (cut to 30 frames), a small ASF/AMC, real wire messages."""
+    from pathlib import Path
+
+    here = Path(__file__).resolve().parents[1]
+    if target == "bvh":
+        from replay.data import DEMO_CLIP
+
+        lines = DEMO_CLIP.read_bytes().splitlines()
+        at = next(i for i, line in enumerate(lines) if line.startswith(b"Frames:"))
+        cut = lines[:at] + [b"Frames: 30"] + lines[at + 1 : at + 2 + 30]
+        return [b"\n".join(cut) + b"\n"]
+    if target == "asfamc":
+        import sys
+
+        sys.path.insert(0, str(here))
+        from test_robust_files import ASF, amc_text
+
+        return [ASF.format(length="0.45", axis="XYZ", leg="5").encode() + SPLIT + amc_text(4).encode()]
+    if target == "wire":
+        import sys
+
+        sys.path.insert(0, str(here))
+        from replay import protocol
+        from wire_garbage import END_HEADER, FRAME_HEADER, PAYLOAD, skeleton_header
+
+        import json
+
+        h = skeleton_header()
+        zmq = [protocol.encode_skeleton(h), [b"mocap.frame.walk", json.dumps(FRAME_HEADER).encode(), PAYLOAD],
+               [b"mocap.end.walk", json.dumps(END_HEADER).encode()]]
+        osc = [protocol.skeleton_osc(h, limit=300),
+               [protocol.frame_osc("walk", 7, 3, 120.0, 99, np.zeros((2, 3)))], [protocol.end_osc("walk", 7, 3)]]
+        return [b"\0" + SPLIT.join(m) for m in zmq] + [b"\1" + SPLIT.join(d) for d in osc]
+    raise KeyError(target)
