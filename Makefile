@@ -35,8 +35,9 @@ eval: $(STAMP)
 # an input that fails is saved under tests/data/fuzz-crashes/ and `make test` replays it from then on
 FUZZ_SECONDS ?= 60
 fuzz: $(STAMP)
-	$(BIN)/python -m pip install --quiet 'atheris>=2.3'
-	for target in bvh asfamc wire; do $(BIN)/python tests/fuzz/run.py $$target $(FUZZ_SECONDS) || exit 1; done
+	$(BIN)/python -m pip install --quiet -e '.[fuzz]'
+	status=0; for target in bvh asfamc wire; do $(BIN)/python tests/fuzz/run.py $$target $(FUZZ_SECONDS) || status=1; done; \
+	exit $$status
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache

@@ -386,7 +386,8 @@ def _amc_frames(lines: list[str], first: int, asf: Asf, path: str) -> tuple[dict
         if None in row:
             bad = words[1 + row.index(None)]
             raise MocapFormatError(path, f"bone {head!r}: {number_problem(bad)}", number)
-        rows[head].append(row)
+        if head in rows:  # a bone without dof may be listed, with no values
+            rows[head].append(row)
     if expected_frame is None:
         raise MocapFormatError(path, "no frames", max(len(lines), 1))
     close_frame()
