@@ -368,7 +368,7 @@ def _monitor(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:
         interrupted = True
     except (OSError, zmq.ZMQError) as e:
-        hint = next((h for h in (_endpoint_hint(x) for x in (cfg.zmq or "", cfg.events or "") if x) if h), "")
+        hint = "".join(_endpoint_hint(x) for x in (cfg.zmq, cfg.events) if x)
         raise UsageError(f"cannot open sockets: {e}{hint}") from None
     finally:
         _close_rerun(rec, sink, timeout=0.5 if interrupted else None)
@@ -538,8 +538,10 @@ def _demo(args: argparse.Namespace) -> int:
         Replayer(m, sender, stream="demo", speed=args.speed).run()
         sender.close()
         sender = None
-        while thread.is_alive():  # join in short steps: a signal is handled at once
+        deadline = time.monotonic() + 60  # for the monitor to see the end of the stream
+        while thread.is_alive() and time.monotonic() < deadline:  # short steps: a signal is handled at once
             thread.join(0.1)
+        stop.set()
         _close_rerun(rec, sink)
     except BaseException:  # Ctrl-C, SIGTERM or an error: end everything within a bounded time
         stop.set()
