@@ -152,8 +152,14 @@ def test_monitor_soak_against_garbage_over_loopback_stays_up_with_exact_counts()
 
     rng = np.random.default_rng(7)
     skeleton, frames, end = _valid_messages(471)
-    garbage = list(ZMQ_GARBAGE.values()) + [[bytes(rng.integers(0, 256, rng.integers(1, 200), dtype=np.uint8))
-                                             for _ in range(rng.integers(1, 4))] for _ in range(200)]
+    def noise(n: int) -> bytes:
+        return bytes(rng.integers(0, 256, n, dtype=np.uint8))
+
+    # random bytes behind the topics the monitor subscribes to (others never reach it: ZeroMQ filters them)
+    topics = [b"mocap.frame.walk", b"mocap.skeleton.walk", b"mocap.end.walk", b"mocap.x"]
+    garbage = list(ZMQ_GARBAGE.values()) + [
+        [topics[k % 4] + noise(k % 3)] + [noise(int(rng.integers(0, 300))) for _ in range(int(rng.integers(0, 4)))]
+        for k in range(200)]
     monitor = subprocess.Popen([KFM, "monitor", "--zmq", "tcp://127.0.0.1:0", "--events", "tcp://127.0.0.1:0",
                                 "--until-end", "--stats-every", "0"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                                text=True)
@@ -169,6 +175,7 @@ def test_monitor_soak_against_garbage_over_loopback_stays_up_with_exact_counts()
         # only messages whose topic starts with the monitor's subscription reach it: count those
         reach = [g for g in garbage if g and g[0].startswith(b"mocap.")]
         stray = [g for g in garbage if not (g and g[0].startswith(b"mocap."))]
+        assert len(reach) == len(ZMQ_GARBAGE) - 1 + 200  # all but the "random bytes" class, whose topic is noise
         pub.send_multipart(skeleton)
         k = 0
         for i, f in enumerate(frames):
