@@ -1,4 +1,11 @@
-"""Shared test helpers: where the real mocap files are."""
+"""Shared test helpers: where the real mocap files are.
+
+Two sets: the clips shipped with the project (the demo walk as BVH in ``replay/data``, the same trial
+as ASF/AMC in ``tests/data/cmu``: CMU data, which may be redistributed), so ``make test`` runs from a
+bare clone; and the full shared set in ``../shared/data`` (or ``KFM_DATA``), whose tests carry
+``@needs_shared`` and are skipped, with the reason, when it is not there. CI has the shared set and
+must run them: under ``CI`` a missing set is an error, not a skip.
+"""
 
 from __future__ import annotations
 
@@ -13,11 +20,25 @@ DATA = Path(os.environ.get("KFM_DATA", Path(__file__).resolve().parents[1].paren
 BVH_FILES = sorted((DATA / "bvh").glob("*.bvh"))
 AMC_FILES = sorted((DATA / "asfamc").glob("*/*.amc"))
 ALL_FILES = BVH_FILES + AMC_FILES
+HAVE_SHARED = bool(BVH_FILES and AMC_FILES)
+
+#: The shipped clips.
+SHIPPED = Path(__file__).resolve().parent / "data" / "cmu"
+CMU_ASF = SHIPPED / "16.asf"
+CMU_AMC = SHIPPED / "16_15.amc"
+
+needs_shared = pytest.mark.skipif(not HAVE_SHARED, reason=f"needs the shared mocap set at {DATA} (or KFM_DATA)")
+
+
+def require_shared() -> None:
+    """For fixtures (which cannot carry marks): skip the tests that use them without the shared set."""
+    if not HAVE_SHARED:
+        pytest.skip(f"needs the shared mocap set at {DATA} (or KFM_DATA)")
 
 
 def pytest_sessionstart(session: pytest.Session) -> None:
-    if not BVH_FILES or not AMC_FILES:
-        raise pytest.UsageError(f"no mocap data under {DATA}: the tests need ../shared/data (or KFM_DATA)")
+    if os.environ.get("CI") and not HAVE_SHARED:
+        raise pytest.UsageError(f"CI runs every test: no mocap data under {DATA} (../shared/data or KFM_DATA)")
 
 
 def file_id(path: Path) -> str:

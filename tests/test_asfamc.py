@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from conftest import AMC_FILES, BVH_FILES, DATA, file_id
+from conftest import AMC_FILES, BVH_FILES, CMU_AMC, CMU_ASF, DATA, file_id, needs_shared
 from replay import AMC_DEFAULT_FPS, MocapFormatError, find_asf, load_motion, read_amc, read_asf
 from replay.asfamc import parse_asf
 from replay.kinematics import forward_kinematics
@@ -17,6 +17,7 @@ from replay.kinematics import forward_kinematics
 ASFAMC = DATA / "asfamc"
 
 
+@needs_shared
 @pytest.mark.parametrize("path", AMC_FILES, ids=file_id)
 def test_every_shared_trial_loads(path):
     m = read_amc(path, find_asf(path))
@@ -33,6 +34,7 @@ def test_every_shared_trial_loads(path):
     assert set(asf.dof) == set(n for n, e in zip(m.skeleton.names, m.skeleton.end_site) if not e)
 
 
+@needs_shared
 def test_dof_subsets_and_root_order():
     asf = read_asf(ASFAMC / "hdm05" / "HDM_dg.asf")
     assert asf.dof["root"] == ("tx", "ty", "tz", "rx", "ry", "rz")
@@ -40,6 +42,7 @@ def test_dof_subsets_and_root_order():
     assert asf.dof["lhipjoint"] == ()
 
 
+@needs_shared
 def test_latin1_header_and_frame_rate_flag():
     path = ASFAMC / "hdm05" / "HDM_dg_06-03_03_120.amc"
     assert b"\xfc" in path.read_bytes()[:64]  # the 'ü' of "für Bonn", not UTF-8
@@ -48,7 +51,7 @@ def test_latin1_header_and_frame_rate_flag():
 
 
 def _asf_lines() -> list[str]:
-    return (ASFAMC / "cmu_16" / "16.asf").read_text(encoding="latin-1").splitlines()
+    return (CMU_ASF).read_text(encoding="latin-1").splitlines()
 
 
 def test_comment_lines_anywhere_in_the_header():
@@ -65,17 +68,17 @@ def test_comment_lines_anywhere_in_the_header():
 def test_units_length_scales_nothing_but_the_unit():
     lines = [line.replace("length 0.45", "length 1.0") if line.strip() == "length 0.45" else line for line in _asf_lines()]
     asf = parse_asf(lines, "inches.asf")
-    m = read_amc(ASFAMC / "cmu_16" / "16_15.amc", asf)
+    m = read_amc(CMU_AMC, asf)
     assert m.unit == "in" and m.metres_per_unit == 0.0254
 
 
 def _amc_error(tmp_path, edit) -> MocapFormatError:
-    src = ASFAMC / "cmu_16" / "16_15.amc"
+    src = CMU_AMC
     lines = src.read_bytes().decode("latin-1").splitlines()
     bad = tmp_path / "bad.amc"
     bad.write_text("\n".join(edit(lines)) + "\n", encoding="latin-1")
     with pytest.raises(MocapFormatError) as info:
-        read_amc(bad, ASFAMC / "cmu_16" / "16.asf")
+        read_amc(bad, CMU_ASF)
     assert info.value.path == str(bad)
     return info.value
 
@@ -129,6 +132,7 @@ CGSPEED = {  # cgspeed BVH joint -> ASF bone (a joint sits at its bone's start)
 }
 
 
+@needs_shared
 def test_cmu_01_01_amc_and_cgspeed_bvh_agree():
     amc = load_motion(ASFAMC / "cmu_01" / "01_01.amc")
     bvh = load_motion(DATA / "bvh" / "cmu_01_01.bvh")
@@ -153,8 +157,9 @@ def test_cmu_01_01_amc_and_cgspeed_bvh_agree():
     np.testing.assert_allclose(d[:, neck], 2.06488, atol=1e-3)
 
 
+@needs_shared
 def test_cmu_16_15_amc_and_motionbuilder_bvh_agree():
-    amc = load_motion(ASFAMC / "cmu_16" / "16_15.amc")
+    amc = load_motion(CMU_AMC)
     bvh = load_motion(DATA / "bvh" / "cmu_16_15_mb75.bvh")
     assert bvh.n_frames == amc.n_frames and bvh.unit == "cm" and amc.unit == "cmu"
     names = [n for n in bvh.skeleton.names if n in amc.skeleton.names and not n.endswith("_end")]
@@ -169,10 +174,12 @@ def test_cmu_16_15_amc_and_motionbuilder_bvh_agree():
     assert d[:8].max() > 0.1
 
 
+@needs_shared
 def test_cross_format_files_exist():
     assert {p.name for p in BVH_FILES} >= {"cmu_01_01.bvh", "cmu_16_15_mb75.bvh"}
 
 
+@needs_shared
 def test_fast_and_line_by_line_amc_paths_agree():
     from replay.asfamc import _amc_frames, _amc_frames_regular
 

@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from conftest import BVH_FILES, DATA, file_id
+from conftest import BVH_FILES, DATA, file_id, needs_shared
 from replay import MocapFormatError, body_root, parse_bvh, read_bvh, write_bvh
 from replay.kinematics import euler_to_quat, forward_kinematics
 
@@ -26,6 +26,7 @@ def _header_counts(path):
     return frames, joints, ends
 
 
+@needs_shared
 @pytest.mark.parametrize("path", BVH_FILES, ids=file_id)
 def test_every_shared_bvh_loads(path):
     m = read_bvh(path)
@@ -39,12 +40,14 @@ def test_every_shared_bvh_loads(path):
     assert all(bool(c) != e for c, e in zip(m.skeleton.channels, m.skeleton.end_site))
 
 
+@needs_shared
 def test_mixed_rotation_orders_in_one_file():
     m = read_bvh(BVH / "cmu_131_01.bvh")
     orders = {"".join(c[0] for c in ch if c.endswith("rotation")) for ch in m.skeleton.channels if ch}
     assert {"ZYX", "ZXY"} <= orders
 
 
+@needs_shared
 def test_bandai_six_channel_joints_and_static_root():
     m = read_bvh(BVH / "bandai_1_kick_normal_001.bvh")
     s = m.skeleton
@@ -56,6 +59,7 @@ def test_bandai_six_channel_joints_and_static_root():
     assert np.ptp(m.positions[:, 0], axis=0).max() == 0.0  # the extra root never moves
 
 
+@needs_shared
 def test_root_position_channels_replace_the_root_offset():
     # LaFAN1's root OFFSET is the first frame's position; adding both would put the body at twice the distance
     m = read_bvh(BVH / "lafan1_take.bvh")
@@ -63,6 +67,7 @@ def test_root_position_channels_replace_the_root_offset():
     np.testing.assert_allclose(m.positions[0, 0], m.skeleton.offsets[0])
 
 
+@needs_shared
 def test_frame_time_without_leading_zero_and_crlf():
     m = read_bvh(BVH / "cmu_01_01.bvh")
     assert m.fps == 120.0
@@ -121,6 +126,7 @@ def test_forward_kinematics_against_a_hand_computed_chain():
     np.testing.assert_allclose(world[0, 2], q[0, 0], atol=1e-12)
 
 
+@needs_shared
 @pytest.mark.parametrize("name", ["bandai_1_punch_normal_001.bvh", "cmu_131_01.bvh", "lafan1_take.bvh"])
 def test_write_then_read_reproduces_the_poses(name):
     m = read_bvh(BVH / name)

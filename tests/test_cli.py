@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import DATA
+from conftest import DATA, needs_shared
 from replay import load_motion, read_bvh
 from replay.data import DEMO_CLIP
 
@@ -31,6 +31,7 @@ def test_help(command):
         assert "--asf" in r.stdout and "--fps" in r.stdout
 
 
+@needs_shared
 def test_info_on_bvh_and_amc():
     r = kfm("info", DATA / "bvh" / "cmu_13_29.bvh")
     assert r.returncode == 0, r.stderr
@@ -64,6 +65,7 @@ def test_extract_writes_json_and_key_poses(tmp_path):
     np.testing.assert_allclose(back.positions, motion.positions[idx], atol=1e-4 * motion.height)
 
 
+@needs_shared
 def test_extract_amc_with_cartesian_features(tmp_path):
     out = tmp_path / "k.json"
     folder = DATA / "asfamc" / "cmu_135"
@@ -82,6 +84,7 @@ def _one_line_error(r: subprocess.CompletedProcess) -> str:
     return lines[0]
 
 
+@needs_shared
 def test_bad_file_is_one_line_and_exit_2(tmp_path):
     bad = tmp_path / "bad.bvh"
     text = (DATA / "bvh" / "bandai_1_bow_normal_001.bvh").read_text().splitlines()

@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from conftest import DATA
+from conftest import CMU_AMC, DATA, needs_shared
 from replay import load_motion
 from stream.evaluate import METHODS, evaluate_motion, summarize
 from stream.metrics import reconstruction_error
@@ -24,7 +24,7 @@ def kfm(*args, timeout=300):
 
 @pytest.fixture(scope="module")
 def walk():
-    return load_motion(DATA / "asfamc" / "cmu_16" / "16_15.amc")
+    return load_motion(CMU_AMC)
 
 
 def test_every_method_against_the_optimum(walk):
@@ -54,6 +54,7 @@ def test_summary_medians_and_means():
     assert s["keys"]["median"] == 4.0
 
 
+@needs_shared
 def test_cli_folder_bad_file_json_and_plot(tmp_path):
     bad = tmp_path / "broken.bvh"
     bad.write_text("HIERARCHY\nROOT Hips\n{\n  OFFSET 0 0\n")
@@ -78,6 +79,7 @@ def test_cli_folder_bad_file_json_and_plot(tmp_path):
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
 
 
+@needs_shared
 @pytest.mark.parametrize("args,message", [
     (["--methods", "best"], "unknown method 'best'; expected some of " + ", ".join(METHODS)),
     (["--ratio", "1.5"], "argument --ratio: expected a fraction in (0, 1], not '1.5' (see kfm evaluate --help)"),
@@ -90,6 +92,7 @@ def test_cli_bad_arguments_are_one_line_exit_2(args, message):
     assert r.returncode == 2 and r.stderr.strip().splitlines() == [f"kfm: error: {message}"]
 
 
+@needs_shared
 def test_cli_k_beyond_a_clips_frames_fails_that_clip_with_one_line():
     clip = DATA / "bvh" / "bandai_1_bow_normal_001.bvh"
     r = kfm("evaluate", clip, "-k", "600")
@@ -111,6 +114,7 @@ def test_nan_input_is_refused(walk):
         p.learn_many(x)
 
 
+@needs_shared
 def test_cli_json_to_stdout_is_the_json_alone():
     r = kfm("evaluate", DATA / "bvh" / "bandai_1_bow_normal_001.bvh", "-k", "4", "--methods", "uniform", "--json", "-")
     assert r.returncode == 0, r.stderr
@@ -119,6 +123,7 @@ def test_cli_json_to_stdout_is_the_json_alone():
     assert doc["k"] == 4 and m["uniform"]["frames"] == [0, 46, 91, 137] and m["optimal"]["ratio_to_optimal"] == 1.0
 
 
+@needs_shared
 def test_the_live_selector_earns_its_place_on_the_shared_clips():
     """The issue's bar on every shared clip up to 1200 frames (13 of 19; make eval runs all):
     at its own count it beats uniform sampling on most, its median RMSE is at most 1.25 times

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import DATA
+from conftest import CMU_AMC
 from replay import load_motion
 from replay.data import DEMO_CLIP
 from replay.replayer import Replayer, ZmqSender
@@ -104,7 +104,7 @@ def test_live_in_process():
 
 
 def test_offline_extract():
-    r = run(*PY, EXAMPLES / "offline_extract.py", DATA / "asfamc" / "cmu_16" / "16_15.amc", "-k", "4")
+    r = run(*PY, EXAMPLES / "offline_extract.py", CMU_AMC, "-k", "4")
     assert r.returncode == 0, r.stderr
     lines = r.stdout.strip().splitlines()
     assert lines[1].strip().startswith("lri: keyframes") and lines[2].startswith("cartesian: keyframes")

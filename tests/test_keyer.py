@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from conftest import DATA
+from conftest import DATA, needs_shared, require_shared
 from replay import load_motion
 from stream import KeyframeProcessor, ProcessorConfig
 from stream.keyer import Keyer
@@ -14,6 +14,7 @@ from stream.selectors import optimal_path, total_squared_error, uniform
 
 @pytest.fixture(scope="module")
 def slash():
+    require_shared()
     m = load_motion(DATA / "bvh" / "bandai_1_slash_normal_001.bvh")
     return m, m.positions[:, ~m.skeleton.end_site]
 
@@ -27,6 +28,7 @@ def run(p, key_cost, commit_after, max_span, cuts=None, stride=1, group=1):
     return out + k.flush()
 
 
+@needs_shared
 def test_without_a_delay_bound_it_is_the_exact_optimum_for_its_count(slash):
     m, p = slash
     lam = p.shape[1] * (0.01 * m.height) ** 2 * m.fps
@@ -40,6 +42,7 @@ def test_without_a_delay_bound_it_is_the_exact_optimum_for_its_count(slash):
     assert path.cost[k] <= path.cost_to_end[k]
 
 
+@needs_shared
 def test_a_delay_bound_costs_little_and_is_kept(slash):
     m, p = slash
     lam = p.shape[1] * (0.01 * m.height) ** 2 * m.fps
@@ -56,6 +59,7 @@ def test_a_delay_bound_costs_little_and_is_kept(slash):
     assert sse < total_squared_error(p, uniform(len(p), k))
 
 
+@needs_shared
 @pytest.mark.parametrize("stride,group", [(1, 1), (2, 4)])
 def test_batching_does_not_change_keys(slash, stride, group):
     m, p = slash
@@ -83,6 +87,7 @@ def test_bad_parameters():
         Keyer(3, 0.0, 10, 20)
 
 
+@needs_shared
 def test_processor_selectors(slash):
     m, p = slash
     events = {}
@@ -101,6 +106,7 @@ def test_processor_selectors(slash):
         ProcessorConfig(selector="best")
 
 
+@needs_shared
 def test_a_long_gap_does_not_stall_it(slash):
     m, p = slash
     lam = p.shape[1] * (0.01 * m.height) ** 2 * m.fps

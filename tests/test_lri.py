@@ -10,7 +10,7 @@ from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from conftest import ALL_FILES, DATA, file_id
+from conftest import ALL_FILES, DATA, file_id, needs_shared
 from replay import load_motion
 from replay.kinematics import forward_kinematics, quat_mul
 from stream import BLEND, LRI, Cartesian, feature_graph
@@ -27,6 +27,7 @@ POSE_SOURCES = ["bvh/cmu_13_29.bvh", "bvh/bandai_1_kick_normal_001.bvh", "asfamc
 unit_quaternion = st.lists(st.floats(-1, 1), min_size=4, max_size=4).map(np.array)
 
 
+@needs_shared
 @settings(max_examples=40, deadline=None)
 @given(
     source=st.sampled_from(POSE_SOURCES),
@@ -44,6 +45,7 @@ def test_invariant_to_a_global_rotation_and_translation(source, frame, q, shift,
     assert np.abs(lri(moved) - lri(pose)).max() <= 1e-9
 
 
+@needs_shared
 @settings(max_examples=20, deadline=None)
 @given(source=st.sampled_from(POSE_SOURCES), frame=st.integers(0, 10_000), scale=st.floats(0.01, 100))
 def test_connection_coefficients_ignore_scale_and_cartesian_ignores_translation(source, frame, scale):
@@ -55,6 +57,7 @@ def test_connection_coefficients_ignore_scale_and_cartesian_ignores_translation(
     assert np.abs(cart(pose + 123.0) - cart(pose)).max() <= 1e-9
 
 
+@needs_shared
 @pytest.mark.parametrize("path", ALL_FILES, ids=file_id)
 def test_finite_on_every_real_file(path):
     m = load_motion(path)
@@ -70,6 +73,7 @@ def _rest(m):
     return forward_kinematics(m.skeleton.parents, t, q)[0]
 
 
+@needs_shared
 @pytest.mark.parametrize("source", ["bvh/cmu_01_01.bvh", "asfamc/cmu_16/16_15.amc", "bvh/bandai_1_bow_normal_001.bvh"])
 def test_finite_on_degenerate_poses(source):
     m = motion(source)
@@ -96,6 +100,7 @@ def _sweep(m, joint, axis, step_deg, span=20.0):
     return forward_kinematics(m.skeleton.parents, t, q)[0]
 
 
+@needs_shared
 @pytest.mark.parametrize(
     "joint, axis",
     [("LeftForeArm", (0, 0, 1)), ("LeftForeArm", (0, 1, 0)), ("RightLeg", (1, 0, 0)), ("RightLeg", (0, 0, 1))],
@@ -117,6 +122,7 @@ def test_a_limb_swept_through_straight_does_not_jump(joint, axis):
     assert plain > 1.0
 
 
+@needs_shared
 def test_a_non_rigid_change_changes_the_features():
     m = motion("bvh/cmu_13_29.bvh")
     poses = _sweep(m, "LeftLeg", np.array([1.0, 0, 0]), 30.0, span=30.0)  # knee at -30, 0, +30 degrees
@@ -126,6 +132,7 @@ def test_a_non_rigid_change_changes_the_features():
     assert np.abs(C[0] - C[1]).max() > 0.05 * m.height
 
 
+@needs_shared
 def test_feature_graph_leaves_out_what_carries_no_pose():
     bandai = motion("bvh/bandai_1_kick_normal_001.bvh").skeleton
     joints, parent = feature_graph(bandai)
@@ -144,6 +151,7 @@ def test_feature_graph_leaves_out_what_carries_no_pose():
     assert sorted(names[k] for k in np.flatnonzero(parent == neck)) == ["lhumerus", "rhumerus", "upperneck"]
 
 
+@needs_shared
 def test_feature_count_and_layout():
     m = motion("bvh/cmu_01_01.bvh")
     lri = LRI(m.skeleton)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from conftest import DATA
+from conftest import CMU_AMC, DATA, needs_shared
 from replay import load_motion
 from stream.metrics import interpolate, reconstruction_error
 
@@ -23,6 +23,7 @@ def test_interpolation_is_linear_between_keys_and_held_outside():
     assert e.rmse == pytest.approx(np.sqrt((d**2).mean()))
 
 
+@needs_shared
 def test_every_frame_as_a_key_is_exact():
     m = load_motion(DATA / "bvh" / "bandai_1_bow_normal_001.bvh")
     e = reconstruction_error(m.positions, np.arange(m.n_frames), m.height)
@@ -49,7 +50,7 @@ def test_rotation_space_reconstruction():
     from replay.kinematics import forward_kinematics
     from stream.metrics import rotation_reconstruction_error
 
-    m = load_motion(DATA / "asfamc" / "cmu_16" / "16_15.amc")
+    m = load_motion(CMU_AMC)
     s = m.skeleton
     np.testing.assert_allclose(forward_kinematics(s.parents, m.translations, m.rotations)[0], m.positions, atol=1e-9)
     every = rotation_reconstruction_error(s.parents, m.rotations, m.translations, m.positions, np.arange(m.n_frames),

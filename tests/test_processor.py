@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from conftest import DATA
+from conftest import DATA, needs_shared, require_shared
 from replay import load_motion
 from stream import KeyframeProcessor, ProcessorConfig
 from stream.processor import SELECTORS
@@ -33,9 +33,11 @@ class Watched(KeyframeProcessor):
 
 @pytest.fixture(scope="module")
 def jumping():
+    require_shared()
     return load_motion(DATA / "bvh" / "cmu_13_29.bvh")
 
 
+@needs_shared
 def test_refits_keep_signs_and_cluster_ids(jumping):
     m = jumping
     lri_probe = KeyframeProcessor(m.skeleton, m.fps).lri(m.positions[::40])
@@ -55,6 +57,7 @@ def test_refits_keep_signs_and_cluster_ids(jumping):
     assert np.median(agree) >= 0.75 and min(agree) >= 0.5
 
 
+@needs_shared
 def test_state_is_bounded(jumping):
     m = jumping
     p = KeyframeProcessor(m.skeleton, m.fps)
@@ -66,6 +69,7 @@ def test_state_is_bounded(jumping):
     assert p.frames == 3 * m.n_frames and 1 <= p.pca_dims <= 24
 
 
+@needs_shared
 @pytest.mark.parametrize("selector", SELECTORS)
 def test_events_do_not_depend_on_batching(jumping, selector):
     m = jumping.frames(slice(0, 1500))
@@ -83,6 +87,7 @@ def test_events_do_not_depend_on_batching(jumping, selector):
     assert strip(a) == strip(b) and len(a) > 10
 
 
+@needs_shared
 def test_short_streams_and_bad_input(jumping):
     m = jumping
     p = KeyframeProcessor(m.skeleton, m.fps)

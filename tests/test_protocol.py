@@ -8,7 +8,7 @@ import struct
 import numpy as np
 import pytest
 
-from conftest import DATA
+from conftest import DATA, needs_shared
 from replay import load_motion, protocol
 from replay.protocol import ProtocolError, SkeletonAssembler
 from replay.skeleton import Skeleton
@@ -77,6 +77,7 @@ def test_osc_frame_golden_bytes():
     np.testing.assert_array_equal(msg.positions, POS.astype(np.float32))
 
 
+@needs_shared
 def test_big_skeletons_go_in_parts_that_fit_a_datagram():
     m = load_motion(DATA / "bvh" / "cmu_13_29.bvh")  # 38 joints: about 2.5 kB of JSON
     h = protocol.skeleton_header("jumps", 5, m.skeleton, m.fps, m.unit, m.metres_per_unit)

@@ -7,7 +7,7 @@ import itertools
 import numpy as np
 import pytest
 
-from conftest import DATA
+from conftest import DATA, needs_shared, require_shared
 from replay import load_motion
 from stream.metrics import coverage
 from stream.selectors import (chord_distance, greedy, minimax, optimal, optimal_path, segment_costs,
@@ -16,6 +16,7 @@ from stream.selectors import (chord_distance, greedy, minimax, optimal, optimal_
 
 @pytest.fixture(scope="module")
 def kick():
+    require_shared()
     m = load_motion(DATA / "bvh" / "bandai_1_kick_normal_001.bvh")
     return m.positions[:, ~m.skeleton.end_site]
 
@@ -24,6 +25,7 @@ def walk(T, J=3, seed=0):
     return np.cumsum(np.random.default_rng(seed).normal(size=(T, J, 3)), axis=0) * 10.0 + 50.0
 
 
+@needs_shared
 def test_segment_costs_are_the_direct_sums(kick):
     p = kick[::3][:80]
     C = segment_costs(p)
@@ -51,6 +53,7 @@ def test_optimal_is_the_brute_force_optimum(T, k, seed):
     assert path.cost_to_end[k] == pytest.approx(best_end, rel=1e-6)
 
 
+@needs_shared
 def test_optimal_on_real_motion_against_brute_force(kick):
     p = kick[100:300:20]  # ten frames of a real kick, every joint
     for k in (2, 3, 4):
@@ -58,6 +61,7 @@ def test_optimal_on_real_motion_against_brute_force(kick):
         assert total_squared_error(p, optimal(p, k)) == pytest.approx(best, rel=1e-9)
 
 
+@needs_shared
 def test_one_table_gives_every_count(kick):
     p = kick[::2]
     path = optimal_path(p, 40)

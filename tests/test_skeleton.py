@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from conftest import ALL_FILES, DATA, file_id
+from conftest import ALL_FILES, DATA, file_id, needs_shared
 from replay import Motion, Skeleton, body_height, load_motion
 from replay.skeleton import guess_unit
 
@@ -33,6 +33,7 @@ def test_skeleton_validation():
         _skeleton(offsets=np.zeros((2, 3)))
 
 
+@needs_shared
 def test_motion_arrays_are_read_only_and_checked():
     m = load_motion(DATA / "bvh" / "bandai_1_bow_normal_001.bvh")
     with pytest.raises(ValueError, match="read-only"):
@@ -45,6 +46,7 @@ def test_motion_arrays_are_read_only_and_checked():
     assert part.n_frames == 10 and part.height == m.height
 
 
+@needs_shared
 @pytest.mark.parametrize("path", ALL_FILES, ids=file_id)
 def test_body_height_is_a_human_height_in_every_unit(path):
     m = load_motion(path)
@@ -52,6 +54,7 @@ def test_body_height_is_a_human_height_in_every_unit(path):
     assert 1.4 < metres < 2.0, f"{metres:.2f} m"
 
 
+@needs_shared
 def test_body_height_ignores_the_pose_and_scales_with_the_unit():
     m = load_motion(DATA / "bvh" / "cmu_13_29.bvh")  # jumping jacks, twists, squats
     halves = [body_height(m.skeleton, m.positions[s], m.translations[s]) for s in (slice(0, 2000), slice(2000, None))]

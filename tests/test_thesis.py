@@ -10,7 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from sklearn.decomposition import PCA as SkPCA
 
-from conftest import DATA
+from conftest import DATA, needs_shared
 from replay import load_motion
 from stream import components_for, cosine_turn, extract_keyframes, fit_pca, select_in_clusters, standardize
 
@@ -84,6 +84,7 @@ def test_standardize_guards_constant_dimensions():
     assert (Z[:, 1] == 0).all() and scale[1] == 1.0 and scale[2] == 1.0
 
 
+@needs_shared
 def test_pca_matches_scikit_learn():
     m = load_motion(DATA / "asfamc" / "hdm05" / "HDM_dg_06-03_03_120.amc")
     from stream import LRI
@@ -99,6 +100,7 @@ def test_pca_matches_scikit_learn():
     assert 2 <= ours.n_components <= 30
 
 
+@needs_shared
 @pytest.mark.parametrize("features", ["lri", "cartesian"])
 def test_extract_keyframes_on_a_real_trial(features):
     m = load_motion(DATA / "bvh" / "bandai_1_kick_normal_001.bvh")
@@ -115,6 +117,7 @@ def test_extract_keyframes_on_a_real_trial(features):
     np.testing.assert_array_equal(again.labels, r.labels)
 
 
+@needs_shared
 def test_extract_keyframes_rejects_impossible_k():
     m = load_motion(DATA / "bvh" / "bandai_1_bow_normal_001.bvh")
     with pytest.raises(ValueError, match="between 1 and the number of frames"):

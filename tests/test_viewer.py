@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from conftest import DATA
+from conftest import DATA, needs_shared
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
@@ -113,6 +113,7 @@ def _drawn(rrd: Path, png: Path, frame: int = 200) -> float:
     return share
 
 
+@needs_shared
 @pytest.mark.skipif(shutil.which("vulkaninfo") is None and not Path("/usr/share/vulkan/icd.d").is_dir(),
                     reason="needs Mesa's Vulkan drivers (installed by .ci/run)")
 def test_a_real_viewer_renders_the_monitor_and_compare_recordings(demo, tmp_path):
