@@ -172,7 +172,7 @@ def _int(h: dict, key: str, low: int, high: int) -> int:
 
 def _number(h: dict, key: str, low: float, high: float) -> float:
     v = h.get(key)
-    if type(v) not in (int, float) or not low <= v <= high:  # nan compares False
+    if not isinstance(v, (int, float)) or isinstance(v, bool) or not low <= v <= high:  # nan compares False
         raise ProtocolError(f"{key} {_short(v)}: expected a number from {low:g} to {high:g}")
     return float(v)
 
@@ -200,7 +200,9 @@ def _skeleton_fields(h: dict) -> SkeletonMessage:
     stream = _text(h, "stream")
     instance, skeleton_id = _int(h, "instance", 0, MAX_ID), _int(h, "skeleton_id", 0, MAX_ID)
     fps = h.get("fps")
-    problem = fps_problem(fps) if type(fps) in (int, float) else f"fps {_short(fps)}: not a number"
+    if not isinstance(fps, (int, float)) or isinstance(fps, bool):
+        raise ProtocolError(f"fps {_short(fps)}: not a number")
+    problem = fps_problem(fps)
     if problem:
         raise ProtocolError(problem)
     unit = _text(h, "unit", 32)
@@ -365,7 +367,7 @@ def _positions(payload: bytes, joints: int) -> NDArray[np.float32]:
 # OSC ----------------------------------------------------------------------------------------
 
 
-def _osc(address: str, args: list[tuple[str, object]]) -> bytes:
+def _osc(address: str, args: list[tuple[str, str | bytes | int | float]]) -> bytes:
     from pythonosc.osc_message_builder import OscMessageBuilder
 
     b = OscMessageBuilder(address)
@@ -465,12 +467,12 @@ def decode_osc(dgram: bytes, assembler: SkeletonAssembler) -> SkeletonMessage | 
     # our three messages' address and type tags, checked before python-osc parses (it logs a warning on the
     # root logger for every unknown type tag: a flood of garbage would flood stderr)
     head = bytes(dgram[:64])
-    address, _, rest = head.partition(b"\0")
+    raw_address, _, rest = head.partition(b"\0")
     tags = rest.lstrip(b"\0").partition(b"\0")[0]
-    if not address.startswith(b"/") or not tags.startswith(b","):
+    if not raw_address.startswith(b"/") or not tags.startswith(b","):
         raise ProtocolError("not an OSC message: no address and type tags")
-    if _OSC_TAGS.get(address) != tags:
-        text = f"{address.decode('latin-1')} {tags.decode('latin-1')}"
+    if _OSC_TAGS.get(raw_address) != tags:
+        text = f"{raw_address.decode('latin-1')} {tags.decode('latin-1')}"
         raise ProtocolError(f"unexpected OSC message {' '.join(text.split())[:80]}")
     try:
         msg = OscMessage(dgram)
