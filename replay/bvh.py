@@ -171,8 +171,11 @@ def _parse_hierarchy(tok: _Tokens):
         elif is_end:
             raise tok.error(f"End Site of {names[parents[index]]!r}: expected '}}', found {word!r}", line)
         elif key == "JOINT":
-            stack.append(open_joint(index, False, tok.name()))
-            taken.add(names[-1])
+            joint_name = tok.name()
+            if joint_name in taken:
+                raise tok.error(f"joint name {joint_name!r} appears twice", line)
+            taken.add(joint_name)
+            stack.append(open_joint(index, False, joint_name))
         elif key == "END":
             if (tok.peek() or "").upper() == "SITE":
                 tok.next("Site")
@@ -190,10 +193,6 @@ def _parse_hierarchy(tok: _Tokens):
         if word.upper() == "ROOT":
             raise tok.error("more than one ROOT is not supported", line)
         raise tok.error(f"unexpected {word!r} after the hierarchy", line)
-    if len(set(names)) != len(names):
-        seen: set[str] = set()
-        dup = next(n for n in names if n in seen or seen.add(n))  # type: ignore[func-returns-value]
-        raise tok.error(f"joint name {dup!r} appears twice")
     return names, parents, offsets, channels, end_site
 
 
@@ -265,7 +264,8 @@ def _parse_values(lines: list[str], first: int, width: int, frames: int, path: s
     if not ok.all():
         row = int(np.flatnonzero(~ok)[0])
         nonblank = [i for i, s in enumerate(data) if s.strip()]
-        bad = next(w for w in data[nonblank[row]].split() if ascii_float(w) is None)
+        words = data[nonblank[row]].split()
+        bad = next((w for w in words if ascii_float(w) is None), words[0])
         raise MocapFormatError(path, number_problem(bad), first + nonblank[row] + 1)
     return values
 

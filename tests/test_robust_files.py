@@ -269,3 +269,9 @@ def test_two_frame_clip_with_k_2_is_a_clean_error_or_a_result(tmp_path):
     demo = read_bvh(DEMO_CLIP).frames(slice(0, 2))
     result = extract_keyframes(demo, k=2)
     assert list(result.indices) == [0, 1]
+
+
+def test_a_repeated_joint_name_is_an_error_at_its_line():
+    text = tiny_bvh().replace("JOINT b\n", "JOINT a\n", 1)
+    e = error_of(lambda: parse_bvh(text, "dup.bvh"))
+    assert e.line == 6 and e.reason == "joint name 'a' appears twice"
