@@ -202,8 +202,6 @@ def parse_asf(lines: list[str], path: str = "<string>") -> Asf:
         raise MocapFormatError(path, "no :hierarchy section" if bones or root_order else "empty file", last)
     if not root_order:
         raise MocapFormatError(path, "no root order in :root", last)
-    if 2 * len(bones) + 1 > MAX_JOINTS:
-        raise MocapFormatError(path, f"{len(bones)} bones: more than {MAX_JOINTS} joints", last)
     scale = 1.0 if degrees else np.rad2deg(1.0)
 
     names: list[str] = ["root"]
@@ -242,6 +240,8 @@ def parse_asf(lines: list[str], path: str = "<string>") -> Asf:
             end_site.append(True)
         stack.extend((child, joint_of[name], tip) for child in reversed(kids))
 
+    if len(names) > MAX_JOINTS:
+        raise MocapFormatError(path, f"{len(bones)} bones make {len(names)} joints, more than {MAX_JOINTS}", last)
     loose = [n for n in bones if n not in placed]
     if loose:
         raise MocapFormatError(path, f"bone {loose[0]!r} is not in the :hierarchy", bones[loose[0]].line)

@@ -211,5 +211,6 @@ def test_every_command_ends_within_2_s_of_sigint_or_sigterm(mode, sig, silent_vi
             proc.wait(30)
         rest = proc.stderr.read()
         proc.stderr.close()
+    print(f"{mode} {sig!r}: ended {elapsed:.2f} s after the signal")
     assert elapsed < 2.0, (mode, elapsed, rest)
     assert "Traceback" not in rest, rest
