@@ -12,6 +12,7 @@ here="$(cd "$(dirname "$0")/.." && pwd)"
 kfm="${KFM:-$here/.venv/bin/kfm}"
 a="${1:-$here/replay/data/cmu_16_15_mb75.bvh}"
 b="${2:-$here/../shared/data/bvh/bandai_1_kick_normal_001.bvh}"
+[ -n "${2:-}" ] || [ -e "$b" ] || b="$here/tests/data/cmu/16_15.amc"   # a bare clone: the shipped CMU trial
 port() { python3 -c 'import socket; s = socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])'; }
 mocap="tcp://127.0.0.1:$(port)"; events="tcp://127.0.0.1:$(port)"
 out="$(mktemp -d)"
