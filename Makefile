@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed-stamp
 
 EVAL_DATA ?= ../shared/data
 
-.PHONY: test demo bench eval fuzz clean
+.PHONY: test demo bench eval fuzz lint clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -38,6 +38,16 @@ fuzz: $(STAMP)
 	$(BIN)/python -m pip install --quiet -e '.[fuzz]'
 	status=0; for target in bvh asfamc wire; do $(BIN)/python tests/fuzz/run.py $$target $(FUZZ_SECONDS) || status=1; done; \
 	exit $$status
+
+# ruff (lint and format) over the code, mypy over replay/ and the stream modules that pass it so far
+# (evaluate, keyer, lri, processor and segments are not typed through yet: follow_imports=silent)
+LINT_PATHS := replay stream tests examples
+TYPED := replay $(filter-out stream/evaluate.py stream/keyer.py stream/lri.py stream/processor.py stream/segments.py,$(wildcard stream/*.py))
+lint: $(STAMP)
+	$(BIN)/python -m pip install --quiet -e '.[lint]'
+	$(BIN)/ruff check $(LINT_PATHS)
+	$(BIN)/ruff format --check $(LINT_PATHS)
+	$(BIN)/mypy $(TYPED)
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache

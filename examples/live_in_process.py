@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Run the live keyframe processor on a file from Python, without sockets, printing keyframes as found.
 
-    python examples/live_in_process.py replay/data/cmu_16_15_mb75.bvh --batch 1
+python examples/live_in_process.py replay/data/cmu_16_15_mb75.bvh --batch 1
 """
 
 import argparse
@@ -22,15 +22,19 @@ def main(argv=None):
 
     def show(events):
         for e in events:
-            print(f"keyframe {e['seq']:>5} at {e['time']:7.3f} s  cluster {e['cluster']}  "
-                  f"segment {e['segment_start']}-{e['segment_end']}  decided {e['latency_frames']} frames later")
+            print(
+                f"keyframe {e['seq']:>5} at {e['time']:7.3f} s  cluster {e['cluster']}  "
+                f"segment {e['segment_start']}-{e['segment_end']}  decided {e['latency_frames']} frames later"
+            )
 
     for start in range(0, motion.n_frames, args.batch):
         chunk = motion.positions[start : start + args.batch]
         show(processor.learn_one(chunk[0]) if len(chunk) == 1 else processor.learn_many(chunk))
     show(processor.flush())  # the end of the stream emits the keyframes still pending
-    print(f"{processor.frames} frames, {processor.events} keyframes, PCA {processor.pca_dims} dims, "
-          f"{processor.refits} model updates")
+    print(
+        f"{processor.frames} frames, {processor.events} keyframes, PCA {processor.pca_dims} dims, "
+        f"{processor.refits} model updates"
+    )
     return 0
 
 

@@ -27,8 +27,10 @@ def main(argv=None):
     for features in ("lri", "cartesian"):
         keys = extract_keyframes(motion, k=args.k, features=features)
         err = reconstruction_error(motion.positions, keys.indices, motion.height, joints)
-        print(f"{features:>9}: keyframes {' '.join(map(str, keys.indices))}  (PCA {keys.pca_dims} dims)  "
-              f"MPJPE {err.mpjpe:.2f} {motion.unit} = {err.mpjpe_pct:.2f}% of height, worst frame {err.worst_frame}")
+        print(
+            f"{features:>9}: keyframes {' '.join(map(str, keys.indices))}  (PCA {keys.pca_dims} dims)  "
+            f"MPJPE {err.mpjpe:.2f} {motion.unit} = {err.mpjpe_pct:.2f}% of height, worst frame {err.worst_frame}"
+        )
     return 0
 
 

@@ -35,8 +35,10 @@ def main(argv=None):
         topic, header = socket.recv_multipart()[:2]
         event = json.loads(header)
         root = event["pose"][0]  # joint 0 is the skeleton's root
-        print(f"{topic.decode()}: frame {event['seq']} at {event['time']:.3f} s, cluster {event['cluster']}, "
-              f"root at ({root[0]:.1f}, {root[1]:.1f}, {root[2]:.1f})")
+        print(
+            f"{topic.decode()}: frame {event['seq']} at {event['time']:.3f} s, cluster {event['cluster']}, "
+            f"root at ({root[0]:.1f}, {root[1]:.1f}, {root[2]:.1f})"
+        )
         seen += 1
     socket.close()
     return 0

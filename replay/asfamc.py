@@ -353,8 +353,9 @@ def _amc_frames(lines: list[str], first: int, asf: Asf, path: str) -> tuple[dict
     def close_frame() -> None:
         missing = [n for n in rows if n not in in_frame]
         if missing:
-            raise MocapFormatError(path, f"frame {(expected_frame or 1) - 1} has no values for bone {missing[0]!r}",
-                                   frame_line)
+            raise MocapFormatError(
+                path, f"frame {(expected_frame or 1) - 1} has no values for bone {missing[0]!r}", frame_line
+            )
 
     for number in range(first + 1, len(lines) + 1):
         words = lines[number - 1].split()

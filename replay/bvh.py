@@ -247,11 +247,9 @@ def _parse_values(lines: list[str], first: int, width: int, frames: int, path: s
     rows = sum(1 for line in data if line.strip())
     if rows != frames:
         state = "truncated: " if rows < frames else ""
-        raise MocapFormatError(path, f"{state}Frames says {frames}, the file has {rows} frames of data",
-                               frames_line)
+        raise MocapFormatError(path, f"{state}Frames says {frames}, the file has {rows} frames of data", frames_line)
     if width == 0:
-        raise MocapFormatError(path, "no joint has channels (CHANNELS 0 everywhere): the file holds no motion",
-                               first)
+        raise MocapFormatError(path, "no joint has channels (CHANNELS 0 everywhere): the file holds no motion", first)
     try:
         values = np.loadtxt(data, dtype=np.float64, ndmin=2, comments=None)
     except ValueError:

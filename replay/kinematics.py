@@ -140,7 +140,9 @@ def depth_levels(parents: NDArray) -> list[NDArray]:
     return [np.flatnonzero(depth == d) for d in range(int(depth.max()) + 1)] if len(parents) else []
 
 
-def forward_kinematics_components(parents: NDArray, translations: NDArray, rotations: NDArray) -> tuple[NDArray, NDArray]:
+def forward_kinematics_components(
+    parents: NDArray, translations: NDArray, rotations: NDArray
+) -> tuple[NDArray, NDArray]:
     """:func:`forward_kinematics` on component-major arrays: (3, J, T) and (4, J, T) in and out."""
     parents = np.asarray(parents)
     positions = np.empty(translations.shape, dtype=np.float64)

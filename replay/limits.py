@@ -105,6 +105,10 @@ def fps_problem(fps: float) -> str | None:
 def check_size(path: str, frames: int, joints: int, n_bytes: int, line: int) -> None:
     """Refuse a file whose ``frames x joints`` would not be bounded by its size (see :mod:`replay.limits`)."""
     if frames * joints > JOINT_FRAMES_PER_BYTE * n_bytes + JOINT_FRAMES_FREE:
-        raise MocapFormatError(path, f"{frames} frames of {joints} joints from a file of {n_bytes} bytes: more "
-                               f"than {JOINT_FRAMES_PER_BYTE:g} joint-frames per byte (plus {JOINT_FRAMES_FREE:,}) "
-                               "cannot be a real capture", line)
+        raise MocapFormatError(
+            path,
+            f"{frames} frames of {joints} joints from a file of {n_bytes} bytes: more "
+            f"than {JOINT_FRAMES_PER_BYTE:g} joint-frames per byte (plus {JOINT_FRAMES_FREE:,}) "
+            "cannot be a real capture",
+            line,
+        )

@@ -121,7 +121,9 @@ def _json(obj) -> bytes:
     return json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
 
 
-def skeleton_header(stream: str, instance: int, skeleton: Skeleton, fps: float, unit: str, metres_per_unit: float) -> dict:
+def skeleton_header(
+    stream: str, instance: int, skeleton: Skeleton, fps: float, unit: str, metres_per_unit: float
+) -> dict:
     """The skeleton message's header, with its content-derived ``skeleton_id``."""
     body = {
         "names": list(skeleton.names),
@@ -132,8 +134,15 @@ def skeleton_header(stream: str, instance: int, skeleton: Skeleton, fps: float, 
         "metres_per_unit": float(metres_per_unit),
     }
     skeleton_id = zlib.crc32(_json(body)) & 0x7FFFFFFF
-    return {"v": PROTOCOL_VERSION, "type": "skeleton", "stream": stream, "instance": int(instance),
-            "skeleton_id": skeleton_id, "fps": float(fps), **body}
+    return {
+        "v": PROTOCOL_VERSION,
+        "type": "skeleton",
+        "stream": stream,
+        "instance": int(instance),
+        "skeleton_id": skeleton_id,
+        "fps": float(fps),
+        **body,
+    }
 
 
 def encode_skeleton(header: dict) -> list[bytes]:
@@ -144,8 +153,17 @@ def encode_skeleton(header: dict) -> list[bytes]:
 def encode_frame(stream: str, instance: int, seq: int, fps: float, skeleton_id: int, positions: NDArray) -> list[bytes]:
     """ZeroMQ parts of one frame; ``positions`` (J, 3) go out as float32."""
     p = np.ascontiguousarray(positions, dtype=_F32)
-    header = {"v": PROTOCOL_VERSION, "type": "frame", "stream": stream, "instance": int(instance), "seq": int(seq),
-              "time": seq / fps, "fps": float(fps), "skeleton_id": int(skeleton_id), "joints": int(p.shape[0])}
+    header = {
+        "v": PROTOCOL_VERSION,
+        "type": "frame",
+        "stream": stream,
+        "instance": int(instance),
+        "seq": int(seq),
+        "time": seq / fps,
+        "fps": float(fps),
+        "skeleton_id": int(skeleton_id),
+        "joints": int(p.shape[0]),
+    }
     return [f"mocap.frame.{stream}".encode(), _json(header), p.tobytes()]
 
 
@@ -213,26 +231,43 @@ def _skeleton_fields(h: dict) -> SkeletonMessage:
     j = len(names)
     if not all(type(n) is str and 0 < len(n) <= MAX_NAME for n in names) or len(set(names)) != j:
         raise ProtocolError(f"names: expected {j} different strings of 1 to {MAX_NAME} characters")
-    if (type(parents) is not list or len(parents) != j or parents[0] != -1
-            or not all(type(p) is int and 0 <= p < k for k, p in enumerate(parents[1:], 1))):
+    if (
+        type(parents) is not list
+        or len(parents) != j
+        or parents[0] != -1
+        or not all(type(p) is int and 0 <= p < k for k, p in enumerate(parents[1:], 1))
+    ):
         raise ProtocolError(f"parents: expected {j} indices, -1 first, then each before its joint")
-    if (type(offsets) is not list or len(offsets) != j
-            or not all(type(row) is list and len(row) == 3
-                       and all(type(v) in (int, float) and -MAX_VALUE <= v <= MAX_VALUE for v in row)
-                       for row in offsets)):
+    if (
+        type(offsets) is not list
+        or len(offsets) != j
+        or not all(
+            type(row) is list
+            and len(row) == 3
+            and all(type(v) in (int, float) and -MAX_VALUE <= v <= MAX_VALUE for v in row)
+            for row in offsets
+        )
+    ):
         raise ProtocolError(f"offsets: expected {j} rows of 3 numbers, each finite and within +-{MAX_VALUE:g}")
     rest = np.array(offsets, dtype=np.float64)
     if type(end_site) is not list or len(end_site) != j or not all(type(e) is bool for e in end_site):
         raise ProtocolError(f"end_site: expected {j} booleans")
-    skeleton = Skeleton(tuple(names), np.array(parents, dtype=np.intp), rest, tuple(() for _ in names),
-                        np.array(end_site, dtype=bool))
+    skeleton = Skeleton(
+        tuple(names), np.array(parents, dtype=np.intp), rest, tuple(() for _ in names), np.array(end_site, dtype=bool)
+    )
     return SkeletonMessage(stream, instance, skeleton_id, float(fps), unit, metres_per_unit, skeleton)
 
 
 def _frame_fields(h: dict) -> tuple[str, int, int, float, int, int]:
     """(stream, instance, seq, time, skeleton_id, joints) of a frame header."""
-    return (_text(h, "stream"), _int(h, "instance", 0, MAX_ID), _int(h, "seq", 0, MAX_SEQ),
-            _number(h, "time", 0.0, 1e300), _int(h, "skeleton_id", 0, MAX_ID), _int(h, "joints", 1, MAX_JOINTS))
+    return (
+        _text(h, "stream"),
+        _int(h, "instance", 0, MAX_ID),
+        _int(h, "seq", 0, MAX_SEQ),
+        _number(h, "time", 0.0, 1e300),
+        _int(h, "skeleton_id", 0, MAX_ID),
+        _int(h, "joints", 1, MAX_JOINTS),
+    )
 
 
 def _refuse_constant(name: str):
@@ -347,8 +382,11 @@ def _frames_together(messages: list, run: list[int], out: list) -> bool:
     positions = np.frombuffer(payload, dtype=_F32).reshape(len(run), joints, 3)
     ok = within_bounds(positions)
     for k, (i, (stream, instance, seq, time, skeleton_id, _)) in enumerate(zip(run, fields)):
-        out[i] = (FrameMessage(stream, instance, seq, time, skeleton_id, positions[k]) if ok[k]
-                  else ProtocolError(_BAD_POSITIONS))
+        out[i] = (
+            FrameMessage(stream, instance, seq, time, skeleton_id, positions[k])
+            if ok[k]
+            else ProtocolError(_BAD_POSITIONS)
+        )
     return True
 
 
@@ -386,8 +424,17 @@ def skeleton_osc(header: dict, limit: int = OSC_SAFE_DATAGRAM) -> list[bytes]:
         raise ValueError(f"stream name {stream!r} leaves no room in a {limit}-byte datagram")
     pieces = [text[i : i + room] for i in range(0, len(text), room)]
     return [
-        _osc("/mocap/skeleton", [("s", stream), ("i", header["instance"]), ("i", header["skeleton_id"]),
-                                 ("i", k), ("i", len(pieces)), ("s", piece)])
+        _osc(
+            "/mocap/skeleton",
+            [
+                ("s", stream),
+                ("i", header["instance"]),
+                ("i", header["skeleton_id"]),
+                ("i", k),
+                ("i", len(pieces)),
+                ("s", piece),
+            ],
+        )
         for k, piece in enumerate(pieces)
     ]
 
@@ -395,8 +442,10 @@ def skeleton_osc(header: dict, limit: int = OSC_SAFE_DATAGRAM) -> list[bytes]:
 def frame_osc(stream: str, instance: int, seq: int, fps: float, skeleton_id: int, positions: NDArray) -> bytes:
     """The datagram of one frame."""
     blob = np.ascontiguousarray(positions, dtype=_F32).tobytes()
-    dgram = _osc("/mocap/frame", [("s", stream), ("i", int(seq)), ("f", seq / fps), ("b", blob),
-                                  ("i", int(instance)), ("i", int(skeleton_id))])
+    dgram = _osc(
+        "/mocap/frame",
+        [("s", stream), ("i", int(seq)), ("f", seq / fps), ("b", blob), ("i", int(instance)), ("i", int(skeleton_id))],
+    )
     if len(dgram) > OSC_SAFE_DATAGRAM:
         raise ValueError(f"a frame of {len(positions)} joints takes {len(dgram)} bytes, over {OSC_SAFE_DATAGRAM}")
     return dgram
@@ -409,8 +458,16 @@ def end_osc(stream: str, instance: int, seq: int) -> bytes:
 def event_osc(event: dict) -> bytes:
     """``/keyframe`` with plain typed arguments: stream, frame, time, cluster, score."""
     score = event.get("score")
-    return _osc("/keyframe", [("s", event["stream"]), ("i", int(event["seq"])), ("f", float(event["time"])),
-                              ("i", int(event["cluster"])), ("f", float("nan") if score is None else float(score))])
+    return _osc(
+        "/keyframe",
+        [
+            ("s", event["stream"]),
+            ("i", int(event["seq"])),
+            ("f", float(event["time"])),
+            ("i", int(event["cluster"])),
+            ("f", float("nan") if score is None else float(score)),
+        ],
+    )
 
 
 class SkeletonAssembler:
@@ -425,7 +482,9 @@ class SkeletonAssembler:
     def __init__(self) -> None:
         self._parts: dict[str, tuple[tuple[int, int], dict[int, str], int]] = {}
 
-    def add(self, stream: str, instance: int, skeleton_id: int, part: int, parts: int, text: str) -> SkeletonMessage | None:
+    def add(
+        self, stream: str, instance: int, skeleton_id: int, part: int, parts: int, text: str
+    ) -> SkeletonMessage | None:
         if not 0 <= part < parts <= 1024:
             raise ProtocolError(f"skeleton part {part} of {parts}")
         if not 0 < len(stream) <= MAX_NAME or not (0 <= instance <= MAX_ID and 0 <= skeleton_id <= MAX_ID):
@@ -441,8 +500,9 @@ class SkeletonAssembler:
                 del self._parts[dropped]
             self._parts[stream] = held
             if dropped is not None:
-                raise ProtocolError(f"more than {MAX_ASSEMBLING} skeletons in assembly: dropped stream "
-                                    f"{_short(dropped)}'s parts")
+                raise ProtocolError(
+                    f"more than {MAX_ASSEMBLING} skeletons in assembly: dropped stream {_short(dropped)}'s parts"
+                )
         held[1][part] = text
         if sum(map(len, held[1].values())) > MAX_SKELETON_HEADER:
             del self._parts[stream]
@@ -479,14 +539,30 @@ def decode_osc(dgram: bytes, assembler: SkeletonAssembler) -> SkeletonMessage | 
         address, args = msg.address, list(msg.params)
     except Exception as e:  # python-osc's parser raises several types (ParseError, struct.error, IndexError, ...)
         raise ProtocolError(" ".join(f"not an OSC message: {type(e).__name__}: {e}".split())[:200]) from None
-    types = "".join("s" if type(a) is str else "b" if type(a) is bytes else "f" if type(a) is float
-                    else "i" if type(a) is int else "?" for a in args)
+    types = "".join(
+        "s"
+        if type(a) is str
+        else "b"
+        if type(a) is bytes
+        else "f"
+        if type(a) is float
+        else "i"
+        if type(a) is int
+        else "?"
+        for a in args
+    )
     if address == "/mocap/frame" and types == "sifbii":
         stream, seq, time, blob, instance, skeleton_id = args
         if len(blob) % 12 or not 0 < len(blob) <= 12 * MAX_JOINTS:
             raise ProtocolError(f"frame blob of {len(blob)} bytes is not 1 to {MAX_JOINTS} joints of 12 bytes")
-        h = {"stream": stream, "seq": seq, "time": time, "instance": instance, "skeleton_id": skeleton_id,
-             "joints": len(blob) // 12}
+        h = {
+            "stream": stream,
+            "seq": seq,
+            "time": time,
+            "instance": instance,
+            "skeleton_id": skeleton_id,
+            "joints": len(blob) // 12,
+        }
         try:
             fields = _frame_fields(h)
         except ProtocolError as e:

@@ -78,7 +78,9 @@ class ZmqSender:
         self.socket.send_multipart(protocol.encode_skeleton(header))
 
     def frame(self, stream, instance, seq, fps, skeleton_id, positions) -> None:
-        self.socket.send_multipart(protocol.encode_frame(stream, instance, seq, fps, skeleton_id, positions), copy=False)
+        self.socket.send_multipart(
+            protocol.encode_frame(stream, instance, seq, fps, skeleton_id, positions), copy=False
+        )
 
     def end(self, stream, instance, seq) -> None:
         self.socket.send_multipart(protocol.encode_end(stream, instance, seq))
@@ -138,8 +140,16 @@ class Replayer:
     (None: the file once, or forever with ``loop``).
     """
 
-    def __init__(self, motion: Motion, sender, stream: str = "mocap", speed: float = 1.0, loop: bool = False,
-                 frames: int | None = None, instance: int | None = None) -> None:
+    def __init__(
+        self,
+        motion: Motion,
+        sender,
+        stream: str = "mocap",
+        speed: float = 1.0,
+        loop: bool = False,
+        frames: int | None = None,
+        instance: int | None = None,
+    ) -> None:
         if not (speed >= 0 and np.isfinite(speed)):
             raise ValueError(f"speed must be 0 or positive, not {speed}")
         self.motion = motion
@@ -149,8 +159,9 @@ class Replayer:
         self.loop = loop
         self.limit = frames
         self.instance = instance if instance is not None else random.SystemRandom().randrange(1, 2**31)
-        self.header = protocol.skeleton_header(stream, self.instance, motion.skeleton, motion.fps, motion.unit,
-                                               motion.metres_per_unit)
+        self.header = protocol.skeleton_header(
+            stream, self.instance, motion.skeleton, motion.fps, motion.unit, motion.metres_per_unit
+        )
         self.positions = np.ascontiguousarray(motion.positions, dtype=np.float32)
         self.stats = ReplayStats()
 

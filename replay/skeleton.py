@@ -112,7 +112,6 @@ class Motion:
     source: str = ""
     height: float = 0.0
 
-
     def __post_init__(self) -> None:
         for name, width in (("positions", 3), ("rotations", 4), ("translations", 3)):
             a = _readonly(getattr(self, name), np.float64)
@@ -142,7 +141,7 @@ class Motion:
         """Time of each frame in seconds, (T,)."""
         return np.arange(self.n_frames) / self.fps
 
-    def frames(self, index) -> "Motion":
+    def frames(self, index) -> Motion:
         """The motion restricted to some frames (an index array or a slice)."""
         return Motion(
             self.skeleton,

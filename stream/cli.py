@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import functools
 import json
 import math
 import os
@@ -47,8 +48,11 @@ def _number_type(kind, low=None, high=None, low_open=False, what=""):
             value = kind(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"expected {what}, not {text!r}") from None
-        if (kind is float and not math.isfinite(value)) or (low is not None and (value < low or (low_open and value == low))) \
-                or (high is not None and value > high):
+        if (
+            (kind is float and not math.isfinite(value))
+            or (low is not None and (value < low or (low_open and value == low)))
+            or (high is not None and value > high)
+        ):
             raise argparse.ArgumentTypeError(f"expected {what}, not {text!r}")
         return value
 
@@ -129,7 +133,9 @@ def keyframes_json(path: str, motion: Motion, result: Keyframes, seed: int) -> d
                 "cluster_size": int(n),
                 "score": number(sc),
             }
-            for i, t, c, n, sc in zip(result.indices, result.times, result.clusters, result.cluster_sizes, result.scores)
+            for i, t, c, n, sc in zip(
+                result.indices, result.times, result.clusters, result.cluster_sizes, result.scores
+            )
         ],
     }
 
@@ -168,7 +174,7 @@ def _replay(args: argparse.Namespace) -> int:
     m = _load(args)
     if args.osc:
         try:
-            sender = OscSender(*parse_host_port(args.osc))
+            sender: OscSender | ZmqSender = OscSender(*parse_host_port(args.osc))
         except ValueError as e:
             raise UsageError(f"--osc: {e}") from None
         if m.skeleton.n_joints > 118:
@@ -182,12 +188,17 @@ def _replay(args: argparse.Namespace) -> int:
             raise UsageError(f"--zmq {args.zmq}: {e}{_endpoint_hint(args.zmq)}") from None
     replayer = Replayer(m, sender, stream=args.stream, speed=args.speed, loop=args.loop, frames=args.frames)
     where = args.osc or args.zmq
-    print(f"kfm replay: {args.file} as stream {args.stream!r} (instance {replayer.instance}) to {where}, "
-          f"{m.n_frames} frames at {m.fps:g} fps x {args.speed:g}{', looping' if args.loop else ''}", file=sys.stderr)
+    print(
+        f"kfm replay: {args.file} as stream {args.stream!r} (instance {replayer.instance}) to {where}, "
+        f"{m.n_frames} frames at {m.fps:g} fps x {args.speed:g}{', looping' if args.loop else ''}",
+        file=sys.stderr,
+    )
     if args.wait > 0 and not sender.wait_for_subscriber(args.wait):
         sender.close(linger=0)
-        raise UsageError(f"no monitor subscribed at {args.zmq} within {args.wait:g} s; start `kfm monitor` first, "
-                         "or --wait 0 to send to whoever listens")
+        raise UsageError(
+            f"no monitor subscribed at {args.zmq} within {args.wait:g} s; start `kfm monitor` first, "
+            "or --wait 0 to send to whoever listens"
+        )
     progress = terminal_progress if sys.stderr.isatty() else None
     interrupted = False
     try:
@@ -198,8 +209,11 @@ def _replay(args: argparse.Namespace) -> int:
         sender.close(linger=2.0 if interrupted else None)
     if progress:
         sys.stderr.write("\n")
-    print(f"kfm replay: sent {stats.frames} frames in {stats.elapsed:.3f} s ({stats.rate:,.0f} fr/s), "
-          f"{stats.skeletons} skeleton messages, max lag {stats.max_lag * 1000:.2f} ms", file=sys.stderr)
+    print(
+        f"kfm replay: sent {stats.frames} frames in {stats.elapsed:.3f} s ({stats.rate:,.0f} fr/s), "
+        f"{stats.skeletons} skeleton messages, max lag {stats.max_lag * 1000:.2f} ms",
+        file=sys.stderr,
+    )
     return 0
 
 
@@ -212,22 +226,39 @@ def _processor_config(args: argparse.Namespace):
     from .processor import ProcessorConfig
 
     if args.max_latency >= ProcessorConfig.max_span:
-        raise UsageError(f"--max-latency must be under {ProcessorConfig.max_span:g} s (the longest interval between "
-                         f"keys), not {args.max_latency:g}")
+        raise UsageError(
+            f"--max-latency must be under {ProcessorConfig.max_span:g} s (the longest interval between "
+            f"keys), not {args.max_latency:g}"
+        )
     # every other limit is the flags' own type
-    return ProcessorConfig(k=args.k, refit=args.refit, max_latency=args.max_latency, persist=args.persist,
-                           seed=args.seed, selector=args.selector, key_error=args.key_error)
+    return ProcessorConfig(
+        k=args.k,
+        refit=args.refit,
+        max_latency=args.max_latency,
+        persist=args.persist,
+        seed=args.seed,
+        selector=args.selector,
+        key_error=args.key_error,
+    )
 
 
 def _add_selector_args(p: argparse.ArgumentParser) -> None:
     from .processor import SELECTORS
 
-    p.add_argument("--selector", choices=SELECTORS, default="error",
-                   help="which frames become keyframes: 'error' (least reconstruction error, the default) or "
-                   "'thesis' (per cluster run, where the motion turns most)")
-    p.add_argument("--key-error", type=float, default=0.01, metavar="F",
-                   help="the error selector's price of a key, as a fraction of body height (default 0.01; "
-                   "larger: fewer keys)")
+    p.add_argument(
+        "--selector",
+        choices=SELECTORS,
+        default="error",
+        help="which frames become keyframes: 'error' (least reconstruction error, the default) or "
+        "'thesis' (per cluster run, where the motion turns most)",
+    )
+    p.add_argument(
+        "--key-error",
+        type=float,
+        default=0.01,
+        metavar="F",
+        help="the error selector's price of a key, as a fraction of body height (default 0.01; larger: fewer keys)",
+    )
 
 
 def _motion_files(paths: Sequence[str]) -> list[Path]:
@@ -298,10 +329,15 @@ def _evaluate(args: argparse.Namespace) -> int:
         progress.show(i, f.name)
         try:
             m = load_motion(f)
-            result = evaluate_motion(m, k=args.k, ratio=args.ratio, methods=methods,
-                                     curve_ratios=PLOT_RATIOS if args.plot else (),
-                                     on_method=lambda step, i=i, f=f: progress.show(i, f.name, step),
-                                     stream_config=stream_config)
+            result = evaluate_motion(
+                m,
+                k=args.k,
+                ratio=args.ratio,
+                methods=methods,
+                curve_ratios=PLOT_RATIOS if args.plot else (),
+                on_method=functools.partial(progress.show, i, f.name),
+                stream_config=stream_config,
+            )
         except (MocapFormatError, ValueError) as e:
             message = str(e) if isinstance(e, MocapFormatError) else f"{f}: {e}"
             print(f"\nkfm: error: {message}" if progress.tty else f"kfm: error: {message}", file=sys.stderr)
@@ -318,9 +354,15 @@ def _evaluate(args: argparse.Namespace) -> int:
     if failed:
         print(f"kfm evaluate: {len(failed)} of {len(files)} files failed", file=sys.stderr)
     if args.json:
-        doc = {"methods": methods, "k": None if args.ratio is not None else args.k, "ratio": args.ratio,
-               "stream_config": {"max_latency": args.max_latency, "key_error": args.key_error},
-               "clips": clips, "summary": summary, "failed": failed}
+        doc = {
+            "methods": methods,
+            "k": None if args.ratio is not None else args.k,
+            "ratio": args.ratio,
+            "stream_config": {"max_latency": args.max_latency, "key_error": args.key_error},
+            "clips": clips,
+            "summary": summary,
+            "failed": failed,
+        }
         text = json.dumps(doc, indent=1)
         if args.json == "-":
             print(text)
@@ -345,16 +387,23 @@ def _monitor(args: argparse.Namespace) -> int:
         except ValueError as e:
             raise UsageError(f"--events-osc: {e}") from None
     zmq_in = args.zmq if args.zmq else (None if args.osc_port is not None else DEFAULT_ZMQ)
-    cfg = ServerConfig(zmq=zmq_in, osc_port=args.osc_port, events=args.events or None, events_osc=events_osc,
-                       stats_every=args.stats_every, until_end=args.until_end, idle_exit=args.idle_exit)
+    cfg = ServerConfig(
+        zmq=zmq_in,
+        osc_port=args.osc_port,
+        events=args.events or None,
+        events_osc=events_osc,
+        stats_every=args.stats_every,
+        until_end=args.until_end,
+        idle_exit=args.idle_exit,
+    )
     config = _processor_config(args)
     rec, sink = _rerun(args)
-    monitor = Monitor(config,
-                      warn=lambda line: print(f"kfm monitor: {line}", file=sys.stderr, flush=True), sink=sink)
+    monitor = Monitor(config, warn=lambda line: print(f"kfm monitor: {line}", file=sys.stderr, flush=True), sink=sink)
 
     def ready(bound: dict) -> None:
-        print(f"kfm monitor: listening on {', '.join(f'{k} {v}' for k, v in bound.items())}", file=sys.stderr,
-              flush=True)
+        print(
+            f"kfm monitor: listening on {', '.join(f'{k} {v}' for k, v in bound.items())}", file=sys.stderr, flush=True
+        )
 
     def print_events(events: list[dict]) -> None:
         for e in events:
@@ -405,7 +454,7 @@ def _open_viewer(mode: str, arg: str | None, required: bool = False, **kwargs):
     return rec, where
 
 
-_ABANDONED = []  # set when a viewer did not take its recording: main() then exits without waiting for it
+_ABANDONED: list = []  # set when a viewer did not take its recording: main() then exits without waiting for it
 
 
 def _close_rerun(rec, sink, timeout: float | None = None) -> None:
@@ -419,15 +468,18 @@ def _close_rerun(rec, sink, timeout: float | None = None) -> None:
         sink.send_blueprint()
     timeout = CLOSE_TIMEOUT if timeout is None else timeout
     if not close_recording(rec, timeout):
-        print(f"kfm: rerun: the viewer did not take the recording within {timeout:g} s; not waiting for it",
-              file=sys.stderr, flush=True)
+        print(
+            f"kfm: rerun: the viewer did not take the recording within {timeout:g} s; not waiting for it",
+            file=sys.stderr,
+            flush=True,
+        )
         _ABANDONED.append(rec)
 
 
 def _listen(args: argparse.Namespace) -> int:
     import zmq
 
-    ctx = zmq.Context.instance()
+    ctx: zmq.Context = zmq.Context.instance()
     sub = ctx.socket(zmq.SUB)
     sub.setsockopt(zmq.LINGER, 0)
     sub.setsockopt(zmq.SUBSCRIBE, args.topic.encode())
@@ -487,7 +539,7 @@ def _compare(args: argparse.Namespace) -> int:
     print(f"LRI keyframes:       {' '.join(map(str, lri.indices))} (PCA {lri.pca_dims} dims)")
     print(f"Cartesian keyframes: {' '.join(map(str, cart.indices))} (PCA {cart.pca_dims} dims)")
     if mode == "save":
-        print(f"kfm compare: saved {arg}; {open_hint(arg)}", file=sys.stderr)
+        print(f"kfm compare: saved {arg}; {open_hint(str(arg))}", file=sys.stderr)
     return 0
 
 
@@ -522,17 +574,28 @@ def _demo(args: argparse.Namespace) -> int:
     bound: dict = {}
     started, stop = threading.Event(), threading.Event()
     cfg = ServerConfig(zmq="tcp://127.0.0.1:0", events="tcp://127.0.0.1:0", until_end=True, stats_every=0)
-    thread = threading.Thread(target=serve, args=(monitor, cfg, stop), daemon=True,
-                              kwargs=dict(ready=lambda b: (bound.update(b), started.set()), also=events.extend,
-                                          log=lambda line: None))
+
+    def ready(endpoints: dict) -> None:
+        bound.update(endpoints)
+        started.set()
+
+    thread = threading.Thread(
+        target=serve,
+        args=(monitor, cfg, stop),
+        daemon=True,
+        kwargs=dict(ready=ready, also=events.extend, log=lambda line: None),
+    )
     sender = None
     try:
         thread.start()
         if not started.wait(60):
             raise UsageError("the monitor did not start")
         sender = ZmqSender(bound["zmq"])
-        print(f"kfm demo: {DEMO_CLIP.name} ({m.n_frames} frames at {m.fps:g} fps) -> monitor on {bound['zmq']} "
-              f"at x{args.speed:g}", file=sys.stderr)
+        print(
+            f"kfm demo: {DEMO_CLIP.name} ({m.n_frames} frames at {m.fps:g} fps) -> monitor on {bound['zmq']} "
+            f"at x{args.speed:g}",
+            file=sys.stderr,
+        )
         if not sender.wait_for_subscriber(10):
             raise UsageError("the monitor did not subscribe within 10 s")
         Replayer(m, sender, stream="demo", speed=args.speed).run()
@@ -553,11 +616,13 @@ def _demo(args: argparse.Namespace) -> int:
     print(f"{'seq':>6} {'time (s)':>9} {'cluster':>8} {'score':>7} {'segment':>11} {'latency':>8}")
     for e in events:
         score = "-" if e["score"] is None else f"{e['score']:.3f}"
-        print(f"{e['seq']:>6} {e['time']:>9.3f} {e['cluster']:>8} {score:>7} "
-              f"{e['segment_start']:>5}-{e['segment_end']:<5} {e['latency_frames']:>5} fr")
+        print(
+            f"{e['seq']:>6} {e['time']:>9.3f} {e['cluster']:>8} {score:>7} "
+            f"{e['segment_start']:>5}-{e['segment_end']:<5} {e['latency_frames']:>5} fr"
+        )
     print(f"kfm demo: {len(events)} keyframes; {monitor.summary()}", file=sys.stderr)
     if mode == "save" and rec is not None:
-        print(f"kfm demo: saved {arg}; {open_hint(arg)}", file=sys.stderr)
+        print(f"kfm demo: saved {arg}; {open_hint(str(arg))}", file=sys.stderr)
     elif where:
         print(f"kfm: {where}", file=sys.stderr)
     return 0
@@ -571,14 +636,20 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
 
-    p = sub.add_parser("info", help="joints, frames, fps, units, body height, duration of a motion file",
-                       description="Print what a motion file holds.")
+    p = sub.add_parser(
+        "info",
+        help="joints, frames, fps, units, body height, duration of a motion file",
+        description="Print what a motion file holds.",
+    )
     _add_motion_args(p)
     p.set_defaults(run=_info)
 
-    p = sub.add_parser("extract", help="the thesis' keyframes of a motion file",
-                       description="Pick k keyframes: features, standardise, PCA to 95% of the variance, "
-                       "K-means, and in each cluster the frame where the motion turns most.")
+    p = sub.add_parser(
+        "extract",
+        help="the thesis' keyframes of a motion file",
+        description="Pick k keyframes: features, standardise, PCA to 95% of the variance, "
+        "K-means, and in each cluster the frame where the motion turns most.",
+    )
     _add_motion_args(p)
     p.add_argument("-k", type=POSITIVE_INT, default=5, help="number of keyframes (clusters), default 5")
     p.add_argument("--features", choices=FEATURES, default="lri", help="pose features, default lri")
@@ -589,24 +660,40 @@ def build_parser() -> argparse.ArgumentParser:
 
     from .evaluate import METHODS
 
-    p = sub.add_parser("evaluate", help="keyframe quality of every selector against the exact optimum",
-                       description="Measure each method's keyframes on motion files: reconstruction error "
-                       "(linear interpolation between keys), coverage, and the ratio to the exact optimum "
-                       "with as many keys. The stream methods run the live processor and pick their own count.")
+    p = sub.add_parser(
+        "evaluate",
+        help="keyframe quality of every selector against the exact optimum",
+        description="Measure each method's keyframes on motion files: reconstruction error "
+        "(linear interpolation between keys), coverage, and the ratio to the exact optimum "
+        "with as many keys. The stream methods run the live processor and pick their own count.",
+    )
     p.add_argument("paths", nargs="+", metavar="PATH", help="motion files or folders (searched for .bvh and .amc)")
     count = p.add_mutually_exclusive_group()
     count.add_argument("-k", type=POSITIVE_INT, help="keyframes per clip (default 5)")
-    count.add_argument("--ratio", type=_number_type(float, 0.0, 1.0, low_open=True, what="a fraction in (0, 1]"), metavar="R", help="keyframes as a fraction of each clip's frames "
-                   "(instead of -k), e.g. 0.05")
-    p.add_argument("--methods", nargs="+", metavar="NAME", help="some of: " + ", ".join(METHODS)
-                   + " (default all; optimal is always included)")
+    count.add_argument(
+        "--ratio",
+        type=_number_type(float, 0.0, 1.0, low_open=True, what="a fraction in (0, 1]"),
+        metavar="R",
+        help="keyframes as a fraction of each clip's frames (instead of -k), e.g. 0.05",
+    )
+    p.add_argument(
+        "--methods",
+        nargs="+",
+        metavar="NAME",
+        help="some of: " + ", ".join(METHODS) + " (default all; optimal is always included)",
+    )
     p.add_argument("--json", metavar="OUT", help="write every number as JSON ('-': to stdout, instead of the tables)")
-    p.add_argument("--plot", metavar="OUT.png", help="also draw error against keyframe ratio (2.5, 5, 10, 20%%) "
-                   "per method (needs matplotlib)")
-    p.add_argument("--max-latency", type=POSITIVE, default=1.0, metavar="S",
-                   help="the stream methods' --max-latency (default 1)")
-    p.add_argument("--key-error", type=POSITIVE, default=0.01, metavar="F", help="the stream method's --key-error "
-                   "(default 0.01)")
+    p.add_argument(
+        "--plot",
+        metavar="OUT.png",
+        help="also draw error against keyframe ratio (2.5, 5, 10, 20%%) per method (needs matplotlib)",
+    )
+    p.add_argument(
+        "--max-latency", type=POSITIVE, default=1.0, metavar="S", help="the stream methods' --max-latency (default 1)"
+    )
+    p.add_argument(
+        "--key-error", type=POSITIVE, default=0.01, metavar="F", help="the stream method's --key-error (default 0.01)"
+    )
     p.add_argument("-q", "--quiet", action="store_true", help="only the summary, not a table per clip")
     p.set_defaults(run=_evaluate)
 
@@ -614,50 +701,92 @@ def build_parser() -> argparse.ArgumentParser:
 
     from .server import DEFAULT_EVENTS
 
-    p = sub.add_parser("replay", help="stream a motion file over ZeroMQ or OSC as if it came from a stage",
-                       description="Send a motion file frame by frame, paced at its frame rate times --speed. "
-                       "Frame n leaves at t0 + n / (fps x speed).")
+    p = sub.add_parser(
+        "replay",
+        help="stream a motion file over ZeroMQ or OSC as if it came from a stage",
+        description="Send a motion file frame by frame, paced at its frame rate times --speed. "
+        "Frame n leaves at t0 + n / (fps x speed).",
+    )
     _add_motion_args(p)
     where = p.add_mutually_exclusive_group()
-    where.add_argument("--zmq", metavar="ENDPOINT", default=DEFAULT_ZMQ,
-                       help=f"connect to a monitor at this ZeroMQ endpoint (default {DEFAULT_ZMQ})")
+    where.add_argument(
+        "--zmq",
+        metavar="ENDPOINT",
+        default=DEFAULT_ZMQ,
+        help=f"connect to a monitor at this ZeroMQ endpoint (default {DEFAULT_ZMQ})",
+    )
     where.add_argument("--osc", metavar="HOST:PORT", help="send OSC over UDP instead")
-    p.add_argument("--speed", type=NON_NEGATIVE, default=1.0, help="time scale; 0 sends as fast as possible (default 1)")
+    p.add_argument(
+        "--speed", type=NON_NEGATIVE, default=1.0, help="time scale; 0 sends as fast as possible (default 1)"
+    )
     p.add_argument("--loop", action="store_true", help="start over at the end, until Ctrl-C")
     p.add_argument("--frames", type=POSITIVE_INT, metavar="N", help="stop after N frames")
     p.add_argument("--stream", default="mocap", help="stream name (default mocap)")
-    p.add_argument("--wait", type=NON_NEGATIVE, default=2.0, metavar="S",
-                   help="seconds to wait for a ZeroMQ subscriber (a monitor) before sending; none by then is an "
-                   "error (default 2; 0: send at once, to whoever listens)")
+    p.add_argument(
+        "--wait",
+        type=NON_NEGATIVE,
+        default=2.0,
+        metavar="S",
+        help="seconds to wait for a ZeroMQ subscriber (a monitor) before sending; none by then is an "
+        "error (default 2; 0: send at once, to whoever listens)",
+    )
     p.set_defaults(run=_replay)
 
-    p = sub.add_parser("monitor", help="pick keyframes of live streams and publish them as events",
-                       description="Receive mocap streams, run one live keyframe processor per stream, publish "
-                       "keyframe events. Counts print every --stats-every seconds and at exit.")
-    p.add_argument("--zmq", metavar="ENDPOINT",
-                   help=f"bind this ZeroMQ endpoint for mocap input (default {DEFAULT_ZMQ} unless --osc-port)")
+    p = sub.add_parser(
+        "monitor",
+        help="pick keyframes of live streams and publish them as events",
+        description="Receive mocap streams, run one live keyframe processor per stream, publish "
+        "keyframe events. Counts print every --stats-every seconds and at exit.",
+    )
+    p.add_argument(
+        "--zmq",
+        metavar="ENDPOINT",
+        help=f"bind this ZeroMQ endpoint for mocap input (default {DEFAULT_ZMQ} unless --osc-port)",
+    )
     p.add_argument("--osc-port", type=PORT, metavar="PORT", help="also (or only) take OSC input on this UDP port")
-    p.add_argument("--events", metavar="ENDPOINT", default=DEFAULT_EVENTS,
-                   help=f"bind this ZeroMQ endpoint for keyframe events (default {DEFAULT_EVENTS}; '' for none)")
+    p.add_argument(
+        "--events",
+        metavar="ENDPOINT",
+        default=DEFAULT_EVENTS,
+        help=f"bind this ZeroMQ endpoint for keyframe events (default {DEFAULT_EVENTS}; '' for none)",
+    )
     p.add_argument("--events-osc", metavar="HOST:PORT", help="also send /keyframe OSC messages there")
     p.add_argument("-k", type=POSITIVE_INT, default=8, help="clusters per stream (default 8)")
     p.add_argument("--refit", type=POSITIVE, default=2.0, metavar="S", help="seconds of stream between model updates")
-    p.add_argument("--max-latency", type=POSITIVE, default=1.0, metavar="S", help="longest wait for an event (default 1)")
-    p.add_argument("--persist", type=POSITIVE_INT, default=3, metavar="N", help="frames a cluster change must hold (default 3)")
+    p.add_argument(
+        "--max-latency", type=POSITIVE, default=1.0, metavar="S", help="longest wait for an event (default 1)"
+    )
+    p.add_argument(
+        "--persist", type=POSITIVE_INT, default=3, metavar="N", help="frames a cluster change must hold (default 3)"
+    )
     p.add_argument("--seed", type=SEED, default=0, help="MiniBatchKMeans seed")
-    p.add_argument("--stats-every", type=NON_NEGATIVE, default=5.0, metavar="S", help="seconds between count lines (0: at exit)")
+    p.add_argument(
+        "--stats-every", type=NON_NEGATIVE, default=5.0, metavar="S", help="seconds between count lines (0: at exit)"
+    )
     p.add_argument("--print-events", action="store_true", help="also print events (without poses) as JSON lines")
     p.add_argument("--until-end", action="store_true", help="exit when every stream seen has ended")
-    p.add_argument("--idle-exit", type=POSITIVE, metavar="S", help="exit after S seconds without input (counted from the start until input comes)")
+    p.add_argument(
+        "--idle-exit",
+        type=POSITIVE,
+        metavar="S",
+        help="exit after S seconds without input (counted from the start until input comes)",
+    )
     _add_selector_args(p)
-    p.add_argument("--rerun", nargs="+", metavar="MODE", help="show it in Rerun: spawn [PORT] | save PATH | serve [PORT] | "
-                   "connect [URL] | none (the default)")
+    p.add_argument(
+        "--rerun",
+        nargs="+",
+        metavar="MODE",
+        help="show it in Rerun: spawn [PORT] | save PATH | serve [PORT] | connect [URL] | none (the default)",
+    )
     p.set_defaults(run=_monitor)
 
     rerun_help = "spawn [PORT] | save PATH | serve [PORT] | connect [URL] | none"
-    p = sub.add_parser("compare", help="a Rerun recording: the motion between its LRI and Cartesian keyframes",
-                       description="Extract LRI and Cartesian keyframes and show them flanking the original motion, "
-                       "looping, as in the thesis' survey (LRI left, Cartesian right).")
+    p = sub.add_parser(
+        "compare",
+        help="a Rerun recording: the motion between its LRI and Cartesian keyframes",
+        description="Extract LRI and Cartesian keyframes and show them flanking the original motion, "
+        "looping, as in the thesis' survey (LRI left, Cartesian right).",
+    )
     _add_motion_args(p)
     p.add_argument("-k", type=POSITIVE_INT, default=5, help="keyframes per set, default 5")
     p.add_argument("--seed", type=SEED, default=0, help="K-means seed, default 0")
@@ -665,14 +794,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rerun", nargs="+", metavar="MODE", help=f"{rerun_help} (default: save FILE_compare.rrd)")
     p.set_defaults(run=_compare)
 
-    p = sub.add_parser("demo", help="the embedded clip through the live monitor into Rerun",
-                       description="Replay the embedded CMU walk over a loopback ZeroMQ socket into the live "
-                       "monitor, show it in Rerun (a viewer when there is a display, else demo.rrd) and print "
-                       "the keyframes found.")
+    p = sub.add_parser(
+        "demo",
+        help="the embedded clip through the live monitor into Rerun",
+        description="Replay the embedded CMU walk over a loopback ZeroMQ socket into the live "
+        "monitor, show it in Rerun (a viewer when there is a display, else demo.rrd) and print "
+        "the keyframes found.",
+    )
     p.add_argument("--speed", type=NON_NEGATIVE, default=2.0, help="replay speed, default 2")
     p.add_argument("--save", default="demo.rrd", metavar="PATH", help="where to save without a display")
-    p.add_argument("--rerun", nargs="+", metavar="MODE", help=f"{rerun_help} (default: spawn with a display, "
-                   "else save)")
+    p.add_argument(
+        "--rerun", nargs="+", metavar="MODE", help=f"{rerun_help} (default: spawn with a display, else save)"
+    )
     p.add_argument("-k", type=POSITIVE_INT, default=8, help="clusters, default 8")
     p.add_argument("--refit", type=POSITIVE, default=2.0, metavar="S", help=argparse.SUPPRESS)
     p.add_argument("--max-latency", type=POSITIVE, default=1.0, metavar="S", help=argparse.SUPPRESS)
@@ -681,10 +814,15 @@ def build_parser() -> argparse.ArgumentParser:
     _add_selector_args(p)
     p.set_defaults(run=_demo)
 
-    p = sub.add_parser("listen", help="print keyframe events as JSON lines",
-                       description="Subscribe to a monitor's events and print each as one JSON line.")
+    p = sub.add_parser(
+        "listen",
+        help="print keyframe events as JSON lines",
+        description="Subscribe to a monitor's events and print each as one JSON line.",
+    )
     p.add_argument("endpoint", nargs="?", default=DEFAULT_EVENTS, help=f"default {DEFAULT_EVENTS}")
-    p.add_argument("--topic", default="keyframe.", help="topic prefix (default 'keyframe.'; 'keyframe.walk' for one stream)")
+    p.add_argument(
+        "--topic", default="keyframe.", help="topic prefix (default 'keyframe.'; 'keyframe.walk' for one stream)"
+    )
     p.add_argument("--count", type=POSITIVE_INT, metavar="N", help="exit after N events")
     p.add_argument("--timeout", type=NON_NEGATIVE, metavar="S", help="exit after S seconds")
     p.add_argument("--no-pose", action="store_true", help="leave the pose out of each line")

@@ -18,7 +18,9 @@ from .thesis import Keyframes
 __all__ = ["log_comparison"]
 
 
-def log_comparison(rec, motion: Motion, lri: Keyframes, cartesian: Keyframes, loops: int = 2, hold: float = 1.0) -> None:
+def log_comparison(
+    rec, motion: Motion, lri: Keyframes, cartesian: Keyframes, loops: int = 2, hold: float = 1.0
+) -> None:
     """Log the comparison to ``rec``: the original plays at its frame rate; each set shows its
     keyframes in order, each held ``hold`` seconds, both repeated for as long as the original plays."""
     import rerun as rr
@@ -31,8 +33,13 @@ def log_comparison(rec, motion: Motion, lri: Keyframes, cartesian: Keyframes, lo
     colours = {"lri": (90, 170, 255), "original": (220, 220, 220), "cartesian": (255, 170, 60)}
     rec.log("/", rr.ViewCoordinates.RIGHT_HAND_Y_UP, static=True)
     for k, (name, colour) in enumerate(colours.items()):
-        rec.log(name, rr.AnnotationContext([rr.ClassDescription(
-            info=rr.AnnotationInfo(id=k, color=colour), keypoint_connections=bones)]), static=True)
+        rec.log(
+            name,
+            rr.AnnotationContext(
+                [rr.ClassDescription(info=rr.AnnotationInfo(id=k, color=colour), keypoint_connections=bones)]
+            ),
+            static=True,
+        )
     n = motion.n_frames * loops
     seq = np.arange(n)
     t = seq / motion.fps
@@ -47,12 +54,27 @@ def log_comparison(rec, motion: Motion, lri: Keyframes, cartesian: Keyframes, lo
         rec.send_columns(
             f"{name}/skeleton",
             indexes=[rr.TimeColumn("frame", sequence=seq), rr.TimeColumn("stream_time", duration=t)],
-            columns=rr.Points3D.columns(positions=pos.reshape(-1, 3), keypoint_ids=np.tile(np.arange(joints), n),
-                                        class_ids=np.full(n * joints, k, dtype=np.uint16)).partition(np.full(n, joints)))
+            columns=rr.Points3D.columns(
+                positions=pos.reshape(-1, 3),
+                keypoint_ids=np.tile(np.arange(joints), n),
+                class_ids=np.full(n * joints, k, dtype=np.uint16),
+            ).partition(np.full(n, joints)),
+        )
     for name, result in (("lri", lri), ("cartesian", cartesian)):
-        rec.log(f"{name}/keys", rr.TextDocument(
-            f"{name}: keyframes {', '.join(map(str, result.indices))} (PCA {result.pca_dims} dims)"), static=True)
-    rec.send_blueprint(rrb.Blueprint(rrb.Vertical(
-        rrb.Spatial3DView(name="LRI | original | Cartesian", origin="/"),
-        rrb.Horizontal(rrb.TextDocumentView(origin="/lri/keys"), rrb.TextDocumentView(origin="/cartesian/keys")),
-        row_shares=[5, 1]), collapse_panels=True))
+        rec.log(
+            f"{name}/keys",
+            rr.TextDocument(f"{name}: keyframes {', '.join(map(str, result.indices))} (PCA {result.pca_dims} dims)"),
+            static=True,
+        )
+    rec.send_blueprint(
+        rrb.Blueprint(
+            rrb.Vertical(
+                rrb.Spatial3DView(name="LRI | original | Cartesian", origin="/"),
+                rrb.Horizontal(
+                    rrb.TextDocumentView(origin="/lri/keys"), rrb.TextDocumentView(origin="/cartesian/keys")
+                ),
+                row_shares=[5, 1],
+            ),
+            collapse_panels=True,
+        )
+    )

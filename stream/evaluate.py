@@ -24,7 +24,7 @@ the optimum and with uniform sampling at that number (``optimal_rmse``,
 from __future__ import annotations
 
 import math
-from typing import Callable
+from collections.abc import Callable
 
 import numpy as np
 from numpy.typing import NDArray
@@ -81,8 +81,9 @@ def _number(x: float) -> float | None:
 
 def _measure(motion: Motion, keys: NDArray, joints: NDArray, root: int, optimal_rmse: float) -> dict:
     rec = reconstruction_error(motion.positions, keys, motion.height, joints)
-    rot = rotation_reconstruction_error(motion.skeleton.parents, motion.rotations, motion.translations,
-                                        motion.positions, keys, motion.height, joints)
+    rot = rotation_reconstruction_error(
+        motion.skeleton.parents, motion.rotations, motion.translations, motion.positions, keys, motion.height, joints
+    )
     cov, _ = coverage(motion.positions, keys, root, joints)
     c = float(cov.mean())
     if optimal_rmse > 0:
@@ -105,8 +106,15 @@ def _measure(motion: Motion, keys: NDArray, joints: NDArray, root: int, optimal_
     }
 
 
-def evaluate_motion(motion: Motion, k: int | None = 5, ratio: float | None = None, methods=METHODS,
-                    curve_ratios=(), on_method: Callable[[str], None] | None = None, stream_config=None) -> dict:
+def evaluate_motion(
+    motion: Motion,
+    k: int | None = 5,
+    ratio: float | None = None,
+    methods=METHODS,
+    curve_ratios=(),
+    on_method: Callable[[str], None] | None = None,
+    stream_config=None,
+) -> dict:
     """Every method on one motion at k keys (or ``ratio`` of its frames), and, for each of
     ``curve_ratios``, every method but the stream ones at that ratio.
 
@@ -150,8 +158,15 @@ def evaluate_motion(motion: Motion, k: int | None = 5, ratio: float | None = Non
             return {"keys": kk, "error": str(e)}
         return _measure(motion, sel, joints, root, opt_rmse[kk])
 
-    out = {"frames": T, "fps": motion.fps, "unit": motion.unit, "height": _number(motion.height), "k": k,
-           "methods": {}, "curve": {}}
+    out = {
+        "frames": T,
+        "fps": motion.fps,
+        "unit": motion.unit,
+        "height": _number(motion.height),
+        "k": k,
+        "methods": {},
+        "curve": {},
+    }
     for m in methods:
         if m in STREAM_METHODS:
             kk = max(len(keys[m]), 1)
@@ -160,16 +175,20 @@ def evaluate_motion(motion: Motion, k: int | None = 5, ratio: float | None = Non
                 continue
             r = _measure(motion, keys[m], joints, root, opt_rmse[kk])
             u = reconstruction_error(motion.positions, uniform(T, kk), motion.height, joints).rmse
-            r.update(optimal_rmse=_number(opt_rmse[kk]), uniform_rmse=_number(u),
-                     ratio_to_uniform=_number(r["rmse"] / u if u > 0 else math.inf),
-                     keys_per_second=_number(len(keys[m]) / max(motion.duration, 1.0 / motion.fps)))
+            r.update(
+                optimal_rmse=_number(opt_rmse[kk]),
+                uniform_rmse=_number(u),
+                ratio_to_uniform=_number(r["rmse"] / u if u > 0 else math.inf),
+                keys_per_second=_number(len(keys[m]) / max(motion.duration, 1.0 / motion.fps)),
+            )
             out["methods"][m] = r
         else:
             out["methods"][m] = run(m, k)
     for ratio_ in curve_ratios:
         kk = count(ratio_)
-        out["curve"][str(ratio_)] = {m: (out["methods"][m] if kk == k else run(m, kk))
-                                     for m in methods if m not in STREAM_METHODS}
+        out["curve"][str(ratio_)] = {
+            m: (out["methods"][m] if kk == k else run(m, kk)) for m in methods if m not in STREAM_METHODS
+        }
     return out
 
 
@@ -190,7 +209,9 @@ def summarize(clips: list[dict]) -> dict:
             s["beats_uniform"] = sum(1 for r in rows if r["rmse"] < r["uniform_rmse"])
         for f in fields:
             v = np.array([r[f] for r in rows if r.get(f) is not None], dtype=float)
-            s[f] = {"median": _number(float(np.median(v))) if len(v) else None,
-                    "mean": _number(float(v.mean())) if len(v) else None}
+            s[f] = {
+                "median": _number(float(np.median(v))) if len(v) else None,
+                "mean": _number(float(v.mean())) if len(v) else None,
+            }
         summary[m] = s
     return summary

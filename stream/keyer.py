@@ -59,11 +59,13 @@ class Keyer:
     most ``commit_after + stride - 1 + group`` after it.
     """
 
-    def __init__(self, n_dims: int, key_cost: float, commit_after: int, max_span: int, stride: int = 1,
-                 group: int = 1) -> None:
+    def __init__(
+        self, n_dims: int, key_cost: float, commit_after: int, max_span: int, stride: int = 1, group: int = 1
+    ) -> None:
         if not key_cost > 0 or commit_after < 1 or max_span <= commit_after or stride < 1 or group < 1:
-            raise ValueError("key_cost must be positive, commit_after >= 1, max_span > commit_after, "
-                             "stride and group >= 1")
+            raise ValueError(
+                "key_cost must be positive, commit_after >= 1, max_span > commit_after, stride and group >= 1"
+            )
         self.group = int(group)
         self._pending: list[tuple[NDArray, NDArray]] = []
         self.key_cost = float(key_cost)
@@ -75,8 +77,8 @@ class Keyer:
         # every frame: its seq, pose (relative to the origin pose), time, and prefix sums over rows
         self._seq = np.zeros(cap, dtype=np.int64)
         self._x = np.zeros((cap, D))
-        self._tau = np.zeros(cap)                     # seq - origin seq
-        self._p1 = np.zeros(cap + 1)                  # P[p] = sum over rows < p
+        self._tau = np.zeros(cap)  # seq - origin seq
+        self._p1 = np.zeros(cap + 1)  # P[p] = sum over rows < p
         self._pt = np.zeros(cap + 1)
         self._ptt = np.zeros(cap + 1)
         self._pxx = np.zeros(cap + 1)
@@ -91,15 +93,15 @@ class Keyer:
         self._scal = np.zeros((ncap, 8))
         self._right = np.zeros((ncap, 3 * D))
         self._right2 = np.zeros((ncap, 2, D))
-        self._cscal = np.zeros((ncap, 8))             # tau_t, p1, pt, ptt, pxx at t+1, ptx.x_t, px.x_t, |x_t|^2
-        self._F = np.full(ncap, np.inf)               # least cost with a key at the node
+        self._cscal = np.zeros((ncap, 8))  # tau_t, p1, pt, ptt, pxx at t+1, ptx.x_t, px.x_t, |x_t|^2
+        self._F = np.full(ncap, np.inf)  # least cost with a key at the node
         self._bp = np.full(ncap, -1, dtype=np.int64)  # previous key's node; -1: held from the start
-        self._anc = np.zeros(ncap, dtype=np.int64)    # first key after the committed one on its path
-        self._aseq = np.zeros(ncap, dtype=np.int64)   # ... and its seq
+        self._anc = np.zeros(ncap, dtype=np.int64)  # first key after the committed one on its path
+        self._aseq = np.zeros(ncap, dtype=np.int64)  # ... and its seq
         self._nn = 0
-        self._root = -1                               # node of the last committed key; -1: none yet
-        self._origin = None                           # (seq, pose) the rows are relative to
-        self._prev = None                             # seq of the previous candidate handled
+        self._root = -1  # node of the last committed key; -1: none yet
+        self._origin = None  # (seq, pose) the rows are relative to
+        self._prev = None  # seq of the previous candidate handled
         self.committed = 0
 
     # -- storage ------------------------------------------------------------------------------

@@ -121,7 +121,8 @@ def feature_graph(
                 (
                     v
                     for v, (jj, pp) in enumerate(zip(joints, parent))
-                    if pp == pv and skeleton.parents[jj] == skeleton.parents[j]
+                    if pp == pv
+                    and skeleton.parents[jj] == skeleton.parents[j]
                     and np.linalg.norm(skeleton.offsets[jj] - offset) <= tol
                 ),
                 None,
@@ -168,7 +169,9 @@ def _perpendicular(a: NDArray) -> NDArray:
     axis = np.stack([use_x * 1.0, ~use_x * 1.0, np.zeros_like(a[0])])
     c = _cross(a, axis)
     n = np.sqrt(_dot(c, c))
-    return np.where(n > _EPS, c / np.where(n > _EPS, n, 1.0), np.array([0.0, 0.0, 1.0]).reshape((3,) + (1,) * (a.ndim - 1)))
+    return np.where(
+        n > _EPS, c / np.where(n > _EPS, n, 1.0), np.array([0.0, 0.0, 1.0]).reshape((3,) + (1,) * (a.ndim - 1))
+    )
 
 
 def _unit(v: NDArray, fallback) -> NDArray:
@@ -259,9 +262,7 @@ class LRI:
             ps = [int(parent[k]) for k in vs]
             cs = [int(children[k][0]) for k in vs]
             transport = [degree[p] == 2 and parent[p] >= 0 for p in ps]
-            self._levels.append(
-                _Level(np.array(vs), np.array(ps), np.array(cs), np.array(transport)[:, None])
-            )
+            self._levels.append(_Level(np.array(vs), np.array(ps), np.array(cs), np.array(transport)[:, None]))
 
         # reference neighbour of each framed joint
         framed = degree >= 2
@@ -293,13 +294,18 @@ class LRI:
         nv = len(self.joints)
         # each joint's incoming bone; the root has none and borrows its first child's (only ever a fallback)
         first_child = {int(self.parent[k]): k for k in range(nv - 1, 0, -1)}
-        self._bone_e = np.array([edge(self.parent[k], k) if self.parent[k] >= 0 else edge(k, first_child.get(k, k))
-                                 for k in range(nv)])
+        self._bone_e = np.array(
+            [edge(self.parent[k], k) if self.parent[k] >= 0 else edge(k, first_child.get(k, k)) for k in range(nv)]
+        )
         owner = self._branch[self._fan_owner] if len(self._branch) else np.zeros(0, dtype=np.intp)
         self._fan_ea = np.array([edge(o, a) for o, a in zip(owner, self._fan_a)], dtype=np.intp)
         self._fan_eb = np.array([edge(o, b) for o, b in zip(owner, self._fan_b)], dtype=np.intp)
-        self._root_ea = np.array([edge(v, nb[0]) for v, nb in zip(self._chain_roots, self._chain_root_nb)], dtype=np.intp)
-        self._root_eb = np.array([edge(v, nb[1]) for v, nb in zip(self._chain_roots, self._chain_root_nb)], dtype=np.intp)
+        self._root_ea = np.array(
+            [edge(v, nb[0]) for v, nb in zip(self._chain_roots, self._chain_root_nb)], dtype=np.intp
+        )
+        self._root_eb = np.array(
+            [edge(v, nb[1]) for v, nb in zip(self._chain_roots, self._chain_root_nb)], dtype=np.intp
+        )
         # chain joints in depth order; each level is a contiguous slice
         order = [lv for lv in self._levels]
         cv = np.concatenate([lv.v for lv in order]) if order else np.zeros(0, dtype=np.intp)
@@ -395,8 +401,9 @@ class LRI:
             reach = self.blend + size
             for sl in self._slices:  # one step per depth: a joint needs its parent's normal first
                 ai = a[:, sl]
-                m = _unit(np.einsum("ijct,jct->ict", carry[:, :, sl], N[:, self._chain_p[sl]]),
-                          lambda: _perpendicular(ai))
+                m = _unit(
+                    np.einsum("ijct,jct->ict", carry[:, :, sl], N[:, self._chain_p[sl]]), lambda: _perpendicular(ai)
+                )
                 ni = n[:, sl]
                 if self.blend > 0:
                     N[:, self._chain_v[sl]] = _unit(ni + reach[sl] * m, m)

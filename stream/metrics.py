@@ -24,8 +24,15 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["Reconstruction", "coverage", "interpolate", "interpolate_transforms", "reconstruction_error",
-           "rotation_reconstruction_error", "slerp"]
+__all__ = [
+    "Reconstruction",
+    "coverage",
+    "interpolate",
+    "interpolate_transforms",
+    "reconstruction_error",
+    "rotation_reconstruction_error",
+    "slerp",
+]
 
 
 def _brackets(n_frames: int, keys: NDArray) -> tuple[NDArray, NDArray, NDArray]:
@@ -91,7 +98,9 @@ class Reconstruction:
     worst_frame: int
 
 
-def reconstruction_error(positions: NDArray, keys: NDArray, height: float, joints: NDArray | None = None) -> Reconstruction:
+def reconstruction_error(
+    positions: NDArray, keys: NDArray, height: float, joints: NDArray | None = None
+) -> Reconstruction:
     """Errors of the linear reconstruction from ``keys``; ``joints`` selects joints (default all)."""
     positions = np.asarray(positions, dtype=np.float64)
     if joints is not None:
@@ -99,8 +108,15 @@ def reconstruction_error(positions: NDArray, keys: NDArray, height: float, joint
     return _errors(interpolate(positions, keys), positions, height)
 
 
-def rotation_reconstruction_error(parents: NDArray, rotations: NDArray, translations: NDArray, positions: NDArray,
-                                  keys: NDArray, height: float, joints: NDArray | None = None) -> Reconstruction:
+def rotation_reconstruction_error(
+    parents: NDArray,
+    rotations: NDArray,
+    translations: NDArray,
+    positions: NDArray,
+    keys: NDArray,
+    height: float,
+    joints: NDArray | None = None,
+) -> Reconstruction:
     """Errors of the rotation-space reconstruction (:func:`interpolate_transforms`, then
     forward kinematics on ``parents``) against ``positions`` (T, J, 3)."""
     from replay.kinematics import forward_kinematics

@@ -204,16 +204,24 @@ class Monitor:
             return
         used = sum(t.processor.memory_bytes for name, t in self.streams.items() if name != msg.stream)
         try:
-            processor = KeyframeProcessor(msg.skeleton, msg.fps, msg.stream, self.config, instance=msg.instance,
-                                          max_bytes=min(MAX_PROCESSOR_BYTES, MEMORY_BUDGET - used))
+            processor = KeyframeProcessor(
+                msg.skeleton,
+                msg.fps,
+                msg.stream,
+                self.config,
+                instance=msg.instance,
+                max_bytes=min(MAX_PROCESSOR_BYTES, MEMORY_BUDGET - used),
+            )
         except ValueError as e:
             self.counts.refused += 1
             self._problem("refused", f"stream {msg.stream!r}: skeleton refused: {e}")
             return
         if s is not None:
             self.counts.resets += 1
-            self.warn(f"stream {msg.stream!r}: new {'skeleton' if s.instance == msg.instance else 'replay'}"
-                      f" (instance {msg.instance}), starting over")
+            self.warn(
+                f"stream {msg.stream!r}: new {'skeleton' if s.instance == msg.instance else 'replay'}"
+                f" (instance {msg.instance}), starting over"
+            )
         self.streams[msg.stream] = _Stream(msg.stream, msg.instance, msg.skeleton_id, processor)
         if self.sink is not None:
             self.sink.skeleton(msg.stream, msg.skeleton, msg.fps, msg.metres_per_unit)
@@ -227,13 +235,17 @@ class Monitor:
             return
         if msg.skeleton_id != s.skeleton_id:
             self.counts.unknown_skeleton += 1
-            self._problem("skeleton_id", f"stream {msg.stream!r}: frame {msg.seq} names unknown skeleton "
-                                         f"{msg.skeleton_id}")
+            self._problem(
+                "skeleton_id", f"stream {msg.stream!r}: frame {msg.seq} names unknown skeleton {msg.skeleton_id}"
+            )
             return
         if msg.positions.shape[0] != s.processor.skeleton.n_joints:
             self.counts.decode_errors += 1
-            self._problem("decode", f"stream {msg.stream!r}: frame {msg.seq} has {msg.positions.shape[0]} joints, "
-                                    f"the skeleton {s.processor.skeleton.n_joints}")
+            self._problem(
+                "decode",
+                f"stream {msg.stream!r}: frame {msg.seq} has {msg.positions.shape[0]} joints, "
+                f"the skeleton {s.processor.skeleton.n_joints}",
+            )
             return
         if msg.seq <= s.last_seq:
             self.counts.late += 1
@@ -260,8 +272,9 @@ class Monitor:
     def _process(self, pending: dict[str, _Batch]) -> None:
         for name, b in pending.items():
             s = self.streams[name]
-            events = self._guarded(s, lambda: s.processor.learn_many(np.stack(b.positions), np.array(b.seq),
-                                                                     np.array(b.arrival)))
+            events = self._guarded(
+                s, lambda: s.processor.learn_many(np.stack(b.positions), np.array(b.seq), np.array(b.arrival))
+            )
             if events is None:
                 continue
             done = time.perf_counter()
@@ -284,8 +297,10 @@ class Monitor:
             return work()
         except Exception as e:  # the monitor outlives any one stream's failure
             self.counts.errors += 1
-            self._problem("errors", f"stream {s.name!r}: processing failed ({type(e).__name__}: {e}); "
-                                    "dropped until its next skeleton")
+            self._problem(
+                "errors",
+                f"stream {s.name!r}: processing failed ({type(e).__name__}: {e}); dropped until its next skeleton",
+            )
             if self.streams.get(s.name) is s:
                 del self.streams[s.name]
             return None

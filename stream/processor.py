@@ -54,6 +54,7 @@ from __future__ import annotations
 import math
 import time as _time
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -160,8 +161,15 @@ class KeyframeProcessor:
     it frames in sequence order and return the events they complete;
     ``flush`` ends the stream."""
 
-    def __init__(self, skeleton: Skeleton, fps: float, stream: str = "", config: ProcessorConfig | None = None,
-                 instance: int = 0, max_bytes: int = MAX_PROCESSOR_BYTES) -> None:
+    def __init__(
+        self,
+        skeleton: Skeleton,
+        fps: float,
+        stream: str = "",
+        config: ProcessorConfig | None = None,
+        instance: int = 0,
+        max_bytes: int = MAX_PROCESSOR_BYTES,
+    ) -> None:
         self.config = config or ProcessorConfig()
         self.skeleton = skeleton
         self.fps = float(fps)
@@ -182,8 +190,10 @@ class KeyframeProcessor:
         if d == 0:
             raise ValueError(f"its {skeleton.n_joints} joints give no LRI features (too few joints)")
         if self.memory_bytes > max_bytes:
-            raise ValueError(f"{skeleton.n_joints} joints at {self.fps:g} Hz need {self.memory_bytes / 2**20:.0f} MiB "
-                             f"of buffers, over the limit of {max_bytes / 2**20:.0f} MiB")
+            raise ValueError(
+                f"{skeleton.n_joints} joints at {self.fps:g} Hz need {self.memory_bytes / 2**20:.0f} MiB "
+                f"of buffers, over the limit of {max_bytes / 2**20:.0f} MiB"
+            )
         self.keyer: Keyer | None = None  # made at the first frame, which gives the body height
         self._last_key = -1
         # frames since the last refit (raw features), bounded by max(warmup, refit_every)
@@ -221,14 +231,15 @@ class KeyframeProcessor:
         self.refits = 0
         # an optional observer (a viewer), duck-typed:
         # frames(seq, positions, y, labels, pca_dims), scores(seq, scores), refit(seq, centres)
-        self.observer = None
+        self.observer: Any = None
 
     # -- public API -----------------------------------------------------------------------
 
     def learn_one(self, positions: NDArray, seq: int | None = None, arrival: float | None = None) -> list[dict]:
         """One frame (J, 3); ``seq`` defaults to the next one."""
-        return self.learn_many(np.asarray(positions)[None], None if seq is None else [seq],
-                               None if arrival is None else [arrival])
+        return self.learn_many(
+            np.asarray(positions)[None], None if seq is None else [seq], None if arrival is None else [arrival]
+        )
 
     def learn_many(self, positions: NDArray, seq=None, arrival=None) -> list[dict]:
         """Frames (n, J, 3) in increasing ``seq`` order (default: consecutive after the
@@ -298,8 +309,11 @@ class KeyframeProcessor:
         out = []
         for key, decided in keys:
             slot = key % self._ring_size
-            out.append(Closed(key, float(self._ring_score[slot]), int(self._ring_label[slot]), self._last_key + 1,
-                              key, decided))
+            out.append(
+                Closed(
+                    key, float(self._ring_score[slot]), int(self._ring_label[slot]), self._last_key + 1, key, decided
+                )
+            )
             self._last_key = key
         return out
 
@@ -384,8 +398,13 @@ class KeyframeProcessor:
         if self._kmeans is None:
             self.pca_dims = new_dims
             y = self._project(rows)
-            self._kmeans = MiniBatchKMeans(n_clusters=c.k, random_state=c.seed, reassignment_ratio=0.0, n_init=1,
-                                           batch_size=max(self.refit_every, self.warmup))
+            self._kmeans = MiniBatchKMeans(
+                n_clusters=c.k,
+                random_state=c.seed,
+                reassignment_ratio=0.0,
+                n_init=1,
+                batch_size=max(self.refit_every, self.warmup),
+            )
         else:
             # carry the centres through feature space into the new basis
             mean0, scale0, pmean0, comps0 = old
@@ -395,8 +414,14 @@ class KeyframeProcessor:
             if carried.shape[1] == self._kmeans.cluster_centers_.shape[1]:
                 self._kmeans.cluster_centers_ = carried
             else:  # the dimension changed: a new model that starts from the carried centres
-                self._kmeans = MiniBatchKMeans(n_clusters=c.k, random_state=c.seed, reassignment_ratio=0.0,
-                                               n_init=1, init=carried, batch_size=max(self.refit_every, self.warmup))
+                self._kmeans = MiniBatchKMeans(
+                    n_clusters=c.k,
+                    random_state=c.seed,
+                    reassignment_ratio=0.0,
+                    n_init=1,
+                    init=carried,
+                    batch_size=max(self.refit_every, self.warmup),
+                )
             y = self._project(rows)
         self._kmeans.partial_fit(y)
         self.centres = self._kmeans.cluster_centers_.copy()
@@ -437,18 +462,20 @@ class KeyframeProcessor:
         for c in closed:
             slot = c.seq % self._ring_size
             assert self._ring_seq[slot] == c.seq, "keyframe left the ring before it was emitted"
-            events.append({
-                "stream": self.stream,
-                "instance": self.instance,
-                "seq": int(c.seq),
-                "time": c.seq / self.fps,
-                "cluster": int(c.cluster),
-                "score": None if math.isnan(c.score) else round(float(c.score), 6),
-                "segment_start": int(c.start),
-                "segment_end": int(c.end),
-                "latency_frames": int(c.decided + 1 - c.seq),
-                "latency_ms": round((now - self._ring_arrival[slot]) * 1000.0, 3),
-                "pose": self._ring_pos[slot].astype(float).round(4).tolist(),
-            })
+            events.append(
+                {
+                    "stream": self.stream,
+                    "instance": self.instance,
+                    "seq": int(c.seq),
+                    "time": c.seq / self.fps,
+                    "cluster": int(c.cluster),
+                    "score": None if math.isnan(c.score) else round(float(c.score), 6),
+                    "segment_start": int(c.start),
+                    "segment_end": int(c.end),
+                    "latency_frames": int(c.decided + 1 - c.seq),
+                    "latency_ms": round((now - self._ring_arrival[slot]) * 1000.0, 3),
+                    "pose": self._ring_pos[slot].astype(float).round(4).tolist(),
+                }
+            )
         self.events += len(events)
         return events

@@ -14,43 +14,56 @@ def _f(x, spec=".3g"):
 
 def clip_table(name: str, clip: dict) -> str:
     """One clip: a row per method."""
-    lines = [f"{name}: {clip['frames']} frames at {clip['fps']:g} fps, height {clip['height']:.4g} {clip['unit']}, "
-             f"k={clip['k']}",
-             f"  {'method':<17}{'keys':>6}{'MPJPE':>10}{'% height':>10}{'RMSE':>10}{'worst fr':>10}"
-             f"{'rot %':>8}{'cover %':>9}{'x optimum':>11}"]
+    lines = [
+        f"{name}: {clip['frames']} frames at {clip['fps']:g} fps, height {clip['height']:.4g} {clip['unit']}, "
+        f"k={clip['k']}",
+        f"  {'method':<17}{'keys':>6}{'MPJPE':>10}{'% height':>10}{'RMSE':>10}{'worst fr':>10}"
+        f"{'rot %':>8}{'cover %':>9}{'x optimum':>11}",
+    ]
     for m, r in clip["methods"].items():
         if "error" in r:
             lines.append(f"  {m:<17}{r['keys']:>6}  failed: {r['error']}")
             continue
         extra = ""
         if "uniform_rmse" in r:
-            extra = f"   (uniform with as many keys: x{_f(r['uniform_rmse'] / r['optimal_rmse'], '.2f')})" \
-                if r.get("optimal_rmse") else ""
-        lines.append(f"  {m:<17}{r['keys']:>6}{_f(r['mpjpe'], '.3f'):>10}{_f(r['mpjpe_pct'], '.2f'):>10}"
-                     f"{_f(r['rmse'], '.3f'):>10}{_f(r['max_frame_error'], '.3f'):>10}{_f(r['mpjpe_rot_pct'], '.2f'):>8}"
-                     f"{_f(r['coverage_pct'], '.2f'):>9}"
-                     f"{_f(r['ratio_to_optimal'], '.3f'):>11}{extra}")
+            extra = (
+                f"   (uniform with as many keys: x{_f(r['uniform_rmse'] / r['optimal_rmse'], '.2f')})"
+                if r.get("optimal_rmse")
+                else ""
+            )
+        lines.append(
+            f"  {m:<17}{r['keys']:>6}{_f(r['mpjpe'], '.3f'):>10}{_f(r['mpjpe_pct'], '.2f'):>10}"
+            f"{_f(r['rmse'], '.3f'):>10}{_f(r['max_frame_error'], '.3f'):>10}{_f(r['mpjpe_rot_pct'], '.2f'):>8}"
+            f"{_f(r['coverage_pct'], '.2f'):>9}"
+            f"{_f(r['ratio_to_optimal'], '.3f'):>11}{extra}"
+        )
     return "\n".join(lines)
 
 
 def summary_table(summary: dict, n_clips: int) -> str:
     """Median and mean over clips per method."""
-    lines = [f"summary over {n_clips} clips: median (mean)",
-             f"  {'method':<17}{'keys':>14}{'MPJPE % height':>18}{'rotation space %':>18}{'coverage %':>18}"
-             f"{'x optimum':>18}"]
+    lines = [
+        f"summary over {n_clips} clips: median (mean)",
+        f"  {'method':<17}{'keys':>14}{'MPJPE % height':>18}{'rotation space %':>18}{'coverage %':>18}"
+        f"{'x optimum':>18}",
+    ]
 
     def mm(s, spec):
         return f"{_f(s['median'], spec)} ({_f(s['mean'], spec)})"
 
     for m, s in summary.items():
-        lines.append(f"  {m:<17}{mm(s['keys'], '.1f'):>14}{mm(s['mpjpe_pct'], '.2f'):>18}"
-                     f"{mm(s['mpjpe_rot_pct'], '.2f'):>18}{mm(s['coverage_pct'], '.2f'):>18}"
-                     f"{mm(s['ratio_to_optimal'], '.3f'):>18}")
+        lines.append(
+            f"  {m:<17}{mm(s['keys'], '.1f'):>14}{mm(s['mpjpe_pct'], '.2f'):>18}"
+            f"{mm(s['mpjpe_rot_pct'], '.2f'):>18}{mm(s['coverage_pct'], '.2f'):>18}"
+            f"{mm(s['ratio_to_optimal'], '.3f'):>18}"
+        )
     for m, s in summary.items():
         if "beats_uniform" in s:
-            lines.append(f"  {m}: {_f(s['keys_per_second']['median'], '.2f')} keys/s; beats uniform sampling with as "
-                         f"many keys on {s['beats_uniform']} of {s['clips']} clips; x uniform "
-                         f"{mm(s['ratio_to_uniform'], '.3f')}")
+            lines.append(
+                f"  {m}: {_f(s['keys_per_second']['median'], '.2f')} keys/s; beats uniform sampling with as "
+                f"many keys on {s['beats_uniform']} of {s['clips']} clips; x uniform "
+                f"{mm(s['ratio_to_uniform'], '.3f')}"
+            )
     return "\n".join(lines)
 
 
@@ -71,15 +84,31 @@ def plot_curves(clips: list[dict], out: str | Path, title: str = "") -> None:
     methods = [m for m in clips[0]["curve"][next(iter(clips[0]["curve"]))]] if ratios else []
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), constrained_layout=True)
     for m in methods:
+
         def med(field):
-            return [np.median([c["curve"][str(r)][m][field] for c in clips
-                               if "error" not in c["curve"].get(str(r), {}).get(m, {"error": 1})]) for r in ratios]
+            return [
+                np.median(
+                    [
+                        c["curve"][str(r)][m][field]
+                        for c in clips
+                        if "error" not in c["curve"].get(str(r), {}).get(m, {"error": 1})
+                    ]
+                )
+                for r in ratios
+            ]
 
         axes[0].plot(np.array(ratios) * 100, med("mpjpe_pct"), marker="o", label=m)
         axes[1].plot(np.array(ratios) * 100, med("ratio_to_optimal"), marker="o", label=m)
     for m, colour, marker in (("stream", "black", "x"), ("stream-thesis", "tab:gray", "+")):
-        pts = [(c["methods"][m]["keys"] / c["frames"] * 100, c["methods"][m]["mpjpe_pct"],
-                c["methods"][m]["ratio_to_optimal"]) for c in clips if m in c["methods"]]
+        pts = [
+            (
+                c["methods"][m]["keys"] / c["frames"] * 100,
+                c["methods"][m]["mpjpe_pct"],
+                c["methods"][m]["ratio_to_optimal"],
+            )
+            for c in clips
+            if m in c["methods"]
+        ]
         if pts:
             x, y, r = np.array(pts).T
             axes[0].scatter(x, y, marker=marker, color=colour, label=f"{m} (per clip, its own count)")

@@ -54,11 +54,13 @@ class Factors(NamedTuple):
 
 def prefix_sums(x: NDArray, tau: NDArray) -> Prefix:
     """Prefix sums of poses ``x`` (n, D) at times ``tau`` (n,)."""
+
     def cum(a):
         return np.concatenate([np.zeros((1,) + a.shape[1:]), np.cumsum(a, axis=0)])
 
-    return Prefix(cum(np.ones(len(x))), cum(tau), cum(tau * tau), cum(np.einsum("nd,nd->n", x, x)), cum(x),
-                  cum(tau[:, None] * x))
+    return Prefix(
+        cum(np.ones(len(x))), cum(tau), cum(tau * tau), cum(np.einsum("nd,nd->n", x, x)), cum(x), cum(tau[:, None] * x)
+    )
 
 
 def factors(x: NDArray, tau: NDArray, prefix: Prefix, rows: NDArray) -> Factors:
@@ -71,15 +73,37 @@ def factors(x: NDArray, tau: NDArray, prefix: Prefix, rows: NDArray) -> Factors:
     left[:, :D], left[:, D : 2 * D], left[:, 2 * D :] = xb, tb * xb, ptxb - tb * pxb
     sq = np.einsum("nd,nd->n", xb, xb)
     xb_pxb = np.einsum("nd,nd->n", xb, pxb)
-    scal = np.stack([tb[:, 0], prefix.p1[rows], prefix.pt[rows], prefix.ptt[rows], prefix.pxx[rows], sq, xb_pxb,
-                     np.einsum("nd,nd->n", ptxb, xb) - tb[:, 0] * xb_pxb], axis=1)
+    scal = np.stack(
+        [
+            tb[:, 0],
+            prefix.p1[rows],
+            prefix.pt[rows],
+            prefix.ptt[rows],
+            prefix.pxx[rows],
+            sq,
+            xb_pxb,
+            np.einsum("nd,nd->n", ptxb, xb) - tb[:, 0] * xb_pxb,
+        ],
+        axis=1,
+    )
     nx = rows + 1
     px_t, ptx_t = prefix.px[nx], prefix.ptx[nx]
     right = np.empty((n, 3 * D))
     right[:, :D], right[:, D : 2 * D], right[:, 2 * D :] = -ptx_t, px_t, -xb
     right2 = np.stack([px_t, xb], axis=1)
-    cscal = np.stack([tb[:, 0], prefix.p1[nx], prefix.pt[nx], prefix.ptt[nx], prefix.pxx[nx],
-                      np.einsum("nd,nd->n", ptx_t, xb), np.einsum("nd,nd->n", px_t, xb), sq], axis=1)
+    cscal = np.stack(
+        [
+            tb[:, 0],
+            prefix.p1[nx],
+            prefix.pt[nx],
+            prefix.ptt[nx],
+            prefix.pxx[nx],
+            np.einsum("nd,nd->n", ptx_t, xb),
+            np.einsum("nd,nd->n", px_t, xb),
+            sq,
+        ],
+        axis=1,
+    )
     return Factors(left, scal, right, right2, cscal)
 
 
@@ -88,16 +112,16 @@ def pair_costs(left: NDArray, scal: NDArray, right: NDArray, right2: NDArray, cs
     (their ``right``, ``right2``, ``cscal``); +inf where t is not after b."""
     D = right2.shape[2]
     m = len(right2)
-    cross = left @ right.T                                                # sum u (x_s - x_b) . x_t, in part
+    cross = left @ right.T  # sum u (x_s - x_b) . x_t, in part
     two = left[:, :D] @ right2.transpose(1, 0, 2).reshape(2 * m, D).T
     xb_pxt, xb_xt = two[:, :m], two[:, m:]
     tb, p1b, ptb, pttb, pxxb, sqb, xb_pxb, row = scal.T[:, :, None]
     tt, p1t, ptt, pttt, pxxt, col_t, col_x, sqt = cscal.T[:, None, :]
     n = p1t - p1b
     St = ptt - ptb
-    yy = (pxxt - pxxb) - 2.0 * (xb_pxt - xb_pxb) + n * sqb                # sum |y|^2
+    yy = (pxxt - pxxb) - 2.0 * (xb_pxt - xb_pxb) + n * sqb  # sum |y|^2
     xb_d = xb_xt - sqb
-    u_yd = col_t - tb * col_x + cross + row - xb_d * (St - n * tb)        # sum u (y . d)
+    u_yd = col_t - tb * col_x + cross + row - xb_d * (St - n * tb)  # sum u (y . d)
     d2 = sqt - 2.0 * xb_xt + sqb
     L = tt - tb
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -111,6 +135,9 @@ def held(prefix: Prefix, lo: NDArray, hi: NDArray, x: NDArray) -> NDArray:
     """Squared error of the frames in [lo, hi) all holding the pose ``x`` (n, D) instead:
     (n,), from the prefix sums (as before a first key and after a last one)."""
     sx = prefix.px[hi] - prefix.px[lo]
-    out = (prefix.pxx[hi] - prefix.pxx[lo]) - 2.0 * np.einsum("nd,nd->n", sx, x) \
+    out = (
+        (prefix.pxx[hi] - prefix.pxx[lo])
+        - 2.0 * np.einsum("nd,nd->n", sx, x)
         + (prefix.p1[hi] - prefix.p1[lo]) * np.einsum("nd,nd->n", x, x)
+    )
     return np.maximum(out, 0.0)

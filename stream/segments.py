@@ -65,7 +65,7 @@ class _Span:
         self.end = int(seq[-1])
         self.count += len(seq)
 
-    def merge(self, other: "_Span") -> None:
+    def merge(self, other: _Span) -> None:
         """Take in the frames of a later span."""
         if other.best_seq >= 0 and (self.best_seq < 0 or other.best_score < self.best_score):
             self.best_seq, self.best_score = other.best_seq, other.best_score

@@ -31,8 +31,18 @@ from .segment_cost import Factors, Prefix, factors, held, pair_costs, prefix_sum
 
 MAX_OPTIMAL_FRAMES = 16_000  # the table is T^2 float32: 1 GB at this length
 
-__all__ = ["MAX_OPTIMAL_FRAMES", "OptimalPath", "chord_distance", "greedy", "minimax", "optimal", "optimal_path", "segment_costs",
-           "total_squared_error", "uniform"]
+__all__ = [
+    "MAX_OPTIMAL_FRAMES",
+    "OptimalPath",
+    "chord_distance",
+    "greedy",
+    "minimax",
+    "optimal",
+    "optimal_path",
+    "segment_costs",
+    "total_squared_error",
+    "uniform",
+]
 
 
 def _flat(positions: NDArray) -> NDArray:
@@ -51,6 +61,7 @@ def total_squared_error(positions: NDArray, keys: NDArray) -> float:
 
 
 # -- the exact optimum ------------------------------------------------------------------------
+
 
 def _table(positions: NDArray) -> tuple[NDArray, Prefix, Factors]:
     """Centred poses (T, D) at times 0, 1, 2, ..., their prefix sums and segment-cost factors."""
@@ -85,8 +96,8 @@ class OptimalPath:
 
     cost: NDArray
     cost_to_end: NDArray
-    arg: NDArray       # (k_max + 1, T) best previous key of a last key j with m keys
-    last: NDArray      # (k_max + 1,) best last key with m keys
+    arg: NDArray  # (k_max + 1, T) best previous key of a last key j with m keys
+    last: NDArray  # (k_max + 1,) best last key with m keys
 
     def keys(self, k: int, to_end: bool = False) -> NDArray:
         k = min(k, len(self.cost) - 1)
@@ -105,16 +116,18 @@ def optimal_path(positions: NDArray, k_max: int, block: int = 512) -> OptimalPat
     """
     T = len(positions)
     if T > MAX_OPTIMAL_FRAMES:
-        raise ValueError(f"{T} frames: the exact optimum's table needs T^2 x 4 bytes "
-                         f"({T * T * 4 / 2**30:.1f} GB); at most {MAX_OPTIMAL_FRAMES} frames")
+        raise ValueError(
+            f"{T} frames: the exact optimum's table needs T^2 x 4 bytes "
+            f"({T * T * 4 / 2**30:.1f} GB); at most {MAX_OPTIMAL_FRAMES} frames"
+        )
     k_max = max(1, min(int(k_max), T))
     CT = np.empty((T, T), dtype=np.float32)  # CT[j, i] = C[i, j]: a row is contiguous for the min over i
     X, prefix, f = _table(positions)
     for r in range(0, T, block):
         CT[:, r : r + block] = _block(f, slice(r, r + block)).T
     j = np.arange(T)
-    head = held(prefix, np.zeros(T, dtype=np.intp), j, X)       # frames before key j hold its pose
-    tail = held(prefix, j + 1, np.full(T, T), X)                # and after it
+    head = held(prefix, np.zeros(T, dtype=np.intp), j, X)  # frames before key j hold its pose
+    tail = held(prefix, j + 1, np.full(T, T), X)  # and after it
     cost = np.full(k_max + 1, np.inf)
     to_end = np.full(k_max + 1, np.inf)
     last = np.zeros(k_max + 1, dtype=np.intp)
@@ -143,6 +156,7 @@ def optimal(positions: NDArray, k: int) -> NDArray:
 
 
 # -- baselines ---------------------------------------------------------------------------------
+
 
 def uniform(n_frames: int, k: int) -> NDArray:
     """k evenly spaced frames of ``n_frames``, first and last included."""

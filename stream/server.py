@@ -39,8 +39,9 @@ class ServerConfig:
     idle_exit: float | None = None  # stop after this many seconds without input (from the start, until input comes)
 
 
-def serve(monitor: Monitor, cfg: ServerConfig, stop: threading.Event | None = None, log=None, ready=None,
-          also=None) -> Monitor:
+def serve(
+    monitor: Monitor, cfg: ServerConfig, stop: threading.Event | None = None, log=None, ready=None, also=None
+) -> Monitor:
     """Run until ``stop`` is set (or the config's exit condition); returns the monitor.
 
     ``ready(bound)`` is called once the sockets are bound, with the actual
@@ -54,7 +55,7 @@ def serve(monitor: Monitor, cfg: ServerConfig, stop: threading.Event | None = No
     warm_up()
     stop = stop or threading.Event()
     log = log or (lambda line: print(line, file=sys.stderr, flush=True))
-    ctx = zmq.Context.instance()
+    ctx: zmq.Context = zmq.Context.instance()
     poller = zmq.Poller()
     sub = pub = udp = osc_out = None
     bound = {}
@@ -88,7 +89,7 @@ def serve(monitor: Monitor, cfg: ServerConfig, stop: threading.Event | None = No
             for e in events:
                 if pub is not None:
                     pub.send_multipart(protocol.encode_event(e))
-                if osc_out is not None:
+                if osc_out is not None and cfg.events_osc is not None:
                     osc_out.sendto(protocol.event_osc(e), cfg.events_osc)
             if also is not None:
                 also(events)
@@ -101,7 +102,7 @@ def serve(monitor: Monitor, cfg: ServerConfig, stop: threading.Event | None = No
         while not stop.is_set():
             ready_socks = dict(poller.poll(100))
             if sub is not None and sub in ready_socks:
-                batch = []
+                batch: list = []
                 while len(batch) < _DRAIN:
                     try:
                         parts = sub.recv_multipart(zmq.NOBLOCK, copy=True)

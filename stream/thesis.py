@@ -56,8 +56,9 @@ def pose_features(motion: Motion, features: str = "lri") -> NDArray:
     raise ValueError(f"unknown features {features!r}; expected one of {', '.join(FEATURES)}")
 
 
-def extract_keyframes(motion: Motion, k: int = 5, features: str = "lri", seed: int = 0, variance: float = 0.95,
-                      n_init: int = 4) -> Keyframes:
+def extract_keyframes(
+    motion: Motion, k: int = 5, features: str = "lri", seed: int = 0, variance: float = 0.95, n_init: int = 4
+) -> Keyframes:
     """The thesis pipeline on ``motion``: ``k`` keyframes, deterministic for a ``seed``.
 
     K-means is scikit-learn's (k-means++ seeding, Lloyd iterations), run

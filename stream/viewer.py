@@ -36,7 +36,8 @@ RECENT = 600  # frames of pose space shown at a time (5 s at 120 Hz)
 
 def cluster_colours(k: int = 64) -> list[tuple[int, int, int]]:
     """Fixed, well-separated colours by cluster id (golden-ratio hues), stable across refits."""
-    return [tuple(int(255 * c) for c in colorsys.hsv_to_rgb((i * 0.618034) % 1.0, 0.75, 0.95)) for i in range(k)]
+    rgb = [colorsys.hsv_to_rgb((i * 0.618034) % 1.0, 0.75, 0.95) for i in range(k)]
+    return [(int(255 * r), int(255 * g), int(255 * b)) for r, g, b in rgb]
 
 
 def blueprint(streams: list[str]):
@@ -44,12 +45,18 @@ def blueprint(streams: list[str]):
     import rerun.blueprint as rrb
 
     first = streams[0] if streams else "mocap"
-    window = rrb.VisibleTimeRange("stream_time", start=rrb.TimeRangeBoundary.cursor_relative(seconds=-10.0),
-                                  end=rrb.TimeRangeBoundary.cursor_relative())
+    window = rrb.VisibleTimeRange(
+        "stream_time",
+        start=rrb.TimeRangeBoundary.cursor_relative(seconds=-10.0),
+        end=rrb.TimeRangeBoundary.cursor_relative(),
+    )
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial3DView(name="performer", origin="/", contents=[f"/{s}/skeleton" for s in streams]
-                              + [f"/{s}/keyframes/**" for s in streams]),
+            rrb.Spatial3DView(
+                name="performer",
+                origin="/",
+                contents=[f"/{s}/skeleton" for s in streams] + [f"/{s}/keyframes/**" for s in streams],
+            ),
             rrb.Vertical(
                 rrb.Spatial3DView(name="pose space", origin=f"/{first}/pose_space"),
                 rrb.TimeSeriesView(name="time series", origin=f"/{first}/series", time_ranges=[window]),
@@ -80,38 +87,77 @@ class RerunSink:
         rr, rec = self.rr, self.rec
         bones = [(int(p), j) for j, p in enumerate(skeleton.parents) if p >= 0]
         rec.log(f"{stream}", rr.ViewCoordinates.RIGHT_HAND_Y_UP, static=True)
-        rec.log(f"{stream}/skeleton", rr.AnnotationContext([rr.ClassDescription(
-            info=rr.AnnotationInfo(id=0, label=stream, color=(200, 200, 210)),
-            keypoint_annotations=[rr.AnnotationInfo(id=j, label=n) for j, n in enumerate(skeleton.names)],
-            keypoint_connections=bones)]), static=True)
-        rec.log(f"{stream}/keyframes", rr.AnnotationContext([rr.ClassDescription(
-            info=rr.AnnotationInfo(id=1, label="keyframe", color=(255, 170, 40)),
-            keypoint_connections=bones)]), static=True)
-        rec.log(f"{stream}/pose_space", rr.AnnotationContext(
-            [rr.AnnotationInfo(id=i, label=f"cluster {i}", color=c) for i, c in enumerate(self.colours)]),
-            static=True)
-        for name, colour in (("score", (80, 160, 255)), ("motion_energy", (120, 220, 120)), ("cluster", (220, 120, 220)),
-                             ("pca_dims", (200, 200, 80)), ("latency_ms", (255, 120, 80)),
-                             ("frames_per_s", (160, 160, 160))):
+        rec.log(
+            f"{stream}/skeleton",
+            rr.AnnotationContext(
+                [
+                    rr.ClassDescription(
+                        info=rr.AnnotationInfo(id=0, label=stream, color=(200, 200, 210)),
+                        keypoint_annotations=[rr.AnnotationInfo(id=j, label=n) for j, n in enumerate(skeleton.names)],
+                        keypoint_connections=bones,
+                    )
+                ]
+            ),
+            static=True,
+        )
+        rec.log(
+            f"{stream}/keyframes",
+            rr.AnnotationContext(
+                [
+                    rr.ClassDescription(
+                        info=rr.AnnotationInfo(id=1, label="keyframe", color=(255, 170, 40)), keypoint_connections=bones
+                    )
+                ]
+            ),
+            static=True,
+        )
+        rec.log(
+            f"{stream}/pose_space",
+            rr.AnnotationContext(
+                [rr.AnnotationInfo(id=i, label=f"cluster {i}", color=c) for i, c in enumerate(self.colours)]
+            ),
+            static=True,
+        )
+        for name, colour in (
+            ("score", (80, 160, 255)),
+            ("motion_energy", (120, 220, 120)),
+            ("cluster", (220, 120, 220)),
+            ("pca_dims", (200, 200, 80)),
+            ("latency_ms", (255, 120, 80)),
+            ("frames_per_s", (160, 160, 160)),
+        ):
             rec.log(f"{stream}/series/{name}", rr.SeriesLines(colors=[colour], names=[name]), static=True)
-        rec.log(f"{stream}/series/keyframe", rr.SeriesPoints(colors=[(255, 170, 40)], names=["keyframe"],
-                                                             marker_sizes=[6.0]), static=True)
+        rec.log(
+            f"{stream}/series/keyframe",
+            rr.SeriesPoints(colors=[(255, 170, 40)], names=["keyframe"], marker_sizes=[6.0]),
+            static=True,
+        )
         if stream in self.streams:
             self._flush(stream)
-        self.streams[stream] = {"joints": skeleton.n_joints, "fps": fps, "keys": 0, "scale": metres_per_unit,
-                                "recent_y": np.zeros((0, 3)), "recent_label": np.zeros(0, dtype=int),
-                                "last_pos": None, "buf": [], "timing": [], "scores": [], "flushed": 0.0}
+        self.streams[stream] = {
+            "joints": skeleton.n_joints,
+            "fps": fps,
+            "keys": 0,
+            "scale": metres_per_unit,
+            "recent_y": np.zeros((0, 3)),
+            "recent_label": np.zeros(0, dtype=int),
+            "last_pos": None,
+            "buf": [],
+            "timing": [],
+            "scores": [],
+            "flushed": 0.0,
+        }
         self.send_blueprint()
 
-    def frames(self, stream: str, seq: np.ndarray, positions: np.ndarray, y: np.ndarray, labels: np.ndarray,
-               pca_dims: int) -> None:
+    def frames(
+        self, stream: str, seq: np.ndarray, positions: np.ndarray, y: np.ndarray, labels: np.ndarray, pca_dims: int
+    ) -> None:
         """One processed batch: seq (n,), positions (n, J, 3), PCA coordinates y (n, d), clusters (n,).
         Buffered: every frame is logged, in columns, at most ``FLUSH_HZ`` times a second."""
         st = self.streams[stream]
         y3 = np.zeros((len(seq), 3))
         y3[:, : min(3, y.shape[1])] = y[:, :3]
-        st["buf"].append((np.array(seq), np.array(positions, dtype=np.float32), y3, np.array(labels),
-                          float(pca_dims)))
+        st["buf"].append((np.array(seq), np.array(positions, dtype=np.float32), y3, np.array(labels), float(pca_dims)))
         self._maybe_flush(stream)
 
     def timing(self, stream: str, seq: np.ndarray, latency_ms: np.ndarray, rate: float) -> None:
@@ -151,9 +197,15 @@ class RerunSink:
             st["buf"].clear()
             n, j = positions.shape[:2]
             times = self._columns(seq, fps)
-            rec.send_columns(f"{stream}/skeleton", indexes=times, columns=rr.Points3D.columns(
-                positions=positions.reshape(-1, 3) * st["scale"], keypoint_ids=np.tile(np.arange(j), n),
-                class_ids=np.zeros(n * j, dtype=np.uint16)).partition(np.full(n, j)))
+            rec.send_columns(
+                f"{stream}/skeleton",
+                indexes=times,
+                columns=rr.Points3D.columns(
+                    positions=positions.reshape(-1, 3) * st["scale"],
+                    keypoint_ids=np.tile(np.arange(j), n),
+                    class_ids=np.zeros(n * j, dtype=np.uint16),
+                ).partition(np.full(n, j)),
+            )
             # motion energy: mean joint speed in m/s, against the previous frame
             prev = st["last_pos"] if st["last_pos"] is not None else positions[0]
             step = np.diff(np.concatenate([prev[None], positions]), axis=0)
@@ -166,28 +218,38 @@ class RerunSink:
             st["recent_label"] = np.concatenate([st["recent_label"], labels])[-RECENT:]
             rec.set_time("frame", sequence=int(seq[-1]))
             rec.set_time("stream_time", duration=float(seq[-1] / fps))
-            rec.log(f"{stream}/pose_space/frames", rr.Points3D(st["recent_y"], class_ids=st["recent_label"],
-                                                                radii=0.05))
+            rec.log(
+                f"{stream}/pose_space/frames", rr.Points3D(st["recent_y"], class_ids=st["recent_label"], radii=0.05)
+            )
             rec.log(f"{stream}/pose_space/trail", rr.LineStrips3D([st["recent_y"][-TRAIL:]], colors=[(255, 255, 255)]))
         if st["timing"]:
             seq = np.concatenate([b[0] for b in st["timing"]])
             latency = np.concatenate([b[1] for b in st["timing"]])
             rate = np.concatenate([b[2] for b in st["timing"]])
             st["timing"].clear()
-            rec.send_columns(f"{stream}/series/latency_ms", indexes=self._columns(seq, fps),
-                             columns=rr.Scalars.columns(scalars=latency))
+            rec.send_columns(
+                f"{stream}/series/latency_ms",
+                indexes=self._columns(seq, fps),
+                columns=rr.Scalars.columns(scalars=latency),
+            )
             ok = np.isfinite(rate)
             if ok.any():
-                rec.send_columns(f"{stream}/series/frames_per_s", indexes=self._columns(seq[ok], fps),
-                                 columns=rr.Scalars.columns(scalars=rate[ok]))
+                rec.send_columns(
+                    f"{stream}/series/frames_per_s",
+                    indexes=self._columns(seq[ok], fps),
+                    columns=rr.Scalars.columns(scalars=rate[ok]),
+                )
         if st["scores"]:
             seq = np.concatenate([b[0] for b in st["scores"]])
             scores = np.concatenate([b[1] for b in st["scores"]])
             st["scores"].clear()
             ok = ~np.isnan(scores)
             if ok.any():
-                rec.send_columns(f"{stream}/series/score", indexes=self._columns(seq[ok], fps),
-                                 columns=rr.Scalars.columns(scalars=scores[ok]))
+                rec.send_columns(
+                    f"{stream}/series/score",
+                    indexes=self._columns(seq[ok], fps),
+                    columns=rr.Scalars.columns(scalars=scores[ok]),
+                )
 
     def refit(self, stream: str, seq: int, centres: np.ndarray) -> None:
         self._flush(stream)  # frames before the refit were labelled by the old centres
@@ -196,8 +258,12 @@ class RerunSink:
         fps = self.streams[stream]["fps"]
         self.rec.set_time("frame", sequence=int(seq))
         self.rec.set_time("stream_time", duration=float(seq / fps))
-        self.rec.log(f"{stream}/pose_space/centres", self.rr.Points3D(
-            c3, class_ids=np.arange(len(centres)), radii=0.25, labels=[f"{i}" for i in range(len(centres))]))
+        self.rec.log(
+            f"{stream}/pose_space/centres",
+            self.rr.Points3D(
+                c3, class_ids=np.arange(len(centres)), radii=0.25, labels=[f"{i}" for i in range(len(centres))]
+            ),
+        )
 
     def events(self, events: list[dict]) -> None:
         rr, rec = self.rr, self.rec
@@ -209,13 +275,19 @@ class RerunSink:
             rec.set_time("frame", sequence=int(e["seq"]))
             rec.set_time("stream_time", duration=float(e["time"]))
             pose = np.asarray(e["pose"]) * st["scale"]
-            rec.log(f"{e['stream']}/keyframes/{st['keys']}", rr.Points3D(
-                pose, keypoint_ids=np.arange(len(pose)), class_ids=np.ones(len(pose), dtype=np.uint16)))
+            rec.log(
+                f"{e['stream']}/keyframes/{st['keys']}",
+                rr.Points3D(pose, keypoint_ids=np.arange(len(pose)), class_ids=np.ones(len(pose), dtype=np.uint16)),
+            )
             st["keys"] += 1
             score = "-" if e["score"] is None else f"{e['score']:.3f}"
-            rec.log(f"{e['stream']}/log", rr.TextLog(
-                f"keyframe {e['seq']} t={e['time']:.3f}s cluster {e['cluster']} score {score} "
-                f"segment {e['segment_start']}-{e['segment_end']} latency {e['latency_frames']} frames"))
+            rec.log(
+                f"{e['stream']}/log",
+                rr.TextLog(
+                    f"keyframe {e['seq']} t={e['time']:.3f}s cluster {e['cluster']} score {score} "
+                    f"segment {e['segment_start']}-{e['segment_end']} latency {e['latency_frames']} frames"
+                ),
+            )
             rec.log(f"{e['stream']}/series/keyframe", rr.Scalars(0.0 if e["score"] is None else e["score"]))
 
 
@@ -294,8 +366,13 @@ def _start_viewer(args: list[str]):
     import tempfile
 
     errors = tempfile.TemporaryFile()
-    process = subprocess.Popen([viewer_executable(), *args], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                               stderr=errors, start_new_session=True)
+    process = subprocess.Popen(
+        [viewer_executable(), *args],
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.DEVNULL,
+        stderr=errors,
+        start_new_session=True,
+    )
     process.errors = errors  # type: ignore[attr-defined]
     return process
 
@@ -308,8 +385,10 @@ def _last_words(process) -> str:
     if errors is None:
         return ""
     errors.seek(0)
-    lines = [re.sub(r"\x1b\[[0-9;]*m", "", line).strip() for line in errors.read()[-4000:].decode(errors="replace")
-             .splitlines()]
+    lines = [
+        re.sub(r"\x1b\[[0-9;]*m", "", line).strip()
+        for line in errors.read()[-4000:].decode(errors="replace").splitlines()
+    ]
     lines = [line for line in lines if line]
     return f": {lines[-1][:200]}" if lines else ""
 
@@ -404,8 +483,9 @@ def open_recording(mode: str, arg: str | None = None, application_id: str = "kfm
     if mode == "spawn":
         port = _port(arg, "spawn")
         if not _listening("127.0.0.1", port):
-            viewer = _start_viewer(["--port", str(port), "--bind", "127.0.0.1", "--memory-limit", "75%",
-                                    "--expect-data-soon"])
+            viewer = _start_viewer(
+                ["--port", str(port), "--bind", "127.0.0.1", "--memory-limit", "75%", "--expect-data-soon"]
+            )
             _wait_listening("127.0.0.1", port, START_TIMEOUT, viewer)
         url = f"rerun+http://127.0.0.1:{port}/proxy"
         rec = rr.RecordingStream(application_id)
@@ -417,13 +497,15 @@ def open_recording(mode: str, arg: str | None = None, application_id: str = "kfm
     import signal
 
     port = _port(arg, "serve")
-    server = _start_viewer(["--serve-web", "--bind", "127.0.0.1", "--port", str(port), "--web-viewer-port",
-                            str(WEB_VIEWER_PORT)])
+    server = _start_viewer(
+        ["--serve-web", "--bind", "127.0.0.1", "--port", str(port), "--web-viewer-port", str(WEB_VIEWER_PORT)]
+    )
     # the rerun script runs the viewer binary as a child: end the whole process group with us
     atexit.register(lambda: os.killpg(server.pid, signal.SIGTERM) if server.poll() is None else None)
     _wait_listening("127.0.0.1", port, START_TIMEOUT, server)
     url = f"rerun+http://127.0.0.1:{port}/proxy"
     rec = rr.RecordingStream(application_id)
     rec.connect_grpc(url, default_blueprint=bp)
-    return rec, (f"rerun: serving {url}; web viewer at http://127.0.0.1:{WEB_VIEWER_PORT}/?url={url} "
-                 "(until this process ends)")
+    return rec, (
+        f"rerun: serving {url}; web viewer at http://127.0.0.1:{WEB_VIEWER_PORT}/?url={url} (until this process ends)"
+    )

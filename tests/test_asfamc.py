@@ -7,9 +7,9 @@ import re
 
 import numpy as np
 import pytest
+from conftest import AMC_FILES, BVH_FILES, CMU_AMC, CMU_ASF, DATA, file_id, needs_shared
 from scipy.spatial.transform import Rotation
 
-from conftest import AMC_FILES, BVH_FILES, CMU_AMC, CMU_ASF, DATA, file_id, needs_shared
 from replay import AMC_DEFAULT_FPS, MocapFormatError, find_asf, load_motion, read_amc, read_asf
 from replay.asfamc import parse_asf
 from replay.kinematics import forward_kinematics
@@ -66,7 +66,9 @@ def test_comment_lines_anywhere_in_the_header():
 
 
 def test_units_length_scales_nothing_but_the_unit():
-    lines = [line.replace("length 0.45", "length 1.0") if line.strip() == "length 0.45" else line for line in _asf_lines()]
+    lines = [
+        line.replace("length 0.45", "length 1.0") if line.strip() == "length 0.45" else line for line in _asf_lines()
+    ]
     asf = parse_asf(lines, "inches.asf")
     m = read_amc(CMU_AMC, asf)
     assert m.unit == "in" and m.metres_per_unit == 0.0254
@@ -102,7 +104,7 @@ def test_bad_amc_files(tmp_path):
 def test_bad_asf(tmp_path):
     lines = _asf_lines()
     i = next(k for k, line in enumerate(lines) if line.strip().startswith("root lhipjoint"))
-    with pytest.raises(MocapFormatError, match=r"x\.asf:%d: hierarchy names unknown bone 'tail'" % (i + 1)):
+    with pytest.raises(MocapFormatError, match=rf"x\.asf:{i + 1}: hierarchy names unknown bone 'tail'"):
         parse_asf(lines[:i] + [lines[i] + " tail"] + lines[i + 1 :], "x.asf")
     with pytest.raises(MocapFormatError, match="no :hierarchy section"):
         parse_asf(lines[: lines.index(":hierarchy")], "x.asf")
@@ -121,13 +123,36 @@ def test_asf_is_found_beside_the_trial(tmp_path):
 # Cross-format: the same trials as AMC and as community BVH conversions.
 
 CGSPEED = {  # cgspeed BVH joint -> ASF bone (a joint sits at its bone's start)
-    "Hips": "root", "LHipJoint": "lhipjoint", "LeftUpLeg": "lfemur", "LeftLeg": "ltibia", "LeftFoot": "lfoot",
-    "LeftToeBase": "ltoes", "RHipJoint": "rhipjoint", "RightUpLeg": "rfemur", "RightLeg": "rtibia",
-    "RightFoot": "rfoot", "RightToeBase": "rtoes", "LowerBack": "lowerback", "Spine": "upperback",
-    "Spine1": "thorax", "Neck": "lowerneck", "Neck1": "upperneck", "Head": "head", "LeftShoulder": "lclavicle",
-    "LeftArm": "lhumerus", "LeftForeArm": "lradius", "LeftHand": "lwrist", "LeftFingerBase": "lhand",
-    "LFingers": "lfingers", "LThumb": "lthumb", "RightShoulder": "rclavicle", "RightArm": "rhumerus",
-    "RightForeArm": "rradius", "RightHand": "rwrist", "RightFingerBase": "rhand", "RFingers": "rfingers",
+    "Hips": "root",
+    "LHipJoint": "lhipjoint",
+    "LeftUpLeg": "lfemur",
+    "LeftLeg": "ltibia",
+    "LeftFoot": "lfoot",
+    "LeftToeBase": "ltoes",
+    "RHipJoint": "rhipjoint",
+    "RightUpLeg": "rfemur",
+    "RightLeg": "rtibia",
+    "RightFoot": "rfoot",
+    "RightToeBase": "rtoes",
+    "LowerBack": "lowerback",
+    "Spine": "upperback",
+    "Spine1": "thorax",
+    "Neck": "lowerneck",
+    "Neck1": "upperneck",
+    "Head": "head",
+    "LeftShoulder": "lclavicle",
+    "LeftArm": "lhumerus",
+    "LeftForeArm": "lradius",
+    "LeftHand": "lwrist",
+    "LeftFingerBase": "lhand",
+    "LFingers": "lfingers",
+    "LThumb": "lthumb",
+    "RightShoulder": "rclavicle",
+    "RightArm": "rhumerus",
+    "RightForeArm": "rradius",
+    "RightHand": "rwrist",
+    "RightFingerBase": "rhand",
+    "RFingers": "rfingers",
     "RThumb": "rthumb",
 }
 
@@ -146,8 +171,27 @@ def test_cmu_01_01_amc_and_cgspeed_bvh_agree():
     angle = np.rad2deg((Rotation.from_quat(qa).inv() * Rotation.from_quat(qb)).magnitude())
     assert angle.max() < 0.01  # every joint's world orientation, every frame
     # positions agree from the legs up to the thorax ...
-    lower = [k for k, v in enumerate(CGSPEED.values()) if v in ("root", "lhipjoint", "lfemur", "ltibia", "lfoot",
-             "ltoes", "rhipjoint", "rfemur", "rtibia", "rfoot", "rtoes", "lowerback", "upperback", "thorax")]
+    lower = [
+        k
+        for k, v in enumerate(CGSPEED.values())
+        if v
+        in (
+            "root",
+            "lhipjoint",
+            "lfemur",
+            "ltibia",
+            "lfoot",
+            "ltoes",
+            "rhipjoint",
+            "rfemur",
+            "rtibia",
+            "rfoot",
+            "rtoes",
+            "lowerback",
+            "upperback",
+            "thorax",
+        )
+    ]
     d = np.linalg.norm(amc.positions[:, ia] - bvh.positions[1:, ib], axis=-1)
     assert d[:, lower].max() < 1e-4 * amc.height
     # ... and above it the conversion drops the thorax bone (Neck has OFFSET 0 0 0 from Spine1), so the neck

@@ -7,11 +7,11 @@ import re
 
 import numpy as np
 import pytest
+from conftest import BVH_FILES, DATA, file_id, needs_shared
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from conftest import BVH_FILES, DATA, file_id, needs_shared
 from replay import MocapFormatError, body_root, parse_bvh, read_bvh, write_bvh
 from replay.kinematics import euler_to_quat, forward_kinematics
 
@@ -159,7 +159,9 @@ def test_missing_frames_are_truncation():
 
 
 def test_wrong_channel_count_and_non_numeric_value():
-    e = _error(SMALL.replace("CHANNELS 4 Xposition zROTATION Yposition Xrotation", "CHANNELS 3 Xposition zROTATION Yposition"))
+    e = _error(
+        SMALL.replace("CHANNELS 4 Xposition zROTATION Yposition Xrotation", "CHANNELS 3 Xposition zROTATION Yposition")
+    )
     assert e.line == 14 and "expected 9 channel values, found 10" in e.reason
     e = _error(SMALL.replace("10 0 0 0 0 0 3 90 0 0", "10 0 0 0 zero 0 3 90 0 0"))
     assert e.line == 15 and "non-numeric value 'zero'" in e.reason

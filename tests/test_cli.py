@@ -10,8 +10,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import DATA, needs_shared
+
 from replay import load_motion, read_bvh
 from replay.data import DEMO_CLIP
 
@@ -69,8 +69,18 @@ def test_extract_writes_json_and_key_poses(tmp_path):
 def test_extract_amc_with_cartesian_features(tmp_path):
     out = tmp_path / "k.json"
     folder = DATA / "asfamc" / "cmu_135"
-    r = kfm("extract", folder / "135_06-martialArts.amc", "--features", "cartesian", "-k", "3", "--json", out,
-            "--asf", folder / "135-martialArts.asf")
+    r = kfm(
+        "extract",
+        folder / "135_06-martialArts.amc",
+        "--features",
+        "cartesian",
+        "-k",
+        "3",
+        "--json",
+        out,
+        "--asf",
+        folder / "135-martialArts.asf",
+    )
     assert r.returncode == 0, r.stderr
     doc = json.loads(out.read_text())
     assert doc["features"] == "cartesian" and doc["frames"] == 3261 and len(doc["keyframes"]) == 3

@@ -8,8 +8,8 @@ import sys
 
 import numpy as np
 import pytest
-
 from conftest import CMU_AMC, DATA, needs_shared
+
 from replay import load_motion
 from stream.evaluate import METHODS, evaluate_motion, summarize
 from stream.metrics import reconstruction_error
@@ -18,8 +18,9 @@ FIELDS = {"keys", "mpjpe", "mpjpe_pct", "rmse", "max_frame_error", "coverage_pct
 
 
 def kfm(*args, timeout=300):
-    return subprocess.run([sys.executable, "-m", "stream.cli", *map(str, args)], capture_output=True, text=True,
-                          timeout=timeout)
+    return subprocess.run(
+        [sys.executable, "-m", "stream.cli", *map(str, args)], capture_output=True, text=True, timeout=timeout
+    )
 
 
 @pytest.fixture(scope="module")
@@ -44,9 +45,14 @@ def test_every_method_against_the_optimum(walk):
 
 
 def test_summary_medians_and_means():
-    clips = [{"frames": 10, "fps": 10, "methods": {"uniform": {"keys": k, "mpjpe_pct": e, "coverage_pct": 1.0,
-                                                               "ratio_to_optimal": r}}}
-             for k, e, r in [(2, 1.0, 1.5), (4, 2.0, 2.0), (6, 6.0, 1.0)]]
+    clips = [
+        {
+            "frames": 10,
+            "fps": 10,
+            "methods": {"uniform": {"keys": k, "mpjpe_pct": e, "coverage_pct": 1.0, "ratio_to_optimal": r}},
+        }
+        for k, e, r in [(2, 1.0, 1.5), (4, 2.0, 2.0), (6, 6.0, 1.0)]
+    ]
     s = summarize(clips)["uniform"]
     assert s["clips"] == 3
     assert s["mpjpe_pct"] == {"median": 2.0, "mean": 3.0}
@@ -59,8 +65,21 @@ def test_cli_folder_bad_file_json_and_plot(tmp_path):
     bad = tmp_path / "broken.bvh"
     bad.write_text("HIERARCHY\nROOT Hips\n{\n  OFFSET 0 0\n")
     out, png = tmp_path / "eval.json", tmp_path / "eval.png"
-    r = kfm("evaluate", DATA / "asfamc" / "cmu_16", bad, DATA / "bvh" / "bandai_1_bow_normal_001.bvh",
-            "--ratio", "0.05", "--methods", "uniform,greedy", "stream", "--json", out, "--plot", png)
+    r = kfm(
+        "evaluate",
+        DATA / "asfamc" / "cmu_16",
+        bad,
+        DATA / "bvh" / "bandai_1_bow_normal_001.bvh",
+        "--ratio",
+        "0.05",
+        "--methods",
+        "uniform,greedy",
+        "stream",
+        "--json",
+        out,
+        "--plot",
+        png,
+    )
     assert r.returncode == 2, r.stderr
     errors = [line for line in r.stderr.splitlines() if line.startswith("kfm: error:")]
     assert len(errors) == 1 and "broken.bvh" in errors[0]  # named, on one line; the others went on
@@ -80,13 +99,16 @@ def test_cli_folder_bad_file_json_and_plot(tmp_path):
 
 
 @needs_shared
-@pytest.mark.parametrize("args,message", [
-    (["--methods", "best"], "unknown method 'best'; expected some of " + ", ".join(METHODS)),
-    (["--ratio", "1.5"], "argument --ratio: expected a fraction in (0, 1], not '1.5' (see kfm evaluate --help)"),
-    (["-k", "0"], "argument -k: expected a whole number of at least 1, not '0' (see kfm evaluate --help)"),
-    (["--key-error", "0"], "argument --key-error: expected a positive number, not '0' (see kfm evaluate --help)"),
-    (["-k", "3", "--ratio", "0.1"], "argument --ratio: not allowed with argument -k (see kfm evaluate --help)"),
-])
+@pytest.mark.parametrize(
+    "args,message",
+    [
+        (["--methods", "best"], "unknown method 'best'; expected some of " + ", ".join(METHODS)),
+        (["--ratio", "1.5"], "argument --ratio: expected a fraction in (0, 1], not '1.5' (see kfm evaluate --help)"),
+        (["-k", "0"], "argument -k: expected a whole number of at least 1, not '0' (see kfm evaluate --help)"),
+        (["--key-error", "0"], "argument --key-error: expected a positive number, not '0' (see kfm evaluate --help)"),
+        (["-k", "3", "--ratio", "0.1"], "argument --ratio: not allowed with argument -k (see kfm evaluate --help)"),
+    ],
+)
 def test_cli_bad_arguments_are_one_line_exit_2(args, message):
     r = kfm("evaluate", DATA / "bvh" / "bandai_1_bow_normal_001.bvh", *args)
     assert r.returncode == 2 and r.stderr.strip().splitlines() == [f"kfm: error: {message}"]

@@ -11,13 +11,13 @@ import threading
 from pathlib import Path
 
 import pytest
-
 from conftest import CMU_AMC
+from test_live import Served, free_port
+
 from replay import load_motion
 from replay.data import DEMO_CLIP
 from replay.replayer import Replayer, ZmqSender
 from stream.server import ServerConfig
-from test_live import Served, free_port
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 PY = [sys.executable]
@@ -74,12 +74,14 @@ def test_subscribe_zmq_needs_only_pyzmq():
 
 def test_osc_receiver_gets_keyframes():
     port = free_port(socket.SOCK_DGRAM)
-    receiver = subprocess.Popen([*PY, EXAMPLES / "osc_receiver.py", "--port", str(port), "--count", "3"],
-                                stdout=subprocess.PIPE, text=True)
+    receiver = subprocess.Popen(
+        [*PY, EXAMPLES / "osc_receiver.py", "--port", str(port), "--count", "3"], stdout=subprocess.PIPE, text=True
+    )
     try:
         assert "listening for /keyframe" in receiver.stdout.readline()  # bound: datagrams will not be lost
-        served = Served(ServerConfig(zmq="tcp://127.0.0.1:0", events=None, events_osc=("127.0.0.1", port),
-                                     stats_every=0))
+        served = Served(
+            ServerConfig(zmq="tcp://127.0.0.1:0", events=None, events_osc=("127.0.0.1", port), stats_every=0)
+        )
         stop = threading.Event()
         replay = _looping_replay(served.bound["zmq"], stop)
         out, _ = receiver.communicate(timeout=120)

@@ -7,19 +7,56 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
+from fuzz.targets import SPLIT, TARGETS, seeds
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
-
-from fuzz.targets import SPLIT, TARGETS, seeds
 
 CRASHES = Path(__file__).parent / "data" / "fuzz-crashes"
 
 #: Tokens that broke readers and decoders before, or could: numbers of other scripts, non-finite and
 #: huge values, structure words in the wrong place, the framing separator itself.
-NASTY = [b"nan", b"inf", b"-inf", b"1e999", b"1e308", b"-0", b"\xc2\xb2", b"\xd9\xa1", b"1_0", b"99999999999",
-         b"2147483648", b"-1", b"0", b"{", b"}", b"[", b"]", b"JOINT", b"End Site", b"ROOT x", b"CHANNELS 7",
-         b"MOTION", b"Frames:", b"Frame Time:", b":hierarchy", b"begin", b"end", b"axis 0 0 0 XYZW", b"NaN",
-         b"Infinity", b'"', b"\\", b"\x00", b"\xff", b"\n", b"\r\n", b" ", b"#", SPLIT, b"[" * 2000]
+NASTY = [
+    b"nan",
+    b"inf",
+    b"-inf",
+    b"1e999",
+    b"1e308",
+    b"-0",
+    b"\xc2\xb2",
+    b"\xd9\xa1",
+    b"1_0",
+    b"99999999999",
+    b"2147483648",
+    b"-1",
+    b"0",
+    b"{",
+    b"}",
+    b"[",
+    b"]",
+    b"JOINT",
+    b"End Site",
+    b"ROOT x",
+    b"CHANNELS 7",
+    b"MOTION",
+    b"Frames:",
+    b"Frame Time:",
+    b":hierarchy",
+    b"begin",
+    b"end",
+    b"axis 0 0 0 XYZW",
+    b"NaN",
+    b"Infinity",
+    b'"',
+    b"\\",
+    b"\x00",
+    b"\xff",
+    b"\n",
+    b"\r\n",
+    b" ",
+    b"#",
+    SPLIT,
+    b"[" * 2000,
+]
 
 
 @st.composite
@@ -49,8 +86,11 @@ def mutated(draw, target: str) -> bytes:
     return bytes(data)
 
 
-FUZZ = settings(max_examples=int(__import__("os").environ.get("KFM_FUZZ_EXAMPLES", 150)), deadline=None, suppress_health_check=[HealthCheck.too_slow,
-                                                                         HealthCheck.data_too_large])
+FUZZ = settings(
+    max_examples=int(__import__("os").environ.get("KFM_FUZZ_EXAMPLES", 150)),
+    deadline=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
 
 
 @pytest.mark.parametrize("target", list(TARGETS))
@@ -83,8 +123,11 @@ def test_random_bytes_on_the_wire_give_a_protocol_error(kind, body):
     TARGETS["wire"](kind + body)
 
 
-@pytest.mark.parametrize("path", sorted(p for p in CRASHES.glob("*/*") if p.is_file()) or [None],
-                         ids=lambda p: "none-saved" if p is None else f"{p.parent.name}/{p.name}")
+@pytest.mark.parametrize(
+    "path",
+    sorted(p for p in CRASHES.glob("*/*") if p.is_file()) or [None],
+    ids=lambda p: "none-saved" if p is None else f"{p.parent.name}/{p.name}",
+)
 def test_saved_fuzz_crashes_stay_fixed(path):
     if path is None:
         pytest.skip("no crash input saved yet (make fuzz saves them under tests/data/fuzz-crashes/)")

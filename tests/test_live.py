@@ -11,7 +11,7 @@ import subprocess
 import sys
 import threading
 import time
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +28,7 @@ KFM = shutil.which("kfm", path=str(Path(sys.executable).parent)) or shutil.which
 TIMEOUT = 60
 
 
-@lru_cache(maxsize=None)
+@cache
 def demo():
     return load_motion(DEMO_CLIP)
 
@@ -55,8 +55,11 @@ class Served:
             started.set()
 
         self.thread = threading.Thread(
-            target=serve, args=(self.monitor, cfg),
-            kwargs=dict(stop=self.stop, ready=ready, also=self.events.extend, log=lambda line: None), daemon=True)
+            target=serve,
+            args=(self.monitor, cfg),
+            kwargs=dict(stop=self.stop, ready=ready, also=self.events.extend, log=lambda line: None),
+            daemon=True,
+        )
         self.thread.start()
         assert started.wait(TIMEOUT), "monitor did not start"
 
@@ -69,8 +72,15 @@ class Served:
 
 
 def key(e: dict) -> tuple:
-    return (e["seq"], e["cluster"], e["score"], e["segment_start"], e["segment_end"], e["latency_frames"],
-            json.dumps(e["pose"]))
+    return (
+        e["seq"],
+        e["cluster"],
+        e["score"],
+        e["segment_start"],
+        e["segment_end"],
+        e["latency_frames"],
+        json.dumps(e["pose"]),
+    )
 
 
 def test_in_process_and_over_zeromq_give_the_same_events():
@@ -90,8 +100,18 @@ def test_in_process_and_over_zeromq_give_the_same_events():
     assert monitor.counts.frames == m.n_frames and monitor.counts.gaps == 0 and monitor.counts.ended == 1
     assert [key(e) for e in served.events] == [key(e) for e in expected]
     for e in served.events:
-        assert set(e) >= {"stream", "seq", "time", "cluster", "score", "segment_start", "segment_end",
-                          "latency_frames", "latency_ms", "pose"}
+        assert set(e) >= {
+            "stream",
+            "seq",
+            "time",
+            "cluster",
+            "score",
+            "segment_start",
+            "segment_end",
+            "latency_frames",
+            "latency_ms",
+            "pose",
+        }
         assert e["segment_start"] <= e["seq"] <= e["segment_end"]
         assert e["latency_frames"] <= round(config.max_latency * m.fps)
         assert np.array(e["pose"]).shape == (m.skeleton.n_joints, 3)
@@ -115,8 +135,9 @@ def test_faults_are_counted_and_no_valid_frame_is_lost():
     send = pub.send_multipart
 
     def frame(instance, seq, positions=None, skeleton_id=sid):
-        return protocol.encode_frame("a", instance, seq, m.fps, skeleton_id, m.positions[seq] if positions is None
-                                     else positions)
+        return protocol.encode_frame(
+            "a", instance, seq, m.fps, skeleton_id, m.positions[seq] if positions is None else positions
+        )
 
     send(frame(1, 0))  # before any skeleton
     send([b"mocap.frame.a", b"not json", b""])  # garbage
@@ -145,7 +166,14 @@ def test_faults_are_counted_and_no_valid_frame_is_lost():
     pub.close(linger=0)  # all was delivered; a lingering socket would reconnect to whoever binds this port next
     c = monitor.counts
     assert (c.no_skeleton, c.decode_errors, c.unknown_skeleton, c.late, c.gaps, c.resets, c.ended) == (
-        1, 3, 1, 2, 3, 1, 1)
+        1,
+        3,
+        1,
+        2,
+        3,
+        1,
+        1,
+    )
     assert c.frames == valid_1 + 80  # every valid frame, before and after the faults, was processed
     assert monitor.streams["a"].instance == 2 and monitor.streams["a"].frames == 80
     assert any("frame 11 has 5 joints, the skeleton" in w for w in served.warnings)
@@ -161,7 +189,8 @@ def test_a_late_monitor_syncs_within_a_second():
     sending = threading.Event()
     replayer = Replayer(m, sender, stream="late", speed=1.0, frames=3 * 120)
     thread = threading.Thread(
-        target=replayer.run, kwargs=dict(progress=lambda s, lag: sending.set() if s.frames > 30 else None), daemon=True)
+        target=replayer.run, kwargs=dict(progress=lambda s, lag: sending.set() if s.frames > 30 else None), daemon=True
+    )
     thread.start()
     assert sending.wait(TIMEOUT)  # the replay is well under way
     served = Served(ServerConfig(zmq=endpoint, events=None, until_end=True, stats_every=0))
@@ -206,8 +235,9 @@ def test_osc_in_from_oscsend_and_out_to_oscdump():
         probe.close()
         assert got.is_set()
 
-        served = Served(ServerConfig(osc_port=0, events=None, events_osc=("127.0.0.1", dump_port), until_end=True,
-                                     stats_every=0))
+        served = Served(
+            ServerConfig(osc_port=0, events=None, events_osc=("127.0.0.1", dump_port), until_end=True, stats_every=0)
+        )
         port = str(served.bound["osc_port"])
         # oscsend drives our input: the skeleton in parts, a malformed frame, and at the end /mocap/end
         instance = 77
@@ -215,15 +245,34 @@ def test_osc_in_from_oscsend_and_out_to_oscdump():
         text = json.dumps(header, separators=(",", ":"))
         pieces = [text[i : i + 1000] for i in range(0, len(text), 1000)]
         for k, piece in enumerate(pieces):
-            subprocess.run(["oscsend", "localhost", port, "/mocap/skeleton", "siiiis", "walk", str(instance),
-                            str(header["skeleton_id"]), str(k), str(len(pieces)), piece], check=True, timeout=30)
-        subprocess.run(["oscsend", "localhost", port, "/mocap/frame", "sif", "walk", "1", "0.5"], check=True,
-                       timeout=30)
+            subprocess.run(
+                [
+                    "oscsend",
+                    "localhost",
+                    port,
+                    "/mocap/skeleton",
+                    "siiiis",
+                    "walk",
+                    str(instance),
+                    str(header["skeleton_id"]),
+                    str(k),
+                    str(len(pieces)),
+                    piece,
+                ],
+                check=True,
+                timeout=30,
+            )
+        subprocess.run(
+            ["oscsend", "localhost", port, "/mocap/frame", "sif", "walk", "1", "0.5"], check=True, timeout=30
+        )
         sender = OscSender("127.0.0.1", int(port))
         for seq in range(m.n_frames):  # frames carry a blob, which oscsend cannot type
             sender.frame("walk", instance, seq, m.fps, header["skeleton_id"], m.positions[seq])
-        subprocess.run(["oscsend", "localhost", port, "/mocap/end", "sii", "walk", str(instance),
-                        str(m.n_frames - 1)], check=True, timeout=30)
+        subprocess.run(
+            ["oscsend", "localhost", port, "/mocap/end", "sii", "walk", str(instance), str(m.n_frames - 1)],
+            check=True,
+            timeout=30,
+        )
         monitor = served.join()
         sender.close()
         assert monitor.counts.decode_errors == 1
@@ -283,15 +332,17 @@ def _kfm(*args, **kw):
 
 def test_cli_replay_monitor_listen():
     # port 0: the monitor takes fresh ports from the kernel and says which
-    monitor = _kfm("monitor", "--zmq", "tcp://127.0.0.1:0", "--events", "tcp://127.0.0.1:0", "--until-end",
-                   "--stats-every", "0")
+    monitor = _kfm(
+        "monitor", "--zmq", "tcp://127.0.0.1:0", "--events", "tcp://127.0.0.1:0", "--until-end", "--stats-every", "0"
+    )
     listen = replay = None
     try:
         line = monitor.stderr.readline()
         assert "listening on" in line, line
         mocap, events = re.search(r"zmq (tcp://\S+), events (tcp://\S+)", line).groups()
-        listen = _kfm("listen", events, "--topic", "keyframe.walk", "--count", "3", "--timeout", str(TIMEOUT),
-                      "--no-pose")
+        listen = _kfm(
+            "listen", events, "--topic", "keyframe.walk", "--count", "3", "--timeout", str(TIMEOUT), "--no-pose"
+        )
         replay = _kfm("replay", DEMO_CLIP, "--zmq", mocap, "--stream", "walk", "--speed", "4", "--loop")
         out, err = listen.communicate(timeout=TIMEOUT + 10)
         assert listen.returncode == 0, err

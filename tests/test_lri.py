@@ -2,27 +2,31 @@
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 
 import numpy as np
 import pytest
+from conftest import ALL_FILES, DATA, file_id, needs_shared
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from conftest import ALL_FILES, DATA, file_id, needs_shared
 from replay import load_motion
 from replay.kinematics import forward_kinematics, quat_mul
 from stream import BLEND, LRI, Cartesian, feature_graph
 
 
-@lru_cache(maxsize=None)
+@cache
 def motion(name: str):
     return load_motion(DATA / name)
 
 
-POSE_SOURCES = ["bvh/cmu_13_29.bvh", "bvh/bandai_1_kick_normal_001.bvh", "asfamc/cmu_135/135_06-martialArts.amc",
-                "bvh/lafan1_take.bvh"]
+POSE_SOURCES = [
+    "bvh/cmu_13_29.bvh",
+    "bvh/bandai_1_kick_normal_001.bvh",
+    "asfamc/cmu_135/135_06-martialArts.amc",
+    "bvh/lafan1_take.bvh",
+]
 
 unit_quaternion = st.lists(st.floats(-1, 1), min_size=4, max_size=4).map(np.array)
 

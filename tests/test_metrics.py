@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from conftest import CMU_AMC, DATA, needs_shared
+
 from replay import load_motion
 from stream.metrics import interpolate, reconstruction_error
 
@@ -53,8 +53,9 @@ def test_rotation_space_reconstruction():
     m = load_motion(CMU_AMC)
     s = m.skeleton
     np.testing.assert_allclose(forward_kinematics(s.parents, m.translations, m.rotations)[0], m.positions, atol=1e-9)
-    every = rotation_reconstruction_error(s.parents, m.rotations, m.translations, m.positions, np.arange(m.n_frames),
-                                          m.height)
+    every = rotation_reconstruction_error(
+        s.parents, m.rotations, m.translations, m.positions, np.arange(m.n_frames), m.height
+    )
     assert every.mpjpe < 1e-9
     keys = np.arange(0, m.n_frames, 12)
     rot = rotation_reconstruction_error(s.parents, m.rotations, m.translations, m.positions, keys, m.height)

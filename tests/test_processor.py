@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from conftest import DATA, needs_shared, require_shared
+
 from replay import load_motion
 from stream import KeyframeProcessor, ProcessorConfig
 from stream.processor import SELECTORS

@@ -7,8 +7,8 @@ import struct
 
 import numpy as np
 import pytest
-
 from conftest import DATA, needs_shared
+
 from replay import load_motion, protocol
 from replay.protocol import ProtocolError, SkeletonAssembler
 from replay.skeleton import Skeleton
@@ -17,8 +17,13 @@ POS = np.array([[1.0, 2.0, 3.0], [-0.5, 0.25, 100.0]])
 
 
 def _tiny() -> Skeleton:
-    return Skeleton(("hips", "head"), np.array([-1, 0]), np.array([[0.0, 0, 0], [0, 1.5, 0]]),
-                    (("Xposition",), ()), np.array([False, True]))
+    return Skeleton(
+        ("hips", "head"),
+        np.array([-1, 0]),
+        np.array([[0.0, 0, 0], [0, 1.5, 0]]),
+        (("Xposition",), ()),
+        np.array([False, True]),
+    )
 
 
 def _osc_string(s: str) -> bytes:
@@ -29,8 +34,10 @@ def _osc_string(s: str) -> bytes:
 def test_frame_golden_bytes():
     parts = protocol.encode_frame("walk", 7, 12, 120.0, 99, POS)
     assert parts[0] == b"mocap.frame.walk"
-    assert parts[1] == (b'{"v":1,"type":"frame","stream":"walk","instance":7,"seq":12,"time":0.1,"fps":120.0,'
-                        b'"skeleton_id":99,"joints":2}')
+    assert parts[1] == (
+        b'{"v":1,"type":"frame","stream":"walk","instance":7,"seq":12,"time":0.1,"fps":120.0,'
+        b'"skeleton_id":99,"joints":2}'
+    )
     assert parts[2] == struct.pack("<6f", 1.0, 2.0, 3.0, -0.5, 0.25, 100.0)
     msg = protocol.decode_zmq(parts)
     assert (msg.stream, msg.instance, msg.seq, msg.time, msg.skeleton_id) == ("walk", 7, 12, 0.1, 99)
@@ -48,8 +55,9 @@ def test_skeleton_and_end_round_trip():
     assert msg.skeleton_id == h["skeleton_id"] and msg.fps == 30.0 and msg.skeleton.names == ("hips", "head")
     # the id is a content hash: same content, same id; another skeleton, another id
     assert protocol.skeleton_header("other", 1, _tiny(), 30.0, "cm", 0.01)["skeleton_id"] == h["skeleton_id"]
-    moved = Skeleton(("hips", "head"), np.array([-1, 0]), np.array([[0.0, 0, 0], [0, 1.6, 0]]),
-                     ((), ()), np.array([False, True]))
+    moved = Skeleton(
+        ("hips", "head"), np.array([-1, 0]), np.array([[0.0, 0, 0], [0, 1.6, 0]]), ((), ()), np.array([False, True])
+    )
     assert protocol.skeleton_header("walk", 7, moved, 30.0, "cm", 0.01)["skeleton_id"] != h["skeleton_id"]
     end = protocol.decode_zmq(protocol.encode_end("walk", 7, 41))
     assert (end.stream, end.instance, end.seq) == ("walk", 7, 41)
@@ -58,17 +66,27 @@ def test_skeleton_and_end_round_trip():
 
 def test_event_golden_bytes():
     event = {"stream": "walk", "seq": 12, "time": 0.1, "cluster": 3, "score": -0.5}
-    assert protocol.encode_event(event) == [b"keyframe.walk",
-                                            b'{"stream":"walk","seq":12,"time":0.1,"cluster":3,"score":-0.5}']
-    expected = (_osc_string("/keyframe") + _osc_string(",sifif") + _osc_string("walk")
-                + struct.pack(">ifif", 12, 0.1, 3, -0.5))
+    assert protocol.encode_event(event) == [
+        b"keyframe.walk",
+        b'{"stream":"walk","seq":12,"time":0.1,"cluster":3,"score":-0.5}',
+    ]
+    expected = (
+        _osc_string("/keyframe") + _osc_string(",sifif") + _osc_string("walk") + struct.pack(">ifif", 12, 0.1, 3, -0.5)
+    )
     assert protocol.event_osc(event) == expected
 
 
 def test_osc_frame_golden_bytes():
     blob = struct.pack("<6f", 1.0, 2.0, 3.0, -0.5, 0.25, 100.0)
-    expected = (_osc_string("/mocap/frame") + _osc_string(",sifbii") + _osc_string("walk")
-                + struct.pack(">if", 12, 0.1) + struct.pack(">i", len(blob)) + blob + struct.pack(">ii", 7, 99))
+    expected = (
+        _osc_string("/mocap/frame")
+        + _osc_string(",sifbii")
+        + _osc_string("walk")
+        + struct.pack(">if", 12, 0.1)
+        + struct.pack(">i", len(blob))
+        + blob
+        + struct.pack(">ii", 7, 99)
+    )
     dgram = protocol.frame_osc("walk", 7, 12, 120.0, 99, POS)
     assert dgram == expected
     msg = protocol.decode_osc(dgram, SkeletonAssembler())
@@ -105,10 +123,22 @@ def test_big_skeletons_go_in_parts_that_fit_a_datagram():
         ([b"mocap.frame.walk", b"[1, 2]", b""], "not a JSON object"),
         ([b"mocap.frame.walk", b'{"v": 2, "type": "frame"}', b""], "protocol version 2"),
         ([b"mocap.skeleton.walk", b'{"v": 1, "type": "frame"}', b""], "does not match message type"),
-        ([b"mocap.frame.walk", b'{"v":1,"type":"frame","stream":"walk","instance":1,"seq":0,"time":0,'
-          b'"skeleton_id":1,"joints":2}', b"\0" * 12], "payload of 12 bytes, expected 24"),
-        ([b"mocap.frame.walk", b'{"v":1,"type":"frame","stream":"walk","instance":1,"seq":0,"time":0,'
-          b'"skeleton_id":1,"joints":1}', struct.pack("<3f", 0, float("nan"), 0)], "nan or inf"),
+        (
+            [
+                b"mocap.frame.walk",
+                b'{"v":1,"type":"frame","stream":"walk","instance":1,"seq":0,"time":0,"skeleton_id":1,"joints":2}',
+                b"\0" * 12,
+            ],
+            "payload of 12 bytes, expected 24",
+        ),
+        (
+            [
+                b"mocap.frame.walk",
+                b'{"v":1,"type":"frame","stream":"walk","instance":1,"seq":0,"time":0,"skeleton_id":1,"joints":1}',
+                struct.pack("<3f", 0, float("nan"), 0),
+            ],
+            "nan or inf",
+        ),
         ([b"mocap.frame.walk", b'{"v":1,"type":"frame","stream":"walk"}', b""], "bad frame header"),
     ],
 )

@@ -55,23 +55,26 @@ def test_extract_json_to_stdout_prints_the_json_alone():
     assert len(json.loads(r.stdout)["keyframes"]) == 3
 
 
-@pytest.mark.parametrize("args,needle", [
-    (["monitor", "--osc-port", "99999"], "argument --osc-port: expected a port"),
-    (["demo", "--speed", "-1"], "argument --speed: expected 0 or a positive number, not '-1'"),
-    (["replay", DEMO_CLIP, "--speed", "nan"], "argument --speed"),
-    (["extract", DEMO_CLIP, "--seed", "-1"], "argument --seed: expected a whole number from 0 to 4294967295"),
-    (["monitor", "--persist", "0"], "argument --persist: expected a whole number of at least 1"),
-    (["monitor", "-k", "0"], "argument -k: expected a whole number of at least 1"),
-    (["monitor", "--max-latency", "3"], "--max-latency must be under 2 s"),
-    (["monitor", "--refit", "0"], "argument --refit: expected a positive number"),
-    (["info", DEMO_CLIP, "--fps", "1e7"], "argument --fps: expected a frame rate from 0.1 to 10000 Hz"),
-    (["info", DEMO_CLIP, "--asf", "missing.asf"], "--asf is for .amc trials"),
-    (["monitor", "--rerun", "save", "/nonexistent/x.rrd"], "cannot save /nonexistent/x.rrd: /nonexistent is not"),
-    (["demo", "--save", "/nonexistent/d.rrd"], "cannot save /nonexistent/d.rrd"),
-    (["monitor", "--rerun", "serve", "http"], "--rerun serve: port 'http' is not a number"),
-    (["monitor", "--rerun", "connect", "localhost:9876"], "--rerun connect: bad URL"),
-    (["monitor", "--rerun", "bogus"], "--rerun: unknown mode 'bogus'"),
-])
+@pytest.mark.parametrize(
+    "args,needle",
+    [
+        (["monitor", "--osc-port", "99999"], "argument --osc-port: expected a port"),
+        (["demo", "--speed", "-1"], "argument --speed: expected 0 or a positive number, not '-1'"),
+        (["replay", DEMO_CLIP, "--speed", "nan"], "argument --speed"),
+        (["extract", DEMO_CLIP, "--seed", "-1"], "argument --seed: expected a whole number from 0 to 4294967295"),
+        (["monitor", "--persist", "0"], "argument --persist: expected a whole number of at least 1"),
+        (["monitor", "-k", "0"], "argument -k: expected a whole number of at least 1"),
+        (["monitor", "--max-latency", "3"], "--max-latency must be under 2 s"),
+        (["monitor", "--refit", "0"], "argument --refit: expected a positive number"),
+        (["info", DEMO_CLIP, "--fps", "1e7"], "argument --fps: expected a frame rate from 0.1 to 10000 Hz"),
+        (["info", DEMO_CLIP, "--asf", "missing.asf"], "--asf is for .amc trials"),
+        (["monitor", "--rerun", "save", "/nonexistent/x.rrd"], "cannot save /nonexistent/x.rrd: /nonexistent is not"),
+        (["demo", "--save", "/nonexistent/d.rrd"], "cannot save /nonexistent/d.rrd"),
+        (["monitor", "--rerun", "serve", "http"], "--rerun serve: port 'http' is not a number"),
+        (["monitor", "--rerun", "connect", "localhost:9876"], "--rerun connect: bad URL"),
+        (["monitor", "--rerun", "bogus"], "--rerun: unknown mode 'bogus'"),
+    ],
+)
 def test_bad_flags_are_one_line_naming_the_flag_exit_2(args, needle):
     assert needle in one_line_error(kfm(*args))
 
@@ -152,9 +155,24 @@ def test_connect_with_no_viewer_listening_says_so_and_the_demo_goes_on():
 
 
 def test_a_viewer_that_never_answers_neither_stalls_the_monitor_nor_its_exit(silent_viewer):
-    monitor = subprocess.Popen([KFM, "monitor", "--zmq", "tcp://127.0.0.1:0", "--events", "tcp://127.0.0.1:0",
-                                "--rerun", "connect", silent_viewer, "--until-end", "--stats-every", "0"],
-                               stderr=subprocess.PIPE, text=True)
+    monitor = subprocess.Popen(
+        [
+            KFM,
+            "monitor",
+            "--zmq",
+            "tcp://127.0.0.1:0",
+            "--events",
+            "tcp://127.0.0.1:0",
+            "--rerun",
+            "connect",
+            silent_viewer,
+            "--until-end",
+            "--stats-every",
+            "0",
+        ],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     try:
         line = ""
         while "listening on" not in line:
@@ -190,11 +208,24 @@ def _started(proc: subprocess.Popen, marker: str) -> None:
 def test_every_command_ends_within_2_s_of_sigint_or_sigterm(mode, sig, silent_viewer):
     base = {
         "monitor": (["monitor", "--zmq", "tcp://127.0.0.1:0", "--events", "tcp://127.0.0.1:0"], "listening on"),
-        "monitor-silent-viewer": (["monitor", "--zmq", "tcp://127.0.0.1:0", "--events", "tcp://127.0.0.1:0",
-                                   "--rerun", "connect", silent_viewer], "listening on"),
+        "monitor-silent-viewer": (
+            [
+                "monitor",
+                "--zmq",
+                "tcp://127.0.0.1:0",
+                "--events",
+                "tcp://127.0.0.1:0",
+                "--rerun",
+                "connect",
+                silent_viewer,
+            ],
+            "listening on",
+        ),
         "demo-silent-viewer": (["demo", "--rerun", "connect", silent_viewer, "--speed", "0.25"], "-> monitor on"),
-        "replay-loop": (["replay", DEMO_CLIP, "--zmq", f"tcp://127.0.0.1:{free_port()}", "--wait", "0", "--loop"],
-                        "kfm replay:"),
+        "replay-loop": (
+            ["replay", DEMO_CLIP, "--zmq", f"tcp://127.0.0.1:{free_port()}", "--wait", "0", "--loop"],
+            "kfm replay:",
+        ),
         "listen": (["listen", f"tcp://127.0.0.1:{free_port()}"], "kfm listen: subscribed"),
     }
     args, marker = base[mode]

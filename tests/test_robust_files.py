@@ -131,8 +131,10 @@ def test_frame_count_beyond_the_data_is_an_error_before_anything_is_allocated():
 def test_joints_without_channels_cannot_multiply_memory_beyond_the_file_size():
     # many end sites on one joint and one short value per frame: frames x joints would grow with size squared
     ends = "".join(f"End Site\n{{\nOFFSET 0 {k + 1} 0\n}}\n" for k in range(2000))
-    text = (f"HIERARCHY\nROOT a\n{{\nOFFSET 0 0 0\nCHANNELS 1 Xrotation\n{ends}}}\nMOTION\nFrames: 20000\n"
-            f"Frame Time: 0.01\n" + "0\n" * 20000)
+    text = (
+        f"HIERARCHY\nROOT a\n{{\nOFFSET 0 0 0\nCHANNELS 1 Xrotation\n{ends}}}\nMOTION\nFrames: 20000\n"
+        f"Frame Time: 0.01\n" + "0\n" * 20000
+    )
     e = error_of(lambda: parse_bvh(text, "ends.bvh"))
     assert "20000 frames of 2001 joints" in e.reason and "joint-frames per byte" in e.reason
 

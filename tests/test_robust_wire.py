@@ -15,13 +15,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from wire_garbage import FRAME_HEADER, PAYLOAD, osc_garbage, skeleton_header, zmq_garbage
 
 from replay import load_motion, protocol
 from replay.data import DEMO_CLIP
 from replay.protocol import ProtocolError, SkeletonAssembler
 from stream.monitor import Monitor
 from stream.processor import ProcessorConfig
-from wire_garbage import FRAME_HEADER, PAYLOAD, osc_garbage, skeleton_header, zmq_garbage
 
 ZMQ_GARBAGE = zmq_garbage()
 OSC_GARBAGE = osc_garbage()
@@ -89,7 +89,7 @@ def test_monitor_counts_each_bad_message_once_and_processes_every_valid_frame():
     lines: list[str] = []
     monitor = Monitor(ProcessorConfig(), warn=lines.append)
     for start in range(0, len(batch), 37):  # in drains of any size
-        monitor.handle_zmq([(parts, 0.0) for parts in batch[start:start + 37]])
+        monitor.handle_zmq([(parts, 0.0) for parts in batch[start : start + 37]])
     c = monitor.counts
     assert c.frames == 300 and c.decode_errors == len(garbage) and c.ended == 1
     assert (c.no_skeleton, c.late, c.gaps, c.errors, c.refused) == (0, 0, 0, 0, 0)
@@ -99,8 +99,9 @@ def test_monitor_counts_each_bad_message_once_and_processes_every_valid_frame():
 def test_monitor_counts_malformed_osc_and_goes_on():
     m = load_motion(DEMO_CLIP)
     header = protocol.skeleton_header("walk", 5, m.skeleton, m.fps, m.unit, m.metres_per_unit)
-    valid = protocol.skeleton_osc(header) + [protocol.frame_osc("walk", 5, k, m.fps, header["skeleton_id"],
-                                                                m.positions[k]) for k in range(50)]
+    valid = protocol.skeleton_osc(header) + [
+        protocol.frame_osc("walk", 5, k, m.fps, header["skeleton_id"], m.positions[k]) for k in range(50)
+    ]
     garbage = list(OSC_GARBAGE.values())
     mixed = valid[:-50]
     for k, frame in enumerate(valid[-50:]):
@@ -114,8 +115,9 @@ def test_monitor_counts_malformed_osc_and_goes_on():
 def test_a_skeleton_the_processor_cannot_take_is_refused_and_counted():
     from replay.skeleton import Skeleton
 
-    tiny = Skeleton(("a", "b"), np.array([-1, 0]), np.array([[0.0, 0, 0], [0, 1, 0]]), ((), ()),
-                    np.array([False, True]))
+    tiny = Skeleton(
+        ("a", "b"), np.array([-1, 0]), np.array([[0.0, 0, 0], [0, 1, 0]]), ((), ()), np.array([False, True])
+    )
     header = protocol.skeleton_header("tiny", 1, tiny, 120.0, "m", 1.0)
     frame = protocol.encode_frame("tiny", 1, 0, 120.0, header["skeleton_id"], np.zeros((2, 3)))
     lines: list[str] = []
@@ -152,6 +154,7 @@ def test_monitor_soak_against_garbage_over_loopback_stays_up_with_exact_counts()
 
     rng = np.random.default_rng(7)
     skeleton, frames, end = _valid_messages(471)
+
     def noise(n: int) -> bytes:
         return bytes(rng.integers(0, 256, n, dtype=np.uint8))
 
@@ -159,10 +162,24 @@ def test_monitor_soak_against_garbage_over_loopback_stays_up_with_exact_counts()
     topics = [b"mocap.frame.walk", b"mocap.skeleton.walk", b"mocap.end.walk", b"mocap.x"]
     garbage = list(ZMQ_GARBAGE.values()) + [
         [topics[k % 4] + noise(k % 3)] + [noise(int(rng.integers(0, 300))) for _ in range(int(rng.integers(0, 4)))]
-        for k in range(200)]
-    monitor = subprocess.Popen([KFM, "monitor", "--zmq", "tcp://127.0.0.1:0", "--events", "tcp://127.0.0.1:0",
-                                "--until-end", "--stats-every", "0"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
-                               text=True)
+        for k in range(200)
+    ]
+    monitor = subprocess.Popen(
+        [
+            KFM,
+            "monitor",
+            "--zmq",
+            "tcp://127.0.0.1:0",
+            "--events",
+            "tcp://127.0.0.1:0",
+            "--until-end",
+            "--stats-every",
+            "0",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
     ctx = zmq.Context()
     try:
         line = monitor.stderr.readline()

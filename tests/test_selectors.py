@@ -6,12 +6,20 @@ import itertools
 
 import numpy as np
 import pytest
-
 from conftest import DATA, needs_shared, require_shared
+
 from replay import load_motion
 from stream.metrics import coverage
-from stream.selectors import (chord_distance, greedy, minimax, optimal, optimal_path, segment_costs,
-                              total_squared_error, uniform)
+from stream.selectors import (
+    chord_distance,
+    greedy,
+    minimax,
+    optimal,
+    optimal_path,
+    segment_costs,
+    total_squared_error,
+    uniform,
+)
 
 
 @pytest.fixture(scope="module")

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from conftest import ALL_FILES, DATA, file_id, needs_shared
+
 from replay import Motion, Skeleton, body_height, load_motion
 from replay.skeleton import guess_unit
 
@@ -61,8 +61,14 @@ def test_body_height_ignores_the_pose_and_scales_with_the_unit():
     assert halves[0] == pytest.approx(halves[1], rel=1e-9)
     assert body_height(m.skeleton, m.positions * 100, m.translations * 100) == pytest.approx(100 * m.height)
     # one skeleton, different clips: the same height
-    heights = [load_motion(DATA / "bvh" / n).height for n in
-               ("bandai_1_kick_normal_001.bvh", "bandai_1_punch_normal_001.bvh", "bandai_2_wave-both-hands_normal_001.bvh")]
+    heights = [
+        load_motion(DATA / "bvh" / n).height
+        for n in (
+            "bandai_1_kick_normal_001.bvh",
+            "bandai_1_punch_normal_001.bvh",
+            "bandai_2_wave-both-hands_normal_001.bvh",
+        )
+    ]
     assert max(heights) == pytest.approx(min(heights), rel=1e-6)
 
 

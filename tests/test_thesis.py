@@ -6,11 +6,11 @@ import math
 
 import numpy as np
 import pytest
+from conftest import DATA, needs_shared
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from sklearn.decomposition import PCA as SkPCA
 
-from conftest import DATA, needs_shared
 from replay import load_motion
 from stream import components_for, cosine_turn, extract_keyframes, fit_pca, select_in_clusters, standardize
 
@@ -46,8 +46,9 @@ def thesis_rule(members: np.ndarray) -> tuple[int, float]:
 )
 def test_selection_is_the_thesis_rule(data, n, k, d):
     # small integer coordinates make ties and repeated points common
-    Y = np.array(data.draw(st.lists(st.lists(st.integers(-3, 3), min_size=d, max_size=d), min_size=n, max_size=n)),
-                 dtype=float)
+    Y = np.array(
+        data.draw(st.lists(st.lists(st.integers(-3, 3), min_size=d, max_size=d), min_size=n, max_size=n)), dtype=float
+    )
     labels = np.array(data.draw(st.lists(st.integers(0, k - 1), min_size=n, max_size=n)))
     frames, scores = select_in_clusters(Y, labels, k)
     for c in range(k):

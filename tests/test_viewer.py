@@ -13,7 +13,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
 from conftest import DATA, needs_shared
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -54,9 +53,19 @@ def test_demo_recording_holds_what_the_monitor_saw(demo):
     seqs = [int(e[0]) for e in events]
     assert len(seqs) > 5 and f"{len(seqs)} keyframes" in run.stderr
     data = read_rrd(path)
-    for entity in ("/demo/skeleton", "/demo/pose_space/frames", "/demo/pose_space/centres", "/demo/pose_space/trail",
-                   "/demo/series/score", "/demo/series/motion_energy", "/demo/series/cluster", "/demo/series/pca_dims",
-                   "/demo/series/latency_ms", "/demo/series/keyframe", "/demo/log"):
+    for entity in (
+        "/demo/skeleton",
+        "/demo/pose_space/frames",
+        "/demo/pose_space/centres",
+        "/demo/pose_space/trail",
+        "/demo/series/score",
+        "/demo/series/motion_energy",
+        "/demo/series/cluster",
+        "/demo/series/pca_dims",
+        "/demo/series/latency_ms",
+        "/demo/series/keyframe",
+        "/demo/log",
+    ):
         assert entity in data, entity
     frames = column(data["/demo/skeleton"], "frame")
     assert sorted(frames) == list(range(471))  # one skeleton row per processed frame
@@ -66,7 +75,9 @@ def test_demo_recording_holds_what_the_monitor_saw(demo):
     assert ghost_frames == sorted(seqs)  # each ghost at its keyframe's time
     lines = column(data["/demo/log"], "TextLog:text")
     assert sorted(int(re.match(r"\['?keyframe (\d+)", str(x)).group(1)) for x in lines) == sorted(seqs)
-    ids = np.concatenate([np.asarray(x, dtype=int) for x in column(data["/demo/pose_space/frames"], "Points3D:class_ids")])
+    ids = np.concatenate(
+        [np.asarray(x, dtype=int) for x in column(data["/demo/pose_space/frames"], "Points3D:class_ids")]
+    )
     assert ids.min() >= 0 and ids.max() < 8  # valid cluster ids, k = 8
     r = subprocess.run([RERUN, "rrd", "verify", str(path)], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0 and "verified without error" in (r.stdout + r.stderr)
@@ -91,8 +102,13 @@ def _drawn(rrd: Path, png: Path, frame: int = 200) -> float:
     file, stop at ``frame``, and take screenshots until the chunks have arrived (about a second)."""
     import rerun.experimental as rx
 
-    r = subprocess.run([RERUN, "--headless", "--screenshot-to", str(png), "--window-size", "1280x720", str(rrd)],
-                       capture_output=True, text=True, timeout=180, env=no_display())
+    r = subprocess.run(
+        [RERUN, "--headless", "--screenshot-to", str(png), "--window-size", "1280x720", str(rrd)],
+        capture_output=True,
+        text=True,
+        timeout=180,
+        env=no_display(),
+    )
     assert r.returncode == 0 and png.is_file() and png.stat().st_size > 10_000, r.stderr[-2000:]
     share = _bright_share(png)
     if share > 0.003:
@@ -114,14 +130,20 @@ def _drawn(rrd: Path, png: Path, frame: int = 200) -> float:
 
 
 @needs_shared
-@pytest.mark.skipif(shutil.which("vulkaninfo") is None and not Path("/usr/share/vulkan/icd.d").is_dir(),
-                    reason="needs Mesa's Vulkan drivers (installed by .ci/run)")
+@pytest.mark.skipif(
+    shutil.which("vulkaninfo") is None and not Path("/usr/share/vulkan/icd.d").is_dir(),
+    reason="needs Mesa's Vulkan drivers (installed by .ci/run)",
+)
 def test_a_real_viewer_renders_the_monitor_and_compare_recordings(demo, tmp_path):
     path, _ = demo
     assert _drawn(path, tmp_path / "monitor.png") > 0.003  # skeletons drawn, not a blank view (measured ~2%)
     cmp = tmp_path / "cmp.rrd"
-    r = subprocess.run([KFM, "compare", str(DATA / "bvh" / "bandai_1_kick_normal_001.bvh"), "--rerun", "save", str(cmp)],
-                       capture_output=True, text=True, timeout=120)
+    r = subprocess.run(
+        [KFM, "compare", str(DATA / "bvh" / "bandai_1_kick_normal_001.bvh"), "--rerun", "save", str(cmp)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert r.returncode == 0, r.stderr
     assert r.stdout.startswith("LRI keyframes:") and "Cartesian keyframes:" in r.stdout
     data = read_rrd(cmp)
@@ -150,9 +172,11 @@ def test_monitor_rerun_flag_and_help():
 
 
 def test_the_processor_never_imports_rerun():
-    code = ("import sys, numpy as np; from replay import load_motion; from replay.data import DEMO_CLIP; "
-            "from stream import KeyframeProcessor; m = load_motion(DEMO_CLIP); p = KeyframeProcessor(m.skeleton, m.fps); "
-            "p.learn_many(m.positions); p.flush(); print('rerun' in sys.modules)")
+    code = (
+        "import sys, numpy as np; from replay import load_motion; from replay.data import DEMO_CLIP; "
+        "from stream import KeyframeProcessor; m = load_motion(DEMO_CLIP); p = KeyframeProcessor(m.skeleton, m.fps); "
+        "p.learn_many(m.positions); p.flush(); print('rerun' in sys.modules)"
+    )
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert r.stdout.strip() == "False", r.stderr
 
@@ -165,9 +189,26 @@ def test_serve_binds_loopback_and_ends_with_the_monitor():
         s.bind(("127.0.0.1", 0))
         grpc_port = s.getsockname()[1]
     mocap = f"tcp://127.0.0.1:{grpc_port + 1 if grpc_port < 65000 else grpc_port - 1}"
-    mon = subprocess.Popen([KFM, "monitor", "--zmq", mocap, "--events", "", "--until-end", "--stats-every", "0",
-                            "--rerun", "serve", str(grpc_port)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                           text=True, env=no_display())
+    mon = subprocess.Popen(
+        [
+            KFM,
+            "monitor",
+            "--zmq",
+            mocap,
+            "--events",
+            "",
+            "--until-end",
+            "--stats-every",
+            "0",
+            "--rerun",
+            "serve",
+            str(grpc_port),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=no_display(),
+    )
     try:
         line = mon.stderr.readline()
         assert f"serving rerun+http://127.0.0.1:{grpc_port}/proxy" in line and "http://127.0.0.1:9090/" in line
@@ -180,8 +221,12 @@ def test_serve_binds_loopback_and_ends_with_the_monitor():
             except OSError:
                 assert time.monotonic() < deadline, "no web viewer on 127.0.0.1:9090"
                 time.sleep(0.2)
-        r = subprocess.run([KFM, "replay", str(ROOT / "replay" / "data" / "cmu_16_15_mb75.bvh"), "--zmq", mocap,
-                            "--speed", "8"], capture_output=True, text=True, timeout=120)
+        r = subprocess.run(
+            [KFM, "replay", str(ROOT / "replay" / "data" / "cmu_16_15_mb75.bvh"), "--zmq", mocap, "--speed", "8"],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
         assert r.returncode == 0, r.stderr
         mon.wait(60)
         assert mon.returncode == 0

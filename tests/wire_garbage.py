@@ -12,8 +12,17 @@ import numpy as np
 
 from replay import protocol
 
-FRAME_HEADER = {"v": 1, "type": "frame", "stream": "walk", "instance": 7, "seq": 3, "time": 0.025, "fps": 120.0,
-                "skeleton_id": 99, "joints": 2}
+FRAME_HEADER = {
+    "v": 1,
+    "type": "frame",
+    "stream": "walk",
+    "instance": 7,
+    "seq": 3,
+    "time": 0.025,
+    "fps": 120.0,
+    "skeleton_id": 99,
+    "joints": 2,
+}
 END_HEADER = {"v": 1, "type": "end", "stream": "walk", "instance": 7, "seq": 3}
 PAYLOAD = struct.pack("<6f", 0, 1, 0, 0, 2, 0)
 
@@ -21,8 +30,9 @@ PAYLOAD = struct.pack("<6f", 0, 1, 0, 0, 2, 0)
 def skeleton_header() -> dict:
     from replay.skeleton import Skeleton
 
-    sk = Skeleton(("hips", "head"), np.array([-1, 0]), np.array([[0.0, 0, 0], [0, 1.5, 0]]), ((), ()),
-                  np.array([False, True]))
+    sk = Skeleton(
+        ("hips", "head"), np.array([-1, 0]), np.array([[0.0, 0, 0], [0, 1.5, 0]]), ((), ()), np.array([False, True])
+    )
     return protocol.skeleton_header("walk", 7, sk, 120.0, "m", 1.0)
 
 
@@ -57,8 +67,16 @@ def zmq_garbage() -> dict[str, list[bytes]]:
     out["frame stream empty"] = _frame_with("stream", '""')
     out["frame stream list"] = _frame_with("stream", "[1]")
     out["frame stream 10k chars"] = _frame_with("stream", json.dumps("w" * 10_000))
-    out["frame payload nan"] = [b"mocap.frame.walk", _raw(json.dumps(FRAME_HEADER)), struct.pack("<6f", *[float("nan")] * 6)]
-    out["frame payload 3e38"] = [b"mocap.frame.walk", _raw(json.dumps(FRAME_HEADER)), struct.pack("<6f", 3e38, 0, 0, 0, 0, 0)]
+    out["frame payload nan"] = [
+        b"mocap.frame.walk",
+        _raw(json.dumps(FRAME_HEADER)),
+        struct.pack("<6f", *[float("nan")] * 6),
+    ]
+    out["frame payload 3e38"] = [
+        b"mocap.frame.walk",
+        _raw(json.dumps(FRAME_HEADER)),
+        struct.pack("<6f", 3e38, 0, 0, 0, 0, 0),
+    ]
     out["frame payload short"] = [b"mocap.frame.walk", _raw(json.dumps(FRAME_HEADER)), PAYLOAD[:-1]]
     out["frame joints 0"] = _frame_with("joints", "0")
     out["frame two parts"] = [b"mocap.frame.walk", _raw(json.dumps(FRAME_HEADER))]
@@ -75,8 +93,10 @@ def zmq_garbage() -> dict[str, list[bytes]]:
     out["one part"] = [b"mocap.frame.walk"]
     out["random bytes"] = [bytes(range(256)), bytes(range(255, -1, -1)), b"\0" * 24]
     out["end seq Infinity"] = [b"mocap.end.walk", _raw(json.dumps(END_HEADER).replace('"seq": 3', '"seq": Infinity'))]
-    out["end instance 1e400"] = [b"mocap.end.walk", _raw(json.dumps(END_HEADER).replace('"instance": 7',
-                                                                                      '"instance": 1e400'))]
+    out["end instance 1e400"] = [
+        b"mocap.end.walk",
+        _raw(json.dumps(END_HEADER).replace('"instance": 7', '"instance": 1e400')),
+    ]
     out["skeleton parent 2**70"] = _skeleton_with("parents", f"[-1, {2**70}]")
     out["skeleton parent after its joint"] = _skeleton_with("parents", "[-1, 1]")
     out["skeleton offset 2**1100"] = _skeleton_with("offsets", f"[[0, 0, 0], [0, {2**1100}, 0]]")
@@ -116,26 +136,50 @@ def osc_garbage() -> dict[str, bytes]:
     deep = "[" * 50_000
     text = json.dumps(skeleton_header(), separators=(",", ":"))
     return {
-        "frame seq negative": msg("/mocap/frame", ("s", "walk"), ("i", -1), ("f", 0.0), ("b", blob), ("i", 7), ("i", 99)),
-        "frame time nan": msg("/mocap/frame", ("s", "walk"), ("i", 1), ("f", float("nan")), ("b", blob), ("i", 7),
-                              ("i", 99)),
-        "frame instance negative": msg("/mocap/frame", ("s", "walk"), ("i", 1), ("f", 0.0), ("b", blob), ("i", -7),
-                                       ("i", 99)),
-        "frame blob 13 bytes": msg("/mocap/frame", ("s", "walk"), ("i", 1), ("f", 0.0), ("b", blob + b"x"), ("i", 7),
-                                   ("i", 99)),
-        "frame blob empty": (_osc_str("/mocap/frame") + _osc_str(",sifbii") + _osc_str("walk")
-                             + struct.pack(">ifiii", 1, 0.0, 0, 7, 99)),
-        "frame blob inf": msg("/mocap/frame", ("s", "walk"), ("i", 1), ("f", 0.0),
-                              ("b", struct.pack("<6f", float("inf"), 0, 0, 0, 0, 0)), ("i", 7), ("i", 99)),
+        "frame seq negative": msg(
+            "/mocap/frame", ("s", "walk"), ("i", -1), ("f", 0.0), ("b", blob), ("i", 7), ("i", 99)
+        ),
+        "frame time nan": msg(
+            "/mocap/frame", ("s", "walk"), ("i", 1), ("f", float("nan")), ("b", blob), ("i", 7), ("i", 99)
+        ),
+        "frame instance negative": msg(
+            "/mocap/frame", ("s", "walk"), ("i", 1), ("f", 0.0), ("b", blob), ("i", -7), ("i", 99)
+        ),
+        "frame blob 13 bytes": msg(
+            "/mocap/frame", ("s", "walk"), ("i", 1), ("f", 0.0), ("b", blob + b"x"), ("i", 7), ("i", 99)
+        ),
+        "frame blob empty": (
+            _osc_str("/mocap/frame") + _osc_str(",sifbii") + _osc_str("walk") + struct.pack(">ifiii", 1, 0.0, 0, 7, 99)
+        ),
+        "frame blob inf": msg(
+            "/mocap/frame",
+            ("s", "walk"),
+            ("i", 1),
+            ("f", 0.0),
+            ("b", struct.pack("<6f", float("inf"), 0, 0, 0, 0, 0)),
+            ("i", 7),
+            ("i", 99),
+        ),
         "frame stream empty": msg("/mocap/frame", ("s", ""), ("i", 1), ("f", 0.0), ("b", blob), ("i", 7), ("i", 99)),
-        "frame wrong types": msg("/mocap/frame", ("s", "walk"), ("f", 1.0), ("f", 0.0), ("b", blob), ("i", 7), ("i", 99)),
+        "frame wrong types": msg(
+            "/mocap/frame", ("s", "walk"), ("f", 1.0), ("f", 0.0), ("b", blob), ("i", 7), ("i", 99)
+        ),
         "end seq negative": msg("/mocap/end", ("s", "walk"), ("i", 7), ("i", -3)),
-        "skeleton part out of range": msg("/mocap/skeleton", ("s", "walk"), ("i", 7), ("i", 1), ("i", 3), ("i", 2),
-                                          ("s", "{}")),
-        "skeleton deeply nested": msg("/mocap/skeleton", ("s", "walk"), ("i", 7), ("i", 1), ("i", 0), ("i", 1),
-                                      ("s", deep)),
-        "skeleton fps 1e7": msg("/mocap/skeleton", ("s", "walk"), ("i", 7), ("i", 1), ("i", 0), ("i", 1),
-                                ("s", text.replace('"fps":120.0', '"fps":1e7'))),
+        "skeleton part out of range": msg(
+            "/mocap/skeleton", ("s", "walk"), ("i", 7), ("i", 1), ("i", 3), ("i", 2), ("s", "{}")
+        ),
+        "skeleton deeply nested": msg(
+            "/mocap/skeleton", ("s", "walk"), ("i", 7), ("i", 1), ("i", 0), ("i", 1), ("s", deep)
+        ),
+        "skeleton fps 1e7": msg(
+            "/mocap/skeleton",
+            ("s", "walk"),
+            ("i", 7),
+            ("i", 1),
+            ("i", 0),
+            ("i", 1),
+            ("s", text.replace('"fps":120.0', '"fps":1e7')),
+        ),
         "skeleton not json": msg("/mocap/skeleton", ("s", "walk"), ("i", 7), ("i", 1), ("i", 0), ("i", 1), ("s", "{")),
         "unknown address": msg("/mocap/frames", ("s", "walk")),
         "truncated": msg("/mocap/frame", ("s", "walk"), ("i", 1), ("f", 0.0), ("b", blob), ("i", 7), ("i", 99))[:-6],

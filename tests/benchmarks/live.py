@@ -87,14 +87,21 @@ class Monitoring:
         self.stop = threading.Event()
         started = threading.Event()
         cfg = ServerConfig(zmq=self.endpoint, events=f"tcp://127.0.0.1:{free_port()}", until_end=True, stats_every=0)
-        self.thread = threading.Thread(target=serve, args=(self.monitor, cfg),
-                                       kwargs=dict(stop=self.stop, ready=lambda b: started.set(), log=lambda s: None))
+        self.thread = threading.Thread(
+            target=serve,
+            args=(self.monitor, cfg),
+            kwargs=dict(stop=self.stop, ready=lambda b: started.set(), log=lambda s: None),
+        )
         self.thread.start()
         started.wait(30)
 
     def replay(self, *args: str) -> subprocess.Popen:
-        return subprocess.Popen([KFM, "replay", str(CLIP), "--zmq", self.endpoint, *args],
-                                stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+        return subprocess.Popen(
+            [KFM, "replay", str(CLIP), "--zmq", self.endpoint, *args],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
 
     def finish(self, procs, timeout=600.0):
         for p in procs:
@@ -115,10 +122,13 @@ def bench_end_to_end(frames: int) -> bool:
     c = m.counts
     s = m.streams["fast"]
     rate = c.frames / (s.last_time - s.first_time)
-    ok = report(f"end to end over ZeroMQ, --speed 0, {frames:,} frames", f"{rate:,.0f} fr/s", ">= 20,000",
-                rate >= 20_000)
-    return ok & report("  gaps / decode errors", f"{c.gaps} / {c.decode_errors}", "0", c.gaps == 0 and
-                       c.frames == frames) and time.perf_counter() - t0 > 0
+    ok = report(
+        f"end to end over ZeroMQ, --speed 0, {frames:,} frames", f"{rate:,.0f} fr/s", ">= 20,000", rate >= 20_000
+    )
+    return (
+        ok & report("  gaps / decode errors", f"{c.gaps} / {c.decode_errors}", "0", c.gaps == 0 and c.frames == frames)
+        and time.perf_counter() - t0 > 0
+    )
 
 
 def bench_paced(seconds: float, rrd: str | None = None) -> bool:
@@ -126,8 +136,12 @@ def bench_paced(seconds: float, rrd: str | None = None) -> bool:
     m = mon.finish([mon.replay("--speed", "1", "--frames", str(int(seconds * 120)), "--stream", "paced")])
     p50, p99 = m.latency.quantile(0.5), m.latency.quantile(0.99)
     label = "with the Rerun sink (saving an .rrd)" if rrd else ""
-    return report(f"paced at 120 Hz, {seconds:g} s{', ' + label if label else ''}: latency p50 / p99",
-                  f"{p50 * 1e3:.3f} / {p99 * 1e3:.3f} ms", "" if rrd else "p99 <= 2 ms", rrd is not None or p99 <= 0.002)
+    return report(
+        f"paced at 120 Hz, {seconds:g} s{', ' + label if label else ''}: latency p50 / p99",
+        f"{p50 * 1e3:.3f} / {p99 * 1e3:.3f} ms",
+        "" if rrd else "p99 <= 2 ms",
+        rrd is not None or p99 <= 0.002,
+    )
 
 
 def bench_rerun_throughput(frames: int, rrd: str) -> bool:
@@ -135,14 +149,14 @@ def bench_rerun_throughput(frames: int, rrd: str) -> bool:
     m = mon.finish([mon.replay("--speed", "0", "--loop", "--frames", str(frames), "--stream", "fast")])
     s = m.streams["fast"]
     rate = m.counts.frames / (s.last_time - s.first_time)
-    return report(f"  with the Rerun sink, --speed 0, {frames:,} frames", f"{rate:,.0f} fr/s", ">= 120 (real time)",
-                  rate >= 120)
+    return report(
+        f"  with the Rerun sink, --speed 0, {frames:,} frames", f"{rate:,.0f} fr/s", ">= 120 (real time)", rate >= 120
+    )
 
 
 def bench_streams(n: int, seconds: float) -> bool:
     mon = Monitoring()
-    procs = [mon.replay("--speed", "1", "--frames", str(int(seconds * 120)), "--stream", f"s{i:02d}")
-             for i in range(n)]
+    procs = [mon.replay("--speed", "1", "--frames", str(int(seconds * 120)), "--stream", f"s{i:02d}") for i in range(n)]
     m = mon.finish(procs)
     c = m.counts
     ok = c.gaps == 0 and c.ended == n and c.frames == n * int(seconds * 120)
@@ -167,15 +181,23 @@ def bench_memory(minutes: float) -> bool:
     samples.append((m.counts.frames, rss_mb()))
     after_warmup = next(r for f, r in samples if f >= 20_000)
     growth = samples[-1][1] - after_warmup
-    return report(f"{minutes:g} min of 120 Hz stream at x100 ({frames:,} frames): RSS growth", f"{growth:+.1f} MB",
-                  "<= 10 MB", growth <= 10 and m.counts.frames == frames)
+    return report(
+        f"{minutes:g} min of 120 Hz stream at x100 ({frames:,} frames): RSS growth",
+        f"{growth:+.1f} MB",
+        "<= 10 MB",
+        growth <= 10 and m.counts.frames == frames,
+    )
 
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--quick", action="store_true", help="shorter runs")
-    parser.add_argument("--selector", choices=("error", "thesis"), default="error",
-                        help="the processors' keyframe selector (default error)")
+    parser.add_argument(
+        "--selector",
+        choices=("error", "thesis"),
+        default="error",
+        help="the processors' keyframe selector (default error)",
+    )
     args = parser.parse_args(argv)
     global SELECTOR
     SELECTOR = args.selector

@@ -92,9 +92,14 @@ def bench_optimal() -> bool:
     t0 = time.perf_counter()
     path = optimal_path(p, k)
     t = time.perf_counter() - t0
-    ok = report(f"optimal: {m.n_frames} frames, k={k} (5%)", f"{t:.2f} s", "<= 10 s", t <= 10 and len(path.keys(k)) == k)
-    for name, fn in (("uniform", lambda: uniform(m.n_frames, k)), ("greedy", lambda: greedy(p, k)),
-                     ("minimax", lambda: minimax(p, k))):
+    ok = report(
+        f"optimal: {m.n_frames} frames, k={k} (5%)", f"{t:.2f} s", "<= 10 s", t <= 10 and len(path.keys(k)) == k
+    )
+    for name, fn in (
+        ("uniform", lambda: uniform(m.n_frames, k)),
+        ("greedy", lambda: greedy(p, k)),
+        ("minimax", lambda: minimax(p, k)),
+    ):
         t = best_of(fn, 3)
         report(f"{name}: same clip and k", f"{t * 1e3:.0f} ms", "", True)
     return ok

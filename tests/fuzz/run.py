@@ -39,9 +39,19 @@ def main() -> int:
     for k, seed in enumerate(seeds(target)):
         (corpus / f"seed-{k}").write_bytes(seed)
     one = TARGETS[target]
-    atheris.Setup([sys.argv[0], str(corpus), f"-max_total_time={seconds}", "-timeout=10", "-rss_limit_mb=2048",
-                   "-max_len=65536", f"-artifact_prefix={crashes}/", "-print_final_stats=1"],
-                  lambda data: one(bytes(data)))
+    atheris.Setup(
+        [
+            sys.argv[0],
+            str(corpus),
+            f"-max_total_time={seconds}",
+            "-timeout=10",
+            "-rss_limit_mb=2048",
+            "-max_len=65536",
+            f"-artifact_prefix={crashes}/",
+            "-print_final_stats=1",
+        ],
+        lambda data: one(bytes(data)),
+    )
     atheris.Fuzz()
     return 0
 

@@ -120,15 +120,22 @@ def seeds(target: str) -> list[bytes]:
         import sys
 
         sys.path.insert(0, str(here))
-        from replay import protocol
-        from wire_garbage import END_HEADER, FRAME_HEADER, PAYLOAD, skeleton_header
-
         import json
 
+        from wire_garbage import END_HEADER, FRAME_HEADER, PAYLOAD, skeleton_header
+
+        from replay import protocol
+
         h = skeleton_header()
-        zmq = [protocol.encode_skeleton(h), [b"mocap.frame.walk", json.dumps(FRAME_HEADER).encode(), PAYLOAD],
-               [b"mocap.end.walk", json.dumps(END_HEADER).encode()]]
-        osc = [protocol.skeleton_osc(h, limit=300),
-               [protocol.frame_osc("walk", 7, 3, 120.0, 99, np.zeros((2, 3)))], [protocol.end_osc("walk", 7, 3)]]
+        zmq = [
+            protocol.encode_skeleton(h),
+            [b"mocap.frame.walk", json.dumps(FRAME_HEADER).encode(), PAYLOAD],
+            [b"mocap.end.walk", json.dumps(END_HEADER).encode()],
+        ]
+        osc = [
+            protocol.skeleton_osc(h, limit=300),
+            [protocol.frame_osc("walk", 7, 3, 120.0, 99, np.zeros((2, 3)))],
+            [protocol.end_osc("walk", 7, 3)],
+        ]
         return [b"\0" + SPLIT.join(m) for m in zmq] + [b"\1" + SPLIT.join(d) for d in osc]
     raise KeyError(target)
