@@ -27,6 +27,7 @@ from numpy.typing import NDArray
 __all__ = [
     "IDENTITY_QUAT",
     "depth_levels",
+    "euler_components",
     "euler_to_quat",
     "forward_kinematics",
     "forward_kinematics_components",

@@ -24,9 +24,14 @@ from replay.asfamc import AMC_DEFAULT_FPS
 from replay.limits import MAX_FPS, MIN_FPS
 
 from . import __version__
+from .processor import ProcessorConfig
+from .server import ServerConfig
 from .thesis import FEATURES, Keyframes, extract_keyframes
 
 __all__ = ["main"]
+
+#: The live processor's defaults, which the flags show and use (one place: ProcessorConfig).
+DEFAULTS = ProcessorConfig()
 
 
 class UsageError(Exception):
@@ -177,8 +182,12 @@ def _replay(args: argparse.Namespace) -> int:
             sender: OscSender | ZmqSender = OscSender(*parse_host_port(args.osc))
         except ValueError as e:
             raise UsageError(f"--osc: {e}") from None
-        if m.skeleton.n_joints > 118:
-            raise UsageError(f"{args.file}: {m.skeleton.n_joints} joints do not fit a safe OSC datagram; use --zmq")
+        from replay import protocol
+
+        try:  # the protocol knows what fits a datagram
+            protocol.frame_osc(args.stream, 0, 0, m.fps, 0, m.positions[0])
+        except ValueError as e:
+            raise UsageError(f"{args.file}: {e}; use --zmq") from None
     else:
         import zmq
 
@@ -223,8 +232,6 @@ def _endpoint_hint(endpoint: str) -> str:
 
 
 def _processor_config(args: argparse.Namespace):
-    from .processor import ProcessorConfig
-
     if args.max_latency >= ProcessorConfig.max_span:
         raise UsageError(
             f"--max-latency must be under {ProcessorConfig.max_span:g} s (the longest interval between "
@@ -254,10 +261,11 @@ def _add_selector_args(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--key-error",
-        type=float,
-        default=0.01,
+        type=POSITIVE,
+        default=DEFAULTS.key_error,
         metavar="F",
-        help="the error selector's price of a key, as a fraction of body height (default 0.01; larger: fewer keys)",
+        help=f"the error selector's price of a key, as a fraction of body height (default {DEFAULTS.key_error:g}; "
+        "larger: fewer keys)",
     )
 
 
@@ -316,8 +324,6 @@ def _evaluate(args: argparse.Namespace) -> int:
             import matplotlib  # noqa: F401
         except ImportError:
             raise UsageError("--plot needs matplotlib: pip install 'kfm[plot]' (make eval installs it)") from None
-    from .processor import ProcessorConfig
-
     if args.max_latency >= ProcessorConfig.max_span:
         raise UsageError(f"--max-latency must be under {ProcessorConfig.max_span:g} s, not {args.max_latency:g}")
     stream_config = ProcessorConfig(max_latency=args.max_latency, key_error=args.key_error)
@@ -378,7 +384,7 @@ def _monitor(args: argparse.Namespace) -> int:
     from replay.replayer import DEFAULT_ZMQ, parse_host_port
 
     from .monitor import Monitor
-    from .server import ServerConfig, serve
+    from .server import serve
 
     events_osc = None
     if args.events_osc:
@@ -559,7 +565,7 @@ def _demo(args: argparse.Namespace) -> int:
     from replay.replayer import Replayer, ZmqSender
 
     from .monitor import Monitor
-    from .server import ServerConfig, serve
+    from .server import serve
     from .viewer import RerunSink, open_hint
 
     m = load_motion(DEMO_CLIP)
@@ -689,10 +695,18 @@ def build_parser() -> argparse.ArgumentParser:
         help="also draw error against keyframe ratio (2.5, 5, 10, 20%%) per method (needs matplotlib)",
     )
     p.add_argument(
-        "--max-latency", type=POSITIVE, default=1.0, metavar="S", help="the stream methods' --max-latency (default 1)"
+        "--max-latency",
+        type=POSITIVE,
+        default=DEFAULTS.max_latency,
+        metavar="S",
+        help=f"the stream methods' --max-latency (default {DEFAULTS.max_latency:g})",
     )
     p.add_argument(
-        "--key-error", type=POSITIVE, default=0.01, metavar="F", help="the stream method's --key-error (default 0.01)"
+        "--key-error",
+        type=POSITIVE,
+        default=DEFAULTS.key_error,
+        metavar="F",
+        help=f"the stream method's --key-error (default {DEFAULTS.key_error:g})",
     )
     p.add_argument("-q", "--quiet", action="store_true", help="only the summary, not a table per clip")
     p.set_defaults(run=_evaluate)
@@ -751,17 +765,35 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"bind this ZeroMQ endpoint for keyframe events (default {DEFAULT_EVENTS}; '' for none)",
     )
     p.add_argument("--events-osc", metavar="HOST:PORT", help="also send /keyframe OSC messages there")
-    p.add_argument("-k", type=POSITIVE_INT, default=8, help="clusters per stream (default 8)")
-    p.add_argument("--refit", type=POSITIVE, default=2.0, metavar="S", help="seconds of stream between model updates")
+    p.add_argument("-k", type=POSITIVE_INT, default=DEFAULTS.k, help=f"clusters per stream (default {DEFAULTS.k})")
     p.add_argument(
-        "--max-latency", type=POSITIVE, default=1.0, metavar="S", help="longest wait for an event (default 1)"
+        "--refit",
+        type=POSITIVE,
+        default=DEFAULTS.refit,
+        metavar="S",
+        help=f"seconds of stream between model updates (default {DEFAULTS.refit:g})",
     )
     p.add_argument(
-        "--persist", type=POSITIVE_INT, default=3, metavar="N", help="frames a cluster change must hold (default 3)"
+        "--max-latency",
+        type=POSITIVE,
+        default=DEFAULTS.max_latency,
+        metavar="S",
+        help=f"longest wait for an event (default {DEFAULTS.max_latency:g})",
     )
-    p.add_argument("--seed", type=SEED, default=0, help="MiniBatchKMeans seed")
     p.add_argument(
-        "--stats-every", type=NON_NEGATIVE, default=5.0, metavar="S", help="seconds between count lines (0: at exit)"
+        "--persist",
+        type=POSITIVE_INT,
+        default=DEFAULTS.persist,
+        metavar="N",
+        help=f"frames a cluster change must hold (default {DEFAULTS.persist})",
+    )
+    p.add_argument("--seed", type=SEED, default=DEFAULTS.seed, help=f"MiniBatchKMeans seed (default {DEFAULTS.seed})")
+    p.add_argument(
+        "--stats-every",
+        type=NON_NEGATIVE,
+        default=ServerConfig.stats_every,
+        metavar="S",
+        help=f"seconds between count lines (0: at exit; default {ServerConfig.stats_every:g})",
     )
     p.add_argument("--print-events", action="store_true", help="also print events (without poses) as JSON lines")
     p.add_argument("--until-end", action="store_true", help="exit when every stream seen has ended")
@@ -806,11 +838,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--rerun", nargs="+", metavar="MODE", help=f"{rerun_help} (default: spawn with a display, else save)"
     )
-    p.add_argument("-k", type=POSITIVE_INT, default=8, help="clusters, default 8")
-    p.add_argument("--refit", type=POSITIVE, default=2.0, metavar="S", help=argparse.SUPPRESS)
-    p.add_argument("--max-latency", type=POSITIVE, default=1.0, metavar="S", help=argparse.SUPPRESS)
-    p.add_argument("--persist", type=POSITIVE_INT, default=3, metavar="N", help=argparse.SUPPRESS)
-    p.add_argument("--seed", type=SEED, default=0, help=argparse.SUPPRESS)
+    p.add_argument("-k", type=POSITIVE_INT, default=DEFAULTS.k, help=f"clusters, default {DEFAULTS.k}")
+    p.add_argument("--refit", type=POSITIVE, default=DEFAULTS.refit, metavar="S", help=argparse.SUPPRESS)
+    p.add_argument("--max-latency", type=POSITIVE, default=DEFAULTS.max_latency, metavar="S", help=argparse.SUPPRESS)
+    p.add_argument("--persist", type=POSITIVE_INT, default=DEFAULTS.persist, metavar="N", help=argparse.SUPPRESS)
+    p.add_argument("--seed", type=SEED, default=DEFAULTS.seed, help=argparse.SUPPRESS)
     _add_selector_args(p)
     p.set_defaults(run=_demo)
 

@@ -224,14 +224,7 @@ class LRI:
         degree = np.array([len(n) for n in neighbours])
         self.degree = degree
 
-        rest = self._rest_positions()
-        # unit fallback directions for coincident joints: the rest-pose bone
-        rest_dir = np.zeros((nv, 3))
-        for k in range(nv):
-            if parent[k] >= 0:
-                rest_dir[k] = rest[k] - rest[parent[k]]
-        rest_dir = _unit(rest_dir, np.array([0.0, 1.0, 0.0]))
-        self._rest_dir = rest_dir
+        rest = self._rest = self._rest_positions()
 
         # branching joints: fan pairs in rest-pose angular order
         branch = np.flatnonzero(degree >= 3)
@@ -325,7 +318,7 @@ class LRI:
         pairs = np.array(list(edges), dtype=np.intp).reshape(-1, 2)
         self._e_from, self._e_to = pairs[:, 0], pairs[:, 1]
         # fallback direction of a zero-length edge: the rest pose's
-        rest = self._rest_positions()
+        rest = self._rest
         d = rest[self._e_to] - rest[self._e_from]
         n = np.linalg.norm(d, axis=1, keepdims=True)
         d = np.where(n > _EPS, d / np.where(n > _EPS, n, 1.0), np.array([0.0, 1.0, 0.0]))

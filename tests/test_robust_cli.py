@@ -66,6 +66,8 @@ def test_extract_json_to_stdout_prints_the_json_alone():
         (["monitor", "-k", "0"], "argument -k: expected a whole number of at least 1"),
         (["monitor", "--max-latency", "3"], "--max-latency must be under 2 s"),
         (["monitor", "--refit", "0"], "argument --refit: expected a positive number"),
+        (["monitor", "--key-error", "0"], "argument --key-error: expected a positive number"),
+        (["demo", "--key-error", "-1"], "argument --key-error: expected a positive number"),
         (["info", DEMO_CLIP, "--fps", "1e7"], "argument --fps: expected a frame rate from 0.1 to 10000 Hz"),
         (["info", DEMO_CLIP, "--asf", "missing.asf"], "--asf is for .amc trials"),
         (["monitor", "--rerun", "save", "/nonexistent/x.rrd"], "cannot save /nonexistent/x.rrd: /nonexistent is not"),
@@ -245,3 +247,13 @@ def test_every_command_ends_within_2_s_of_sigint_or_sigterm(mode, sig, silent_vi
     print(f"{mode} {sig!r}: ended {elapsed:.2f} s after the signal")
     assert elapsed < 2.0, (mode, elapsed, rest)
     assert "Traceback" not in rest, rest
+
+
+def test_replay_over_osc_refuses_a_skeleton_too_big_for_a_safe_datagram(tmp_path):
+    n = 130  # the protocol's limit is 118 joints for a 1472-byte datagram
+    body = "".join(f"JOINT j{k}\n{{\nOFFSET 0 1 0\nCHANNELS 1 Zrotation\n" for k in range(n))
+    text = "HIERARCHY\nROOT r\n{\nOFFSET 0 0 0\nCHANNELS 3 Xposition Yposition Zposition\n" + body + "}\n" * (n + 1)
+    big = tmp_path / "big.bvh"
+    big.write_text(text + "MOTION\nFrames: 1\nFrame Time: 0.01\n" + "0 " * (n + 3) + "\n")
+    line = one_line_error(kfm("replay", big, "--osc", f"127.0.0.1:{free_port()}"))
+    assert f"{big}: a frame of {n + 1} joints takes" in line and line.endswith("use --zmq")
