@@ -23,8 +23,8 @@ def main(argv=None):
     def show(events):
         for e in events:
             print(
-                f"keyframe {e['seq']:>5} at {e['time']:7.3f} s  cluster {e['cluster']}  "
-                f"segment {e['segment_start']}-{e['segment_end']}  decided {e['latency_frames']} frames later"
+                f"keyframe {e.seq:>5} at {e.time:7.3f} s  cluster {e.cluster}  "
+                f"segment {e.segment_start}-{e.segment_end}  decided {e.latency_frames} frames later"
             )
 
     for start in range(0, motion.n_frames, args.batch):

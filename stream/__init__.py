@@ -5,6 +5,7 @@ monitor, the ``kfm`` CLI.
 """
 
 from .cartesian import Cartesian
+from .events import KeyframeEvent
 from .lri import BLEND, LRI, feature_graph, feature_joints
 from .processor import KeyframeProcessor, ProcessorConfig
 from .reduction import PCA, components_for, fit_pca, standardize
@@ -17,6 +18,7 @@ __all__ = [
     "BLEND",
     "Cartesian",
     "FEATURES",
+    "KeyframeEvent",
     "KeyframeProcessor",
     "Keyframes",
     "LRI",

@@ -24,6 +24,7 @@ from replay.asfamc import AMC_DEFAULT_FPS
 from replay.limits import MAX_FPS, MIN_FPS
 
 from . import __version__
+from .events import KeyframeEvent
 from .processor import ProcessorConfig
 from .server import ServerConfig
 from .thesis import FEATURES, Keyframes, extract_keyframes
@@ -411,9 +412,9 @@ def _monitor(args: argparse.Namespace) -> int:
             f"kfm monitor: listening on {', '.join(f'{k} {v}' for k, v in bound.items())}", file=sys.stderr, flush=True
         )
 
-    def print_events(events: list[dict]) -> None:
+    def print_events(events: list[KeyframeEvent]) -> None:
         for e in events:
-            print(json.dumps({k: v for k, v in e.items() if k != "pose"}), flush=True)
+            print(json.dumps({k: v for k, v in e.to_json().items() if k != "pose"}), flush=True)
 
     import zmq
 
@@ -575,7 +576,7 @@ def _demo(args: argparse.Namespace) -> int:
     config = _processor_config(args)
     rec, where = _open_viewer(mode, arg, blueprint_streams=["demo"])
     sink = RerunSink(rec) if rec is not None else None
-    events: list[dict] = []
+    events: list[KeyframeEvent] = []
     monitor = Monitor(config, sink=sink)
     bound: dict = {}
     started, stop = threading.Event(), threading.Event()
@@ -621,10 +622,10 @@ def _demo(args: argparse.Namespace) -> int:
         raise
     print(f"{'seq':>6} {'time (s)':>9} {'cluster':>8} {'score':>7} {'segment':>11} {'latency':>8}")
     for e in events:
-        score = "-" if e["score"] is None else f"{e['score']:.3f}"
+        score = "-" if e.score is None else f"{e.score:.3f}"
         print(
-            f"{e['seq']:>6} {e['time']:>9.3f} {e['cluster']:>8} {score:>7} "
-            f"{e['segment_start']:>5}-{e['segment_end']:<5} {e['latency_frames']:>5} fr"
+            f"{e.seq:>6} {e.time:>9.3f} {e.cluster:>8} {score:>7} "
+            f"{e.segment_start:>5}-{e.segment_end:<5} {e.latency_frames:>5} fr"
         )
     print(f"kfm demo: {len(events)} keyframes; {monitor.summary()}", file=sys.stderr)
     if mode == "save" and rec is not None:

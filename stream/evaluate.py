@@ -52,7 +52,7 @@ def stream_keys(motion: Motion, selector: str = "error", config=None) -> NDArray
     config = replace(config or ProcessorConfig(), selector=selector)
     proc = KeyframeProcessor(motion.skeleton, motion.fps, config=config)
     events = proc.learn_many(motion.positions) + proc.flush()
-    return np.unique(np.array([e["seq"] for e in events], dtype=np.intp))
+    return np.unique(np.array([e.seq for e in events], dtype=np.intp))
 
 
 def select(method: str, motion: Motion, k: int, joints: NDArray, stream_config=None) -> NDArray:

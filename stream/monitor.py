@@ -39,6 +39,7 @@ import numpy as np
 from replay import protocol
 from replay.protocol import EndMessage, FrameMessage, ProtocolError, SkeletonMessage
 
+from .events import KeyframeEvent
 from .processor import MAX_PROCESSOR_BYTES, KeyframeProcessor, ProcessorConfig
 
 __all__ = ["MAX_STREAMS", "MEMORY_BUDGET", "Counts", "LatencyHistogram", "Monitor"]
@@ -305,7 +306,7 @@ class Monitor:
                 del self.streams[s.name]
             return None
 
-    def _emit(self, s: _Stream, events: list[dict]) -> None:
+    def _emit(self, s: _Stream, events: list[KeyframeEvent]) -> None:
         if events:
             s.events += len(events)
             self.counts.events += len(events)

@@ -43,10 +43,8 @@ Memory is bounded: the frames since the last refit, a ring of the last
 frames since its last committed key (at most ``max_span`` and
 ``max_latency`` worth).
 
-Events are dicts, the JSON of the wire protocol::
-
-    stream, seq, time, cluster, score, segment_start, segment_end,
-    latency_frames, latency_ms, pose ((J, 3) list, file units), instance
+Events are :class:`~stream.events.KeyframeEvent` values; ``to_json()`` is the
+wire protocol's object.
 """
 
 from __future__ import annotations
@@ -61,6 +59,7 @@ from numpy.typing import NDArray
 
 from replay.skeleton import Skeleton, body_height
 
+from .events import KeyframeEvent
 from .keyer import Keyer
 from .lri import LRI
 from .reduction import components_for
@@ -235,13 +234,15 @@ class KeyframeProcessor:
 
     # -- public API -----------------------------------------------------------------------
 
-    def learn_one(self, positions: NDArray, seq: int | None = None, arrival: float | None = None) -> list[dict]:
+    def learn_one(
+        self, positions: NDArray, seq: int | None = None, arrival: float | None = None
+    ) -> list[KeyframeEvent]:
         """One frame (J, 3); ``seq`` defaults to the next one."""
         return self.learn_many(
             np.asarray(positions)[None], None if seq is None else [seq], None if arrival is None else [arrival]
         )
 
-    def learn_many(self, positions: NDArray, seq=None, arrival=None) -> list[dict]:
+    def learn_many(self, positions: NDArray, seq=None, arrival=None) -> list[KeyframeEvent]:
         """Frames (n, J, 3) in increasing ``seq`` order (default: consecutive after the
         last); ``arrival`` (n,) perf_counter seconds, default now. Returns events."""
         positions = np.asarray(positions, dtype=np.float32)
@@ -258,7 +259,7 @@ class KeyframeProcessor:
             self._make_keyer(positions[0])
         self.last_seq = int(seq[-1])
         self.frames += n
-        events: list[dict] = []
+        events: list[KeyframeEvent] = []
         i = 0
         while i < n:  # split at refit boundaries, which fall at fixed frame counts
             target = self.refit_every if self._fitted else self.warmup
@@ -317,15 +318,15 @@ class KeyframeProcessor:
             self._last_key = key
         return out
 
-    def _label_backlog(self) -> list[dict]:
+    def _label_backlog(self) -> list[KeyframeEvent]:
         if not self._backlog:
             return []
         backlog, self._backlog = self._backlog, []
         return self._label(np.concatenate([b[0] for b in backlog]), np.concatenate([b[1] for b in backlog]))
 
-    def flush(self) -> list[dict]:
+    def flush(self) -> list[KeyframeEvent]:
         """End of stream: label what waits, close the open segment."""
-        events: list[dict] = []
+        events: list[KeyframeEvent] = []
         if not self._fitted and self._fit_n >= max(self.config.k, 2):
             self._refit()  # a stream shorter than the warm-up: fit on what there is
             events += self._label_backlog()
@@ -430,7 +431,7 @@ class KeyframeProcessor:
 
     # -- per frame ------------------------------------------------------------------------------
 
-    def _label(self, x: NDArray, seq: NDArray) -> list[dict]:
+    def _label(self, x: NDArray, seq: NDArray) -> list[KeyframeEvent]:
         """Project, label and score frames; push those whose score is known."""
         t = len(self._tail_seq)
         xs = np.concatenate([self._tail_x, x])
@@ -456,26 +457,26 @@ class KeyframeProcessor:
         self._tail_x, self._tail_seq, self._tail_label = xs[-2:], seqs[-2:], labels[-2:]
         return self._events(closed)
 
-    def _events(self, closed) -> list[dict]:
+    def _events(self, closed) -> list[KeyframeEvent]:
         now = _time.perf_counter()
         events = []
         for c in closed:
             slot = c.seq % self._ring_size
             assert self._ring_seq[slot] == c.seq, "keyframe left the ring before it was emitted"
             events.append(
-                {
-                    "stream": self.stream,
-                    "instance": self.instance,
-                    "seq": int(c.seq),
-                    "time": c.seq / self.fps,
-                    "cluster": int(c.cluster),
-                    "score": None if math.isnan(c.score) else round(float(c.score), 6),
-                    "segment_start": int(c.start),
-                    "segment_end": int(c.end),
-                    "latency_frames": int(c.decided + 1 - c.seq),
-                    "latency_ms": round((now - self._ring_arrival[slot]) * 1000.0, 3),
-                    "pose": self._ring_pos[slot].astype(float).round(4).tolist(),
-                }
+                KeyframeEvent(
+                    stream=self.stream,
+                    instance=self.instance,
+                    seq=int(c.seq),
+                    time=c.seq / self.fps,
+                    cluster=int(c.cluster),
+                    score=None if math.isnan(c.score) else round(float(c.score), 6),
+                    segment_start=int(c.start),
+                    segment_end=int(c.end),
+                    latency_frames=int(c.decided + 1 - c.seq),
+                    latency_ms=round((now - self._ring_arrival[slot]) * 1000.0, 3),
+                    pose=tuple(map(tuple, self._ring_pos[slot].astype(float).round(4).tolist())),
+                )
             )
         self.events += len(events)
         return events

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from replay import protocol
 from replay.replayer import HWM
 
+from .events import KeyframeEvent
 from .monitor import Monitor
 
 __all__ = ["DEFAULT_EVENTS", "ServerConfig", "serve"]
@@ -85,12 +86,13 @@ def serve(
         if cfg.events_osc:
             osc_out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
 
-        def publish(events: list[dict]) -> None:
+        def publish(events: list[KeyframeEvent]) -> None:
             for e in events:
+                doc = e.to_json()
                 if pub is not None:
-                    pub.send_multipart(protocol.encode_event(e))
+                    pub.send_multipart(protocol.encode_event(doc))
                 if osc_out is not None and cfg.events_osc is not None:
-                    osc_out.sendto(protocol.event_osc(e), cfg.events_osc)
+                    osc_out.sendto(protocol.event_osc(doc), cfg.events_osc)
             if also is not None:
                 also(events)
 

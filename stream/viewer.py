@@ -27,6 +27,8 @@ import time
 
 import numpy as np
 
+from .events import KeyframeEvent
+
 __all__ = ["RerunSink", "blueprint", "cluster_colours"]
 
 TRAIL = 24  # frames in the pose-space trail
@@ -265,30 +267,30 @@ class RerunSink:
             ),
         )
 
-    def events(self, events: list[dict]) -> None:
+    def events(self, events: list[KeyframeEvent]) -> None:
         rr, rec = self.rr, self.rec
         for e in events:
-            st = self.streams.get(e["stream"])
+            st = self.streams.get(e.stream)
             if st is None:
                 continue
-            self._flush(e["stream"])
-            rec.set_time("frame", sequence=int(e["seq"]))
-            rec.set_time("stream_time", duration=float(e["time"]))
-            pose = np.asarray(e["pose"]) * st["scale"]
+            self._flush(e.stream)
+            rec.set_time("frame", sequence=int(e.seq))
+            rec.set_time("stream_time", duration=float(e.time))
+            pose = np.asarray(e.pose) * st["scale"]
             rec.log(
-                f"{e['stream']}/keyframes/{st['keys']}",
+                f"{e.stream}/keyframes/{st['keys']}",
                 rr.Points3D(pose, keypoint_ids=np.arange(len(pose)), class_ids=np.ones(len(pose), dtype=np.uint16)),
             )
             st["keys"] += 1
-            score = "-" if e["score"] is None else f"{e['score']:.3f}"
+            score = "-" if e.score is None else f"{e.score:.3f}"
             rec.log(
-                f"{e['stream']}/log",
+                f"{e.stream}/log",
                 rr.TextLog(
-                    f"keyframe {e['seq']} t={e['time']:.3f}s cluster {e['cluster']} score {score} "
-                    f"segment {e['segment_start']}-{e['segment_end']} latency {e['latency_frames']} frames"
+                    f"keyframe {e.seq} t={e.time:.3f}s cluster {e.cluster} score {score} "
+                    f"segment {e.segment_start}-{e.segment_end} latency {e.latency_frames} frames"
                 ),
             )
-            rec.log(f"{e['stream']}/series/keyframe", rr.Scalars(0.0 if e["score"] is None else e["score"]))
+            rec.log(f"{e.stream}/series/keyframe", rr.Scalars(0.0 if e.score is None else e.score))
 
 
 RERUN_MODES = ("none", "spawn", "save", "serve", "connect")

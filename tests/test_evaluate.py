@@ -162,8 +162,8 @@ def test_the_live_selector_earns_its_place_on_the_shared_clips():
         config = ProcessorConfig()
         proc = KeyframeProcessor(m.skeleton, m.fps, config=config)
         events = proc.learn_many(m.positions) + proc.flush()
-        assert max(e["latency_frames"] for e in events) <= round(config.max_latency * m.fps), f.name
-        keys = np.array([e["seq"] for e in events])
+        assert max(e.latency_frames for e in events) <= round(config.max_latency * m.fps), f.name
+        keys = np.array([e.seq for e in events])
         joints = ~m.skeleton.end_site
         body = m.positions[:, joints]
         rmse = lambda k: reconstruction_error(m.positions, k, m.height, joints).rmse  # noqa: E731

@@ -96,11 +96,11 @@ def test_processor_selectors(slash):
         proc = KeyframeProcessor(m.skeleton, m.fps, config=c)
         events[selector] = proc.learn_many(m.positions) + proc.flush()
         for e in events[selector]:
-            assert e["segment_start"] <= e["seq"] <= e["segment_end"]
-            assert 1 <= e["latency_frames"] <= round(c.max_latency * m.fps)
-    keys = np.array([e["seq"] for e in events["error"]])
+            assert e.segment_start <= e.seq <= e.segment_end
+            assert 1 <= e.latency_frames <= round(c.max_latency * m.fps)
+    keys = np.array([e.seq for e in events["error"]])
     assert total_squared_error(p, keys) < 1.1**2 * optimal_path(p, len(keys)).cost[len(keys)]
-    thesis = np.unique([e["seq"] for e in events["thesis"]])
+    thesis = np.unique([e.seq for e in events["thesis"]])
     assert total_squared_error(p, thesis) > 1.5**2 * optimal_path(p, len(thesis)).cost[len(thesis)]
     with pytest.raises(ValueError, match="unknown selector"):
         ProcessorConfig(selector="best")

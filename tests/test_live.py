@@ -44,7 +44,7 @@ class Served:
 
     def __init__(self, cfg: ServerConfig, config: ProcessorConfig | None = None) -> None:
         self.warnings: list[str] = []
-        self.events: list[dict] = []
+        self.events: list = []
         self.monitor = Monitor(config, warn=self.warnings.append)
         self.bound: dict = {}
         self.stop = threading.Event()
@@ -71,15 +71,15 @@ class Served:
         return self.monitor
 
 
-def key(e: dict) -> tuple:
+def key(e) -> tuple:
     return (
-        e["seq"],
-        e["cluster"],
-        e["score"],
-        e["segment_start"],
-        e["segment_end"],
-        e["latency_frames"],
-        json.dumps(e["pose"]),
+        e.seq,
+        e.cluster,
+        e.score,
+        e.segment_start,
+        e.segment_end,
+        e.latency_frames,
+        json.dumps(e.to_json()["pose"]),
     )
 
 
@@ -100,7 +100,7 @@ def test_in_process_and_over_zeromq_give_the_same_events():
     assert monitor.counts.frames == m.n_frames and monitor.counts.gaps == 0 and monitor.counts.ended == 1
     assert [key(e) for e in served.events] == [key(e) for e in expected]
     for e in served.events:
-        assert set(e) >= {
+        assert set(e.to_json()) >= {
             "stream",
             "seq",
             "time",
@@ -112,9 +112,9 @@ def test_in_process_and_over_zeromq_give_the_same_events():
             "latency_ms",
             "pose",
         }
-        assert e["segment_start"] <= e["seq"] <= e["segment_end"]
-        assert e["latency_frames"] <= round(config.max_latency * m.fps)
-        assert np.array(e["pose"]).shape == (m.skeleton.n_joints, 3)
+        assert e.segment_start <= e.seq <= e.segment_end
+        assert e.latency_frames <= round(config.max_latency * m.fps)
+        assert np.array(e.pose).shape == (m.skeleton.n_joints, 3)
 
 
 def test_faults_are_counted_and_no_valid_frame_is_lost():
@@ -284,8 +284,8 @@ def test_osc_in_from_oscsend_and_out_to_oscdump():
             words = line.split()
             i = words.index("/keyframe")
             assert words[i + 1] == "sifif" and words[i + 2] == '"walk"'
-            assert int(words[i + 3]) == e["seq"] and int(words[i + 5]) == e["cluster"]
-            assert float(words[i + 4]) == pytest.approx(e["time"], abs=1e-5)
+            assert int(words[i + 3]) == e.seq and int(words[i + 5]) == e.cluster
+            assert float(words[i + 4]) == pytest.approx(e.time, abs=1e-5)
     finally:
         dump.terminate()
         dump.wait(10)

@@ -50,6 +50,7 @@ def test_public_api_is_pinned():
         "BLEND",
         "Cartesian",
         "FEATURES",
+        "KeyframeEvent",
         "KeyframeProcessor",
         "Keyframes",
         "LRI",

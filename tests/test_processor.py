@@ -83,7 +83,7 @@ def test_events_do_not_depend_on_batching(jumping, selector):
     for lo, hi in zip(np.r_[0, cuts], np.r_[cuts, m.n_frames]):
         b += parts.learn_many(m.positions[lo:hi])
     b += parts.flush()
-    strip = lambda es: [{k: v for k, v in e.items() if k != "latency_ms"} for e in es]  # noqa: E731
+    strip = lambda es: [{k: v for k, v in e.to_json().items() if k != "latency_ms"} for e in es]  # noqa: E731
     assert strip(a) == strip(b) and len(a) > 10
 
 
@@ -93,7 +93,7 @@ def test_short_streams_and_bad_input(jumping):
     p = KeyframeProcessor(m.skeleton, m.fps)
     assert p.learn_many(m.positions[:20]) == []  # still warming up
     events = p.flush()  # a stream shorter than the warm-up still gets its keyframes
-    assert events and all(0 <= e["seq"] < 20 for e in events)
+    assert events and all(0 <= e.seq < 20 for e in events)
     with pytest.raises(ValueError, match="increasing seq"):
         p.learn_many(m.positions[:2], seq=[5, 5])
     with pytest.raises(ValueError, match="must be positive"):
