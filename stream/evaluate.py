@@ -31,48 +31,21 @@ from numpy.typing import NDArray
 
 from replay.skeleton import Motion, body_root
 
+from .methods import REGISTRY, get, stream_keys
 from .metrics import coverage, reconstruction_error, rotation_reconstruction_error
-from .selectors import greedy, minimax, optimal_path, uniform
+from .selectors import optimal_path, uniform
 
 __all__ = ["METHODS", "PLOT_RATIOS", "evaluate_motion", "select", "stream_keys", "summarize"]
 
-METHODS = ("optimal", "uniform", "greedy", "minimax", "thesis-lri", "thesis-cartesian", "stream", "stream-thesis")
-STREAM_METHODS = ("stream", "stream-thesis")
+#: every registered method, in registration order, and those that choose their own count (the live processor)
+METHODS = tuple(REGISTRY)
+STREAM_METHODS = tuple(name for name, m in REGISTRY.items() if m.live)
 PLOT_RATIOS = (0.025, 0.05, 0.10, 0.20)
-
-
-def stream_keys(motion: Motion, selector: str = "error", config=None) -> NDArray:
-    """The keyframes the live processor emits on ``motion`` fed in one go (the events do
-    not depend on batching), with ``config`` (a :class:`~stream.processor.ProcessorConfig`,
-    default the defaults) and ``selector``."""
-    from dataclasses import replace
-
-    from .processor import KeyframeProcessor, ProcessorConfig
-
-    config = replace(config or ProcessorConfig(), selector=selector)
-    proc = KeyframeProcessor(motion.skeleton, motion.fps, config=config)
-    events = proc.learn_many(motion.positions) + proc.flush()
-    return np.unique(np.array([e.seq for e in events], dtype=np.intp))
 
 
 def select(method: str, motion: Motion, k: int, joints: NDArray, stream_config=None) -> NDArray:
     """Sorted keys of one method (the stream methods ignore ``k`` and use ``stream_config``)."""
-    p = motion.positions[:, joints]
-    if method == "uniform":
-        return uniform(motion.n_frames, k)
-    if method == "greedy":
-        return greedy(p, k)
-    if method == "minimax":
-        return minimax(p, k)
-    if method in ("thesis-lri", "thesis-cartesian"):
-        from .thesis import extract_keyframes
-
-        return extract_keyframes(motion, k=k, features=method.split("-")[1]).indices
-    if method == "stream":
-        return stream_keys(motion, "error", stream_config)
-    if method == "stream-thesis":
-        return stream_keys(motion, "thesis", stream_config)
-    raise ValueError(f"unknown method {method!r}; expected one of {', '.join(METHODS)}")
+    return get(method).pick(motion, k, joints, stream_config)
 
 
 def _number(x: float) -> float | None:
@@ -122,8 +95,7 @@ def evaluate_motion(
     "curve": {ratio: {name: {...}}}}`` with the fields of the module docstring.
     """
     for m in methods:
-        if m not in METHODS:
-            raise ValueError(f"unknown method {m!r}; expected one of {', '.join(METHODS)}")
+        get(m)  # ValueError for an unknown name
     T = motion.n_frames
     if T < 2:
         raise ValueError(f"{T} frame(s): nothing to select from")

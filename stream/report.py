@@ -5,6 +5,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from .evaluate import STREAM_METHODS
+
 __all__ = ["clip_table", "plot_curves", "summary_table"]
 
 
@@ -99,7 +101,8 @@ def plot_curves(clips: list[dict], out: str | Path, title: str = "") -> None:
 
         axes[0].plot(np.array(ratios) * 100, med("mpjpe_pct"), marker="o", label=m)
         axes[1].plot(np.array(ratios) * 100, med("ratio_to_optimal"), marker="o", label=m)
-    for m, colour, marker in (("stream", "black", "x"), ("stream-thesis", "tab:gray", "+")):
+    live_styles = (("black", "x"), ("tab:gray", "+"), ("tab:brown", "1"), ("tab:olive", "2"))
+    for m, (colour, marker) in zip(STREAM_METHODS, live_styles):
         pts = [
             (
                 c["methods"][m]["keys"] / c["frames"] * 100,
