@@ -23,9 +23,13 @@ test: $(STAMP)
 demo: $(STAMP)
 	$(BIN)/kfm demo
 
+# every benchmark runs, and writes its table into docs/benchmarks.md; a missed goal fails the target at the end
 bench: $(STAMP)
-	$(BIN)/python tests/benchmarks/run.py
-	$(BIN)/python tests/benchmarks/live.py
+	status=0; \
+	$(BIN)/python tests/benchmarks/run.py || status=1; \
+	$(BIN)/python tests/benchmarks/live.py || status=1; \
+	$(BIN)/python tests/benchmarks/live.py --selector thesis || status=1; \
+	exit $$status
 
 # every selector on every shared clip at 5% keyframes, the table and examples/evaluation.png
 eval: $(STAMP)

@@ -876,6 +876,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, _interrupt)
     status = _run(args)
     if _ABANDONED:  # a viewer holds the recording's gRPC client: exit without waiting for it
+        from .viewer import stop_served
+
+        stop_served()  # os._exit skips the atexit handlers that would
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(status)

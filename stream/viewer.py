@@ -422,6 +422,21 @@ def _port(arg: str | None, mode: str) -> int:
     return port
 
 
+_SERVED: list = []  # the `serve` mode's rerun processes, ended with us
+
+
+def stop_served() -> None:
+    """End the rerun servers of ``serve`` mode (the rerun script runs the viewer binary as a child: the
+    whole process group). Registered at exit, and called by a caller that exits with :func:`os._exit`."""
+    import os
+    import signal
+
+    while _SERVED:
+        server = _SERVED.pop()
+        if server.poll() is None:
+            os.killpg(server.pid, signal.SIGTERM)
+
+
 def close_recording(rec, timeout: float = CLOSE_TIMEOUT) -> bool:
     """Flush and disconnect within about ``timeout`` seconds. False when that did not finish in time: the
     gRPC client of a viewer that went away waits 5 s for it, of one that never answers for ever (even at
@@ -496,14 +511,14 @@ def open_recording(mode: str, arg: str | None = None, application_id: str = "kfm
     # serve: rr.serve_web_viewer binds every interface; the rerun CLI takes --bind, so it hosts both the gRPC
     # server and the web viewer on 127.0.0.1, and the recording streams to it
     import atexit
-    import signal
 
     port = _port(arg, "serve")
     server = _start_viewer(
         ["--serve-web", "--bind", "127.0.0.1", "--port", str(port), "--web-viewer-port", str(WEB_VIEWER_PORT)]
     )
-    # the rerun script runs the viewer binary as a child: end the whole process group with us
-    atexit.register(lambda: os.killpg(server.pid, signal.SIGTERM) if server.poll() is None else None)
+    _SERVED.append(server)
+    if len(_SERVED) == 1:
+        atexit.register(stop_served)
     _wait_listening("127.0.0.1", port, START_TIMEOUT, server)
     url = f"rerun+http://127.0.0.1:{port}/proxy"
     rec = rr.RecordingStream(application_id)

@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from record import Record
 
 ROOT = Path(__file__).resolve().parents[2]
 DATA = Path(os.environ.get("KFM_DATA", ROOT.parent / "shared" / "data"))
@@ -23,9 +24,11 @@ KFM = shutil.which("kfm", path=str(Path(sys.executable).parent)) or "kfm"
 SELECTOR = "error"  # --selector
 
 
+RECORD = Record("live-error", "")
+
+
 def report(name: str, value: str, goal: str = "", ok: bool = True) -> bool:
-    print(f"{name:<52} {value:>16}   goal {goal:<14} {'ok' if ok else 'MISSED'}", flush=True)
-    return ok
+    return RECORD.report(name, value, goal, ok)
 
 
 def free_port() -> int:
@@ -201,6 +204,8 @@ def main(argv=None) -> int:
     args = parser.parse_args(argv)
     global SELECTOR
     SELECTOR = args.selector
+    RECORD.name = f"live-{SELECTOR}"
+    RECORD.title = f"`tests/benchmarks/live.py --selector {SELECTOR}`"
     print(f"selector: {SELECTOR}")
     if not CLIP.is_file():
         print(f"no benchmark data: {CLIP}", file=sys.stderr)
@@ -215,6 +220,8 @@ def main(argv=None) -> int:
         ok &= bench_rerun_throughput(20_000 if args.quick else 50_000, rrd=f"{tmp}/fast.rrd")
     ok &= bench_streams(16, 5 if args.quick else 20)
     ok &= bench_memory(5 if args.quick else 30)
+    if not args.quick:  # the docs show full runs only
+        RECORD.write()
     return 0 if ok else 1
 
 

@@ -14,6 +14,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from record import Record
 
 ROOT = Path(__file__).resolve().parents[2]
 DATA = Path(os.environ.get("KFM_DATA", ROOT.parent / "shared" / "data"))
@@ -31,9 +32,8 @@ def best_of(fn, repeat: int) -> float:
     return min(times)
 
 
-def report(name: str, value: str, goal: str, ok: bool) -> bool:
-    print(f"{name:<46} {value:>14}   goal {goal:<12} {'ok' if ok else 'MISSED'}")
-    return ok
+RECORD = Record("run", "`tests/benchmarks/run.py`, timings the best of 7 runs", width=46)
+report = RECORD.report
 
 
 def bench_parse(repeat: int) -> bool:
@@ -144,6 +144,7 @@ def main(argv: list[str] | None = None) -> int:
     ok &= bench_features(args.repeat)
     ok &= bench_keyer(args.repeat)
     ok &= bench_optimal()
+    RECORD.write()
     return 0 if ok else 1
 
 
