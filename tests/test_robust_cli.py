@@ -20,6 +20,8 @@ from replay.data import DEMO_CLIP
 
 KFM = shutil.which("kfm", path=str(Path(sys.executable).parent)) or shutil.which("kfm")
 TIMEOUT = 60
+#: a monitor's input and event endpoints on loopback, on ports the kernel picks
+LOOPBACK = ["--zmq", "tcp://127.0.0.1:0", "--events", "tcp://127.0.0.1:0"]
 
 
 def kfm(*args, cwd=None, env=None) -> subprocess.CompletedProcess:
@@ -161,10 +163,7 @@ def test_a_viewer_that_never_answers_neither_stalls_the_monitor_nor_its_exit(sil
         [
             KFM,
             "monitor",
-            "--zmq",
-            "tcp://127.0.0.1:0",
-            "--events",
-            "tcp://127.0.0.1:0",
+            *LOOPBACK,
             "--rerun",
             "connect",
             silent_viewer,
@@ -209,14 +208,11 @@ def _started(proc: subprocess.Popen, marker: str) -> None:
 @pytest.mark.parametrize("mode", ["monitor", "monitor-silent-viewer", "demo-silent-viewer", "replay-loop", "listen"])
 def test_every_command_ends_within_2_s_of_sigint_or_sigterm(mode, sig, silent_viewer):
     base = {
-        "monitor": (["monitor", "--zmq", "tcp://127.0.0.1:0", "--events", "tcp://127.0.0.1:0"], "listening on"),
+        "monitor": (["monitor", *LOOPBACK], "listening on"),
         "monitor-silent-viewer": (
             [
                 "monitor",
-                "--zmq",
-                "tcp://127.0.0.1:0",
-                "--events",
-                "tcp://127.0.0.1:0",
+                *LOOPBACK,
                 "--rerun",
                 "connect",
                 silent_viewer,
