@@ -1,10 +1,11 @@
-"""The monitor's sockets: a thin loop around :class:`~stream.monitor.Monitor`.
+"""The monitor's event loop: sources -> :class:`~stream.monitor.Monitor` (sans-IO) -> sinks.
 
-Input: a ZeroMQ SUB that binds (replays connect to it; many can) and/or a
-UDP port for OSC. Output: keyframe events on a ZeroMQ PUB (``keyframe.<stream>``,
-JSON) and/or as OSC ``/keyframe`` datagrams. Whatever is waiting is drained
-and handled as one batch, so a monitor that falls behind catches up with
-bigger, cheaper batches instead of dropping frames.
+Sources (:mod:`stream.sources`): a ZeroMQ SUB that binds (replays connect to
+it; many can) and/or a UDP port for OSC. Sinks (:mod:`stream.sinks`): keyframe
+events on a ZeroMQ PUB (``keyframe.<stream>``, JSON) and/or as OSC
+``/keyframe`` datagrams. Whatever is waiting is drained and handled as one
+batch, so a monitor that falls behind catches up with bigger, cheaper batches
+instead of dropping frames.
 """
 
 from __future__ import annotations
@@ -15,11 +16,10 @@ import threading
 import time
 from dataclasses import dataclass
 
-from replay import protocol
-from replay.replayer import HWM
-
 from .events import KeyframeEvent
 from .monitor import Monitor
+from .sinks import EventSink, OscEventSender, ZmqEventPublisher
+from .sources import OscSource, Source, ZmqSource
 
 __all__ = ["DEFAULT_EVENTS", "ServerConfig", "serve"]
 
@@ -58,41 +58,28 @@ def serve(
     log = log or (lambda line: print(line, file=sys.stderr, flush=True))
     ctx: zmq.Context = zmq.Context.instance()
     poller = zmq.Poller()
-    sub = pub = udp = osc_out = None
-    bound = {}
+    sources: list[Source] = []
+    sinks: list[EventSink] = []
+    bound: dict = {}
     running = False
     try:
         if cfg.zmq:
-            sub = ctx.socket(zmq.SUB)
-            sub.setsockopt(zmq.RCVHWM, HWM)
-            sub.setsockopt(zmq.LINGER, 0)
-            sub.setsockopt(zmq.SUBSCRIBE, b"mocap.")
-            sub.bind(cfg.zmq)
-            bound["zmq"] = sub.getsockopt(zmq.LAST_ENDPOINT).decode()
-            poller.register(sub, zmq.POLLIN)
+            sources.append(ZmqSource(ctx, cfg.zmq))
         if cfg.osc_port is not None:
-            udp = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-            udp.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
-            udp.bind((cfg.osc_host, cfg.osc_port))
-            udp.setblocking(False)
-            bound["osc_port"] = udp.getsockname()[1]
-            poller.register(udp, zmq.POLLIN)
+            sources.append(OscSource(cfg.osc_host, cfg.osc_port))
+        for source in sources:
+            bound[source.name] = source.address
+            poller.register(source.pollable(), zmq.POLLIN)
         if cfg.events:
-            pub = ctx.socket(zmq.PUB)
-            pub.setsockopt(zmq.SNDHWM, HWM)
-            pub.setsockopt(zmq.LINGER, 1000)
-            pub.bind(cfg.events)
-            bound["events"] = pub.getsockopt(zmq.LAST_ENDPOINT).decode()
+            publisher = ZmqEventPublisher(ctx, cfg.events)
+            sinks.append(publisher)
+            bound[publisher.name] = publisher.address
         if cfg.events_osc:
-            osc_out = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            sinks.append(OscEventSender(cfg.events_osc))
 
         def publish(events: list[KeyframeEvent]) -> None:
-            for e in events:
-                doc = e.to_json()
-                if pub is not None:
-                    pub.send_multipart(protocol.encode_event(doc))
-                if osc_out is not None and cfg.events_osc is not None:
-                    osc_out.sendto(protocol.event_osc(doc), cfg.events_osc)
+            for sink in sinks:
+                sink.publish(events)
             if also is not None:
                 also(events)
 
@@ -102,27 +89,13 @@ def serve(
         running = True
         last_stats = last_input = time.perf_counter()
         while not stop.is_set():
-            ready_socks = dict(poller.poll(100))
-            if sub is not None and sub in ready_socks:
-                batch: list = []
-                while len(batch) < _DRAIN:
-                    try:
-                        parts = sub.recv_multipart(zmq.NOBLOCK, copy=True)
-                    except zmq.Again:
-                        break
-                    batch.append((parts, time.perf_counter()))
-                monitor.handle_zmq(batch)
-                last_input = time.perf_counter()
-            if udp is not None and (udp in ready_socks or udp.fileno() in ready_socks):
-                batch = []
-                while len(batch) < _DRAIN:
-                    try:
-                        dgram = udp.recv(65535)
-                    except BlockingIOError:
-                        break
-                    batch.append((dgram, time.perf_counter()))
-                monitor.handle_osc(batch)
-                last_input = time.perf_counter()
+            waiting = dict(poller.poll(100))
+            for source in sources:
+                p = source.pollable()
+                # the poller reports a plain socket by itself or by its file descriptor
+                if p in waiting or (isinstance(p, socket.socket) and p.fileno() in waiting):
+                    source.drain(monitor, _DRAIN)
+                    last_input = time.perf_counter()
             now = time.perf_counter()
             if cfg.stats_every and now - last_stats >= cfg.stats_every:
                 log(f"kfm monitor: {monitor.summary()}")
@@ -134,10 +107,8 @@ def serve(
     finally:
         if running:
             log(f"kfm monitor: {monitor.summary()}")
-        for s in (sub, pub):
-            if s is not None:
-                s.close()
-        for s in (udp, osc_out):
-            if s is not None:
-                s.close()
+        for source in sources:
+            source.close()
+        for sink in sinks:
+            sink.close()
     return monitor

@@ -68,3 +68,16 @@ def test_public_api_is_pinned():
     ]
     for module in (replay, stream):
         assert all(hasattr(module, name) for name in module.__all__)
+
+
+def test_the_sans_io_core_imports_no_socket_library_or_viewer():
+    import subprocess
+    import sys
+
+    code = (
+        "import sys, stream.monitor, stream.processor, stream.events, stream.methods; "
+        "print(sorted(m for m in ('zmq', 'pythonosc', 'rerun') if m in sys.modules))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip() == "[]"
