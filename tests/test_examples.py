@@ -113,6 +113,7 @@ def test_offline_extract():
     assert all("% of height" in line for line in lines[1:])
 
 
+@pytest.mark.slow
 def test_two_performers():
     env = {**os.environ, "KFM": str(Path(sys.executable).parent / "kfm")}
     r = run("bash", EXAMPLES / "two_performers.sh", env=env)

@@ -181,6 +181,7 @@ def test_faults_are_counted_and_no_valid_frame_is_lost():
     assert all("\n" not in w for w in served.warnings)
 
 
+@pytest.mark.slow
 def test_a_late_monitor_syncs_within_a_second():
     m = demo()
     port = free_port()

@@ -140,6 +140,7 @@ def test_spawn_finds_the_viewer_installed_beside_python_without_path(monkeypatch
     assert Path(viewer_executable()) == Path(sys.executable).parent / "rerun"
 
 
+@pytest.mark.slow
 def test_spawn_without_a_window_says_so_in_one_line_and_the_demo_goes_on():
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
     env["PATH"] = "/usr/bin:/bin"  # the venv's bin is not on PATH, as for a user who did not activate it
@@ -158,6 +159,7 @@ def test_connect_with_no_viewer_listening_says_so_and_the_demo_goes_on():
     assert re.search(r"kfm demo: \d+ keyframes; frames 471", r.stderr)
 
 
+@pytest.mark.slow
 def test_a_viewer_that_never_answers_neither_stalls_the_monitor_nor_its_exit(silent_viewer):
     monitor = subprocess.Popen(
         [
@@ -204,6 +206,7 @@ def _started(proc: subprocess.Popen, marker: str) -> None:
     raise AssertionError(f"no {marker!r} within {TIMEOUT} s")
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 @pytest.mark.parametrize("mode", ["monitor", "monitor-silent-viewer", "demo-silent-viewer", "replay-loop", "listen"])
 def test_every_command_ends_within_2_s_of_sigint_or_sigterm(mode, sig, silent_viewer):

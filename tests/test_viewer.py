@@ -47,6 +47,7 @@ def demo(tmp_path_factory):
     return out, r
 
 
+@pytest.mark.slow
 def test_demo_recording_holds_what_the_monitor_saw(demo):
     path, run = demo
     events = [line.split() for line in run.stdout.splitlines()[1:]]
@@ -129,6 +130,7 @@ def _drawn(rrd: Path, png: Path, frame: int = 200) -> float:
     return share
 
 
+@pytest.mark.slow
 @needs_shared
 @pytest.mark.skipif(
     shutil.which("vulkaninfo") is None and not Path("/usr/share/vulkan/icd.d").is_dir(),
@@ -151,6 +153,7 @@ def test_a_real_viewer_renders_the_monitor_and_compare_recordings(demo, tmp_path
     assert _drawn(cmp, tmp_path / "compare.png") > 0.003
 
 
+@pytest.mark.slow
 def test_make_demo_from_a_clean_state_within_a_minute():
     target = ROOT / "demo.rrd"
     target.unlink(missing_ok=True)
