@@ -740,10 +740,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--wait",
         type=NON_NEGATIVE,
-        default=2.0,
+        default=5.0,
         metavar="S",
         help="seconds to wait for a ZeroMQ subscriber (a monitor) before sending; none by then is an "
-        "error (default 2; 0: send at once, to whoever listens)",
+        "error (default 5, room for a monitor started at the same moment; 0: send at once, to whoever listens)",
     )
     p.set_defaults(run=_replay)
 
