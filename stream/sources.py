@@ -34,6 +34,19 @@ class Source(Protocol):
     def close(self) -> None: ...
 
 
+def _take(receive, empty: type[BaseException], limit: int) -> list:
+    """Up to ``limit`` ``(message, arrival)`` pairs from a non-blocking ``receive`` that raises ``empty``
+    when nothing more is waiting."""
+    batch: list = []
+    while len(batch) < limit:
+        try:
+            message = receive()
+        except empty:
+            break
+        batch.append((message, time.perf_counter()))
+    return batch
+
+
 class ZmqSource:
     """A ZeroMQ SUB that binds ``endpoint`` (replays connect to it; many can), subscribed to ``mocap.``."""
 
@@ -58,13 +71,7 @@ class ZmqSource:
         return self.socket
 
     def drain(self, monitor: Monitor, limit: int) -> int:
-        batch: list = []
-        while len(batch) < limit:
-            try:
-                parts = self.socket.recv_multipart(self._zmq.NOBLOCK, copy=True)
-            except self._zmq.Again:
-                break
-            batch.append((parts, time.perf_counter()))
+        batch = _take(lambda: self.socket.recv_multipart(self._zmq.NOBLOCK, copy=True), self._zmq.Again, limit)
         monitor.handle_zmq(batch)
         return len(batch)
 
@@ -92,13 +99,7 @@ class OscSource:
         return self.socket
 
     def drain(self, monitor: Monitor, limit: int) -> int:
-        batch: list = []
-        while len(batch) < limit:
-            try:
-                dgram = self.socket.recv(65535)
-            except BlockingIOError:
-                break
-            batch.append((dgram, time.perf_counter()))
+        batch = _take(lambda: self.socket.recv(65535), BlockingIOError, limit)
         monitor.handle_osc(batch)
         return len(batch)
 

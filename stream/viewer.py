@@ -323,18 +323,13 @@ def open_hint(path: str) -> str:
     """How to open a saved recording: the viewer command (as installed) and the browser variant."""
     import os
 
-    exe = viewer_executable() if _has_viewer() else "rerun"
+    try:
+        exe = viewer_executable()
+    except ViewerUnavailable:
+        exe = "rerun"
     rel = os.path.relpath(exe)
     exe = rel if not rel.startswith("..") else exe
     return f"open it with `{exe} {path}`, or serve it to a browser with `{exe} --web-viewer --bind 127.0.0.1 {path}`"
-
-
-def _has_viewer() -> bool:
-    try:
-        viewer_executable()
-        return True
-    except ViewerUnavailable:
-        return False
 
 
 def _listening(host: str, port: int, timeout: float = 0.5) -> bool:
