@@ -46,7 +46,7 @@ fuzz: $(STAMP)
 # ruff (lint and format) over the code, mypy over replay/ and the stream modules that pass it so far
 # (evaluate, keyer, lri, processor and segments are not typed through yet: follow_imports=silent)
 LINT_PATHS := replay stream tests examples
-TYPED := replay $(filter-out stream/evaluate.py stream/keyer.py stream/lri.py stream/processor.py stream/segments.py,$(wildcard stream/*.py))
+TYPED := replay $(filter-out stream/evaluation/evaluate.py stream/live/keyer.py stream/features/lri.py stream/live/processor.py stream/live/segments.py,$(wildcard stream/*.py stream/*/*.py))
 lint: $(STAMP)
 	$(BIN)/python -m pip install --quiet -e '.[lint]'
 	$(BIN)/ruff check $(LINT_PATHS)

@@ -12,7 +12,7 @@ import argparse
 
 from replay import load_motion
 from stream import extract_keyframes
-from stream.metrics import reconstruction_error
+from stream.evaluation.metrics import reconstruction_error
 
 
 def main(argv=None):

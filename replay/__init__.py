@@ -3,12 +3,12 @@
 ``replay`` never imports ``stream``.
 """
 
-from .asfamc import AMC_DEFAULT_FPS, read_amc, read_asf
-from .bvh import parse_bvh, read_bvh, write_bvh
-from .errors import MocapFormatError
-from .kinematics import forward_kinematics
-from .load import find_asf, load_motion
-from .skeleton import UNITS, Motion, Skeleton, body_height, body_root
+from replay.errors import MocapFormatError
+from replay.formats.asfamc import AMC_DEFAULT_FPS, read_amc, read_asf
+from replay.formats.bvh import parse_bvh, read_bvh, write_bvh
+from replay.formats.load import find_asf, load_motion
+from replay.kinematics import forward_kinematics
+from replay.skeleton import UNITS, Motion, Skeleton, body_height, body_root
 
 __all__ = [
     "AMC_DEFAULT_FPS",

@@ -1,6 +1,6 @@
 """What a motion file or a wire message may declare: the bounds, and numbers as ASCII decimal.
 
-One place for the limits that the readers (:mod:`replay.bvh`, :mod:`replay.asfamc`),
+One place for the limits that the readers (:mod:`replay.formats.bvh`, :mod:`replay.formats.asfamc`),
 the wire codec (:mod:`replay.protocol`) and the command line enforce, so that
 time and memory stay bounded by the input and no value reaches the maths that
 could overflow it:
@@ -30,7 +30,7 @@ import re
 import numpy as np
 from numpy.typing import NDArray
 
-from .errors import MocapFormatError
+from replay.errors import MocapFormatError
 
 __all__ = [
     "JOINT_FRAMES_FREE",

@@ -13,7 +13,7 @@ mocap.skeleton.<s>     v, type, stream, instance, skeleton_id,  none
 mocap.frame.<s>        v, type, stream, instance, seq, time,    float32 little-endian
                        fps, skeleton_id, joints                 positions (J, 3)
 mocap.end.<s>          v, type, stream, instance, seq           none
-keyframe.<s>           the event (see ``stream.processor``)     none
+keyframe.<s>           the event (see ``stream.live.processor``)     none
 ====================== ======================================== =====================
 
 ``instance`` is a random 31-bit id drawn at every replay start; ``seq``
@@ -48,8 +48,8 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from .limits import MAX_JOINTS, MAX_VALUE, fps_problem, within_bounds
-from .skeleton import Skeleton
+from replay.limits import MAX_JOINTS, MAX_VALUE, fps_problem, within_bounds
+from replay.skeleton import Skeleton
 
 __all__ = [
     "OSC_SAFE_DATAGRAM",

@@ -19,8 +19,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from . import protocol
-from .skeleton import Motion
+from replay import protocol
+from replay.skeleton import Motion
 
 __all__ = ["DEFAULT_ZMQ", "OscSender", "ReplayStats", "Replayer", "ZmqSender", "parse_host_port"]
 

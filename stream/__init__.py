@@ -4,13 +4,13 @@ monitor, the ``kfm`` CLI.
 ``stream`` may import ``replay``; ``replay`` never imports ``stream``.
 """
 
-from .cartesian import Cartesian
-from .events import KeyframeEvent
-from .lri import BLEND, LRI, feature_graph, feature_joints
-from .processor import KeyframeProcessor, ProcessorConfig
-from .reduction import PCA, components_for, fit_pca, standardize
-from .selection import cosine_turn, select_in_clusters
-from .thesis import FEATURES, Keyframes, extract_keyframes, pose_features
+from stream.features.cartesian import Cartesian
+from stream.features.lri import BLEND, LRI, feature_graph, feature_joints
+from stream.features.reduction import PCA, components_for, fit_pca, standardize
+from stream.live.events import KeyframeEvent
+from stream.live.processor import KeyframeProcessor, ProcessorConfig
+from stream.selection.clustering import FEATURES, Keyframes, extract_keyframes, pose_features
+from stream.selection.cosine import cosine_turn, select_in_clusters
 
 __version__ = "0.1.0"
 

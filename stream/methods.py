@@ -2,7 +2,7 @@
 
 A :class:`Method` picks sorted key frame indices of a motion. Offline methods take the number of
 keys ``k``; live ones (the live processor with one of its selectors) choose their own count and take
-a :class:`~stream.processor.ProcessorConfig` instead. A new selector is one :func:`register` call.
+a :class:`~stream.live.processor.ProcessorConfig` instead. A new selector is one :func:`register` call.
 """
 
 from __future__ import annotations
@@ -14,8 +14,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from replay.skeleton import Motion
-
-from .selectors import greedy, minimax, optimal, uniform
+from stream.selection.selectors import greedy, minimax, optimal, uniform
 
 __all__ = ["Method", "REGISTRY", "get", "register", "stream_keys"]
 
@@ -53,9 +52,9 @@ def get(name: str) -> Method:
 
 def stream_keys(motion: Motion, selector: str = "error", config=None) -> NDArray:
     """The keyframes the live processor emits on ``motion`` fed in one go (the events do
-    not depend on batching), with ``config`` (a :class:`~stream.processor.ProcessorConfig`,
+    not depend on batching), with ``config`` (a :class:`~stream.live.processor.ProcessorConfig`,
     default the defaults) and ``selector``."""
-    from .processor import KeyframeProcessor, ProcessorConfig
+    from stream.live.processor import KeyframeProcessor, ProcessorConfig
 
     config = replace(config or ProcessorConfig(), selector=selector)
     proc = KeyframeProcessor(motion.skeleton, motion.fps, config=config)
@@ -65,7 +64,7 @@ def stream_keys(motion: Motion, selector: str = "error", config=None) -> NDArray
 
 def _thesis(features: str) -> Pick:
     def pick(motion: Motion, k: int, joints: NDArray, config) -> NDArray:
-        from .thesis import extract_keyframes
+        from stream.selection.clustering import extract_keyframes
 
         return extract_keyframes(motion, k=k, features=features).indices
 

@@ -1,4 +1,4 @@
-"""The monitor's event loop: sources -> :class:`~stream.monitor.Monitor` (sans-IO) -> sinks.
+"""The monitor's event loop: sources -> :class:`~stream.live.monitor.Monitor` (sans-IO) -> sinks.
 
 Sources (:mod:`stream.sources`): a ZeroMQ SUB that binds (replays connect to
 it; many can) and/or a UDP port for OSC. Sinks (:mod:`stream.sinks`): keyframe
@@ -16,10 +16,10 @@ import threading
 import time
 from dataclasses import dataclass
 
-from .events import KeyframeEvent
-from .monitor import Monitor
-from .sinks import EventSink, OscEventSender, ZmqEventPublisher
-from .sources import OscSource, Source, ZmqSource
+from stream.live.events import KeyframeEvent
+from stream.live.monitor import Monitor
+from stream.sinks import EventSink, OscEventSender, ZmqEventPublisher
+from stream.sources import OscSource, Source, ZmqSource
 
 __all__ = ["DEFAULT_EVENTS", "ServerConfig", "serve"]
 
@@ -51,7 +51,7 @@ def serve(
     """
     import zmq
 
-    from .processor import warm_up
+    from stream.live.processor import warm_up
 
     warm_up()
     stop = stop or threading.Event()

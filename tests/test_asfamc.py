@@ -11,7 +11,7 @@ from conftest import AMC_FILES, BVH_FILES, CMU_AMC, CMU_ASF, DATA, file_id, need
 from scipy.spatial.transform import Rotation
 
 from replay import AMC_DEFAULT_FPS, MocapFormatError, find_asf, load_motion, read_amc, read_asf
-from replay.asfamc import parse_asf
+from replay.formats.asfamc import parse_asf
 from replay.kinematics import forward_kinematics
 
 ASFAMC = DATA / "asfamc"
@@ -225,7 +225,7 @@ def test_cross_format_files_exist():
 
 @needs_shared
 def test_fast_and_line_by_line_amc_paths_agree():
-    from replay.asfamc import _amc_frames, _amc_frames_regular
+    from replay.formats.asfamc import _amc_frames, _amc_frames_regular
 
     path = ASFAMC / "hdm05" / "HDM_dg_06-03_03_120.amc"
     asf = read_asf(ASFAMC / "hdm05" / "HDM_dg.asf")

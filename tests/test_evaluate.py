@@ -11,8 +11,8 @@ import pytest
 from conftest import CMU_AMC, DATA, needs_shared
 
 from replay import load_motion
-from stream.evaluate import METHODS, evaluate_motion, summarize
-from stream.metrics import reconstruction_error
+from stream.evaluation.evaluate import METHODS, evaluate_motion, summarize
+from stream.evaluation.metrics import reconstruction_error
 
 FIELDS = {"keys", "mpjpe", "mpjpe_pct", "rmse", "max_frame_error", "coverage_pct", "ratio_to_optimal", "mpjpe_rot_pct"}
 
@@ -151,7 +151,7 @@ def test_the_live_selector_earns_its_place_on_the_shared_clips():
     at its own count it beats uniform sampling on most, its median RMSE is at most 1.25 times
     the optimum's, and no event comes later than max_latency."""
     from stream import KeyframeProcessor, ProcessorConfig
-    from stream.selectors import optimal_path, uniform
+    from stream.selection.selectors import optimal_path, uniform
 
     files = sorted((DATA / "bvh").glob("*.bvh")) + sorted((DATA / "asfamc").glob("*/*.amc"))
     ratios, beats = [], 0
@@ -175,7 +175,7 @@ def test_the_live_selector_earns_its_place_on_the_shared_clips():
 
 
 def test_a_clip_too_short_for_the_live_processor(walk):
-    from stream.report import clip_table, summary_table
+    from stream.evaluation.report import clip_table, summary_table
 
     r = evaluate_motion(walk.frames(slice(0, 6)), k=2)
     assert r["methods"]["stream"] == {"keys": 0, "error": "the live processor emitted no keyframes"}

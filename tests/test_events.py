@@ -8,8 +8,8 @@ import pytest
 
 from replay import load_motion, protocol
 from replay.data import DEMO_CLIP
-from stream.events import KeyframeEvent
-from stream.processor import KeyframeProcessor
+from stream.live.events import KeyframeEvent
+from stream.live.processor import KeyframeProcessor
 
 SCHEMA = [
     "stream",

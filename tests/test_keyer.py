@@ -8,8 +8,8 @@ from conftest import DATA, needs_shared, require_shared
 
 from replay import load_motion
 from stream import KeyframeProcessor, ProcessorConfig
-from stream.keyer import Keyer
-from stream.selectors import optimal_path, total_squared_error, uniform
+from stream.live.keyer import Keyer
+from stream.selection.selectors import optimal_path, total_squared_error, uniform
 
 
 @pytest.fixture(scope="module")

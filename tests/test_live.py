@@ -20,8 +20,8 @@ import pytest
 from replay import load_motion, protocol
 from replay.data import DEMO_CLIP
 from replay.replayer import OscSender, Replayer, ZmqSender
-from stream.monitor import Monitor
-from stream.processor import KeyframeProcessor, ProcessorConfig
+from stream.live.monitor import Monitor
+from stream.live.processor import KeyframeProcessor, ProcessorConfig
 from stream.server import ServerConfig, serve
 
 KFM = shutil.which("kfm", path=str(Path(sys.executable).parent)) or shutil.which("kfm")

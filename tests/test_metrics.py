@@ -7,7 +7,7 @@ import pytest
 from conftest import CMU_AMC, DATA, needs_shared
 
 from replay import load_motion
-from stream.metrics import interpolate, reconstruction_error
+from stream.evaluation.metrics import interpolate, reconstruction_error
 
 
 def test_interpolation_is_linear_between_keys_and_held_outside():
@@ -33,7 +33,7 @@ def test_every_frame_as_a_key_is_exact():
 
 
 def test_slerp_endpoints_halfway_and_shorter_arc():
-    from stream.metrics import slerp
+    from stream.evaluation.metrics import slerp
 
     q0 = np.array([0.0, 0, 0, 1])
     q1 = np.array([0.0, 0, np.sin(np.pi / 4), np.cos(np.pi / 4)])  # 90 degrees about z
@@ -48,7 +48,7 @@ def test_slerp_endpoints_halfway_and_shorter_arc():
 
 def test_rotation_space_reconstruction():
     from replay.kinematics import forward_kinematics
-    from stream.metrics import rotation_reconstruction_error
+    from stream.evaluation.metrics import rotation_reconstruction_error
 
     m = load_motion(CMU_AMC)
     s = m.skeleton

@@ -75,7 +75,7 @@ def test_the_sans_io_core_imports_no_socket_library_or_viewer():
     import sys
 
     code = (
-        "import sys, stream.monitor, stream.processor, stream.events, stream.methods; "
+        "import sys, stream.live.monitor, stream.live.processor, stream.live.events, stream.methods; "
         "print(sorted(m for m in ('zmq', 'pythonosc', 'rerun') if m in sys.modules))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)

@@ -8,7 +8,7 @@ from conftest import DATA, needs_shared, require_shared
 
 from replay import load_motion
 from stream import KeyframeProcessor, ProcessorConfig
-from stream.processor import SELECTORS
+from stream.live.processor import SELECTORS
 
 
 class Watched(KeyframeProcessor):

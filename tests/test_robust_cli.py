@@ -134,7 +134,7 @@ def test_compare_saves_in_the_current_folder_and_names_the_installed_viewer(tmp_
 
 
 def test_spawn_finds_the_viewer_installed_beside_python_without_path(monkeypatch):
-    from stream.viewer import viewer_executable
+    from stream.view.viewer import viewer_executable
 
     monkeypatch.setenv("PATH", "/usr/bin:/bin")
     assert Path(viewer_executable()) == Path(sys.executable).parent / "rerun"

@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 
 from replay import MocapFormatError, read_amc, read_bvh
-from replay.asfamc import parse_asf
-from replay.bvh import parse_bvh
 from replay.data import DEMO_CLIP
-from stream.thesis import extract_keyframes
+from replay.formats.asfamc import parse_asf
+from replay.formats.bvh import parse_bvh
+from stream.selection.clustering import extract_keyframes
 
 TINY_BVH = """HIERARCHY
 ROOT a

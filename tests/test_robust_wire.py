@@ -20,8 +20,8 @@ from wire_garbage import FRAME_HEADER, PAYLOAD, osc_garbage, skeleton_header, zm
 from replay import load_motion, protocol
 from replay.data import DEMO_CLIP
 from replay.protocol import ProtocolError, SkeletonAssembler
-from stream.monitor import Monitor
-from stream.processor import ProcessorConfig
+from stream.live.monitor import Monitor
+from stream.live.processor import ProcessorConfig
 
 ZMQ_GARBAGE = zmq_garbage()
 OSC_GARBAGE = osc_garbage()

@@ -6,7 +6,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from stream.segments import Segmenter
+from stream.live.segments import Segmenter
 
 
 def run(seq, labels, scores, cuts, persist, latency):

@@ -9,8 +9,8 @@ import pytest
 from conftest import DATA, needs_shared, require_shared
 
 from replay import load_motion
-from stream.metrics import coverage
-from stream.selectors import (
+from stream.evaluation.metrics import coverage
+from stream.selection.selectors import (
     chord_distance,
     greedy,
     minimax,
@@ -134,7 +134,7 @@ def test_coverage_exact_and_root_relative():
 
 
 def test_too_long_for_the_table_is_refused():
-    from stream.selectors import MAX_OPTIMAL_FRAMES
+    from stream.selection.selectors import MAX_OPTIMAL_FRAMES
 
     with pytest.raises(ValueError, match=f"at most {MAX_OPTIMAL_FRAMES} frames"):
         optimal_path(np.zeros((MAX_OPTIMAL_FRAMES + 1, 1, 3)), 3)

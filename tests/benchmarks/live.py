@@ -43,14 +43,14 @@ def rss_mb() -> float:
 
 
 def config():
-    from stream.processor import ProcessorConfig
+    from stream.live.processor import ProcessorConfig
 
     return ProcessorConfig(selector=SELECTOR)
 
 
 def bench_in_process() -> bool:
     from replay import read_bvh
-    from stream.processor import KeyframeProcessor, warm_up
+    from stream.live.processor import KeyframeProcessor, warm_up
 
     warm_up()
     m = read_bvh(CLIP)
@@ -76,13 +76,13 @@ class Monitoring:
     """A monitor serving in this process, fed by replay subprocesses."""
 
     def __init__(self, rrd: str | None = None) -> None:
-        from stream.monitor import Monitor
+        from stream.live.monitor import Monitor
         from stream.server import ServerConfig, serve
 
         self.endpoint = f"tcp://127.0.0.1:{free_port()}"
         self.rec = self.sink = None
         if rrd:
-            from stream.viewer import RerunSink, open_recording
+            from stream.view.viewer import RerunSink, open_recording
 
             self.rec, _ = open_recording("save", rrd)
             self.sink = RerunSink(self.rec)

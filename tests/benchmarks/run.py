@@ -84,7 +84,7 @@ def bench_features(repeat: int) -> bool:
 def bench_optimal() -> bool:
     """The exact optimum at 5% keyframes: the table of segment costs and 230 layers."""
     from replay import read_bvh
-    from stream.selectors import greedy, minimax, optimal_path, uniform
+    from stream.selection.selectors import greedy, minimax, optimal_path, uniform
 
     m = read_bvh(CLIP)
     p = m.positions[:, ~m.skeleton.end_site]

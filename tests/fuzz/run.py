@@ -20,8 +20,8 @@ HERE = Path(__file__).resolve().parent
 sys.path[:0] = [str(HERE.parent), str(HERE.parents[1])]
 
 with atheris.instrument_imports(include=["replay"]):
-    import replay.asfamc  # noqa: F401
-    import replay.bvh  # noqa: F401
+    import replay.formats.asfamc  # noqa: F401
+    import replay.formats.bvh  # noqa: F401
     import replay.limits  # noqa: F401
     import replay.protocol  # noqa: F401
 

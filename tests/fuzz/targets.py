@@ -30,7 +30,7 @@ def _check_motion(m) -> None:
 
 def bvh(data: bytes) -> None:
     from replay import MocapFormatError
-    from replay.bvh import parse_bvh
+    from replay.formats.bvh import parse_bvh
 
     text = data.decode("utf-8", errors="replace")
     try:
@@ -43,7 +43,7 @@ def bvh(data: bytes) -> None:
 
 def asfamc(data: bytes) -> None:
     from replay import MocapFormatError
-    from replay.asfamc import parse_asf, read_amc
+    from replay.formats.asfamc import parse_asf, read_amc
 
     asf_bytes, _, amc_bytes = data.partition(SPLIT)
     try:

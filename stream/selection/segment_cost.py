@@ -11,8 +11,8 @@ Every sum comes from prefix sums of 1, tau, tau^2, |x|^2, x and tau x, so a pair
 O(D). Each frame's factors as a segment start and as a segment end are computed once
 (:func:`factors`); the products between starts and ends are two matrix products
 (:func:`pair_costs`). Used by the exact offline optimum
-(:func:`stream.selectors.optimal_path`, times 0, 1, 2, ...) and by the live keyer
-(:class:`stream.keyer.Keyer`, times from ``seq``, so lost frames are placed right).
+(:func:`stream.selection.selectors.optimal_path`, times 0, 1, 2, ...) and by the live keyer
+(:class:`stream.live.keyer.Keyer`, times from ``seq``, so lost frames are placed right).
 """
 
 from __future__ import annotations

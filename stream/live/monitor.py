@@ -38,9 +38,8 @@ import numpy as np
 
 from replay import protocol
 from replay.protocol import EndMessage, FrameMessage, ProtocolError, SkeletonMessage
-
-from .events import KeyframeEvent
-from .processor import MAX_PROCESSOR_BYTES, KeyframeProcessor, ProcessorConfig
+from stream.live.events import KeyframeEvent
+from stream.live.processor import MAX_PROCESSOR_BYTES, KeyframeProcessor, ProcessorConfig
 
 __all__ = ["MAX_STREAMS", "MEMORY_BUDGET", "Counts", "LatencyHistogram", "Monitor"]
 
@@ -137,7 +136,7 @@ class Monitor:
 
     def __init__(self, config: ProcessorConfig | None = None, on_event=None, warn=None, sink=None) -> None:
         self.config = config or ProcessorConfig()
-        self.sink = sink  # a viewer (stream.viewer.RerunSink) or None
+        self.sink = sink  # a viewer (stream.view.viewer.RerunSink) or None
         self.on_event = on_event or (lambda events: None)
         self.warn = warn or (lambda line: None)
         self.counts = Counts()

@@ -28,10 +28,10 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from .errors import MocapFormatError
-from .kinematics import IDENTITY_QUAT, euler_components, forward_kinematics_components, quat_to_euler
-from .limits import MAX_JOINTS, ascii_float, ascii_int, check_size, fps_problem, number_problem, within_bounds
-from .skeleton import UNITS, Motion, Skeleton, body_height, guess_unit
+from replay.errors import MocapFormatError
+from replay.kinematics import IDENTITY_QUAT, euler_components, forward_kinematics_components, quat_to_euler
+from replay.limits import MAX_JOINTS, ascii_float, ascii_int, check_size, fps_problem, number_problem, within_bounds
+from replay.skeleton import UNITS, Motion, Skeleton, body_height, guess_unit
 
 __all__ = ["parse_bvh", "read_bvh", "write_bvh", "read_text"]
 

@@ -27,7 +27,7 @@ import time
 
 import numpy as np
 
-from .events import KeyframeEvent
+from stream.live.events import KeyframeEvent
 
 __all__ = ["RerunSink", "blueprint", "cluster_colours"]
 

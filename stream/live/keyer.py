@@ -2,7 +2,7 @@
 with bounded delay. Pure numpy, no clock or I/O.
 
 Offline, the exact k keys minimising the squared error of the linear
-reconstruction come from :func:`stream.selectors.optimal_path`. Live, k is not
+reconstruction come from :func:`stream.selection.selectors.optimal_path`. Live, k is not
 known; instead each key costs ``key_cost`` (the Lagrangian of the k-key
 problem), and the selector minimises ``squared error + key_cost x keys``. For
 the count it ends up with, a solution of that relaxation is the exact
@@ -12,7 +12,7 @@ delay:
 - ``F[t]`` is the least cost of the motion so far with a key at frame t:
   ``F[t] = key_cost + min_b F[b] + C(b, t)``, over the frames b at most
   ``max_span`` frames back, and always the previous one (across a long gap)
-  (``C`` from :mod:`stream.segment_cost`, as offline). Before the first key is committed, frames before t may
+  (``C`` from :mod:`stream.selection.segment_cost`, as offline). Before the first key is committed, frames before t may
   instead hold t's pose (as the reconstruction does before its first key).
 - The best path to the newest frame says which frames are keys. Its first key
   after the last committed one is committed (emitted) once it is
@@ -40,7 +40,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from .segment_cost import Prefix, factors, held, pair_costs, prefix_sums
+from stream.selection.segment_cost import Prefix, factors, held, pair_costs, prefix_sums
 
 __all__ = ["Keyer"]
 
@@ -86,7 +86,7 @@ class Keyer:
         self._ptx = np.zeros((cap + 1, D))
         self._n = 0
         # candidate frames (nodes): their row, the factors of their segment costs (the fields of
-        # stream.segment_cost.Factors), the recursion
+        # stream.selection.segment_cost.Factors), the recursion
         ncap = cap // self.stride + 2 * _CHUNK + 2
         self._row = np.zeros(ncap, dtype=np.int64)
         self._left = np.zeros((ncap, 3 * D))
@@ -165,7 +165,7 @@ class Keyer:
 
     def _costs(self, b: slice, t: slice) -> NDArray:
         """C[b, t] (nodes b and t): squared error of the frames from node b's to node t's
-        interpolated linearly between them (:func:`stream.segment_cost.pair_costs`)."""
+        interpolated linearly between them (:func:`stream.selection.segment_cost.pair_costs`)."""
         return pair_costs(self._left[b], self._scal[b], self._right[t], self._right2[t], self._cscal[t])
 
     def _head(self, t: NDArray) -> NDArray:

@@ -12,8 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from replay.skeleton import Motion
-
-from .thesis import Keyframes
+from stream.selection.clustering import Keyframes
 
 __all__ = ["log_comparison"]
 

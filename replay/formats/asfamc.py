@@ -30,10 +30,10 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from .errors import MocapFormatError
-from .kinematics import IDENTITY_QUAT, euler_to_quat, forward_kinematics_components, quat_mul
-from .limits import MAX_JOINTS, ascii_float, ascii_int, check_size, number_problem, within_bounds
-from .skeleton import Motion, Skeleton, body_height
+from replay.errors import MocapFormatError
+from replay.kinematics import IDENTITY_QUAT, euler_to_quat, forward_kinematics_components, quat_mul
+from replay.limits import MAX_JOINTS, ascii_float, ascii_int, check_size, number_problem, within_bounds
+from replay.skeleton import Motion, Skeleton, body_height
 
 __all__ = ["AMC_DEFAULT_FPS", "Asf", "parse_asf", "read_amc", "read_asf"]
 

@@ -5,10 +5,10 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
-from .asfamc import read_amc
-from .bvh import read_bvh
-from .errors import MocapFormatError
-from .skeleton import Motion
+from replay.errors import MocapFormatError
+from replay.formats.asfamc import read_amc
+from replay.formats.bvh import read_bvh
+from replay.skeleton import Motion
 
 __all__ = ["find_asf", "load_motion", "MOTION_SUFFIXES"]
 

@@ -7,11 +7,11 @@ Errors are measured on the joints that are not end sites, in file units and
 in % of body height (so clips in different units compare):
 
 - ``mpjpe``, ``mpjpe_pct``, ``rmse``, ``max_frame_error``: the linear
-  reconstruction from the keys (:func:`stream.metrics.reconstruction_error`);
+  reconstruction from the keys (:func:`stream.evaluation.metrics.reconstruction_error`);
 - ``mpjpe_rot``, ``mpjpe_rot_pct``: the same MPJPE when the keys are played
-  back in rotation space (:func:`stream.metrics.rotation_reconstruction_error`);
+  back in rotation space (:func:`stream.evaluation.metrics.rotation_reconstruction_error`);
 - ``coverage``, ``coverage_pct``: mean distance of a root-relative pose to the
-  nearest root-relative key pose (:func:`stream.metrics.coverage`);
+  nearest root-relative key pose (:func:`stream.evaluation.metrics.coverage`);
 - ``ratio_to_optimal``: RMSE over the RMSE of the exact optimum with the same
   number of keys (>= 1; the optimum minimises the squared error, so RMSE is the
   error it is optimal for).
@@ -30,10 +30,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from replay.skeleton import Motion, body_root
-
-from .methods import REGISTRY, get, stream_keys
-from .metrics import coverage, reconstruction_error, rotation_reconstruction_error
-from .selectors import optimal_path, uniform
+from stream.evaluation.metrics import coverage, reconstruction_error, rotation_reconstruction_error
+from stream.methods import REGISTRY, get, stream_keys
+from stream.selection.selectors import optimal_path, uniform
 
 __all__ = ["METHODS", "PLOT_RATIOS", "evaluate_motion", "select", "stream_keys", "summarize"]
 

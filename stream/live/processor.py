@@ -1,21 +1,21 @@
 """The live keyframe processor: the thesis pipeline, one frame at a time, causally.
 
 Per frame (numpy on cached arrays, no scikit-learn call): LRI features (the
-same :class:`~stream.lri.LRI` as offline), standardisation with running
+same :class:`~stream.features.lri.LRI` as offline), standardisation with running
 statistics, projection on the current PCA basis, the nearest K-means centre,
 and the thesis' cosine score on consecutive difference vectors,
 ``S(y_t - y_(t-1), y_(t+1) - y_t)``, known once frame ``t + 1`` is in.
 
 Which frames become keyframe events is the ``selector``'s choice:
 
-- ``"error"`` (the default): the :class:`~stream.keyer.Keyer` on the joint
+- ``"error"`` (the default): the :class:`~stream.live.keyer.Keyer` on the joint
   positions, the keys of least linear-reconstruction error for their number,
   each key costing ``key_error`` (a fraction of body height): a key must
   save the squared error of one second of every joint off by that much.
   Measured on the shared data (``make eval``), its error is within a few per
   cent of the exact optimum with as many keys.
 - ``"thesis"``: the thesis' rule made causal: the
-  :class:`~stream.segments.Segmenter` cuts the stream into runs of one
+  :class:`~stream.live.segments.Segmenter` cuts the stream into runs of one
   cluster, and each run's frame with the lowest cosine score is its key.
 
 Either way an event carries the key frame's cluster and score.
@@ -43,7 +43,7 @@ Memory is bounded: the frames since the last refit, a ring of the last
 frames since its last committed key (at most ``max_span`` and
 ``max_latency`` worth).
 
-Events are :class:`~stream.events.KeyframeEvent` values; ``to_json()`` is the
+Events are :class:`~stream.live.events.KeyframeEvent` values; ``to_json()`` is the
 wire protocol's object.
 """
 
@@ -58,13 +58,12 @@ import numpy as np
 from numpy.typing import NDArray
 
 from replay.skeleton import Skeleton, body_height
-
-from .events import KeyframeEvent
-from .keyer import Keyer
-from .lri import LRI
-from .reduction import components_for
-from .segments import Closed, Segmenter
-from .selection import cosine_turn
+from stream.features.lri import LRI
+from stream.features.reduction import components_for
+from stream.live.events import KeyframeEvent
+from stream.live.keyer import Keyer
+from stream.live.segments import Closed, Segmenter
+from stream.selection.cosine import cosine_turn
 
 __all__ = ["MAX_PROCESSOR_BYTES", "KeyframeProcessor", "ProcessorConfig", "SELECTORS", "warm_up"]
 

@@ -2,7 +2,7 @@
 
 features (LRI or Cartesian) -> standardise -> PCA keeping 95% of the
 variance -> K-means with k clusters -> in each cluster, the member where the
-motion turns most (:mod:`stream.selection`). One keyframe per cluster.
+motion turns most (:mod:`stream.selection.cosine`). One keyframe per cluster.
 """
 
 from __future__ import annotations
@@ -13,11 +13,10 @@ import numpy as np
 from numpy.typing import NDArray
 
 from replay.skeleton import Motion
-
-from .cartesian import Cartesian
-from .lri import LRI
-from .reduction import fit_pca, standardize
-from .selection import select_in_clusters
+from stream.features.cartesian import Cartesian
+from stream.features.lri import LRI
+from stream.features.reduction import fit_pca, standardize
+from stream.selection.cosine import select_in_clusters
 
 __all__ = ["FEATURES", "Keyframes", "extract_keyframes", "pose_features"]
 

@@ -5,7 +5,7 @@ joints you evaluate on) and a keyframe count ``k`` and returns the sorted
 keyframe indices, (k,) int (fewer only when the motion has fewer frames).
 
 - :func:`optimal`: the exact k frames that minimise the total squared error
-  of the linear reconstruction of :func:`stream.metrics.interpolate` (linear
+  of the linear reconstruction of :func:`stream.evaluation.metrics.interpolate` (linear
   between consecutive keys, first and last key held outside them), by dynamic
   programming over frames. :func:`optimal_path` gives every count up to k at once.
 - :func:`uniform`: evenly spaced frames, first and last included.
@@ -27,7 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from .segment_cost import Factors, Prefix, factors, held, pair_costs, prefix_sums
+from stream.selection.segment_cost import Factors, Prefix, factors, held, pair_costs, prefix_sums
 
 MAX_OPTIMAL_FRAMES = 16_000  # the table is T^2 float32: 1 GB at this length
 
@@ -54,7 +54,7 @@ def _flat(positions: NDArray) -> NDArray:
 def total_squared_error(positions: NDArray, keys: NDArray) -> float:
     """Sum over frames and joints of the squared distance between the linear
     reconstruction from ``keys`` and the motion (file units squared)."""
-    from .metrics import interpolate
+    from stream.evaluation.metrics import interpolate
 
     p = np.asarray(positions, dtype=np.float64)
     return float(((interpolate(p, keys) - p) ** 2).sum())
@@ -83,7 +83,7 @@ def segment_costs(positions: NDArray, rows: slice | None = None) -> NDArray:
     """``C[i, j]``: squared error of the frames in [i, j] rebuilt by interpolating
     linearly from key i to key j (i < j; +inf elsewhere), (T, T) or the ``rows``
     block of it. O(J) per pair from prefix sums, as matrix products
-    (:mod:`stream.segment_cost`)."""
+    (:mod:`stream.selection.segment_cost`)."""
     _, _, f = _table(positions)
     return _block(f, rows or slice(0, len(f.left)))
 

@@ -2,7 +2,7 @@
 
 A :class:`Source` binds where it is told, says where it bound, gives the poller something to wait on,
 and on :meth:`~Source.drain` reads what is waiting (at most ``limit`` messages, each stamped with its
-arrival time) and hands it to the :class:`~stream.monitor.Monitor` in one batch. A new input (VMC,
+arrival time) and hands it to the :class:`~stream.live.monitor.Monitor` in one batch. A new input (VMC,
 LSL) is one new class here and one line in :func:`stream.server.serve`.
 """
 
@@ -13,8 +13,7 @@ import time
 from typing import Protocol
 
 from replay.replayer import HWM
-
-from .monitor import Monitor
+from stream.live.monitor import Monitor
 
 __all__ = ["OscSource", "Source", "ZmqSource"]
 

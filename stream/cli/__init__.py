@@ -20,14 +20,13 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from replay import MocapFormatError, Motion, load_motion, write_bvh
-from replay.asfamc import AMC_DEFAULT_FPS
+from replay.formats.asfamc import AMC_DEFAULT_FPS
 from replay.limits import MAX_FPS, MIN_FPS
-
-from . import __version__
-from .events import KeyframeEvent
-from .processor import ProcessorConfig
-from .server import ServerConfig
-from .thesis import FEATURES, Keyframes, extract_keyframes
+from stream import __version__
+from stream.live.events import KeyframeEvent
+from stream.live.processor import ProcessorConfig
+from stream.selection.clustering import FEATURES, Keyframes, extract_keyframes
+from stream.server import ServerConfig
 
 __all__ = ["main"]
 
@@ -251,7 +250,7 @@ def _processor_config(args: argparse.Namespace):
 
 
 def _add_selector_args(p: argparse.ArgumentParser) -> None:
-    from .processor import SELECTORS
+    from stream.live.processor import SELECTORS
 
     p.add_argument(
         "--selector",
@@ -272,7 +271,7 @@ def _add_selector_args(p: argparse.ArgumentParser) -> None:
 
 def _motion_files(paths: Sequence[str]) -> list[Path]:
     """Files named, and the .bvh / .amc files under folders named, in sorted order."""
-    from replay.load import MOTION_SUFFIXES
+    from replay.formats.load import MOTION_SUFFIXES
 
     files: list[Path] = []
     for p in map(Path, paths):
@@ -309,8 +308,8 @@ class _Progress:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    from .evaluate import METHODS, PLOT_RATIOS, evaluate_motion, summarize
-    from .report import clip_table, plot_curves, summary_table
+    from stream.evaluation.evaluate import METHODS, PLOT_RATIOS, evaluate_motion, summarize
+    from stream.evaluation.report import clip_table, plot_curves, summary_table
 
     methods = [m for spec in args.methods for m in spec.split(",") if m] if args.methods else list(METHODS)
     unknown = [m for m in methods if m not in METHODS]
@@ -383,9 +382,8 @@ def _evaluate(args: argparse.Namespace) -> int:
 
 def _monitor(args: argparse.Namespace) -> int:
     from replay.replayer import DEFAULT_ZMQ, parse_host_port
-
-    from .monitor import Monitor
-    from .server import serve
+    from stream.live.monitor import Monitor
+    from stream.server import serve
 
     events_osc = None
     if args.events_osc:
@@ -436,7 +434,7 @@ def _rerun(args: argparse.Namespace):
     mode, arg = _rerun_mode(args.rerun)
     if mode == "none":
         return None, None
-    from .viewer import RerunSink
+    from stream.view.viewer import RerunSink
 
     rec, where = _open_viewer(mode, arg)
     return rec, (RerunSink(rec) if rec is not None else None)
@@ -445,7 +443,7 @@ def _rerun(args: argparse.Namespace):
 def _open_viewer(mode: str, arg: str | None, required: bool = False, **kwargs):
     """``open_recording``; a viewer that cannot be started or reached is one line, and then the command goes
     on without it (exit 2 if ``required``). Returns (recording or None, where)."""
-    from .viewer import ViewerUnavailable, open_recording
+    from stream.view.viewer import ViewerUnavailable, open_recording
 
     try:
         rec, where = open_recording(mode, arg, **kwargs)
@@ -466,7 +464,7 @@ _ABANDONED: list = []  # set when a viewer did not take its recording: main() th
 
 def _close_rerun(rec, sink, timeout: float | None = None) -> None:
     """Send what is buffered and close, within a bounded time whatever the viewer does."""
-    from .viewer import CLOSE_TIMEOUT, close_recording
+    from stream.view.viewer import CLOSE_TIMEOUT, close_recording
 
     if rec is None:
         return
@@ -524,8 +522,8 @@ def _listen(args: argparse.Namespace) -> int:
 
 
 def _compare(args: argparse.Namespace) -> int:
-    from .compare import log_comparison
-    from .viewer import open_hint
+    from stream.view.compare import log_comparison
+    from stream.view.viewer import open_hint
 
     m = _load(args)
     if not 1 <= args.k <= m.n_frames:
@@ -564,10 +562,9 @@ def _demo(args: argparse.Namespace) -> int:
 
     from replay.data import DEMO_CLIP
     from replay.replayer import Replayer, ZmqSender
-
-    from .monitor import Monitor
-    from .server import serve
-    from .viewer import RerunSink, open_hint
+    from stream.live.monitor import Monitor
+    from stream.server import serve
+    from stream.view.viewer import RerunSink, open_hint
 
     m = load_motion(DEMO_CLIP)
     display = bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
@@ -665,7 +662,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--poses-bvh", metavar="OUT", help="write the key poses as a BVH, one frame per keyframe")
     p.set_defaults(run=_extract)
 
-    from .evaluate import METHODS
+    from stream.evaluation.evaluate import METHODS
 
     p = sub.add_parser(
         "evaluate",
@@ -713,8 +710,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(run=_evaluate)
 
     from replay.replayer import DEFAULT_ZMQ
-
-    from .server import DEFAULT_EVENTS
+    from stream.server import DEFAULT_EVENTS
 
     p = sub.add_parser(
         "replay",
@@ -876,7 +872,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, _interrupt)
     status = _run(args)
     if _ABANDONED:  # a viewer holds the recording's gRPC client: exit without waiting for it
-        from .viewer import stop_served
+        from stream.view.viewer import stop_served
 
         stop_served()  # os._exit skips the atexit handlers that would
         sys.stdout.flush()

@@ -1,11 +1,11 @@
-"""Tables and the figure of ``kfm evaluate``: text from the dicts of :mod:`stream.evaluate`,
+"""Tables and the figure of ``kfm evaluate``: text from the dicts of :mod:`stream.evaluation.evaluate`,
 and a matplotlib figure (matplotlib is an optional extra: ``pip install kfm[plot]``)."""
 
 from __future__ import annotations
 
 from pathlib import Path
 
-from .evaluate import STREAM_METHODS
+from stream.evaluation.evaluate import STREAM_METHODS
 
 __all__ = ["clip_table", "plot_curves", "summary_table"]
 

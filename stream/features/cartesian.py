@@ -1,7 +1,7 @@
 """Cartesian pose features: the thesis' baseline.
 
 Root-relative world positions of the same joints the LRI features use
-(:func:`~stream.lri.feature_graph`): ``positions`` (T, J, 3) -> (T, 3 (V - 1)),
+(:func:`~stream.features.lri.feature_graph`): ``positions`` (T, J, 3) -> (T, 3 (V - 1)),
 in file units. Invariant to a global translation, not to rotation.
 """
 
@@ -11,8 +11,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from replay.skeleton import Skeleton
-
-from .lri import feature_graph
+from stream.features.lri import feature_graph
 
 __all__ = ["Cartesian"]
 

@@ -1,9 +1,9 @@
 """Output adapters for keyframe events: each takes typed events and puts them on its wire.
 
-An :class:`EventSink` publishes every batch of :class:`~stream.events.KeyframeEvent` the monitor
+An :class:`EventSink` publishes every batch of :class:`~stream.live.events.KeyframeEvent` the monitor
 emits, in order. A new output (LSL markers, a recorder) is one new class here and one line in
 :func:`stream.server.serve`. (The Rerun view is a sink of a richer kind: it sees every frame, see
-:mod:`stream.viewer`.)
+:mod:`stream.view.viewer`.)
 """
 
 from __future__ import annotations
@@ -14,8 +14,7 @@ from typing import Protocol
 
 from replay import protocol
 from replay.replayer import HWM
-
-from .events import KeyframeEvent
+from stream.live.events import KeyframeEvent
 
 __all__ = ["EventSink", "OscEventSender", "ZmqEventPublisher"]
 

@@ -1,0 +1,7 @@
+"""``python -m stream.cli`` is ``kfm``."""
+
+import sys
+
+from stream.cli import main
+
+sys.exit(main())
