@@ -1,8 +1,9 @@
 """The monitor's event loop: sources -> :class:`~stream.live.monitor.Monitor` (sans-IO) -> sinks.
 
-Sources (:mod:`stream.sources`): a ZeroMQ SUB that binds (replays connect to
-it; many can) and/or a UDP port for OSC. Sinks (:mod:`stream.sinks`): keyframe
-events on a ZeroMQ PUB (``keyframe.<stream>``, JSON) and/or as OSC
+Sources (:mod:`stream.sources`, every one in its ``OPENERS`` that the
+:class:`ServerConfig` asks for): a ZeroMQ SUB that binds (replays connect to it;
+many can) and/or a UDP port for OSC. Sinks (:mod:`stream.sinks`, likewise):
+keyframe events on a ZeroMQ PUB (``keyframe.<stream>``, JSON) and/or as OSC
 ``/keyframe`` datagrams. Whatever is waiting is drained and handled as one
 batch, so a monitor that falls behind catches up with bigger, cheaper batches
 instead of dropping frames.
@@ -16,10 +17,11 @@ import threading
 import time
 from dataclasses import dataclass
 
+from stream import sinks as _sinks
+from stream import sources as _sources
 from stream.live.events import KeyframeEvent
 from stream.live.monitor import Monitor
-from stream.sinks import EventSink, OscEventSender, ZmqEventPublisher
-from stream.sources import OscSource, Source, ZmqSource
+from stream.live.ports import EventSink, Source
 
 __all__ = ["DEFAULT_EVENTS", "ServerConfig", "serve"]
 
@@ -51,7 +53,7 @@ def serve(
     """
     import zmq
 
-    from stream.live.processor import warm_up
+    from stream.live.model import warm_up
 
     warm_up()
     stop = stop or threading.Event()
@@ -63,19 +65,17 @@ def serve(
     bound: dict = {}
     running = False
     try:
-        if cfg.zmq:
-            sources.append(ZmqSource(ctx, cfg.zmq))
-        if cfg.osc_port is not None:
-            sources.append(OscSource(cfg.osc_host, cfg.osc_port))
-        for source in sources:
-            bound[source.name] = source.address
-            poller.register(source.pollable(), zmq.POLLIN)
-        if cfg.events:
-            publisher = ZmqEventPublisher(ctx, cfg.events)
-            sinks.append(publisher)
-            bound[publisher.name] = publisher.address
-        if cfg.events_osc:
-            sinks.append(OscEventSender(cfg.events_osc))
+        for open_source in _sources.OPENERS:
+            source = open_source(cfg, ctx)
+            if source is not None:
+                sources.append(source)
+                bound[source.name] = source.address
+                poller.register(source.pollable(), zmq.POLLIN)
+        for open_sink in _sinks.OPENERS:
+            sink = open_sink(cfg, ctx)
+            if sink is not None:
+                sinks.append(sink)
+                bound[sink.name] = sink.address
 
         def publish(events: list[KeyframeEvent]) -> None:
             for sink in sinks:

@@ -9,6 +9,7 @@ from conftest import DATA, needs_shared, require_shared
 from replay import load_motion
 from stream import KeyframeProcessor, ProcessorConfig
 from stream.live.keyer import Keyer
+from stream.live.selector import key_price
 from stream.selection.selectors import optimal_path, total_squared_error, uniform
 
 
@@ -31,7 +32,7 @@ def run(p, key_cost, commit_after, max_span, cuts=None, stride=1, group=1):
 @needs_shared
 def test_without_a_delay_bound_it_is_the_exact_optimum_for_its_count(slash):
     m, p = slash
-    lam = p.shape[1] * (0.01 * m.height) ** 2 * m.fps
+    lam = key_price(p.shape[1], 0.01, m.height, m.fps)
     keys = np.array([s for s, _ in run(p, lam, len(p), len(p) + 1)])
     path = optimal_path(p, len(keys))
     assert 10 < len(keys) < 100 and keys[-1] == len(p) - 1
@@ -45,7 +46,7 @@ def test_without_a_delay_bound_it_is_the_exact_optimum_for_its_count(slash):
 @needs_shared
 def test_a_delay_bound_costs_little_and_is_kept(slash):
     m, p = slash
-    lam = p.shape[1] * (0.01 * m.height) ** 2 * m.fps
+    lam = key_price(p.shape[1], 0.01, m.height, m.fps)
     bound = int(0.5 * m.fps)
     out = run(p, lam, bound, 2 * int(m.fps), stride=2, group=3)
     keys = np.array([s for s, _ in out])
@@ -63,7 +64,7 @@ def test_a_delay_bound_costs_little_and_is_kept(slash):
 @pytest.mark.parametrize("stride,group", [(1, 1), (2, 4)])
 def test_batching_does_not_change_keys(slash, stride, group):
     m, p = slash
-    lam = p.shape[1] * (0.01 * m.height) ** 2 * m.fps
+    lam = key_price(p.shape[1], 0.01, m.height, m.fps)
     whole = run(p, lam, 30, 60, stride=stride, group=group)
     cuts = np.sort(np.random.default_rng(0).choice(np.arange(1, len(p)), 50, replace=False))
     parts = run(p, lam, 30, 60, (np.r_[0, cuts], np.r_[cuts, len(p)]), stride=stride, group=group)
@@ -109,7 +110,7 @@ def test_processor_selectors(slash):
 @needs_shared
 def test_a_long_gap_does_not_stall_it(slash):
     m, p = slash
-    lam = p.shape[1] * (0.01 * m.height) ** 2 * m.fps
+    lam = key_price(p.shape[1], 0.01, m.height, m.fps)
     seq = np.r_[np.arange(0, 150), np.arange(300, len(p))]  # 5 s of frames lost
     k = Keyer(p.shape[1] * 3, lam, 15, 60)
     out = k.push(p[seq].reshape(len(seq), -1), seq) + k.flush()

@@ -70,12 +70,50 @@ def test_public_api_is_pinned():
         assert all(hasattr(module, name) for name in module.__all__)
 
 
-def test_the_sans_io_core_imports_no_socket_library_or_viewer():
-    import subprocess
-    import sys
+def _imports(path: Path) -> set[str]:
+    """Every module a file imports, at the top or inside a function (absolute names)."""
+    out = set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            out |= {a.name for a in node.names}
+        elif isinstance(node, ast.ImportFrom):
+            assert node.level == 0, f"{path}: relative import"
+            out.add(node.module or "")
+    return out
 
+
+# what each sub-package may not import (the data flow: replay -> features -> selection -> live -> adapters)
+ADAPTERS = ("stream.sources", "stream.sinks", "stream.view", "stream.cli", "stream.server")
+FORBIDDEN = {
+    "replay": ("stream",),
+    "stream/features": ("stream.selection", "stream.live", "stream.evaluation", *ADAPTERS),
+    "stream/selection": ("stream.live", "stream.evaluation", *ADAPTERS),
+    "stream/live": ("stream.evaluation", *ADAPTERS),
+    "stream/evaluation": ADAPTERS,
+    "stream/sources": ("stream.sinks", "stream.view", "stream.cli"),
+    "stream/sinks": ("stream.sources", "stream.view", "stream.cli"),
+}
+# and no socket library or viewer in the math and the sans-IO core
+NO_IO = ("zmq", "pythonosc", "rerun", "socket")
+for pure in ("stream/features", "stream/selection", "stream/live", "stream/evaluation"):
+    FORBIDDEN[pure] += NO_IO
+
+
+def test_each_sub_package_imports_only_upstream():
+    checked = 0
+    for folder, forbidden in FORBIDDEN.items():
+        for path in (ROOT / folder).rglob("*.py"):
+            checked += 1
+            for name in _imports(path):
+                bad = [f for f in forbidden if name == f or name.startswith(f + ".")]
+                assert not bad, f"{path.relative_to(ROOT)} imports {name}"
+    assert checked >= 30
+
+
+def test_the_sans_io_core_imports_no_socket_library_or_viewer():
     code = (
-        "import sys, stream.live.monitor, stream.live.processor, stream.live.events, stream.methods; "
+        "import sys, stream.live.monitor, stream.live.processor, stream.live.events, stream.live.ports, "
+        "stream.methods, stream.evaluation.evaluate; "
         "print(sorted(m for m in ('zmq', 'pythonosc', 'rerun') if m in sys.modules))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)

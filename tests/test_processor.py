@@ -11,24 +11,22 @@ from stream import KeyframeProcessor, ProcessorConfig
 from stream.live.processor import SELECTORS
 
 
-class Watched(KeyframeProcessor):
-    """Records the model around every refit (instrumentation only; the work is the real one)."""
+class Watch:
+    """An observer that records the model after every refit, through the processor's public model."""
 
-    def __init__(self, *a, probe=None, **kw):
-        super().__init__(*a, **kw)
-        self.probe = probe  # raw features of fixed frames, labelled by every model
-        self.history = []
+    def __init__(self, processor, probe):
+        self.processor, self.probe = processor, probe  # raw features of fixed frames, labelled by every model
+        self.history = []  # (components, labels of the probe) after each refit
 
-    def _refit_model(self):
-        before = None
-        if self._fitted:
-            before = (self._components.copy(), self._labels(self.probe))
-        super()._refit_model()
-        self.history.append((before, self._components.copy(), self._labels(self.probe)))
+    def refit(self, seq, centres):
+        model = self.processor.model
+        self.history.append((model.components.copy(), model.assign(model.project(self.probe))))
 
-    def _labels(self, x):
-        y = self._project(x)
-        return np.argmin(((y[:, None] - self.centres[None]) ** 2).sum(axis=2), axis=1)
+    def frames(self, *args):
+        pass
+
+    def scores(self, *args):
+        pass
 
 
 @pytest.fixture(scope="module")
@@ -41,12 +39,12 @@ def jumping():
 def test_refits_keep_signs_and_cluster_ids(jumping):
     m = jumping
     lri_probe = KeyframeProcessor(m.skeleton, m.fps).lri(m.positions[::40])
-    p = Watched(m.skeleton, m.fps, probe=lri_probe)
+    p = KeyframeProcessor(m.skeleton, m.fps)
+    p.observer = watch = Watch(p, lri_probe)
     p.learn_many(m.positions)
-    assert p.refits == len(p.history) >= 15
+    assert p.refits == len(watch.history) >= 15
     agree = []
-    for before, comps, labels in p.history[1:]:
-        old_comps, old_labels = before
+    for (old_comps, old_labels), (comps, labels) in zip(watch.history, watch.history[1:]):
         n = min(len(old_comps), len(comps))
         # each component keeps the sign it had: no flips between partial fits
         assert np.all(np.einsum("ij,ij->i", old_comps[:n], comps[:n]) >= 0)
@@ -64,7 +62,7 @@ def test_state_is_bounded(jumping):
     sizes = []
     for _ in range(3):  # the file three times over: 13,779 frames
         p.learn_many(m.positions, seq=np.arange(p.last_seq + 1, p.last_seq + 1 + m.n_frames))
-        sizes.append((p._fit_rows.nbytes, p._ring_pos.nbytes, len(p._backlog), len(p._tail_seq)))
+        sizes.append(p.held_bytes())
     assert sizes[0] == sizes[1] == sizes[2]
     assert p.frames == 3 * m.n_frames and 1 <= p.pca_dims <= 24
 

@@ -12,11 +12,16 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["PCA", "components_for", "fit_pca", "standardize"]
+__all__ = ["CONSTANT", "PCA", "components_for", "fit_pca", "scale_of", "standardize"]
 
 #: A dimension whose standard deviation is below this share of the largest one
 #: is constant (up to rounding) and is centred but not scaled.
 CONSTANT = 1e-9
+
+
+def scale_of(std: NDArray) -> NDArray:
+    """The divisor of each dimension (D,): its standard deviation, or 1 where it is constant."""
+    return np.where(std > CONSTANT * max(float(std.max(initial=0.0)), 1e-300), std, 1.0)
 
 
 def standardize(X: NDArray) -> tuple[NDArray, NDArray, NDArray]:
@@ -28,7 +33,7 @@ def standardize(X: NDArray) -> tuple[NDArray, NDArray, NDArray]:
     X = np.asarray(X, dtype=np.float64)
     mean = X.mean(axis=0)
     std = X.std(axis=0)
-    scale = np.where(std > CONSTANT * max(float(std.max(initial=0.0)), 1e-300), std, 1.0)
+    scale = scale_of(std)
     return (X - mean) / scale, mean, scale
 
 

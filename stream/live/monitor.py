@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, fields
 
 import numpy as np
@@ -39,6 +40,7 @@ import numpy as np
 from replay import protocol
 from replay.protocol import EndMessage, FrameMessage, ProtocolError, SkeletonMessage
 from stream.live.events import KeyframeEvent
+from stream.live.ports import ViewSink
 from stream.live.processor import MAX_PROCESSOR_BYTES, KeyframeProcessor, ProcessorConfig
 
 __all__ = ["MAX_STREAMS", "MEMORY_BUDGET", "Counts", "LatencyHistogram", "Monitor"]
@@ -106,7 +108,7 @@ class _Stream:
 class _Observer:
     """Forwards one stream's processor callbacks to the viewer sink."""
 
-    def __init__(self, sink, stream: str) -> None:
+    def __init__(self, sink: ViewSink, stream: str) -> None:
         self.sink, self.stream = sink, stream
 
     def frames(self, seq, positions, y, labels, pca_dims) -> None:
@@ -134,7 +136,13 @@ class Monitor:
 
     WARN_FIRST = 10  # problems of one kind printed in full before they are only counted
 
-    def __init__(self, config: ProcessorConfig | None = None, on_event=None, warn=None, sink=None) -> None:
+    def __init__(
+        self,
+        config: ProcessorConfig | None = None,
+        on_event: Callable[[list[KeyframeEvent]], None] | None = None,
+        warn: Callable[[str], None] | None = None,
+        sink: ViewSink | None = None,
+    ) -> None:
         self.config = config or ProcessorConfig()
         self.sink = sink  # a viewer (stream.view.viewer.RerunSink) or None
         self.on_event = on_event or (lambda events: None)

@@ -5,7 +5,7 @@ joints you evaluate on) and a keyframe count ``k`` and returns the sorted
 keyframe indices, (k,) int (fewer only when the motion has fewer frames).
 
 - :func:`optimal`: the exact k frames that minimise the total squared error
-  of the linear reconstruction of :func:`stream.evaluation.metrics.interpolate` (linear
+  of the linear reconstruction of :func:`stream.selection.interpolation.interpolate` (linear
   between consecutive keys, first and last key held outside them), by dynamic
   programming over frames. :func:`optimal_path` gives every count up to k at once.
 - :func:`uniform`: evenly spaced frames, first and last included.
@@ -27,6 +27,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from stream.selection.interpolation import interpolate
 from stream.selection.segment_cost import Factors, Prefix, factors, held, pair_costs, prefix_sums
 
 MAX_OPTIMAL_FRAMES = 16_000  # the table is T^2 float32: 1 GB at this length
@@ -54,8 +55,6 @@ def _flat(positions: NDArray) -> NDArray:
 def total_squared_error(positions: NDArray, keys: NDArray) -> float:
     """Sum over frames and joints of the squared distance between the linear
     reconstruction from ``keys`` and the motion (file units squared)."""
-    from stream.evaluation.metrics import interpolate
-
     p = np.asarray(positions, dtype=np.float64)
     return float(((interpolate(p, keys) - p) ** 2).sum())
 

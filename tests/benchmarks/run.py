@@ -108,22 +108,23 @@ def bench_optimal() -> bool:
 def bench_keyer(repeat: int) -> bool:
     """The live error selector alone, fed the clip in one go and frame by frame."""
     from replay import read_bvh
-    from stream import KeyframeProcessor, ProcessorConfig
+    from stream import ProcessorConfig
+    from stream.live.selector import ErrorSelector
 
     m = read_bvh(CLIP)
-    proc = KeyframeProcessor(m.skeleton, m.fps, config=ProcessorConfig())
-    proc.learn_many(m.positions[:2])  # builds the keyer, as the first frame does
-    x = m.positions[:, proc._joints].reshape(m.n_frames, -1)
+    config = ProcessorConfig()
+    _, _, latency_frames = config.frames(m.fps)
+    selector = ErrorSelector.for_stream(m.skeleton, m.fps, config, latency_frames, m.positions[0])
     seq = np.arange(m.n_frames)
-    keep = seq % proc._key_stride == 0
+    x = selector.features(m.positions)
+    keep = np.isin(seq, selector.sampled(seq))
 
-    def run(chunk):
-        proc._make_keyer(m.positions[0])
-        k = proc.keyer
+    def run(chunk):  # every frame arrives; the keyer takes the sampled ones, as in the processor
+        keyer = selector.new_keyer()
         for lo in range(0, m.n_frames, chunk):
-            s = seq[lo : lo + chunk]
-            k.push(x[lo : lo + chunk][keep[lo : lo + chunk]], s[keep[lo : lo + chunk]])
-        k.flush()
+            k = keep[lo : lo + chunk]
+            keyer.push(x[lo : lo + chunk][k], seq[lo : lo + chunk][k])
+        keyer.flush()
 
     t = best_of(lambda: run(m.n_frames), repeat)
     report("error selector (keyer), one batch", f"{m.n_frames / t:,.0f} fr/s", "", True)

@@ -1,0 +1,167 @@
+"""The live processor's pose model: running standardisation, IncrementalPCA and MiniBatchKMeans.
+
+The model learns from batches of raw feature rows (the frames since the
+last refit) and labels any frame in between with plain numpy: project on
+the current basis, take the nearest centre. A refit:
+
+- the running mean and variance take the whole batch in (Chan et al.'s
+  parallel update, :class:`RunningMoments`);
+- ``IncrementalPCA.partial_fit`` on the batch, standardised (after the
+  first fit, on every ``stride``-th row: neighbouring frames at 120 Hz are
+  near duplicates); the dimension used is re-chosen to keep ``variance``
+  of the variance; each component's sign is aligned with the previous basis;
+- the K-means centres are carried into the new basis through feature space
+  (so they stay where they were in pose space) and
+  ``MiniBatchKMeans.partial_fit`` (``reassignment_ratio=0``: no centre is
+  re-seeded at random) moves them, so cluster ids stay stable.
+
+No clock, I/O or viewer here.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from stream.features.reduction import components_for, scale_of
+
+__all__ = ["OnlineModel", "RunningMoments", "warm_up"]
+
+_CONTROLLER: list[Any] = []
+
+
+def warm_up() -> None:
+    """Import scikit-learn and set up the thread controller now (about a second), so
+    that the first refit of a live stream does not stall it."""
+    _one_thread()
+
+
+def _one_thread() -> Any:
+    """BLAS and OpenMP on one thread while the model learns: the matrices are small,
+    and on two cores threads made refits four times slower (4,400 vs 18,000 frames/s)."""
+    if not _CONTROLLER:
+        # load the libraries first: a controller only knows the thread pools loaded before it
+        import sklearn.cluster  # noqa: F401
+        import sklearn.decomposition  # noqa: F401
+        from threadpoolctl import ThreadpoolController
+
+        _CONTROLLER.append(ThreadpoolController())
+    return _CONTROLLER[0].limit(limits=1)
+
+
+class RunningMoments:
+    """Mean and variance of (n, D) batches of rows, updated batch by batch (Chan et al.)."""
+
+    def __init__(self, n_features: int) -> None:
+        self.count = 0
+        self.mean = np.zeros(n_features)
+        self.m2 = np.zeros(n_features)  # the sum of squared deviations from the mean
+
+    def update(self, rows: NDArray) -> None:
+        n_b = len(rows)
+        mean_b = rows.mean(axis=0)
+        m2_b = ((rows - mean_b) ** 2).sum(axis=0)
+        n_a = self.count
+        delta = mean_b - self.mean
+        total = n_a + n_b
+        self.mean = self.mean + delta * (n_b / total)
+        self.m2 = self.m2 + m2_b + delta**2 * (n_a * n_b / total)
+        self.count = total
+
+    def std(self) -> NDArray:
+        """The sample standard deviation (D,)."""
+        return np.sqrt(self.m2 / max(self.count - 1, 1))
+
+
+class OnlineModel:
+    """Standardise -> PCA -> K-means, learnt batch by batch from raw features (n, D).
+
+    ``k`` clusters; at most ``n_components`` PCA components, of which the
+    first ``pca_dims`` (keeping ``variance``) are used; ``seed`` for
+    MiniBatchKMeans, whose batch size is ``batch_size`` rows; after the first
+    fit the PCA and K-means see every ``stride``-th row of a batch.
+    """
+
+    def __init__(
+        self, n_features: int, k: int, n_components: int, variance: float, seed: int, batch_size: int, stride: int
+    ) -> None:
+        self.k, self.variance, self.seed = k, variance, seed
+        self.batch_size, self.stride = batch_size, stride
+        self.n_components = min(n_features, n_components)
+        self.moments = RunningMoments(n_features)
+        self.mean = np.zeros(n_features)  # the standardisation in use: (x - mean) / scale
+        self.scale = np.ones(n_features)
+        self.pca_mean = np.zeros(n_features)
+        self.components = np.zeros((0, n_features))  # (n_components, D), sign-aligned with the previous fit
+        self.pca_dims = 0
+        self.centres = np.zeros((k, 0))  # (k, pca_dims)
+        self.fitted = False
+        self.refits = 0
+        self._ipca: Any = None
+        self._kmeans: Any = None
+
+    def project(self, x: NDArray) -> NDArray:
+        """PCA coordinates (n, pca_dims) of raw features (n, D)."""
+        z = (x - self.mean) / self.scale
+        return (z - self.pca_mean) @ self.components[: self.pca_dims].T
+
+    def assign(self, y: NDArray) -> NDArray:
+        """The nearest centre of each projected frame (n,)."""
+        return np.argmin(((y[:, None, :] - self.centres[None]) ** 2).sum(axis=2), axis=1)
+
+    def learn(self, rows: NDArray) -> None:
+        """One refit on a batch of raw features (n, D), finite (checked by the caller)."""
+        import sklearn
+
+        # the rows are finite and the parameters fixed: skip scikit-learn's per-call validation
+        with _one_thread(), sklearn.config_context(assume_finite=True, skip_parameter_validation=True):
+            self._learn(rows)
+
+    def _learn(self, rows: NDArray) -> None:
+        from sklearn.cluster import MiniBatchKMeans
+        from sklearn.decomposition import IncrementalPCA
+
+        old = (self.mean.copy(), self.scale.copy(), self.pca_mean.copy(), self.components[: self.pca_dims].copy())
+        self.moments.update(rows)
+        self.mean = self.moments.mean
+        self.scale = scale_of(self.moments.std())
+        if self.fitted:
+            rows = rows[:: self.stride]  # the first fit takes every row
+        z = (rows - self.mean) / self.scale
+        if self._ipca is None:
+            self._ipca = IncrementalPCA(n_components=min(self.n_components, len(z)))
+        self._ipca.partial_fit(z)
+        comps = self._ipca.components_.copy()
+        if len(self.components):
+            signs = np.sign(np.einsum("ij,ij->i", comps, self.components))
+            comps *= np.where(signs == 0, 1.0, signs)[:, None]
+        self.components = comps
+        self.pca_mean = self._ipca.mean_.copy()
+        dims = components_for(self._ipca.explained_variance_ratio_, self.variance)
+        init: Any = "k-means++"
+        if self._kmeans is not None:
+            # carry the centres through feature space into the new basis
+            mean0, scale0, pmean0, comps0 = old
+            x_centres = (self.centres @ comps0 + pmean0) * scale0 + mean0
+            self.pca_dims = dims
+            carried = self.project(x_centres)
+            if carried.shape[1] == self._kmeans.cluster_centers_.shape[1]:
+                self._kmeans.cluster_centers_ = carried
+            else:  # the dimension changed: a new model that starts from the carried centres
+                self._kmeans, init = None, carried
+        self.pca_dims = dims
+        if self._kmeans is None:
+            self._kmeans = MiniBatchKMeans(
+                n_clusters=self.k,
+                random_state=self.seed,
+                reassignment_ratio=0.0,
+                n_init=1,
+                init=init,
+                batch_size=self.batch_size,
+            )
+        self._kmeans.partial_fit(self.project(rows))
+        self.centres = self._kmeans.cluster_centers_.copy()
+        self.fitted = True
+        self.refits += 1

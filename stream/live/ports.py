@@ -1,0 +1,82 @@
+"""The core's ports: what a source, an event sink and a view sink must offer, as protocols.
+
+Adapters live outside the core (:mod:`stream.sources`, :mod:`stream.sinks`,
+:mod:`stream.view`); the monitor and the server loop only know these shapes.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Protocol
+
+from numpy.typing import NDArray
+
+from replay.skeleton import Skeleton
+from stream.live.events import KeyframeEvent
+
+if TYPE_CHECKING:
+    from stream.live.monitor import Monitor
+
+__all__ = ["EventSink", "Source", "ViewSink"]
+
+
+class Source(Protocol):
+    """Bytes in: binds where it is told, and hands what is waiting to the monitor in one batch."""
+
+    @property
+    def name(self) -> str:
+        """The key under which serve()'s ``ready()`` reports where it bound."""
+        ...
+
+    @property
+    def address(self) -> object:
+        """Where it bound: an endpoint, a port."""
+        ...
+
+    def pollable(self) -> object:
+        """What a ``zmq.Poller`` waits on: a ZeroMQ socket or a plain socket."""
+        ...
+
+    def drain(self, monitor: Monitor, limit: int) -> int:
+        """Hand what is waiting (up to ``limit`` messages) to ``monitor``; how many there were."""
+        ...
+
+    def close(self) -> None: ...
+
+
+class EventSink(Protocol):
+    """Keyframe events out: every batch the monitor emits, in order."""
+
+    @property
+    def name(self) -> str:
+        """The key under which serve()'s ``ready()`` reports its address."""
+        ...
+
+    @property
+    def address(self) -> object:
+        """Where it publishes or sends to."""
+        ...
+
+    def publish(self, events: Sequence[KeyframeEvent]) -> None: ...
+
+    def close(self) -> None: ...
+
+
+class ViewSink(Protocol):
+    """Everything a viewer shows of each stream: its skeleton, every labelled frame and score,
+    each refit, the processing latency and the events. Positions are (n, J, 3) in file units,
+    ``y`` (n, pca_dims) PCA coordinates, times in ms."""
+
+    def skeleton(self, stream: str, skeleton: Skeleton, fps: float, metres_per_unit: float) -> None: ...
+
+    def frames(
+        self, stream: str, seq: NDArray, positions: NDArray, y: NDArray, labels: NDArray, pca_dims: int
+    ) -> None: ...
+
+    def scores(self, stream: str, seq: NDArray, scores: NDArray) -> None: ...
+
+    def refit(self, stream: str, seq: int, centres: NDArray) -> None: ...
+
+    def timing(self, stream: str, seq: NDArray, latency_ms: NDArray, rate: float) -> None: ...
+
+    def events(self, events: list[KeyframeEvent]) -> None: ...

@@ -1,0 +1,53 @@
+"""The recent frames of one stream, by sequence number: what a pending keyframe's event needs."""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["FrameRing"]
+
+
+class FrameRing:
+    """The last ``size`` frames: frame ``seq`` lives in slot ``seq % size``.
+
+    ``positions`` (size, J, 3) float32 in file units as they arrived;
+    ``arrival`` (size,) clock seconds; ``seq`` (size,) the frame in each slot
+    (-1: none yet); ``label`` (size,) its cluster and ``score`` (size,) its
+    cosine turn, once known (NaN: unknown).
+    """
+
+    def __init__(self, size: int, n_joints: int) -> None:
+        self.size = size
+        self.positions = np.zeros((size, n_joints, 3), dtype=np.float32)
+        self.arrival = np.zeros(size)
+        self.seq = np.full(size, -1, dtype=np.int64)
+        self.label = np.zeros(size, dtype=np.intp)
+        self.score = np.full(size, np.nan)
+
+    @staticmethod
+    def bytes_for(size: int, n_joints: int) -> int:
+        """What a ring of ``size`` frames of ``n_joints`` holds in its position buffer."""
+        return 12 * n_joints * size
+
+    def slots(self, seq: NDArray) -> NDArray:
+        return seq % self.size
+
+    def put(self, seq: NDArray, positions: NDArray, arrival: NDArray) -> None:
+        """Frames (n,) with positions (n, J, 3) and arrival times (n,)."""
+        slot = seq % self.size
+        self.positions[slot] = positions
+        self.arrival[slot] = arrival
+        self.seq[slot] = seq
+
+    def mark(self, seq: NDArray, labels: NDArray, scores: NDArray) -> None:
+        """Frames' cluster labels and scores, once known."""
+        slot = seq % self.size
+        self.label[slot], self.score[slot] = labels, scores
+
+    def holds(self, seq: int) -> bool:
+        return bool(self.seq[seq % self.size] == seq)
+
+    @property
+    def nbytes(self) -> int:
+        return sum(a.nbytes for a in (self.positions, self.arrival, self.seq, self.label, self.score))
