@@ -72,7 +72,7 @@ def _thesis(features: str) -> Pick:
 
 
 register(Method("optimal", lambda m, k, j, c: optimal(m.positions[:, j], k), summary="the exact least-squares keys"))
-register(Method("uniform", lambda m, k, j, c: uniform(m.n_frames, k), summary="evenly spaced"))
+register(Method("uniform", lambda m, k, j, c: uniform(m.positions, k), summary="evenly spaced"))
 register(Method("greedy", lambda m, k, j, c: greedy(m.positions[:, j], k), summary="Lim-Thalmann curve simplification"))
 register(Method("minimax", lambda m, k, j, c: minimax(m.positions[:, j], k), summary="Salient-Poses-style minimax"))
 register(Method("thesis-lri", _thesis("lri"), summary="the thesis pipeline on LRI features"))

@@ -13,6 +13,7 @@ from conftest import CMU_AMC, DATA, needs_shared
 from replay import load_motion
 from stream.evaluation.evaluate import METHODS, evaluate_motion, summarize
 from stream.evaluation.metrics import reconstruction_error
+from stream.evaluation.results import ClipResult, MethodResult, Stat
 
 FIELDS = {"keys", "mpjpe", "mpjpe_pct", "rmse", "max_frame_error", "coverage_pct", "ratio_to_optimal", "mpjpe_rot_pct"}
 
@@ -30,34 +31,41 @@ def walk():
 
 def test_every_method_against_the_optimum(walk):
     r = evaluate_motion(walk, k=6, curve_ratios=(0.05,))
-    assert r["frames"] == 471 and r["k"] == 6 and set(r["methods"]) == set(METHODS)
-    for name, m in r["methods"].items():
-        assert FIELDS <= set(m), name
-        assert m["ratio_to_optimal"] >= 1 - 1e-5, name  # nothing beats the exact optimum with as many keys
+    assert r.frames == 471 and r.k == 6 and set(r.methods) == set(METHODS)
+    for name, m in r.methods.items():
+        assert FIELDS <= set(m.to_json()) and m.ok, name
+        assert m.ratio_to_optimal >= 1 - 1e-5, name  # nothing beats the exact optimum with as many keys
         if not name.startswith("stream"):
-            assert m["keys"] == 6 == len(m["frames"])
-    assert r["methods"]["optimal"]["ratio_to_optimal"] == pytest.approx(1.0, abs=1e-5)
-    s = r["methods"]["stream"]
-    assert s["uniform_rmse"] > s["rmse"] >= s["optimal_rmse"] * (1 - 1e-5)  # the live selector earns its place
-    assert s["ratio_to_optimal"] < 1.25
-    assert set(r["curve"]["0.05"]) == set(METHODS) - {"stream", "stream-thesis"}
-    assert r["curve"]["0.05"]["optimal"]["keys"] == round(0.05 * 471)
+            assert m.keys == 6 == len(m.frames)
+    assert r.methods["optimal"].ratio_to_optimal == pytest.approx(1.0, abs=1e-5)
+    s = r.methods["stream"]
+    assert s.uniform_rmse > s.rmse >= s.optimal_rmse * (1 - 1e-5)  # the live selector earns its place
+    assert s.ratio_to_optimal < 1.25
+    assert set(r.curve["0.05"]) == set(METHODS) - {"stream", "stream-thesis"}
+    assert r.curve["0.05"]["optimal"].keys == round(0.05 * 471)
+    # the typed result reads back from its JSON unchanged
+    assert ClipResult.from_json(json.loads(json.dumps(r.to_json()))) == r
 
 
 def test_summary_medians_and_means():
     clips = [
-        {
-            "frames": 10,
-            "fps": 10,
-            "methods": {"uniform": {"keys": k, "mpjpe_pct": e, "coverage_pct": 1.0, "ratio_to_optimal": r}},
-        }
+        ClipResult(
+            file="",
+            frames=10,
+            fps=10,
+            unit="cm",
+            height=1.0,
+            k=k,
+            methods={"uniform": MethodResult(keys=k, mpjpe_pct=e, coverage_pct=1.0, ratio_to_optimal=r)},
+        )
         for k, e, r in [(2, 1.0, 1.5), (4, 2.0, 2.0), (6, 6.0, 1.0)]
     ]
     s = summarize(clips)["uniform"]
-    assert s["clips"] == 3
-    assert s["mpjpe_pct"] == {"median": 2.0, "mean": 3.0}
-    assert s["ratio_to_optimal"] == {"median": 1.5, "mean": 1.5}
-    assert s["keys"]["median"] == 4.0
+    assert s.clips == 3 and s.beats_uniform is None
+    assert s.stats["mpjpe_pct"] == Stat(median=2.0, mean=3.0)
+    assert s.stats["ratio_to_optimal"] == Stat(median=1.5, mean=1.5)
+    assert s.stats["keys"].median == 4.0
+    assert s.stats["mpjpe_rot_pct"] == Stat(None, None)  # no clip has it
 
 
 @needs_shared
@@ -169,7 +177,7 @@ def test_the_live_selector_earns_its_place_on_the_shared_clips():
         rmse = lambda k: reconstruction_error(m.positions, k, m.height, joints).rmse  # noqa: E731
         opt = np.sqrt(optimal_path(body, len(keys)).cost[len(keys)] / body[..., 0].size)
         ratios.append(rmse(keys) / opt)
-        beats += rmse(keys) < rmse(uniform(m.n_frames, len(keys)))
+        beats += rmse(keys) < rmse(uniform(m.positions, len(keys)))
     assert len(ratios) == 13
     assert np.median(ratios) <= 1.25 and beats >= 11  # measured: median 1.03, 13 of 13
 
@@ -178,7 +186,7 @@ def test_a_clip_too_short_for_the_live_processor(walk):
     from stream.evaluation.report import clip_table, summary_table
 
     r = evaluate_motion(walk.frames(slice(0, 6)), k=2)
-    assert r["methods"]["stream"] == {"keys": 0, "error": "the live processor emitted no keyframes"}
-    assert r["methods"]["uniform"]["frames"] == [0, 5]
+    assert r.methods["stream"].to_json() == {"keys": 0, "error": "the live processor emitted no keyframes"}
+    assert r.methods["uniform"].frames == (0, 5)
     assert "failed: the live processor emitted no keyframes" in clip_table("short", r)
-    assert summarize([r])["stream"]["clips"] == 0 and "stream" in summary_table(summarize([r]), 1)
+    assert summarize([r])["stream"].clips == 0 and "stream" in summary_table(summarize([r]), 1)

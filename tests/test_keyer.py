@@ -57,7 +57,7 @@ def test_a_delay_bound_costs_little_and_is_kept(slash):
     opt = optimal_path(p, k).cost[k]
     sse = total_squared_error(p, keys)
     assert sse <= 1.2**2 * opt  # measured 1.04 in RMSE
-    assert sse < total_squared_error(p, uniform(len(p), k))
+    assert sse < total_squared_error(p, uniform(p, k))
 
 
 @needs_shared

@@ -82,11 +82,12 @@ def test_one_table_gives_every_count(kick):
     # no other selector beats it
     for k in (5, 12, 30):
         opt = path.cost[k]
-        for keys in (uniform(len(p), k), greedy(p, k), minimax(p, k)):
+        for keys in (uniform(p, k), greedy(p, k), minimax(p, k)):
             assert total_squared_error(p, keys) >= opt * (1 - 1e-6)
 
 
 def test_uniform_exact():
+    assert uniform(np.zeros((11, 2, 3)), 3).tolist() == [0, 5, 10]  # the (positions, k) of every selector
     assert uniform(11, 3).tolist() == [0, 5, 10]
     assert uniform(10, 4).tolist() == [0, 3, 6, 9]
     assert uniform(5, 9).tolist() == [0, 1, 2, 3, 4]

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import functools
 import json
 import math
 import os
@@ -25,7 +24,7 @@ from replay.limits import MAX_FPS, MIN_FPS
 from stream import __version__
 from stream.live.events import KeyframeEvent
 from stream.live.processor import ProcessorConfig
-from stream.selection.clustering import FEATURES, Keyframes, extract_keyframes
+from stream.selection.clustering import FEATURES, extract_keyframes
 from stream.server import ServerConfig
 
 __all__ = ["main"]
@@ -115,36 +114,6 @@ def _info(args: argparse.Namespace) -> int:
     return 0
 
 
-def keyframes_json(path: str, motion: Motion, result: Keyframes, seed: int) -> dict:
-    """The ``--json`` document of ``kfm extract``."""
-
-    def number(x: float) -> float | None:
-        return None if math.isnan(x) else round(float(x), 6)
-
-    return {
-        "file": path,
-        "frames": motion.n_frames,
-        "fps": motion.fps,
-        "features": result.features,
-        "k": result.k,
-        "seed": seed,
-        "pca_dims": result.pca_dims,
-        "unit": motion.unit,
-        "keyframes": [
-            {
-                "index": int(i),
-                "time": round(float(t), 6),
-                "cluster": int(c),
-                "cluster_size": int(n),
-                "score": number(sc),
-            }
-            for i, t, c, n, sc in zip(
-                result.indices, result.times, result.clusters, result.cluster_sizes, result.scores
-            )
-        ],
-    }
-
-
 def _extract(args: argparse.Namespace) -> int:
     m = _load(args)
     if args.k > m.n_frames:
@@ -163,7 +132,7 @@ def _extract(args: argparse.Namespace) -> int:
             score = "-" if math.isnan(sc) else f"{sc:.3f}"
             print(f"{i:>7} {t:>9.3f} {c:>8} {n:>6} {score:>7}")
     if args.json:
-        doc = json.dumps(keyframes_json(str(args.file), m, result, args.seed), indent=2)
+        doc = json.dumps(result.to_json(str(args.file), m), indent=2)
         if args.json == "-":
             print(doc)
         else:
@@ -308,8 +277,9 @@ class _Progress:
 
 
 def _evaluate(args: argparse.Namespace) -> int:
-    from stream.evaluation.evaluate import METHODS, PLOT_RATIOS, evaluate_motion, summarize
+    from stream.evaluation.evaluate import METHODS, PLOT_RATIOS, evaluate_files
     from stream.evaluation.report import clip_table, plot_curves, summary_table
+    from stream.evaluation.results import ClipFailure, ClipResult
 
     methods = [m for spec in args.methods for m in spec.split(",") if m] if args.methods else list(METHODS)
     unknown = [m for m in methods if m not in METHODS]
@@ -329,55 +299,40 @@ def _evaluate(args: argparse.Namespace) -> int:
     stream_config = ProcessorConfig(max_latency=args.max_latency, key_error=args.key_error)
     files = _motion_files(args.paths)
     progress = _Progress(len(files))
-    clips: list[dict] = []
-    failed: list[dict] = []
-    for i, f in enumerate(files):
-        progress.show(i, f.name)
-        try:
-            m = load_motion(f)
-            result = evaluate_motion(
-                m,
-                k=args.k,
-                ratio=args.ratio,
-                methods=methods,
-                curve_ratios=PLOT_RATIOS if args.plot else (),
-                on_method=functools.partial(progress.show, i, f.name),
-                stream_config=stream_config,
-            )
-        except (MocapFormatError, ValueError) as e:
-            message = str(e) if isinstance(e, MocapFormatError) else f"{f}: {e}"
-            print(f"\nkfm: error: {message}" if progress.tty else f"kfm: error: {message}", file=sys.stderr)
-            failed.append({"file": str(f), "error": message})
-            continue
-        clips.append({"file": str(f), **result})
-        if not args.quiet and args.json != "-":  # with --json -, stdout is the JSON alone
-            print(clip_table(str(f), clips[-1]), flush=True)
+
+    def on_clip(result: ClipResult | ClipFailure) -> None:
+        if isinstance(result, ClipFailure):
+            line = f"kfm: error: {result.error}"
+            print(f"\n{line}" if progress.tty else line, file=sys.stderr)
+        elif not args.quiet and args.json != "-":  # with --json -, stdout is the JSON alone
+            print(clip_table(result.file, result), flush=True)
+
+    run = evaluate_files(
+        files,
+        k=args.k,
+        ratio=args.ratio,
+        methods=methods,
+        curve_ratios=PLOT_RATIOS if args.plot else (),
+        stream_config=stream_config,
+        on_method=progress.show,
+        on_clip=on_clip,
+    )
     progress.show(len(files), "")
     progress.close()
-    summary = summarize(clips) if clips else {}
-    if clips and args.json != "-":
-        print(summary_table(summary, len(clips)))
-    if failed:
-        print(f"kfm evaluate: {len(failed)} of {len(files)} files failed", file=sys.stderr)
+    if run.clips and args.json != "-":
+        print(summary_table(run.summary, len(run.clips)))
+    if run.failed:
+        print(f"kfm evaluate: {len(run.failed)} of {len(files)} files failed", file=sys.stderr)
     if args.json:
-        doc = {
-            "methods": methods,
-            "k": None if args.ratio is not None else args.k,
-            "ratio": args.ratio,
-            "stream_config": {"max_latency": args.max_latency, "key_error": args.key_error},
-            "clips": clips,
-            "summary": summary,
-            "failed": failed,
-        }
-        text = json.dumps(doc, indent=1)
+        text = json.dumps(run.to_json(), indent=1)
         if args.json == "-":
             print(text)
         else:
             Path(args.json).write_text(text + "\n")
-    if args.plot and clips:
-        plot_curves(clips, args.plot, title=f"{len(clips)} clips")
+    if args.plot and run.clips:
+        plot_curves(run.clips, args.plot, title=f"{len(run.clips)} clips")
         print(f"kfm evaluate: wrote {args.plot}", file=sys.stderr)
-    return 2 if failed or not clips else 0
+    return 2 if run.failed or not run.clips else 0
 
 
 def _monitor(args: argparse.Namespace) -> int:

@@ -1,7 +1,9 @@
 """Keyframe quality of every selector on a motion, measured against the exact optimum.
 
-No I/O here: :func:`evaluate_motion` takes a loaded motion and returns plain
-dicts (the JSON of ``kfm evaluate``); :func:`summarize` reduces many clips.
+:func:`evaluate_motion` takes a loaded motion and returns a typed
+:class:`~stream.evaluation.results.ClipResult`; :func:`summarize` reduces many
+clips; :func:`evaluate_files` reads and evaluates files one after the other and
+returns the whole run, whose ``to_json()`` is what ``kfm evaluate --json`` writes.
 
 Errors are measured on the joints that are not end sites, in file units and
 in % of body height (so clips in different units compare):
@@ -23,18 +25,44 @@ the optimum and with uniform sampling at that number (``optimal_rmse``,
 
 from __future__ import annotations
 
+import functools
 import math
-from collections.abc import Callable
+import os
+from collections.abc import Callable, Iterable
+from dataclasses import replace
 
 import numpy as np
 from numpy.typing import NDArray
 
+from replay.errors import MocapFormatError
+from replay.formats.load import load_motion
 from replay.skeleton import Motion, body_root
 from stream.evaluation.metrics import coverage, reconstruction_error, rotation_reconstruction_error
+from stream.evaluation.results import (
+    LIVE_SUMMARISED,
+    SUMMARISED,
+    ClipFailure,
+    ClipResult,
+    Evaluation,
+    MethodResult,
+    MethodSummary,
+    Stat,
+    number,
+)
+from stream.live.config import ProcessorConfig
 from stream.methods import REGISTRY, get, stream_keys
 from stream.selection.selectors import optimal_path, uniform
 
-__all__ = ["METHODS", "PLOT_RATIOS", "evaluate_motion", "select", "stream_keys", "summarize"]
+__all__ = [
+    "METHODS",
+    "PLOT_RATIOS",
+    "STREAM_METHODS",
+    "evaluate_files",
+    "evaluate_motion",
+    "select",
+    "stream_keys",
+    "summarize",
+]
 
 #: every registered method, in registration order, and those that choose their own count (the live processor)
 METHODS = tuple(REGISTRY)
@@ -42,16 +70,14 @@ STREAM_METHODS = tuple(name for name, m in REGISTRY.items() if m.live)
 PLOT_RATIOS = (0.025, 0.05, 0.10, 0.20)
 
 
-def select(method: str, motion: Motion, k: int, joints: NDArray, stream_config=None) -> NDArray:
+def select(
+    method: str, motion: Motion, k: int, joints: NDArray, stream_config: ProcessorConfig | None = None
+) -> NDArray:
     """Sorted keys of one method (the stream methods ignore ``k`` and use ``stream_config``)."""
     return get(method).pick(motion, k, joints, stream_config)
 
 
-def _number(x: float) -> float | None:
-    return None if not math.isfinite(x) else round(float(x), 6)
-
-
-def _measure(motion: Motion, keys: NDArray, joints: NDArray, root: int, optimal_rmse: float) -> dict:
+def _measure(motion: Motion, keys: NDArray, joints: NDArray, root: int, optimal_rmse: float) -> MethodResult:
     rec = reconstruction_error(motion.positions, keys, motion.height, joints)
     rot = rotation_reconstruction_error(
         motion.skeleton.parents, motion.rotations, motion.translations, motion.positions, keys, motion.height, joints
@@ -62,37 +88,35 @@ def _measure(motion: Motion, keys: NDArray, joints: NDArray, root: int, optimal_
         ratio = rec.rmse / optimal_rmse
     else:
         ratio = 1.0 if rec.rmse == 0 else math.inf
-    return {
-        "keys": int(len(keys)),
-        "frames": [int(i) for i in keys],
-        "mpjpe": _number(rec.mpjpe),
-        "mpjpe_pct": _number(rec.mpjpe_pct),
-        "rmse": _number(rec.rmse),
-        "max_frame_error": _number(rec.max_frame_error),
-        "worst_frame": rec.worst_frame,
-        "mpjpe_rot": _number(rot.mpjpe),
-        "mpjpe_rot_pct": _number(rot.mpjpe_pct),
-        "coverage": _number(c),
-        "coverage_pct": _number(100.0 * c / motion.height),
-        "ratio_to_optimal": _number(ratio),
-    }
+    return MethodResult(
+        keys=int(len(keys)),
+        frames=tuple(int(i) for i in keys),
+        mpjpe=number(rec.mpjpe),
+        mpjpe_pct=number(rec.mpjpe_pct),
+        rmse=number(rec.rmse),
+        max_frame_error=number(rec.max_frame_error),
+        worst_frame=rec.worst_frame,
+        mpjpe_rot=number(rot.mpjpe),
+        mpjpe_rot_pct=number(rot.mpjpe_pct),
+        coverage=number(c),
+        coverage_pct=number(100.0 * c / motion.height),
+        ratio_to_optimal=number(ratio),
+    )
 
 
 def evaluate_motion(
     motion: Motion,
     k: int | None = 5,
     ratio: float | None = None,
-    methods=METHODS,
-    curve_ratios=(),
+    methods: Iterable[str] = METHODS,
+    curve_ratios: Iterable[float] = (),
     on_method: Callable[[str], None] | None = None,
-    stream_config=None,
-) -> dict:
-    """Every method on one motion at k keys (or ``ratio`` of its frames), and, for each of
-    ``curve_ratios``, every method but the stream ones at that ratio.
-
-    Returns ``{"frames", "fps", "unit", "height", "k", "methods": {name: {...}},
-    "curve": {ratio: {name: {...}}}}`` with the fields of the module docstring.
-    """
+    stream_config: ProcessorConfig | None = None,
+    file: str = "",
+) -> ClipResult:
+    """Every method on one motion (read from ``file``) at k keys (or ``ratio`` of its frames),
+    and, for each of ``curve_ratios``, every method but the stream ones at that ratio."""
+    methods = tuple(methods)
     for m in methods:
         get(m)  # ValueError for an unknown name
     T = motion.n_frames
@@ -105,9 +129,12 @@ def evaluate_motion(
     def count(r: float) -> int:
         return int(min(T, max(2, round(r * T))))
 
-    if ratio is None and not 1 <= k <= T:
-        raise ValueError(f"-k {k} is more than its {T} frames" if k > T else f"k must be at least 1, not {k}")
-    k = count(ratio) if ratio is not None else int(k)
+    if ratio is None:
+        if k is None:
+            raise ValueError("give k or ratio")
+        if not 1 <= k <= T:
+            raise ValueError(f"-k {k} is more than its {T} frames" if k > T else f"k must be at least 1, not {k}")
+    k = count(ratio) if ratio is not None else int(k)  # type: ignore[arg-type]
     keys: dict[str, NDArray] = {}
     for m in methods:
         if m in STREAM_METHODS:
@@ -120,69 +147,120 @@ def evaluate_motion(
     path = optimal_path(p, max(counts))
     opt_rmse = {c: math.sqrt(max(path.cost[c], 0.0) / p[:, :, 0].size) for c in counts}
 
-    def run(m: str, kk: int) -> dict:
+    def run(m: str, kk: int) -> MethodResult:
         if on_method:
             on_method(m)
         try:
             sel = path.keys(kk) if m == "optimal" else select(m, motion, kk, joints)
         except ValueError as e:  # e.g. K-means with fewer distinct poses than clusters
-            return {"keys": kk, "error": str(e)}
+            return MethodResult(keys=kk, error=str(e))
         return _measure(motion, sel, joints, root, opt_rmse[kk])
 
-    out = {
-        "frames": T,
-        "fps": motion.fps,
-        "unit": motion.unit,
-        "height": _number(motion.height),
-        "k": k,
-        "methods": {},
-        "curve": {},
-    }
+    results: dict[str, MethodResult] = {}
     for m in methods:
         if m in STREAM_METHODS:
             kk = max(len(keys[m]), 1)
             if not len(keys[m]):  # a stream shorter than the processor's warm-up needs
-                out["methods"][m] = {"keys": 0, "error": "the live processor emitted no keyframes"}
+                results[m] = MethodResult(keys=0, error="the live processor emitted no keyframes")
                 continue
             r = _measure(motion, keys[m], joints, root, opt_rmse[kk])
-            u = reconstruction_error(motion.positions, uniform(T, kk), motion.height, joints).rmse
-            r.update(
-                optimal_rmse=_number(opt_rmse[kk]),
-                uniform_rmse=_number(u),
-                ratio_to_uniform=_number(r["rmse"] / u if u > 0 else math.inf),
-                keys_per_second=_number(len(keys[m]) / max(motion.duration, 1.0 / motion.fps)),
+            u = reconstruction_error(motion.positions, uniform(motion.positions, kk), motion.height, joints).rmse
+            rmse = math.inf if r.rmse is None else r.rmse
+            results[m] = replace(
+                r,
+                live=True,
+                optimal_rmse=number(opt_rmse[kk]),
+                uniform_rmse=number(u),
+                ratio_to_uniform=number(rmse / u if u > 0 else math.inf),
+                keys_per_second=number(len(keys[m]) / max(motion.duration, 1.0 / motion.fps)),
             )
-            out["methods"][m] = r
         else:
-            out["methods"][m] = run(m, k)
+            results[m] = run(m, k)
+    curve = {}
     for ratio_ in curve_ratios:
         kk = count(ratio_)
-        out["curve"][str(ratio_)] = {
-            m: (out["methods"][m] if kk == k else run(m, kk)) for m in methods if m not in STREAM_METHODS
-        }
-    return out
+        curve[str(ratio_)] = {m: (results[m] if kk == k else run(m, kk)) for m in methods if m not in STREAM_METHODS}
+    return ClipResult(
+        file=file,
+        frames=T,
+        fps=motion.fps,
+        unit=motion.unit,
+        height=number(motion.height),
+        k=k,
+        methods=results,
+        curve=curve,
+    )
 
 
-def summarize(clips: list[dict]) -> dict:
+def summarize(clips: Iterable[ClipResult]) -> dict[str, MethodSummary]:
     """Median and mean over clips, per method, of keys, mpjpe_pct, mpjpe_rot_pct, coverage_pct and
     ratio_to_optimal (and, for the stream methods, ratio_to_uniform and on how many clips
     they beat uniform sampling with as many keys)."""
-    names = []
+    clips = list(clips)
+    names: list[str] = []
     for c in clips:
-        names += [m for m in c["methods"] if m not in names]
+        names += [m for m in c.methods if m not in names]
     summary = {}
     for m in names:
-        rows = [c["methods"][m] for c in clips if m in c["methods"] and "error" not in c["methods"][m]]
-        s = {"clips": len(rows)}
-        fields = ["keys", "mpjpe_pct", "mpjpe_rot_pct", "coverage_pct", "ratio_to_optimal"]
-        if m in STREAM_METHODS:
-            fields += ["ratio_to_uniform", "keys_per_second"]
-            s["beats_uniform"] = sum(1 for r in rows if r["rmse"] < r["uniform_rmse"])
-        for f in fields:
-            v = np.array([r[f] for r in rows if r.get(f) is not None], dtype=float)
-            s[f] = {
-                "median": _number(float(np.median(v))) if len(v) else None,
-                "mean": _number(float(v.mean())) if len(v) else None,
-            }
-        summary[m] = s
+        rows = [c.methods[m] for c in clips if m in c.methods and c.methods[m].ok]
+        live = m in STREAM_METHODS
+        stats = {}
+        for f in SUMMARISED + (LIVE_SUMMARISED if live else ()):
+            v = np.array([getattr(r, f) for r in rows if getattr(r, f) is not None], dtype=float)
+            stats[f] = Stat(
+                median=number(float(np.median(v))) if len(v) else None,
+                mean=number(float(v.mean())) if len(v) else None,
+            )
+        beats = sum(1 for r in rows if r.rmse is not None and r.uniform_rmse is not None and r.rmse < r.uniform_rmse)
+        summary[m] = MethodSummary(clips=len(rows), stats=stats, beats_uniform=beats if live else None)
     return summary
+
+
+def evaluate_files(
+    files: Iterable[str | os.PathLike],
+    k: int | None = 5,
+    ratio: float | None = None,
+    methods: Iterable[str] = METHODS,
+    curve_ratios: Iterable[float] = (),
+    stream_config: ProcessorConfig | None = None,
+    on_method: Callable[[int, str, str], None] | None = None,
+    on_clip: Callable[[ClipResult | ClipFailure], None] | None = None,
+) -> Evaluation:
+    """:func:`evaluate_motion` on every file, one after the other; a file that cannot be read
+    or evaluated is a :class:`~stream.evaluation.results.ClipFailure` and the others go on.
+
+    ``on_method(i, name, method)`` as the i-th file starts (``method`` empty) and as each method
+    starts on it, ``on_clip(result)`` as each file ends. Returns what ``kfm evaluate --json``
+    writes (:meth:`~stream.evaluation.results.Evaluation.to_json`).
+    """
+    config = stream_config or ProcessorConfig()
+    methods, curve_ratios = tuple(methods), tuple(curve_ratios)
+    clips: list[ClipResult] = []
+    failed: list[ClipFailure] = []
+    for i, f in enumerate(files):
+        name = os.fspath(f)
+        report = None
+        if on_method is not None:
+            base = os.path.basename(name)
+            on_method(i, base, "")
+            report = functools.partial(on_method, i, base)
+        try:
+            result = evaluate_motion(load_motion(f), k, ratio, methods, curve_ratios, report, config, file=name)
+        except (MocapFormatError, ValueError) as e:
+            failure = ClipFailure(name, str(e) if isinstance(e, MocapFormatError) else f"{name}: {e}")
+            failed.append(failure)
+            if on_clip is not None:
+                on_clip(failure)
+            continue
+        clips.append(result)
+        if on_clip is not None:
+            on_clip(result)
+    return Evaluation(
+        methods=methods,
+        k=None if ratio is not None else k,
+        ratio=ratio,
+        stream_config={"max_latency": config.max_latency, "key_error": config.key_error},
+        clips=tuple(clips),
+        summary=summarize(clips) if clips else {},
+        failed=tuple(failed),
+    )

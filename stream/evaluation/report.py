@@ -1,11 +1,13 @@
-"""Tables and the figure of ``kfm evaluate``: text from the dicts of :mod:`stream.evaluation.evaluate`,
+"""Tables and the figure of ``kfm evaluate``: text from the results of :mod:`stream.evaluation.results`,
 and a matplotlib figure (matplotlib is an optional extra: ``pip install kfm[plot]``)."""
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
 
 from stream.evaluation.evaluate import STREAM_METHODS
+from stream.evaluation.results import ClipResult, MethodSummary, Stat
 
 __all__ = ["clip_table", "plot_curves", "summary_table"]
 
@@ -14,35 +16,30 @@ def _f(x, spec=".3g"):
     return "-" if x is None else format(x, spec)
 
 
-def clip_table(name: str, clip: dict) -> str:
+def clip_table(name: str, clip: ClipResult) -> str:
     """One clip: a row per method."""
     lines = [
-        f"{name}: {clip['frames']} frames at {clip['fps']:g} fps, height {clip['height']:.4g} {clip['unit']}, "
-        f"k={clip['k']}",
+        f"{name}: {clip.frames} frames at {clip.fps:g} fps, height {_f(clip.height, '.4g')} {clip.unit}, k={clip.k}",
         f"  {'method':<17}{'keys':>6}{'MPJPE':>10}{'% height':>10}{'RMSE':>10}{'worst fr':>10}"
         f"{'rot %':>8}{'cover %':>9}{'x optimum':>11}",
     ]
-    for m, r in clip["methods"].items():
-        if "error" in r:
-            lines.append(f"  {m:<17}{r['keys']:>6}  failed: {r['error']}")
+    for m, r in clip.methods.items():
+        if r.error is not None:
+            lines.append(f"  {m:<17}{r.keys:>6}  failed: {r.error}")
             continue
         extra = ""
-        if "uniform_rmse" in r:
-            extra = (
-                f"   (uniform with as many keys: x{_f(r['uniform_rmse'] / r['optimal_rmse'], '.2f')})"
-                if r.get("optimal_rmse")
-                else ""
-            )
+        if r.live and r.optimal_rmse and r.uniform_rmse is not None:
+            extra = f"   (uniform with as many keys: x{_f(r.uniform_rmse / r.optimal_rmse, '.2f')})"
         lines.append(
-            f"  {m:<17}{r['keys']:>6}{_f(r['mpjpe'], '.3f'):>10}{_f(r['mpjpe_pct'], '.2f'):>10}"
-            f"{_f(r['rmse'], '.3f'):>10}{_f(r['max_frame_error'], '.3f'):>10}{_f(r['mpjpe_rot_pct'], '.2f'):>8}"
-            f"{_f(r['coverage_pct'], '.2f'):>9}"
-            f"{_f(r['ratio_to_optimal'], '.3f'):>11}{extra}"
+            f"  {m:<17}{r.keys:>6}{_f(r.mpjpe, '.3f'):>10}{_f(r.mpjpe_pct, '.2f'):>10}"
+            f"{_f(r.rmse, '.3f'):>10}{_f(r.max_frame_error, '.3f'):>10}{_f(r.mpjpe_rot_pct, '.2f'):>8}"
+            f"{_f(r.coverage_pct, '.2f'):>9}"
+            f"{_f(r.ratio_to_optimal, '.3f'):>11}{extra}"
         )
     return "\n".join(lines)
 
 
-def summary_table(summary: dict, n_clips: int) -> str:
+def summary_table(summary: dict[str, MethodSummary], n_clips: int) -> str:
     """Median and mean over clips per method."""
     lines = [
         f"summary over {n_clips} clips: median (mean)",
@@ -50,26 +47,27 @@ def summary_table(summary: dict, n_clips: int) -> str:
         f"{'x optimum':>18}",
     ]
 
-    def mm(s, spec):
-        return f"{_f(s['median'], spec)} ({_f(s['mean'], spec)})"
+    def mm(s: Stat, spec: str) -> str:
+        return f"{_f(s.median, spec)} ({_f(s.mean, spec)})"
 
     for m, s in summary.items():
+        st = s.stats
         lines.append(
-            f"  {m:<17}{mm(s['keys'], '.1f'):>14}{mm(s['mpjpe_pct'], '.2f'):>18}"
-            f"{mm(s['mpjpe_rot_pct'], '.2f'):>18}{mm(s['coverage_pct'], '.2f'):>18}"
-            f"{mm(s['ratio_to_optimal'], '.3f'):>18}"
+            f"  {m:<17}{mm(st['keys'], '.1f'):>14}{mm(st['mpjpe_pct'], '.2f'):>18}"
+            f"{mm(st['mpjpe_rot_pct'], '.2f'):>18}{mm(st['coverage_pct'], '.2f'):>18}"
+            f"{mm(st['ratio_to_optimal'], '.3f'):>18}"
         )
     for m, s in summary.items():
-        if "beats_uniform" in s:
+        if s.beats_uniform is not None:
             lines.append(
-                f"  {m}: {_f(s['keys_per_second']['median'], '.2f')} keys/s; beats uniform sampling with as "
-                f"many keys on {s['beats_uniform']} of {s['clips']} clips; x uniform "
-                f"{mm(s['ratio_to_uniform'], '.3f')}"
+                f"  {m}: {_f(s.stats['keys_per_second'].median, '.2f')} keys/s; beats uniform sampling with as "
+                f"many keys on {s.beats_uniform} of {s.clips} clips; x uniform "
+                f"{mm(s.stats['ratio_to_uniform'], '.3f')}"
             )
     return "\n".join(lines)
 
 
-def plot_curves(clips: list[dict], out: str | Path, title: str = "") -> None:
+def plot_curves(clips: Sequence[ClipResult], out: str | Path, title: str = "") -> None:
     """Error against keyframe ratio per method (medians over clips): MPJPE in % of body
     height, and RMSE over the optimum's; the stream methods, which choose their own count,
     as one point per clip."""
@@ -82,8 +80,8 @@ def plot_curves(clips: list[dict], out: str | Path, title: str = "") -> None:
         raise ImportError("--plot needs matplotlib: pip install 'kfm[plot]' (make eval installs it)") from None
     import numpy as np
 
-    ratios = sorted({float(r) for c in clips for r in c["curve"]})
-    methods = [m for m in clips[0]["curve"][next(iter(clips[0]["curve"]))]] if ratios else []
+    ratios = sorted({float(r) for c in clips for r in c.curve})
+    methods = list(clips[0].curve[next(iter(clips[0].curve))]) if ratios else []
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.2), constrained_layout=True)
     for m in methods:
 
@@ -91,9 +89,9 @@ def plot_curves(clips: list[dict], out: str | Path, title: str = "") -> None:
             return [
                 np.median(
                     [
-                        c["curve"][str(r)][m][field]
+                        getattr(c.curve[str(r)][m], field)
                         for c in clips
-                        if "error" not in c["curve"].get(str(r), {}).get(m, {"error": 1})
+                        if m in c.curve.get(str(r), {}) and c.curve[str(r)][m].ok
                     ]
                 )
                 for r in ratios
@@ -104,13 +102,9 @@ def plot_curves(clips: list[dict], out: str | Path, title: str = "") -> None:
     live_styles = (("black", "x"), ("tab:gray", "+"), ("tab:brown", "1"), ("tab:olive", "2"))
     for m, (colour, marker) in zip(STREAM_METHODS, live_styles):
         pts = [
-            (
-                c["methods"][m]["keys"] / c["frames"] * 100,
-                c["methods"][m]["mpjpe_pct"],
-                c["methods"][m]["ratio_to_optimal"],
-            )
+            (c.methods[m].keys / c.frames * 100, c.methods[m].mpjpe_pct, c.methods[m].ratio_to_optimal)
             for c in clips
-            if m in c["methods"]
+            if m in c.methods and c.methods[m].ok
         ]
         if pts:
             x, y, r = np.array(pts).T

@@ -7,7 +7,9 @@ motion turns most (:mod:`stream.selection.cosine`). One keyframe per cluster.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -32,7 +34,7 @@ class Keyframes:
     its member count; ``scores`` (k,) its cosine similarity (NaN where the
     cluster has fewer than 3 members); ``labels`` (T,) the cluster of every
     frame; ``pca_dims`` the PCA dimension used. Cluster ids are numbered in
-    order of first appearance in time, so cluster 0 holds frame 0.
+    order of first appearance in time, so cluster 0 holds frame 0; ``seed`` the K-means seed used.
     """
 
     indices: NDArray[np.intp]
@@ -44,6 +46,30 @@ class Keyframes:
     pca_dims: int
     features: str
     k: int
+    seed: int = 0
+
+    def to_json(self, file: str, motion: Motion) -> dict[str, Any]:
+        """The document ``kfm extract --json`` writes, for these keyframes of ``motion`` read from ``file``."""
+        return {
+            "file": file,
+            "frames": motion.n_frames,
+            "fps": motion.fps,
+            "features": self.features,
+            "k": self.k,
+            "seed": self.seed,
+            "pca_dims": self.pca_dims,
+            "unit": motion.unit,
+            "keyframes": [
+                {
+                    "index": int(i),
+                    "time": round(float(t), 6),
+                    "cluster": int(c),
+                    "cluster_size": int(n),
+                    "score": None if math.isnan(sc) else round(float(sc), 6),
+                }
+                for i, t, c, n, sc in zip(self.indices, self.times, self.clusters, self.cluster_sizes, self.scores)
+            ],
+        }
 
 
 def pose_features(motion: Motion, features: str = "lri") -> NDArray:
@@ -98,4 +124,5 @@ def extract_keyframes(
         pca_dims=pca.n_components,
         features=features,
         k=k,
+        seed=seed,
     )

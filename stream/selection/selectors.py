@@ -157,8 +157,10 @@ def optimal(positions: NDArray, k: int) -> NDArray:
 # -- baselines ---------------------------------------------------------------------------------
 
 
-def uniform(n_frames: int, k: int) -> NDArray:
-    """k evenly spaced frames of ``n_frames``, first and last included."""
+def uniform(positions: NDArray, k: int) -> NDArray:
+    """k evenly spaced frames of the motion ``positions`` (T, J, 3) (or of its frame
+    count T, given as a number), first and last included."""
+    n_frames = int(positions) if np.ndim(positions) == 0 else len(positions)
     if n_frames < 1 or k < 1:
         raise ValueError("need at least one frame and one key")
     if k == 1:

@@ -96,7 +96,7 @@ def bench_optimal() -> bool:
         f"optimal: {m.n_frames} frames, k={k} (5%)", f"{t:.2f} s", "<= 10 s", t <= 10 and len(path.keys(k)) == k
     )
     for name, fn in (
-        ("uniform", lambda: uniform(m.n_frames, k)),
+        ("uniform", lambda: uniform(m.positions, k)),
         ("greedy", lambda: greedy(p, k)),
         ("minimax", lambda: minimax(p, k)),
     ):
