@@ -182,11 +182,13 @@ def test_the_live_selector_earns_its_place_on_the_shared_clips():
     assert np.median(ratios) <= 1.25 and beats >= 11  # measured: median 1.03, 13 of 13
 
 
-def test_a_clip_too_short_for_the_live_processor(walk):
-    from stream.evaluation.report import clip_table, summary_table
+def test_a_clip_too_short_for_the_live_processor(walk, tmp_path):
+    from stream.evaluation.report import clip_table, plot_curves, summary_table
 
-    r = evaluate_motion(walk.frames(slice(0, 6)), k=2)
+    r = evaluate_motion(walk.frames(slice(0, 6)), k=2, curve_ratios=(0.5,))
     assert r.methods["stream"].to_json() == {"keys": 0, "error": "the live processor emitted no keyframes"}
     assert r.methods["uniform"].frames == (0, 5)
     assert "failed: the live processor emitted no keyframes" in clip_table("short", r)
     assert summarize([r])["stream"].clips == 0 and "stream" in summary_table(summarize([r]), 1)
+    plot_curves([r], tmp_path / "curves.png")  # the failed live result is left out of the figure (was a KeyError)
+    assert (tmp_path / "curves.png").stat().st_size > 10_000
