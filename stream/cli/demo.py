@@ -1,0 +1,122 @@
+"""``kfm demo``: the embedded clip through the live monitor into Rerun."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+from replay import load_motion
+from stream.cli.common import (
+    DEFAULTS,
+    NON_NEGATIVE,
+    POSITIVE,
+    POSITIVE_INT,
+    SEED,
+    UsageError,
+    add_selector_args,
+    processor_config,
+)
+from stream.cli.viewing import RERUN_HELP, close_rerun, open_viewer, rerun_mode
+from stream.live.events import KeyframeEvent
+from stream.server import ServerConfig
+
+__all__ = ["add_parser", "run"]
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "demo",
+        help="the embedded clip through the live monitor into Rerun",
+        description="Replay the embedded CMU walk over a loopback ZeroMQ socket into the live "
+        "monitor, show it in Rerun (a viewer when there is a display, else demo.rrd) and print "
+        "the keyframes found.",
+    )
+    p.add_argument("--speed", type=NON_NEGATIVE, default=2.0, help="replay speed, default 2")
+    p.add_argument("--save", default="demo.rrd", metavar="PATH", help="where to save without a display")
+    p.add_argument(
+        "--rerun", nargs="+", metavar="MODE", help=f"{RERUN_HELP} (default: spawn with a display, else save)"
+    )
+    p.add_argument("-k", type=POSITIVE_INT, default=DEFAULTS.k, help=f"clusters, default {DEFAULTS.k}")
+    p.add_argument("--refit", type=POSITIVE, default=DEFAULTS.refit, metavar="S", help=argparse.SUPPRESS)
+    p.add_argument("--max-latency", type=POSITIVE, default=DEFAULTS.max_latency, metavar="S", help=argparse.SUPPRESS)
+    p.add_argument("--persist", type=POSITIVE_INT, default=DEFAULTS.persist, metavar="N", help=argparse.SUPPRESS)
+    p.add_argument("--seed", type=SEED, default=DEFAULTS.seed, help=argparse.SUPPRESS)
+    add_selector_args(p)
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    import os
+    import threading
+
+    from replay.data import DEMO_CLIP
+    from replay.replayer import Replayer, ZmqSender
+    from stream.live.monitor import Monitor
+    from stream.server import serve
+    from stream.view.viewer import RerunSink, open_hint
+
+    m = load_motion(DEMO_CLIP)
+    display = bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+    default = ("spawn", None) if display else ("save", args.save)
+    mode, arg = rerun_mode(args.rerun, default=default)
+    config = processor_config(args)
+    rec, where = open_viewer(mode, arg, blueprint_streams=["demo"])
+    sink = RerunSink(rec) if rec is not None else None
+    events: list[KeyframeEvent] = []
+    monitor = Monitor(config, sink=sink)
+    bound: dict = {}
+    started, stop = threading.Event(), threading.Event()
+    cfg = ServerConfig(zmq="tcp://127.0.0.1:0", events="tcp://127.0.0.1:0", until_end=True, stats_every=0)
+
+    def ready(endpoints: dict) -> None:
+        bound.update(endpoints)
+        started.set()
+
+    thread = threading.Thread(
+        target=serve,
+        args=(monitor, cfg, stop),
+        daemon=True,
+        kwargs=dict(ready=ready, also=events.extend, log=lambda line: None),
+    )
+    sender = None
+    try:
+        thread.start()
+        if not started.wait(60):
+            raise UsageError("the monitor did not start")
+        sender = ZmqSender(bound["zmq"])
+        print(
+            f"kfm demo: {DEMO_CLIP.name} ({m.n_frames} frames at {m.fps:g} fps) -> monitor on {bound['zmq']} "
+            f"at x{args.speed:g}",
+            file=sys.stderr,
+        )
+        if not sender.wait_for_subscriber(10):
+            raise UsageError("the monitor did not subscribe within 10 s")
+        Replayer(m, sender, stream="demo", speed=args.speed).run()
+        sender.close()
+        sender = None
+        deadline = time.monotonic() + 60  # for the monitor to see the end of the stream
+        while thread.is_alive() and time.monotonic() < deadline:  # short steps: a signal is handled at once
+            thread.join(0.1)
+        stop.set()
+        close_rerun(rec, sink)
+    except BaseException:  # Ctrl-C, SIGTERM or an error: end everything within a bounded time
+        stop.set()
+        if sender is not None:
+            sender.close(linger=0)
+        thread.join(1.0)
+        close_rerun(rec, None, timeout=0.2)
+        raise
+    print(f"{'seq':>6} {'time (s)':>9} {'cluster':>8} {'score':>7} {'segment':>11} {'latency':>8}")
+    for e in events:
+        score = "-" if e.score is None else f"{e.score:.3f}"
+        print(
+            f"{e.seq:>6} {e.time:>9.3f} {e.cluster:>8} {score:>7} "
+            f"{e.segment_start:>5}-{e.segment_end:<5} {e.latency_frames:>5} fr"
+        )
+    print(f"kfm demo: {len(events)} keyframes; {monitor.summary()}", file=sys.stderr)
+    if mode == "save" and rec is not None:
+        print(f"kfm demo: saved {arg}; {open_hint(str(arg))}", file=sys.stderr)
+    elif where:
+        print(f"kfm: {where}", file=sys.stderr)
+    return 0

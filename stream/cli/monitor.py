@@ -1,0 +1,143 @@
+"""``kfm monitor``: pick the keyframes of live streams and publish them as events."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from replay.replayer import DEFAULT_ZMQ
+from stream.cli.common import (
+    DEFAULTS,
+    NON_NEGATIVE,
+    PORT,
+    POSITIVE,
+    POSITIVE_INT,
+    SEED,
+    UsageError,
+    add_selector_args,
+    endpoint_hint,
+    processor_config,
+)
+from stream.cli.viewing import close_rerun, rerun_sink
+from stream.live.events import KeyframeEvent
+from stream.server import DEFAULT_EVENTS, ServerConfig
+
+__all__ = ["add_parser", "run"]
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "monitor",
+        help="pick keyframes of live streams and publish them as events",
+        description="Receive mocap streams, run one live keyframe processor per stream, publish "
+        "keyframe events. Counts print every --stats-every seconds and at exit.",
+    )
+    p.add_argument(
+        "--zmq",
+        metavar="ENDPOINT",
+        help=f"bind this ZeroMQ endpoint for mocap input (default {DEFAULT_ZMQ} unless --osc-port)",
+    )
+    p.add_argument("--osc-port", type=PORT, metavar="PORT", help="also (or only) take OSC input on this UDP port")
+    p.add_argument(
+        "--events",
+        metavar="ENDPOINT",
+        default=DEFAULT_EVENTS,
+        help=f"bind this ZeroMQ endpoint for keyframe events (default {DEFAULT_EVENTS}; '' for none)",
+    )
+    p.add_argument("--events-osc", metavar="HOST:PORT", help="also send /keyframe OSC messages there")
+    p.add_argument("-k", type=POSITIVE_INT, default=DEFAULTS.k, help=f"clusters per stream (default {DEFAULTS.k})")
+    p.add_argument(
+        "--refit",
+        type=POSITIVE,
+        default=DEFAULTS.refit,
+        metavar="S",
+        help=f"seconds of stream between model updates (default {DEFAULTS.refit:g})",
+    )
+    p.add_argument(
+        "--max-latency",
+        type=POSITIVE,
+        default=DEFAULTS.max_latency,
+        metavar="S",
+        help=f"longest wait for an event (default {DEFAULTS.max_latency:g})",
+    )
+    p.add_argument(
+        "--persist",
+        type=POSITIVE_INT,
+        default=DEFAULTS.persist,
+        metavar="N",
+        help=f"frames a cluster change must hold (default {DEFAULTS.persist})",
+    )
+    p.add_argument("--seed", type=SEED, default=DEFAULTS.seed, help=f"MiniBatchKMeans seed (default {DEFAULTS.seed})")
+    p.add_argument(
+        "--stats-every",
+        type=NON_NEGATIVE,
+        default=ServerConfig.stats_every,
+        metavar="S",
+        help=f"seconds between count lines (0: at exit; default {ServerConfig.stats_every:g})",
+    )
+    p.add_argument("--print-events", action="store_true", help="also print events (without poses) as JSON lines")
+    p.add_argument("--until-end", action="store_true", help="exit when every stream seen has ended")
+    p.add_argument(
+        "--idle-exit",
+        type=POSITIVE,
+        metavar="S",
+        help="exit after S seconds without input (counted from the start until input comes)",
+    )
+    add_selector_args(p)
+    p.add_argument(
+        "--rerun",
+        nargs="+",
+        metavar="MODE",
+        help="show it in Rerun: spawn [PORT] | save PATH | serve [PORT] | connect [URL] | none (the default)",
+    )
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from replay.replayer import DEFAULT_ZMQ, parse_host_port
+    from stream.live.monitor import Monitor
+    from stream.server import serve
+
+    events_osc = None
+    if args.events_osc:
+        try:
+            events_osc = parse_host_port(args.events_osc)
+        except ValueError as e:
+            raise UsageError(f"--events-osc: {e}") from None
+    zmq_in = args.zmq if args.zmq else (None if args.osc_port is not None else DEFAULT_ZMQ)
+    cfg = ServerConfig(
+        zmq=zmq_in,
+        osc_port=args.osc_port,
+        events=args.events or None,
+        events_osc=events_osc,
+        stats_every=args.stats_every,
+        until_end=args.until_end,
+        idle_exit=args.idle_exit,
+    )
+    config = processor_config(args)
+    rec, sink = rerun_sink(args)
+    monitor = Monitor(config, warn=lambda line: print(f"kfm monitor: {line}", file=sys.stderr, flush=True), sink=sink)
+
+    def ready(bound: dict) -> None:
+        print(
+            f"kfm monitor: listening on {', '.join(f'{k} {v}' for k, v in bound.items())}", file=sys.stderr, flush=True
+        )
+
+    def print_events(events: list[KeyframeEvent]) -> None:
+        for e in events:
+            print(json.dumps({k: v for k, v in e.to_json().items() if k != "pose"}), flush=True)
+
+    import zmq
+
+    interrupted = False
+    try:
+        serve(monitor, cfg, ready=ready, also=print_events if args.print_events else None)
+    except KeyboardInterrupt:
+        interrupted = True
+    except (OSError, zmq.ZMQError) as e:
+        hint = "".join(endpoint_hint(x) for x in (cfg.zmq, cfg.events) if x)
+        raise UsageError(f"cannot open sockets: {e}{hint}") from None
+    finally:
+        close_rerun(rec, sink, timeout=0.5 if interrupted else None)
+    return 0

@@ -1,0 +1,97 @@
+"""``kfm replay FILE``: stream a motion file over ZeroMQ or OSC, paced as if it came from a stage."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from replay.replayer import DEFAULT_ZMQ
+from stream.cli.common import NON_NEGATIVE, POSITIVE_INT, UsageError, add_motion_args, endpoint_hint, load
+
+__all__ = ["add_parser", "run"]
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "replay",
+        help="stream a motion file over ZeroMQ or OSC as if it came from a stage",
+        description="Send a motion file frame by frame, paced at its frame rate times --speed. "
+        "Frame n leaves at t0 + n / (fps x speed).",
+    )
+    add_motion_args(p)
+    where = p.add_mutually_exclusive_group()
+    where.add_argument(
+        "--zmq",
+        metavar="ENDPOINT",
+        default=DEFAULT_ZMQ,
+        help=f"connect to a monitor at this ZeroMQ endpoint (default {DEFAULT_ZMQ})",
+    )
+    where.add_argument("--osc", metavar="HOST:PORT", help="send OSC over UDP instead")
+    p.add_argument(
+        "--speed", type=NON_NEGATIVE, default=1.0, help="time scale; 0 sends as fast as possible (default 1)"
+    )
+    p.add_argument("--loop", action="store_true", help="start over at the end, until Ctrl-C")
+    p.add_argument("--frames", type=POSITIVE_INT, metavar="N", help="stop after N frames")
+    p.add_argument("--stream", default="mocap", help="stream name (default mocap)")
+    p.add_argument(
+        "--wait",
+        type=NON_NEGATIVE,
+        default=5.0,
+        metavar="S",
+        help="seconds to wait for a ZeroMQ subscriber (a monitor) before sending; none by then is an "
+        "error (default 5, room for a monitor started at the same moment; 0: send at once, to whoever listens)",
+    )
+    p.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from replay.replayer import OscSender, Replayer, ZmqSender, parse_host_port, terminal_progress
+
+    m = load(args)
+    if args.osc:
+        try:
+            sender: OscSender | ZmqSender = OscSender(*parse_host_port(args.osc))
+        except ValueError as e:
+            raise UsageError(f"--osc: {e}") from None
+        from replay import protocol
+
+        try:  # the protocol knows what fits a datagram
+            protocol.frame_osc(args.stream, 0, 0, m.fps, 0, m.positions[0])
+        except ValueError as e:
+            raise UsageError(f"{args.file}: {e}; use --zmq") from None
+    else:
+        import zmq
+
+        try:
+            sender = ZmqSender(args.zmq, block=args.speed == 0)
+        except zmq.ZMQError as e:
+            raise UsageError(f"--zmq {args.zmq}: {e}{endpoint_hint(args.zmq)}") from None
+    replayer = Replayer(m, sender, stream=args.stream, speed=args.speed, loop=args.loop, frames=args.frames)
+    where = args.osc or args.zmq
+    print(
+        f"kfm replay: {args.file} as stream {args.stream!r} (instance {replayer.instance}) to {where}, "
+        f"{m.n_frames} frames at {m.fps:g} fps x {args.speed:g}{', looping' if args.loop else ''}",
+        file=sys.stderr,
+    )
+    if args.wait > 0 and not sender.wait_for_subscriber(args.wait):
+        sender.close(linger=0)
+        raise UsageError(
+            f"no monitor subscribed at {args.zmq} within {args.wait:g} s; start `kfm monitor` first, "
+            "or --wait 0 to send to whoever listens"
+        )
+    progress = terminal_progress if sys.stderr.isatty() else None
+    interrupted = False
+    try:
+        stats = replayer.run(progress=progress)
+    except KeyboardInterrupt:
+        stats, interrupted = replayer.stats, True
+    finally:
+        sender.close(linger=2.0 if interrupted else None)
+    if progress:
+        sys.stderr.write("\n")
+    print(
+        f"kfm replay: sent {stats.frames} frames in {stats.elapsed:.3f} s ({stats.rate:,.0f} fr/s), "
+        f"{stats.skeletons} skeleton messages, max lag {stats.max_lag * 1000:.2f} ms",
+        file=sys.stderr,
+    )
+    return 0
