@@ -23,7 +23,7 @@ from stream.live.events import KeyframeEvent
 from stream.live.monitor import Monitor
 from stream.live.ports import EventSink, Source
 
-__all__ = ["DEFAULT_EVENTS", "ServerConfig", "serve"]
+__all__ = ["DEFAULT_EVENTS", "ServerConfig", "ServingThread", "serve"]
 
 #: Where ``kfm monitor`` publishes keyframe events by default.
 DEFAULT_EVENTS = "tcp://127.0.0.1:5571"
@@ -112,3 +112,59 @@ def serve(
         for sink in sinks:
             sink.close()
     return monitor
+
+
+class ServingThread:
+    """:func:`serve` on a daemon thread, for a monitor inside another program (the demo, tests,
+    benchmarks). :meth:`start` returns the bound endpoints once the sockets are open (or raises
+    what ``serve`` raised); :meth:`join` waits for it to end by itself (``until_end``,
+    ``idle_exit``); :meth:`stop` ends it. Every wait is bounded."""
+
+    def __init__(self, monitor: Monitor, cfg: ServerConfig, also=None, log=None) -> None:
+        self.monitor, self.cfg = monitor, cfg
+        self.bound: dict = {}
+        self.error: BaseException | None = None
+        self._stop = threading.Event()
+        self._started = threading.Event()
+        self._also = also
+        self._log = log or (lambda line: None)
+        self._thread = threading.Thread(target=self._run, name="kfm-monitor", daemon=True)
+
+    def _run(self) -> None:
+        try:
+            serve(self.monitor, self.cfg, self._stop, self._log, self._ready, self._also)
+        except BaseException as e:  # handed to start() or join(), in the caller's thread
+            self.error = e
+        finally:
+            self._started.set()
+
+    def _ready(self, bound: dict) -> None:
+        self.bound.update(bound)
+        self._started.set()
+
+    def start(self, timeout: float = 60.0) -> dict:
+        """Start serving; the endpoints it bound (``tcp://127.0.0.1:0`` gets a free port)."""
+        self._thread.start()
+        if not self._started.wait(timeout):
+            self.stop(1.0)
+            raise TimeoutError(f"the monitor did not start within {timeout:g} s")
+        if self.error is not None:
+            raise self.error
+        return self.bound
+
+    def join(self, timeout: float) -> bool:
+        """Wait up to ``timeout`` s for it to end by itself, in short steps (a signal is handled at
+        once); True if it ended. Raises what ``serve`` raised."""
+        deadline = time.monotonic() + timeout
+        while self._thread.is_alive() and time.monotonic() < deadline:
+            self._thread.join(min(0.1, max(deadline - time.monotonic(), 0.0)))
+        if self.error is not None:
+            raise self.error
+        return not self._thread.is_alive()
+
+    def stop(self, timeout: float = 1.0) -> bool:
+        """Ask it to end and wait up to ``timeout`` s; True if it ended."""
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout)
+        return not self._thread.is_alive()

@@ -65,8 +65,7 @@ def test_subscribe_zmq_needs_only_pyzmq():
     finally:
         stop.set()
         replay.join(30)
-        served.stop.set()
-        served.thread.join(30)
+        served.stop()
     assert r.returncode == 0, r.stdout + r.stderr
     lines = r.stdout.strip().splitlines()
     assert len(lines) == 3 and all(line.startswith("keyframe.walk: frame ") and "root at (" in line for line in lines)
@@ -87,8 +86,7 @@ def test_osc_receiver_gets_keyframes():
         out, _ = receiver.communicate(timeout=120)
         stop.set()
         replay.join(30)
-        served.stop.set()
-        served.thread.join(30)
+        served.stop()
     finally:
         if receiver.poll() is None:
             receiver.kill()

@@ -22,7 +22,7 @@ from replay.data import DEMO_CLIP
 from replay.replayer import OscSender, Replayer, ZmqSender
 from stream.live.monitor import Monitor
 from stream.live.processor import KeyframeProcessor, ProcessorConfig
-from stream.server import ServerConfig, serve
+from stream.server import ServerConfig, ServingThread
 
 KFM = shutil.which("kfm", path=str(Path(sys.executable).parent)) or shutil.which("kfm")
 TIMEOUT = 60
@@ -40,35 +40,23 @@ def free_port(kind=socket.SOCK_STREAM) -> int:
 
 
 class Served:
-    """A monitor serving in a thread; ``bound`` has its endpoints once started."""
+    """A monitor serving in a thread (stream.server.ServingThread); ``bound`` has its endpoints once started."""
 
     def __init__(self, cfg: ServerConfig, config: ProcessorConfig | None = None) -> None:
         self.warnings: list[str] = []
         self.events: list = []
         self.monitor = Monitor(config, warn=self.warnings.append)
-        self.bound: dict = {}
-        self.stop = threading.Event()
-        started = threading.Event()
-
-        def ready(bound):
-            self.bound.update(bound)
-            started.set()
-
-        self.thread = threading.Thread(
-            target=serve,
-            args=(self.monitor, cfg),
-            kwargs=dict(stop=self.stop, ready=ready, also=self.events.extend, log=lambda line: None),
-            daemon=True,
-        )
-        self.thread.start()
-        assert started.wait(TIMEOUT), "monitor did not start"
+        self.serving = ServingThread(self.monitor, cfg, also=self.events.extend)
+        self.bound = self.serving.start(TIMEOUT)
 
     def join(self) -> Monitor:
-        self.thread.join(TIMEOUT)
-        alive = self.thread.is_alive()
-        self.stop.set()
-        assert not alive, "monitor did not finish"
+        ended = self.serving.join(TIMEOUT)
+        self.serving.stop()
+        assert ended, "monitor did not finish"
         return self.monitor
+
+    def stop(self) -> None:
+        assert self.serving.stop(TIMEOUT), "monitor did not stop"
 
 
 def key(e) -> tuple:
@@ -379,3 +367,16 @@ def test_bad_endpoint_is_one_line_exit_2():
     assert r.returncode == 2 and r.stderr.startswith("kfm: error: --zmq nowhere:") and "Traceback" not in r.stderr
     r = subprocess.run([KFM, "monitor", "--zmq", "nowhere"], capture_output=True, text=True, timeout=60)
     assert r.returncode == 2 and "kfm: error: cannot open sockets:" in r.stderr and "Traceback" not in r.stderr
+
+
+def test_a_monitor_thread_that_cannot_bind_says_so_at_once():
+    first = Served(ServerConfig(zmq="tcp://127.0.0.1:0", events=None, stats_every=0))
+    try:
+        t0 = time.monotonic()
+        second = ServingThread(Monitor(), ServerConfig(zmq=first.bound["zmq"], events=None, stats_every=0))
+        with pytest.raises(Exception, match="Address already in use"):
+            second.start(TIMEOUT)
+        assert time.monotonic() - t0 < 5  # the bind error, not the start timeout
+        assert second.stop(1.0)
+    finally:
+        first.stop()

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import sys
-import time
 
 from replay import load_motion
 from stream.cli.common import (
@@ -48,12 +47,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     import os
-    import threading
 
     from replay.data import DEMO_CLIP
     from replay.replayer import Replayer, ZmqSender
     from stream.live.monitor import Monitor
-    from stream.server import serve
+    from stream.server import ServingThread
     from stream.view.viewer import RerunSink, open_hint
 
     m = load_motion(DEMO_CLIP)
@@ -65,25 +63,14 @@ def run(args: argparse.Namespace) -> int:
     sink = RerunSink(rec) if rec is not None else None
     events: list[KeyframeEvent] = []
     monitor = Monitor(config, sink=sink)
-    bound: dict = {}
-    started, stop = threading.Event(), threading.Event()
     cfg = ServerConfig(zmq="tcp://127.0.0.1:0", events="tcp://127.0.0.1:0", until_end=True, stats_every=0)
-
-    def ready(endpoints: dict) -> None:
-        bound.update(endpoints)
-        started.set()
-
-    thread = threading.Thread(
-        target=serve,
-        args=(monitor, cfg, stop),
-        daemon=True,
-        kwargs=dict(ready=ready, also=events.extend, log=lambda line: None),
-    )
+    served = ServingThread(monitor, cfg, also=events.extend)
     sender = None
     try:
-        thread.start()
-        if not started.wait(60):
-            raise UsageError("the monitor did not start")
+        try:
+            bound = served.start(60)
+        except TimeoutError as timeout:
+            raise UsageError(str(timeout)) from None
         sender = ZmqSender(bound["zmq"])
         print(
             f"kfm demo: {DEMO_CLIP.name} ({m.n_frames} frames at {m.fps:g} fps) -> monitor on {bound['zmq']} "
@@ -95,16 +82,13 @@ def run(args: argparse.Namespace) -> int:
         Replayer(m, sender, stream="demo", speed=args.speed).run()
         sender.close()
         sender = None
-        deadline = time.monotonic() + 60  # for the monitor to see the end of the stream
-        while thread.is_alive() and time.monotonic() < deadline:  # short steps: a signal is handled at once
-            thread.join(0.1)
-        stop.set()
+        served.join(60)  # for the monitor to see the end of the stream
+        served.stop()
         close_rerun(rec, sink)
     except BaseException:  # Ctrl-C, SIGTERM or an error: end everything within a bounded time
-        stop.set()
         if sender is not None:
             sender.close(linger=0)
-        thread.join(1.0)
+        served.stop(1.0)
         close_rerun(rec, None, timeout=0.2)
         raise
     print(f"{'seq':>6} {'time (s)':>9} {'cluster':>8} {'score':>7} {'segment':>11} {'latency':>8}")

@@ -32,12 +32,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     import zmq
 
-    ctx: zmq.Context = zmq.Context.instance()
-    sub = ctx.socket(zmq.SUB)
-    sub.setsockopt(zmq.LINGER, 0)
-    sub.setsockopt(zmq.SUBSCRIBE, args.topic.encode())
+    from stream.sinks.zeromq import EventSubscriber
+
     try:
-        sub.connect(args.endpoint)
+        sub = EventSubscriber(args.endpoint, args.topic)
     except zmq.ZMQError as e:
         raise UsageError(f"{args.endpoint}: {e}{endpoint_hint(args.endpoint)}") from None
     print(f"kfm listen: subscribed to {args.endpoint}, topic {args.topic!r}", file=sys.stderr, flush=True)
@@ -45,18 +43,15 @@ def run(args: argparse.Namespace) -> int:
     deadline = None if args.timeout is None else time.monotonic() + args.timeout
     try:
         while args.count is None or seen < args.count:
-            wait = 1000 if deadline is None else max(0, int((deadline - time.monotonic()) * 1000))
-            if not sub.poll(wait):
+            wait = 1.0 if deadline is None else max(0.0, deadline - time.monotonic())
+            got = sub.receive(wait)
+            if got is None:
                 if deadline is not None and time.monotonic() >= deadline:
                     break
                 continue
-            parts = sub.recv_multipart()
-            try:
-                doc = json.loads(parts[1]) if len(parts) > 1 else None
-            except ValueError:
-                doc = None
-            if not isinstance(doc, dict):
-                print(f"kfm listen: skipped a message that is not JSON on topic {parts[0][:60]!r}", file=sys.stderr)
+            topic, doc = got
+            if doc is None:
+                print(f"kfm listen: skipped a message that is not JSON on topic {topic[:60]!r}", file=sys.stderr)
                 continue
             if args.no_pose:
                 doc.pop("pose", None)

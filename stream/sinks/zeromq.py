@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
@@ -12,7 +13,7 @@ from stream.live.events import KeyframeEvent
 if TYPE_CHECKING:
     from stream.server import ServerConfig
 
-__all__ = ["ZmqEventPublisher", "open_sink"]
+__all__ = ["EventSubscriber", "ZmqEventPublisher", "open_sink"]
 
 
 class ZmqEventPublisher:
@@ -44,3 +45,35 @@ class ZmqEventPublisher:
 def open_sink(cfg: ServerConfig, context: Any) -> ZmqEventPublisher | None:
     """The publisher ``cfg.events`` asks for, bound; None when it asks for none."""
     return ZmqEventPublisher(context, cfg.events) if cfg.events else None
+
+
+class EventSubscriber:
+    """The other end of a :class:`ZmqEventPublisher`: a SUB connected to ``endpoint`` and
+    subscribed to topics starting with ``topic`` (``keyframe.walk`` for one stream)."""
+
+    def __init__(self, endpoint: str, topic: str = "keyframe.", context: Any = None) -> None:
+        import zmq
+
+        self.socket = (context or zmq.Context.instance()).socket(zmq.SUB)
+        self.socket.setsockopt(zmq.LINGER, 0)
+        self.socket.setsockopt(zmq.SUBSCRIBE, topic.encode())
+        try:
+            self.socket.connect(endpoint)
+        except Exception:
+            self.socket.close()
+            raise
+
+    def receive(self, timeout: float) -> tuple[bytes, dict[str, Any] | None] | None:
+        """The next message within ``timeout`` s, as (topic, its JSON object, or None when it
+        holds none); None when nothing came."""
+        if not self.socket.poll(max(int(timeout * 1000), 0)):
+            return None
+        parts = self.socket.recv_multipart()
+        try:
+            doc = json.loads(parts[1]) if len(parts) > 1 else None
+        except ValueError:
+            doc = None
+        return parts[0], (doc if isinstance(doc, dict) else None)
+
+    def close(self) -> None:
+        self.socket.close()

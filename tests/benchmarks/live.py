@@ -77,7 +77,7 @@ class Monitoring:
 
     def __init__(self, rrd: str | None = None) -> None:
         from stream.live.monitor import Monitor
-        from stream.server import ServerConfig, serve
+        from stream.server import ServerConfig, ServingThread
 
         self.endpoint = f"tcp://127.0.0.1:{free_port()}"
         self.rec = self.sink = None
@@ -87,16 +87,9 @@ class Monitoring:
             self.rec, _ = open_recording("save", rrd)
             self.sink = RerunSink(self.rec)
         self.monitor = Monitor(config(), sink=self.sink)
-        self.stop = threading.Event()
-        started = threading.Event()
         cfg = ServerConfig(zmq=self.endpoint, events=f"tcp://127.0.0.1:{free_port()}", until_end=True, stats_every=0)
-        self.thread = threading.Thread(
-            target=serve,
-            args=(self.monitor, cfg),
-            kwargs=dict(stop=self.stop, ready=lambda b: started.set(), log=lambda s: None),
-        )
-        self.thread.start()
-        started.wait(30)
+        self.serving = ServingThread(self.monitor, cfg)
+        self.serving.start(30)
 
     def replay(self, *args: str) -> subprocess.Popen:
         return subprocess.Popen(
@@ -109,8 +102,8 @@ class Monitoring:
     def finish(self, procs, timeout=600.0):
         for p in procs:
             p.wait(timeout)
-        self.thread.join(timeout)
-        self.stop.set()
+        self.serving.join(timeout)
+        self.serving.stop()
         if self.sink is not None:
             self.sink.flush()
             self.rec.flush()
