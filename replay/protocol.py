@@ -63,10 +63,8 @@ __all__ = [
     "decode_zmq",
     "decode_zmq_many",
     "encode_end",
-    "encode_event",
     "encode_frame",
     "encode_skeleton",
-    "event_osc",
     "end_osc",
     "frame_osc",
     "skeleton_header",
@@ -171,11 +169,6 @@ def encode_end(stream: str, instance: int, seq: int) -> list[bytes]:
     """ZeroMQ parts of an end-of-stream message (``seq`` is the last frame's)."""
     header = {"v": PROTOCOL_VERSION, "type": "end", "stream": stream, "instance": int(instance), "seq": int(seq)}
     return [f"mocap.end.{stream}".encode(), _json(header)]
-
-
-def encode_event(event: dict) -> list[bytes]:
-    """ZeroMQ parts of a keyframe event."""
-    return [f"keyframe.{event['stream']}".encode(), _json(event)]
 
 
 # Decoding: every failure is a ProtocolError naming the field ------------------------------------
@@ -453,21 +446,6 @@ def frame_osc(stream: str, instance: int, seq: int, fps: float, skeleton_id: int
 
 def end_osc(stream: str, instance: int, seq: int) -> bytes:
     return _osc("/mocap/end", [("s", stream), ("i", int(instance)), ("i", int(seq))])
-
-
-def event_osc(event: dict) -> bytes:
-    """``/keyframe`` with plain typed arguments: stream, frame, time, cluster, score."""
-    score = event.get("score")
-    return _osc(
-        "/keyframe",
-        [
-            ("s", event["stream"]),
-            ("i", int(event["seq"])),
-            ("f", float(event["time"])),
-            ("i", int(event["cluster"])),
-            ("f", float("nan") if score is None else float(score)),
-        ],
-    )
 
 
 class SkeletonAssembler:

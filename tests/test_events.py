@@ -6,10 +6,11 @@ import json
 
 import pytest
 
-from replay import load_motion, protocol
+from replay import load_motion
 from replay.data import DEMO_CLIP
 from stream.live.events import KeyframeEvent
 from stream.live.processor import KeyframeProcessor
+from stream.sinks.zeromq import event_parts
 
 SCHEMA = [
     "stream",
@@ -39,7 +40,7 @@ def test_the_processor_emits_typed_events_whose_json_keeps_the_wire_schema(event
         doc = e.to_json()
         assert list(doc) == SCHEMA
         assert isinstance(doc["pose"], list) and all(isinstance(row, list) and len(row) == 3 for row in doc["pose"])
-        topic, header = protocol.encode_event(doc)
+        topic, header = event_parts(doc)
         assert topic == b"keyframe.walk" and json.loads(header) == doc
 
 

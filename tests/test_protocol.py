@@ -12,6 +12,8 @@ from conftest import DATA, needs_shared
 from replay import load_motion, protocol
 from replay.protocol import ProtocolError, SkeletonAssembler
 from replay.skeleton import Skeleton
+from stream.sinks.osc import event_datagram
+from stream.sinks.zeromq import event_parts
 
 POS = np.array([[1.0, 2.0, 3.0], [-0.5, 0.25, 100.0]])
 
@@ -66,14 +68,14 @@ def test_skeleton_and_end_round_trip():
 
 def test_event_golden_bytes():
     event = {"stream": "walk", "seq": 12, "time": 0.1, "cluster": 3, "score": -0.5}
-    assert protocol.encode_event(event) == [
+    assert event_parts(event) == [
         b"keyframe.walk",
         b'{"stream":"walk","seq":12,"time":0.1,"cluster":3,"score":-0.5}',
     ]
     expected = (
         _osc_string("/keyframe") + _osc_string(",sifif") + _osc_string("walk") + struct.pack(">ifif", 12, 0.1, 3, -0.5)
     )
-    assert protocol.event_osc(event) == expected
+    assert event_datagram(event) == expected
 
 
 def test_osc_frame_golden_bytes():

@@ -1,6 +1,6 @@
 """The keyframe event: what the live processor emits and every sink receives, as one typed value.
 
-On the wire it is the JSON object of ``keyframe.<stream>`` (:func:`replay.protocol.encode_event`), with
+On the wire it is the JSON object of ``keyframe.<stream>`` (:func:`stream.sinks.zeromq.event_parts`), with
 these keys in this order (the wire schema, version 1)::
 
     stream, instance, seq, time, cluster, score, segment_start, segment_end,

@@ -6,13 +6,26 @@ import socket
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
-from replay import protocol
 from stream.live.events import KeyframeEvent
 
 if TYPE_CHECKING:
     from stream.server import ServerConfig
 
-__all__ = ["OscEventSender", "open_sink"]
+__all__ = ["OscEventSender", "event_datagram", "open_sink"]
+
+
+def event_datagram(event: dict[str, Any]) -> bytes:
+    """``/keyframe`` with plain typed arguments: stream, frame, time, cluster, score (NaN: unknown)."""
+    from pythonosc.osc_message_builder import OscMessageBuilder
+
+    score = event.get("score")
+    b = OscMessageBuilder("/keyframe")
+    b.add_arg(event["stream"], "s")
+    b.add_arg(int(event["seq"]), "i")
+    b.add_arg(float(event["time"]), "f")
+    b.add_arg(int(event["cluster"]), "i")
+    b.add_arg(float("nan") if score is None else float(score), "f")
+    return b.build().dgram
 
 
 class OscEventSender:
@@ -26,7 +39,7 @@ class OscEventSender:
 
     def publish(self, events: Sequence[KeyframeEvent]) -> None:
         for e in events:
-            self.socket.sendto(protocol.event_osc(e.to_json()), self.address)
+            self.socket.sendto(event_datagram(e.to_json()), self.address)
 
     def close(self) -> None:
         self.socket.close()

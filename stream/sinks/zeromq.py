@@ -6,14 +6,20 @@ import json
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
-from replay import protocol
 from replay.replayer import HWM
 from stream.live.events import KeyframeEvent
 
 if TYPE_CHECKING:
     from stream.server import ServerConfig
 
-__all__ = ["EventSubscriber", "ZmqEventPublisher", "open_sink"]
+__all__ = ["EventSubscriber", "ZmqEventPublisher", "event_parts", "open_sink"]
+
+
+def event_parts(event: dict[str, Any]) -> list[bytes]:
+    """The ZeroMQ parts of a keyframe event (:meth:`KeyframeEvent.to_json`): topic
+    ``keyframe.<stream>`` and the object as compact JSON."""
+    body = json.dumps(event, separators=(",", ":"), allow_nan=False).encode()
+    return [f"keyframe.{event['stream']}".encode(), body]
 
 
 class ZmqEventPublisher:
@@ -36,7 +42,7 @@ class ZmqEventPublisher:
 
     def publish(self, events: Sequence[KeyframeEvent]) -> None:
         for e in events:
-            self.socket.send_multipart(protocol.encode_event(e.to_json()))
+            self.socket.send_multipart(event_parts(e.to_json()))
 
     def close(self) -> None:
         self.socket.close()
