@@ -27,6 +27,7 @@ from numpy.typing import NDArray
 __all__ = [
     "IDENTITY_QUAT",
     "depth_levels",
+    "tree_depth",
     "euler_components",
     "euler_to_quat",
     "forward_kinematics",
@@ -132,12 +133,18 @@ def quat_to_matrix(q: NDArray) -> NDArray:
     return Rotation.from_quat(q.reshape(-1, 4)).as_matrix().reshape(q.shape[:-1] + (3, 3))
 
 
-def depth_levels(parents: NDArray) -> list[NDArray]:
-    """Joint indices grouped by depth in the tree: [roots, their children, ...]."""
+def tree_depth(parents: NDArray) -> NDArray:
+    """Each joint's depth in the tree (J,): 0 for a root (parent -1); parents come first."""
     parents = np.asarray(parents)
     depth = np.zeros(len(parents), dtype=np.intp)
     for j, p in enumerate(parents):
         depth[j] = 0 if p < 0 else depth[p] + 1
+    return depth
+
+
+def depth_levels(parents: NDArray) -> list[NDArray]:
+    """Joint indices grouped by depth in the tree: [roots, their children, ...]."""
+    depth = tree_depth(parents)
     return [np.flatnonzero(depth == d) for d in range(int(depth.max()) + 1)] if len(parents) else []
 
 

@@ -25,15 +25,15 @@ from __future__ import annotations
 
 import os
 from dataclasses import dataclass, field
-from pathlib import Path
 
 import numpy as np
 from numpy.typing import NDArray
 
 from replay.errors import MocapFormatError
-from replay.kinematics import IDENTITY_QUAT, euler_to_quat, forward_kinematics_components, quat_mul
+from replay.formats.reading import motion_from_local, read_text
+from replay.kinematics import IDENTITY_QUAT, euler_to_quat, quat_mul
 from replay.limits import MAX_JOINTS, ascii_float, ascii_int, check_size, number_problem, within_bounds
-from replay.skeleton import Motion, Skeleton, body_height
+from replay.skeleton import Motion, Skeleton
 
 __all__ = ["AMC_DEFAULT_FPS", "Asf", "parse_asf", "read_amc", "read_asf"]
 
@@ -74,10 +74,7 @@ class Asf:
 
 
 def _read_lines(path: str | os.PathLike) -> list[str]:
-    try:
-        return Path(path).read_bytes().decode("latin-1").splitlines()
-    except OSError as e:
-        raise MocapFormatError(path, e.strerror or str(e)) from None
+    return read_text(path).splitlines()
 
 
 #: ``:units length L`` (lengths are inches / L) from 1e-6 to 1e6
@@ -118,104 +115,134 @@ def read_asf(path: str | os.PathLike) -> Asf:
 
 def parse_asf(lines: list[str], path: str = "<string>") -> Asf:
     """Parse the lines of an ASF file."""
-    section = ""
-    length_unit = 1.0
-    degrees = True
-    root_order: tuple[str, ...] = ()
-    root_axis = "XYZ"
-    root_position = np.zeros(3)
-    root_orientation = np.zeros(3)
-    bones: dict[str, _Bone] = {}
-    bone: _Bone | None = None
-    children: dict[str, list[str]] = {"root": []}
-    seen_hierarchy = False
+    sections = _AsfSections(path)
     for number, raw in enumerate(lines, 1):
-        words = raw.split()
+        sections.line(raw.split(), number)
+    return _skeleton(sections, path, max(len(lines), 1))
+
+
+class _AsfSections:
+    """What the sections of an ASF say, read line by line (``:units``, ``:root``, ``:bonedata``,
+    ``:hierarchy``; others are skipped)."""
+
+    def __init__(self, path: str) -> None:
+        self.path = path
+        self.section = ""
+        self.length_unit = 1.0
+        self.degrees = True
+        self.root_order: tuple[str, ...] = ()
+        self.root_axis = "XYZ"
+        self.root_position = np.zeros(3)
+        self.root_orientation = np.zeros(3)
+        self.bones: dict[str, _Bone] = {}
+        self.bone: _Bone | None = None  # the block being read
+        self.children: dict[str, list[str]] = {"root": []}
+        self.seen_hierarchy = False
+
+    def line(self, words: list[str], number: int) -> None:
         if not words or words[0].startswith("#"):
-            continue
+            return
         key = words[0].lower()
         if key.startswith(":"):
-            section = key
-            if section == ":hierarchy":
-                seen_hierarchy = True
-            continue
-        if section == ":units":
-            if key == "length":
-                length_unit = float(_floats(words[1:], 1, path, number, "length")[0])
-                low, high = LENGTH_UNIT_RANGE
-                if not low <= length_unit <= high:
-                    raise MocapFormatError(path, f"length unit {words[1]} is outside {low:g} to {high:g}", number)
-            elif key == "angle":
-                unit = words[1].lower() if len(words) > 1 else ""
-                if unit not in ("deg", "degree", "degrees", "rad", "radian", "radians"):
-                    raise MocapFormatError(path, f"angle unit {' '.join(words[1:])!r}: expected deg or rad", number)
-                degrees = unit.startswith("deg")
-        elif section == ":root":
-            if key == "order":
-                root_order = _dof(words, path, number, "root order")
-            elif key == "axis":
-                root_axis = _axis_order(words, 1, path, number, "root axis")
-            elif key == "position":
-                root_position = _floats(words[1:], 3, path, number, "root position")
-            elif key == "orientation":
-                root_orientation = _floats(words[1:], 3, path, number, "root orientation")
-        elif section == ":bonedata":
-            if key == "begin":
-                bone = _Bone(name="", line=number)
-            elif key == "end":
-                if bone is None or not bone.name:
-                    raise MocapFormatError(path, "bone without a name", number)
-                if bone.name in bones or bone.name == "root":
-                    raise MocapFormatError(path, f"bone {bone.name!r} defined twice", number)
-                bones[bone.name] = bone
-                bone = None
-            elif bone is None:
-                raise MocapFormatError(path, f"{words[0]!r} outside a begin/end block", number)
-            elif key == "name":
-                bone.name = words[1] if len(words) > 1 else ""
-            elif key == "direction":
-                bone.direction = _floats(words[1:], 3, path, number, "direction")
-            elif key == "length":
-                bone.length = float(_floats(words[1:], 1, path, number, "length")[0])
-                if bone.length < 0:
-                    raise MocapFormatError(path, f"bone {bone.name!r}: negative length {words[1]}", number)
-            elif key == "axis":
-                bone.axis = _floats(words[1:], 3, path, number, "axis")
-                bone.axis_order = _axis_order(words, 4, path, number, f"bone {bone.name!r}")
-            elif key == "dof":
-                bone.dof = _dof(words, path, number, f"bone {bone.name!r}: dof")
-            # id, limits and their continuation lines, bodymass, cofmass: not needed
-        elif section == ":hierarchy":
-            if key in ("begin", "end"):
-                continue
-            parent = words[0]
-            if parent != "root" and parent not in bones:
-                raise MocapFormatError(path, f"hierarchy names unknown bone {parent!r}", number)
-            for child in words[1:]:
-                if child not in bones:
-                    raise MocapFormatError(path, f"hierarchy names unknown bone {child!r}", number)
-                children.setdefault(parent, []).append(child)
-    last = max(len(lines), 1)
-    if bone is not None:
+            self.section = key
+            self.seen_hierarchy |= key == ":hierarchy"
+        elif self.section == ":units":
+            self._units(key, words, number)
+        elif self.section == ":root":
+            self._root(key, words, number)
+        elif self.section == ":bonedata":
+            self._bonedata(key, words, number)
+        elif self.section == ":hierarchy":
+            self._hierarchy(key, words, number)
+
+    def _units(self, key: str, words: list[str], number: int) -> None:
+        path = self.path
+        if key == "length":
+            self.length_unit = float(_floats(words[1:], 1, path, number, "length")[0])
+            low, high = LENGTH_UNIT_RANGE
+            if not low <= self.length_unit <= high:
+                raise MocapFormatError(path, f"length unit {words[1]} is outside {low:g} to {high:g}", number)
+        elif key == "angle":
+            unit = words[1].lower() if len(words) > 1 else ""
+            if unit not in ("deg", "degree", "degrees", "rad", "radian", "radians"):
+                raise MocapFormatError(path, f"angle unit {' '.join(words[1:])!r}: expected deg or rad", number)
+            self.degrees = unit.startswith("deg")
+
+    def _root(self, key: str, words: list[str], number: int) -> None:
+        path = self.path
+        if key == "order":
+            self.root_order = _dof(words, path, number, "root order")
+        elif key == "axis":
+            self.root_axis = _axis_order(words, 1, path, number, "root axis")
+        elif key == "position":
+            self.root_position = _floats(words[1:], 3, path, number, "root position")
+        elif key == "orientation":
+            self.root_orientation = _floats(words[1:], 3, path, number, "root orientation")
+
+    def _bonedata(self, key: str, words: list[str], number: int) -> None:
+        path, bone = self.path, self.bone
+        if key == "begin":
+            self.bone = _Bone(name="", line=number)
+        elif key == "end":
+            if bone is None or not bone.name:
+                raise MocapFormatError(path, "bone without a name", number)
+            if bone.name in self.bones or bone.name == "root":
+                raise MocapFormatError(path, f"bone {bone.name!r} defined twice", number)
+            self.bones[bone.name] = bone
+            self.bone = None
+        elif bone is None:
+            raise MocapFormatError(path, f"{words[0]!r} outside a begin/end block", number)
+        elif key == "name":
+            bone.name = words[1] if len(words) > 1 else ""
+        elif key == "direction":
+            bone.direction = _floats(words[1:], 3, path, number, "direction")
+        elif key == "length":
+            bone.length = float(_floats(words[1:], 1, path, number, "length")[0])
+            if bone.length < 0:
+                raise MocapFormatError(path, f"bone {bone.name!r}: negative length {words[1]}", number)
+        elif key == "axis":
+            bone.axis = _floats(words[1:], 3, path, number, "axis")
+            bone.axis_order = _axis_order(words, 4, path, number, f"bone {bone.name!r}")
+        elif key == "dof":
+            bone.dof = _dof(words, path, number, f"bone {bone.name!r}: dof")
+        # id, limits and their continuation lines, bodymass, cofmass: not needed
+
+    def _hierarchy(self, key: str, words: list[str], number: int) -> None:
+        if key in ("begin", "end"):
+            return
+        parent = words[0]
+        if parent != "root" and parent not in self.bones:
+            raise MocapFormatError(self.path, f"hierarchy names unknown bone {parent!r}", number)
+        for child in words[1:]:
+            if child not in self.bones:
+                raise MocapFormatError(self.path, f"hierarchy names unknown bone {child!r}", number)
+            self.children.setdefault(parent, []).append(child)
+
+
+def _skeleton(s: _AsfSections, path: str, last: int) -> Asf:
+    """The joint tree of the sections read: a joint per bone at its parent's tip (depth first in
+    file order), an end site at the tip of each bone without children."""
+    bones = s.bones
+    if s.bone is not None:
         raise MocapFormatError(path, "bone block not closed with 'end'", last)
-    if not seen_hierarchy:
-        raise MocapFormatError(path, "no :hierarchy section" if bones or root_order else "empty file", last)
-    if not root_order:
+    if not s.seen_hierarchy:
+        raise MocapFormatError(path, "no :hierarchy section" if bones or s.root_order else "empty file", last)
+    if not s.root_order:
         raise MocapFormatError(path, "no root order in :root", last)
-    scale = 1.0 if degrees else np.rad2deg(1.0)
+    scale = 1.0 if s.degrees else np.rad2deg(1.0)
 
     names: list[str] = ["root"]
     parents: list[int] = [-1]
-    offsets: list[NDArray] = [root_position]
+    offsets: list[NDArray] = [s.root_position]
     channels: list[tuple[str, ...]] = [_BVH_ROOT_CHANNELS]
     end_site: list[bool] = [False]
     joint_of = {"root": 0}
-    frame_quat = {"root": _extrinsic_quat(root_orientation * scale, root_axis)}
-    dof = {"root": root_order}
+    frame_quat = {"root": _extrinsic_quat(s.root_orientation * scale, s.root_axis)}
+    dof = {"root": s.root_order}
     placed: set[str] = {"root"}
 
     # depth first in file order, with an explicit stack (a long chain must not exhaust Python's stack)
-    stack: list[tuple[str, int, NDArray]] = [(child, 0, np.zeros(3)) for child in reversed(children["root"])]
+    stack: list[tuple[str, int, NDArray]] = [(child, 0, np.zeros(3)) for child in reversed(s.children["root"])]
     while stack:
         name, parent_joint, offset = stack.pop()
         if name in placed:
@@ -231,7 +258,7 @@ def parse_asf(lines: list[str], path: str = "<string>") -> Asf:
         frame_quat[name] = _extrinsic_quat(b.axis * scale, b.axis_order)
         dof[name] = b.dof
         tip = b.direction * b.length
-        kids = children.get(name, [])
+        kids = s.children.get(name, [])
         if not kids:
             names.append(f"{name}_end")
             parents.append(joint_of[name])
@@ -246,7 +273,7 @@ def parse_asf(lines: list[str], path: str = "<string>") -> Asf:
     if loose:
         raise MocapFormatError(path, f"bone {loose[0]!r} is not in the :hierarchy", bones[loose[0]].line)
     skeleton = Skeleton(tuple(names), np.array(parents), np.array(offsets), tuple(channels), np.array(end_site))
-    return Asf(skeleton, path, length_unit, degrees, dof, joint_of, frame_quat)
+    return Asf(skeleton, path, s.length_unit, s.degrees, dof, joint_of, frame_quat)
 
 
 def _dof(words: list[str], path: str, line: int, what: str) -> tuple[str, ...]:
@@ -417,19 +444,5 @@ def _motion(asf: Asf, values: dict[str, NDArray], frames: int, fps: float, path:
             c = asf.frame_quat[name]
             m = _extrinsic_quat(v[:, rot], "".join(_ROT[dof[k]] for k in rot))
             rotations[:, j] = quat_mul(quat_mul(c, m), _conj(c)).T  # C M C^-1
-    positions, _ = forward_kinematics_components(skeleton.parents, translations, rotations)
-    positions = np.ascontiguousarray(positions.transpose(2, 1, 0))
-    translations, rotations = translations.transpose(2, 1, 0), rotations.transpose(2, 1, 0)
     unit = {0.45: "cmu", 1.0: "in"}.get(round(asf.length_unit, 9), f"in/{asf.length_unit:g}")
-    return Motion(
-        skeleton,
-        positions,
-        rotations,
-        translations,
-        fps=fps,
-        unit=unit,
-        metres_per_unit=0.0254 / asf.length_unit,
-        unit_guessed=False,
-        source=path,
-        height=body_height(skeleton, positions, translations),
-    )
+    return motion_from_local(skeleton, translations, rotations, fps, path, unit, 0.0254 / asf.length_unit)

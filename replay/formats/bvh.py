@@ -29,31 +29,19 @@ import numpy as np
 from numpy.typing import NDArray
 
 from replay.errors import MocapFormatError
-from replay.kinematics import IDENTITY_QUAT, euler_components, forward_kinematics_components, quat_to_euler
+from replay.formats.reading import motion_from_local, read_text
+from replay.kinematics import IDENTITY_QUAT, euler_components, quat_to_euler, tree_depth
 from replay.limits import MAX_JOINTS, ascii_float, ascii_int, check_size, fps_problem, number_problem, within_bounds
-from replay.skeleton import UNITS, Motion, Skeleton, body_height, guess_unit
+from replay.skeleton import Motion, Skeleton
 
-__all__ = ["parse_bvh", "read_bvh", "write_bvh", "read_text"]
+__all__ = ["parse_bvh", "read_bvh", "write_bvh"]
 
 _CHANNEL = re.compile(r"^([XYZ])(position|rotation)$", re.IGNORECASE)
 
 
-def read_text(path: str | os.PathLike) -> str:
-    """A text file's contents: UTF-8, or Latin-1 where it is not valid UTF-8."""
-    data = Path(path).read_bytes()
-    try:
-        return data.decode("utf-8")
-    except UnicodeDecodeError:
-        return data.decode("latin-1")
-
-
 def read_bvh(path: str | os.PathLike, fps: float | None = None) -> Motion:
     """Read a BVH file. ``fps`` overrides the file's ``Frame Time``."""
-    try:
-        text = read_text(path)
-    except OSError as e:
-        raise MocapFormatError(path, e.strerror or str(e)) from None
-    return parse_bvh(text, str(path), fps=fps)
+    return parse_bvh(read_text(path), str(path), fps=fps)
 
 
 class _Tokens:
@@ -288,23 +276,7 @@ def parse_bvh(text: str, path: str = "<string>", fps: float | None = None) -> Mo
     check_size(path, frames, len(names), len(text), first)
     skeleton = Skeleton(tuple(names), np.array(parents), np.array(offsets), tuple(channels), np.array(end_site))
     translations, rotations = channels_to_local(skeleton, values)
-    positions, _ = forward_kinematics_components(skeleton.parents, translations, rotations)
-    positions = np.ascontiguousarray(positions.transpose(2, 1, 0))
-    translations, rotations = translations.transpose(2, 1, 0), rotations.transpose(2, 1, 0)  # (T, J, .) views
-    height = body_height(skeleton, positions, translations) if frames else 1.0
-    unit = guess_unit(height)
-    return Motion(
-        skeleton,
-        positions,
-        rotations,
-        translations,
-        fps=fps if fps else _frame_rate(dt),
-        unit=unit,
-        metres_per_unit=UNITS[unit],
-        unit_guessed=True,
-        source=path,
-        height=height,
-    )
+    return motion_from_local(skeleton, translations, rotations, fps if fps else _frame_rate(dt), path)
 
 
 def _frame_rate(frame_time: float) -> float:
@@ -375,7 +347,7 @@ def write_bvh(path_or_file, motion: Motion, frames: NDArray | None = None) -> No
     index = np.arange(motion.n_frames) if frames is None else np.asarray(frames, dtype=np.intp)
     out = io.StringIO()
     out.write("HIERARCHY\n")
-    depth = np.zeros(skeleton.n_joints, dtype=int)
+    depth = tree_depth(skeleton.parents)
     open_blocks: list[int] = []
 
     def close_to(level: int) -> None:
@@ -385,7 +357,6 @@ def write_bvh(path_or_file, motion: Motion, frames: NDArray | None = None) -> No
 
     for j in range(skeleton.n_joints):
         p = skeleton.parents[j]
-        depth[j] = 0 if p < 0 else depth[p] + 1
         close_to(depth[j])
         pad = "\t" * depth[j]
         if p < 0:

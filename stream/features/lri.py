@@ -68,6 +68,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from replay.kinematics import tree_depth
 from replay.skeleton import Skeleton, body_root
 
 __all__ = ["BLEND", "LRI", "feature_graph", "feature_joints"]
@@ -243,9 +244,7 @@ class LRI:
         self._fan_sum[self._fan_owner, np.arange(len(owner))] = 1.0
 
         # two-neighbour joints, grouped by depth (parents first)
-        depth = np.zeros(nv, dtype=np.intp)
-        for k in range(1, nv):
-            depth[k] = depth[parent[k]] + 1
+        depth = tree_depth(parent)
         chain = [k for k in range(nv) if degree[k] == 2]
         self._chain_roots = np.array([k for k in chain if parent[k] < 0], dtype=np.intp)
         self._chain_root_nb = np.array([neighbours[k] for k in self._chain_roots], dtype=np.intp).reshape(-1, 2)

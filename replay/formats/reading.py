@@ -1,0 +1,61 @@
+"""What the file readers share: a file's text, and the motion from its local transforms."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from replay.errors import MocapFormatError
+from replay.kinematics import forward_kinematics_components
+from replay.skeleton import UNITS, Motion, Skeleton, body_height, guess_unit
+
+__all__ = ["motion_from_local", "read_text"]
+
+
+def read_text(path: str | os.PathLike) -> str:
+    """A text file's contents: UTF-8, or Latin-1 where it is not valid UTF-8 (old exports);
+    a file that cannot be read is a :class:`~replay.errors.MocapFormatError`."""
+    try:
+        data = Path(path).read_bytes()
+    except OSError as e:
+        raise MocapFormatError(path, e.strerror or str(e)) from None
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError:
+        return data.decode("latin-1")
+
+
+def motion_from_local(
+    skeleton: Skeleton,
+    translations: NDArray,
+    rotations: NDArray,
+    fps: float,
+    source: str,
+    unit: str | None = None,
+    metres_per_unit: float | None = None,
+) -> Motion:
+    """A :class:`~replay.skeleton.Motion` from local translations (3, J, T) and rotations
+    (4, J, T), component-major as the readers build them: forward kinematics, the body
+    height, and the unit (guessed from the height when ``unit`` is None)."""
+    positions, _ = forward_kinematics_components(skeleton.parents, translations, rotations)
+    positions = np.ascontiguousarray(positions.transpose(2, 1, 0))
+    translations, rotations = translations.transpose(2, 1, 0), rotations.transpose(2, 1, 0)  # (T, J, .) views
+    height = body_height(skeleton, positions, translations) if len(positions) else 1.0
+    guessed = unit is None
+    if unit is None:
+        unit = guess_unit(height)
+    return Motion(
+        skeleton,
+        positions,
+        rotations,
+        translations,
+        fps=fps,
+        unit=unit,
+        metres_per_unit=UNITS[unit] if metres_per_unit is None else metres_per_unit,
+        unit_guessed=guessed,
+        source=source,
+        height=height,
+    )
