@@ -43,15 +43,13 @@ fuzz: $(STAMP)
 	status=0; for target in bvh asfamc wire; do $(BIN)/python tests/fuzz/run.py $$target $(FUZZ_SECONDS) || status=1; done; \
 	exit $$status
 
-# ruff (lint and format) over the code, mypy over replay/ and the stream modules that pass it so far
-# (evaluate, keyer, lri, processor and segments are not typed through yet: follow_imports=silent)
+# ruff (lint and format) over the code and the tests, mypy over both packages
 LINT_PATHS := replay stream tests examples
-TYPED := replay $(filter-out stream/evaluation/evaluate.py stream/live/keyer.py stream/features/lri.py stream/live/processor.py stream/live/segments.py,$(wildcard stream/*.py stream/*/*.py))
 lint: $(STAMP)
 	$(BIN)/python -m pip install --quiet -e '.[lint]'
 	$(BIN)/ruff check $(LINT_PATHS)
 	$(BIN)/ruff format --check $(LINT_PATHS)
-	$(BIN)/mypy $(TYPED)
+	$(BIN)/mypy replay stream
 
 clean:
 	rm -rf $(VENV) build *.egg-info .pytest_cache

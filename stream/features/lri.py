@@ -64,6 +64,7 @@ reference frame + 3 x leaves (+ 3 x joints with a frame, with edges).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import SupportsInt
 
 import numpy as np
 from numpy.typing import NDArray
@@ -259,13 +260,13 @@ class LRI:
         # reference neighbour of each framed joint
         framed = degree >= 2
         ref = np.full(nv, -1, dtype=np.intp)
-        for k in range(nv):
-            if not framed[k]:
+        for j in range(nv):
+            if not framed[j]:
                 continue
-            if parent[k] >= 0 and framed[parent[k]]:
-                ref[k] = parent[k]
+            if parent[j] >= 0 and framed[parent[j]]:
+                ref[j] = parent[j]
             else:
-                ref[k] = next((int(c) for c in children[k] if framed[c]), -1)
+                ref[j] = next((int(c) for c in children[j] if framed[c]), -1)
         self._framed = np.flatnonzero(framed)
         self._coef = np.flatnonzero(ref >= 0)
         self._coef_ref = ref[self._coef]
@@ -280,7 +281,7 @@ class LRI:
         differenced and normalised in one go, and chain joints are sorted by depth."""
         edges: dict[tuple[int, int], int] = {}
 
-        def edge(a: int, b: int) -> int:
+        def edge(a: SupportsInt, b: SupportsInt) -> int:
             return edges.setdefault((int(a), int(b)), len(edges))
 
         nv = len(self.joints)

@@ -100,8 +100,8 @@ class Keyer:
         self._aseq = np.zeros(ncap, dtype=np.int64)  # ... and its seq
         self._nn = 0
         self._root = -1  # node of the last committed key; -1: none yet
-        self._origin = None  # (seq, pose) the rows are relative to
-        self._prev = None  # seq of the previous candidate handled
+        self._origin: tuple[int, NDArray] | None = None  # (seq, pose) the rows are relative to
+        self._prev: int | None = None  # seq of the previous candidate handled
         self.committed = 0
 
     # -- storage ------------------------------------------------------------------------------
@@ -145,6 +145,7 @@ class Keyer:
             keep_node = keep_row = 0  # the frames before the first key still count (held)
         else:
             keep_node, keep_row = self._root, int(self._row[self._root])
+        assert self._origin is not None  # rows are stored relative to it
         seq, x = self._seq[keep_row : self._n].copy(), self._x[keep_row : self._n] + self._origin[1]
         nodes = slice(keep_node, self._nn)
         rows = self._row[nodes] - keep_row
@@ -215,6 +216,7 @@ class Keyer:
         first = c0 = max(0, self._root)
         C = self._costs(slice(c0, n1), slice(n0, n1))  # (n1 - c0, len(rows))
         head = self._head(rows) if self._root < 0 else None
+        origin_seq = self._origin[0] if self._origin is not None else 0  # set by the frames appended
         F, bp, anc, aseq, nseq = self._F, self._bp, self._anc, self._aseq, self._seq[self._row[:n1]]
         starts = np.searchsorted(nseq[c0:n1], nseq[n0:n1] - self.max_span) + c0  # segments <= max_span
         out = []
@@ -229,7 +231,7 @@ class Keyer:
             best = int(np.argmin(cand)) if len(cand) else -1
             value = cand[best] if best >= 0 else np.inf
             self._prev = s
-            if head is not None and s - self._origin[0] <= self.max_span and head[c] <= value:
+            if head is not None and s - origin_seq <= self.max_span and head[c] <= value:
                 F[r], bp[r], anc[r], aseq[r] = self.key_cost + head[c], -1, r, s
             elif value < np.inf:
                 p = start + best

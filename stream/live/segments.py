@@ -96,6 +96,7 @@ class Segmenter:
         """Add frames of the open segment's label, closing it whenever it reaches ``max_latency``."""
         while len(seq):
             seg = self._seg
+            assert seg is not None  # frames are added to the open segment
             deadline = seg.start + self.max_latency - 1
             cut = int(np.searchsorted(seq, deadline, side="right"))
             seg.add(seq[:cut], score[:cut])
@@ -109,29 +110,32 @@ class Segmenter:
 
     def _candidate(self, s: NDArray, sc: NDArray, out: list[Closed]) -> None:
         """Frames of another label than the open segment's, continuing the pending run."""
+        assert self._cand is not None  # a run of another label than the open segment's
         label = self._cand.label
         while len(s):
-            need = self.persist - self._cand.count  # frames still needed to confirm the change
+            cand, seg = self._cand, self._seg
+            assert cand is not None and seg is not None
+            need = self.persist - cand.count  # frames still needed to confirm the change
             confirm = need - 1 if need <= len(s) else len(s)  # index of the confirming frame
-            late = np.flatnonzero(s >= self._seg.start + self.max_latency - 1)
+            late = np.flatnonzero(s >= seg.start + self.max_latency - 1)
             if len(late) and late[0] < confirm:
                 # the open segment's deadline comes first: the run so far stays in it, and it is decided
                 i = int(late[0])
-                self._cand.add(s[: i + 1], sc[: i + 1])
-                self._seg.merge(self._cand)
+                cand.add(s[: i + 1], sc[: i + 1])
+                seg.merge(cand)
                 self._close(int(s[i]), out)
-                self._seg = _Span(self._seg.label, int(s[i]) + 1)
+                self._seg = _Span(seg.label, int(s[i]) + 1)
                 s, sc = s[i + 1 :], sc[i + 1 :]
                 self._cand = _Span(label, int(s[0])) if len(s) else None
                 continue
             if confirm == len(s):  # not yet long enough
-                self._cand.add(s, sc)
+                cand.add(s, sc)
                 return
-            self._cand.add(s[:need], sc[:need])
+            cand.add(s[:need], sc[:need])
             decided = int(s[need - 1])
             self._close(decided, out)
-            self._seg, self._cand = self._cand, None
-            if decided >= self._seg.start + self.max_latency - 1:  # a gap took the new segment past its deadline
+            self._seg, self._cand = cand, None
+            if decided >= cand.start + self.max_latency - 1:  # a gap took the new segment past its deadline
                 self._close(decided, out)
                 self._seg = _Span(label, decided + 1)
             self._add(s[need:], sc[need:], out)
