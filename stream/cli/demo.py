@@ -52,7 +52,8 @@ def run(args: argparse.Namespace) -> int:
     from replay.replayer import Replayer, ZmqSender
     from stream.live.monitor import Monitor
     from stream.server import ServingThread
-    from stream.view.viewer import RerunSink, open_hint
+    from stream.view.sink import RerunSink
+    from stream.view.viewer import open_hint
 
     m = load_motion(DEMO_CLIP)
     display = bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))

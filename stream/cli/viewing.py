@@ -25,7 +25,7 @@ def rerun_sink(args: argparse.Namespace):
     mode, arg = rerun_mode(args.rerun)
     if mode == "none":
         return None, None
-    from stream.view.viewer import RerunSink
+    from stream.view.sink import RerunSink
 
     rec, where = open_viewer(mode, arg)
     return rec, (RerunSink(rec) if rec is not None else None)

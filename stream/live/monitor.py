@@ -144,7 +144,7 @@ class Monitor:
         sink: ViewSink | None = None,
     ) -> None:
         self.config = config or ProcessorConfig()
-        self.sink = sink  # a viewer (stream.view.viewer.RerunSink) or None
+        self.sink = sink  # a viewer (stream.view.sink.RerunSink) or None
         self.on_event = on_event or (lambda events: None)
         self.warn = warn or (lambda line: None)
         self.counts = Counts()

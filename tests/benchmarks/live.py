@@ -82,7 +82,8 @@ class Monitoring:
         self.endpoint = f"tcp://127.0.0.1:{free_port()}"
         self.rec = self.sink = None
         if rrd:
-            from stream.view.viewer import RerunSink, open_recording
+            from stream.view.sink import RerunSink
+            from stream.view.viewer import open_recording
 
             self.rec, _ = open_recording("save", rrd)
             self.sink = RerunSink(self.rec)
