@@ -1,12 +1,17 @@
-"""The method registry: every registered selector through the same checks."""
+"""The contracts: every registered method, and the live processor with every live selector, through the
+same checks."""
 
 from __future__ import annotations
+
+import pickle
 
 import numpy as np
 import pytest
 
 from replay import load_motion
 from replay.data import DEMO_CLIP
+from stream import KeyframeProcessor, ProcessorConfig
+from stream.live.selector import LIVE_SELECTORS
 from stream.methods import REGISTRY, Method, get, register
 
 
@@ -35,3 +40,27 @@ def test_a_name_is_registered_once_and_unknown_names_are_listed():
         register(Method("uniform", lambda m, k, j, c: np.arange(k)))
     with pytest.raises(ValueError, match="unknown method 'best'; expected one of optimal, uniform"):
         get("best")
+
+
+def _strip(events) -> list[dict]:
+    return [{k: v for k, v in e.to_json().items() if k != "latency_ms"} for e in events]
+
+
+@pytest.mark.parametrize("selector", list(LIVE_SELECTORS))
+def test_every_live_selector_is_deterministic_untouching_batching_independent_and_its_config_pickles(walk, selector):
+    m, _ = walk
+    config = ProcessorConfig(selector=selector, seed=3)
+    shipped = pickle.loads(pickle.dumps(config))  # a config crosses process boundaries (batch runs) as it is
+    assert shipped == config
+    before = m.positions.copy()
+    whole = KeyframeProcessor(m.skeleton, m.fps, "walk", config)
+    a = whole.learn_many(m.positions) + whole.flush()
+    np.testing.assert_array_equal(m.positions, before)  # the input is not touched
+    again = KeyframeProcessor(m.skeleton, m.fps, "walk", shipped)
+    assert _strip(again.learn_many(m.positions) + again.flush()) == _strip(a) and len(a) >= 3
+    parts = KeyframeProcessor(m.skeleton, m.fps, "walk", config)
+    cuts = np.sort(np.random.default_rng(7).choice(np.arange(1, m.n_frames), 40, replace=False))
+    b = []
+    for lo, hi in zip(np.r_[0, cuts], np.r_[cuts, m.n_frames]):
+        b += parts.learn_many(m.positions[lo:hi])
+    assert _strip(b + parts.flush()) == _strip(a)  # in one call or in 41 uneven pieces: the same events
