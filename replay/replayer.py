@@ -5,7 +5,7 @@
 ``speed=0`` sends as fast as the transport takes them. The skeleton goes
 first and again at least once a second. A finished (not looped) replay ends
 with an end-of-stream message. Transports are thin adapters with a ``send``
-for each message kind: :class:`ZmqSender` and :class:`OscSender`.
+for each message kind: :class:`ZmqSender`, :class:`OscSender` and :class:`VmcSender`.
 """
 
 from __future__ import annotations
@@ -22,7 +22,15 @@ import numpy as np
 from replay import protocol
 from replay.skeleton import Motion
 
-__all__ = ["DEFAULT_ZMQ", "OscSender", "ReplayStats", "Replayer", "ZmqSender", "parse_host_port"]
+__all__ = [
+    "DEFAULT_ZMQ",
+    "OscSender",
+    "ReplayStats",
+    "Replayer",
+    "VmcSender",
+    "ZmqSender",
+    "parse_host_port",
+]
 
 #: Where ``kfm monitor`` listens and ``kfm replay`` sends by default.
 DEFAULT_ZMQ = "tcp://127.0.0.1:5570"
@@ -114,6 +122,41 @@ class OscSender:
 
     def end(self, stream, instance, seq) -> None:
         self.socket.sendto(protocol.end_osc(stream, instance, seq), self.address)
+
+    def close(self, linger: float | None = None) -> None:
+        self.socket.close()
+
+
+class VmcSender:
+    """A motion as VMC over UDP to ``host:port``: one bundle per frame with the local transforms
+    of the humanoid bones its joints map to (:func:`replay.vmc.bone_map`, extended by
+    ``extra``); frame ``seq`` is the motion's frame ``seq % n_frames``. VMC has no skeleton or
+    end message: receivers learn the bones from the frames (and see a stream end when it falls
+    silent)."""
+
+    def __init__(self, motion: Motion, host: str, port: int, extra: dict[str, str] | None = None) -> None:
+        from replay import vmc
+
+        pairs = vmc.bone_map(motion.skeleton.names, motion.skeleton.parents, extra)
+        self.bones = tuple(b for b, _ in pairs)
+        self.joints = tuple(j for _, j in pairs)
+        self.positions, self.rotations = vmc.humanoid_transforms(motion, pairs)
+        self._bundle = vmc.frame_bundle
+        self.address = (host, port)
+        self.socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+
+    def wait_for_subscriber(self, timeout: float) -> bool:
+        return True  # UDP has no subscribers to wait for
+
+    def skeleton(self, header: dict) -> None:
+        pass  # VMC carries the bones in every frame
+
+    def frame(self, stream, instance, seq, fps, skeleton_id, positions) -> None:
+        i = seq % len(self.positions)
+        self.socket.sendto(self._bundle(self.bones, self.positions[i], self.rotations[i], seq / fps), self.address)
+
+    def end(self, stream, instance, seq) -> None:
+        pass  # VMC has no end of stream
 
     def close(self, linger: float | None = None) -> None:
         self.socket.close()

@@ -34,7 +34,10 @@ _DRAIN = 20_000  # messages taken from one socket before the batch is handled
 class ServerConfig:
     zmq: str | None = None  # endpoint to bind for mocap input
     osc_port: int | None = None  # UDP port for OSC input (on osc_host)
-    osc_host: str = "127.0.0.1"
+    osc_host: str = "127.0.0.1"  # where the UDP sources (OSC, VMC) bind: 0.0.0.0 for senders on a LAN
+    vmc_port: int | None = None  # UDP port for VMC input (on osc_host)
+    vmc_stream: str | None = None  # the first VMC sender's stream name (default vmc-HOST-PORT)
+    vmc_fps: float | None = None  # VMC senders' frame rate (default: estimated from their first frames)
     events: str | None = DEFAULT_EVENTS  # endpoint to bind for events
     events_osc: tuple[str, int] | None = None  # where to send /keyframe
     stats_every: float = 5.0  # seconds between count lines (0: only at exit)
@@ -97,6 +100,8 @@ def serve(
                     source.drain(monitor, _DRAIN)
                     last_input = time.perf_counter()
             now = time.perf_counter()
+            for source in sources:
+                source.tick(monitor, now)
             if cfg.stats_every and now - last_stats >= cfg.stats_every:
                 log(f"kfm monitor: {monitor.summary()}")
                 last_stats = now
@@ -151,6 +156,11 @@ class ServingThread:
         if self.error is not None:
             raise self.error
         return self.bound
+
+    @property
+    def running(self) -> bool:
+        """Serving now (started and not ended)."""
+        return self._thread.is_alive()
 
     def join(self, timeout: float) -> bool:
         """Wait up to ``timeout`` s for it to end by itself, in short steps (a signal is handled at

@@ -7,8 +7,10 @@ import json
 import sys
 
 from replay.replayer import DEFAULT_ZMQ
+from replay.vmc import DEFAULT_PORT as VMC_PORT
 from stream.cli.common import (
     DEFAULTS,
+    FPS,
     NON_NEGATIVE,
     PORT,
     POSITIVE,
@@ -36,9 +38,30 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--zmq",
         metavar="ENDPOINT",
-        help=f"bind this ZeroMQ endpoint for mocap input (default {DEFAULT_ZMQ} unless --osc-port)",
+        help=f"bind this ZeroMQ endpoint for mocap input (default {DEFAULT_ZMQ} unless --osc-port or --vmc-port)",
     )
     p.add_argument("--osc-port", type=PORT, metavar="PORT", help="also (or only) take OSC input on this UDP port")
+    p.add_argument(
+        "--vmc-port",
+        type=PORT,
+        nargs="?",
+        const=VMC_PORT,
+        metavar="PORT",
+        help=f"also (or only) take VMC (Virtual Motion Capture) on this UDP port ({VMC_PORT} if no value)",
+    )
+    p.add_argument("--vmc-stream", metavar="NAME", help="the VMC sender's stream name (default vmc-HOST-PORT)")
+    p.add_argument(
+        "--vmc-fps",
+        type=FPS,
+        metavar="HZ",
+        help="the VMC senders' frame rate (default: estimated from their first frames, and said)",
+    )
+    p.add_argument(
+        "--bind",
+        metavar="ADDR",
+        default="127.0.0.1",
+        help="where the UDP inputs (OSC, VMC) listen (default 127.0.0.1; 0.0.0.0 for senders on the LAN)",
+    )
     p.add_argument(
         "--events",
         metavar="ENDPOINT",
@@ -105,10 +128,15 @@ def run(args: argparse.Namespace) -> int:
             events_osc = parse_host_port(args.events_osc)
         except ValueError as e:
             raise UsageError(f"--events-osc: {e}") from None
-    zmq_in = args.zmq if args.zmq else (None if args.osc_port is not None else DEFAULT_ZMQ)
+    udp_only = args.osc_port is not None or args.vmc_port is not None
+    zmq_in = args.zmq if args.zmq else (None if udp_only else DEFAULT_ZMQ)
     cfg = ServerConfig(
         zmq=zmq_in,
         osc_port=args.osc_port,
+        osc_host=args.bind,
+        vmc_port=args.vmc_port,
+        vmc_stream=args.vmc_stream,
+        vmc_fps=args.vmc_fps,
         events=args.events or None,
         events_osc=events_osc,
         stats_every=args.stats_every,

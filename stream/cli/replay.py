@@ -27,6 +27,17 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help=f"connect to a monitor at this ZeroMQ endpoint (default {DEFAULT_ZMQ})",
     )
     where.add_argument("--osc", metavar="HOST:PORT", help="send OSC over UDP instead")
+    where.add_argument(
+        "--vmc",
+        metavar="HOST:PORT",
+        help="send VMC (Virtual Motion Capture) instead: the humanoid bones the joints map to, "
+        "to an avatar app or kfm monitor --vmc-port",
+    )
+    p.add_argument(
+        "--bone-map",
+        metavar="FILE.json",
+        help='with --vmc: {"joint name": "HumanBodyBone", ...} for joints the built-in table does not know',
+    )
     p.add_argument(
         "--speed", type=NON_NEGATIVE, default=1.0, help="time scale; 0 sends as fast as possible (default 1)"
     )
@@ -48,9 +59,27 @@ def run(args: argparse.Namespace) -> int:
     from replay.replayer import OscSender, Replayer, ZmqSender, parse_host_port, terminal_progress
 
     m = load(args)
-    if args.osc:
+    if args.bone_map and not args.vmc:
+        raise UsageError("--bone-map is for --vmc")
+    if args.vmc:
+        from replay.replayer import VmcSender
+        from replay.vmc import load_bone_map
+
+        extra = load_bone_map(args.bone_map) if args.bone_map else None
         try:
-            sender: OscSender | ZmqSender = OscSender(*parse_host_port(args.osc))
+            host, port = parse_host_port(args.vmc)
+        except ValueError as e:
+            raise UsageError(f"--vmc: {e}") from None
+        try:
+            vmc_sender = VmcSender(m, host, port, extra)
+        except ValueError as e:
+            raise UsageError(f"{args.file}: {e}") from None
+        bones = vmc_sender.bones
+        print(f"kfm replay: as VMC, {len(bones)} bones: {' '.join(bones)}", file=sys.stderr)
+        sender: OscSender | ZmqSender | VmcSender = vmc_sender
+    elif args.osc:
+        try:
+            sender = OscSender(*parse_host_port(args.osc))
         except ValueError as e:
             raise UsageError(f"--osc: {e}") from None
         from replay import protocol
@@ -67,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
         except zmq.ZMQError as e:
             raise UsageError(f"--zmq {args.zmq}: {e}{endpoint_hint(args.zmq)}") from None
     replayer = Replayer(m, sender, stream=args.stream, speed=args.speed, loop=args.loop, frames=args.frames)
-    where = args.osc or args.zmq
+    where = args.vmc or args.osc or args.zmq
     print(
         f"kfm replay: {args.file} as stream {args.stream!r} (instance {replayer.instance}) to {where}, "
         f"{m.n_frames} frames at {m.fps:g} fps x {args.speed:g}{', looping' if args.loop else ''}",

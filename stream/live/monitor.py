@@ -168,6 +168,14 @@ class Monitor:
         """Datagrams as ``(dgram, arrival)`` pairs, in arrival order."""
         self._handle([(self._decode(lambda d: protocol.decode_osc(d, self._osc_parts), d), t) for d, t in batch])
 
+    def handle(self, messages: list[tuple[SkeletonMessage | FrameMessage | EndMessage, float]]) -> None:
+        """Messages a source decoded itself (VMC, LSL), as ``(message, arrival)`` pairs in order."""
+        self._handle(messages)
+
+    def bad(self, error: ProtocolError) -> None:
+        """A message a source could not decode: counted in ``decode_errors``, its line printed."""
+        self._bad(error)
+
     def _decode(self, decode, raw):
         try:
             return decode(raw)

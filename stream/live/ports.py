@@ -41,6 +41,11 @@ class Source(Protocol):
         """Hand what is waiting (up to ``limit`` messages) to ``monitor``; how many there were."""
         ...
 
+    def tick(self, monitor: Monitor, now: float) -> None:
+        """Called about ten times a second: time-based work, such as ending a stream whose
+        sender fell silent (``now`` in perf_counter seconds). Most sources do nothing."""
+        ...
+
     def close(self) -> None: ...
 
 

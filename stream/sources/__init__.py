@@ -15,11 +15,12 @@ from collections.abc import Callable
 from typing import Any
 
 from stream.live.ports import Source
-from stream.sources import osc, zeromq
+from stream.sources import osc, vmc, zeromq
 from stream.sources.osc import OscSource
+from stream.sources.vmc import VmcSource
 from stream.sources.zeromq import ZmqSource
 
-__all__ = ["OPENERS", "OscSource", "Source", "ZmqSource"]
+__all__ = ["OPENERS", "OscSource", "Source", "VmcSource", "ZmqSource"]
 
 #: Every input :func:`stream.server.serve` can open: ``open_source(cfg, zmq_context) -> Source | None``.
-OPENERS: tuple[Callable[[Any, Any], Source | None], ...] = (zeromq.open_source, osc.open_source)
+OPENERS: tuple[Callable[[Any, Any], Source | None], ...] = (zeromq.open_source, osc.open_source, vmc.open_source)

@@ -38,6 +38,9 @@ class OscSource:
         monitor.handle_osc(batch)
         return len(batch)
 
+    def tick(self, monitor: Monitor, now: float) -> None:
+        pass
+
     def close(self) -> None:
         self.socket.close()
 

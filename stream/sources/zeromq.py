@@ -42,6 +42,9 @@ class ZmqSource:
         monitor.handle_zmq(batch)
         return len(batch)
 
+    def tick(self, monitor: Monitor, now: float) -> None:
+        pass
+
     def close(self) -> None:
         self.socket.close()
 

@@ -166,7 +166,7 @@ def bench_memory(minutes: float) -> bool:
     samples = []
 
     def sample():
-        while mon.thread.is_alive():
+        while mon.serving.running:
             samples.append((mon.monitor.counts.frames, rss_mb()))
             time.sleep(0.25)
 
@@ -175,6 +175,7 @@ def bench_memory(minutes: float) -> bool:
     # x100 (12,000 fr/s) is well within the monitor's rate, so the socket queue stays empty and the
     # growth measured is the monitor's own state, not a backlog of unread messages
     m = mon.finish([mon.replay("--speed", "100", "--loop", "--frames", str(frames), "--stream", "long")])
+    sampled = len(samples)  # taken while it ran: a sampler that failed must not pass as no growth
     samples.append((m.counts.frames, rss_mb()))
     after_warmup = next(r for f, r in samples if f >= 20_000)
     growth = samples[-1][1] - after_warmup
@@ -182,7 +183,7 @@ def bench_memory(minutes: float) -> bool:
         f"{minutes:g} min of 120 Hz stream at x100 ({frames:,} frames): RSS growth",
         f"{growth:+.1f} MB",
         "<= 10 MB",
-        growth <= 10 and m.counts.frames == frames,
+        growth <= 10 and m.counts.frames == frames and sampled >= 10,
     )
 
 

@@ -1,0 +1,282 @@
+"""Mocap frames from VMC senders (VirtualMotionCapture, VSeeFace, Waidayo, webcam trackers, ``kfm
+replay --vmc``): OSC over UDP, the protocol in :mod:`replay.vmc`.
+
+:class:`VmcReceiver` is sans-IO: datagrams in (with their sender and arrival time), the
+project's own skeleton, frame and end messages out, which the monitor handles as it does those of
+any source. Per sender:
+
+- a frame is a bundle that moves any bone (its timetag is ignored: handled on arrival), or, from
+  a sender that does not bundle, the bone messages up to a ``/VMC/Ext/OK`` or ``/VMC/Ext/T``;
+- a bone missing from a frame keeps its last transform; the skeleton is the bones seen so far
+  (the hips at least), in the humanoid tree, with their first local positions as offsets, and is
+  rebuilt when a new bone appears (at most once per humanoid bone);
+- positions are forward kinematics of the local transforms, mirrored from Unity's left-handed
+  coordinates into right-handed Y up, in metres;
+- the frame rate is ``fps`` when given, else estimated from the first :data:`RATE_FRAMES`
+  frames (by the sender's ``/VMC/Ext/T`` times when it sends them, else by arrival), and taken
+  as the common rate within 2% of it when there is one (30, 60, 120, ...); the frames wait
+  for it and are then processed in order;
+- a sender silent for :data:`IDLE_END` seconds has ended (VMC has no end message): its stream is
+  flushed, and a sender that comes back starts a new instance.
+"""
+
+from __future__ import annotations
+
+import random
+import socket
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from replay import vmc
+from replay.kinematics import forward_kinematics
+from replay.limits import MAX_FPS, MIN_FPS
+from replay.protocol import EndMessage, FrameMessage, ProtocolError, SkeletonMessage, skeleton_header
+from replay.skeleton import Skeleton
+from stream.live.monitor import Monitor
+from stream.sources.receive import take
+
+if TYPE_CHECKING:
+    from stream.server import ServerConfig
+
+__all__ = ["COMMON_RATES", "IDLE_END", "RATE_FRAMES", "VmcReceiver", "VmcSource", "open_source"]
+
+#: Seconds of silence after which a sender's stream has ended.
+IDLE_END = 2.0
+#: Frames whose times estimate a sender's rate (its stream starts once they are in).
+RATE_FRAMES = 30
+#: Rates an estimate within 2% of is taken to be.
+COMMON_RATES = (24.0, 25.0, 30.0, 48.0, 50.0, 60.0, 72.0, 90.0, 100.0, 120.0, 144.0, 180.0, 240.0, 360.0, 480.0)
+#: Senders followed at once (more are refused, one line each).
+MAX_SENDERS = 64
+
+Message = SkeletonMessage | FrameMessage | EndMessage
+
+
+class _Sender:
+    """One sender's state: the latest transform of every bone, the frames waiting to be sent."""
+
+    def __init__(self, sender: Any, now: float) -> None:
+        self.sender = sender
+        self.stream = ""  # named at its first skeleton
+        self.instance = random.SystemRandom().randrange(1, 2**31)
+        self.pos: dict[str, NDArray] = {}  # latest local position per bone, right-handed, metres
+        self.rot: dict[str, NDArray] = {}
+        self.root = (np.zeros(3), vmc.IDENTITY)
+        self.moved = False  # bone or root messages since the last frame
+        self.bones: tuple[str, ...] = ()  # the skeleton's bones
+        self.skeleton: SkeletonMessage | None = None
+        self.fps: float | None = None
+        self.seq = 0
+        self.last = now  # arrival of its latest datagram
+        self.sender_time: float | None = None  # its latest /VMC/Ext/T
+        # frames not yet sent: (bones, local positions (B, 3), rotations (B, 4), root, arrival, sender time)
+        self.frames: list[tuple[tuple[str, ...], NDArray, NDArray, tuple[NDArray, NDArray], float, float | None]] = []
+
+
+def common_rate(estimate: float) -> float:
+    """The common rate within 2% of ``estimate``, else the estimate (within the wire's bounds)."""
+    near = min(COMMON_RATES, key=lambda r: abs(r - estimate))
+    rate = near if abs(near - estimate) <= 0.02 * near else estimate
+    return float(min(max(rate, MIN_FPS), MAX_FPS))
+
+
+class VmcReceiver:
+    """Sans-IO VMC: :meth:`datagram` takes packets, :meth:`messages` gives what they made,
+    :meth:`tick` ends silent senders. ``stream`` names the first sender's stream (others:
+    ``NAME-HOST-PORT``; default ``vmc-HOST-PORT`` for each); ``fps`` fixes the rate."""
+
+    def __init__(self, stream: str | None = None, fps: float | None = None, warn=None) -> None:
+        self.stream, self.fixed_fps = stream, fps
+        self.warn = warn or (lambda line: None)
+        self.senders: dict[Any, _Sender] = {}
+        self._out: list[tuple[Message, float]] = []
+        self._others: set[str] = set()  # VMC addresses that carry no motion, said once each
+
+    def _name(self, sender: Any) -> str:
+        where = "-".join(str(part) for part in sender) if isinstance(sender, tuple) else str(sender)
+        if self.stream is None:
+            return f"vmc-{where}"
+        taken = {s.stream for s in self.senders.values() if s.stream}
+        return self.stream if self.stream not in taken else f"{self.stream}-{where}"
+
+    def datagram(self, data: bytes, sender: Any, arrival: float) -> None:
+        """One packet from ``sender`` (any hashable: a (host, port) pair). ProtocolError when it
+        is malformed: nothing of it is used."""
+        updates = [vmc.vmc_message(address, args) for address, args in vmc.parse_packet(data)]
+        s = self.senders.get(sender)
+        if s is None:
+            if len(self.senders) >= MAX_SENDERS:
+                raise ProtocolError(f"VMC from {sender}: refused, {MAX_SENDERS} senders are followed already")
+            s = self.senders[sender] = _Sender(sender, arrival)
+        s.last = arrival
+        bundled = bytes(data[:8]) == b"#bundle\0"
+        for update in updates:
+            kind = update[0]
+            if kind == "bone":
+                _, name, p, q = update
+                s.pos[name], s.rot[name] = vmc.unity_to_right_handed(p, q)
+                s.moved = True
+            elif kind == "root":
+                s.root = vmc.unity_to_right_handed(update[1], update[2])
+                s.moved = True
+            elif kind == "time":
+                s.sender_time = update[1]
+                if not bundled:
+                    self._frame(s, arrival)
+            elif kind == "ok":
+                if not bundled:
+                    self._frame(s, arrival)
+            elif update[1] not in self._others:
+                self._others.add(update[1])
+                self.warn(f"VMC: {update[1]} carries no motion; ignored")
+        if bundled:
+            self._frame(s, arrival)
+
+    def _frame(self, s: _Sender, arrival: float) -> None:
+        if not s.moved:
+            return
+        s.moved = False
+        if "Hips" not in s.pos:
+            raise ProtocolError(f"VMC from {s.sender}: bones without the Hips, no skeleton to put them on")
+        bones = tuple(b for b in vmc.HUMAN_BONES if b in s.pos)
+        pos = np.array([s.pos[b] for b in bones])
+        rot = np.array([s.rot[b] for b in bones])
+        s.frames.append((bones, pos, rot, s.root, arrival, s.sender_time))
+        self._send(s, final=False)
+
+    def _send(self, s: _Sender, final: bool) -> None:
+        """Frames whose rate is known become messages (a new skeleton first when the bones changed)."""
+        if s.fps is None:
+            if self.fixed_fps is not None:
+                s.fps = float(self.fixed_fps)
+            elif len(s.frames) >= RATE_FRAMES or (final and len(s.frames) >= 2):
+                s.fps = self._estimate(s)
+            else:
+                return
+        run: list[int] = []
+        for k, frame in enumerate(s.frames):
+            if frame[0] != s.bones:
+                self._positions(s, run)
+                run = []
+                self._skeleton(s, frame)
+            run.append(k)
+        self._positions(s, run)
+        s.frames.clear()
+
+    def _estimate(self, s: _Sender) -> float:
+        sent = [f[5] for f in s.frames]
+        times: list[float] = [f[4] for f in s.frames]
+        clock = "arrival"
+        if all(t is not None for t in sent):
+            told = [float(t) for t in sent if t is not None]
+            if all(b > a for a, b in zip(told, told[1:])):
+                times, clock = told, "its /VMC/Ext/T times"
+        span = times[-1] - times[0]
+        estimate = (len(times) - 1) / span if span > 0 else MAX_FPS
+        fps = common_rate(estimate)
+        self.warn(f"VMC from {s.sender}: {estimate:.2f} fps by {clock}, taken as {fps:g}")
+        return fps
+
+    def _skeleton(self, s: _Sender, frame: tuple) -> None:
+        bones, pos = frame[0], frame[1]
+        if not s.stream:
+            s.stream = self._name(s.sender)
+            self.warn(f"VMC from {s.sender}: stream {s.stream!r}")
+        present = set(bones)
+        parents = np.array(
+            [-1] + [bones.index(vmc.human_parent(b, present)) for b in bones[1:]],  # type: ignore[arg-type]
+            dtype=np.intp,
+        )
+        skeleton = Skeleton(bones, parents, pos, tuple(() for _ in bones), np.zeros(len(bones), dtype=bool))
+        assert s.fps is not None
+        header = skeleton_header(s.stream, s.instance, skeleton, s.fps, "m", 1.0)
+        if s.bones:
+            self.warn(f"VMC stream {s.stream!r}: {len(bones)} bones now (was {len(s.bones)}), new skeleton")
+        s.bones = bones
+        s.skeleton = SkeletonMessage(s.stream, s.instance, header["skeleton_id"], s.fps, "m", 1.0, skeleton)
+        self._out.append((s.skeleton, frame[4]))
+
+    def _positions(self, s: _Sender, run: list[int]) -> None:
+        """World positions of a run of frames with the same bones, by one forward kinematics."""
+        if not run or s.skeleton is None:
+            return
+        assert s.fps is not None  # known before any frame is sent
+        fps = s.fps
+        frames = [s.frames[k] for k in run]
+        translations = np.stack([f[1] for f in frames])
+        rotations = np.stack([f[2] for f in frames])
+        positions, _ = forward_kinematics(s.skeleton.skeleton.parents, translations, rotations)
+        root_pos = np.stack([f[3][0] for f in frames])
+        root_rot = np.stack([f[3][1] for f in frames])
+        world = vmc.apply_root(root_pos, root_rot, positions).astype(np.float32)
+        for f, p in zip(frames, world):
+            self._out.append((FrameMessage(s.stream, s.instance, s.seq, s.seq / fps, s.skeleton.skeleton_id, p), f[4]))
+            s.seq += 1
+
+    def messages(self) -> list[tuple[Message, float]]:
+        """What the packets since the last call made, as (message, arrival) pairs in order."""
+        out, self._out = self._out, []
+        return out
+
+    def tick(self, now: float) -> None:
+        """End the streams of senders silent for :data:`IDLE_END` seconds."""
+        for key, s in list(self.senders.items()):
+            if now - s.last >= IDLE_END:
+                self._send(s, final=True)
+                if s.skeleton is not None and s.seq:
+                    self._out.append((EndMessage(s.stream, s.instance, s.seq - 1), now))
+                    self.warn(f"VMC stream {s.stream!r}: silent for {IDLE_END:g} s, ended after {s.seq} frames")
+                else:
+                    self.warn(f"VMC from {s.sender}: ended after {len(s.frames)} frame(s), too few to know its rate")
+                del self.senders[key]
+
+
+class VmcSource:
+    """A UDP socket bound to ``host:port`` for VMC senders (port 0: any free one)."""
+
+    name = "vmc_port"
+
+    def __init__(self, host: str, port: int, stream: str | None = None, fps: float | None = None) -> None:
+        self.socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self.socket.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+            self.socket.bind((host, port))
+        except Exception:
+            self.socket.close()
+            raise
+        self.socket.setblocking(False)
+        self.address = self.socket.getsockname()[1]
+        self.receiver = VmcReceiver(stream, fps)
+
+    def pollable(self) -> object:
+        return self.socket
+
+    def drain(self, monitor: Monitor, limit: int) -> int:
+        self.receiver.warn = monitor.warn  # its notes (a sender's rate, a new skeleton) go where the monitor's go
+        batch = take(lambda: self.socket.recvfrom(65535), BlockingIOError, limit)
+        for (data, sender), arrival in batch:
+            try:
+                self.receiver.datagram(data, sender, arrival)
+            except ProtocolError as e:
+                monitor.bad(e)
+        monitor.handle(self.receiver.messages())
+        return len(batch)
+
+    def tick(self, monitor: Monitor, now: float) -> None:
+        self.receiver.warn = monitor.warn
+        self.receiver.tick(now)
+        out = self.receiver.messages()
+        if out:
+            monitor.handle(out)
+
+    def close(self) -> None:
+        self.socket.close()
+
+
+def open_source(cfg: ServerConfig, context: Any) -> VmcSource | None:
+    """The VMC port ``cfg`` asks for (``cfg.vmc_port`` on ``cfg.osc_host``); None when none."""
+    if cfg.vmc_port is None:
+        return None
+    return VmcSource(cfg.osc_host, cfg.vmc_port, cfg.vmc_stream, cfg.vmc_fps)
