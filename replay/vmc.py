@@ -26,6 +26,7 @@ No sockets here: :mod:`replay.replayer` sends, :mod:`stream.sources.vmc` receive
 from __future__ import annotations
 
 import json
+import math
 import os
 import struct
 from collections.abc import Iterator
@@ -278,6 +279,12 @@ def _message(data: bytes) -> tuple[str, list[object]]:
     tags, at = _string(data, at)
     if not tags.startswith(","):
         raise ProtocolError(f"{address[:60]}: type tags {tags[:20]!r} do not start with ','")
+    numeric = tags[2:] if tags[1:2] == "s" else ""
+    if numeric and numeric.strip("fi") == "":  # a name and numbers, VMC's usual shape: one unpack for the numbers
+        name, at = _string(data, at)
+        if at + 4 * len(numeric) > len(data):
+            raise ProtocolError(f"{address[:60]}: arguments end early")
+        return address, [name, *struct.unpack_from(">" + numeric, data, at)]
     args: list[object] = []
     for tag in tags[1:]:
         if tag in "fi":
@@ -323,28 +330,24 @@ def parse_packet(data: bytes, depth: int = 0) -> Iterator[tuple[str, list[object
         at += 4 + size
 
 
-def _numbers(address: str, args: list[object], n: int) -> NDArray:
-    values = args[1 : 1 + n]
+def _transform(address: str, args: list[object]) -> tuple[float, ...]:
+    """px py pz qx qy qz qw as plain floats, checked, the quaternion normalised (Python floats:
+    numpy's per-call cost would dominate seven numbers)."""
+    values = args[1:8]
     if not all(type(v) is float or type(v) is int for v in values):
-        raise ProtocolError(f"{address}: expected a name and {n} numbers")
-    out = np.array(values, dtype=np.float64)
-    if not (np.isfinite(out).all() and np.abs(out).max(initial=0.0) <= MAX_VALUE):
+        raise ProtocolError(f"{address}: expected a name and 7 numbers")
+    v = [float(x) for x in values]  # type: ignore[arg-type]
+    if not all(math.isfinite(x) and -MAX_VALUE <= x <= MAX_VALUE for x in v):
         raise ProtocolError(f"{address}: numbers must be finite and within +-{MAX_VALUE:g}")
-    return out
-
-
-def _transform(address: str, args: list[object]) -> tuple[NDArray, NDArray]:
-    v = _numbers(address, args, 7)
-    q = v[3:7]
-    norm = float(np.sqrt(q @ q))
+    norm = math.sqrt(v[3] * v[3] + v[4] * v[4] + v[5] * v[5] + v[6] * v[6])
     if not 0.5 <= norm <= 2.0:  # a unit quaternion, give or take float32 rounding and sloppy senders
         raise ProtocolError(f"{address}: rotation of norm {norm:.3g} is not a unit quaternion")
-    return v[:3], q / norm
+    return (v[0], v[1], v[2], v[3] / norm, v[4] / norm, v[5] / norm, v[6] / norm)
 
 
 def vmc_message(address: str, args: list[object]) -> tuple:
-    """What one VMC message says: ``("bone", name, position (3,), rotation (4,))``,
-    ``("root", position, rotation)`` (Unity's coordinates, as sent), ``("ok",)``, ``("time", t)``,
+    """What one VMC message says: ``("bone", name, transform)`` and ``("root", transform)``, a
+    transform being (px, py, pz, qx, qy, qz, qw) in Unity's coordinates, as sent, ``("ok",)``, ``("time", t)``,
     or ``("other", address)`` for VMC messages that carry no motion (blend shapes, cameras,
     devices, ...). ProtocolError for anything malformed or not VMC."""
     if address == "/VMC/Ext/Bone/Pos":
@@ -352,11 +355,11 @@ def vmc_message(address: str, args: list[object]) -> tuple:
             raise ProtocolError(f"{address}: expected a bone name and 7 numbers, got {len(args)} arguments")
         if args[0] not in HUMAN_PARENT:
             raise ProtocolError(f"{address}: {args[0][:40]!r} is not a HumanBodyBones name")
-        return ("bone", args[0], *_transform(address, args))
+        return ("bone", args[0], _transform(address, args))
     if address == "/VMC/Ext/Root/Pos":
         if len(args) not in (8, 14) or type(args[0]) is not str:
             raise ProtocolError(f"{address}: expected a name and 7 (or 13) numbers, got {len(args)} arguments")
-        return ("root", *_transform(address, args))
+        return ("root", _transform(address, args))
     if address == "/VMC/Ext/OK":
         return ("ok",)
     if address == "/VMC/Ext/T":

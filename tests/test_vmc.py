@@ -150,7 +150,7 @@ def test_a_frame_bundle_parses_back_to_what_was_put_in(walk):
     messages = [vmc_message(a, args) for a, args in parse_packet(packet)]
     kinds = [m[0] for m in messages]
     assert kinds == ["root"] + ["bone"] * len(sender.bones) + ["ok", "time"]
-    got = {m[1]: unity_to_right_handed(m[2], m[3]) for m in messages if m[0] == "bone"}
+    got = {m[1]: unity_to_right_handed(np.array(m[2][:3]), np.array(m[2][3:])) for m in messages if m[0] == "bone"}
     assert list(got) == list(sender.bones)
     for k, b in enumerate(sender.bones):
         np.testing.assert_allclose(got[b][0], sender.positions[10, k], atol=1e-6)  # float32 on the wire

@@ -27,7 +27,6 @@ import socket
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
-from numpy.typing import NDArray
 
 from replay import vmc
 from replay.kinematics import forward_kinematics
@@ -61,9 +60,8 @@ class _Sender:
         self.sender = sender
         self.stream = ""  # named at its first skeleton
         self.instance = random.SystemRandom().randrange(1, 2**31)
-        self.pos: dict[str, NDArray] = {}  # latest local position per bone, right-handed, metres
-        self.rot: dict[str, NDArray] = {}
-        self.root = (np.zeros(3), vmc.IDENTITY)
+        self.transform: dict[str, tuple[float, ...]] = {}  # latest local transform per bone, as sent (Unity)
+        self.root: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0)
         self.moved = False  # bone or root messages since the last frame
         self.bones: tuple[str, ...] = ()  # the skeleton's bones
         self.skeleton: SkeletonMessage | None = None
@@ -71,8 +69,8 @@ class _Sender:
         self.seq = 0
         self.last = now  # arrival of its latest datagram
         self.sender_time: float | None = None  # its latest /VMC/Ext/T
-        # frames not yet sent: (bones, local positions (B, 3), rotations (B, 4), root, arrival, sender time)
-        self.frames: list[tuple[tuple[str, ...], NDArray, NDArray, tuple[NDArray, NDArray], float, float | None]] = []
+        # frames not yet sent: (bones, their local transforms, the root's, arrival, sender time), as sent
+        self.frames: list[tuple[tuple[str, ...], list[tuple[float, ...]], tuple[float, ...], float, float | None]] = []
 
 
 def common_rate(estimate: float) -> float:
@@ -115,11 +113,10 @@ class VmcReceiver:
         for update in updates:
             kind = update[0]
             if kind == "bone":
-                _, name, p, q = update
-                s.pos[name], s.rot[name] = vmc.unity_to_right_handed(p, q)
+                s.transform[update[1]] = update[2]
                 s.moved = True
             elif kind == "root":
-                s.root = vmc.unity_to_right_handed(update[1], update[2])
+                s.root = update[1]
                 s.moved = True
             elif kind == "time":
                 s.sender_time = update[1]
@@ -138,12 +135,14 @@ class VmcReceiver:
         if not s.moved:
             return
         s.moved = False
-        if "Hips" not in s.pos:
+        if "Hips" not in s.transform:
             raise ProtocolError(f"VMC from {s.sender}: bones without the Hips, no skeleton to put them on")
-        bones = tuple(b for b in vmc.HUMAN_BONES if b in s.pos)
-        pos = np.array([s.pos[b] for b in bones])
-        rot = np.array([s.rot[b] for b in bones])
-        s.frames.append((bones, pos, rot, s.root, arrival, s.sender_time))
+        if len(s.transform) != len(s.bones):
+            bones = tuple(b for b in vmc.HUMAN_BONES if b in s.transform)
+        else:
+            bones = s.bones
+        local = [s.transform[b] for b in bones]
+        s.frames.append((bones, local, s.root, arrival, s.sender_time))
         self._send(s, final=False)
 
     def _send(self, s: _Sender, final: bool) -> None:
@@ -166,8 +165,8 @@ class VmcReceiver:
         s.frames.clear()
 
     def _estimate(self, s: _Sender) -> float:
-        sent = [f[5] for f in s.frames]
-        times: list[float] = [f[4] for f in s.frames]
+        sent = [f[4] for f in s.frames]
+        times: list[float] = [f[3] for f in s.frames]
         clock = "arrival"
         if all(t is not None for t in sent):
             told = [float(t) for t in sent if t is not None]
@@ -180,7 +179,8 @@ class VmcReceiver:
         return fps
 
     def _skeleton(self, s: _Sender, frame: tuple) -> None:
-        bones, pos = frame[0], frame[1]
+        bones = frame[0]
+        pos, _ = vmc.unity_to_right_handed(np.array(frame[1])[:, :3], np.array(frame[1])[:, 3:])
         if not s.stream:
             s.stream = self._name(s.sender)
             self.warn(f"VMC from {s.sender}: stream {s.stream!r}")
@@ -196,7 +196,7 @@ class VmcReceiver:
             self.warn(f"VMC stream {s.stream!r}: {len(bones)} bones now (was {len(s.bones)}), new skeleton")
         s.bones = bones
         s.skeleton = SkeletonMessage(s.stream, s.instance, header["skeleton_id"], s.fps, "m", 1.0, skeleton)
-        self._out.append((s.skeleton, frame[4]))
+        self._out.append((s.skeleton, frame[3]))
 
     def _positions(self, s: _Sender, run: list[int]) -> None:
         """World positions of a run of frames with the same bones, by one forward kinematics."""
@@ -205,14 +205,14 @@ class VmcReceiver:
         assert s.fps is not None  # known before any frame is sent
         fps = s.fps
         frames = [s.frames[k] for k in run]
-        translations = np.stack([f[1] for f in frames])
-        rotations = np.stack([f[2] for f in frames])
+        local = np.array([f[1] for f in frames])  # (n, B, 7), one conversion for the run
+        roots = np.array([f[2] for f in frames])  # (n, 7)
+        translations, rotations = vmc.unity_to_right_handed(local[..., :3], local[..., 3:])
+        root_pos, root_rot = vmc.unity_to_right_handed(roots[:, :3], roots[:, 3:])
         positions, _ = forward_kinematics(s.skeleton.skeleton.parents, translations, rotations)
-        root_pos = np.stack([f[3][0] for f in frames])
-        root_rot = np.stack([f[3][1] for f in frames])
         world = vmc.apply_root(root_pos, root_rot, positions).astype(np.float32)
         for f, p in zip(frames, world):
-            self._out.append((FrameMessage(s.stream, s.instance, s.seq, s.seq / fps, s.skeleton.skeleton_id, p), f[4]))
+            self._out.append((FrameMessage(s.stream, s.instance, s.seq, s.seq / fps, s.skeleton.skeleton_id, p), f[3]))
             s.seq += 1
 
     def messages(self) -> list[tuple[Message, float]]:
