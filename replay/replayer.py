@@ -5,7 +5,8 @@
 ``speed=0`` sends as fast as the transport takes them. The skeleton goes
 first and again at least once a second. A finished (not looped) replay ends
 with an end-of-stream message. Transports are thin adapters with a ``send``
-for each message kind: :class:`ZmqSender`, :class:`OscSender` and :class:`VmcSender`.
+for each message kind: :class:`ZmqSender`, :class:`OscSender`, :class:`VmcSender` and
+:class:`LslSender`.
 """
 
 from __future__ import annotations
@@ -24,6 +25,7 @@ from replay.skeleton import Motion
 
 __all__ = [
     "DEFAULT_ZMQ",
+    "LslSender",
     "OscSender",
     "ReplayStats",
     "Replayer",
@@ -160,6 +162,45 @@ class VmcSender:
 
     def close(self, linger: float | None = None) -> None:
         self.socket.close()
+
+
+class LslSender:
+    """A motion as a Lab Streaming Layer outlet named ``name``: type ``MoCap``, three float32
+    channels per joint (metres), the file's nominal rate, the skeleton in the stream's ``desc``
+    (:mod:`replay.lsl`). Each frame is stamped with the LSL clock when it is pushed. LSL has no
+    end-of-stream message: an inlet sees the outlet go (and ``kfm monitor`` a stream fall silent)."""
+
+    def __init__(self, motion: Motion, name: str, source_id: str | None = None) -> None:
+        import pylsl
+
+        from replay import lsl
+
+        # in metres from the file's float64 positions (the float32 frames the replayer hands every
+        # sender would be rounded twice); frame ``seq`` is the motion's ``seq % n_frames``
+        self.metres = (motion.positions * motion.metres_per_unit).astype(np.float32).reshape(motion.n_frames, -1)
+        j = motion.skeleton.n_joints
+        info = pylsl.StreamInfo(name, lsl.MOCAP_TYPE, 3 * j, motion.fps, "float32", source_id or f"kfm-{name}")
+        lsl.describe(info.desc(), motion.skeleton, motion.metres_per_unit)
+        self.outlet = pylsl.StreamOutlet(info, chunk_size=1, max_buffered=60)
+        self.name = name
+
+    def wait_for_subscriber(self, timeout: float) -> bool:
+        return bool(self.outlet.wait_for_consumers(timeout))
+
+    def skeleton(self, header: dict) -> None:
+        pass  # the stream's desc holds it
+
+    def frame(self, stream, instance, seq, fps, skeleton_id, positions) -> None:
+        self.outlet.push_sample(self.metres[seq % len(self.metres)])
+
+    def end(self, stream, instance, seq) -> None:
+        pass  # LSL has no end of stream
+
+    def close(self, linger: float | None = None) -> None:
+        """Give the last samples ``linger`` seconds (default 0.5) to reach the inlets, then go."""
+        if self.outlet.have_consumers():
+            time.sleep(0.5 if linger is None else linger)  # liblsl has no flush; an outlet's end drops its queue
+        del self.outlet
 
 
 @dataclass

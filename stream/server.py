@@ -38,6 +38,9 @@ class ServerConfig:
     vmc_port: int | None = None  # UDP port for VMC input (on osc_host)
     vmc_stream: str | None = None  # the first VMC sender's stream name (default vmc-HOST-PORT)
     vmc_fps: float | None = None  # VMC senders' frame rate (default: estimated from their first frames)
+    lsl: str | None = None  # LSL MoCap streams to take: a name, or "" for every one (None: no LSL)
+    lsl_skeleton: str | None = None  # a motion file whose skeleton LSL streams without one take
+    events_lsl: str | None = None  # an LSL marker outlet of this name for keyframe events
     events: str | None = DEFAULT_EVENTS  # endpoint to bind for events
     events_osc: tuple[str, int] | None = None  # where to send /keyframe
     stats_every: float = 5.0  # seconds between count lines (0: only at exit)

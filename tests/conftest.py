@@ -14,6 +14,11 @@ from pathlib import Path
 
 import pytest
 
+#: liblsl's configuration for every test and every process a test starts (inherited): machine scope,
+#: no IPv6, localhost the only known peer, so no LSL packet leaves the machine. Set before pylsl loads.
+LSL_CONFIG = Path(__file__).resolve().parent / "lsl_api.cfg"
+os.environ["LSLAPICFG"] = str(LSL_CONFIG)
+
 #: ../shared/data beside the checkout (CI lays it there); KFM_DATA overrides.
 DATA = Path(os.environ.get("KFM_DATA", Path(__file__).resolve().parents[1].parent / "shared" / "data"))
 

@@ -57,6 +57,19 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="the VMC senders' frame rate (default: estimated from their first frames, and said)",
     )
     p.add_argument(
+        "--lsl",
+        nargs="?",
+        const="",
+        metavar="NAME",
+        help="also (or only) take Lab Streaming Layer MoCap streams: the one named NAME, or every one",
+    )
+    p.add_argument(
+        "--skeleton",
+        metavar="FILE",
+        help="with --lsl: the hierarchy (a .bvh or .amc) for streams whose description has none",
+    )
+    p.add_argument("--events-lsl", metavar="NAME", help="also send keyframe events as an LSL marker stream NAME")
+    p.add_argument(
         "--bind",
         metavar="ADDR",
         default="127.0.0.1",
@@ -128,7 +141,11 @@ def run(args: argparse.Namespace) -> int:
             events_osc = parse_host_port(args.events_osc)
         except ValueError as e:
             raise UsageError(f"--events-osc: {e}") from None
-    udp_only = args.osc_port is not None or args.vmc_port is not None
+    if (args.lsl is not None or args.events_lsl) and not _have_pylsl():
+        raise UsageError("--lsl and --events-lsl need pylsl: pip install 'keyframe-mocap[lsl]'")
+    if args.skeleton and args.lsl is None:
+        raise UsageError("--skeleton is for --lsl streams")
+    udp_only = args.osc_port is not None or args.vmc_port is not None or args.lsl is not None
     zmq_in = args.zmq if args.zmq else (None if udp_only else DEFAULT_ZMQ)
     cfg = ServerConfig(
         zmq=zmq_in,
@@ -137,6 +154,9 @@ def run(args: argparse.Namespace) -> int:
         vmc_port=args.vmc_port,
         vmc_stream=args.vmc_stream,
         vmc_fps=args.vmc_fps,
+        lsl=args.lsl,
+        lsl_skeleton=args.skeleton,
+        events_lsl=args.events_lsl,
         events=args.events or None,
         events_osc=events_osc,
         stats_every=args.stats_every,
@@ -169,3 +189,11 @@ def run(args: argparse.Namespace) -> int:
     finally:
         close_rerun(rec, sink, timeout=0.5 if interrupted else None)
     return 0
+
+
+def _have_pylsl() -> bool:
+    try:
+        import pylsl  # noqa: F401
+    except (ImportError, RuntimeError):  # RuntimeError: pylsl without its liblsl
+        return False
+    return True

@@ -33,6 +33,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="send VMC (Virtual Motion Capture) instead: the humanoid bones the joints map to, "
         "to an avatar app or kfm monitor --vmc-port",
     )
+    where.add_argument(
+        "--lsl",
+        metavar="NAME",
+        help="send as a Lab Streaming Layer outlet NAME instead (type MoCap, x/y/z per joint in metres)",
+    )
     p.add_argument(
         "--bone-map",
         metavar="FILE.json",
@@ -61,7 +66,15 @@ def run(args: argparse.Namespace) -> int:
     m = load(args)
     if args.bone_map and not args.vmc:
         raise UsageError("--bone-map is for --vmc")
-    if args.vmc:
+    if args.lsl:
+        try:
+            from replay.replayer import LslSender
+
+            lsl_sender = LslSender(m, args.lsl)
+        except (ImportError, RuntimeError):
+            raise UsageError("--lsl needs pylsl: pip install 'keyframe-mocap[lsl]'") from None
+        sender: OscSender | ZmqSender | VmcSender | LslSender = lsl_sender
+    elif args.vmc:
         from replay.replayer import VmcSender
         from replay.vmc import load_bone_map
 
@@ -76,7 +89,7 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"{args.file}: {e}") from None
         bones = vmc_sender.bones
         print(f"kfm replay: as VMC, {len(bones)} bones: {' '.join(bones)}", file=sys.stderr)
-        sender: OscSender | ZmqSender | VmcSender = vmc_sender
+        sender = vmc_sender
     elif args.osc:
         try:
             sender = OscSender(*parse_host_port(args.osc))
@@ -96,7 +109,7 @@ def run(args: argparse.Namespace) -> int:
         except zmq.ZMQError as e:
             raise UsageError(f"--zmq {args.zmq}: {e}{endpoint_hint(args.zmq)}") from None
     replayer = Replayer(m, sender, stream=args.stream, speed=args.speed, loop=args.loop, frames=args.frames)
-    where = args.vmc or args.osc or args.zmq
+    where = f"LSL outlet {args.lsl!r}" if args.lsl else (args.vmc or args.osc or args.zmq)
     print(
         f"kfm replay: {args.file} as stream {args.stream!r} (instance {replayer.instance}) to {where}, "
         f"{m.n_frames} frames at {m.fps:g} fps x {args.speed:g}{', looping' if args.loop else ''}",
@@ -105,7 +118,7 @@ def run(args: argparse.Namespace) -> int:
     if args.wait > 0 and not sender.wait_for_subscriber(args.wait):
         sender.close(linger=0)
         raise UsageError(
-            f"no monitor subscribed at {args.zmq} within {args.wait:g} s; start `kfm monitor` first, "
+            f"no monitor subscribed at {where} within {args.wait:g} s; start `kfm monitor` first, "
             "or --wait 0 to send to whoever listens"
         )
     progress = terminal_progress if sys.stderr.isatty() else None

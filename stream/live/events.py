@@ -11,12 +11,16 @@ these keys in this order (the wire schema, version 1)::
 frames it stands for (sequence numbers); ``latency_frames`` frames from the keyframe to the decision;
 ``latency_ms`` wall time from the keyframe's arrival to the event; ``pose`` the key pose, (J, 3)
 world positions in file units, rounded to 0.1 mm-ish (4 decimals).
+
+``arrival`` is not on the wire: the key frame's arrival on the processor's clock (perf_counter
+seconds, the LSL clock on Linux; for an LSL source, the sample's own timestamp), for sinks that
+stamp events with their frame's time (the LSL marker stream). It is not compared.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 
 __all__ = ["KeyframeEvent"]
 
@@ -34,10 +38,11 @@ class KeyframeEvent:
     latency_frames: int
     latency_ms: float
     pose: tuple[tuple[float, ...], ...]
+    arrival: float = field(default=math.nan, compare=False)
 
     def to_json(self) -> dict:
         """The wire object (a dict in the schema's key order; ``pose`` as lists)."""
-        doc = {f.name: getattr(self, f.name) for f in fields(self)}
+        doc = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "arrival"}
         doc["pose"] = [list(row) for row in self.pose]
         return doc
 
@@ -48,6 +53,8 @@ class KeyframeEvent:
             raise ValueError("a keyframe event is a JSON object")
         values = {}
         for f in fields(cls):
+            if f.name == "arrival":
+                continue
             if f.name not in doc:
                 raise ValueError(f"keyframe event without {f.name!r}")
             values[f.name] = doc[f.name]

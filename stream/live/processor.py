@@ -279,6 +279,7 @@ class KeyframeProcessor:
                     latency_frames=int(c.decided + 1 - c.seq),
                     latency_ms=round((now - ring.arrival[slot]) * 1000.0, 3),
                     pose=tuple(map(tuple, ring.positions[slot].astype(float).round(4).tolist())),
+                    arrival=float(ring.arrival[slot]),
                 )
             )
         self.events += len(events)

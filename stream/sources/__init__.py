@@ -15,7 +15,7 @@ from collections.abc import Callable
 from typing import Any
 
 from stream.live.ports import Source
-from stream.sources import osc, vmc, zeromq
+from stream.sources import lsl, osc, vmc, zeromq
 from stream.sources.osc import OscSource
 from stream.sources.vmc import VmcSource
 from stream.sources.zeromq import ZmqSource
@@ -23,4 +23,9 @@ from stream.sources.zeromq import ZmqSource
 __all__ = ["OPENERS", "OscSource", "Source", "VmcSource", "ZmqSource"]
 
 #: Every input :func:`stream.server.serve` can open: ``open_source(cfg, zmq_context) -> Source | None``.
-OPENERS: tuple[Callable[[Any, Any], Source | None], ...] = (zeromq.open_source, osc.open_source, vmc.open_source)
+OPENERS: tuple[Callable[[Any, Any], Source | None], ...] = (
+    zeromq.open_source,
+    osc.open_source,
+    vmc.open_source,
+    lsl.open_source,
+)

@@ -20,6 +20,8 @@ from record import Record
 ROOT = Path(__file__).resolve().parents[2]
 DATA = Path(os.environ.get("KFM_DATA", ROOT.parent / "shared" / "data"))
 CLIP = DATA / "bvh" / "cmu_13_29.bvh"  # 31 joints with channels, 4593 frames at 120 Hz
+# liblsl kept on this machine, for this process and the replays it starts (before pylsl loads)
+os.environ["LSLAPICFG"] = str(ROOT / "tests" / "lsl_api.cfg")
 KFM = shutil.which("kfm", path=str(Path(sys.executable).parent)) or "kfm"
 SELECTOR = "error"  # --selector
 
@@ -75,7 +77,7 @@ def bench_in_process() -> bool:
 class Monitoring:
     """A monitor serving in this process, fed by replay subprocesses."""
 
-    def __init__(self, rrd: str | None = None) -> None:
+    def __init__(self, rrd: str | None = None, source: str = "zmq") -> None:
         from stream.live.monitor import Monitor
         from stream.server import ServerConfig, ServingThread
 
@@ -88,13 +90,31 @@ class Monitoring:
             self.rec, _ = open_recording("save", rrd)
             self.sink = RerunSink(self.rec)
         self.monitor = Monitor(config(), sink=self.sink)
-        cfg = ServerConfig(zmq=self.endpoint, events=f"tcp://127.0.0.1:{free_port()}", until_end=True, stats_every=0)
+        vmc = source == "vmc"
+        self.lsl = f"kfm-bench-{os.getpid()}-{time.monotonic_ns()}" if source == "lsl" else None
+        cfg = ServerConfig(
+            zmq=self.endpoint if source == "zmq" else None,
+            vmc_port=0 if vmc else None,
+            # the clip's rate: no frames held while the rate is estimated (a quarter of a second, once
+            # per sender), so the latency measured is the steady state's
+            vmc_fps=120.0 if vmc else None,
+            lsl=self.lsl,
+            events=f"tcp://127.0.0.1:{free_port()}",
+            until_end=True,
+            stats_every=0,
+        )
         self.serving = ServingThread(self.monitor, cfg)
-        self.serving.start(30)
+        bound = self.serving.start(30)
+        if vmc:
+            self.vmc = f"127.0.0.1:{bound['vmc_port']}"
 
     def replay(self, *args: str) -> subprocess.Popen:
+        if self.lsl:
+            where = ["--lsl", self.lsl, "--wait", "30"]
+        else:
+            where = ["--vmc", self.vmc] if hasattr(self, "vmc") else ["--zmq", self.endpoint]
         return subprocess.Popen(
-            [KFM, "replay", str(CLIP), "--zmq", self.endpoint, *args],
+            [KFM, "replay", str(CLIP), *where, *args],
             stdout=subprocess.DEVNULL,
             stderr=subprocess.PIPE,
             text=True,
@@ -138,6 +158,28 @@ def bench_paced(seconds: float, rrd: str | None = None) -> bool:
         f"{p50 * 1e3:.3f} / {p99 * 1e3:.3f} ms",
         "" if rrd else "p99 <= 2 ms",
         rrd is not None or p99 <= 0.002,
+    )
+
+
+def bench_source(source: str, hz: float, seconds: float) -> bool:
+    """One replay paced at ``hz`` frames per second into the monitor over ``source`` (zmq, vmc or
+    lsl): the rate it sustained and the latency it added (arrival -> processed; for LSL, from the
+    sample's timestamp, so LSL's own transport counts too)."""
+    mon = Monitoring(source=source)
+    frames = int(seconds * hz)
+    m = mon.finish([mon.replay("--speed", f"{hz / 120:g}", "--frames", str(frames), "--stream", "paced")])
+    s = next(iter(m.streams.values()))
+    rate = (s.frames - 1) / (s.last_time - s.first_time)
+    p50, p99 = m.latency.quantile(0.5), m.latency.quantile(0.99)
+    c = m.counts
+    # every frame must arrive; the 2 ms latency goal is the ZeroMQ path's (VMC decodes OSC and runs
+    # forward kinematics in Python, LSL counts from the sample's own time: theirs are reported)
+    ok = c.frames == frames and c.gaps == 0 and c.decode_errors == 0 and (source != "zmq" or p99 <= 0.002)
+    return report(
+        f"{source} at {hz:g} Hz, {seconds:g} s: frames/s, latency p50 / p99",
+        f"{rate:,.1f} fr/s, {p50 * 1e3:.3f} / {p99 * 1e3:.3f} ms",
+        "every frame" + (", p99 <= 2 ms" if source == "zmq" else ""),
+        ok,
     )
 
 
@@ -213,6 +255,9 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         ok &= bench_paced(5 if args.quick else 20, rrd=f"{tmp}/paced.rrd")
         ok &= bench_rerun_throughput(20_000 if args.quick else 50_000, rrd=f"{tmp}/fast.rrd")
+    for source in ("zmq", "vmc", "lsl"):
+        for hz in (60.0, 120.0):
+            ok &= bench_source(source, hz, 5 if args.quick else 10)
     ok &= bench_streams(16, 5 if args.quick else 20)
     ok &= bench_memory(5 if args.quick else 30)
     if not args.quick:  # the docs show full runs only

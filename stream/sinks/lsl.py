@@ -1,0 +1,52 @@
+"""Keyframe events as a Lab Streaming Layer marker stream, lined up with the motion in an XDF recording.
+
+An outlet of type ``Markers``, one string channel, irregular rate: each event's JSON, stamped with
+the LSL time of its key frame (not the time the event was emitted): the frame's arrival, which
+for an LSL source is the sample's own timestamp. LabRecorder then records the keys on the
+motion's time line.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import time
+from collections.abc import Sequence
+from typing import TYPE_CHECKING, Any
+
+from stream.live.events import KeyframeEvent
+
+if TYPE_CHECKING:
+    from stream.server import ServerConfig
+
+__all__ = ["LslMarkerSender", "open_sink"]
+
+
+class LslMarkerSender:
+    """A marker outlet named ``name`` (type ``Markers``, source id ``kfm-events-<name>``)."""
+
+    name = "events_lsl"
+
+    def __init__(self, outlet_name: str) -> None:
+        import pylsl
+
+        info = pylsl.StreamInfo(outlet_name, "Markers", 1, pylsl.IRREGULAR_RATE, "string", f"kfm-events-{outlet_name}")
+        info.desc().append_child("acquisition").append_child_value("manufacturer", "keyframe-mocap")
+        self.outlet = pylsl.StreamOutlet(info)
+        self.address = outlet_name
+
+    def publish(self, events: Sequence[KeyframeEvent]) -> None:
+        now = time.perf_counter()  # the LSL clock (steady clock; perf_counter's on Linux)
+        for e in events:
+            # the key frame's arrival (an LSL source's sample time); an event read back from the wire
+            # has none, and its latency counts back to it
+            stamp = e.arrival if math.isfinite(e.arrival) else now - e.latency_ms / 1000.0
+            self.outlet.push_sample([json.dumps(e.to_json(), separators=(",", ":"))], stamp)
+
+    def close(self) -> None:
+        del self.outlet
+
+
+def open_sink(cfg: ServerConfig, context: Any) -> LslMarkerSender | None:
+    """The marker outlet ``cfg.events_lsl`` names; None when none."""
+    return LslMarkerSender(cfg.events_lsl) if cfg.events_lsl else None

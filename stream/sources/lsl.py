@@ -1,0 +1,255 @@
+"""Mocap frames from Lab Streaming Layer: every stream of type ``MoCap`` (or those with a name).
+
+A resolver finds the streams as they appear; each gets an inlet (clock-synchronised, so its
+timestamps are on this machine's LSL clock, which on Linux is ``time.perf_counter``'s) and a
+thread that pulls its samples and wakes the monitor's poller through a socket pair, so a frame is
+handled when it arrives, not at the next tick. Per stream:
+
+- the skeleton comes from the stream's ``desc`` (:func:`replay.lsl.read_skeleton`), or, for a
+  stream without one, from ``skeleton`` (a BVH or ASF/AMC file): its joints are matched to the
+  channels by name (:func:`replay.lsl.match_channels`; end sites the stream has no channels for
+  are left out, positions in metres);
+- a frame's time is its LSL timestamp, which is also its arrival for the latency the monitor
+  counts and the keyframe events report;
+- the stream name is the stream's, the instance comes from its LSL uid (a restarted outlet is a
+  new instance); a stream silent for :data:`IDLE_END` seconds, or lost, has ended.
+
+Problems (no skeleton and none given, channels that fit no skeleton, an irregular rate, samples
+with NaN) are one line and a ``decode_errors`` count each; the monitor goes on.
+"""
+
+from __future__ import annotations
+
+import queue
+import socket
+import threading
+import zlib
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from replay import lsl
+from replay.limits import MAX_FPS, MAX_VALUE, MIN_FPS
+from replay.protocol import EndMessage, FrameMessage, ProtocolError, SkeletonMessage, skeleton_header
+from replay.skeleton import Skeleton
+from stream.live.monitor import Monitor
+
+if TYPE_CHECKING:
+    from stream.server import ServerConfig
+
+__all__ = ["IDLE_END", "LslSource", "open_source"]
+
+#: Seconds of silence after which a stream has ended.
+IDLE_END = 2.0
+#: Samples taken at once, and seconds an inlet waits for one before looking at its stop flag.
+CHUNK = 1024
+PULL_WAIT = 0.1
+
+
+def _reduced(skeleton: Skeleton, keep: NDArray[np.bool_]) -> Skeleton:
+    """The skeleton without the joints not kept (end sites only: leaves)."""
+    index = np.cumsum(keep) - 1
+    parents = [int(index[p]) if p >= 0 else -1 for p in skeleton.parents[keep]]
+    names = tuple(n for n, k in zip(skeleton.names, keep) if k)
+    return Skeleton(names, np.array(parents), skeleton.offsets[keep], tuple(() for _ in names), skeleton.end_site[keep])
+
+
+class _Inlet:
+    """One stream's inlet and the thread that pulls it."""
+
+    def __init__(self, source: LslSource, info: Any) -> None:
+        self.source, self.info = source, info
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self._run, name=f"kfm-lsl-{info.name()}", daemon=True)
+        self.last = 0.0  # LSL time of its latest sample (0: none yet)
+        self.ended = False
+
+    def _setup(self, inlet: Any) -> tuple[SkeletonMessage, NDArray[np.intp] | None]:
+        import pylsl
+
+        full = inlet.info(timeout=5.0)
+        name, count, fps = full.name(), full.channel_count(), full.nominal_srate()
+        if fps == pylsl.IRREGULAR_RATE or not MIN_FPS <= fps <= MAX_FPS:
+            raise ProtocolError(f"LSL stream {name!r}: a rate of {fps:g} Hz; mocap needs a regular one")
+        skeleton = lsl.read_skeleton(full.desc(), count)
+        columns = None
+        if skeleton is None:
+            given = self.source.skeleton
+            if given is None:
+                raise ProtocolError(
+                    f"LSL stream {name!r}: {count} channels and no skeleton in its description; "
+                    "name one with --skeleton FILE.bvh"
+                )
+            channels = lsl.read_channels(full.desc())
+            if len(channels) != count:
+                channels = [(f"channel{k}", "", "") for k in range(count)]
+            keep = np.ones(given.n_joints, dtype=bool)
+            try:
+                columns = lsl.match_channels(channels, given)
+            except ValueError:
+                keep = ~given.end_site  # end sites the stream has no channels for are left out
+                try:
+                    columns = lsl.match_channels(channels, _reduced(given, keep))
+                except ValueError as e:
+                    raise ProtocolError(f"LSL stream {name!r}: {e}") from None
+            skeleton = _reduced(given, keep)
+            skeleton = Skeleton(
+                skeleton.names,
+                skeleton.parents,
+                skeleton.offsets * self.source.skeleton_scale,
+                skeleton.channels,
+                skeleton.end_site,
+            )
+        instance = zlib.crc32(full.uid().encode()) & 0x7FFFFFFF
+        header = skeleton_header(name, instance, skeleton, fps, "m", 1.0)
+        return SkeletonMessage(name, instance, header["skeleton_id"], float(fps), "m", 1.0, skeleton), columns
+
+    def _run(self) -> None:
+        import pylsl
+
+        try:
+            inlet = pylsl.StreamInlet(self.info, max_buflen=30, processing_flags=pylsl.proc_clocksync)
+            skeleton, columns = self._setup(inlet)
+        except ProtocolError as e:
+            self.source.put(("bad", e))
+            return
+        except Exception as e:  # liblsl's own errors (a stream that went away while it was opened)
+            self.source.put(("bad", ProtocolError(f"LSL stream {self.info.name()!r}: {type(e).__name__}: {e}")))
+            return
+        try:
+            # the first clock offset takes a moment to measure: before the data flows, so that no
+            # sample waits for it; then subscribe (a sender waiting for a consumer starts now)
+            inlet.time_correction(timeout=5.0)
+            inlet.open_stream(timeout=5.0)
+        except Exception as e:
+            self.source.put(("bad", ProtocolError(f"LSL stream {skeleton.stream!r}: {type(e).__name__}: {e}")))
+            return
+        self.source.put(("message", skeleton, pylsl.local_clock()))
+        joints = skeleton.skeleton.n_joints
+        seq = 0
+        while not self.stop.is_set():
+            try:
+                # block for one sample (a chunk pull with a timeout waits for a full chunk), then take
+                # whatever else is already waiting
+                first, stamp = inlet.pull_sample(timeout=PULL_WAIT)
+                if first is None:
+                    continue
+                more, later = inlet.pull_chunk(timeout=0.0, max_samples=CHUNK)
+            except pylsl.LostError:
+                break
+            samples, stamps = [first, *more], [stamp, *later]
+            values = np.asarray(samples, dtype=np.float64)
+            frames = values[:, columns] if columns is not None else values.reshape(len(values), joints, 3)
+            good = np.isfinite(frames).all(axis=(1, 2)) & (np.abs(frames) <= MAX_VALUE).all(axis=(1, 2))
+            if not good.all():
+                bad = int((~good).sum())
+                self.source.put(
+                    ("bad", ProtocolError(f"LSL stream {skeleton.stream!r}: {bad} samples with NaN or inf, not used"))
+                )
+            out = []
+            for p, t in zip(frames[good].astype(np.float32), np.asarray(stamps)[good]):
+                frame = FrameMessage(skeleton.stream, skeleton.instance, seq, float(t), skeleton.skeleton_id, p)
+                out.append((frame, float(t)))
+                seq += 1
+            self.last = float(stamps[-1])
+            self.source.put(("frames", out))
+        self.ended = True
+        self.source.put(("end", EndMessage(skeleton.stream, skeleton.instance, max(seq - 1, 0)) if seq else None))
+
+
+class LslSource:
+    """Every LSL stream of type MoCap (named ``name``, if given), through inlets; ``skeleton`` the
+    hierarchy for streams whose description has none (``skeleton_scale``: its metres per unit)."""
+
+    name = "lsl"
+
+    def __init__(
+        self, stream_name: str | None = None, skeleton: Skeleton | None = None, skeleton_scale: float = 1.0
+    ) -> None:
+        import pylsl
+
+        self.address = stream_name or f"every {lsl.MOCAP_TYPE} stream"
+        self.skeleton, self.skeleton_scale = skeleton, skeleton_scale
+        pred = f"type='{lsl.MOCAP_TYPE}'" + (f" and name='{stream_name}'" if stream_name else "")
+        self.resolver = pylsl.ContinuousResolver(pred=pred)
+        self._queue: queue.Queue = queue.Queue()
+        self._wake_r, self._wake_w = socket.socketpair()
+        self._wake_r.setblocking(False)
+        self._inlets: dict[str, _Inlet] = {}
+        self._next_look = 0.0
+
+    def put(self, item: tuple) -> None:
+        """From an inlet's thread: a result for the monitor, and a byte that wakes its poller."""
+        self._queue.put(item)
+        try:
+            self._wake_w.send(b"x")
+        except (BlockingIOError, OSError):
+            pass  # the wake-up byte is a hint; the queue holds the data
+
+    def pollable(self) -> object:
+        return self._wake_r
+
+    def drain(self, monitor: Monitor, limit: int) -> int:
+        try:
+            while self._wake_r.recv(4096):
+                pass
+        except BlockingIOError:
+            pass
+        taken = 0
+        messages: list[tuple[Any, float]] = []
+        while taken < limit:
+            try:
+                item = self._queue.get_nowait()
+            except queue.Empty:
+                break
+            taken += 1
+            if item[0] == "bad":
+                monitor.handle(messages)
+                messages = []
+                monitor.bad(item[1])
+            elif item[0] == "message":
+                messages.append((item[1], item[2]))
+            elif item[0] == "frames":
+                messages += item[1]
+            elif item[0] == "end" and item[1] is not None:
+                messages.append((item[1], 0.0))
+        monitor.handle(messages)
+        return taken
+
+    def tick(self, monitor: Monitor, now: float) -> None:
+        if now >= self._next_look:  # new streams, every half second (the resolver works in the background)
+            self._next_look = now + 0.5
+            for info in self.resolver.results():
+                uid = info.uid()
+                if uid not in self._inlets:
+                    inlet = self._inlets[uid] = _Inlet(self, info)
+                    inlet.thread.start()
+                    monitor.warn(
+                        f"LSL: stream {info.name()!r}, {info.channel_count()} channels at "
+                        f"{info.nominal_srate():g} Hz, from {info.hostname()}"
+                    )
+        for inlet in list(self._inlets.values()):
+            if inlet.last and now - inlet.last >= IDLE_END and not inlet.stop.is_set():
+                inlet.stop.set()  # its thread puts the end of the stream
+
+    def close(self) -> None:
+        for inlet in self._inlets.values():
+            inlet.stop.set()
+        for inlet in self._inlets.values():
+            inlet.thread.join(1.0)
+        self._wake_r.close()
+        self._wake_w.close()
+
+
+def open_source(cfg: ServerConfig, context: Any) -> LslSource | None:
+    """The LSL inlets ``cfg.lsl`` asks for ("" for every MoCap stream); None when none."""
+    if cfg.lsl is None:
+        return None
+    skeleton, scale = None, 1.0
+    if cfg.lsl_skeleton:
+        from replay.formats.load import load_motion
+
+        motion = load_motion(cfg.lsl_skeleton)
+        skeleton, scale = motion.skeleton, motion.metres_per_unit
+    return LslSource(cfg.lsl or None, skeleton, scale)
