@@ -41,6 +41,7 @@ class ServerConfig:
     lsl: str | None = None  # LSL MoCap streams to take: a name, or "" for every one (None: no LSL)
     lsl_skeleton: str | None = None  # a motion file whose skeleton LSL streams without one take
     events_lsl: str | None = None  # an LSL marker outlet of this name for keyframe events
+    record: str | None = None  # a folder: every stream as DIR/<stream>.bvh and its events as .keys.jsonl
     events: str | None = DEFAULT_EVENTS  # endpoint to bind for events
     events_osc: tuple[str, int] | None = None  # where to send /keyframe
     stats_every: float = 5.0  # seconds between count lines (0: only at exit)
@@ -82,6 +83,8 @@ def serve(
             if sink is not None:
                 sinks.append(sink)
                 bound[sink.name] = sink.address
+                if hasattr(sink, "frames") and hasattr(sink, "skeleton"):  # a FrameTap too: a recorder
+                    monitor.taps.append(sink)  # type: ignore[arg-type]  # checked by its methods
 
         def publish(events: list[KeyframeEvent]) -> None:
             for sink in sinks:

@@ -254,3 +254,21 @@ def test_the_cli_replays_over_lsl_into_the_monitor(walk):
     events = [json.loads(line) for line in out.splitlines()]
     assert len(events) >= 5 and {e["stream"] for e in events} == {name}
     assert "frames 471" in err and "ended 1" in err, err
+
+
+def test_an_lsl_stream_is_recorded_as_it_comes_and_reads_back(walk, tmp_path):
+    from replay import read_bvh
+
+    name = unique("rec")
+    serving, events, notes = _serve(lsl=name, record=str(tmp_path))
+    sender = LslSender(walk, name)
+    assert sender.wait_for_subscriber(TIMEOUT)
+    Replayer(walk, sender, stream=name, speed=4.0).run()
+    sender.close()
+    assert serving.join(TIMEOUT), "the monitor did not see the stream end"
+    serving.stop()
+    m = read_bvh(tmp_path / f"{name}.bvh")
+    back = m.positions[:, [m.skeleton.index(n) for n in walk.skeleton.names]]
+    np.testing.assert_allclose(back, walk.positions * walk.metres_per_unit, atol=1e-5)  # metres, 6 decimals
+    keys = [json.loads(x) for x in (tmp_path / f"{name}.keys.jsonl").read_text().splitlines()]
+    assert keys == [e.to_json() for e in events] and len(keys) >= 5

@@ -70,6 +70,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--events-lsl", metavar="NAME", help="also send keyframe events as an LSL marker stream NAME")
     p.add_argument(
+        "--record",
+        metavar="DIR",
+        help="write every stream as it comes to DIR/<stream>.bvh, and its events to DIR/<stream>.keys.jsonl",
+    )
+    p.add_argument(
         "--bind",
         metavar="ADDR",
         default="127.0.0.1",
@@ -157,6 +162,7 @@ def run(args: argparse.Namespace) -> int:
         lsl=args.lsl,
         lsl_skeleton=args.skeleton,
         events_lsl=args.events_lsl,
+        record=args.record,
         events=args.events or None,
         events_osc=events_osc,
         stats_every=args.stats_every,

@@ -40,7 +40,7 @@ import numpy as np
 from replay import protocol
 from replay.protocol import EndMessage, FrameMessage, ProtocolError, SkeletonMessage
 from stream.live.events import KeyframeEvent
-from stream.live.ports import ViewSink
+from stream.live.ports import FrameTap, ViewSink
 from stream.live.processor import MAX_PROCESSOR_BYTES, KeyframeProcessor, ProcessorConfig
 
 __all__ = ["MAX_STREAMS", "MEMORY_BUDGET", "Counts", "LatencyHistogram", "Monitor"]
@@ -145,6 +145,7 @@ class Monitor:
     ) -> None:
         self.config = config or ProcessorConfig()
         self.sink = sink  # a viewer (stream.view.sink.RerunSink) or None
+        self.taps: list[FrameTap] = []  # see every accepted frame before it is processed (a recorder)
         self.on_event = on_event or (lambda events: None)
         self.warn = warn or (lambda line: None)
         self.counts = Counts()
@@ -239,6 +240,8 @@ class Monitor:
                 f" (instance {msg.instance}), starting over"
             )
         self.streams[msg.stream] = _Stream(msg.stream, msg.instance, msg.skeleton_id, processor)
+        for tap in self.taps:
+            tap.skeleton(msg)
         if self.sink is not None:
             self.sink.skeleton(msg.stream, msg.skeleton, msg.fps, msg.metres_per_unit)
             processor.observer = _Observer(self.sink, msg.stream)
@@ -283,11 +286,17 @@ class Monitor:
         self.counts.ended += 1
         events = self._guarded(s, s.processor.flush)
         if events is not None:
-            self._emit(s, events)
+            self._emit(s, events)  # the last keyframes, before the taps hear of the end
+        for tap in self.taps:
+            tap.end(msg.stream)
 
     def _process(self, pending: dict[str, _Batch]) -> None:
         for name, b in pending.items():
             s = self.streams[name]
+            if self.taps:
+                positions, seq = np.stack(b.positions), np.array(b.seq)
+                for tap in self.taps:
+                    tap.frames(name, seq, positions)
             events = self._guarded(
                 s, lambda: s.processor.learn_many(np.stack(b.positions), np.array(b.seq), np.array(b.arrival))
             )

@@ -11,13 +11,14 @@ from typing import TYPE_CHECKING, Protocol
 
 from numpy.typing import NDArray
 
+from replay.protocol import SkeletonMessage
 from replay.skeleton import Skeleton
 from stream.live.events import KeyframeEvent
 
 if TYPE_CHECKING:
     from stream.live.monitor import Monitor
 
-__all__ = ["EventSink", "Source", "ViewSink"]
+__all__ = ["EventSink", "FrameTap", "Source", "ViewSink"]
 
 
 class Source(Protocol):
@@ -65,6 +66,17 @@ class EventSink(Protocol):
     def publish(self, events: Sequence[KeyframeEvent]) -> None: ...
 
     def close(self) -> None: ...
+
+
+class FrameTap(Protocol):
+    """Every accepted frame as it arrives, before processing (a recorder): each stream's skeleton
+    message, its frames (seq (n,), positions (n, J, 3) in file units) and its end."""
+
+    def skeleton(self, msg: SkeletonMessage) -> None: ...
+
+    def frames(self, stream: str, seq: NDArray, positions: NDArray) -> None: ...
+
+    def end(self, stream: str) -> None: ...
 
 
 class ViewSink(Protocol):

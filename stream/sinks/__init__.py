@@ -13,11 +13,16 @@ from collections.abc import Callable
 from typing import Any
 
 from stream.live.ports import EventSink
-from stream.sinks import lsl, osc, zeromq
+from stream.sinks import lsl, osc, recorder, zeromq
 from stream.sinks.osc import OscEventSender
 from stream.sinks.zeromq import ZmqEventPublisher
 
 __all__ = ["OPENERS", "EventSink", "OscEventSender", "ZmqEventPublisher"]
 
 #: Every event output :func:`stream.server.serve` can open: ``open_sink(cfg, zmq_context) -> EventSink | None``.
-OPENERS: tuple[Callable[[Any, Any], EventSink | None], ...] = (zeromq.open_sink, osc.open_sink, lsl.open_sink)
+OPENERS: tuple[Callable[[Any, Any], EventSink | None], ...] = (
+    zeromq.open_sink,
+    osc.open_sink,
+    lsl.open_sink,
+    recorder.open_sink,
+)

@@ -1,0 +1,190 @@
+"""Recording what arrives: every stream, from any source, to ``DIR/<stream>.bvh`` as it comes, and its
+keyframe events to ``DIR/<stream>.keys.jsonl``.
+
+The BVH holds positions only, an honest encoding any BVH reader takes: every joint (the
+skeleton's end sites too, so their positions are kept) is a ``JOINT`` with the channels
+``Xposition Yposition Zposition``, its position relative to its parent's (the root's in the world),
+and each leaf ends in an ``End Site`` at its own position (``OFFSET 0 0 0``); offsets are the
+skeleton's rest offsets, units the stream's.
+
+Frames are written once a second (and at the end) in one ``write`` of whole lines, then the
+``Frames:`` count is updated in place: after Ctrl-C or SIGTERM the file is complete; after SIGKILL
+at most the last second is missing and, if the process died between the two writes, the count is
+behind the lines, which ``kfm repair FILE.bvh`` fixes. A stream's new instance or skeleton starts a
+new file (``NAME-2.bvh``, ...): nothing is overwritten.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from replay.protocol import SkeletonMessage
+from stream.live.events import KeyframeEvent
+
+if TYPE_CHECKING:
+    from stream.server import ServerConfig
+
+__all__ = ["FLUSH_EVERY", "Recorder", "open_sink", "repair_bvh"]
+
+#: Seconds between writes of a stream's frames (what SIGKILL can lose).
+FLUSH_EVERY = 1.0
+_COUNT = "Frames: "
+_WIDTH = 12  # digits the count has room for, updated in place
+
+
+def _safe(name: str) -> str:
+    return re.sub(r"[^A-Za-z0-9._-]", "_", name)[:100] or "stream"
+
+
+class _Take:
+    """One stream instance's files."""
+
+    def __init__(self, folder: Path, msg: SkeletonMessage) -> None:
+        stem, n = _safe(msg.stream), 1
+        while (folder / f"{stem}.bvh").exists() or (folder / f"{stem}.keys.jsonl").exists():
+            n += 1
+            stem = f"{_safe(msg.stream)}-{n}"
+        self.path = folder / f"{stem}.bvh"
+        self.keys_path = folder / f"{stem}.keys.jsonl"
+        self.instance, self.skeleton_id = msg.instance, msg.skeleton_id
+        self.parents = msg.skeleton.parents
+        self.frames = 0
+        self.lines: list[str] = []
+        self.keys: list[str] = []
+        self.flushed = time.monotonic()
+        header = _hierarchy(msg)
+        self.fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+        os.write(self.fd, header.encode())
+        self.count_at = header.index(_COUNT) + len(_COUNT)
+        self.keys_fd = os.open(self.keys_path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_APPEND, 0o644)
+
+    def add(self, positions: NDArray) -> None:
+        local = positions.astype(np.float64)
+        local[:, 1:] -= positions[:, self.parents[1:]]
+        self.lines += [" ".join(f"{v:.6f}" for v in row) for row in local.reshape(len(local), -1)]
+        if time.monotonic() - self.flushed >= FLUSH_EVERY:
+            self.flush()
+
+    def flush(self) -> None:
+        if self.lines:
+            os.write(self.fd, ("\n".join(self.lines) + "\n").encode())  # whole lines, in one write
+            self.frames += len(self.lines)
+            self.lines = []
+            os.pwrite(self.fd, f"{self.frames:<{_WIDTH}d}".encode(), self.count_at)
+        if self.keys:
+            os.write(self.keys_fd, "".join(self.keys).encode())
+            self.keys = []
+        self.flushed = time.monotonic()
+
+    def close(self) -> None:
+        self.flush()
+        os.close(self.fd)
+        os.close(self.keys_fd)
+
+
+def _hierarchy(msg: SkeletonMessage) -> str:
+    s = msg.skeleton
+    children: list[list[int]] = [[] for _ in s.names]
+    for j, p in enumerate(s.parents[1:], 1):
+        children[int(p)].append(j)
+    out = ["HIERARCHY"]
+    stack: list[tuple[int, int, bool]] = [(0, 0, False)]
+    while stack:  # depth first, an explicit stack; (joint, depth, closing)
+        j, depth, closing = stack.pop()
+        pad = "\t" * depth
+        if closing:
+            out.append(pad + "}")
+            continue
+        kind = "ROOT" if j == 0 else "JOINT"
+        offset = " ".join(f"{v:.6f}" for v in s.offsets[j])
+        out += [f"{pad}{kind} {s.names[j]}", pad + "{", f"{pad}\tOFFSET {offset}"]
+        out.append(f"{pad}\tCHANNELS 3 Xposition Yposition Zposition")
+        if not children[j]:
+            out += [f"{pad}\tEnd Site", f"{pad}\t{{", f"{pad}\t\tOFFSET 0 0 0", f"{pad}\t}}"]
+        stack.append((j, depth, True))
+        stack += [(c, depth + 1, False) for c in reversed(children[j])]
+    out += ["MOTION", f"{_COUNT}{0:<{_WIDTH}d}", f"Frame Time: {1.0 / msg.fps:.9f}", ""]
+    return "\n".join(out)
+
+
+class Recorder:
+    """Writes every stream's frames and events under ``folder`` (created if missing)."""
+
+    name = "record"
+
+    def __init__(self, folder: str | os.PathLike) -> None:
+        self.folder = Path(folder)
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.address = str(self.folder)
+        self.takes: dict[str, _Take] = {}
+        self.paths: list[Path] = []
+
+    # -- the frame tap (the monitor calls these) ------------------------------------------------
+
+    def skeleton(self, msg: SkeletonMessage) -> None:
+        take = self.takes.get(msg.stream)
+        if take is not None:
+            if take.instance == msg.instance and take.skeleton_id == msg.skeleton_id:
+                return
+            take.close()
+        self.takes[msg.stream] = _Take(self.folder, msg)
+        self.paths.append(self.takes[msg.stream].path)
+
+    def frames(self, stream: str, seq: NDArray, positions: NDArray) -> None:
+        take = self.takes.get(stream)
+        if take is not None:
+            take.add(positions)
+
+    def end(self, stream: str) -> None:
+        take = self.takes.pop(stream, None)
+        if take is not None:
+            take.close()
+
+    # -- the event sink ---------------------------------------------------------------------------
+
+    def publish(self, events: Sequence[KeyframeEvent]) -> None:
+        for e in events:
+            take = self.takes.get(e.stream)
+            if take is not None:
+                take.keys.append(json.dumps(e.to_json(), separators=(",", ":")) + "\n")
+
+    def close(self) -> None:
+        for take in self.takes.values():
+            take.close()
+        self.takes.clear()
+
+
+def repair_bvh(path: str | os.PathLike) -> tuple[int, int]:
+    """Make a recording's ``Frames:`` count its whole data lines (a partial last line is cut).
+    Returns (the count it had, the count it has)."""
+    data = Path(path).read_bytes()
+    at = data.find(b"\nMOTION")
+    count = data.find(_COUNT.encode(), at)
+    if at < 0 or count < 0:
+        raise ValueError(f"{path}: not a BVH file (no MOTION section)")
+    start = data.index(b"\n", data.index(b"Frame Time", count)) + 1
+    body = data[start:]
+    whole = body[: body.rfind(b"\n") + 1] if body.endswith(b"\n") is False else body
+    lines = whole.count(b"\n")
+    field_at = count + len(_COUNT)
+    field_end = data.index(b"\n", field_at)
+    old = int(data[field_at:field_end].split()[0] or b"0")
+    with open(path, "r+b") as f:
+        f.seek(field_at)
+        f.write(f"{lines:<{field_end - field_at}d}".encode())
+        f.truncate(start + len(whole))
+    return old, lines
+
+
+def open_sink(cfg: ServerConfig, context: Any) -> Recorder | None:
+    """The recorder ``cfg.record`` names a folder for; None when none."""
+    return Recorder(cfg.record) if cfg.record else None
