@@ -179,3 +179,25 @@ def test_repair_sets_the_count_to_the_whole_lines_and_cuts_a_partial_one(walk, t
     r = subprocess.run([KFM, "repair", str(tmp_path / "missing.bvh")], capture_output=True, text=True, timeout=TIMEOUT)
     assert r.returncode == 2 and r.stderr.startswith("kfm: error: ") and "missing.bvh" in r.stderr
     os.remove(path)
+
+
+def test_joint_names_a_bvh_cannot_hold_are_made_tokens(tmp_path):
+    from replay.protocol import SkeletonMessage
+    from replay.skeleton import Skeleton
+    from stream.sinks.recorder import Recorder
+
+    skeleton = Skeleton(
+        ("left hip", "left_hip", "{x}"),
+        np.array([-1, 0, 1]),
+        np.array([[0.0, 0, 0], [0, 1, 0], [0, 1, 0]]),
+        ((), (), ()),
+        np.array([False, False, True]),
+    )
+    recorder = Recorder(tmp_path)
+    recorder.skeleton(SkeletonMessage("odd names", 1, 7, 30.0, "m", 1.0, skeleton))
+    positions = np.array([[[0.0, 0, 0], [0, 1, 0], [0, 2, 0]]] * 3, dtype=np.float32)
+    recorder.frames("odd names", np.arange(3), positions)
+    recorder.close()
+    m = read_bvh(tmp_path / "odd_names.bvh")
+    assert m.skeleton.names[:3] == ("left_hip", "left_hip_1", "_x_") and m.n_frames == 3
+    np.testing.assert_allclose(m.positions[:, :3], positions, atol=1e-6)

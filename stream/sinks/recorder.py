@@ -19,6 +19,7 @@ from __future__ import annotations
 import json
 import os
 import re
+import sys
 import time
 from collections.abc import Sequence
 from pathlib import Path
@@ -91,8 +92,20 @@ class _Take:
         os.close(self.keys_fd)
 
 
+def _joint_names(names: tuple[str, ...]) -> list[str]:
+    """The names as BVH tokens (no whitespace or braces), unique."""
+    out: list[str] = []
+    for j, name in enumerate(names):
+        token = re.sub(r"[\s{}]", "_", name) or f"joint{j}"
+        while token in out:
+            token += f"_{j}"
+        out.append(token)
+    return out
+
+
 def _hierarchy(msg: SkeletonMessage) -> str:
     s = msg.skeleton
+    names = _joint_names(s.names)
     children: list[list[int]] = [[] for _ in s.names]
     for j, p in enumerate(s.parents[1:], 1):
         children[int(p)].append(j)
@@ -106,7 +119,7 @@ def _hierarchy(msg: SkeletonMessage) -> str:
             continue
         kind = "ROOT" if j == 0 else "JOINT"
         offset = " ".join(f"{v:.6f}" for v in s.offsets[j])
-        out += [f"{pad}{kind} {s.names[j]}", pad + "{", f"{pad}\tOFFSET {offset}"]
+        out += [f"{pad}{kind} {names[j]}", pad + "{", f"{pad}\tOFFSET {offset}"]
         out.append(f"{pad}\tCHANNELS 3 Xposition Yposition Zposition")
         if not children[j]:
             out += [f"{pad}\tEnd Site", f"{pad}\t{{", f"{pad}\t\tOFFSET 0 0 0", f"{pad}\t}}"]
@@ -121,33 +134,50 @@ class Recorder:
 
     name = "record"
 
-    def __init__(self, folder: str | os.PathLike) -> None:
+    def __init__(self, folder: str | os.PathLike, warn=None) -> None:
         self.folder = Path(folder)
         self.folder.mkdir(parents=True, exist_ok=True)
         self.address = str(self.folder)
         self.takes: dict[str, _Take] = {}
         self.paths: list[Path] = []
+        self.warn = warn or (lambda line: print(f"kfm monitor: {line}", file=sys.stderr, flush=True))
+
+    def _failed(self, stream: str, error: OSError) -> None:
+        """A file that cannot be written (a full disk) stops that stream's recording, said once; the
+        monitor goes on."""
+        self.takes.pop(stream, None)
+        self.warn(f"recording of stream {stream!r} stopped: {error.strerror or error}")
 
     # -- the frame tap (the monitor calls these) ------------------------------------------------
 
     def skeleton(self, msg: SkeletonMessage) -> None:
         take = self.takes.get(msg.stream)
-        if take is not None:
-            if take.instance == msg.instance and take.skeleton_id == msg.skeleton_id:
-                return
-            take.close()
-        self.takes[msg.stream] = _Take(self.folder, msg)
+        try:
+            if take is not None:
+                if take.instance == msg.instance and take.skeleton_id == msg.skeleton_id:
+                    return
+                take.close()
+            self.takes[msg.stream] = _Take(self.folder, msg)
+        except OSError as e:
+            self._failed(msg.stream, e)
+            return
         self.paths.append(self.takes[msg.stream].path)
 
     def frames(self, stream: str, seq: NDArray, positions: NDArray) -> None:
         take = self.takes.get(stream)
         if take is not None:
-            take.add(positions)
+            try:
+                take.add(positions)
+            except OSError as e:
+                self._failed(stream, e)
 
     def end(self, stream: str) -> None:
         take = self.takes.pop(stream, None)
         if take is not None:
-            take.close()
+            try:
+                take.close()
+            except OSError as e:
+                self._failed(stream, e)
 
     # -- the event sink ---------------------------------------------------------------------------
 
@@ -158,8 +188,11 @@ class Recorder:
                 take.keys.append(json.dumps(e.to_json(), separators=(",", ":")) + "\n")
 
     def close(self) -> None:
-        for take in self.takes.values():
-            take.close()
+        for stream, take in list(self.takes.items()):
+            try:
+                take.close()
+            except OSError as e:
+                self._failed(stream, e)
         self.takes.clear()
 
 

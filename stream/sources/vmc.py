@@ -125,9 +125,9 @@ class VmcReceiver:
             elif kind == "ok":
                 if not bundled:
                     self._frame(s, arrival)
-            elif update[1] not in self._others:
+            elif update[1] not in self._others and len(self._others) < 64:  # bounded: addresses are the peer's
                 self._others.add(update[1])
-                self.warn(f"VMC: {update[1]} carries no motion; ignored")
+                self.warn(f"VMC: {update[1][:80]} carries no motion; ignored")
         if bundled:
             self._frame(s, arrival)
 
