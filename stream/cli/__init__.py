@@ -15,13 +15,13 @@ from collections.abc import Sequence
 
 from replay import MocapFormatError
 from stream import __version__
-from stream.cli import compare, demo, evaluate, extract, info, listen, monitor, repair, replay, viewing
+from stream.cli import compare, demo, evaluate, export, extract, info, listen, monitor, repair, replay, viewing
 from stream.cli.common import Parser, UsageError
 
 __all__ = ["COMMANDS", "build_parser", "main"]
 
 #: The commands in the order ``kfm --help`` lists them: each module has ``add_parser(sub)`` and ``run(args)``.
-COMMANDS = (info, extract, evaluate, replay, monitor, compare, demo, listen, repair)
+COMMANDS = (info, extract, evaluate, export, replay, monitor, compare, demo, listen, repair)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,145 @@
+"""``kfm export FILE -o OUT.glb``: the motion keyed at its keyframes, as glTF for Blender, engines and browsers."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from stream.cli.common import POSITIVE_INT, UsageError, add_motion_args, load, number_type
+
+__all__ = ["add_parser", "keys_from_file", "run"]
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    from stream.methods import REGISTRY
+
+    p = sub.add_parser(
+        "export",
+        help="a keyed glTF (.glb or .gltf) of a motion file: its keyframes, for animation tools",
+        description="Write the skeleton as glTF nodes and one animation sampled at the keyframes only "
+        "(LINEAR: rotations slerped), which every glTF tool plays as the motion rebuilt from its keys.",
+    )
+    add_motion_args(p)
+    p.add_argument("-o", "--output", required=True, metavar="OUT.glb", help="the file to write (.glb or .gltf)")
+    which = p.add_mutually_exclusive_group()
+    which.add_argument(
+        "--keys",
+        metavar="KEYS",
+        help="keyframes from kfm extract --json, kfm evaluate --json (with --method) or a recorded .keys.jsonl",
+    )
+    which.add_argument(
+        "--selector", choices=list(REGISTRY), help="pick the keyframes with this method (default optimal)"
+    )
+    which.add_argument("--all-frames", action="store_true", help="every frame: the dense motion, for comparison")
+    count = p.add_mutually_exclusive_group()
+    count.add_argument("-k", type=POSITIVE_INT, help="keyframes for --selector (default: 5%% of the frames)")
+    count.add_argument(
+        "--ratio",
+        type=number_type(float, 0.0, 1.0, low_open=True, what="a fraction in (0, 1]"),
+        metavar="R",
+        help="keyframes for --selector as a fraction of the frames",
+    )
+    p.add_argument(
+        "--method", metavar="NAME", help="with --keys from kfm evaluate --json: whose keys (default optimal)"
+    )
+    p.set_defaults(run=run)
+
+
+def _check(keys: list, n_frames: int, where: str) -> np.ndarray:
+    if not keys:
+        raise UsageError(f"{where}: no keyframes")
+    if not all(type(k) is int for k in keys):
+        raise UsageError(f"{where}: keyframes must be whole frame numbers")
+    array = np.array(keys, dtype=np.intp)
+    if array.min() < 0 or array.max() >= n_frames:
+        bad = int(array[(array < 0) | (array >= n_frames)][0])
+        raise UsageError(f"{where}: keyframe {bad} is outside the motion's {n_frames} frames")
+    if np.any(np.diff(array) <= 0):
+        i = int(np.flatnonzero(np.diff(array) <= 0)[0])
+        what = "repeated" if array[i] == array[i + 1] else "out of order"
+        raise UsageError(f"{where}: keyframe {int(array[i + 1])} is {what} (keys must be sorted and distinct)")
+    return array
+
+
+def keys_from_file(path: str, motion_file: str, n_frames: int, method: str | None = None) -> np.ndarray:
+    """The keyframes a file holds, checked against the motion (UsageError naming the problem)."""
+    try:
+        text = Path(path).read_text()
+    except (OSError, UnicodeDecodeError) as e:
+        raise UsageError(f"{path}: {getattr(e, 'strerror', None) or e}") from None
+    if path.endswith(".jsonl"):
+        keys = []
+        for number, line in enumerate(text.splitlines(), 1):
+            if not line.strip():
+                continue
+            try:
+                doc = json.loads(line)
+                keys.append(doc["seq"])
+            except (ValueError, KeyError, TypeError):
+                raise UsageError(f"{path}:{number}: not a keyframe event (a JSON object with a seq)") from None
+        return _check(keys, n_frames, path)
+    try:
+        doc = json.loads(text)
+    except ValueError as e:
+        raise UsageError(f"{path}: not JSON: {e}") from None
+    if isinstance(doc, dict) and "keyframes" in doc:  # kfm extract --json
+        if doc.get("frames") != n_frames:
+            raise UsageError(f"{path}: keyframes of a {doc.get('frames')}-frame motion; {motion_file} has {n_frames}")
+        return _check([k.get("index") for k in doc["keyframes"] if isinstance(k, dict)], n_frames, path)
+    if isinstance(doc, dict) and "clips" in doc:  # kfm evaluate --json
+        name = Path(motion_file).name
+        clips = [c for c in doc["clips"] if isinstance(c, dict) and Path(str(c.get("file", ""))).name == name]
+        if not clips:
+            raise UsageError(f"{path}: no clip named {name} in this evaluation")
+        clip = clips[0]
+        if clip.get("frames") != n_frames:
+            raise UsageError(f"{path}: its {name} has {clip.get('frames')} frames; {motion_file} has {n_frames}")
+        method = method or "optimal"
+        result = clip.get("methods", {}).get(method)
+        if not isinstance(result, dict) or "frames" not in result:
+            raise UsageError(f"{path}: no keys of method {method!r} for {name}")
+        return _check(result["frames"], n_frames, path)
+    raise UsageError(f"{path}: not keyframes from kfm extract, kfm evaluate or a .keys.jsonl recording")
+
+
+def run(args: argparse.Namespace) -> int:
+    import time
+
+    from replay.formats.gltf import write_gltf
+    from stream.methods import get
+
+    m = load(args)
+    out = Path(args.output)
+    if out.suffix.lower() not in (".glb", ".gltf"):
+        raise UsageError(f"{out}: the output must end in .glb or .gltf")
+    if (args.k is not None or args.ratio is not None) and (args.keys or args.all_frames):
+        raise UsageError("-k and --ratio are for --selector")
+    if args.method and not args.keys:
+        raise UsageError("--method is for --keys from kfm evaluate --json")
+    t0 = time.perf_counter()
+    if args.all_frames:
+        keys, how = np.arange(m.n_frames), "every frame"
+    elif args.keys:
+        keys, how = keys_from_file(args.keys, args.file, m.n_frames, args.method), f"the keys of {args.keys}"
+    else:
+        name = args.selector or "optimal"
+        k = args.k or max(2, round((args.ratio or 0.05) * m.n_frames))
+        if k > m.n_frames:
+            raise UsageError(f"{args.file}: -k {k} is more than its {m.n_frames} frames")
+        joints = np.flatnonzero(~m.skeleton.end_site)
+        try:
+            keys = np.asarray(get(name).pick(m, k, joints, None), dtype=np.intp)
+        except ValueError as e:
+            raise UsageError(f"{args.file}: {e}") from None
+        how = f"{name}'s keys"
+    size = write_gltf(out, m, keys)
+    print(
+        f"kfm export: {out} ({size:,} bytes): {len(keys)} keys of {m.n_frames} frames, {how}, "
+        f"in {time.perf_counter() - t0:.2f} s",
+        file=sys.stderr,
+    )
+    return 0
