@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed-stamp
 
 EVAL_DATA ?= ../shared/data
 
-.PHONY: test demo bench eval fuzz lint clean
+.PHONY: test demo bench eval fuzz lint blender clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -51,5 +51,14 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check $(LINT_PATHS)
 	$(BIN)/mypy replay stream
 
+# Blender as a library for tests/test_export.py's Blender checks, in its own venv: the bpy wheel pins
+# numpy < 2, which the project's own dependencies (rerun-sdk) do not allow beside them
+BLENDER_VENV := .venv-blender
+blender: $(BLENDER_VENV)/.installed-stamp
+$(BLENDER_VENV)/.installed-stamp:
+	test -x $(BLENDER_VENV)/bin/python || $(PYTHON) -m venv $(BLENDER_VENV)
+	$(BLENDER_VENV)/bin/python -m pip install --quiet 'bpy==5.0.1'
+	touch $@
+
 clean:
-	rm -rf $(VENV) build *.egg-info .pytest_cache
+	rm -rf $(VENV) $(BLENDER_VENV) build *.egg-info .pytest_cache

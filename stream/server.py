@@ -42,6 +42,7 @@ class ServerConfig:
     lsl_skeleton: str | None = None  # a motion file whose skeleton LSL streams without one take
     events_lsl: str | None = None  # an LSL marker outlet of this name for keyframe events
     record: str | None = None  # a folder: every stream as DIR/<stream>.bvh and its events as .keys.jsonl
+    export_gltf: bool = False  # with record: each stream's keyed glTF beside its BVH when it ends
     events: str | None = DEFAULT_EVENTS  # endpoint to bind for events
     events_osc: tuple[str, int] | None = None  # where to send /keyframe
     stats_every: float = 5.0  # seconds between count lines (0: only at exit)

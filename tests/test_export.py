@@ -4,6 +4,7 @@ rotation-space reconstruction; bad keys are one line, exit 2, no file left behin
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import struct
 import subprocess
@@ -201,3 +202,55 @@ def test_keys_from_a_recording_and_from_an_evaluation(walk, tmp_path):
     assert r.returncode == 0 and "6 keys of 471 frames" in r.stderr, r.stderr
     r = kfm("export", str(DEMO_CLIP), "-o", str(tmp_path / "c.glb"), "--keys", str(evaluation), "--method", "greedy")
     assert r.returncode == 2 and "no keys of method 'greedy'" in r.stderr
+
+
+ROOT = Path(__file__).resolve().parents[1]
+#: Blender's Python: the bpy wheel in its own venv (make blender), since bpy pins numpy < 2
+BLENDER_PYTHON = Path(os.environ.get("KFM_BLENDER_PYTHON", ROOT / ".venv-blender" / "bin" / "python"))
+needs_blender = pytest.mark.skipif(
+    not BLENDER_PYTHON.exists(), reason=f"Blender as a library (bpy) at {BLENDER_PYTHON}: make blender"
+)
+
+
+def blender(path: Path, fps: float, frames: int) -> dict:
+    r = subprocess.run(
+        [str(BLENDER_PYTHON), str(Path(__file__).with_name("blender_check.py")), str(path), str(fps), str(frames)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert r.returncode == 0, r.stderr[-2000:]
+    return json.loads(r.stdout.strip().splitlines()[-1])  # the importer prints its own lines first
+
+
+@needs_blender
+@pytest.mark.slow
+@pytest.mark.parametrize("source", [DEMO_CLIP, CMU_AMC], ids=["bvh", "asfamc"])
+def test_blender_keys_exactly_the_key_frames_and_plays_the_rotation_space_error(source, tmp_path):
+    m = load_motion(source)
+    joints = np.flatnonzero(~m.skeleton.end_site)
+    keys = optimal(m.positions[:, joints], max(2, round(0.05 * m.n_frames)))
+    keyed, dense = tmp_path / "keys.glb", tmp_path / "all.glb"
+    (tmp_path / "keys.json").write_text(
+        json.dumps({"frames": m.n_frames, "keyframes": [{"index": int(k)} for k in keys]})
+    )
+    assert kfm("export", str(source), "-o", str(keyed), "--keys", str(tmp_path / "keys.json")).returncode == 0
+    assert kfm("export", str(source), "-o", str(dense), "--all-frames").returncode == 0
+    seen = blender(keyed, m.fps, m.n_frames)
+    expected = np.round(keys / m.fps * seen["scene_fps"], 6)
+    animated = [n for n in m.skeleton.names if n in seen["keys"]]
+    assert len(animated) == int((~m.skeleton.end_site).sum())  # every joint with channels has an action
+    for name in animated:  # keys exactly at the key frames, and nothing between
+        np.testing.assert_allclose(seen["keys"][name], expected, atol=1e-4)
+    order = [seen["names"].index(n) for n in m.skeleton.names]
+    played = np.array(seen["positions"])[:, order]
+    err = np.linalg.norm(played[:, joints] - m.positions[:, joints] * m.metres_per_unit, axis=2)
+    rec = rotation_reconstruction_error(
+        m.skeleton.parents, m.rotations, m.translations, m.positions, keys, m.height, joints
+    )
+    # Blender interpolates a quaternion's components linearly (then normalises), glTF and kfm evaluate
+    # slerp: between keys 5% apart the two differ little (measured: 0.15% of the error on the demo clip)
+    assert err.mean() == pytest.approx(rec.mpjpe * m.metres_per_unit, rel=0.01)
+    full = blender(dense, m.fps, m.n_frames)
+    played = np.array(full["positions"])[:, order]
+    assert np.abs(played - m.positions * m.metres_per_unit).max() < 1e-5  # the dense file: the motion, float32

@@ -8,6 +8,7 @@ import os
 import shutil
 import signal
 import socket
+import struct
 import subprocess
 import sys
 import threading
@@ -201,3 +202,35 @@ def test_joint_names_a_bvh_cannot_hold_are_made_tokens(tmp_path):
     m = read_bvh(tmp_path / "odd_names.bvh")
     assert m.skeleton.names[:3] == ("left_hip", "left_hip_1", "_x_") and m.n_frames == 3
     np.testing.assert_allclose(m.positions[:, :3], positions, atol=1e-6)
+
+
+def test_export_gltf_writes_each_ended_stream_keyed_beside_its_bvh(walk, tmp_path):
+    events: list = []
+    serving = ServingThread(
+        Monitor(),
+        ServerConfig(
+            zmq="tcp://127.0.0.1:0",
+            events=None,
+            until_end=True,
+            stats_every=0,
+            record=str(tmp_path),
+            export_gltf=True,
+        ),
+        also=events.extend,
+    )
+    bound = serving.start(TIMEOUT)
+    sender = ZmqSender(bound["zmq"])
+    assert sender.wait_for_subscriber(TIMEOUT)
+    Replayer(walk, sender, stream="walk", speed=0).run()
+    sender.close()
+    assert serving.join(TIMEOUT)
+    serving.stop()
+    data = (tmp_path / "walk.glb").read_bytes()
+    n, _ = struct.unpack_from("<I4s", data, 12)
+    doc = json.loads(data[20 : 20 + n])
+    times = doc["accessors"][doc["animations"][0]["samplers"][0]["input"]]
+    keys = sorted({e.seq for e in events})
+    assert times["count"] == len(keys) >= 5
+    assert times["min"][0] == pytest.approx(keys[0] / walk.fps) and times["max"][0] == pytest.approx(
+        keys[-1] / walk.fps
+    )

@@ -75,6 +75,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="write every stream as it comes to DIR/<stream>.bvh, and its events to DIR/<stream>.keys.jsonl",
     )
     p.add_argument(
+        "--export-gltf",
+        action="store_true",
+        help="with --record: when a stream ends, its keyed glTF beside the BVH (DIR/<stream>.glb)",
+    )
+    p.add_argument(
         "--bind",
         metavar="ADDR",
         default="127.0.0.1",
@@ -148,6 +153,8 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"--events-osc: {e}") from None
     if (args.lsl is not None or args.events_lsl) and not _have_pylsl():
         raise UsageError("--lsl and --events-lsl need pylsl: pip install 'keyframe-mocap[lsl]'")
+    if args.export_gltf and not args.record:
+        raise UsageError("--export-gltf is for --record DIR")
     if args.skeleton and args.lsl is None:
         raise UsageError("--skeleton is for --lsl streams")
     udp_only = args.osc_port is not None or args.vmc_port is not None or args.lsl is not None
@@ -163,6 +170,7 @@ def run(args: argparse.Namespace) -> int:
         lsl_skeleton=args.skeleton,
         events_lsl=args.events_lsl,
         record=args.record,
+        export_gltf=args.export_gltf,
         events=args.events or None,
         events_osc=events_osc,
         stats_every=args.stats_every,

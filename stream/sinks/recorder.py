@@ -11,7 +11,8 @@ Frames are written once a second (and at the end) in one ``write`` of whole line
 ``Frames:`` count is updated in place: after Ctrl-C or SIGTERM the file is complete; after SIGKILL
 at most the last second is missing and, if the process died between the two writes, the count is
 behind the lines, which ``kfm repair FILE.bvh`` fixes. A stream's new instance or skeleton starts a
-new file (``NAME-2.bvh``, ...): nothing is overwritten.
+new file (``NAME-2.bvh``, ...): nothing is overwritten. With ``export_gltf``, a stream that ends
+(or the monitor) also gets ``NAME.glb``: the recording keyed at its keyframes (:mod:`replay.formats.gltf`).
 """
 
 from __future__ import annotations
@@ -61,6 +62,8 @@ class _Take:
         self.frames = 0
         self.lines: list[str] = []
         self.keys: list[str] = []
+        self.seqs: list[NDArray] = []  # the seq of every frame written, in order (int32: 0.5 MB an hour at 120 Hz)
+        self.key_seqs: list[int] = []
         self.flushed = time.monotonic()
         header = _hierarchy(msg)
         self.fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
@@ -68,7 +71,8 @@ class _Take:
         self.count_at = header.index(_COUNT) + len(_COUNT)
         self.keys_fd = os.open(self.keys_path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_APPEND, 0o644)
 
-    def add(self, positions: NDArray) -> None:
+    def add(self, seq: NDArray, positions: NDArray) -> None:
+        self.seqs.append(np.asarray(seq, dtype=np.int64))
         local = positions.astype(np.float64)
         local[:, 1:] -= positions[:, self.parents[1:]]
         self.lines += [" ".join(f"{v:.6f}" for v in row) for row in local.reshape(len(local), -1)]
@@ -134,13 +138,38 @@ class Recorder:
 
     name = "record"
 
-    def __init__(self, folder: str | os.PathLike, warn=None) -> None:
+    def __init__(self, folder: str | os.PathLike, warn=None, export_gltf: bool = False) -> None:
+        self.export_gltf = export_gltf
         self.folder = Path(folder)
         self.folder.mkdir(parents=True, exist_ok=True)
         self.address = str(self.folder)
         self.takes: dict[str, _Take] = {}
         self.paths: list[Path] = []
         self.warn = warn or (lambda line: print(f"kfm monitor: {line}", file=sys.stderr, flush=True))
+
+    def _finish(self, stream: str, take: _Take) -> None:
+        """Close a take's files, and with ``export_gltf`` write its keyed glTF beside the BVH."""
+        try:
+            take.close()
+        except OSError as e:
+            self._failed(stream, e)
+            return
+        if not self.export_gltf:
+            return
+        from replay.errors import MocapFormatError
+        from replay.formats.bvh import read_bvh
+        from replay.formats.gltf import write_gltf
+
+        seqs = np.concatenate(take.seqs) if take.seqs else np.zeros(0, dtype=np.int64)
+        index = np.searchsorted(seqs, np.unique(take.key_seqs))
+        keys = index[(index < len(seqs)) & (seqs[np.minimum(index, len(seqs) - 1)] == np.unique(take.key_seqs))]
+        if not len(keys):
+            self.warn(f"stream {stream!r}: no keyframes, so no glTF")
+            return
+        try:
+            write_gltf(take.path.with_suffix(".glb"), read_bvh(take.path), keys)
+        except (OSError, MocapFormatError, ValueError) as e:
+            self.warn(f"stream {stream!r}: no glTF: {e}")
 
     def _failed(self, stream: str, error: OSError) -> None:
         """A file that cannot be written (a full disk) stops that stream's recording, said once; the
@@ -152,11 +181,11 @@ class Recorder:
 
     def skeleton(self, msg: SkeletonMessage) -> None:
         take = self.takes.get(msg.stream)
+        if take is not None:
+            if take.instance == msg.instance and take.skeleton_id == msg.skeleton_id:
+                return
+            self._finish(msg.stream, take)
         try:
-            if take is not None:
-                if take.instance == msg.instance and take.skeleton_id == msg.skeleton_id:
-                    return
-                take.close()
             self.takes[msg.stream] = _Take(self.folder, msg)
         except OSError as e:
             self._failed(msg.stream, e)
@@ -167,17 +196,14 @@ class Recorder:
         take = self.takes.get(stream)
         if take is not None:
             try:
-                take.add(positions)
+                take.add(seq, positions)
             except OSError as e:
                 self._failed(stream, e)
 
     def end(self, stream: str) -> None:
         take = self.takes.pop(stream, None)
         if take is not None:
-            try:
-                take.close()
-            except OSError as e:
-                self._failed(stream, e)
+            self._finish(stream, take)
 
     # -- the event sink ---------------------------------------------------------------------------
 
@@ -186,13 +212,11 @@ class Recorder:
             take = self.takes.get(e.stream)
             if take is not None:
                 take.keys.append(json.dumps(e.to_json(), separators=(",", ":")) + "\n")
+                take.key_seqs.append(e.seq)
 
     def close(self) -> None:
         for stream, take in list(self.takes.items()):
-            try:
-                take.close()
-            except OSError as e:
-                self._failed(stream, e)
+            self._finish(stream, take)
         self.takes.clear()
 
 
@@ -220,4 +244,4 @@ def repair_bvh(path: str | os.PathLike) -> tuple[int, int]:
 
 def open_sink(cfg: ServerConfig, context: Any) -> Recorder | None:
     """The recorder ``cfg.record`` names a folder for; None when none."""
-    return Recorder(cfg.record) if cfg.record else None
+    return Recorder(cfg.record, export_gltf=cfg.export_gltf) if cfg.record else None
