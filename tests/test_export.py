@@ -24,8 +24,10 @@ from stream.selection.selectors import optimal, uniform
 KFM = shutil.which("kfm", path=str(Path(sys.executable).parent)) or "kfm"
 VALIDATOR = Path(__file__).with_name("gltf") / "validate.js"
 HAVE_VALIDATOR = shutil.which("node") is not None and (VALIDATOR.parent / "node_modules" / "gltf-validator").is_dir()
+# under CI these peers must be there (.ci/run installs them): a missing one fails instead of skipping
 needs_validator = pytest.mark.skipif(
-    not HAVE_VALIDATOR, reason="the Khronos glTF-Validator: node, and npm install in tests/gltf (.ci/run does)"
+    not HAVE_VALIDATOR and not os.environ.get("CI"),
+    reason="the Khronos glTF-Validator: node, and npm install in tests/gltf (.ci/run does)",
 )
 
 
@@ -208,7 +210,8 @@ ROOT = Path(__file__).resolve().parents[1]
 #: Blender's Python: the bpy wheel in its own venv (make blender), since bpy pins numpy < 2
 BLENDER_PYTHON = Path(os.environ.get("KFM_BLENDER_PYTHON", ROOT / ".venv-blender" / "bin" / "python"))
 needs_blender = pytest.mark.skipif(
-    not BLENDER_PYTHON.exists(), reason=f"Blender as a library (bpy) at {BLENDER_PYTHON}: make blender"
+    not BLENDER_PYTHON.exists() and not os.environ.get("CI"),
+    reason=f"Blender as a library (bpy) at {BLENDER_PYTHON}: make blender",
 )
 
 
