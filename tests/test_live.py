@@ -307,8 +307,11 @@ def test_replay_keeps_its_schedule():
     r.run()
     t = np.array(sink.times)
     due = r.stats.started + np.arange(240) / (m.fps * 2.0)
-    assert np.all(t >= due - 1e-4)
-    assert (t - due).max() < 0.02 and abs(t[-1] - due[-1]) < 0.02  # no drift over the run
+    lag = t - due
+    assert np.all(lag >= -1e-4)  # never early
+    # on time: 99% of frames within 5 ms (one descheduling of the process may delay a frame more,
+    # and the schedule then catches up), and no drift: the last frames are as punctual as the first
+    assert np.percentile(lag, 99) < 0.005 and np.median(lag[-10:]) < 0.005
     fast = Clocked()
     stats = Replayer(m, fast, speed=0, frames=5000, loop=True).run()
     assert stats.frames == 5000 and stats.rate > 5000
