@@ -93,14 +93,16 @@ def test_a_new_instance_of_a_stream_starts_a_new_file_and_nothing_is_overwritten
         Monitor(), ServerConfig(zmq="tcp://127.0.0.1:0", events=None, stats_every=0, record=str(tmp_path))
     )
     bound = serving.start(TIMEOUT)
-    for _ in range(2):
+    for n in (1, 2):
         sender = ZmqSender(bound["zmq"])
         assert sender.wait_for_subscriber(TIMEOUT)
         Replayer(walk.frames(slice(0, 120)), sender, stream="walk", speed=0).run()
         sender.close()
-    deadline = time.monotonic() + TIMEOUT
-    while serving.monitor.counts.ended < 2 and time.monotonic() < deadline:
-        time.sleep(0.01)
+        # each replay is its own connection: wait for this one's end before the next starts, or the
+        # next instance's skeleton may overtake this one's last frames (which then belong to no one)
+        deadline = time.monotonic() + TIMEOUT
+        while serving.monitor.counts.ended < n and time.monotonic() < deadline:
+            time.sleep(0.01)
     serving.stop()
     assert sorted(p.name for p in tmp_path.glob("*.bvh")) == ["walk-2.bvh", "walk.bvh"]
     for name in ("walk.bvh", "walk-2.bvh"):
