@@ -240,3 +240,34 @@ def test_serve_binds_loopback_and_ends_with_the_monitor():
         mon.stderr.close()
     left = subprocess.run(["pgrep", "-f", f"--port {grpc_port}"], capture_output=True, text=True)
     assert left.stdout.strip() == ""  # the viewer server ended with the monitor
+
+
+def test_the_background_sink_keeps_order_copies_what_it_is_handed_and_reports_a_failure():
+    from stream.view.background import BackgroundSink
+
+    class Calls:  # what the wrapped sink was asked, in order (the real RerunSink is read back above)
+        def __init__(self):
+            self.log = []
+
+        def frames(self, stream, seq, positions, y, labels, pca_dims):
+            self.log.append((stream, seq.tolist(), positions.tolist()))
+
+        def scores(self, stream, seq, scores):
+            raise RuntimeError("the viewer broke")
+
+        def flush(self, stream=None):
+            self.log.append("flushed")
+
+    inner = Calls()
+    sink = BackgroundSink(inner, size=4)  # a small queue: the caller waits for room, nothing is dropped
+    ring = np.zeros((1, 2, 3))
+    for k in range(20):
+        ring[:] = k  # the processor reuses its ring: the sink must have copied it
+        sink.frames("s", np.array([k]), ring, np.zeros((1, 3)), np.zeros(1), 3)
+    sink.flush()
+    assert [entry[1] for entry in inner.log[:-1]] == [[k] for k in range(20)] and inner.log[-1] == "flushed"
+    assert all(entry[2] == np.full((1, 2, 3), k).tolist() for k, entry in enumerate(inner.log[:-1]))
+    sink.scores("s", np.array([0]), np.array([0.5]))
+    with pytest.raises(RuntimeError, match="the viewer broke"):
+        sink.flush()
+    sink.close()

@@ -52,6 +52,7 @@ def run(args: argparse.Namespace) -> int:
     from replay.replayer import Replayer, ZmqSender
     from stream.live.monitor import Monitor
     from stream.server import ServingThread
+    from stream.view.background import BackgroundSink
     from stream.view.sink import RerunSink
     from stream.view.viewer import open_hint
 
@@ -61,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
     mode, arg = rerun_mode(args.rerun, default=default)
     config = processor_config(args)
     rec, where = open_viewer(mode, arg, blueprint_streams=["demo"])
-    sink = RerunSink(rec) if rec is not None else None
+    sink = BackgroundSink(RerunSink(rec)) if rec is not None else None  # logging off the processing path
     events: list[KeyframeEvent] = []
     monitor = Monitor(config, sink=sink)
     cfg = ServerConfig(zmq="tcp://127.0.0.1:0", events="tcp://127.0.0.1:0", until_end=True, stats_every=0)

@@ -28,7 +28,9 @@ def rerun_sink(args: argparse.Namespace):
     from stream.view.sink import RerunSink
 
     rec, where = open_viewer(mode, arg)
-    return rec, (RerunSink(rec) if rec is not None else None)
+    from stream.view.background import BackgroundSink
+
+    return rec, (BackgroundSink(RerunSink(rec)) if rec is not None else None)
 
 
 def open_viewer(mode: str, arg: str | None, required: bool = False, **kwargs):

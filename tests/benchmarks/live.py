@@ -84,11 +84,12 @@ class Monitoring:
         self.endpoint = f"tcp://127.0.0.1:{free_port()}"
         self.rec = self.sink = None
         if rrd:
+            from stream.view.background import BackgroundSink
             from stream.view.sink import RerunSink
             from stream.view.viewer import open_recording
 
             self.rec, _ = open_recording("save", rrd)
-            self.sink = RerunSink(self.rec)
+            self.sink = BackgroundSink(RerunSink(self.rec))
         self.monitor = Monitor(config(), sink=self.sink)
         vmc = source == "vmc"
         self.lsl = f"kfm-bench-{os.getpid()}-{time.monotonic_ns()}" if source == "lsl" else None
