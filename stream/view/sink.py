@@ -46,7 +46,9 @@ def cluster_colours(k: int = 64) -> list[tuple[int, int, int]]:
 
 
 def blueprint(streams: list[str]):
-    """The layout: the 3D skeleton large; pose space, time series (the last 10 s) and the log beside it."""
+    """The layout: the 3D skeleton large; pose space, the time series (the last 10 s, one plot per
+    unit: the selection signal with its keys, the cluster id, the motion energy, the latency and the
+    rate) and the log beside it."""
     import rerun.blueprint as rrb
 
     first = streams[0] if streams else "mocap"
@@ -55,6 +57,23 @@ def blueprint(streams: list[str]):
         start=rrb.TimeRangeBoundary.cursor_relative(seconds=-10.0),
         end=rrb.TimeRangeBoundary.cursor_relative(),
     )
+    # one plot per unit, so that no signal is a flat line beside another's scale
+    plots = (
+        ("selection: cosine score, keys", ("score", "keyframe")),
+        ("cluster", ("cluster",)),
+        ("motion energy, m/s", ("motion_energy",)),
+        ("latency, ms", ("latency_ms",)),
+        ("rate, frames/s", ("frames_per_s",)),
+    )
+    series = [
+        rrb.TimeSeriesView(
+            name=name,
+            origin=f"/{first}/series",
+            contents=[f"/{first}/series/{entity}" for entity in entities],
+            time_ranges=[window],
+        )
+        for name, entities in plots
+    ]
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Spatial3DView(
@@ -64,9 +83,9 @@ def blueprint(streams: list[str]):
             ),
             rrb.Vertical(
                 rrb.Spatial3DView(name="pose space", origin=f"/{first}/pose_space"),
-                rrb.TimeSeriesView(name="time series", origin=f"/{first}/series", time_ranges=[window]),
+                rrb.Vertical(*series, name="time series"),
                 rrb.TextLogView(name="keyframes", origin="/", contents=[f"/{s}/log" for s in streams]),
-                row_shares=[2, 2, 1],
+                row_shares=[2, 3, 1],
             ),
             column_shares=[3, 2],
         ),
