@@ -30,11 +30,11 @@ from numpy.typing import NDArray
 
 from replay.errors import MocapFormatError
 from replay.formats.reading import motion_from_local, read_text
-from replay.kinematics import IDENTITY_QUAT, euler_components, quat_to_euler, tree_depth
+from replay.kinematics import IDENTITY_QUAT, euler_components, quat_to_euler
 from replay.limits import MAX_JOINTS, ascii_float, ascii_int, check_size, fps_problem, number_problem, within_bounds
 from replay.skeleton import Motion, Skeleton
 
-__all__ = ["parse_bvh", "read_bvh", "write_bvh"]
+__all__ = ["bvh_hierarchy", "parse_bvh", "read_bvh", "write_bvh"]
 
 _CHANNEL = re.compile(r"^([XYZ])(position|rotation)$", re.IGNORECASE)
 
@@ -341,37 +341,42 @@ def local_to_channels(skeleton: Skeleton, translations: NDArray, rotations: NDAr
     return values
 
 
+def bvh_hierarchy(skeleton: Skeleton) -> str:
+    """The ``HIERARCHY`` section of ``skeleton``: joints depth first (children in index order,
+    an explicit stack), each with its ``OFFSET`` and, unless an end site, its ``CHANNELS``."""
+    children: list[list[int]] = [[] for _ in skeleton.names]
+    for j, p in enumerate(skeleton.parents[1:], 1):
+        children[int(p)].append(j)
+    out = ["HIERARCHY\n"]
+    stack: list[tuple[int, int, bool]] = [(0, 0, False)]  # (joint, depth, closing its block)
+    while stack:
+        j, depth, closing = stack.pop()
+        pad = "\t" * depth
+        if closing:
+            out.append(f"{pad}}}\n")
+            continue
+        if skeleton.parents[j] < 0:
+            out.append(f"ROOT {skeleton.names[j]}\n")
+        elif skeleton.end_site[j]:
+            out.append(f"{pad}End Site\n")
+        else:
+            out.append(f"{pad}JOINT {skeleton.names[j]}\n")
+        out.append(f"{pad}{{\n")
+        out.append(f"{pad}\tOFFSET " + " ".join(f"{v:.6f}" for v in skeleton.offsets[j]) + "\n")
+        if not skeleton.end_site[j]:
+            chans = skeleton.channels[j]
+            out.append(f"{pad}\tCHANNELS {len(chans)}" + "".join(f" {c}" for c in chans) + "\n")
+        stack.append((j, depth, True))
+        stack += [(c, depth + 1, False) for c in reversed(children[j])]
+    return "".join(out)
+
+
 def write_bvh(path_or_file, motion: Motion, frames: NDArray | None = None) -> None:
     """Write ``motion`` (or only the given frame indices) as BVH with its hierarchy."""
     skeleton = motion.skeleton
     index = np.arange(motion.n_frames) if frames is None else np.asarray(frames, dtype=np.intp)
     out = io.StringIO()
-    out.write("HIERARCHY\n")
-    depth = tree_depth(skeleton.parents)
-    open_blocks: list[int] = []
-
-    def close_to(level: int) -> None:
-        while open_blocks and depth[open_blocks[-1]] >= level:
-            j = open_blocks.pop()
-            out.write("\t" * depth[j] + "}\n")
-
-    for j in range(skeleton.n_joints):
-        p = skeleton.parents[j]
-        close_to(depth[j])
-        pad = "\t" * depth[j]
-        if p < 0:
-            out.write(f"ROOT {skeleton.names[j]}\n")
-        elif skeleton.end_site[j]:
-            out.write(f"{pad}End Site\n")
-        else:
-            out.write(f"{pad}JOINT {skeleton.names[j]}\n")
-        out.write(f"{pad}{{\n")
-        out.write(f"{pad}\tOFFSET " + " ".join(f"{v:.6f}" for v in skeleton.offsets[j]) + "\n")
-        if not skeleton.end_site[j]:
-            chans = skeleton.channels[j]
-            out.write(f"{pad}\tCHANNELS {len(chans)}" + "".join(f" {c}" for c in chans) + "\n")
-        open_blocks.append(j)
-    close_to(0)
+    out.write(bvh_hierarchy(skeleton))
     values = local_to_channels(skeleton, motion.translations[index], motion.rotations[index])
     out.write(f"MOTION\nFrames: {len(index)}\nFrame Time: {1.0 / motion.fps:.8f}\n")
     if values.shape[1]:

@@ -29,7 +29,9 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
+from replay.formats.bvh import bvh_hierarchy
 from replay.protocol import SkeletonMessage
+from replay.skeleton import Skeleton
 from stream.live.events import KeyframeEvent
 
 if TYPE_CHECKING:
@@ -107,30 +109,23 @@ def _joint_names(names: tuple[str, ...]) -> list[str]:
     return out
 
 
+_POSITION = ("Xposition", "Yposition", "Zposition")
+
+
 def _hierarchy(msg: SkeletonMessage) -> str:
+    """The recording's header: the stream's skeleton with position channels on every joint (end
+    sites too) and a zero ``End Site`` under each leaf, then ``MOTION`` with room for the count."""
     s = msg.skeleton
-    names = _joint_names(s.names)
-    children: list[list[int]] = [[] for _ in s.names]
-    for j, p in enumerate(s.parents[1:], 1):
-        children[int(p)].append(j)
-    out = ["HIERARCHY"]
-    stack: list[tuple[int, int, bool]] = [(0, 0, False)]
-    while stack:  # depth first, an explicit stack; (joint, depth, closing)
-        j, depth, closing = stack.pop()
-        pad = "\t" * depth
-        if closing:
-            out.append(pad + "}")
-            continue
-        kind = "ROOT" if j == 0 else "JOINT"
-        offset = " ".join(f"{v:.6f}" for v in s.offsets[j])
-        out += [f"{pad}{kind} {names[j]}", pad + "{", f"{pad}\tOFFSET {offset}"]
-        out.append(f"{pad}\tCHANNELS 3 Xposition Yposition Zposition")
-        if not children[j]:
-            out += [f"{pad}\tEnd Site", f"{pad}\t{{", f"{pad}\t\tOFFSET 0 0 0", f"{pad}\t}}"]
-        stack.append((j, depth, True))
-        stack += [(c, depth + 1, False) for c in reversed(children[j])]
-    out += ["MOTION", f"{_COUNT}{0:<{_WIDTH}d}", f"Frame Time: {1.0 / msg.fps:.9f}", ""]
-    return "\n".join(out)
+    leaves = [j for j in range(s.n_joints) if not np.any(s.parents == j)]
+    tips = len(leaves)
+    recorded = Skeleton(
+        tuple(_joint_names(s.names)) + tuple(f"end site {k}" for k in range(tips)),  # tips' names are not written
+        np.concatenate([s.parents, np.array(leaves, dtype=np.intp)]),
+        np.concatenate([s.offsets, np.zeros((tips, 3))]),
+        tuple(_POSITION for _ in s.names) + tuple(() for _ in range(tips)),
+        np.concatenate([np.zeros(s.n_joints, dtype=bool), np.ones(tips, dtype=bool)]),
+    )
+    return bvh_hierarchy(recorded) + f"MOTION\n{_COUNT}{0:<{_WIDTH}d}\nFrame Time: {1.0 / msg.fps:.9f}\n"
 
 
 class Recorder:
