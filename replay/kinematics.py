@@ -32,6 +32,7 @@ __all__ = [
     "euler_to_quat",
     "forward_kinematics",
     "forward_kinematics_components",
+    "quat_conj",
     "quat_mul",
     "quat_rotate",
     "quat_to_euler",
@@ -75,6 +76,11 @@ def _rotate(q, v) -> NDArray:
 def quat_mul(a: NDArray, b: NDArray) -> NDArray:
     """Hamilton product ``a * b`` (apply ``b`` first, then ``a``), shapes (..., 4)."""
     return np.moveaxis(_mul(np.moveaxis(a, -1, 0), np.moveaxis(b, -1, 0)), 0, -1)
+
+
+def quat_conj(q: NDArray) -> NDArray:
+    """The conjugate (the inverse of a unit quaternion), shapes (..., 4), scalar last."""
+    return q * np.array([-1.0, -1.0, -1.0, 1.0])
 
 
 def quat_rotate(q: NDArray, v: NDArray) -> NDArray:

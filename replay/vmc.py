@@ -36,7 +36,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from replay.errors import MocapFormatError
-from replay.kinematics import forward_kinematics, quat_mul, quat_rotate
+from replay.kinematics import forward_kinematics, quat_conj, quat_mul, quat_rotate
 from replay.limits import MAX_VALUE
 from replay.protocol import ProtocolError
 from replay.skeleton import Motion
@@ -196,10 +196,6 @@ def apply_root(root_positions: NDArray, root_rotations: NDArray, positions: NDAr
     return root_positions[:, None] + quat_rotate(root_rotations[:, None], positions)
 
 
-def _conj(q: NDArray) -> NDArray:
-    return q * np.array([-1.0, -1.0, -1.0, 1.0])
-
-
 def humanoid_transforms(motion: Motion, pairs: list[tuple[str, int]]) -> tuple[NDArray, NDArray]:
     """The mapped bones' local positions (T, B, 3), in metres, and rotations (T, B, 4), right-handed
     (scalar last): each relative to its parent bone's world transform (the hips: to the world)."""
@@ -215,7 +211,7 @@ def humanoid_transforms(motion: Motion, pairs: list[tuple[str, int]]) -> tuple[N
             local_pos[:, k], local_rot[:, k] = positions[:, j], world[:, j]
             continue
         p = joint[up]
-        inverse = _conj(world[:, p])
+        inverse = quat_conj(world[:, p])
         local_rot[:, k] = quat_mul(inverse, world[:, j])
         local_pos[:, k] = quat_rotate(inverse, positions[:, j] - positions[:, p])
     return local_pos, local_rot

@@ -31,7 +31,7 @@ from numpy.typing import NDArray
 
 from replay.errors import MocapFormatError
 from replay.formats.reading import motion_from_local, read_text
-from replay.kinematics import IDENTITY_QUAT, euler_to_quat, quat_mul
+from replay.kinematics import IDENTITY_QUAT, euler_to_quat, quat_conj, quat_mul
 from replay.limits import MAX_JOINTS, ascii_float, ascii_int, check_size, number_problem, within_bounds
 from replay.skeleton import Motion, Skeleton
 
@@ -102,10 +102,6 @@ def _axis_order(words: list[str], k: int, path: str, line: int, what: str) -> st
 def _extrinsic_quat(angles_deg: NDArray, order: str) -> NDArray:
     """Rotations applied in the order of ``order`` (first letter first), (..., n) -> (..., 4)."""
     return euler_to_quat(angles_deg[..., ::-1], order[::-1])
-
-
-def _conj(q: NDArray) -> NDArray:
-    return q * np.array([-1.0, -1.0, -1.0, 1.0])
 
 
 def read_asf(path: str | os.PathLike) -> Asf:
@@ -443,6 +439,6 @@ def _motion(asf: Asf, values: dict[str, NDArray], frames: int, fps: float, path:
         if rot:
             c = asf.frame_quat[name]
             m = _extrinsic_quat(v[:, rot], "".join(_ROT[dof[k]] for k in rot))
-            rotations[:, j] = quat_mul(quat_mul(c, m), _conj(c)).T  # C M C^-1
+            rotations[:, j] = quat_mul(quat_mul(c, m), quat_conj(c)).T  # C M C^-1
     unit = {0.45: "cmu", 1.0: "in"}.get(round(asf.length_unit, 9), f"in/{asf.length_unit:g}")
     return motion_from_local(skeleton, translations, rotations, fps, path, unit, 0.0254 / asf.length_unit)

@@ -293,21 +293,18 @@ class Monitor:
     def _process(self, pending: dict[str, _Batch]) -> None:
         for name, b in pending.items():
             s = self.streams[name]
-            if self.taps:
-                positions, seq = np.stack(b.positions), np.array(b.seq)
-                for tap in self.taps:
-                    tap.frames(name, seq, positions)
-            events = self._guarded(
-                s, lambda: s.processor.learn_many(np.stack(b.positions), np.array(b.seq), np.array(b.arrival))
-            )
+            positions, seq, arrival = np.stack(b.positions), np.array(b.seq), np.array(b.arrival)
+            for tap in self.taps:
+                tap.frames(name, seq, positions)
+            events = self._guarded(s, lambda: s.processor.learn_many(positions, seq, arrival))
             if events is None:
                 continue
             done = time.perf_counter()
-            latency = done - np.array(b.arrival)
+            latency = done - arrival
             self.latency.add(latency)
             if self.sink is not None:
                 rate = len(b.seq) / (done - s.last_time) if s.frames else math.nan
-                self.sink.timing(name, np.array(b.seq), latency * 1e3, rate)
+                self.sink.timing(name, seq, latency * 1e3, rate)
             if s.frames == 0:
                 s.first_time = b.arrival[0]
             s.last_time = done

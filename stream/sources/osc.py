@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import socket
 from typing import TYPE_CHECKING, Any
 
 from stream.live.monitor import Monitor
-from stream.sources.receive import take
+from stream.sources.receive import bind_udp, take
 
 if TYPE_CHECKING:
     from stream.server import ServerConfig
@@ -20,14 +19,7 @@ class OscSource:
     name = "osc_port"
 
     def __init__(self, host: str, port: int) -> None:
-        self.socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            self.socket.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
-            self.socket.bind((host, port))
-        except Exception:
-            self.socket.close()
-            raise
-        self.socket.setblocking(False)
+        self.socket = bind_udp(host, port)
         self.address = self.socket.getsockname()[1]
 
     def pollable(self) -> object:

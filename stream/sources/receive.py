@@ -2,10 +2,28 @@
 
 from __future__ import annotations
 
+import socket
 import time
 from collections.abc import Callable
 
-__all__ = ["take"]
+__all__ = ["bind_udp", "take"]
+
+#: A UDP source's receive buffer: bursts are held, not lost (net.core.rmem_max caps what is granted).
+UDP_BUFFER = 4 << 20
+
+
+def bind_udp(host: str, port: int) -> socket.socket:
+    """A non-blocking UDP socket bound to ``host:port`` (port 0: a free one) with a 4 MiB receive
+    buffer; closed again if binding fails."""
+    sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_BUFFER)
+        sock.bind((host, port))
+    except Exception:
+        sock.close()
+        raise
+    sock.setblocking(False)
+    return sock
 
 
 def take(receive: Callable[[], object], empty: type[BaseException], limit: int) -> list:

@@ -23,7 +23,6 @@ any source. Per sender:
 from __future__ import annotations
 
 import random
-import socket
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -34,7 +33,7 @@ from replay.limits import MAX_FPS, MIN_FPS
 from replay.protocol import EndMessage, FrameMessage, ProtocolError, SkeletonMessage, skeleton_header
 from replay.skeleton import Skeleton
 from stream.live.monitor import Monitor
-from stream.sources.receive import take
+from stream.sources.receive import bind_udp, take
 
 if TYPE_CHECKING:
     from stream.server import ServerConfig
@@ -180,7 +179,8 @@ class VmcReceiver:
 
     def _skeleton(self, s: _Sender, frame: tuple) -> None:
         bones = frame[0]
-        pos, _ = vmc.unity_to_right_handed(np.array(frame[1])[:, :3], np.array(frame[1])[:, 3:])
+        local = np.array(frame[1])
+        pos, _ = vmc.unity_to_right_handed(local[:, :3], local[:, 3:])
         if not s.stream:
             s.stream = self._name(s.sender)
             self.warn(f"VMC from {s.sender}: stream {s.stream!r}")
@@ -239,14 +239,7 @@ class VmcSource:
     name = "vmc_port"
 
     def __init__(self, host: str, port: int, stream: str | None = None, fps: float | None = None) -> None:
-        self.socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            self.socket.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
-            self.socket.bind((host, port))
-        except Exception:
-            self.socket.close()
-            raise
-        self.socket.setblocking(False)
+        self.socket = bind_udp(host, port)
         self.address = self.socket.getsockname()[1]
         self.receiver = VmcReceiver(stream, fps)
 
