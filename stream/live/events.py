@@ -19,10 +19,17 @@ stamp events with their frame's time (the LSL marker stream). It is not compared
 
 from __future__ import annotations
 
+import json
 import math
 from dataclasses import dataclass, field, fields
 
-__all__ = ["KeyframeEvent"]
+__all__ = ["KeyframeEvent", "event_text"]
+
+
+def event_text(doc: dict) -> str:
+    """An event's wire object (:meth:`KeyframeEvent.to_json`) as compact JSON: what every sink
+    that writes events as text sends or stores."""
+    return json.dumps(doc, separators=(",", ":"), allow_nan=False)
 
 
 @dataclass(frozen=True, slots=True)

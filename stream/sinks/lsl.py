@@ -8,13 +8,12 @@ motion's time line.
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
-from stream.live.events import KeyframeEvent
+from stream.live.events import KeyframeEvent, event_text
 
 if TYPE_CHECKING:
     from stream.server import ServerConfig
@@ -41,7 +40,7 @@ class LslMarkerSender:
             # the key frame's arrival (an LSL source's sample time); an event read back from the wire
             # has none, and its latency counts back to it
             stamp = e.arrival if math.isfinite(e.arrival) else now - e.latency_ms / 1000.0
-            self.outlet.push_sample([json.dumps(e.to_json(), separators=(",", ":"))], stamp)
+            self.outlet.push_sample([event_text(e.to_json())], stamp)
 
     def close(self) -> None:
         del self.outlet

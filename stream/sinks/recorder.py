@@ -17,7 +17,6 @@ new file (``NAME-2.bvh``, ...): nothing is overwritten. With ``export_gltf``, a 
 
 from __future__ import annotations
 
-import json
 import os
 import re
 import sys
@@ -32,7 +31,7 @@ from numpy.typing import NDArray
 from replay.formats.bvh import bvh_hierarchy
 from replay.protocol import SkeletonMessage
 from replay.skeleton import Skeleton
-from stream.live.events import KeyframeEvent
+from stream.live.events import KeyframeEvent, event_text
 
 if TYPE_CHECKING:
     from stream.server import ServerConfig
@@ -206,7 +205,7 @@ class Recorder:
         for e in events:
             take = self.takes.get(e.stream)
             if take is not None:
-                take.keys.append(json.dumps(e.to_json(), separators=(",", ":")) + "\n")
+                take.keys.append(event_text(e.to_json()) + "\n")
                 take.key_seqs.append(e.seq)
 
     def close(self) -> None:

@@ -7,7 +7,7 @@ from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 from replay.replayer import HWM
-from stream.live.events import KeyframeEvent
+from stream.live.events import KeyframeEvent, event_text
 
 if TYPE_CHECKING:
     from stream.server import ServerConfig
@@ -18,7 +18,7 @@ __all__ = ["EventSubscriber", "ZmqEventPublisher", "event_parts", "open_sink"]
 def event_parts(event: dict[str, Any]) -> list[bytes]:
     """The ZeroMQ parts of a keyframe event (:meth:`KeyframeEvent.to_json`): topic
     ``keyframe.<stream>`` and the object as compact JSON."""
-    body = json.dumps(event, separators=(",", ":"), allow_nan=False).encode()
+    body = event_text(event).encode()
     return [f"keyframe.{event['stream']}".encode(), body]
 
 
