@@ -25,6 +25,7 @@ __all__ = [
     "Parser",
     "UsageError",
     "add_motion_args",
+    "add_processor_args",
     "add_selector_args",
     "endpoint_hint",
     "load",
@@ -136,4 +137,38 @@ def add_selector_args(p: argparse.ArgumentParser) -> None:
         metavar="F",
         help=f"the error selector's price of a key, as a fraction of body height (default {DEFAULTS.key_error:g}; "
         "larger: fewer keys)",
+    )
+
+
+def add_processor_args(p: argparse.ArgumentParser, shown: bool = True) -> None:
+    """The live processor's model flags, which :func:`processor_config` reads: ``-k`` always,
+    the others hidden from ``--help`` unless ``shown`` (kfm demo takes them without listing them)."""
+
+    def say(text: str) -> str:
+        return text if shown else argparse.SUPPRESS
+
+    p.add_argument("-k", type=POSITIVE_INT, default=DEFAULTS.k, help=f"clusters per stream (default {DEFAULTS.k})")
+    p.add_argument(
+        "--refit",
+        type=POSITIVE,
+        default=DEFAULTS.refit,
+        metavar="S",
+        help=say(f"seconds of stream between model updates (default {DEFAULTS.refit:g})"),
+    )
+    p.add_argument(
+        "--max-latency",
+        type=POSITIVE,
+        default=DEFAULTS.max_latency,
+        metavar="S",
+        help=say(f"longest wait for an event (default {DEFAULTS.max_latency:g})"),
+    )
+    p.add_argument(
+        "--persist",
+        type=POSITIVE_INT,
+        default=DEFAULTS.persist,
+        metavar="N",
+        help=say(f"frames a cluster change must hold (default {DEFAULTS.persist})"),
+    )
+    p.add_argument(
+        "--seed", type=SEED, default=DEFAULTS.seed, help=say(f"MiniBatchKMeans seed (default {DEFAULTS.seed})")
     )

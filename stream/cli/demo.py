@@ -7,12 +7,9 @@ import sys
 
 from replay import load_motion
 from stream.cli.common import (
-    DEFAULTS,
     NON_NEGATIVE,
-    POSITIVE,
-    POSITIVE_INT,
-    SEED,
     UsageError,
+    add_processor_args,
     add_selector_args,
     processor_config,
 )
@@ -36,11 +33,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--rerun", nargs="+", metavar="MODE", help=f"{RERUN_HELP} (default: spawn with a display, else save)"
     )
-    p.add_argument("-k", type=POSITIVE_INT, default=DEFAULTS.k, help=f"clusters, default {DEFAULTS.k}")
-    p.add_argument("--refit", type=POSITIVE, default=DEFAULTS.refit, metavar="S", help=argparse.SUPPRESS)
-    p.add_argument("--max-latency", type=POSITIVE, default=DEFAULTS.max_latency, metavar="S", help=argparse.SUPPRESS)
-    p.add_argument("--persist", type=POSITIVE_INT, default=DEFAULTS.persist, metavar="N", help=argparse.SUPPRESS)
-    p.add_argument("--seed", type=SEED, default=DEFAULTS.seed, help=argparse.SUPPRESS)
+    add_processor_args(p, shown=False)
     add_selector_args(p)
     p.set_defaults(run=run)
 

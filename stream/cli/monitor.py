@@ -9,14 +9,12 @@ import sys
 from replay.replayer import DEFAULT_ZMQ
 from replay.vmc import DEFAULT_PORT as VMC_PORT
 from stream.cli.common import (
-    DEFAULTS,
     FPS,
     NON_NEGATIVE,
     PORT,
     POSITIVE,
-    POSITIVE_INT,
-    SEED,
     UsageError,
+    add_processor_args,
     add_selector_args,
     endpoint_hint,
     processor_config,
@@ -92,29 +90,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help=f"bind this ZeroMQ endpoint for keyframe events (default {DEFAULT_EVENTS}; '' for none)",
     )
     p.add_argument("--events-osc", metavar="HOST:PORT", help="also send /keyframe OSC messages there")
-    p.add_argument("-k", type=POSITIVE_INT, default=DEFAULTS.k, help=f"clusters per stream (default {DEFAULTS.k})")
-    p.add_argument(
-        "--refit",
-        type=POSITIVE,
-        default=DEFAULTS.refit,
-        metavar="S",
-        help=f"seconds of stream between model updates (default {DEFAULTS.refit:g})",
-    )
-    p.add_argument(
-        "--max-latency",
-        type=POSITIVE,
-        default=DEFAULTS.max_latency,
-        metavar="S",
-        help=f"longest wait for an event (default {DEFAULTS.max_latency:g})",
-    )
-    p.add_argument(
-        "--persist",
-        type=POSITIVE_INT,
-        default=DEFAULTS.persist,
-        metavar="N",
-        help=f"frames a cluster change must hold (default {DEFAULTS.persist})",
-    )
-    p.add_argument("--seed", type=SEED, default=DEFAULTS.seed, help=f"MiniBatchKMeans seed (default {DEFAULTS.seed})")
+    add_processor_args(p)
     p.add_argument(
         "--stats-every",
         type=NON_NEGATIVE,
