@@ -2,9 +2,20 @@
 
 The thesis showed participants the original motion with the LRI and the
 Cartesian keyframe sets on either side, each keyframe held for a second. Here
-the three skeletons stand side by side on the timeline ``stream_time``: the
-LRI set on the left, the original in the middle, the Cartesian set on the
-right, for ``loops`` passes over the motion.
+the three performers stand side by side, each in its own view that follows it
+(the LRI set on the left, the original in the middle, the Cartesian set on the
+right), for ``loops`` passes over the motion on the timeline ``stream_time``;
+under them, each set's keyframes as a film strip in time order, labelled with
+time and cluster, the key being held marked.
+
+Entity tree (metres, +Y up; ``<set>`` is ``lri``, ``original`` or ``cartesian``)::
+
+    <set>/performer            Transform3D: the root's ground point, every frame
+    <set>/performer/skeleton   Points3D joints, relative to it; <set>/performer/bones the bones
+    path                       the original's root path on the floor (static)
+    <set>/strip/<i>/bones      keyframe i of the set (lri, cartesian), static, and <set>/strip/<i>/label
+    <set>/strip/now            a bar on the floor under the key being held, every frame
+    <set>/keys                 TextDocument: the set's frames and PCA dimension
 """
 
 from __future__ import annotations
@@ -13,8 +24,13 @@ import numpy as np
 
 from replay.skeleton import Motion
 from stream.selection.clustering import Keyframes
+from stream.view.figures import LIVE, bone_pairs, bones, ground_point, height_of, strip_layout
 
-__all__ = ["log_comparison"]
+__all__ = ["COLOURS", "log_comparison"]
+
+#: Each set's colour: the same in its performer view and its strip.
+COLOURS = {"lri": (90, 170, 255), "original": LIVE, "cartesian": (255, 170, 60)}
+SPACING = 1.1  # between the strip's poses, in body heights
 
 
 def log_comparison(
@@ -23,57 +39,110 @@ def log_comparison(
     """Log the comparison to ``rec``: the original plays at its frame rate; each set shows its
     keyframes in order, each held ``hold`` seconds, both repeated for as long as the original plays."""
     import rerun as rr
-    import rerun.blueprint as rrb
 
-    skeleton = motion.skeleton
-    bones = [(int(p), j) for j, p in enumerate(skeleton.parents) if p >= 0]
-    spread = 0.8 * motion.height
-    centre = np.median(motion.positions[:, 0], axis=0) * np.array([1.0, 0.0, 1.0])
-    colours = {"lri": (90, 170, 255), "original": (220, 220, 220), "cartesian": (255, 170, 60)}
-    rec.log("/", rr.ViewCoordinates.RIGHT_HAND_Y_UP, static=True)
-    for k, (name, colour) in enumerate(colours.items()):
-        rec.log(
-            name,
-            rr.AnnotationContext(
-                [rr.ClassDescription(info=rr.AnnotationInfo(id=k, color=colour), keypoint_connections=bones)]
-            ),
-            static=True,
-        )
+    pairs = bone_pairs(motion.skeleton.parents)
+    metres = motion.positions * motion.metres_per_unit
+    h = height_of(metres[0])
     n = motion.n_frames * loops
     seq = np.arange(n)
     t = seq / motion.fps
-    joints = skeleton.n_joints
-    shift = {"lri": np.array([-spread, 0, 0]), "original": np.zeros(3), "cartesian": np.array([spread, 0, 0])}
-    sets = {"lri": lri.indices, "cartesian": cartesian.indices}
-    frames = {"original": seq % motion.n_frames}
-    for name, keys in sets.items():
-        frames[name] = keys[(t // hold).astype(int) % len(keys)]
-    for k, name in enumerate(colours):
-        pos = (motion.positions[frames[name]] - centre + shift[name]) * motion.metres_per_unit  # metres, +Y up
+    times = [rr.TimeColumn("frame", sequence=seq), rr.TimeColumn("stream_time", duration=t)]
+    joints = motion.skeleton.n_joints
+    sets = {"lri": lri, "cartesian": cartesian}
+    held = {name: (t // hold).astype(int) % len(keys.indices) for name, keys in sets.items()}
+    frames = {"lri": lri.indices[held["lri"]], "original": seq % motion.n_frames}
+    frames["cartesian"] = cartesian.indices[held["cartesian"]]
+    rec.log("/", rr.ViewCoordinates.RIGHT_HAND_Y_UP, static=True)
+    rec.log("path", rr.LineStrips3D([ground_point(metres)], radii=0.008, colors=[(90, 110, 150)]), static=True)
+    for name, colour in COLOURS.items():
+        pos = metres[frames[name]]
+        ground = ground_point(pos)
+        local = pos - ground[:, None]
+        rec.send_columns(f"{name}/performer", indexes=times, columns=rr.Transform3D.columns(translation=ground))
+        rec.log(f"{name}/performer/skeleton", rr.Points3D.from_fields(radii=[0.03], colors=[colour]), static=True)
         rec.send_columns(
-            f"{name}/skeleton",
-            indexes=[rr.TimeColumn("frame", sequence=seq), rr.TimeColumn("stream_time", duration=t)],
-            columns=rr.Points3D.columns(
-                positions=pos.reshape(-1, 3),
-                keypoint_ids=np.tile(np.arange(joints), n),
-                class_ids=np.full(n * joints, k, dtype=np.uint16),
-            ).partition(np.full(n, joints)),
+            f"{name}/performer/skeleton",
+            indexes=times,
+            columns=rr.Points3D.columns(positions=local.reshape(-1, 3)).partition(np.full(n, joints)),
         )
-    for name, result in (("lri", lri), ("cartesian", cartesian)):
+        rec.log(f"{name}/performer/bones", rr.LineStrips3D.from_fields(radii=[0.022], colors=[colour]), static=True)
+        rec.send_columns(
+            f"{name}/performer/bones",
+            indexes=times,
+            columns=rr.LineStrips3D.columns(strips=bones(local, pairs).reshape(-1, 2, 3)).partition(
+                np.full(n, len(pairs))
+            ),
+        )
+    for name, keys in sets.items():
+        colour = COLOURS[name]
+        strip = strip_layout(metres[keys.indices], SPACING * h)
+        for i, (pose, frame, cluster) in enumerate(zip(strip, keys.indices, keys.clusters, strict=True)):
+            rec.log(
+                f"{name}/strip/{i}/bones", rr.LineStrips3D(bones(pose, pairs), radii=0.016, colors=[colour]), static=True
+            )
+            rec.log(
+                f"{name}/strip/{i}/label",
+                rr.Points3D(
+                    [[pose[0, 0], -0.08 * h, 0.0]],
+                    radii=0.01,
+                    colors=[colour],
+                    labels=[f"{frame / motion.fps:.2f} s · cluster {cluster}"],
+                    show_labels=True,
+                ),
+                static=True,
+            )
+        x = held[name] * SPACING * h  # a bar on the floor under the key being held
+        bar = np.zeros((n, 2, 3))
+        bar[:, 0, 0], bar[:, 1, 0] = x - 0.3 * h, x + 0.3 * h
+        rec.log(f"{name}/strip/now", rr.LineStrips3D.from_fields(radii=[0.02], colors=[(255, 255, 255)]), static=True)
+        rec.send_columns(
+            f"{name}/strip/now", indexes=times, columns=rr.LineStrips3D.columns(strips=bar).partition(np.ones(n, int))
+        )
         rec.log(
             f"{name}/keys",
-            rr.TextDocument(f"{name}: keyframes {', '.join(map(str, result.indices))} (PCA {result.pca_dims} dims)"),
+            rr.TextDocument(f"{name}: keyframes {', '.join(map(str, keys.indices))} (PCA {keys.pca_dims} dims)"),
             static=True,
         )
-    rec.send_blueprint(
-        rrb.Blueprint(
-            rrb.Vertical(
-                rrb.Spatial3DView(name="LRI | original | Cartesian", origin="/"),
-                rrb.Horizontal(
-                    rrb.TextDocumentView(origin="/lri/keys"), rrb.TextDocumentView(origin="/cartesian/keys")
-                ),
-                row_shares=[5, 1],
+    rec.send_blueprint(_blueprint(h, {name: len(keys.indices) for name, keys in sets.items()}))
+
+
+def _blueprint(h: float, counts: dict[str, int]):
+    """Three performer views side by side, each following its performer; the two strips under them."""
+    import rerun.blueprint as rrb
+
+    def performer(name: str, title: str):
+        return rrb.Spatial3DView(
+            name=title,
+            origin=f"/{name}/performer",
+            contents=[f"/{name}/performer/**", "/path"],
+            eye_controls=rrb.EyeControls3D(
+                position=(0.9 * h, 0.75 * h, 2.0 * h), look_target=(0.0, 0.5 * h, 0.0), eye_up=(0.0, 1.0, 0.0)
             ),
-            collapse_panels=True,
         )
+
+    def strip(name: str, title: str):
+        width = SPACING * h * (counts[name] - 1)
+        middle = width / 2
+        return rrb.Spatial3DView(
+            name=title,
+            origin=f"/{name}/strip",
+            line_grid=False,
+            eye_controls=rrb.EyeControls3D(
+                position=(middle, 0.55 * h, max(1.6 * h, (width + 1.2 * h) / 6)),  # strips are wide: 6:1 or more
+                look_target=(middle, 0.5 * h, 0.0),
+                eye_up=(0.0, 1.0, 0.0),
+            ),
+        )
+
+    return rrb.Blueprint(
+        rrb.Vertical(
+            rrb.Horizontal(
+                performer("lri", "LRI keyframes"), performer("original", "original"), performer("cartesian", "Cartesian")
+            ),
+            strip("lri", "LRI keyframe strip"),
+            strip("cartesian", "Cartesian keyframe strip"),
+            rrb.Horizontal(rrb.TextDocumentView(origin="/lri/keys"), rrb.TextDocumentView(origin="/cartesian/keys")),
+            row_shares=[5, 1.6, 1.6, 0.6],
+        ),
+        collapse_panels=True,
     )

@@ -7,90 +7,154 @@ scores), every refit (the K-means centres) and every keyframe event. Batches
 go out with ``send_columns`` (one call per entity for the whole batch), so
 logging keeps up at any rate the processor does: every frame is logged, and
 buffered frames go out at most ``FLUSH_HZ`` times a second (the pose-space
-cloud is a snapshot per flush).
+cloud, the world path, the ghosts and the strip are snapshots). The monitor
+wraps it in a :class:`~stream.view.background.BackgroundSink`, so all of this
+runs off the processing path.
 
-Entity tree, per stream ``<s>``, on timelines ``frame`` (sequence) and
+The performer view follows the performer: ``<s>/performer`` is a transform to the root's
+ground point, the skeleton is logged relative to it, and the view's origin is that transform,
+so the camera frames the performer wherever they walk, from the same side; the floor path and
+the keyframe ghosts are in world coordinates, so they stay where they happened and pass by.
+
+Entity tree, per stream ``<s>``, in metres, +Y up, on timelines ``frame`` (sequence) and
 ``stream_time`` (duration)::
 
-    <s>/skeleton            Points3D with keypoint ids, in metres, +Y up; bones from the AnnotationContext
-    <s>/keyframes/<n>       each keyframe's pose, a ghost skeleton kept from its time on
-    <s>/log                 TextLog, one line per keyframe
-    <s>/pose_space/frames   first three PCA coordinates of recent frames, coloured by cluster
-    <s>/pose_space/trail    the current frame's recent path
-    <s>/pose_space/centres  K-means centres, after each refit
-    <s>/series/<name>       score, motion_energy, cluster, pca_dims, latency_ms, frames_per_s, keyframe
+    <s>/performer                Transform3D: the root's ground point (x, 0, z), every frame
+    <s>/performer/skeleton       Points3D joints with keypoint ids (names), relative to the ground point
+    <s>/performer/bones          LineStrips3D, one segment per bone, thick, near white
+    <s>/world/path               the root's path on the floor over the last PATH_SECONDS
+    <s>/ghosts/<age>             the last GHOSTS keyframes' bones where they happened: 0 the current key
+                                 (its cluster's colour), older ones fading to the background
+    <s>/strip/<slot>/bones       the film strip: the last STRIP key poses side by side, oldest at slot 0,
+    <s>/strip/<slot>/label       each labelled with its time and cluster, in its cluster's colour
+    <s>/log                      TextLog, one line per keyframe
+    <s>/pose_space/frames        first three PCA coordinates of recent frames, coloured by cluster
+    <s>/pose_space/trail         the current frame's recent path
+    <s>/pose_space/centres       K-means centres, after each refit, labelled by cluster id
+    <s>/series/score             the cosine score; <s>/series/keyframe the keys, in their cluster's colour
+    <s>/series/cluster/<c>       a lane per cluster: the frames labelled c, at height c, in c's colour
+    <s>/series/<name>            motion_energy, latency_ms, frames_per_s, pca_dims
 """
 
 from __future__ import annotations
 
-import colorsys
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from typing import NamedTuple
 
 import numpy as np
 
 from stream.live.events import KeyframeEvent
+from stream.view.figures import (
+    GHOST,
+    LIVE,
+    bone_pairs,
+    bones,
+    cluster_colour,
+    cluster_colours,
+    fade,
+    ground_point,
+    height_of,
+    strip_layout,
+)
 
-__all__ = ["RerunSink", "blueprint", "cluster_colours"]
+__all__ = ["GHOSTS", "STRIP", "RerunSink", "blueprint", "cluster_colours"]
 
 TRAIL = 24  # frames in the pose-space trail
 FLUSH_HZ = 30.0  # buffered frames go out at most this often (every frame is logged; snapshots decimate)
 RECENT = 600  # frames of pose space shown at a time (5 s at 120 Hz)
+GHOSTS = 4  # keyframe ghosts in the performer view: the current key and three fading
+STRIP = 8  # key poses in the film strip
+STRIP_SPACING = 1.1  # between them, in body heights
+SERIES_SECONDS = 10.0  # of the time series shown
+PATH_SECONDS = 10.0  # of floor path behind the performer
 
 
-def cluster_colours(k: int = 64) -> list[tuple[int, int, int]]:
-    """Fixed, well-separated colours by cluster id (golden-ratio hues), stable across refits."""
-    rgb = [colorsys.hsv_to_rgb((i * 0.618034) % 1.0, 0.75, 0.95) for i in range(k)]
-    return [(int(255 * r), int(255 * g), int(255 * b)) for r, g, b in rgb]
+#: Bone and joint radii, in metres.
+LIVE_BONE, LIVE_JOINT, GHOST_BONE, KEY_BONE, STRIP_BONE = 0.022, 0.03, 0.01, 0.018, 0.016
 
 
-def blueprint(streams: list[str]):
-    """The layout: the 3D skeleton large; pose space, the time series (the last 10 s, one plot per
-    unit: the selection signal with its keys, the cluster id, the motion energy, the latency and the
-    rate) and the log beside it."""
+def _stream_layout(stream: str, height: float, fps: float):
+    """One stream's tab: the performer and the film strip under it; pose space, the time series and
+    the log beside them. ``height``: the performer's, in metres, to place the cameras; ``fps``: the
+    stream's rate, for the series' window of the last ``SERIES_SECONDS`` on either timeline."""
     import rerun.blueprint as rrb
 
-    first = streams[0] if streams else "mocap"
-    window = rrb.VisibleTimeRange(
-        "stream_time",
-        start=rrb.TimeRangeBoundary.cursor_relative(seconds=-10.0),
-        end=rrb.TimeRangeBoundary.cursor_relative(),
+    h = height
+    window = [
+        rrb.VisibleTimeRange(
+            "stream_time",
+            start=rrb.TimeRangeBoundary.cursor_relative(seconds=-SERIES_SECONDS),
+            end=rrb.TimeRangeBoundary.cursor_relative(),
+        ),
+        rrb.VisibleTimeRange(
+            "frame",
+            start=rrb.TimeRangeBoundary.cursor_relative(seq=-int(SERIES_SECONDS * fps)),
+            end=rrb.TimeRangeBoundary.cursor_relative(),
+        ),
+    ]
+
+    def plot(name: str, *entities: str):
+        return rrb.TimeSeriesView(
+            name=name,
+            origin=f"/{stream}/series",
+            contents=[f"/{stream}/series/{e}" for e in entities],
+            time_ranges=window,
+        )
+
+    performer = rrb.Spatial3DView(
+        name="performer",
+        origin=f"/{stream}/performer",  # the root's ground point: the camera follows the performer
+        contents=[f"/{stream}/performer/**", f"/{stream}/ghosts/**", f"/{stream}/world/**"],
+        eye_controls=rrb.EyeControls3D(
+            position=(1.0 * h, 0.75 * h, 1.8 * h), look_target=(0.0, 0.5 * h, 0.0), eye_up=(0.0, 1.0, 0.0)
+        ),
+    )
+    middle = STRIP_SPACING * h * (STRIP - 1) / 2  # the strip's centre
+    strip = rrb.Spatial3DView(
+        name="keyframe strip",
+        origin=f"/{stream}/strip",
+        line_grid=False,
+        eye_controls=rrb.EyeControls3D(
+            position=(middle, 0.55 * h, 1.9 * h), look_target=(middle, 0.45 * h, 0.0), eye_up=(0.0, 1.0, 0.0)
+        ),
     )
     # one plot per unit, so that no signal is a flat line beside another's scale
-    plots = (
-        ("selection: cosine score, keys", ("score", "keyframe")),
-        ("cluster", ("cluster",)),
-        ("motion energy, m/s", ("motion_energy",)),
-        ("latency, ms", ("latency_ms",)),
-        ("rate, frames/s", ("frames_per_s",)),
-    )
-    series = [
-        rrb.TimeSeriesView(
-            name=name,
-            origin=f"/{first}/series",
-            contents=[f"/{first}/series/{entity}" for entity in entities],
-            time_ranges=[window],
-        )
-        for name, entities in plots
-    ]
-    return rrb.Blueprint(
+    series = rrb.Vertical(
+        plot("selection: cosine score, keys", "score", "keyframe"),
+        plot("cluster", "cluster/**"),
+        plot("motion energy, m/s", "motion_energy"),
         rrb.Horizontal(
-            rrb.Spatial3DView(
-                name="performer",
-                origin="/",
-                contents=[f"/{s}/skeleton" for s in streams] + [f"/{s}/keyframes/**" for s in streams],
-            ),
-            rrb.Vertical(
-                rrb.Spatial3DView(name="pose space", origin=f"/{first}/pose_space"),
-                rrb.Vertical(*series, name="time series"),
-                rrb.TextLogView(name="keyframes", origin="/", contents=[f"/{s}/log" for s in streams]),
-                row_shares=[2, 3, 1],
-            ),
-            column_shares=[3, 2],
+            plot("latency, ms", "latency_ms"),
+            plot("rate, frames/s", "frames_per_s"),
+            plot("PCA dims", "pca_dims"),
+            name="health",
         ),
-        collapse_panels=True,
+        name="time series",
     )
+    return rrb.Horizontal(
+        rrb.Vertical(performer, strip, row_shares=[3, 1]),
+        rrb.Vertical(
+            rrb.Spatial3DView(name="pose space", origin=f"/{stream}/pose_space"),
+            series,
+            rrb.TextLogView(name="keyframes", origin=f"/{stream}/log"),
+            row_shares=[2, 3, 1],
+        ),
+        column_shares=[3, 2],
+        name=stream,
+    )
+
+
+def blueprint(streams: list[str], heights: dict[str, float] | None = None, rates: dict[str, float] | None = None):
+    """The layout: a tab per stream, each the same (:func:`_stream_layout`); the newest tab active.
+    ``heights``: each performer's height in metres (default 1.7), to place the cameras; ``rates``:
+    each stream's frames per second (default 120)."""
+    import rerun.blueprint as rrb
+
+    heights, rates = heights or {}, rates or {}
+    tabs = [_stream_layout(s, heights.get(s, 1.7), rates.get(s, 120.0)) for s in streams or ["mocap"]]
+    return rrb.Blueprint(rrb.Tabs(*tabs, active_tab=len(tabs) - 1), collapse_panels=True)
 
 
 class _Frames(NamedTuple):
@@ -115,15 +179,29 @@ class _Scores(NamedTuple):
     scores: np.ndarray
 
 
+class _Key(NamedTuple):
+    """A keyframe as the view keeps it: frame, time in s, cluster, pose (J, 3) in metres."""
+
+    seq: int
+    time: float
+    cluster: int
+    pose: np.ndarray
+
+
 @dataclass
 class _StreamView:
-    """One stream's state in the view: its rate and scale, what waits to be sent, what is shown."""
+    """One stream's state in the view: its rate, scale and bones, what waits to be sent, what is shown."""
 
     fps: float
     scale: float  # metres per file unit
+    pairs: np.ndarray  # (B, 2) bones
+    height: float | None = None  # metres, from the first frame
     keys: int = 0
+    recent_keys: deque = field(default_factory=lambda: deque(maxlen=max(GHOSTS, STRIP)))
     recent_y: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     recent_label: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
+    path: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    clusters: set = field(default_factory=set)  # lanes already styled
     last_pos: np.ndarray | None = None
     frames: list[_Frames] = field(default_factory=list)
     timing: list[_Timing] = field(default_factory=list)
@@ -143,35 +221,30 @@ class RerunSink:
         self.colours = cluster_colours()
 
     def send_blueprint(self) -> None:
-        self.rec.send_blueprint(blueprint(list(self.streams)))
+        shown = {s: v for s, v in self.streams.items() if v.height is not None}
+        self.rec.send_blueprint(
+            blueprint(list(shown), {s: v.height for s, v in shown.items()}, {s: v.fps for s, v in shown.items()})
+        )
 
     def skeleton(self, stream: str, skeleton, fps: float, metres_per_unit: float) -> None:
         rr, rec = self.rr, self.rec
-        bones = [(int(p), j) for j, p in enumerate(skeleton.parents) if p >= 0]
         rec.log(f"{stream}", rr.ViewCoordinates.RIGHT_HAND_Y_UP, static=True)
         rec.log(
-            f"{stream}/skeleton",
+            f"{stream}/performer/skeleton",
             rr.AnnotationContext(
                 [
                     rr.ClassDescription(
-                        info=rr.AnnotationInfo(id=0, label=stream, color=(200, 200, 210)),
+                        info=rr.AnnotationInfo(id=0, label=stream, color=LIVE),
                         keypoint_annotations=[rr.AnnotationInfo(id=j, label=n) for j, n in enumerate(skeleton.names)],
-                        keypoint_connections=bones,
                     )
                 ]
             ),
             static=True,
         )
+        rec.log(f"{stream}/performer/skeleton", rr.Points3D.from_fields(radii=[LIVE_JOINT]), static=True)
+        rec.log(f"{stream}/performer/bones", rr.LineStrips3D.from_fields(radii=[LIVE_BONE], colors=[LIVE]), static=True)
         rec.log(
-            f"{stream}/keyframes",
-            rr.AnnotationContext(
-                [
-                    rr.ClassDescription(
-                        info=rr.AnnotationInfo(id=1, label="keyframe", color=(255, 170, 40)), keypoint_connections=bones
-                    )
-                ]
-            ),
-            static=True,
+            f"{stream}/world/path", rr.LineStrips3D.from_fields(radii=[0.008], colors=[(90, 110, 150)]), static=True
         )
         rec.log(
             f"{stream}/pose_space",
@@ -183,21 +256,20 @@ class RerunSink:
         for name, colour in (
             ("score", (80, 160, 255)),
             ("motion_energy", (120, 220, 120)),
-            ("cluster", (220, 120, 220)),
             ("pca_dims", (200, 200, 80)),
             ("latency_ms", (255, 120, 80)),
             ("frames_per_s", (160, 160, 160)),
         ):
             rec.log(f"{stream}/series/{name}", rr.SeriesLines(colors=[colour], names=[name]), static=True)
-        rec.log(
-            f"{stream}/series/keyframe",
-            rr.SeriesPoints(colors=[(255, 170, 40)], names=["keyframe"], marker_sizes=[6.0]),
-            static=True,
-        )
+        rec.log(f"{stream}/series/keyframe", rr.SeriesPoints(names=["keyframe"], marker_sizes=[6.0]), static=True)
         if stream in self.streams:
             self._flush(stream)
-        self.streams[stream] = _StreamView(fps=fps, scale=metres_per_unit)
-        self.send_blueprint()
+            old = self.streams[stream]
+            view = _StreamView(fps=fps, scale=metres_per_unit, pairs=bone_pairs(skeleton.parents), height=old.height)
+            view.clusters = old.clusters
+        else:
+            view = _StreamView(fps=fps, scale=metres_per_unit, pairs=bone_pairs(skeleton.parents))
+        self.streams[stream] = view
 
     def frames(
         self, stream: str, seq: np.ndarray, positions: np.ndarray, y: np.ndarray, labels: np.ndarray, pca_dims: int
@@ -236,42 +308,76 @@ class RerunSink:
         rr = self.rr
         return [rr.TimeColumn("frame", sequence=seq), rr.TimeColumn("stream_time", duration=seq / fps)]
 
+    def _at(self, seq: int, fps: float) -> None:
+        self.rec.set_time("frame", sequence=int(seq))
+        self.rec.set_time("stream_time", duration=float(seq / fps))
+
     def _flush(self, stream: str) -> None:
         rr, rec = self.rr, self.rec
         st = self.streams[stream]
         fps = st.fps
         if st.frames:
             seq = np.concatenate([b.seq for b in st.frames])
-            positions = np.concatenate([b.positions for b in st.frames])
+            positions = np.concatenate([b.positions for b in st.frames]) * np.float32(st.scale)  # metres
             y3 = np.concatenate([b.y3 for b in st.frames])
-            labels = np.concatenate([b.labels for b in st.frames])
+            labels = np.concatenate([b.labels for b in st.frames]).astype(int)
             dims = np.concatenate([np.full(len(b.seq), b.pca_dims) for b in st.frames])
             st.frames.clear()
             n, j = positions.shape[:2]
             times = self._columns(seq, fps)
+            ground = ground_point(positions)
+            local = positions - ground[:, None].astype(np.float32)
+            rec.send_columns(f"{stream}/performer", indexes=times, columns=rr.Transform3D.columns(translation=ground))
             rec.send_columns(
-                f"{stream}/skeleton",
+                f"{stream}/performer/skeleton",
                 indexes=times,
                 columns=rr.Points3D.columns(
-                    positions=positions.reshape(-1, 3) * st.scale,
+                    positions=local.reshape(-1, 3),
                     keypoint_ids=np.tile(np.arange(j), n),
                     class_ids=np.zeros(n * j, dtype=np.uint16),
                 ).partition(np.full(n, j)),
             )
+            b = len(st.pairs)
+            rec.send_columns(
+                f"{stream}/performer/bones",
+                indexes=times,
+                columns=rr.LineStrips3D.columns(strips=bones(local, st.pairs).reshape(-1, 2, 3)).partition(
+                    np.full(n, b)
+                ),
+            )
             # motion energy: mean joint speed in m/s, against the previous frame
             prev = st.last_pos if st.last_pos is not None else positions[0]
             step = np.diff(np.concatenate([prev[None], positions]), axis=0)
-            energy = np.linalg.norm(step, axis=2).mean(axis=1) * fps * st.scale
+            energy = np.linalg.norm(step, axis=2).mean(axis=1) * fps
             st.last_pos = positions[-1]
-            for name, values in (("motion_energy", energy), ("cluster", labels.astype(float)), ("pca_dims", dims)):
+            for name, values in (("motion_energy", energy), ("pca_dims", dims)):
                 rec.send_columns(f"{stream}/series/{name}", indexes=times, columns=rr.Scalars.columns(scalars=values))
-            # pose space: the recent frames (one snapshot per flush) and the current frame's trail
+            # the cluster lanes: each cluster's frames at its id's height, in its colour
+            for c in np.unique(labels):
+                mine = labels == c
+                if c not in st.clusters:
+                    st.clusters.add(int(c))
+                    rec.log(
+                        f"{stream}/series/cluster/{c}",
+                        rr.SeriesPoints(colors=[cluster_colour(int(c))], names=[f"cluster {c}"], marker_sizes=[2.5]),
+                        static=True,
+                    )
+                rec.send_columns(
+                    f"{stream}/series/cluster/{c}",
+                    indexes=self._columns(seq[mine], fps),
+                    columns=rr.Scalars.columns(scalars=np.full(int(mine.sum()), float(c))),
+                )
+            # snapshots: the pose space's recent frames and the current frame's trail, the floor path
             st.recent_y = np.concatenate([st.recent_y, y3])[-RECENT:]
             st.recent_label = np.concatenate([st.recent_label, labels])[-RECENT:]
-            rec.set_time("frame", sequence=int(seq[-1]))
-            rec.set_time("stream_time", duration=float(seq[-1] / fps))
+            st.path = np.concatenate([st.path, ground])[-max(2, int(PATH_SECONDS * fps)) :]
+            self._at(int(seq[-1]), fps)
             rec.log(f"{stream}/pose_space/frames", rr.Points3D(st.recent_y, class_ids=st.recent_label, radii=0.05))
             rec.log(f"{stream}/pose_space/trail", rr.LineStrips3D([st.recent_y[-TRAIL:]], colors=[(255, 255, 255)]))
+            rec.log(f"{stream}/world/path", rr.LineStrips3D.from_fields(strips=[st.path]))
+            if st.height is None:  # the stream's first frames: its tab, with the cameras placed for its size
+                st.height = height_of(positions[0])
+                self.send_blueprint()
         if st.timing:
             seq = np.concatenate([b.seq for b in st.timing])
             latency = np.concatenate([b.latency_ms for b in st.timing])
@@ -305,9 +411,7 @@ class RerunSink:
         self._flush(stream)  # frames before the refit were labelled by the old centres
         c3 = np.zeros((len(centres), 3))
         c3[:, : min(3, centres.shape[1])] = centres[:, :3]
-        fps = self.streams[stream].fps
-        self.rec.set_time("frame", sequence=int(seq))
-        self.rec.set_time("stream_time", duration=float(seq / fps))
+        self._at(seq, self.streams[stream].fps)
         self.rec.log(
             f"{stream}/pose_space/centres",
             self.rr.Points3D(
@@ -322,14 +426,12 @@ class RerunSink:
             if st is None:
                 continue
             self._flush(e.stream)
-            rec.set_time("frame", sequence=int(e.seq))
+            self._at(e.seq, st.fps)
             rec.set_time("stream_time", duration=float(e.time))
-            pose = np.asarray(e.pose) * st.scale
-            rec.log(
-                f"{e.stream}/keyframes/{st.keys}",
-                rr.Points3D(pose, keypoint_ids=np.arange(len(pose)), class_ids=np.ones(len(pose), dtype=np.uint16)),
-            )
+            st.recent_keys.append(_Key(int(e.seq), float(e.time), int(e.cluster), np.asarray(e.pose) * st.scale))
             st.keys += 1
+            self._ghosts(e.stream, st)
+            self._strip(e.stream, st)
             score = "-" if e.score is None else f"{e.score:.3f}"
             rec.log(
                 f"{e.stream}/log",
@@ -338,4 +440,45 @@ class RerunSink:
                     f"segment {e.segment_start}-{e.segment_end} latency {e.latency_frames} frames"
                 ),
             )
-            rec.log(f"{e.stream}/series/keyframe", rr.Scalars(0.0 if e.score is None else e.score))
+            rec.log(
+                f"{e.stream}/series/keyframe",
+                rr.Scalars(0.0 if e.score is None else e.score),
+                rr.SeriesPoints(colors=[cluster_colour(e.cluster)]),
+            )
+
+    def _ghosts(self, stream: str, st: _StreamView) -> None:
+        """The last GHOSTS keys where they happened: the current one in its cluster's colour, older
+        ones grey and fading (each re-logged at the current key, so the view never piles up)."""
+        rr = self.rr
+        recent = list(st.recent_keys)[-GHOSTS:][::-1]  # newest first
+        for age, key in enumerate(recent):
+            colour = cluster_colour(key.cluster) if age == 0 else fade(GHOST, age, GHOSTS)
+            self.rec.log(
+                f"{stream}/ghosts/{age}",
+                rr.LineStrips3D(
+                    bones(key.pose, st.pairs), radii=KEY_BONE if age == 0 else GHOST_BONE, colors=[colour]
+                ),
+            )
+
+    def _strip(self, stream: str, st: _StreamView) -> None:
+        """The film strip: the last STRIP key poses side by side, oldest first, each labelled."""
+        rr = self.rr
+        keys = list(st.recent_keys)[-STRIP:]
+        height = st.height or 1.7
+        poses = strip_layout(np.stack([k.pose for k in keys]), STRIP_SPACING * height)
+        for slot, (key, pose) in enumerate(zip(keys, poses, strict=True)):
+            colour = cluster_colour(key.cluster)
+            self.rec.log(
+                f"{stream}/strip/{slot}/bones",
+                rr.LineStrips3D(bones(pose, st.pairs), radii=STRIP_BONE, colors=[colour]),
+            )
+            self.rec.log(
+                f"{stream}/strip/{slot}/label",
+                rr.Points3D(
+                    [[pose[0, 0], -0.08 * height, pose[0, 2]]],
+                    radii=0.01,
+                    colors=[colour],
+                    labels=[f"{key.time:.2f} s · cluster {key.cluster}"],
+                    show_labels=True,
+                ),
+            )
