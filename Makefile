@@ -6,7 +6,7 @@ STAMP := $(VENV)/.installed-stamp
 
 EVAL_DATA ?= ../shared/data
 
-.PHONY: test demo bench eval fuzz lint blender clean
+.PHONY: test demo bench eval fuzz lint blender screenshots clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -34,6 +34,11 @@ bench: $(STAMP)
 # every selector on every shared clip at 5% keyframes, the table and examples/evaluation.png
 eval: $(STAMP)
 	$(BIN)/kfm evaluate $(EVAL_DATA) --ratio 0.05 --json evaluation.json --plot examples/evaluation.png
+
+# the pictures in docs/img (docs/view.md, the README): the demo at three frames, compare, two performers,
+# taken by a real headless Rerun viewer (Mesa's Vulkan drivers: apt-get install mesa-vulkan-drivers)
+screenshots: $(STAMP)
+	$(BIN)/python tests/screenshots.py docs/img
 
 # coverage-guided fuzzing (atheris) of the BVH reader, the ASF/AMC reader and the wire decoders, FUZZ_SECONDS each;
 # an input that fails is saved under tests/data/fuzz-crashes/ and `make test` replays it from then on

@@ -13,7 +13,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import DATA, needs_shared
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
@@ -47,33 +46,86 @@ def demo(tmp_path_factory):
     return out, r
 
 
+def by_frame(batches, name) -> dict[int, object]:
+    """Frame -> the value of column ``name`` logged at it (the last, when several were)."""
+    return {
+        f: v
+        for b in batches
+        if name in b.schema.names
+        for f, v in zip(b.column("frame").to_pylist(), b.column(name).to_pylist())
+    }
+
+
 @pytest.mark.slow
 def test_demo_recording_holds_what_the_monitor_saw(demo):
+    from stream.view.figures import GHOST, cluster_colour, fade
+    from stream.view.sink import GHOSTS, STRIP
+
     path, run = demo
     events = [line.split() for line in run.stdout.splitlines()[1:]]
     seqs = [int(e[0]) for e in events]
-    assert len(seqs) > 5 and f"{len(seqs)} keyframes" in run.stderr
+    keys = {int(e[0]): (int(e[0]) / 120, int(e[2])) for e in events}  # frame -> (time, cluster); 120 fps
+    assert len(seqs) > STRIP and f"{len(seqs)} keyframes" in run.stderr
     data = read_rrd(path)
     for entity in (
-        "/demo/skeleton",
+        "/demo/performer",
+        "/demo/performer/skeleton",
+        "/demo/performer/bones",
+        "/demo/world/path",
         "/demo/pose_space/frames",
         "/demo/pose_space/centres",
         "/demo/pose_space/trail",
         "/demo/series/score",
         "/demo/series/motion_energy",
-        "/demo/series/cluster",
         "/demo/series/pca_dims",
         "/demo/series/latency_ms",
+        "/demo/series/frames_per_s",
         "/demo/series/keyframe",
+        "/demo/series/cluster",
+        "/demo/ghosts",
+        "/demo/strip/bones",
+        "/demo/strip/labels",
         "/demo/log",
     ):
         assert entity in data, entity
-    frames = column(data["/demo/skeleton"], "frame")
-    assert sorted(frames) == list(range(471))  # one skeleton row per processed frame
-    ghosts = sorted(int(p.rsplit("/", 1)[1]) for p in data if p.startswith("/demo/keyframes/"))
-    assert ghosts == list(range(len(seqs)))
-    ghost_frames = sorted(column(data[f"/demo/keyframes/{g}"], "frame")[0] for g in ghosts)
-    assert ghost_frames == sorted(seqs)  # each ghost at its keyframe's time
+    for entity in ("/demo/performer", "/demo/performer/skeleton", "/demo/performer/bones"):
+        assert sorted(column(data[entity], "frame")) == list(range(471)), entity  # one row per processed frame
+    # the performer: a transform to the root's ground point, the bones relative to it
+    ground = {f: v[0] for f, v in by_frame(data["/demo/performer"], "Transform3D:translation").items()}
+    local = by_frame(data["/demo/performer/bones"], "LineStrips3D:strips")
+    assert all(abs(g[1]) == 0.0 for g in ground.values())
+    # the ghosts, re-logged at each key: the last GHOSTS keys' bones where they happened (the performer's
+    # bones then, in the world), newest first, the current key in its cluster's colour, older ones fading
+    b = len(local[0])
+    ghosts = by_frame(data["/demo/ghosts"], "LineStrips3D:strips")
+    colours = by_frame(data["/demo/ghosts"], "LineStrips3D:colors")
+    assert sorted(ghosts) == seqs
+    as_rgb = lambda packed: ((packed >> 24) & 255, (packed >> 16) & 255, (packed >> 8) & 255)  # noqa: E731
+    for n, s in enumerate(seqs):
+        shown = seqs[max(0, n - GHOSTS + 1) : n + 1][::-1]
+        expected = np.concatenate([np.array(local[k]) + np.array(ground[k]) for k in shown])
+        np.testing.assert_allclose(np.array(ghosts[s]), expected, atol=1e-5)
+        rgb = [as_rgb(c) for c in colours[s]]
+        assert rgb[:b] == [cluster_colour(keys[s][1])] * b
+        assert rgb[b:] == [fade(GHOST, age, GHOSTS) for age in range(1, len(shown)) for _ in range(b)]
+    # the strip, at each key: the last STRIP keys in time order, labelled time and cluster, left to right
+    for n, s in enumerate(seqs):
+        shown = seqs[max(0, n - STRIP + 1) : n + 1]
+        labels = by_frame(data["/demo/strip/labels"], "Points3D:labels")[s]
+        assert labels == [f"{keys[k][0]:.2f} s · cluster {keys[k][1]}" for k in shown]
+        xs = [x for x, _, _ in by_frame(data["/demo/strip/labels"], "Points3D:positions")[s]]
+        assert np.all(np.diff(xs) > 0) and len(
+            by_frame(data["/demo/strip/bones"], "LineStrips3D:strips")[s]
+        ) == b * len(shown)
+    # the cluster lanes: every processed frame once, at its cluster's height, in its colour
+    lanes = by_frame(data["/demo/series/cluster"], "Scalars:scalars")
+    lane_colours = by_frame(data["/demo/series/cluster"], "SeriesPoints:colors")
+    assert sorted(lanes) == list(range(471))
+    for f, (c,) in lanes.items():
+        assert as_rgb(lane_colours[f][0]) == cluster_colour(int(c))
+    for s in seqs:  # each key's frame is in its cluster's lane
+        assert lanes[s] == [float(keys[s][1])]
+    assert sorted(column(data["/demo/series/keyframe"], "frame")) == seqs
     lines = column(data["/demo/log"], "TextLog:text")
     assert sorted(int(re.match(r"\['?keyframe (\d+)", str(x)).group(1)) for x in lines) == sorted(seqs)
     ids = np.concatenate(
@@ -84,73 +136,98 @@ def test_demo_recording_holds_what_the_monitor_saw(demo):
     assert r.returncode == 0 and "verified without error" in (r.stdout + r.stderr)
 
 
-def _bright_share(png: Path) -> float:
-    """Share of bright pixels in the main 3D view (below the menu bar, left of the side panels)."""
-    from PIL import Image
-
-    rgb = np.asarray(Image.open(png).convert("RGB"), dtype=float)
-    h, w = rgb.shape[:2]
-    view = rgb[int(0.08 * h) : int(0.93 * h), : int(0.58 * w)]
-    return float((view.max(axis=2) > 150).mean())
+needs_vulkan = pytest.mark.skipif(
+    shutil.which("vulkaninfo") is None and not Path("/usr/share/vulkan/icd.d").is_dir(),
+    reason="needs Mesa's Vulkan drivers (installed by .ci/run)",
+)
 
 
-def _drawn(rrd: Path, png: Path, frame: int = 200) -> float:
-    """Render ``rrd`` in a real headless viewer and return :func:`_bright_share` of it.
-
-    First the CLI the issue names, ``rerun --headless --screenshot-to``: it must exit 0 with a PNG. It
-    shoots after a fixed number of frames, while the viewer may still be fetching chunks (then only the
-    dim floor grid shows), so the drawing itself is checked through the viewer's own client: open the
-    file, stop at ``frame``, and take screenshots until the chunks have arrived (about a second)."""
-    import rerun.experimental as rx
-
+@pytest.mark.slow
+@needs_vulkan
+def test_the_rerun_cli_screenshots_a_recording(demo, tmp_path):
+    """The CLI's own headless screenshot (``rerun --headless --screenshot-to``) exits 0 with a PNG.
+    It shoots after a fixed number of frames, maybe before the chunks have arrived: what it drew is
+    checked through the viewer's client below."""
+    path, _ = demo
+    png = tmp_path / "cli.png"
     r = subprocess.run(
-        [RERUN, "--headless", "--screenshot-to", str(png), "--window-size", "1280x720", str(rrd)],
+        [RERUN, "--headless", "--screenshot-to", str(png), "--window-size", "1280x720", str(path)],
         capture_output=True,
         text=True,
         timeout=180,
         env=no_display(),
     )
     assert r.returncode == 0 and png.is_file() and png.stat().st_size > 10_000, r.stderr[-2000:]
-    share = _bright_share(png)
-    if share > 0.003:
-        return share
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        port = s.getsockname()[1]
-    viewer = rx.ViewerClient.spawn(headless=True, port=port, hide_welcome_screen=True, executable_path=RERUN)
-    try:
-        viewer.open(str(rrd))
-        viewer.set_time("frame", sequence=frame, play_state="paused")
-        deadline = time.monotonic() + 60
-        while share <= 0.003 and time.monotonic() < deadline:
-            viewer.save_screenshot(str(png))  # blocks until painted
-            share = _bright_share(png)
-    finally:
-        viewer.quit()
-    return share
 
 
 @pytest.mark.slow
-@needs_shared
-@pytest.mark.skipif(
-    shutil.which("vulkaninfo") is None and not Path("/usr/share/vulkan/icd.d").is_dir(),
-    reason="needs Mesa's Vulkan drivers (installed by .ci/run)",
-)
-def test_a_real_viewer_renders_the_monitor_and_compare_recordings(demo, tmp_path):
+@needs_vulkan
+def test_every_view_of_the_demo_has_content_in_a_real_viewer(demo, tmp_path):
+    from screenshots import INKED, show, viewer, views_ink
+
     path, _ = demo
-    assert _drawn(path, tmp_path / "monitor.png") > 0.003  # skeletons drawn, not a blank view (measured ~2%)
+    with viewer() as client:
+        show(client, path, 0)
+        early = views_ink(client, tmp_path)
+        for frame in (120, 300, 460):
+            show(client, path, frame)
+            inks = views_ink(client, tmp_path)
+            assert len(inks) == 10, inks
+            empty = {view: share for view, share in inks.items() if share <= INKED}
+            assert not empty, f"frame {frame}: empty views {empty}"
+    # the measure sees an empty view: at frame 0 nothing has reached the pose space yet
+    assert early["pose space @ /demo/pose_space"] <= INKED < inks["pose space @ /demo/pose_space"]
+
+
+@pytest.mark.slow
+@needs_vulkan
+def test_compare_shows_three_performers_and_two_strips(tmp_path):
+    from screenshots import INKED, show, viewer, views_ink
+
     cmp = tmp_path / "cmp.rrd"
     r = subprocess.run(
-        [KFM, "compare", str(DATA / "bvh" / "bandai_1_kick_normal_001.bvh"), "--rerun", "save", str(cmp)],
+        [KFM, "compare", str(ROOT / "tests" / "data" / "cmu" / "16_15.amc"), "--rerun", "save", str(cmp)],
         capture_output=True,
         text=True,
         timeout=120,
     )
     assert r.returncode == 0, r.stderr
     assert r.stdout.startswith("LRI keyframes:") and "Cartesian keyframes:" in r.stdout
+    lri = [int(x) for x in r.stdout.splitlines()[0].split(":")[1].split("(")[0].split()]
     data = read_rrd(cmp)
-    assert {"/lri/skeleton", "/original/skeleton", "/cartesian/skeleton"} <= set(data)
-    assert _drawn(cmp, tmp_path / "compare.png") > 0.003
+    assert {"/lri/performer/skeleton", "/original/performer/skeleton", "/cartesian/performer/skeleton"} <= set(data)
+    with viewer() as client:
+        show(client, cmp, 300)
+        inks = views_ink(client, tmp_path)
+    names = {view.split(" @ ")[0] for view in inks}
+    strips = {name.split(":")[0]: name for name in names if "strip" in name}
+    assert names - set(strips.values()) == {"LRI keyframes", "original", "Cartesian"}
+    assert strips["LRI keyframe strip"].startswith(f"LRI keyframe strip: frames {', '.join(map(str, lri))} (PCA ")
+    assert "Cartesian keyframe strip" in strips
+    assert len(inks) == 5 and all(share > INKED for share in inks.values()), inks
+
+
+@pytest.mark.slow
+@needs_vulkan
+def test_two_performers_get_a_tab_each_with_the_same_layout(tmp_path):
+    from screenshots import INKED, show, two_performers, viewer, views_ink
+
+    rrd = tmp_path / "two.rrd"
+    two_performers(rrd)
+    data = read_rrd(rrd)
+    for stream in ("alice", "bob"):
+        assert f"/{stream}/performer/bones" in data and f"/{stream}/strip/bones" in data
+        assert len(column(data[f"/{stream}/performer/skeleton"], "frame")) > 300
+    with viewer() as client:
+        show(client, rrd, 300)
+        views = client.get_state().views
+        inks = views_ink(client, tmp_path)
+    layout = {
+        stream: sorted(v.name for v in views if v.origin.startswith(f"/{stream}/")) for stream in ("alice", "bob")
+    }
+    assert layout["alice"] == layout["bob"] and len(layout["alice"]) == 10, layout
+    # the newest stream's tab is the one shown, and every view of it is drawn
+    assert len(inks) == 10 and all(" @ /bob/" in view for view in inks) and min(inks.values()) > INKED, inks
 
 
 @pytest.mark.slow
@@ -185,7 +262,6 @@ def test_the_processor_never_imports_rerun():
 
 
 def test_serve_binds_loopback_and_ends_with_the_monitor():
-    import socket
     import urllib.request
 
     with socket.socket() as s:
@@ -271,3 +347,29 @@ def test_the_background_sink_keeps_order_copies_what_it_is_handed_and_reports_a_
     with pytest.raises(RuntimeError, match="the viewer broke"):
         sink.flush()
     sink.close()
+
+
+def test_the_view_geometry_bones_strip_ground_and_fading():
+    from stream.view.figures import BACKGROUND, GHOST, bone_pairs, bones, fade, ground_point, strip_layout
+
+    parents = np.array([-1, 0, 1, 0])
+    pairs = bone_pairs(parents)
+    assert pairs.tolist() == [[0, 1], [1, 2], [0, 3]]
+    rng = np.random.default_rng(1)
+    poses = rng.normal(size=(5, 4, 3))
+    segs = bones(poses, pairs)
+    assert segs.shape == (5, 3, 2, 3) and np.array_equal(segs[:, 1, 1], poses[:, 2])
+    g = ground_point(poses)
+    assert np.array_equal(g[:, [0, 2]], poses[:, 0, [0, 2]]) and not g[:, 1].any()
+    # the strip: each pose's root ground point at (i * spacing, 0, 0), shapes and heights kept,
+    # and where the poses were on the floor does not matter
+    strip = strip_layout(poses, 2.0)
+    np.testing.assert_allclose(strip[:, 0, [0, 2]], np.stack([np.arange(5) * 2.0, np.zeros(5)], axis=1))
+    np.testing.assert_allclose(strip - strip[:, :1], poses - poses[:, :1])
+    np.testing.assert_allclose(strip[..., 1], poses[..., 1])
+    moved = poses + np.array([3.0, 0.0, -7.0])
+    np.testing.assert_allclose(strip_layout(moved, 2.0), strip)
+    # fading: the newest ghost at full strength, then darker towards the background, the oldest kept at 20%
+    shades = [fade(GHOST, age, 4) for age in range(4)]
+    assert shades[0] == GHOST and all(np.sum(a) > np.sum(b) for a, b in zip(shades, shades[1:]))
+    assert shades[-1] == tuple(round(b + 0.2 * (c - b)) for c, b in zip(GHOST, BACKGROUND))

@@ -15,7 +15,7 @@ Entity tree (metres, +Y up; ``<set>`` is ``lri``, ``original`` or ``cartesian``)
     path                       the original's root path on the floor (static)
     <set>/strip/<i>/bones      keyframe i of the set (lri, cartesian), static, and <set>/strip/<i>/label
     <set>/strip/now            a bar on the floor under the key being held, every frame
-    <set>/keys                 TextDocument: the set's frames and PCA dimension
+    <set>/keys                 TextDocument: the set's frames and PCA dimension (also the strip's title)
 """
 
 from __future__ import annotations
@@ -25,12 +25,13 @@ import numpy as np
 from replay.skeleton import Motion
 from stream.selection.clustering import Keyframes
 from stream.view.figures import LIVE, bone_pairs, bones, ground_point, height_of, strip_layout
+from stream.view.sink import segments
 
 __all__ = ["COLOURS", "log_comparison"]
 
 #: Each set's colour: the same in its performer view and its strip.
 COLOURS = {"lri": (90, 170, 255), "original": LIVE, "cartesian": (255, 170, 60)}
-SPACING = 1.1  # between the strip's poses, in body heights
+SPACING = 1.3  # between the strip's poses, in body heights
 
 
 def log_comparison(
@@ -59,7 +60,11 @@ def log_comparison(
         ground = ground_point(pos)
         local = pos - ground[:, None]
         rec.send_columns(f"{name}/performer", indexes=times, columns=rr.Transform3D.columns(translation=ground))
-        rec.log(f"{name}/performer/skeleton", rr.Points3D.from_fields(radii=[0.03], colors=[colour]), static=True)
+        rec.log(
+            f"{name}/performer/skeleton",
+            rr.Points3D.from_fields(radii=[0.03], colors=[colour], show_labels=False),
+            static=True,
+        )
         rec.send_columns(
             f"{name}/performer/skeleton",
             indexes=times,
@@ -69,7 +74,7 @@ def log_comparison(
         rec.send_columns(
             f"{name}/performer/bones",
             indexes=times,
-            columns=rr.LineStrips3D.columns(strips=bones(local, pairs).reshape(-1, 2, 3)).partition(
+            columns=rr.LineStrips3D.columns(strips=segments(bones(local, pairs).reshape(-1, 2, 3))).partition(
                 np.full(n, len(pairs))
             ),
         )
@@ -78,7 +83,9 @@ def log_comparison(
         strip = strip_layout(metres[keys.indices], SPACING * h)
         for i, (pose, frame, cluster) in enumerate(zip(strip, keys.indices, keys.clusters, strict=True)):
             rec.log(
-                f"{name}/strip/{i}/bones", rr.LineStrips3D(bones(pose, pairs), radii=0.016, colors=[colour]), static=True
+                f"{name}/strip/{i}/bones",
+                rr.LineStrips3D(bones(pose, pairs), radii=0.016, colors=[colour]),
+                static=True,
             )
             rec.log(
                 f"{name}/strip/{i}/label",
@@ -96,18 +103,21 @@ def log_comparison(
         bar[:, 0, 0], bar[:, 1, 0] = x - 0.3 * h, x + 0.3 * h
         rec.log(f"{name}/strip/now", rr.LineStrips3D.from_fields(radii=[0.02], colors=[(255, 255, 255)]), static=True)
         rec.send_columns(
-            f"{name}/strip/now", indexes=times, columns=rr.LineStrips3D.columns(strips=bar).partition(np.ones(n, int))
+            f"{name}/strip/now",
+            indexes=times,
+            columns=rr.LineStrips3D.columns(strips=segments(bar)).partition(np.ones(n, int)),
         )
         rec.log(
             f"{name}/keys",
             rr.TextDocument(f"{name}: keyframes {', '.join(map(str, keys.indices))} (PCA {keys.pca_dims} dims)"),
             static=True,
         )
-    rec.send_blueprint(_blueprint(h, {name: len(keys.indices) for name, keys in sets.items()}))
+    rec.send_blueprint(_blueprint(h, sets))
 
 
-def _blueprint(h: float, counts: dict[str, int]):
-    """Three performer views side by side, each following its performer; the two strips under them."""
+def _blueprint(h: float, sets: dict[str, Keyframes]):
+    """Three performer views side by side, each following its performer; the two strips under them,
+    named with their set's frames and PCA dimension."""
     import rerun.blueprint as rrb
 
     def performer(name: str, title: str):
@@ -121,7 +131,9 @@ def _blueprint(h: float, counts: dict[str, int]):
         )
 
     def strip(name: str, title: str):
-        width = SPACING * h * (counts[name] - 1)
+        keys = sets[name]
+        title = f"{title}: frames {', '.join(map(str, keys.indices))} (PCA {keys.pca_dims} dims)"
+        width = SPACING * h * (len(keys.indices) - 1)
         middle = width / 2
         return rrb.Spatial3DView(
             name=title,
@@ -137,12 +149,13 @@ def _blueprint(h: float, counts: dict[str, int]):
     return rrb.Blueprint(
         rrb.Vertical(
             rrb.Horizontal(
-                performer("lri", "LRI keyframes"), performer("original", "original"), performer("cartesian", "Cartesian")
+                performer("lri", "LRI keyframes"),
+                performer("original", "original"),
+                performer("cartesian", "Cartesian"),
             ),
             strip("lri", "LRI keyframe strip"),
             strip("cartesian", "Cartesian keyframe strip"),
-            rrb.Horizontal(rrb.TextDocumentView(origin="/lri/keys"), rrb.TextDocumentView(origin="/cartesian/keys")),
-            row_shares=[5, 1.6, 1.6, 0.6],
+            row_shares=[10, 3, 3],
         ),
         collapse_panels=True,
     )

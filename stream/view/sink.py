@@ -23,16 +23,16 @@ Entity tree, per stream ``<s>``, in metres, +Y up, on timelines ``frame`` (seque
     <s>/performer/skeleton       Points3D joints with keypoint ids (names), relative to the ground point
     <s>/performer/bones          LineStrips3D, one segment per bone, thick, near white
     <s>/world/path               the root's path on the floor over the last PATH_SECONDS
-    <s>/ghosts/<age>             the last GHOSTS keyframes' bones where they happened: 0 the current key
-                                 (its cluster's colour), older ones fading to the background
-    <s>/strip/<slot>/bones       the film strip: the last STRIP key poses side by side, oldest at slot 0,
-    <s>/strip/<slot>/label       each labelled with its time and cluster, in its cluster's colour
+    <s>/ghosts                   the last GHOSTS keyframes' bones where they happened, newest first: the
+                                 current key in its cluster's colour, older ones fading to the background
+    <s>/strip/bones              the film strip: the last STRIP key poses side by side, oldest first, each
+    <s>/strip/labels             in its cluster's colour and labelled with its time and cluster
     <s>/log                      TextLog, one line per keyframe
     <s>/pose_space/frames        first three PCA coordinates of recent frames, coloured by cluster
     <s>/pose_space/trail         the current frame's recent path
     <s>/pose_space/centres       K-means centres, after each refit, labelled by cluster id
     <s>/series/score             the cosine score; <s>/series/keyframe the keys, in their cluster's colour
-    <s>/series/cluster/<c>       a lane per cluster: the frames labelled c, at height c, in c's colour
+    <s>/series/cluster           the cluster lanes: each frame at its cluster id's height, in its colour
     <s>/series/<name>            motion_energy, latency_ms, frames_per_s, pca_dims
 """
 
@@ -41,7 +41,7 @@ from __future__ import annotations
 import time
 from collections import deque
 from dataclasses import dataclass, field
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -59,7 +59,7 @@ from stream.view.figures import (
     strip_layout,
 )
 
-__all__ = ["GHOSTS", "STRIP", "RerunSink", "blueprint", "cluster_colours"]
+__all__ = ["GHOSTS", "STRIP", "RerunSink", "blueprint", "cluster_colours", "segments"]
 
 TRAIL = 24  # frames in the pose-space trail
 FLUSH_HZ = 30.0  # buffered frames go out at most this often (every frame is logged; snapshots decimate)
@@ -71,6 +71,8 @@ SERIES_SECONDS = 10.0  # of the time series shown
 PATH_SECONDS = 10.0  # of floor path behind the performer
 
 
+#: Cluster colours as Rerun packs them (0xRRGGBBAA), indexed by cluster id.
+_CLUSTER_RGBA = np.array([(r << 24) | (g << 16) | (b << 8) | 255 for r, g, b in cluster_colours()], dtype=np.uint32)
 #: Bone and joint radii, in metres.
 LIVE_BONE, LIVE_JOINT, GHOST_BONE, KEY_BONE, STRIP_BONE = 0.022, 0.03, 0.01, 0.018, 0.016
 
@@ -123,7 +125,7 @@ def _stream_layout(stream: str, height: float, fps: float):
     # one plot per unit, so that no signal is a flat line beside another's scale
     series = rrb.Vertical(
         plot("selection: cosine score, keys", "score", "keyframe"),
-        plot("cluster", "cluster/**"),
+        plot("cluster", "cluster"),
         plot("motion energy, m/s", "motion_energy"),
         rrb.Horizontal(
             plot("latency, ms", "latency_ms"),
@@ -155,6 +157,20 @@ def blueprint(streams: list[str], heights: dict[str, float] | None = None, rates
     heights, rates = heights or {}, rates or {}
     tabs = [_stream_layout(s, heights.get(s, 1.7), rates.get(s, 120.0)) for s in streams or ["mocap"]]
     return rrb.Blueprint(rrb.Tabs(*tabs, active_tab=len(tabs) - 1), collapse_panels=True)
+
+
+def segments(strips: np.ndarray) -> Any:
+    """Line strips of two points each, (N, 2, 3), as the Arrow array of Rerun's LineStrip3D component
+    (what ``LineStrips3D(strips=...)`` takes), built from the arrays: rerun's own conversion loops
+    over the strips in Python."""
+    import pyarrow as pa
+    from rerun.components import LineStrip3DBatch
+    from rerun.encodings import Vec3DBatch
+
+    n = len(strips)
+    points = Vec3DBatch(np.ascontiguousarray(strips, dtype=np.float32).reshape(-1, 3)).as_arrow_array()
+    offsets = pa.array(np.arange(0, 2 * n + 1, 2, dtype=np.int32))
+    return pa.ListArray.from_arrays(offsets, points, type=LineStrip3DBatch._ARROW_DATATYPE)
 
 
 class _Frames(NamedTuple):
@@ -201,9 +217,9 @@ class _StreamView:
     recent_y: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     recent_label: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
     path: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
-    clusters: set = field(default_factory=set)  # lanes already styled
     last_pos: np.ndarray | None = None
     frames: list[_Frames] = field(default_factory=list)
+    buffered: int = 0  # frames in ``frames``
     timing: list[_Timing] = field(default_factory=list)
     scores: list[_Scores] = field(default_factory=list)
     flushed: float = 0.0
@@ -221,10 +237,8 @@ class RerunSink:
         self.colours = cluster_colours()
 
     def send_blueprint(self) -> None:
-        shown = {s: v for s, v in self.streams.items() if v.height is not None}
-        self.rec.send_blueprint(
-            blueprint(list(shown), {s: v.height for s, v in shown.items()}, {s: v.fps for s, v in shown.items()})
-        )
+        heights = {s: v.height for s, v in self.streams.items() if v.height is not None}
+        self.rec.send_blueprint(blueprint(list(heights), heights, {s: self.streams[s].fps for s in heights}))
 
     def skeleton(self, stream: str, skeleton, fps: float, metres_per_unit: float) -> None:
         rr, rec = self.rr, self.rec
@@ -241,7 +255,9 @@ class RerunSink:
             ),
             static=True,
         )
-        rec.log(f"{stream}/performer/skeleton", rr.Points3D.from_fields(radii=[LIVE_JOINT]), static=True)
+        rec.log(
+            f"{stream}/performer/skeleton", rr.Points3D.from_fields(radii=[LIVE_JOINT], show_labels=False), static=True
+        )
         rec.log(f"{stream}/performer/bones", rr.LineStrips3D.from_fields(radii=[LIVE_BONE], colors=[LIVE]), static=True)
         rec.log(
             f"{stream}/world/path", rr.LineStrips3D.from_fields(radii=[0.008], colors=[(90, 110, 150)]), static=True
@@ -262,14 +278,14 @@ class RerunSink:
         ):
             rec.log(f"{stream}/series/{name}", rr.SeriesLines(colors=[colour], names=[name]), static=True)
         rec.log(f"{stream}/series/keyframe", rr.SeriesPoints(names=["keyframe"], marker_sizes=[6.0]), static=True)
-        if stream in self.streams:
+        rec.log(f"{stream}/series/cluster", rr.SeriesPoints(names=["cluster"], marker_sizes=[2.5]), static=True)
+        height = None
+        if stream in self.streams:  # a new instance or skeleton: same tab
             self._flush(stream)
-            old = self.streams[stream]
-            view = _StreamView(fps=fps, scale=metres_per_unit, pairs=bone_pairs(skeleton.parents), height=old.height)
-            view.clusters = old.clusters
-        else:
-            view = _StreamView(fps=fps, scale=metres_per_unit, pairs=bone_pairs(skeleton.parents))
-        self.streams[stream] = view
+            height = self.streams[stream].height
+        self.streams[stream] = _StreamView(
+            fps=fps, scale=metres_per_unit, pairs=bone_pairs(skeleton.parents), height=height
+        )
 
     def frames(
         self, stream: str, seq: np.ndarray, positions: np.ndarray, y: np.ndarray, labels: np.ndarray, pca_dims: int
@@ -282,6 +298,7 @@ class RerunSink:
         st.frames.append(
             _Frames(np.array(seq), np.array(positions, dtype=np.float32), y3, np.array(labels), float(pca_dims))
         )
+        st.buffered += len(seq)
         self._maybe_flush(stream)
 
     def timing(self, stream: str, seq: np.ndarray, latency_ms: np.ndarray, rate: float) -> None:
@@ -295,7 +312,7 @@ class RerunSink:
     def _maybe_flush(self, stream: str) -> None:
         now = time.perf_counter()
         st = self.streams[stream]
-        if now - st.flushed >= 1.0 / FLUSH_HZ or sum(len(b.seq) for b in st.frames) >= 4096:
+        if now - st.flushed >= 1.0 / FLUSH_HZ or st.buffered >= 4096:
             self.flush(stream)
             st.flushed = now
 
@@ -323,6 +340,7 @@ class RerunSink:
             labels = np.concatenate([b.labels for b in st.frames]).astype(int)
             dims = np.concatenate([np.full(len(b.seq), b.pca_dims) for b in st.frames])
             st.frames.clear()
+            st.buffered = 0
             n, j = positions.shape[:2]
             times = self._columns(seq, fps)
             ground = ground_point(positions)
@@ -341,7 +359,7 @@ class RerunSink:
             rec.send_columns(
                 f"{stream}/performer/bones",
                 indexes=times,
-                columns=rr.LineStrips3D.columns(strips=bones(local, st.pairs).reshape(-1, 2, 3)).partition(
+                columns=rr.LineStrips3D.columns(strips=segments(bones(local, st.pairs).reshape(-1, 2, 3))).partition(
                     np.full(n, b)
                 ),
             )
@@ -352,21 +370,15 @@ class RerunSink:
             st.last_pos = positions[-1]
             for name, values in (("motion_energy", energy), ("pca_dims", dims)):
                 rec.send_columns(f"{stream}/series/{name}", indexes=times, columns=rr.Scalars.columns(scalars=values))
-            # the cluster lanes: each cluster's frames at its id's height, in its colour
-            for c in np.unique(labels):
-                mine = labels == c
-                if c not in st.clusters:
-                    st.clusters.add(int(c))
-                    rec.log(
-                        f"{stream}/series/cluster/{c}",
-                        rr.SeriesPoints(colors=[cluster_colour(int(c))], names=[f"cluster {c}"], marker_sizes=[2.5]),
-                        static=True,
-                    )
-                rec.send_columns(
-                    f"{stream}/series/cluster/{c}",
-                    indexes=self._columns(seq[mine], fps),
-                    columns=rr.Scalars.columns(scalars=np.full(int(mine.sum()), float(c))),
-                )
+            # the cluster lanes: each frame at its cluster id's height, in that cluster's colour
+            rec.send_columns(
+                f"{stream}/series/cluster",
+                indexes=times,
+                columns=[
+                    *rr.Scalars.columns(scalars=labels.astype(float)),
+                    *rr.SeriesPoints.columns(colors=_CLUSTER_RGBA[labels % len(_CLUSTER_RGBA)]),
+                ],
+            )
             # snapshots: the pose space's recent frames and the current frame's trail, the floor path
             st.recent_y = np.concatenate([st.recent_y, y3])[-RECENT:]
             st.recent_label = np.concatenate([st.recent_label, labels])[-RECENT:]
@@ -447,38 +459,46 @@ class RerunSink:
             )
 
     def _ghosts(self, stream: str, st: _StreamView) -> None:
-        """The last GHOSTS keys where they happened: the current one in its cluster's colour, older
-        ones grey and fading (each re-logged at the current key, so the view never piles up)."""
-        rr = self.rr
-        recent = list(st.recent_keys)[-GHOSTS:][::-1]  # newest first
-        for age, key in enumerate(recent):
-            colour = cluster_colour(key.cluster) if age == 0 else fade(GHOST, age, GHOSTS)
-            self.rec.log(
-                f"{stream}/ghosts/{age}",
-                rr.LineStrips3D(
-                    bones(key.pose, st.pairs), radii=KEY_BONE if age == 0 else GHOST_BONE, colors=[colour]
-                ),
-            )
+        """The last GHOSTS keys where they happened, newest first: the current one in its cluster's
+        colour, older ones grey and fading; one entity re-logged at each key, so the view never piles up."""
+        recent = list(st.recent_keys)[-GHOSTS:][::-1]
+        b = len(st.pairs)
+        colours = [cluster_colour(recent[0].cluster)] + [fade(GHOST, age, GHOSTS) for age in range(1, len(recent))]
+        radii = [KEY_BONE] + [GHOST_BONE] * (len(recent) - 1)
+        self.rec.log(
+            f"{stream}/ghosts",
+            self.rr.LineStrips3D(
+                segments(bones(np.stack([k.pose for k in recent]), st.pairs).reshape(-1, 2, 3)),
+                colors=np.repeat(colours, b, axis=0),
+                radii=np.repeat(radii, b),
+            ),
+        )
 
     def _strip(self, stream: str, st: _StreamView) -> None:
-        """The film strip: the last STRIP key poses side by side, oldest first, each labelled."""
+        """The film strip: the last STRIP key poses side by side, oldest first, each in its cluster's
+        colour and labelled with its time and cluster (one entity for the bones, one for the labels)."""
         rr = self.rr
         keys = list(st.recent_keys)[-STRIP:]
         height = st.height or 1.7
         poses = strip_layout(np.stack([k.pose for k in keys]), STRIP_SPACING * height)
-        for slot, (key, pose) in enumerate(zip(keys, poses, strict=True)):
-            colour = cluster_colour(key.cluster)
-            self.rec.log(
-                f"{stream}/strip/{slot}/bones",
-                rr.LineStrips3D(bones(pose, st.pairs), radii=STRIP_BONE, colors=[colour]),
-            )
-            self.rec.log(
-                f"{stream}/strip/{slot}/label",
-                rr.Points3D(
-                    [[pose[0, 0], -0.08 * height, pose[0, 2]]],
-                    radii=0.01,
-                    colors=[colour],
-                    labels=[f"{key.time:.2f} s · cluster {key.cluster}"],
-                    show_labels=True,
-                ),
-            )
+        colours = [cluster_colour(k.cluster) for k in keys]
+        self.rec.log(
+            f"{stream}/strip/bones",
+            rr.LineStrips3D(
+                segments(bones(poses, st.pairs).reshape(-1, 2, 3)),
+                colors=np.repeat(colours, len(st.pairs), axis=0),
+                radii=STRIP_BONE,
+            ),
+        )
+        feet = np.zeros((len(keys), 3))
+        feet[:, 0], feet[:, 1] = poses[:, 0, 0], -0.08 * height
+        self.rec.log(
+            f"{stream}/strip/labels",
+            rr.Points3D(
+                feet,
+                radii=0.01,
+                colors=colours,
+                labels=[f"{k.time:.2f} s · cluster {k.cluster}" for k in keys],
+                show_labels=True,
+            ),
+        )

@@ -150,15 +150,27 @@ def bench_end_to_end(frames: int) -> bool:
 
 
 def bench_paced(seconds: float, rrd: str | None = None) -> bool:
+    """One replay paced at 120 Hz: per-frame latency; with ``rrd``, through the Rerun sink (off the
+    processing path, on its worker thread), and every frame read back from the saved recording."""
     mon = Monitoring(rrd)
-    m = mon.finish([mon.replay("--speed", "1", "--frames", str(int(seconds * 120)), "--stream", "paced")])
+    frames = int(seconds * 120)
+    m = mon.finish([mon.replay("--speed", "1", "--frames", str(frames), "--stream", "paced")])
     p50, p99 = m.latency.quantile(0.5), m.latency.quantile(0.99)
-    label = "with the Rerun sink (saving an .rrd)" if rrd else ""
+    measured = f"{p50 * 1e3:.3f} / {p99 * 1e3:.3f} ms"
+    if rrd is None:
+        return report(f"paced at 120 Hz, {seconds:g} s: latency p50 / p99", measured, "p99 <= 2 ms", p99 <= 0.002)
+    from rerun.chunk import RrdReader
+
+    logged = sum(
+        chunk.num_rows
+        for chunk in RrdReader(rrd).stream()
+        if chunk.entity_path == "/paced/performer/skeleton" and not chunk.is_static
+    )
     return report(
-        f"paced at 120 Hz, {seconds:g} s{', ' + label if label else ''}: latency p50 / p99",
-        f"{p50 * 1e3:.3f} / {p99 * 1e3:.3f} ms",
-        "" if rrd else "p99 <= 2 ms",
-        rrd is not None or p99 <= 0.002,
+        f"paced at 120 Hz, {seconds:g} s, with the Rerun sink (saving an .rrd): latency p50 / p99, frames in the .rrd",
+        f"{measured}, {logged:,} of {frames:,}",
+        "p99 <= 2 ms, every frame",
+        p99 <= 0.002 and logged == frames == m.counts.frames,
     )
 
 

@@ -1,0 +1,193 @@
+"""Screenshots of recordings in a real headless Rerun viewer, and how much each view shows.
+
+Used by the viewer tests and by ``make screenshots``, which writes the pictures in ``docs/img/``
+(the README shows them)::
+
+    python tests/screenshots.py OUT_DIR      # demo at three frames, compare, two performers
+
+The viewer is Rerun's own (``rerun.experimental.ViewerClient.spawn(headless=True)``, Mesa's
+software Vulkan): the recording is opened, the time set and paused, and the whole window or one
+view at a time saved as PNG. :func:`ink` is the share of a picture's pixels that are drawn
+content (coloured, or bright like the live skeleton and text) rather than the dark background
+and the dim floor grid: an empty view measures 0.
+"""
+
+from __future__ import annotations
+
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+KFM = str(Path(sys.executable).parent / "kfm")
+#: A view shows something when more than this share of its pixels is ink (an empty view: 0).
+INKED = 0.003
+
+
+def ink(png: Path | str) -> float:
+    """Share of pixels that are content: saturated (max - min channel > 50) or bright (> 170)."""
+    from PIL import Image
+
+    rgb = np.asarray(Image.open(png).convert("RGB"), dtype=int)
+    return float((((rgb.max(axis=2) - rgb.min(axis=2)) > 50) | (rgb.max(axis=2) > 170)).mean())
+
+
+@contextmanager
+def viewer():
+    """A headless Rerun viewer on a free loopback port, quit on exit."""
+    import rerun.experimental as rx
+
+    from stream.view.viewer import viewer_executable
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    client = rx.ViewerClient.spawn(
+        headless=True, port=port, hide_welcome_screen=True, executable_path=viewer_executable()
+    )
+    try:
+        yield client
+    finally:
+        client.quit()
+
+
+def show(client, rrd: Path | str, frame: int, settle: float = 20.0) -> None:
+    """Open ``rrd`` (if it is not the active recording yet), go to ``frame`` and wait until the
+    whole window has content (the viewer fetches chunks for about a second after opening)."""
+    state = client.get_state()
+    if not state.recordings:
+        client.open(str(rrd))
+    client.set_time("frame", sequence=frame, play_state="paused")
+    deadline = time.monotonic() + settle
+    with tempfile.TemporaryDirectory() as tmp:
+        shot = Path(tmp) / "settle.png"
+        last = -1.0
+        while time.monotonic() < deadline:
+            client.save_screenshot(str(shot))  # blocks until painted
+            now = ink(shot)
+            if now > INKED and abs(now - last) < 1e-4:  # drawn, and the same twice in a row
+                return
+            last = now
+        raise TimeoutError(f"{rrd}: the viewer drew nothing at frame {frame} within {settle:g} s")
+
+
+def views_ink(client, folder: Path) -> dict[str, float]:
+    """Each view on screen: its :func:`ink`, by ``"name @ origin"``, from a screenshot of that view
+    alone. Views in a tab that is not the active one are not on screen (the viewer says not found)."""
+    out = {}
+    for n, view in enumerate(client.get_state().views):
+        png = folder / f"view{n}.png"
+        try:
+            client.save_screenshot(str(png), view.view_id)
+        except ConnectionError as e:
+            if "not found" in str(e):
+                continue
+            raise
+        out[f"{view.name} @ {view.origin}"] = ink(png)
+    return out
+
+
+def save_small(src: Path, dst: Path, width: int = 1600) -> None:
+    """``src`` scaled to ``width`` and reduced to a 256-colour palette, for the docs."""
+    from PIL import Image
+
+    image = Image.open(src).convert("RGB")
+    image = image.resize((width, round(image.height * width / image.width)), Image.Resampling.LANCZOS)
+    image.quantize(colors=256, method=Image.Quantize.MEDIANCUT).save(dst, optimize=True)
+
+
+def recordings(folder: Path) -> dict[str, Path]:
+    """The demo, the comparison of a shipped clip, and two performers into one monitor, saved in
+    ``folder``: name -> .rrd."""
+    demo, cmp, two = folder / "demo.rrd", folder / "compare.rrd", folder / "two.rrd"
+    run = {"check": True, "capture_output": True, "timeout": 300}
+    subprocess.run([KFM, "demo", "--rerun", "save", str(demo)], **run)
+    clip = ROOT / "tests" / "data" / "cmu" / "16_15.amc"
+    subprocess.run([KFM, "compare", str(clip), "--rerun", "save", str(cmp)], **run)
+    two_performers(two)
+    return {"demo": demo, "compare": cmp, "two": two}
+
+
+def two_performers(path: Path) -> None:
+    """Two replays into one monitor whose Rerun sink saves to ``path``: the demo walk as ``alice``
+    and, as ``bob``, a Bandai Namco kick from the shared set (in a bare clone, the shipped CMU
+    trial, which is the demo's walk in another format)."""
+    import threading
+
+    import rerun as rr
+
+    from replay import load_motion
+    from replay.data import DEMO_CLIP
+    from replay.replayer import Replayer, ZmqSender
+    from stream.live.monitor import Monitor
+    from stream.server import ServerConfig, ServingThread
+    from stream.view.background import BackgroundSink
+    from stream.view.sink import RerunSink
+    from stream.view.viewer import close_recording
+
+    rec = rr.RecordingStream("kfm")
+    rec.save(str(path))
+    sink = BackgroundSink(RerunSink(rec))
+    serving = ServingThread(
+        Monitor(sink=sink), ServerConfig(zmq="tcp://127.0.0.1:0", events=None, until_end=True, stats_every=0)
+    )
+    bound = serving.start(60.0)
+    from conftest import DATA
+
+    kick = DATA / "bvh" / "bandai_1_kick_normal_001.bvh"
+    bob = kick if kick.is_file() else ROOT / "tests" / "data" / "cmu" / "16_15.amc"
+    clips = {"alice": load_motion(DEMO_CLIP), "bob": load_motion(bob)}
+    senders = {name: ZmqSender(bound["zmq"]) for name in clips}
+    for sender in senders.values():
+        assert sender.wait_for_subscriber(60.0)
+    threads = [
+        threading.Thread(target=Replayer(clips[name], senders[name], stream=name, speed=8.0).run) for name in clips
+    ]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(120.0)
+    for sender in senders.values():
+        sender.close()
+    assert serving.join(60.0), "the monitor did not see both streams end"
+    serving.stop()
+    sink.flush()
+    sink.send_blueprint()
+    sink.close()
+    assert close_recording(rec, 30.0)
+
+
+#: The pictures in docs/img: file -> (recording, frame).
+PICTURES = {
+    "demo_120.png": ("demo", 120),
+    "demo_300.png": ("demo", 300),
+    "demo_460.png": ("demo", 460),
+    "compare.png": ("compare", 300),
+    "two_performers.png": ("two", 300),
+}
+
+
+def main(out: Path) -> None:
+    out.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        folder = Path(tmp)
+        made = recordings(folder)
+        for name, (which, frame) in PICTURES.items():
+            with viewer() as client:
+                show(client, made[which], frame)
+                shot = folder / name
+                client.save_screenshot(str(shot))
+                inks = views_ink(client, folder)
+            save_small(shot, out / name)
+            empty = [v for v, share in inks.items() if share <= INKED]
+            print(f"{out / name}: {len(inks)} views, " + ("all drawn" if not empty else f"EMPTY: {empty}"))
+
+
+if __name__ == "__main__":
+    main(Path(sys.argv[1]) if len(sys.argv) > 1 else ROOT / "docs" / "img")
