@@ -91,7 +91,7 @@ def test_cli_folder_bad_file_json_and_plot(tmp_path):
     assert r.returncode == 2, r.stderr
     errors = [line for line in r.stderr.splitlines() if line.startswith("kfm: error:")]
     assert len(errors) == 1 and "broken.bvh" in errors[0]  # named, on one line; the others went on
-    assert "3/3" in r.stderr and "1 of 3 files failed" in r.stderr
+    assert "kfm evaluate: 3 clips: 2 computed, 0 reused, 1 failed" in r.stderr
     doc = json.loads(out.read_text())
     assert [c["file"].split("/")[-1] for c in doc["clips"]] == ["16_15.amc", "bandai_1_bow_normal_001.bvh"]
     assert doc["failed"][0]["file"].endswith("broken.bvh")

@@ -1,56 +1,18 @@
-"""``kfm evaluate PATH...``: every selector's keyframes against the exact optimum."""
+"""``kfm evaluate PATH...``: every selector's keyframes against the exact optimum, over a whole
+library in parallel (:mod:`stream.batch`)."""
 
 from __future__ import annotations
 
 import argparse
 import json
 import sys
-import time
-from collections.abc import Sequence
 from pathlib import Path
 
+from stream.cli.batching import add_batch_args, run_library
 from stream.cli.common import DEFAULTS, POSITIVE, POSITIVE_INT, UsageError, number_type
 from stream.live.config import ProcessorConfig
 
 __all__ = ["add_parser", "run"]
-
-
-def motion_files(paths: Sequence[str]) -> list[Path]:
-    """Files named, and the .bvh / .amc files under folders named, in sorted order."""
-    from replay.formats.load import MOTION_SUFFIXES
-
-    files: list[Path] = []
-    for p in map(Path, paths):
-        if p.is_dir():
-            found = sorted(f for f in p.rglob("*") if f.suffix.lower() in MOTION_SUFFIXES and f.is_file())
-            if not found:
-                raise UsageError(f"{p}: no .bvh or .amc files in this folder")
-            files += found
-        else:
-            files.append(p)  # a missing or unknown file is reported when it is read
-    return files
-
-
-class Progress:
-    """A bar over files on stderr (a line per file when stderr is not a terminal)."""
-
-    def __init__(self, total: int) -> None:
-        self.total, self.tty, self.t0 = total, sys.stderr.isatty(), time.perf_counter()
-
-    def show(self, done: int, name: str, step: str = "") -> None:
-        width = 24
-        bar = "#" * (width * done // max(self.total, 1))
-        line = f"[{bar:<{width}}] {done}/{self.total} {name} {step}"
-        if self.tty:
-            sys.stderr.write(f"\r{line[:100]:<100}")
-        elif not step:
-            sys.stderr.write(f"kfm evaluate: {line}\n")
-        sys.stderr.flush()
-
-    def close(self) -> None:
-        if self.tty:
-            sys.stderr.write("\n")
-        sys.stderr.write(f"kfm evaluate: {self.total} files in {time.perf_counter() - self.t0:.1f} s\n")
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -63,7 +25,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "(linear interpolation between keys), coverage, and the ratio to the exact optimum "
         "with as many keys. The stream methods run the live processor and pick their own count.",
     )
-    p.add_argument("paths", nargs="+", metavar="PATH", help="motion files or folders (searched for .bvh and .amc)")
+    p.add_argument(
+        "paths",
+        nargs="+",
+        metavar="PATH",
+        help="motion files, folders (searched for .bvh and .amc) or globs ('**' spans folders)",
+    )
     count = p.add_mutually_exclusive_group()
     count.add_argument("-k", type=POSITIVE_INT, help="keyframes per clip (default 5)")
     count.add_argument(
@@ -99,13 +66,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help=f"the stream method's --key-error (default {DEFAULTS.key_error:g})",
     )
     p.add_argument("-q", "--quiet", action="store_true", help="only the summary, not a table per clip")
+    add_batch_args(p)
     p.set_defaults(run=run)
 
 
 def run(args: argparse.Namespace) -> int:
-    from stream.evaluation.evaluate import METHODS, PLOT_RATIOS, evaluate_files
+    from stream.batch.report import evaluation_of
+    from stream.evaluation.evaluate import METHODS, PLOT_RATIOS
     from stream.evaluation.report import clip_table, plot_curves, summary_table
-    from stream.evaluation.results import ClipFailure, ClipResult
+    from stream.evaluation.results import ClipResult
 
     methods = [m for spec in args.methods for m in spec.split(",") if m] if args.methods else list(METHODS)
     unknown = [m for m in methods if m not in METHODS]
@@ -122,33 +91,26 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError("--plot needs matplotlib: pip install 'kfm[plot]' (make eval installs it)") from None
     if args.max_latency >= ProcessorConfig.max_span:
         raise UsageError(f"--max-latency must be under {ProcessorConfig.max_span:g} s, not {args.max_latency:g}")
-    stream_config = ProcessorConfig(max_latency=args.max_latency, key_error=args.key_error)
-    files = motion_files(args.paths)
-    progress = Progress(len(files))
+    settings = {
+        "k": args.k,
+        "ratio": args.ratio,
+        "methods": methods,
+        "curve_ratios": list(PLOT_RATIOS) if args.plot else [],
+        "max_latency": args.max_latency,
+        "key_error": args.key_error,
+    }
 
-    def on_clip(result: ClipResult | ClipFailure) -> None:
-        if isinstance(result, ClipFailure):
-            line = f"kfm: error: {result.error}"
-            print(f"\n{line}" if progress.tty else line, file=sys.stderr)
+    def on_clip(outcome) -> None:
+        if outcome.error is not None:
+            print(f"kfm: error: {outcome.error}", file=sys.stderr)
         elif not args.quiet and args.json != "-":  # with --json -, stdout is the JSON alone
+            result = ClipResult.from_json(outcome.result)
             print(clip_table(result.file, result), flush=True)
 
-    run = evaluate_files(
-        files,
-        k=args.k,
-        ratio=args.ratio,
-        methods=methods,
-        curve_ratios=PLOT_RATIOS if args.plot else (),
-        stream_config=stream_config,
-        on_method=progress.show,
-        on_clip=on_clip,
-    )
-    progress.show(len(files), "")
-    progress.close()
+    batch = run_library(args, "evaluate", settings, on_clip)
+    run = evaluation_of(batch)
     if run.clips and args.json != "-":
         print(summary_table(run.summary, len(run.clips)))
-    if run.failed:
-        print(f"kfm evaluate: {len(run.failed)} of {len(files)} files failed", file=sys.stderr)
     if args.json:
         text = json.dumps(run.to_json(), indent=1)
         if args.json == "-":

@@ -1,0 +1,83 @@
+"""What a worker does with one clip: read it by path and return the result as a JSON document.
+
+These run in dask workers (or in-process for ``--jobs 1``), so they take and return plain data:
+a path, the run's settings as a dict, and the document ``kfm extract --json`` / ``kfm evaluate
+--json`` write for one clip, or ``{"error": line}``. BLAS and OpenMP are held to one thread, in
+every process alike, so a clip gives the same numbers whichever process runs it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+__all__ = ["TASKS", "evaluate_clip", "extract_clip"]
+
+
+def _where() -> str:
+    """`` (on worker ADDRESS)`` inside a dask worker, else empty."""
+    try:
+        from distributed import get_worker
+
+        return f" (on worker {get_worker().address})"
+    except (ImportError, ValueError):
+        return ""
+
+
+def _guarded(work: Callable[[], dict[str, Any]], path: str) -> dict[str, Any]:
+    from threadpoolctl import threadpool_limits
+
+    from replay.errors import MocapFormatError
+
+    try:
+        with threadpool_limits(limits=1):
+            return {"result": work()}
+    except MocapFormatError as e:
+        return {"error": f"{e}{_where()}"}
+    except (ValueError, OSError) as e:
+        return {"error": f"{path}: {e}{_where()}"}
+
+
+def extract_clip(path: str, settings: dict[str, Any]) -> dict[str, Any]:
+    """The thesis' keyframes of one clip: ``settings`` k, features, seed."""
+
+    def work() -> dict[str, Any]:
+        from replay import load_motion
+        from stream.selection.clustering import extract_keyframes
+
+        m = load_motion(path)
+        if settings["k"] > m.n_frames:
+            raise ValueError(f"-k {settings['k']} is more than its {m.n_frames} frames")
+        keys = extract_keyframes(m, k=settings["k"], features=settings["features"], seed=settings["seed"])
+        return keys.to_json(path, m)
+
+    return _guarded(work, path)
+
+
+def evaluate_clip(path: str, settings: dict[str, Any]) -> dict[str, Any]:
+    """Every method of ``settings`` (k or ratio, methods, curve_ratios, max_latency, key_error)
+    on one clip, against the exact optimum."""
+
+    def work() -> dict[str, Any]:
+        from replay import load_motion
+        from stream.evaluation.evaluate import evaluate_motion
+        from stream.live.config import ProcessorConfig
+
+        config = ProcessorConfig(max_latency=settings["max_latency"], key_error=settings["key_error"])
+        result = evaluate_motion(
+            load_motion(path),
+            settings["k"],
+            settings["ratio"],
+            tuple(settings["methods"]),
+            tuple(settings["curve_ratios"]),
+            None,
+            config,
+            file=path,
+        )
+        return result.to_json()
+
+    return _guarded(work, path)
+
+
+#: The batch commands' tasks, by kind.
+TASKS: dict[str, Callable[[str, dict[str, Any]], dict[str, Any]]] = {"extract": extract_clip, "evaluate": evaluate_clip}
