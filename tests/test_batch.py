@@ -212,6 +212,8 @@ def test_a_real_dask_cluster_gives_the_same_results_even_when_a_worker_is_killed
     more.mkdir()
     for n in range(8):
         write_bvh(more / f"cut{n}.bvh", walk.frames(slice(20 * n, 20 * n + 260)))
+    broken = more / "broken.bvh"
+    broken.write_text("HIERARCHY\nROOT Hips\n{\n  OFFSET 0 0\n")
     clips = find_clips([str(library), str(more)])
     settings = {
         "k": 5,
@@ -222,7 +224,7 @@ def test_a_real_dask_cluster_gives_the_same_results_even_when_a_worker_is_killed
         "key_error": 0.01,
     }
     alone = run_batch("evaluate", clips, settings, jobs=1)
-    assert not alone.failed
+    assert [o.clip.path.name for o in alone.failed] == ["broken.bvh"]
     seen: list[str] = []
 
     def on_outcome(outcome) -> None:
@@ -234,9 +236,16 @@ def test_a_real_dask_cluster_gives_the_same_results_even_when_a_worker_is_killed
     run = run_batch("evaluate", clips, settings, out=out, scheduler=cluster.address, on_outcome=on_outcome)
     assert cluster.workers[0].poll() is not None and cluster.workers[1].poll() is None
     assert sorted(seen) == sorted(c.name for c in clips)  # every clip exactly once
-    assert not run.failed and run.engine == f"the dask cluster at {cluster.address}" and run.workers == 2
+    assert run.engine == f"the dask cluster at {cluster.address}" and run.workers == 2
     assert [o.result for o in run.outcomes] == [o.result for o in alone.outcomes]  # field by field
-    assert len(results(out)) == len(clips)
+    # the broken clip: the same line as in this process, saying which worker read it
+    (failed,) = run.failed
+    assert failed.error.startswith(alone.failed[0].error + " (on worker tcp://127.0.0.1:")
+    assert len(results(out)) == len(clips) - 1
+    # resumed on the cluster: every good clip reused, the broken one tried again
+    again = run_batch("evaluate", clips, settings, out=out, scheduler=cluster.address)
+    assert again.counts == {"clips": len(clips), "computed": 0, "reused": len(clips) - 1, "failed": 1}
+    assert [o.result for o in again.outcomes] == [o.result for o in alone.outcomes]
     assert "Remove worker" in cluster.log("scheduler")  # the scheduler saw it go, and rescheduled its work
     # long clips first: the first to finish was among the longest
     frames = {c.name: c.frames for c in clips}
@@ -253,3 +262,30 @@ def test_a_worker_that_cannot_open_a_path_says_which_worker_in_one_line(cluster)
         doc = client.submit(extract_clip, "/nowhere/walk.bvh", {"k": 3, "features": "lri", "seed": 0}).result(TIMEOUT)
     assert doc["error"].startswith("/nowhere/walk.bvh: no such file (on worker tcp://127.0.0.1:")
     assert "\n" not in doc["error"] and np.isscalar(doc["error"])
+
+
+def test_the_progress_bar_counts_clips_estimates_the_rest_and_stays_quiet_when_piped():
+    import io
+
+    from stream.batch.progress import ProgressBar, clock
+
+    class Terminal(io.StringIO):
+        def isatty(self) -> bool:
+            return True
+
+    term = Terminal()
+    bar = ProgressBar(4, stream=term, width=8)
+    bar.t0 -= 10.0  # ten seconds in
+    bar.advance(skipped=True)  # reused: done at once, not in the estimate
+    assert bar.line() == "[##      ] 1/4 clips  0:10 elapsed  estimating"
+    bar.advance()
+    assert bar.line() == "[####    ] 2/4 clips  0:10 elapsed  ~0:20 left"  # 10 s for one computed clip, two left
+    bar.advance()
+    bar.advance()
+    assert bar.line().endswith("4/4 clips  0:10 elapsed") and term.getvalue().count("\r") == 4
+    piped = io.StringIO()
+    quiet = ProgressBar(3, stream=piped)
+    quiet.advance()
+    quiet.close()
+    assert piped.getvalue() == ""
+    assert (clock(62), clock(3723)) == ("1:02", "1:02:03")

@@ -83,7 +83,7 @@ def _imports(path: Path) -> set[str]:
 
 
 # what each sub-package may not import (the data flow: replay -> features -> selection -> live -> adapters)
-ADAPTERS = ("stream.sources", "stream.sinks", "stream.view", "stream.cli", "stream.server")
+ADAPTERS = ("stream.sources", "stream.sinks", "stream.view", "stream.cli", "stream.server", "stream.batch")
 FORBIDDEN = {
     "replay": ("stream",),
     "stream/features": ("stream.selection", "stream.live", "stream.evaluation", *ADAPTERS),
@@ -92,9 +92,11 @@ FORBIDDEN = {
     "stream/evaluation": ADAPTERS,
     "stream/sources": ("stream.sinks", "stream.view", "stream.cli"),
     "stream/sinks": ("stream.sources", "stream.view", "stream.cli"),
+    # library runs: evaluation and extraction on workers; no live adapters, no viewer, no command line
+    "stream/batch": ("stream.sources", "stream.sinks", "stream.view", "stream.cli", "stream.server"),
 }
 # and no socket library or viewer in the math and the sans-IO core
-NO_IO = ("zmq", "pythonosc", "rerun", "socket")
+NO_IO = ("zmq", "pythonosc", "rerun", "socket", "distributed", "dask")
 for pure in ("stream/features", "stream/selection", "stream/live", "stream/evaluation"):
     FORBIDDEN[pure] += NO_IO
 

@@ -158,19 +158,26 @@ def _outcome(clip: Clip, doc: dict[str, Any]) -> ClipOutcome:
 def _run_on_dask(task, todo: list[Clip], settings, jobs: int, scheduler: str | None, finish) -> tuple[str, int]:
     """Submit every clip to a dask cluster (a local one of ``jobs`` processes, or ``scheduler``'s)
     and hand each outcome to ``finish`` as it completes; returns how the run was described."""
+    import dask
     from distributed import Client, LocalCluster, as_completed
 
     cluster = None
     try:
         if scheduler is None:
-            cluster = LocalCluster(
-                n_workers=min(jobs, len(todo)),
-                threads_per_worker=1,
-                processes=True,
-                host="127.0.0.1",
-                dashboard_address=None,
-                silence_logs=logging.ERROR,
-            )
+            # dask's nanny sets MALLOC_TRIM_THRESHOLD_ in its workers, which turns off glibc's adaptive
+            # mmap threshold: every large temporary array is then mapped and unmapped, and the shared
+            # set's evaluation took 56 s on two workers instead of 43 s. The one-thread BLAS settings stay.
+            environ = dict(dask.config.get("distributed.nanny.pre-spawn-environ"))
+            environ.pop("MALLOC_TRIM_THRESHOLD_", None)
+            with dask.config.set({"distributed.nanny.pre-spawn-environ": environ}):
+                cluster = LocalCluster(
+                    n_workers=min(jobs, len(todo)),
+                    threads_per_worker=1,
+                    processes=True,
+                    host="127.0.0.1",
+                    dashboard_address=None,
+                    silence_logs=logging.ERROR,
+                )
             client = Client(cluster)
             engine = f"a local cluster of {len(cluster.workers)} processes"
         else:

@@ -25,12 +25,11 @@ def _where() -> str:
 
 
 def _guarded(work: Callable[[], dict[str, Any]], path: str) -> dict[str, Any]:
-    from threadpoolctl import threadpool_limits
-
     from replay.errors import MocapFormatError
+    from stream.live.model import one_thread
 
     try:
-        with threadpool_limits(limits=1):
+        with one_thread():
             return {"result": work()}
     except MocapFormatError as e:
         return {"error": f"{e}{_where()}"}

@@ -27,7 +27,7 @@ from numpy.typing import NDArray
 
 from stream.features.reduction import components_for, scale_of
 
-__all__ = ["OnlineModel", "RunningMoments", "warm_up"]
+__all__ = ["OnlineModel", "RunningMoments", "one_thread", "warm_up"]
 
 _CONTROLLER: list[Any] = []
 
@@ -35,12 +35,13 @@ _CONTROLLER: list[Any] = []
 def warm_up() -> None:
     """Import scikit-learn and set up the thread controller now (about a second), so
     that the first refit of a live stream does not stall it."""
-    _one_thread()
+    one_thread()
 
 
-def _one_thread() -> Any:
-    """BLAS and OpenMP on one thread while the model learns: the matrices are small,
-    and on two cores threads made refits four times slower (4,400 vs 18,000 frames/s)."""
+def one_thread() -> Any:
+    """BLAS and OpenMP on one thread while the model learns (a context manager): the matrices
+    are small, and on two cores threads made refits four times slower (4,400 vs 18,000 frames/s).
+    One controller per process, made once: making one inspects every loaded library."""
     if not _CONTROLLER:
         # load the libraries first: a controller only knows the thread pools loaded before it
         import sklearn.cluster  # noqa: F401
@@ -116,7 +117,7 @@ class OnlineModel:
         import sklearn
 
         # the rows are finite and the parameters fixed: skip scikit-learn's per-call validation
-        with _one_thread(), sklearn.config_context(assume_finite=True, skip_parameter_validation=True):
+        with one_thread(), sklearn.config_context(assume_finite=True, skip_parameter_validation=True):
             self._learn(rows)
 
     def _learn(self, rows: NDArray) -> None:
