@@ -184,6 +184,31 @@ def close_recording(rec, timeout: float = CLOSE_TIMEOUT) -> bool:
     return bool(ok)
 
 
+def _connect(rec, url: str, bp) -> None:
+    """``rec.connect_grpc(url)`` within :data:`START_TIMEOUT`. It is native code and, against a
+    viewer that accepts the connection and never answers, it was once seen to block for good:
+    then no signal handler runs either. It runs in a thread; ViewerUnavailable when it has not
+    returned in time (the thread is left behind, a daemon)."""
+    import threading
+
+    done = threading.Event()
+    failed: list[BaseException] = []
+
+    def connect() -> None:
+        try:
+            rec.connect_grpc(url, default_blueprint=bp)
+        except BaseException as e:  # reported in the caller's thread
+            failed.append(e)
+        finally:
+            done.set()
+
+    threading.Thread(target=connect, name="rerun-connect", daemon=True).start()
+    if not done.wait(START_TIMEOUT):
+        raise ViewerUnavailable(f"the viewer at {url} did not take the connection within {START_TIMEOUT:g} s")
+    if failed:
+        raise failed[0]
+
+
 def open_recording(mode: str, arg: str | None = None, application_id: str = "kfm", blueprint_streams=None):
     """A ``RecordingStream`` for ``--rerun MODE [ARG]`` (None for ``none``), and a line saying where it goes.
 
@@ -217,7 +242,7 @@ def open_recording(mode: str, arg: str | None = None, application_id: str = "kfm
         if not _listening(host, port, timeout=1.0):
             raise ViewerUnavailable(f"no Rerun viewer listening at {url}")
         rec = rr.RecordingStream(application_id)
-        rec.connect_grpc(url, default_blueprint=bp)
+        _connect(rec, url, bp)
         return rec, f"rerun: connected to {url}"
     if mode == "spawn":
         port = _port(arg, "spawn")
@@ -228,7 +253,7 @@ def open_recording(mode: str, arg: str | None = None, application_id: str = "kfm
             _wait_listening("127.0.0.1", port, START_TIMEOUT, viewer)
         url = f"rerun+http://127.0.0.1:{port}/proxy"
         rec = rr.RecordingStream(application_id)
-        rec.connect_grpc(url, default_blueprint=bp)
+        _connect(rec, url, bp)
         return rec, f"rerun: viewer at {url}"
     # serve: rr.serve_web_viewer binds every interface; the rerun CLI takes --bind, so it hosts both the gRPC
     # server and the web viewer on 127.0.0.1, and the recording streams to it
@@ -244,7 +269,7 @@ def open_recording(mode: str, arg: str | None = None, application_id: str = "kfm
     _wait_listening("127.0.0.1", port, START_TIMEOUT, server)
     url = f"rerun+http://127.0.0.1:{port}/proxy"
     rec = rr.RecordingStream(application_id)
-    rec.connect_grpc(url, default_blueprint=bp)
+    _connect(rec, url, bp)
     return rec, (
         f"rerun: serving {url}; web viewer at http://127.0.0.1:{WEB_VIEWER_PORT}/?url={url} (until this process ends)"
     )
