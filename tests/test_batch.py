@@ -128,6 +128,9 @@ def test_a_broken_clip_is_one_line_in_the_summary_and_the_others_go_on(library, 
 
 
 def test_library_flags_are_checked(library, tmp_path):
+    (tmp_path / "a-file").write_text("")
+    r = kfm("extract", library, "--out", tmp_path / "a-file")
+    assert r.returncode == 2 and f"--out {tmp_path / 'a-file'}: cannot make the folder" in r.stderr
     r = kfm("extract", library, "--json", tmp_path / "x.json")
     assert r.returncode == 2 and "--json is for one file" in r.stderr
     r = kfm("extract", library, "--force")

@@ -92,7 +92,10 @@ def run_batch(
     def finish(outcome: ClipOutcome) -> None:
         outcomes[outcome.clip.name] = outcome
         if store is not None and outcome.result is not None and not outcome.reused:
-            store.write(outcome.clip, contents[outcome.clip.name], outcome.result)
+            try:
+                store.write(outcome.clip, contents[outcome.clip.name], outcome.result)
+            except OSError as e:  # a full disk, a folder made read-only: the run cannot keep its results
+                raise ValueError(f"--out {out}: cannot write {store.path(outcome.clip)} ({e.strerror or e})") from None
         if progress is not None:
             progress.clear()
         if on_outcome is not None:
