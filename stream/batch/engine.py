@@ -63,6 +63,7 @@ class BatchRun:
     engine: str  # "this process", "local cluster of N processes", or the scheduler's address
     workers: int = 1
     counts: dict[str, int] = field(default_factory=dict)
+    store: ResultStore | None = None  # the --out folder the results went to
 
     @property
     def failed(self) -> list[ClipOutcome]:
@@ -129,7 +130,7 @@ def run_batch(
         "reused": sum(1 for o in ordered if o.reused),
         "failed": sum(1 for o in ordered if o.error is not None),
     }
-    return BatchRun(kind, settings, ordered, time.monotonic() - t0, engine, workers, counts)
+    return BatchRun(kind, settings, ordered, time.monotonic() - t0, engine, workers, counts, store)
 
 
 def _reachable(scheduler: str) -> None:

@@ -15,7 +15,7 @@ from pathlib import Path
 from replay.errors import MocapFormatError
 from replay.formats.load import MOTION_SUFFIXES, find_asf
 
-__all__ = ["Clip", "content_hash", "find_clips", "frame_count"]
+__all__ = ["Clip", "content_hash", "find_clips", "frame_count", "is_glob"]
 
 _GLOB = re.compile(r"[*?\[]")
 
@@ -44,7 +44,7 @@ def find_clips(paths: Sequence[str]) -> list[Clip]:
             if not found:
                 raise ValueError(f"{p}: no .bvh or .amc files in this folder")
             files += found
-        elif _GLOB.search(p) and not path.exists():
+        elif is_glob(p):
             matched = sorted(Path(f) for f in glob.glob(p, recursive=True) if Path(f).suffix.lower() in MOTION_SUFFIXES)
             if not matched:
                 raise ValueError(f"{p}: no .bvh or .amc files match")
@@ -61,6 +61,11 @@ def find_clips(paths: Sequence[str]) -> list[Clip]:
         tag = hashlib.sha1(os.fsencode(resolved)).hexdigest()[:10]
         clips.append(Clip(path=f, name=f"{f.stem}-{tag}", frames=frame_count(f)))
     return clips
+
+
+def is_glob(p: str) -> bool:
+    """Whether ``p`` is a pattern (``*``, ``?`` or ``[``) rather than a path that is there."""
+    return bool(_GLOB.search(p)) and not Path(p).exists()
 
 
 def frame_count(path: Path) -> int:

@@ -54,7 +54,6 @@ def run_library(
     from stream.batch.library import find_clips
     from stream.batch.progress import ProgressBar
     from stream.batch.report import summary_of, table_of
-    from stream.batch.store import ResultStore
 
     if args.force and args.out is None:
         raise UsageError("--force redoes the results in --out DIR; name the folder")
@@ -81,10 +80,12 @@ def run_library(
     finally:
         bar.close()
     wrote = ""
-    if args.out is not None:
-        store = ResultStore(Path(args.out), kind, settings)
-        summary = store.write_summary(summary_of(run))
-        table = store.write_table(*table_of(run))
+    if run.store is not None:
+        try:
+            summary = run.store.write_summary(summary_of(run))
+            table = run.store.write_table(*table_of(run))
+        except OSError as e:
+            raise UsageError(f"--out {args.out}: cannot write the summary ({e.strerror or e})") from None
         wrote = f"; wrote {summary} and {table}"
     c = run.counts
     print(

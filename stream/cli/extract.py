@@ -36,8 +36,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    one = Path(args.file)
-    if args.more or batch_requested(args) or one.is_dir() or (not one.exists() and any(c in args.file for c in "*?[")):
+    from stream.batch.library import is_glob
+
+    if args.more or batch_requested(args) or Path(args.file).is_dir() or is_glob(args.file):
         return run_many(args)
     m = load(args)
     if args.k > m.n_frames:
