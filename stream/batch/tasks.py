@@ -25,12 +25,13 @@ def _where() -> str:
 
 
 def _guarded(work: Callable[[], dict[str, Any]], path: str) -> dict[str, Any]:
+    """``work()``'s document, under one BLAS thread; what it raises on bad input as ``{"error": line}``."""
     from replay.errors import MocapFormatError
     from stream.live.model import one_thread
 
     try:
         with one_thread():
-            return {"result": work()}
+            return work()
     except MocapFormatError as e:
         return {"error": f"{e}{_where()}"}
     except (ValueError, OSError) as e:
@@ -48,7 +49,7 @@ def extract_clip(path: str, settings: dict[str, Any]) -> dict[str, Any]:
         if settings["k"] > m.n_frames:
             raise ValueError(f"-k {settings['k']} is more than its {m.n_frames} frames")
         keys = extract_keyframes(m, k=settings["k"], features=settings["features"], seed=settings["seed"])
-        return keys.to_json(path, m)
+        return {"result": keys.to_json(path, m)}
 
     return _guarded(work, path)
 
@@ -58,22 +59,17 @@ def evaluate_clip(path: str, settings: dict[str, Any]) -> dict[str, Any]:
     on one clip, against the exact optimum."""
 
     def work() -> dict[str, Any]:
-        from replay import load_motion
-        from stream.evaluation.evaluate import evaluate_motion
+        from stream.evaluation.evaluate import evaluate_file
+        from stream.evaluation.results import ClipFailure
         from stream.live.config import ProcessorConfig
 
         config = ProcessorConfig(max_latency=settings["max_latency"], key_error=settings["key_error"])
-        result = evaluate_motion(
-            load_motion(path),
-            settings["k"],
-            settings["ratio"],
-            tuple(settings["methods"]),
-            tuple(settings["curve_ratios"]),
-            None,
-            config,
-            file=path,
+        result = evaluate_file(
+            path, settings["k"], settings["ratio"], settings["methods"], settings["curve_ratios"], config
         )
-        return result.to_json()
+        if isinstance(result, ClipFailure):
+            return {"error": f"{result.error}{_where()}"}
+        return {"result": result.to_json()}
 
     return _guarded(work, path)
 

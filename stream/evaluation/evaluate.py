@@ -57,6 +57,7 @@ __all__ = [
     "METHODS",
     "PLOT_RATIOS",
     "STREAM_METHODS",
+    "evaluate_file",
     "evaluate_files",
     "evaluate_motion",
     "select",
@@ -216,6 +217,25 @@ def summarize(clips: Iterable[ClipResult]) -> dict[str, MethodSummary]:
     return summary
 
 
+def evaluate_file(
+    path: str | os.PathLike,
+    k: int | None,
+    ratio: float | None,
+    methods: Iterable[str],
+    curve_ratios: Iterable[float],
+    stream_config: ProcessorConfig | None = None,
+    on_method: Callable[[str], None] | None = None,
+) -> ClipResult | ClipFailure:
+    """:func:`evaluate_motion` on the file at ``path``; a file that cannot be read or evaluated is a
+    :class:`~stream.evaluation.results.ClipFailure` with its one line (the reader's, or the path and
+    the reason)."""
+    name = os.fspath(path)
+    try:
+        return evaluate_motion(load_motion(path), k, ratio, methods, curve_ratios, on_method, stream_config, file=name)
+    except (MocapFormatError, ValueError) as e:
+        return ClipFailure(name, str(e) if isinstance(e, MocapFormatError) else f"{name}: {e}")
+
+
 def evaluate_files(
     files: Iterable[str | os.PathLike],
     k: int | None = 5,
@@ -244,15 +264,11 @@ def evaluate_files(
             base = os.path.basename(name)
             on_method(i, base, "")
             report = functools.partial(on_method, i, base)
-        try:
-            result = evaluate_motion(load_motion(f), k, ratio, methods, curve_ratios, report, config, file=name)
-        except (MocapFormatError, ValueError) as e:
-            failure = ClipFailure(name, str(e) if isinstance(e, MocapFormatError) else f"{name}: {e}")
-            failed.append(failure)
-            if on_clip is not None:
-                on_clip(failure)
-            continue
-        clips.append(result)
+        result = evaluate_file(f, k, ratio, methods, curve_ratios, config, report)
+        if isinstance(result, ClipFailure):
+            failed.append(result)
+        else:
+            clips.append(result)
         if on_clip is not None:
             on_clip(result)
     return Evaluation(
