@@ -13,7 +13,7 @@ Entity tree (metres, +Y up; ``<set>`` is ``lri``, ``original`` or ``cartesian``)
     <set>/performer            Transform3D: the root's ground point, every frame
     <set>/performer/skeleton   Points3D joints, relative to it; <set>/performer/bones the bones
     path                       the original's root path on the floor (static)
-    <set>/strip/<i>/bones      keyframe i of the set (lri, cartesian), static, and <set>/strip/<i>/label
+    <set>/strip/bones          the set's keyframes (lri, cartesian) side by side, static, and <set>/strip/labels
     <set>/strip/now            a bar on the floor under the key being held, every frame
     <set>/keys                 TextDocument: the set's frames and PCA dimension (also the strip's title)
 """
@@ -25,7 +25,7 @@ import numpy as np
 from replay.skeleton import Motion
 from stream.selection.clustering import Keyframes
 from stream.view.figures import LIVE, bone_pairs, bones, ground_point, height_of, strip_layout
-from stream.view.sink import segments
+from stream.view.sink import segments, strip_figure
 
 __all__ = ["COLOURS", "log_comparison"]
 
@@ -81,23 +81,10 @@ def log_comparison(
     for name, keys in sets.items():
         colour = COLOURS[name]
         strip = strip_layout(metres[keys.indices], SPACING * h)
-        for i, (pose, frame, cluster) in enumerate(zip(strip, keys.indices, keys.clusters, strict=True)):
-            rec.log(
-                f"{name}/strip/{i}/bones",
-                rr.LineStrips3D(bones(pose, pairs), radii=0.016, colors=[colour]),
-                static=True,
-            )
-            rec.log(
-                f"{name}/strip/{i}/label",
-                rr.Points3D(
-                    [[pose[0, 0], -0.08 * h, 0.0]],
-                    radii=0.01,
-                    colors=[colour],
-                    labels=[f"{frame / motion.fps:.2f} s · cluster {cluster}"],
-                    show_labels=True,
-                ),
-                static=True,
-            )
+        labels = [f"{f / motion.fps:.2f} s · cluster {c}" for f, c in zip(keys.indices, keys.clusters, strict=True)]
+        figure, names = strip_figure(rr, strip, pairs, [colour] * len(strip), labels, h)
+        rec.log(f"{name}/strip/bones", figure, static=True)
+        rec.log(f"{name}/strip/labels", names, static=True)
         x = held[name] * SPACING * h  # a bar on the floor under the key being held
         bar = np.zeros((n, 2, 3))
         bar[:, 0, 0], bar[:, 1, 0] = x - 0.3 * h, x + 0.3 * h

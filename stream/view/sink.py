@@ -59,7 +59,7 @@ from stream.view.figures import (
     strip_layout,
 )
 
-__all__ = ["GHOSTS", "STRIP", "RerunSink", "blueprint", "cluster_colours", "segments"]
+__all__ = ["GHOSTS", "STRIP", "RerunSink", "blueprint", "cluster_colours", "segments", "strip_figure"]
 
 TRAIL = 24  # frames in the pose-space trail
 FLUSH_HZ = 30.0  # buffered frames go out at most this often (every frame is logged; snapshots decimate)
@@ -171,6 +171,20 @@ def segments(strips: np.ndarray) -> Any:
     points = Vec3DBatch(np.ascontiguousarray(strips, dtype=np.float32).reshape(-1, 3)).as_arrow_array()
     offsets = pa.array(np.arange(0, 2 * n + 1, 2, dtype=np.int32))
     return pa.ListArray.from_arrays(offsets, points, type=LineStrip3DBatch._ARROW_DATATYPE)
+
+
+def strip_figure(rr, poses: np.ndarray, pairs: np.ndarray, colours: list, labels: list[str], height: float):
+    """A film strip as two archetypes: the bones of ``poses`` (m, J, 3), laid out already
+    (:func:`~stream.view.figures.strip_layout`), each pose in its colour, and a label under each.
+    ``height``: the performer's, in metres."""
+    lines = rr.LineStrips3D(
+        segments(bones(poses, pairs).reshape(-1, 2, 3)),
+        colors=np.repeat(colours, len(pairs), axis=0),
+        radii=STRIP_BONE,
+    )
+    feet = np.zeros((len(poses), 3))
+    feet[:, 0], feet[:, 1] = poses[:, 0, 0], -0.08 * height
+    return lines, rr.Points3D(feet, radii=0.01, colors=colours, labels=labels, show_labels=True)
 
 
 class _Frames(NamedTuple):
@@ -482,23 +496,7 @@ class RerunSink:
         height = st.height or 1.7
         poses = strip_layout(np.stack([k.pose for k in keys]), STRIP_SPACING * height)
         colours = [cluster_colour(k.cluster) for k in keys]
-        self.rec.log(
-            f"{stream}/strip/bones",
-            rr.LineStrips3D(
-                segments(bones(poses, st.pairs).reshape(-1, 2, 3)),
-                colors=np.repeat(colours, len(st.pairs), axis=0),
-                radii=STRIP_BONE,
-            ),
-        )
-        feet = np.zeros((len(keys), 3))
-        feet[:, 0], feet[:, 1] = poses[:, 0, 0], -0.08 * height
-        self.rec.log(
-            f"{stream}/strip/labels",
-            rr.Points3D(
-                feet,
-                radii=0.01,
-                colors=colours,
-                labels=[f"{k.time:.2f} s · cluster {k.cluster}" for k in keys],
-                show_labels=True,
-            ),
-        )
+        labels = [f"{k.time:.2f} s · cluster {k.cluster}" for k in keys]
+        figure, names = strip_figure(rr, poses, st.pairs, colours, labels, height)
+        self.rec.log(f"{stream}/strip/bones", figure)
+        self.rec.log(f"{stream}/strip/labels", names)
