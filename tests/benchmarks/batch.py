@@ -45,8 +45,8 @@ def timed(*args: str) -> tuple[float, subprocess.CompletedProcess]:
 def bench_shared_set(folder: Path) -> bool:
     with tempfile.TemporaryDirectory() as tmp:
         one, two = Path(tmp) / "one.json", Path(tmp) / "two.json"
-        t1, r1 = timed("evaluate", str(DATA), "--ratio", "0.05", "--jobs", "1", "-q", "--json", str(one))
-        t2, r2 = timed("evaluate", str(DATA), "--ratio", "0.05", "--jobs", "2", "-q", "--json", str(two))
+        t1, r1 = timed("evaluate", str(folder), "--ratio", "0.05", "--jobs", "1", "-q", "--json", str(one))
+        t2, r2 = timed("evaluate", str(folder), "--ratio", "0.05", "--jobs", "2", "-q", "--json", str(two))
         if r1.returncode or r2.returncode:
             print(r1.stderr[-2000:], r2.stderr[-2000:], file=sys.stderr)
             return report("kfm evaluate on the shared set", "failed", "", False)
