@@ -71,6 +71,7 @@ POSITIVE_INT = number_type(int, 1, what="a whole number of at least 1")
 POSITIVE = number_type(float, 0.0, low_open=True, what="a positive number")
 NON_NEGATIVE = number_type(float, 0.0, what="0 or a positive number")
 SEED = number_type(int, 0, 2**32 - 1, what="a whole number from 0 to 4294967295")
+FRACTION = number_type(float, 0.0, 1.0, low_open=True, what="a fraction in (0, 1]")
 PORT = number_type(int, 0, 65535, what="a port from 0 (any free one) to 65535")
 FPS = number_type(float, MIN_FPS, MAX_FPS, what=f"a frame rate from {MIN_FPS:g} to {MAX_FPS:g} Hz")
 

@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 from stream.cli.batching import add_batch_args, run_library
-from stream.cli.common import DEFAULTS, POSITIVE, POSITIVE_INT, UsageError, number_type
+from stream.cli.common import DEFAULTS, FRACTION, POSITIVE, POSITIVE_INT, UsageError
 from stream.live.config import ProcessorConfig
 
 __all__ = ["add_parser", "run"]
@@ -35,7 +35,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     count.add_argument("-k", type=POSITIVE_INT, help="keyframes per clip (default 5)")
     count.add_argument(
         "--ratio",
-        type=number_type(float, 0.0, 1.0, low_open=True, what="a fraction in (0, 1]"),
+        type=FRACTION,
         metavar="R",
         help="keyframes as a fraction of each clip's frames (instead of -k), e.g. 0.05",
     )

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from stream.cli.common import POSITIVE_INT, UsageError, add_motion_args, load, number_type
+from stream.cli.common import FRACTION, POSITIVE_INT, UsageError, add_motion_args, load
 
 __all__ = ["add_parser", "keys_from_file", "run"]
 
@@ -39,7 +39,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     count.add_argument("-k", type=POSITIVE_INT, help="keyframes for --selector (default: 5%% of the frames)")
     count.add_argument(
         "--ratio",
-        type=number_type(float, 0.0, 1.0, low_open=True, what="a fraction in (0, 1]"),
+        type=FRACTION,
         metavar="R",
         help="keyframes for --selector as a fraction of the frames",
     )
