@@ -149,8 +149,13 @@ def two_performers(path: Path) -> None:
     threads = [
         threading.Thread(target=Replayer(clips[name], senders[name], stream=name, speed=8.0).run) for name in clips
     ]
-    for t in threads:
-        t.start()
+    # bob starts once the monitor has alice, so bob is the newer stream, whose tab the view shows
+    threads[0].start()
+    deadline = time.monotonic() + 60.0
+    while "alice" not in serving.monitor.streams:
+        assert time.monotonic() < deadline, "the monitor never saw alice"
+        time.sleep(0.01)
+    threads[1].start()
     for t in threads:
         t.join(120.0)
     for sender in senders.values():
