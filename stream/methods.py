@@ -50,16 +50,20 @@ def get(name: str) -> Method:
         raise ValueError(f"unknown method {name!r}; expected one of {', '.join(REGISTRY)}") from None
 
 
-def stream_keys(motion: Motion, selector: str = "error", config=None) -> NDArray:
+def stream_keys(motion: Motion, selector: str = "error", config=None, commit_rule: str | None = None) -> NDArray:
     """The keyframes the live processor emits on ``motion`` fed in one go (the events do
     not depend on batching), with ``config`` (a :class:`~stream.live.processor.ProcessorConfig`,
-    default the defaults) and ``selector``."""
+    default the defaults), ``selector`` and, if given, the error selector's ``commit_rule``."""
+    from stream.live.events import KeyframeEvent
     from stream.live.processor import KeyframeProcessor, ProcessorConfig
 
-    config = replace(config or ProcessorConfig(), selector=selector)
+    # candidates do not change the committed keys
+    config = replace(config or ProcessorConfig(), selector=selector, candidates=False)
+    if commit_rule is not None:
+        config = replace(config, commit_rule=commit_rule)
     proc = KeyframeProcessor(motion.skeleton, motion.fps, config=config)
     events = proc.learn_many(motion.positions) + proc.flush()
-    return np.unique(np.array([e.seq for e in events], dtype=np.intp))
+    return np.unique(np.array([e.seq for e in events if isinstance(e, KeyframeEvent)], dtype=np.intp))
 
 
 def _thesis(features: str) -> Pick:
@@ -78,6 +82,14 @@ register(Method("minimax", lambda m, k, j, c: minimax(m.positions[:, j], k), sum
 register(Method("thesis-lri", _thesis("lri"), summary="the thesis pipeline on LRI features"))
 register(Method("thesis-cartesian", _thesis("cartesian"), summary="the thesis pipeline on Cartesian positions"))
 register(Method("stream", lambda m, k, j, c: stream_keys(m, "error", c), live=True, summary="live, error selector"))
+register(
+    Method(
+        "stream-newest",
+        lambda m, k, j, c: stream_keys(m, "error", c, "newest"),
+        live=True,
+        summary="live, error selector, the earlier commit rule",
+    )
+)
 register(
     Method("stream-thesis", lambda m, k, j, c: stream_keys(m, "thesis", c), live=True, summary="live, thesis rule")
 )

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 from stream import sinks as _sinks
 from stream import sources as _sources
-from stream.live.events import KeyframeEvent
+from stream.live.events import LiveEvent
 from stream.live.monitor import Monitor
 from stream.live.ports import EventSink, Source
 
@@ -87,7 +87,7 @@ def serve(
                 if hasattr(sink, "frames") and hasattr(sink, "skeleton"):  # a FrameTap too: a recorder
                     monitor.taps.append(sink)  # type: ignore[arg-type]  # checked by its methods
 
-        def publish(events: list[KeyframeEvent]) -> None:
+        def publish(events: list[LiveEvent]) -> None:
             for sink in sinks:
                 sink.publish(events)
             if also is not None:

@@ -126,6 +126,7 @@ def two_performers(path: Path) -> None:
     from replay.data import DEMO_CLIP
     from replay.replayer import Replayer, ZmqSender
     from stream.live.monitor import Monitor
+    from stream.live.processor import ProcessorConfig
     from stream.server import ServerConfig, ServingThread
     from stream.view.background import BackgroundSink
     from stream.view.sink import RerunSink
@@ -135,7 +136,8 @@ def two_performers(path: Path) -> None:
     rec.save(str(path))
     sink = BackgroundSink(RerunSink(rec))
     serving = ServingThread(
-        Monitor(sink=sink), ServerConfig(zmq="tcp://127.0.0.1:0", events=None, until_end=True, stats_every=0)
+        Monitor(ProcessorConfig(candidates=True), sink=sink),
+        ServerConfig(zmq="tcp://127.0.0.1:0", events=None, until_end=True, stats_every=0),
     )
     bound = serving.start(60.0)
     from conftest import DATA

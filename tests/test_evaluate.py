@@ -11,7 +11,7 @@ import pytest
 from conftest import CMU_AMC, DATA, needs_shared
 
 from replay import load_motion
-from stream.evaluation.evaluate import METHODS, evaluate_motion, summarize
+from stream.evaluation.evaluate import METHODS, STREAM_METHODS, evaluate_motion, summarize
 from stream.evaluation.metrics import reconstruction_error
 from stream.evaluation.results import ClipResult, MethodResult, Stat
 
@@ -41,7 +41,7 @@ def test_every_method_against_the_optimum(walk):
     s = r.methods["stream"]
     assert s.uniform_rmse > s.rmse >= s.optimal_rmse * (1 - 1e-5)  # the live selector earns its place
     assert s.ratio_to_optimal < 1.25
-    assert set(r.curve["0.05"]) == set(METHODS) - {"stream", "stream-thesis"}
+    assert set(r.curve["0.05"]) == set(METHODS) - set(STREAM_METHODS)
     assert r.curve["0.05"]["optimal"].keys == round(0.05 * 471)
     # the typed result reads back from its JSON unchanged
     assert ClipResult.from_json(json.loads(json.dumps(r.to_json()))) == r
@@ -62,10 +62,10 @@ def test_summary_medians_and_means():
     ]
     s = summarize(clips)["uniform"]
     assert s.clips == 3 and s.beats_uniform is None
-    assert s.stats["mpjpe_pct"] == Stat(median=2.0, mean=3.0)
-    assert s.stats["ratio_to_optimal"] == Stat(median=1.5, mean=1.5)
+    assert s.stats["mpjpe_pct"] == Stat(median=2.0, mean=3.0, p90=5.2)
+    assert s.stats["ratio_to_optimal"] == Stat(median=1.5, mean=1.5, p90=1.9)
     assert s.stats["keys"].median == 4.0
-    assert s.stats["mpjpe_rot_pct"] == Stat(None, None)  # no clip has it
+    assert s.stats["mpjpe_rot_pct"] == Stat(None, None, None)  # no clip has it
 
 
 @needs_shared
@@ -186,9 +186,11 @@ def test_a_clip_too_short_for_the_live_processor(walk, tmp_path):
     from stream.evaluation.report import clip_table, plot_curves, summary_table
 
     r = evaluate_motion(walk.frames(slice(0, 6)), k=2, curve_ratios=(0.5,))
-    assert r.methods["stream"].to_json() == {"keys": 0, "error": "the live processor emitted no keyframes"}
+    # the thesis rule needs a model (k frames at least); the error selector's keys need none
+    assert r.methods["stream-thesis"].to_json() == {"keys": 0, "error": "the live processor emitted no keyframes"}
+    assert r.methods["stream"].ok and r.methods["stream"].frames[-1] == 5
     assert r.methods["uniform"].frames == (0, 5)
     assert "failed: the live processor emitted no keyframes" in clip_table("short", r)
-    assert summarize([r])["stream"].clips == 0 and "stream" in summary_table(summarize([r]), 1)
+    assert summarize([r])["stream-thesis"].clips == 0 and "stream-thesis" in summary_table(summarize([r]), 1)
     plot_curves([r], tmp_path / "curves.png")  # the failed live result is left out of the figure (was a KeyError)
     assert (tmp_path / "curves.png").stat().st_size > 10_000

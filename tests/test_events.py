@@ -24,6 +24,8 @@ SCHEMA = [
     "latency_frames",
     "latency_ms",
     "pose",
+    "candidate",
+    "moved",
 ]
 
 

@@ -1,4 +1,5 @@
-"""The online least-error keyer: exact without a delay bound, near it with one, batching-free."""
+"""The online least-error keyer: exact without a delay bound, near it with one, the bound kept
+exactly, batching-free; its candidates and their verdicts."""
 
 from __future__ import annotations
 
@@ -8,7 +9,8 @@ from conftest import DATA, needs_shared, require_shared
 
 from replay import load_motion
 from stream import KeyframeProcessor, ProcessorConfig
-from stream.live.keyer import Keyer
+from stream.live.candidates import CANDIDATE, CONFIRM, RETRACT, CandidateTracker
+from stream.live.keyer import COMMIT_RULES, Keyer
 from stream.live.selector import key_price
 from stream.selection.selectors import optimal_path, total_squared_error, uniform
 
@@ -20,20 +22,29 @@ def slash():
     return m, m.positions[:, ~m.skeleton.end_site]
 
 
-def run(p, key_cost, commit_after, max_span, cuts=None, stride=1, group=1):
-    k = Keyer(p.shape[1] * 3, key_cost, commit_after, max_span, stride, group)
-    x, seq = p.reshape(len(p), -1), np.arange(len(p))
-    out = []
-    for lo, hi in zip(*(cuts or ([0], [len(p)]))):
-        out += k.push(x[lo:hi], seq[lo:hi])
-    return out + k.flush()
+def run(p, key_cost, commit_after, max_span, cuts=None, stride=1, rule="open", charge=None, tracker=None):
+    """Keys (and verdicts) of the samples every ``stride``-th frame of ``p``, pushed in ``cuts`` pieces."""
+    charge = key_cost / 30.0 if charge is None else charge  # one key per second, as the selector prices it at 30 Hz
+    k = Keyer(p.shape[1] * 3, key_cost, commit_after, max_span, charge, rule, tracker)
+    seq = np.r_[np.arange(0, len(p), stride)]
+    if seq[-1] != len(p) - 1:
+        seq = np.r_[seq, len(p) - 1]
+    x = p[seq].reshape(len(seq), -1)
+    keys, verdicts = [], []
+    for lo, hi in zip(*(cuts or ([0], [len(seq)]))):
+        out = k.push(x[lo:hi], seq[lo:hi])
+        keys += out.keys
+        verdicts += out.verdicts
+    out = k.flush()
+    return keys + out.keys, verdicts + out.verdicts
 
 
 @needs_shared
-def test_without_a_delay_bound_it_is_the_exact_optimum_for_its_count(slash):
+@pytest.mark.parametrize("rule", COMMIT_RULES)
+def test_without_a_delay_bound_it_is_the_exact_optimum_for_its_count(slash, rule):
     m, p = slash
     lam = key_price(p.shape[1], 0.01, m.height, m.fps)
-    keys = np.array([s for s, _ in run(p, lam, len(p), len(p) + 1)])
+    keys = np.array([s for s, _ in run(p, lam, len(p), len(p) + 1, rule=rule)[0]])
     path = optimal_path(p, len(keys))
     assert 10 < len(keys) < 100 and keys[-1] == len(p) - 1
     # the Lagrangian solution is the exact optimum, for the count it reaches, of the key sets
@@ -44,32 +55,61 @@ def test_without_a_delay_bound_it_is_the_exact_optimum_for_its_count(slash):
 
 
 @needs_shared
-def test_a_delay_bound_costs_little_and_is_kept(slash):
+@pytest.mark.parametrize("rule,limit", [("open", 1.2), ("newest", 1.35)])
+def test_a_delay_bound_costs_little_and_is_kept_exactly(slash, rule, limit):
     m, p = slash
-    lam = key_price(p.shape[1], 0.01, m.height, m.fps)
-    bound = int(0.5 * m.fps)
-    out = run(p, lam, bound, 2 * int(m.fps), stride=2, group=3)
-    keys = np.array([s for s, _ in out])
+    lam = key_price(p.shape[1], 0.01, m.height, m.fps, 2)
+    bound = 8  # frames: 0.27 s at 30 Hz, four samples
+    keys_at = run(p, lam, bound, 4 * int(m.fps), stride=2, rule=rule)[0]
+    keys = np.array([s for s, _ in keys_at])
     assert np.all(np.diff(keys) > 0) and keys[-1] == len(p) - 1
     assert np.all(keys[:-1] % 2 == 0)  # candidates: every second frame, and the last
-    assert max(d - s for s, d in out) <= bound + 2 - 1 + 3
+    committed = [d - s for s, d in keys_at if d != len(p) - 1]
+    assert committed and set(committed) == {bound}  # each at its deadline, none later
     k = len(keys)
-    opt = optimal_path(p, k).cost[k]
     sse = total_squared_error(p, keys)
-    assert sse <= 1.2**2 * opt  # measured 1.04 in RMSE
+    assert sse <= limit**2 * optimal_path(p, k).cost[k]  # measured: open 1.14, newest 1.28 in RMSE
     assert sse < total_squared_error(p, uniform(p, k))
 
 
 @needs_shared
-@pytest.mark.parametrize("stride,group", [(1, 1), (2, 4)])
-def test_batching_does_not_change_keys(slash, stride, group):
+@pytest.mark.parametrize("stride,rule", [(1, "open"), (2, "newest"), (3, "open")])
+def test_batching_does_not_change_keys_or_verdicts(slash, stride, rule):
     m, p = slash
     lam = key_price(p.shape[1], 0.01, m.height, m.fps)
-    whole = run(p, lam, 30, 60, stride=stride, group=group)
-    cuts = np.sort(np.random.default_rng(0).choice(np.arange(1, len(p)), 50, replace=False))
-    parts = run(p, lam, 30, 60, (np.r_[0, cuts], np.r_[cuts, len(p)]), stride=stride, group=group)
-    ones = run(p, lam, 30, 60, (np.arange(len(p)), np.arange(1, len(p) + 1)), stride=stride, group=group)
-    assert whole == parts == ones and len(whole) > 10
+    n = len(np.arange(0, len(p), stride)) + 1
+
+    def tracked(cuts=None):
+        return run(p, lam, 6, 60, cuts, stride, rule, tracker=CandidateTracker(2, 2 * stride))
+
+    whole = tracked()
+    cuts = np.sort(np.random.default_rng(0).choice(np.arange(1, n - 1), 40, replace=False))
+    parts = tracked((np.r_[0, cuts], np.r_[cuts, n]))
+    ones = tracked((np.arange(n), np.arange(1, n + 1)))
+    assert whole == parts == ones and len(whole[0]) > 10 and len(whole[1]) > len(whole[0])
+
+
+@needs_shared
+def test_every_committed_key_is_a_confirmed_candidate(slash):
+    m, p = slash
+    lam = key_price(p.shape[1], 0.01, m.height, m.fps)
+    keys, verdicts = run(p, lam, 6, 120, tracker=CandidateTracker(2, 2))
+    announced, settled = {}, set()
+    for v in verdicts:
+        if v.kind == CANDIDATE:
+            assert v.id not in announced and v.id == len(announced)  # ids 0, 1, 2, ... once each
+            assert v.at - v.seq >= 2 or v.at == v.seq + 6 or v.at == len(p) - 1  # announced after 2 frames
+            announced[v.id] = v
+        else:
+            assert v.id in announced and v.id not in settled  # a verdict on a candidate that was sent
+            settled.add(v.id)
+            if v.kind == CONFIRM:
+                assert v.moved == v.seq - announced[v.id].seq and abs(v.moved) <= 2 * 6
+            else:
+                assert v.kind == RETRACT
+    assert settled == set(announced)  # every candidate has its verdict by the end
+    confirms = [(v.seq, v.at) for v in verdicts if v.kind == CONFIRM]
+    assert confirms == keys
 
 
 def test_lost_frames_are_placed_by_seq():
@@ -77,7 +117,7 @@ def test_lost_frames_are_placed_by_seq():
     t = np.arange(0, 90, 3)
     x = np.stack([t * 1.0, t * 0.5, np.zeros_like(t, dtype=float)], axis=1)
     k = Keyer(3, key_cost=1.0, commit_after=20, max_span=200)
-    out = k.push(x, t) + k.flush()
+    out = k.push(x, t).keys + k.flush().keys
     assert [s for s, _ in out] == [0, 87]
 
 
@@ -86,6 +126,8 @@ def test_bad_parameters():
         Keyer(3, 1.0, 10, 10)
     with pytest.raises(ValueError, match="key_cost"):
         Keyer(3, 0.0, 10, 20)
+    with pytest.raises(ValueError, match="unknown commit rule 'late'"):
+        Keyer(3, 1.0, 10, 20, rule="late")
 
 
 @needs_shared
@@ -98,7 +140,7 @@ def test_processor_selectors(slash):
         events[selector] = proc.learn_many(m.positions) + proc.flush()
         for e in events[selector]:
             assert e.segment_start <= e.seq <= e.segment_end
-            assert 1 <= e.latency_frames <= round(c.max_latency * m.fps)
+            assert 0 <= e.latency_frames <= int(c.max_latency * m.fps)
     keys = np.array([e.seq for e in events["error"]])
     assert total_squared_error(p, keys) < 1.1**2 * optimal_path(p, len(keys)).cost[len(keys)]
     thesis = np.unique([e.seq for e in events["thesis"]])
@@ -112,10 +154,10 @@ def test_a_long_gap_does_not_stall_it(slash):
     m, p = slash
     lam = key_price(p.shape[1], 0.01, m.height, m.fps)
     seq = np.r_[np.arange(0, 150), np.arange(300, len(p))]  # 5 s of frames lost
-    k = Keyer(p.shape[1] * 3, lam, 15, 60)
-    out = k.push(p[seq].reshape(len(seq), -1), seq) + k.flush()
+    k = Keyer(p.shape[1] * 3, lam, 15, 60, lam / 30.0)
+    out = k.push(p[seq].reshape(len(seq), -1), seq).keys + k.flush().keys
     keys = np.array([s for s, _ in out])
     assert np.all(np.diff(keys) > 0) and set(keys) <= set(seq)
     assert (keys > 300).sum() > 5 and keys[-1] == len(p) - 1  # it goes on after the gap
-    late = [d - s for s, d in out if s >= 300]
-    assert max(late) <= 15 + 1  # away from the gap the bound (commit_after + stride - 1 + group) holds again
+    late = [d - s for s, d in out if s >= 300 and d != len(p) - 1]
+    assert late and max(late) == 15  # away from the gap the bound holds exactly again

@@ -66,7 +66,7 @@ def test_extract_json_to_stdout_prints_the_json_alone():
         (["extract", DEMO_CLIP, "--seed", "-1"], "argument --seed: expected a whole number from 0 to 4294967295"),
         (["monitor", "--persist", "0"], "argument --persist: expected a whole number of at least 1"),
         (["monitor", "-k", "0"], "argument -k: expected a whole number of at least 1"),
-        (["monitor", "--max-latency", "3"], "--max-latency must be under 2 s"),
+        (["monitor", "--max-latency", "5"], "--max-latency must be under 4 s"),
         (["monitor", "--refit", "0"], "argument --refit: expected a positive number"),
         (["monitor", "--key-error", "0"], "argument --key-error: expected a positive number"),
         (["demo", "--key-error", "-1"], "argument --key-error: expected a positive number"),

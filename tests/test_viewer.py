@@ -172,7 +172,7 @@ def test_every_view_of_the_demo_has_content_in_a_real_viewer(demo, tmp_path):
         for frame in (120, 300, 460):
             show(client, path, frame)
             inks = views_ink(client, tmp_path)
-            assert len(inks) == 10, inks
+            assert len(inks) == 12, inks
             empty = {view: share for view, share in inks.items() if share <= INKED}
             assert not empty, f"frame {frame}: empty views {empty}"
     # the measure sees an empty view: at frame 0 nothing has reached the pose space yet
@@ -225,9 +225,9 @@ def test_two_performers_get_a_tab_each_with_the_same_layout(tmp_path):
     layout = {
         stream: sorted(v.name for v in views if v.origin.startswith(f"/{stream}/")) for stream in ("alice", "bob")
     }
-    assert layout["alice"] == layout["bob"] and len(layout["alice"]) == 10, layout
+    assert layout["alice"] == layout["bob"] and len(layout["alice"]) == 12, layout
     # the newest stream's tab is the one shown, and every view of it is drawn
-    assert len(inks) == 10 and all(" @ /bob/" in view for view in inks) and min(inks.values()) > INKED, inks
+    assert len(inks) == 12 and all(" @ /bob/" in view for view in inks) and min(inks.values()) > INKED, inks
 
 
 @pytest.mark.slow

@@ -6,7 +6,7 @@ from __future__ import annotations
 from typing import Any
 
 from stream.batch.engine import BatchRun
-from stream.evaluation.evaluate import summarize
+from stream.evaluation.evaluate import summarize, summarize_latency
 from stream.evaluation.results import ClipFailure, ClipResult, Evaluation
 
 __all__ = ["EVALUATE_COLUMNS", "EXTRACT_COLUMNS", "evaluation_of", "summary_of", "table_of"]
@@ -40,6 +40,7 @@ def evaluation_of(run: BatchRun) -> Evaluation:
         clips=clips,
         summary=summarize(clips) if clips else {},
         failed=tuple(ClipFailure(str(o.clip.path), o.error) for o in run.failed if o.error is not None),
+        latency=summarize_latency(clips),
     )
 
 

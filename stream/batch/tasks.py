@@ -55,8 +55,8 @@ def extract_clip(path: str, settings: dict[str, Any]) -> dict[str, Any]:
 
 
 def evaluate_clip(path: str, settings: dict[str, Any]) -> dict[str, Any]:
-    """Every method of ``settings`` (k or ratio, methods, curve_ratios, max_latency, key_error)
-    on one clip, against the exact optimum."""
+    """Every method of ``settings`` (k or ratio, methods, curve_ratios, max_latency, key_error,
+    latencies) on one clip, against the exact optimum."""
 
     def work() -> dict[str, Any]:
         from stream.evaluation.evaluate import evaluate_file
@@ -65,7 +65,13 @@ def evaluate_clip(path: str, settings: dict[str, Any]) -> dict[str, Any]:
 
         config = ProcessorConfig(max_latency=settings["max_latency"], key_error=settings["key_error"])
         result = evaluate_file(
-            path, settings["k"], settings["ratio"], settings["methods"], settings["curve_ratios"], config
+            path,
+            settings["k"],
+            settings["ratio"],
+            settings["methods"],
+            settings["curve_ratios"],
+            config,
+            latencies=settings.get("latencies", ()),
         )
         if isinstance(result, ClipFailure):
             return {"error": f"{result.error}{_where()}"}

@@ -24,6 +24,7 @@ __all__ = [
     "SEED",
     "Parser",
     "UsageError",
+    "add_commit_arg",
     "add_motion_args",
     "add_processor_args",
     "add_selector_args",
@@ -118,6 +119,9 @@ def processor_config(args: argparse.Namespace):
         seed=args.seed,
         selector=args.selector,
         key_error=args.key_error,
+        commit_rule=args.commit,
+        candidates=args.candidates,
+        candidate_delay=args.candidate_delay,
     )
 
 
@@ -138,6 +142,20 @@ def add_selector_args(p: argparse.ArgumentParser) -> None:
         metavar="F",
         help=f"the error selector's price of a key, as a fraction of body height (default {DEFAULTS.key_error:g}; "
         "larger: fewer keys)",
+    )
+    add_commit_arg(p)
+
+
+def add_commit_arg(p: argparse.ArgumentParser) -> None:
+    from stream.live.keyer import COMMIT_RULES
+
+    p.add_argument(
+        "--commit",
+        choices=COMMIT_RULES,
+        default=DEFAULTS.commit_rule,
+        help="the error selector's rule for which expected key to commit at its deadline: 'open' (the default: "
+        "a path is charged for the time since its last key) or 'newest' (the earlier rule: the best path with a "
+        "key at the newest frame)",
     )
 
 
@@ -172,4 +190,22 @@ def add_processor_args(p: argparse.ArgumentParser, shown: bool = True) -> None:
     )
     p.add_argument(
         "--seed", type=SEED, default=DEFAULTS.seed, help=say(f"MiniBatchKMeans seed (default {DEFAULTS.seed})")
+    )
+    p.add_argument(
+        "--candidates",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help=say(
+            "announce each expected key as a candidate (candidate.<stream>) before it is committed, then confirm "
+            "or retract it (default on; the committed keys are the same either way)"
+        ),
+    )
+    p.add_argument(
+        "--candidate-delay",
+        type=NON_NEGATIVE,
+        default=DEFAULTS.candidate_delay,
+        metavar="S",
+        help=say(
+            f"seconds an expected key must stay expected before it is announced (default {DEFAULTS.candidate_delay:g})"
+        ),
     )

@@ -14,7 +14,7 @@ from stream.cli.common import (
     processor_config,
 )
 from stream.cli.viewing import RERUN_HELP, close_rerun, open_viewer, rerun_mode
-from stream.live.events import KeyframeEvent
+from stream.live.events import KeyframeEvent, LiveEvent
 from stream.server import ServerConfig
 
 __all__ = ["add_parser", "run"]
@@ -56,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
     config = processor_config(args)
     rec, where = open_viewer(mode, arg, blueprint_streams=["demo"])
     sink = BackgroundSink(RerunSink(rec)) if rec is not None else None  # logging off the processing path
-    events: list[KeyframeEvent] = []
+    events: list[LiveEvent] = []
     monitor = Monitor(config, sink=sink)
     cfg = ServerConfig(zmq="tcp://127.0.0.1:0", events="tcp://127.0.0.1:0", until_end=True, stats_every=0)
     served = ServingThread(monitor, cfg, also=events.extend)
@@ -86,14 +86,15 @@ def run(args: argparse.Namespace) -> int:
         served.stop(1.0)
         close_rerun(rec, None, timeout=0.2)
         raise
+    keys = [e for e in events if isinstance(e, KeyframeEvent)]
     print(f"{'seq':>6} {'time (s)':>9} {'cluster':>8} {'score':>7} {'segment':>11} {'latency':>8}")
-    for e in events:
+    for e in keys:
         score = "-" if e.score is None else f"{e.score:.3f}"
         print(
             f"{e.seq:>6} {e.time:>9.3f} {e.cluster:>8} {score:>7} "
             f"{e.segment_start:>5}-{e.segment_end:<5} {e.latency_frames:>5} fr"
         )
-    print(f"kfm demo: {len(events)} keyframes; {monitor.summary()}", file=sys.stderr)
+    print(f"kfm demo: {len(keys)} keyframes; {monitor.summary()}", file=sys.stderr)
     if mode == "save" and rec is not None:
         print(f"kfm demo: saved {arg}; {open_hint(str(arg))}", file=sys.stderr)
     elif where:

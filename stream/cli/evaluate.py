@@ -65,6 +65,20 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="F",
         help=f"the stream method's --key-error (default {DEFAULTS.key_error:g})",
     )
+    p.add_argument(
+        "--latencies",
+        nargs="+",
+        type=POSITIVE,
+        metavar="S",
+        help="also run the stream methods at each of these --max-latency bounds (seconds) and summarise "
+        "their ratio to the optimum per bound, e.g. --latencies 0.1 0.25 0.5 1",
+    )
+    p.add_argument(
+        "--latency-plot",
+        metavar="OUT.png",
+        help="with --latencies: draw the ratio to the optimum against the bound, per stream method, with "
+        "uniform keys as the reference (needs matplotlib)",
+    )
     p.add_argument("-q", "--quiet", action="store_true", help="only the summary, not a table per clip")
     add_batch_args(p)
     p.set_defaults(run=run)
@@ -73,7 +87,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from stream.batch.report import evaluation_of
     from stream.evaluation.evaluate import METHODS, PLOT_RATIOS
-    from stream.evaluation.report import clip_table, plot_curves, summary_table
+    from stream.evaluation.report import clip_table, latency_table, plot_curves, plot_latency, summary_table
     from stream.evaluation.results import ClipResult
 
     methods = [m for spec in args.methods for m in spec.split(",") if m] if args.methods else list(METHODS)
@@ -84,13 +98,16 @@ def run(args: argparse.Namespace) -> int:
         methods.insert(0, "optimal")  # every ratio is to it
     if args.k is None and args.ratio is None:
         args.k = 5
-    if args.plot:
+    if args.latency_plot and not args.latencies:
+        raise UsageError("--latency-plot draws the --latencies runs: give --latencies S [S ...]")
+    if args.plot or args.latency_plot:
         try:
             import matplotlib  # noqa: F401
         except ImportError:
             raise UsageError("--plot needs matplotlib: pip install 'kfm[plot]' (make eval installs it)") from None
-    if args.max_latency >= ProcessorConfig.max_span:
-        raise UsageError(f"--max-latency must be under {ProcessorConfig.max_span:g} s, not {args.max_latency:g}")
+    for bound in [args.max_latency, *(args.latencies or ())]:
+        if bound >= ProcessorConfig.max_span:
+            raise UsageError(f"--max-latency must be under {ProcessorConfig.max_span:g} s, not {bound:g}")
     settings = {
         "k": args.k,
         "ratio": args.ratio,
@@ -99,6 +116,8 @@ def run(args: argparse.Namespace) -> int:
         "max_latency": args.max_latency,
         "key_error": args.key_error,
     }
+    if args.latencies:  # only then: the settings of a run without them hash as before, so --out reuses it
+        settings["latencies"] = sorted(set(args.latencies))
 
     def on_clip(outcome) -> None:
         if outcome.error is not None:
@@ -111,6 +130,8 @@ def run(args: argparse.Namespace) -> int:
     run = evaluation_of(batch)
     if run.clips and args.json != "-":
         print(summary_table(run.summary, len(run.clips)))
+        if run.latency:
+            print(latency_table(run.latency))
     if args.json:
         text = json.dumps(run.to_json(), indent=1)
         if args.json == "-":
@@ -120,4 +141,7 @@ def run(args: argparse.Namespace) -> int:
     if args.plot and run.clips:
         plot_curves(run.clips, args.plot, title=f"{len(run.clips)} clips")
         print(f"kfm evaluate: wrote {args.plot}", file=sys.stderr)
+    if args.latency_plot and run.latency:
+        plot_latency(run.latency, args.latency_plot, title=f"{len(run.clips)} clips")
+        print(f"kfm evaluate: wrote {args.latency_plot}", file=sys.stderr)
     return 2 if run.failed or not run.clips else 0

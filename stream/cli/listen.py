@@ -1,4 +1,5 @@
-"""``kfm listen [ENDPOINT]``: print a monitor's keyframe events as JSON lines."""
+"""``kfm listen [ENDPOINT]``: print a monitor's events as JSON lines: its keyframes, and its
+candidates and their retractions unless ``--final-only``."""
 
 from __future__ import annotations
 
@@ -17,11 +18,20 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
         "listen",
         help="print keyframe events as JSON lines",
-        description="Subscribe to a monitor's events and print each as one JSON line.",
+        description="Subscribe to a monitor's events and print each as one JSON line: committed keyframes "
+        "(topic keyframe.<stream>; a keyframe that confirms a candidate names it in 'candidate') and "
+        'candidates and retractions (topic candidate.<stream>; their JSON starts with "type").',
     )
     p.add_argument("endpoint", nargs="?", default=DEFAULT_EVENTS, help=f"default {DEFAULT_EVENTS}")
     p.add_argument(
-        "--topic", default="keyframe.", help="topic prefix (default 'keyframe.'; 'keyframe.walk' for one stream)"
+        "--topic",
+        action="append",
+        metavar="PREFIX",
+        help="topic prefix, may be given more than once (default 'keyframe.' and 'candidate.'; "
+        "'keyframe.walk' for one stream's keyframes)",
+    )
+    p.add_argument(
+        "--final-only", action="store_true", help="only committed keyframes (topic keyframe.), no candidates"
     )
     p.add_argument("--count", type=POSITIVE_INT, metavar="N", help="exit after N events")
     p.add_argument("--timeout", type=NON_NEGATIVE, metavar="S", help="exit after S seconds")
@@ -34,11 +44,19 @@ def run(args: argparse.Namespace) -> int:
 
     from stream.sinks.zeromq import EventSubscriber
 
+    topics = args.topic or ["keyframe.", "candidate."]
+    if args.final_only:
+        topics = [t for t in topics if t.startswith("keyframe.")] or ["keyframe."]
     try:
-        sub = EventSubscriber(args.endpoint, args.topic)
+        sub = EventSubscriber(args.endpoint, topics)
     except zmq.ZMQError as e:
         raise UsageError(f"{args.endpoint}: {e}{endpoint_hint(args.endpoint)}") from None
-    print(f"kfm listen: subscribed to {args.endpoint}, topic {args.topic!r}", file=sys.stderr, flush=True)
+    shown = ", ".join(repr(t) for t in topics)
+    print(
+        f"kfm listen: subscribed to {args.endpoint}, topic{'s' * (len(topics) > 1)} {shown}",
+        file=sys.stderr,
+        flush=True,
+    )
     seen = 0
     deadline = None if args.timeout is None else time.monotonic() + args.timeout
     try:

@@ -20,7 +20,7 @@ from stream.cli.common import (
     processor_config,
 )
 from stream.cli.viewing import close_rerun, rerun_sink
-from stream.live.events import KeyframeEvent
+from stream.live.events import LiveEvent
 from stream.server import DEFAULT_EVENTS, ServerConfig
 
 __all__ = ["add_parser", "run"]
@@ -162,7 +162,7 @@ def run(args: argparse.Namespace) -> int:
             f"kfm monitor: listening on {', '.join(f'{k} {v}' for k, v in bound.items())}", file=sys.stderr, flush=True
         )
 
-    def print_events(events: list[KeyframeEvent]) -> None:
+    def print_events(events: list[LiveEvent]) -> None:
         for e in events:
             print(json.dumps({k: v for k, v in e.to_json().items() if k != "pose"}), flush=True)
 

@@ -6,6 +6,7 @@ import argparse
 import sys
 
 from stream.cli.common import UsageError
+from stream.view.viewer import ABANDONED  # recordings rerun would wait for at exit (it imports rerun lazily)
 
 __all__ = ["ABANDONED", "RERUN_HELP", "close_rerun", "open_viewer", "rerun_mode", "rerun_sink"]
 
@@ -52,9 +53,6 @@ def open_viewer(mode: str, arg: str | None, required: bool = False, **kwargs):
     return rec, where
 
 
-ABANDONED: list = []  # set when a viewer did not take its recording: main() then exits without waiting for it
-
-
 def close_rerun(rec, sink, timeout: float | None = None) -> None:
     """Send what is buffered and close, within a bounded time whatever the viewer does."""
     from stream.view.viewer import CLOSE_TIMEOUT, close_recording
@@ -71,4 +69,3 @@ def close_rerun(rec, sink, timeout: float | None = None) -> None:
             file=sys.stderr,
             flush=True,
         )
-        ABANDONED.append(rec)

@@ -50,6 +50,7 @@ from stream.evaluation.results import (
     number,
 )
 from stream.live.config import ProcessorConfig
+from stream.live.selector import LatencyError
 from stream.methods import REGISTRY, get, stream_keys
 from stream.selection.selectors import optimal_path, uniform
 
@@ -63,6 +64,7 @@ __all__ = [
     "select",
     "stream_keys",
     "summarize",
+    "summarize_latency",
 ]
 
 #: every registered method, in registration order, and those that choose their own count (the live processor)
@@ -114,10 +116,13 @@ def evaluate_motion(
     on_method: Callable[[str], None] | None = None,
     stream_config: ProcessorConfig | None = None,
     file: str = "",
+    latencies: Iterable[float] = (),
 ) -> ClipResult:
-    """Every method on one motion (read from ``file``) at k keys (or ``ratio`` of its frames),
-    and, for each of ``curve_ratios``, every method but the stream ones at that ratio."""
+    """Every method on one motion (read from ``file``) at k keys (or ``ratio`` of its frames);
+    for each of ``curve_ratios``, every method but the stream ones at that ratio; for each of
+    ``latencies`` (seconds), the stream methods with that ``max_latency``."""
     methods = tuple(methods)
+    config = stream_config or ProcessorConfig()
     for m in methods:
         get(m)  # ValueError for an unknown name
     T = motion.n_frames
@@ -136,12 +141,18 @@ def evaluate_motion(
         if not 1 <= k <= T:
             raise ValueError(f"-k {k} is more than its {T} frames" if k > T else f"k must be at least 1, not {k}")
     k = count(ratio) if ratio is not None else int(k)  # type: ignore[arg-type]
-    keys: dict[str, NDArray] = {}
-    for m in methods:
-        if m in STREAM_METHODS:
+    live = [m for m in methods if m in STREAM_METHODS]
+    runs = [(None, config)] + [(str(b), replace(config, max_latency=float(b))) for b in latencies]
+    keys: dict[tuple[str | None, str], NDArray] = {}
+    refused: dict[tuple[str | None, str], str] = {}
+    for bound, cfg in runs:
+        for m in live:
             if on_method:
-                on_method(m)
-            keys[m] = select(m, motion, k, joints, stream_config)
+                on_method(m if bound is None else f"{m} at {bound} s")
+            try:
+                keys[bound, m] = select(m, motion, k, joints, cfg)
+            except LatencyError as e:  # this clip's rate cannot keep the bound: the other methods go on
+                refused[bound, m] = str(e)
     counts = {k, *(count(r) for r in curve_ratios), *(len(v) for v in keys.values())}
     if on_method:
         on_method("optimal")
@@ -157,26 +168,26 @@ def evaluate_motion(
             return MethodResult(keys=kk, error=str(e))
         return _measure(motion, sel, joints, root, opt_rmse[kk])
 
-    results: dict[str, MethodResult] = {}
-    for m in methods:
-        if m in STREAM_METHODS:
-            kk = max(len(keys[m]), 1)
-            if not len(keys[m]):  # a stream shorter than the processor's warm-up needs
-                results[m] = MethodResult(keys=0, error="the live processor emitted no keyframes")
-                continue
-            r = _measure(motion, keys[m], joints, root, opt_rmse[kk])
-            u = reconstruction_error(motion.positions, uniform(motion.positions, kk), motion.height, joints).rmse
-            rmse = math.inf if r.rmse is None else r.rmse
-            results[m] = replace(
-                r,
-                live=True,
-                optimal_rmse=number(opt_rmse[kk]),
-                uniform_rmse=number(u),
-                ratio_to_uniform=number(rmse / u if u > 0 else math.inf),
-                keys_per_second=number(len(keys[m]) / max(motion.duration, 1.0 / motion.fps)),
-            )
-        else:
-            results[m] = run(m, k)
+    def live_result(at: tuple[str | None, str]) -> MethodResult:
+        if at in refused:
+            return MethodResult(keys=0, error=refused[at])
+        sel = keys[at]
+        if not len(sel):  # a stream shorter than the processor's warm-up needs
+            return MethodResult(keys=0, error="the live processor emitted no keyframes")
+        kk = len(sel)
+        r = _measure(motion, sel, joints, root, opt_rmse[kk])
+        u = reconstruction_error(motion.positions, uniform(motion.positions, kk), motion.height, joints).rmse
+        rmse = math.inf if r.rmse is None else r.rmse
+        return replace(
+            r,
+            live=True,
+            optimal_rmse=number(opt_rmse[kk]),
+            uniform_rmse=number(u),
+            ratio_to_uniform=number(rmse / u if u > 0 else math.inf),
+            keys_per_second=number(kk / max(motion.duration, 1.0 / motion.fps)),
+        )
+
+    results = {m: live_result((None, m)) if m in STREAM_METHODS else run(m, k) for m in methods}
     curve = {}
     for ratio_ in curve_ratios:
         kk = count(ratio_)
@@ -190,20 +201,23 @@ def evaluate_motion(
         k=k,
         methods=results,
         curve=curve,
+        latency={str(bound): {m: live_result((bound, m)) for m in live} for bound, _ in runs[1:]},
     )
 
 
-def summarize(clips: Iterable[ClipResult]) -> dict[str, MethodSummary]:
-    """Median and mean over clips, per method, of keys, mpjpe_pct, mpjpe_rot_pct, coverage_pct and
-    ratio_to_optimal (and, for the stream methods, ratio_to_uniform and on how many clips
-    they beat uniform sampling with as many keys)."""
+def summarize(clips: Iterable[ClipResult], bound: str | None = None) -> dict[str, MethodSummary]:
+    """Median, mean and 90th percentile over clips, per method, of keys, mpjpe_pct, mpjpe_rot_pct,
+    coverage_pct and ratio_to_optimal (and, for the stream methods, ratio_to_uniform, keys per
+    second, uniform sampling's ratio to the optimum, and on how many clips they beat uniform
+    sampling with as many keys). With ``bound``, the stream methods at that delay bound."""
     clips = list(clips)
+    tables = [c.methods if bound is None else c.latency.get(bound, {}) for c in clips]
     names: list[str] = []
-    for c in clips:
-        names += [m for m in c.methods if m not in names]
+    for t in tables:
+        names += [m for m in t if m not in names]
     summary = {}
     for m in names:
-        rows = [c.methods[m] for c in clips if m in c.methods and c.methods[m].ok]
+        rows = [t[m] for t in tables if m in t and t[m].ok]
         live = m in STREAM_METHODS
         stats = {}
         for f in SUMMARISED + (LIVE_SUMMARISED if live else ()):
@@ -211,10 +225,18 @@ def summarize(clips: Iterable[ClipResult]) -> dict[str, MethodSummary]:
             stats[f] = Stat(
                 median=number(float(np.median(v))) if len(v) else None,
                 mean=number(float(v.mean())) if len(v) else None,
+                p90=number(float(np.percentile(v, 90))) if len(v) else None,
             )
         beats = sum(1 for r in rows if r.rmse is not None and r.uniform_rmse is not None and r.rmse < r.uniform_rmse)
         summary[m] = MethodSummary(clips=len(rows), stats=stats, beats_uniform=beats if live else None)
     return summary
+
+
+def summarize_latency(clips: Iterable[ClipResult]) -> dict[str, dict[str, MethodSummary]]:
+    """:func:`summarize` of the stream methods at each delay bound the clips were run at."""
+    clips = list(clips)
+    bounds = sorted({b for c in clips for b in c.latency}, key=float)
+    return {b: summarize(clips, b) for b in bounds}
 
 
 def evaluate_file(
@@ -225,13 +247,15 @@ def evaluate_file(
     curve_ratios: Iterable[float],
     stream_config: ProcessorConfig | None = None,
     on_method: Callable[[str], None] | None = None,
+    latencies: Iterable[float] = (),
 ) -> ClipResult | ClipFailure:
     """:func:`evaluate_motion` on the file at ``path``; a file that cannot be read or evaluated is a
     :class:`~stream.evaluation.results.ClipFailure` with its one line (the reader's, or the path and
     the reason)."""
     name = os.fspath(path)
     try:
-        return evaluate_motion(load_motion(path), k, ratio, methods, curve_ratios, on_method, stream_config, file=name)
+        motion = load_motion(path)
+        return evaluate_motion(motion, k, ratio, methods, curve_ratios, on_method, stream_config, name, latencies)
     except (MocapFormatError, ValueError) as e:
         return ClipFailure(name, str(e) if isinstance(e, MocapFormatError) else f"{name}: {e}")
 
@@ -245,6 +269,7 @@ def evaluate_files(
     stream_config: ProcessorConfig | None = None,
     on_method: Callable[[int, str, str], None] | None = None,
     on_clip: Callable[[ClipResult | ClipFailure], None] | None = None,
+    latencies: Iterable[float] = (),
 ) -> Evaluation:
     """:func:`evaluate_motion` on every file, one after the other; a file that cannot be read
     or evaluated is a :class:`~stream.evaluation.results.ClipFailure` and the others go on.
@@ -264,7 +289,7 @@ def evaluate_files(
             base = os.path.basename(name)
             on_method(i, base, "")
             report = functools.partial(on_method, i, base)
-        result = evaluate_file(f, k, ratio, methods, curve_ratios, config, report)
+        result = evaluate_file(f, k, ratio, methods, curve_ratios, config, report, latencies)
         if isinstance(result, ClipFailure):
             failed.append(result)
         else:
@@ -279,4 +304,5 @@ def evaluate_files(
         clips=tuple(clips),
         summary=summarize(clips) if clips else {},
         failed=tuple(failed),
+        latency=summarize_latency(clips),
     )

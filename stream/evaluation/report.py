@@ -9,7 +9,7 @@ from pathlib import Path
 from stream.evaluation.evaluate import STREAM_METHODS
 from stream.evaluation.results import ClipResult, MethodSummary, Stat
 
-__all__ = ["clip_table", "plot_curves", "summary_table"]
+__all__ = ["clip_table", "latency_table", "plot_curves", "plot_latency", "summary_table"]
 
 
 def _f(x, spec=".3g"):
@@ -65,6 +65,77 @@ def summary_table(summary: dict[str, MethodSummary], n_clips: int) -> str:
                 f"{mm(s.stats['ratio_to_uniform'], '.3f')}"
             )
     return "\n".join(lines)
+
+
+def latency_table(latency: dict[str, dict[str, MethodSummary]]) -> str:
+    """The stream methods at each delay bound: RMSE over the optimum's with as many keys,
+    median (90th percentile), keys per second and clips beating uniform keys."""
+    methods: list[str] = []
+    for ms in latency.values():
+        methods += [m for m in ms if m not in methods]
+    lines = [
+        "the stream methods at each --max-latency: x optimum, median (90th percentile); keys/s; "
+        "clips beating uniform keys",
+        f"  {'bound':>7}" + "".join(f"{m:>34}" for m in methods),
+    ]
+    for bound, ms in latency.items():
+        cells = []
+        for m in methods:
+            s = ms.get(m)
+            if s is None or not s.clips:
+                cells.append(f"{'-':>34}")
+                continue
+            r, kps = s.stats["ratio_to_optimal"], s.stats["keys_per_second"]
+            text = f"{_f(r.median, '.3f')} ({_f(r.p90, '.2f')}) {_f(kps.median, '.2f')}/s {s.beats_uniform}/{s.clips}"
+            cells.append(f"{text:>34}")
+        lines.append(f"  {float(bound):>6g}s" + "".join(cells))
+    return "\n".join(lines)
+
+
+def plot_latency(latency: dict[str, dict[str, MethodSummary]], out: str | Path, title: str = "") -> None:
+    """RMSE over the optimum's (with as many keys) against the delay bound, medians over clips:
+    one line per stream method, and uniform keys with the error selector's count as the reference."""
+    try:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+    except ImportError:
+        raise ImportError("--latency-plot needs matplotlib: pip install 'kfm[plot]' (make eval installs it)") from None
+    bounds = [float(b) for b in latency]
+    methods: list[str] = []
+    for ms in latency.values():
+        methods += [m for m in ms if m not in methods]
+    fig, ax = plt.subplots(figsize=(6.4, 4.2), constrained_layout=True)
+
+    def series(m: str, stat: str) -> list[float]:
+        out = []
+        for ms in latency.values():
+            value = ms[m].stats[stat].median if m in ms else None
+            out.append(float("nan") if value is None else value)
+        return out
+
+    for m in methods:
+        ax.plot(bounds, series(m, "ratio_to_optimal"), marker="o", label=m)
+    if "stream" in methods:
+        ax.plot(
+            bounds,
+            series("stream", "uniform_to_optimal"),
+            ls="--",
+            color="gray",
+            label="uniform keys, as many as stream",
+        )
+    ax.axhline(1.0, color="black", lw=0.8)
+    ax.set_xscale("log")
+    ax.set_xticks(bounds, [f"{b:g}" for b in bounds])
+    ax.set_xlabel("--max-latency, s")
+    ax.set_ylabel("RMSE / optimum's RMSE with as many keys (median)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    if title:
+        ax.set_title(title)
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
 
 
 def plot_curves(clips: Sequence[ClipResult], out: str | Path, title: str = "") -> None:

@@ -30,7 +30,7 @@ MEASURES = (
 LIVE_MEASURES = ("optimal_rmse", "uniform_rmse", "ratio_to_uniform", "keys_per_second")
 #: The measures summarised over clips, for every method and for the live ones besides.
 SUMMARISED = ("keys", "mpjpe_pct", "mpjpe_rot_pct", "coverage_pct", "ratio_to_optimal")
-LIVE_SUMMARISED = ("ratio_to_uniform", "keys_per_second")
+LIVE_SUMMARISED = ("ratio_to_uniform", "keys_per_second", "uniform_to_optimal")
 
 
 def number(x: float) -> float | None:
@@ -72,6 +72,13 @@ class MethodResult:
     def ok(self) -> bool:
         return self.error is None
 
+    @property
+    def uniform_to_optimal(self) -> float | None:
+        """A live method's reference: uniform sampling's RMSE over the optimum's, with as many keys."""
+        if self.uniform_rmse is None or not self.optimal_rmse:
+            return None
+        return number(self.uniform_rmse / self.optimal_rmse)
+
     def to_json(self) -> dict[str, Any]:
         if self.error is not None:
             return {"keys": self.keys, "error": self.error}
@@ -94,7 +101,8 @@ class MethodResult:
 class ClipResult:
     """Every method on one clip: ``frames`` at ``fps``, body ``height`` in ``unit``, ``k`` the
     keys asked for; ``methods`` by name; ``curve`` by keyframe ratio (as text, ``"0.05"``),
-    the methods that take a count at that ratio."""
+    the methods that take a count at that ratio; ``latency`` by delay bound (seconds, as text,
+    ``"0.25"``), the live methods run with that ``--max-latency``."""
 
     file: str
     frames: int
@@ -104,6 +112,7 @@ class ClipResult:
     k: int
     methods: dict[str, MethodResult]
     curve: dict[str, dict[str, MethodResult]] = field(default_factory=dict)
+    latency: dict[str, dict[str, MethodResult]] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -115,6 +124,7 @@ class ClipResult:
             "k": self.k,
             "methods": {m: r.to_json() for m, r in self.methods.items()},
             "curve": {ratio: {m: r.to_json() for m, r in rs.items()} for ratio, rs in self.curve.items()},
+            "latency": {bound: {m: r.to_json() for m, r in rs.items()} for bound, rs in self.latency.items()},
         }
 
     @classmethod
@@ -128,6 +138,10 @@ class ClipResult:
             k=obj["k"],
             methods={m: MethodResult.from_json(r) for m, r in obj["methods"].items()},
             curve={ratio: {m: MethodResult.from_json(r) for m, r in rs.items()} for ratio, rs in obj["curve"].items()},
+            latency={
+                bound: {m: MethodResult.from_json(r) for m, r in rs.items()}
+                for bound, rs in obj.get("latency", {}).items()
+            },
         )
 
 
@@ -144,13 +158,14 @@ class ClipFailure:
 
 @dataclass(frozen=True)
 class Stat:
-    """Median and mean over clips (None when no clip has the value)."""
+    """Median, mean and 90th percentile over clips (None when no clip has the value)."""
 
     median: float | None
     mean: float | None
+    p90: float | None = None
 
     def to_json(self) -> dict[str, Any]:
-        return {"median": self.median, "mean": self.mean}
+        return {"median": self.median, "mean": self.mean, "p90": self.p90}
 
 
 @dataclass(frozen=True)
@@ -174,7 +189,8 @@ class MethodSummary:
 @dataclass(frozen=True)
 class Evaluation:
     """A whole ``kfm evaluate`` run: the ``methods`` asked for, ``k`` or ``ratio``, the live
-    processor's settings, every clip's result, the summary and the clips that failed."""
+    processor's settings, every clip's result, the summary, the clips that failed and, with
+    ``--latencies``, the live methods' summary at each delay bound (seconds, as text)."""
 
     methods: tuple[str, ...]
     k: int | None
@@ -183,6 +199,7 @@ class Evaluation:
     clips: tuple[ClipResult, ...]
     summary: dict[str, MethodSummary]
     failed: tuple[ClipFailure, ...] = ()
+    latency: dict[str, dict[str, MethodSummary]] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
         """The document ``kfm evaluate --json`` writes."""
@@ -194,4 +211,5 @@ class Evaluation:
             "clips": [c.to_json() for c in self.clips],
             "summary": {m: s.to_json() for m, s in self.summary.items()},
             "failed": [f.to_json() for f in self.failed],
+            "latency": {b: {m: s.to_json() for m, s in ms.items()} for b, ms in self.latency.items()},
         }

@@ -3,9 +3,11 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
-from stream.live.selector import LIVE_SELECTORS
+from stream.live.keyer import COMMIT_RULES
+from stream.live.selector import LIVE_SELECTORS, LatencyError, least_latency
 
 __all__ = ["ProcessorConfig"]
 
@@ -31,9 +33,16 @@ class ProcessorConfig:
     ``max_span`` the longest interval between two keys, in seconds;
     ``key_rate`` how many frames per second the keyer sees, as candidate keys
     and as samples of the error (every fourth frame at 120 Hz, all at 30 Hz and
-    below; its work falls with the square of that stride). Keys are emitted at
-    most ``max_latency`` after they happen.
+    below; its work falls with the square of that stride); ``commit_rule`` which
+    path's first key is committed (:data:`~stream.live.keyer.COMMIT_RULES`: ``"open"``,
+    the default, charges a path ``open_rate`` keys per second since its last key;
+    ``"newest"`` is the earlier rule). Keys are emitted at most ``max_latency`` after
+    they happen (in whole frames: ``floor(max_latency x fps)``).
     ``persist`` is the thesis selector's.
+
+    ``candidates``: also announce provisional keys, ``candidate_delay`` seconds after they
+    first appear on the selector's path, and confirm or retract each
+    (:mod:`stream.live.candidates`); the committed keys are the same either way.
     """
 
     k: int = 8
@@ -47,8 +56,12 @@ class ProcessorConfig:
     seed: int = 0
     selector: str = "error"
     key_error: float = 0.01
-    max_span: float = 2.0
+    max_span: float = 4.0
     key_rate: float = 30.0
+    commit_rule: str = "open"
+    open_rate: float = 1.0
+    candidates: bool = False
+    candidate_delay: float = 0.05
 
     def __post_init__(self) -> None:
         if self.selector not in LIVE_SELECTORS:
@@ -61,10 +74,26 @@ class ProcessorConfig:
             raise ValueError("refit, warmup, max_latency and fit_rate must be positive")
         if not 0 < self.variance <= 1:
             raise ValueError("variance must be in (0, 1]")
+        if self.commit_rule not in COMMIT_RULES:
+            raise ValueError(f"unknown commit rule {self.commit_rule!r}; expected one of {', '.join(COMMIT_RULES)}")
+        if not (self.open_rate >= 0 and self.candidate_delay >= 0):
+            raise ValueError("open_rate and candidate_delay must be >= 0")
 
     def frames(self, fps: float) -> tuple[int, int, int]:
-        """(refit_every, warmup, max_latency) in frames at ``fps``."""
+        """(refit_every, warmup, max_latency) in frames at ``fps``. The thesis rule labels
+        every frame before it decides, so its first model is fitted in time for the bound.
+        :class:`~stream.live.selector.LatencyError` if the bound is shorter than the
+        selector can keep at this rate (:func:`~stream.live.selector.least_latency`)."""
         refit_every = max(int(round(self.refit * fps)), 1)
         warmup = max(int(round(self.warmup * fps)), self.k, 2)
-        latency = max(int(round(self.max_latency * fps)), self.persist + 1)
+        latency = int(self.max_latency * fps + 1e-9)
+        least = least_latency(self.selector, fps, self)
+        if latency < least:
+            seconds = math.ceil(least / fps * 1000) / 1000  # rounded up: that bound is kept
+            raise LatencyError(
+                f"--max-latency {self.max_latency:g} s is shorter than the {self.selector} selector can keep at "
+                f"{fps:g} Hz: the least is {seconds:g} s ({least} frame{'s' * (least > 1)})"
+            )
+        if self.selector == "thesis":
+            warmup = max(min(warmup, latency + 1), self.k, 2)
         return refit_every, warmup, latency

@@ -1,16 +1,23 @@
-"""The keyframe event: what the live processor emits and every sink receives, as one typed value.
+"""The live events: what the live processor emits and every sink receives, as typed values.
 
-On the wire it is the JSON object of ``keyframe.<stream>`` (:func:`stream.sinks.zeromq.event_parts`), with
-these keys in this order (the wire schema, version 1)::
+A :class:`KeyframeEvent` is a committed keyframe. On the wire it is the JSON object of
+``keyframe.<stream>`` (:func:`stream.sinks.zeromq.event_parts`), with these keys in this order
+(the wire schema, version 2: version 1 without the last two)::
 
     stream, instance, seq, time, cluster, score, segment_start, segment_end,
-    latency_frames, latency_ms, pose
+    latency_frames, latency_ms, pose, candidate, moved
 
 ``seq`` is the keyframe's sequence number and ``time`` its stream time (s, ``seq / fps``);
+``cluster`` the key frame's K-means cluster (-1: decided before the first model was fitted);
 ``score`` its cosine score (None if unknown: JSON null); ``segment_start`` .. ``segment_end`` the
-frames it stands for (sequence numbers); ``latency_frames`` frames from the keyframe to the decision;
-``latency_ms`` wall time from the keyframe's arrival to the event; ``pose`` the key pose, (J, 3)
-world positions in file units, rounded to 0.1 mm-ish (4 decimals).
+frames it stands for (sequence numbers); ``latency_frames`` frames from the keyframe's arrival to
+the arrival of the frame that decided it; ``latency_ms`` wall time from the keyframe's arrival to
+the event; ``pose`` the key pose, (J, 3) world positions in file units, rounded to 0.1 mm-ish
+(4 decimals); ``candidate`` the id of the :class:`CandidateEvent` it confirms (None when
+candidates are off) and ``moved`` how far the key moved since that candidate (frames).
+
+A :class:`CandidateEvent` announces a provisional key and a :class:`RetractEvent` withdraws one
+(``candidate.<stream>``, a ``type`` key first): see :mod:`stream.live.candidates`.
 
 ``arrival`` is not on the wire: the key frame's arrival on the processor's clock (perf_counter
 seconds, the LSL clock on Linux; for an LSL source, the sample's own timestamp), for sinks that
@@ -23,7 +30,7 @@ import json
 import math
 from dataclasses import dataclass, field, fields
 
-__all__ = ["KeyframeEvent", "event_text"]
+__all__ = ["CandidateEvent", "KeyframeEvent", "LiveEvent", "RetractEvent", "event_text"]
 
 
 def event_text(doc: dict) -> str:
@@ -45,6 +52,8 @@ class KeyframeEvent:
     latency_frames: int
     latency_ms: float
     pose: tuple[tuple[float, ...], ...]
+    candidate: int | None = None
+    moved: int = 0
     arrival: float = field(default=math.nan, compare=False)
 
     def to_json(self) -> dict:
@@ -60,13 +69,16 @@ class KeyframeEvent:
             raise ValueError("a keyframe event is a JSON object")
         values = {}
         for f in fields(cls):
-            if f.name == "arrival":
-                continue
+            if f.name in ("arrival", "candidate", "moved") and f.name not in doc:
+                continue  # not in version 1
             if f.name not in doc:
                 raise ValueError(f"keyframe event without {f.name!r}")
             values[f.name] = doc[f.name]
-        for name in ("instance", "seq", "cluster", "segment_start", "segment_end", "latency_frames"):
-            if type(values[name]) is not int:
+        whole = ["instance", "seq", "cluster", "segment_start", "segment_end", "latency_frames", "moved"]
+        if values.get("candidate") is not None:
+            whole.append("candidate")
+        for name in whole:
+            if name in values and type(values[name]) is not int:
                 raise ValueError(f"keyframe event: {name} must be a whole number, not {values[name]!r}")
         for name in ("time", "latency_ms") + (("score",) if values["score"] is not None else ()):
             v = values[name]
@@ -81,3 +93,58 @@ class KeyframeEvent:
             raise ValueError("keyframe event: pose must be a list of [x, y, z] rows")
         values["pose"] = tuple(tuple(float(v) for v in row) for row in pose)
         return cls(**values)
+
+
+@dataclass(frozen=True, slots=True)
+class CandidateEvent:
+    """A provisional keyframe, announced before it may be committed: ``id`` (unique within the
+    stream's instance, from 0), its frame ``seq`` and stream ``time`` (s), the frame's
+    ``cluster`` (-1 before the first model) and ``score`` (None if unknown), ``latency_frames``
+    and ``latency_ms`` from the frame's arrival to the announcement, its ``pose`` (J, 3). A
+    later :class:`KeyframeEvent` with ``candidate == id`` confirms it, or a
+    :class:`RetractEvent` withdraws it."""
+
+    stream: str
+    instance: int
+    id: int
+    seq: int
+    time: float
+    cluster: int
+    score: float | None
+    latency_frames: int
+    latency_ms: float
+    pose: tuple[tuple[float, ...], ...]
+    arrival: float = field(default=math.nan, compare=False)
+
+    def to_json(self) -> dict:
+        """The wire object: ``type: "candidate"`` then the fields in order (``pose`` as lists)."""
+        doc: dict = {"type": "candidate"}
+        doc.update({f.name: getattr(self, f.name) for f in fields(self) if f.name != "arrival"})
+        doc["pose"] = [list(row) for row in self.pose]
+        return doc
+
+
+@dataclass(frozen=True, slots=True)
+class RetractEvent:
+    """Candidate ``id`` (at frame ``seq``, stream ``time`` s) will not become a keyframe: the
+    committed keys passed it, or its delay bound did; ``latency_frames`` and ``latency_ms`` from
+    its frame's arrival to the retraction."""
+
+    stream: str
+    instance: int
+    id: int
+    seq: int
+    time: float
+    latency_frames: int
+    latency_ms: float
+    arrival: float = field(default=math.nan, compare=False)
+
+    def to_json(self) -> dict:
+        """The wire object: ``type: "retract"`` then the fields in order."""
+        doc: dict = {"type": "retract"}
+        doc.update({f.name: getattr(self, f.name) for f in fields(self) if f.name != "arrival"})
+        return doc
+
+
+#: Everything the processor emits, in the order it decided it.
+LiveEvent = KeyframeEvent | CandidateEvent | RetractEvent

@@ -39,7 +39,7 @@ import numpy as np
 
 from replay import protocol
 from replay.protocol import EndMessage, FrameMessage, ProtocolError, SkeletonMessage
-from stream.live.events import KeyframeEvent
+from stream.live.events import CandidateEvent, KeyframeEvent, LiveEvent
 from stream.live.ports import FrameTap, ViewSink
 from stream.live.processor import MAX_PROCESSOR_BYTES, KeyframeProcessor, ProcessorConfig
 
@@ -63,6 +63,8 @@ class Counts:
     errors: int = 0
     ended: int = 0
     events: int = 0
+    candidates: int = 0
+    retracts: int = 0
 
     def as_dict(self) -> dict:
         return {f.name: getattr(self, f.name) for f in fields(self)}
@@ -132,14 +134,15 @@ class _Batch:
 
 class Monitor:
     """Many streams, one processor each. ``on_event(events)`` receives every
-    batch of keyframe events; ``warn(line)`` every problem (rate-limited)."""
+    batch of live events (keyframes, candidates and retractions); ``warn(line)``
+    every problem (rate-limited)."""
 
     WARN_FIRST = 10  # problems of one kind printed in full before they are only counted
 
     def __init__(
         self,
         config: ProcessorConfig | None = None,
-        on_event: Callable[[list[KeyframeEvent]], None] | None = None,
+        on_event: Callable[[list[LiveEvent]], None] | None = None,
         warn: Callable[[str], None] | None = None,
         sink: ViewSink | None = None,
     ) -> None:
@@ -327,10 +330,14 @@ class Monitor:
                 del self.streams[s.name]
             return None
 
-    def _emit(self, s: _Stream, events: list[KeyframeEvent]) -> None:
+    def _emit(self, s: _Stream, events: list[LiveEvent]) -> None:
         if events:
-            s.events += len(events)
-            self.counts.events += len(events)
+            keys = sum(isinstance(e, KeyframeEvent) for e in events)
+            candidates = sum(isinstance(e, CandidateEvent) for e in events)
+            s.events += keys
+            self.counts.events += keys
+            self.counts.candidates += candidates
+            self.counts.retracts += len(events) - keys - candidates
             self.on_event(events)
             if self.sink is not None:
                 self.sink.events(events)

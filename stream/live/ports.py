@@ -13,7 +13,7 @@ from numpy.typing import NDArray
 
 from replay.protocol import SkeletonMessage
 from replay.skeleton import Skeleton
-from stream.live.events import KeyframeEvent
+from stream.live.events import LiveEvent
 
 if TYPE_CHECKING:
     from stream.live.monitor import Monitor
@@ -51,7 +51,9 @@ class Source(Protocol):
 
 
 class EventSink(Protocol):
-    """Keyframe events out: every batch the monitor emits, in order."""
+    """Live events out: every batch the monitor emits, in order (keyframes, and candidates and
+    retractions when they are on; a sink that wants only committed keys takes the
+    :class:`~stream.live.events.KeyframeEvent` values)."""
 
     @property
     def name(self) -> str:
@@ -63,7 +65,7 @@ class EventSink(Protocol):
         """Where it publishes or sends to."""
         ...
 
-    def publish(self, events: Sequence[KeyframeEvent]) -> None: ...
+    def publish(self, events: Sequence[LiveEvent]) -> None: ...
 
     def close(self) -> None: ...
 
@@ -96,4 +98,4 @@ class ViewSink(Protocol):
 
     def timing(self, stream: str, seq: NDArray, latency_ms: NDArray, rate: float) -> None: ...
 
-    def events(self, events: list[KeyframeEvent]) -> None: ...
+    def events(self, events: list[LiveEvent]) -> None: ...

@@ -8,8 +8,14 @@ and the thesis' cosine score on consecutive difference vectors,
 
 Which frames become keyframe events is the choice of a
 :class:`~stream.live.selector.LiveSelector` named by ``config.selector``:
-``"error"`` (the default: least reconstruction error for the keys' number)
-or ``"thesis"`` (the thesis' rule made causal). Either way an event carries the key frame's cluster and score.
+``"error"`` (the default: least reconstruction error for the keys' number,
+handed each frame as it arrives) or ``"thesis"`` (the thesis' rule made causal,
+handed each frame once it is labelled and scored). Either way an event carries
+the key frame's cluster and score (-1 and None when the key was decided before
+the first model), and with ``config.candidates`` the selector's provisional keys
+come first as :class:`~stream.live.events.CandidateEvent` values, each later
+confirmed by its keyframe event or withdrawn by a
+:class:`~stream.live.events.RetractEvent`.
 
 Every ``refit_every`` frames (after a warm-up of ``warmup`` frames, all of
 which are then labelled too), the :class:`~stream.live.model.OnlineModel`
@@ -26,8 +32,8 @@ Memory is bounded: the frames since the last refit, a
 keyframes), the model, the selector's frames since its last committed key
 (at most ``max_span`` and ``max_latency`` worth).
 
-Events are :class:`~stream.live.events.KeyframeEvent` values; ``to_json()`` is the
-wire protocol's object.
+Events are :class:`~stream.live.events.LiveEvent` values (keyframes, and candidates
+and retractions when they are on); ``to_json()`` is the wire protocol's object.
 """
 
 from __future__ import annotations
@@ -42,12 +48,13 @@ from numpy.typing import NDArray
 
 from replay.skeleton import Skeleton
 from stream.features.lri import LRI
+from stream.live.candidates import CANDIDATE, Verdict
 from stream.live.config import ProcessorConfig
-from stream.live.events import KeyframeEvent
+from stream.live.events import CandidateEvent, KeyframeEvent, LiveEvent, RetractEvent
 from stream.live.model import OnlineModel, warm_up
 from stream.live.ring import FrameRing
 from stream.live.segments import Closed
-from stream.live.selector import LIVE_SELECTORS, LiveSelector
+from stream.live.selector import LIVE_SELECTORS, Decision, LiveSelector
 from stream.selection.cosine import cosine_turn
 
 __all__ = [
@@ -67,6 +74,7 @@ MAX_PROCESSOR_BYTES = 256 << 20
 #: label's persistence and the chunk being labelled): the score's one-frame look-ahead, the
 #: two frames of the tail, and rounding of the frame counts, with room to spare.
 RING_SLACK = 8
+_UNKNOWN = np.zeros(0)  # the labels and scores handed to a selector that reads them from the ring
 
 
 class ProcessorObserver(Protocol):
@@ -121,6 +129,7 @@ class KeyframeProcessor:
         stride = max(int(round(self.fps / c.fit_rate)), 1)
         self.model = OnlineModel(d, c.k, min(c.max_components, self.warmup), c.variance, c.seed, batch, stride)
         self.selector: LiveSelector | None = None  # made at the first frame (the error selector needs its height)
+        self._fitted_at = -1  # the frame whose arrival brought the first model: labelled decisions wait for it
         # frames since the last refit (raw features), bounded by max(warmup, refit_every)
         self._fit_rows = np.empty((batch, d))
         self._fit_n = 0
@@ -155,17 +164,16 @@ class KeyframeProcessor:
 
     # -- public API -----------------------------------------------------------------------
 
-    def learn_one(
-        self, positions: NDArray, seq: int | None = None, arrival: float | None = None
-    ) -> list[KeyframeEvent]:
+    def learn_one(self, positions: NDArray, seq: int | None = None, arrival: float | None = None) -> list[LiveEvent]:
         """One frame (J, 3); ``seq`` defaults to the next one."""
         return self.learn_many(
             np.asarray(positions)[None], None if seq is None else [seq], None if arrival is None else [arrival]
         )
 
-    def learn_many(self, positions: NDArray, seq=None, arrival=None) -> list[KeyframeEvent]:
+    def learn_many(self, positions: NDArray, seq=None, arrival=None) -> list[LiveEvent]:
         """Frames (n, J, 3) in increasing ``seq`` order (default: consecutive after the
-        last); ``arrival`` (n,) clock seconds, default now. Returns events."""
+        last); ``arrival`` (n,) clock seconds, default now. Returns events, in the order
+        they were decided."""
         positions = np.asarray(positions, dtype=np.float32)
         n = len(positions)
         if n == 0:
@@ -181,7 +189,7 @@ class KeyframeProcessor:
             self.selector = make(self.skeleton, self.fps, self.config, self.latency_frames, positions[0])
         self.last_seq = int(seq[-1])
         self.frames += n
-        events: list[KeyframeEvent] = []
+        events: list[LiveEvent] = []
         i = 0
         while i < n:  # split at refit boundaries, which fall at fixed frame counts
             target = self.refit_every if self.model.fitted else self.warmup
@@ -196,25 +204,34 @@ class KeyframeProcessor:
             else:
                 self._backlog.append((x, seq[i:j]))
             if self._fit_n == target:
+                if not self.model.fitted:
+                    self._fitted_at = int(seq[j - 1])
                 self._refit()
                 events += self._label_backlog()
+            if not self.selector.labelled:  # on arrival: after labelling, so the key frames' labels are known
+                events += self._events(self.selector.push(seq[i:j], _UNKNOWN, _UNKNOWN, self.ring))
             i = j
         return events
 
-    def flush(self) -> list[KeyframeEvent]:
+    def flush(self) -> list[LiveEvent]:
         """End of stream: label what waits, close the open segment."""
-        events: list[KeyframeEvent] = []
+        events: list[LiveEvent] = []
         if not self.model.fitted and self._fit_n >= max(self.config.k, 2):
+            self._fitted_at = self.last_seq
             self._refit()  # a stream shorter than the warm-up: fit on what there is
             events += self._label_backlog()
         if self.selector is None:
             return events
         if self.model.fitted and len(self._tail_seq):
-            # the last frame has no successor: it joins with an unknown score
+            # the last frame has no successor: it is labelled with an unknown score
             last, label, score = self._tail_seq[-1:], self._tail_label[-1:], np.array([np.nan])
             self.ring.mark(last, label, score)
-            events += self._events(self.selector.push(last, label, score, self.ring, last=True))
+            if self.selector.labelled:
+                events += self._events(self.selector.push(last, label, score, self.ring, last=True))
             self._tail_seq = self._tail_seq[:0]
+        if not self.selector.labelled:
+            last = np.array([self.last_seq])
+            events += self._events(self.selector.push(last, _UNKNOWN, _UNKNOWN, self.ring, last=True))
         events += self._events(self.selector.flush(self.last_seq, self.ring))
         return events
 
@@ -227,7 +244,7 @@ class KeyframeProcessor:
         if self.observer is not None:
             self.observer.refit(self.last_seq, self.model.centres)
 
-    def _label_backlog(self) -> list[KeyframeEvent]:
+    def _label_backlog(self) -> list[LiveEvent]:
         if not self._backlog:
             return []
         backlog, self._backlog = self._backlog, []
@@ -235,8 +252,9 @@ class KeyframeProcessor:
 
     # -- per frame ------------------------------------------------------------------------------
 
-    def _label(self, x: NDArray, seq: NDArray) -> list[KeyframeEvent]:
-        """Project, label and score frames; push those whose score is known."""
+    def _label(self, x: NDArray, seq: NDArray) -> list[LiveEvent]:
+        """Project, label and score frames; push those whose score is known to a selector that
+        needs labels."""
         assert self.selector is not None
         t = len(self._tail_seq)
         xs = np.concatenate([self._tail_x, x])
@@ -251,36 +269,82 @@ class KeyframeProcessor:
         # older (if two) was pushed already and only gives the difference vector
         ready = slice(1 if t == 2 else 0, len(y) - 1)
         self.ring.mark(seqs[ready], labels[ready], scores[ready])
-        closed = self.selector.push(seqs[ready], labels[ready], scores[ready], self.ring)
+        decided: list[Decision] = []
+        if self.selector.labelled:
+            decided = self.selector.push(seqs[ready], labels[ready], scores[ready], self.ring)
         if self.observer is not None:
             positions = self.ring.positions[self.ring.slots(seq)]
             self.observer.frames(seq, positions, y[t:], labels[t:], self.model.pca_dims)
             self.observer.scores(seqs[ready], scores[ready])
         self._tail_x, self._tail_seq, self._tail_label = xs[-2:], seqs[-2:], labels[-2:]
-        return self._events(closed)
+        return self._events(decided)
 
-    def _events(self, closed: list[Closed]) -> list[KeyframeEvent]:
+    def _events(self, decided: list[Decision]) -> list[LiveEvent]:
         now = self.clock()
-        events = []
+        events: list[LiveEvent] = []
         ring = self.ring
-        for c in closed:
-            slot = c.seq % ring.size
-            assert ring.seq[slot] == c.seq, "keyframe left the ring before it was emitted"
+        assert self.selector is not None
+        wait = self._fitted_at if self.selector.labelled else -1  # labelled decisions come with the first model
+        for d in decided:
+            slot = d.seq % ring.size
+            assert ring.seq[slot] == d.seq, "keyframe left the ring before it was emitted"
+            latency_frames = int(max(d.decided if isinstance(d, Closed) else d.at, wait) - d.seq)
+            latency_ms = round((now - ring.arrival[slot]) * 1000.0, 3)
+            arrival = float(ring.arrival[slot])
+            if isinstance(d, Verdict):
+                if d.kind == CANDIDATE:
+                    events.append(self._candidate(d, slot, latency_frames, latency_ms, arrival))
+                else:
+                    events.append(
+                        RetractEvent(
+                            self.stream,
+                            self.instance,
+                            d.id,
+                            d.seq,
+                            d.seq / self.fps,
+                            latency_frames,
+                            latency_ms,
+                            arrival,
+                        )
+                    )
+                continue
+            score = float(ring.score[slot]) if not self.selector.labelled else d.score
             events.append(
                 KeyframeEvent(
                     stream=self.stream,
                     instance=self.instance,
-                    seq=int(c.seq),
-                    time=c.seq / self.fps,
-                    cluster=int(c.cluster),
-                    score=None if math.isnan(c.score) else round(float(c.score), 6),
-                    segment_start=int(c.start),
-                    segment_end=int(c.end),
-                    latency_frames=int(c.decided + 1 - c.seq),
-                    latency_ms=round((now - ring.arrival[slot]) * 1000.0, 3),
-                    pose=tuple(map(tuple, ring.positions[slot].astype(float).round(4).tolist())),
-                    arrival=float(ring.arrival[slot]),
+                    seq=int(d.seq),
+                    time=d.seq / self.fps,
+                    cluster=int(ring.label[slot]) if not self.selector.labelled else int(d.cluster),
+                    score=None if math.isnan(score) else round(score, 6),
+                    segment_start=int(d.start),
+                    segment_end=int(d.end),
+                    latency_frames=latency_frames,
+                    latency_ms=latency_ms,
+                    pose=self._pose(slot),
+                    candidate=d.candidate,
+                    moved=int(d.moved),
+                    arrival=arrival,
                 )
             )
-        self.events += len(events)
+        self.events += sum(isinstance(e, KeyframeEvent) for e in events)
         return events
+
+    def _candidate(self, v: Verdict, slot: int, latency_frames: int, latency_ms: float, arrival: float):
+        score = float(self.ring.score[slot])
+        return CandidateEvent(
+            self.stream,
+            self.instance,
+            v.id,
+            v.seq,
+            v.seq / self.fps,
+            int(self.ring.label[slot]),
+            None if math.isnan(score) else round(score, 6),
+            latency_frames,
+            latency_ms,
+            self._pose(slot),
+            arrival,
+        )
+
+    def _pose(self, slot: int) -> tuple[tuple[float, ...], ...]:
+        return tuple(map(tuple, self.ring.positions[slot].astype(float).round(4).tolist()))

@@ -14,7 +14,7 @@ class FrameRing:
     ``positions`` (size, J, 3) float32 in file units as they arrived;
     ``arrival`` (size,) clock seconds; ``seq`` (size,) the frame in each slot
     (-1: none yet); ``label`` (size,) its cluster and ``score`` (size,) its
-    cosine turn, once known (NaN: unknown).
+    cosine turn, once known (-1 and NaN: not yet).
     """
 
     def __init__(self, size: int, n_joints: int) -> None:
@@ -22,7 +22,7 @@ class FrameRing:
         self.positions = np.zeros((size, n_joints, 3), dtype=np.float32)
         self.arrival = np.zeros(size)
         self.seq = np.full(size, -1, dtype=np.int64)
-        self.label = np.zeros(size, dtype=np.intp)
+        self.label = np.full(size, -1, dtype=np.intp)
         self.score = np.full(size, np.nan)
 
     @staticmethod
@@ -39,6 +39,7 @@ class FrameRing:
         self.positions[slot] = positions
         self.arrival[slot] = arrival
         self.seq[slot] = seq
+        self.label[slot], self.score[slot] = -1, np.nan
 
     def mark(self, seq: NDArray, labels: NDArray, scores: NDArray) -> None:
         """Frames' cluster labels and scores, once known."""

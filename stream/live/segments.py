@@ -31,7 +31,8 @@ __all__ = ["Closed", "Segmenter"]
 @dataclass(frozen=True)
 class Closed:
     """A segment's keyframe: its ``seq``, ``score``, the segment's ``cluster``
-    and first and last ``seq``, and the ``seq`` whose handling decided it."""
+    and first and last ``seq``, and the ``seq`` whose handling decided it; with
+    candidates on, the ``candidate`` it confirms and how far it ``moved`` (frames)."""
 
     seq: int
     score: float
@@ -39,6 +40,8 @@ class Closed:
     start: int
     end: int
     decided: int
+    candidate: int | None = None
+    moved: int = 0
 
 
 class _Span:

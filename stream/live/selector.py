@@ -1,9 +1,13 @@
-"""Which labelled frames become keyframes: the live selectors, behind one protocol.
+"""Which frames become keyframes: the live selectors, behind one protocol.
 
-The processor labels and scores every frame (cluster, cosine turn) and hands
-the frames whose score is known to its :class:`LiveSelector`, which returns
-the keyframes it has decided as :class:`~stream.live.segments.Closed` values.
-Two are registered in :data:`LIVE_SELECTORS`:
+The processor labels and scores every frame (cluster, cosine turn) and hands frames to
+its :class:`LiveSelector`, which returns what it decided: committed keyframes as
+:class:`~stream.live.segments.Closed` values and, with candidates on, the
+:class:`~stream.live.candidates.Verdict` values that announce and retract provisional
+keys (a committed key's confirm is its ``Closed``, which names its candidate). A selector
+that needs labels (``labelled``) is handed frames once their label and score are known;
+one that does not is handed each frame as it arrives, so its delay bound counts from the
+frame's arrival. Two are registered in :data:`LIVE_SELECTORS`:
 
 - ``"error"`` (:class:`ErrorSelector`, the default): the
   :class:`~stream.live.keyer.Keyer` on the joint positions, the keys of
@@ -11,47 +15,67 @@ Two are registered in :data:`LIVE_SELECTORS`:
   ``key_error`` (a fraction of body height): a key must save the squared
   error of one second of every joint off by that much. Measured on the
   shared data (``make eval``), its error is within a few per cent of the
-  exact optimum with as many keys.
+  exact optimum with as many keys at ``--max-latency 1``.
 - ``"thesis"`` (:class:`ThesisSelector`): the thesis' rule made causal: the
   :class:`~stream.live.segments.Segmenter` cuts the stream into runs of one
   cluster, and each run's frame with the lowest cosine score is its key.
 
-A new selector is a class with ``push`` and ``flush`` and a factory
+A new selector is a class with ``labelled``, ``push`` and ``flush`` and a factory
 registered here by name; the processor does not change.
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable
+from dataclasses import replace
 from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
 from replay.skeleton import Skeleton, body_height
-from stream.live.keyer import Keyer
+from stream.live.candidates import CONFIRM, CandidateTracker, Verdict
+from stream.live.keyer import Keyer, KeyerOutput
 from stream.live.ring import FrameRing
 from stream.live.segments import Closed, Segmenter
 
 if TYPE_CHECKING:
     from stream.live.config import ProcessorConfig
 
-__all__ = ["LIVE_SELECTORS", "KEYER_RUNS_PER_SECOND", "ErrorSelector", "LiveSelector", "ThesisSelector", "key_price"]
+__all__ = [
+    "LIVE_SELECTORS",
+    "Decision",
+    "ErrorSelector",
+    "LatencyError",
+    "LiveSelector",
+    "ThesisSelector",
+    "key_price",
+    "least_latency",
+]
 
-#: How often the keyer's recursion runs: its fixed cost per run (about 0.2 ms of numpy calls)
-#: is shared by a fifth of a second of frames, and a key waits at most that much longer.
-KEYER_RUNS_PER_SECOND = 5.0
+#: What a selector decides: a committed keyframe, or a candidate announced or retracted.
+Decision = Closed | Verdict
+
+
+class LatencyError(ValueError):
+    """A ``--max-latency`` this stream's rate cannot keep; the message names the least it can."""
 
 
 class LiveSelector(Protocol):
-    """Turns labelled, scored frames into keyframes, causally and within the latency bound."""
+    """Turns frames into keyframes, causally and within the latency bound."""
 
-    def push(self, seq: NDArray, labels: NDArray, scores: NDArray, ring: FrameRing, last: bool = False) -> list[Closed]:
-        """Frames (n,) in seq order whose label and score are known (``last``: the stream's
-        final frame, whose score is unknown). Returns the keyframes decided."""
+    #: True: frames come once their cluster label and cosine score are known (one frame
+    #: after they arrive); False: each frame as it arrives (its label may still be unknown, -1).
+    labelled: bool
+
+    def push(
+        self, seq: NDArray, labels: NDArray, scores: NDArray, ring: FrameRing, last: bool = False
+    ) -> list[Decision]:
+        """Frames (n,) in seq order, with their labels and scores from ``ring`` (``last``: the
+        stream's final frame). Returns what was decided, in order."""
         ...
 
-    def flush(self, last_seq: int, ring: FrameRing) -> list[Closed]:
+    def flush(self, last_seq: int, ring: FrameRing) -> list[Decision]:
         """End of stream: the keyframes still open."""
         ...
 
@@ -66,15 +90,39 @@ def key_price(n_joints: int, key_error: float, height: float, fps: float, stride
     return n_joints * (key_error * height) ** 2 * fps / stride
 
 
+def least_latency(selector: str, fps: float, config: ProcessorConfig) -> int:
+    """The smallest delay bound, in frames, that ``selector`` keeps at ``fps``: the error
+    selector commits a key one frame after it at the earliest; the thesis rule needs its
+    label change to persist and the first model fitted in time."""
+    if selector == "thesis":
+        return max(config.persist + 1, max(config.k, 2) - 1)
+    return 1
+
+
 class ErrorSelector:
     """Keys of least reconstruction error (:class:`~stream.live.keyer.Keyer`) on the joints
-    that are not end sites, sampled every ``stride``-th frame."""
+    that are not end sites, sampled every ``stride``-th frame, fed as frames arrive."""
 
-    def __init__(self, joints: NDArray, key_cost: float, commit: int, span: int, stride: int, group: int) -> None:
+    labelled = False
+
+    def __init__(
+        self,
+        joints: NDArray,
+        key_cost: float,
+        commit: int,
+        span: int,
+        stride: int,
+        open_charge: float = 0.0,
+        rule: str = "open",
+        candidates: tuple[int, int] | None = None,
+    ) -> None:
         self.joints = joints  # (J',) the joints the error counts, as evaluated
-        self.key_cost, self.commit, self.span, self.stride, self.group = key_cost, commit, span, stride, group
+        self.key_cost, self.commit, self.span, self.stride = key_cost, commit, span, stride
+        self.open_charge, self.rule = open_charge, rule
+        self.candidates = candidates  # (announce_after, tolerance) in frames, or None: no candidates
         self.keyer = self.new_keyer()
         self._last_key = -1
+        self._pushed = -1  # the last sample handed to the keyer
 
     @classmethod
     def for_stream(
@@ -84,17 +132,24 @@ class ErrorSelector:
         joints = np.flatnonzero(~skeleton.end_site)
         height = body_height(skeleton, first[None].astype(np.float64), skeleton.offsets[None])
         # the keyer sees every stride-th frame (its candidates and the samples of its error, which
-        # at 120 Hz is the same as every frame's to a few per cent), so a key is priced for those
-        stride = max(int(round(fps / config.key_rate)), 1)
-        group = max(int(round(fps / KEYER_RUNS_PER_SECOND)), 1)
-        # committed at a candidate (up to stride - 1 late), emitted with the next group (up to group later)
-        commit = max(latency_frames - stride - group, 1)
+        # at 120 Hz is the same as every frame's to a few per cent), so a key is priced for those;
+        # a bound shorter than the stride samples more densely, so that a key can be decided in time
+        stride = min(max(int(round(fps / config.key_rate)), 1), latency_frames)
+        if latency_frames < 4 * stride:  # a short bound: sample so that a key can wait the whole of it
+            stride = max(s for s in range(1, stride + 1) if latency_frames % s == 0)
+        # a key is committed at the sample that reaches its deadline, so at most latency_frames after it
+        commit = (latency_frames // stride) * stride
         span = max(int(round(config.max_span * fps)), commit + 1)
-        return cls(joints, key_price(len(joints), config.key_error, height, fps, stride), commit, span, stride, group)
+        price = key_price(len(joints), config.key_error, height, fps, stride)
+        # candidates: announced once on the chosen path for candidate_delay; a moving key is
+        # followed for up to two samples per step
+        candidates = (min(int(config.candidate_delay * fps + 1e-9), commit), 2 * stride) if config.candidates else None
+        return cls(joints, price, commit, span, stride, config.open_rate * price / fps, config.commit_rule, candidates)
 
     def new_keyer(self) -> Keyer:
         """A keyer with this selector's parameters, fed the sampled frames of :meth:`features`."""
-        return Keyer(3 * len(self.joints), self.key_cost, self.commit, self.span, 1, self.group)
+        tracker = None if self.candidates is None else CandidateTracker(*self.candidates)
+        return Keyer(3 * len(self.joints), self.key_cost, self.commit, self.span, self.open_charge, self.rule, tracker)
 
     def features(self, positions: NDArray) -> NDArray:
         """What the keyer sees of frames (n, J, 3): (n, 3 J') flattened joint positions."""
@@ -104,42 +159,75 @@ class ErrorSelector:
         """The frames among ``seq`` the keyer takes."""
         return seq[seq % self.stride == 0]
 
-    def push(self, seq: NDArray, labels: NDArray, scores: NDArray, ring: FrameRing, last: bool = False) -> list[Closed]:
-        if not last:
-            seq = self.sampled(seq)
-        if not len(seq):
+    def push(
+        self, seq: NDArray, labels: NDArray, scores: NDArray, ring: FrameRing, last: bool = False
+    ) -> list[Decision]:
+        sampled = self.sampled(seq)
+        if last and len(seq) and (not len(sampled) or sampled[-1] != seq[-1]):
+            sampled = np.r_[sampled, seq[-1]]  # the last frame is a sample: the reconstruction ends there
+        sampled = sampled[sampled > self._pushed]
+        if not len(sampled):
             return []
-        return self._closed(self.keyer.push(self.features(ring.positions[ring.slots(seq)]), seq), ring)
+        self._pushed = int(sampled[-1])
+        return self._decisions(self.keyer.push(self.features(ring.positions[ring.slots(sampled)]), sampled), ring)
 
-    def flush(self, last_seq: int, ring: FrameRing) -> list[Closed]:
-        return self._closed(self.keyer.flush(), ring)
+    def flush(self, last_seq: int, ring: FrameRing) -> list[Decision]:
+        return self._decisions(self.keyer.flush(), ring)
 
-    def _closed(self, keys: list[tuple[int, int]], ring: FrameRing) -> list[Closed]:
-        out = []
-        for key, decided in keys:
-            slot = key % ring.size
-            out.append(Closed(key, float(ring.score[slot]), int(ring.label[slot]), self._last_key + 1, key, decided))
-            self._last_key = key
-        return out
+    def _decisions(self, out: KeyerOutput, ring: FrameRing) -> list[Decision]:
+        if self.candidates is None:
+            return [self._closed(key, decided, ring) for key, decided in out.keys]
+        decisions: list[Decision] = []
+        for v in out.verdicts:  # a confirm is its committed key, in the order they were reached
+            decisions.append(self._closed(v.seq, v.at, ring, v) if v.kind == CONFIRM else v)
+        return decisions
+
+    def _closed(self, key: int, decided: int, ring: FrameRing, confirm: Verdict | None = None) -> Closed:
+        slot = key % ring.size
+        c = Closed(key, float(ring.score[slot]), int(ring.label[slot]), self._last_key + 1, key, decided)
+        self._last_key = key
+        return c if confirm is None else replace(c, candidate=confirm.id, moved=confirm.moved)
 
 
 class ThesisSelector:
-    """The lowest-score frame of each run of one cluster (:class:`~stream.live.segments.Segmenter`)."""
+    """The lowest-score frame of each run of one cluster (:class:`~stream.live.segments.Segmenter`).
 
-    def __init__(self, persist: int, latency_frames: int) -> None:
+    Its open segment's best frame changes with every frame, so it announces no provisional
+    keys: with candidates on, each key is announced and confirmed as it is committed."""
+
+    labelled = True
+
+    def __init__(self, persist: int, latency_frames: int, candidates: bool = False) -> None:
         self.segmenter = Segmenter(persist, latency_frames)
+        self.latency_frames = latency_frames
+        self.tracker = CandidateTracker(0, 0) if candidates else None
 
     @classmethod
     def for_stream(
         cls, skeleton: Skeleton, fps: float, config: ProcessorConfig, latency_frames: int, first: NDArray
     ) -> ThesisSelector:
-        return cls(config.persist, latency_frames)
+        return cls(config.persist, latency_frames, config.candidates)
 
-    def push(self, seq: NDArray, labels: NDArray, scores: NDArray, ring: FrameRing, last: bool = False) -> list[Closed]:
-        return self.segmenter.push(seq, labels, scores)
+    def push(
+        self, seq: NDArray, labels: NDArray, scores: NDArray, ring: FrameRing, last: bool = False
+    ) -> list[Decision]:
+        # the segmenter decides on frame f once its score is known, that is when f + 1 arrives (the
+        # stream's last frame, whose score stays unknown, at the end of the stream)
+        return self._decisions(self.segmenter.push(seq, labels, scores), 0 if last else 1)
 
-    def flush(self, last_seq: int, ring: FrameRing) -> list[Closed]:
-        return self.segmenter.flush(last_seq)
+    def flush(self, last_seq: int, ring: FrameRing) -> list[Decision]:
+        return self._decisions(self.segmenter.flush(last_seq), 0)
+
+    def _decisions(self, closed: list[Closed], after: int) -> list[Decision]:
+        out: list[Decision] = []
+        for c in closed:
+            c = replace(c, decided=c.decided + after)
+            if self.tracker is None:
+                out.append(c)
+                continue
+            candidate, confirm = self.tracker.step(c.decided, [], [c.seq], self.latency_frames)
+            out += [candidate, replace(c, candidate=confirm.id, moved=confirm.moved)]
+        return out
 
 
 #: The live selectors by name (``ProcessorConfig.selector``).

@@ -3,7 +3,8 @@
 An outlet of type ``Markers``, one string channel, irregular rate: each event's JSON, stamped with
 the LSL time of its key frame (not the time the event was emitted): the frame's arrival, which
 for an LSL source is the sample's own timestamp. LabRecorder then records the keys on the
-motion's time line.
+motion's time line. Candidates and retractions, when they are on, go to a second marker outlet,
+``<name>-candidates`` (opened with the first of them), so the key outlet holds final keys only.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import time
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
-from stream.live.events import KeyframeEvent, event_text
+from stream.live.events import KeyframeEvent, LiveEvent, event_text
 
 if TYPE_CHECKING:
     from stream.server import ServerConfig
@@ -27,23 +28,34 @@ class LslMarkerSender:
     name = "events_lsl"
 
     def __init__(self, outlet_name: str) -> None:
-        import pylsl
-
-        info = pylsl.StreamInfo(outlet_name, "Markers", 1, pylsl.IRREGULAR_RATE, "string", f"kfm-events-{outlet_name}")
-        info.desc().append_child("acquisition").append_child_value("manufacturer", "keyframe-mocap")
-        self.outlet = pylsl.StreamOutlet(info)
+        self.outlet = _outlet(outlet_name)
         self.address = outlet_name
+        self.candidates: Any = None  # the candidates' outlet, opened with the first candidate
 
-    def publish(self, events: Sequence[KeyframeEvent]) -> None:
+    def publish(self, events: Sequence[LiveEvent]) -> None:
         now = time.perf_counter()  # the LSL clock (steady clock; perf_counter's on Linux)
         for e in events:
             # the key frame's arrival (an LSL source's sample time); an event read back from the wire
             # has none, and its latency counts back to it
             stamp = e.arrival if math.isfinite(e.arrival) else now - e.latency_ms / 1000.0
-            self.outlet.push_sample([event_text(e.to_json())], stamp)
+            if isinstance(e, KeyframeEvent):
+                self.outlet.push_sample([event_text(e.to_json())], stamp)
+                continue
+            if self.candidates is None:
+                self.candidates = _outlet(f"{self.address}-candidates")
+            self.candidates.push_sample([event_text(e.to_json())], stamp)
 
     def close(self) -> None:
         del self.outlet
+        self.candidates = None
+
+
+def _outlet(name: str):
+    import pylsl
+
+    info = pylsl.StreamInfo(name, "Markers", 1, pylsl.IRREGULAR_RATE, "string", f"kfm-events-{name}")
+    info.desc().append_child("acquisition").append_child_value("manufacturer", "keyframe-mocap")
+    return pylsl.StreamOutlet(info)
 
 
 def open_sink(cfg: ServerConfig, context: Any) -> LslMarkerSender | None:

@@ -1,4 +1,6 @@
-"""Keyframe events as OSC ``/keyframe`` datagrams, for Max, Pd or TouchDesigner."""
+"""Live events as OSC datagrams, for Max, Pd or TouchDesigner: ``/keyframe`` for a committed
+keyframe (as before candidates), ``/candidate`` for a candidate, ``/candidate/confirm`` after
+the ``/keyframe`` that confirms one, ``/candidate/retract`` for a withdrawn one."""
 
 from __future__ import annotations
 
@@ -6,12 +8,12 @@ import socket
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
-from stream.live.events import KeyframeEvent
+from stream.live.events import LiveEvent
 
 if TYPE_CHECKING:
     from stream.server import ServerConfig
 
-__all__ = ["OscEventSender", "event_datagram", "open_sink"]
+__all__ = ["OscEventSender", "event_datagram", "event_datagrams", "open_sink"]
 
 
 def event_datagram(event: dict[str, Any]) -> bytes:
@@ -28,8 +30,38 @@ def event_datagram(event: dict[str, Any]) -> bytes:
     return b.build().dgram
 
 
+def event_datagrams(event: dict[str, Any]) -> list[bytes]:
+    """The datagrams of a live event's wire object: a keyframe's ``/keyframe`` (and, when it
+    confirms a candidate, ``/candidate/confirm``: stream, candidate id, frame, frames moved);
+    ``/candidate`` (stream, id, frame, time, cluster, score: NaN if unknown); ``/candidate/retract``
+    (stream, id, frame)."""
+    from pythonosc.osc_message_builder import OscMessageBuilder
+
+    kind = event.get("type")
+    if kind is None:
+        out = [event_datagram(event)]
+        if event.get("candidate") is not None:
+            b = OscMessageBuilder("/candidate/confirm")
+            for value, tag in ((event["stream"], "s"), (event["candidate"], "i"), (event["seq"], "i")):
+                b.add_arg(value, tag)
+            b.add_arg(int(event["moved"]), "i")
+            out.append(b.build().dgram)
+        return out
+    b = OscMessageBuilder("/candidate" if kind == "candidate" else "/candidate/retract")
+    b.add_arg(event["stream"], "s")
+    b.add_arg(int(event["id"]), "i")
+    b.add_arg(int(event["seq"]), "i")
+    if kind == "candidate":
+        score = event.get("score")
+        b.add_arg(float(event["time"]), "f")
+        b.add_arg(int(event["cluster"]), "i")
+        b.add_arg(float("nan") if score is None else float(score), "f")
+    return [b.build().dgram]
+
+
 class OscEventSender:
-    """``/keyframe`` datagrams to ``(host, port)``, plain OSC types for Max, Pd or TouchDesigner."""
+    """The datagrams of :func:`event_datagrams` to ``(host, port)``, plain OSC types for Max, Pd or
+    TouchDesigner."""
 
     name = "events_osc"
 
@@ -37,9 +69,10 @@ class OscEventSender:
         self.address = address
         self.socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
 
-    def publish(self, events: Sequence[KeyframeEvent]) -> None:
+    def publish(self, events: Sequence[LiveEvent]) -> None:
         for e in events:
-            self.socket.sendto(event_datagram(e.to_json()), self.address)
+            for dgram in event_datagrams(e.to_json()):
+                self.socket.sendto(dgram, self.address)
 
     def close(self) -> None:
         self.socket.close()

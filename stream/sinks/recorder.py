@@ -31,7 +31,7 @@ from numpy.typing import NDArray
 from replay.formats.bvh import bvh_hierarchy
 from replay.protocol import SkeletonMessage
 from replay.skeleton import Skeleton
-from stream.live.events import KeyframeEvent, event_text
+from stream.live.events import KeyframeEvent, LiveEvent, event_text
 
 if TYPE_CHECKING:
     from stream.server import ServerConfig
@@ -201,8 +201,10 @@ class Recorder:
 
     # -- the event sink ---------------------------------------------------------------------------
 
-    def publish(self, events: Sequence[KeyframeEvent]) -> None:
+    def publish(self, events: Sequence[LiveEvent]) -> None:
         for e in events:
+            if not isinstance(e, KeyframeEvent):
+                continue  # a take's keys are the committed ones
             take = self.takes.get(e.stream)
             if take is not None:
                 take.keys.append(event_text(e.to_json()) + "\n")

@@ -1,4 +1,6 @@
-"""Keyframe events on a ZeroMQ PUB socket: topic ``keyframe.<stream>``, the event's JSON."""
+"""Live events on a ZeroMQ PUB socket: topic ``keyframe.<stream>`` for a committed keyframe,
+``candidate.<stream>`` for a candidate or its retraction (a ``type`` key says which); the
+event's JSON. A subscriber to ``keyframe.`` gets the committed keys only, as before candidates."""
 
 from __future__ import annotations
 
@@ -7,7 +9,7 @@ from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
 from replay.replayer import HWM
-from stream.live.events import KeyframeEvent, event_text
+from stream.live.events import LiveEvent, event_text
 
 if TYPE_CHECKING:
     from stream.server import ServerConfig
@@ -16,14 +18,16 @@ __all__ = ["EventSubscriber", "ZmqEventPublisher", "event_parts", "open_sink"]
 
 
 def event_parts(event: dict[str, Any]) -> list[bytes]:
-    """The ZeroMQ parts of a keyframe event (:meth:`KeyframeEvent.to_json`): topic
-    ``keyframe.<stream>`` and the object as compact JSON."""
+    """The ZeroMQ parts of a live event's wire object (``to_json()``): topic ``keyframe.<stream>``
+    (a keyframe) or ``candidate.<stream>`` (an object with a ``type``: a candidate or a retraction),
+    and the object as compact JSON."""
     body = event_text(event).encode()
-    return [f"keyframe.{event['stream']}".encode(), body]
+    kind = "candidate" if "type" in event else "keyframe"
+    return [f"{kind}.{event['stream']}".encode(), body]
 
 
 class ZmqEventPublisher:
-    """A ZeroMQ PUB bound to ``endpoint``: ``keyframe.<stream>`` and the event's JSON."""
+    """A ZeroMQ PUB bound to ``endpoint``: each event's topic and JSON (:func:`event_parts`)."""
 
     name = "events"
 
@@ -40,7 +44,7 @@ class ZmqEventPublisher:
             raise
         self.address = self.socket.getsockopt(zmq.LAST_ENDPOINT).decode()
 
-    def publish(self, events: Sequence[KeyframeEvent]) -> None:
+    def publish(self, events: Sequence[LiveEvent]) -> None:
         for e in events:
             self.socket.send_multipart(event_parts(e.to_json()))
 
@@ -55,14 +59,16 @@ def open_sink(cfg: ServerConfig, context: Any) -> ZmqEventPublisher | None:
 
 class EventSubscriber:
     """The other end of a :class:`ZmqEventPublisher`: a SUB connected to ``endpoint`` and
-    subscribed to topics starting with ``topic`` (``keyframe.walk`` for one stream)."""
+    subscribed to topics starting with ``topic`` (``keyframe.walk`` for one stream's committed
+    keys; a sequence of prefixes for several, such as ``("keyframe.", "candidate.")``)."""
 
-    def __init__(self, endpoint: str, topic: str = "keyframe.", context: Any = None) -> None:
+    def __init__(self, endpoint: str, topic: str | Sequence[str] = "keyframe.", context: Any = None) -> None:
         import zmq
 
         self.socket = (context or zmq.Context.instance()).socket(zmq.SUB)
         self.socket.setsockopt(zmq.LINGER, 0)
-        self.socket.setsockopt(zmq.SUBSCRIBE, topic.encode())
+        for prefix in [topic] if isinstance(topic, str) else topic:
+            self.socket.setsockopt(zmq.SUBSCRIBE, prefix.encode())
         try:
             self.socket.connect(endpoint)
         except Exception:

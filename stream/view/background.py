@@ -18,7 +18,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from replay.skeleton import Skeleton
-from stream.live.events import KeyframeEvent
+from stream.live.events import LiveEvent
 
 __all__ = ["QUEUE_CALLS", "BackgroundSink"]
 
@@ -70,7 +70,7 @@ class BackgroundSink:
     def timing(self, stream: str, seq: NDArray, latency_ms: NDArray, rate: float) -> None:
         self._put("timing", stream, np.array(seq), np.array(latency_ms), rate)
 
-    def events(self, events: list[KeyframeEvent]) -> None:
+    def events(self, events: list[LiveEvent]) -> None:
         self._put("events", list(events))
 
     # -- what the CLI calls at the end -----------------------------------------------------------------

@@ -45,8 +45,8 @@ _COLOURS = cluster_colours()
 
 
 def cluster_colour(cluster: int | None) -> tuple[int, int, int]:
-    """The colour of cluster ``cluster`` (ids wrap after 64); grey for None."""
-    return GHOST if cluster is None else _COLOURS[int(cluster) % len(_COLOURS)]
+    """The colour of cluster ``cluster`` (ids wrap after 64); grey for None or -1 (no model yet)."""
+    return GHOST if cluster is None or cluster < 0 else _COLOURS[int(cluster) % len(_COLOURS)]
 
 
 def bone_pairs(parents: NDArray[np.integer]) -> NDArray[np.intp]:

@@ -25,15 +25,20 @@ Entity tree, per stream ``<s>``, in metres, +Y up, on timelines ``frame`` (seque
     <s>/world/path               the root's path on the floor over the last PATH_SECONDS
     <s>/ghosts                   the last GHOSTS keyframes' bones where they happened, newest first: the
                                  current key in its cluster's colour, older ones fading to the background
+    <s>/candidates               the pending candidates' bones, faint, in their cluster's colour: each
+                                 appears when announced and goes when confirmed (a ghost) or retracted
     <s>/strip/bones              the film strip: the last STRIP key poses side by side, oldest first, each
     <s>/strip/labels             in its cluster's colour and labelled with its time and cluster
     <s>/log                      TextLog, one line per keyframe
     <s>/pose_space/frames        first three PCA coordinates of recent frames, coloured by cluster
     <s>/pose_space/trail         the current frame's recent path
     <s>/pose_space/centres       K-means centres, after each refit, labelled by cluster id
-    <s>/series/score             the cosine score; <s>/series/keyframe the keys, in their cluster's colour
+    <s>/series/score             the cosine score; <s>/series/keyframe the keys, in their cluster's colour;
+                                 <s>/series/candidate each candidate as a cross where it was announced,
+                                 <s>/series/retracted a grey cross over it when it is withdrawn
     <s>/series/cluster           the cluster lanes: each frame at its cluster id's height, in its colour
-    <s>/series/<name>            motion_energy, latency_ms, frames_per_s, pca_dims
+    <s>/series/<name>            motion_energy, latency_ms, frames_per_s, pca_dims, candidate_ms (a
+                                 candidate's frame to its announcement), retracts_per_key
 """
 
 from __future__ import annotations
@@ -45,7 +50,7 @@ from typing import Any, NamedTuple
 
 import numpy as np
 
-from stream.live.events import KeyframeEvent
+from stream.live.events import CandidateEvent, KeyframeEvent, LiveEvent, RetractEvent
 from stream.view.figures import (
     GHOST,
     LIVE,
@@ -108,7 +113,7 @@ def _stream_layout(stream: str, height: float, fps: float):
     performer = rrb.Spatial3DView(
         name="performer",
         origin=f"/{stream}/performer",  # the root's ground point: the camera follows the performer
-        contents=[f"/{stream}/performer/**", f"/{stream}/ghosts/**", f"/{stream}/world/**"],
+        contents=[f"/{stream}/performer/**", f"/{stream}/ghosts/**", f"/{stream}/candidates/**", f"/{stream}/world/**"],
         eye_controls=rrb.EyeControls3D(
             position=(1.0 * h, 0.75 * h, 1.8 * h), look_target=(0.0, 0.5 * h, 0.0), eye_up=(0.0, 1.0, 0.0)
         ),
@@ -124,11 +129,19 @@ def _stream_layout(stream: str, height: float, fps: float):
     )
     # one plot per unit, so that no signal is a flat line beside another's scale
     series = rrb.Vertical(
-        plot("selection: cosine score, keys", "score", "keyframe"),
+        plot(
+            "selection: cosine score, keys (dots) and candidates (crosses)",
+            "score",
+            "keyframe",
+            "candidate",
+            "retracted",
+        ),
         plot("cluster", "cluster"),
         plot("motion energy, m/s", "motion_energy"),
         rrb.Horizontal(
             plot("latency, ms", "latency_ms"),
+            plot("candidate after its frame, ms", "candidate_ms"),
+            plot("retracts per key", "retracts_per_key"),
             plot("rate, frames/s", "frames_per_s"),
             plot("PCA dims", "pca_dims"),
             name="health",
@@ -227,6 +240,9 @@ class _StreamView:
     pairs: np.ndarray  # (B, 2) bones
     height: float | None = None  # metres, from the first frame
     keys: int = 0
+    retracts: int = 0
+    pending: dict = field(default_factory=dict)  # candidate id -> _Key, announced and not yet settled
+    candidate_score: dict = field(default_factory=dict)  # candidate id -> the value its cross was drawn at
     recent_keys: deque = field(default_factory=lambda: deque(maxlen=max(GHOSTS, STRIP)))
     recent_y: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     recent_label: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
@@ -289,9 +305,21 @@ class RerunSink:
             ("pca_dims", (200, 200, 80)),
             ("latency_ms", (255, 120, 80)),
             ("frames_per_s", (160, 160, 160)),
+            ("candidate_ms", (255, 190, 90)),
+            ("retracts_per_key", (200, 120, 200)),
         ):
             rec.log(f"{stream}/series/{name}", rr.SeriesLines(colors=[colour], names=[name]), static=True)
         rec.log(f"{stream}/series/keyframe", rr.SeriesPoints(names=["keyframe"], marker_sizes=[6.0]), static=True)
+        rec.log(
+            f"{stream}/series/candidate",
+            rr.SeriesPoints(names=["candidate"], markers=["cross"], marker_sizes=[7.0]),
+            static=True,
+        )
+        rec.log(
+            f"{stream}/series/retracted",
+            rr.SeriesPoints(names=["retracted"], markers=["cross"], marker_sizes=[7.0], colors=[GHOST]),
+            static=True,
+        )
         rec.log(f"{stream}/series/cluster", rr.SeriesPoints(names=["cluster"], marker_sizes=[2.5]), static=True)
         height = None
         if stream in self.streams:  # a new instance or skeleton: same tab
@@ -445,7 +473,7 @@ class RerunSink:
             ),
         )
 
-    def events(self, events: list[KeyframeEvent]) -> None:
+    def events(self, events: list[LiveEvent]) -> None:
         rr, rec = self.rr, self.rec
         for e in events:
             st = self.streams.get(e.stream)
@@ -454,6 +482,12 @@ class RerunSink:
             self._flush(e.stream)
             self._at(e.seq, st.fps)
             rec.set_time("stream_time", duration=float(e.time))
+            if not isinstance(e, KeyframeEvent):
+                self._candidate(e, st)
+                continue
+            if e.candidate is not None and st.pending.pop(e.candidate, None) is not None:
+                st.candidate_score.pop(e.candidate, None)
+                self._candidates(e.stream, st)
             st.recent_keys.append(_Key(int(e.seq), float(e.time), int(e.cluster), np.asarray(e.pose) * st.scale))
             st.keys += 1
             self._ghosts(e.stream, st)
@@ -471,6 +505,41 @@ class RerunSink:
                 rr.Scalars(0.0 if e.score is None else e.score),
                 rr.SeriesPoints(colors=[cluster_colour(e.cluster)]),
             )
+            rec.log(f"{e.stream}/series/retracts_per_key", rr.Scalars(st.retracts / st.keys))
+
+    def _candidate(self, e: CandidateEvent | RetractEvent, st: _StreamView) -> None:
+        """A candidate appears (a faint ghost, a cross on the score plot) or is withdrawn."""
+        rr, rec = self.rr, self.rec
+        if isinstance(e, CandidateEvent):
+            value = 0.0 if e.score is None else e.score
+            st.pending[e.id] = _Key(int(e.seq), float(e.time), int(e.cluster), np.asarray(e.pose) * st.scale)
+            st.candidate_score[e.id] = value
+            rec.log(
+                f"{e.stream}/series/candidate", rr.Scalars(value), rr.SeriesPoints(colors=[cluster_colour(e.cluster)])
+            )
+            rec.log(f"{e.stream}/series/candidate_ms", rr.Scalars(e.latency_ms))
+        else:
+            st.retracts += 1
+            st.pending.pop(e.id, None)
+            rec.log(f"{e.stream}/series/retracted", rr.Scalars(st.candidate_score.pop(e.id, 0.0)))
+        self._candidates(e.stream, st)
+
+    def _candidates(self, stream: str, st: _StreamView) -> None:
+        """The pending candidates, faint: one entity re-logged at every change."""
+        if not st.pending:
+            self.rec.log(f"{stream}/candidates", self.rr.Clear(recursive=False))
+            return
+        keys = list(st.pending.values())
+        b = len(st.pairs)
+        colours = [(*fade(cluster_colour(k.cluster), 0, 1), 110) for k in keys]
+        self.rec.log(
+            f"{stream}/candidates",
+            self.rr.LineStrips3D(
+                segments(bones(np.stack([k.pose for k in keys]), st.pairs).reshape(-1, 2, 3)),
+                colors=np.repeat(colours, b, axis=0),
+                radii=GHOST_BONE,
+            ),
+        )
 
     def _ghosts(self, stream: str, st: _StreamView) -> None:
         """The last GHOSTS keys where they happened, newest first: the current one in its cluster's

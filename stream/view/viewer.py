@@ -11,6 +11,7 @@ import time
 from stream.view.sink import blueprint
 
 __all__ = [
+    "ABANDONED",
     "CLOSE_TIMEOUT",
     "RERUN_MODES",
     "ViewerUnavailable",
@@ -28,6 +29,9 @@ WEB_VIEWER_PORT = 9090
 #: How long a viewer gets to start listening, and to take what is left at exit.
 START_TIMEOUT = 10.0
 CLOSE_TIMEOUT = 1.0
+#: Recordings whose gRPC client was left blocked (a viewer that never answered): rerun's own exit
+#: handler would wait for them for ever, so a process that has any must end with :func:`os._exit`.
+ABANDONED: list = []
 
 
 class ViewerUnavailable(Exception):
@@ -181,6 +185,8 @@ def close_recording(rec, timeout: float = CLOSE_TIMEOUT) -> bool:
     worker = threading.Thread(target=close, name="rerun-close", daemon=True)
     worker.start()
     worker.join(timeout + 0.5)
+    if not ok:
+        ABANDONED.append(rec)
     return bool(ok)
 
 
@@ -204,6 +210,7 @@ def _connect(rec, url: str, bp) -> None:
 
     threading.Thread(target=connect, name="rerun-connect", daemon=True).start()
     if not done.wait(START_TIMEOUT):
+        ABANDONED.append(rec)
         raise ViewerUnavailable(f"the viewer at {url} did not take the connection within {START_TIMEOUT:g} s")
     if failed:
         raise failed[0]
