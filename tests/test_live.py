@@ -332,14 +332,23 @@ def test_cli_replay_monitor_listen():
         line = monitor.stderr.readline()
         assert "listening on" in line, line
         mocap, events = re.search(r"zmq (tcp://\S+), events (tcp://\S+)", line).groups()
-        listen = _kfm(
-            "listen", events, "--topic", "keyframe.walk", "--count", "3", "--timeout", str(TIMEOUT), "--no-pose"
-        )
+        listen = _kfm("listen", events, "--count", "12", "--timeout", str(TIMEOUT), "--no-pose")
+        final = _kfm("listen", events, "--final-only", "--count", "3", "--timeout", str(TIMEOUT), "--no-pose")
+        for p in (listen, final):
+            assert "kfm listen: subscribed" in p.stderr.readline()
         replay = _kfm("replay", DEMO_CLIP, "--zmq", mocap, "--stream", "walk", "--speed", "4", "--loop")
         out, err = listen.communicate(timeout=TIMEOUT + 10)
         assert listen.returncode == 0, err
         docs = [json.loads(x) for x in out.splitlines()]
-        assert len(docs) == 3 and all(d["stream"] == "walk" and "pose" not in d for d in docs)
+        assert len(docs) == 12 and all(d["stream"] == "walk" and "pose" not in d for d in docs)
+        # candidates come first, then the keyframes that confirm them (the monitor's default)
+        announced = {d["id"] for d in docs if d.get("type") == "candidate"}
+        confirmed = [d["candidate"] for d in docs if "type" not in d]
+        assert docs[0]["type"] == "candidate" and confirmed and set(confirmed) <= announced
+        out, err = final.communicate(timeout=TIMEOUT + 10)
+        assert final.returncode == 0, err
+        docs = [json.loads(x) for x in out.splitlines()]
+        assert len(docs) == 3 and all("type" not in d and d["candidate"] is not None for d in docs)
         replay.send_signal(signal.SIGINT)  # Ctrl-C: a clean end, with an end-of-stream message
         r_out, r_err = replay.communicate(timeout=TIMEOUT)
         assert replay.returncode == 0 and "Traceback" not in r_err and "kfm replay: sent" in r_err

@@ -8,6 +8,8 @@ from conftest import DATA, needs_shared, require_shared
 
 from replay import load_motion
 from stream import KeyframeProcessor, ProcessorConfig
+from stream.live.events import KeyframeEvent
+from stream.live.model import ThreadFitter
 from stream.live.processor import SELECTORS
 
 
@@ -19,7 +21,7 @@ class Watch:
         self.history = []  # (components, labels of the probe) after each refit
 
     def refit(self, seq, centres):
-        model = self.processor.model
+        model = self.processor.state  # the model that labels the frames from now on
         self.history.append((model.components.copy(), model.assign(model.project(self.probe))))
 
     def frames(self, *args):
@@ -69,15 +71,18 @@ def test_state_is_bounded(jumping):
 
 @needs_shared
 @pytest.mark.parametrize("selector", SELECTORS)
-def test_events_do_not_depend_on_batching(jumping, selector):
+@pytest.mark.parametrize("bound", [0.25, 1.0])
+def test_events_do_not_depend_on_batching(jumping, selector, bound):
+    # keyframes, candidates and their verdicts alike: one call, or 41 uneven pieces
     m = jumping.frames(slice(0, 1500))
-    config = ProcessorConfig(selector=selector)
+    config = ProcessorConfig(selector=selector, max_latency=bound, candidates=True)
     whole = KeyframeProcessor(m.skeleton, m.fps, "s", config)
     a = whole.learn_many(m.positions) + whole.flush()
+    assert {type(e).__name__ for e in a} >= {"KeyframeEvent", "CandidateEvent"}
     parts = KeyframeProcessor(m.skeleton, m.fps, "s", config)
     b = []
     rng = np.random.default_rng(1)
-    cuts = np.sort(rng.choice(np.arange(1, m.n_frames), 60, replace=False))
+    cuts = np.sort(rng.choice(np.arange(1, m.n_frames), 40, replace=False))
     for lo, hi in zip(np.r_[0, cuts], np.r_[cuts, m.n_frames]):
         b += parts.learn_many(m.positions[lo:hi])
     b += parts.flush()
@@ -98,3 +103,62 @@ def test_short_streams_and_bad_input(jumping):
         ProcessorConfig(refit=0)
     with pytest.raises(ValueError, match="variance"):
         ProcessorConfig(variance=1.5)
+
+
+class SlowFitter(ThreadFitter):
+    """Fits on the worker thread, each taking at least ``seconds``: slower than any hand-over."""
+
+    def __init__(self, seconds: float) -> None:
+        super().__init__()
+        self.seconds = seconds
+
+    def submit(self, fit):
+        import time
+
+        def slow():
+            time.sleep(self.seconds)
+            return fit()
+
+        return super().submit(slow)
+
+
+def labelled(processor, positions):
+    """Every frame's label as it was labelled, and the events, fed frame by frame."""
+    labels, events = [], []
+
+    class Labels:
+        def frames(self, seq, positions, y, labels_, pca_dims):
+            labels.extend(zip(seq.tolist(), labels_.tolist()))
+
+        def scores(self, *args):
+            pass
+
+        def refit(self, seq, centres):
+            labels.append(("refit", seq))
+
+    processor.observer = Labels()
+    for frame in positions:
+        events += processor.learn_one(frame)
+    return labels, events + processor.flush()
+
+
+@needs_shared
+@pytest.mark.slow
+def test_the_hand_over_frame_is_fixed_whatever_the_fit_takes(jumping):
+    # a refit's model takes effect at the refit frame plus a fixed delay, so a fit on a worker thread,
+    # or one slower than that delay (the processor then waits for it there), labels every frame alike
+    m = jumping.frames(slice(0, 1400))
+    config = ProcessorConfig(selector="thesis", candidates=True)
+    inline = KeyframeProcessor(m.skeleton, m.fps, "s", config)
+    a = labelled(inline, m.positions)
+    threaded = KeyframeProcessor(m.skeleton, m.fps, "s", config, fitter=ThreadFitter())
+    b = labelled(threaded, m.positions)
+    slow = KeyframeProcessor(m.skeleton, m.fps, "s", config, fitter=SlowFitter(0.4))
+    c = labelled(slow, m.positions)
+    strip = lambda es: [{k: v for k, v in e.to_json().items() if k != "latency_ms"} for e in es]  # noqa: E731
+    assert a[0] == b[0] == c[0] and strip(a[1]) == strip(b[1]) == strip(c[1])
+    refits = [seq for kind, seq in a[0] if kind == "refit"]
+    assert len(refits) >= 5 and refits[1] == 60 + 240 + inline.handover - 1  # warm-up, a refit, its hand-over
+    assert inline.handover == 30 and inline.fit_waits == 0  # inline fits are done before their hand-over
+    assert slow.fit_waits == len(refits) - 1 and slow.fit_wait_s > 0.2 * slow.fit_waits  # it waited, counted
+    assert sum(isinstance(e, KeyframeEvent) for e in a[1]) > 10

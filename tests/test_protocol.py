@@ -12,7 +12,7 @@ from conftest import DATA, needs_shared
 from replay import load_motion, protocol
 from replay.protocol import ProtocolError, SkeletonAssembler
 from replay.skeleton import Skeleton
-from stream.sinks.osc import event_datagram
+from stream.sinks.osc import event_datagram, event_datagrams
 from stream.sinks.zeromq import event_parts
 
 POS = np.array([[1.0, 2.0, 3.0], [-0.5, 0.25, 100.0]])
@@ -76,6 +76,30 @@ def test_event_golden_bytes():
         _osc_string("/keyframe") + _osc_string(",sifif") + _osc_string("walk") + struct.pack(">ifif", 12, 0.1, 3, -0.5)
     )
     assert event_datagram(event) == expected
+
+
+def test_candidate_golden_bytes():
+    candidate = {"type": "candidate", "stream": "walk", "instance": 7, "id": 3, "seq": 12, "time": 0.1}
+    candidate |= {"cluster": 2, "score": None, "latency_frames": 4, "latency_ms": 1.5, "pose": [[0, 1, 2]]}
+    assert event_parts(candidate) == [
+        b"candidate.walk",
+        b'{"type":"candidate","stream":"walk","instance":7,"id":3,"seq":12,"time":0.1,"cluster":2,"score":null,'
+        b'"latency_frames":4,"latency_ms":1.5,"pose":[[0,1,2]]}',
+    ]
+    retract = {"type": "retract", "stream": "walk", "instance": 7, "id": 3, "seq": 16, "time": 0.13}
+    assert event_parts(retract)[0] == b"candidate.walk"
+    (dgram,) = event_datagrams(candidate)
+    head = _osc_string("/candidate") + _osc_string(",siifif") + _osc_string("walk")
+    assert dgram == head + struct.pack(">iifif", 3, 12, 0.1, 2, float("nan"))
+    assert event_datagrams(retract) == [
+        _osc_string("/candidate/retract") + _osc_string(",sii") + _osc_string("walk") + struct.pack(">ii", 3, 16)
+    ]
+    key = {"stream": "walk", "seq": 12, "time": 0.1, "cluster": 3, "score": -0.5, "candidate": 3, "moved": -4}
+    keyframe, confirm = event_datagrams(key)
+    assert keyframe == event_datagram(key)  # /keyframe as before candidates
+    assert confirm == (
+        _osc_string("/candidate/confirm") + _osc_string(",siii") + _osc_string("walk") + struct.pack(">iii", 3, 12, -4)
+    )
 
 
 def test_osc_frame_golden_bytes():

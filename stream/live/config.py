@@ -40,6 +40,10 @@ class ProcessorConfig:
     they happen (in whole frames: ``floor(max_latency x fps)``).
     ``persist`` is the thesis selector's.
 
+    ``handover``: seconds of stream from a refit to the frame its model takes effect at (the
+    fit runs meanwhile, off the frame path when the processor has a worker: see
+    :mod:`stream.live.processor`); at most one frame less than ``refit``.
+
     ``candidates``: also announce provisional keys, ``candidate_delay`` seconds after they
     first appear on the selector's path, and confirm or retract each
     (:mod:`stream.live.candidates`); the committed keys are the same either way.
@@ -61,7 +65,8 @@ class ProcessorConfig:
     commit_rule: str = "open"
     open_rate: float = 1.0
     candidates: bool = False
-    candidate_delay: float = 0.05
+    candidate_delay: float = 0.025
+    handover: float = 0.25
 
     def __post_init__(self) -> None:
         if self.selector not in LIVE_SELECTORS:
@@ -76,8 +81,8 @@ class ProcessorConfig:
             raise ValueError("variance must be in (0, 1]")
         if self.commit_rule not in COMMIT_RULES:
             raise ValueError(f"unknown commit rule {self.commit_rule!r}; expected one of {', '.join(COMMIT_RULES)}")
-        if not (self.open_rate >= 0 and self.candidate_delay >= 0):
-            raise ValueError("open_rate and candidate_delay must be >= 0")
+        if not (self.open_rate >= 0 and self.candidate_delay >= 0 and self.handover >= 0):
+            raise ValueError("open_rate, candidate_delay and handover must be >= 0")
 
     def frames(self, fps: float) -> tuple[int, int, int]:
         """(refit_every, warmup, max_latency) in frames at ``fps``. The thesis rule labels

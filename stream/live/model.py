@@ -15,19 +15,35 @@ the current basis, take the nearest centre. A refit:
   ``MiniBatchKMeans.partial_fit`` (``reassignment_ratio=0``: no centre is
   re-seeded at random) moves them, so cluster ids stay stable.
 
+A refit produces a :class:`ModelState`, an immutable snapshot the processor labels with
+(``project``, ``assign``), so the next refit can run elsewhere (a worker thread) while frames
+are labelled with the current one. :class:`InlineFitter` and :class:`ThreadFitter` run the fits.
+
 No clock, I/O or viewer here.
 """
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Callable
+from concurrent.futures import Future, ThreadPoolExecutor
+from dataclasses import dataclass
+from typing import Any, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
 from stream.features.reduction import components_for, scale_of
 
-__all__ = ["OnlineModel", "RunningMoments", "one_thread", "warm_up"]
+__all__ = [
+    "Fitter",
+    "InlineFitter",
+    "ModelState",
+    "OnlineModel",
+    "RunningMoments",
+    "ThreadFitter",
+    "one_thread",
+    "warm_up",
+]
 
 _CONTROLLER: list[Any] = []
 
@@ -76,6 +92,65 @@ class RunningMoments:
         return np.sqrt(self.m2 / max(self.count - 1, 1))
 
 
+@dataclass(frozen=True, eq=False)
+class ModelState:
+    """What labelling needs of a fitted model: the standardisation ``(x - mean) / scale`` (D,),
+    the PCA mean (D,) and the ``pca_dims`` components in use (pca_dims, D), the K-means
+    ``centres`` (k, pca_dims), and how many ``refits`` made it."""
+
+    mean: NDArray
+    scale: NDArray
+    pca_mean: NDArray
+    components: NDArray
+    centres: NDArray
+    refits: int
+
+    @property
+    def pca_dims(self) -> int:
+        return len(self.components)
+
+    def project(self, x: NDArray) -> NDArray:
+        """PCA coordinates (n, pca_dims) of raw features (n, D)."""
+        return ((x - self.mean) / self.scale - self.pca_mean) @ self.components.T
+
+    def assign(self, y: NDArray) -> NDArray:
+        """The nearest centre of each projected frame (n,)."""
+        return np.argmin(((y[:, None, :] - self.centres[None]) ** 2).sum(axis=2), axis=1)
+
+
+class Fitter(Protocol):
+    """Runs a model's refits: ``submit(fit)`` returns a future of its :class:`ModelState`."""
+
+    def submit(self, fit: Callable[[], ModelState]) -> Future: ...
+
+
+class InlineFitter:
+    """Fits at once, in the caller's thread (offline: nothing to overlap)."""
+
+    def submit(self, fit: Callable[[], ModelState]) -> Future:
+        future: Future = Future()
+        try:
+            future.set_result(fit())
+        except BaseException as e:  # handed to whoever takes the result
+            future.set_exception(e)
+        return future
+
+
+class ThreadFitter:
+    """Fits on one worker thread, in submission order (every stream's refits share it); the
+    processor labels frames with the current model meanwhile. scikit-learn and numpy release
+    the GIL in their compiled parts (the SVD, the distances), which is most of a fit."""
+
+    def __init__(self) -> None:
+        self._pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="kfm-refit")
+
+    def submit(self, fit: Callable[[], ModelState]) -> Future:
+        return self._pool.submit(fit)
+
+    def close(self) -> None:
+        self._pool.shutdown(wait=False, cancel_futures=True)
+
+
 class OnlineModel:
     """Standardise -> PCA -> K-means, learnt batch by batch from raw features (n, D).
 
@@ -112,13 +187,26 @@ class OnlineModel:
         """The nearest centre of each projected frame (n,)."""
         return np.argmin(((y[:, None, :] - self.centres[None]) ** 2).sum(axis=2), axis=1)
 
-    def learn(self, rows: NDArray) -> None:
-        """One refit on a batch of raw features (n, D), finite (checked by the caller)."""
+    def learn(self, rows: NDArray) -> ModelState:
+        """One refit on a batch of raw features (n, D), finite (checked by the caller): the new
+        state. Only the fitting thread touches this object; labelling uses the states it returns."""
         import sklearn
 
         # the rows are finite and the parameters fixed: skip scikit-learn's per-call validation
         with one_thread(), sklearn.config_context(assume_finite=True, skip_parameter_validation=True):
             self._learn(rows)
+        return self.state()
+
+    def state(self) -> ModelState:
+        """The current model as an immutable snapshot (copies)."""
+        return ModelState(
+            self.mean.copy(),
+            self.scale.copy(),
+            self.pca_mean.copy(),
+            self.components[: self.pca_dims].copy(),
+            self.centres.copy(),
+            self.refits,
+        )
 
     def _learn(self, rows: NDArray) -> None:
         from sklearn.cluster import MiniBatchKMeans

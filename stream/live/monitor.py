@@ -40,6 +40,7 @@ import numpy as np
 from replay import protocol
 from replay.protocol import EndMessage, FrameMessage, ProtocolError, SkeletonMessage
 from stream.live.events import CandidateEvent, KeyframeEvent, LiveEvent
+from stream.live.model import Fitter, ThreadFitter
 from stream.live.ports import FrameTap, ViewSink
 from stream.live.processor import MAX_PROCESSOR_BYTES, KeyframeProcessor, ProcessorConfig
 
@@ -145,8 +146,11 @@ class Monitor:
         on_event: Callable[[list[LiveEvent]], None] | None = None,
         warn: Callable[[str], None] | None = None,
         sink: ViewSink | None = None,
+        fitter: Fitter | None = None,
     ) -> None:
         self.config = config or ProcessorConfig()
+        # every stream's refits, off the frame path (one worker thread, in order)
+        self.fitter = fitter or ThreadFitter()
         self.sink = sink  # a viewer (stream.view.sink.RerunSink) or None
         self.taps: list[FrameTap] = []  # see every accepted frame before it is processed (a recorder)
         self.on_event = on_event or (lambda events: None)
@@ -231,6 +235,7 @@ class Monitor:
                 self.config,
                 instance=msg.instance,
                 max_bytes=min(MAX_PROCESSOR_BYTES, MEMORY_BUDGET - used),
+                fitter=self.fitter,
             )
         except ValueError as e:
             self.counts.refused += 1

@@ -20,12 +20,18 @@ confirmed by its keyframe event or withdrawn by a
 Every ``refit_every`` frames (after a warm-up of ``warmup`` frames, all of
 which are then labelled too), the :class:`~stream.live.model.OnlineModel`
 learns from the frames since the last refit (running standardisation,
-IncrementalPCA, MiniBatchKMeans with carried centres: see its module).
+IncrementalPCA, MiniBatchKMeans with carried centres: see its module). A
+refit runs on the processor's :class:`~stream.live.model.Fitter` (in the
+caller's thread by default; the monitor's runs them on a worker thread, off
+the frame path) while frames go on being labelled with the current model;
+the new model takes effect ``handover`` frames later, at a fixed frame. If
+the fit is not done by then, the processor waits for it there (counted in
+``fit_waits``): the labels never depend on how fast the machine is.
 
-Refits happen at fixed frame counts and every per-frame step is elementwise,
-so the events do not depend on how frames are batched: feeding a file in one
-call or frame by frame over a socket gives the same events. Positions are
-rounded to float32 on the way in, as they are on the wire.
+Refits and hand-overs happen at fixed frame counts and every per-frame step
+is elementwise, so the events do not depend on how frames are batched:
+feeding a file in one call or frame by frame over a socket gives the same
+events. Positions are rounded to float32 on the way in, as they are on the wire.
 
 Memory is bounded: the frames since the last refit, a
 :class:`~stream.live.ring.FrameRing` of recent frames (for the poses of pending
@@ -51,7 +57,7 @@ from stream.features.lri import LRI
 from stream.live.candidates import CANDIDATE, Verdict
 from stream.live.config import ProcessorConfig
 from stream.live.events import CandidateEvent, KeyframeEvent, LiveEvent, RetractEvent
-from stream.live.model import OnlineModel, warm_up
+from stream.live.model import Fitter, InlineFitter, ModelState, OnlineModel, warm_up
 from stream.live.ring import FrameRing
 from stream.live.segments import Closed
 from stream.live.selector import LIVE_SELECTORS, Decision, LiveSelector
@@ -105,6 +111,7 @@ class KeyframeProcessor:
         instance: int = 0,
         max_bytes: int = MAX_PROCESSOR_BYTES,
         clock: Callable[[], float] = time.perf_counter,
+        fitter: Fitter | None = None,
     ) -> None:
         self.config = c = config or ProcessorConfig()
         self.skeleton = skeleton
@@ -128,6 +135,13 @@ class KeyframeProcessor:
             )
         stride = max(int(round(self.fps / c.fit_rate)), 1)
         self.model = OnlineModel(d, c.k, min(c.max_components, self.warmup), c.variance, c.seed, batch, stride)
+        self.state: ModelState | None = None  # the model frames are labelled with (None: before the first fit)
+        self.fitter = fitter or InlineFitter()
+        # frames from a refit to the frame its model takes effect at (0: at once)
+        self.handover = max(0, min(self.refit_every - 1, int(round(c.handover * self.fps))))
+        self._next: tuple[object, int] | None = None  # (the pending fit's future, frames until it takes effect)
+        self.fit_waits = 0  # hand-overs whose fit was not done in time
+        self.fit_wait_s = 0.0  # and how long they waited
         self.selector: LiveSelector | None = None  # made at the first frame (the error selector needs its height)
         self._fitted_at = -1  # the frame whose arrival brought the first model: labelled decisions wait for it
         # frames since the last refit (raw features), bounded by max(warmup, refit_every)
@@ -147,15 +161,16 @@ class KeyframeProcessor:
 
     @property
     def pca_dims(self) -> int:
-        return self.model.pca_dims
+        return 0 if self.state is None else self.state.pca_dims
 
     @property
     def centres(self) -> NDArray:
-        return self.model.centres
+        return np.zeros((self.config.k, 0)) if self.state is None else self.state.centres
 
     @property
     def refits(self) -> int:
-        return self.model.refits
+        """Refits in effect (a fit still waiting for its hand-over frame is not counted)."""
+        return 0 if self.state is None else self.state.refits
 
     def held_bytes(self) -> int:
         """Bytes of frame data held now (the rows since the refit, the ring, the backlog, the tail)."""
@@ -191,23 +206,32 @@ class KeyframeProcessor:
         self.frames += n
         events: list[LiveEvent] = []
         i = 0
-        while i < n:  # split at refit boundaries, which fall at fixed frame counts
-            target = self.refit_every if self.model.fitted else self.warmup
+        while i < n:  # split at refits and hand-overs, which fall at fixed frame counts
+            target = self.refit_every if self.state is not None else self.warmup
             j = min(n, i + target - self._fit_n)
+            if self._next is not None:
+                j = min(j, i + self._next[1])
             # chunks are short enough that the ring keeps pending keyframes
             self.ring.put(seq[i:j], positions[i:j], arrival[i:j])
             x = self.lri(positions[i:j].astype(np.float64))  # chunk by chunk: small arrays stay in cache
             self._fit_rows[self._fit_n : self._fit_n + (j - i)] = x
             self._fit_n += j - i
-            if self.model.fitted:
+            if self.state is not None:
                 events += self._label(x, seq[i:j])
             else:
                 self._backlog.append((x, seq[i:j]))
+            if self._next is not None:  # the frames after this chunk are labelled by the new model
+                future, left = self._next
+                self._next = (future, left - (j - i))
+                if left == j - i:
+                    self._hand_over(int(seq[j - 1]))
             if self._fit_n == target:
-                if not self.model.fitted:
+                if self.state is None:
                     self._fitted_at = int(seq[j - 1])
-                self._refit()
-                events += self._label_backlog()
+                    self._refit(int(seq[j - 1]), at_once=True)  # start-up: the backlog waits for it
+                    events += self._label_backlog()
+                else:
+                    self._refit(int(seq[j - 1]))
             if not self.selector.labelled:  # on arrival: after labelling, so the key frames' labels are known
                 events += self._events(self.selector.push(seq[i:j], _UNKNOWN, _UNKNOWN, self.ring))
             i = j
@@ -216,13 +240,13 @@ class KeyframeProcessor:
     def flush(self) -> list[LiveEvent]:
         """End of stream: label what waits, close the open segment."""
         events: list[LiveEvent] = []
-        if not self.model.fitted and self._fit_n >= max(self.config.k, 2):
+        if self.state is None and self._fit_n >= max(self.config.k, 2):
             self._fitted_at = self.last_seq
-            self._refit()  # a stream shorter than the warm-up: fit on what there is
+            self._refit(self.last_seq, at_once=True)  # a stream shorter than the warm-up: fit on what there is
             events += self._label_backlog()
         if self.selector is None:
             return events
-        if self.model.fitted and len(self._tail_seq):
+        if self.state is not None and len(self._tail_seq):
             # the last frame has no successor: it is labelled with an unknown score
             last, label, score = self._tail_seq[-1:], self._tail_label[-1:], np.array([np.nan])
             self.ring.mark(last, label, score)
@@ -237,12 +261,30 @@ class KeyframeProcessor:
 
     # -- the model ------------------------------------------------------------------------------
 
-    def _refit(self) -> None:
-        rows = self._fit_rows[: self._fit_n]
+    def _refit(self, seq: int, at_once: bool = False) -> None:
+        """Start a refit on the rows since the last one (copied: the buffer fills again meanwhile);
+        its model takes effect after ``handover`` more frames, or now."""
+        rows = self._fit_rows[: self._fit_n].copy()
         self._fit_n = 0
-        self.model.learn(rows)
+        model = self.model
+        self._next = (self.fitter.submit(lambda: model.learn(rows)), self.handover)
+        if at_once or self.handover == 0:
+            self._hand_over(seq, counted=not at_once)
+
+    def _hand_over(self, seq: int, counted: bool = True) -> None:
+        """The pending fit's model is the one from after frame ``seq`` on: wait for it if need be."""
+        assert self._next is not None
+        future = self._next[0]
+        self._next = None
+        if counted and not future.done():  # type: ignore[attr-defined]
+            t0 = time.perf_counter()
+            self.state = future.result()  # type: ignore[attr-defined]
+            self.fit_waits += 1
+            self.fit_wait_s += time.perf_counter() - t0
+        else:
+            self.state = future.result()  # type: ignore[attr-defined]
         if self.observer is not None:
-            self.observer.refit(self.last_seq, self.model.centres)
+            self.observer.refit(seq, self.state.centres)
 
     def _label_backlog(self) -> list[LiveEvent]:
         if not self._backlog:
@@ -259,8 +301,9 @@ class KeyframeProcessor:
         t = len(self._tail_seq)
         xs = np.concatenate([self._tail_x, x])
         seqs = np.concatenate([self._tail_seq, seq])
-        y = self.model.project(xs)
-        labels = self.model.assign(y)
+        assert self.state is not None
+        y = self.state.project(xs)
+        labels = self.state.assign(y)
         labels[:t] = self._tail_label  # a frame keeps the label it got when it came
         scores = np.full(len(y), np.nan)
         if len(y) >= 3:
@@ -269,12 +312,13 @@ class KeyframeProcessor:
         # older (if two) was pushed already and only gives the difference vector
         ready = slice(1 if t == 2 else 0, len(y) - 1)
         self.ring.mark(seqs[ready], labels[ready], scores[ready])
+        self.ring.label[seqs[-1] % self.ring.size] = labels[-1]  # the newest frame: its label, not yet its score
         decided: list[Decision] = []
         if self.selector.labelled:
             decided = self.selector.push(seqs[ready], labels[ready], scores[ready], self.ring)
         if self.observer is not None:
             positions = self.ring.positions[self.ring.slots(seq)]
-            self.observer.frames(seq, positions, y[t:], labels[t:], self.model.pca_dims)
+            self.observer.frames(seq, positions, y[t:], labels[t:], self.state.pca_dims)
             self.observer.scores(seqs[ready], scores[ready])
         self._tail_x, self._tail_seq, self._tail_label = xs[-2:], seqs[-2:], labels[-2:]
         return self._events(decided)
@@ -288,12 +332,14 @@ class KeyframeProcessor:
         for d in decided:
             slot = d.seq % ring.size
             assert ring.seq[slot] == d.seq, "keyframe left the ring before it was emitted"
-            latency_frames = int(max(d.decided if isinstance(d, Closed) else d.at, wait) - d.seq)
+            at = int(max(d.decided if isinstance(d, Closed) else d.at, wait))
+            latency_frames = at - int(d.seq)
             latency_ms = round((now - ring.arrival[slot]) * 1000.0, 3)
             arrival = float(ring.arrival[slot])
+            cluster, score = self._known(d, at)
             if isinstance(d, Verdict):
                 if d.kind == CANDIDATE:
-                    events.append(self._candidate(d, slot, latency_frames, latency_ms, arrival))
+                    events.append(self._candidate(d, cluster, score, latency_frames, latency_ms, arrival))
                 else:
                     events.append(
                         RetractEvent(
@@ -308,15 +354,14 @@ class KeyframeProcessor:
                         )
                     )
                 continue
-            score = float(ring.score[slot]) if not self.selector.labelled else d.score
             events.append(
                 KeyframeEvent(
                     stream=self.stream,
                     instance=self.instance,
                     seq=int(d.seq),
                     time=d.seq / self.fps,
-                    cluster=int(ring.label[slot]) if not self.selector.labelled else int(d.cluster),
-                    score=None if math.isnan(score) else round(score, 6),
+                    cluster=cluster,
+                    score=score,
                     segment_start=int(d.start),
                     segment_end=int(d.end),
                     latency_frames=latency_frames,
@@ -330,16 +375,31 @@ class KeyframeProcessor:
         self.events += sum(isinstance(e, KeyframeEvent) for e in events)
         return events
 
-    def _candidate(self, v: Verdict, slot: int, latency_frames: int, latency_ms: float, arrival: float):
-        score = float(self.ring.score[slot])
+    def _known(self, d: Decision, at: int) -> tuple[int, float | None]:
+        """The cluster and score of a decision's frame as they were known when frame ``at`` arrived:
+        (-1, None) before the first model; the score once the frame after it had arrived too (so
+        they do not depend on how frames were batched)."""
+        assert self.selector is not None
+        if isinstance(d, Closed) and self.selector.labelled:  # decided on labelled frames
+            return int(d.cluster), None if math.isnan(d.score) else round(float(d.score), 6)
+        slot = d.seq % self.ring.size
+        if self._fitted_at < 0 or at < self._fitted_at:
+            return -1, None
+        score = float(self.ring.score[slot]) if d.seq < at else math.nan
+        return int(self.ring.label[slot]), None if math.isnan(score) else round(score, 6)
+
+    def _candidate(
+        self, v: Verdict, cluster: int, score: float | None, latency_frames: int, latency_ms: float, arrival: float
+    ):
+        slot = v.seq % self.ring.size
         return CandidateEvent(
             self.stream,
             self.instance,
             v.id,
             v.seq,
             v.seq / self.fps,
-            int(self.ring.label[slot]),
-            None if math.isnan(score) else round(score, 6),
+            cluster,
+            score,
             latency_frames,
             latency_ms,
             self._pose(slot),

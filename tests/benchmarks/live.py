@@ -47,7 +47,8 @@ def rss_mb() -> float:
 def config():
     from stream.live.processor import ProcessorConfig
 
-    return ProcessorConfig(selector=SELECTOR)
+    # as kfm monitor runs: candidates on (its default)
+    return ProcessorConfig(selector=SELECTOR, candidates=True)
 
 
 def bench_in_process() -> bool:
@@ -149,16 +150,58 @@ def bench_end_to_end(frames: int) -> bool:
     )
 
 
+class Slow:
+    """Counts the frames whose processing latency is over 5 ms, after the start-up (the first fit)."""
+
+    def __init__(self, monitor) -> None:
+        self.over = 0
+        self.candidate_ms: list[float] = []
+        add = monitor.latency.add
+
+        def counted(seconds) -> None:
+            if any(s.processor.refits for s in monitor.streams.values()):
+                self.over += int((np.asarray(seconds) > 0.005).sum())
+            add(seconds)
+
+        monitor.latency.add = counted
+        emit = monitor.on_event
+
+        def events(batch) -> None:
+            from stream.live.events import CandidateEvent
+
+            self.candidate_ms += [e.latency_ms for e in batch if isinstance(e, CandidateEvent)]
+            emit(batch)
+
+        monitor.on_event = events
+
+
 def bench_paced(seconds: float, rrd: str | None = None) -> bool:
-    """One replay paced at 120 Hz: per-frame latency; with ``rrd``, through the Rerun sink (off the
+    """One replay paced at 120 Hz: per-frame latency, frames over 5 ms after start-up, the refits
+    that were not done at their hand-over frame; with ``rrd``, through the Rerun sink (off the
     processing path, on its worker thread), and every frame read back from the saved recording."""
     mon = Monitoring(rrd)
+    slow = Slow(mon.monitor)
     frames = int(seconds * 120)
     m = mon.finish([mon.replay("--speed", "1", "--frames", str(frames), "--stream", "paced")])
     p50, p99 = m.latency.quantile(0.5), m.latency.quantile(0.99)
-    measured = f"{p50 * 1e3:.3f} / {p99 * 1e3:.3f} ms"
+    proc = next(iter(m.streams.values())).processor
+    measured = f"{p50 * 1e3:.3f} / {p99 * 1e3:.3f} ms, {slow.over} over 5 ms"
+    waits = f"{proc.refits} refits, {proc.fit_waits} waited"
+    if slow.candidate_ms:
+        c = np.array(slow.candidate_ms)
+        report(
+            "  candidates: latency from their frame's arrival, p50 / p99",
+            f"{np.median(c):.0f} / {np.percentile(c, 99):.0f} ms",
+            "p99 <= 100 ms",
+            bool(np.percentile(c, 99) <= 100),
+        )
     if rrd is None:
-        return report(f"paced at 120 Hz, {seconds:g} s: latency p50 / p99", measured, "p99 <= 2 ms", p99 <= 0.002)
+        return report(
+            f"paced at 120 Hz, {seconds:g} s: latency p50 / p99, frames over 5 ms ({waits})",
+            measured,
+            "p99 <= 1 ms, 0 over 5 ms",
+            p99 <= 0.001 and slow.over == 0,
+        )
     from rerun.chunk import RrdReader
 
     logged = sum(
@@ -167,11 +210,50 @@ def bench_paced(seconds: float, rrd: str | None = None) -> bool:
         if chunk.entity_path == "/paced/performer/skeleton" and not chunk.is_static
     )
     return report(
-        f"paced at 120 Hz, {seconds:g} s, with the Rerun sink (saving an .rrd): latency p50 / p99, frames in the .rrd",
+        f"paced at 120 Hz, {seconds:g} s, with the Rerun sink (saving an .rrd): latency p50 / p99, frames over "
+        f"5 ms, frames in the .rrd ({waits})",
         f"{measured}, {logged:,} of {frames:,}",
-        "p99 <= 2 ms, every frame",
-        p99 <= 0.002 and logged == frames == m.counts.frames,
+        "p99 <= 1.5 ms, 0 over 5 ms, every frame",
+        p99 <= 0.0015 and slow.over == 0 and logged == frames == m.counts.frames,
     )
+
+
+def bench_candidates() -> bool:
+    """Candidates on the shared set's 120 Hz clips, in-process (latency in stream time, from the key
+    frame's arrival to the frame that announced it): at each --max-latency, p50 / p99, the share of
+    candidates confirmed within two sampled frames (8 frames) of where they were announced, and
+    retracts per committed key; at the default bound, the same against the announcement delay."""
+    from replay import load_motion
+    from stream.live.events import CandidateEvent, KeyframeEvent, RetractEvent
+    from stream.live.processor import KeyframeProcessor, ProcessorConfig
+
+    clips = [m for m in (load_motion(f) for f in sorted(DATA.glob("**/*.bvh")) + sorted(DATA.glob("**/*.amc")))]
+    clips = [m for m in clips if m.fps == 120]
+    ok = True
+    for bound, delay in ((0.25, 0.025), (0.5, 0.025), (1.0, 0.0), (1.0, 0.025), (1.0, 0.1)):
+        latency, near, candidates, retracts, keys = [], 0, 0, 0, 0
+        for m in clips:
+            cfg = ProcessorConfig(selector=SELECTOR, max_latency=bound, candidates=True, candidate_delay=delay)
+            p = KeyframeProcessor(m.skeleton, m.fps, "c", cfg)
+            for e in p.learn_many(m.positions) + p.flush():
+                if isinstance(e, CandidateEvent):
+                    candidates += 1
+                    latency.append(e.latency_frames / m.fps * 1000)
+                elif isinstance(e, RetractEvent):
+                    retracts += 1
+                elif isinstance(e, KeyframeEvent):
+                    keys += 1
+                    near += abs(e.moved) <= 8
+        lat = np.array(latency)
+        good = bound > 0.25 or np.percentile(lat, 99) <= 100
+        ok &= report(
+            f"candidates, {len(clips)} clips at 120 Hz, --max-latency {bound:g}, --candidate-delay {delay:g}: "
+            "latency p50 / p99, confirmed within 2 samples, retracts per key",
+            f"{np.median(lat):.0f} / {np.percentile(lat, 99):.0f} ms, {near / candidates:.0%}, {retracts / keys:.2f}",
+            "p99 <= 100 ms, >= 80%" if bound <= 0.25 else "",
+            bool(good and (bound > 0.25 or near / candidates >= 0.8)),
+        )
+    return ok
 
 
 def bench_source(source: str, hz: float, seconds: float) -> bool:
@@ -263,6 +345,7 @@ def main(argv=None) -> int:
         print(f"no benchmark data: {CLIP}", file=sys.stderr)
         return 2
     ok = bench_in_process()
+    ok &= bench_candidates()
     ok &= bench_end_to_end(50_000 if args.quick else 200_000)
     ok &= bench_paced(5 if args.quick else 20)
     import tempfile
