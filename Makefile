@@ -32,9 +32,11 @@ bench: $(STAMP)
 	$(BIN)/python tests/benchmarks/batch.py || status=1; \
 	exit $$status
 
-# every selector on every shared clip at 5% keyframes, the table and examples/evaluation.png
+# every selector on every shared clip at 5% keyframes, the table and examples/evaluation.png; the live
+# selectors at four delay bounds besides, and their curve, examples/latency.png
 eval: $(STAMP)
-	$(BIN)/kfm evaluate $(EVAL_DATA) --ratio 0.05 --json evaluation.json --plot examples/evaluation.png
+	$(BIN)/kfm evaluate $(EVAL_DATA) --ratio 0.05 --json evaluation.json --plot examples/evaluation.png \
+		--latencies 0.1 0.25 0.5 1 --latency-plot examples/latency.png
 
 # the pictures in docs/img (docs/view.md, the README): the demo at three frames, compare, two performers,
 # taken by a real headless Rerun viewer (Mesa's Vulkan drivers: apt-get install mesa-vulkan-drivers)

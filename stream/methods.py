@@ -87,7 +87,7 @@ register(
         "stream-newest",
         lambda m, k, j, c: stream_keys(m, "error", c, "newest"),
         live=True,
-        summary="live, error selector, the earlier commit rule",
+        summary="live, error selector, the earlier commit rule",  # --commit newest
     )
 )
 register(

@@ -115,8 +115,11 @@ def plot_latency(latency: dict[str, dict[str, MethodSummary]], out: str | Path, 
             out.append(float("nan") if value is None else value)
         return out
 
+    from stream.methods import REGISTRY
+
     for m in methods:
-        ax.plot(bounds, series(m, "ratio_to_optimal"), marker="o", label=m)
+        summary = REGISTRY[m].summary if m in REGISTRY else ""
+        ax.plot(bounds, series(m, "ratio_to_optimal"), marker="o", label=f"{m} ({summary})" if summary else m)
     if "stream" in methods:
         ax.plot(
             bounds,
@@ -127,11 +130,15 @@ def plot_latency(latency: dict[str, dict[str, MethodSummary]], out: str | Path, 
         )
     ax.axhline(1.0, color="black", lw=0.8)
     ax.set_xscale("log")
+    ax.set_yscale("log")  # the live error selector's few per cent and the thesis rule's few times, both legible
+    ticks = [t for t in (1.0, 1.05, 1.1, 1.25, 1.5, 2.0, 3.0, 4.0) if t <= ax.get_ylim()[1]]
+    ax.set_yticks(ticks, [f"{t:g}" for t in ticks])
+    ax.minorticks_off()
     ax.set_xticks(bounds, [f"{b:g}" for b in bounds])
     ax.set_xlabel("--max-latency, s")
     ax.set_ylabel("RMSE / optimum's RMSE with as many keys (median)")
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="center right")
     if title:
         ax.set_title(title)
     fig.savefig(out, dpi=110)
