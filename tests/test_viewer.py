@@ -126,6 +126,14 @@ def test_demo_recording_holds_what_the_monitor_saw(demo):
     for s in seqs:  # each key's frame is in its cluster's lane
         assert lanes[s] == [float(keys[s][1])]
     assert sorted(column(data["/demo/series/keyframe"], "frame")) == seqs
+    # candidates (the demo announces them): a cross where each was announced (every key was one first),
+    # the faint ghosts of those pending re-logged at each announcement and verdict
+    announced = sorted(column(data["/demo/series/candidate"], "frame"))
+    counted = int(re.search(r"candidates (\d+)", run.stderr).group(1))
+    assert len(announced) == counted >= len(seqs)
+    assert set(column(data["/demo/candidates"], "frame")) >= set(announced)
+    assert len(column(data["/demo/series/candidate_ms"], "frame")) == len(announced)
+    assert column(data["/demo/series/retracts_per_key"], "Scalars:scalars")[-1][0] >= 0
     lines = column(data["/demo/log"], "TextLog:text")
     assert sorted(int(re.match(r"\['?keyframe (\d+)", str(x)).group(1)) for x in lines) == sorted(seqs)
     ids = np.concatenate(
