@@ -7,14 +7,22 @@ keyframe events on a ZeroMQ PUB (``keyframe.<stream>``, JSON) and/or as OSC
 ``/keyframe`` datagrams. Whatever is waiting is drained and handled as one
 batch, so a monitor that falls behind catches up with bigger, cheaper batches
 instead of dropping frames.
+
+Stopping (Ctrl-C, SIGTERM, ``stop``, ``--until-end``, ``--idle-exit``) winds down in bounded
+time and loses nothing silently: what is already queued in every source is processed for up
+to :data:`DRAIN_SECONDS`, every open stream is ended (its last keyframes published, its
+recording finished), and what is still waiting then is read without processing and counted
+(``unprocessed`` in the last line). A second Ctrl-C skips to the count.
 """
 
 from __future__ import annotations
 
+import signal
 import socket
 import sys
 import threading
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 from stream import sinks as _sinks
@@ -23,11 +31,17 @@ from stream.live.events import LiveEvent
 from stream.live.monitor import Monitor
 from stream.live.ports import EventSink, Source
 
-__all__ = ["DEFAULT_EVENTS", "ServerConfig", "ServingThread", "serve"]
+__all__ = ["COUNT_SECONDS", "DRAIN_SECONDS", "DEFAULT_EVENTS", "ServerConfig", "ServingThread", "serve"]
 
 #: Where ``kfm monitor`` publishes keyframe events by default.
 DEFAULT_EVENTS = "tcp://127.0.0.1:5571"
-_DRAIN = 20_000  # messages taken from one socket before the batch is handled
+_DRAIN = 5_000  # messages taken from one socket before the batch is handled (a stop is seen between batches)
+_WIND_DOWN_BATCH = 500  # ... while winding down: small, so that its deadline is kept
+#: At a stop: how long what is queued is still processed, and then how long what is left is read
+#: (and counted) until the sources are quiet.
+DRAIN_SECONDS = 1.0
+COUNT_SECONDS = 2.0  # reading without processing is quick: 100,000 messages (the queue's bound) in about 0.3 s
+_QUIET = 0.05  # seconds without a message that count as quiet
 
 
 @dataclass
@@ -65,6 +79,7 @@ def serve(
 
     warm_up()
     stop = stop or threading.Event()
+    hurry = threading.Event()  # a second Ctrl-C: stop processing what is queued, only count it
     log = log or (lambda line: print(line, file=sys.stderr, flush=True))
     ctx: zmq.Context = zmq.Context.instance()
     poller = zmq.Poller()
@@ -97,25 +112,24 @@ def serve(
         if ready is not None:
             ready(bound)
         running = True
-        last_stats = last_input = time.perf_counter()
-        while not stop.is_set():
-            waiting = dict(poller.poll(100))
-            for source in sources:
-                p = source.pollable()
-                # the poller reports a plain socket by itself or by its file descriptor
-                if p in waiting or (isinstance(p, socket.socket) and p.fileno() in waiting):
+        with _stop_on_signals(stop, hurry):
+            last_stats = last_input = time.perf_counter()
+            while not stop.is_set():
+                waiting = dict(poller.poll(100))
+                for source in _ready(sources, waiting):
                     source.drain(monitor, _DRAIN)
                     last_input = time.perf_counter()
-            now = time.perf_counter()
-            for source in sources:
-                source.tick(monitor, now)
-            if cfg.stats_every and now - last_stats >= cfg.stats_every:
-                log(f"kfm monitor: {monitor.summary()}")
-                last_stats = now
-            if cfg.until_end and monitor.all_ended():
-                break
-            if cfg.idle_exit is not None and now - last_input >= cfg.idle_exit:
-                break
+                now = time.perf_counter()
+                for source in sources:
+                    source.tick(monitor, now)
+                if cfg.stats_every and now - last_stats >= cfg.stats_every:
+                    log(f"kfm monitor: {monitor.summary()}")
+                    last_stats = now
+                if cfg.until_end and monitor.all_ended():
+                    break
+                if cfg.idle_exit is not None and now - last_input >= cfg.idle_exit:
+                    break
+            _wind_down(monitor, sources, poller, hurry)
     finally:
         if running:
             log(f"kfm monitor: {monitor.summary()}")
@@ -124,6 +138,60 @@ def serve(
         for sink in sinks:
             sink.close()
     return monitor
+
+
+def _ready(sources: list[Source], waiting: dict) -> list[Source]:
+    """The sources the poller found something waiting on (a plain socket is reported by itself or
+    by its file descriptor)."""
+    out = []
+    for source in sources:
+        p = source.pollable()
+        if p in waiting or (isinstance(p, socket.socket) and p.fileno() in waiting):
+            out.append(source)
+    return out
+
+
+def _wind_down(monitor: Monitor, sources: list[Source], poller, hurry: threading.Event) -> None:
+    """Process what is queued for up to DRAIN_SECONDS, end every open stream, then read what is
+    still waiting until the sources are quiet (up to COUNT_SECONDS: a sender that goes on sending
+    is said to) and count its frames."""
+    deadline = time.perf_counter() + DRAIN_SECONDS
+    while not hurry.is_set() and time.perf_counter() < deadline:
+        ready = _ready(sources, dict(poller.poll(int(_QUIET * 1000))))
+        if not ready:
+            break  # quiet: nothing queued, nothing arriving
+        for source in ready:
+            source.drain(monitor, _WIND_DOWN_BATCH)
+    monitor.end_all()
+    deadline = time.perf_counter() + COUNT_SECONDS
+    while True:
+        ready = _ready(sources, dict(poller.poll(int(_QUIET * 1000))))
+        if not ready:
+            return
+        if time.perf_counter() >= deadline:
+            monitor.warn(f"frames were still arriving {COUNT_SECONDS:g} s after the stop: those are not counted")
+            return
+        for source in ready:
+            monitor.counts.unprocessed += source.leftover()
+
+
+@contextmanager
+def _stop_on_signals(stop: threading.Event, hurry: threading.Event):
+    """In the main thread: SIGINT and SIGTERM set ``stop`` (the loop ends and winds down), a second
+    one ``hurry``, instead of raising inside whatever the loop was doing. Elsewhere: nothing."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    def handle(signum, frame) -> None:
+        (hurry if stop.is_set() else stop).set()
+
+    old = {sig: signal.signal(sig, handle) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, handler in old.items():
+            signal.signal(sig, handler)
 
 
 class ServingThread:

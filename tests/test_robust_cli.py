@@ -177,15 +177,16 @@ def test_a_viewer_that_never_answers_neither_stalls_the_monitor_nor_its_exit(sil
         text=True,
     )
     try:
-        line = ""
+        line = head = ""
         while "listening on" not in line:
             line = monitor.stderr.readline()
+            head += line
             assert line, "the monitor ended before listening"
         endpoint = re.search(r"zmq (tcp://[^\s,]+)", line).group(1)
         r = kfm("replay", DEMO_CLIP, "--zmq", endpoint, "--speed", "0")
         assert r.returncode == 0, r.stderr
         t0 = time.monotonic()
-        err = monitor.communicate(timeout=TIMEOUT)[1]
+        err = head + monitor.communicate(timeout=TIMEOUT)[1]
         assert time.monotonic() - t0 < 15
     finally:
         if monitor.poll() is None:
@@ -193,7 +194,8 @@ def test_a_viewer_that_never_answers_neither_stalls_the_monitor_nor_its_exit(sil
             monitor.wait(30)
     assert monitor.returncode == 0
     assert "frames 471" in err and "ended 1" in err
-    assert "the viewer did not take the recording" in err
+    # rerun's connect against a silent peer returns at once or never: either way one line says so
+    assert "the viewer did not take the recording" in err or "did not take the connection within" in err
 
 
 def _started(proc: subprocess.Popen, marker: str) -> None:

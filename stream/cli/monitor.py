@@ -166,18 +166,21 @@ def run(args: argparse.Namespace) -> int:
         for e in events:
             print(json.dumps({k: v for k, v in e.to_json().items() if k != "pose"}), flush=True)
 
+    import threading
+
     import zmq
 
+    stop = threading.Event()  # set by Ctrl-C or SIGTERM: serve() then winds down (what is queued, counted)
     interrupted = False
     try:
-        serve(monitor, cfg, ready=ready, also=print_events if args.print_events else None)
-    except KeyboardInterrupt:
+        serve(monitor, cfg, stop, ready=ready, also=print_events if args.print_events else None)
+    except KeyboardInterrupt:  # before the loop started
         interrupted = True
     except (OSError, zmq.ZMQError) as e:
         hint = "".join(endpoint_hint(x) for x in (cfg.zmq, cfg.events) if x)
         raise UsageError(f"cannot open sockets: {e}{hint}") from None
     finally:
-        close_rerun(rec, sink, timeout=0.5 if interrupted else None)
+        close_rerun(rec, sink, timeout=0.5 if interrupted or stop.is_set() else None)
     return 0
 
 

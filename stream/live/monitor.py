@@ -21,7 +21,10 @@ dropped without being counted:
   buffers in all; the stream's frames then count as ``no_skeleton``;
 - ``errors``: a stream's processor raised while learning (an input it
   cannot handle, or a bug): the line is printed, the stream is dropped and
-  starts over with its next skeleton (a sender re-sends it every second).
+  starts over with its next skeleton (a sender re-sends it every second);
+- ``unprocessed``: frames still waiting in a source when the monitor stopped
+  (:func:`stream.server.serve` winds down: it processes what is queued first,
+  for a bounded time, and counts what it could not).
 
 Whatever a peer sends, the monitor goes on: decoders raise only
 :class:`~replay.protocol.ProtocolError`, and the processor's own failures
@@ -66,6 +69,7 @@ class Counts:
     events: int = 0
     candidates: int = 0
     retracts: int = 0
+    unprocessed: int = 0
 
     def as_dict(self) -> dict:
         return {f.name: getattr(self, f.name) for f in fields(self)}
@@ -357,6 +361,13 @@ class Monitor:
         parts.append(f"latency p50 {p50 * 1e3:.3f} ms p99 {p99 * 1e3:.3f} ms" if self.latency.n else "latency -")
         parts.append(f"streams {len(self.streams)}")
         return ", ".join(parts)
+
+    def end_all(self) -> None:
+        """End every stream still open, as if its sender had said so: its last keyframes are
+        emitted and the taps hear of its end (a recorder finishes its take)."""
+        for s in list(self.streams.values()):
+            if not s.ended:
+                self._end(EndMessage(s.name, s.instance, s.last_seq))
 
     def all_ended(self) -> bool:
         return bool(self.streams) and all(s.ended for s in self.streams.values())

@@ -47,6 +47,11 @@ class Source(Protocol):
         sender fell silent (``now`` in perf_counter seconds). Most sources do nothing."""
         ...
 
+    def leftover(self) -> int:
+        """At shutdown, once the time to process is up: read what is still waiting without
+        processing it, and say how many frames that was (so none is lost silently)."""
+        ...
+
     def close(self) -> None: ...
 
 

@@ -233,6 +233,15 @@ class LslSource:
             if inlet.last and now - inlet.last >= IDLE_END and not inlet.stop.is_set():
                 inlet.stop.set()  # its thread puts the end of the stream
 
+    def leftover(self) -> int:
+        frames = 0
+        while True:
+            try:
+                item = self._queue.get_nowait()
+            except queue.Empty:
+                return frames
+            frames += len(item[1]) if item[0] == "frames" else 0
+
     def close(self) -> None:
         for inlet in self._inlets.values():
             inlet.stop.set()

@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import TYPE_CHECKING, Any
 
 from stream.live.monitor import Monitor
-from stream.sources.receive import bind_udp, take
+from stream.sources.receive import bind_udp, count_left, take
 
 if TYPE_CHECKING:
     from stream.server import ServerConfig
@@ -32,6 +32,9 @@ class OscSource:
 
     def tick(self, monitor: Monitor, now: float) -> None:
         pass
+
+    def leftover(self) -> int:
+        return count_left(lambda: self.socket.recv(65535), BlockingIOError, lambda d: d.startswith(b"/mocap/frame"))
 
     def close(self) -> None:
         self.socket.close()

@@ -5,8 +5,11 @@ from __future__ import annotations
 import socket
 import time
 from collections.abc import Callable
+from typing import TypeVar
 
-__all__ = ["bind_udp", "take"]
+T = TypeVar("T")
+
+__all__ = ["bind_udp", "count_left", "take"]
 
 #: A UDP source's receive buffer: bursts are held, not lost (net.core.rmem_max caps what is granted).
 UDP_BUFFER = 4 << 20
@@ -37,3 +40,14 @@ def take(receive: Callable[[], object], empty: type[BaseException], limit: int) 
             break
         batch.append((message, time.perf_counter()))
     return batch
+
+
+def count_left(receive: Callable[[], T], empty: type[BaseException], is_frame: Callable[[T], bool]) -> int:
+    """Read a non-blocking ``receive`` until ``empty``; how many of the messages were frames."""
+    frames = 0
+    while True:
+        try:
+            message = receive()
+        except empty:
+            return frames
+        frames += bool(is_frame(message))

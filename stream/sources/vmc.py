@@ -33,7 +33,7 @@ from replay.limits import MAX_FPS, MIN_FPS
 from replay.protocol import EndMessage, FrameMessage, ProtocolError, SkeletonMessage, skeleton_header
 from replay.skeleton import Skeleton
 from stream.live.monitor import Monitor
-from stream.sources.receive import bind_udp, take
+from stream.sources.receive import bind_udp, count_left, take
 
 if TYPE_CHECKING:
     from stream.server import ServerConfig
@@ -263,6 +263,11 @@ class VmcSource:
         out = self.receiver.messages()
         if out:
             monitor.handle(out)
+
+    def leftover(self) -> int:
+        # every datagram waiting is a frame (a bundle), and so is each frame held while a rate is estimated
+        held = sum(len(s.frames) for s in self.receiver.senders.values())
+        return held + count_left(lambda: self.socket.recvfrom(65535), BlockingIOError, lambda d: True)
 
     def close(self) -> None:
         self.socket.close()

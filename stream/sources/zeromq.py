@@ -6,7 +6,7 @@ from typing import TYPE_CHECKING, Any
 
 from replay.replayer import HWM
 from stream.live.monitor import Monitor
-from stream.sources.receive import take
+from stream.sources.receive import count_left, take
 
 if TYPE_CHECKING:
     from stream.server import ServerConfig
@@ -44,6 +44,13 @@ class ZmqSource:
 
     def tick(self, monitor: Monitor, now: float) -> None:
         pass
+
+    def leftover(self) -> int:
+        return count_left(
+            lambda: self.socket.recv_multipart(self._zmq.NOBLOCK, copy=False),
+            self._zmq.Again,
+            lambda parts: bytes(parts[0].buffer[:12]) == b"mocap.frame.",
+        )
 
     def close(self) -> None:
         self.socket.close()

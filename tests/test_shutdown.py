@@ -1,0 +1,85 @@
+"""Stopping loses nothing silently: a monitor stopped while frames are queued processes what it
+can for a bounded time, ends its streams (recordings finished), and counts the rest."""
+
+from __future__ import annotations
+
+import re
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from replay import read_bvh
+from replay.data import DEMO_CLIP
+
+KFM = str(Path(sys.executable).parent / "kfm")
+TIMEOUT = 60
+
+
+def counts(line: str) -> dict[str, int]:
+    return {k: int(v) for k, v in re.findall(r"(\w+) (\d+)(?:,|$)", line)}
+
+
+def listening(monitor: subprocess.Popen) -> str:
+    deadline = time.monotonic() + TIMEOUT
+    while time.monotonic() < deadline:
+        line = monitor.stderr.readline()
+        assert line, "the monitor ended before listening"
+        if "listening on" in line:
+            return re.search(r"zmq (tcp://[^\s,]+)", line).group(1)
+    raise AssertionError("the monitor did not listen")
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("record", [False, True], ids=["plain", "record"])
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_burst_then_a_signal_every_frame_processed_or_counted(tmp_path, record, sig):
+    sent = 60_000
+    args = [KFM, "monitor", "--zmq", "tcp://127.0.0.1:0", "--events", "", "--stats-every", "0"]
+    if record:
+        args += ["--record", str(tmp_path)]
+    monitor = subprocess.Popen(args, stderr=subprocess.PIPE, text=True)
+    try:
+        endpoint = listening(monitor)
+        replay = subprocess.run(
+            [
+                KFM,
+                "replay",
+                DEMO_CLIP,
+                "--zmq",
+                endpoint,
+                "--speed",
+                "0",
+                "--loop",
+                "--frames",
+                str(sent),
+                "--stream",
+                "walk",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=TIMEOUT,
+        )
+        assert replay.returncode == 0, replay.stderr
+        t0 = time.monotonic()
+        monitor.send_signal(sig)  # at once: the monitor is far behind such a burst
+        err = monitor.communicate(timeout=TIMEOUT)[1]
+        took = time.monotonic() - t0
+    finally:
+        if monitor.poll() is None:
+            monitor.kill()
+            monitor.wait(30)
+    assert monitor.returncode == 0 and "Traceback" not in err, err
+    last = counts(err.strip().splitlines()[-1])
+    # processed or counted, none lost: the stream is one replay, so no gaps or late frames either
+    assert last["frames"] + last["unprocessed"] == sent, last
+    assert last["gaps"] == last["late"] == last["decode_errors"] == 0 and last["ended"] == 1, last
+    assert took < 10, took  # bounded: a second of processing, half a second of counting, the ending
+    if record:
+        take = read_bvh(tmp_path / "walk.bvh")
+        assert take.n_frames == last["frames"]  # the take holds every processed frame
+        keys = (tmp_path / "walk.keys.jsonl").read_text().splitlines()
+        assert len(keys) == last["events"] > 0
