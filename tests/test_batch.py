@@ -292,3 +292,17 @@ def test_the_progress_bar_counts_clips_estimates_the_rest_and_stays_quiet_when_p
     quiet.close()
     assert piped.getvalue() == ""
     assert (clock(62), clock(3723)) == ("1:02", "1:02:03")
+
+
+def test_a_task_that_raises_something_unexpected_is_one_line_naming_the_clip():
+    # not bad input but a bug: the run goes on, with one line (the clip, the exception, where it was
+    # raised), not the worker's whole traceback
+    from stream.batch.tasks import _guarded
+
+    def broken():
+        return {"result": int("9" * 30) // 0}
+
+    doc = _guarded(broken, "lib/walk.amc")
+    assert list(doc) == ["error"] and "\n" not in doc["error"]
+    assert doc["error"].startswith("lib/walk.amc: ZeroDivisionError at test_batch.py:")
+    assert doc["error"].endswith("(a bug, please report it)")

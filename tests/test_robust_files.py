@@ -251,10 +251,15 @@ def test_tiny_asf_amc_reads(tmp_path, tiny_asf):
 
 
 @pytest.mark.parametrize("number", ["\u00b2", "99999999999999999999999", "1_0"])
-def test_amc_frame_numbers_are_ascii_digits_within_bounds(tmp_path, tiny_asf, number):
-    (tmp_path / "f.amc").write_text(amc_text(frame_numbers=[1, number, 3]))
+@pytest.mark.parametrize("where", [1, 2])  # the last frame's: the regular-frames fast path once overflowed there
+def test_amc_frame_numbers_are_ascii_digits_within_bounds(tmp_path, tiny_asf, number, where):
+    numbers: list = [1, 2, 3]
+    numbers[where] = number
+    (tmp_path / "f.amc").write_text(amc_text(frame_numbers=numbers))
     e = error_of(lambda: read_amc(tmp_path / "f.amc", tiny_asf))
-    assert e.line == 8
+    assert (tmp_path / "f.amc").read_text().splitlines()[e.line - 1].strip() == number
+    if number.isascii() and number.isdigit():
+        assert e.reason == f"frame number {number[:24]!r} is out of range (at most 18 digits)"
 
 
 @pytest.mark.parametrize("value", ["nan", "inf", "1e999", "2e9", "\u0661", "1_0"])

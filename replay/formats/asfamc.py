@@ -343,10 +343,12 @@ def _amc_frames_regular(lines: list[str], first: int, asf: Asf, path: str) -> tu
     starts = np.cumsum([0] + widths[:-1])
     if not (table[:, starts[1:]] == np.array(bones, dtype=object)).all():
         return None
-    try:
-        numbers = table[:, 0].astype(np.int64)
-    except ValueError:
+    heads = table[:, 0]
+    # frame numbers as ASCII digits that fit (at most 18: ascii_int's bound) before any conversion;
+    # anything else is the line-by-line reader's to name
+    if not all(isinstance(h, str) and len(h) <= 18 and h.isascii() and h.isdigit() for h in heads):
         return None
+    numbers = heads.astype(np.int64)
     if not (numbers == numbers[0] + np.arange(count)).all():
         return None
     values = {}
@@ -386,6 +388,8 @@ def _amc_frames(lines: list[str], first: int, asf: Asf, path: str) -> tuple[dict
             continue
         head = words[0]
         frame = ascii_int(head) if len(words) == 1 else None
+        if frame is None and len(words) == 1 and head.isascii() and head.isdigit() and head not in asf.dof:
+            raise MocapFormatError(path, f"frame number {head[:24]!r} is out of range (at most 18 digits)", number)
         if frame is not None:
             if expected_frame is not None:
                 close_frame()

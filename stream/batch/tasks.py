@@ -25,7 +25,9 @@ def _where() -> str:
 
 
 def _guarded(work: Callable[[], dict[str, Any]], path: str) -> dict[str, Any]:
-    """``work()``'s document, under one BLAS thread; what it raises on bad input as ``{"error": line}``."""
+    """``work()``'s document, under one BLAS thread; what it raises on bad input as ``{"error": line}``,
+    and anything else it raises too (a bug: the run goes on, and the line names the clip, the
+    exception and where it was raised, instead of the worker's whole traceback)."""
     from replay.errors import MocapFormatError
     from stream.live.model import one_thread
 
@@ -36,6 +38,12 @@ def _guarded(work: Callable[[], dict[str, Any]], path: str) -> dict[str, Any]:
         return {"error": f"{e}{_where()}"}
     except (ValueError, OSError) as e:
         return {"error": f"{path}: {e}{_where()}"}
+    except Exception as e:  # not bad input but a bug: one line, the run goes on
+        import traceback
+
+        frame = traceback.extract_tb(e.__traceback__)[-1]
+        where = f"{frame.filename.rsplit('/', 1)[-1]}:{frame.lineno}"
+        return {"error": f"{path}: {type(e).__name__} at {where}: {e} (a bug, please report it){_where()}"}
 
 
 def extract_clip(path: str, settings: dict[str, Any]) -> dict[str, Any]:
