@@ -12,12 +12,19 @@ A foreign position stream (Qualisys, Vicon, OptiTrack, Xsens through their LSL a
 hierarchy: :func:`match_channels` maps its channels onto the joints of a skeleton the user names
 (``kfm monitor --lsl --skeleton FILE.bvh``).
 
-pylsl (which ships liblsl) is imported by the callers, not here: this module only reads and
-writes the description through the ``XMLElement`` interface pylsl gives.
+pylsl (which ships liblsl) is loaded by :func:`load_pylsl`, which every caller uses: liblsl
+prints its own INFO and ERR lines on stderr (a stream that ends is "Stream transmission broke
+off ... re-connecting"), and the commands say what matters themselves, so unless the user's
+liblsl configuration sets a log level, liblsl is told to print only fatal errors. Otherwise this
+module only reads and writes the description through the ``XMLElement`` interface pylsl gives.
 """
 
 from __future__ import annotations
 
+import os
+import tempfile
+from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -27,10 +34,53 @@ from replay.limits import MAX_JOINTS, MAX_VALUE
 from replay.protocol import ProtocolError
 from replay.skeleton import Skeleton
 
-__all__ = ["AXES", "MOCAP_TYPE", "describe", "match_channels", "read_channels", "read_skeleton"]
+__all__ = [
+    "AXES",
+    "MOCAP_TYPE",
+    "describe",
+    "liblsl_config",
+    "load_pylsl",
+    "match_channels",
+    "read_channels",
+    "read_skeleton",
+]
 
 MOCAP_TYPE = "MoCap"
 AXES = ("X", "Y", "Z")
+#: liblsl's log level when the user's configuration sets none: fatal errors only (-3).
+QUIET = -3
+
+
+def liblsl_config(environ: Mapping[str, str] | None = None, home: Path | None = None) -> str | None:
+    """The configuration file liblsl would read (``LSLAPICFG``, else ``./lsl_api.cfg``,
+    ``~/lsl_api/lsl_api.cfg``, ``/etc/lsl_api/lsl_api.cfg``, the first that exists), or None."""
+    env: Mapping[str, str] = os.environ if environ is None else environ
+    if env.get("LSLAPICFG"):
+        return env["LSLAPICFG"]
+    home = Path.home() if home is None else home
+    for path in (Path("lsl_api.cfg"), home / "lsl_api" / "lsl_api.cfg", Path("/etc/lsl_api/lsl_api.cfg")):
+        if path.is_file():
+            return str(path)
+    return None
+
+
+def load_pylsl():
+    """``import pylsl``, with liblsl's own logging quiet unless the user's configuration sets its
+    level: then ``LSLAPICFG`` points at a copy of their file (if any) with ``[log] level = -3``
+    added. Call it before pylsl is first imported (liblsl reads its configuration once)."""
+    import sys
+
+    if "pylsl" not in sys.modules:
+        own = liblsl_config()
+        text = Path(own).read_text(errors="replace") if own and Path(own).is_file() else ""
+        if "[log]" not in text.replace(" ", "").lower():
+            fd, quiet = tempfile.mkstemp(prefix="kfm-lsl-", suffix=".cfg")
+            with os.fdopen(fd, "w") as f:
+                f.write(f"{text.rstrip()}\n\n[log]\nlevel = {QUIET}\n")
+            os.environ["LSLAPICFG"] = quiet
+    import pylsl
+
+    return pylsl
 
 
 def describe(desc: Any, skeleton: Skeleton, metres_per_unit: float) -> None:

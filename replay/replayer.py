@@ -171,7 +171,9 @@ class LslSender:
     end-of-stream message: an inlet sees the outlet go (and ``kfm monitor`` a stream fall silent)."""
 
     def __init__(self, motion: Motion, name: str, source_id: str | None = None) -> None:
-        import pylsl
+        from replay.lsl import load_pylsl
+
+        pylsl = load_pylsl()
 
         from replay import lsl
 

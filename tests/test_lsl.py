@@ -231,7 +231,12 @@ def test_keyframe_markers_carry_the_lsl_time_of_their_key_frame(walk):
         assert ts == pytest.approx(stamps[doc["seq"]], abs=2e-3), (doc["seq"], ts - stamps[doc["seq"]])
 
 
-def test_the_cli_replays_over_lsl_into_the_monitor(walk):
+def test_the_cli_replays_over_lsl_into_the_monitor_and_liblsl_says_nothing_of_its_own(walk, tmp_path):
+    # a user's configuration that sets no log level (the tests' own, less its [log] section): liblsl
+    # then prints none of its INFO and ERR lines (a stream that ends: "Stream transmission broke off")
+    own = tmp_path / "lsl_api.cfg"
+    own.write_text(LSL_CONFIG.read_text().split("[log]")[0])
+    env = {**os.environ, "LSLAPICFG": str(own)}
     name = unique("cli")
     kfm = [sys.executable, "-m", "stream.cli"]
     monitor = subprocess.Popen(
@@ -239,6 +244,7 @@ def test_the_cli_replays_over_lsl_into_the_monitor(walk):
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        env=env,
     )
     try:
         r = subprocess.run(
@@ -246,6 +252,7 @@ def test_the_cli_replays_over_lsl_into_the_monitor(walk):
             capture_output=True,
             text=True,
             timeout=TIMEOUT,
+            env=env,
         )
         assert r.returncode == 0, r.stderr
         out, err = monitor.communicate(timeout=TIMEOUT)
@@ -254,6 +261,8 @@ def test_the_cli_replays_over_lsl_into_the_monitor(walk):
     events = [json.loads(line) for line in out.splitlines()]
     assert len(events) >= 5 and {e["stream"] for e in events} == {name}
     assert "frames 471" in err and "ended 1" in err, err
+    for text in (err, r.stderr):  # only the commands' own lines
+        assert all(line.startswith("kfm") for line in text.splitlines()), text
 
 
 def test_an_lsl_stream_is_recorded_as_it_comes_and_reads_back(walk, tmp_path):

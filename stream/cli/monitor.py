@@ -186,7 +186,9 @@ def run(args: argparse.Namespace) -> int:
 
 def _have_pylsl() -> bool:
     try:
-        import pylsl  # noqa: F401
+        from replay.lsl import load_pylsl
+
+        load_pylsl()
     except (ImportError, RuntimeError):  # RuntimeError: pylsl without its liblsl
         return False
     return True

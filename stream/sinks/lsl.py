@@ -51,7 +51,9 @@ class LslMarkerSender:
 
 
 def _outlet(name: str):
-    import pylsl
+    from replay.lsl import load_pylsl
+
+    pylsl = load_pylsl()
 
     info = pylsl.StreamInfo(name, "Markers", 1, pylsl.IRREGULAR_RATE, "string", f"kfm-events-{name}")
     info.desc().append_child("acquisition").append_child_value("manufacturer", "keyframe-mocap")

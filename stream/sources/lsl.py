@@ -66,7 +66,9 @@ class _Inlet:
         self.ended = False
 
     def _setup(self, inlet: Any) -> tuple[SkeletonMessage, NDArray[np.intp] | None]:
-        import pylsl
+        from replay.lsl import load_pylsl
+
+        pylsl = load_pylsl()
 
         full = inlet.info(timeout=5.0)
         name, count, fps = full.name(), full.channel_count(), full.nominal_srate()
@@ -106,7 +108,9 @@ class _Inlet:
         return SkeletonMessage(name, instance, header["skeleton_id"], float(fps), "m", 1.0, skeleton), columns
 
     def _run(self) -> None:
-        import pylsl
+        from replay.lsl import load_pylsl
+
+        pylsl = load_pylsl()
 
         try:
             inlet = pylsl.StreamInlet(self.info, max_buflen=30, processing_flags=pylsl.proc_clocksync)
@@ -167,7 +171,9 @@ class LslSource:
     def __init__(
         self, stream_name: str | None = None, skeleton: Skeleton | None = None, skeleton_scale: float = 1.0
     ) -> None:
-        import pylsl
+        from replay.lsl import load_pylsl
+
+        pylsl = load_pylsl()
 
         self.address = stream_name or f"every {lsl.MOCAP_TYPE} stream"
         self.skeleton, self.skeleton_scale = skeleton, skeleton_scale
