@@ -1,8 +1,12 @@
-"""Keyframe selection methods by name: one registry that ``kfm evaluate``, its report and the CLI read.
+"""Keyframe selection methods by name: one registry that ``kfm extract``, ``kfm evaluate``, ``kfm export``,
+their reports and the CLI read.
 
 A :class:`Method` picks sorted key frame indices of a motion. Offline methods take the number of
 keys ``k``; live ones (the live processor with one of its selectors) choose their own count and take
-a :class:`~stream.live.processor.ProcessorConfig` instead. A new selector is one :func:`register` call.
+a :class:`~stream.live.processor.ProcessorConfig` instead. The live ones are named as ``kfm monitor
+--selector`` names them (``error``, ``thesis``; ``error-newest``: the error selector with the
+earlier commit rule); their earlier names (:data:`ALIASES`) are still taken. A new selector is one
+:func:`register` call.
 """
 
 from __future__ import annotations
@@ -16,7 +20,7 @@ from numpy.typing import NDArray
 from replay.skeleton import Motion
 from stream.selection.selectors import greedy, minimax, optimal, uniform
 
-__all__ = ["Method", "REGISTRY", "get", "register", "stream_keys"]
+__all__ = ["ALIASES", "Method", "REGISTRY", "canonical", "get", "keyframes_document", "register", "stream_keys"]
 
 #: ``pick(motion, k, joints, config) -> keys``: joints are the ones measured (not end sites), config the
 #: live processor's (None: its defaults); offline methods ignore config, live ones ignore k.
@@ -32,6 +36,16 @@ class Method:
 
 
 REGISTRY: dict[str, Method] = {}
+#: Earlier names of methods, still taken: the live methods were named after the stream.
+ALIASES = {"stream": "error", "stream-newest": "error-newest", "stream-thesis": "thesis"}
+
+
+def canonical(name: str) -> str:
+    """The registered name for ``name`` (an alias is mapped); ValueError lists the known ones."""
+    name = ALIASES.get(name, name)
+    if name not in REGISTRY:
+        raise ValueError(f"unknown method {name!r}; expected one of {', '.join(REGISTRY)}")
+    return name
 
 
 def register(method: Method) -> Method:
@@ -43,11 +57,8 @@ def register(method: Method) -> Method:
 
 
 def get(name: str) -> Method:
-    """The method called ``name``; ValueError lists the known ones."""
-    try:
-        return REGISTRY[name]
-    except KeyError:
-        raise ValueError(f"unknown method {name!r}; expected one of {', '.join(REGISTRY)}") from None
+    """The method called ``name`` (or one of its :data:`ALIASES`); ValueError lists the known ones."""
+    return REGISTRY[canonical(name)]
 
 
 def stream_keys(motion: Motion, selector: str = "error", config=None, commit_rule: str | None = None) -> NDArray:
@@ -66,6 +77,29 @@ def stream_keys(motion: Motion, selector: str = "error", config=None, commit_rul
     return np.unique(np.array([e.seq for e in events if isinstance(e, KeyframeEvent)], dtype=np.intp))
 
 
+def keyframes_document(m: Motion, method: str, k: int, seed: int = 0, file: str = "") -> dict:
+    """The document ``kfm extract --json`` writes for one motion: its keyframes by ``method``
+    (``seq``, ``time``; the thesis methods add ``cluster``, ``cluster_size`` and ``score``)."""
+    if method.startswith("thesis-"):
+        from stream.selection.clustering import extract_keyframes
+
+        features = method.split("-", 1)[1]
+        result = extract_keyframes(m, k=k, features=features, seed=seed)
+        doc = result.to_json(file, m)
+        return {"method": method, **doc}
+    joints = np.flatnonzero(~m.skeleton.end_site)
+    keys = np.asarray(get(method).pick(m, k, joints, None), dtype=np.intp)
+    return {
+        "method": method,
+        "file": file,
+        "frames": m.n_frames,
+        "fps": m.fps,
+        "unit": m.unit,
+        "k": int(len(keys)),
+        "keyframes": [{"seq": int(i), "time": round(float(i / m.fps), 6)} for i in keys],
+    }
+
+
 def _thesis(features: str) -> Pick:
     def pick(motion: Motion, k: int, joints: NDArray, config) -> NDArray:
         from stream.selection.clustering import extract_keyframes
@@ -81,15 +115,13 @@ register(Method("greedy", lambda m, k, j, c: greedy(m.positions[:, j], k), summa
 register(Method("minimax", lambda m, k, j, c: minimax(m.positions[:, j], k), summary="Salient-Poses-style minimax"))
 register(Method("thesis-lri", _thesis("lri"), summary="the thesis pipeline on LRI features"))
 register(Method("thesis-cartesian", _thesis("cartesian"), summary="the thesis pipeline on Cartesian positions"))
-register(Method("stream", lambda m, k, j, c: stream_keys(m, "error", c), live=True, summary="live, error selector"))
+register(Method("error", lambda m, k, j, c: stream_keys(m, "error", c), live=True, summary="live, error selector"))
 register(
     Method(
-        "stream-newest",
+        "error-newest",
         lambda m, k, j, c: stream_keys(m, "error", c, "newest"),
         live=True,
         summary="live, error selector, the earlier commit rule",  # --commit newest
     )
 )
-register(
-    Method("stream-thesis", lambda m, k, j, c: stream_keys(m, "thesis", c), live=True, summary="live, thesis rule")
-)
+register(Method("thesis", lambda m, k, j, c: stream_keys(m, "thesis", c), live=True, summary="live, thesis rule"))

@@ -49,7 +49,8 @@ class ServerConfig:
     zmq: str | None = None  # endpoint to bind for mocap input
     osc_port: int | None = None  # UDP port for OSC input (on osc_host)
     osc_host: str = "127.0.0.1"  # where the UDP sources (OSC, VMC) bind: 0.0.0.0 for senders on a LAN
-    vmc_port: int | None = None  # UDP port for VMC input (on osc_host)
+    vmc_port: int | None = None  # UDP port for VMC input (on vmc_host, or osc_host)
+    vmc_host: str | None = None  # where the VMC source binds, when not osc_host
     vmc_stream: str | None = None  # the first VMC sender's stream name (default vmc-HOST-PORT)
     vmc_fps: float | None = None  # VMC senders' frame rate (default: estimated from their first frames)
     lsl: str | None = None  # LSL MoCap streams to take: a name, or "" for every one (None: no LSL)
@@ -57,7 +58,7 @@ class ServerConfig:
     events_lsl: str | None = None  # an LSL marker outlet of this name for keyframe events
     record: str | None = None  # a folder: every stream as DIR/<stream>.bvh and its events as .keys.jsonl
     export_gltf: bool = False  # with record: each stream's keyed glTF beside its BVH when it ends
-    events: str | None = DEFAULT_EVENTS  # endpoint to bind for events
+    events: str | None = None  # endpoint to bind for events (kfm monitor: DEFAULT_EVENTS); none unless asked
     events_osc: tuple[str, int] | None = None  # where to send /keyframe
     stats_every: float = 5.0  # seconds between count lines (0: only at exit)
     until_end: bool = False  # stop once every stream seen has ended

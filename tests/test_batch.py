@@ -110,12 +110,10 @@ def test_a_broken_clip_is_one_line_in_the_summary_and_the_others_go_on(library, 
     out = tmp_path / "out"
     r = kfm("evaluate", library / "a", broken, tmp_path / "gone.bvh", "-k", "4", "--methods", "uniform", "--out", out)
     assert r.returncode == 2
-    errors = [line for line in r.stderr.splitlines() if line.startswith("kfm: error:")]
-    assert (
-        len(errors) == 2
-        and "broken.bvh" in errors[0] + errors[1]
-        and f"{tmp_path / 'gone.bvh'}: no such file" in r.stderr
-    )
+    # each failed clip is one line, not an error of the run (which goes on): "kfm: FILE: reason"
+    errors = [line for line in r.stderr.splitlines() if "broken.bvh" in line or "gone.bvh" in line]
+    assert len(errors) == 2 and all(line.startswith("kfm: ") and "kfm: error:" not in line for line in errors)
+    assert f"kfm: {tmp_path / 'gone.bvh'}: no such file" in r.stderr
     summary = json.loads((out / "summary.json").read_text())
     assert (summary["computed"], summary["failed"]) == (1, 2)
     assert {Path(f["file"]).name for f in summary["failures"]} == {"broken.bvh", "gone.bvh"}

@@ -44,16 +44,30 @@ def test_info_on_bvh_and_amc():
     assert "fps       60\n" in r.stdout and "guessed" not in r.stdout
 
 
+def test_extract_by_default_gives_the_keys_that_rebuild_the_motion_best(tmp_path):
+    from stream.selection.selectors import optimal
+
+    r = kfm("extract", DEMO_CLIP, "--json", "-")
+    assert r.returncode == 0, r.stderr
+    doc = json.loads(r.stdout)
+    m = load_motion(DEMO_CLIP)
+    expected = optimal(m.positions[:, ~m.skeleton.end_site], round(0.05 * 471))  # 5% of the frames
+    assert doc["method"] == "optimal" and [k["seq"] for k in doc["keyframes"]] == list(expected)
+    r = kfm("extract", DEMO_CLIP, "--method", "stream", "-k", "3")  # a live method: its own count; an old name
+    assert r.returncode == 0 and "error, 16 keys (its own count)" in r.stdout, r.stderr
+    assert r.stderr.strip() == "kfm: note: method 'stream' is now called 'error', as kfm monitor --selector names it"
+
+
 def test_extract_writes_json_and_key_poses(tmp_path):
     out, poses = tmp_path / "k.json", tmp_path / "poses.bvh"
-    r = kfm("extract", DEMO_CLIP, "-k", "4", "--json", out, "--poses-bvh", poses)
+    r = kfm("extract", DEMO_CLIP, "--method", "thesis-lri", "-k", "4", "--json", out, "--poses-bvh", poses)
     assert r.returncode == 0, r.stderr
     doc = json.loads(out.read_text())
-    assert {"file", "frames", "fps", "features", "k", "pca_dims", "keyframes"} <= set(doc)
+    assert {"method", "file", "frames", "fps", "features", "k", "pca_dims", "keyframes"} <= set(doc)
     assert doc["frames"] == 471 and doc["fps"] == 120 and doc["k"] == 4 and doc["features"] == "lri"
     keys = doc["keyframes"]
-    assert len(keys) == 4 and all({"index", "time", "cluster", "cluster_size"} <= set(k) for k in keys)
-    idx = [k["index"] for k in keys]
+    assert len(keys) == 4 and all({"seq", "time", "cluster", "cluster_size"} <= set(k) for k in keys)
+    idx = [k["seq"] for k in keys]
     assert idx == sorted(idx)
     # the printed table has the same rows
     rows = [line.split() for line in r.stdout.splitlines()[2:]]

@@ -35,10 +35,10 @@ def test_every_method_against_the_optimum(walk):
     for name, m in r.methods.items():
         assert FIELDS <= set(m.to_json()) and m.ok, name
         assert m.ratio_to_optimal >= 1 - 1e-5, name  # nothing beats the exact optimum with as many keys
-        if not name.startswith("stream"):
+        if name not in STREAM_METHODS:
             assert m.keys == 6 == len(m.frames)
     assert r.methods["optimal"].ratio_to_optimal == pytest.approx(1.0, abs=1e-5)
-    s = r.methods["stream"]
+    s = r.methods["error"]
     assert s.uniform_rmse > s.rmse >= s.optimal_rmse * (1 - 1e-5)  # the live selector earns its place
     assert s.ratio_to_optimal < 1.25
     assert set(r.curve["0.05"]) == set(METHODS) - set(STREAM_METHODS)
@@ -82,26 +82,27 @@ def test_cli_folder_bad_file_json_and_plot(tmp_path):
         "0.05",
         "--methods",
         "uniform,greedy",
-        "stream",
+        "stream",  # the earlier name of error: taken, said once
         "--json",
         out,
         "--plot",
         png,
     )
     assert r.returncode == 2, r.stderr
-    errors = [line for line in r.stderr.splitlines() if line.startswith("kfm: error:")]
-    assert len(errors) == 1 and "broken.bvh" in errors[0]  # named, on one line; the others went on
+    errors = [line for line in r.stderr.splitlines() if "broken.bvh" in line]
+    assert len(errors) == 1 and errors[0].startswith("kfm: ")  # named, on one line; the others went on
+    assert "kfm: note: method 'stream' is now called 'error'" in r.stderr
     assert "kfm evaluate: 3 clips: 2 computed, 0 reused, 1 failed" in r.stderr
     doc = json.loads(out.read_text())
     assert [c["file"].split("/")[-1] for c in doc["clips"]] == ["16_15.amc", "bandai_1_bow_normal_001.bvh"]
     assert doc["failed"][0]["file"].endswith("broken.bvh")
     for c in doc["clips"]:
-        assert set(c["methods"]) == {"optimal", "uniform", "greedy", "stream"}
+        assert set(c["methods"]) == {"optimal", "uniform", "greedy", "error"}
         assert c["k"] == max(2, round(0.05 * c["frames"]))
         for m in c["methods"].values():
             assert FIELDS <= set(m)
-    assert set(doc["summary"]) == {"optimal", "uniform", "greedy", "stream"}
-    assert doc["summary"]["stream"]["beats_uniform"] == 2
+    assert set(doc["summary"]) == {"optimal", "uniform", "greedy", "error"}
+    assert doc["summary"]["error"]["beats_uniform"] == 2
     assert "summary over 2 clips" in r.stdout and "x optimum" in r.stdout
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and png.stat().st_size > 20_000
 
@@ -110,7 +111,7 @@ def test_cli_folder_bad_file_json_and_plot(tmp_path):
 @pytest.mark.parametrize(
     "args,message",
     [
-        (["--methods", "best"], "unknown method 'best'; expected some of " + ", ".join(METHODS)),
+        (["--methods", "best"], "--methods: unknown method 'best'; expected one of " + ", ".join(METHODS)),
         (["--ratio", "1.5"], "argument --ratio: expected a fraction in (0, 1], not '1.5' (see kfm evaluate --help)"),
         (["-k", "0"], "argument -k: expected a whole number of at least 1, not '0' (see kfm evaluate --help)"),
         (["--key-error", "0"], "argument --key-error: expected a positive number, not '0' (see kfm evaluate --help)"),
@@ -126,7 +127,7 @@ def test_cli_bad_arguments_are_one_line_exit_2(args, message):
 def test_cli_k_beyond_a_clips_frames_fails_that_clip_with_one_line():
     clip = DATA / "bvh" / "bandai_1_bow_normal_001.bvh"
     r = kfm("evaluate", clip, "-k", "600")
-    assert r.returncode == 2 and f"kfm: error: {clip}: -k 600 is more than its 138 frames" in r.stderr.splitlines()
+    assert r.returncode == 2 and f"kfm: {clip}: -k 600 is more than its 138 frames" in r.stderr.splitlines()
 
 
 def test_cli_empty_folder(tmp_path):
@@ -187,10 +188,10 @@ def test_a_clip_too_short_for_the_live_processor(walk, tmp_path):
 
     r = evaluate_motion(walk.frames(slice(0, 6)), k=2, curve_ratios=(0.5,))
     # the thesis rule needs a model (k frames at least); the error selector's keys need none
-    assert r.methods["stream-thesis"].to_json() == {"keys": 0, "error": "the live processor emitted no keyframes"}
-    assert r.methods["stream"].ok and r.methods["stream"].frames[-1] == 5
+    assert r.methods["thesis"].to_json() == {"keys": 0, "error": "the live processor emitted no keyframes"}
+    assert r.methods["error"].ok and r.methods["error"].frames[-1] == 5
     assert r.methods["uniform"].frames == (0, 5)
     assert "failed: the live processor emitted no keyframes" in clip_table("short", r)
-    assert summarize([r])["stream-thesis"].clips == 0 and "stream-thesis" in summary_table(summarize([r]), 1)
+    assert summarize([r])["thesis"].clips == 0 and "thesis" in summary_table(summarize([r]), 1)
     plot_curves([r], tmp_path / "curves.png")  # the failed live result is left out of the figure (was a KeyError)
     assert (tmp_path / "curves.png").stat().st_size > 10_000

@@ -373,11 +373,20 @@ def test_live_commands_have_help(command):
 
 
 def test_bad_endpoint_is_one_line_exit_2():
-    r = subprocess.run([KFM, "listen", "nowhere"], capture_output=True, text=True, timeout=60)
-    assert r.returncode == 2 and r.stderr.startswith("kfm: error: nowhere:") and "Traceback" not in r.stderr
-    r = subprocess.run([KFM, "replay", str(DEMO_CLIP), "--zmq", "nowhere"], capture_output=True, text=True, timeout=60)
-    assert r.returncode == 2 and r.stderr.startswith("kfm: error: --zmq nowhere:") and "Traceback" not in r.stderr
-    r = subprocess.run([KFM, "monitor", "--zmq", "nowhere"], capture_output=True, text=True, timeout=60)
+    for args, flag in (
+        (["listen", "nowhere"], "argument endpoint"),
+        (["replay", str(DEMO_CLIP), "--zmq", "nowhere"], "argument --zmq"),
+        (["monitor", "--zmq", "nowhere"], "argument --zmq"),
+    ):
+        r = subprocess.run([KFM, *args], capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2 and "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+        assert (
+            r.stderr.startswith("kfm: error: argument ")
+            and "expected HOST:PORT or a ZeroMQ URL, not 'nowhere'" in r.stderr
+        )
+    r = subprocess.run(
+        [KFM, "monitor", "--zmq", "ipc:///nonexistent/dir/x"], capture_output=True, text=True, timeout=60
+    )
     assert r.returncode == 2 and "kfm: error: cannot open sockets:" in r.stderr and "Traceback" not in r.stderr
 
 

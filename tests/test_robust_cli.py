@@ -88,18 +88,20 @@ def test_files_the_readers_refuse_are_one_line_from_every_command(tmp_path):
 
     two = tmp_path / "two.bvh"
     two.write_text(tiny_bvh(frames="2", data="0 0 0\n10 0 0\n"))
-    assert "give no lri features" in one_line_error(kfm("extract", two, "-k", "2"))
+    assert "give no lri features" in one_line_error(kfm("extract", two, "--method", "thesis-lri", "-k", "2"))
     bad = tmp_path / "nan.bvh"
     bad.write_text(tiny_bvh().replace("OFFSET 0 1 0", "OFFSET nan 1 0", 1))
     for command in ("info", "extract", "compare"):
         assert f"{bad}:8: OFFSET: non-finite value 'nan'" in one_line_error(kfm(command, bad))
 
 
-def test_zmq_endpoint_without_its_transport_gets_a_hint():
-    line = one_line_error(kfm("replay", DEMO_CLIP, "--zmq", "127.0.0.1:5570"))
-    assert "tcp://127.0.0.1:5570" in line
-    line = one_line_error(kfm("monitor", "--zmq", "127.0.0.1:0"))
-    assert "cannot open sockets" in line and "tcp://127.0.0.1:0" in line
+def test_endpoints_are_host_port_everywhere_and_a_url_too():
+    port = free_port()
+    for where in (f"127.0.0.1:{port}", f"tcp://127.0.0.1:{port}"):  # tcp:// optional, as OSC and VMC take it
+        r = kfm("replay", DEMO_CLIP, "--zmq", where, "--wait", "0", "--frames", "3")
+        assert r.returncode == 0 and f"to tcp://127.0.0.1:{port}" in r.stderr, r.stderr
+    line = one_line_error(kfm("replay", DEMO_CLIP, "--zmq", "nowhere"))
+    assert "argument --zmq: expected HOST:PORT or a ZeroMQ URL, not 'nowhere'" in line
 
 
 def test_fps_on_a_bvh_says_that_it_overrides_the_files_rate():

@@ -25,7 +25,7 @@ EVALUATE_COLUMNS = [
     "ratio_to_uniform",
     "error",
 ]
-EXTRACT_COLUMNS = ["file", "frames", "fps", "features", "k", "pca_dims", "keyframes", "error"]
+EXTRACT_COLUMNS = ["file", "frames", "fps", "method", "k", "pca_dims", "keyframes", "error"]
 
 
 def evaluation_of(run: BatchRun) -> Evaluation:
@@ -82,10 +82,10 @@ def table_of(run: BatchRun) -> tuple[list[str], list[list[Any]]]:
                 r["file"],
                 r["frames"],
                 r["fps"],
-                r["features"],
+                r["method"],
                 r["k"],
-                r["pca_dims"],
-                " ".join(str(k["index"]) for k in r["keyframes"]),
+                r.get("pca_dims", ""),  # the thesis methods'
+                " ".join(str(k["seq"]) for k in r["keyframes"]),
                 "",
             ]
         )

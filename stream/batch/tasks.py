@@ -46,18 +46,29 @@ def _guarded(work: Callable[[], dict[str, Any]], path: str) -> dict[str, Any]:
         return {"error": f"{path}: {type(e).__name__} at {where}: {e} (a bug, please report it){_where()}"}
 
 
+def _load(path: str, settings: dict[str, Any]):
+    """The clip, with the run's ``asf`` (for AMC trials) and ``fps`` (AMC files carry none; for a BVH
+    it overrides the file's), if given."""
+    from replay import load_motion
+
+    return load_motion(
+        path, asf=None if path.lower().endswith(".bvh") else settings.get("asf"), fps=settings.get("fps")
+    )
+
+
 def extract_clip(path: str, settings: dict[str, Any]) -> dict[str, Any]:
-    """The thesis' keyframes of one clip: ``settings`` k, features, seed."""
+    """The keyframes of one clip: ``settings`` method, k or ratio, seed (and asf, fps)."""
 
     def work() -> dict[str, Any]:
-        from replay import load_motion
-        from stream.selection.clustering import extract_keyframes
+        from stream.methods import keyframes_document
 
-        m = load_motion(path)
-        if settings["k"] > m.n_frames:
-            raise ValueError(f"-k {settings['k']} is more than its {m.n_frames} frames")
-        keys = extract_keyframes(m, k=settings["k"], features=settings["features"], seed=settings["seed"])
-        return {"result": keys.to_json(path, m)}
+        m = _load(path, settings)
+        k = settings["k"]
+        if k is None:
+            k = int(min(m.n_frames, max(2, round(settings["ratio"] * m.n_frames))))
+        elif k > m.n_frames:
+            raise ValueError(f"-k {k} is more than its {m.n_frames} frames")
+        return {"result": keyframes_document(m, settings["method"], k, seed=settings["seed"], file=path)}
 
     return _guarded(work, path)
 
@@ -80,6 +91,8 @@ def evaluate_clip(path: str, settings: dict[str, Any]) -> dict[str, Any]:
             settings["curve_ratios"],
             config,
             latencies=settings.get("latencies", ()),
+            asf=settings.get("asf"),
+            fps=settings.get("fps"),
         )
         if isinstance(result, ClipFailure):
             return {"error": f"{result.error}{_where()}"}

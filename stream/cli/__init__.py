@@ -65,6 +65,9 @@ def _run(args: argparse.Namespace) -> int:
     except (MocapFormatError, UsageError) as e:
         print(f"kfm: error: {e}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # stdout closed early (| head): not an error of the command's
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # so the exit's flush does not fail
+        return 0
     except OSError as e:
         where = f"{e.filename}: " if e.filename else ""
         print(f"kfm: error: {where}{e.strerror or e}", file=sys.stderr)

@@ -24,14 +24,21 @@ __all__ = [
     "SEED",
     "Parser",
     "UsageError",
+    "DEFAULT_RATIO",
     "add_commit_arg",
+    "add_count_args",
     "add_motion_args",
     "add_processor_args",
     "add_selector_args",
     "endpoint_hint",
+    "key_count",
     "load",
+    "method_name",
+    "note_once",
     "number_type",
     "processor_config",
+    "udp_address",
+    "zmq_endpoint",
 ]
 
 #: The live processor's defaults, which the flags show and use (one place: ProcessorConfig).
@@ -100,8 +107,79 @@ def load(args: argparse.Namespace) -> Motion:
 
 
 def endpoint_hint(endpoint: str) -> str:
-    """A hint for a ZeroMQ endpoint without its transport."""
-    return "" if "://" in endpoint else f" (a ZeroMQ endpoint names its transport: tcp://{endpoint})"
+    """A hint for a ZeroMQ endpoint that is neither HOST:PORT nor a transport's URL."""
+    return "" if "://" in endpoint else " (an endpoint is HOST:PORT, or a ZeroMQ URL such as tcp://HOST:PORT)"
+
+
+def zmq_endpoint(text: str) -> str:
+    """An argparse type: ``HOST:PORT`` (``tcp://`` optional, as OSC and VMC take it) or a ZeroMQ URL
+    (``tcp://``, ``ipc://``, ``inproc://``) -> the URL; ``''`` stays ``''`` (none)."""
+    if not text or "://" in text:
+        return text
+    from replay.replayer import parse_host_port
+
+    try:
+        host, port = parse_host_port(text if ":" in text else f":{text}")
+    except ValueError as e:
+        why = f" ({e})" if "out of range" in str(e) else ""
+        raise argparse.ArgumentTypeError(f"expected HOST:PORT or a ZeroMQ URL, not {text!r}{why}") from None
+    return f"tcp://{host}:{port}"
+
+
+def udp_address(text: str) -> tuple[str | None, int]:
+    """An argparse type: ``[HOST:]PORT`` to listen on -> (host or None: the default, port)."""
+    host, _, port = text.rpartition(":")
+    value = PORT(port)
+    return (host or None), value
+
+
+_NOTED: set[str] = set()
+
+
+def note_once(line: str) -> None:
+    """``kfm: note: LINE`` on stderr, the first time only."""
+    if line not in _NOTED:
+        _NOTED.add(line)
+        print(f"kfm: note: {line}", file=sys.stderr)
+
+
+def method_name(text: str) -> str:
+    """An argparse type: a registered method (:data:`stream.methods.REGISTRY`); an earlier name is
+    taken and mapped, saying so once."""
+    from stream.methods import ALIASES, canonical
+
+    try:
+        name = canonical(text)
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(str(e)) from None
+    if text in ALIASES:
+        note_once(f"method {text!r} is now called {name!r}, as kfm monitor --selector names it")
+    return name
+
+
+#: Keyframes per clip when neither -k nor --ratio is given: 5% of its frames (at least 2), in every command.
+DEFAULT_RATIO = 0.05
+
+
+def add_count_args(p: argparse.ArgumentParser, what: str = "keyframes per clip") -> None:
+    """``-k K`` and ``--ratio R``, which every command that picks keys takes alike."""
+    count = p.add_mutually_exclusive_group()
+    count.add_argument("-k", type=POSITIVE_INT, help=f"{what} (default: --ratio {DEFAULT_RATIO:g})")
+    count.add_argument(
+        "--ratio",
+        type=FRACTION,
+        metavar="R",
+        help=f"{what} as a fraction of each clip's frames, at least 2 (default {DEFAULT_RATIO:g})",
+    )
+
+
+def key_count(args: argparse.Namespace, n_frames: int, where: str) -> int:
+    """The keyframes ``-k``/``--ratio`` ask for on a clip of ``n_frames``; UsageError for more than it has."""
+    if args.k is not None:
+        if args.k > n_frames:
+            raise UsageError(f"{where}: -k {args.k} is more than its {n_frames} frames")
+        return args.k
+    return int(min(n_frames, max(2, round((args.ratio or DEFAULT_RATIO) * n_frames))))
 
 
 def processor_config(args: argparse.Namespace):
@@ -110,9 +188,13 @@ def processor_config(args: argparse.Namespace):
             f"--max-latency must be under {ProcessorConfig.max_span:g} s (the longest interval between "
             f"keys), not {args.max_latency:g}"
         )
+    clusters = args.clusters
+    if getattr(args, "k_clusters", None) is not None:  # -k elsewhere counts keyframes: here it was the clusters
+        note_once(f"-k {args.k_clusters} is --clusters {args.k_clusters} here (K-means clusters, not keyframes)")
+        clusters = args.k_clusters
     # every other limit is the flags' own type
     return ProcessorConfig(
-        k=args.k,
+        k=clusters,
         refit=args.refit,
         max_latency=args.max_latency,
         persist=args.persist,
@@ -160,13 +242,20 @@ def add_commit_arg(p: argparse.ArgumentParser) -> None:
 
 
 def add_processor_args(p: argparse.ArgumentParser, shown: bool = True) -> None:
-    """The live processor's model flags, which :func:`processor_config` reads: ``-k`` always,
+    """The live processor's model flags, which :func:`processor_config` reads: ``--clusters`` always,
     the others hidden from ``--help`` unless ``shown`` (kfm demo takes them without listing them)."""
 
     def say(text: str) -> str:
         return text if shown else argparse.SUPPRESS
 
-    p.add_argument("-k", type=POSITIVE_INT, default=DEFAULTS.k, help=f"clusters per stream (default {DEFAULTS.k})")
+    p.add_argument(
+        "--clusters",
+        type=POSITIVE_INT,
+        default=DEFAULTS.k,
+        metavar="K",
+        help=f"K-means clusters per stream, which label every frame and key (default {DEFAULTS.k})",
+    )
+    p.add_argument("-k", type=POSITIVE_INT, dest="k_clusters", help=argparse.SUPPRESS)  # the earlier spelling
     p.add_argument(
         "--refit",
         type=POSITIVE,

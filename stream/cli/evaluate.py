@@ -9,7 +9,15 @@ import sys
 from pathlib import Path
 
 from stream.cli.batching import add_batch_args, run_library
-from stream.cli.common import DEFAULTS, FRACTION, POSITIVE, POSITIVE_INT, UsageError
+from stream.cli.common import (
+    DEFAULT_RATIO,
+    DEFAULTS,
+    FPS,
+    POSITIVE,
+    UsageError,
+    add_count_args,
+    method_name,
+)
 from stream.live.config import ProcessorConfig
 
 __all__ = ["add_parser", "run"]
@@ -23,7 +31,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="keyframe quality of every selector against the exact optimum",
         description="Measure each method's keyframes on motion files: reconstruction error "
         "(linear interpolation between keys), coverage, and the ratio to the exact optimum "
-        "with as many keys. The stream methods run the live processor and pick their own count.",
+        "with as many keys. The live methods (error, error-newest, thesis) run the live processor "
+        "and pick their own count.",
     )
     p.add_argument(
         "paths",
@@ -31,13 +40,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="PATH",
         help="motion files, folders (searched for .bvh and .amc) or globs ('**' spans folders)",
     )
-    count = p.add_mutually_exclusive_group()
-    count.add_argument("-k", type=POSITIVE_INT, help="keyframes per clip (default 5)")
-    count.add_argument(
-        "--ratio",
-        type=FRACTION,
-        metavar="R",
-        help="keyframes as a fraction of each clip's frames (instead of -k), e.g. 0.05",
+    add_count_args(p)
+    p.add_argument(
+        "--asf", metavar="PATH", help="the skeleton of the .amc trials (default: the one .asf in each folder)"
+    )
+    p.add_argument(
+        "--fps",
+        type=FPS,
+        metavar="HZ",
+        help="the .amc trials' frame rate (they carry none: 120); a BVH's instead of its own",
     )
     p.add_argument(
         "--methods",
@@ -85,19 +96,26 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import argparse as _argparse
+
     from stream.batch.report import evaluation_of
     from stream.evaluation.evaluate import METHODS, PLOT_RATIOS
     from stream.evaluation.report import clip_table, latency_table, plot_curves, plot_latency, summary_table
     from stream.evaluation.results import ClipResult
 
-    methods = [m for spec in args.methods for m in spec.split(",") if m] if args.methods else list(METHODS)
-    unknown = [m for m in methods if m not in METHODS]
-    if unknown:
-        raise UsageError(f"unknown method {unknown[0]!r}; expected some of {', '.join(METHODS)}")
+    methods = []
+    for spec in args.methods or [",".join(METHODS)]:
+        for text in (m for m in spec.split(",") if m):
+            try:
+                name = method_name(text)
+            except _argparse.ArgumentTypeError as e:
+                raise UsageError(f"--methods: {e}") from None
+            if name not in methods:
+                methods.append(name)
     if "optimal" not in methods:
         methods.insert(0, "optimal")  # every ratio is to it
     if args.k is None and args.ratio is None:
-        args.k = 5
+        args.ratio = DEFAULT_RATIO
     if args.latency_plot and not args.latencies:
         raise UsageError("--latency-plot draws the --latencies runs: give --latencies S [S ...]")
     if args.plot or args.latency_plot:
@@ -116,12 +134,15 @@ def run(args: argparse.Namespace) -> int:
         "max_latency": args.max_latency,
         "key_error": args.key_error,
     }
+    for flag in ("asf", "fps"):  # only when given: a run without them hashes as before
+        if getattr(args, flag) is not None:
+            settings[flag] = getattr(args, flag)
     if args.latencies:  # only then: the settings of a run without them hash as before, so --out reuses it
         settings["latencies"] = sorted(set(args.latencies))
 
     def on_clip(outcome) -> None:
-        if outcome.error is not None:
-            print(f"kfm: error: {outcome.error}", file=sys.stderr)
+        if outcome.error is not None:  # one clip's: the run goes on
+            print(f"kfm: {outcome.error}", file=sys.stderr)
         elif not args.quiet and args.json != "-":  # with --json -, stdout is the JSON alone
             result = ClipResult.from_json(outcome.result)
             print(clip_table(result.file, result), flush=True)

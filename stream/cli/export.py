@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from stream.cli.common import FRACTION, POSITIVE_INT, UsageError, add_motion_args, load
+from stream.cli.common import UsageError, add_count_args, add_motion_args, key_count, load, method_name, note_once
 
 __all__ = ["add_parser", "keys_from_file", "run"]
 
@@ -31,21 +31,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="KEYS",
         help="keyframes from kfm extract --json, kfm evaluate --json (with --method) or a recorded .keys.jsonl",
     )
-    which.add_argument(
-        "--selector", choices=list(REGISTRY), help="pick the keyframes with this method (default optimal)"
-    )
     which.add_argument("--all-frames", action="store_true", help="every frame: the dense motion, for comparison")
-    count = p.add_mutually_exclusive_group()
-    count.add_argument("-k", type=POSITIVE_INT, help="keyframes for --selector (default: 5%% of the frames)")
-    count.add_argument(
-        "--ratio",
-        type=FRACTION,
-        metavar="R",
-        help="keyframes for --selector as a fraction of the frames",
-    )
     p.add_argument(
-        "--method", metavar="NAME", help="with --keys from kfm evaluate --json: whose keys (default optimal)"
+        "--method",
+        type=method_name,
+        metavar="NAME",
+        help=f"the method that picks the keyframes, one of {', '.join(REGISTRY)} (default optimal); with --keys "
+        "from kfm evaluate --json, whose keys to take",
     )
+    p.add_argument("--selector", type=method_name, dest="selector", help=argparse.SUPPRESS)  # the earlier --method
+    add_count_args(p, "keyframes the method picks")
     p.set_defaults(run=run)
 
 
@@ -89,7 +84,9 @@ def keys_from_file(path: str, motion_file: str, n_frames: int, method: str | Non
     if isinstance(doc, dict) and "keyframes" in doc:  # kfm extract --json
         if doc.get("frames") != n_frames:
             raise UsageError(f"{path}: keyframes of a {doc.get('frames')}-frame motion; {motion_file} has {n_frames}")
-        return _check([k.get("index") for k in doc["keyframes"] if isinstance(k, dict)], n_frames, path)
+        # "seq" (kfm extract before: "index")
+        keys = [k.get("seq", k.get("index")) for k in doc["keyframes"] if isinstance(k, dict)]
+        return _check(keys, n_frames, path)
     if isinstance(doc, dict) and "clips" in doc:  # kfm evaluate --json
         name = Path(motion_file).name
         clips = [c for c in doc["clips"] if isinstance(c, dict) and Path(str(c.get("file", ""))).name == name]
@@ -98,8 +95,11 @@ def keys_from_file(path: str, motion_file: str, n_frames: int, method: str | Non
         clip = clips[0]
         if clip.get("frames") != n_frames:
             raise UsageError(f"{path}: its {name} has {clip.get('frames')} frames; {motion_file} has {n_frames}")
+        from stream.methods import ALIASES
+
         method = method or "optimal"
-        result = clip.get("methods", {}).get(method)
+        names = [method] + [old for old, new in ALIASES.items() if new == method]  # an evaluation from before
+        result = next((clip["methods"][n] for n in names if n in clip.get("methods", {})), None)
         if not isinstance(result, dict) or "frames" not in result:
             raise UsageError(f"{path}: no keys of method {method!r} for {name}")
         return _check(result["frames"], n_frames, path)
@@ -116,20 +116,21 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.output)
     if out.suffix.lower() not in (".glb", ".gltf"):
         raise UsageError(f"{out}: the output must end in .glb or .gltf")
+    if args.selector is not None:
+        note_once("--selector NAME is now --method NAME (kfm monitor's --selector names the live selector)")
+        args.method = args.method or args.selector
     if (args.k is not None or args.ratio is not None) and (args.keys or args.all_frames):
-        raise UsageError("-k and --ratio are for --selector")
-    if args.method and not args.keys:
-        raise UsageError("--method is for --keys from kfm evaluate --json")
+        raise UsageError("-k and --ratio are for the keys a --method picks, not for --keys or --all-frames")
+    if args.method and args.all_frames:
+        raise UsageError("--method picks keyframes; --all-frames keys every frame")
     t0 = time.perf_counter()
     if args.all_frames:
         keys, how = np.arange(m.n_frames), "every frame"
     elif args.keys:
         keys, how = keys_from_file(args.keys, args.file, m.n_frames, args.method), f"the keys of {args.keys}"
     else:
-        name = args.selector or "optimal"
-        k = args.k or max(2, round((args.ratio or 0.05) * m.n_frames))
-        if k > m.n_frames:
-            raise UsageError(f"{args.file}: -k {k} is more than its {m.n_frames} frames")
+        name = args.method or "optimal"
+        k = key_count(args, m.n_frames, args.file)
         joints = np.flatnonzero(~m.skeleton.end_site)
         try:
             keys = np.asarray(get(name).pick(m, k, joints, None), dtype=np.intp)

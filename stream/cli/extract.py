@@ -1,5 +1,5 @@
-"""``kfm extract PATH...``: the thesis' keyframes of a motion file, as a table, JSON or a BVH of key
-poses; of a whole library with ``--out DIR`` (in parallel, resumable: :mod:`stream.batch`)."""
+"""``kfm extract PATH...``: the keyframes of a motion file by any method, as a table, JSON or a BVH of
+key poses; of a whole library with ``--out DIR`` (in parallel, resumable: :mod:`stream.batch`)."""
 
 from __future__ import annotations
 
@@ -11,24 +11,49 @@ from pathlib import Path
 
 from replay import write_bvh
 from stream.cli.batching import add_batch_args, batch_requested, run_library
-from stream.cli.common import POSITIVE_INT, SEED, UsageError, add_motion_args, load
-from stream.selection.clustering import FEATURES, extract_keyframes
+from stream.cli.common import (
+    DEFAULT_RATIO,
+    SEED,
+    UsageError,
+    add_count_args,
+    add_motion_args,
+    key_count,
+    load,
+    method_name,
+)
+from stream.methods import keyframes_document
+from stream.selection.clustering import FEATURES
 
 __all__ = ["add_parser", "run"]
 
+#: What a user gets without --method, and why (the help says it).
+DEFAULT_METHOD = "optimal"
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
+    from stream.methods import REGISTRY
+
     p = sub.add_parser(
         "extract",
-        help="the thesis' keyframes of a motion file",
-        description="Pick k keyframes: features, standardise, PCA to 95% of the variance, "
-        "K-means, and in each cluster the frame where the motion turns most.",
+        help="the keyframes of a motion file (the exact optimum by default, the thesis' rule by --method)",
+        description="Pick keyframes with a method: by default the exact k frames that rebuild the motion best "
+        "by interpolating between them (optimal); thesis-lri is the thesis' rule (features, PCA to 95%% of "
+        "the variance, K-means, in each cluster the frame where the motion turns most).",
     )
     add_motion_args(p)
     p.add_argument("more", nargs="*", metavar="PATH", help="more files, folders or globs: a library run")
-    p.add_argument("-k", type=POSITIVE_INT, default=5, help="number of keyframes (clusters), default 5")
-    p.add_argument("--features", choices=FEATURES, default="lri", help="pose features, default lri")
-    p.add_argument("--seed", type=SEED, default=0, help="K-means seed, default 0")
+    p.add_argument(
+        "--method",
+        type=method_name,
+        default=DEFAULT_METHOD,
+        metavar="NAME",
+        help=f"one of {', '.join(REGISTRY)} (default {DEFAULT_METHOD}: the keys that rebuild the motion best, "
+        "measured by kfm evaluate; the thesis' rule is 2.5 times its error and worse than evenly spaced keys; "
+        "the live ones, error and thesis, choose their own count)",
+    )
+    add_count_args(p)
+    p.add_argument("--features", choices=FEATURES, help=argparse.SUPPRESS)  # the earlier flag: --method thesis-F
+    p.add_argument("--seed", type=SEED, default=0, help="the thesis methods' K-means seed, default 0")
     p.add_argument("--json", metavar="OUT", help="write the keyframes as JSON ('-' for stdout)")
     p.add_argument("--poses-bvh", metavar="OUT", help="write the key poses as a BVH, one frame per keyframe")
     add_batch_args(p)
@@ -40,53 +65,79 @@ def run(args: argparse.Namespace) -> int:
 
     if args.more or batch_requested(args) or Path(args.file).is_dir() or is_glob(args.file):
         return run_many(args)
+    from stream.methods import get
+
+    _earlier_features(args)
     m = load(args)
-    if args.k > m.n_frames:
-        raise UsageError(f"{args.file}: -k {args.k} is more than its {m.n_frames} frames")
+    method = args.method
+    k = key_count(args, m.n_frames, args.file)
     try:
-        result = extract_keyframes(m, k=args.k, features=args.features, seed=args.seed)
+        doc = keyframes_document(m, method, k, seed=args.seed, file=str(args.file))
     except ValueError as e:
         raise UsageError(f"{args.file}: {e}") from None
+    keys = doc["keyframes"]
     if args.json != "-":  # with --json -, stdout is the JSON alone
-        print(
-            f"{Path(args.file).name}: {m.n_frames} frames at {m.fps:g} fps; {args.features} features, "
-            f"PCA {result.pca_dims} dims (95% of the variance), k={args.k}"
+        count = f"{len(keys)} keys (its own count)" if get(method).live else f"k={len(keys)}"
+        detail = (
+            f", {doc['features']} features, PCA {doc['pca_dims']} dims (95% of the variance)"
+            if "pca_dims" in doc
+            else ""
         )
-        print(f"{'index':>7} {'time (s)':>9} {'cluster':>8} {'size':>6} {'score':>7}")
-        for i, t, c, n, sc in zip(result.indices, result.times, result.clusters, result.cluster_sizes, result.scores):
-            score = "-" if math.isnan(sc) else f"{sc:.3f}"
-            print(f"{i:>7} {t:>9.3f} {c:>8} {n:>6} {score:>7}")
+        print(f"{Path(args.file).name}: {m.n_frames} frames at {m.fps:g} fps; {method}{detail}, {count}")
+        thesis = "cluster" in (keys[0] if keys else {})
+        print(f"{'seq':>7} {'time (s)':>9}" + (f" {'cluster':>8} {'size':>6} {'score':>7}" if thesis else ""))
+        for key in keys:
+            row = f"{key['seq']:>7} {key['time']:>9.3f}"
+            if thesis:
+                score = "-" if key["score"] is None or math.isnan(key["score"]) else f"{key['score']:.3f}"
+                row += f" {key['cluster']:>8} {key['cluster_size']:>6} {score:>7}"
+            print(row)
     if args.json:
-        doc = json.dumps(result.to_json(str(args.file), m), indent=2)
+        text = json.dumps(doc, indent=2)
         if args.json == "-":
-            print(doc)
+            print(text)
         else:
-            Path(args.json).write_text(doc + "\n")
+            Path(args.json).write_text(text + "\n")
     if args.poses_bvh:
-        write_bvh(args.poses_bvh, m, frames=result.indices)
+        import numpy as np
+
+        write_bvh(args.poses_bvh, m, frames=np.array([key["seq"] for key in keys], dtype=np.intp))
     return 0
+
+
+def _earlier_features(args: argparse.Namespace) -> None:
+    """``--features F`` (before --method, the thesis pipeline was all extract did) is ``--method thesis-F``."""
+    from stream.cli.common import note_once
+
+    if args.features is not None:
+        args.method = f"thesis-{args.features}"
+        note_once(f"--features {args.features} is now --method thesis-{args.features}")
 
 
 def run_many(args: argparse.Namespace) -> int:
     """A library: every clip of the paths, a line each as it finishes, ``--out`` written."""
-    for flag, value in (
-        ("--json", args.json),
-        ("--poses-bvh", args.poses_bvh),
-        ("--asf", args.asf),
-        ("--fps", args.fps),
-    ):
+    _earlier_features(args)
+    for flag, value in (("--json", args.json), ("--poses-bvh", args.poses_bvh)):
         if value is not None:
             raise UsageError(f"{flag} is for one file; for a library, --out DIR holds a JSON per clip")
     args.paths = [args.file, *args.more]
-    settings = {"k": args.k, "features": args.features, "seed": args.seed}
+    settings = {
+        "k": args.k,
+        "ratio": None if args.k is not None else (args.ratio or DEFAULT_RATIO),
+        "method": args.method,
+        "seed": args.seed,
+        "asf": args.asf,
+        "fps": args.fps,
+    }
 
     def on_clip(outcome) -> None:
         if outcome.error is not None:
-            print(f"kfm: error: {outcome.error}", file=sys.stderr)
+            print(f"kfm: {outcome.error}", file=sys.stderr)
             return
         r = outcome.result
-        keys = " ".join(str(k["index"]) for k in r["keyframes"])
-        print(f"{r['file']}: {r['frames']} frames, keyframes {keys} (PCA {r['pca_dims']} dims)", flush=True)
+        keys = " ".join(str(k["seq"]) for k in r["keyframes"])
+        dims = f" (PCA {r['pca_dims']} dims)" if "pca_dims" in r else ""
+        print(f"{r['file']}: {r['frames']} frames, {r['method']} keyframes {keys}{dims}", flush=True)
 
     batch = run_library(args, "extract", settings, on_clip)
     return 2 if batch.failed or not batch.outcomes else 0

@@ -8,7 +8,7 @@ import json
 import sys
 import time
 
-from stream.cli.common import NON_NEGATIVE, POSITIVE_INT, UsageError, endpoint_hint
+from stream.cli.common import NON_NEGATIVE, POSITIVE_INT, UsageError, endpoint_hint, zmq_endpoint
 from stream.server import DEFAULT_EVENTS
 
 __all__ = ["add_parser", "run"]
@@ -22,7 +22,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "(topic keyframe.<stream>; a keyframe that confirms a candidate names it in 'candidate') and "
         'candidates and retractions (topic candidate.<stream>; their JSON starts with "type").',
     )
-    p.add_argument("endpoint", nargs="?", default=DEFAULT_EVENTS, help=f"default {DEFAULT_EVENTS}")
+    p.add_argument(
+        "endpoint",
+        nargs="?",
+        type=zmq_endpoint,
+        metavar="HOST:PORT",
+        help=f"the monitor's events (default {DEFAULT_EVENTS.split('//')[1]}: kfm monitor's; a ZeroMQ URL too)",
+    )
+    p.add_argument("--events", type=zmq_endpoint, metavar="HOST:PORT", help="the same, as kfm monitor spells it")
     p.add_argument(
         "--topic",
         action="append",
@@ -44,6 +51,9 @@ def run(args: argparse.Namespace) -> int:
 
     from stream.sinks.zeromq import EventSubscriber
 
+    if args.endpoint and args.events and args.endpoint != args.events:
+        raise UsageError(f"two endpoints: {args.endpoint} and --events {args.events}; give one")
+    args.endpoint = args.endpoint or args.events or DEFAULT_EVENTS
     topics = args.topic or ["keyframe.", "candidate."]
     if args.final_only:
         topics = [t for t in topics if t.startswith("keyframe.")] or ["keyframe."]

@@ -11,13 +11,15 @@ from replay.vmc import DEFAULT_PORT as VMC_PORT
 from stream.cli.common import (
     FPS,
     NON_NEGATIVE,
-    PORT,
     POSITIVE,
     UsageError,
     add_processor_args,
     add_selector_args,
     endpoint_hint,
+    note_once,
     processor_config,
+    udp_address,
+    zmq_endpoint,
 )
 from stream.cli.viewing import close_rerun, rerun_sink
 from stream.live.events import LiveEvent
@@ -35,17 +37,28 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--zmq",
-        metavar="ENDPOINT",
-        help=f"bind this ZeroMQ endpoint for mocap input (default {DEFAULT_ZMQ} unless --osc-port or --vmc-port)",
+        metavar="HOST:PORT",
+        type=zmq_endpoint,
+        help=f"listen for mocap over ZeroMQ here (default {DEFAULT_ZMQ.split('//')[1]} unless --osc, --vmc or --lsl; "
+        "port 0: any free one, said at start; a ZeroMQ URL such as ipc://PATH too)",
     )
-    p.add_argument("--osc-port", type=PORT, metavar="PORT", help="also (or only) take OSC input on this UDP port")
     p.add_argument(
-        "--vmc-port",
-        type=PORT,
+        "--osc",
+        type=udp_address,
+        metavar="[HOST:]PORT",
+        help="also (or only) take OSC input on this UDP port (on --bind's address unless HOST)",
+    )
+    p.add_argument("--osc-port", type=udp_address, dest="osc_old", help=argparse.SUPPRESS)  # the earlier --osc
+    p.add_argument(
+        "--vmc",
+        type=udp_address,
         nargs="?",
-        const=VMC_PORT,
-        metavar="PORT",
+        const=(None, VMC_PORT),
+        metavar="[HOST:]PORT",
         help=f"also (or only) take VMC (Virtual Motion Capture) on this UDP port ({VMC_PORT} if no value)",
+    )
+    p.add_argument(
+        "--vmc-port", type=udp_address, nargs="?", const=(None, VMC_PORT), dest="vmc_old", help=argparse.SUPPRESS
     )
     p.add_argument("--vmc-stream", metavar="NAME", help="the VMC sender's stream name (default vmc-HOST-PORT)")
     p.add_argument(
@@ -85,9 +98,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--events",
-        metavar="ENDPOINT",
+        metavar="HOST:PORT",
+        type=zmq_endpoint,
         default=DEFAULT_EVENTS,
-        help=f"bind this ZeroMQ endpoint for keyframe events (default {DEFAULT_EVENTS}; '' for none)",
+        help=f"publish the events over ZeroMQ here (default {DEFAULT_EVENTS.split('//')[1]}; port 0: any free one; "
+        "'' for none)",
     )
     p.add_argument("--events-osc", metavar="HOST:PORT", help="also send /keyframe OSC messages there")
     add_processor_args(p)
@@ -133,13 +148,19 @@ def run(args: argparse.Namespace) -> int:
         raise UsageError("--export-gltf is for --record DIR")
     if args.skeleton and args.lsl is None:
         raise UsageError("--skeleton is for --lsl streams")
-    udp_only = args.osc_port is not None or args.vmc_port is not None or args.lsl is not None
+    for old, new, value in (("--osc-port", "--osc", args.osc_old), ("--vmc-port", "--vmc", args.vmc_old)):
+        if value is not None:
+            note_once(f"{old} PORT is now {new} [HOST:]PORT, as kfm replay spells it")
+    osc = args.osc or args.osc_old
+    vmc = args.vmc or args.vmc_old
+    udp_only = osc is not None or vmc is not None or args.lsl is not None
     zmq_in = args.zmq if args.zmq else (None if udp_only else DEFAULT_ZMQ)
     cfg = ServerConfig(
         zmq=zmq_in,
-        osc_port=args.osc_port,
-        osc_host=args.bind,
-        vmc_port=args.vmc_port,
+        osc_port=None if osc is None else osc[1],
+        osc_host=(osc[0] if osc and osc[0] else args.bind),
+        vmc_port=None if vmc is None else vmc[1],
+        vmc_host=vmc[0] if vmc and vmc[0] else None,
         vmc_stream=args.vmc_stream,
         vmc_fps=args.vmc_fps,
         lsl=args.lsl,

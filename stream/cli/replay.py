@@ -6,7 +6,7 @@ import argparse
 import sys
 
 from replay.replayer import DEFAULT_ZMQ
-from stream.cli.common import NON_NEGATIVE, POSITIVE_INT, UsageError, add_motion_args, endpoint_hint, load
+from stream.cli.common import NON_NEGATIVE, POSITIVE_INT, UsageError, add_motion_args, endpoint_hint, load, zmq_endpoint
 
 __all__ = ["add_parser", "run"]
 
@@ -22,16 +22,17 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     where = p.add_mutually_exclusive_group()
     where.add_argument(
         "--zmq",
-        metavar="ENDPOINT",
+        metavar="HOST:PORT",
+        type=zmq_endpoint,
         default=DEFAULT_ZMQ,
-        help=f"connect to a monitor at this ZeroMQ endpoint (default {DEFAULT_ZMQ})",
+        help=f"connect to a monitor over ZeroMQ here (default {DEFAULT_ZMQ.split('//')[1]}; a ZeroMQ URL too)",
     )
     where.add_argument("--osc", metavar="HOST:PORT", help="send OSC over UDP instead")
     where.add_argument(
         "--vmc",
         metavar="HOST:PORT",
         help="send VMC (Virtual Motion Capture) instead: the humanoid bones the joints map to, "
-        "to an avatar app or kfm monitor --vmc-port",
+        "to an avatar app or kfm monitor --vmc",
     )
     where.add_argument(
         "--lsl",

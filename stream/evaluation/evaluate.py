@@ -248,13 +248,16 @@ def evaluate_file(
     stream_config: ProcessorConfig | None = None,
     on_method: Callable[[str], None] | None = None,
     latencies: Iterable[float] = (),
+    asf: str | None = None,
+    fps: float | None = None,
 ) -> ClipResult | ClipFailure:
-    """:func:`evaluate_motion` on the file at ``path``; a file that cannot be read or evaluated is a
+    """:func:`evaluate_motion` on the file at ``path`` (an AMC trial on ``asf`` if given; ``fps``
+    its rate, or a BVH's instead of the file's); a file that cannot be read or evaluated is a
     :class:`~stream.evaluation.results.ClipFailure` with its one line (the reader's, or the path and
     the reason)."""
     name = os.fspath(path)
     try:
-        motion = load_motion(path)
+        motion = load_motion(path, asf=None if name.lower().endswith(".bvh") else asf, fps=fps)
         return evaluate_motion(motion, k, ratio, methods, curve_ratios, on_method, stream_config, name, latencies)
     except (MocapFormatError, ValueError) as e:
         return ClipFailure(name, str(e) if isinstance(e, MocapFormatError) else f"{name}: {e}")

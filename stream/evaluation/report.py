@@ -120,13 +120,13 @@ def plot_latency(latency: dict[str, dict[str, MethodSummary]], out: str | Path, 
     for m in methods:
         summary = REGISTRY[m].summary if m in REGISTRY else ""
         ax.plot(bounds, series(m, "ratio_to_optimal"), marker="o", label=f"{m} ({summary})" if summary else m)
-    if "stream" in methods:
+    if "error" in methods:
         ax.plot(
             bounds,
-            series("stream", "uniform_to_optimal"),
+            series("error", "uniform_to_optimal"),
             ls="--",
             color="gray",
-            label="uniform keys, as many as stream",
+            label="uniform keys, as many as error",
         )
     ax.axhline(1.0, color="black", lw=0.8)
     ax.set_xscale("log")

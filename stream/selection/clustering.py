@@ -61,7 +61,7 @@ class Keyframes:
             "unit": motion.unit,
             "keyframes": [
                 {
-                    "index": int(i),
+                    "seq": int(i),
                     "time": round(float(t), 6),
                     "cluster": int(c),
                     "cluster_size": int(n),

@@ -277,4 +277,4 @@ def open_source(cfg: ServerConfig, context: Any) -> VmcSource | None:
     """The VMC port ``cfg`` asks for (``cfg.vmc_port`` on ``cfg.osc_host``); None when none."""
     if cfg.vmc_port is None:
         return None
-    return VmcSource(cfg.osc_host, cfg.vmc_port, cfg.vmc_stream, cfg.vmc_fps)
+    return VmcSource(cfg.vmc_host or cfg.osc_host, cfg.vmc_port, cfg.vmc_stream, cfg.vmc_fps)
