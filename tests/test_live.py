@@ -373,11 +373,8 @@ def test_live_commands_have_help(command):
 
 
 def test_bad_endpoint_is_one_line_exit_2():
-    for args, flag in (
-        (["listen", "nowhere"], "argument endpoint"),
-        (["replay", str(DEMO_CLIP), "--zmq", "nowhere"], "argument --zmq"),
-        (["monitor", "--zmq", "nowhere"], "argument --zmq"),
-    ):
+    replay = ["replay", str(DEMO_CLIP)]
+    for args in (["listen", "nowhere"], [*replay, "--zmq", "nowhere"], ["monitor", "--zmq", "nowhere"]):
         r = subprocess.run([KFM, *args], capture_output=True, text=True, timeout=60)
         assert r.returncode == 2 and "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
         assert (
