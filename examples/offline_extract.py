@@ -5,7 +5,7 @@ The error is the motion rebuilt by linear interpolation between the key poses,
 compared with the original (mean per-joint position error, in file units and
 in % of body height).
 
-    python examples/offline_extract.py ../shared/data/asfamc/cmu_16/16_15.amc -k 5
+    python examples/offline_extract.py tests/data/cmu/16_15.amc -k 5   (the CMU walk the project ships as ASF/AMC)
 """
 
 import argparse

@@ -114,7 +114,8 @@ def serve(
             ready(bound)
         running = True
         with _stop_on_signals(stop, hurry):
-            last_stats = last_input = time.perf_counter()
+            last_input = time.perf_counter()
+            lines = _CountLines(monitor, sources, log, cfg.stats_every)
             while not stop.is_set():
                 waiting = dict(poller.poll(100))
                 for source in _ready(sources, waiting):
@@ -123,9 +124,7 @@ def serve(
                 now = time.perf_counter()
                 for source in sources:
                     source.tick(monitor, now)
-                if cfg.stats_every and now - last_stats >= cfg.stats_every:
-                    log(f"kfm monitor: {monitor.summary()}")
-                    last_stats = now
+                lines.tick(now, last_input)
                 if cfg.until_end and monitor.all_ended():
                     break
                 if cfg.idle_exit is not None and now - last_input >= cfg.idle_exit:
@@ -139,6 +138,32 @@ def serve(
         for sink in sinks:
             sink.close()
     return monitor
+
+
+class _CountLines:
+    """A count line every ``every`` seconds (0: none), but never the same twice: an idle monitor
+    says once that it waits."""
+
+    def __init__(self, monitor: Monitor, sources: list[Source], log, every: float) -> None:
+        self.monitor, self.sources, self.log, self.every = monitor, sources, log, every
+        self.last = time.perf_counter()
+        self.said = monitor.counts.as_dict()
+        self.waiting = False
+
+    def tick(self, now: float, last_input: float) -> None:
+        if not self.every or now - self.last < self.every:
+            return
+        self.last = now
+        counts = self.monitor.counts.as_dict()
+        if counts != self.said:
+            self.log(f"kfm monitor: {self.monitor.summary()}")
+            self.said, self.waiting = counts, False
+        elif not self.waiting:
+            self.waiting = True
+            if any(counts.values()):
+                self.log(f"kfm monitor: no input for {now - last_input:.0f} s; waiting (the counts as last said)")
+            else:
+                self.log(f"kfm monitor: waiting for input on {', '.join(str(s.address) for s in self.sources)}")
 
 
 def _ready(sources: list[Source], waiting: dict) -> list[Source]:

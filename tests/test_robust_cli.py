@@ -260,3 +260,24 @@ def test_replay_over_osc_refuses_a_skeleton_too_big_for_a_safe_datagram(tmp_path
     big.write_text(text + "MOTION\nFrames: 1\nFrame Time: 0.01\n" + "0 " * (n + 3) + "\n")
     line = one_line_error(kfm("replay", big, "--osc", f"127.0.0.1:{free_port()}"))
     assert f"{big}: a frame of {n + 1} joints takes" in line and line.endswith("use --zmq")
+
+
+def test_a_taken_port_names_the_likely_cause_and_the_flags_that_move_it():
+    port = free_port()
+    first = subprocess.Popen(
+        [KFM, "monitor", "--zmq", f"127.0.0.1:{port}", "--events", "", "--stats-every", "0"],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        assert "listening on" in first.stderr.readline()
+        line = one_line_error(kfm("monitor", "--zmq", f"127.0.0.1:{port}", "--events", ""))
+        assert line == (
+            f"kfm: error: cannot listen on 127.0.0.1:{port}: it is in use, most likely by another kfm monitor; "
+            "move this one with --zmq HOST:PORT and --events HOST:PORT (port 0 takes free ones and says which), "
+            "or stop the other"
+        )
+    finally:
+        first.terminate()
+        first.wait(30)
+        first.stderr.close()

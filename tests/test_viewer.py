@@ -34,6 +34,12 @@ def column(batches, name) -> list:
     return [v for b in batches if name in b.schema.names for v in b.column(name).to_pylist()]
 
 
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
 def no_display() -> dict:
     return {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
 
@@ -159,7 +165,9 @@ def test_the_rerun_cli_screenshots_a_recording(demo, tmp_path):
     path, _ = demo
     png = tmp_path / "cli.png"
     r = subprocess.run(
-        [RERUN, "--headless", "--screenshot-to", str(png), "--window-size", "1280x720", str(path)],
+        # its own port: on the default one (9876) it would hand the file to a viewer the user has open
+        [RERUN, "--headless", "--port", str(free_port()), "--screenshot-to", str(png), "--window-size", "1280x720"]
+        + [str(path)],
         capture_output=True,
         text=True,
         timeout=180,
@@ -298,15 +306,16 @@ def test_serve_binds_loopback_and_ends_with_the_monitor():
     )
     try:
         line = mon.stderr.readline()
-        assert f"serving rerun+http://127.0.0.1:{grpc_port}/proxy" in line and "http://127.0.0.1:9090/" in line
+        assert f"serving rerun+http://127.0.0.1:{grpc_port}/proxy" in line
+        web = re.search(r"web viewer at (http://127\.0\.0\.1:\d+/)", line).group(1)  # 9090, unless a viewer holds it
         deadline = time.monotonic() + 60
         while True:  # the web viewer answers on loopback once its server is up
             try:
-                with urllib.request.urlopen("http://127.0.0.1:9090/", timeout=5) as page:
+                with urllib.request.urlopen(web, timeout=5) as page:
                     assert page.status == 200
                 break
             except OSError:
-                assert time.monotonic() < deadline, "no web viewer on 127.0.0.1:9090"
+                assert time.monotonic() < deadline, f"no web viewer on {web}"
                 time.sleep(0.2)
         r = subprocess.run(
             [KFM, "replay", str(ROOT / "replay" / "data" / "cmu_16_15_mb75.bvh"), "--zmq", mocap, "--speed", "8"],

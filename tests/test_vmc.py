@@ -4,6 +4,7 @@ and real packets on loopback, decoded by an independent implementation (vmcp, on
 from __future__ import annotations
 
 import json
+import re
 import shutil
 import socket
 import struct
@@ -231,7 +232,7 @@ def test_the_receiver_rebuilds_the_skeleton_and_positions_and_states_the_rate(wa
         out += receiver.messages()
     skel = [m for m, _ in out if isinstance(m, SkeletonMessage)]
     frames = [m for m, _ in out if isinstance(m, FrameMessage)]
-    assert len(skel) == 1 and skel[0].fps == 120.0 and skel[0].stream == "vmc-127.0.0.1-5555"
+    assert len(skel) == 1 and skel[0].fps == 120.0 and skel[0].stream == "vmc-127.0.0.1"  # the host: stable
     assert skel[0].skeleton.names == bones and skel[0].metres_per_unit == 1.0
     assert [f.seq for f in frames] == list(range(200))
     np.testing.assert_allclose(np.stack([f.positions for f in frames]), expected[:200], atol=2e-6)
@@ -264,7 +265,7 @@ def test_bones_without_hips_are_refused_and_a_second_sender_gets_its_own_stream(
     receiver.datagram(_bundle(_osc(*BONE)), ("127.0.0.1", 2), 0.0)
     receiver.datagram(_bundle(_osc(*BONE)), ("127.0.0.1", 3), 0.0)
     streams = [m.stream for m, _ in receiver.messages() if isinstance(m, SkeletonMessage)]
-    assert streams == ["a", "a-127.0.0.1-3"]
+    assert streams == ["a", "a-3"]  # the same bones from the same host at once: the second by its port
 
 
 def test_common_rates():
@@ -380,7 +381,7 @@ def test_the_cli_sends_vmc_and_the_monitor_takes_it(tmp_path):
         [
             KFM,
             "monitor",
-            "--vmc-port",
+            "--vmc",
             str(port),
             "--events",
             "",
@@ -410,5 +411,20 @@ def test_the_cli_sends_vmc_and_the_monitor_takes_it(tmp_path):
     finally:
         monitor.kill()
     events = [json.loads(x) for x in out.splitlines()]
-    assert len(events) >= 5 and all(e["stream"].startswith("vmc-127.0.0.1-") for e in events)
+    assert len(events) >= 5 and all(e["stream"] == "vmc-127.0.0.1" for e in events)
     assert "frames 471" in err and "taken as 120" in err, err
+    assert re.search(r"VMC from 127\.0\.0\.1:\d+: stream 'vmc-127\.0\.0\.1'", err), err  # host:port, not a tuple
+
+
+def test_a_restarted_sender_keeps_its_stream_name_and_another_bone_set_gets_its_own():
+    sender = VmcSender(load_motion(DEMO_CLIP), "127.0.0.1", 9)  # never sends: builds the packets
+    sender.close()
+    receiver = VmcReceiver(fps=120.0)
+    names = []
+    for port, bones in ((5555, sender.bones), (6666, sender.bones), (7777, sender.bones[:-2])):
+        frame = frame_bundle(bones, sender.positions[0][: len(bones)], sender.rotations[0][: len(bones)], 0.0)
+        for i in range(40):
+            receiver.datagram(frame, ("127.0.0.1", port), i / 120)
+        receiver.tick(100.0)  # silent: ended, as a sender that was killed
+        names += [m.stream for m, _ in receiver.messages() if isinstance(m, SkeletonMessage)]
+    assert names == ["vmc-127.0.0.1", "vmc-127.0.0.1", "vmc-127.0.0.1-2"]

@@ -62,7 +62,7 @@ def run_library(
     except ValueError as e:
         raise UsageError(str(e)) from None
     jobs = args.jobs if args.jobs is not None else default_jobs()
-    bar = ProgressBar(len(clips))
+    bar = ProgressBar(len(clips), label=f"kfm {kind}")
     try:
         run = run_batch(
             kind,
@@ -77,6 +77,22 @@ def run_library(
         )
     except ValueError as e:
         raise UsageError(str(e)) from None
+    except KeyboardInterrupt:
+        bar.close()
+        done = f"after {bar.done} of {len(clips)} clips"
+        if args.out is not None:
+            print(
+                f"kfm {kind}: interrupted {done}; their results are in {args.out}/clips, and the same command "
+                "again resumes from them",
+                file=sys.stderr,
+            )
+        else:
+            print(
+                f"kfm {kind}: interrupted {done}; nothing was kept (with --out DIR each result is kept as it "
+                "finishes, and a rerun resumes)",
+                file=sys.stderr,
+            )
+        raise
     finally:
         bar.close()
     wrote = ""
@@ -89,7 +105,8 @@ def run_library(
         wrote = f"; wrote {summary} and {table}"
     c = run.counts
     print(
-        f"kfm {kind}: {c['clips']} clips: {c['computed']} computed, {c['reused']} reused, {c['failed']} failed, "
+        f"kfm {kind}: {c['clips']} clip{'s' * (c['clips'] != 1)}: {c['computed']} computed, {c['reused']} reused, "
+        f"{c['failed']} failed, "
         f"in {run.seconds:.1f} s on {run.engine}{wrote}",
         file=sys.stderr,
     )

@@ -116,14 +116,10 @@ def zmq_endpoint(text: str) -> str:
     (``tcp://``, ``ipc://``, ``inproc://``) -> the URL; ``''`` stays ``''`` (none)."""
     if not text or "://" in text:
         return text
-    from replay.replayer import parse_host_port
-
-    try:
-        host, port = parse_host_port(text if ":" in text else f":{text}")
-    except ValueError as e:
-        why = f" ({e})" if "out of range" in str(e) else ""
-        raise argparse.ArgumentTypeError(f"expected HOST:PORT or a ZeroMQ URL, not {text!r}{why}") from None
-    return f"tcp://{host}:{port}"
+    host, _, port = text.rpartition(":")
+    if not (port.isascii() and port.isdigit()) or int(port) > 65535:
+        raise argparse.ArgumentTypeError(f"expected HOST:PORT or a ZeroMQ URL, not {text!r}")
+    return f"tcp://{host or '127.0.0.1'}:{int(port)}"
 
 
 def udp_address(text: str) -> tuple[str | None, int]:

@@ -100,7 +100,14 @@ def run(args: argparse.Namespace) -> int:
 
     from stream.batch.report import evaluation_of
     from stream.evaluation.evaluate import METHODS, PLOT_RATIOS
-    from stream.evaluation.report import clip_table, latency_table, plot_curves, plot_latency, summary_table
+    from stream.evaluation.report import (
+        COLUMNS,
+        clip_table,
+        latency_table,
+        plot_curves,
+        plot_latency,
+        summary_table,
+    )
     from stream.evaluation.results import ClipResult
 
     methods = []
@@ -150,6 +157,10 @@ def run(args: argparse.Namespace) -> int:
     batch = run_library(args, "evaluate", settings, on_clip)
     run = evaluation_of(batch)
     if run.clips and args.json != "-":
+        if not args.quiet:
+            import textwrap
+
+            print(textwrap.fill(f"({COLUMNS})", 100))
         print(summary_table(run.summary, len(run.clips)))
         if run.latency:
             print(latency_table(run.latency))

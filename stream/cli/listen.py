@@ -42,7 +42,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--count", type=POSITIVE_INT, metavar="N", help="exit after N events")
     p.add_argument("--timeout", type=NON_NEGATIVE, metavar="S", help="exit after S seconds")
-    p.add_argument("--no-pose", action="store_true", help="leave the pose out of each line")
+    p.add_argument("--pose", action="store_true", help="print each event's pose too (its (J, 3) joint positions)")
+    p.add_argument("--no-pose", action="store_true", help=argparse.SUPPRESS)  # the earlier default: now the default
     p.set_defaults(run=run)
 
 
@@ -62,13 +63,17 @@ def run(args: argparse.Namespace) -> int:
     except zmq.ZMQError as e:
         raise UsageError(f"{args.endpoint}: {e}{endpoint_hint(args.endpoint)}") from None
     shown = ", ".join(repr(t) for t in topics)
+    how_long = "" if args.timeout is None else f" for up to {args.timeout:g} s"
     print(
-        f"kfm listen: subscribed to {args.endpoint}, topic{'s' * (len(topics) > 1)} {shown}",
+        f"kfm listen: subscribed to {args.endpoint}, topic{'s' * (len(topics) > 1)} {shown}; waiting for events"
+        f"{how_long}{_nobody_hint(args.endpoint)}",
         file=sys.stderr,
         flush=True,
     )
     seen = 0
-    deadline = None if args.timeout is None else time.monotonic() + args.timeout
+    kinds: dict[str, int] = {}
+    t0 = time.monotonic()
+    deadline = None if args.timeout is None else t0 + args.timeout
     try:
         while args.count is None or seen < args.count:
             wait = 1.0 if deadline is None else max(0.0, deadline - time.monotonic())
@@ -81,12 +86,33 @@ def run(args: argparse.Namespace) -> int:
             if doc is None:
                 print(f"kfm listen: skipped a message that is not JSON on topic {topic[:60]!r}", file=sys.stderr)
                 continue
-            if args.no_pose:
+            if not args.pose:
                 doc.pop("pose", None)
             print(json.dumps(doc), flush=True)
             seen += 1
+            kind = doc.get("type", "keyframe")
+            kinds[kind] = kinds.get(kind, 0) + 1
     except KeyboardInterrupt:
         pass
     finally:
         sub.close()
+    parts = ", ".join(f"{n} {k}{'s' * (n != 1)}" for k, n in kinds.items())
+    print(
+        f"kfm listen: {seen} event{'s' * (seen != 1)}{f' ({parts})' if parts else ''} in {time.monotonic() - t0:.1f} s",
+        file=sys.stderr,
+    )
     return 0
+
+
+def _nobody_hint(endpoint: str) -> str:
+    """`` (nothing listens there yet: ...)`` when a TCP endpoint refuses a connection right now."""
+    import socket
+
+    if not endpoint.startswith("tcp://"):
+        return ""
+    host, _, port = endpoint[len("tcp://") :].rpartition(":")
+    try:
+        with socket.create_connection((host, int(port)), timeout=0.5):
+            return ""
+    except (OSError, ValueError):
+        return " (nothing listens there yet: start kfm monitor, or give its --events address; this waits for it)"

@@ -198,11 +198,32 @@ def run(args: argparse.Namespace) -> int:
     except KeyboardInterrupt:  # before the loop started
         interrupted = True
     except (OSError, zmq.ZMQError) as e:
-        hint = "".join(endpoint_hint(x) for x in (cfg.zmq, cfg.events) if x)
-        raise UsageError(f"cannot open sockets: {e}{hint}") from None
+        raise UsageError(_socket_problem(e, cfg)) from None
     finally:
         close_rerun(rec, sink, timeout=0.5 if interrupted or stop.is_set() else None)
     return 0
+
+
+def _socket_problem(e: Exception, cfg: ServerConfig) -> str:
+    """One line for a socket the monitor could not open, saying what to do about it."""
+    import errno
+    import re
+
+    text = str(e)
+    in_use = getattr(e, "errno", None) == errno.EADDRINUSE or "in use" in text
+    if in_use:
+        where = re.search(r"addr='(?:tcp://)?([^']+)'", text)
+        if where:  # a ZeroMQ socket
+            what, flags = where.group(1), "--zmq HOST:PORT and --events HOST:PORT"
+        else:  # a UDP port
+            ports = [f"UDP {p}" for p in (cfg.osc_port, cfg.vmc_port) if p is not None]
+            what, flags = " or ".join(ports) or "a port", "--osc [HOST:]PORT and --vmc [HOST:]PORT"
+        return (
+            f"cannot listen on {what}: it is in use, most likely by another kfm monitor; move this one with "
+            f"{flags} (port 0 takes free ones and says which), or stop the other"
+        )
+    hint = "".join(endpoint_hint(x) for x in (cfg.zmq, cfg.events) if x)
+    return f"cannot open sockets: {text}{hint}"
 
 
 def _have_pylsl() -> bool:

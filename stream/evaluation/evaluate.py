@@ -198,6 +198,7 @@ def evaluate_motion(
         fps=motion.fps,
         unit=motion.unit,
         height=number(motion.height),
+        metres_per_unit=motion.metres_per_unit,
         k=k,
         methods=results,
         curve=curve,

@@ -9,7 +9,16 @@ from pathlib import Path
 from stream.evaluation.evaluate import STREAM_METHODS
 from stream.evaluation.results import ClipResult, MethodSummary, Stat
 
-__all__ = ["clip_table", "latency_table", "plot_curves", "plot_latency", "summary_table"]
+__all__ = ["COLUMNS", "clip_table", "latency_table", "plot_curves", "plot_latency", "summary_table"]
+
+#: What each column of a clip's table is: the CLI prints it once, under the tables.
+COLUMNS = (
+    "MPJPE: mean per-joint position error of the motion rebuilt by interpolating between the keys; RMSE: "
+    "its root mean square; worst: the worst frame's mean error (in mm, or in the file's unit when it has "
+    "no known size); % height: MPJPE in % of body height; rot %: the same with the keys played back as "
+    "joint rotations (slerped), as an animation tool would; cover %: mean distance from a pose to the nearest "
+    "key pose, in % of height; x optimum: RMSE over the exact optimum's with as many keys (1 is the best)"
+)
 
 
 def _f(x, spec=".3g"):
@@ -17,12 +26,20 @@ def _f(x, spec=".3g"):
 
 
 def clip_table(name: str, clip: ClipResult) -> str:
-    """One clip: a row per method."""
+    """One clip: a row per method; distances in mm when the file's unit is known (:data:`COLUMNS`)."""
+    scale, unit = (1000.0 * clip.metres_per_unit, "mm") if clip.metres_per_unit else (1.0, clip.unit)
+    height = f"{_f(clip.height * scale if clip.height else None, '.4g')} {unit}"
+    if unit == "mm" and clip.unit not in ("m", "mm"):
+        height += f" (the file is in {clip.unit})"
     lines = [
-        f"{name}: {clip.frames} frames at {clip.fps:g} fps, height {_f(clip.height, '.4g')} {clip.unit}, k={clip.k}",
-        f"  {'method':<17}{'keys':>6}{'MPJPE':>10}{'% height':>10}{'RMSE':>10}{'worst fr':>10}"
+        f"{name}: {clip.frames} frames at {clip.fps:g} fps, height {height}, k={clip.k}",
+        f"  {'method':<17}{'keys':>6}{f'MPJPE {unit}':>10}{'% height':>10}{f'RMSE {unit}':>10}{f'worst {unit}':>10}"
         f"{'rot %':>8}{'cover %':>9}{'x optimum':>11}",
     ]
+
+    def mm(x):
+        return None if x is None else x * scale
+
     for m, r in clip.methods.items():
         if r.error is not None:
             lines.append(f"  {m:<17}{r.keys:>6}  failed: {r.error}")
@@ -31,8 +48,8 @@ def clip_table(name: str, clip: ClipResult) -> str:
         if r.live and r.optimal_rmse and r.uniform_rmse is not None:
             extra = f"   (uniform with as many keys: x{_f(r.uniform_rmse / r.optimal_rmse, '.2f')})"
         lines.append(
-            f"  {m:<17}{r.keys:>6}{_f(r.mpjpe, '.3f'):>10}{_f(r.mpjpe_pct, '.2f'):>10}"
-            f"{_f(r.rmse, '.3f'):>10}{_f(r.max_frame_error, '.3f'):>10}{_f(r.mpjpe_rot_pct, '.2f'):>8}"
+            f"  {m:<17}{r.keys:>6}{_f(mm(r.mpjpe), '.1f'):>10}{_f(r.mpjpe_pct, '.2f'):>10}"
+            f"{_f(mm(r.rmse), '.1f'):>10}{_f(mm(r.max_frame_error), '.1f'):>10}{_f(r.mpjpe_rot_pct, '.2f'):>8}"
             f"{_f(r.coverage_pct, '.2f'):>9}"
             f"{_f(r.ratio_to_optimal, '.3f'):>11}{extra}"
         )
@@ -42,7 +59,7 @@ def clip_table(name: str, clip: ClipResult) -> str:
 def summary_table(summary: dict[str, MethodSummary], n_clips: int) -> str:
     """Median and mean over clips per method."""
     lines = [
-        f"summary over {n_clips} clips: median (mean)",
+        f"summary over {n_clips} clip{'s' * (n_clips != 1)}: median (mean)",
         f"  {'method':<17}{'keys':>14}{'MPJPE % height':>18}{'rotation space %':>18}{'coverage %':>18}"
         f"{'x optimum':>18}",
     ]

@@ -113,6 +113,7 @@ class ClipResult:
     methods: dict[str, MethodResult]
     curve: dict[str, dict[str, MethodResult]] = field(default_factory=dict)
     latency: dict[str, dict[str, MethodResult]] = field(default_factory=dict)
+    metres_per_unit: float | None = None  # the file unit's size, so tables can say metres
 
     def to_json(self) -> dict[str, Any]:
         return {
@@ -121,6 +122,7 @@ class ClipResult:
             "fps": self.fps,
             "unit": self.unit,
             "height": self.height,
+            "metres_per_unit": self.metres_per_unit,
             "k": self.k,
             "methods": {m: r.to_json() for m, r in self.methods.items()},
             "curve": {ratio: {m: r.to_json() for m, r in rs.items()} for ratio, rs in self.curve.items()},
@@ -135,6 +137,7 @@ class ClipResult:
             fps=obj["fps"],
             unit=obj["unit"],
             height=obj["height"],
+            metres_per_unit=obj.get("metres_per_unit"),
             k=obj["k"],
             methods={m: MethodResult.from_json(r) for m, r in obj["methods"].items()},
             curve={ratio: {m: MethodResult.from_json(r) for m, r in rs.items()} for ratio, rs in obj["curve"].items()},

@@ -52,6 +52,11 @@ MAX_SENDERS = 64
 Message = SkeletonMessage | FrameMessage | EndMessage
 
 
+def where(sender: Any) -> str:
+    """A sender as ``host:port`` (a (host, port) pair) or as it is."""
+    return f"{sender[0]}:{sender[1]}" if isinstance(sender, tuple) and len(sender) == 2 else str(sender)
+
+
 class _Sender:
     """One sender's state: the latest transform of every bone, the frames waiting to be sent."""
 
@@ -81,8 +86,10 @@ def common_rate(estimate: float) -> float:
 
 class VmcReceiver:
     """Sans-IO VMC: :meth:`datagram` takes packets, :meth:`messages` gives what they made,
-    :meth:`tick` ends silent senders. ``stream`` names the first sender's stream (others:
-    ``NAME-HOST-PORT``; default ``vmc-HOST-PORT`` for each); ``fps`` fixes the rate."""
+    :meth:`tick` ends silent senders. A stream is named by its sender's host and bone set, so a
+    sender that restarts (on a new port) keeps its name: ``vmc-HOST`` for a host's first bone
+    set, ``vmc-HOST-2``, ... for others; ``stream`` names the first instead (others ``NAME-2``, ...).
+    ``fps`` fixes the rate."""
 
     def __init__(self, stream: str | None = None, fps: float | None = None, warn=None) -> None:
         self.stream, self.fixed_fps = stream, fps
@@ -90,13 +97,22 @@ class VmcReceiver:
         self.senders: dict[Any, _Sender] = {}
         self._out: list[tuple[Message, float]] = []
         self._others: set[str] = set()  # VMC addresses that carry no motion, said once each
+        self._names: dict[tuple, str] = {}  # (host, bones) -> its stream name, kept across restarts
 
-    def _name(self, sender: Any) -> str:
-        where = "-".join(str(part) for part in sender) if isinstance(sender, tuple) else str(sender)
-        if self.stream is None:
-            return f"vmc-{where}"
-        taken = {s.stream for s in self.senders.values() if s.stream}
-        return self.stream if self.stream not in taken else f"{self.stream}-{where}"
+    def _name(self, sender: Any, bones: tuple[str, ...]) -> str:
+        host = sender[0] if isinstance(sender, tuple) else str(sender)
+        key = (host, bones)
+        name = self._names.get(key)
+        if name is None:
+            first = self.stream or f"vmc-{host}"
+            used = set(self._names.values())
+            name, n = first, 2
+            while name in used:  # another bone set from this host (or another host's, under one --vmc-stream)
+                name, n = f"{first}-{n}", n + 1
+            if len(self._names) < MAX_SENDERS:  # bounded: hosts and bone sets are the peers' to choose
+                self._names[key] = name
+        live = {s.stream for s in self.senders.values() if s.stream and s.sender != sender}
+        return name if name not in live else f"{name}-{where(sender).rsplit(':', 1)[-1]}"  # the same app twice
 
     def datagram(self, data: bytes, sender: Any, arrival: float) -> None:
         """One packet from ``sender`` (any hashable: a (host, port) pair). ProtocolError when it
@@ -105,7 +121,7 @@ class VmcReceiver:
         s = self.senders.get(sender)
         if s is None:
             if len(self.senders) >= MAX_SENDERS:
-                raise ProtocolError(f"VMC from {sender}: refused, {MAX_SENDERS} senders are followed already")
+                raise ProtocolError(f"VMC from {where(sender)}: refused, {MAX_SENDERS} senders are followed already")
             s = self.senders[sender] = _Sender(sender, arrival)
         s.last = arrival
         bundled = bytes(data[:8]) == b"#bundle\0"
@@ -135,7 +151,7 @@ class VmcReceiver:
             return
         s.moved = False
         if "Hips" not in s.transform:
-            raise ProtocolError(f"VMC from {s.sender}: bones without the Hips, no skeleton to put them on")
+            raise ProtocolError(f"VMC from {where(s.sender)}: bones without the Hips, no skeleton to put them on")
         if len(s.transform) != len(s.bones):
             bones = tuple(b for b in vmc.HUMAN_BONES if b in s.transform)
         else:
@@ -174,7 +190,7 @@ class VmcReceiver:
         span = times[-1] - times[0]
         estimate = (len(times) - 1) / span if span > 0 else MAX_FPS
         fps = common_rate(estimate)
-        self.warn(f"VMC from {s.sender}: {estimate:.2f} fps by {clock}, taken as {fps:g}")
+        self.warn(f"VMC from {where(s.sender)}: {estimate:.2f} fps by {clock}, taken as {fps:g}")
         return fps
 
     def _skeleton(self, s: _Sender, frame: tuple) -> None:
@@ -182,8 +198,8 @@ class VmcReceiver:
         local = np.array(frame[1])
         pos, _ = vmc.unity_to_right_handed(local[:, :3], local[:, 3:])
         if not s.stream:
-            s.stream = self._name(s.sender)
-            self.warn(f"VMC from {s.sender}: stream {s.stream!r}")
+            s.stream = self._name(s.sender, bones)
+            self.warn(f"VMC from {where(s.sender)}: stream {s.stream!r}")
         present = set(bones)
         parents = np.array(
             [-1] + [bones.index(vmc.human_parent(b, present)) for b in bones[1:]],  # type: ignore[arg-type]
@@ -229,7 +245,9 @@ class VmcReceiver:
                     self._out.append((EndMessage(s.stream, s.instance, s.seq - 1), now))
                     self.warn(f"VMC stream {s.stream!r}: silent for {IDLE_END:g} s, ended after {s.seq} frames")
                 else:
-                    self.warn(f"VMC from {s.sender}: ended after {len(s.frames)} frame(s), too few to know its rate")
+                    self.warn(
+                        f"VMC from {where(s.sender)}: ended after {len(s.frames)} frame(s), too few to know its rate"
+                    )
                 del self.senders[key]
 
 

@@ -136,6 +136,14 @@ def _grpc_address(url: str | None) -> tuple[str, int, str]:
     return u.hostname, port, url
 
 
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
 def _port(arg: str | None, mode: str) -> int:
     if not arg:
         return VIEWER_PORT
@@ -254,6 +262,11 @@ def open_recording(mode: str, arg: str | None = None, application_id: str = "kfm
     if mode == "spawn":
         port = _port(arg, "spawn")
         if not _listening("127.0.0.1", port):
+            if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+                raise ViewerUnavailable(
+                    "no display for a viewer window here (no DISPLAY or WAYLAND_DISPLAY): use --rerun save FILE.rrd "
+                    "and open it later, or --rerun serve to watch in a browser"
+                )
             viewer = _start_viewer(
                 ["--port", str(port), "--bind", "127.0.0.1", "--memory-limit", "75%", "--expect-data-soon"]
             )
@@ -267,9 +280,9 @@ def open_recording(mode: str, arg: str | None = None, application_id: str = "kfm
     import atexit
 
     port = _port(arg, "serve")
-    server = _start_viewer(
-        ["--serve-web", "--bind", "127.0.0.1", "--port", str(port), "--web-viewer-port", str(WEB_VIEWER_PORT)]
-    )
+    # the web viewer on its usual port, or, if something holds that (a viewer of the user's), a free one
+    web = WEB_VIEWER_PORT if not _listening("127.0.0.1", WEB_VIEWER_PORT) else _free_port()
+    server = _start_viewer(["--serve-web", "--bind", "127.0.0.1", "--port", str(port), "--web-viewer-port", str(web)])
     _SERVED.append(server)
     if len(_SERVED) == 1:
         atexit.register(stop_served)
@@ -277,6 +290,4 @@ def open_recording(mode: str, arg: str | None = None, application_id: str = "kfm
     url = f"rerun+http://127.0.0.1:{port}/proxy"
     rec = rr.RecordingStream(application_id)
     _connect(rec, url, bp)
-    return rec, (
-        f"rerun: serving {url}; web viewer at http://127.0.0.1:{WEB_VIEWER_PORT}/?url={url} (until this process ends)"
-    )
+    return rec, (f"rerun: serving {url}; web viewer at http://127.0.0.1:{web}/?url={url} (until this process ends)")
