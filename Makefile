@@ -4,7 +4,8 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
 
-EVAL_DATA ?= ../shared/data
+# the shared mocap set (README: Data and credits); the tests read the same variable
+KFM_DATA ?= ../shared/data
 
 .PHONY: test demo bench eval fuzz lint blender screenshots clean
 
@@ -36,7 +37,8 @@ bench: $(STAMP)
 # every selector on every shared clip at 5% keyframes, the table and examples/evaluation.png; the live
 # selectors at four delay bounds besides, and their curve, examples/latency.png
 eval: $(STAMP)
-	$(BIN)/kfm evaluate $(EVAL_DATA) --ratio 0.05 --json evaluation.json --plot examples/evaluation.png \
+	@test -d "$(KFM_DATA)/bvh" || { echo "make eval: no shared mocap set at $(KFM_DATA) (its bvh/ and asfamc/ folders): give KFM_DATA=/path/to/data, see the README" >&2; exit 2; }
+	$(BIN)/kfm evaluate $(KFM_DATA) --ratio 0.05 --json evaluation.json --plot examples/evaluation.png \
 		--latencies 0.1 0.25 0.5 1 --latency-plot examples/latency.png
 
 # the pictures in docs/img (docs/view.md, the README): the demo at three frames, compare, two performers,

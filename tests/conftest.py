@@ -48,3 +48,18 @@ def pytest_sessionstart(session: pytest.Session) -> None:
 
 def file_id(path: Path) -> str:
     return path.name
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config) -> None:
+    """One line for the skips, saying why and how to run them, instead of a line each."""
+    skipped = terminalreporter.stats.get("skipped", [])
+    shared = [r for r in skipped if "shared mocap set" in str(r.longrepr)]
+    if shared:
+        terminalreporter.write_line(
+            f"{len(shared)} tests skipped, as expected without the shared mocap set: they need {DATA} "
+            "(CMU, HDM05, Bandai Namco, LaFAN1 clips; the README's Data and credits says where each comes from); "
+            "KFM_DATA=/path/to/data points elsewhere"
+        )
+    others = len(skipped) - len(shared)
+    if others:
+        terminalreporter.write_line(f"{others} more skipped: pytest -rs lists them with their reasons")

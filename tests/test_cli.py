@@ -86,8 +86,8 @@ def test_extract_amc_with_cartesian_features(tmp_path):
     r = kfm(
         "extract",
         folder / "135_06-martialArts.amc",
-        "--features",
-        "cartesian",
+        "--method",
+        "thesis-cartesian",
         "-k",
         "3",
         "--json",
@@ -127,3 +127,33 @@ def test_bad_file_is_one_line_and_exit_2(tmp_path):
 def test_argument_errors_exit_2():
     r = kfm("extract", DEMO_CLIP, "--features", "angles")
     assert r.returncode == 2 and "invalid choice" in r.stderr
+
+
+def test_every_command_spells_and_describes_the_shared_flags_alike():
+    # one vocabulary: a flag that several commands take means the same in each, and says so in the
+    # same words (defaults aside); only the direction of --osc and --vmc differs (send vs listen)
+    import argparse
+    import re
+
+    from stream.cli import build_parser
+
+    sub = next(a for a in build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    flags: dict[str, list] = {}
+    for command, parser in sub.choices.items():
+        for action in parser._actions:
+            if action.option_strings and action.help != argparse.SUPPRESS:
+                for flag in action.option_strings:
+                    flags.setdefault(flag, []).append((command, action))
+    same_words = ["-k", "--ratio", "--asf", "--fps", "--max-latency", "--key-error", "--seed", "--selector"]
+    same_words += ["--clusters", "--commit", "--out", "--jobs", "--scheduler", "--force", "--speed"]
+    shared = {flag: rows for flag, rows in flags.items() if len(rows) > 1 and flag not in ("-h", "--help")}
+    assert set(same_words) <= set(shared)
+    for flag, rows in shared.items():
+        if flag not in ("--osc", "--vmc"):
+            assert len({a.metavar for _, a in rows}) == 1, (flag, [(c, a.metavar) for c, a in rows])
+        if flag in same_words:
+            texts = {re.sub(r"\s*\(default[^)]*\)", "", a.help) for _, a in rows}
+            assert len(texts) == 1, (flag, texts)
+    for command in sub.choices:  # and each --help runs
+        r = kfm(command, "--help")
+        assert r.returncode == 0 and r.stdout.startswith(f"usage: kfm {command}")

@@ -25,8 +25,13 @@ __all__ = [
     "Parser",
     "UsageError",
     "DEFAULT_RATIO",
+    "HELP",
+    "SPEED_HELP",
+    "add_asf_fps_args",
     "add_commit_arg",
     "add_count_args",
+    "add_latency_args",
+    "add_seed_arg",
     "add_motion_args",
     "add_processor_args",
     "add_selector_args",
@@ -86,13 +91,12 @@ FPS = number_type(float, MIN_FPS, MAX_FPS, what=f"a frame rate from {MIN_FPS:g} 
 
 def add_motion_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("file", help="a .bvh file or an .amc trial")
-    p.add_argument("--asf", metavar="PATH", help="skeleton of an .amc trial (default: the one .asf in its folder)")
-    p.add_argument(
-        "--fps",
-        type=FPS,
-        metavar="HZ",
-        help=f"frame rate; AMC files carry none (default {AMC_DEFAULT_FPS:g}); for a BVH it overrides the file's",
-    )
+    add_asf_fps_args(p)
+
+
+def add_asf_fps_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--asf", metavar="PATH", help=HELP["asf"])
+    p.add_argument("--fps", type=FPS, metavar="HZ", help=HELP["fps"])
 
 
 def load(args: argparse.Namespace) -> Motion:
@@ -152,6 +156,37 @@ def method_name(text: str) -> str:
         note_once(f"method {text!r} is now called {name!r}, as kfm monitor --selector names it")
     return name
 
+
+#: The shared flags' help, word for word in every command that takes them (a test checks).
+HELP = {
+    "max-latency": "keyframe events at most S seconds after their frame, in whole frames "
+    f"(default {DEFAULTS.max_latency:g})",
+    "key-error": f"the error selector's price of a key, a fraction of body height (default {DEFAULTS.key_error:g}; "
+    "larger: fewer keys)",
+    "seed": "the K-means seed (default 0)",
+    "asf": "the skeleton of .amc trials (default: the one .asf in a trial's folder)",
+    "fps": f"the frame rate of .amc trials, which carry none (default {AMC_DEFAULT_FPS:g}); for a BVH, instead of "
+    "the file's",
+}
+
+
+def add_latency_args(p: argparse.ArgumentParser, help_max_latency: str | None = None) -> None:
+    """``--max-latency`` and ``--key-error``, as every command that runs the live processor takes them."""
+    p.add_argument(
+        "--max-latency",
+        type=POSITIVE,
+        default=DEFAULTS.max_latency,
+        metavar="S",
+        help=HELP["max-latency"] if help_max_latency is None else help_max_latency,
+    )
+    p.add_argument("--key-error", type=POSITIVE, default=DEFAULTS.key_error, metavar="F", help=HELP["key-error"])
+
+
+def add_seed_arg(p: argparse.ArgumentParser, shown: bool = True) -> None:
+    p.add_argument("--seed", type=SEED, default=DEFAULTS.seed, help=HELP["seed"] if shown else argparse.SUPPRESS)
+
+
+SPEED_HELP = "time scale: 2 plays twice as fast, 0 as fast as possible"
 
 #: Keyframes per clip when neither -k nor --ratio is given: 5% of its frames (at least 2), in every command.
 DEFAULT_RATIO = 0.05
@@ -213,14 +248,7 @@ def add_selector_args(p: argparse.ArgumentParser) -> None:
         help="which frames become keyframes: 'error' (least reconstruction error, the default) or "
         "'thesis' (per cluster run, where the motion turns most)",
     )
-    p.add_argument(
-        "--key-error",
-        type=POSITIVE,
-        default=DEFAULTS.key_error,
-        metavar="F",
-        help=f"the error selector's price of a key, as a fraction of body height (default {DEFAULTS.key_error:g}; "
-        "larger: fewer keys)",
-    )
+    p.add_argument("--key-error", type=POSITIVE, default=DEFAULTS.key_error, metavar="F", help=HELP["key-error"])
     add_commit_arg(p)
 
 
@@ -260,11 +288,7 @@ def add_processor_args(p: argparse.ArgumentParser, shown: bool = True) -> None:
         help=say(f"seconds of stream between model updates (default {DEFAULTS.refit:g})"),
     )
     p.add_argument(
-        "--max-latency",
-        type=POSITIVE,
-        default=DEFAULTS.max_latency,
-        metavar="S",
-        help=say(f"longest wait for an event (default {DEFAULTS.max_latency:g})"),
+        "--max-latency", type=POSITIVE, default=DEFAULTS.max_latency, metavar="S", help=say(HELP["max-latency"])
     )
     p.add_argument(
         "--persist",
@@ -273,9 +297,7 @@ def add_processor_args(p: argparse.ArgumentParser, shown: bool = True) -> None:
         metavar="N",
         help=say(f"frames a cluster change must hold (default {DEFAULTS.persist})"),
     )
-    p.add_argument(
-        "--seed", type=SEED, default=DEFAULTS.seed, help=say(f"MiniBatchKMeans seed (default {DEFAULTS.seed})")
-    )
+    add_seed_arg(p, shown)
     p.add_argument(
         "--candidates",
         action=argparse.BooleanOptionalAction,

@@ -6,7 +6,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from stream.cli.common import POSITIVE_INT, SEED, UsageError, add_motion_args, load
+from stream.cli.common import POSITIVE_INT, UsageError, add_count_args, add_motion_args, add_seed_arg, key_count, load
 from stream.cli.viewing import RERUN_HELP, close_rerun, open_viewer, rerun_mode
 from stream.selection.clustering import extract_keyframes
 
@@ -21,8 +21,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "looping, as in the thesis' survey (LRI left, Cartesian right).",
     )
     add_motion_args(p)
-    p.add_argument("-k", type=POSITIVE_INT, default=5, help="keyframes per set, default 5")
-    p.add_argument("--seed", type=SEED, default=0, help="K-means seed, default 0")
+    add_count_args(p)  # per set
+    add_seed_arg(p)
     p.add_argument("--loops", type=POSITIVE_INT, default=2, help="passes over the motion, default 2")
     p.add_argument("--rerun", nargs="+", metavar="MODE", help=f"{RERUN_HELP} (default: save FILE_compare.rrd)")
     p.set_defaults(run=run)
@@ -33,11 +33,10 @@ def run(args: argparse.Namespace) -> int:
     from stream.view.viewer import open_hint
 
     m = load(args)
-    if not 1 <= args.k <= m.n_frames:
-        raise UsageError(f"{args.file}: -k {args.k} must be between 1 and its {m.n_frames} frames")
+    k = key_count(args, m.n_frames, args.file)
     try:
-        lri = extract_keyframes(m, k=args.k, features="lri", seed=args.seed)
-        cart = extract_keyframes(m, k=args.k, features="cartesian", seed=args.seed)
+        lri = extract_keyframes(m, k=k, features="lri", seed=args.seed)
+        cart = extract_keyframes(m, k=k, features="cartesian", seed=args.seed)
     except ValueError as e:
         raise UsageError(f"{args.file}: {e}") from None
     # in the current folder: the motion's own folder may be read-only (a shared data set)

@@ -8,6 +8,7 @@ import sys
 from replay import load_motion
 from stream.cli.common import (
     NON_NEGATIVE,
+    SPEED_HELP,
     UsageError,
     add_processor_args,
     add_selector_args,
@@ -28,7 +29,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "monitor, show it in Rerun (a viewer when there is a display, else demo.rrd) and print "
         "the keyframes found.",
     )
-    p.add_argument("--speed", type=NON_NEGATIVE, default=2.0, help="replay speed, default 2")
+    p.add_argument(
+        "--speed",
+        type=NON_NEGATIVE,
+        default=2.0,
+        help=SPEED_HELP + " (default 2)",
+    )
     p.add_argument("--save", default="demo.rrd", metavar="PATH", help="where to save without a display")
     p.add_argument(
         "--rerun", nargs="+", metavar="MODE", help=f"{RERUN_HELP} (default: spawn with a display, else save)"

@@ -11,11 +11,11 @@ from pathlib import Path
 from stream.cli.batching import add_batch_args, run_library
 from stream.cli.common import (
     DEFAULT_RATIO,
-    DEFAULTS,
-    FPS,
     POSITIVE,
     UsageError,
+    add_asf_fps_args,
     add_count_args,
+    add_latency_args,
     method_name,
 )
 from stream.live.config import ProcessorConfig
@@ -41,15 +41,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help="motion files, folders (searched for .bvh and .amc) or globs ('**' spans folders)",
     )
     add_count_args(p)
-    p.add_argument(
-        "--asf", metavar="PATH", help="the skeleton of the .amc trials (default: the one .asf in each folder)"
-    )
-    p.add_argument(
-        "--fps",
-        type=FPS,
-        metavar="HZ",
-        help="the .amc trials' frame rate (they carry none: 120); a BVH's instead of its own",
-    )
+    add_asf_fps_args(p)
     p.add_argument(
         "--methods",
         nargs="+",
@@ -62,20 +54,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="OUT.png",
         help="also draw error against keyframe ratio (2.5, 5, 10, 20%%) per method (needs matplotlib)",
     )
-    p.add_argument(
-        "--max-latency",
-        type=POSITIVE,
-        default=DEFAULTS.max_latency,
-        metavar="S",
-        help=f"the stream methods' --max-latency (default {DEFAULTS.max_latency:g})",
-    )
-    p.add_argument(
-        "--key-error",
-        type=POSITIVE,
-        default=DEFAULTS.key_error,
-        metavar="F",
-        help=f"the stream method's --key-error (default {DEFAULTS.key_error:g})",
-    )
+    add_latency_args(p)  # the live methods' (error, error-newest, thesis)
     p.add_argument(
         "--latencies",
         nargs="+",

@@ -40,7 +40,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "from kfm evaluate --json, whose keys to take",
     )
     p.add_argument("--selector", type=method_name, dest="selector", help=argparse.SUPPRESS)  # the earlier --method
-    add_count_args(p, "keyframes the method picks")
+    add_count_args(p)
     p.set_defaults(run=run)
 
 

@@ -13,10 +13,10 @@ from replay import write_bvh
 from stream.cli.batching import add_batch_args, batch_requested, run_library
 from stream.cli.common import (
     DEFAULT_RATIO,
-    SEED,
     UsageError,
     add_count_args,
     add_motion_args,
+    add_seed_arg,
     key_count,
     load,
     method_name,
@@ -53,7 +53,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     add_count_args(p)
     p.add_argument("--features", choices=FEATURES, help=argparse.SUPPRESS)  # the earlier flag: --method thesis-F
-    p.add_argument("--seed", type=SEED, default=0, help="the thesis methods' K-means seed, default 0")
+    add_seed_arg(p)  # the thesis methods'; the live ones, error and thesis, take the live processor's defaults
     p.add_argument("--json", metavar="OUT", help="write the keyframes as JSON ('-' for stdout)")
     p.add_argument("--poses-bvh", metavar="OUT", help="write the key poses as a BVH, one frame per keyframe")
     add_batch_args(p)

@@ -6,7 +6,16 @@ import argparse
 import sys
 
 from replay.replayer import DEFAULT_ZMQ
-from stream.cli.common import NON_NEGATIVE, POSITIVE_INT, UsageError, add_motion_args, endpoint_hint, load, zmq_endpoint
+from stream.cli.common import (
+    NON_NEGATIVE,
+    POSITIVE_INT,
+    SPEED_HELP,
+    UsageError,
+    add_motion_args,
+    endpoint_hint,
+    load,
+    zmq_endpoint,
+)
 
 __all__ = ["add_parser", "run"]
 
@@ -45,7 +54,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help='with --vmc: {"joint name": "HumanBodyBone", ...} for joints the built-in table does not know',
     )
     p.add_argument(
-        "--speed", type=NON_NEGATIVE, default=1.0, help="time scale; 0 sends as fast as possible (default 1)"
+        "--speed",
+        type=NON_NEGATIVE,
+        default=1.0,
+        help=SPEED_HELP + " (default 1)",
     )
     p.add_argument("--loop", action="store_true", help="start over at the end, until Ctrl-C")
     p.add_argument("--frames", type=POSITIVE_INT, metavar="N", help="stop after N frames")
