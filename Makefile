@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed-stamp
 # the shared mocap set (README: Data and credits); the tests read the same variable
 KFM_DATA ?= ../shared/data
 
-.PHONY: test demo bench eval fuzz lint blender screenshots clean
+.PHONY: test demo bench eval fuzz lint blender screenshots golden clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -40,6 +40,11 @@ eval: $(STAMP)
 	@test -d "$(KFM_DATA)/bvh" || { echo "make eval: no shared mocap set at $(KFM_DATA) (its bvh/ and asfamc/ folders): give KFM_DATA=/path/to/data, see the README" >&2; exit 2; }
 	$(BIN)/kfm evaluate $(KFM_DATA) --ratio 0.05 --json evaluation.json --plot examples/evaluation.png \
 		--latencies 0.1 0.25 0.5 1 --latency-plot examples/latency.png
+
+# the golden outputs the tests compare with (tests/data/golden/): written anew on purpose only, then the diff
+# says what the algorithm changed
+golden: $(STAMP)
+	$(BIN)/python tests/golden.py --write
 
 # the pictures in docs/img (docs/view.md, the README): the demo at three frames, compare, two performers,
 # taken by a real headless Rerun viewer (Mesa's Vulkan drivers: apt-get install mesa-vulkan-drivers)
