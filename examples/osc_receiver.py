@@ -1,6 +1,8 @@
 #!/usr/bin/env python3
 """Receive /keyframe OSC messages as a Max, Pd or TouchDesigner patch would, with python-osc.
 
+python-osc is not one of kfm's own dependencies: `pip install python-osc` (make test installs it).
+
 Each message carries plain typed arguments: stream (s), frame (i), time (f),
 cluster (i), score (f).
 

@@ -1,7 +1,7 @@
 """What a motion file or a wire message may declare: the bounds, and numbers as ASCII decimal.
 
 One place for the limits that the readers (:mod:`replay.formats.bvh`, :mod:`replay.formats.asfamc`),
-the wire codec (:mod:`replay.protocol`) and the command line enforce, so that
+the wire codec (:mod:`replay.wire`) and the command line enforce, so that
 time and memory stay bounded by the input and no value reaches the maths that
 could overflow it:
 

@@ -25,6 +25,7 @@ import time
 from contextlib import contextmanager
 from dataclasses import dataclass
 
+from replay.wire.endpoints import DEFAULT_EVENTS
 from stream import sinks as _sinks
 from stream import sources as _sources
 from stream.live.events import LiveEvent
@@ -33,8 +34,6 @@ from stream.live.ports import EventSink, Source
 
 __all__ = ["COUNT_SECONDS", "DRAIN_SECONDS", "DEFAULT_EVENTS", "ServerConfig", "ServingThread", "serve"]
 
-#: Where ``kfm monitor`` publishes keyframe events by default.
-DEFAULT_EVENTS = "tcp://127.0.0.1:5571"
 _DRAIN = 5_000  # messages taken from one socket before the batch is handled (a stop is seen between batches)
 _WIND_DOWN_BATCH = 500  # ... while winding down: small, so that its deadline is kept
 #: At a stop: how long what is queued is still processed, and then how long what is left is read

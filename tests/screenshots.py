@@ -124,7 +124,7 @@ def two_performers(path: Path) -> None:
 
     from replay import load_motion
     from replay.data import DEMO_CLIP
-    from replay.replayer import Replayer, ZmqSender
+    from replay.playback import Replayer, ZmqSender
     from stream.live.monitor import Monitor
     from stream.live.processor import ProcessorConfig
     from stream.server import ServerConfig, ServingThread

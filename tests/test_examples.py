@@ -16,7 +16,7 @@ from test_live import Served, free_port
 
 from replay import load_motion
 from replay.data import DEMO_CLIP
-from replay.replayer import Replayer, ZmqSender
+from replay.playback import Replayer, ZmqSender
 from stream.server import ServerConfig
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"

@@ -17,9 +17,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from replay import load_motion, protocol
+from replay import load_motion, wire
 from replay.data import DEMO_CLIP
-from replay.replayer import OscSender, Replayer, ZmqSender
+from replay.playback import OscSender, Replayer, ZmqSender
 from stream.live.monitor import Monitor
 from stream.live.processor import KeyframeProcessor, ProcessorConfig
 from stream.server import ServerConfig, ServingThread
@@ -116,20 +116,20 @@ def test_faults_are_counted_and_no_valid_frame_is_lost():
     pub.recv()  # the subscription: the monitor is connected
 
     def header(instance):
-        return protocol.skeleton_header("a", instance, m.skeleton, m.fps, m.unit, m.metres_per_unit)
+        return wire.skeleton_header("a", instance, m.skeleton, m.fps, m.unit, m.metres_per_unit)
 
     h1, h2 = header(1), header(2)
     sid = h1["skeleton_id"]
     send = pub.send_multipart
 
     def frame(instance, seq, positions=None, skeleton_id=sid):
-        return protocol.encode_frame(
+        return wire.encode_frame(
             "a", instance, seq, m.fps, skeleton_id, m.positions[seq] if positions is None else positions
         )
 
     send(frame(1, 0))  # before any skeleton
     send([b"mocap.frame.a", b"not json", b""])  # garbage
-    send(protocol.encode_skeleton(h1))
+    send(wire.encode_skeleton(h1))
     valid_1 = 0
     for seq in range(100):
         if 70 <= seq < 73:
@@ -146,10 +146,10 @@ def test_faults_are_counted_and_no_valid_frame_is_lost():
             send(frame(1, 50))  # repeated
         if seq == 60:
             send(frame(1, 40))  # out of order
-    send(protocol.encode_skeleton(h2))  # a replay restarted mid-stream
+    send(wire.encode_skeleton(h2))  # a replay restarted mid-stream
     for seq in range(80):
         send(frame(2, seq))
-    send(protocol.encode_end("a", 2, 79))
+    send(wire.encode_end("a", 2, 79))
     monitor = served.join()
     pub.close(linger=0)  # all was delivered; a lingering socket would reconnect to whoever binds this port next
     c = monitor.counts
@@ -230,7 +230,7 @@ def test_osc_in_from_oscsend_and_out_to_oscdump():
         port = str(served.bound["osc_port"])
         # oscsend drives our input: the skeleton in parts, a malformed frame, and at the end /mocap/end
         instance = 77
-        header = protocol.skeleton_header("walk", instance, m.skeleton, m.fps, m.unit, m.metres_per_unit)
+        header = wire.skeleton_header("walk", instance, m.skeleton, m.fps, m.unit, m.metres_per_unit)
         text = json.dumps(header, separators=(",", ":"))
         pieces = [text[i : i + 1000] for i in range(0, len(text), 1000)]
         for k, piece in enumerate(pieces):

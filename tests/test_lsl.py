@@ -17,10 +17,10 @@ pylsl = pytest.importorskip("pylsl", reason="pylsl (liblsl) is in the test extra
 
 from replay import load_motion  # noqa: E402
 from replay.data import DEMO_CLIP  # noqa: E402
-from replay.lsl import describe, match_channels, read_channels, read_skeleton  # noqa: E402
-from replay.protocol import ProtocolError  # noqa: E402
-from replay.replayer import LslSender, Replayer  # noqa: E402
+from replay.playback import LslSender, Replayer  # noqa: E402
 from replay.skeleton import Skeleton  # noqa: E402
+from replay.wire import ProtocolError  # noqa: E402
+from replay.wire.lsl import describe, match_channels, read_channels, read_skeleton  # noqa: E402
 from stream import KeyframeProcessor  # noqa: E402
 from stream.live.monitor import Monitor  # noqa: E402
 from stream.server import ServerConfig, ServingThread  # noqa: E402

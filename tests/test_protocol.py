@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from conftest import DATA, needs_shared
 
-from replay import load_motion, protocol
-from replay.protocol import ProtocolError, SkeletonAssembler
+from replay import load_motion, wire
 from replay.skeleton import Skeleton
+from replay.wire import ProtocolError, SkeletonAssembler
 from stream.sinks.osc import event_datagram, event_datagrams
 from stream.sinks.zeromq import event_parts
 
@@ -34,36 +34,36 @@ def _osc_string(s: str) -> bytes:
 
 
 def test_frame_golden_bytes():
-    parts = protocol.encode_frame("walk", 7, 12, 120.0, 99, POS)
+    parts = wire.encode_frame("walk", 7, 12, 120.0, 99, POS)
     assert parts[0] == b"mocap.frame.walk"
     assert parts[1] == (
         b'{"v":1,"type":"frame","stream":"walk","instance":7,"seq":12,"time":0.1,"fps":120.0,'
         b'"skeleton_id":99,"joints":2}'
     )
     assert parts[2] == struct.pack("<6f", 1.0, 2.0, 3.0, -0.5, 0.25, 100.0)
-    msg = protocol.decode_zmq(parts)
+    msg = wire.decode_zmq(parts)
     assert (msg.stream, msg.instance, msg.seq, msg.time, msg.skeleton_id) == ("walk", 7, 12, 0.1, 99)
     np.testing.assert_array_equal(msg.positions, POS.astype(np.float32))
 
 
 def test_skeleton_and_end_round_trip():
-    h = protocol.skeleton_header("walk", 7, _tiny(), 30.0, "cm", 0.01)
-    parts = protocol.encode_skeleton(h)
+    h = wire.skeleton_header("walk", 7, _tiny(), 30.0, "cm", 0.01)
+    parts = wire.encode_skeleton(h)
     assert parts[0] == b"mocap.skeleton.walk" and len(parts) == 2
     doc = json.loads(parts[1])
     assert doc["names"] == ["hips", "head"] and doc["parents"] == [-1, 0] and doc["unit"] == "cm"
     assert doc["offsets"] == [[0.0, 0.0, 0.0], [0.0, 1.5, 0.0]] and doc["end_site"] == [False, True]
-    msg = protocol.decode_zmq(parts)
+    msg = wire.decode_zmq(parts)
     assert msg.skeleton_id == h["skeleton_id"] and msg.fps == 30.0 and msg.skeleton.names == ("hips", "head")
     # the id is a content hash: same content, same id; another skeleton, another id
-    assert protocol.skeleton_header("other", 1, _tiny(), 30.0, "cm", 0.01)["skeleton_id"] == h["skeleton_id"]
+    assert wire.skeleton_header("other", 1, _tiny(), 30.0, "cm", 0.01)["skeleton_id"] == h["skeleton_id"]
     moved = Skeleton(
         ("hips", "head"), np.array([-1, 0]), np.array([[0.0, 0, 0], [0, 1.6, 0]]), ((), ()), np.array([False, True])
     )
-    assert protocol.skeleton_header("walk", 7, moved, 30.0, "cm", 0.01)["skeleton_id"] != h["skeleton_id"]
-    end = protocol.decode_zmq(protocol.encode_end("walk", 7, 41))
+    assert wire.skeleton_header("walk", 7, moved, 30.0, "cm", 0.01)["skeleton_id"] != h["skeleton_id"]
+    end = wire.decode_zmq(wire.encode_end("walk", 7, 41))
     assert (end.stream, end.instance, end.seq) == ("walk", 7, 41)
-    assert protocol.encode_end("walk", 7, 41)[1] == b'{"v":1,"type":"end","stream":"walk","instance":7,"seq":41}'
+    assert wire.encode_end("walk", 7, 41)[1] == b'{"v":1,"type":"end","stream":"walk","instance":7,"seq":41}'
 
 
 def test_event_golden_bytes():
@@ -113,9 +113,9 @@ def test_osc_frame_golden_bytes():
         + blob
         + struct.pack(">ii", 7, 99)
     )
-    dgram = protocol.frame_osc("walk", 7, 12, 120.0, 99, POS)
+    dgram = wire.frame_osc("walk", 7, 12, 120.0, 99, POS)
     assert dgram == expected
-    msg = protocol.decode_osc(dgram, SkeletonAssembler())
+    msg = wire.decode_osc(dgram, SkeletonAssembler())
     assert (msg.stream, msg.seq, msg.instance, msg.skeleton_id) == ("walk", 12, 7, 99)
     assert msg.time == pytest.approx(0.1)
     np.testing.assert_array_equal(msg.positions, POS.astype(np.float32))
@@ -124,21 +124,21 @@ def test_osc_frame_golden_bytes():
 @needs_shared
 def test_big_skeletons_go_in_parts_that_fit_a_datagram():
     m = load_motion(DATA / "bvh" / "cmu_13_29.bvh")  # 38 joints: about 2.5 kB of JSON
-    h = protocol.skeleton_header("jumps", 5, m.skeleton, m.fps, m.unit, m.metres_per_unit)
-    dgrams = protocol.skeleton_osc(h)
-    assert len(dgrams) >= 2 and all(len(d) <= protocol.OSC_SAFE_DATAGRAM for d in dgrams)
+    h = wire.skeleton_header("jumps", 5, m.skeleton, m.fps, m.unit, m.metres_per_unit)
+    dgrams = wire.skeleton_osc(h)
+    assert len(dgrams) >= 2 and all(len(d) <= wire.OSC_SAFE_DATAGRAM for d in dgrams)
     asm = SkeletonAssembler()
     # parts may arrive out of order and twice; only the last one completes the skeleton
     order = list(reversed(dgrams)) + [dgrams[-1]]
-    results = [protocol.decode_osc(d, asm) for d in order[:-1]]
+    results = [wire.decode_osc(d, asm) for d in order[:-1]]
     assert all(r is None for r in results[:-1])
     done = results[-1]
     assert done.skeleton.names == m.skeleton.names and done.skeleton_id == h["skeleton_id"]
     np.testing.assert_allclose(done.skeleton.offsets, m.skeleton.offsets)
     # a frame of 118 joints fits, 119 does not
-    assert len(protocol.frame_osc("s", 1, 1, 30.0, 1, np.zeros((118, 3)))) <= protocol.OSC_SAFE_DATAGRAM
+    assert len(wire.frame_osc("s", 1, 1, 30.0, 1, np.zeros((118, 3)))) <= wire.OSC_SAFE_DATAGRAM
     with pytest.raises(ValueError, match="over 1472"):
-        protocol.frame_osc("s", 1, 1, 30.0, 1, np.zeros((119, 3)))
+        wire.frame_osc("s", 1, 1, 30.0, 1, np.zeros((119, 3)))
 
 
 @pytest.mark.parametrize(
@@ -170,13 +170,13 @@ def test_big_skeletons_go_in_parts_that_fit_a_datagram():
 )
 def test_refusals_are_one_line(parts, reason):
     with pytest.raises(ProtocolError, match=reason) as info:
-        protocol.decode_zmq(parts)
+        wire.decode_zmq(parts)
     assert "\n" not in str(info.value)
 
 
 def test_osc_refusals():
     with pytest.raises(ProtocolError, match="not an OSC message"):
-        protocol.decode_osc(b"garbage!", SkeletonAssembler())
+        wire.decode_osc(b"garbage!", SkeletonAssembler())
     bad = _osc_string("/mocap/frame") + _osc_string(",sif") + _osc_string("w") + struct.pack(">if", 1, 0.5)
     with pytest.raises(ProtocolError, match=r"unexpected OSC message /mocap/frame ,sif"):
-        protocol.decode_osc(bad, SkeletonAssembler())
+        wire.decode_osc(bad, SkeletonAssembler())

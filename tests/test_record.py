@@ -20,8 +20,8 @@ import pytest
 
 from replay import MocapFormatError, load_motion, read_bvh
 from replay.data import DEMO_CLIP
-from replay.replayer import Replayer, VmcSender, ZmqSender
-from replay.vmc import bone_map
+from replay.humanoid import bone_map
+from replay.playback import Replayer, VmcSender, ZmqSender
 from stream.live.monitor import Monitor
 from stream.server import ServerConfig, ServingThread
 from stream.sinks.recorder import repair_bvh
@@ -185,8 +185,8 @@ def test_repair_sets_the_count_to_the_whole_lines_and_cuts_a_partial_one(walk, t
 
 
 def test_joint_names_a_bvh_cannot_hold_are_made_tokens(tmp_path):
-    from replay.protocol import SkeletonMessage
     from replay.skeleton import Skeleton
+    from replay.wire import SkeletonMessage
     from stream.sinks.recorder import Recorder
 
     skeleton = Skeleton(

@@ -17,9 +17,9 @@ import numpy as np
 import pytest
 from wire_garbage import FRAME_HEADER, PAYLOAD, osc_garbage, skeleton_header, zmq_garbage
 
-from replay import load_motion, protocol
+from replay import load_motion, wire
 from replay.data import DEMO_CLIP
-from replay.protocol import ProtocolError, SkeletonAssembler
+from replay.wire import ProtocolError, SkeletonAssembler
 from stream.live.monitor import Monitor
 from stream.live.processor import ProcessorConfig
 
@@ -33,36 +33,36 @@ TIMEOUT = 60
 def test_every_malformed_zmq_message_is_one_protocol_error(name):
     parts = ZMQ_GARBAGE[name]
     with pytest.raises(ProtocolError) as info:
-        protocol.decode_zmq(parts)
+        wire.decode_zmq(parts)
     assert "\n" not in str(info.value) and len(str(info.value)) < 300
     # the batched decoder gives the same verdict, alone and inside a run of valid frames
     good = [b"mocap.frame.walk", json.dumps(FRAME_HEADER).encode(), PAYLOAD]
-    out = protocol.decode_zmq_many([good, parts, good])
+    out = wire.decode_zmq_many([good, parts, good])
     assert isinstance(out[1], ProtocolError)
-    assert all(isinstance(m, protocol.FrameMessage) for m in (out[0], out[2]))
+    assert all(isinstance(m, wire.FrameMessage) for m in (out[0], out[2]))
 
 
 @pytest.mark.parametrize("name", list(OSC_GARBAGE))
 def test_every_malformed_osc_datagram_is_one_protocol_error(name):
     with pytest.raises(ProtocolError) as info:
-        protocol.decode_osc(OSC_GARBAGE[name], SkeletonAssembler())
+        wire.decode_osc(OSC_GARBAGE[name], SkeletonAssembler())
     assert "\n" not in str(info.value)
 
 
 def test_valid_skeleton_and_frame_still_decode():
-    sk = protocol.decode_zmq(protocol.encode_skeleton(skeleton_header()))
+    sk = wire.decode_zmq(wire.encode_skeleton(skeleton_header()))
     assert sk.fps == 120.0 and sk.skeleton.n_joints == 2
-    fr = protocol.decode_zmq([b"mocap.frame.walk", json.dumps(FRAME_HEADER).encode(), PAYLOAD])
+    fr = wire.decode_zmq([b"mocap.frame.walk", json.dumps(FRAME_HEADER).encode(), PAYLOAD])
     assert fr.seq == 3 and fr.positions.shape == (2, 3)
 
 
 def test_osc_skeleton_assembly_is_bounded_per_stream_and_in_count():
     asm = SkeletonAssembler()
-    for k in range(protocol.MAX_ASSEMBLING):
+    for k in range(wire.MAX_ASSEMBLING):
         assert asm.add(f"s{k}", 1, 1, 0, 2, "{") is None
     with pytest.raises(ProtocolError, match="dropped stream 's0'"):
         asm.add("one too many", 1, 1, 0, 2, "{")
-    assert len(asm._parts) == protocol.MAX_ASSEMBLING
+    assert len(asm._parts) == wire.MAX_ASSEMBLING
     asm = SkeletonAssembler()
     with pytest.raises(ProtocolError, match="exceed"):
         for k in range(1000):
@@ -71,9 +71,9 @@ def test_osc_skeleton_assembly_is_bounded_per_stream_and_in_count():
 
 def _valid_messages(n: int, stream: str = "walk"):
     m = load_motion(DEMO_CLIP)
-    header = protocol.skeleton_header(stream, 5, m.skeleton, m.fps, m.unit, m.metres_per_unit)
-    frames = [protocol.encode_frame(stream, 5, k, m.fps, header["skeleton_id"], m.positions[k]) for k in range(n)]
-    return protocol.encode_skeleton(header), frames, protocol.encode_end(stream, 5, n - 1)
+    header = wire.skeleton_header(stream, 5, m.skeleton, m.fps, m.unit, m.metres_per_unit)
+    frames = [wire.encode_frame(stream, 5, k, m.fps, header["skeleton_id"], m.positions[k]) for k in range(n)]
+    return wire.encode_skeleton(header), frames, wire.encode_end(stream, 5, n - 1)
 
 
 def test_monitor_counts_each_bad_message_once_and_processes_every_valid_frame():
@@ -98,9 +98,9 @@ def test_monitor_counts_each_bad_message_once_and_processes_every_valid_frame():
 
 def test_monitor_counts_malformed_osc_and_goes_on():
     m = load_motion(DEMO_CLIP)
-    header = protocol.skeleton_header("walk", 5, m.skeleton, m.fps, m.unit, m.metres_per_unit)
-    valid = protocol.skeleton_osc(header) + [
-        protocol.frame_osc("walk", 5, k, m.fps, header["skeleton_id"], m.positions[k]) for k in range(50)
+    header = wire.skeleton_header("walk", 5, m.skeleton, m.fps, m.unit, m.metres_per_unit)
+    valid = wire.skeleton_osc(header) + [
+        wire.frame_osc("walk", 5, k, m.fps, header["skeleton_id"], m.positions[k]) for k in range(50)
     ]
     garbage = list(OSC_GARBAGE.values())
     mixed = valid[:-50]
@@ -118,16 +118,16 @@ def test_a_skeleton_the_processor_cannot_take_is_refused_and_counted():
     tiny = Skeleton(
         ("a", "b"), np.array([-1, 0]), np.array([[0.0, 0, 0], [0, 1, 0]]), ((), ()), np.array([False, True])
     )
-    header = protocol.skeleton_header("tiny", 1, tiny, 120.0, "m", 1.0)
-    frame = protocol.encode_frame("tiny", 1, 0, 120.0, header["skeleton_id"], np.zeros((2, 3)))
+    header = wire.skeleton_header("tiny", 1, tiny, 120.0, "m", 1.0)
+    frame = wire.encode_frame("tiny", 1, 0, 120.0, header["skeleton_id"], np.zeros((2, 3)))
     lines: list[str] = []
     monitor = Monitor(ProcessorConfig(), warn=lines.append)
-    monitor.handle_zmq([(protocol.encode_skeleton(header), 0.0), (frame, 0.0)])
+    monitor.handle_zmq([(wire.encode_skeleton(header), 0.0), (frame, 0.0)])
     assert monitor.counts.refused == 1 and monitor.counts.no_skeleton == 1 and "no LRI features" in lines[0]
     parents = np.r_[-1, 0, np.arange(0, 3998)]  # two chains from the root
     offsets = np.where(np.arange(4000)[:, None] % 2 == 0, [1.0, 1, 0], [-1.0, 1, 0])
     big = Skeleton(tuple(f"j{k}" for k in range(4000)), parents, offsets, ((),) * 4000, np.zeros(4000, dtype=bool))
-    monitor.handle_zmq([(protocol.encode_skeleton(protocol.skeleton_header("big", 1, big, 10_000.0, "m", 1.0)), 0.0)])
+    monitor.handle_zmq([(wire.encode_skeleton(wire.skeleton_header("big", 1, big, 10_000.0, "m", 1.0)), 0.0)])
     assert monitor.counts.refused == 2 and "MiB of buffers" in lines[-1]
 
 

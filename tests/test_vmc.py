@@ -19,21 +19,13 @@ from conftest import CMU_AMC, DATA, HAVE_SHARED
 
 from replay import load_motion
 from replay.data import DEMO_CLIP
+from replay.humanoid import HUMAN_BONES, bone_map, human_parent, humanoid_transforms, load_bone_map
 from replay.kinematics import forward_kinematics
-from replay.protocol import FrameMessage, ProtocolError, SkeletonMessage
-from replay.replayer import Replayer, VmcSender
+from replay.playback import Replayer, VmcSender
 from replay.skeleton import Motion, Skeleton
-from replay.vmc import (
-    HUMAN_BONES,
-    bone_map,
-    frame_bundle,
-    human_parent,
-    humanoid_transforms,
-    load_bone_map,
-    parse_packet,
-    unity_to_right_handed,
-    vmc_message,
-)
+from replay.wire import FrameMessage, ProtocolError, SkeletonMessage
+from replay.wire.osc import read_packet
+from replay.wire.vmc import frame_bundle, unity_to_right_handed, vmc_message
 from stream import KeyframeProcessor
 from stream.live.monitor import Monitor
 from stream.server import ServerConfig, ServingThread
@@ -148,7 +140,7 @@ def test_a_frame_bundle_parses_back_to_what_was_put_in(walk):
         packet = frame_bundle(sender.bones, sender.positions[10], sender.rotations[10], 10 / 120)
     finally:
         sender.close()
-    messages = [vmc_message(a, args) for a, args in parse_packet(packet)]
+    messages = [vmc_message(a, args) for a, args in read_packet(packet)]
     kinds = [m[0] for m in messages]
     assert kinds == ["root"] + ["bone"] * len(sender.bones) + ["ok", "time"]
     got = {m[1]: unity_to_right_handed(np.array(m[2][:3]), np.array(m[2][3:])) for m in messages if m[0] == "bone"}
@@ -191,7 +183,9 @@ BONE = ("/VMC/Ext/Bone/Pos", ",sfffffff", "Hips", 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 
         (_osc("/VMC/Ext/Bone/Pos", ",sfffffff", "Hips", 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0), "not a unit quaternion"),
         (_osc("/VMC/Ext/Bone/Pos", ",sfffffff", "Hips", 0.0, 1e10, 0.0, 0.0, 0.0, 0.0, 1.0), "within"),
         (_osc(*BONE)[:-6], "arguments end early"),
-        (_osc("/VMC/Ext/Bone/Pos", ",sfffffffb", *BONE[2:], 0), "unsupported OSC type tag 'b'"),
+        (_osc("/VMC/Ext/Bone/Pos", ",sfffffffh", *BONE[2:], 0), "unsupported OSC type tag 'h'"),
+        (_osc("/VMC/Ext/Bone/Pos", ",sfffffffb", *BONE[2:], 400), "a blob of 400 bytes does not fit"),
+        (_osc("/VMC/Ext/Bone/Pos", ",sfffffffb", *BONE[2:], 0), "got 9 arguments"),
         (_osc("/VMC/Ext/T", ",s", "soon"), "expected one finite float"),
         (_osc("/mocap/frame", ",s", "walk"), "not a VMC message"),
         (b"#bundle\0" + b"\0" * 8 + struct.pack(">i", 4000) + _osc(*BONE), "does not fit the packet"),
@@ -203,7 +197,7 @@ BONE = ("/VMC/Ext/Bone/Pos", ",sfffffff", "Hips", 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 
 )
 def test_every_malformed_packet_is_one_protocol_error(packet, reason):
     with pytest.raises(ProtocolError, match=reason) as e:
-        for address, args in parse_packet(packet):
+        for address, args in read_packet(packet):
             vmc_message(address, args)
     assert "\n" not in str(e.value)
 

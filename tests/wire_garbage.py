@@ -10,7 +10,7 @@ import struct
 
 import numpy as np
 
-from replay import protocol
+from replay import wire
 
 FRAME_HEADER = {
     "v": 1,
@@ -33,7 +33,7 @@ def skeleton_header() -> dict:
     sk = Skeleton(
         ("hips", "head"), np.array([-1, 0]), np.array([[0.0, 0, 0], [0, 1.5, 0]]), ((), ()), np.array([False, True])
     )
-    return protocol.skeleton_header("walk", 7, sk, 120.0, "m", 1.0)
+    return wire.skeleton_header("walk", 7, sk, 120.0, "m", 1.0)
 
 
 def _raw(text: str) -> bytes:

@@ -48,7 +48,7 @@ def run(args: argparse.Namespace) -> int:
     import os
 
     from replay.data import DEMO_CLIP
-    from replay.replayer import Replayer, ZmqSender
+    from replay.playback import Replayer, ZmqSender
     from stream.live.monitor import Monitor
     from stream.server import ServingThread
     from stream.view.background import BackgroundSink

@@ -6,8 +6,8 @@ import argparse
 import json
 import sys
 
-from replay.replayer import DEFAULT_ZMQ
-from replay.vmc import DEFAULT_PORT as VMC_PORT
+from replay.wire.endpoints import DEFAULT_ZMQ
+from replay.wire.vmc import DEFAULT_PORT as VMC_PORT
 from stream.cli.common import (
     FPS,
     NON_NEGATIVE,
@@ -132,7 +132,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from replay.replayer import DEFAULT_ZMQ, parse_host_port
+    from replay.wire.endpoints import DEFAULT_ZMQ, parse_host_port
     from stream.live.monitor import Monitor
     from stream.server import serve
 
@@ -228,7 +228,7 @@ def _socket_problem(e: Exception, cfg: ServerConfig) -> str:
 
 def _have_pylsl() -> bool:
     try:
-        from replay.lsl import load_pylsl
+        from replay.wire.lsl import load_pylsl
 
         load_pylsl()
     except (ImportError, RuntimeError):  # RuntimeError: pylsl without its liblsl

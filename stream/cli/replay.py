@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from replay.replayer import DEFAULT_ZMQ
+from replay.wire.endpoints import DEFAULT_ZMQ
 from stream.cli.common import (
     NON_NEGATIVE,
     POSITIVE_INT,
@@ -74,22 +74,23 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from replay.replayer import OscSender, Replayer, ZmqSender, parse_host_port, terminal_progress
+    from replay.playback import OscSender, Replayer, ZmqSender, terminal_progress
+    from replay.wire.endpoints import parse_host_port
 
     m = load(args)
     if args.bone_map and not args.vmc:
         raise UsageError("--bone-map is for --vmc")
     if args.lsl:
         try:
-            from replay.replayer import LslSender
+            from replay.playback import LslSender
 
             lsl_sender = LslSender(m, args.lsl)
         except (ImportError, RuntimeError):
             raise UsageError("--lsl needs pylsl: pip install 'keyframe-mocap[lsl]'") from None
         sender: OscSender | ZmqSender | VmcSender | LslSender = lsl_sender
     elif args.vmc:
-        from replay.replayer import VmcSender
-        from replay.vmc import load_bone_map
+        from replay.humanoid import load_bone_map
+        from replay.playback import VmcSender
 
         extra = load_bone_map(args.bone_map) if args.bone_map else None
         try:
@@ -108,10 +109,10 @@ def run(args: argparse.Namespace) -> int:
             sender = OscSender(*parse_host_port(args.osc))
         except ValueError as e:
             raise UsageError(f"--osc: {e}") from None
-        from replay import protocol
+        from replay import wire
 
         try:  # the protocol knows what fits a datagram
-            protocol.frame_osc(args.stream, 0, 0, m.fps, 0, m.positions[0])
+            wire.frame_osc(args.stream, 0, 0, m.fps, 0, m.positions[0])
         except ValueError as e:
             raise UsageError(f"{args.file}: {e}; use --zmq") from None
     else:

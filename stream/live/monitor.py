@@ -27,7 +27,7 @@ dropped without being counted:
   for a bounded time, and counts what it could not).
 
 Whatever a peer sends, the monitor goes on: decoders raise only
-:class:`~replay.protocol.ProtocolError`, and the processor's own failures
+:class:`~replay.wire.ProtocolError`, and the processor's own failures
 are caught here, per stream.
 """
 
@@ -40,8 +40,8 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
-from replay import protocol
-from replay.protocol import EndMessage, FrameMessage, ProtocolError, SkeletonMessage
+from replay import wire
+from replay.wire import EndMessage, FrameMessage, ProtocolError, SkeletonMessage
 from stream.live.events import CandidateEvent, KeyframeEvent, LiveEvent
 from stream.live.model import Fitter, ThreadFitter
 from stream.live.ports import FrameTap, ViewSink
@@ -163,13 +163,13 @@ class Monitor:
         self.latency = LatencyHistogram()
         self.streams: dict[str, _Stream] = {}
         self._warned: dict[str, int] = {}
-        self._osc_parts = protocol.SkeletonAssembler()
+        self._osc_parts = wire.SkeletonAssembler()
 
     # -- input ------------------------------------------------------------------------------------
 
     def handle_zmq(self, batch: list[tuple[list[bytes], float]]) -> None:
         """Messages as ``(parts, arrival)`` pairs, in arrival order."""
-        decoded = protocol.decode_zmq_many([parts for parts, _ in batch])
+        decoded = wire.decode_zmq_many([parts for parts, _ in batch])
         for k, msg in enumerate(decoded):
             if isinstance(msg, ProtocolError):
                 self._bad(msg)
@@ -178,7 +178,7 @@ class Monitor:
 
     def handle_osc(self, batch: list[tuple[bytes, float]]) -> None:
         """Datagrams as ``(dgram, arrival)`` pairs, in arrival order."""
-        self._handle([(self._decode(lambda d: protocol.decode_osc(d, self._osc_parts), d), t) for d, t in batch])
+        self._handle([(self._decode(lambda d: wire.decode_osc(d, self._osc_parts), d), t) for d, t in batch])
 
     def handle(self, messages: list[tuple[SkeletonMessage | FrameMessage | EndMessage, float]]) -> None:
         """Messages a source decoded itself (VMC, LSL), as ``(message, arrival)`` pairs in order."""

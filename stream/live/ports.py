@@ -11,8 +11,8 @@ from typing import TYPE_CHECKING, Protocol
 
 from numpy.typing import NDArray
 
-from replay.protocol import SkeletonMessage
 from replay.skeleton import Skeleton
+from replay.wire import SkeletonMessage
 from stream.live.events import LiveEvent
 
 if TYPE_CHECKING:

@@ -51,7 +51,7 @@ class LslMarkerSender:
 
 
 def _outlet(name: str):
-    from replay.lsl import load_pylsl
+    from replay.wire.lsl import load_pylsl
 
     pylsl = load_pylsl()
 

@@ -8,6 +8,7 @@ import socket
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
+from replay.wire import osc
 from stream.live.events import LiveEvent
 
 if TYPE_CHECKING:
@@ -16,18 +17,15 @@ if TYPE_CHECKING:
 __all__ = ["OscEventSender", "event_datagram", "event_datagrams", "open_sink"]
 
 
+def _score(event: dict[str, Any]) -> float:
+    score = event.get("score")
+    return float("nan") if score is None else float(score)
+
+
 def event_datagram(event: dict[str, Any]) -> bytes:
     """``/keyframe`` with plain typed arguments: stream, frame, time, cluster, score (NaN: unknown)."""
-    from pythonosc.osc_message_builder import OscMessageBuilder
-
-    score = event.get("score")
-    b = OscMessageBuilder("/keyframe")
-    b.add_arg(event["stream"], "s")
-    b.add_arg(int(event["seq"]), "i")
-    b.add_arg(float(event["time"]), "f")
-    b.add_arg(int(event["cluster"]), "i")
-    b.add_arg(float("nan") if score is None else float(score), "f")
-    return b.build().dgram
+    args = [("s", event["stream"]), ("i", int(event["seq"])), ("f", float(event["time"]))]
+    return osc.message("/keyframe", [*args, ("i", int(event["cluster"])), ("f", _score(event))])
 
 
 def event_datagrams(event: dict[str, Any]) -> list[bytes]:
@@ -35,28 +33,18 @@ def event_datagrams(event: dict[str, Any]) -> list[bytes]:
     confirms a candidate, ``/candidate/confirm``: stream, candidate id, frame, frames moved);
     ``/candidate`` (stream, id, frame, time, cluster, score: NaN if unknown); ``/candidate/retract``
     (stream, id, frame)."""
-    from pythonosc.osc_message_builder import OscMessageBuilder
-
     kind = event.get("type")
     if kind is None:
         out = [event_datagram(event)]
         if event.get("candidate") is not None:
-            b = OscMessageBuilder("/candidate/confirm")
-            for value, tag in ((event["stream"], "s"), (event["candidate"], "i"), (event["seq"], "i")):
-                b.add_arg(value, tag)
-            b.add_arg(int(event["moved"]), "i")
-            out.append(b.build().dgram)
+            args = [("s", event["stream"]), ("i", int(event["candidate"])), ("i", int(event["seq"]))]
+            out.append(osc.message("/candidate/confirm", [*args, ("i", int(event["moved"]))]))
         return out
-    b = OscMessageBuilder("/candidate" if kind == "candidate" else "/candidate/retract")
-    b.add_arg(event["stream"], "s")
-    b.add_arg(int(event["id"]), "i")
-    b.add_arg(int(event["seq"]), "i")
-    if kind == "candidate":
-        score = event.get("score")
-        b.add_arg(float(event["time"]), "f")
-        b.add_arg(int(event["cluster"]), "i")
-        b.add_arg(float("nan") if score is None else float(score), "f")
-    return [b.build().dgram]
+    args = [("s", event["stream"]), ("i", int(event["id"])), ("i", int(event["seq"]))]
+    if kind != "candidate":
+        return [osc.message("/candidate/retract", args)]
+    more = [("f", float(event["time"])), ("i", int(event["cluster"])), ("f", _score(event))]
+    return [osc.message("/candidate", [*args, *more])]
 
 
 class OscEventSender:

@@ -29,8 +29,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from replay.formats.bvh import bvh_hierarchy
-from replay.protocol import SkeletonMessage
 from replay.skeleton import Skeleton
+from replay.wire import SkeletonMessage
 from stream.live.events import KeyframeEvent, LiveEvent, event_text
 
 if TYPE_CHECKING:

@@ -8,7 +8,7 @@ import json
 from collections.abc import Sequence
 from typing import TYPE_CHECKING, Any
 
-from replay.replayer import HWM
+from replay.wire.endpoints import HWM
 from stream.live.events import LiveEvent, event_text
 
 if TYPE_CHECKING:

@@ -5,9 +5,9 @@ timestamps are on this machine's LSL clock, which on Linux is ``time.perf_counte
 thread that pulls its samples and wakes the monitor's poller through a socket pair, so a frame is
 handled when it arrives, not at the next tick. Per stream:
 
-- the skeleton comes from the stream's ``desc`` (:func:`replay.lsl.read_skeleton`), or, for a
+- the skeleton comes from the stream's ``desc`` (:func:`replay.wire.lsl.read_skeleton`), or, for a
   stream without one, from ``skeleton`` (a BVH or ASF/AMC file): its joints are matched to the
-  channels by name (:func:`replay.lsl.match_channels`; end sites the stream has no channels for
+  channels by name (:func:`replay.wire.lsl.match_channels`; end sites the stream has no channels for
   are left out, positions in metres);
 - a frame's time is its LSL timestamp, which is also its arrival for the latency the monitor
   counts and the keyframe events report;
@@ -29,10 +29,9 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from numpy.typing import NDArray
 
-from replay import lsl
 from replay.limits import MAX_FPS, MAX_VALUE, MIN_FPS
-from replay.protocol import EndMessage, FrameMessage, ProtocolError, SkeletonMessage, skeleton_header
 from replay.skeleton import Skeleton
+from replay.wire import EndMessage, FrameMessage, ProtocolError, SkeletonMessage, lsl, skeleton_header
 from stream.live.monitor import Monitor
 
 if TYPE_CHECKING:
@@ -66,7 +65,7 @@ class _Inlet:
         self.ended = False
 
     def _setup(self, inlet: Any) -> tuple[SkeletonMessage, NDArray[np.intp] | None]:
-        from replay.lsl import load_pylsl
+        from replay.wire.lsl import load_pylsl
 
         pylsl = load_pylsl()
 
@@ -108,7 +107,7 @@ class _Inlet:
         return SkeletonMessage(name, instance, header["skeleton_id"], float(fps), "m", 1.0, skeleton), columns
 
     def _run(self) -> None:
-        from replay.lsl import load_pylsl
+        from replay.wire.lsl import load_pylsl
 
         pylsl = load_pylsl()
 
@@ -171,7 +170,7 @@ class LslSource:
     def __init__(
         self, stream_name: str | None = None, skeleton: Skeleton | None = None, skeleton_scale: float = 1.0
     ) -> None:
-        from replay.lsl import load_pylsl
+        from replay.wire.lsl import load_pylsl
 
         pylsl = load_pylsl()
 

@@ -1,5 +1,5 @@
 """Mocap frames from VMC senders (VirtualMotionCapture, VSeeFace, Waidayo, webcam trackers, ``kfm
-replay --vmc``): OSC over UDP, the protocol in :mod:`replay.vmc`.
+replay --vmc``): OSC over UDP, the protocol in :mod:`replay.wire.vmc`.
 
 :class:`VmcReceiver` is sans-IO: datagrams in (with their sender and arrival time), the
 project's own skeleton, frame and end messages out, which the monitor handles as it does those of
@@ -27,11 +27,11 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from replay import vmc
+from replay import humanoid
 from replay.kinematics import forward_kinematics
 from replay.limits import MAX_FPS, MIN_FPS
-from replay.protocol import EndMessage, FrameMessage, ProtocolError, SkeletonMessage, skeleton_header
 from replay.skeleton import Skeleton
+from replay.wire import EndMessage, FrameMessage, ProtocolError, SkeletonMessage, osc, skeleton_header, vmc
 from stream.live.monitor import Monitor
 from stream.sources.receive import bind_udp, count_left, take
 
@@ -117,7 +117,7 @@ class VmcReceiver:
     def datagram(self, data: bytes, sender: Any, arrival: float) -> None:
         """One packet from ``sender`` (any hashable: a (host, port) pair). ProtocolError when it
         is malformed: nothing of it is used."""
-        updates = [vmc.vmc_message(address, args) for address, args in vmc.parse_packet(data)]
+        updates = [vmc.vmc_message(address, args) for address, args in osc.read_packet(data)]
         s = self.senders.get(sender)
         if s is None:
             if len(self.senders) >= MAX_SENDERS:
@@ -153,7 +153,7 @@ class VmcReceiver:
         if "Hips" not in s.transform:
             raise ProtocolError(f"VMC from {where(s.sender)}: bones without the Hips, no skeleton to put them on")
         if len(s.transform) != len(s.bones):
-            bones = tuple(b for b in vmc.HUMAN_BONES if b in s.transform)
+            bones = tuple(b for b in humanoid.HUMAN_BONES if b in s.transform)
         else:
             bones = s.bones
         local = [s.transform[b] for b in bones]
@@ -202,7 +202,7 @@ class VmcReceiver:
             self.warn(f"VMC from {where(s.sender)}: stream {s.stream!r}")
         present = set(bones)
         parents = np.array(
-            [-1] + [bones.index(vmc.human_parent(b, present)) for b in bones[1:]],  # type: ignore[arg-type]
+            [-1] + [bones.index(humanoid.human_parent(b, present)) for b in bones[1:]],  # type: ignore[arg-type]
             dtype=np.intp,
         )
         skeleton = Skeleton(bones, parents, pos, tuple(() for _ in bones), np.zeros(len(bones), dtype=bool))
@@ -226,7 +226,7 @@ class VmcReceiver:
         translations, rotations = vmc.unity_to_right_handed(local[..., :3], local[..., 3:])
         root_pos, root_rot = vmc.unity_to_right_handed(roots[:, :3], roots[:, 3:])
         positions, _ = forward_kinematics(s.skeleton.skeleton.parents, translations, rotations)
-        world = vmc.apply_root(root_pos, root_rot, positions).astype(np.float32)
+        world = humanoid.apply_root(root_pos, root_rot, positions).astype(np.float32)
         for f, p in zip(frames, world):
             self._out.append((FrameMessage(s.stream, s.instance, s.seq, s.seq / fps, s.skeleton.skeleton_id, p), f[3]))
             s.seq += 1

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
-from replay.replayer import HWM
+from replay.wire.endpoints import HWM
 from stream.live.monitor import Monitor
 from stream.sources.receive import count_left, take
 

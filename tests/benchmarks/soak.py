@@ -49,7 +49,7 @@ def sender(endpoint: str, stream: str, frames, garbage) -> None:
     from wire_garbage import zmq_garbage
 
     from replay import load_motion
-    from replay.replayer import Replayer, ZmqSender
+    from replay.playback import Replayer, ZmqSender
 
     # the classes a monitor receives: a SUB drops what is not on a mocap. topic before it is read
     bad = [parts for parts in zmq_garbage().values() if parts[0].startswith(b"mocap.")]

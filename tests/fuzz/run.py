@@ -23,7 +23,7 @@ with atheris.instrument_imports(include=["replay"]):
     import replay.formats.asfamc  # noqa: F401
     import replay.formats.bvh  # noqa: F401
     import replay.limits  # noqa: F401
-    import replay.protocol  # noqa: F401
+    import replay.wire  # noqa: F401
 
 from fuzz.targets import TARGETS, seeds  # noqa: E402
 

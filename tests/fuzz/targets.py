@@ -66,8 +66,8 @@ def asfamc(data: bytes) -> None:
 
 
 def wire(data: bytes) -> None:
-    from replay import protocol
-    from replay.protocol import EndMessage, FrameMessage, ProtocolError, SkeletonAssembler, SkeletonMessage
+    from replay import wire
+    from replay.wire import EndMessage, FrameMessage, ProtocolError, SkeletonAssembler, SkeletonMessage
 
     if not data:
         return
@@ -75,14 +75,14 @@ def wire(data: bytes) -> None:
     try:
         if kind % 2 == 0:
             parts = body.split(SPLIT)
-            msg = protocol.decode_zmq(parts)
-            many = protocol.decode_zmq_many([parts, parts])
+            msg = wire.decode_zmq(parts)
+            many = wire.decode_zmq_many([parts, parts])
             assert all(type(x) is type(msg) for x in many)
         else:
             asm = SkeletonAssembler()
             msg = None
             for dgram in body.split(SPLIT):
-                msg = protocol.decode_osc(dgram, asm) or msg
+                msg = wire.decode_osc(dgram, asm) or msg
     except ProtocolError as e:
         assert "\n" not in str(e)
         return
@@ -124,18 +124,18 @@ def seeds(target: str) -> list[bytes]:
 
         from wire_garbage import END_HEADER, FRAME_HEADER, PAYLOAD, skeleton_header
 
-        from replay import protocol
+        from replay import wire
 
         h = skeleton_header()
         zmq = [
-            protocol.encode_skeleton(h),
+            wire.encode_skeleton(h),
             [b"mocap.frame.walk", json.dumps(FRAME_HEADER).encode(), PAYLOAD],
             [b"mocap.end.walk", json.dumps(END_HEADER).encode()],
         ]
         osc = [
-            protocol.skeleton_osc(h, limit=300),
-            [protocol.frame_osc("walk", 7, 3, 120.0, 99, np.zeros((2, 3)))],
-            [protocol.end_osc("walk", 7, 3)],
+            wire.skeleton_osc(h, limit=300),
+            [wire.frame_osc("walk", 7, 3, 120.0, 99, np.zeros((2, 3)))],
+            [wire.end_osc("walk", 7, 3)],
         ]
         return [b"\0" + SPLIT.join(m) for m in zmq] + [b"\1" + SPLIT.join(d) for d in osc]
     raise KeyError(target)

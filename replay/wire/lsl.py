@@ -31,8 +31,8 @@ import numpy as np
 from numpy.typing import NDArray
 
 from replay.limits import MAX_JOINTS, MAX_VALUE
-from replay.protocol import ProtocolError
 from replay.skeleton import Skeleton
+from replay.wire.messages import ProtocolError
 
 __all__ = [
     "AXES",

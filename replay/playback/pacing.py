@@ -1,0 +1,120 @@
+"""Put recorded motion on the wire as if it came from a stage.
+
+:class:`Replayer` paces frames on an absolute schedule: frame ``n`` leaves at
+``t0 + n / (fps x speed)``, so a slow send never accumulates into drift;
+``speed=0`` sends as fast as the transport takes them. The skeleton goes
+first and again at least once a second. A finished (not looped) replay ends
+with an end-of-stream message. The transports are :mod:`replay.playback.senders`.
+"""
+
+from __future__ import annotations
+
+import random
+import sys
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from replay.skeleton import Motion
+from replay.wire.messages import skeleton_header
+
+__all__ = ["ReplayStats", "Replayer", "terminal_progress"]
+
+
+@dataclass
+class ReplayStats:
+    frames: int = 0
+    skeletons: int = 0
+    started: float = 0.0
+    elapsed: float = 0.0
+    max_lag: float = 0.0  # seconds a frame left after its scheduled time, at most
+
+    @property
+    def rate(self) -> float:
+        return self.frames / self.elapsed if self.elapsed > 0 else 0.0
+
+
+class Replayer:
+    """Send ``motion`` through ``sender`` as stream ``stream``.
+
+    ``speed`` scales time (0: unpaced); ``loop`` starts over at the end with
+    the sequence numbers running on; ``frames`` caps how many frames go out
+    (None: the file once, or forever with ``loop``).
+    """
+
+    def __init__(
+        self,
+        motion: Motion,
+        sender,
+        stream: str = "mocap",
+        speed: float = 1.0,
+        loop: bool = False,
+        frames: int | None = None,
+        instance: int | None = None,
+    ) -> None:
+        if not (speed >= 0 and np.isfinite(speed)):
+            raise ValueError(f"speed must be 0 or positive, not {speed}")
+        self.motion = motion
+        self.sender = sender
+        self.stream = stream
+        self.speed = speed
+        self.loop = loop
+        self.limit = frames
+        self.instance = instance if instance is not None else random.SystemRandom().randrange(1, 2**31)
+        self.header = skeleton_header(
+            stream, self.instance, motion.skeleton, motion.fps, motion.unit, motion.metres_per_unit
+        )
+        self.positions = np.ascontiguousarray(motion.positions, dtype=np.float32)
+        self.stats = ReplayStats()
+
+    def run(self, stop: threading.Event | None = None, progress=None) -> ReplayStats:
+        """Send until done or ``stop`` is set; ``progress(stats, lag)`` is called about 5 times a second."""
+        stop = stop or threading.Event()
+        m, send = self.motion, self.sender
+        total = None if self.loop else m.n_frames
+        if self.limit is not None:
+            total = self.limit if total is None else min(self.limit, total)
+        period = 0.0 if self.speed == 0 else 1.0 / (m.fps * self.speed)
+        s = self.stats
+        s.started = time.perf_counter()
+        send.skeleton(self.header)
+        s.skeletons += 1
+        last_skeleton = last_progress = s.started
+        seq = 0
+        sid = self.header["skeleton_id"]
+        try:
+            while (total is None or seq < total) and not stop.is_set():
+                now = time.perf_counter()
+                if period:
+                    due = s.started + seq * period
+                    if due > now:
+                        time.sleep(due - now)
+                        now = time.perf_counter()
+                    lag = now - due
+                    s.max_lag = max(s.max_lag, lag)
+                else:
+                    lag = 0.0
+                if now - last_skeleton >= 1.0:  # re-sent at least once a second, for late subscribers
+                    send.skeleton(self.header)
+                    s.skeletons += 1
+                    last_skeleton = now
+                send.frame(self.stream, self.instance, seq, m.fps, sid, self.positions[seq % m.n_frames])
+                seq += 1
+                s.frames = seq
+                if progress is not None and now - last_progress >= 0.2:
+                    s.elapsed = now - s.started
+                    progress(s, lag)
+                    last_progress = now
+        finally:
+            s.elapsed = time.perf_counter() - s.started
+            if seq:
+                send.end(self.stream, self.instance, seq - 1)
+        return s
+
+
+def terminal_progress(stats: ReplayStats, lag: float) -> None:
+    """One updating line on stderr: frames, rate, lag."""
+    sys.stderr.write(f"\r{stats.frames:>9} frames  {stats.rate:>9,.0f} fr/s  lag {lag * 1000:6.2f} ms ")
+    sys.stderr.flush()

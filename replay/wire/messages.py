@@ -1,0 +1,241 @@
+"""The wire protocol's typed messages and the checks every decoder shares: pure, no sockets.
+
+:class:`SkeletonMessage`, :class:`FrameMessage` and :class:`EndMessage` are what a source hands the
+monitor, whatever carried them (ZeroMQ, OSC, VMC, LSL); :class:`ProtocolError` is the one error a
+decoder raises, with a one-line message naming the field. The bounds are :mod:`replay.limits`' and
+the ones below. The wire forms are :mod:`replay.wire.zeromq` and :mod:`replay.wire.osc`; what each
+message holds is in ``docs/protocol.md``.
+"""
+
+from __future__ import annotations
+
+import json
+import zlib
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
+
+from replay.limits import MAX_JOINTS, MAX_VALUE, fps_problem, within_bounds
+from replay.skeleton import Skeleton
+
+__all__ = [
+    "MAX_ASSEMBLING",
+    "MAX_HEADER",
+    "MAX_ID",
+    "MAX_NAME",
+    "MAX_SEQ",
+    "MAX_SKELETON_HEADER",
+    "OSC_SAFE_DATAGRAM",
+    "PROTOCOL_VERSION",
+    "EndMessage",
+    "FrameMessage",
+    "Message",
+    "ProtocolError",
+    "SkeletonMessage",
+    "skeleton_header",
+]
+
+PROTOCOL_VERSION = 1
+#: Bounds a decoder enforces (see the module docstring): header bytes of a frame or end message, of a
+#: skeleton message (ZeroMQ, or the joined OSC parts), names' length, ids and sequence numbers.
+MAX_HEADER = 4096
+MAX_SKELETON_HEADER = 1 << 20
+MAX_NAME = 256
+MAX_ID = 2**31 - 1
+MAX_SEQ = 2**53
+#: Skeletons being assembled from OSC parts at once (one per stream); a further one drops the oldest.
+MAX_ASSEMBLING = 16
+#: Largest OSC datagram we send: an Ethernet MTU (1500) less IP and UDP headers.
+OSC_SAFE_DATAGRAM = 1472
+_F32 = np.dtype("<f4")
+
+
+class ProtocolError(ValueError):
+    """A message that does not follow the protocol; ``str()`` is one line."""
+
+
+class SkeletonMessage(NamedTuple):
+    stream: str
+    instance: int
+    skeleton_id: int
+    fps: float
+    unit: str
+    metres_per_unit: float
+    skeleton: Skeleton
+
+
+class FrameMessage(NamedTuple):
+    stream: str
+    instance: int
+    seq: int
+    time: float
+    skeleton_id: int
+    positions: NDArray[np.float32]  # (J, 3)
+
+
+class EndMessage(NamedTuple):
+    stream: str
+    instance: int
+    seq: int
+
+
+#: What a decoder gives.
+Message = SkeletonMessage | FrameMessage | EndMessage
+
+
+def _json(obj) -> bytes:
+    return json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
+
+
+def skeleton_header(
+    stream: str, instance: int, skeleton: Skeleton, fps: float, unit: str, metres_per_unit: float
+) -> dict:
+    """The skeleton message's header, with its content-derived ``skeleton_id``."""
+    body = {
+        "names": list(skeleton.names),
+        "parents": [int(p) for p in skeleton.parents],
+        "offsets": [[float(v) for v in row] for row in skeleton.offsets],
+        "end_site": [bool(e) for e in skeleton.end_site],
+        "unit": unit,
+        "metres_per_unit": float(metres_per_unit),
+    }
+    skeleton_id = zlib.crc32(_json(body)) & 0x7FFFFFFF
+    return {
+        "v": PROTOCOL_VERSION,
+        "type": "skeleton",
+        "stream": stream,
+        "instance": int(instance),
+        "skeleton_id": skeleton_id,
+        "fps": float(fps),
+        **body,
+    }
+
+
+# Decoding: every failure is a ProtocolError naming the field ------------------------------------
+
+
+def _int(h: dict, key: str, low: int, high: int) -> int:
+    v = h.get(key)
+    if type(v) is not int or not low <= v <= high:
+        raise ProtocolError(f"{key} {_short(v)}: expected a whole number from {low} to {high}")
+    return v
+
+
+def _number(h: dict, key: str, low: float, high: float) -> float:
+    v = h.get(key)
+    if not isinstance(v, (int, float)) or isinstance(v, bool) or not low <= v <= high:  # nan compares False
+        raise ProtocolError(f"{key} {_short(v)}: expected a number from {low:g} to {high:g}")
+    return float(v)
+
+
+def _text(h: dict, key: str, longest: int = MAX_NAME) -> str:
+    v = h.get(key)
+    if type(v) is not str or not 0 < len(v) <= longest:
+        raise ProtocolError(f"{key} {_short(v)}: expected a string of 1 to {longest} characters")
+    return v
+
+
+def _short(v) -> str:
+    text = repr(v)
+    return text if len(text) <= 40 else text[:37] + "..."
+
+
+def _skeleton_from_header(h: dict) -> SkeletonMessage:
+    try:
+        return _skeleton_fields(h)
+    except ProtocolError as e:
+        raise ProtocolError(f"bad skeleton message: {e}") from None
+
+
+def _skeleton_fields(h: dict) -> SkeletonMessage:
+    stream = _text(h, "stream")
+    instance, skeleton_id = _int(h, "instance", 0, MAX_ID), _int(h, "skeleton_id", 0, MAX_ID)
+    fps = h.get("fps")
+    if not isinstance(fps, (int, float)) or isinstance(fps, bool):
+        raise ProtocolError(f"fps {_short(fps)}: not a number")
+    problem = fps_problem(fps)
+    if problem:
+        raise ProtocolError(problem)
+    unit = _text(h, "unit", 32)
+    metres_per_unit = _number(h, "metres_per_unit", 1e-9, 1e9)
+    names, parents, offsets, end_site = (h.get(k) for k in ("names", "parents", "offsets", "end_site"))
+    if type(names) is not list or not 0 < len(names) <= MAX_JOINTS:
+        raise ProtocolError(f"names: expected a list of 1 to {MAX_JOINTS} joint names")
+    j = len(names)
+    if not all(type(n) is str and 0 < len(n) <= MAX_NAME for n in names) or len(set(names)) != j:
+        raise ProtocolError(f"names: expected {j} different strings of 1 to {MAX_NAME} characters")
+    if (
+        type(parents) is not list
+        or len(parents) != j
+        or parents[0] != -1
+        or not all(type(p) is int and 0 <= p < k for k, p in enumerate(parents[1:], 1))
+    ):
+        raise ProtocolError(f"parents: expected {j} indices, -1 first, then each before its joint")
+    if (
+        type(offsets) is not list
+        or len(offsets) != j
+        or not all(
+            type(row) is list
+            and len(row) == 3
+            and all(type(v) in (int, float) and -MAX_VALUE <= v <= MAX_VALUE for v in row)
+            for row in offsets
+        )
+    ):
+        raise ProtocolError(f"offsets: expected {j} rows of 3 numbers, each finite and within +-{MAX_VALUE:g}")
+    rest = np.array(offsets, dtype=np.float64)
+    if type(end_site) is not list or len(end_site) != j or not all(type(e) is bool for e in end_site):
+        raise ProtocolError(f"end_site: expected {j} booleans")
+    skeleton = Skeleton(
+        tuple(names), np.array(parents, dtype=np.intp), rest, tuple(() for _ in names), np.array(end_site, dtype=bool)
+    )
+    return SkeletonMessage(stream, instance, skeleton_id, float(fps), unit, metres_per_unit, skeleton)
+
+
+def _frame_fields(h: dict) -> tuple[str, int, int, float, int, int]:
+    """(stream, instance, seq, time, skeleton_id, joints) of a frame header."""
+    return (
+        _text(h, "stream"),
+        _int(h, "instance", 0, MAX_ID),
+        _int(h, "seq", 0, MAX_SEQ),
+        _number(h, "time", 0.0, 1e300),
+        _int(h, "skeleton_id", 0, MAX_ID),
+        _int(h, "joints", 1, MAX_JOINTS),
+    )
+
+
+def _refuse_constant(name: str):
+    raise ValueError(f"{name} is not a JSON number")
+
+
+_DECODE = json.JSONDecoder(parse_constant=_refuse_constant).decode
+
+
+def _header(part: bytes, limit: int = MAX_SKELETON_HEADER) -> dict:
+    if len(part) > limit:
+        raise ProtocolError(f"header of {len(part)} bytes, over the limit of {limit}")
+    try:
+        h = _DECODE(bytes(part).decode())
+    except UnicodeDecodeError:
+        raise ProtocolError("header is not JSON (not UTF-8 text)") from None
+    except ValueError as e:  # JSONDecodeError, NaN or Infinity, an integer of over 4300 digits
+        raise ProtocolError(f"header is not JSON: {str(e)[:80]}") from None
+    except RecursionError:
+        raise ProtocolError("header is nested too deeply") from None
+    if type(h) is not dict:
+        raise ProtocolError("header is not a JSON object")
+    if h.get("v") != PROTOCOL_VERSION or type(h.get("v")) is not int:
+        raise ProtocolError(f"protocol version {_short(h.get('v'))}, expected {PROTOCOL_VERSION}")
+    return h
+
+
+_BAD_POSITIONS = f"positions contain nan or inf, or values beyond +-{MAX_VALUE:g}"
+
+
+def _positions(payload: bytes, joints: int) -> NDArray[np.float32]:
+    if len(payload) != 12 * joints:
+        raise ProtocolError(f"payload of {len(payload)} bytes, expected {12 * joints} for {joints} joints")
+    p = np.frombuffer(payload, dtype=_F32).reshape(joints, 3)
+    if not within_bounds(p[None])[0]:
+        raise ProtocolError(_BAD_POSITIONS)
+    return p

@@ -1,0 +1,174 @@
+"""The wire protocol over ZeroMQ: multipart ``[topic, JSON header, payload]`` messages, pure
+encode and decode (no sockets).
+
+====================== ======================================== =====================
+topic                  header (UTF-8 JSON object)               payload
+====================== ======================================== =====================
+mocap.skeleton.<s>     v, type, stream, instance, skeleton_id,  none
+                       fps, unit, metres_per_unit, names,
+                       parents, offsets, end_site
+mocap.frame.<s>        v, type, stream, instance, seq, time,    float32 little-endian
+                       fps, skeleton_id, joints                 positions (J, 3)
+mocap.end.<s>          v, type, stream, instance, seq           none
+====================== ======================================== =====================
+
+Topics are dot-separated so prefixes filter (``mocap.`` for all motion, ``mocap.frame.walk`` for
+one stream's frames). ``instance`` is a random 31-bit id drawn at every replay start; ``seq``
+counts frames from 0 within an instance; ``time`` is ``seq / fps`` seconds; ``skeleton_id`` is a
+31-bit hash of the skeleton message's content. A sender re-sends the skeleton at least once a
+second, so a late subscriber syncs within a second. Nothing is pickled: JSON and raw float32 only.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from replay.limits import within_bounds
+from replay.wire.messages import (
+    _BAD_POSITIONS,
+    _DECODE,
+    _F32,
+    MAX_HEADER,
+    MAX_ID,
+    MAX_SEQ,
+    MAX_SKELETON_HEADER,
+    PROTOCOL_VERSION,
+    EndMessage,
+    FrameMessage,
+    ProtocolError,
+    SkeletonMessage,
+    _frame_fields,
+    _header,
+    _int,
+    _json,
+    _positions,
+    _short,
+    _skeleton_from_header,
+    _text,
+)
+
+__all__ = ["decode_zmq", "decode_zmq_many", "encode_end", "encode_frame", "encode_skeleton"]
+
+
+def encode_skeleton(header: dict) -> list[bytes]:
+    """ZeroMQ parts of a skeleton message from :func:`skeleton_header`."""
+    return [f"mocap.skeleton.{header['stream']}".encode(), _json(header)]
+
+
+def encode_frame(stream: str, instance: int, seq: int, fps: float, skeleton_id: int, positions: NDArray) -> list[bytes]:
+    """ZeroMQ parts of one frame; ``positions`` (J, 3) go out as float32."""
+    p = np.ascontiguousarray(positions, dtype=_F32)
+    header = {
+        "v": PROTOCOL_VERSION,
+        "type": "frame",
+        "stream": stream,
+        "instance": int(instance),
+        "seq": int(seq),
+        "time": seq / fps,
+        "fps": float(fps),
+        "skeleton_id": int(skeleton_id),
+        "joints": int(p.shape[0]),
+    }
+    return [f"mocap.frame.{stream}".encode(), _json(header), p.tobytes()]
+
+
+def encode_end(stream: str, instance: int, seq: int) -> list[bytes]:
+    """ZeroMQ parts of an end-of-stream message (``seq`` is the last frame's)."""
+    header = {"v": PROTOCOL_VERSION, "type": "end", "stream": stream, "instance": int(instance), "seq": int(seq)}
+    return [f"mocap.end.{stream}".encode(), _json(header)]
+
+
+_TOPIC_PREFIX = {"frame": b"mocap.frame.", "skeleton": b"mocap.skeleton.", "end": b"mocap.end."}
+
+
+def decode_zmq(parts: list[bytes]) -> SkeletonMessage | FrameMessage | EndMessage:
+    """Decode one ZeroMQ message; :class:`ProtocolError` says what is wrong."""
+    if not 2 <= len(parts) <= 3:
+        raise ProtocolError(f"{len(parts)} message part(s), expected a topic, a header and for frames a payload")
+    topic = bytes(parts[0])
+    kind_hint = topic[:15]
+    h = _header(parts[1], MAX_SKELETON_HEADER if kind_hint.startswith(b"mocap.skeleton.") else MAX_HEADER)
+    kind = h.get("type")
+    if type(kind) is not str or kind not in _TOPIC_PREFIX:
+        raise ProtocolError(f"unknown message type {_short(kind)}")
+    if not topic.startswith(_TOPIC_PREFIX[kind]):
+        raise ProtocolError(f"topic {topic[:60]!r} does not match message type {kind!r}")
+    if kind == "skeleton":
+        return _skeleton_from_header(h)
+    if kind == "end":
+        try:
+            return EndMessage(_text(h, "stream"), _int(h, "instance", 0, MAX_ID), _int(h, "seq", 0, MAX_SEQ))
+        except ProtocolError as e:
+            raise ProtocolError(f"bad end header: {e}") from None
+    if len(parts) != 3:
+        raise ProtocolError(f"frame has {len(parts)} parts, expected 3")
+    try:
+        stream, instance, seq, time, skeleton_id, joints = _frame_fields(h)
+    except ProtocolError as e:
+        raise ProtocolError(f"bad frame header: {e}") from None
+    return FrameMessage(stream, instance, seq, time, skeleton_id, _positions(parts[2], joints))
+
+
+def decode_zmq_many(messages: list[list[bytes]]) -> list:
+    """Decode many ZeroMQ messages; each result is a message or the :class:`ProtocolError`
+    that message raised. Runs of frames are decoded together: one JSON parse for
+    all their headers and one buffer for all their positions, which takes a
+    frame from about 10 µs to 2 µs here; anything unusual in a run sends it
+    back through :func:`decode_zmq`, which names the problem."""
+    out: list = [None] * len(messages)
+    run: list[int] = []
+
+    def one(i: int) -> None:
+        try:
+            out[i] = decode_zmq(messages[i])
+        except ProtocolError as e:
+            out[i] = e
+
+    def flush_run() -> None:
+        if len(run) < 2 or not _frames_together(messages, run, out):
+            for i in run:
+                one(i)
+        run.clear()
+
+    for i, parts in enumerate(messages):
+        if len(parts) == 3 and bytes(parts[0]).startswith(b"mocap.frame.") and len(parts[1]) <= MAX_HEADER:
+            run.append(i)
+        else:
+            flush_run()
+            one(i)
+    flush_run()
+    return out
+
+
+def _frames_together(messages: list, run: list[int], out: list) -> bool:
+    """Decode a run of frames at once; False (nothing written) if any of them is unusual."""
+    try:
+        headers = _DECODE("[" + ",".join(bytes(messages[i][1]).decode() for i in run) + "]")
+    except (UnicodeDecodeError, ValueError, RecursionError):
+        return False
+    if len(headers) != len(run):
+        return False
+    fields = []
+    for h in headers:
+        if type(h) is not dict or h.get("v") != PROTOCOL_VERSION or h.get("type") != "frame":
+            return False
+        try:
+            fields.append(_frame_fields(h))
+        except ProtocolError:
+            return False
+    joints = fields[0][5]
+    if any(f[5] != joints for f in fields):
+        return False
+    payload = b"".join(bytes(messages[i][2]) for i in run)
+    if len(payload) != 12 * joints * len(run) or any(len(messages[i][2]) != 12 * joints for i in run):
+        return False
+    positions = np.frombuffer(payload, dtype=_F32).reshape(len(run), joints, 3)
+    ok = within_bounds(positions)
+    for k, (i, (stream, instance, seq, time, skeleton_id, _)) in enumerate(zip(run, fields)):
+        out[i] = (
+            FrameMessage(stream, instance, seq, time, skeleton_id, positions[k])
+            if ok[k]
+            else ProtocolError(_BAD_POSITIONS)
+        )
+    return True
