@@ -67,11 +67,14 @@ def stream_keys(motion: Motion, selector: str = "error", config=None, commit_rul
     default the defaults), ``selector`` and, if given, the error selector's ``commit_rule``."""
     from stream.live.events import KeyframeEvent
     from stream.live.processor import KeyframeProcessor, ProcessorConfig
+    from stream.live.selector import ErrorParams
 
     # candidates do not change the committed keys
-    config = replace(config or ProcessorConfig(), selector=selector, candidates=False)
+    config = replace(config or ProcessorConfig(), candidates=False).with_selector(selector)
     if commit_rule is not None:
-        config = replace(config, commit_rule=commit_rule)
+        params = config.selector_params
+        assert isinstance(params, ErrorParams), "a commit rule is the error selector's"
+        config = config.with_selector(selector, replace(params, commit_rule=commit_rule))
     proc = KeyframeProcessor(motion.skeleton, motion.fps, config=config)
     events = proc.learn_many(motion.positions) + proc.flush()
     return np.unique(np.array([e.seq for e in events if isinstance(e, KeyframeEvent)], dtype=np.intp))

@@ -11,7 +11,7 @@ from replay import load_motion
 from stream import KeyframeProcessor, ProcessorConfig
 from stream.live.candidates import CANDIDATE, CONFIRM, RETRACT, CandidateTracker
 from stream.live.keyer import COMMIT_RULES, Keyer
-from stream.live.selector import key_price
+from stream.live.selector import ErrorParams, ThesisParams, key_price
 from stream.selection.selectors import optimal_path, total_squared_error, uniform
 
 
@@ -147,6 +147,24 @@ def test_processor_selectors(slash):
     assert total_squared_error(p, thesis) > 1.5**2 * optimal_path(p, len(thesis)).cost[len(thesis)]
     with pytest.raises(ValueError, match="unknown selector"):
         ProcessorConfig(selector="best")
+
+
+def test_each_selector_owns_its_parameters():
+    error = ProcessorConfig(params=ErrorParams(key_error=0.02))
+    assert error.selector_params == ErrorParams(key_error=0.02)
+    assert ProcessorConfig(selector="thesis").selector_params == ThesisParams()
+    with pytest.raises(ValueError, match="the thesis selector takes ThesisParams, not ErrorParams"):
+        ProcessorConfig(selector="thesis", params=ErrorParams())
+    # another selector gets its own defaults; the same one keeps what it was given
+    assert error.with_selector("thesis").selector_params == ThesisParams()
+    assert error.with_selector("thesis").with_selector("error").params is None
+    assert error.with_selector("error").selector_params.key_error == 0.02
+    with pytest.raises(ValueError, match="unknown commit rule 'late'"):
+        ErrorParams(commit_rule="late")
+    with pytest.raises(ValueError, match="max_span must be longer than max_latency"):
+        ProcessorConfig(max_latency=5.0)
+    with pytest.raises(ValueError, match="persist must be positive"):
+        ThesisParams(persist=0)
 
 
 @needs_shared

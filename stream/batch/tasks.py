@@ -81,8 +81,10 @@ def evaluate_clip(path: str, settings: dict[str, Any]) -> dict[str, Any]:
         from stream.evaluation.evaluate import evaluate_file
         from stream.evaluation.results import ClipFailure
         from stream.live.config import ProcessorConfig
+        from stream.live.selector import ErrorParams
 
-        config = ProcessorConfig(max_latency=settings["max_latency"], key_error=settings["key_error"])
+        params = ErrorParams(key_error=settings["key_error"])
+        config = ProcessorConfig(max_latency=settings["max_latency"], params=params)
         result = evaluate_file(
             path,
             settings["k"],

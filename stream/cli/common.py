@@ -13,6 +13,7 @@ from replay import Motion, load_motion
 from replay.formats.asfamc import AMC_DEFAULT_FPS
 from replay.limits import MAX_FPS, MIN_FPS
 from stream.live.config import ProcessorConfig
+from stream.live.selector import ErrorParams, SelectorParams, ThesisParams
 
 __all__ = [
     "DEFAULTS",
@@ -46,8 +47,11 @@ __all__ = [
     "zmq_endpoint",
 ]
 
-#: The live processor's defaults, which the flags show and use (one place: ProcessorConfig).
+#: The live processor's defaults, which the flags show and use (one place: ProcessorConfig and
+#: each selector's parameters).
 DEFAULTS = ProcessorConfig()
+ERROR_DEFAULTS = ErrorParams()
+THESIS_DEFAULTS = ThesisParams()
 
 
 class UsageError(Exception):
@@ -161,8 +165,8 @@ def method_name(text: str) -> str:
 HELP = {
     "max-latency": "keyframe events at most S seconds after their frame, in whole frames "
     f"(default {DEFAULTS.max_latency:g})",
-    "key-error": f"the error selector's price of a key, a fraction of body height (default {DEFAULTS.key_error:g}; "
-    "larger: fewer keys)",
+    "key-error": "the error selector's price of a key, a fraction of body height "
+    f"(default {ERROR_DEFAULTS.key_error:g}; larger: fewer keys)",
     "seed": "the K-means seed (default 0)",
     "asf": "the skeleton of .amc trials (default: the one .asf in a trial's folder)",
     "fps": f"the frame rate of .amc trials, which carry none (default {AMC_DEFAULT_FPS:g}); for a BVH, instead of "
@@ -179,7 +183,7 @@ def add_latency_args(p: argparse.ArgumentParser, help_max_latency: str | None = 
         metavar="S",
         help=HELP["max-latency"] if help_max_latency is None else help_max_latency,
     )
-    p.add_argument("--key-error", type=POSITIVE, default=DEFAULTS.key_error, metavar="F", help=HELP["key-error"])
+    p.add_argument("--key-error", type=POSITIVE, default=ERROR_DEFAULTS.key_error, metavar="F", help=HELP["key-error"])
 
 
 def add_seed_arg(p: argparse.ArgumentParser, shown: bool = True) -> None:
@@ -214,25 +218,28 @@ def key_count(args: argparse.Namespace, n_frames: int, where: str) -> int:
 
 
 def processor_config(args: argparse.Namespace):
-    if args.max_latency >= ProcessorConfig.max_span:
+    if args.max_latency >= ErrorParams.max_span:
         raise UsageError(
-            f"--max-latency must be under {ProcessorConfig.max_span:g} s (the longest interval between "
+            f"--max-latency must be under {ErrorParams.max_span:g} s (the longest interval between "
             f"keys), not {args.max_latency:g}"
         )
     clusters = args.clusters
     if getattr(args, "k_clusters", None) is not None:  # -k elsewhere counts keyframes: here it was the clusters
         note_once(f"-k {args.k_clusters} is --clusters {args.k_clusters} here (K-means clusters, not keyframes)")
         clusters = args.k_clusters
-    # every other limit is the flags' own type
+    # the chosen selector's own flags; every other limit is the flags' own type
+    params: SelectorParams = (
+        ThesisParams(persist=args.persist)
+        if args.selector == "thesis"
+        else ErrorParams(key_error=args.key_error, commit_rule=args.commit)
+    )
     return ProcessorConfig(
         k=clusters,
         refit=args.refit,
         max_latency=args.max_latency,
-        persist=args.persist,
         seed=args.seed,
         selector=args.selector,
-        key_error=args.key_error,
-        commit_rule=args.commit,
+        params=params,
         candidates=args.candidates,
         candidate_delay=args.candidate_delay,
     )
@@ -248,7 +255,7 @@ def add_selector_args(p: argparse.ArgumentParser) -> None:
         help="which frames become keyframes: 'error' (least reconstruction error, the default) or "
         "'thesis' (per cluster run, where the motion turns most)",
     )
-    p.add_argument("--key-error", type=POSITIVE, default=DEFAULTS.key_error, metavar="F", help=HELP["key-error"])
+    p.add_argument("--key-error", type=POSITIVE, default=ERROR_DEFAULTS.key_error, metavar="F", help=HELP["key-error"])
     add_commit_arg(p)
 
 
@@ -258,7 +265,7 @@ def add_commit_arg(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--commit",
         choices=COMMIT_RULES,
-        default=DEFAULTS.commit_rule,
+        default=ERROR_DEFAULTS.commit_rule,
         help="the error selector's rule for which expected key to commit at its deadline: 'open' (the default: "
         "a path is charged for the time since its last key) or 'newest' (the earlier rule: the best path with a "
         "key at the newest frame)",
@@ -293,9 +300,9 @@ def add_processor_args(p: argparse.ArgumentParser, shown: bool = True) -> None:
     p.add_argument(
         "--persist",
         type=POSITIVE_INT,
-        default=DEFAULTS.persist,
+        default=THESIS_DEFAULTS.persist,
         metavar="N",
-        help=say(f"frames a cluster change must hold (default {DEFAULTS.persist})"),
+        help=say(f"frames a cluster change must hold (default {THESIS_DEFAULTS.persist})"),
     )
     add_seed_arg(p, shown)
     p.add_argument(

@@ -18,7 +18,7 @@ from stream.cli.common import (
     add_latency_args,
     method_name,
 )
-from stream.live.config import ProcessorConfig
+from stream.live.selector import ErrorParams
 
 __all__ = ["add_parser", "run"]
 
@@ -110,8 +110,8 @@ def run(args: argparse.Namespace) -> int:
         except ImportError:
             raise UsageError("--plot needs matplotlib: pip install 'kfm[plot]' (make eval installs it)") from None
     for bound in [args.max_latency, *(args.latencies or ())]:
-        if bound >= ProcessorConfig.max_span:
-            raise UsageError(f"--max-latency must be under {ProcessorConfig.max_span:g} s, not {bound:g}")
+        if bound >= ErrorParams.max_span:
+            raise UsageError(f"--max-latency must be under {ErrorParams.max_span:g} s, not {bound:g}")
     settings = {
         "k": args.k,
         "ratio": args.ratio,

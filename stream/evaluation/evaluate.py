@@ -50,7 +50,7 @@ from stream.evaluation.results import (
     number,
 )
 from stream.live.config import ProcessorConfig
-from stream.live.selector import LatencyError
+from stream.live.selector import ErrorParams, LatencyError
 from stream.methods import REGISTRY, get, stream_keys
 from stream.selection.selectors import optimal_path, uniform
 
@@ -283,6 +283,8 @@ def evaluate_files(
     writes (:meth:`~stream.evaluation.results.Evaluation.to_json`).
     """
     config = stream_config or ProcessorConfig()
+    error_params = config.with_selector("error").selector_params
+    assert isinstance(error_params, ErrorParams)
     methods, curve_ratios = tuple(methods), tuple(curve_ratios)
     clips: list[ClipResult] = []
     failed: list[ClipFailure] = []
@@ -304,7 +306,7 @@ def evaluate_files(
         methods=methods,
         k=None if ratio is not None else k,
         ratio=ratio,
-        stream_config={"max_latency": config.max_latency, "key_error": config.key_error},
+        stream_config={"max_latency": config.max_latency, "key_error": error_params.key_error},
         clips=tuple(clips),
         summary=summarize(clips) if clips else {},
         failed=tuple(failed),

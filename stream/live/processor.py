@@ -122,7 +122,8 @@ class KeyframeProcessor:
         self.lri = LRI(skeleton)
         d = self.lri.n_features
         self.refit_every, self.warmup, self.latency_frames = c.frames(self.fps)
-        ring_size = self.latency_frames + c.persist + self.refit_every + self.warmup + RING_SLACK
+        lookback = c.kind.lookback(c.selector_params)
+        ring_size = self.latency_frames + lookback + self.refit_every + self.warmup + RING_SLACK
         batch = max(self.warmup, self.refit_every)
         # the two buffers that grow with rate and joints: the rows since the last refit, the ring of frames
         self.memory_bytes = 8 * d * batch + FrameRing.bytes_for(ring_size, skeleton.n_joints)
@@ -200,8 +201,11 @@ class KeyframeProcessor:
             raise ValueError("frames must come in increasing seq order")
         arrival = np.full(n, self.clock()) if arrival is None else np.asarray(arrival, dtype=np.float64)
         if self.selector is None:
-            make = LIVE_SELECTORS[self.config.selector]
-            self.selector = make(self.skeleton, self.fps, self.config, self.latency_frames, positions[0])
+            c = self.config
+            delay = c.candidate_delay if c.candidates else None
+            self.selector = c.kind.for_stream(
+                self.skeleton, self.fps, c.selector_params, self.latency_frames, positions[0], delay
+            )
         self.last_seq = int(seq[-1])
         self.frames += n
         events: list[LiveEvent] = []

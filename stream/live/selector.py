@@ -20,37 +20,40 @@ frame's arrival. Two are registered in :data:`LIVE_SELECTORS`:
   :class:`~stream.live.segments.Segmenter` cuts the stream into runs of one
   cluster, and each run's frame with the lowest cosine score is its key.
 
-A new selector is a class with ``labelled``, ``push`` and ``flush`` and a factory
-registered here by name; the processor does not change.
+Each selector owns its parameters, a frozen value beside it (:class:`ErrorParams`: the price
+of a key, the longest span, the sampling rate, the commitment rule; :class:`ThesisParams`: the
+persistence), which :class:`~stream.live.config.ProcessorConfig` holds as ``params``. A new
+selector is a class with ``Params``, ``labelled``, ``least_latency``, ``for_stream``, ``push`` and
+``flush`` (:class:`SelectorKind`, :class:`LiveSelector`) registered here by name; the processor
+does not change.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import replace
-from typing import TYPE_CHECKING, Protocol
+from dataclasses import dataclass, replace
+from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
 
 from replay.skeleton import Skeleton, body_height
 from stream.live.candidates import CONFIRM, CandidateTracker, Verdict
-from stream.live.keyer import Keyer, KeyerOutput
+from stream.live.keyer import COMMIT_RULES, Keyer, KeyerOutput
 from stream.live.ring import FrameRing
 from stream.live.segments import Closed, Segmenter
-
-if TYPE_CHECKING:
-    from stream.live.config import ProcessorConfig
 
 __all__ = [
     "LIVE_SELECTORS",
     "Decision",
+    "ErrorParams",
     "ErrorSelector",
     "LatencyError",
     "LiveSelector",
+    "SelectorKind",
+    "SelectorParams",
+    "ThesisParams",
     "ThesisSelector",
     "key_price",
-    "least_latency",
 ]
 
 #: What a selector decides: a committed keyframe, or a candidate announced or retracted.
@@ -80,8 +83,77 @@ class LiveSelector(Protocol):
         ...
 
 
-#: (skeleton, fps, config, max latency in frames, the first frame's positions (J, 3)) -> a selector
-SelectorFactory = Callable[[Skeleton, float, "ProcessorConfig", int, NDArray], LiveSelector]
+@dataclass(frozen=True)
+class ErrorParams:
+    """The error selector's parameters. ``key_error``: the fraction of body height that prices a
+    key (a key must save the squared error of one second of every joint off by that much);
+    ``max_span``: the longest interval between two keys, in seconds (longer than any delay
+    bound); ``key_rate``: how many frames per second the keyer sees, as candidate keys and as
+    samples of the error (every fourth frame at 120 Hz, all at 30 Hz and below; its work falls
+    with the square of that stride); ``commit_rule``: which path's first key is committed
+    (:data:`~stream.live.keyer.COMMIT_RULES`: ``"open"``, the default, charges a path
+    ``open_rate`` keys per second since its last key; ``"newest"`` is the earlier rule)."""
+
+    key_error: float = 0.01
+    max_span: float = 4.0
+    key_rate: float = 30.0
+    commit_rule: str = "open"
+    open_rate: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not (self.key_error > 0 and self.key_rate > 0 and self.max_span > 0 and self.open_rate >= 0):
+            raise ValueError("key_error, key_rate and max_span must be positive and open_rate >= 0")
+        if self.commit_rule not in COMMIT_RULES:
+            raise ValueError(f"unknown commit rule {self.commit_rule!r}; expected one of {', '.join(COMMIT_RULES)}")
+
+    def check(self, max_latency: float) -> None:
+        """ValueError unless keys can be ``max_latency`` seconds late within a span."""
+        if not self.max_span > max_latency:
+            raise ValueError("max_span must be longer than max_latency")
+
+
+@dataclass(frozen=True)
+class ThesisParams:
+    """The thesis selector's parameters. ``persist``: frames a cluster change must hold."""
+
+    persist: int = 3
+
+    def __post_init__(self) -> None:
+        if self.persist < 1:
+            raise ValueError("persist must be positive")
+
+    def check(self, max_latency: float) -> None:
+        pass
+
+
+#: Any selector's parameters.
+SelectorParams = ErrorParams | ThesisParams
+
+
+class SelectorKind(Protocol):
+    """What the registry holds for a selector (its class): its parameters' type, whether it takes
+    labelled frames, the least delay bound it keeps, and how a stream's selector is made."""
+
+    @property
+    def Params(self) -> type[SelectorParams]: ...  # noqa: N802 (the class it names)
+
+    @property
+    def labelled(self) -> bool: ...
+
+    def least_latency(self, params, fps: float, clusters: int) -> int:
+        """The smallest delay bound, in frames, this selector keeps at ``fps`` with ``clusters``."""
+        ...
+
+    def lookback(self, params) -> int:
+        """Frames older than the delay bound that a decision may still read from the ring."""
+        ...
+
+    def for_stream(
+        self, skeleton: Skeleton, fps: float, params, latency_frames: int, first: NDArray, candidates: float | None
+    ) -> LiveSelector:
+        """The selector of one stream: ``first`` is its first frame's positions (J, 3),
+        ``candidates`` the delay before a provisional key is announced, in seconds (None: none)."""
+        ...
 
 
 def key_price(n_joints: int, key_error: float, height: float, fps: float, stride: int = 1) -> float:
@@ -90,19 +162,11 @@ def key_price(n_joints: int, key_error: float, height: float, fps: float, stride
     return n_joints * (key_error * height) ** 2 * fps / stride
 
 
-def least_latency(selector: str, fps: float, config: ProcessorConfig) -> int:
-    """The smallest delay bound, in frames, that ``selector`` keeps at ``fps``: the error
-    selector commits a key one frame after it at the earliest; the thesis rule needs its
-    label change to persist and the first model fitted in time."""
-    if selector == "thesis":
-        return max(config.persist + 1, max(config.k, 2) - 1)
-    return 1
-
-
 class ErrorSelector:
     """Keys of least reconstruction error (:class:`~stream.live.keyer.Keyer`) on the joints
     that are not end sites, sampled every ``stride``-th frame, fed as frames arrive."""
 
+    Params = ErrorParams
     labelled = False
 
     def __init__(
@@ -125,8 +189,23 @@ class ErrorSelector:
         self._pushed = -1  # the last sample handed to the keyer
 
     @classmethod
+    def least_latency(cls, params: ErrorParams, fps: float, clusters: int) -> int:
+        """A key is committed one frame after it at the earliest."""
+        return 1
+
+    @classmethod
+    def lookback(cls, params: ErrorParams) -> int:
+        return 0
+
+    @classmethod
     def for_stream(
-        cls, skeleton: Skeleton, fps: float, config: ProcessorConfig, latency_frames: int, first: NDArray
+        cls,
+        skeleton: Skeleton,
+        fps: float,
+        params: ErrorParams,
+        latency_frames: int,
+        first: NDArray,
+        candidates: float | None = None,
     ) -> ErrorSelector:
         """Prices a key from the body height in the first frame (J, 3)."""
         joints = np.flatnonzero(~skeleton.end_site)
@@ -134,17 +213,17 @@ class ErrorSelector:
         # the keyer sees every stride-th frame (its candidates and the samples of its error, which
         # at 120 Hz is the same as every frame's to a few per cent), so a key is priced for those;
         # a bound shorter than the stride samples more densely, so that a key can be decided in time
-        stride = min(max(int(round(fps / config.key_rate)), 1), latency_frames)
+        stride = min(max(int(round(fps / params.key_rate)), 1), latency_frames)
         if latency_frames < 4 * stride:  # a short bound: sample so that a key can wait the whole of it
             stride = max(s for s in range(1, stride + 1) if latency_frames % s == 0)
         # a key is committed at the sample that reaches its deadline, so at most latency_frames after it
         commit = (latency_frames // stride) * stride
-        span = max(int(round(config.max_span * fps)), commit + 1)
-        price = key_price(len(joints), config.key_error, height, fps, stride)
+        span = max(int(round(params.max_span * fps)), commit + 1)
+        price = key_price(len(joints), params.key_error, height, fps, stride)
         # candidates: announced once on the chosen path for candidate_delay; a moving key is
         # followed for up to two samples per step
-        candidates = (min(int(config.candidate_delay * fps + 1e-9), commit), 2 * stride) if config.candidates else None
-        return cls(joints, price, commit, span, stride, config.open_rate * price / fps, config.commit_rule, candidates)
+        follow = None if candidates is None else (min(int(candidates * fps + 1e-9), commit), 2 * stride)
+        return cls(joints, price, commit, span, stride, params.open_rate * price / fps, params.commit_rule, follow)
 
     def new_keyer(self) -> Keyer:
         """A keyer with this selector's parameters, fed the sampled frames of :meth:`features`."""
@@ -195,6 +274,7 @@ class ThesisSelector:
     Its open segment's best frame changes with every frame, so it announces no provisional
     keys: with candidates on, each key is announced and confirmed as it is committed."""
 
+    Params = ThesisParams
     labelled = True
 
     def __init__(self, persist: int, latency_frames: int, candidates: bool = False) -> None:
@@ -203,10 +283,25 @@ class ThesisSelector:
         self.tracker = CandidateTracker(0, 0) if candidates else None
 
     @classmethod
+    def least_latency(cls, params: ThesisParams, fps: float, clusters: int) -> int:
+        """The label change must persist, and the first model be fitted in time."""
+        return max(params.persist + 1, max(clusters, 2) - 1)
+
+    @classmethod
+    def lookback(cls, params: ThesisParams) -> int:
+        return params.persist
+
+    @classmethod
     def for_stream(
-        cls, skeleton: Skeleton, fps: float, config: ProcessorConfig, latency_frames: int, first: NDArray
+        cls,
+        skeleton: Skeleton,
+        fps: float,
+        params: ThesisParams,
+        latency_frames: int,
+        first: NDArray,
+        candidates: float | None = None,
     ) -> ThesisSelector:
-        return cls(config.persist, latency_frames, config.candidates)
+        return cls(params.persist, latency_frames, candidates is not None)
 
     def push(
         self, seq: NDArray, labels: NDArray, scores: NDArray, ring: FrameRing, last: bool = False
@@ -231,7 +326,4 @@ class ThesisSelector:
 
 
 #: The live selectors by name (``ProcessorConfig.selector``).
-LIVE_SELECTORS: dict[str, SelectorFactory] = {
-    "error": ErrorSelector.for_stream,
-    "thesis": ThesisSelector.for_stream,
-}
+LIVE_SELECTORS: dict[str, SelectorKind] = {"error": ErrorSelector, "thesis": ThesisSelector}

@@ -109,12 +109,12 @@ def bench_keyer(repeat: int) -> bool:
     """The live error selector alone, fed the clip in one go and frame by frame."""
     from replay import read_bvh
     from stream import ProcessorConfig
-    from stream.live.selector import ErrorSelector
+    from stream.live.selector import ErrorParams, ErrorSelector
 
     m = read_bvh(CLIP)
     config = ProcessorConfig()
     _, _, latency_frames = config.frames(m.fps)
-    selector = ErrorSelector.for_stream(m.skeleton, m.fps, config, latency_frames, m.positions[0])
+    selector = ErrorSelector.for_stream(m.skeleton, m.fps, ErrorParams(), latency_frames, m.positions[0])
     seq = np.arange(m.n_frames)
     x = selector.features(m.positions)
     keep = np.isin(seq, selector.sampled(seq))
