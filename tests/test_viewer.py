@@ -65,7 +65,7 @@ def by_frame(batches, name) -> dict[int, object]:
 @pytest.mark.slow
 def test_demo_recording_holds_what_the_monitor_saw(demo):
     from stream.view.figures import GHOST, cluster_colour, fade
-    from stream.view.sink import GHOSTS, STRIP
+    from stream.view.layout import GHOSTS, STRIP
 
     path, run = demo
     events = [line.split() for line in run.stdout.splitlines()[1:]]

@@ -159,37 +159,72 @@ def _outcome(clip: Clip, doc: dict[str, Any]) -> ClipOutcome:
     return ClipOutcome(clip, result=doc["result"])
 
 
+def _local_cluster(jobs: int):
+    """A local dask cluster of ``jobs`` one-thread worker processes on 127.0.0.1, no dashboard."""
+    import dask
+    from distributed import LocalCluster
+
+    # dask's nanny sets MALLOC_TRIM_THRESHOLD_ in its workers, which turns off glibc's adaptive
+    # mmap threshold: every large temporary array is then mapped and unmapped, and the shared
+    # set's evaluation took 56 s on two workers instead of 43 s. The one-thread BLAS settings stay.
+    environ = dict(dask.config.get("distributed.nanny.pre-spawn-environ"))
+    environ.pop("MALLOC_TRIM_THRESHOLD_", None)
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": environ}):
+        return LocalCluster(
+            n_workers=jobs,
+            threads_per_worker=1,
+            processes=True,
+            host="127.0.0.1",
+            dashboard_address=None,
+            silence_logs=logging.ERROR,
+        )
+
+
+def _connect(scheduler: str):
+    """A client of the cluster at ``scheduler``; ValueError saying why when there is none there."""
+    from distributed import Client
+
+    _reachable(scheduler)
+    try:
+        return Client(scheduler, timeout=CONNECT_TIMEOUT)
+    except (OSError, TimeoutError) as e:
+        raise ValueError(f"--scheduler {scheduler}: cannot connect ({e})") from None
+
+
+def _submit_all(client, task, todo: list[Clip], settings, finish) -> None:
+    """Every clip as one task, the longest first; each outcome to ``finish`` as it completes."""
+    from distributed import as_completed
+
+    run = uuid.uuid4().hex[:8]
+    futures = {
+        client.submit(
+            task, os.fspath(clip.path), settings, key=f"kfm-{clip.name}-{run}", priority=clip.frames, pure=False
+        ): clip
+        for clip in todo
+    }
+    for future in as_completed(futures):
+        clip = futures[future]
+        if future.status == "error":
+            error = future.exception()
+            finish(ClipOutcome(clip, error=f"{clip.path}: {type(error).__name__}: {error}"))
+        else:
+            finish(_outcome(clip, future.result()))
+        future.release()
+
+
 def _run_on_dask(task, todo: list[Clip], settings, jobs: int, scheduler: str | None, finish) -> tuple[str, int]:
     """Submit every clip to a dask cluster (a local one of ``jobs`` processes, or ``scheduler``'s)
     and hand each outcome to ``finish`` as it completes; returns how the run was described."""
-    import dask
-    from distributed import Client, LocalCluster, as_completed
+    from distributed import Client
 
     cluster = None
     try:
         if scheduler is None:
-            # dask's nanny sets MALLOC_TRIM_THRESHOLD_ in its workers, which turns off glibc's adaptive
-            # mmap threshold: every large temporary array is then mapped and unmapped, and the shared
-            # set's evaluation took 56 s on two workers instead of 43 s. The one-thread BLAS settings stay.
-            environ = dict(dask.config.get("distributed.nanny.pre-spawn-environ"))
-            environ.pop("MALLOC_TRIM_THRESHOLD_", None)
-            with dask.config.set({"distributed.nanny.pre-spawn-environ": environ}):
-                cluster = LocalCluster(
-                    n_workers=min(jobs, len(todo)),
-                    threads_per_worker=1,
-                    processes=True,
-                    host="127.0.0.1",
-                    dashboard_address=None,
-                    silence_logs=logging.ERROR,
-                )
+            cluster = _local_cluster(min(jobs, len(todo)))
             client = Client(cluster)
             engine = f"a local cluster of {len(cluster.workers)} processes"
         else:
-            _reachable(scheduler)
-            try:
-                client = Client(scheduler, timeout=CONNECT_TIMEOUT)
-            except (OSError, TimeoutError) as e:
-                raise ValueError(f"--scheduler {scheduler}: cannot connect ({e})") from None
+            client = _connect(scheduler)
             engine = f"the dask cluster at {scheduler}"
         try:
             try:
@@ -197,26 +232,7 @@ def _run_on_dask(task, todo: list[Clip], settings, jobs: int, scheduler: str | N
             except TimeoutError:
                 raise ValueError(f"{engine}: no worker joined within {CONNECT_TIMEOUT:g} s") from None
             workers = len(client.scheduler_info(n_workers=-1)["workers"])
-            run = uuid.uuid4().hex[:8]
-            futures = {
-                client.submit(
-                    task,
-                    os.fspath(clip.path),
-                    settings,
-                    key=f"kfm-{clip.name}-{run}",
-                    priority=clip.frames,
-                    pure=False,
-                ): clip
-                for clip in todo
-            }
-            for future in as_completed(futures):
-                clip = futures[future]
-                if future.status == "error":
-                    error = future.exception()
-                    finish(ClipOutcome(clip, error=f"{clip.path}: {type(error).__name__}: {error}"))
-                else:
-                    finish(_outcome(clip, future.result()))
-                future.release()
+            _submit_all(client, task, todo, settings, finish)
         finally:
             client.close()
     finally:

@@ -107,6 +107,61 @@ def _measure(motion: Motion, keys: NDArray, joints: NDArray, root: int, optimal_
     )
 
 
+def _key_count(frames: int, k: int | None, ratio: float | None) -> int:
+    """The keys ``k`` or ``ratio`` of ``frames`` ask for (at least 2); ValueError when k does not fit."""
+    if ratio is not None:
+        return int(min(frames, max(2, round(ratio * frames))))
+    if k is None:
+        raise ValueError("give k or ratio")
+    if not 1 <= k <= frames:
+        raise ValueError(f"-k {k} is more than its {frames} frames" if k > frames else f"k must be at least 1, not {k}")
+    return int(k)
+
+
+class _Against:
+    """One clip measured against its exact optimum: the optimal path to the largest key count
+    asked (one table for every count), and each method's result at a count."""
+
+    def __init__(self, motion: Motion, counts: set[int], on_method: Callable[[str], None] | None) -> None:
+        self.motion, self.on_method = motion, on_method
+        self.joints = np.flatnonzero(~motion.skeleton.end_site)
+        self.root = body_root(motion.skeleton)
+        p = motion.positions[:, self.joints]
+        if on_method:
+            on_method("optimal")
+        self.path = optimal_path(p, max(counts))
+        self.opt_rmse = {c: math.sqrt(max(self.path.cost[c], 0.0) / p[:, :, 0].size) for c in counts}
+
+    def offline(self, method: str, k: int) -> MethodResult:
+        """An offline method (or the optimum) at ``k`` keys."""
+        if self.on_method:
+            self.on_method(method)
+        try:
+            sel = self.path.keys(k) if method == "optimal" else select(method, self.motion, k, self.joints)
+        except ValueError as e:  # e.g. K-means with fewer distinct poses than clusters
+            return MethodResult(keys=k, error=str(e))
+        return _measure(self.motion, sel, self.joints, self.root, self.opt_rmse[k])
+
+    def live(self, sel: NDArray | str) -> MethodResult:
+        """A live method's keys (or why it has none), beside the optimum and uniform sampling with as many."""
+        if isinstance(sel, str):
+            return MethodResult(keys=0, error=sel)
+        if not len(sel):  # a stream shorter than the processor's warm-up needs
+            return MethodResult(keys=0, error="the live processor emitted no keyframes")
+        m, kk = self.motion, len(sel)
+        r = _measure(m, sel, self.joints, self.root, self.opt_rmse[kk])
+        u = reconstruction_error(m.positions, uniform(m.positions, kk), m.height, self.joints).rmse
+        rmse = math.inf if r.rmse is None else r.rmse
+        return replace(
+            r,
+            live=True,
+            optimal_rmse=number(self.opt_rmse[kk]),
+            uniform_rmse=number(u),
+            ratio_to_uniform=number(rmse / u if u > 0 else math.inf),
+            keys_per_second=number(kk / max(m.duration, 1.0 / m.fps)),
+        )
+
+
 def evaluate_motion(
     motion: Motion,
     k: int | None = 5,
@@ -128,23 +183,12 @@ def evaluate_motion(
     T = motion.n_frames
     if T < 2:
         raise ValueError(f"{T} frame(s): nothing to select from")
+    k = _key_count(T, k, ratio)
+    # the live methods first (their key counts are theirs), at the bound and at each of the latencies
     joints = np.flatnonzero(~motion.skeleton.end_site)
-    root = body_root(motion.skeleton)
-    p = motion.positions[:, joints]
-
-    def count(r: float) -> int:
-        return int(min(T, max(2, round(r * T))))
-
-    if ratio is None:
-        if k is None:
-            raise ValueError("give k or ratio")
-        if not 1 <= k <= T:
-            raise ValueError(f"-k {k} is more than its {T} frames" if k > T else f"k must be at least 1, not {k}")
-    k = count(ratio) if ratio is not None else int(k)  # type: ignore[arg-type]
     live = [m for m in methods if m in STREAM_METHODS]
     runs = [(None, config)] + [(str(b), replace(config, max_latency=float(b))) for b in latencies]
-    keys: dict[tuple[str | None, str], NDArray] = {}
-    refused: dict[tuple[str | None, str], str] = {}
+    keys: dict[tuple[str | None, str], NDArray | str] = {}
     for bound, cfg in runs:
         for m in live:
             if on_method:
@@ -152,46 +196,16 @@ def evaluate_motion(
             try:
                 keys[bound, m] = select(m, motion, k, joints, cfg)
             except LatencyError as e:  # this clip's rate cannot keep the bound: the other methods go on
-                refused[bound, m] = str(e)
-    counts = {k, *(count(r) for r in curve_ratios), *(len(v) for v in keys.values())}
-    if on_method:
-        on_method("optimal")
-    path = optimal_path(p, max(counts))
-    opt_rmse = {c: math.sqrt(max(path.cost[c], 0.0) / p[:, :, 0].size) for c in counts}
-
-    def run(m: str, kk: int) -> MethodResult:
-        if on_method:
-            on_method(m)
-        try:
-            sel = path.keys(kk) if m == "optimal" else select(m, motion, kk, joints)
-        except ValueError as e:  # e.g. K-means with fewer distinct poses than clusters
-            return MethodResult(keys=kk, error=str(e))
-        return _measure(motion, sel, joints, root, opt_rmse[kk])
-
-    def live_result(at: tuple[str | None, str]) -> MethodResult:
-        if at in refused:
-            return MethodResult(keys=0, error=refused[at])
-        sel = keys[at]
-        if not len(sel):  # a stream shorter than the processor's warm-up needs
-            return MethodResult(keys=0, error="the live processor emitted no keyframes")
-        kk = len(sel)
-        r = _measure(motion, sel, joints, root, opt_rmse[kk])
-        u = reconstruction_error(motion.positions, uniform(motion.positions, kk), motion.height, joints).rmse
-        rmse = math.inf if r.rmse is None else r.rmse
-        return replace(
-            r,
-            live=True,
-            optimal_rmse=number(opt_rmse[kk]),
-            uniform_rmse=number(u),
-            ratio_to_uniform=number(rmse / u if u > 0 else math.inf),
-            keys_per_second=number(kk / max(motion.duration, 1.0 / motion.fps)),
-        )
-
-    results = {m: live_result((None, m)) if m in STREAM_METHODS else run(m, k) for m in methods}
+                keys[bound, m] = str(e)
+    counts = {k, *(_key_count(T, None, r) for r in curve_ratios)}
+    counts |= {len(v) for v in keys.values() if not isinstance(v, str)}
+    against = _Against(motion, counts, on_method)
+    results = {m: against.live(keys[None, m]) if m in STREAM_METHODS else against.offline(m, k) for m in methods}
     curve = {}
-    for ratio_ in curve_ratios:
-        kk = count(ratio_)
-        curve[str(ratio_)] = {m: (results[m] if kk == k else run(m, kk)) for m in methods if m not in STREAM_METHODS}
+    for r in curve_ratios:
+        kk = _key_count(T, None, r)
+        offline = [m for m in methods if m not in STREAM_METHODS]
+        curve[str(r)] = {m: (results[m] if kk == k else against.offline(m, kk)) for m in offline}
     return ClipResult(
         file=file,
         frames=T,
@@ -202,7 +216,7 @@ def evaluate_motion(
         k=k,
         methods=results,
         curve=curve,
-        latency={str(bound): {m: live_result((bound, m)) for m in live} for bound, _ in runs[1:]},
+        latency={str(bound): {m: against.live(keys[bound, m]) for m in live} for bound, _ in runs[1:]},
     )
 
 

@@ -25,7 +25,7 @@ import numpy as np
 from replay.skeleton import Motion
 from stream.selection.clustering import Keyframes
 from stream.view.figures import LIVE, bone_pairs, bones, ground_point, height_of, strip_layout
-from stream.view.sink import segments, strip_figure
+from stream.view.layout import segments, strip_figure
 
 __all__ = ["COLOURS", "log_comparison"]
 

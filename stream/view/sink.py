@@ -46,14 +46,13 @@ from __future__ import annotations
 import time
 from collections import deque
 from dataclasses import dataclass, field
-from typing import Any, NamedTuple
+from typing import NamedTuple
 
 import numpy as np
 
 from stream.live.events import CandidateEvent, KeyframeEvent, LiveEvent, RetractEvent
 from stream.view.figures import (
     GHOST,
-    LIVE,
     bone_pairs,
     bones,
     cluster_colour,
@@ -63,141 +62,26 @@ from stream.view.figures import (
     height_of,
     strip_layout,
 )
+from stream.view.layout import (
+    GHOST_BONE,
+    GHOSTS,
+    KEY_BONE,
+    PATH_SECONDS,
+    RECENT,
+    STRIP,
+    STRIP_SPACING,
+    TRAIL,
+    blueprint,
+    log_styles,
+    segments,
+    strip_figure,
+)
 
-__all__ = ["GHOSTS", "STRIP", "RerunSink", "blueprint", "cluster_colours", "segments", "strip_figure"]
+__all__ = ["FLUSH_HZ", "RerunSink"]
 
-TRAIL = 24  # frames in the pose-space trail
 FLUSH_HZ = 30.0  # buffered frames go out at most this often (every frame is logged; snapshots decimate)
-RECENT = 600  # frames of pose space shown at a time (5 s at 120 Hz)
-GHOSTS = 4  # keyframe ghosts in the performer view: the current key and three fading
-STRIP = 8  # key poses in the film strip
-STRIP_SPACING = 1.1  # between them, in body heights
-SERIES_SECONDS = 10.0  # of the time series shown
-PATH_SECONDS = 10.0  # of floor path behind the performer
-
-
 #: Cluster colours as Rerun packs them (0xRRGGBBAA), indexed by cluster id.
 _CLUSTER_RGBA = np.array([(r << 24) | (g << 16) | (b << 8) | 255 for r, g, b in cluster_colours()], dtype=np.uint32)
-#: Bone and joint radii, in metres.
-LIVE_BONE, LIVE_JOINT, GHOST_BONE, KEY_BONE, STRIP_BONE = 0.022, 0.03, 0.01, 0.018, 0.016
-
-
-def _stream_layout(stream: str, height: float, fps: float):
-    """One stream's tab: the performer and the film strip under it; pose space, the time series and
-    the log beside them. ``height``: the performer's, in metres, to place the cameras; ``fps``: the
-    stream's rate, for the series' window of the last ``SERIES_SECONDS`` on either timeline."""
-    import rerun.blueprint as rrb
-
-    h = height
-    window = [
-        rrb.VisibleTimeRange(
-            "stream_time",
-            start=rrb.TimeRangeBoundary.cursor_relative(seconds=-SERIES_SECONDS),
-            end=rrb.TimeRangeBoundary.cursor_relative(),
-        ),
-        rrb.VisibleTimeRange(
-            "frame",
-            start=rrb.TimeRangeBoundary.cursor_relative(seq=-int(SERIES_SECONDS * fps)),
-            end=rrb.TimeRangeBoundary.cursor_relative(),
-        ),
-    ]
-
-    def plot(name: str, *entities: str):
-        return rrb.TimeSeriesView(
-            name=name,
-            origin=f"/{stream}/series",
-            contents=[f"/{stream}/series/{e}" for e in entities],
-            time_ranges=window,
-        )
-
-    performer = rrb.Spatial3DView(
-        name="performer",
-        origin=f"/{stream}/performer",  # the root's ground point: the camera follows the performer
-        contents=[f"/{stream}/performer/**", f"/{stream}/ghosts/**", f"/{stream}/candidates/**", f"/{stream}/world/**"],
-        eye_controls=rrb.EyeControls3D(
-            position=(1.0 * h, 0.75 * h, 1.8 * h), look_target=(0.0, 0.5 * h, 0.0), eye_up=(0.0, 1.0, 0.0)
-        ),
-    )
-    middle = STRIP_SPACING * h * (STRIP - 1) / 2  # the strip's centre
-    strip = rrb.Spatial3DView(
-        name="keyframe strip",
-        origin=f"/{stream}/strip",
-        line_grid=False,
-        eye_controls=rrb.EyeControls3D(
-            position=(middle, 0.55 * h, 1.9 * h), look_target=(middle, 0.45 * h, 0.0), eye_up=(0.0, 1.0, 0.0)
-        ),
-    )
-    # one plot per unit, so that no signal is a flat line beside another's scale
-    series = rrb.Vertical(
-        plot(
-            "selection: cosine score, keys (dots) and candidates (crosses)",
-            "score",
-            "keyframe",
-            "candidate",
-            "retracted",
-        ),
-        plot("cluster", "cluster"),
-        plot("motion energy, m/s", "motion_energy"),
-        rrb.Horizontal(
-            plot("latency, ms", "latency_ms"),
-            plot("candidate after its frame, ms", "candidate_ms"),
-            plot("retracts per key", "retracts_per_key"),
-            plot("rate, frames/s", "frames_per_s"),
-            plot("PCA dims", "pca_dims"),
-            name="health",
-        ),
-        name="time series",
-    )
-    return rrb.Horizontal(
-        rrb.Vertical(performer, strip, row_shares=[3, 1]),
-        rrb.Vertical(
-            rrb.Spatial3DView(name="pose space", origin=f"/{stream}/pose_space"),
-            series,
-            rrb.TextLogView(name="keyframes", origin=f"/{stream}/log"),
-            row_shares=[2, 3, 1],
-        ),
-        column_shares=[3, 2],
-        name=stream,
-    )
-
-
-def blueprint(streams: list[str], heights: dict[str, float] | None = None, rates: dict[str, float] | None = None):
-    """The layout: a tab per stream, each the same (:func:`_stream_layout`); the newest tab active.
-    ``heights``: each performer's height in metres (default 1.7), to place the cameras; ``rates``:
-    each stream's frames per second (default 120)."""
-    import rerun.blueprint as rrb
-
-    heights, rates = heights or {}, rates or {}
-    tabs = [_stream_layout(s, heights.get(s, 1.7), rates.get(s, 120.0)) for s in streams or ["mocap"]]
-    return rrb.Blueprint(rrb.Tabs(*tabs, active_tab=len(tabs) - 1), collapse_panels=True)
-
-
-def segments(strips: np.ndarray) -> Any:
-    """Line strips of two points each, (N, 2, 3), as the Arrow array of Rerun's LineStrip3D component
-    (what ``LineStrips3D(strips=...)`` takes), built from the arrays: rerun's own conversion loops
-    over the strips in Python."""
-    import pyarrow as pa
-    from rerun.components import LineStrip3DBatch
-    from rerun.encodings import Vec3DBatch
-
-    n = len(strips)
-    points = Vec3DBatch(np.ascontiguousarray(strips, dtype=np.float32).reshape(-1, 3)).as_arrow_array()
-    offsets = pa.array(np.arange(0, 2 * n + 1, 2, dtype=np.int32))
-    return pa.ListArray.from_arrays(offsets, points, type=LineStrip3DBatch._ARROW_DATATYPE)
-
-
-def strip_figure(rr, poses: np.ndarray, pairs: np.ndarray, colours: list, labels: list[str], height: float):
-    """A film strip as two archetypes: the bones of ``poses`` (m, J, 3), laid out already
-    (:func:`~stream.view.figures.strip_layout`), each pose in its colour, and a label under each.
-    ``height``: the performer's, in metres."""
-    lines = rr.LineStrips3D(
-        segments(bones(poses, pairs).reshape(-1, 2, 3)),
-        colors=np.repeat(colours, len(pairs), axis=0),
-        radii=STRIP_BONE,
-    )
-    feet = np.zeros((len(poses), 3))
-    feet[:, 0], feet[:, 1] = poses[:, 0, 0], -0.08 * height
-    return lines, rr.Points3D(feet, radii=0.01, colors=colours, labels=labels, show_labels=True)
 
 
 class _Frames(NamedTuple):
@@ -271,56 +155,7 @@ class RerunSink:
         self.rec.send_blueprint(blueprint(list(heights), heights, {s: self.streams[s].fps for s in heights}))
 
     def skeleton(self, stream: str, skeleton, fps: float, metres_per_unit: float) -> None:
-        rr, rec = self.rr, self.rec
-        rec.log(f"{stream}", rr.ViewCoordinates.RIGHT_HAND_Y_UP, static=True)
-        rec.log(
-            f"{stream}/performer/skeleton",
-            rr.AnnotationContext(
-                [
-                    rr.ClassDescription(
-                        info=rr.AnnotationInfo(id=0, label=stream, color=LIVE),
-                        keypoint_annotations=[rr.AnnotationInfo(id=j, label=n) for j, n in enumerate(skeleton.names)],
-                    )
-                ]
-            ),
-            static=True,
-        )
-        rec.log(
-            f"{stream}/performer/skeleton", rr.Points3D.from_fields(radii=[LIVE_JOINT], show_labels=False), static=True
-        )
-        rec.log(f"{stream}/performer/bones", rr.LineStrips3D.from_fields(radii=[LIVE_BONE], colors=[LIVE]), static=True)
-        rec.log(
-            f"{stream}/world/path", rr.LineStrips3D.from_fields(radii=[0.008], colors=[(90, 110, 150)]), static=True
-        )
-        rec.log(
-            f"{stream}/pose_space",
-            rr.AnnotationContext(
-                [rr.AnnotationInfo(id=i, label=f"cluster {i}", color=c) for i, c in enumerate(self.colours)]
-            ),
-            static=True,
-        )
-        for name, colour in (
-            ("score", (80, 160, 255)),
-            ("motion_energy", (120, 220, 120)),
-            ("pca_dims", (200, 200, 80)),
-            ("latency_ms", (255, 120, 80)),
-            ("frames_per_s", (160, 160, 160)),
-            ("candidate_ms", (255, 190, 90)),
-            ("retracts_per_key", (200, 120, 200)),
-        ):
-            rec.log(f"{stream}/series/{name}", rr.SeriesLines(colors=[colour], names=[name]), static=True)
-        rec.log(f"{stream}/series/keyframe", rr.SeriesPoints(names=["keyframe"], marker_sizes=[6.0]), static=True)
-        rec.log(
-            f"{stream}/series/candidate",
-            rr.SeriesPoints(names=["candidate"], markers=["cross"], marker_sizes=[7.0]),
-            static=True,
-        )
-        rec.log(
-            f"{stream}/series/retracted",
-            rr.SeriesPoints(names=["retracted"], markers=["cross"], marker_sizes=[7.0], colors=[GHOST]),
-            static=True,
-        )
-        rec.log(f"{stream}/series/cluster", rr.SeriesPoints(names=["cluster"], marker_sizes=[2.5]), static=True)
+        log_styles(self.rr, self.rec, stream, skeleton.names, self.colours)
         height = None
         if stream in self.streams:  # a new instance or skeleton: same tab
             self._flush(stream)
@@ -372,94 +207,115 @@ class RerunSink:
         self.rec.set_time("stream_time", duration=float(seq / fps))
 
     def _flush(self, stream: str) -> None:
-        rr, rec = self.rr, self.rec
         st = self.streams[stream]
-        fps = st.fps
         if st.frames:
-            seq = np.concatenate([b.seq for b in st.frames])
-            positions = np.concatenate([b.positions for b in st.frames]) * np.float32(st.scale)  # metres
-            y3 = np.concatenate([b.y3 for b in st.frames])
-            labels = np.concatenate([b.labels for b in st.frames]).astype(int)
-            dims = np.concatenate([np.full(len(b.seq), b.pca_dims) for b in st.frames])
-            st.frames.clear()
-            st.buffered = 0
-            n, j = positions.shape[:2]
-            times = self._columns(seq, fps)
-            ground = ground_point(positions)
-            local = positions - ground[:, None].astype(np.float32)
-            rec.send_columns(f"{stream}/performer", indexes=times, columns=rr.Transform3D.columns(translation=ground))
-            rec.send_columns(
-                f"{stream}/performer/skeleton",
-                indexes=times,
-                columns=rr.Points3D.columns(
-                    positions=local.reshape(-1, 3),
-                    keypoint_ids=np.tile(np.arange(j), n),
-                    class_ids=np.zeros(n * j, dtype=np.uint16),
-                ).partition(np.full(n, j)),
-            )
-            b = len(st.pairs)
-            rec.send_columns(
-                f"{stream}/performer/bones",
-                indexes=times,
-                columns=rr.LineStrips3D.columns(strips=segments(bones(local, st.pairs).reshape(-1, 2, 3))).partition(
-                    np.full(n, b)
-                ),
-            )
-            # motion energy: mean joint speed in m/s, against the previous frame
-            prev = st.last_pos if st.last_pos is not None else positions[0]
-            step = np.diff(np.concatenate([prev[None], positions]), axis=0)
-            energy = np.linalg.norm(step, axis=2).mean(axis=1) * fps
-            st.last_pos = positions[-1]
-            for name, values in (("motion_energy", energy), ("pca_dims", dims)):
-                rec.send_columns(f"{stream}/series/{name}", indexes=times, columns=rr.Scalars.columns(scalars=values))
-            # the cluster lanes: each frame at its cluster id's height, in that cluster's colour
-            rec.send_columns(
-                f"{stream}/series/cluster",
-                indexes=times,
-                columns=[
-                    *rr.Scalars.columns(scalars=labels.astype(float)),
-                    *rr.SeriesPoints.columns(colors=_CLUSTER_RGBA[labels % len(_CLUSTER_RGBA)]),
-                ],
-            )
-            # snapshots: the pose space's recent frames and the current frame's trail, the floor path
-            st.recent_y = np.concatenate([st.recent_y, y3])[-RECENT:]
-            st.recent_label = np.concatenate([st.recent_label, labels])[-RECENT:]
-            st.path = np.concatenate([st.path, ground])[-max(2, int(PATH_SECONDS * fps)) :]
-            self._at(int(seq[-1]), fps)
-            rec.log(f"{stream}/pose_space/frames", rr.Points3D(st.recent_y, class_ids=st.recent_label, radii=0.05))
-            rec.log(f"{stream}/pose_space/trail", rr.LineStrips3D([st.recent_y[-TRAIL:]], colors=[(255, 255, 255)]))
-            rec.log(f"{stream}/world/path", rr.LineStrips3D.from_fields(strips=[st.path]))
-            if st.height is None:  # the stream's first frames: its tab, with the cameras placed for its size
-                st.height = height_of(positions[0])
-                self.send_blueprint()
+            self._flush_frames(stream, st)
         if st.timing:
-            seq = np.concatenate([b.seq for b in st.timing])
-            latency = np.concatenate([b.latency_ms for b in st.timing])
-            rate = np.concatenate([b.rate for b in st.timing])
-            st.timing.clear()
-            rec.send_columns(
-                f"{stream}/series/latency_ms",
-                indexes=self._columns(seq, fps),
-                columns=rr.Scalars.columns(scalars=latency),
-            )
-            ok = np.isfinite(rate)
-            if ok.any():
-                rec.send_columns(
-                    f"{stream}/series/frames_per_s",
-                    indexes=self._columns(seq[ok], fps),
-                    columns=rr.Scalars.columns(scalars=rate[ok]),
-                )
+            self._flush_timing(stream, st)
         if st.scores:
-            seq = np.concatenate([b.seq for b in st.scores])
-            scores = np.concatenate([b.scores for b in st.scores])
-            st.scores.clear()
-            ok = ~np.isnan(scores)
-            if ok.any():
-                rec.send_columns(
-                    f"{stream}/series/score",
-                    indexes=self._columns(seq[ok], fps),
-                    columns=rr.Scalars.columns(scalars=scores[ok]),
-                )
+            self._flush_scores(stream, st)
+
+    def _flush_frames(self, stream: str, st: _StreamView) -> None:
+        """The buffered frames: the performer and its bones in columns, the series they feed, then
+        the snapshots (pose space, the floor path); the stream's tab at its first frames."""
+        fps = st.fps
+        seq = np.concatenate([b.seq for b in st.frames])
+        positions = np.concatenate([b.positions for b in st.frames]) * np.float32(st.scale)  # metres
+        y3 = np.concatenate([b.y3 for b in st.frames])
+        labels = np.concatenate([b.labels for b in st.frames]).astype(int)
+        dims = np.concatenate([np.full(len(b.seq), b.pca_dims) for b in st.frames])
+        st.frames.clear()
+        st.buffered = 0
+        times = self._columns(seq, fps)
+        ground = ground_point(positions)
+        self._send_performer(stream, st, times, positions, ground)
+        self._send_frame_series(stream, st, times, positions, labels, dims)
+        # snapshots: the pose space's recent frames and the current frame's trail, the floor path
+        rr, rec = self.rr, self.rec
+        st.recent_y = np.concatenate([st.recent_y, y3])[-RECENT:]
+        st.recent_label = np.concatenate([st.recent_label, labels])[-RECENT:]
+        st.path = np.concatenate([st.path, ground])[-max(2, int(PATH_SECONDS * fps)) :]
+        self._at(int(seq[-1]), fps)
+        rec.log(f"{stream}/pose_space/frames", rr.Points3D(st.recent_y, class_ids=st.recent_label, radii=0.05))
+        rec.log(f"{stream}/pose_space/trail", rr.LineStrips3D([st.recent_y[-TRAIL:]], colors=[(255, 255, 255)]))
+        rec.log(f"{stream}/world/path", rr.LineStrips3D.from_fields(strips=[st.path]))
+        if st.height is None:  # the stream's first frames: its tab, with the cameras placed for its size
+            st.height = height_of(positions[0])
+            self.send_blueprint()
+
+    def _send_performer(
+        self, stream: str, st: _StreamView, times: list, positions: np.ndarray, ground: np.ndarray
+    ) -> None:
+        """Frames (n, J, 3) in metres: the ground point's transform, the joints and the bones relative to it."""
+        rr, rec = self.rr, self.rec
+        n, j = positions.shape[:2]
+        local = positions - ground[:, None].astype(np.float32)
+        rec.send_columns(f"{stream}/performer", indexes=times, columns=rr.Transform3D.columns(translation=ground))
+        rec.send_columns(
+            f"{stream}/performer/skeleton",
+            indexes=times,
+            columns=rr.Points3D.columns(
+                positions=local.reshape(-1, 3),
+                keypoint_ids=np.tile(np.arange(j), n),
+                class_ids=np.zeros(n * j, dtype=np.uint16),
+            ).partition(np.full(n, j)),
+        )
+        strips = segments(bones(local, st.pairs).reshape(-1, 2, 3))
+        rec.send_columns(
+            f"{stream}/performer/bones",
+            indexes=times,
+            columns=rr.LineStrips3D.columns(strips=strips).partition(np.full(n, len(st.pairs))),
+        )
+
+    def _send_frame_series(
+        self, stream: str, st: _StreamView, times: list, positions: np.ndarray, labels: np.ndarray, dims: np.ndarray
+    ) -> None:
+        """The per-frame series: motion energy, the PCA dimension, the cluster lanes."""
+        rr, rec = self.rr, self.rec
+        # motion energy: mean joint speed in m/s, against the previous frame
+        prev = st.last_pos if st.last_pos is not None else positions[0]
+        step = np.diff(np.concatenate([prev[None], positions]), axis=0)
+        energy = np.linalg.norm(step, axis=2).mean(axis=1) * st.fps
+        st.last_pos = positions[-1]
+        for name, values in (("motion_energy", energy), ("pca_dims", dims)):
+            rec.send_columns(f"{stream}/series/{name}", indexes=times, columns=rr.Scalars.columns(scalars=values))
+        # the cluster lanes: each frame at its cluster id's height, in that cluster's colour
+        rec.send_columns(
+            f"{stream}/series/cluster",
+            indexes=times,
+            columns=[
+                *rr.Scalars.columns(scalars=labels.astype(float)),
+                *rr.SeriesPoints.columns(colors=_CLUSTER_RGBA[labels % len(_CLUSTER_RGBA)]),
+            ],
+        )
+
+    def _flush_timing(self, stream: str, st: _StreamView) -> None:
+        rr, rec = self.rr, self.rec
+        seq = np.concatenate([b.seq for b in st.timing])
+        latency = np.concatenate([b.latency_ms for b in st.timing])
+        rate = np.concatenate([b.rate for b in st.timing])
+        st.timing.clear()
+        indexes = self._columns(seq, st.fps)
+        rec.send_columns(f"{stream}/series/latency_ms", indexes=indexes, columns=rr.Scalars.columns(scalars=latency))
+        ok = np.isfinite(rate)
+        if ok.any():
+            rec.send_columns(
+                f"{stream}/series/frames_per_s",
+                indexes=self._columns(seq[ok], st.fps),
+                columns=rr.Scalars.columns(scalars=rate[ok]),
+            )
+
+    def _flush_scores(self, stream: str, st: _StreamView) -> None:
+        seq = np.concatenate([b.seq for b in st.scores])
+        scores = np.concatenate([b.scores for b in st.scores])
+        st.scores.clear()
+        ok = ~np.isnan(scores)
+        if ok.any():
+            self.rec.send_columns(
+                f"{stream}/series/score",
+                indexes=self._columns(seq[ok], st.fps),
+                columns=self.rr.Scalars.columns(scalars=scores[ok]),
+            )
 
     def refit(self, stream: str, seq: int, centres: np.ndarray) -> None:
         self._flush(stream)  # frames before the refit were labelled by the old centres

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import time
 
-from stream.view.sink import blueprint
+from stream.view.layout import blueprint
 
 __all__ = [
     "ABANDONED",
