@@ -1,14 +1,14 @@
 """The monitor's event loop: sources -> :class:`~stream.live.monitor.Monitor` (sans-IO) -> sinks.
 
-Sources (:mod:`stream.sources`, every one in its ``OPENERS`` that the
-:class:`ServerConfig` asks for): a ZeroMQ SUB that binds (replays connect to it;
-many can) and/or a UDP port for OSC. Sinks (:mod:`stream.sinks`, likewise):
-keyframe events on a ZeroMQ PUB (``keyframe.<stream>``, JSON) and/or as OSC
-``/keyframe`` datagrams. Whatever is waiting is drained and handled as one
-batch, so a monitor that falls behind catches up with bigger, cheaper batches
-instead of dropping frames.
+:func:`serve` takes adapters already open (each made by its config: :mod:`stream.sources`,
+:mod:`stream.sinks`) and a monitor, and runs them: whatever is waiting in a source is read,
+decoded by the source, handed to :meth:`Monitor.handle <stream.live.monitor.Monitor.handle>` as
+one batch, and the events it returns are published to every sink, so a monitor that falls behind
+catches up with bigger, cheaper batches instead of dropping frames. :func:`open_adapters` opens
+configs (closing what it opened if one fails); :class:`ServingThread` does all of it on a thread
+of its own, for a monitor inside another program. Nothing opens a socket it was not asked for.
 
-Stopping (Ctrl-C, SIGTERM, ``stop``, ``--until-end``, ``--idle-exit``) winds down in bounded
+Stopping (Ctrl-C, SIGTERM, ``stop``, ``until_end``, ``idle_exit``) winds down in bounded
 time and loses nothing silently: what is already queued in every source is processed for up
 to :data:`DRAIN_SECONDS`, every open stream is ended (its last keyframes published, its
 recording finished), and what is still waiting then is read without processing and counted
@@ -22,17 +22,26 @@ import socket
 import sys
 import threading
 import time
+from collections.abc import Callable, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
+from typing import Any
 
-from replay.wire.endpoints import DEFAULT_EVENTS
-from stream import sinks as _sinks
-from stream import sources as _sources
+from stream.live.config import ProcessorConfig
 from stream.live.events import LiveEvent
+from stream.live.model import Fitter
 from stream.live.monitor import Monitor
-from stream.live.ports import EventSink, Source
+from stream.live.ports import AdapterConfig, EventSink, FrameTap, Source, ViewSink, Warn
 
-__all__ = ["COUNT_SECONDS", "DRAIN_SECONDS", "DEFAULT_EVENTS", "ServerConfig", "ServingThread", "serve"]
+__all__ = [
+    "COUNT_SECONDS",
+    "DRAIN_SECONDS",
+    "LoopConfig",
+    "ServingThread",
+    "bound",
+    "open_adapters",
+    "serve",
+]
 
 _DRAIN = 5_000  # messages taken from one socket before the batch is handled (a stop is seen between batches)
 _WIND_DOWN_BATCH = 500  # ... while winding down: small, so that its deadline is kept
@@ -43,92 +52,87 @@ COUNT_SECONDS = 2.0  # reading without processing is quick: 100,000 messages (th
 _QUIET = 0.05  # seconds without a message that count as quiet
 
 
-@dataclass
-class ServerConfig:
-    zmq: str | None = None  # endpoint to bind for mocap input
-    osc_port: int | None = None  # UDP port for OSC input (on osc_host)
-    osc_host: str = "127.0.0.1"  # where the UDP sources (OSC, VMC) bind: 0.0.0.0 for senders on a LAN
-    vmc_port: int | None = None  # UDP port for VMC input (on vmc_host, or osc_host)
-    vmc_host: str | None = None  # where the VMC source binds, when not osc_host
-    vmc_stream: str | None = None  # the first VMC sender's stream name (default vmc-HOST-PORT)
-    vmc_fps: float | None = None  # VMC senders' frame rate (default: estimated from their first frames)
-    lsl: str | None = None  # LSL MoCap streams to take: a name, or "" for every one (None: no LSL)
-    lsl_skeleton: str | None = None  # a motion file whose skeleton LSL streams without one take
-    events_lsl: str | None = None  # an LSL marker outlet of this name for keyframe events
-    record: str | None = None  # a folder: every stream as DIR/<stream>.bvh and its events as .keys.jsonl
-    export_gltf: bool = False  # with record: each stream's keyed glTF beside its BVH when it ends
-    events: str | None = None  # endpoint to bind for events (kfm monitor: DEFAULT_EVENTS); none unless asked
-    events_osc: tuple[str, int] | None = None  # where to send /keyframe
-    stats_every: float = 5.0  # seconds between count lines (0: only at exit)
-    until_end: bool = False  # stop once every stream seen has ended
-    idle_exit: float | None = None  # stop after this many seconds without input (from the start, until input comes)
+@dataclass(frozen=True)
+class LoopConfig:
+    """The loop's own settings: ``stats_every`` seconds between count lines (0: only at exit);
+    stop once every stream seen has ended (``until_end``), or after ``idle_exit`` seconds without
+    input (from the start, until input comes)."""
+
+    stats_every: float = 5.0
+    until_end: bool = False
+    idle_exit: float | None = None
+
+
+def open_adapters(
+    sources: Sequence[AdapterConfig[Source]],
+    sinks: Sequence[AdapterConfig[EventSink | FrameTap]],
+    context: Any,
+    warn: Warn,
+) -> tuple[list[Source], list[EventSink | FrameTap]]:
+    """Every config opened (the sinks first, then the sources, each in order), each with ``warn``;
+    if one fails, those already open are closed and its error raised. The frame taps among the
+    sinks (a recorder) are for the monitor's ``taps``."""
+    opened: list[Any] = []
+    try:
+        for config in [*sinks, *sources]:
+            opened.append(config.open(context, warn))
+    except BaseException:
+        for adapter in opened:
+            adapter.close()
+        raise
+    return opened[len(sinks) :], opened[: len(sinks)]
+
+
+def bound(adapters: Sequence[Source | EventSink | FrameTap]) -> dict[str, object]:
+    """Where each adapter bound or sends to, by its name (``{"zmq": "tcp://127.0.0.1:PORT", ...}``)."""
+    return {a.name: a.address for a in adapters}
 
 
 def serve(
-    monitor: Monitor, cfg: ServerConfig, stop: threading.Event | None = None, log=None, ready=None, also=None
+    monitor: Monitor,
+    sources: Sequence[Source],
+    sinks: Sequence[EventSink | FrameTap] = (),
+    loop: LoopConfig | None = None,
+    stop: threading.Event | None = None,
+    log: Callable[[str], None] | None = None,
+    also: Callable[[list[LiveEvent]], None] | None = None,
+    after: Callable[[], None] | None = None,
 ) -> Monitor:
-    """Run until ``stop`` is set (or the config's exit condition); returns the monitor.
-
-    ``ready(bound)`` is called once the sockets are bound, with the actual
-    endpoints (a ``tcp://127.0.0.1:0`` endpoint gets a free port);
-    ``also(events)`` gets every batch of events after they are published.
-    """
+    """Run ``sources`` into ``monitor`` and its events out to the event sinks among ``sinks`` until
+    ``stop`` is set (or the loop's exit condition), then wind down and close every adapter,
+    ``sinks`` and the frame taps among them (which the monitor was given) included: they are the
+    loop's once given. Returns the monitor. ``log(line)`` gets the count lines; ``also(events)``
+    every batch of events after the sinks; ``after()`` is called after every turn of the loop
+    (what was waiting handled), so that another thread can wait on the monitor's counts."""
     import zmq
 
     from stream.live.model import warm_up
 
-    warm_up()
+    loop = loop or LoopConfig()
     stop = stop or threading.Event()
     hurry = threading.Event()  # a second Ctrl-C: stop processing what is queued, only count it
     log = log or (lambda line: print(line, file=sys.stderr, flush=True))
-    ctx: zmq.Context = zmq.Context.instance()
     poller = zmq.Poller()
-    sources: list[Source] = []
-    sinks: list[EventSink] = []
-    bound: dict = {}
-    running = False
-    try:
-        for open_source in _sources.OPENERS:
-            source = open_source(cfg, ctx)
-            if source is not None:
-                sources.append(source)
-                bound[source.name] = source.address
-                poller.register(source.pollable(), zmq.POLLIN)
-        for open_sink in _sinks.OPENERS:
-            sink = open_sink(cfg, ctx)
-            if sink is not None:
-                sinks.append(sink)
-                bound[sink.name] = sink.address
-                if hasattr(sink, "frames") and hasattr(sink, "skeleton"):  # a FrameTap too: a recorder
-                    monitor.taps.append(sink)  # type: ignore[arg-type]  # checked by its methods
+    for source in sources:
+        poller.register(source.pollable(), zmq.POLLIN)
 
-        def publish(events: list[LiveEvent]) -> None:
-            for sink in sinks:
+    publishers = [s for s in sinks if isinstance(s, EventSink)]
+    turned = after or (lambda: None)
+
+    def publish(events: list[LiveEvent]) -> None:
+        if events:
+            for sink in publishers:
                 sink.publish(events)
             if also is not None:
                 also(events)
 
-        monitor.on_event = publish
-        if ready is not None:
-            ready(bound)
+    running = False
+    try:
+        warm_up()
         running = True
         with _stop_on_signals(stop, hurry):
-            last_input = time.perf_counter()
-            lines = _CountLines(monitor, sources, log, cfg.stats_every)
-            while not stop.is_set():
-                waiting = dict(poller.poll(100))
-                for source in _ready(sources, waiting):
-                    source.drain(monitor, _DRAIN)
-                    last_input = time.perf_counter()
-                now = time.perf_counter()
-                for source in sources:
-                    source.tick(monitor, now)
-                lines.tick(now, last_input)
-                if cfg.until_end and monitor.all_ended():
-                    break
-                if cfg.idle_exit is not None and now - last_input >= cfg.idle_exit:
-                    break
-            _wind_down(monitor, sources, poller, hurry)
+            _run(monitor, sources, poller, publish, loop, stop, log, turned)
+            _wind_down(monitor, sources, poller, publish, hurry)
     finally:
         if running:
             log(f"kfm monitor: {monitor.summary()}")
@@ -136,14 +140,35 @@ def serve(
             source.close()
         for sink in sinks:
             sink.close()
+        turned()
     return monitor
+
+
+def _run(monitor: Monitor, sources: Sequence[Source], poller, publish, loop: LoopConfig, stop, log, turned) -> None:
+    """The loop: what is waiting in each source, decoded, into the monitor; its events out."""
+    last_input = time.perf_counter()
+    lines = _CountLines(monitor, sources, log, loop.stats_every)
+    while not stop.is_set():
+        waiting = dict(poller.poll(100))
+        for source in _ready(sources, waiting):
+            publish(monitor.handle(source.receive(_DRAIN)))
+            last_input = time.perf_counter()
+        now = time.perf_counter()
+        for source in sources:  # time-based work: silent senders end
+            publish(monitor.handle(source.tick(now)))
+        lines.tick(now, last_input)
+        turned()
+        if loop.until_end and monitor.all_ended():
+            break
+        if loop.idle_exit is not None and now - last_input >= loop.idle_exit:
+            break
 
 
 class _CountLines:
     """A count line every ``every`` seconds (0: none), but never the same twice: an idle monitor
     says once that it waits."""
 
-    def __init__(self, monitor: Monitor, sources: list[Source], log, every: float) -> None:
+    def __init__(self, monitor: Monitor, sources: Sequence[Source], log, every: float) -> None:
         self.monitor, self.sources, self.log, self.every = monitor, sources, log, every
         self.last = time.perf_counter()
         self.said = monitor.counts.as_dict()
@@ -165,7 +190,7 @@ class _CountLines:
                 self.log(f"kfm monitor: waiting for input on {', '.join(str(s.address) for s in self.sources)}")
 
 
-def _ready(sources: list[Source], waiting: dict) -> list[Source]:
+def _ready(sources: Sequence[Source], waiting: dict) -> list[Source]:
     """The sources the poller found something waiting on (a plain socket is reported by itself or
     by its file descriptor)."""
     out = []
@@ -176,7 +201,7 @@ def _ready(sources: list[Source], waiting: dict) -> list[Source]:
     return out
 
 
-def _wind_down(monitor: Monitor, sources: list[Source], poller, hurry: threading.Event) -> None:
+def _wind_down(monitor: Monitor, sources: Sequence[Source], poller, publish, hurry: threading.Event) -> None:
     """Process what is queued for up to DRAIN_SECONDS, end every open stream, then read what is
     still waiting until the sources are quiet (up to COUNT_SECONDS: a sender that goes on sending
     is said to) and count its frames."""
@@ -186,8 +211,8 @@ def _wind_down(monitor: Monitor, sources: list[Source], poller, hurry: threading
         if not ready:
             break  # quiet: nothing queued, nothing arriving
         for source in ready:
-            source.drain(monitor, _WIND_DOWN_BATCH)
-    monitor.end_all()
+            publish(monitor.handle(source.receive(_WIND_DOWN_BATCH)))
+    publish(monitor.end_all())
     deadline = time.perf_counter() + COUNT_SECONDS
     while True:
         ready = _ready(sources, dict(poller.poll(int(_QUIET * 1000))))
@@ -220,35 +245,74 @@ def _stop_on_signals(stop: threading.Event, hurry: threading.Event):
 
 
 class ServingThread:
-    """:func:`serve` on a daemon thread, for a monitor inside another program (the demo, tests,
-    benchmarks). :meth:`start` returns the bound endpoints once the sockets are open (or raises
-    what ``serve`` raised); :meth:`join` waits for it to end by itself (``until_end``,
-    ``idle_exit``); :meth:`stop` ends it. Every wait is bounded."""
+    """A monitor on sockets, on a daemon thread, for a monitor inside another program (the demo,
+    tests, benchmarks): in its thread it opens the ``sources`` and ``sinks`` configs, makes the
+    :class:`~stream.live.monitor.Monitor` (with ``config``, the sinks that are frame taps as its
+    taps, ``view``, ``fitter``, and ``log`` as its warn) and :func:`serve` s them with ``loop``.
+    :meth:`start` returns where they bound once they are open (or raises what opening raised);
+    :attr:`monitor` is the monitor from then on; :meth:`join` waits for it to end by itself
+    (``until_end``, ``idle_exit``); :meth:`stop` ends it. Every wait is bounded."""
 
-    def __init__(self, monitor: Monitor, cfg: ServerConfig, also=None, log=None) -> None:
-        self.monitor, self.cfg = monitor, cfg
+    def __init__(
+        self,
+        config: ProcessorConfig | None = None,
+        sources: Sequence[AdapterConfig[Source]] = (),
+        sinks: Sequence[AdapterConfig[EventSink | FrameTap]] = (),
+        loop: LoopConfig | None = None,
+        view: ViewSink | None = None,
+        also: Callable[[list[LiveEvent]], None] | None = None,
+        log: Callable[[str], None] | None = None,
+        fitter: Fitter | None = None,
+    ) -> None:
+        self.config, self.sources, self.sinks, self.loop = config, tuple(sources), tuple(sinks), loop
+        self.view, self.fitter = view, fitter
         self.bound: dict = {}
         self.error: BaseException | None = None
+        self._monitor: Monitor | None = None
         self._stop = threading.Event()
         self._started = threading.Event()
+        self._turned = threading.Condition()
         self._also = also
         self._log = log or (lambda line: None)
         self._thread = threading.Thread(target=self._run, name="kfm-monitor", daemon=True)
 
+    @property
+    def monitor(self) -> Monitor:
+        """The monitor, once :meth:`start` has returned."""
+        if self._monitor is None:
+            raise RuntimeError("the monitor is made when the thread starts: call start() first")
+        return self._monitor
+
     def _run(self) -> None:
+        import zmq
+
         try:
-            serve(self.monitor, self.cfg, self._stop, self._log, self._ready, self._also)
+            sources, sinks = open_adapters(self.sources, self.sinks, zmq.Context.instance(), self._log)
+            taps = [s for s in sinks if isinstance(s, FrameTap)]
+            self._monitor = Monitor(self.config, taps=taps, view=self.view, warn=self._log, fitter=self.fitter)
+            self.bound.update(bound([*sources, *sinks]))
+            self._started.set()
+            serve(self._monitor, sources, sinks, self.loop, self._stop, self._log, self._also, self._turn)
         except BaseException as e:  # handed to start() or join(), in the caller's thread
             self.error = e
         finally:
             self._started.set()
+            self._turn()
 
-    def _ready(self, bound: dict) -> None:
-        self.bound.update(bound)
-        self._started.set()
+    def _turn(self) -> None:
+        with self._turned:
+            self._turned.notify_all()
+
+    def wait_until(self, condition: Callable[[Monitor], bool], timeout: float) -> bool:
+        """Wait up to ``timeout`` s for ``condition(monitor)`` (checked after every turn of the
+        loop: no polling); True once it holds, False if it did not in time or the loop ended."""
+        monitor = self.monitor
+        with self._turned:
+            self._turned.wait_for(lambda: condition(monitor) or not self._thread.is_alive(), timeout)
+        return condition(monitor)
 
     def start(self, timeout: float = 60.0) -> dict:
-        """Start serving; the endpoints it bound (``tcp://127.0.0.1:0`` gets a free port)."""
+        """Start serving; where the adapters bound (``tcp://127.0.0.1:0`` gets a free port)."""
         self._thread.start()
         if not self._started.wait(timeout):
             self.stop(1.0)

@@ -125,9 +125,9 @@ def two_performers(path: Path) -> None:
     from replay import load_motion
     from replay.data import DEMO_CLIP
     from replay.playback import Replayer, ZmqSender
-    from stream.live.monitor import Monitor
     from stream.live.processor import ProcessorConfig
-    from stream.server import ServerConfig, ServingThread
+    from stream.server import LoopConfig, ServingThread
+    from stream.sources import ZmqConfig
     from stream.view.background import BackgroundSink
     from stream.view.sink import RerunSink
     from stream.view.viewer import close_recording
@@ -136,8 +136,10 @@ def two_performers(path: Path) -> None:
     rec.save(str(path))
     sink = BackgroundSink(RerunSink(rec))
     serving = ServingThread(
-        Monitor(ProcessorConfig(candidates=True), sink=sink),
-        ServerConfig(zmq="tcp://127.0.0.1:0", events=None, until_end=True, stats_every=0),
+        ProcessorConfig(candidates=True),
+        [ZmqConfig("tcp://127.0.0.1:0")],
+        loop=LoopConfig(until_end=True, stats_every=0),
+        view=sink,
     )
     bound = serving.start(60.0)
     from conftest import DATA

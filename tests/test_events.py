@@ -12,6 +12,7 @@ from stream.live.events import KeyframeEvent
 from stream.live.processor import KeyframeProcessor
 from stream.sinks.zeromq import event_parts
 
+#: The keyframe event's wire schema, in order (docs/protocol.md): the one list the tests compare with.
 SCHEMA = [
     "stream",
     "instance",

@@ -17,7 +17,8 @@ from test_live import Served, free_port
 from replay import load_motion
 from replay.data import DEMO_CLIP
 from replay.playback import Replayer, ZmqSender
-from stream.server import ServerConfig
+from stream.sinks import OscEventsConfig, ZmqEventsConfig
+from stream.sources import ZmqConfig
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
 PY = [sys.executable]
@@ -57,7 +58,7 @@ def test_subscribe_zmq_needs_only_pyzmq():
     imported = {a.name.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
     imported |= {n.module.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.ImportFrom)}
     assert imported == {"argparse", "json", "zmq"}
-    served = Served(ServerConfig(zmq="tcp://127.0.0.1:0", events=f"tcp://127.0.0.1:{free_port()}", stats_every=0))
+    served = Served([ZmqConfig("tcp://127.0.0.1:0")], [ZmqEventsConfig("tcp://127.0.0.1:0")], until_end=False)
     stop = threading.Event()
     replay = _looping_replay(served.bound["zmq"], stop)
     try:
@@ -78,9 +79,7 @@ def test_osc_receiver_gets_keyframes():
     )
     try:
         assert "listening for /keyframe" in receiver.stdout.readline()  # bound: datagrams will not be lost
-        served = Served(
-            ServerConfig(zmq="tcp://127.0.0.1:0", events=None, events_osc=("127.0.0.1", port), stats_every=0)
-        )
+        served = Served([ZmqConfig("tcp://127.0.0.1:0")], [OscEventsConfig(port)], until_end=False)
         stop = threading.Event()
         replay = _looping_replay(served.bound["zmq"], stop)
         out, _ = receiver.communicate(timeout=120)

@@ -16,13 +16,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from test_events import SCHEMA
 
 from replay import load_motion, wire
 from replay.data import DEMO_CLIP
 from replay.playback import OscSender, Replayer, ZmqSender
 from stream.live.monitor import Monitor
 from stream.live.processor import KeyframeProcessor, ProcessorConfig
-from stream.server import ServerConfig, ServingThread
+from stream.server import LoopConfig, ServingThread
+from stream.sinks import OscEventsConfig
+from stream.sources import OscConfig, ZmqConfig
 
 KFM = shutil.which("kfm", path=str(Path(sys.executable).parent)) or shutil.which("kfm")
 TIMEOUT = 60
@@ -42,12 +45,13 @@ def free_port(kind=socket.SOCK_STREAM) -> int:
 class Served:
     """A monitor serving in a thread (stream.server.ServingThread); ``bound`` has its endpoints once started."""
 
-    def __init__(self, cfg: ServerConfig, config: ProcessorConfig | None = None) -> None:
+    def __init__(self, sources, sinks=(), config: ProcessorConfig | None = None, until_end: bool = True) -> None:
         self.warnings: list[str] = []
         self.events: list = []
-        self.monitor = Monitor(config, warn=self.warnings.append)
-        self.serving = ServingThread(self.monitor, cfg, also=self.events.extend)
+        loop = LoopConfig(until_end=until_end, stats_every=0)
+        self.serving = ServingThread(config, sources, sinks, loop, also=self.events.extend, log=self.warnings.append)
         self.bound = self.serving.start(TIMEOUT)
+        self.monitor = self.serving.monitor
 
     def join(self) -> Monitor:
         ended = self.serving.join(TIMEOUT)
@@ -78,7 +82,7 @@ def test_in_process_and_over_zeromq_give_the_same_events():
     expected = local.learn_many(m.positions) + local.flush()
     assert len(expected) > 5
 
-    served = Served(ServerConfig(zmq="tcp://127.0.0.1:0", events=None, until_end=True, stats_every=0), config)
+    served = Served([ZmqConfig("tcp://127.0.0.1:0")], config=config)
     sender = ZmqSender(served.bound["zmq"])
     assert sender.wait_for_subscriber(TIMEOUT)
     stats = Replayer(m, sender, stream="walk", speed=0).run()
@@ -88,18 +92,7 @@ def test_in_process_and_over_zeromq_give_the_same_events():
     assert monitor.counts.frames == m.n_frames and monitor.counts.gaps == 0 and monitor.counts.ended == 1
     assert [key(e) for e in served.events] == [key(e) for e in expected]
     for e in served.events:
-        assert set(e.to_json()) >= {
-            "stream",
-            "seq",
-            "time",
-            "cluster",
-            "score",
-            "segment_start",
-            "segment_end",
-            "latency_frames",
-            "latency_ms",
-            "pose",
-        }
+        assert list(e.to_json()) == SCHEMA  # the wire's schema, pinned in one list
         assert e.segment_start <= e.seq <= e.segment_end
         assert e.latency_frames <= round(config.max_latency * m.fps)
         assert np.array(e.pose).shape == (m.skeleton.n_joints, 3)
@@ -109,7 +102,7 @@ def test_faults_are_counted_and_no_valid_frame_is_lost():
     import zmq
 
     m = demo()
-    served = Served(ServerConfig(zmq="tcp://127.0.0.1:0", events=None, until_end=True, stats_every=0))
+    served = Served([ZmqConfig("tcp://127.0.0.1:0")])
     pub = zmq.Context.instance().socket(zmq.XPUB)
     pub.connect(served.bound["zmq"])
     assert pub.poll(TIMEOUT * 1000)
@@ -182,7 +175,7 @@ def test_a_late_monitor_syncs_within_a_second():
     )
     thread.start()
     assert sending.wait(TIMEOUT)  # the replay is well under way
-    served = Served(ServerConfig(zmq=endpoint, events=None, until_end=True, stats_every=0))
+    served = Served([ZmqConfig(endpoint)])
     monitor = served.join()
     thread.join(TIMEOUT)
     sender.close(linger=0)
@@ -224,9 +217,7 @@ def test_osc_in_from_oscsend_and_out_to_oscdump():
         probe.close()
         assert got.is_set()
 
-        served = Served(
-            ServerConfig(osc_port=0, events=None, events_osc=("127.0.0.1", dump_port), until_end=True, stats_every=0)
-        )
+        served = Served([OscConfig(0)], [OscEventsConfig(dump_port)])
         port = str(served.bound["osc_port"])
         # oscsend drives our input: the skeleton in parts, a malformed frame, and at the end /mocap/end
         instance = 77
@@ -388,10 +379,10 @@ def test_bad_endpoint_is_one_line_exit_2():
 
 
 def test_a_monitor_thread_that_cannot_bind_says_so_at_once():
-    first = Served(ServerConfig(zmq="tcp://127.0.0.1:0", events=None, stats_every=0))
+    first = Served([ZmqConfig("tcp://127.0.0.1:0")], until_end=False)
     try:
         t0 = time.monotonic()
-        second = ServingThread(Monitor(), ServerConfig(zmq=first.bound["zmq"], events=None, stats_every=0))
+        second = ServingThread(sources=[ZmqConfig(first.bound["zmq"])])
         with pytest.raises(Exception, match="Address already in use"):
             second.start(TIMEOUT)
         assert time.monotonic() - t0 < 5  # the bind error, not the start timeout

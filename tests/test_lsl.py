@@ -22,8 +22,9 @@ from replay.skeleton import Skeleton  # noqa: E402
 from replay.wire import ProtocolError  # noqa: E402
 from replay.wire.lsl import describe, match_channels, read_channels, read_skeleton  # noqa: E402
 from stream import KeyframeProcessor  # noqa: E402
-from stream.live.monitor import Monitor  # noqa: E402
-from stream.server import ServerConfig, ServingThread  # noqa: E402
+from stream.server import LoopConfig, ServingThread  # noqa: E402
+from stream.sinks import LslMarkersConfig, RecorderConfig  # noqa: E402
+from stream.sources import LslConfig  # noqa: E402
 
 TIMEOUT = 60.0
 
@@ -83,14 +84,11 @@ def test_channels_match_joints_by_marker_or_label_and_missing_joints_are_named(w
         match_channels(some, Skeleton(sk.names, sk.parents, sk.offsets, sk.channels, sk.end_site))
 
 
-def _serve(**cfg) -> tuple[ServingThread, list, list]:
+def _serve(source: LslConfig, sinks=(), until_end: bool = True) -> tuple[ServingThread, list, list]:
     events: list = []
     notes: list[str] = []
-    serving = ServingThread(
-        Monitor(warn=notes.append),
-        ServerConfig(**{"events": None, "until_end": True, "stats_every": 0, **cfg}),
-        also=events.extend,
-    )
+    loop = LoopConfig(until_end=until_end, stats_every=0)
+    serving = ServingThread(sources=[source], sinks=sinks, loop=loop, also=events.extend, log=notes.append)
     serving.start(TIMEOUT)
     return serving, events, notes
 
@@ -104,12 +102,13 @@ def _same(events, expected) -> None:
 
 def test_replay_to_monitor_over_lsl_gives_the_keyframes_of_the_clip_in_metres(walk):
     name = unique("replay")
-    serving, events, notes = _serve(lsl=name)
+    serving, events, notes = _serve(LslConfig(name))
     sender = LslSender(walk, name)
     assert sender.wait_for_subscriber(TIMEOUT), "the monitor did not open an inlet"
     Replayer(walk, sender, stream=name, speed=4.0).run()
-    time.sleep(0.5)  # the last samples are pushed; LSL has no end message, the monitor waits for silence
-    sender.close()
+    # LSL has no end message: the outlet stays until the monitor has every frame, then its silence ends the stream
+    assert serving.wait_until(lambda m: m.counts.frames == walk.n_frames, TIMEOUT), notes
+    sender.close(linger=0)
     assert serving.join(TIMEOUT), "the monitor did not see the stream end"
     serving.stop()
     c = serving.monitor.counts
@@ -135,15 +134,15 @@ def test_a_foreign_position_stream_takes_the_skeleton_named_on_the_command_line(
             c.append_child_value("label", f"{sk.names[j]}_{a}")
             c.append_child_value("type", f"Position{a}")
             c.append_child_value("unit", "meters")
-    serving, events, notes = _serve(lsl=name, lsl_skeleton=str(DEMO_CLIP))
+    serving, events, notes = _serve(LslConfig(name, str(DEMO_CLIP)))
     outlet = pylsl.StreamOutlet(info)
     assert outlet.wait_for_consumers(TIMEOUT)
     metres = (walk.positions * walk.metres_per_unit).astype(np.float32)
     samples = metres[:, joints].reshape(walk.n_frames, -1)
     for i in range(0, walk.n_frames, 8):
         outlet.push_chunk(samples[i : i + 8].tolist())
-        time.sleep(8 / (4 * walk.fps))
-    time.sleep(0.5)
+        time.sleep(8 / (4 * walk.fps))  # a stage at four times the clip's pace, not a synchronisation
+    assert serving.wait_until(lambda m: m.counts.frames == walk.n_frames, TIMEOUT), notes
     del outlet
     assert serving.join(TIMEOUT), "the monitor did not see the stream end"
     serving.stop()
@@ -161,21 +160,14 @@ def test_a_foreign_position_stream_takes_the_skeleton_named_on_the_command_line(
     _same(events, direct.learn_many(metres[:, keep]) + direct.flush())
 
 
-def _until(condition, seconds: float = TIMEOUT) -> bool:
-    deadline = time.monotonic() + seconds
-    while not condition() and time.monotonic() < deadline:
-        time.sleep(0.01)
-    return condition()
-
-
 def test_a_stream_without_a_skeleton_and_samples_with_nan_are_one_line_each_and_the_monitor_goes_on(walk):
     bare, good = unique("bare"), unique("good")
-    serving, events, notes = _serve(lsl="", until_end=False)
+    serving, events, notes = _serve(LslConfig(), until_end=False)
     counts = serving.monitor.counts
     try:
         # 7 channels and no <skeleton>: refused on one line, nothing else taken from it
         outlet = pylsl.StreamOutlet(pylsl.StreamInfo(bare, "MoCap", 7, 120.0, "float32", bare))
-        assert _until(lambda: counts.decode_errors == 1), notes
+        assert serving.wait_until(lambda m: counts.decode_errors == 1, TIMEOUT), notes
         assert any(
             f"{bare}': 7 channels and no skeleton in its description; name one with --skeleton" in n for n in notes
         )
@@ -188,7 +180,7 @@ def test_a_stream_without_a_skeleton_and_samples_with_nan_are_one_line_each_and_
         broken = metres[10].copy()
         broken[4] = np.nan
         described.push_chunk([*metres[:10].tolist(), broken.tolist(), *metres[11:21].tolist()])
-        assert _until(lambda: counts.frames == 20 and counts.decode_errors == 2), (counts, notes)
+        assert serving.wait_until(lambda m: counts.frames == 20 and counts.decode_errors == 2, TIMEOUT), (counts, notes)
         assert any("1 samples with NaN or inf, not used" in n for n in notes), notes
     finally:
         serving.stop()
@@ -198,7 +190,7 @@ def test_a_stream_without_a_skeleton_and_samples_with_nan_are_one_line_each_and_
 def test_keyframe_markers_carry_the_lsl_time_of_their_key_frame(walk):
     name, markers = unique("timed"), unique("markers")
     # until_end off: the marker outlet must stay up while the test reads it
-    serving, events, notes = _serve(lsl=name, events_lsl=markers, until_end=False)
+    serving, events, notes = _serve(LslConfig(name), [LslMarkersConfig(markers)], until_end=False)
     found = pylsl.resolve_byprop("name", markers, timeout=TIMEOUT)
     assert found, "no marker stream"
     inlet = pylsl.StreamInlet(found[0], processing_flags=pylsl.proc_clocksync)
@@ -212,11 +204,11 @@ def test_keyframe_markers_carry_the_lsl_time_of_their_key_frame(walk):
     t0 = pylsl.local_clock()
     for i in range(walk.n_frames):
         stamp = t0 + i / (4 * walk.fps)  # the frame's time, on the LSL clock, given with the sample
-        time.sleep(max(0.0, stamp - pylsl.local_clock()))
+        time.sleep(max(0.0, stamp - pylsl.local_clock()))  # the stage's pace, not a synchronisation
         outlet.push_sample(metres[i].tolist(), stamp)
         stamps.append(stamp)
     del outlet
-    assert _until(lambda: serving.monitor.counts.ended == 1), "the monitor did not see the stream end"
+    assert serving.wait_until(lambda m: m.counts.ended == 1, TIMEOUT), "the monitor did not see the stream end"
     got = []
     deadline = time.monotonic() + 10
     while len(got) < len(events) and time.monotonic() < deadline:
@@ -269,7 +261,7 @@ def test_an_lsl_stream_is_recorded_as_it_comes_and_reads_back(walk, tmp_path):
     from replay import read_bvh
 
     name = unique("rec")
-    serving, events, notes = _serve(lsl=name, record=str(tmp_path))
+    serving, events, notes = _serve(LslConfig(name), [RecorderConfig(str(tmp_path))])
     sender = LslSender(walk, name)
     assert sender.wait_for_subscriber(TIMEOUT)
     Replayer(walk, sender, stream=name, speed=4.0).run()

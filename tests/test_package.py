@@ -90,8 +90,17 @@ FORBIDDEN = {
     "stream/selection": ("stream.live", "stream.evaluation", *ADAPTERS),
     "stream/live": ("stream.evaluation", *ADAPTERS),
     "stream/evaluation": ADAPTERS,
-    "stream/sources": ("stream.sinks", "stream.view", "stream.cli"),
-    "stream/sinks": ("stream.sources", "stream.view", "stream.cli"),
+    # adapters know the core's ports and the wire, not the monitor or the loop that runs them
+    "stream/sources": ("stream.sinks", "stream.view", "stream.cli", "stream.server", "stream.live.monitor"),
+    "stream/sinks": ("stream.sources", "stream.view", "stream.cli", "stream.server", "stream.live.monitor"),
+    "stream/live/ports.py": ("stream.live.monitor", "stream.live.processor", "stream.server"),
+    "stream/live/selector.py": ("stream.live.config", "stream.live.processor"),
+    # the recorded motion's math and formats know no wire; the wire no sockets
+    "replay/formats": ("replay.wire", "replay.playback", "zmq", "socket"),
+    "replay/skeleton.py": ("replay.wire", "replay.playback"),
+    "replay/kinematics.py": ("replay.wire", "replay.playback"),
+    "replay/humanoid.py": ("replay.wire", "replay.playback"),
+    "replay/wire": ("replay.playback", "zmq", "socket", "pythonosc"),
     # library runs: evaluation and extraction on workers; no live adapters, no viewer, no command line
     "stream/batch": ("stream.sources", "stream.sinks", "stream.view", "stream.cli", "stream.server"),
 }
@@ -104,7 +113,8 @@ for pure in ("stream/features", "stream/selection", "stream/live", "stream/evalu
 def test_each_sub_package_imports_only_upstream():
     checked = 0
     for folder, forbidden in FORBIDDEN.items():
-        for path in (ROOT / folder).rglob("*.py"):
+        where = ROOT / folder
+        for path in [where] if where.is_file() else where.rglob("*.py"):
             checked += 1
             for name in _imports(path):
                 bad = [f for f in forbidden if name == f or name.startswith(f + ".")]
@@ -121,3 +131,58 @@ def test_the_sans_io_core_imports_no_socket_library_or_viewer():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "[]"
+
+
+def _module_graph() -> dict[str, set[str]]:
+    """replay's and stream's modules and, for each, the modules it imports (anywhere in the file,
+    under ``TYPE_CHECKING`` too; ``from package import name`` counts as the module ``name`` when
+    it is one)."""
+    modules = {}
+    for package in ("replay", "stream"):
+        for path in (ROOT / package).rglob("*.py"):
+            parts = path.relative_to(ROOT).with_suffix("").parts
+            modules[".".join(parts[:-1] if parts[-1] == "__init__" else parts)] = path
+
+    def resolve(name: str) -> str | None:
+        while name and name not in modules:
+            name = name.rpartition(".")[0]
+        return name or None
+
+    graph: dict[str, set[str]] = {}
+    for name, path in modules.items():
+        targets: set[str] = set()
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.Import):
+                targets |= {resolve(a.name) or "" for a in node.names}
+            elif isinstance(node, ast.ImportFrom) and node.module:
+                targets |= {resolve(f"{node.module}.{a.name}") or "" for a in node.names}
+        graph[name] = targets - {"", name}
+    return graph
+
+
+def test_no_import_circles_at_run_time_or_for_the_type_checker():
+    graph = _module_graph()
+    assert len(graph) >= 80
+    done: set[str] = set()
+
+    def visit(module: str, path: list[str]) -> None:
+        if module in path:
+            raise AssertionError("import circle: " + " -> ".join(path[path.index(module) :] + [module]))
+        if module in done:
+            return
+        for target in sorted(graph[module]):
+            visit(target, path + [module])
+        done.add(module)
+
+    for module in sorted(graph):
+        visit(module, [])
+
+
+def test_no_module_over_450_lines():
+    long = {
+        str(p.relative_to(ROOT)): n
+        for package in ("replay", "stream")
+        for p in (ROOT / package).rglob("*.py")
+        if (n := len(p.read_text().splitlines())) > 450
+    }
+    assert not long, long

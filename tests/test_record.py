@@ -7,7 +7,6 @@ import json
 import os
 import shutil
 import signal
-import socket
 import struct
 import subprocess
 import sys
@@ -22,9 +21,10 @@ from replay import MocapFormatError, load_motion, read_bvh
 from replay.data import DEMO_CLIP
 from replay.humanoid import bone_map
 from replay.playback import Replayer, VmcSender, ZmqSender
-from stream.live.monitor import Monitor
-from stream.server import ServerConfig, ServingThread
+from stream.server import LoopConfig, ServingThread
+from stream.sinks import RecorderConfig
 from stream.sinks.recorder import repair_bvh
+from stream.sources import VmcConfig, ZmqConfig
 
 KFM = shutil.which("kfm", path=str(Path(sys.executable).parent)) or "kfm"
 TIMEOUT = 60.0
@@ -33,6 +33,9 @@ TIMEOUT = 60.0
 @pytest.fixture(scope="module")
 def walk():
     return load_motion(DEMO_CLIP)
+
+
+UNTIL_END = LoopConfig(until_end=True, stats_every=0)
 
 
 def _read_back(path: Path, names) -> np.ndarray:
@@ -44,16 +47,9 @@ def _read_back(path: Path, names) -> np.ndarray:
 def test_a_vmc_stream_and_a_zmq_stream_are_recorded_as_they_come_and_read_back(walk, tmp_path):
     events: list = []
     serving = ServingThread(
-        Monitor(),
-        ServerConfig(
-            zmq="tcp://127.0.0.1:0",
-            vmc_port=0,
-            events=None,
-            until_end=True,
-            stats_every=0,
-            vmc_stream="avatar",
-            record=str(tmp_path),
-        ),
+        sources=[ZmqConfig("tcp://127.0.0.1:0"), VmcConfig(0, stream="avatar")],
+        sinks=[RecorderConfig(str(tmp_path))],
+        loop=UNTIL_END,
         also=events.extend,
     )
     bound = serving.start(TIMEOUT)
@@ -90,7 +86,7 @@ def test_a_vmc_stream_and_a_zmq_stream_are_recorded_as_they_come_and_read_back(w
 
 def test_a_new_instance_of_a_stream_starts_a_new_file_and_nothing_is_overwritten(walk, tmp_path):
     serving = ServingThread(
-        Monitor(), ServerConfig(zmq="tcp://127.0.0.1:0", events=None, stats_every=0, record=str(tmp_path))
+        sources=[ZmqConfig("tcp://127.0.0.1:0")], sinks=[RecorderConfig(str(tmp_path))], loop=LoopConfig(stats_every=0)
     )
     bound = serving.start(TIMEOUT)
     for n in (1, 2):
@@ -100,43 +96,51 @@ def test_a_new_instance_of_a_stream_starts_a_new_file_and_nothing_is_overwritten
         sender.close()
         # each replay is its own connection: wait for this one's end before the next starts, or the
         # next instance's skeleton may overtake this one's last frames (which then belong to no one)
-        deadline = time.monotonic() + TIMEOUT
-        while serving.monitor.counts.ended < n and time.monotonic() < deadline:
-            time.sleep(0.01)
+        assert serving.wait_until(lambda m: m.counts.ended == n, TIMEOUT)
     serving.stop()
     assert sorted(p.name for p in tmp_path.glob("*.bvh")) == ["walk-2.bvh", "walk.bvh"]
     for name in ("walk.bvh", "walk-2.bvh"):
         assert read_bvh(tmp_path / name).n_frames == 120
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+def _lines(pipe):
+    """A child's ``pipe`` read line by line on a thread: ``wait(text)`` returns the first line
+    holding ``text`` within the test's timeout (AssertionError otherwise)."""
+    import queue
+
+    lines: queue.Queue = queue.Queue()
+    threading.Thread(target=lambda: [lines.put(x) for x in iter(pipe.readline, "")], daemon=True).start()
+
+    def wait(text: str) -> str:
+        deadline = time.monotonic() + TIMEOUT
+        while True:
+            line = lines.get(timeout=max(deadline - time.monotonic(), 0.001))
+            if text in line:
+                return line
+
+    return wait
 
 
 @pytest.mark.slow
 def test_after_sigkill_the_recording_reads_and_lost_at_most_its_last_second(walk, tmp_path):
-    endpoint = f"tcp://127.0.0.1:{_free_port()}"
     monitor = subprocess.Popen(
-        [KFM, "monitor", "--zmq", endpoint, "--events", "", "--record", str(tmp_path), "--stats-every", "0"],
+        [KFM, "monitor", "--zmq", "127.0.0.1:0", "--events", "", "--record", str(tmp_path), "--stats-every", "0"]
+        + ["--print-events"],
+        stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
     )
     replay = None
+    path = tmp_path / "walk.bvh"
     try:
-        line = ""
-        deadline = time.monotonic() + TIMEOUT
-        while "listening" not in line and time.monotonic() < deadline:
-            line = monitor.stderr.readline()
+        said, printed = _lines(monitor.stderr), _lines(monitor.stdout)
+        endpoint = said("listening").split("zmq ")[1].split(",")[0].strip()  # the port the kernel gave it
         replay = subprocess.Popen(
             [KFM, "replay", str(DEMO_CLIP), "--zmq", endpoint, "--loop", "--stream", "walk"],
             stderr=subprocess.DEVNULL,
         )
-        path = tmp_path / "walk.bvh"
-        deadline = time.monotonic() + TIMEOUT
-        while not path.exists() and time.monotonic() < deadline:
-            time.sleep(0.05)
+        printed('"stream": "walk"')  # its first key: the take is open
+        assert path.exists()
         started = time.monotonic()
         time.sleep(3.5)  # the stream runs: that is what is being recorded, not a synchronisation
         monitor.send_signal(signal.SIGKILL)
@@ -145,6 +149,7 @@ def test_after_sigkill_the_recording_reads_and_lost_at_most_its_last_second(walk
     finally:
         monitor.kill()
         monitor.stderr.close()
+        monitor.stdout.close()
         if replay is not None:
             replay.kill()
             replay.wait(TIMEOUT)
@@ -163,8 +168,7 @@ def test_after_sigkill_the_recording_reads_and_lost_at_most_its_last_second(walk
 def test_repair_sets_the_count_to_the_whole_lines_and_cuts_a_partial_one(walk, tmp_path):
     path = tmp_path / "cut.bvh"
     serving = ServingThread(
-        Monitor(),
-        ServerConfig(zmq="tcp://127.0.0.1:0", events=None, until_end=True, stats_every=0, record=str(tmp_path)),
+        sources=[ZmqConfig("tcp://127.0.0.1:0")], sinks=[RecorderConfig(str(tmp_path))], loop=UNTIL_END
     )
     bound = serving.start(TIMEOUT)
     sender = ZmqSender(bound["zmq"])
@@ -209,15 +213,9 @@ def test_joint_names_a_bvh_cannot_hold_are_made_tokens(tmp_path):
 def test_export_gltf_writes_each_ended_stream_keyed_beside_its_bvh(walk, tmp_path):
     events: list = []
     serving = ServingThread(
-        Monitor(),
-        ServerConfig(
-            zmq="tcp://127.0.0.1:0",
-            events=None,
-            until_end=True,
-            stats_every=0,
-            record=str(tmp_path),
-            export_gltf=True,
-        ),
+        sources=[ZmqConfig("tcp://127.0.0.1:0")],
+        sinks=[RecorderConfig(str(tmp_path), export_gltf=True)],
+        loop=UNTIL_END,
         also=events.extend,
     )
     bound = serving.start(TIMEOUT)

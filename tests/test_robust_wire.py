@@ -22,6 +22,8 @@ from replay.data import DEMO_CLIP
 from replay.wire import ProtocolError, SkeletonAssembler
 from stream.live.monitor import Monitor
 from stream.live.processor import ProcessorConfig
+from stream.sources.osc import OscDecoder
+from stream.sources.zeromq import decode_items
 
 ZMQ_GARBAGE = zmq_garbage()
 OSC_GARBAGE = osc_garbage()
@@ -89,11 +91,16 @@ def test_monitor_counts_each_bad_message_once_and_processes_every_valid_frame():
     lines: list[str] = []
     monitor = Monitor(ProcessorConfig(), warn=lines.append)
     for start in range(0, len(batch), 37):  # in drains of any size
-        monitor.handle_zmq([(parts, 0.0) for parts in batch[start : start + 37]])
+        handle_zmq(monitor, [(parts, 0.0) for parts in batch[start : start + 37]])
     c = monitor.counts
     assert c.frames == 300 and c.decode_errors == len(garbage) and c.ended == 1
     assert (c.no_skeleton, c.late, c.gaps, c.errors, c.refused) == (0, 0, 0, 0, 0)
     assert all("\n" not in line for line in lines) and len(lines) <= 2 * Monitor.WARN_FIRST
+
+
+def handle_zmq(monitor: Monitor, batch: list) -> list:
+    """``(parts, arrival)`` pairs decoded as the ZeroMQ source decodes them, handled by ``monitor``."""
+    return monitor.handle(decode_items(batch))
 
 
 def test_monitor_counts_malformed_osc_and_goes_on():
@@ -107,7 +114,7 @@ def test_monitor_counts_malformed_osc_and_goes_on():
     for k, frame in enumerate(valid[-50:]):
         mixed += [frame] + ([garbage[k]] if k < len(garbage) else [])
     monitor = Monitor(ProcessorConfig())
-    monitor.handle_osc([(d, 0.0) for d in mixed])
+    monitor.handle(OscDecoder()([(d, 0.0) for d in mixed]))
     assert monitor.counts.frames == 50
     assert monitor.counts.decode_errors == len(garbage)
 
@@ -122,12 +129,12 @@ def test_a_skeleton_the_processor_cannot_take_is_refused_and_counted():
     frame = wire.encode_frame("tiny", 1, 0, 120.0, header["skeleton_id"], np.zeros((2, 3)))
     lines: list[str] = []
     monitor = Monitor(ProcessorConfig(), warn=lines.append)
-    monitor.handle_zmq([(wire.encode_skeleton(header), 0.0), (frame, 0.0)])
+    handle_zmq(monitor, [(wire.encode_skeleton(header), 0.0), (frame, 0.0)])
     assert monitor.counts.refused == 1 and monitor.counts.no_skeleton == 1 and "no LRI features" in lines[0]
     parents = np.r_[-1, 0, np.arange(0, 3998)]  # two chains from the root
     offsets = np.where(np.arange(4000)[:, None] % 2 == 0, [1.0, 1, 0], [-1.0, 1, 0])
     big = Skeleton(tuple(f"j{k}" for k in range(4000)), parents, offsets, ((),) * 4000, np.zeros(4000, dtype=bool))
-    monitor.handle_zmq([(wire.encode_skeleton(wire.skeleton_header("big", 1, big, 10_000.0, "m", 1.0)), 0.0)])
+    handle_zmq(monitor, [(wire.encode_skeleton(wire.skeleton_header("big", 1, big, 10_000.0, "m", 1.0)), 0.0)])
     assert monitor.counts.refused == 2 and "MiB of buffers" in lines[-1]
 
 
@@ -135,15 +142,15 @@ def test_a_stream_whose_processor_fails_is_dropped_counted_and_restarted_by_its_
     skeleton, frames, _ = _valid_messages(200)
     lines: list[str] = []
     monitor = Monitor(ProcessorConfig(), warn=lines.append)
-    monitor.handle_zmq([(skeleton, 0.0)] + [(f, 0.0) for f in frames[:100]])
+    handle_zmq(monitor, [(skeleton, 0.0)] + [(f, 0.0) for f in frames[:100]])
 
     def broken(*args, **kwargs):
         raise FloatingPointError("injected")
 
     monitor.streams["walk"].processor.learn_many = broken
-    monitor.handle_zmq([(f, 0.0) for f in frames[100:110]])
+    handle_zmq(monitor, [(f, 0.0) for f in frames[100:110]])
     assert monitor.counts.errors == 1 and "walk" not in monitor.streams and "injected" in lines[-1]
-    monitor.handle_zmq([(f, 0.0) for f in frames[110:120]] + [(skeleton, 0.0)] + [(f, 0.0) for f in frames[120:]])
+    handle_zmq(monitor, [(f, 0.0) for f in frames[110:120]] + [(skeleton, 0.0)] + [(f, 0.0) for f in frames[120:]])
     assert monitor.counts.no_skeleton == 10 and monitor.streams["walk"].frames == 80
 
 

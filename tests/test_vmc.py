@@ -27,8 +27,8 @@ from replay.wire import FrameMessage, ProtocolError, SkeletonMessage
 from replay.wire.osc import read_packet
 from replay.wire.vmc import frame_bundle, unity_to_right_handed, vmc_message
 from stream import KeyframeProcessor
-from stream.live.monitor import Monitor
-from stream.server import ServerConfig, ServingThread
+from stream.server import LoopConfig, ServingThread
+from stream.sources import VmcConfig
 from stream.sources.vmc import VmcReceiver, common_rate
 
 KFM = shutil.which("kfm", path=str(Path(sys.executable).parent)) or "kfm"
@@ -273,10 +273,8 @@ def test_common_rates():
 def _monitor_vmc(**cfg) -> tuple[ServingThread, list]:
     events: list = []
     notes: list[str] = []
-    monitor = Monitor(warn=notes.append)
-    serving = ServingThread(
-        monitor, ServerConfig(vmc_port=0, events=None, until_end=True, stats_every=0, **cfg), also=events.extend
-    )
+    loop = LoopConfig(until_end=True, stats_every=0)
+    serving = ServingThread(sources=[VmcConfig(0, **cfg)], loop=loop, also=events.extend, log=notes.append)
     serving.start(TIMEOUT)
     serving.notes = notes  # type: ignore[attr-defined]
     return serving, events
@@ -353,7 +351,7 @@ def test_vmcp_decodes_every_bone_of_every_frame_kfm_replay_sends(walk):
 
 @needs_vmcp
 def test_vmcp_driving_kfm_monitor_gives_keyframe_events(walk, tmp_path):
-    serving, events = _monitor_vmc(vmc_stream="vmcp", vmc_fps=120.0)
+    serving, events = _monitor_vmc(stream="vmcp", fps=120.0)
     sender = VmcSender(walk, "127.0.0.1", 9)
     sender.close()
     pos, rot = unity_to_right_handed(sender.positions, sender.rotations)  # what a Unity app would send

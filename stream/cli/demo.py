@@ -16,7 +16,6 @@ from stream.cli.common import (
 )
 from stream.cli.viewing import RERUN_HELP, close_rerun, open_viewer, rerun_mode
 from stream.live.events import KeyframeEvent, LiveEvent
-from stream.server import ServerConfig
 
 __all__ = ["add_parser", "run"]
 
@@ -49,8 +48,9 @@ def run(args: argparse.Namespace) -> int:
 
     from replay.data import DEMO_CLIP
     from replay.playback import Replayer, ZmqSender
-    from stream.live.monitor import Monitor
-    from stream.server import ServingThread
+    from stream.server import LoopConfig, ServingThread
+    from stream.sinks import ZmqEventsConfig
+    from stream.sources import ZmqConfig
     from stream.view.background import BackgroundSink
     from stream.view.sink import RerunSink
     from stream.view.viewer import open_hint
@@ -63,9 +63,14 @@ def run(args: argparse.Namespace) -> int:
     rec, where = open_viewer(mode, arg, blueprint_streams=["demo"])
     sink = BackgroundSink(RerunSink(rec)) if rec is not None else None  # logging off the processing path
     events: list[LiveEvent] = []
-    monitor = Monitor(config, sink=sink)
-    cfg = ServerConfig(zmq="tcp://127.0.0.1:0", events="tcp://127.0.0.1:0", until_end=True, stats_every=0)
-    served = ServingThread(monitor, cfg, also=events.extend)
+    served = ServingThread(
+        config,
+        [ZmqConfig("tcp://127.0.0.1:0")],
+        [ZmqEventsConfig("tcp://127.0.0.1:0")],
+        LoopConfig(until_end=True, stats_every=0),
+        view=sink,
+        also=events.extend,
+    )
     sender = None
     try:
         try:
@@ -100,7 +105,7 @@ def run(args: argparse.Namespace) -> int:
             f"{e.seq:>6} {e.time:>9.3f} {e.cluster:>8} {score:>7} "
             f"{e.segment_start:>5}-{e.segment_end:<5} {e.latency_frames:>5} fr"
         )
-    print(f"kfm demo: {len(keys)} keyframes; {monitor.summary()}", file=sys.stderr)
+    print(f"kfm demo: {len(keys)} keyframes; {served.monitor.summary()}", file=sys.stderr)
     if mode == "save" and rec is not None:
         print(f"kfm demo: saved {arg}; {open_hint(str(arg))}", file=sys.stderr)
     elif where:

@@ -8,8 +8,8 @@ import json
 import sys
 import time
 
+from replay.wire.endpoints import DEFAULT_EVENTS
 from stream.cli.common import NON_NEGATIVE, POSITIVE_INT, UsageError, endpoint_hint, zmq_endpoint
-from stream.server import DEFAULT_EVENTS
 
 __all__ = ["add_parser", "run"]
 

@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-from replay.wire.endpoints import DEFAULT_ZMQ
+from replay.wire.endpoints import DEFAULT_EVENTS, DEFAULT_ZMQ
 from replay.wire.vmc import DEFAULT_PORT as VMC_PORT
 from stream.cli.common import (
     FPS,
@@ -23,7 +23,8 @@ from stream.cli.common import (
 )
 from stream.cli.viewing import close_rerun, rerun_sink
 from stream.live.events import LiveEvent
-from stream.server import DEFAULT_EVENTS, ServerConfig
+from stream.live.ports import AdapterConfig
+from stream.server import LoopConfig
 
 __all__ = ["add_parser", "run"]
 
@@ -109,9 +110,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--stats-every",
         type=NON_NEGATIVE,
-        default=ServerConfig.stats_every,
+        default=LoopConfig.stats_every,
         metavar="S",
-        help=f"seconds between count lines (0: at exit; default {ServerConfig.stats_every:g})",
+        help=f"seconds between count lines (0: at exit; default {LoopConfig.stats_every:g})",
     )
     p.add_argument("--print-events", action="store_true", help="also print events (without poses) as JSON lines")
     p.add_argument("--until-end", action="store_true", help="exit when every stream seen has ended")
@@ -131,17 +132,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(run=run)
 
 
-def run(args: argparse.Namespace) -> int:
-    from replay.wire.endpoints import DEFAULT_ZMQ, parse_host_port
-    from stream.live.monitor import Monitor
-    from stream.server import serve
+def adapter_configs(args: argparse.Namespace) -> tuple[list[AdapterConfig], list[AdapterConfig]]:
+    """The flags as the configs of the sources and the sinks they ask for (UsageError for flags
+    that do not go together)."""
+    from replay.wire.endpoints import parse_host_port
+    from stream.sinks import LslMarkersConfig, OscEventsConfig, RecorderConfig, ZmqEventsConfig
+    from stream.sources import LslConfig, OscConfig, VmcConfig, ZmqConfig
 
-    events_osc = None
-    if args.events_osc:
-        try:
-            events_osc = parse_host_port(args.events_osc)
-        except ValueError as e:
-            raise UsageError(f"--events-osc: {e}") from None
     if (args.lsl is not None or args.events_lsl) and not _have_pylsl():
         raise UsageError("--lsl and --events-lsl need pylsl: pip install 'keyframe-mocap[lsl]'")
     if args.export_gltf and not args.record:
@@ -154,60 +151,79 @@ def run(args: argparse.Namespace) -> int:
     osc = args.osc or args.osc_old
     vmc = args.vmc or args.vmc_old
     udp_only = osc is not None or vmc is not None or args.lsl is not None
+    sources: list[AdapterConfig] = []
+    sinks: list[AdapterConfig] = []
     zmq_in = args.zmq if args.zmq else (None if udp_only else DEFAULT_ZMQ)
-    cfg = ServerConfig(
-        zmq=zmq_in,
-        osc_port=None if osc is None else osc[1],
-        osc_host=(osc[0] if osc and osc[0] else args.bind),
-        vmc_port=None if vmc is None else vmc[1],
-        vmc_host=vmc[0] if vmc and vmc[0] else None,
-        vmc_stream=args.vmc_stream,
-        vmc_fps=args.vmc_fps,
-        lsl=args.lsl,
-        lsl_skeleton=args.skeleton,
-        events_lsl=args.events_lsl,
-        record=args.record,
-        export_gltf=args.export_gltf,
-        events=args.events or None,
-        events_osc=events_osc,
-        stats_every=args.stats_every,
-        until_end=args.until_end,
-        idle_exit=args.idle_exit,
-    )
-    config = processor_config(args)
-    rec, sink = rerun_sink(args)
-    monitor = Monitor(config, warn=lambda line: print(f"kfm monitor: {line}", file=sys.stderr, flush=True), sink=sink)
+    if zmq_in:
+        sources.append(ZmqConfig(zmq_in))
+    if osc is not None:
+        sources.append(OscConfig(osc[1], osc[0] or args.bind))
+    if vmc is not None:
+        sources.append(VmcConfig(vmc[1], vmc[0] or args.bind, args.vmc_stream, args.vmc_fps))
+    if args.lsl is not None:
+        sources.append(LslConfig(args.lsl or None, args.skeleton))
+    if args.events:
+        sinks.append(ZmqEventsConfig(args.events))
+    if args.events_osc:
+        try:
+            host, port = parse_host_port(args.events_osc)
+        except ValueError as e:
+            raise UsageError(f"--events-osc: {e}") from None
+        sinks.append(OscEventsConfig(port, host))
+    if args.events_lsl:
+        sinks.append(LslMarkersConfig(args.events_lsl))
+    if args.record:
+        sinks.append(RecorderConfig(args.record, args.export_gltf))
+    return sources, sinks
 
-    def ready(bound: dict) -> None:
-        print(
-            f"kfm monitor: listening on {', '.join(f'{k} {v}' for k, v in bound.items())}", file=sys.stderr, flush=True
-        )
+
+def run(args: argparse.Namespace) -> int:
+    import threading
+
+    import zmq
+
+    from stream.live.monitor import Monitor
+    from stream.live.ports import FrameTap
+    from stream.server import bound, open_adapters, serve
+
+    source_configs, sink_configs = adapter_configs(args)
+    config = processor_config(args)
+    loop = LoopConfig(stats_every=args.stats_every, until_end=args.until_end, idle_exit=args.idle_exit)
+
+    def warn(line: str) -> None:
+        print(f"kfm monitor: {line}", file=sys.stderr, flush=True)
 
     def print_events(events: list[LiveEvent]) -> None:
         for e in events:
             print(json.dumps({k: v for k, v in e.to_json().items() if k != "pose"}), flush=True)
 
-    import threading
-
-    import zmq
-
+    rec, view = rerun_sink(args)
     stop = threading.Event()  # set by Ctrl-C or SIGTERM: serve() then winds down (what is queued, counted)
     interrupted = False
     try:
-        serve(monitor, cfg, stop, ready=ready, also=print_events if args.print_events else None)
+        try:
+            sources, sinks = open_adapters(source_configs, sink_configs, zmq.Context.instance(), warn)
+        except (OSError, zmq.ZMQError) as e:
+            raise UsageError(_socket_problem(e, source_configs, sink_configs)) from None
+        taps = [s for s in sinks if isinstance(s, FrameTap)]
+        monitor = Monitor(config, taps=taps, view=view, warn=warn)
+        where = bound([*sources, *sinks])
+        warn(f"listening on {', '.join(f'{k} {v}' for k, v in where.items())}")
+        serve(monitor, sources, sinks, loop, stop, also=print_events if args.print_events else None)
     except KeyboardInterrupt:  # before the loop started
         interrupted = True
-    except (OSError, zmq.ZMQError) as e:
-        raise UsageError(_socket_problem(e, cfg)) from None
     finally:
-        close_rerun(rec, sink, timeout=0.5 if interrupted or stop.is_set() else None)
+        close_rerun(rec, view, timeout=0.5 if interrupted or stop.is_set() else None)
     return 0
 
 
-def _socket_problem(e: Exception, cfg: ServerConfig) -> str:
+def _socket_problem(e: Exception, sources: list[AdapterConfig], sinks: list[AdapterConfig]) -> str:
     """One line for a socket the monitor could not open, saying what to do about it."""
     import errno
     import re
+
+    from stream.sinks import ZmqEventsConfig
+    from stream.sources import OscConfig, VmcConfig, ZmqConfig
 
     text = str(e)
     in_use = getattr(e, "errno", None) == errno.EADDRINUSE or "in use" in text
@@ -216,13 +232,14 @@ def _socket_problem(e: Exception, cfg: ServerConfig) -> str:
         if where:  # a ZeroMQ socket
             what, flags = where.group(1), "--zmq HOST:PORT and --events HOST:PORT"
         else:  # a UDP port
-            ports = [f"UDP {p}" for p in (cfg.osc_port, cfg.vmc_port) if p is not None]
+            ports = [f"UDP {c.port}" for c in sources if isinstance(c, (OscConfig, VmcConfig))]
             what, flags = " or ".join(ports) or "a port", "--osc [HOST:]PORT and --vmc [HOST:]PORT"
         return (
             f"cannot listen on {what}: it is in use, most likely by another kfm monitor; move this one with "
             f"{flags} (port 0 takes free ones and says which), or stop the other"
         )
-    hint = "".join(endpoint_hint(x) for x in (cfg.zmq, cfg.events) if x)
+    endpoints = [c.endpoint for c in [*sources, *sinks] if isinstance(c, (ZmqConfig, ZmqEventsConfig))]
+    hint = "".join(endpoint_hint(x) for x in endpoints)
     return f"cannot open sockets: {text}{hint}"
 
 

@@ -1,8 +1,10 @@
 """The monitor's core: route decoded messages to one processor per stream, count everything.
 
-No sockets here (see :mod:`stream.server`): :meth:`Monitor.handle_zmq` and
-:meth:`Monitor.handle_osc` take raw messages with their arrival times, so
-tests and the socket loop drive the same code.
+No sockets, no callbacks set from outside, in the manner of h11: :meth:`Monitor.handle` takes
+what the sources decoded, ``(message or ProtocolError, arrival)`` items (:data:`~stream.live.ports.Item`),
+and returns the live events they made; the loop (:mod:`stream.server`) publishes them. Tests and
+the socket loop drive the same code. Its frame taps (a recorder) and its view are given to the
+constructor, and so are its ``warn`` and its ``clock``.
 
 A stream's processor is created when its skeleton arrives and replaced when
 the stream's instance id (a new replay) or skeleton changes. Nothing is
@@ -35,16 +37,15 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field, fields
 
 import numpy as np
 
-from replay import wire
 from replay.wire import EndMessage, FrameMessage, ProtocolError, SkeletonMessage
 from stream.live.events import CandidateEvent, KeyframeEvent, LiveEvent
 from stream.live.model import Fitter, ThreadFitter
-from stream.live.ports import FrameTap, ViewSink
+from stream.live.ports import FrameTap, Item, ViewSink
 from stream.live.processor import MAX_PROCESSOR_BYTES, KeyframeProcessor, ProcessorConfig
 
 __all__ = ["MAX_STREAMS", "MEMORY_BUDGET", "Counts", "LatencyHistogram", "Monitor"]
@@ -138,62 +139,63 @@ class _Batch:
 
 
 class Monitor:
-    """Many streams, one processor each. ``on_event(events)`` receives every
-    batch of live events (keyframes, candidates and retractions); ``warn(line)``
-    every problem (rate-limited)."""
+    """Many streams, one processor each. :meth:`handle` takes decoded items and returns the live
+    events they made (keyframes, candidates and retractions), in order; ``warn(line)`` hears of
+    every problem (rate-limited); ``taps`` see every accepted frame before it is processed (a
+    recorder), ``view`` everything a viewer shows; ``clock()`` gives seconds (perf_counter: the
+    sources' arrival stamps) for the processing latency; ``fitter`` runs every stream's refits
+    (default: one worker thread, off the frame path)."""
 
     WARN_FIRST = 10  # problems of one kind printed in full before they are only counted
 
     def __init__(
         self,
         config: ProcessorConfig | None = None,
-        on_event: Callable[[list[LiveEvent]], None] | None = None,
+        *,
+        taps: Sequence[FrameTap] = (),
+        view: ViewSink | None = None,
         warn: Callable[[str], None] | None = None,
-        sink: ViewSink | None = None,
         fitter: Fitter | None = None,
+        clock: Callable[[], float] = time.perf_counter,
     ) -> None:
         self.config = config or ProcessorConfig()
-        # every stream's refits, off the frame path (one worker thread, in order)
         self.fitter = fitter or ThreadFitter()
-        self.sink = sink  # a viewer (stream.view.sink.RerunSink) or None
-        self.taps: list[FrameTap] = []  # see every accepted frame before it is processed (a recorder)
-        self.on_event = on_event or (lambda events: None)
+        self.view = view
+        self.taps = tuple(taps)
         self.warn = warn or (lambda line: None)
+        self.clock = clock
         self.counts = Counts()
         self.latency = LatencyHistogram()
         self.streams: dict[str, _Stream] = {}
         self._warned: dict[str, int] = {}
-        self._osc_parts = wire.SkeletonAssembler()
+        self._out: list[LiveEvent] = []
 
     # -- input ------------------------------------------------------------------------------------
 
-    def handle_zmq(self, batch: list[tuple[list[bytes], float]]) -> None:
-        """Messages as ``(parts, arrival)`` pairs, in arrival order."""
-        decoded = wire.decode_zmq_many([parts for parts, _ in batch])
-        for k, msg in enumerate(decoded):
-            if isinstance(msg, ProtocolError):
+    def handle(self, items: Iterable[Item]) -> list[LiveEvent]:
+        """Decoded messages and decode errors as ``(item, arrival)`` pairs, in arrival order; the
+        live events they made, in the order they were decided. An error is counted in
+        ``decode_errors`` and its line said."""
+        pending: dict[str, _Batch] = {}
+        for msg, arrival in items:
+            if isinstance(msg, FrameMessage):
+                self._frame(msg, arrival, pending)
+            elif isinstance(msg, SkeletonMessage):
+                self._process(pending)  # frames before a reset belong to the old processor
+                pending = {}
+                self._skeleton(msg)
+            elif isinstance(msg, EndMessage):
+                self._process(pending)
+                pending = {}
+                self._end(msg)
+            elif isinstance(msg, ProtocolError):
                 self._bad(msg)
-                decoded[k] = None
-        self._handle([(msg, t) for msg, (_, t) in zip(decoded, batch)])
+        self._process(pending)
+        return self._take()
 
-    def handle_osc(self, batch: list[tuple[bytes, float]]) -> None:
-        """Datagrams as ``(dgram, arrival)`` pairs, in arrival order."""
-        self._handle([(self._decode(lambda d: wire.decode_osc(d, self._osc_parts), d), t) for d, t in batch])
-
-    def handle(self, messages: list[tuple[SkeletonMessage | FrameMessage | EndMessage, float]]) -> None:
-        """Messages a source decoded itself (VMC, LSL), as ``(message, arrival)`` pairs in order."""
-        self._handle(messages)
-
-    def bad(self, error: ProtocolError) -> None:
-        """A message a source could not decode: counted in ``decode_errors``, its line printed."""
-        self._bad(error)
-
-    def _decode(self, decode, raw):
-        try:
-            return decode(raw)
-        except ProtocolError as e:
-            self._bad(e)
-            return None
+    def _take(self) -> list[LiveEvent]:
+        out, self._out = self._out, []
+        return out
 
     def _bad(self, error: ProtocolError) -> None:
         self.counts.decode_errors += 1
@@ -204,23 +206,6 @@ class Monitor:
         self._warned[kind] = n
         if n <= self.WARN_FIRST:
             self.warn(line if n < self.WARN_FIRST else f"{line} (further {kind} problems are only counted)")
-
-    def _handle(self, decoded: list) -> None:
-        pending: dict[str, _Batch] = {}
-        for msg, arrival in decoded:
-            if msg is None:
-                continue
-            if isinstance(msg, SkeletonMessage):
-                self._process(pending)  # frames before a reset belong to the old processor
-                pending = {}
-                self._skeleton(msg)
-            elif isinstance(msg, FrameMessage):
-                self._frame(msg, arrival, pending)
-            elif isinstance(msg, EndMessage):
-                self._process(pending)
-                pending = {}
-                self._end(msg)
-        self._process(pending)
 
     def _skeleton(self, msg: SkeletonMessage) -> None:
         s = self.streams.get(msg.stream)
@@ -239,6 +224,7 @@ class Monitor:
                 self.config,
                 instance=msg.instance,
                 max_bytes=min(MAX_PROCESSOR_BYTES, MEMORY_BUDGET - used),
+                clock=self.clock,
                 fitter=self.fitter,
             )
         except ValueError as e:
@@ -254,9 +240,9 @@ class Monitor:
         self.streams[msg.stream] = _Stream(msg.stream, msg.instance, msg.skeleton_id, processor)
         for tap in self.taps:
             tap.skeleton(msg)
-        if self.sink is not None:
-            self.sink.skeleton(msg.stream, msg.skeleton, msg.fps, msg.metres_per_unit)
-            processor.observer = _Observer(self.sink, msg.stream)
+        if self.view is not None:
+            self.view.skeleton(msg.stream, msg.skeleton, msg.fps, msg.metres_per_unit)
+            processor.observer = _Observer(self.view, msg.stream)
 
     def _frame(self, msg: FrameMessage, arrival: float, pending: dict[str, _Batch]) -> None:
         s = self.streams.get(msg.stream)
@@ -311,12 +297,12 @@ class Monitor:
             events = self._guarded(s, lambda: s.processor.learn_many(positions, seq, arrival))
             if events is None:
                 continue
-            done = time.perf_counter()
+            done = self.clock()
             latency = done - arrival
             self.latency.add(latency)
-            if self.sink is not None:
+            if self.view is not None:
                 rate = len(b.seq) / (done - s.last_time) if s.frames else math.nan
-                self.sink.timing(name, seq, latency * 1e3, rate)
+                self.view.timing(name, seq, latency * 1e3, rate)
             if s.frames == 0:
                 s.first_time = b.arrival[0]
             s.last_time = done
@@ -347,9 +333,11 @@ class Monitor:
             self.counts.events += keys
             self.counts.candidates += candidates
             self.counts.retracts += len(events) - keys - candidates
-            self.on_event(events)
-            if self.sink is not None:
-                self.sink.events(events)
+            self._out += events
+            for tap in self.taps:
+                tap.events(events)
+            if self.view is not None:
+                self.view.events(events)
 
     # -- reporting ----------------------------------------------------------------------------------
 
@@ -362,12 +350,13 @@ class Monitor:
         parts.append(f"streams {len(self.streams)}")
         return ", ".join(parts)
 
-    def end_all(self) -> None:
-        """End every stream still open, as if its sender had said so: its last keyframes are
-        emitted and the taps hear of its end (a recorder finishes its take)."""
+    def end_all(self) -> list[LiveEvent]:
+        """End every stream still open, as if its sender had said so: the taps hear of its end (a
+        recorder finishes its take); returns their last events."""
         for s in list(self.streams.values()):
             if not s.ended:
                 self._end(EndMessage(s.name, s.instance, s.last_seq))
+        return self._take()
 
     def all_ended(self) -> bool:
         return bool(self.streams) and all(s.ended for s in self.streams.values())

@@ -1,32 +1,49 @@
-"""The core's ports: what a source, an event sink and a view sink must offer, as protocols.
+"""The core's ports: what a source, an event sink, a frame tap and a view sink offer, as protocols,
+and the config that opens each.
 
-Adapters live outside the core (:mod:`stream.sources`, :mod:`stream.sinks`,
-:mod:`stream.view`); the monitor and the server loop only know these shapes.
+Adapters live outside the core (:mod:`stream.sources`, :mod:`stream.sinks`, :mod:`stream.view`)
+and import only these shapes and the wire's messages, never the monitor: a source returns what
+it decoded (:data:`Item` values), the loop hands them to :meth:`Monitor.handle
+<stream.live.monitor.Monitor.handle>` and publishes the events it returns.
 """
 
 from __future__ import annotations
 
-from collections.abc import Sequence
-from typing import TYPE_CHECKING, Protocol
+from collections.abc import Callable, Sequence
+from typing import Any, Protocol, TypeVar, runtime_checkable
 
 from numpy.typing import NDArray
 
 from replay.skeleton import Skeleton
-from replay.wire import SkeletonMessage
+from replay.wire import Message, ProtocolError, SkeletonMessage
 from stream.live.events import LiveEvent
 
-if TYPE_CHECKING:
-    from stream.live.monitor import Monitor
+__all__ = ["AdapterConfig", "EventSink", "FrameTap", "Item", "Source", "ViewSink", "Warn"]
 
-__all__ = ["EventSink", "FrameTap", "Source", "ViewSink"]
+#: What a source hands the monitor: a decoded message, or the error that says why a message was
+#: not one, with its arrival time (clock seconds: perf_counter, or the sender's LSL time).
+Item = tuple[Message | ProtocolError, float]
+#: Where an adapter says what the user should know (one line, no newline).
+Warn = Callable[[str], None]
+
+A = TypeVar("A", covariant=True)
+
+
+class AdapterConfig(Protocol[A]):
+    """A source's or sink's settings, frozen: :meth:`open` makes the adapter (binding its sockets,
+    opening its files) in the thread that will use it; ``warn`` is where it says what it notices."""
+
+    def open(self, context: Any, warn: Warn) -> A:
+        """The adapter, open; ``context`` is the loop's ``zmq.Context`` (used by ZeroMQ adapters only)."""
+        ...
 
 
 class Source(Protocol):
-    """Bytes in: binds where it is told, and hands what is waiting to the monitor in one batch."""
+    """Bytes in: bound where its config said, and returns what is waiting, decoded, in one batch."""
 
     @property
     def name(self) -> str:
-        """The key under which serve()'s ``ready()`` reports where it bound."""
+        """The key under which the loop reports where it bound (``zmq``, ``osc_port``, ...)."""
         ...
 
     @property
@@ -38,13 +55,13 @@ class Source(Protocol):
         """What a ``zmq.Poller`` waits on: a ZeroMQ socket or a plain socket."""
         ...
 
-    def drain(self, monitor: Monitor, limit: int) -> int:
-        """Hand what is waiting (up to ``limit`` messages) to ``monitor``; how many there were."""
+    def receive(self, limit: int) -> list[Item]:
+        """What is waiting (up to ``limit`` messages read), decoded, in arrival order; [] when idle."""
         ...
 
-    def tick(self, monitor: Monitor, now: float) -> None:
+    def tick(self, now: float) -> list[Item]:
         """Called about ten times a second: time-based work, such as ending a stream whose
-        sender fell silent (``now`` in perf_counter seconds). Most sources do nothing."""
+        sender fell silent (``now`` in perf_counter seconds). Most sources return []."""
         ...
 
     def leftover(self) -> int:
@@ -52,9 +69,12 @@ class Source(Protocol):
         processing it, and say how many frames that was (so none is lost silently)."""
         ...
 
-    def close(self) -> None: ...
+    def close(self) -> None:
+        """Close its sockets; a second call does nothing."""
+        ...
 
 
+@runtime_checkable
 class EventSink(Protocol):
     """Live events out: every batch the monitor emits, in order (keyframes, and candidates and
     retractions when they are on; a sink that wants only committed keys takes the
@@ -72,18 +92,37 @@ class EventSink(Protocol):
 
     def publish(self, events: Sequence[LiveEvent]) -> None: ...
 
-    def close(self) -> None: ...
+    def close(self) -> None:
+        """Close its sockets or files; a second call does nothing."""
+        ...
 
 
+@runtime_checkable
 class FrameTap(Protocol):
-    """Every accepted frame as it arrives, before processing (a recorder): each stream's skeleton
-    message, its frames (seq (n,), positions (n, J, 3) in file units) and its end."""
+    """What the monitor accepts, in its order (a recorder): each stream's skeleton message, its
+    frames as they arrive, before processing (seq (n,), positions (n, J, 3) in file units), the
+    events they made, and its end, after its last events. The monitor is given its taps when it
+    is made; the loop closes them with the sinks."""
+
+    @property
+    def name(self) -> str:
+        """The key under which the loop reports where it writes."""
+        ...
+
+    @property
+    def address(self) -> object:
+        """Where it writes: a folder."""
+        ...
 
     def skeleton(self, msg: SkeletonMessage) -> None: ...
 
     def frames(self, stream: str, seq: NDArray, positions: NDArray) -> None: ...
 
+    def events(self, events: Sequence[LiveEvent]) -> None: ...
+
     def end(self, stream: str) -> None: ...
+
+    def close(self) -> None: ...
 
 
 class ViewSink(Protocol):

@@ -12,14 +12,23 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Any
+from dataclasses import dataclass
+from typing import Any
 
 from stream.live.events import KeyframeEvent, LiveEvent, event_text
+from stream.live.ports import Warn
 
-if TYPE_CHECKING:
-    from stream.server import ServerConfig
+__all__ = ["LslMarkerSender", "LslMarkersConfig"]
 
-__all__ = ["LslMarkerSender", "open_sink"]
+
+@dataclass(frozen=True)
+class LslMarkersConfig:
+    """The marker outlet's name (its candidates go to ``NAME-candidates``)."""
+
+    name: str
+
+    def open(self, context: Any = None, warn: Warn | None = None) -> LslMarkerSender:
+        return LslMarkerSender(self.name)
 
 
 class LslMarkerSender:
@@ -46,7 +55,7 @@ class LslMarkerSender:
             self.candidates.push_sample([event_text(e.to_json())], stamp)
 
     def close(self) -> None:
-        del self.outlet
+        self.outlet = None  # the outlet goes with its last reference
         self.candidates = None
 
 
@@ -58,8 +67,3 @@ def _outlet(name: str):
     info = pylsl.StreamInfo(name, "Markers", 1, pylsl.IRREGULAR_RATE, "string", f"kfm-events-{name}")
     info.desc().append_child("acquisition").append_child_value("manufacturer", "keyframe-mocap")
     return pylsl.StreamOutlet(info)
-
-
-def open_sink(cfg: ServerConfig, context: Any) -> LslMarkerSender | None:
-    """The marker outlet ``cfg.events_lsl`` names; None when none."""
-    return LslMarkerSender(cfg.events_lsl) if cfg.events_lsl else None

@@ -6,15 +6,14 @@ from __future__ import annotations
 
 import socket
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Any
+from dataclasses import dataclass
+from typing import Any
 
 from replay.wire import osc
 from stream.live.events import LiveEvent
+from stream.live.ports import Warn
 
-if TYPE_CHECKING:
-    from stream.server import ServerConfig
-
-__all__ = ["OscEventSender", "event_datagram", "event_datagrams", "open_sink"]
+__all__ = ["OscEventSender", "OscEventsConfig", "event_datagram", "event_datagrams"]
 
 
 def _score(event: dict[str, Any]) -> float:
@@ -47,6 +46,17 @@ def event_datagrams(event: dict[str, Any]) -> list[bytes]:
     return [osc.message("/candidate", [*args, *more])]
 
 
+@dataclass(frozen=True)
+class OscEventsConfig:
+    """Where the events' datagrams go: ``host:port``."""
+
+    port: int
+    host: str = "127.0.0.1"
+
+    def open(self, context: Any = None, warn: Warn | None = None) -> OscEventSender:
+        return OscEventSender((self.host, self.port))
+
+
 class OscEventSender:
     """The datagrams of :func:`event_datagrams` to ``(host, port)``, plain OSC types for Max, Pd or
     TouchDesigner."""
@@ -64,8 +74,3 @@ class OscEventSender:
 
     def close(self) -> None:
         self.socket.close()
-
-
-def open_sink(cfg: ServerConfig, context: Any) -> OscEventSender | None:
-    """Datagrams to ``cfg.events_osc`` (host, port); None when it names none."""
-    return OscEventSender(cfg.events_osc) if cfg.events_osc else None

@@ -19,11 +19,11 @@ from __future__ import annotations
 
 import os
 import re
-import sys
 import time
 from collections.abc import Sequence
+from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -32,11 +32,9 @@ from replay.formats.bvh import bvh_hierarchy
 from replay.skeleton import Skeleton
 from replay.wire import SkeletonMessage
 from stream.live.events import KeyframeEvent, LiveEvent, event_text
+from stream.live.ports import Warn
 
-if TYPE_CHECKING:
-    from stream.server import ServerConfig
-
-__all__ = ["FLUSH_EVERY", "Recorder", "open_sink", "repair_bvh"]
+__all__ = ["FLUSH_EVERY", "Recorder", "RecorderConfig", "repair_bvh"]
 
 #: Seconds between writes of a stream's frames (what SIGKILL can lose).
 FLUSH_EVERY = 1.0
@@ -127,19 +125,33 @@ def _hierarchy(msg: SkeletonMessage) -> str:
     return bvh_hierarchy(recorded) + f"MOTION\n{_COUNT}{0:<{_WIDTH}d}\nFrame Time: {1.0 / msg.fps:.9f}\n"
 
 
+@dataclass(frozen=True)
+class RecorderConfig:
+    """The folder the recorder writes under (created if missing); ``export_gltf``: each take's
+    keyed glTF beside its BVH when it ends."""
+
+    folder: str
+    export_gltf: bool = False
+
+    def open(self, context: Any = None, warn: Warn | None = None) -> Recorder:
+        return Recorder(self.folder, warn, self.export_gltf)
+
+
 class Recorder:
-    """Writes every stream's frames and events under ``folder`` (created if missing)."""
+    """Writes every stream's frames and events under ``folder`` (created if missing): a frame tap
+    of the monitor (:class:`~stream.live.ports.FrameTap`), which hands it each stream's skeleton,
+    frames, events and end in order. What goes wrong (a full disk) is said to ``warn``."""
 
     name = "record"
 
-    def __init__(self, folder: str | os.PathLike, warn=None, export_gltf: bool = False) -> None:
+    def __init__(self, folder: str | os.PathLike, warn: Warn | None = None, export_gltf: bool = False) -> None:
         self.export_gltf = export_gltf
         self.folder = Path(folder)
         self.folder.mkdir(parents=True, exist_ok=True)
         self.address = str(self.folder)
         self.takes: dict[str, _Take] = {}
         self.paths: list[Path] = []
-        self.warn = warn or (lambda line: print(f"kfm monitor: {line}", file=sys.stderr, flush=True))
+        self.warn = warn or (lambda line: None)
 
     def _finish(self, stream: str, take: _Take) -> None:
         """Close a take's files, and with ``export_gltf`` write its keyed glTF beside the BVH."""
@@ -171,7 +183,7 @@ class Recorder:
         self.takes.pop(stream, None)
         self.warn(f"recording of stream {stream!r} stopped: {error.strerror or error}")
 
-    # -- the frame tap (the monitor calls these) ------------------------------------------------
+    # -- the frame tap (the monitor calls these, in its order) -----------------------------------
 
     def skeleton(self, msg: SkeletonMessage) -> None:
         take = self.takes.get(msg.stream)
@@ -199,9 +211,7 @@ class Recorder:
         if take is not None:
             self._finish(stream, take)
 
-    # -- the event sink ---------------------------------------------------------------------------
-
-    def publish(self, events: Sequence[LiveEvent]) -> None:
+    def events(self, events: Sequence[LiveEvent]) -> None:
         for e in events:
             if not isinstance(e, KeyframeEvent):
                 continue  # a take's keys are the committed ones
@@ -236,8 +246,3 @@ def repair_bvh(path: str | os.PathLike) -> tuple[int, int]:
         f.write(f"{lines:<{field_end - field_at}d}".encode())
         f.truncate(start + len(whole))
     return old, lines
-
-
-def open_sink(cfg: ServerConfig, context: Any) -> Recorder | None:
-    """The recorder ``cfg.record`` names a folder for; None when none."""
-    return Recorder(cfg.record, export_gltf=cfg.export_gltf) if cfg.record else None

@@ -6,15 +6,14 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
-from typing import TYPE_CHECKING, Any
+from dataclasses import dataclass
+from typing import Any
 
-from replay.wire.endpoints import HWM
+from replay.wire.endpoints import DEFAULT_EVENTS, HWM
 from stream.live.events import LiveEvent, event_text
+from stream.live.ports import Warn
 
-if TYPE_CHECKING:
-    from stream.server import ServerConfig
-
-__all__ = ["EventSubscriber", "ZmqEventPublisher", "event_parts", "open_sink"]
+__all__ = ["EventSubscriber", "ZmqEventPublisher", "ZmqEventsConfig", "event_parts"]
 
 
 def event_parts(event: dict[str, Any]) -> list[bytes]:
@@ -24,6 +23,17 @@ def event_parts(event: dict[str, Any]) -> list[bytes]:
     body = event_text(event).encode()
     kind = "candidate" if "type" in event else "keyframe"
     return [f"{kind}.{event['stream']}".encode(), body]
+
+
+@dataclass(frozen=True)
+class ZmqEventsConfig:
+    """Where the events' PUB binds (``kfm monitor``'s default, :data:`~replay.wire.endpoints.DEFAULT_EVENTS`;
+    ``tcp://127.0.0.1:0``: a free port)."""
+
+    endpoint: str = DEFAULT_EVENTS
+
+    def open(self, context: Any, warn: Warn | None = None) -> ZmqEventPublisher:
+        return ZmqEventPublisher(context, self.endpoint)
 
 
 class ZmqEventPublisher:
@@ -50,11 +60,6 @@ class ZmqEventPublisher:
 
     def close(self) -> None:
         self.socket.close()
-
-
-def open_sink(cfg: ServerConfig, context: Any) -> ZmqEventPublisher | None:
-    """The publisher ``cfg.events`` asks for, bound; None when it asks for none."""
-    return ZmqEventPublisher(context, cfg.events) if cfg.events else None
 
 
 class EventSubscriber:

@@ -24,7 +24,8 @@ import queue
 import socket
 import threading
 import zlib
-from typing import TYPE_CHECKING, Any
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
@@ -32,12 +33,9 @@ from numpy.typing import NDArray
 from replay.limits import MAX_FPS, MAX_VALUE, MIN_FPS
 from replay.skeleton import Skeleton
 from replay.wire import EndMessage, FrameMessage, ProtocolError, SkeletonMessage, lsl, skeleton_header
-from stream.live.monitor import Monitor
+from stream.live.ports import Item, Warn
 
-if TYPE_CHECKING:
-    from stream.server import ServerConfig
-
-__all__ = ["IDLE_END", "LslSource", "open_source"]
+__all__ = ["IDLE_END", "LslConfig", "LslSource"]
 
 #: Seconds of silence after which a stream has ended.
 IDLE_END = 2.0
@@ -168,13 +166,18 @@ class LslSource:
     name = "lsl"
 
     def __init__(
-        self, stream_name: str | None = None, skeleton: Skeleton | None = None, skeleton_scale: float = 1.0
+        self,
+        stream_name: str | None = None,
+        skeleton: Skeleton | None = None,
+        skeleton_scale: float = 1.0,
+        warn: Warn | None = None,
     ) -> None:
         from replay.wire.lsl import load_pylsl
 
         pylsl = load_pylsl()
 
         self.address = stream_name or f"every {lsl.MOCAP_TYPE} stream"
+        self.warn = warn or (lambda line: None)
         self.skeleton, self.skeleton_scale = skeleton, skeleton_scale
         pred = f"type='{lsl.MOCAP_TYPE}'" + (f" and name='{stream_name}'" if stream_name else "")
         self.resolver = pylsl.ContinuousResolver(pred=pred)
@@ -195,14 +198,14 @@ class LslSource:
     def pollable(self) -> object:
         return self._wake_r
 
-    def drain(self, monitor: Monitor, limit: int) -> int:
+    def receive(self, limit: int) -> list[Item]:
         try:
             while self._wake_r.recv(4096):
                 pass
         except BlockingIOError:
             pass
         taken = 0
-        messages: list[tuple[Any, float]] = []
+        out: list[Item] = []
         while taken < limit:
             try:
                 item = self._queue.get_nowait()
@@ -210,19 +213,16 @@ class LslSource:
                 break
             taken += 1
             if item[0] == "bad":
-                monitor.handle(messages)
-                messages = []
-                monitor.bad(item[1])
+                out.append((item[1], 0.0))
             elif item[0] == "message":
-                messages.append((item[1], item[2]))
+                out.append((item[1], item[2]))
             elif item[0] == "frames":
-                messages += item[1]
+                out += item[1]
             elif item[0] == "end" and item[1] is not None:
-                messages.append((item[1], 0.0))
-        monitor.handle(messages)
-        return taken
+                out.append((item[1], 0.0))
+        return out
 
-    def tick(self, monitor: Monitor, now: float) -> None:
+    def tick(self, now: float) -> list[Item]:
         if now >= self._next_look:  # new streams, every half second (the resolver works in the background)
             self._next_look = now + 0.5
             for info in self.resolver.results():
@@ -230,13 +230,14 @@ class LslSource:
                 if uid not in self._inlets:
                     inlet = self._inlets[uid] = _Inlet(self, info)
                     inlet.thread.start()
-                    monitor.warn(
+                    self.warn(
                         f"LSL: stream {info.name()!r}, {info.channel_count()} channels at "
                         f"{info.nominal_srate():g} Hz, from {info.hostname()}"
                     )
         for inlet in list(self._inlets.values()):
             if inlet.last and now - inlet.last >= IDLE_END and not inlet.stop.is_set():
                 inlet.stop.set()  # its thread puts the end of the stream
+        return []
 
     def leftover(self) -> int:
         frames = 0
@@ -256,14 +257,19 @@ class LslSource:
         self._wake_w.close()
 
 
-def open_source(cfg: ServerConfig, context: Any) -> LslSource | None:
-    """The LSL inlets ``cfg.lsl`` asks for ("" for every MoCap stream); None when none."""
-    if cfg.lsl is None:
-        return None
-    skeleton, scale = None, 1.0
-    if cfg.lsl_skeleton:
-        from replay.formats.load import load_motion
+@dataclass(frozen=True)
+class LslConfig:
+    """The LSL MoCap streams to take: those named ``stream`` (None: every one); ``skeleton`` a
+    motion file (BVH, ASF/AMC) whose skeleton streams without one in their description take."""
 
-        motion = load_motion(cfg.lsl_skeleton)
-        skeleton, scale = motion.skeleton, motion.metres_per_unit
-    return LslSource(cfg.lsl or None, skeleton, scale)
+    stream: str | None = None
+    skeleton: str | None = None
+
+    def open(self, context: Any = None, warn: Warn | None = None) -> LslSource:
+        skeleton, scale = None, 1.0
+        if self.skeleton:
+            from replay.formats.load import load_motion
+
+            motion = load_motion(self.skeleton)
+            skeleton, scale = motion.skeleton, motion.metres_per_unit
+        return LslSource(self.stream, skeleton, scale, warn)

@@ -2,15 +2,46 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from dataclasses import dataclass, field
+from typing import Any
 
-from stream.live.monitor import Monitor
+from replay.wire import ProtocolError, SkeletonAssembler, decode_osc
+from stream.live.ports import Item, Warn
 from stream.sources.receive import bind_udp, count_left, take
 
-if TYPE_CHECKING:
-    from stream.server import ServerConfig
+__all__ = ["OscConfig", "OscDecoder", "OscSource"]
 
-__all__ = ["OscSource", "open_source"]
+
+@dataclass
+class OscDecoder:
+    """Datagrams -> decoded items; a skeleton's parts are joined (:class:`~replay.wire.SkeletonAssembler`)
+    and become one item when the last arrives."""
+
+    assembler: SkeletonAssembler = field(default_factory=SkeletonAssembler)
+
+    def __call__(self, batch: list[tuple[bytes, float]]) -> list[Item]:
+        """``(datagram, arrival)`` pairs, in order."""
+        out: list[Item] = []
+        for dgram, arrival in batch:
+            try:
+                msg = decode_osc(dgram, self.assembler)
+            except ProtocolError as e:
+                out.append((e, arrival))
+                continue
+            if msg is not None:
+                out.append((msg, arrival))
+        return out
+
+
+@dataclass(frozen=True)
+class OscConfig:
+    """The UDP port the OSC input binds (0: a free one) on ``host`` (0.0.0.0 for senders on a LAN)."""
+
+    port: int
+    host: str = "127.0.0.1"
+
+    def open(self, context: Any = None, warn: Warn | None = None) -> OscSource:
+        return OscSource(self.host, self.port)
 
 
 class OscSource:
@@ -21,25 +52,19 @@ class OscSource:
     def __init__(self, host: str, port: int) -> None:
         self.socket = bind_udp(host, port)
         self.address = self.socket.getsockname()[1]
+        self.decode = OscDecoder()
 
     def pollable(self) -> object:
         return self.socket
 
-    def drain(self, monitor: Monitor, limit: int) -> int:
-        batch = take(lambda: self.socket.recv(65535), BlockingIOError, limit)
-        monitor.handle_osc(batch)
-        return len(batch)
+    def receive(self, limit: int) -> list[Item]:
+        return self.decode(take(lambda: self.socket.recv(65535), BlockingIOError, limit))
 
-    def tick(self, monitor: Monitor, now: float) -> None:
-        pass
+    def tick(self, now: float) -> list[Item]:
+        return []
 
     def leftover(self) -> int:
         return count_left(lambda: self.socket.recv(65535), BlockingIOError, lambda d: d.startswith(b"/mocap/frame"))
 
     def close(self) -> None:
         self.socket.close()
-
-
-def open_source(cfg: ServerConfig, context: Any) -> OscSource | None:
-    """The UDP port ``cfg`` asks for (``cfg.osc_port`` on ``cfg.osc_host``); None when none."""
-    return OscSource(cfg.osc_host, cfg.osc_port) if cfg.osc_port is not None else None

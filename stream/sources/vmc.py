@@ -23,7 +23,8 @@ any source. Per sender:
 from __future__ import annotations
 
 import random
-from typing import TYPE_CHECKING, Any
+from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -31,14 +32,11 @@ from replay import humanoid
 from replay.kinematics import forward_kinematics
 from replay.limits import MAX_FPS, MIN_FPS
 from replay.skeleton import Skeleton
-from replay.wire import EndMessage, FrameMessage, ProtocolError, SkeletonMessage, osc, skeleton_header, vmc
-from stream.live.monitor import Monitor
+from replay.wire import EndMessage, FrameMessage, Message, ProtocolError, SkeletonMessage, osc, skeleton_header, vmc
+from stream.live.ports import Item, Warn
 from stream.sources.receive import bind_udp, count_left, take
 
-if TYPE_CHECKING:
-    from stream.server import ServerConfig
-
-__all__ = ["COMMON_RATES", "IDLE_END", "RATE_FRAMES", "VmcReceiver", "VmcSource", "open_source"]
+__all__ = ["COMMON_RATES", "IDLE_END", "RATE_FRAMES", "VmcConfig", "VmcReceiver", "VmcSource"]
 
 #: Seconds of silence after which a sender's stream has ended.
 IDLE_END = 2.0
@@ -48,8 +46,6 @@ RATE_FRAMES = 30
 COMMON_RATES = (24.0, 25.0, 30.0, 48.0, 50.0, 60.0, 72.0, 90.0, 100.0, 120.0, 144.0, 180.0, 240.0, 360.0, 480.0)
 #: Senders followed at once (more are refused, one line each).
 MAX_SENDERS = 64
-
-Message = SkeletonMessage | FrameMessage | EndMessage
 
 
 def where(sender: Any) -> str:
@@ -251,36 +247,50 @@ class VmcReceiver:
                 del self.senders[key]
 
 
+@dataclass(frozen=True)
+class VmcConfig:
+    """The UDP port the VMC input binds (0: a free one; VMC's own is 39539,
+    :data:`replay.wire.vmc.DEFAULT_PORT`) on ``host``; ``stream`` names the first sender's
+    stream (default ``vmc-HOST``), ``fps`` fixes the senders' rate (default: estimated)."""
+
+    port: int = vmc.DEFAULT_PORT
+    host: str = "127.0.0.1"
+    stream: str | None = None
+    fps: float | None = None
+
+    def open(self, context: Any = None, warn: Warn | None = None) -> VmcSource:
+        return VmcSource(self.host, self.port, self.stream, self.fps, warn)
+
+
 class VmcSource:
-    """A UDP socket bound to ``host:port`` for VMC senders (port 0: any free one)."""
+    """A UDP socket bound to ``host:port`` for VMC senders (port 0: any free one); its notes (a
+    sender's rate, a new skeleton) go to ``warn``."""
 
     name = "vmc_port"
 
-    def __init__(self, host: str, port: int, stream: str | None = None, fps: float | None = None) -> None:
+    def __init__(
+        self, host: str, port: int, stream: str | None = None, fps: float | None = None, warn: Warn | None = None
+    ) -> None:
         self.socket = bind_udp(host, port)
         self.address = self.socket.getsockname()[1]
-        self.receiver = VmcReceiver(stream, fps)
+        self.receiver = VmcReceiver(stream, fps, warn)
 
     def pollable(self) -> object:
         return self.socket
 
-    def drain(self, monitor: Monitor, limit: int) -> int:
-        self.receiver.warn = monitor.warn  # its notes (a sender's rate, a new skeleton) go where the monitor's go
-        batch = take(lambda: self.socket.recvfrom(65535), BlockingIOError, limit)
-        for (data, sender), arrival in batch:
+    def receive(self, limit: int) -> list[Item]:
+        out: list[Item] = []
+        for (data, sender), arrival in take(lambda: self.socket.recvfrom(65535), BlockingIOError, limit):
             try:
                 self.receiver.datagram(data, sender, arrival)
             except ProtocolError as e:
-                monitor.bad(e)
-        monitor.handle(self.receiver.messages())
-        return len(batch)
+                out += self.receiver.messages()
+                out.append((e, arrival))
+        return out + self.receiver.messages()
 
-    def tick(self, monitor: Monitor, now: float) -> None:
-        self.receiver.warn = monitor.warn
+    def tick(self, now: float) -> list[Item]:
         self.receiver.tick(now)
-        out = self.receiver.messages()
-        if out:
-            monitor.handle(out)
+        return list(self.receiver.messages())
 
     def leftover(self) -> int:
         # every datagram waiting is a frame (a bundle), and so is each frame held while a rate is estimated
@@ -289,10 +299,3 @@ class VmcSource:
 
     def close(self) -> None:
         self.socket.close()
-
-
-def open_source(cfg: ServerConfig, context: Any) -> VmcSource | None:
-    """The VMC port ``cfg`` asks for (``cfg.vmc_port`` on ``cfg.osc_host``); None when none."""
-    if cfg.vmc_port is None:
-        return None
-    return VmcSource(cfg.vmc_host or cfg.osc_host, cfg.vmc_port, cfg.vmc_stream, cfg.vmc_fps)

@@ -2,16 +2,32 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from dataclasses import dataclass
+from typing import Any
 
-from replay.wire.endpoints import HWM
-from stream.live.monitor import Monitor
+from replay.wire import decode_zmq_many
+from replay.wire.endpoints import DEFAULT_ZMQ, HWM
+from stream.live.ports import Item, Warn
 from stream.sources.receive import count_left, take
 
-if TYPE_CHECKING:
-    from stream.server import ServerConfig
+__all__ = ["ZmqConfig", "ZmqSource", "decode_items"]
 
-__all__ = ["ZmqSource", "open_source"]
+
+def decode_items(batch: list[tuple[list[bytes], float]]) -> list[Item]:
+    """ZeroMQ messages as ``(parts, arrival)`` pairs -> decoded items, in order (one decode for a
+    run of frames)."""
+    decoded = decode_zmq_many([parts for parts, _ in batch])
+    return [(msg, arrival) for msg, (_, arrival) in zip(decoded, batch)]
+
+
+@dataclass(frozen=True)
+class ZmqConfig:
+    """Where the ZeroMQ input binds (``tcp://127.0.0.1:0``: a free port, said by the source's address)."""
+
+    endpoint: str = DEFAULT_ZMQ
+
+    def open(self, context: Any, warn: Warn | None = None) -> ZmqSource:
+        return ZmqSource(context, self.endpoint)
 
 
 class ZmqSource:
@@ -37,13 +53,12 @@ class ZmqSource:
     def pollable(self) -> object:
         return self.socket
 
-    def drain(self, monitor: Monitor, limit: int) -> int:
-        batch = take(lambda: self.socket.recv_multipart(self._zmq.NOBLOCK, copy=True), self._zmq.Again, limit)
-        monitor.handle_zmq(batch)
-        return len(batch)
+    def receive(self, limit: int) -> list[Item]:
+        receive = lambda: self.socket.recv_multipart(self._zmq.NOBLOCK, copy=True)  # noqa: E731
+        return decode_items(take(receive, self._zmq.Again, limit))
 
-    def tick(self, monitor: Monitor, now: float) -> None:
-        pass
+    def tick(self, now: float) -> list[Item]:
+        return []
 
     def leftover(self) -> int:
         return count_left(
@@ -54,8 +69,3 @@ class ZmqSource:
 
     def close(self) -> None:
         self.socket.close()
-
-
-def open_source(cfg: ServerConfig, context: Any) -> ZmqSource | None:
-    """The source ``cfg`` asks for (``cfg.zmq``), bound; None when it asks for none."""
-    return ZmqSource(context, cfg.zmq) if cfg.zmq else None

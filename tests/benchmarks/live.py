@@ -7,7 +7,6 @@ import argparse
 import os
 import resource
 import shutil
-import socket
 import subprocess
 import sys
 import threading
@@ -31,12 +30,6 @@ RECORD = Record("live-error", "")
 
 def report(name: str, value: str, goal: str = "", ok: bool = True) -> bool:
     return RECORD.report(name, value, goal, ok)
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def rss_mb() -> float:
@@ -79,10 +72,11 @@ class Monitoring:
     """A monitor serving in this process, fed by replay subprocesses."""
 
     def __init__(self, rrd: str | None = None, source: str = "zmq") -> None:
-        from stream.live.monitor import Monitor
-        from stream.server import ServerConfig, ServingThread
+        from stream.live.events import CandidateEvent
+        from stream.server import LoopConfig, ServingThread
+        from stream.sinks import ZmqEventsConfig
+        from stream.sources import LslConfig, VmcConfig, ZmqConfig
 
-        self.endpoint = f"tcp://127.0.0.1:{free_port()}"
         self.rec = self.sink = None
         if rrd:
             from stream.view.background import BackgroundSink
@@ -91,22 +85,30 @@ class Monitoring:
 
             self.rec, _ = open_recording("save", rrd)
             self.sink = BackgroundSink(RerunSink(self.rec))
-        self.monitor = Monitor(config(), sink=self.sink)
         vmc = source == "vmc"
         self.lsl = f"kfm-bench-{os.getpid()}-{time.monotonic_ns()}" if source == "lsl" else None
-        cfg = ServerConfig(
-            zmq=self.endpoint if source == "zmq" else None,
-            vmc_port=0 if vmc else None,
+        if vmc:
             # the clip's rate: no frames held while the rate is estimated (a quarter of a second, once
             # per sender), so the latency measured is the steady state's
-            vmc_fps=120.0 if vmc else None,
-            lsl=self.lsl,
-            events=f"tcp://127.0.0.1:{free_port()}",
-            until_end=True,
-            stats_every=0,
+            sources: list = [VmcConfig(0, fps=120.0)]
+        else:
+            sources = [LslConfig(self.lsl)] if self.lsl else [ZmqConfig("tcp://127.0.0.1:0")]
+        self.candidate_ms: list[float] = []
+
+        def events(batch) -> None:
+            self.candidate_ms += [e.latency_ms for e in batch if isinstance(e, CandidateEvent)]
+
+        self.serving = ServingThread(
+            config(),
+            sources,
+            [ZmqEventsConfig("tcp://127.0.0.1:0")],
+            LoopConfig(until_end=True, stats_every=0),
+            view=self.sink,
+            also=events,
         )
-        self.serving = ServingThread(self.monitor, cfg)
         bound = self.serving.start(30)
+        self.monitor = self.serving.monitor
+        self.endpoint = bound.get("zmq")
         if vmc:
             self.vmc = f"127.0.0.1:{bound['vmc_port']}"
 
@@ -155,7 +157,6 @@ class Slow:
 
     def __init__(self, monitor) -> None:
         self.over = 0
-        self.candidate_ms: list[float] = []
         add = monitor.latency.add
 
         def counted(seconds) -> None:
@@ -164,15 +165,6 @@ class Slow:
             add(seconds)
 
         monitor.latency.add = counted
-        emit = monitor.on_event
-
-        def events(batch) -> None:
-            from stream.live.events import CandidateEvent
-
-            self.candidate_ms += [e.latency_ms for e in batch if isinstance(e, CandidateEvent)]
-            emit(batch)
-
-        monitor.on_event = events
 
 
 def bench_paced(seconds: float, rrd: str | None = None) -> bool:
@@ -187,8 +179,8 @@ def bench_paced(seconds: float, rrd: str | None = None) -> bool:
     proc = next(iter(m.streams.values())).processor
     measured = f"{p50 * 1e3:.3f} / {p99 * 1e3:.3f} ms, {slow.over} over 5 ms"
     waits = f"{proc.refits} refits, {proc.fit_waits} waited"
-    if slow.candidate_ms:
-        c = np.array(slow.candidate_ms)
+    if mon.candidate_ms:
+        c = np.array(mon.candidate_ms)
         report(
             "  candidates: latency from their frame's arrival, p50 / p99",
             f"{np.median(c):.0f} / {np.percentile(c, 99):.0f} ms",

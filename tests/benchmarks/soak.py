@@ -15,7 +15,6 @@ import argparse
 import multiprocessing as mp
 import os
 import resource
-import socket
 import sys
 import tempfile
 import threading
@@ -31,12 +30,6 @@ DATA = Path(os.environ.get("KFM_DATA", ROOT.parent / "shared" / "data"))
 CLIP = ROOT / "replay" / "data" / "cmu_16_15_mb75.bvh"  # 31 joints, 120 Hz, looped
 RECORD = Record("soak", "`tests/benchmarks/soak.py`")
 GARBAGE_EVERY = 12  # frames between two garbage messages, per sender: 10 a second each, 160 in all
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def rss_mb() -> float:
@@ -111,16 +104,14 @@ class Stage:
 
 
 def soak(streams: int, minutes: float, kill_every: float) -> bool:
-    from stream.live.monitor import Monitor
     from stream.live.processor import ProcessorConfig, warm_up
-    from stream.server import ServerConfig, ServingThread
+    from stream.server import LoopConfig, ServingThread
+    from stream.sinks import RecorderConfig
+    from stream.sources import ZmqConfig
 
     warm_up()
     ctx = mp.get_context("spawn")
-    endpoint = f"tcp://127.0.0.1:{free_port()}"
     with tempfile.TemporaryDirectory() as takes:
-        monitor = Monitor(ProcessorConfig(candidates=True))
-        cfg = ServerConfig(zmq=endpoint, events=None, record=takes, stats_every=0)
         per_stream: dict[str, int] = {}
 
         def count(events) -> None:
@@ -130,8 +121,15 @@ def soak(streams: int, minutes: float, kill_every: float) -> bool:
                 if isinstance(e, KeyframeEvent):
                     per_stream[e.stream] = per_stream.get(e.stream, 0) + 1
 
-        serving = ServingThread(monitor, cfg, also=count)
-        serving.start(60)
+        serving = ServingThread(
+            ProcessorConfig(candidates=True),
+            [ZmqConfig("tcp://127.0.0.1:0")],
+            [RecorderConfig(takes)],
+            LoopConfig(stats_every=0),
+            also=count,
+        )
+        endpoint = serving.start(60)["zmq"]
+        monitor = serving.monitor
         stages = [Stage(ctx, endpoint, f"s{i:02d}") for i in range(streams)]
         t0 = time.monotonic()
         samples: list[tuple[float, float]] = []
