@@ -16,7 +16,6 @@ from stream.selection.selectors import (
     minimax,
     optimal,
     optimal_path,
-    segment_costs,
     total_squared_error,
     uniform,
 )
@@ -31,18 +30,6 @@ def kick():
 
 def walk(T, J=3, seed=0):
     return np.cumsum(np.random.default_rng(seed).normal(size=(T, J, 3)), axis=0) * 10.0 + 50.0
-
-
-@needs_shared
-def test_segment_costs_are_the_direct_sums(kick):
-    p = kick[::3][:80]
-    C = segment_costs(p)
-    X = p.reshape(len(p), -1)
-    for i, j in [(0, 1), (0, 2), (5, 9), (3, 79), (40, 41), (10, 60)]:
-        a = ((np.arange(i, j + 1) - i) / (j - i))[:, None]
-        direct = ((X[i : j + 1] - (X[i] + a * (X[j] - X[i]))) ** 2).sum()
-        assert C[i, j] == pytest.approx(direct, rel=1e-9, abs=1e-7)
-    assert np.isinf(C[5, 5]) and np.isinf(C[9, 5]) and C[4, 5] == 0.0
 
 
 @pytest.mark.parametrize("T,k,seed", [(9, 1, 0), (10, 2, 1), (11, 3, 2), (12, 4, 3), (12, 5, 4), (10, 10, 5)])
@@ -134,8 +121,9 @@ def test_coverage_exact_and_root_relative():
     np.testing.assert_allclose(coverage(moved, [0, 3], root=0)[0], dist)
 
 
-def test_too_long_for_the_table_is_refused():
+def test_beyond_a_million_frames_is_one_clear_line():
     from stream.selection.selectors import MAX_OPTIMAL_FRAMES
 
-    with pytest.raises(ValueError, match=f"at most {MAX_OPTIMAL_FRAMES} frames"):
+    assert MAX_OPTIMAL_FRAMES == 1_000_000
+    with pytest.raises(ValueError, match="1000001 frames: the exact optimum takes clips of at most 1,000,000 frames"):
         optimal_path(np.zeros((MAX_OPTIMAL_FRAMES + 1, 1, 3)), 3)

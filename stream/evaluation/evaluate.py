@@ -129,7 +129,8 @@ class _Against:
         p = motion.positions[:, self.joints]
         if on_method:
             on_method("optimal")
-        self.path = optimal_path(p, max(counts))
+        counts = {c for c in counts if c >= 1}
+        self.path = optimal_path(p, max(counts), counts=counts)  # exact at these counts only: faster
         self.opt_rmse = {c: math.sqrt(max(self.path.cost[c], 0.0) / p[:, :, 0].size) for c in counts}
 
     def offline(self, method: str, k: int) -> MethodResult:

@@ -22,7 +22,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["Factors", "Prefix", "factors", "held", "pair_costs", "prefix_sums"]
+__all__ = ["Factors", "Prefix", "combine", "factors", "held", "pair_costs", "prefix_sums", "products"]
 
 
 class Prefix(NamedTuple):
@@ -110,13 +110,25 @@ def factors(x: NDArray, tau: NDArray, prefix: Prefix, rows: NDArray) -> Factors:
 def pair_costs(left: NDArray, scal: NDArray, right: NDArray, right2: NDArray, cscal: NDArray) -> NDArray:
     """``C[b, t]`` (len(left), len(right)) for starts b (their ``left``, ``scal``) and ends t
     (their ``right``, ``right2``, ``cscal``); +inf where t is not after b."""
+    cross, xb_pxt, xb_xt = products(left, right, right2)
+    return combine(cross, xb_pxt, xb_xt, scal[:, None, :], cscal[None, :, :])
+
+
+def products(left: NDArray, right: NDArray, right2: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+    """The three matrix products of starts and ends the costs need, each (len(left), len(right))."""
     D = right2.shape[2]
     m = len(right2)
     cross = left @ right.T  # sum u (x_s - x_b) . x_t, in part
     two = left[:, :D] @ right2.transpose(1, 0, 2).reshape(2 * m, D).T
-    xb_pxt, xb_xt = two[:, :m], two[:, m:]
-    tb, p1b, ptb, pttb, pxxb, sqb, xb_pxb, row = scal.T[:, :, None]
-    tt, p1t, ptt, pttt, pxxt, col_t, col_x, sqt = cscal.T[:, None, :]
+    return cross, two[:, :m], two[:, m:]
+
+
+def combine(cross: NDArray, xb_pxt: NDArray, xb_xt: NDArray, scal: NDArray, cscal: NDArray) -> NDArray:
+    """The costs from the :func:`products` of some pairs (any shape) and their starts' ``scal`` and
+    ends' ``cscal`` (that shape, or one that broadcasts to it, with the 8 factors last); +inf where
+    the end is not after the start."""
+    tb, p1b, ptb, pttb, pxxb, sqb, xb_pxb, row = np.moveaxis(scal, -1, 0)
+    tt, p1t, ptt, pttt, pxxt, col_t, col_x, sqt = np.moveaxis(cscal, -1, 0)
     n = p1t - p1b
     St = ptt - ptb
     yy = (pxxt - pxxb) - 2.0 * (xb_pxt - xb_pxb) + n * sqb  # sum |y|^2

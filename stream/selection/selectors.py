@@ -7,7 +7,8 @@ keyframe indices, (k,) int (fewer only when the motion has fewer frames).
 - :func:`optimal`: the exact k frames that minimise the total squared error
   of the linear reconstruction of :func:`stream.selection.interpolation.interpolate` (linear
   between consecutive keys, first and last key held outside them), by dynamic
-  programming over frames. :func:`optimal_path` gives every count up to k at once.
+  programming over frames, for clips of any length (:mod:`stream.selection.optimum`).
+  :func:`optimal_path` gives several counts at once.
 - :func:`uniform`: evenly spaced frames, first and last included.
 - :func:`greedy`: Lim and Thalmann's curve simplification (2001): start from
   the first and last frame and insert, k - 2 times, the frame farthest from
@@ -22,15 +23,11 @@ joint positions.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 from numpy.typing import NDArray
 
 from stream.selection.interpolation import interpolate
-from stream.selection.segment_cost import Factors, Prefix, factors, held, pair_costs, prefix_sums
-
-MAX_OPTIMAL_FRAMES = 16_000  # the table is T^2 float32: 1 GB at this length
+from stream.selection.optimum import MAX_OPTIMAL_FRAMES, OptimalPath, optimal, optimal_path
 
 __all__ = [
     "MAX_OPTIMAL_FRAMES",
@@ -40,7 +37,6 @@ __all__ = [
     "minimax",
     "optimal",
     "optimal_path",
-    "segment_costs",
     "total_squared_error",
     "uniform",
 ]
@@ -57,101 +53,6 @@ def total_squared_error(positions: NDArray, keys: NDArray) -> float:
     reconstruction from ``keys`` and the motion (file units squared)."""
     p = np.asarray(positions, dtype=np.float64)
     return float(((interpolate(p, keys) - p) ** 2).sum())
-
-
-# -- the exact optimum ------------------------------------------------------------------------
-
-
-def _table(positions: NDArray) -> tuple[NDArray, Prefix, Factors]:
-    """Centred poses (T, D) at times 0, 1, 2, ..., their prefix sums and segment-cost factors."""
-    X = _flat(positions)
-    tau = np.arange(len(X), dtype=np.float64)
-    prefix = prefix_sums(X, tau)
-    return X, prefix, factors(X, tau, prefix, np.arange(len(X)))
-
-
-def _block(f: Factors, rows: slice) -> NDArray:
-    C = pair_costs(f.left[rows], f.scal[rows], f.right, f.right2, f.cscal)
-    i = np.arange(len(f.left))[rows]
-    ok = i + 1 < len(f.left)
-    C[np.flatnonzero(ok), i[ok] + 1] = 0.0  # neighbours: nothing between them, exactly 0
-    return C
-
-
-def segment_costs(positions: NDArray, rows: slice | None = None) -> NDArray:
-    """``C[i, j]``: squared error of the frames in [i, j] rebuilt by interpolating
-    linearly from key i to key j (i < j; +inf elsewhere), (T, T) or the ``rows``
-    block of it. O(J) per pair from prefix sums, as matrix products
-    (:mod:`stream.selection.segment_cost`)."""
-    _, _, f = _table(positions)
-    return _block(f, rows or slice(0, len(f.left)))
-
-
-@dataclass(frozen=True)
-class OptimalPath:
-    """The dynamic programme's table for every count up to ``k_max``: ``cost[k]`` the
-    least total squared error with k keys (index 0 unused), ``keys(k)`` those keys;
-    ``cost_to_end[k]`` and ``keys(k, to_end=True)`` the same with the last frame a key."""
-
-    cost: NDArray
-    cost_to_end: NDArray
-    arg: NDArray  # (k_max + 1, T) best previous key of a last key j with m keys
-    last: NDArray  # (k_max + 1,) best last key with m keys
-
-    def keys(self, k: int, to_end: bool = False) -> NDArray:
-        k = min(k, len(self.cost) - 1)
-        out = [self.arg.shape[1] - 1 if to_end else int(self.last[k])]
-        for m in range(k, 1, -1):
-            out.append(int(self.arg[m, out[-1]]))
-        return np.array(out[::-1], dtype=np.intp)
-
-
-def optimal_path(positions: NDArray, k_max: int, block: int = 512) -> OptimalPath:
-    """Exact optima for every count 1..``k_max`` (at most T).
-
-    ``E_1[j]`` holds key j's pose over the frames before it; ``E_m[j] = min_i
-    E_(m-1)[i] + C[i, j]``; the best k-key cost is ``min_j E_k[j] + tail(j)``
-    (key j held after it). Time O(T^2 (J + k_max)), memory one (T, T) float32 table.
-    """
-    T = len(positions)
-    if T > MAX_OPTIMAL_FRAMES:
-        raise ValueError(
-            f"{T} frames: the exact optimum's table needs T^2 x 4 bytes "
-            f"({T * T * 4 / 2**30:.1f} GB); at most {MAX_OPTIMAL_FRAMES} frames"
-        )
-    k_max = max(1, min(int(k_max), T))
-    CT = np.empty((T, T), dtype=np.float32)  # CT[j, i] = C[i, j]: a row is contiguous for the min over i
-    X, prefix, f = _table(positions)
-    for r in range(0, T, block):
-        CT[:, r : r + block] = _block(f, slice(r, r + block)).T
-    j = np.arange(T)
-    head = held(prefix, np.zeros(T, dtype=np.intp), j, X)  # frames before key j hold its pose
-    tail = held(prefix, j + 1, np.full(T, T), X)  # and after it
-    cost = np.full(k_max + 1, np.inf)
-    to_end = np.full(k_max + 1, np.inf)
-    last = np.zeros(k_max + 1, dtype=np.intp)
-    arg = np.zeros((k_max + 1, T), dtype=np.int32)
-    E = head.astype(np.float32)
-    for m in range(1, k_max + 1):
-        if m > 1:
-            new = np.full(T, np.inf, dtype=np.float32)
-            for r in range(m - 1, T, block):  # last key j in [r, r + block) needs earlier keys i < r + block
-                hi = min(r + block, T)
-                vals = CT[r:hi, :hi] + E[None, :hi]
-                a = np.argmin(vals, axis=1)
-                arg[m, r:hi] = a
-                new[r:hi] = vals[np.arange(hi - r), a]
-            E = new
-        total = E.astype(np.float64) + tail
-        last[m] = int(np.argmin(total))
-        cost[m] = float(total[last[m]])
-        to_end[m] = float(E[T - 1])
-    return OptimalPath(cost, to_end, arg, last)
-
-
-def optimal(positions: NDArray, k: int) -> NDArray:
-    """The exact k keys of least total squared reconstruction error."""
-    return optimal_path(positions, k).keys(k)
 
 
 # -- baselines ---------------------------------------------------------------------------------

@@ -81,20 +81,53 @@ def bench_features(repeat: int) -> bool:
     return True
 
 
+LONG_CLIPS = ("cmu_13_29", "cmu_01_01", "cmu_131_01")  # three 31-joint CMU trials, end to end as often as needed
+
+
+def long_clip(n_frames: int) -> np.ndarray:
+    """(n_frames, 31, 3) joint positions: the shared set has no clip this long, so CMU trials of one
+    skeleton follow each other (a jump at each seam, as a take cut together would have)."""
+    from replay import read_bvh
+
+    parts = []
+    for name in LONG_CLIPS:
+        m = read_bvh(DATA / "bvh" / f"{name}.bvh")
+        parts.append(m.positions[:, ~m.skeleton.end_site])
+    reps = -(-n_frames // sum(len(p) for p in parts))
+    return np.concatenate(parts * reps)[:n_frames]
+
+
+def optimum_child(n_frames: int) -> None:
+    """One optimum at 5% keys in this process; print its time (s) and this process's peak RSS (MB)."""
+    import json
+    import resource
+
+    from stream.selection.optimum import optimal_path
+
+    p = long_clip(n_frames)
+    k = round(0.05 * n_frames)
+    t0 = time.perf_counter()
+    path = optimal_path(p, k, counts=[k])
+    t = time.perf_counter() - t0
+    assert len(path.keys(k)) == k
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(json.dumps({"seconds": t, "peak_mb": rss, "band": path.trace.band.W}))
+
+
 def bench_optimal() -> bool:
-    """The exact optimum at 5% keyframes: the table of segment costs and 230 layers."""
+    """The exact optimum at 5% keyframes: the shared set's longest clip, and longer ones each in a
+    process of its own (so that its peak memory is its own)."""
+    import json
+    import subprocess
+
     from replay import read_bvh
     from stream.selection.selectors import greedy, minimax, optimal_path, uniform
 
     m = read_bvh(CLIP)
     p = m.positions[:, ~m.skeleton.end_site]
     k = round(0.05 * m.n_frames)
-    t0 = time.perf_counter()
-    path = optimal_path(p, k)
-    t = time.perf_counter() - t0
-    ok = report(
-        f"optimal: {m.n_frames} frames, k={k} (5%)", f"{t:.2f} s", "<= 10 s", t <= 10 and len(path.keys(k)) == k
-    )
+    t = best_of(lambda: optimal_path(p, k, counts=[k]), 3)
+    ok = report(f"optimal: {m.n_frames} frames, k={k} (5%)", f"{t:.2f} s", "<= 1 s", t <= 1)
     for name, fn in (
         ("uniform", lambda: uniform(m.positions, k)),
         ("greedy", lambda: greedy(p, k)),
@@ -102,6 +135,19 @@ def bench_optimal() -> bool:
     ):
         t = best_of(fn, 3)
         report(f"{name}: same clip and k", f"{t * 1e3:.0f} ms", "", True)
+    for n, seconds, megabytes in ((20_000, 30, None), (50_000, None, 1024)):
+        out = subprocess.run(
+            [sys.executable, __file__, "--optimum-frames", str(n)], capture_output=True, text=True, check=True
+        )
+        r = json.loads(out.stdout.splitlines()[-1])
+        label = f"optimal: {n:,} frames (CMU joined), k={round(0.05 * n)}"
+        if seconds is not None:
+            ok &= report(label, f"{r['seconds']:.1f} s", f"<= {seconds} s", r["seconds"] <= seconds)
+        else:
+            report(label, f"{r['seconds']:.1f} s", "", True)
+        if megabytes is not None:
+            peak = f"{r['peak_mb']:,.0f} MB"
+            ok &= report(f"optimal: peak memory, {n:,} frames", peak, "<= 1 GB", r["peak_mb"] <= megabytes)
     return ok
 
 
@@ -135,7 +181,11 @@ def bench_keyer(repeat: int) -> bool:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=7, help="runs per timing (the best counts), default 7")
+    parser.add_argument("--optimum-frames", type=int, help=argparse.SUPPRESS)  # bench_optimal's child
     args = parser.parse_args(argv)
+    if args.optimum_frames:
+        optimum_child(args.optimum_frames)
+        return 0
     if not CLIP.is_file():
         print(f"no benchmark data: {CLIP}", file=sys.stderr)
         return 2

@@ -1,0 +1,319 @@
+"""The exact optimum: the k keyframes of least total squared linear-interpolation error, for clips
+of any length, in bounded memory. Pure numpy.
+
+The dynamic programme is the one of Perez and Vidal (1994): with ``C[i, j]`` the squared error of
+the frames between keys i and j rebuilt by interpolating linearly between them
+(:mod:`stream.selection.segment_cost`), ``E_1[j]`` the error of the frames before j holding its
+pose, ``E_m[j] = min_i E_(m-1)[i] + C[i, j]``, and the best k-key error ``min_j E_k[j] +
+tail(j)``. Done over every pair that is O(k T^2) time and a T x T table; here it is restricted,
+exactly, to the pairs that can be on an optimal path:
+
+- A segment's error is at least the least-squares residual of a straight line through its inner
+  frames (``R[i, j]``: the chord is one such line), and that residual only grows as the segment
+  takes in more frames. So a segment on an optimal path for k keys has ``R[i, j] <= cost_k``,
+  and for each end j the starts that can be are a window ``[w(j), j)``.
+- An upper bound of ``cost_k`` comes from the programme itself run on a first, narrow band of
+  windows (its answer is the error of real keys); the windows that bound allows are then checked
+  to lie within that band, and if one does not, the programme runs again on the wider band.
+
+The costs of the band are computed block by block, each block's frames with times counted from
+the block's first (so the prefix sums stay small whatever the clip's length), and kept as float32
+as the earlier table was; the minimum over a window is taken in float32 as it was, first index
+first, so the answer is the earlier implementation's, key for key. Memory is the band (T x W
+float32) and one small back-pointer per level and frame (the offset to the previous key); when
+those would pass :data:`BACK_POINTER_BYTES`, only every s-th level's errors are kept and the levels
+between are recomputed as the keys are traced back. Time is O(T W (D + k)) with W a few times the
+clip's mean key interval.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.lib.stride_tricks import sliding_window_view
+from numpy.typing import NDArray
+
+from stream.selection.segment_cost import combine, factors, held, prefix_sums, products
+
+__all__ = ["BACK_POINTER_BYTES", "BAND_BYTES", "MAX_OPTIMAL_FRAMES", "OptimalPath", "optimal", "optimal_path"]
+
+#: The longest clip the optimum takes (beyond, one line says so).
+MAX_OPTIMAL_FRAMES = 1_000_000
+#: Back-pointers kept in memory before levels are recomputed instead (see the module docstring).
+BACK_POINTER_BYTES = 256 << 20
+#: The band of segment costs kept in memory before each level computes its rows again instead.
+BAND_BYTES = 512 << 20
+_PAIRS_PER_BLOCK = 1 << 19  # pairs whose costs are computed at once (a few MB of temporaries each)
+_ROWS_PER_STEP = 1 << 15  # frames whose window minimum is taken at once
+
+
+def _flat(positions: NDArray) -> NDArray:
+    X = np.asarray(positions, dtype=np.float64)
+    X = X.reshape(len(X), -1)
+    return X - X.mean(axis=0)  # centred: smaller numbers in the prefix sums
+
+
+class _Residual:
+    """``R(i, j)``: the least-squares residual of a straight line (in time) through the frames
+    strictly between i and j, for arrays of pairs, from prefix sums (times centred on the clip's
+    middle, float64), and an allowance for their rounding."""
+
+    def __init__(self, X: NDArray) -> None:
+        T = len(X)
+        tau = np.arange(T, dtype=np.float64) - (T - 1) / 2.0
+
+        def cum(a: NDArray) -> NDArray:
+            return np.concatenate([np.zeros((1,) + a.shape[1:]), np.cumsum(a, axis=0)])
+
+        self.p1, self.pt, self.ptt = cum(np.ones(T)), cum(tau), cum(tau * tau)
+        self.pxx, self.px, self.ptx = cum(np.einsum("nd,nd->n", X, X)), cum(X), cum(tau[:, None] * X)
+        self.tau = tau
+
+    def __call__(self, i: NDArray, j: NDArray) -> tuple[NDArray, NDArray]:
+        """(R, its rounding allowance), each (n,), for pairs ``i`` < ``j`` (n,)."""
+        a, b = i + 1, j
+        n = self.p1[b] - self.p1[a]
+        o = np.where(n > 0, self.tau[np.minimum(a, len(self.tau) - 1)], 0.0)  # times from the first inner frame
+        st = (self.pt[b] - self.pt[a]) - n * o
+        stt = (self.ptt[b] - self.ptt[a]) - 2.0 * o * (self.pt[b] - self.pt[a]) + n * o * o
+        sx = self.px[b] - self.px[a]
+        stx = (self.ptx[b] - self.ptx[a]) - o[:, None] * sx
+        sxx = self.pxx[b] - self.pxx[a]
+        det = n * stt - st * st
+        fit = stt * np.einsum("nd,nd->n", sx, sx) - 2.0 * st * np.einsum("nd,nd->n", sx, stx)
+        fit += n * np.einsum("nd,nd->n", stx, stx)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            r = np.where(n >= 3, sxx - fit / det, 0.0)
+        # the sums are of up to T numbers: their rounding, relative to what they sum, grows with T
+        slack = 1e-9 * (1.0 + len(self.tau) * 1e-6) * (sxx + 1.0)
+        return np.maximum(r, 0.0), slack
+
+
+class _Band:
+    """``C[j - W + c, j]`` for each end j and its W starts before it (c = W - 1 is j - 1, whose cost
+    is exactly 0; inf before the first frame), as float32 rows of ends. Kept as one (T, W) array
+    when that takes at most :data:`BAND_BYTES`; beyond, each level computes its rows again, block
+    by block (time k times the band's, memory one block): the same blocks, so the same numbers."""
+
+    def __init__(self, X: NDArray, W: int) -> None:
+        self.X, self.W, self.T = X, W, len(X)
+        self.block = max(16, min(W, 4096, _PAIRS_PER_BLOCK // max(W, 1)))
+        self.full: NDArray | None = None
+        if self.T * W * 4 <= BAND_BYTES:
+            self.full = np.full((self.T, W), np.inf, dtype=np.float32)
+            for j0 in range(1, self.T, self.block):
+                self.full[j0 : j0 + self.block] = self._costs(j0)
+
+    def _costs(self, j0: int) -> NDArray:
+        """The rows of the block of ends that starts at ``j0`` (one of 1, 1 + block, ...)."""
+        X, W = self.X, self.W
+        j1 = min(self.T, j0 + self.block)
+        s0 = max(0, j0 - W)
+        Xs = X[s0:j1]
+        tau = np.arange(len(Xs), dtype=np.float64)  # this block's own time origin
+        f = factors(Xs, tau, prefix_sums(Xs, tau), np.arange(len(Xs)))
+        cols = np.arange(j0, j1) - s0
+        cross, xb_pxt, xb_xt = products(f.left, f.right[cols], f.right2[cols])  # (slab, block)
+        i = np.arange(j0, j1)[:, None] - W + np.arange(W)[None, :]  # (block, W) starts
+        ok = i >= 0
+        li, lj = np.where(ok, i - s0, 0), np.arange(j1 - j0)[:, None]
+        C = combine(cross[li, lj], xb_pxt[li, lj], xb_xt[li, lj], f.scal[li], f.cscal[cols][:, None, :])
+        C = np.where(ok, C, np.inf).astype(np.float32)
+        C[:, W - 1] = 0.0  # neighbours: nothing between them, exactly 0
+        return C
+
+    def rows(self, lo: int, hi: int) -> Iterable[tuple[int, NDArray]]:
+        """(r, the rows of ends r, r + 1, ...) covering the ends ``lo`` <= j < ``hi``."""
+        if self.full is not None:
+            for r in range(lo, hi, _ROWS_PER_STEP):
+                yield r, self.full[r : min(hi, r + _ROWS_PER_STEP)]
+            return
+        if lo < 1:  # the first frame ends no segment
+            yield 0, np.full((1, self.W), np.inf, dtype=np.float32)
+            lo = 1
+        for j0 in range(1 + (lo - 1) // self.block * self.block, hi, self.block):
+            C = self._costs(j0)
+            r = max(lo, j0)
+            yield r, C[r - j0 : min(hi, j0 + self.block) - j0]
+
+
+def _level(E: NDArray, band: _Band, lo: int, hi: int, out_off: NDArray | None) -> NDArray:
+    """``E_m`` from ``E = E_(m-1)`` (T,) float32 over the band: the minimum over each end's window
+    (first start first), for ends ``lo`` <= j < ``hi`` (inf elsewhere); the offsets to the chosen
+    starts into ``out_off``."""
+    T, W = band.T, band.W
+    padded = np.concatenate([np.full(W, np.inf, dtype=np.float32), E])
+    windows = sliding_window_view(padded, W)  # windows[j, c] = E[j - W + c]
+    new = np.full(T, np.inf, dtype=np.float32)
+    for r, C in band.rows(lo, hi):
+        top = r + len(C)
+        vals = windows[r:top] + C
+        a = np.argmin(vals, axis=1)
+        new[r:top] = vals[np.arange(top - r), a]
+        if out_off is not None:
+            out_off[r:top] = W - a
+    return new
+
+
+class _Trace:
+    """The back-pointers of every level (each frame's offset to the previous key), or, when they
+    would not fit in :data:`BACK_POINTER_BYTES`, every s-th level's errors to recompute them from."""
+
+    def __init__(self, band: _Band, k_max: int) -> None:
+        T, W = band.T, band.W
+        self.band, self.T = band, T
+        self.dtype = np.uint16 if W < 2**16 else np.uint32
+        per_level = T * np.dtype(self.dtype).itemsize
+        fits = (k_max + 1) * per_level <= BACK_POINTER_BYTES
+        self.every = 0 if fits else max(2, math.isqrt(k_max))
+        self.off = np.zeros((k_max + 1, T), dtype=self.dtype) if fits else None
+        self.saved: dict[int, NDArray] = {}
+        self.hi: dict[int, int] = {}  # each level's ends computed: those before this
+
+    def level(self, m: int, E: NDArray, hi: int) -> NDArray:
+        """E_m from E_(m-1) for the ends before ``hi``, keeping what the trace needs."""
+        self.hi[m] = hi
+        return _level(E, self.band, m - 1, hi, None if self.off is None else self.off[m])
+
+    def keep(self, m: int, E: NDArray) -> None:
+        """Level m's errors as the next level takes them: the first level's and every s-th one's."""
+        if self.every and (m == 1 or m % self.every == 0):
+            self.saved[m] = E
+
+    def keys(self, k: int, end: int) -> NDArray:
+        """The keys of the best k-key path ending at ``end``, traced back."""
+        out = [end]
+        if self.off is not None:
+            for level in range(k, 1, -1):
+                out.append(out[-1] - int(self.off[level, out[-1]]))
+            return np.array(out[::-1], dtype=np.intp)
+        m = k
+        while m > 1:  # the levels above the last one kept below m, recomputed with their offsets
+            base = max(b for b in self.saved if b < m)
+            rows = np.zeros((m - base + 1, self.T), dtype=self.dtype)
+            E = self.saved[base]
+            for level in range(base + 1, m + 1):
+                E = _level(E, self.band, level - 1, self.hi[level], rows[level - base])
+            for level in range(m, base, -1):
+                out.append(out[-1] - int(rows[level - base, out[-1]]))
+            m = base
+        return np.array(out[::-1], dtype=np.intp)
+
+
+@dataclass(frozen=True)
+class OptimalPath:
+    """The exact optima: ``cost[k]`` the least total squared error with k keys (index 0 unused;
+    NaN for a count that was not asked for), ``keys(k)`` those keys; ``cost_to_end[k]`` and
+    ``keys(k, to_end=True)`` the same with the last frame a key."""
+
+    cost: NDArray
+    cost_to_end: NDArray
+    last: NDArray  # (k_max + 1,) best last key with m keys
+    counts: tuple[int, ...]  # the counts that are exact
+    trace: _Trace
+
+    def keys(self, k: int, to_end: bool = False) -> NDArray:
+        k = min(k, len(self.cost) - 1)
+        if k not in self.counts:
+            raise ValueError(f"the optimum was computed for {len(self.counts)} key counts, not for {k}")
+        return self.trace.keys(k, self.trace.T - 1 if to_end else int(self.last[k]))
+
+
+def _run(
+    band: _Band, head: NDArray, tail: NDArray, k_max: int, bounds: NDArray | None = None
+) -> tuple[NDArray, NDArray, NDArray, _Trace]:
+    """The programme over a band: (cost, cost_to_end, last), each (k_max + 1,), and its trace.
+    With ``bounds`` (k_max + 1,), a level m's states whose error passes ``bounds[m]`` are dropped
+    (no path through them can be asked for), and the next level stops a band's width past the
+    last one kept."""
+    T, W = band.T, band.W
+    trace = _Trace(band, k_max)
+    cost = np.full(k_max + 1, np.inf)
+    to_end = np.full(k_max + 1, np.inf)
+    last = np.zeros(k_max + 1, dtype=np.intp)
+    E = head.astype(np.float32)
+    hi = T
+    for m in range(1, k_max + 1):
+        if m > 1:
+            E = trace.level(m, E, hi)
+        total = E.astype(np.float64) + tail
+        last[m] = int(np.argmin(total))
+        cost[m] = float(total[last[m]])
+        to_end[m] = float(E[T - 1])
+        if bounds is not None:
+            E[E > bounds[m]] = np.inf
+            kept = np.flatnonzero(np.isfinite(E))
+            hi = min(T, int(kept[-1]) + W + 1) if len(kept) else m + 1
+        trace.keep(m, E)
+    return cost, to_end, last, trace
+
+
+def _windows(residual: _Residual, T: int, bound: float) -> NDArray:
+    """For every end j, the first start i whose segment can be on a path of error <= ``bound``:
+    the least i with R(i, j) <= bound (R only grows as i falls), by bisection for all j at once."""
+    j = np.arange(T)
+    lo, hi = np.zeros(T, dtype=np.intp), np.maximum(j - 1, 0)  # R(j - 1, j) = 0: hi always fits
+    while np.any(lo < hi):
+        mid = (lo + hi) // 2
+        r, slack = residual(mid, np.maximum(j, mid + 1))
+        fits = r - slack <= bound
+        hi = np.where(fits, mid, hi)
+        lo = np.where(fits, lo, mid + 1)
+    return lo
+
+
+def optimal_path(positions: NDArray, k_max: int, counts: Iterable[int] | None = None) -> OptimalPath:
+    """Exact optima for the key ``counts`` asked (default every count 1..``k_max``), each at most T.
+
+    ``positions`` (T, J, 3) (or (T, D)). The fewer and the larger the counts, the narrower the band
+    of segments the programme looks at: a count of 1 or 2 on a long clip looks at every pair."""
+    T = len(positions)
+    if T > MAX_OPTIMAL_FRAMES:
+        raise ValueError(f"{T} frames: the exact optimum takes clips of at most {MAX_OPTIMAL_FRAMES:,} frames")
+    k_max = max(1, min(int(k_max), T))
+    wanted = tuple(sorted({min(max(1, int(c)), T) for c in (counts if counts is not None else range(1, k_max + 1))}))
+    k_max = max(k_max, wanted[-1]) if wanted else k_max
+    X = _flat(positions)
+    tau = np.arange(T, dtype=np.float64)
+    prefix = prefix_sums(X, tau)
+    j = np.arange(T)
+    head = held(prefix, np.zeros(T, dtype=np.intp), j, X)  # frames before key j hold its pose
+    tail = held(prefix, j + 1, np.full(T, T), X)  # and after it
+    # a first band: a few mean key intervals of the fewest keys asked for
+    W = min(max(T - 1, 1), max(16, 4 * math.ceil(T / wanted[0])))
+    residual = _Residual(X)
+    cost, to_end, last, trace = _run(_Band(X, W), head, tail, k_max)
+    # the errors of real keys, with float32's rounding: no optimal path for a count asked (ending
+    # anywhere, or at the last frame) costs more
+    upper = {c: max(cost[c], to_end[c]) * (1 + 1e-3) + 1e-9 for c in wanted}
+    need = int(np.max(j - _windows(residual, T, max(upper.values())))) if T > 1 else 1
+    if need > W:  # a segment the first band left out may be on an optimal path: again, wide enough
+        # level m's states on an optimal path of a count c >= m cost at most that count's bound
+        bounds = np.array([max(u for c, u in upper.items() if c >= m) for m in range(k_max + 1)])
+        del trace  # the first band and its back-pointers: not held beside the second's
+        cost, to_end, last, trace = _run(_Band(X, min(T - 1, need)), head, tail, k_max, bounds)
+    # each count's error in float64 from its keys (the programme's sums are float32's)
+    exact, exact_end = np.full(k_max + 1, np.nan), np.full(k_max + 1, np.nan)
+    for c in wanted:
+        exact[c] = _error(X, trace.keys(c, int(last[c])))
+        exact_end[c] = _error(X, trace.keys(c, T - 1))
+    return OptimalPath(exact, exact_end, last, wanted, trace)
+
+
+def _error(X: NDArray, keys: NDArray) -> float:
+    """Total squared error of poses X (T, D) rebuilt from ``keys`` (sorted): linear between them,
+    each end key's pose held beyond it."""
+    t = np.arange(len(X))
+    i = np.clip(np.searchsorted(keys, t, side="right") - 1, 0, len(keys) - 1)
+    k0, k1 = keys[i], keys[np.minimum(i + 1, len(keys) - 1)]
+    a = np.where(k1 > k0, (t - k0) / np.maximum(k1 - k0, 1), 0.0)[:, None]
+    a = np.where(t[:, None] < keys[0], 0.0, a)
+    return float(((X - ((1.0 - a) * X[k0] + a * X[k1])) ** 2).sum())
+
+
+def optimal(positions: NDArray, k: int) -> NDArray:
+    """The exact k keys of least total squared reconstruction error."""
+    return optimal_path(positions, k, counts=[k]).keys(k)

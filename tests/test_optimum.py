@@ -1,0 +1,129 @@
+"""The exact optimum for clips of any length (stream.selection.optimum): the costs of its band are
+the direct sums, its pruning bound never passes a segment's cost, its keys and costs are those of
+the full-table implementation it replaced (tests/optimum_reference.py) key for key on every shared
+clip and on random ones, brute force agrees on tiny clips, and tracing back through recomputed
+levels gives the same keys."""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import pytest
+from conftest import ALL_FILES, needs_shared
+from optimum_reference import reference_path
+
+import stream.selection.optimum as optimum
+from replay import load_motion
+from replay.data import DEMO_CLIP
+from stream.selection.optimum import _Band, _flat, _Residual, optimal, optimal_path
+from stream.selection.selectors import total_squared_error
+
+
+def walk(T: int, J: int = 4, seed: int = 0) -> np.ndarray:
+    return np.cumsum(np.random.default_rng(seed).normal(size=(T, J, 3)), axis=0) * 10.0 + 50.0
+
+
+def body(path) -> np.ndarray:
+    m = load_motion(path)
+    return m.positions[:, ~m.skeleton.end_site]
+
+
+def test_the_band_holds_the_direct_sums_and_the_bound_stays_under_them():
+    p = body(DEMO_CLIP)[::3][:80]
+    X = _flat(p)
+    W = 79
+    Cb = _Band(X, W).full
+    R = _Residual(X)
+    for i, j in [(0, 1), (0, 2), (5, 9), (3, 79), (40, 41), (10, 60)]:
+        a = ((np.arange(i, j + 1) - i) / (j - i))[:, None]
+        direct = ((X[i : j + 1] - (X[i] + a * (X[j] - X[i]))) ** 2).sum()
+        assert Cb[j, W - (j - i)] == pytest.approx(direct, rel=1e-6, abs=1e-4)  # float32, as the table was
+    assert Cb[5, W - 1] == 0.0 and np.isinf(Cb[5, : W - 5]).all()  # neighbours; nothing before frame 0
+    i, j = np.triu_indices(len(X), 1)
+    r, slack = R(i, j)
+    costs = Cb[j, W - (j - i)]
+    assert np.all(r - slack <= costs * (1 + 1e-6) + 1e-3)  # a line through the inner frames fits at least as well
+    # and a segment's bound only grows as it takes in more frames
+    for end in (30, 79):
+        starts = np.arange(end)
+        r_end, _ = R(starts, np.full(end, end))
+        assert np.all(np.diff(r_end) <= 1e-6 * (r_end[0] + 1))
+
+
+@pytest.mark.parametrize("T", [1, 2, 3, 6, 8])
+def test_brute_force_on_tiny_clips(T):
+    p = walk(T, J=2, seed=T)
+    for k in range(1, T + 1):
+        best = min(total_squared_error(p, c) for c in itertools.combinations(range(T), k))
+        path = optimal_path(p, k, counts=[k])
+        assert total_squared_error(p, path.keys(k)) == pytest.approx(best, rel=1e-9, abs=1e-9)
+        assert path.cost[k] == pytest.approx(best, rel=1e-5, abs=1e-6)
+
+
+def _same_as_the_table(p: np.ndarray, counts: list[int]) -> None:
+    """The same keys; the costs those keys' errors in float64 (the table's were float32 sums, so
+    they agree to its precision)."""
+    cost, to_end, keys = reference_path(p, max(counts))
+    path = optimal_path(p, max(counts), counts=counts)
+    for k in counts:
+        assert np.array_equal(path.keys(k), keys(k)), k
+        assert np.array_equal(path.keys(k, to_end=True), keys(k, True)), k
+        assert path.cost[k] == pytest.approx(total_squared_error(p, keys(k)), rel=1e-9, abs=1e-9)
+        assert path.cost_to_end[k] == pytest.approx(total_squared_error(p, keys(k, True)), rel=1e-9, abs=1e-9)
+        assert path.cost[k] == pytest.approx(cost[k], rel=2e-5, abs=1e-6)
+
+
+@pytest.mark.parametrize("T,seed", [(40, 0), (300, 1), (1000, 2)])
+def test_random_clips_give_the_tables_keys(T, seed):
+    _same_as_the_table(walk(T, seed=seed), sorted({1, 2, T // 40 + 1, T // 20, T // 7, T // 3, T}))
+
+
+def test_every_count_by_default_and_only_those_asked_otherwise():
+    p = walk(120, seed=4)
+    cost, _, keys = reference_path(p, 30)
+    path = optimal_path(p, 30)
+    assert path.counts == tuple(range(1, 31))
+    np.testing.assert_allclose(path.cost[1:], cost[1:], rtol=2e-5)
+    some = optimal_path(p, 30, counts=[6, 30])
+    assert some.cost[6] == path.cost[6] and np.isnan(some.cost[7])
+    with pytest.raises(ValueError, match="computed for 2 key counts, not for 7"):
+        some.keys(7)
+    assert np.array_equal(optimal(p, 6), keys(6))
+
+
+def test_tracing_back_through_recomputed_levels_gives_the_same_keys(monkeypatch):
+    monkeypatch.setattr(optimum, "BACK_POINTER_BYTES", 1000)  # keep every s-th level only
+    p = walk(900, seed=5)
+    counts = [3, 45, 120, 300]
+    path = optimal_path(p, max(counts), counts=counts)
+    assert path.trace.off is None and path.trace.every >= 2
+    _same_as_the_table(p, counts)
+
+
+def test_a_band_too_large_to_keep_is_recomputed_level_by_level_to_the_same_numbers(monkeypatch):
+    p = walk(700, seed=6)
+    counts = [2, 20, 90]
+    kept = optimal_path(p, max(counts), counts=counts)
+    assert kept.trace.band.full is not None
+    monkeypatch.setattr(optimum, "BAND_BYTES", 4096)  # no band kept: each level computes its rows
+    monkeypatch.setattr(optimum, "BACK_POINTER_BYTES", 1000)  # and the trace recomputes levels too
+    again = optimal_path(p, max(counts), counts=counts)
+    assert again.trace.band.full is None and again.trace.off is None
+    for k in counts:
+        assert np.array_equal(again.keys(k), kept.keys(k)) and again.cost[k] == kept.cost[k]
+        assert np.array_equal(again.keys(k, to_end=True), kept.keys(k, to_end=True))
+    _same_as_the_table(p, counts)
+
+
+def test_the_demo_clip_gives_the_tables_keys():
+    _same_as_the_table(body(DEMO_CLIP), [12, 24, 47])
+
+
+@pytest.mark.slow
+@needs_shared
+@pytest.mark.parametrize("path", ALL_FILES, ids=lambda p: p.name)
+def test_every_shared_clip_gives_the_tables_keys(path):
+    p = body(path)
+    T = len(p)
+    _same_as_the_table(p, sorted({max(2, round(r * T)) for r in (0.025, 0.05, 0.1, 0.2)}))
