@@ -95,6 +95,17 @@ def test_osc_receiver_gets_keyframes():
     assert len(lines) == 3 and all(line.startswith("/keyframe walk: frame ") for line in lines)
 
 
+@pytest.mark.parametrize("batch", [1, 32])
+def test_send_frames_gives_the_monitor_every_frame(batch):
+    served = Served([ZmqConfig("tcp://127.0.0.1:0")], config=None)
+    r = run(*PY, EXAMPLES / "send_frames.py", DEMO_CLIP, "--endpoint", served.bound["zmq"], "--batch", batch)
+    assert r.returncode == 0, r.stderr
+    monitor = served.join()
+    c = monitor.counts
+    assert (c.frames, c.gaps, c.decode_errors, c.ended) == (471, 0, 0, 1) and c.events > 5
+    assert r.stdout.strip() == f"sent 471 frames of 'sender' in messages of up to {batch}"
+
+
 def test_live_in_process():
     r = run(*PY, EXAMPLES / "live_in_process.py", DEMO_CLIP)
     assert r.returncode == 0, r.stderr

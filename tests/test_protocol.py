@@ -147,7 +147,7 @@ def test_big_skeletons_go_in_parts_that_fit_a_datagram():
         ([b"mocap.frame.walk"], "1 message part"),
         ([b"mocap.frame.walk", b"\xff\xfe", b""], "header is not JSON"),
         ([b"mocap.frame.walk", b"[1, 2]", b""], "not a JSON object"),
-        ([b"mocap.frame.walk", b'{"v": 2, "type": "frame"}', b""], "protocol version 2"),
+        ([b"mocap.frame.walk", b'{"v": 3, "type": "frame"}', b""], "protocol version 3"),
         ([b"mocap.skeleton.walk", b'{"v": 1, "type": "frame"}', b""], "does not match message type"),
         (
             [

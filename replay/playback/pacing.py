@@ -2,9 +2,12 @@
 
 :class:`Replayer` paces frames on an absolute schedule: frame ``n`` leaves at
 ``t0 + n / (fps x speed)``, so a slow send never accumulates into drift;
-``speed=0`` sends as fast as the transport takes them. The skeleton goes
-first and again at least once a second. A finished (not looped) replay ends
-with an end-of-stream message. The transports are :mod:`replay.playback.senders`.
+``speed=0`` sends as fast as the transport takes them. Frames that are due
+together (an unpaced replay, or a paced one catching up after a stall) go out
+as one batched message of up to ``batch`` frames; one frame due is one frame
+message. The skeleton goes first and again at least once a second. A finished
+(not looped) replay ends with an end-of-stream message. The transports are
+:mod:`replay.playback.senders`.
 """
 
 from __future__ import annotations
@@ -18,9 +21,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from replay.skeleton import Motion
-from replay.wire.messages import skeleton_header
+from replay.wire.messages import MAX_BATCH, skeleton_header
 
-__all__ = ["ReplayStats", "Replayer", "terminal_progress"]
+__all__ = ["DEFAULT_BATCH", "ReplayStats", "Replayer", "terminal_progress"]
+
+#: Frames in one batched message at most, by default: 64 frames of 31 joints are 24 KB.
+DEFAULT_BATCH = 64
 
 
 @dataclass
@@ -41,7 +47,8 @@ class Replayer:
 
     ``speed`` scales time (0: unpaced); ``loop`` starts over at the end with
     the sequence numbers running on; ``frames`` caps how many frames go out
-    (None: the file once, or forever with ``loop``).
+    (None: the file once, or forever with ``loop``); ``batch`` caps the frames sent in one
+    message (1: every frame its own message, for receivers of protocol version 1).
     """
 
     def __init__(
@@ -53,9 +60,13 @@ class Replayer:
         loop: bool = False,
         frames: int | None = None,
         instance: int | None = None,
+        batch: int = DEFAULT_BATCH,
     ) -> None:
         if not (speed >= 0 and np.isfinite(speed)):
             raise ValueError(f"speed must be 0 or positive, not {speed}")
+        if not 1 <= batch <= MAX_BATCH:
+            raise ValueError(f"batch must be 1 to {MAX_BATCH} frames, not {batch}")
+        self.batch = int(batch)
         self.motion = motion
         self.sender = sender
         self.stream = stream
@@ -87,6 +98,7 @@ class Replayer:
         try:
             while (total is None or seq < total) and not stop.is_set():
                 now = time.perf_counter()
+                n = self.batch
                 if period:
                     due = s.started + seq * period
                     if due > now:
@@ -94,14 +106,20 @@ class Replayer:
                         now = time.perf_counter()
                     lag = now - due
                     s.max_lag = max(s.max_lag, lag)
+                    n = min(n, int(lag / period) + 1)  # every frame due by now
                 else:
                     lag = 0.0
+                if total is not None:
+                    n = min(n, total - seq)
                 if now - last_skeleton >= 1.0:  # re-sent at least once a second, for late subscribers
                     send.skeleton(self.header)
                     s.skeletons += 1
                     last_skeleton = now
-                send.frame(self.stream, self.instance, seq, m.fps, sid, self.positions[seq % m.n_frames])
-                seq += 1
+                if n == 1:
+                    send.frame(self.stream, self.instance, seq, m.fps, sid, self.positions[seq % m.n_frames])
+                else:
+                    send.frames(self.stream, self.instance, seq, m.fps, sid, self._block(seq, n))
+                seq += n
                 s.frames = seq
                 if progress is not None and now - last_progress >= 0.2:
                     s.elapsed = now - s.started
@@ -112,6 +130,13 @@ class Replayer:
             if seq:
                 send.end(self.stream, self.instance, seq - 1)
         return s
+
+    def _block(self, seq: int, n: int) -> np.ndarray:
+        """Frames seq .. seq + n - 1 (n, J, 3), the motion's frames modulo its length."""
+        i = seq % self.motion.n_frames
+        if i + n <= self.motion.n_frames:
+            return self.positions[i : i + n]
+        return self.positions[(i + np.arange(n)) % self.motion.n_frames]
 
 
 def terminal_progress(stats: ReplayStats, lag: float) -> None:

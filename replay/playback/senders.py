@@ -1,7 +1,7 @@
 """The transports a replay sends through, thin adapters with one ``send`` per message kind
-(``skeleton``, ``frame``, ``end``) around the pure codecs of :mod:`replay.wire`: :class:`ZmqSender`,
-:class:`OscSender`, :class:`VmcSender` and :class:`LslSender`. :class:`~replay.playback.pacing.Replayer`
-decides when."""
+(``skeleton``, ``frame``, ``frames``: several consecutive frames at once, ``end``) around the pure
+codecs of :mod:`replay.wire`: :class:`ZmqSender`, :class:`OscSender`, :class:`VmcSender` and
+:class:`LslSender`. :class:`~replay.playback.pacing.Replayer` decides when."""
 
 from __future__ import annotations
 
@@ -56,6 +56,10 @@ class ZmqSender:
     def frame(self, stream, instance, seq, fps, skeleton_id, positions) -> None:
         self.socket.send_multipart(zeromq.encode_frame(stream, instance, seq, fps, skeleton_id, positions), copy=False)
 
+    def frames(self, stream, instance, seq, fps, skeleton_id, positions) -> None:
+        """Frames ``seq`` .. (positions (n, J, 3)) as one batched message."""
+        self.socket.send_multipart(zeromq.encode_frames(stream, instance, seq, fps, skeleton_id, positions), copy=False)
+
     def end(self, stream, instance, seq) -> None:
         self.socket.send_multipart(zeromq.encode_end(stream, instance, seq))
 
@@ -85,6 +89,11 @@ class OscSender:
 
     def frame(self, stream, instance, seq, fps, skeleton_id, positions) -> None:
         self.socket.sendto(osc.frame_osc(stream, instance, seq, fps, skeleton_id, positions), self.address)
+
+    def frames(self, stream, instance, seq, fps, skeleton_id, positions) -> None:
+        """As many frames in each datagram as fit the safe size."""
+        for dgram in osc.frames_osc(stream, instance, seq, fps, skeleton_id, positions):
+            self.socket.sendto(dgram, self.address)
 
     def end(self, stream, instance, seq) -> None:
         self.socket.sendto(osc.end_osc(stream, instance, seq), self.address)
@@ -118,6 +127,10 @@ class VmcSender:
     def frame(self, stream, instance, seq, fps, skeleton_id, positions) -> None:
         i = seq % len(self.positions)
         self.socket.sendto(self._bundle(self.bones, self.positions[i], self.rotations[i], seq / fps), self.address)
+
+    def frames(self, stream, instance, seq, fps, skeleton_id, positions) -> None:
+        for k in range(len(positions)):  # VMC has one bundle per frame
+            self.frame(stream, instance, seq + k, fps, skeleton_id, positions[k])
 
     def end(self, stream, instance, seq) -> None:
         pass  # VMC has no end of stream
@@ -154,6 +167,10 @@ class LslSender:
 
     def frame(self, stream, instance, seq, fps, skeleton_id, positions) -> None:
         self.outlet.push_sample(self.metres[seq % len(self.metres)])
+
+    def frames(self, stream, instance, seq, fps, skeleton_id, positions) -> None:
+        for k in range(len(positions)):  # each sample stamped as it is pushed, as a live outlet does
+            self.frame(stream, instance, seq + k, fps, skeleton_id, positions[k])
 
     def end(self, stream, instance, seq) -> None:
         pass  # LSL has no end of stream

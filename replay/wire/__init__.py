@@ -12,7 +12,9 @@ The names below are the mocap protocol's (``docs/protocol.md``), importable from
 """
 
 from replay.wire.messages import (
+    BATCH_VERSION,
     MAX_ASSEMBLING,
+    MAX_BATCH,
     MAX_HEADER,
     MAX_ID,
     MAX_NAME,
@@ -22,16 +24,19 @@ from replay.wire.messages import (
     PROTOCOL_VERSION,
     EndMessage,
     FrameMessage,
+    FramesMessage,
     Message,
     ProtocolError,
     SkeletonMessage,
     skeleton_header,
 )
-from replay.wire.osc import SkeletonAssembler, decode_osc, end_osc, frame_osc, skeleton_osc
-from replay.wire.zeromq import decode_zmq, decode_zmq_many, encode_end, encode_frame, encode_skeleton
+from replay.wire.osc import SkeletonAssembler, decode_osc, end_osc, frame_osc, frames_osc, skeleton_osc
+from replay.wire.zeromq import decode_zmq, decode_zmq_many, encode_end, encode_frame, encode_frames, encode_skeleton
 
 __all__ = [
+    "BATCH_VERSION",
     "MAX_ASSEMBLING",
+    "MAX_BATCH",
     "MAX_HEADER",
     "MAX_ID",
     "MAX_NAME",
@@ -41,6 +46,7 @@ __all__ = [
     "PROTOCOL_VERSION",
     "EndMessage",
     "FrameMessage",
+    "FramesMessage",
     "Message",
     "ProtocolError",
     "SkeletonAssembler",
@@ -50,9 +56,11 @@ __all__ = [
     "decode_zmq_many",
     "encode_end",
     "encode_frame",
+    "encode_frames",
     "encode_skeleton",
     "end_osc",
     "frame_osc",
+    "frames_osc",
     "skeleton_header",
     "skeleton_osc",
 ]

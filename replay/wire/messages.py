@@ -28,8 +28,12 @@ __all__ = [
     "MAX_SKELETON_HEADER",
     "OSC_SAFE_DATAGRAM",
     "PROTOCOL_VERSION",
+    "BATCH_VERSION",
+    "MAX_BATCH",
+    "MAX_BATCH_BYTES",
     "EndMessage",
     "FrameMessage",
+    "FramesMessage",
     "Message",
     "ProtocolError",
     "SkeletonMessage",
@@ -37,6 +41,12 @@ __all__ = [
 ]
 
 PROTOCOL_VERSION = 1
+#: The version of the batched frame message (``frames``): version 2 is version 1 and that message.
+#: A sender writes 1 on every other message, so a version-1 receiver still reads them.
+BATCH_VERSION = 2
+#: Frames in one batched message at most, and the bytes of its positions.
+MAX_BATCH = 1024
+MAX_BATCH_BYTES = 16 << 20
 #: Bounds a decoder enforces (see the module docstring): header bytes of a frame or end message, of a
 #: skeleton message (ZeroMQ, or the joined OSC parts), names' length, ids and sequence numbers.
 MAX_HEADER = 4096
@@ -74,6 +84,20 @@ class FrameMessage(NamedTuple):
     positions: NDArray[np.float32]  # (J, 3)
 
 
+class FramesMessage(NamedTuple):
+    """``len(positions)`` consecutive frames of one stream: seq ``seq``, ``seq + 1``, ..., at times
+    ``time + i / fps`` (s); ``fps`` nan where the transport does not carry it (OSC: the rate is the
+    stream's skeleton's)."""
+
+    stream: str
+    instance: int
+    seq: int
+    time: float
+    fps: float
+    skeleton_id: int
+    positions: NDArray[np.float32]  # (n, J, 3)
+
+
 class EndMessage(NamedTuple):
     stream: str
     instance: int
@@ -81,7 +105,7 @@ class EndMessage(NamedTuple):
 
 
 #: What a decoder gives.
-Message = SkeletonMessage | FrameMessage | EndMessage
+Message = SkeletonMessage | FrameMessage | FramesMessage | EndMessage
 
 
 def _json(obj) -> bytes:
@@ -204,6 +228,23 @@ def _frame_fields(h: dict) -> tuple[str, int, int, float, int, int]:
     )
 
 
+def _frames_fields(h: dict) -> tuple[str, int, int, float, float, int, int, int]:
+    """(stream, instance, seq, time, fps, skeleton_id, joints, count) of a batched frames header."""
+    stream, instance, seq, time, skeleton_id, joints = _frame_fields(h)
+    count = _int(h, "count", 1, MAX_BATCH)
+    if seq + count - 1 > MAX_SEQ:
+        raise ProtocolError(f"seq {seq} and count {count}: the last frame's seq passes {MAX_SEQ}")
+    if 12 * joints * count > MAX_BATCH_BYTES:
+        raise ProtocolError(f"{count} frames of {joints} joints: over {MAX_BATCH_BYTES} bytes of positions")
+    if h.get("v") != BATCH_VERSION:
+        raise ProtocolError(f"protocol version {_short(h.get('v'))}: batched frames are version {BATCH_VERSION}")
+    fps = h.get("fps")
+    problem = fps_problem(fps)  # type: ignore[arg-type]
+    if problem:
+        raise ProtocolError(problem)
+    return stream, instance, seq, time, float(fps), skeleton_id, joints, count  # type: ignore[arg-type]
+
+
 def _refuse_constant(name: str):
     raise ValueError(f"{name} is not a JSON number")
 
@@ -224,8 +265,9 @@ def _header(part: bytes, limit: int = MAX_SKELETON_HEADER) -> dict:
         raise ProtocolError("header is nested too deeply") from None
     if type(h) is not dict:
         raise ProtocolError("header is not a JSON object")
-    if h.get("v") != PROTOCOL_VERSION or type(h.get("v")) is not int:
-        raise ProtocolError(f"protocol version {_short(h.get('v'))}, expected {PROTOCOL_VERSION}")
+    v = h.get("v")
+    if type(v) is not int or v not in (PROTOCOL_VERSION, BATCH_VERSION):
+        raise ProtocolError(f"protocol version {_short(v)}, expected {PROTOCOL_VERSION} or {BATCH_VERSION}")
     return h
 
 
@@ -238,4 +280,17 @@ def _positions(payload: bytes, joints: int) -> NDArray[np.float32]:
     p = np.frombuffer(payload, dtype=_F32).reshape(joints, 3)
     if not within_bounds(p[None])[0]:
         raise ProtocolError(_BAD_POSITIONS)
+    return p
+
+
+def _block(payload: bytes, count: int, joints: int) -> NDArray[np.float32]:
+    """Positions (count, J, 3) of a batched message; every frame finite and within bounds."""
+    if len(payload) != 12 * joints * count:
+        raise ProtocolError(
+            f"payload of {len(payload)} bytes, expected {12 * joints * count} for {count} frames of {joints} joints"
+        )
+    p = np.frombuffer(payload, dtype=_F32).reshape(count, joints, 3)
+    bad = np.flatnonzero(~within_bounds(p))
+    if len(bad):
+        raise ProtocolError(f"frame {int(bad[0])} of {count}: {_BAD_POSITIONS}")
     return p

@@ -17,12 +17,17 @@ The mocap messages, for programs that speak OSC rather than ZeroMQ:
 - ``/mocap/frame`` ``s i f b i i``: stream, seq, time, blob of float32 (J, 3) little-endian,
   instance, skeleton_id. A frame of J joints takes ``12 J + 52`` bytes plus the stream name: 31
   joints fit in 480 bytes; more than 118 joints would exceed the safe size and are refused.
+- ``/mocap/frames`` ``s i f b i i i``: stream, seq of the first frame, its time, blob of float32
+  (count, J, 3) little-endian, instance, skeleton_id, count: consecutive frames of one stream in
+  one datagram, as many as fit within the safe size (3 frames of 31 joints), frame i at
+  ``time + i / fps`` with the stream's skeleton's rate.
 - ``/mocap/end`` ``s i i``: stream, instance, seq.
 """
 
 from __future__ import annotations
 
 import json
+import math
 import struct
 from collections.abc import Iterator, Sequence
 
@@ -33,6 +38,7 @@ from replay.limits import MAX_JOINTS
 from replay.wire.messages import (
     _F32,
     MAX_ASSEMBLING,
+    MAX_BATCH,
     MAX_ID,
     MAX_NAME,
     MAX_SEQ,
@@ -40,9 +46,11 @@ from replay.wire.messages import (
     OSC_SAFE_DATAGRAM,
     EndMessage,
     FrameMessage,
+    FramesMessage,
     Message,
     ProtocolError,
     SkeletonMessage,
+    _block,
     _frame_fields,
     _header,
     _int,
@@ -60,6 +68,8 @@ __all__ = [
     "decode_osc",
     "end_osc",
     "frame_osc",
+    "frames_osc",
+    "frames_in",
     "message",
     "read_packet",
     "skeleton_osc",
@@ -225,6 +235,26 @@ def frame_osc(stream: str, instance: int, seq: int, fps: float, skeleton_id: int
     return dgram
 
 
+def frames_osc(stream: str, instance: int, seq: int, fps: float, skeleton_id: int, positions: NDArray) -> list[bytes]:
+    """Datagrams of consecutive frames from ``seq`` (positions (n, J, 3)): as many frames in each as
+    keep it within the safe size (a frame alone, ``/mocap/frame``, when only one fits or is left)."""
+    p = np.ascontiguousarray(positions, dtype=_F32)
+    n, joints = p.shape[:2]
+    empty = message("/mocap/frames", [("s", stream), ("i", 0), ("f", 0.0), ("b", b""), ("i", 0), ("i", 0), ("i", 0)])
+    per = max(1, (OSC_SAFE_DATAGRAM - len(empty)) // (12 * joints))
+    out = []
+    for lo in range(0, n, per):
+        block = p[lo : lo + per]
+        s = seq + lo
+        if len(block) == 1:
+            out.append(frame_osc(stream, instance, s, fps, skeleton_id, block[0]))
+            continue
+        args: list[tuple[str, str | bytes | int | float]] = [("s", stream), ("i", int(s)), ("f", s / fps)]
+        args += [("b", block.tobytes()), ("i", int(instance)), ("i", int(skeleton_id)), ("i", len(block))]
+        out.append(message("/mocap/frames", args))
+    return out
+
+
 def end_osc(stream: str, instance: int, seq: int) -> bytes:
     return message("/mocap/end", [("s", stream), ("i", int(instance)), ("i", int(seq))])
 
@@ -276,7 +306,12 @@ class SkeletonAssembler:
         return _skeleton_from_header(h)
 
 
-_OSC_TAGS = {b"/mocap/frame": b",sifbii", b"/mocap/skeleton": b",siiiis", b"/mocap/end": b",sii"}
+_OSC_TAGS = {
+    b"/mocap/frame": b",sifbii",
+    b"/mocap/frames": b",sifbiii",
+    b"/mocap/skeleton": b",siiiis",
+    b"/mocap/end": b",sii",
+}
 
 
 def decode_osc(dgram: bytes, assembler: SkeletonAssembler) -> Message | None:
@@ -309,6 +344,8 @@ def decode_osc(dgram: bytes, assembler: SkeletonAssembler) -> Message | None:
         except ProtocolError as e:
             raise ProtocolError(f"bad /mocap/frame: {e}") from None
         return FrameMessage(*fields[:5], _positions(blob, fields[5]))
+    if address == "/mocap/frames":
+        return _frames(args, assembler)
     if address == "/mocap/skeleton":
         return assembler.add(*args)  # type: ignore[arg-type]
     h = {"stream": args[0], "instance": args[1], "seq": args[2]}
@@ -316,3 +353,28 @@ def decode_osc(dgram: bytes, assembler: SkeletonAssembler) -> Message | None:
         return EndMessage(_text(h, "stream"), _int(h, "instance", 0, MAX_ID), _int(h, "seq", 0, MAX_SEQ))
     except ProtocolError as e:
         raise ProtocolError(f"bad /mocap/end: {e}") from None
+
+
+def _frames(args: list, assembler: SkeletonAssembler) -> FramesMessage:
+    """A ``/mocap/frames`` datagram's frames; the rate is the stream's, from its skeleton."""
+    stream, seq, time, blob, instance, skeleton_id, count = args
+    assert isinstance(blob, bytes)
+    if type(count) is not int or not 1 <= count <= MAX_BATCH:
+        raise ProtocolError(f"bad /mocap/frames: count {_short(count)}: expected a whole number from 1 to {MAX_BATCH}")
+    if len(blob) % (12 * count) or not 0 < len(blob) // count <= 12 * MAX_JOINTS:
+        raise ProtocolError(f"frames blob of {len(blob)} bytes is not {count} frames of 1 to {MAX_JOINTS} joints")
+    h = {"stream": stream, "seq": seq, "time": time, "instance": instance, "skeleton_id": skeleton_id, "joints": 1}
+    try:
+        fields = _frame_fields(h)
+    except ProtocolError as e:
+        raise ProtocolError(f"bad /mocap/frames: {e}") from None
+    return FramesMessage(*fields[:4], math.nan, fields[4], _block(blob, count, len(blob) // (12 * count)))
+
+
+def frames_in(dgram: bytes) -> int:
+    """How many frames a datagram holds, without checking it (for counting what was left unread): a
+    ``/mocap/frames`` datagram's count (its last argument), 1 for ``/mocap/frame``, else 0."""
+    if dgram.startswith(b"/mocap/frames\0"):
+        count = struct.unpack_from(">i", dgram, len(dgram) - 4)[0] if len(dgram) >= 4 else 1
+        return count if 1 <= count <= MAX_BATCH else 1
+    return int(dgram.startswith(b"/mocap/frame\0"))

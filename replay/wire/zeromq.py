@@ -9,8 +9,16 @@ mocap.skeleton.<s>     v, type, stream, instance, skeleton_id,  none
                        parents, offsets, end_site
 mocap.frame.<s>        v, type, stream, instance, seq, time,    float32 little-endian
                        fps, skeleton_id, joints                 positions (J, 3)
+mocap.frame.<s>        v (2), type ``frames``, stream,          float32 little-endian
+                       instance, seq, count, time, fps,         positions (count, J, 3)
+                       skeleton_id, joints
 mocap.end.<s>          v, type, stream, instance, seq           none
 ====================== ======================================== =====================
+
+The second frame form, ``frames``, carries ``count`` consecutive frames of one stream (seq ``seq``
+to ``seq + count - 1``, frame i at ``time + i / fps``) under one header: a sender that has several
+frames at once (ahead of its pace, or after a stall) sends them so, and a receiver decodes them
+as one block. It is the one message of protocol version 2; the others keep version 1.
 
 Topics are dot-separated so prefixes filter (``mocap.`` for all motion, ``mocap.frame.walk`` for
 one stream's frames). ``instance`` is a random 31-bit id drawn at every replay start; ``seq``
@@ -29,6 +37,8 @@ from replay.wire.messages import (
     _BAD_POSITIONS,
     _DECODE,
     _F32,
+    BATCH_VERSION,
+    MAX_BATCH,
     MAX_HEADER,
     MAX_ID,
     MAX_SEQ,
@@ -36,9 +46,12 @@ from replay.wire.messages import (
     PROTOCOL_VERSION,
     EndMessage,
     FrameMessage,
+    FramesMessage,
     ProtocolError,
     SkeletonMessage,
+    _block,
     _frame_fields,
+    _frames_fields,
     _header,
     _int,
     _json,
@@ -48,7 +61,15 @@ from replay.wire.messages import (
     _text,
 )
 
-__all__ = ["decode_zmq", "decode_zmq_many", "encode_end", "encode_frame", "encode_skeleton"]
+__all__ = [
+    "decode_zmq",
+    "decode_zmq_many",
+    "encode_end",
+    "encode_frame",
+    "encode_frames",
+    "encode_skeleton",
+    "frames_in",
+]
 
 
 def encode_skeleton(header: dict) -> list[bytes]:
@@ -73,16 +94,42 @@ def encode_frame(stream: str, instance: int, seq: int, fps: float, skeleton_id: 
     return [f"mocap.frame.{stream}".encode(), _json(header), p.tobytes()]
 
 
+def encode_frames(
+    stream: str, instance: int, seq: int, fps: float, skeleton_id: int, positions: NDArray
+) -> list[bytes]:
+    """ZeroMQ parts of ``len(positions)`` consecutive frames from ``seq`` (positions (n, J, 3), as float32)
+    in one message; n at most :data:`~replay.wire.messages.MAX_BATCH`."""
+    p = np.ascontiguousarray(positions, dtype=_F32)
+    header = {
+        "v": BATCH_VERSION,
+        "type": "frames",
+        "stream": stream,
+        "instance": int(instance),
+        "seq": int(seq),
+        "count": int(p.shape[0]),
+        "time": seq / fps,
+        "fps": float(fps),
+        "skeleton_id": int(skeleton_id),
+        "joints": int(p.shape[1]),
+    }
+    return [f"mocap.frame.{stream}".encode(), _json(header), p.tobytes()]
+
+
 def encode_end(stream: str, instance: int, seq: int) -> list[bytes]:
     """ZeroMQ parts of an end-of-stream message (``seq`` is the last frame's)."""
     header = {"v": PROTOCOL_VERSION, "type": "end", "stream": stream, "instance": int(instance), "seq": int(seq)}
     return [f"mocap.end.{stream}".encode(), _json(header)]
 
 
-_TOPIC_PREFIX = {"frame": b"mocap.frame.", "skeleton": b"mocap.skeleton.", "end": b"mocap.end."}
+_TOPIC_PREFIX = {
+    "frame": b"mocap.frame.",
+    "frames": b"mocap.frame.",
+    "skeleton": b"mocap.skeleton.",
+    "end": b"mocap.end.",
+}
 
 
-def decode_zmq(parts: list[bytes]) -> SkeletonMessage | FrameMessage | EndMessage:
+def decode_zmq(parts: list[bytes]) -> SkeletonMessage | FrameMessage | FramesMessage | EndMessage:
     """Decode one ZeroMQ message; :class:`ProtocolError` says what is wrong."""
     if not 2 <= len(parts) <= 3:
         raise ProtocolError(f"{len(parts)} message part(s), expected a topic, a header and for frames a payload")
@@ -103,11 +150,22 @@ def decode_zmq(parts: list[bytes]) -> SkeletonMessage | FrameMessage | EndMessag
             raise ProtocolError(f"bad end header: {e}") from None
     if len(parts) != 3:
         raise ProtocolError(f"frame has {len(parts)} parts, expected 3")
+    if kind == "frames":
+        try:
+            stream, instance, seq, time, fps, skeleton_id, joints, count = _frames_fields(h)
+        except ProtocolError as e:
+            raise ProtocolError(f"bad frames header: {e}") from None
+        return FramesMessage(stream, instance, seq, time, fps, skeleton_id, _block(parts[2], count, joints))
     try:
         stream, instance, seq, time, skeleton_id, joints = _frame_fields(h)
     except ProtocolError as e:
         raise ProtocolError(f"bad frame header: {e}") from None
     return FrameMessage(stream, instance, seq, time, skeleton_id, _positions(parts[2], joints))
+
+
+#: How encode_frames' header starts: such a message is one block already, decoded alone (another
+#: sender's batch is too, after the run it was put in fails to decode together).
+_BATCHED = b'{"v":2,"'
 
 
 def decode_zmq_many(messages: list[list[bytes]]) -> list:
@@ -132,7 +190,12 @@ def decode_zmq_many(messages: list[list[bytes]]) -> list:
         run.clear()
 
     for i, parts in enumerate(messages):
-        if len(parts) == 3 and bytes(parts[0]).startswith(b"mocap.frame.") and len(parts[1]) <= MAX_HEADER:
+        if (
+            len(parts) == 3
+            and bytes(parts[0]).startswith(b"mocap.frame.")
+            and len(parts[1]) <= MAX_HEADER
+            and not bytes(parts[1][:8]) == _BATCHED  # a batch is one block already: decoded alone
+        ):
             run.append(i)
         else:
             flush_run()
@@ -172,3 +235,17 @@ def _frames_together(messages: list, run: list[int], out: list) -> bool:
             else ProtocolError(_BAD_POSITIONS)
         )
     return True
+
+
+def frames_in(parts: list) -> int:
+    """How many frames a message holds, without checking it (for counting what was left unread): 0
+    for a skeleton or an end, a batch's count, 1 for any other frame message."""
+    if not bytes(memoryview(parts[0])[:12]) == b"mocap.frame.":
+        return 0
+    if len(parts) == 3 and bytes(memoryview(parts[1])[:8]) == _BATCHED:
+        try:
+            count = _DECODE(bytes(memoryview(parts[1])).decode()).get("count")
+        except (UnicodeDecodeError, ValueError, RecursionError, AttributeError):
+            return 1
+        return count if type(count) is int and 1 <= count <= MAX_BATCH else 1
+    return 1

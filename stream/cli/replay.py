@@ -5,7 +5,9 @@ from __future__ import annotations
 import argparse
 import sys
 
+from replay.playback.pacing import DEFAULT_BATCH
 from replay.wire.endpoints import DEFAULT_ZMQ
+from replay.wire.messages import MAX_BATCH
 from stream.cli.common import (
     NON_NEGATIVE,
     POSITIVE_INT,
@@ -63,6 +65,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--frames", type=POSITIVE_INT, metavar="N", help="stop after N frames")
     p.add_argument("--stream", default="mocap", help="stream name (default mocap)")
     p.add_argument(
+        "--batch",
+        type=POSITIVE_INT,
+        default=DEFAULT_BATCH,
+        metavar="N",
+        help=f"frames due at once (--speed 0, or catching up after a stall) go out up to N in one message "
+        f"(default {DEFAULT_BATCH}, at most {MAX_BATCH}; 1: a message per frame, for receivers of protocol version 1)",
+    )
+    p.add_argument(
         "--wait",
         type=NON_NEGATIVE,
         default=5.0,
@@ -80,6 +90,8 @@ def run(args: argparse.Namespace) -> int:
     m = load(args)
     if args.bone_map and not args.vmc:
         raise UsageError("--bone-map is for --vmc")
+    if args.batch > MAX_BATCH:
+        raise UsageError(f"--batch {args.batch}: at most {MAX_BATCH} frames go in one message")
     if args.lsl:
         try:
             from replay.playback import LslSender
@@ -122,7 +134,9 @@ def run(args: argparse.Namespace) -> int:
             sender = ZmqSender(args.zmq, block=args.speed == 0)
         except zmq.ZMQError as e:
             raise UsageError(f"--zmq {args.zmq}: {e}{endpoint_hint(args.zmq)}") from None
-    replayer = Replayer(m, sender, stream=args.stream, speed=args.speed, loop=args.loop, frames=args.frames)
+    replayer = Replayer(
+        m, sender, stream=args.stream, speed=args.speed, loop=args.loop, frames=args.frames, batch=args.batch
+    )
     where = f"LSL outlet {args.lsl!r}" if args.lsl else (args.vmc or args.osc or args.zmq)
     print(
         f"kfm replay: {args.file} as stream {args.stream!r} (instance {replayer.instance}) to {where}, "

@@ -42,7 +42,7 @@ from dataclasses import dataclass, field, fields
 
 import numpy as np
 
-from replay.wire import EndMessage, FrameMessage, ProtocolError, SkeletonMessage
+from replay.wire import EndMessage, FrameMessage, FramesMessage, ProtocolError, SkeletonMessage
 from stream.live.events import CandidateEvent, KeyframeEvent, LiveEvent
 from stream.live.model import Fitter, ThreadFitter
 from stream.live.ports import FrameTap, Item, ViewSink
@@ -131,11 +131,37 @@ class _Observer:
 
 @dataclass
 class _Batch:
-    """Frames of one stream gathered from one drain of the sockets."""
+    """Frames of one stream gathered from one drain of the sockets: single frames as they come, and
+    blocks (a batched message's frames, or the single frames before it) as arrays."""
 
     positions: list = field(default_factory=list)
     seq: list = field(default_factory=list)
     arrival: list = field(default_factory=list)
+    blocks: list = field(default_factory=list)  # (positions (n, J, 3), seq (n,), arrival (n,))
+    n: int = 0
+
+    def one(self, positions, seq: int, arrival: float) -> None:
+        self.positions.append(positions)
+        self.seq.append(seq)
+        self.arrival.append(arrival)
+        self.n += 1
+
+    def block(self, positions, seq, arrival) -> None:
+        self._close()
+        self.blocks.append((positions, seq, arrival))
+        self.n += len(seq)
+
+    def _close(self) -> None:
+        if self.seq:
+            self.blocks.append((np.stack(self.positions), np.array(self.seq), np.array(self.arrival)))
+            self.positions, self.seq, self.arrival = [], [], []
+
+    def arrays(self):
+        """(positions (n, J, 3), seq (n,), arrival (n,)) in arrival order."""
+        self._close()
+        if len(self.blocks) == 1:
+            return self.blocks[0]
+        return tuple(np.concatenate(parts) for parts in zip(*self.blocks))
 
 
 class Monitor:
@@ -180,6 +206,8 @@ class Monitor:
         for msg, arrival in items:
             if isinstance(msg, FrameMessage):
                 self._frame(msg, arrival, pending)
+            elif isinstance(msg, FramesMessage):
+                self._frames(msg, arrival, pending)
             elif isinstance(msg, SkeletonMessage):
                 self._process(pending)  # frames before a reset belong to the old processor
                 pending = {}
@@ -271,10 +299,48 @@ class Monitor:
         if s.last_seq >= 0 and msg.seq > s.last_seq + 1:
             self.counts.gaps += msg.seq - s.last_seq - 1
         s.last_seq = msg.seq
-        b = pending.setdefault(msg.stream, _Batch())
-        b.positions.append(msg.positions)
-        b.seq.append(msg.seq)
-        b.arrival.append(arrival)
+        pending.setdefault(msg.stream, _Batch()).one(msg.positions, msg.seq, arrival)
+
+    def _frames(self, msg: FramesMessage, arrival: float, pending: dict[str, _Batch]) -> None:
+        """A batched message: the checks of :meth:`_frame` once for all its frames (the ones not
+        after the last processed are late, the rest go on)."""
+        n = len(msg.positions)
+        first, last = msg.seq, msg.seq + n - 1
+        s = self.streams.get(msg.stream)
+        if s is None or s.instance != msg.instance:
+            self.counts.no_skeleton += n
+            self._problem(
+                "skeleton", f"stream {msg.stream!r}: frames {first}-{last} before its skeleton (waiting for it)"
+            )
+            return
+        if msg.skeleton_id != s.skeleton_id:
+            self.counts.unknown_skeleton += n
+            self._problem(
+                "skeleton_id", f"stream {msg.stream!r}: frames {first}-{last} name unknown skeleton {msg.skeleton_id}"
+            )
+            return
+        if msg.positions.shape[1] != s.processor.skeleton.n_joints:
+            self.counts.decode_errors += 1
+            self._problem(
+                "decode",
+                f"stream {msg.stream!r}: frames {first}-{last} have {msg.positions.shape[1]} joints, "
+                f"the skeleton {s.processor.skeleton.n_joints}",
+            )
+            return
+        skip = max(0, min(n, s.last_seq - first + 1))
+        if skip:
+            self.counts.late += skip
+            self._problem(
+                "late",
+                f"stream {msg.stream!r}: frames {first}-{first + skip - 1} after {s.last_seq} (late or repeated)",
+            )
+            if skip == n:
+                return
+        if s.last_seq >= 0 and first + skip > s.last_seq + 1:
+            self.counts.gaps += first + skip - s.last_seq - 1
+        s.last_seq = last
+        seq = np.arange(first + skip, last + 1, dtype=np.int64)
+        pending.setdefault(msg.stream, _Batch()).block(msg.positions[skip:], seq, np.full(len(seq), arrival))
 
     def _end(self, msg: EndMessage) -> None:
         s = self.streams.get(msg.stream)
@@ -291,7 +357,7 @@ class Monitor:
     def _process(self, pending: dict[str, _Batch]) -> None:
         for name, b in pending.items():
             s = self.streams[name]
-            positions, seq, arrival = np.stack(b.positions), np.array(b.seq), np.array(b.arrival)
+            positions, seq, arrival = b.arrays()
             for tap in self.taps:
                 tap.frames(name, seq, positions)
             events = self._guarded(s, lambda: s.processor.learn_many(positions, seq, arrival))
@@ -301,12 +367,12 @@ class Monitor:
             latency = done - arrival
             self.latency.add(latency)
             if self.view is not None:
-                rate = len(b.seq) / (done - s.last_time) if s.frames else math.nan
+                rate = b.n / (done - s.last_time) if s.frames else math.nan
                 self.view.timing(name, seq, latency * 1e3, rate)
             if s.frames == 0:
-                s.first_time = b.arrival[0]
+                s.first_time = float(arrival[0])
             s.last_time = done
-            n = len(b.seq)
+            n = b.n
             s.frames += n
             self.counts.frames += n
             self._emit(s, events)

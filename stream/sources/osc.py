@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-from replay.wire import ProtocolError, SkeletonAssembler, decode_osc
+from replay.wire import ProtocolError, SkeletonAssembler, decode_osc, osc
 from stream.live.ports import Item, Warn
 from stream.sources.receive import bind_udp, count_left, take
 
@@ -64,7 +64,7 @@ class OscSource:
         return []
 
     def leftover(self) -> int:
-        return count_left(lambda: self.socket.recv(65535), BlockingIOError, lambda d: d.startswith(b"/mocap/frame"))
+        return count_left(lambda: self.socket.recv(65535), BlockingIOError, osc.frames_in)
 
     def close(self) -> None:
         self.socket.close()

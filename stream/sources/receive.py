@@ -42,12 +42,12 @@ def take(receive: Callable[[], object], empty: type[BaseException], limit: int) 
     return batch
 
 
-def count_left(receive: Callable[[], T], empty: type[BaseException], is_frame: Callable[[T], bool]) -> int:
-    """Read a non-blocking ``receive`` until ``empty``; how many of the messages were frames."""
+def count_left(receive: Callable[[], T], empty: type[BaseException], frames_in: Callable[[T], int]) -> int:
+    """Read a non-blocking ``receive`` until ``empty``; how many frames the messages held."""
     frames = 0
     while True:
         try:
             message = receive()
         except empty:
             return frames
-        frames += bool(is_frame(message))
+        frames += int(frames_in(message))

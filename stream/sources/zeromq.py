@@ -7,6 +7,7 @@ from typing import Any
 
 from replay.wire import decode_zmq_many
 from replay.wire.endpoints import DEFAULT_ZMQ, HWM
+from replay.wire.zeromq import frames_in
 from stream.live.ports import Item, Warn
 from stream.sources.receive import count_left, take
 
@@ -64,7 +65,7 @@ class ZmqSource:
         return count_left(
             lambda: self.socket.recv_multipart(self._zmq.NOBLOCK, copy=False),
             self._zmq.Again,
-            lambda parts: bytes(parts[0].buffer[:12]) == b"mocap.frame.",
+            lambda parts: frames_in([p.buffer for p in parts]),
         )
 
     def close(self) -> None:

@@ -56,7 +56,9 @@ def bench_in_process() -> bool:
         t0 = time.perf_counter()
         p.learn_many(m.positions)
         best = max(best, m.n_frames / (time.perf_counter() - t0))
-    report(f"in-process, one batch ({m.n_frames} frames, 31-joint CMU)", f"{best:,.0f} fr/s")
+    ok = report(
+        f"in-process, one batch ({m.n_frames} frames, 31-joint CMU)", f"{best:,.0f} fr/s", ">= 60,000", best >= 60_000
+    )
     p = KeyframeProcessor(m.skeleton, m.fps, "bench", config())
     p.learn_many(m.positions[:600])
     t = []
@@ -65,7 +67,7 @@ def bench_in_process() -> bool:
         p.learn_one(m.positions[i])
         t.append(time.perf_counter() - t0)
     t = np.array(t) * 1e3
-    return report("in-process, frame by frame: p50 / p99", f"{np.median(t):.3f} / {np.percentile(t, 99):.3f} ms")
+    return ok & report("in-process, frame by frame: p50 / p99", f"{np.median(t):.3f} / {np.percentile(t, 99):.3f} ms")
 
 
 class Monitoring:
@@ -137,19 +139,23 @@ class Monitoring:
 
 
 def bench_end_to_end(frames: int) -> bool:
-    mon = Monitoring()
-    t0 = time.perf_counter()
-    m = mon.finish([mon.replay("--speed", "0", "--loop", "--frames", str(frames), "--stream", "fast")])
-    c = m.counts
-    s = m.streams["fast"]
-    rate = c.frames / (s.last_time - s.first_time)
-    ok = report(
-        f"end to end over ZeroMQ, --speed 0, {frames:,} frames", f"{rate:,.0f} fr/s", ">= 20,000", rate >= 20_000
-    )
-    return (
-        ok & report("  gaps / decode errors", f"{c.gaps} / {c.decode_errors}", "0", c.gaps == 0 and c.frames == frames)
-        and time.perf_counter() - t0 > 0
-    )
+    ok = True
+    for batch in ("64", "1"):  # frames due together in one message (kfm replay's default), then one per message
+        mon = Monitoring()
+        m = mon.finish(
+            [mon.replay("--speed", "0", "--loop", "--frames", str(frames), "--stream", "fast", "--batch", batch)]
+        )
+        c = m.counts
+        s = m.streams["fast"]
+        rate = c.frames / (s.last_time - s.first_time)
+        if batch == "1":
+            report("  the same, one frame per message (--batch 1)", f"{rate:,.0f} fr/s", "", True)
+            continue
+        ok &= report(
+            f"end to end over ZeroMQ, --speed 0, {frames:,} frames", f"{rate:,.0f} fr/s", ">= 60,000", rate >= 60_000
+        )
+        ok &= report("  gaps / decode errors", f"{c.gaps} / {c.decode_errors}", "0", c.gaps == 0 and c.frames == frames)
+    return ok
 
 
 class Slow:
@@ -278,7 +284,7 @@ def bench_rerun_throughput(frames: int, rrd: str) -> bool:
     s = m.streams["fast"]
     rate = m.counts.frames / (s.last_time - s.first_time)
     return report(
-        f"  with the Rerun sink, --speed 0, {frames:,} frames", f"{rate:,.0f} fr/s", ">= 120 (real time)", rate >= 120
+        f"  with the Rerun sink, --speed 0, {frames:,} frames", f"{rate:,.0f} fr/s", ">= 20,000", rate >= 20_000
     )
 
 

@@ -61,6 +61,14 @@ def sender(endpoint: str, stream: str, frames, garbage) -> None:
                 zmq.socket.send_multipart(bad[(frames.value // GARBAGE_EVERY) % len(bad)])
                 garbage.value += 1
 
+        def frames(self, *args) -> None:  # after a stall, the frames due at once
+            zmq.frames(*args)
+            before = frames.value
+            frames.value += len(args[-1])
+            if frames.value // GARBAGE_EVERY > before // GARBAGE_EVERY:
+                zmq.socket.send_multipart(bad[(frames.value // GARBAGE_EVERY) % len(bad)])
+                garbage.value += 1
+
         def end(self, *args) -> None:
             zmq.end(*args)
 

@@ -67,7 +67,7 @@ def asfamc(data: bytes) -> None:
 
 def wire(data: bytes) -> None:
     from replay import wire
-    from replay.wire import EndMessage, FrameMessage, ProtocolError, SkeletonAssembler, SkeletonMessage
+    from replay.wire import EndMessage, FrameMessage, FramesMessage, ProtocolError, SkeletonAssembler, SkeletonMessage
 
     if not data:
         return
@@ -86,8 +86,9 @@ def wire(data: bytes) -> None:
     except ProtocolError as e:
         assert "\n" not in str(e)
         return
-    if isinstance(msg, FrameMessage):
+    if isinstance(msg, (FrameMessage, FramesMessage)):
         assert np.isfinite(msg.positions).all() and msg.seq >= 0 and math.isfinite(msg.time)
+        assert isinstance(msg, FrameMessage) or 1 <= len(msg.positions) <= wire.MAX_BATCH
     elif isinstance(msg, SkeletonMessage):
         assert math.isfinite(msg.fps) and msg.metres_per_unit > 0 and np.isfinite(msg.skeleton.offsets).all()
     else:
@@ -131,11 +132,13 @@ def seeds(target: str) -> list[bytes]:
             wire.encode_skeleton(h),
             [b"mocap.frame.walk", json.dumps(FRAME_HEADER).encode(), PAYLOAD],
             [b"mocap.end.walk", json.dumps(END_HEADER).encode()],
+            wire.encode_frames("walk", 7, 3, 120.0, 99, np.zeros((3, 2, 3))),
         ]
         osc = [
             wire.skeleton_osc(h, limit=300),
             [wire.frame_osc("walk", 7, 3, 120.0, 99, np.zeros((2, 3)))],
             [wire.end_osc("walk", 7, 3)],
+            wire.frames_osc("walk", 7, 3, 120.0, 99, np.zeros((3, 2, 3))),
         ]
         return [b"\0" + SPLIT.join(m) for m in zmq] + [b"\1" + SPLIT.join(d) for d in osc]
     raise KeyError(target)
