@@ -188,11 +188,11 @@ class _Recording:
     def skeleton(self, header):
         pass
 
-    def frame(self, stream, instance, seq, fps, skeleton_id, positions):
+    def frame(self, stream, instance, seq, fps, skeleton_id, positions, rotations=None):
         assert positions.shape == (36, 3)  # the demo clip: 31 joints and 5 end sites
         self.sent.append((seq, 1))
 
-    def frames(self, stream, instance, seq, fps, skeleton_id, positions):
+    def frames(self, stream, instance, seq, fps, skeleton_id, positions, rotations=None):
         assert positions.ndim == 3 and positions.shape[1:] == (36, 3)
         self.sent.append((seq, len(positions)))
         self.last = positions

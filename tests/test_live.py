@@ -290,7 +290,9 @@ def test_replay_keeps_its_schedule():
         def frame(self, *args):
             self.times.append(time.perf_counter())
 
-        def frames(self, stream, instance, seq, fps, skeleton_id, positions):  # due together: sent at once
+        def frames(
+            self, stream, instance, seq, fps, skeleton_id, positions, rotations=None
+        ):  # due together: sent at once
             self.times += [time.perf_counter()] * len(positions)
 
         def end(self, *args):

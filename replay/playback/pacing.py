@@ -48,7 +48,9 @@ class Replayer:
     ``speed`` scales time (0: unpaced); ``loop`` starts over at the end with
     the sequence numbers running on; ``frames`` caps how many frames go out
     (None: the file once, or forever with ``loop``); ``batch`` caps the frames sent in one
-    message (1: every frame its own message, for receivers of protocol version 1).
+    message (1: every frame its own message, for receivers of protocol version 1); ``rotations``:
+    the frames carry each joint's local rotation too (the skeleton message says so), for a
+    transport that takes them (ZeroMQ).
     """
 
     def __init__(
@@ -61,6 +63,7 @@ class Replayer:
         frames: int | None = None,
         instance: int | None = None,
         batch: int = DEFAULT_BATCH,
+        rotations: bool = False,
     ) -> None:
         if not (speed >= 0 and np.isfinite(speed)):
             raise ValueError(f"speed must be 0 or positive, not {speed}")
@@ -75,9 +78,10 @@ class Replayer:
         self.limit = frames
         self.instance = instance if instance is not None else random.SystemRandom().randrange(1, 2**31)
         self.header = skeleton_header(
-            stream, self.instance, motion.skeleton, motion.fps, motion.unit, motion.metres_per_unit
+            stream, self.instance, motion.skeleton, motion.fps, motion.unit, motion.metres_per_unit, rotations
         )
         self.positions = np.ascontiguousarray(motion.positions, dtype=np.float32)
+        self.rotations = np.ascontiguousarray(motion.rotations, dtype=np.float32) if rotations else None
         self.stats = ReplayStats()
 
     def run(self, stop: threading.Event | None = None, progress=None) -> ReplayStats:
@@ -116,9 +120,12 @@ class Replayer:
                     s.skeletons += 1
                     last_skeleton = now
                 if n == 1:
-                    send.frame(self.stream, self.instance, seq, m.fps, sid, self.positions[seq % m.n_frames])
+                    i = seq % m.n_frames
+                    q = None if self.rotations is None else self.rotations[i]
+                    send.frame(self.stream, self.instance, seq, m.fps, sid, self.positions[i], q)
                 else:
-                    send.frames(self.stream, self.instance, seq, m.fps, sid, self._block(seq, n))
+                    p, q = self._block(seq, n)
+                    send.frames(self.stream, self.instance, seq, m.fps, sid, p, q)
                 seq += n
                 s.frames = seq
                 if progress is not None and now - last_progress >= 0.2:
@@ -131,12 +138,14 @@ class Replayer:
                 send.end(self.stream, self.instance, seq - 1)
         return s
 
-    def _block(self, seq: int, n: int) -> np.ndarray:
-        """Frames seq .. seq + n - 1 (n, J, 3), the motion's frames modulo its length."""
+    def _block(self, seq: int, n: int) -> tuple[np.ndarray, np.ndarray | None]:
+        """Frames seq .. seq + n - 1: positions (n, J, 3) and rotations (n, J, 4) or None, the
+        motion's frames modulo its length."""
         i = seq % self.motion.n_frames
-        if i + n <= self.motion.n_frames:
-            return self.positions[i : i + n]
-        return self.positions[(i + np.arange(n)) % self.motion.n_frames]
+        index: slice | np.ndarray = slice(i, i + n)
+        if i + n > self.motion.n_frames:
+            index = (i + np.arange(n)) % self.motion.n_frames
+        return self.positions[index], None if self.rotations is None else self.rotations[index]
 
 
 def terminal_progress(stats: ReplayStats, lag: float) -> None:

@@ -53,12 +53,14 @@ class ZmqSender:
     def skeleton(self, header: dict) -> None:
         self.socket.send_multipart(zeromq.encode_skeleton(header))
 
-    def frame(self, stream, instance, seq, fps, skeleton_id, positions) -> None:
-        self.socket.send_multipart(zeromq.encode_frame(stream, instance, seq, fps, skeleton_id, positions), copy=False)
+    def frame(self, stream, instance, seq, fps, skeleton_id, positions, rotations=None) -> None:
+        parts = zeromq.encode_frame(stream, instance, seq, fps, skeleton_id, positions, rotations)
+        self.socket.send_multipart(parts, copy=False)
 
-    def frames(self, stream, instance, seq, fps, skeleton_id, positions) -> None:
-        """Frames ``seq`` .. (positions (n, J, 3)) as one batched message."""
-        self.socket.send_multipart(zeromq.encode_frames(stream, instance, seq, fps, skeleton_id, positions), copy=False)
+    def frames(self, stream, instance, seq, fps, skeleton_id, positions, rotations=None) -> None:
+        """Frames ``seq`` .. (positions (n, J, 3), rotations (n, J, 4) or None) as one batched message."""
+        parts = zeromq.encode_frames(stream, instance, seq, fps, skeleton_id, positions, rotations)
+        self.socket.send_multipart(parts, copy=False)
 
     def end(self, stream, instance, seq) -> None:
         self.socket.send_multipart(zeromq.encode_end(stream, instance, seq))
@@ -87,11 +89,11 @@ class OscSender:
         for dgram in osc.skeleton_osc(header):
             self.socket.sendto(dgram, self.address)
 
-    def frame(self, stream, instance, seq, fps, skeleton_id, positions) -> None:
+    def frame(self, stream, instance, seq, fps, skeleton_id, positions, rotations=None) -> None:
         self.socket.sendto(osc.frame_osc(stream, instance, seq, fps, skeleton_id, positions), self.address)
 
-    def frames(self, stream, instance, seq, fps, skeleton_id, positions) -> None:
-        """As many frames in each datagram as fit the safe size."""
+    def frames(self, stream, instance, seq, fps, skeleton_id, positions, rotations=None) -> None:
+        """As many frames in each datagram as fit the safe size (positions only)."""
         for dgram in osc.frames_osc(stream, instance, seq, fps, skeleton_id, positions):
             self.socket.sendto(dgram, self.address)
 
@@ -124,11 +126,11 @@ class VmcSender:
     def skeleton(self, header: dict) -> None:
         pass  # VMC carries the bones in every frame
 
-    def frame(self, stream, instance, seq, fps, skeleton_id, positions) -> None:
+    def frame(self, stream, instance, seq, fps, skeleton_id, positions, rotations=None) -> None:
         i = seq % len(self.positions)
         self.socket.sendto(self._bundle(self.bones, self.positions[i], self.rotations[i], seq / fps), self.address)
 
-    def frames(self, stream, instance, seq, fps, skeleton_id, positions) -> None:
+    def frames(self, stream, instance, seq, fps, skeleton_id, positions, rotations=None) -> None:
         for k in range(len(positions)):  # VMC has one bundle per frame
             self.frame(stream, instance, seq + k, fps, skeleton_id, positions[k])
 
@@ -165,10 +167,10 @@ class LslSender:
     def skeleton(self, header: dict) -> None:
         pass  # the stream's desc holds it
 
-    def frame(self, stream, instance, seq, fps, skeleton_id, positions) -> None:
+    def frame(self, stream, instance, seq, fps, skeleton_id, positions, rotations=None) -> None:
         self.outlet.push_sample(self.metres[seq % len(self.metres)])
 
-    def frames(self, stream, instance, seq, fps, skeleton_id, positions) -> None:
+    def frames(self, stream, instance, seq, fps, skeleton_id, positions, rotations=None) -> None:
         for k in range(len(positions)):  # each sample stamped as it is pushed, as a live outlet does
             self.frame(stream, instance, seq + k, fps, skeleton_id, positions[k])
 

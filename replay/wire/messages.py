@@ -27,6 +27,8 @@ __all__ = [
     "MAX_SEQ",
     "MAX_SKELETON_HEADER",
     "OSC_SAFE_DATAGRAM",
+    "ROTATIONS",
+    "UNIT_TOLERANCE",
     "PROTOCOL_VERSION",
     "BATCH_VERSION",
     "MAX_BATCH",
@@ -58,6 +60,13 @@ MAX_SEQ = 2**53
 MAX_ASSEMBLING = 16
 #: Largest OSC datagram we send: an Ethernet MTU (1500) less IP and UDP headers.
 OSC_SAFE_DATAGRAM = 1472
+#: The skeleton header's ``rotations`` value when its frames carry each joint's local rotation: a
+#: unit quaternion (x, y, z, w), scalar last, in the skeleton's own right-handed axes, that turns
+#: the joint's frame from its parent's (the root's: from the world's), so that a joint is at its
+#: parent's position plus its parent's world rotation applied to its rest offset.
+ROTATIONS = "local-xyzw"
+#: How far from 1 a rotation's length may be (float32 quaternions written from unit float64 ones).
+UNIT_TOLERANCE = 1e-3
 _F32 = np.dtype("<f4")
 
 
@@ -73,6 +82,7 @@ class SkeletonMessage(NamedTuple):
     unit: str
     metres_per_unit: float
     skeleton: Skeleton
+    rotations: bool = False  # its frames carry local rotations (ROTATIONS)
 
 
 class FrameMessage(NamedTuple):
@@ -82,6 +92,7 @@ class FrameMessage(NamedTuple):
     time: float
     skeleton_id: int
     positions: NDArray[np.float32]  # (J, 3)
+    rotations: NDArray[np.float32] | None = None  # (J, 4) local unit quaternions, x y z w
 
 
 class FramesMessage(NamedTuple):
@@ -96,6 +107,7 @@ class FramesMessage(NamedTuple):
     fps: float
     skeleton_id: int
     positions: NDArray[np.float32]  # (n, J, 3)
+    rotations: NDArray[np.float32] | None = None  # (n, J, 4)
 
 
 class EndMessage(NamedTuple):
@@ -113,9 +125,16 @@ def _json(obj) -> bytes:
 
 
 def skeleton_header(
-    stream: str, instance: int, skeleton: Skeleton, fps: float, unit: str, metres_per_unit: float
+    stream: str,
+    instance: int,
+    skeleton: Skeleton,
+    fps: float,
+    unit: str,
+    metres_per_unit: float,
+    rotations: bool = False,
 ) -> dict:
-    """The skeleton message's header, with its content-derived ``skeleton_id``."""
+    """The skeleton message's header, with its content-derived ``skeleton_id``; ``rotations``: its
+    frames will carry local rotations (the header says :data:`ROTATIONS`)."""
     body = {
         "names": list(skeleton.names),
         "parents": [int(p) for p in skeleton.parents],
@@ -125,7 +144,7 @@ def skeleton_header(
         "metres_per_unit": float(metres_per_unit),
     }
     skeleton_id = zlib.crc32(_json(body)) & 0x7FFFFFFF
-    return {
+    header = {
         "v": PROTOCOL_VERSION,
         "type": "skeleton",
         "stream": stream,
@@ -134,6 +153,9 @@ def skeleton_header(
         "fps": float(fps),
         **body,
     }
+    if rotations:
+        header["rotations"] = ROTATIONS
+    return header
 
 
 # Decoding: every failure is a ProtocolError naming the field ------------------------------------
@@ -210,10 +232,15 @@ def _skeleton_fields(h: dict) -> SkeletonMessage:
     rest = np.array(offsets, dtype=np.float64)
     if type(end_site) is not list or len(end_site) != j or not all(type(e) is bool for e in end_site):
         raise ProtocolError(f"end_site: expected {j} booleans")
+    rotations = h.get("rotations")
+    if rotations is not None and rotations != ROTATIONS:
+        raise ProtocolError(f"rotations {_short(rotations)}: expected {ROTATIONS!r} (or no rotations key)")
     skeleton = Skeleton(
         tuple(names), np.array(parents, dtype=np.intp), rest, tuple(() for _ in names), np.array(end_site, dtype=bool)
     )
-    return SkeletonMessage(stream, instance, skeleton_id, float(fps), unit, metres_per_unit, skeleton)
+    return SkeletonMessage(
+        stream, instance, skeleton_id, float(fps), unit, metres_per_unit, skeleton, rotations is not None
+    )
 
 
 def _frame_fields(h: dict) -> tuple[str, int, int, float, int, int]:
@@ -294,3 +321,18 @@ def _block(payload: bytes, count: int, joints: int) -> NDArray[np.float32]:
     if len(bad):
         raise ProtocolError(f"frame {int(bad[0])} of {count}: {_BAD_POSITIONS}")
     return p
+
+
+def _rotations(payload: bytes, joints: int, count: int | None = None) -> NDArray[np.float32]:
+    """Local rotations (J, 4), or (count, J, 4) for a batch: finite unit quaternions."""
+    n = 1 if count is None else count
+    if len(payload) != 16 * joints * n:
+        raise ProtocolError(f"rotations of {len(payload)} bytes, expected {16 * joints * n} for {n} x {joints} joints")
+    q = np.frombuffer(payload, dtype=_F32).reshape(n, joints, 4)
+    length = np.einsum("njc,njc->nj", q, q, dtype=np.float64)
+    bad = ~(np.abs(length - 1.0) <= 2 * UNIT_TOLERANCE)  # nan compares False
+    if bad.any():
+        f, j = (int(i[0]) for i in np.nonzero(bad))
+        where = f"joint {j}" if count is None else f"frame {f} of {count}, joint {j}"
+        raise ProtocolError(f"rotations: {where} is not a unit quaternion (length {np.sqrt(length[f, j]):.4g})")
+    return q[0] if count is None else q

@@ -44,6 +44,7 @@ from replay.wire.messages import (
     MAX_SEQ,
     MAX_SKELETON_HEADER,
     PROTOCOL_VERSION,
+    UNIT_TOLERANCE,
     EndMessage,
     FrameMessage,
     FramesMessage,
@@ -56,6 +57,7 @@ from replay.wire.messages import (
     _int,
     _json,
     _positions,
+    _rotations,
     _short,
     _skeleton_from_header,
     _text,
@@ -77,8 +79,17 @@ def encode_skeleton(header: dict) -> list[bytes]:
     return [f"mocap.skeleton.{header['stream']}".encode(), _json(header)]
 
 
-def encode_frame(stream: str, instance: int, seq: int, fps: float, skeleton_id: int, positions: NDArray) -> list[bytes]:
-    """ZeroMQ parts of one frame; ``positions`` (J, 3) go out as float32."""
+def encode_frame(
+    stream: str,
+    instance: int,
+    seq: int,
+    fps: float,
+    skeleton_id: int,
+    positions: NDArray,
+    rotations: NDArray | None = None,
+) -> list[bytes]:
+    """ZeroMQ parts of one frame; ``positions`` (J, 3) go out as float32, and ``rotations`` (J, 4),
+    local unit quaternions, as a fourth part when given."""
     p = np.ascontiguousarray(positions, dtype=_F32)
     header = {
         "v": PROTOCOL_VERSION,
@@ -91,14 +102,27 @@ def encode_frame(stream: str, instance: int, seq: int, fps: float, skeleton_id: 
         "skeleton_id": int(skeleton_id),
         "joints": int(p.shape[0]),
     }
-    return [f"mocap.frame.{stream}".encode(), _json(header), p.tobytes()]
+    return _with_rotations([f"mocap.frame.{stream}".encode()], header, p, rotations)
+
+
+def _with_rotations(parts: list[bytes], header: dict, p: NDArray, rotations: NDArray | None) -> list[bytes]:
+    if rotations is None:
+        return [*parts, _json(header), p.tobytes()]
+    header["rotations"] = True
+    return [*parts, _json(header), p.tobytes(), np.ascontiguousarray(rotations, dtype=_F32).tobytes()]
 
 
 def encode_frames(
-    stream: str, instance: int, seq: int, fps: float, skeleton_id: int, positions: NDArray
+    stream: str,
+    instance: int,
+    seq: int,
+    fps: float,
+    skeleton_id: int,
+    positions: NDArray,
+    rotations: NDArray | None = None,
 ) -> list[bytes]:
-    """ZeroMQ parts of ``len(positions)`` consecutive frames from ``seq`` (positions (n, J, 3), as float32)
-    in one message; n at most :data:`~replay.wire.messages.MAX_BATCH`."""
+    """ZeroMQ parts of ``len(positions)`` consecutive frames from ``seq`` (positions (n, J, 3), as float32;
+    ``rotations`` (n, J, 4) when given) in one message; n at most :data:`~replay.wire.messages.MAX_BATCH`."""
     p = np.ascontiguousarray(positions, dtype=_F32)
     header = {
         "v": BATCH_VERSION,
@@ -112,7 +136,7 @@ def encode_frames(
         "skeleton_id": int(skeleton_id),
         "joints": int(p.shape[1]),
     }
-    return [f"mocap.frame.{stream}".encode(), _json(header), p.tobytes()]
+    return _with_rotations([f"mocap.frame.{stream}".encode()], header, p, rotations)
 
 
 def encode_end(stream: str, instance: int, seq: int) -> list[bytes]:
@@ -131,8 +155,10 @@ _TOPIC_PREFIX = {
 
 def decode_zmq(parts: list[bytes]) -> SkeletonMessage | FrameMessage | FramesMessage | EndMessage:
     """Decode one ZeroMQ message; :class:`ProtocolError` says what is wrong."""
-    if not 2 <= len(parts) <= 3:
-        raise ProtocolError(f"{len(parts)} message part(s), expected a topic, a header and for frames a payload")
+    if not 2 <= len(parts) <= 4:
+        raise ProtocolError(
+            f"{len(parts)} message part(s), expected a topic, a header and for frames a payload (and rotations)"
+        )
     topic = bytes(parts[0])
     kind_hint = topic[:15]
     h = _header(parts[1], MAX_SKELETON_HEADER if kind_hint.startswith(b"mocap.skeleton.") else MAX_HEADER)
@@ -148,19 +174,25 @@ def decode_zmq(parts: list[bytes]) -> SkeletonMessage | FrameMessage | FramesMes
             return EndMessage(_text(h, "stream"), _int(h, "instance", 0, MAX_ID), _int(h, "seq", 0, MAX_SEQ))
         except ProtocolError as e:
             raise ProtocolError(f"bad end header: {e}") from None
-    if len(parts) != 3:
-        raise ProtocolError(f"frame has {len(parts)} parts, expected 3")
+    with_rotations = h.get("rotations", False)
+    if with_rotations is not True and with_rotations is not False:
+        raise ProtocolError(f"rotations {_short(with_rotations)}: expected true or false")
+    if len(parts) != 3 + with_rotations:
+        expected = "4 (the header says rotations follow)" if with_rotations else "3"
+        raise ProtocolError(f"frame has {len(parts)} parts, expected {expected}")
     if kind == "frames":
         try:
             stream, instance, seq, time, fps, skeleton_id, joints, count = _frames_fields(h)
         except ProtocolError as e:
             raise ProtocolError(f"bad frames header: {e}") from None
-        return FramesMessage(stream, instance, seq, time, fps, skeleton_id, _block(parts[2], count, joints))
+        q = _rotations(parts[3], joints, count) if with_rotations else None
+        return FramesMessage(stream, instance, seq, time, fps, skeleton_id, _block(parts[2], count, joints), q)
     try:
         stream, instance, seq, time, skeleton_id, joints = _frame_fields(h)
     except ProtocolError as e:
         raise ProtocolError(f"bad frame header: {e}") from None
-    return FrameMessage(stream, instance, seq, time, skeleton_id, _positions(parts[2], joints))
+    q = _rotations(parts[3], joints) if with_rotations else None
+    return FrameMessage(stream, instance, seq, time, skeleton_id, _positions(parts[2], joints), q)
 
 
 #: How encode_frames' header starts: such a message is one block already, decoded alone (another
@@ -191,7 +223,7 @@ def decode_zmq_many(messages: list[list[bytes]]) -> list:
 
     for i, parts in enumerate(messages):
         if (
-            len(parts) == 3
+            len(parts) in (3, 4)
             and bytes(parts[0]).startswith(b"mocap.frame.")
             and len(parts[1]) <= MAX_HEADER
             and not bytes(parts[1][:8]) == _BATCHED  # a batch is one block already: decoded alone
@@ -212,9 +244,12 @@ def _frames_together(messages: list, run: list[int], out: list) -> bool:
         return False
     if len(headers) != len(run):
         return False
+    with_rotations = len(messages[run[0]]) == 4
     fields = []
-    for h in headers:
+    for i, h in zip(run, headers):
         if type(h) is not dict or h.get("v") != PROTOCOL_VERSION or h.get("type") != "frame":
+            return False
+        if len(messages[i]) != 3 + with_rotations or h.get("rotations", False) is not with_rotations:
             return False
         try:
             fields.append(_frame_fields(h))
@@ -228,9 +263,18 @@ def _frames_together(messages: list, run: list[int], out: list) -> bool:
         return False
     positions = np.frombuffer(payload, dtype=_F32).reshape(len(run), joints, 3)
     ok = within_bounds(positions)
+    q: NDArray | list = [None] * len(run)
+    if with_rotations:
+        block = b"".join(bytes(messages[i][3]) for i in run)
+        if len(block) != 16 * joints * len(run) or any(len(messages[i][3]) != 16 * joints for i in run):
+            return False
+        q = np.frombuffer(block, dtype=_F32).reshape(len(run), joints, 4)
+        length = np.einsum("njc,njc->nj", q, q, dtype=np.float64)
+        if not (np.abs(length - 1.0) <= 2 * UNIT_TOLERANCE).all():
+            return False  # one by one: each bad frame's own error
     for k, (i, (stream, instance, seq, time, skeleton_id, _)) in enumerate(zip(run, fields)):
         out[i] = (
-            FrameMessage(stream, instance, seq, time, skeleton_id, positions[k])
+            FrameMessage(stream, instance, seq, time, skeleton_id, positions[k], q[k])
             if ok[k]
             else ProtocolError(_BAD_POSITIONS)
         )
@@ -242,7 +286,7 @@ def frames_in(parts: list) -> int:
     for a skeleton or an end, a batch's count, 1 for any other frame message."""
     if not bytes(memoryview(parts[0])[:12]) == b"mocap.frame.":
         return 0
-    if len(parts) == 3 and bytes(memoryview(parts[1])[:8]) == _BATCHED:
+    if len(parts) >= 3 and bytes(memoryview(parts[1])[:8]) == _BATCHED:
         try:
             count = _DECODE(bytes(memoryview(parts[1])).decode()).get("count")
         except (UnicodeDecodeError, ValueError, RecursionError, AttributeError):

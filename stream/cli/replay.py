@@ -73,6 +73,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         f"(default {DEFAULT_BATCH}, at most {MAX_BATCH}; 1: a message per frame, for receivers of protocol version 1)",
     )
     p.add_argument(
+        "--no-rotations",
+        action="store_true",
+        help="over ZeroMQ, send joint positions only (by default each frame carries every joint's local "
+        "rotation too, which a recording keeps as a rotation BVH; OSC, VMC and LSL carry positions)",
+    )
+    p.add_argument(
         "--wait",
         type=NON_NEGATIVE,
         default=5.0,
@@ -135,7 +141,14 @@ def run(args: argparse.Namespace) -> int:
         except zmq.ZMQError as e:
             raise UsageError(f"--zmq {args.zmq}: {e}{endpoint_hint(args.zmq)}") from None
     replayer = Replayer(
-        m, sender, stream=args.stream, speed=args.speed, loop=args.loop, frames=args.frames, batch=args.batch
+        m,
+        sender,
+        stream=args.stream,
+        speed=args.speed,
+        loop=args.loop,
+        frames=args.frames,
+        batch=args.batch,
+        rotations=isinstance(sender, ZmqSender) and not args.no_rotations,
     )
     where = f"LSL outlet {args.lsl!r}" if args.lsl else (args.vmc or args.osc or args.zmq)
     print(

@@ -105,6 +105,7 @@ class _Stream:
     instance: int
     skeleton_id: int
     processor: KeyframeProcessor
+    rotations: bool = False  # its frames carry local rotations
     last_seq: int = -1
     ended: bool = False
     frames: int = 0
@@ -137,31 +138,41 @@ class _Batch:
     positions: list = field(default_factory=list)
     seq: list = field(default_factory=list)
     arrival: list = field(default_factory=list)
-    blocks: list = field(default_factory=list)  # (positions (n, J, 3), seq (n,), arrival (n,))
+    rotations: list = field(default_factory=list)
+    blocks: list = field(default_factory=list)  # (positions (n, J, 3), seq (n,), arrival (n,), rotations)
     n: int = 0
 
-    def one(self, positions, seq: int, arrival: float) -> None:
+    def one(self, positions, seq: int, arrival: float, rotations) -> None:
         self.positions.append(positions)
         self.seq.append(seq)
         self.arrival.append(arrival)
+        self.rotations.append(rotations)
         self.n += 1
 
-    def block(self, positions, seq, arrival) -> None:
+    def block(self, positions, seq, arrival, rotations) -> None:
         self._close()
-        self.blocks.append((positions, seq, arrival))
+        self.blocks.append((positions, seq, arrival, rotations))
         self.n += len(seq)
 
     def _close(self) -> None:
         if self.seq:
-            self.blocks.append((np.stack(self.positions), np.array(self.seq), np.array(self.arrival)))
-            self.positions, self.seq, self.arrival = [], [], []
+            q = None if self.rotations[0] is None else np.stack(self.rotations)
+            self.blocks.append((np.stack(self.positions), np.array(self.seq), np.array(self.arrival), q))
+            self.positions, self.seq, self.arrival, self.rotations = [], [], [], []
 
     def arrays(self):
-        """(positions (n, J, 3), seq (n,), arrival (n,)) in arrival order."""
+        """(positions (n, J, 3), seq (n,), arrival (n,), rotations (n, J, 4) or None) in arrival
+        order (a stream's frames all carry rotations, or none do)."""
         self._close()
         if len(self.blocks) == 1:
             return self.blocks[0]
-        return tuple(np.concatenate(parts) for parts in zip(*self.blocks))
+        p, seq, arrival, q = zip(*self.blocks)
+        return (
+            np.concatenate(p),
+            np.concatenate(seq),
+            np.concatenate(arrival),
+            None if q[0] is None else np.concatenate(q),
+        )
 
 
 class Monitor:
@@ -265,7 +276,7 @@ class Monitor:
                 f"stream {msg.stream!r}: new {'skeleton' if s.instance == msg.instance else 'replay'}"
                 f" (instance {msg.instance}), starting over"
             )
-        self.streams[msg.stream] = _Stream(msg.stream, msg.instance, msg.skeleton_id, processor)
+        self.streams[msg.stream] = _Stream(msg.stream, msg.instance, msg.skeleton_id, processor, msg.rotations)
         for tap in self.taps:
             tap.skeleton(msg)
         if self.view is not None:
@@ -292,6 +303,9 @@ class Monitor:
                 f"the skeleton {s.processor.skeleton.n_joints}",
             )
             return
+        if (msg.rotations is not None) != s.rotations:
+            self._mismatched(s, f"frame {msg.seq}", msg.rotations is not None)
+            return
         if msg.seq <= s.last_seq:
             self.counts.late += 1
             self._problem("late", f"stream {msg.stream!r}: frame {msg.seq} after {s.last_seq} (late or repeated)")
@@ -299,7 +313,15 @@ class Monitor:
         if s.last_seq >= 0 and msg.seq > s.last_seq + 1:
             self.counts.gaps += msg.seq - s.last_seq - 1
         s.last_seq = msg.seq
-        pending.setdefault(msg.stream, _Batch()).one(msg.positions, msg.seq, arrival)
+        pending.setdefault(msg.stream, _Batch()).one(msg.positions, msg.seq, arrival, msg.rotations)
+
+    def _mismatched(self, s: _Stream, what: str, carried: bool) -> None:
+        """A frame with rotations when the skeleton said none, or without when it said so."""
+        self.counts.decode_errors += 1
+        says = "says its frames carry rotations" if s.rotations else "says nothing of rotations"
+        self._problem(
+            "decode", f"stream {s.name!r}: {what} {'has' if carried else 'lacks'} rotations; its skeleton {says}"
+        )
 
     def _frames(self, msg: FramesMessage, arrival: float, pending: dict[str, _Batch]) -> None:
         """A batched message: the checks of :meth:`_frame` once for all its frames (the ones not
@@ -327,6 +349,9 @@ class Monitor:
                 f"the skeleton {s.processor.skeleton.n_joints}",
             )
             return
+        if (msg.rotations is not None) != s.rotations:
+            self._mismatched(s, f"frames {first}-{last}", msg.rotations is not None)
+            return
         skip = max(0, min(n, s.last_seq - first + 1))
         if skip:
             self.counts.late += skip
@@ -340,7 +365,8 @@ class Monitor:
             self.counts.gaps += first + skip - s.last_seq - 1
         s.last_seq = last
         seq = np.arange(first + skip, last + 1, dtype=np.int64)
-        pending.setdefault(msg.stream, _Batch()).block(msg.positions[skip:], seq, np.full(len(seq), arrival))
+        q = None if msg.rotations is None else msg.rotations[skip:]
+        pending.setdefault(msg.stream, _Batch()).block(msg.positions[skip:], seq, np.full(len(seq), arrival), q)
 
     def _end(self, msg: EndMessage) -> None:
         s = self.streams.get(msg.stream)
@@ -357,9 +383,9 @@ class Monitor:
     def _process(self, pending: dict[str, _Batch]) -> None:
         for name, b in pending.items():
             s = self.streams[name]
-            positions, seq, arrival = b.arrays()
+            positions, seq, arrival, rotations = b.arrays()
             for tap in self.taps:
-                tap.frames(name, seq, positions)
+                tap.frames(name, seq, positions, rotations)
             events = self._guarded(s, lambda: s.processor.learn_many(positions, seq, arrival))
             if events is None:
                 continue

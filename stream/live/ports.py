@@ -100,7 +100,8 @@ class EventSink(Protocol):
 @runtime_checkable
 class FrameTap(Protocol):
     """What the monitor accepts, in its order (a recorder): each stream's skeleton message, its
-    frames as they arrive, before processing (seq (n,), positions (n, J, 3) in file units), the
+    frames as they arrive, before processing (seq (n,), positions (n, J, 3) in file units, and the
+    local rotations (n, J, 4) when its skeleton says its frames carry them), the
     events they made, and its end, after its last events. The monitor is given its taps when it
     is made; the loop closes them with the sinks."""
 
@@ -116,7 +117,7 @@ class FrameTap(Protocol):
 
     def skeleton(self, msg: SkeletonMessage) -> None: ...
 
-    def frames(self, stream: str, seq: NDArray, positions: NDArray) -> None: ...
+    def frames(self, stream: str, seq: NDArray, positions: NDArray, rotations: NDArray | None = None) -> None: ...
 
     def events(self, events: Sequence[LiveEvent]) -> None: ...
 

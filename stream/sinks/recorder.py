@@ -1,11 +1,18 @@
 """Recording what arrives: every stream, from any source, to ``DIR/<stream>.bvh`` as it comes, and its
 keyframe events to ``DIR/<stream>.keys.jsonl``.
 
-The BVH holds positions only, an honest encoding any BVH reader takes: every joint (the
-skeleton's end sites too, so their positions are kept) is a ``JOINT`` with the channels
+When the stream's frames carry local rotations (its skeleton message says so: ``kfm replay`` of a
+BVH or ASF/AMC over ZeroMQ), the BVH is the standard rig an animation tool imports: the root has
+``Xposition Yposition Zposition Zrotation Xrotation Yrotation``, every other joint ``Zrotation
+Xrotation Yrotation`` (intrinsic, degrees), the skeleton's end sites are ``End Site`` blocks at
+their rest offsets and a leaf that is not one gets an ``End Site`` at ``OFFSET 0 0 0``. A joint's own
+translation beyond its rest offset (a BVH with position channels below the root) is not kept.
+
+Without rotations the BVH holds positions only, an honest encoding any BVH reader takes: every
+joint (the skeleton's end sites too, so their positions are kept) is a ``JOINT`` with the channels
 ``Xposition Yposition Zposition``, its position relative to its parent's (the root's in the world),
-and each leaf ends in an ``End Site`` at its own position (``OFFSET 0 0 0``); offsets are the
-skeleton's rest offsets, units the stream's.
+and each leaf ends in an ``End Site`` at its own position (``OFFSET 0 0 0``). Either way offsets are
+the skeleton's rest offsets and units the stream's; the BVH's channels say which kind it is.
 
 Frames are written once a second (and at the end) in one ``write`` of whole lines, then the
 ``Frames:`` count is updated in place: after Ctrl-C or SIGTERM the file is complete; after SIGKILL
@@ -58,23 +65,28 @@ class _Take:
         self.keys_path = folder / f"{stem}.keys.jsonl"
         self.instance, self.skeleton_id = msg.instance, msg.skeleton_id
         self.parents = msg.skeleton.parents
+        self.rotations = msg.rotations
+        self.rotated = np.flatnonzero(~msg.skeleton.end_site)  # the joints with rotation channels
         self.frames = 0
         self.lines: list[str] = []
         self.keys: list[str] = []
         self.seqs: list[NDArray] = []  # the seq of every frame written, in order (int32: 0.5 MB an hour at 120 Hz)
         self.key_seqs: list[int] = []
         self.flushed = time.monotonic()
-        header = _hierarchy(msg)
+        header = _rotation_hierarchy(msg) if msg.rotations else _hierarchy(msg)
         self.fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
         os.write(self.fd, header.encode())
         self.count_at = header.index(_COUNT) + len(_COUNT)
         self.keys_fd = os.open(self.keys_path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_APPEND, 0o644)
 
-    def add(self, seq: NDArray, positions: NDArray) -> None:
+    def add(self, seq: NDArray, positions: NDArray, rotations: NDArray | None = None) -> None:
         self.seqs.append(np.asarray(seq, dtype=np.int64))
-        local = positions.astype(np.float64)
-        local[:, 1:] -= positions[:, self.parents[1:]]
-        self.lines += [" ".join(f"{v:.6f}" for v in row) for row in local.reshape(len(local), -1)]
+        if self.rotations and rotations is not None:
+            values = _rotation_channels(positions, rotations, self.rotated)
+        else:
+            values = positions.astype(np.float64)
+            values[:, 1:] -= positions[:, self.parents[1:]]
+        self.lines += [" ".join(f"{v:.6f}" for v in row) for row in values.reshape(len(values), -1)]
         if time.monotonic() - self.flushed >= FLUSH_EVERY:
             self.flush()
 
@@ -123,6 +135,42 @@ def _hierarchy(msg: SkeletonMessage) -> str:
         np.concatenate([np.zeros(s.n_joints, dtype=bool), np.ones(tips, dtype=bool)]),
     )
     return bvh_hierarchy(recorded) + f"MOTION\n{_COUNT}{0:<{_WIDTH}d}\nFrame Time: {1.0 / msg.fps:.9f}\n"
+
+
+_ROOT_CHANNELS = ("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation")
+_ROTATION = ("Zrotation", "Xrotation", "Yrotation")
+
+
+def _rotation_hierarchy(msg: SkeletonMessage) -> str:
+    """A rotation take's header: the root's position and every joint's rotation channels, the
+    skeleton's end sites as ``End Site`` blocks, a zero ``End Site`` under any other leaf."""
+    s = msg.skeleton
+    tips = [j for j in range(s.n_joints) if not s.end_site[j] and not np.any(s.parents == j)]
+    recorded = Skeleton(
+        tuple(_joint_names(s.names)) + tuple(f"end site {k}" for k in range(len(tips))),
+        np.concatenate([s.parents, np.array(tips, dtype=np.intp)]),
+        np.concatenate([s.offsets, np.zeros((len(tips), 3))]),
+        tuple(() if s.end_site[j] else _ROOT_CHANNELS if j == 0 else _ROTATION for j in range(s.n_joints))
+        + tuple(() for _ in tips),
+        np.concatenate([s.end_site, np.ones(len(tips), dtype=bool)]),
+    )
+    return bvh_hierarchy(recorded) + f"MOTION\n{_COUNT}{0:<{_WIDTH}d}\nFrame Time: {1.0 / msg.fps:.9f}\n"
+
+
+def _rotation_channels(positions: NDArray, rotations: NDArray, rotated: NDArray) -> NDArray:
+    """Channel values (n, 3 + 3 R) of a rotation take: the root's position, then the ``ZXY`` Euler
+    angles (degrees) of the R joints with rotation channels, in order."""
+    import warnings
+
+    from replay.kinematics import quat_to_euler
+
+    n = len(positions)
+    q = rotations[:, rotated].astype(np.float64).reshape(-1, 4)
+    q /= np.linalg.norm(q, axis=1, keepdims=True)  # float32 on the wire: unit again
+    with warnings.catch_warnings():  # a joint straight up gimbal-locks: the angles still rebuild it
+        warnings.simplefilter("ignore", UserWarning)
+        angles = quat_to_euler(q, "ZXY").reshape(n, -1)
+    return np.concatenate([positions[:, 0].astype(np.float64), angles], axis=1)
 
 
 @dataclass(frozen=True)
@@ -198,11 +246,11 @@ class Recorder:
             return
         self.paths.append(self.takes[msg.stream].path)
 
-    def frames(self, stream: str, seq: NDArray, positions: NDArray) -> None:
+    def frames(self, stream: str, seq: NDArray, positions: NDArray, rotations: NDArray | None = None) -> None:
         take = self.takes.get(stream)
         if take is not None:
             try:
-                take.add(seq, positions)
+                take.add(seq, positions, rotations)
             except OSError as e:
                 self._failed(stream, e)
 

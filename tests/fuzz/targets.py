@@ -89,6 +89,9 @@ def wire(data: bytes) -> None:
     if isinstance(msg, (FrameMessage, FramesMessage)):
         assert np.isfinite(msg.positions).all() and msg.seq >= 0 and math.isfinite(msg.time)
         assert isinstance(msg, FrameMessage) or 1 <= len(msg.positions) <= wire.MAX_BATCH
+        if msg.rotations is not None:  # unit quaternions, one per joint
+            assert msg.rotations.shape[:-1] == msg.positions.shape[:-1]
+            assert np.allclose(np.linalg.norm(msg.rotations, axis=-1), 1.0, atol=3e-3)
     elif isinstance(msg, SkeletonMessage):
         assert math.isfinite(msg.fps) and msg.metres_per_unit > 0 and np.isfinite(msg.skeleton.offsets).all()
     else:
@@ -133,6 +136,7 @@ def seeds(target: str) -> list[bytes]:
             [b"mocap.frame.walk", json.dumps(FRAME_HEADER).encode(), PAYLOAD],
             [b"mocap.end.walk", json.dumps(END_HEADER).encode()],
             wire.encode_frames("walk", 7, 3, 120.0, 99, np.zeros((3, 2, 3))),
+            wire.encode_frame("walk", 7, 3, 120.0, 99, np.zeros((2, 3)), np.tile([0.0, 0, 0, 1], (2, 1))),
         ]
         osc = [
             wire.skeleton_osc(h, limit=300),

@@ -1,0 +1,159 @@
+"""Rotations on the wire: a skeleton that says its frames carry local rotations, frames that carry
+them (golden bytes, refusals), the monitor holding a stream to what its skeleton said, and takes
+recorded as a standard rotation BVH whose reading gives the source's positions and local rotations
+back (BVH and ASF/AMC replays); a position-only stream still records as positions."""
+
+from __future__ import annotations
+
+import json
+import struct
+
+import numpy as np
+import pytest
+from conftest import CMU_AMC
+
+from replay import load_motion, read_bvh, wire
+from replay.data import DEMO_CLIP
+from replay.playback import Replayer, ZmqSender
+from replay.wire import FrameMessage, FramesMessage, ProtocolError
+from stream.live.model import InlineFitter
+from stream.live.monitor import Monitor
+from stream.live.processor import ProcessorConfig
+from stream.server import LoopConfig, ServingThread
+from stream.sinks import RecorderConfig
+from stream.sources import ZmqConfig
+
+TIMEOUT = 60.0
+POS = np.array([[1.0, 2.0, 3.0], [-0.5, 0.25, 100.0]])
+ROT = np.array([[0.0, 0.0, 0.0, 1.0], [0.6, 0.0, 0.0, 0.8]])
+
+
+def test_frames_with_rotations_golden_bytes():
+    parts = wire.encode_frame("walk", 7, 12, 120.0, 99, POS, ROT)
+    assert len(parts) == 4 and parts[1].endswith(b',"joints":2,"rotations":true}')
+    assert parts[3] == struct.pack("<8f", 0, 0, 0, 1, 0.6, 0, 0, 0.8)
+    msg = wire.decode_zmq(parts)
+    np.testing.assert_array_equal(msg.rotations, ROT.astype(np.float32))
+    assert wire.encode_frame("walk", 7, 12, 120.0, 99, POS)[1].endswith(b'"joints":2}')  # without: as before
+    batch = wire.decode_zmq(wire.encode_frames("walk", 7, 12, 120.0, 99, np.stack([POS, POS]), np.stack([ROT, ROT])))
+    assert isinstance(batch, FramesMessage) and batch.rotations.shape == (2, 2, 4)
+    # many at once: the same as one by one
+    many = wire.decode_zmq_many([wire.encode_frame("walk", 7, s, 120.0, 99, POS, ROT) for s in range(3)])
+    assert all(isinstance(m, FrameMessage) and np.array_equal(m.rotations, ROT.astype(np.float32)) for m in many)
+
+
+def test_the_skeleton_says_its_frames_carry_rotations():
+    m = load_motion(DEMO_CLIP)
+    h = wire.skeleton_header("walk", 1, m.skeleton, m.fps, m.unit, m.metres_per_unit, rotations=True)
+    assert h["rotations"] == "local-xyzw" == wire.ROTATIONS
+    assert wire.decode_zmq(wire.encode_skeleton(h)).rotations
+    plain = wire.skeleton_header("walk", 1, m.skeleton, m.fps, m.unit, m.metres_per_unit)
+    assert "rotations" not in plain and not wire.decode_zmq(wire.encode_skeleton(plain)).rotations
+    assert plain["skeleton_id"] == h["skeleton_id"]
+    with pytest.raises(ProtocolError, match="rotations 'euler': expected 'local-xyzw'"):
+        wire.decode_zmq(wire.encode_skeleton(h | {"rotations": "euler"}))
+
+
+@pytest.mark.parametrize(
+    "rotations, reason",
+    [
+        (struct.pack("<8f", 0, 0, 0, 1, 0.6, 0, 0, 0.9), "joint 1 is not a unit quaternion"),
+        (struct.pack("<8f", 0, 0, 0, 1, float("nan"), 0, 0, 1), "joint 1 is not a unit quaternion"),
+        (b"\0" * 16, "rotations of 16 bytes, expected 32"),
+        (None, "frame has 3 parts, expected 4"),
+    ],
+)
+def test_rotation_refusals_are_one_line(rotations, reason):
+    parts = wire.encode_frame("walk", 7, 12, 120.0, 99, POS, ROT)
+    parts = parts[:3] if rotations is None else parts[:3] + [rotations]
+    with pytest.raises(ProtocolError, match=reason) as info:
+        wire.decode_zmq(parts)
+    assert "\n" not in str(info.value)
+    header = json.loads(parts[1]) | {"rotations": "yes"}
+    with pytest.raises(ProtocolError, match="rotations 'yes': expected true or false"):
+        wire.decode_zmq([parts[0], json.dumps(header).encode(), parts[2]])
+
+
+def test_a_stream_keeps_to_what_its_skeleton_said():
+    m = load_motion(DEMO_CLIP)
+    monitor = Monitor(ProcessorConfig(), fitter=InlineFitter())
+    h = wire.skeleton_header("walk", 1, m.skeleton, m.fps, m.unit, m.metres_per_unit, rotations=True)
+    sid = h["skeleton_id"]
+    q = m.rotations.astype(np.float32)
+    items = [wire.decode_zmq(wire.encode_skeleton(h))]
+    items += [FrameMessage("walk", 1, 0, 0.0, sid, m.positions[0].astype(np.float32), q[0])]
+    items += [FrameMessage("walk", 1, 1, 0.0, sid, m.positions[1].astype(np.float32))]  # lacks them
+    items += [FramesMessage("walk", 1, 2, 0.0, m.fps, sid, m.positions[2:5].astype(np.float32), q[2:5])]
+    warnings: list[str] = []
+    monitor.warn = warnings.append
+    monitor.handle([(i, 0.0) for i in items])
+    assert (monitor.counts.frames, monitor.counts.decode_errors) == (4, 1)
+    assert any("frame 1 lacks rotations; its skeleton says its frames carry rotations" in w for w in warnings)
+
+
+def _record(motion, tmp_path, rotations: bool, export_gltf: bool = False):
+    serving = ServingThread(
+        sources=[ZmqConfig("tcp://127.0.0.1:0")],
+        sinks=[RecorderConfig(str(tmp_path), export_gltf=export_gltf)],
+        loop=LoopConfig(until_end=True, stats_every=0),
+    )
+    bound = serving.start(TIMEOUT)
+    sender = ZmqSender(bound["zmq"], block=True)
+    assert sender.wait_for_subscriber(TIMEOUT)
+    Replayer(motion, sender, stream="take", speed=0, rotations=rotations).run()
+    sender.close()
+    assert serving.join(TIMEOUT), "the monitor did not see the end"
+    serving.stop()
+    assert serving.monitor.counts.frames == motion.n_frames and serving.monitor.counts.decode_errors == 0
+    return read_bvh(tmp_path / "take.bvh")
+
+
+@pytest.mark.parametrize("clip", [DEMO_CLIP, CMU_AMC], ids=["bvh", "asf-amc"])
+def test_a_take_with_rotations_is_a_rotation_bvh_that_reads_back_as_its_source(clip, tmp_path):
+    source = load_motion(clip)
+    take = _record(source, tmp_path, rotations=True)
+    s, t = source.skeleton, take.skeleton
+    assert t.channels[0] == ("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation")
+    assert all(c == ("Zrotation", "Xrotation", "Yrotation") for j, c in enumerate(t.channels[1:], 1) if c)
+    # every source joint in order, by name (BVH names no end site; a leaf that is not one gets one)
+    named = [j for j in range(s.n_joints) if not s.end_site[j]]
+    assert [t.names[j] for j in named] == [s.names[j].replace(" ", "_") for j in named]
+    assert t.end_site[: s.n_joints].tolist() == s.end_site.tolist()
+    np.testing.assert_array_equal(t.parents[: s.n_joints], s.parents)
+    assert take.n_frames == source.n_frames
+    height = source.height
+    dp = np.abs(take.positions[:, : s.n_joints] - source.positions).max()
+    assert dp <= 1e-5 * height, dp  # float32 rotations and six-decimal angles
+    moving = ~s.end_site  # an end site's rotation moves nothing and is not written
+    dots = np.abs(np.einsum("tjc,tjc->tj", take.rotations[:, : s.n_joints][:, moving], source.rotations[:, moving]))
+    assert dots.min() >= 1 - 1e-6, dots.min()  # the same local rotations, up to a quaternion's sign
+
+
+def test_a_position_only_stream_records_as_positions(tmp_path):
+    source = load_motion(DEMO_CLIP)
+    take = _record(source, tmp_path, rotations=False)
+    assert all(c == ("Xposition", "Yposition", "Zposition") for c in take.skeleton.channels if c)
+    names = [take.skeleton.index(n.replace(" ", "_")) for n in source.skeleton.names]
+    assert np.abs(take.positions[:, names] - source.positions).max() <= 1e-4 * source.height
+
+
+def test_a_rotation_takes_gltf_has_rotation_channels_and_its_keys(tmp_path):
+    source = load_motion(DEMO_CLIP)
+    take = _record(source, tmp_path, rotations=True, export_gltf=True)
+    from replay.formats.gltf import write_gltf
+
+    def channels(path):
+        blob = path.read_bytes()
+        (length,) = struct.unpack_from("<I", blob, 12)
+        doc = json.loads(blob[20 : 20 + length])
+        return doc, [
+            (doc["nodes"][c["target"]["node"]]["name"], c["target"]["path"]) for c in doc["animations"][0]["channels"]
+        ]
+
+    doc, paths = channels(tmp_path / "take.glb")
+    write_gltf(tmp_path / "source.glb", source, np.arange(0, source.n_frames, 20))
+    assert paths == channels(tmp_path / "source.glb")[1]  # as kfm export of the source: rotations, the root moving
+    assert [p for _, p in paths].count("translation") == 1 and take.skeleton.n_joints > 30
+    keys = [json.loads(line)["seq"] for line in (tmp_path / "take.keys.jsonl").read_text().splitlines()]
+    times = doc["accessors"][doc["animations"][0]["samplers"][0]["input"]]
+    assert times["count"] == len(set(keys)) and len(keys) > 5
