@@ -7,10 +7,13 @@ from __future__ import annotations
 
 import json
 import struct
+import subprocess
+from pathlib import Path
 
 import numpy as np
 import pytest
 from conftest import CMU_AMC
+from test_export import BLENDER_PYTHON, VALIDATOR, blender, needs_blender, needs_validator
 
 from replay import load_motion, read_bvh, wire
 from replay.data import DEMO_CLIP
@@ -52,6 +55,11 @@ def test_the_skeleton_says_its_frames_carry_rotations():
     assert plain["skeleton_id"] == h["skeleton_id"]
     with pytest.raises(ProtocolError, match="rotations 'euler': expected 'local-xyzw'"):
         wire.decode_zmq(wire.encode_skeleton(h | {"rotations": "euler"}))
+    assert wire.decode_zmq(wire.encode_skeleton(h)).offsets_fixed  # the default: positions follow the rotations
+    moving = wire.skeleton_header("walk", 1, m.skeleton, m.fps, m.unit, m.metres_per_unit, True, offsets_fixed=False)
+    assert moving["offsets_fixed"] is False and not wire.decode_zmq(wire.encode_skeleton(moving)).offsets_fixed
+    with pytest.raises(ProtocolError, match="offsets_fixed 0: expected true or false"):
+        wire.decode_zmq(wire.encode_skeleton(h | {"offsets_fixed": 0}))
 
 
 @pytest.mark.parametrize(
@@ -157,3 +165,54 @@ def test_a_rotation_takes_gltf_has_rotation_channels_and_its_keys(tmp_path):
     keys = [json.loads(line)["seq"] for line in (tmp_path / "take.keys.jsonl").read_text().splitlines()]
     times = doc["accessors"][doc["animations"][0]["samplers"][0]["input"]]
     assert times["count"] == len(set(keys)) and len(keys) > 5
+
+
+def _take_with_gltf(clip, tmp_path):
+    source = load_motion(clip)
+    take = _record(source, tmp_path, rotations=True, export_gltf=True)
+    keys = sorted({json.loads(line)["seq"] for line in (tmp_path / "take.keys.jsonl").read_text().splitlines()})
+    return source, take, np.array(keys)
+
+
+@needs_blender
+@pytest.mark.slow
+@pytest.mark.parametrize("clip", [DEMO_CLIP, CMU_AMC], ids=["bvh", "asf-amc"])
+def test_blenders_importers_read_a_take_as_its_source(clip, tmp_path):
+    source, take, keys = _take_with_gltf(clip, tmp_path)
+    s = source.skeleton
+    # the BVH importer (bpy.ops.import_anim.bvh): every joint's world position at every frame
+    r = subprocess.run(
+        [str(BLENDER_PYTHON), str(Path(__file__).with_name("blender_bvh_check.py")), str(tmp_path / "take.bvh")]
+        + [str(source.n_frames)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert r.returncode == 0, r.stderr[-2000:]
+    seen = json.loads(r.stdout.strip().splitlines()[-1])
+    heads, tails, names = np.array(seen["heads"]), np.array(seen["tails"]), seen["names"]
+    played = np.stack(
+        [
+            tails[:, names.index(s.names[s.parents[j]])] if s.end_site[j] else heads[:, names.index(s.names[j])]
+            for j in range(s.n_joints)
+        ],
+        axis=1,
+    )  # an end site is its bone's tail
+    assert np.abs(played - source.positions).max() <= 1e-3 * source.height
+    # the glTF importer: the take's .glb keyed at exactly the keyframes the monitor emitted
+    gl = blender(tmp_path / "take.glb", source.fps, 2)
+    expected = np.round(keys / source.fps * gl["scene_fps"], 6)
+    animated = [n for n in s.names if n in gl["keys"]]
+    assert len(animated) == int((~s.end_site).sum())
+    for name in animated:
+        np.testing.assert_allclose(gl["keys"][name], expected, atol=1e-4)
+
+
+@needs_validator
+def test_the_khronos_validator_passes_a_takes_gltf(tmp_path):
+    _take_with_gltf(DEMO_CLIP, tmp_path)
+    r = subprocess.run(
+        ["node", str(VALIDATOR), str(tmp_path / "take.glb")], capture_output=True, text=True, timeout=120
+    )
+    (report,) = [json.loads(line) for line in r.stdout.splitlines()]
+    assert report["numErrors"] == 0 and report["numWarnings"] == 0, report

@@ -367,6 +367,36 @@ def test_vmcp_driving_kfm_monitor_gives_keyframe_events(walk, tmp_path):
     assert any("VMC from" in n and "stream 'vmcp'" in n for n in serving.notes)  # type: ignore[attr-defined]
 
 
+@needs_vmcp
+def test_a_vmcp_rotation_stream_records_as_a_rotation_bvh_of_what_it_sent(walk, tmp_path):
+    from stream.sinks import RecorderConfig
+
+    loop = LoopConfig(until_end=True, stats_every=0)
+    serving = ServingThread(
+        sources=[VmcConfig(0, stream="vmcp", fps=120.0)], sinks=[RecorderConfig(str(tmp_path))], loop=loop
+    )
+    bound = serving.start(TIMEOUT)
+    sender = VmcSender(walk, "127.0.0.1", 9)
+    sender.close()
+    pos, rot = unity_to_right_handed(sender.positions, sender.rotations)  # what a Unity app would send
+    frames = tmp_path / "frames.npz"
+    np.savez(frames, bones=np.array(sender.bones), positions=pos, rotations=rot)
+    r = subprocess.run([*PEER, "send", str(bound["vmc_port"]), str(frames), "240"], timeout=TIMEOUT)
+    assert r.returncode == 0
+    assert serving.join(TIMEOUT), "the monitor did not see the stream end"
+    serving.stop()
+    assert serving.monitor.counts.frames == walk.n_frames and serving.monitor.counts.decode_errors == 0
+    take = load_motion(tmp_path / "vmcp.bvh")
+    bones, expected = humanoid(walk)
+    index = [take.skeleton.index(b) for b in bones]
+    assert all("Zrotation" in take.skeleton.channels[j] for j in index)  # a rig: rotations on every bone
+    np.testing.assert_allclose(take.positions[:, index], expected, atol=1e-5)  # metres, as sent (float32)
+    # every bone below the hips turns as the sender said: its local rotation, mirrored back from Unity's
+    # axes (to float32)
+    dots = np.abs(np.einsum("tbc,tbc->tb", take.rotations[:, index[1:]], sender.rotations[:, 1:]))
+    assert dots.min() >= 1 - 1e-5
+
+
 def test_the_cli_sends_vmc_and_the_monitor_takes_it(tmp_path):
     port = free_udp_port()
     monitor = subprocess.Popen(

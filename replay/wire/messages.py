@@ -83,6 +83,7 @@ class SkeletonMessage(NamedTuple):
     metres_per_unit: float
     skeleton: Skeleton
     rotations: bool = False  # its frames carry local rotations (ROTATIONS)
+    offsets_fixed: bool = True  # with rotations: every joint stays at its rest offset from its parent
 
 
 class FrameMessage(NamedTuple):
@@ -132,9 +133,12 @@ def skeleton_header(
     unit: str,
     metres_per_unit: float,
     rotations: bool = False,
+    offsets_fixed: bool = True,
 ) -> dict:
     """The skeleton message's header, with its content-derived ``skeleton_id``; ``rotations``: its
-    frames will carry local rotations (the header says :data:`ROTATIONS`)."""
+    frames will carry local rotations (the header says :data:`ROTATIONS`); ``offsets_fixed=False``:
+    its joints' translations from their parents change (the header says ``offsets_fixed: false``),
+    so positions are not the rotations applied to the rest offsets."""
     body = {
         "names": list(skeleton.names),
         "parents": [int(p) for p in skeleton.parents],
@@ -155,6 +159,8 @@ def skeleton_header(
     }
     if rotations:
         header["rotations"] = ROTATIONS
+        if not offsets_fixed:
+            header["offsets_fixed"] = False
     return header
 
 
@@ -235,11 +241,14 @@ def _skeleton_fields(h: dict) -> SkeletonMessage:
     rotations = h.get("rotations")
     if rotations is not None and rotations != ROTATIONS:
         raise ProtocolError(f"rotations {_short(rotations)}: expected {ROTATIONS!r} (or no rotations key)")
+    fixed = h.get("offsets_fixed", True)
+    if type(fixed) is not bool:
+        raise ProtocolError(f"offsets_fixed {_short(fixed)}: expected true or false")
     skeleton = Skeleton(
         tuple(names), np.array(parents, dtype=np.intp), rest, tuple(() for _ in names), np.array(end_site, dtype=bool)
     )
     return SkeletonMessage(
-        stream, instance, skeleton_id, float(fps), unit, metres_per_unit, skeleton, rotations is not None
+        stream, instance, skeleton_id, float(fps), unit, metres_per_unit, skeleton, rotations is not None, fixed
     )
 
 

@@ -6,7 +6,10 @@ BVH or ASF/AMC over ZeroMQ), the BVH is the standard rig an animation tool impor
 ``Xposition Yposition Zposition Zrotation Xrotation Yrotation``, every other joint ``Zrotation
 Xrotation Yrotation`` (intrinsic, degrees), the skeleton's end sites are ``End Site`` blocks at
 their rest offsets and a leaf that is not one gets an ``End Site`` at ``OFFSET 0 0 0``. A joint's own
-translation beyond its rest offset (a BVH with position channels below the root) is not kept.
+translation is its rest offset then; when the skeleton says its joints do not keep their rest
+offsets (``offsets_fixed: false``: a VMC avatar, whose humanoid bones skip joints of the body),
+every joint gets ``Xposition Yposition Zposition`` channels before its rotations instead, so the
+take is exact either way.
 
 Without rotations the BVH holds positions only, an honest encoding any BVH reader takes: every
 joint (the skeleton's end sites too, so their positions are kept) is a ``JOINT`` with the channels
@@ -64,16 +67,18 @@ class _Take:
         self.path = folder / f"{stem}.bvh"
         self.keys_path = folder / f"{stem}.keys.jsonl"
         self.instance, self.skeleton_id = msg.instance, msg.skeleton_id
+        self.msg = msg
         self.parents = msg.skeleton.parents
         self.rotations = msg.rotations
         self.rotated = np.flatnonzero(~msg.skeleton.end_site)  # the joints with rotation channels
+        self.both = msg.rotations and not msg.offsets_fixed  # every joint's translation channels too
         self.frames = 0
         self.lines: list[str] = []
         self.keys: list[str] = []
         self.seqs: list[NDArray] = []  # the seq of every frame written, in order (int32: 0.5 MB an hour at 120 Hz)
         self.key_seqs: list[int] = []
         self.flushed = time.monotonic()
-        header = _rotation_hierarchy(msg) if msg.rotations else _hierarchy(msg)
+        header = _rotation_hierarchy(msg, self.both) if msg.rotations else _hierarchy(msg)
         self.fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
         os.write(self.fd, header.encode())
         self.count_at = header.index(_COUNT) + len(_COUNT)
@@ -81,7 +86,9 @@ class _Take:
 
     def add(self, seq: NDArray, positions: NDArray, rotations: NDArray | None = None) -> None:
         self.seqs.append(np.asarray(seq, dtype=np.int64))
-        if self.rotations and rotations is not None:
+        if self.rotations and rotations is not None and self.both:
+            values = _translation_rotation_channels(self.msg.skeleton, positions, rotations)
+        elif self.rotations and rotations is not None:
             values = _rotation_channels(positions, rotations, self.rotated)
         else:
             values = positions.astype(np.float64)
@@ -141,18 +148,25 @@ _ROOT_CHANNELS = ("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation
 _ROTATION = ("Zrotation", "Xrotation", "Yrotation")
 
 
-def _rotation_hierarchy(msg: SkeletonMessage) -> str:
+def _rotation_hierarchy(msg: SkeletonMessage, both: bool = False) -> str:
     """A rotation take's header: the root's position and every joint's rotation channels, the
-    skeleton's end sites as ``End Site`` blocks, a zero ``End Site`` under any other leaf."""
+    skeleton's end sites as ``End Site`` blocks, a zero ``End Site`` under any other leaf. With
+    ``both``, every joint has translation channels before its rotations (an end site: a joint with
+    translations only)."""
     s = msg.skeleton
-    tips = [j for j in range(s.n_joints) if not s.end_site[j] and not np.any(s.parents == j)]
+    end = s.end_site & (not both)
+    tips = [j for j in range(s.n_joints) if not end[j] and not np.any(s.parents == j)]
+    channels: tuple[tuple[str, ...], ...]
+    if both:
+        channels = tuple(_POSITION if s.end_site[j] else _ROOT_CHANNELS for j in range(s.n_joints))
+    else:
+        channels = tuple(() if end[j] else _ROOT_CHANNELS if j == 0 else _ROTATION for j in range(s.n_joints))
     recorded = Skeleton(
         tuple(_joint_names(s.names)) + tuple(f"end site {k}" for k in range(len(tips))),
         np.concatenate([s.parents, np.array(tips, dtype=np.intp)]),
         np.concatenate([s.offsets, np.zeros((len(tips), 3))]),
-        tuple(() if s.end_site[j] else _ROOT_CHANNELS if j == 0 else _ROTATION for j in range(s.n_joints))
-        + tuple(() for _ in tips),
-        np.concatenate([s.end_site, np.ones(len(tips), dtype=bool)]),
+        channels + tuple(() for _ in tips),
+        np.concatenate([end, np.ones(len(tips), dtype=bool)]),
     )
     return bvh_hierarchy(recorded) + f"MOTION\n{_COUNT}{0:<{_WIDTH}d}\nFrame Time: {1.0 / msg.fps:.9f}\n"
 
@@ -171,6 +185,47 @@ def _rotation_channels(positions: NDArray, rotations: NDArray, rotated: NDArray)
         warnings.simplefilter("ignore", UserWarning)
         angles = quat_to_euler(q, "ZXY").reshape(n, -1)
     return np.concatenate([positions[:, 0].astype(np.float64), angles], axis=1)
+
+
+def _world(skeleton: Skeleton, rotations: NDArray) -> NDArray:
+    """World rotations (n, J, 4) of local ones."""
+    from replay.kinematics import forward_kinematics
+
+    q = rotations.astype(np.float64)
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    offsets = np.broadcast_to(skeleton.offsets, q.shape[:2] + (3,))
+    return forward_kinematics(skeleton.parents, offsets, q)[1]
+
+
+def _local_translations(skeleton: Skeleton, positions: NDArray, rotations: NDArray) -> NDArray:
+    """Each joint's translation (n, J, 3) in its parent's frame (the root's: its position)."""
+    from replay.kinematics import quat_conj, quat_rotate
+
+    p = positions.astype(np.float64)
+    parents = skeleton.parents
+    world = _world(skeleton, rotations)
+    t = p.copy()
+    t[:, 1:] = quat_rotate(quat_conj(world[:, parents[1:]]), p[:, 1:] - p[:, parents[1:]])
+    return t
+
+
+def _translation_rotation_channels(skeleton: Skeleton, positions: NDArray, rotations: NDArray) -> NDArray:
+    """Channel values of a take with every joint's translation: per joint its translation (3) and,
+    unless an end site, its ``ZXY`` angles (3)."""
+    import warnings
+
+    from replay.kinematics import quat_to_euler
+
+    n, J = positions.shape[:2]
+    t = _local_translations(skeleton, positions, rotations)
+    q = rotations.astype(np.float64).reshape(-1, 4)
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        angles = quat_to_euler(q, "ZXY").reshape(n, J, 3)
+    keep = np.ones((J, 6), dtype=bool)
+    keep[skeleton.end_site, 3:] = False  # an end site: its translation only
+    return np.concatenate([t, angles], axis=2)[:, keep]
 
 
 @dataclass(frozen=True)

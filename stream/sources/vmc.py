@@ -11,7 +11,11 @@ any source. Per sender:
   (the hips at least), in the humanoid tree, with their first local positions as offsets, and is
   rebuilt when a new bone appears (at most once per humanoid bone);
 - positions are forward kinematics of the local transforms, mirrored from Unity's left-handed
-  coordinates into right-handed Y up, in metres;
+  coordinates into right-handed Y up, in metres; every frame carries the bones' local rotations
+  too (the hips': the avatar root's rotation and its own, composed), so that a joint is at its
+  parent's position plus its parent's world rotation applied to its translation, which changes
+  as the body joints a humanoid bone skips move: the skeleton says ``offsets_fixed: false`` (a
+  recording of it has translation and rotation channels on every joint);
 - the frame rate is ``fps`` when given, else estimated from the first :data:`RATE_FRAMES`
   frames (by the sender's ``/VMC/Ext/T`` times when it sends them, else by arrival), and taken
   as the common rate within 2% of it when there is one (30, 60, 120, ...); the frames wait
@@ -29,7 +33,7 @@ from typing import Any
 import numpy as np
 
 from replay import humanoid
-from replay.kinematics import forward_kinematics
+from replay.kinematics import forward_kinematics, quat_mul
 from replay.limits import MAX_FPS, MIN_FPS
 from replay.skeleton import Skeleton
 from replay.wire import EndMessage, FrameMessage, Message, ProtocolError, SkeletonMessage, osc, skeleton_header, vmc
@@ -203,11 +207,12 @@ class VmcReceiver:
         )
         skeleton = Skeleton(bones, parents, pos, tuple(() for _ in bones), np.zeros(len(bones), dtype=bool))
         assert s.fps is not None
-        header = skeleton_header(s.stream, s.instance, skeleton, s.fps, "m", 1.0)
+        header = skeleton_header(s.stream, s.instance, skeleton, s.fps, "m", 1.0, True, offsets_fixed=False)
         if s.bones:
             self.warn(f"VMC stream {s.stream!r}: {len(bones)} bones now (was {len(s.bones)}), new skeleton")
         s.bones = bones
-        s.skeleton = SkeletonMessage(s.stream, s.instance, header["skeleton_id"], s.fps, "m", 1.0, skeleton)
+        sid = header["skeleton_id"]
+        s.skeleton = SkeletonMessage(s.stream, s.instance, sid, s.fps, "m", 1.0, skeleton, True, False)
         self._out.append((s.skeleton, frame[3]))
 
     def _positions(self, s: _Sender, run: list[int]) -> None:
@@ -223,8 +228,11 @@ class VmcReceiver:
         root_pos, root_rot = vmc.unity_to_right_handed(roots[:, :3], roots[:, 3:])
         positions, _ = forward_kinematics(s.skeleton.skeleton.parents, translations, rotations)
         world = humanoid.apply_root(root_pos, root_rot, positions).astype(np.float32)
-        for f, p in zip(frames, world):
-            self._out.append((FrameMessage(s.stream, s.instance, s.seq, s.seq / fps, s.skeleton.skeleton_id, p), f[3]))
+        rotations[:, 0] = quat_mul(root_rot, rotations[:, 0])  # the hips' turn from the world's axes
+        q = rotations.astype(np.float32)
+        sid = s.skeleton.skeleton_id
+        for f, p, r in zip(frames, world, q):
+            self._out.append((FrameMessage(s.stream, s.instance, s.seq, s.seq / fps, sid, p, r), f[3]))
             s.seq += 1
 
     def messages(self) -> list[tuple[Message, float]]:
