@@ -172,6 +172,94 @@ def two_performers(path: Path) -> None:
     assert close_recording(rec, 30.0)
 
 
+def performance(clip: Path, path: Path, clusters: int = 8, speed: float = 8.0) -> None:
+    """One clip replayed into a monitor whose Rerun sink saves to ``path`` (stream ``performer``)."""
+    import rerun as rr
+
+    from replay import load_motion
+    from replay.playback import Replayer, ZmqSender
+    from stream.live.processor import ProcessorConfig
+    from stream.server import LoopConfig, ServingThread
+    from stream.sources import ZmqConfig
+    from stream.view.background import BackgroundSink
+    from stream.view.sink import RerunSink
+    from stream.view.viewer import close_recording
+
+    rec = rr.RecordingStream("kfm")
+    rec.save(str(path))
+    sink = BackgroundSink(RerunSink(rec))
+    serving = ServingThread(
+        ProcessorConfig(k=clusters, candidates=True),
+        [ZmqConfig("tcp://127.0.0.1:0")],
+        loop=LoopConfig(until_end=True, stats_every=0),
+        view=sink,
+    )
+    bound = serving.start(60.0)
+    sender = ZmqSender(bound["zmq"])
+    assert sender.wait_for_subscriber(60.0)
+    Replayer(load_motion(clip), sender, stream="performer", speed=speed).run()
+    sender.close()
+    assert serving.join(120.0), "the monitor did not see the stream end"
+    serving.stop()
+    sink.flush()
+    sink.send_blueprint()
+    sink.close()
+    assert close_recording(rec, 30.0)
+
+
+def coverage(png: Path | str) -> float:
+    """The share of a view's area that its drawn pixels (:func:`ink`'s) spread over: the box from
+    the 5th to the 95th percentile of their rows and of their columns, so that a few stray points
+    do not count as filling the view, nor a few pixels in a corner however bright they are."""
+    from PIL import Image
+
+    rgb = np.asarray(Image.open(png).convert("RGB"), dtype=int)
+    drawn = ((rgb.max(axis=2) - rgb.min(axis=2)) > 50) | (rgb.max(axis=2) > 170)
+    rows, cols = np.nonzero(drawn)
+    if len(rows) < 20:
+        return 0.0
+    (r0, r1), (c0, c1) = np.percentile(rows, [5, 95]), np.percentile(cols, [5, 95])
+    return float((r1 - r0 + 1) * (c1 - c0 + 1) / drawn.size)
+
+
+def view_shot(client, folder: Path, name: str) -> Path:
+    """A screenshot of the view called ``name`` on screen."""
+    view = next(v for v in client.get_state().views if v.name == name)
+    png = folder / f"{name.replace(' ', '_')}.png"
+    client.save_screenshot(str(png), view.view_id)
+    return png
+
+
+#: Performances whose pose space docs/view.md shows: file -> (clip, clusters, frame); the dance and
+#: the long clip are in the shared set.
+POSE_SPACES = {
+    "pose_space_walk.png": ("walk", 8, 300),
+    "pose_space_dance.png": ("bandai_1_dance-short_normal_001.bvh", 8, 900),
+    "pose_space_long.png": ("cmu_13_29.bvh", 16, 3000),
+}
+
+
+def pose_spaces(out: Path, folder: Path) -> None:
+    """The pose-space panel of each of :data:`POSE_SPACES` (those whose clip is here), with its
+    :func:`coverage`."""
+    from conftest import DATA
+
+    from replay.data import DEMO_CLIP
+
+    for name, (clip, clusters, frame) in POSE_SPACES.items():
+        path = DEMO_CLIP if clip == "walk" else DATA / "bvh" / clip
+        if not path.is_file():
+            print(f"{out / name}: skipped, {path} is not here")
+            continue
+        rrd = folder / f"{name}.rrd"
+        performance(path, rrd, clusters=clusters)
+        with viewer() as client:
+            show(client, rrd, frame)
+            png = view_shot(client, folder, "pose space")
+        png.replace(out / name)
+        print(f"{out / name}: the drawn points spread over {coverage(out / name):.0%} of the panel")
+
+
 #: The pictures in docs/img: file -> (recording, frame).
 PICTURES = {
     "demo_120.png": ("demo", 120),
@@ -196,6 +284,7 @@ def main(out: Path) -> None:
             save_small(shot, out / name)
             empty = [v for v, share in inks.items() if share <= INKED]
             print(f"{out / name}: {len(inks)} views, " + ("all drawn" if not empty else f"EMPTY: {empty}"))
+        pose_spaces(out, folder)
 
 
 if __name__ == "__main__":

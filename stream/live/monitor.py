@@ -44,6 +44,7 @@ import numpy as np
 
 from replay.wire import EndMessage, FrameMessage, FramesMessage, ProtocolError, SkeletonMessage
 from stream.live.events import CandidateEvent, KeyframeEvent, LiveEvent
+from stream.live.histogram import LatencyHistogram
 from stream.live.model import Fitter, ThreadFitter
 from stream.live.ports import FrameTap, Item, ViewSink
 from stream.live.processor import MAX_PROCESSOR_BYTES, KeyframeProcessor, ProcessorConfig
@@ -74,29 +75,6 @@ class Counts:
 
     def as_dict(self) -> dict:
         return {f.name: getattr(self, f.name) for f in fields(self)}
-
-
-class LatencyHistogram:
-    """Log-spaced bins from 1 µs to 100 s: quantiles within 2% in fixed memory."""
-
-    def __init__(self) -> None:
-        self.edges = np.geomspace(1e-6, 100.0, 931)  # 1.02x per bin
-        self.counts = np.zeros(len(self.edges) + 1, dtype=np.int64)
-
-    def add(self, seconds: np.ndarray) -> None:
-        self.counts += np.bincount(np.searchsorted(self.edges, seconds), minlength=len(self.counts))
-
-    @property
-    def n(self) -> int:
-        return int(self.counts.sum())
-
-    def quantile(self, q: float) -> float:
-        """Seconds (the upper edge of the bin holding the quantile); nan when empty."""
-        n = self.n
-        if n == 0:
-            return math.nan
-        i = int(np.searchsorted(np.cumsum(self.counts), q * n, side="left"))
-        return float(self.edges[min(i, len(self.edges) - 1)])
 
 
 @dataclass

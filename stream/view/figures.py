@@ -92,3 +92,46 @@ def fade(colour: tuple[int, int, int], age: int, count: int, floor: float = 0.2)
     keep = 1.0 - (1.0 - floor) * (age / max(1, count - 1))
     c = np.asarray(BACKGROUND) + keep * (np.asarray(colour) - np.asarray(BACKGROUND))
     return (int(round(c[0])), int(round(c[1])), int(round(c[2])))
+
+
+#: The pose space is drawn in a box of these half-sizes, wide as its panel is (the first PCA
+#: coordinate, the one of most variance, across): coordinates are scaled to the current spread.
+POSE_BOX = np.array([2.0, 1.0, 1.0])
+
+
+def pose_frame(y: NDArray, previous: tuple[NDArray, NDArray] | None, follow: float = 0.25) -> tuple[NDArray, NDArray]:
+    """Where the pose space's box sits on coordinates ``y`` (n, 3), oldest first: per axis, its centre
+    midway between the 5th and 95th percentiles of the newest quarter and its half-size half their
+    distance (robust: an early
+    refit's standardisation can throw a few frames a thousand times further than the rest), each
+    followed smoothly (``follow`` of the way per call) from ``previous``, so that a refit that
+    rescales the basis does not make the picture jump."""
+    if not len(y):
+        return previous if previous is not None else (np.zeros(3), np.ones(3))
+    y = y[-max(60, len(y) // 4) :]  # the newest: the older ones were projected by earlier refits' bases
+    low, high = np.percentile(y, [5, 95], axis=0)
+    centre = (low + high) / 2
+    size = np.maximum((high - low) / 2, 1e-9) / POSE_BOX
+    if previous is None:
+        return centre, size
+    return previous[0] + follow * (centre - previous[0]), previous[1] + follow * (size - previous[1])
+
+
+def in_box(y: NDArray, frame: tuple[NDArray, NDArray]) -> NDArray:
+    """Coordinates (n, 3) in the pose-space box of ``frame`` (:func:`pose_frame`); a point beyond it
+    is drawn on its faces (clipped a little outside), so that no outlier takes the view away."""
+    centre, size = frame
+    return np.clip((y - centre) / size, -1.1 * POSE_BOX, 1.1 * POSE_BOX)
+
+
+def aged_colours(labels: NDArray, floor: float = 0.4) -> NDArray:
+    """RGBA colours (n, 4) uint8 of points by cluster, oldest (first) fading towards the background:
+    the newest at full strength, the oldest at ``floor`` of it."""
+    rgb = np.array([cluster_colour(int(c)) for c in range(64)], dtype=float)[np.asarray(labels) % 64]
+    rgb[np.asarray(labels) < 0] = GHOST
+    n = len(rgb)
+    keep = floor + (1.0 - floor) * (np.arange(n) / max(1, n - 1))
+    out = np.empty((n, 4), dtype=np.uint8)
+    out[:, :3] = np.round(np.asarray(BACKGROUND) + keep[:, None] * (rgb - np.asarray(BACKGROUND)))
+    out[:, 3] = 255
+    return out

@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from stream.view.figures import GHOST, LIVE, bones
+from stream.view.figures import GHOST, LIVE, POSE_BOX, bones
 
 __all__ = [
     "GHOSTS",
@@ -36,6 +36,10 @@ PATH_SECONDS = 10.0  # of floor path behind the performer
 
 #: Bone and joint radii, in metres.
 LIVE_BONE, LIVE_JOINT, GHOST_BONE, KEY_BONE, STRIP_BONE = 0.022, 0.03, 0.01, 0.018, 0.016
+
+
+#: Where the pose space's eye is, looking at the middle of its box (None: Rerun's own framing).
+POSE_EYE: tuple[float, float, float] | None = (0.6, 0.55, 2.75)
 
 
 def _stream_layout(stream: str, height: float, fps: float):
@@ -107,7 +111,15 @@ def _stream_layout(stream: str, height: float, fps: float):
     return rrb.Horizontal(
         rrb.Vertical(performer, strip, row_shares=[3, 1]),
         rrb.Vertical(
-            rrb.Spatial3DView(name="pose space", origin=f"/{stream}/pose_space"),
+            rrb.Spatial3DView(
+                name="pose space",
+                origin=f"/{stream}/pose_space",
+                line_grid=False,
+                # the coordinates are scaled to fill a box of POSE_BOX (figures.pose_frame): the eye frames it
+                eye_controls=None
+                if POSE_EYE is None
+                else rrb.EyeControls3D(position=POSE_EYE, look_target=(0.0, 0.0, 0.0), eye_up=(0.0, 1.0, 0.0)),
+            ),
             series,
             rrb.TextLogView(name="keyframes", origin=f"/{stream}/log"),
             row_shares=[2, 3, 1],
@@ -181,6 +193,8 @@ def log_styles(rr, rec, stream: str, names: tuple[str, ...], colours: list) -> N
         rr.AnnotationContext([rr.AnnotationInfo(id=i, label=f"cluster {i}", color=c) for i, c in enumerate(colours)]),
         static=True,
     )
+    box = rr.Boxes3D(half_sizes=[POSE_BOX], colors=[(58, 62, 72)], radii=[0.004])
+    rec.log(f"{stream}/pose_space/bounds", box, static=True)
     for name, colour in (
         ("score", (80, 160, 255)),
         ("motion_energy", (120, 220, 120)),

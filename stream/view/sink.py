@@ -30,9 +30,12 @@ Entity tree, per stream ``<s>``, in metres, +Y up, on timelines ``frame`` (seque
     <s>/strip/bones              the film strip: the last STRIP key poses side by side, oldest first, each
     <s>/strip/labels             in its cluster's colour and labelled with its time and cluster
     <s>/log                      TextLog, one line per keyframe
-    <s>/pose_space/frames        first three PCA coordinates of recent frames, coloured by cluster
+    <s>/pose_space/frames        first three PCA coordinates of recent frames, coloured by cluster, the
+                                 oldest faded, centred and scaled to their current spread (followed
+                                 smoothly) so that they fill the box
+    <s>/pose_space/bounds        that box, static: the view frames it on any clip
     <s>/pose_space/trail         the current frame's recent path
-    <s>/pose_space/centres       K-means centres, after each refit, labelled by cluster id
+    <s>/pose_space/centres       K-means centres, labelled by cluster id, on the same scale
     <s>/series/score             the cosine score; <s>/series/keyframe the keys, in their cluster's colour;
                                  <s>/series/candidate each candidate as a cross where it was announced,
                                  <s>/series/retracted a grey cross over it when it is withdrawn
@@ -53,6 +56,7 @@ import numpy as np
 from stream.live.events import CandidateEvent, KeyframeEvent, LiveEvent, RetractEvent
 from stream.view.figures import (
     GHOST,
+    aged_colours,
     bone_pairs,
     bones,
     cluster_colour,
@@ -60,6 +64,8 @@ from stream.view.figures import (
     fade,
     ground_point,
     height_of,
+    in_box,
+    pose_frame,
     strip_layout,
 )
 from stream.view.layout import (
@@ -131,6 +137,8 @@ class _StreamView:
     recent_y: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
     recent_label: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
     path: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    box: tuple | None = None  # the pose space's current centre and half-sizes (figures.pose_frame)
+    centres: np.ndarray | None = None  # (k, 3) the latest K-means centres, unscaled
     last_pos: np.ndarray | None = None
     frames: list[_Frames] = field(default_factory=list)
     buffered: int = 0  # frames in ``frames``
@@ -236,8 +244,7 @@ class RerunSink:
         st.recent_label = np.concatenate([st.recent_label, labels])[-RECENT:]
         st.path = np.concatenate([st.path, ground])[-max(2, int(PATH_SECONDS * fps)) :]
         self._at(int(seq[-1]), fps)
-        rec.log(f"{stream}/pose_space/frames", rr.Points3D(st.recent_y, class_ids=st.recent_label, radii=0.05))
-        rec.log(f"{stream}/pose_space/trail", rr.LineStrips3D([st.recent_y[-TRAIL:]], colors=[(255, 255, 255)]))
+        self._send_pose_space(stream, st)
         rec.log(f"{stream}/world/path", rr.LineStrips3D.from_fields(strips=[st.path]))
         if st.height is None:  # the stream's first frames: its tab, with the cameras placed for its size
             st.height = height_of(positions[0])
@@ -317,17 +324,31 @@ class RerunSink:
                 columns=self.rr.Scalars.columns(scalars=scores[ok]),
             )
 
+    def _send_pose_space(self, stream: str, st: _StreamView) -> None:
+        """The recent frames, their trail and the centres, divided by the current spread."""
+        rr, rec = self.rr, self.rec
+        st.box = pose_frame(st.recent_y, st.box)
+        y = in_box(st.recent_y, st.box)
+        colours = aged_colours(st.recent_label)  # and the ids: hovering a point names its cluster
+        points = rr.Points3D(y, colors=colours, class_ids=st.recent_label, radii=0.018)
+        rec.log(f"{stream}/pose_space/frames", points)
+        rec.log(f"{stream}/pose_space/trail", rr.LineStrips3D([y[-TRAIL:]], colors=[(255, 255, 255)]))
+        if st.centres is not None:
+            k = len(st.centres)
+            rec.log(
+                f"{stream}/pose_space/centres",
+                rr.Points3D(
+                    in_box(st.centres, st.box), class_ids=np.arange(k), radii=0.05, labels=[f"{i}" for i in range(k)]
+                ),
+            )
+
     def refit(self, stream: str, seq: int, centres: np.ndarray) -> None:
         self._flush(stream)  # frames before the refit were labelled by the old centres
-        c3 = np.zeros((len(centres), 3))
-        c3[:, : min(3, centres.shape[1])] = centres[:, :3]
-        self._at(seq, self.streams[stream].fps)
-        self.rec.log(
-            f"{stream}/pose_space/centres",
-            self.rr.Points3D(
-                c3, class_ids=np.arange(len(centres)), radii=0.25, labels=[f"{i}" for i in range(len(centres))]
-            ),
-        )
+        st = self.streams[stream]
+        st.centres = np.zeros((len(centres), 3))
+        st.centres[:, : min(3, centres.shape[1])] = centres[:, :3]
+        self._at(seq, st.fps)
+        self._send_pose_space(stream, st)
 
     def events(self, events: list[LiveEvent]) -> None:
         rr, rec = self.rr, self.rec

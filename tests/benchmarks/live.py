@@ -140,20 +140,21 @@ class Monitoring:
 
 def bench_end_to_end(frames: int) -> bool:
     ok = True
-    for batch in ("64", "1"):  # frames due together in one message (kfm replay's default), then one per message
+    runs = (  # kfm replay's defaults (frames due together in one message, rotations on), then one change each
+        ("end to end over ZeroMQ, --speed 0, {frames:,} frames (rotations on)", ()),
+        ("  the same, positions only (--no-rotations)", ("--no-rotations",)),
+        ("  the same, one frame per message (--batch 1)", ("--batch", "1")),
+    )
+    for k, (label, extra) in enumerate(runs):
         mon = Monitoring()
-        m = mon.finish(
-            [mon.replay("--speed", "0", "--loop", "--frames", str(frames), "--stream", "fast", "--batch", batch)]
-        )
+        m = mon.finish([mon.replay("--speed", "0", "--loop", "--frames", str(frames), "--stream", "fast", *extra)])
         c = m.counts
         s = m.streams["fast"]
         rate = c.frames / (s.last_time - s.first_time)
-        if batch == "1":
-            report("  the same, one frame per message (--batch 1)", f"{rate:,.0f} fr/s", "", True)
+        if k:
+            report(label, f"{rate:,.0f} fr/s", "", True)
             continue
-        ok &= report(
-            f"end to end over ZeroMQ, --speed 0, {frames:,} frames", f"{rate:,.0f} fr/s", ">= 60,000", rate >= 60_000
-        )
+        ok &= report(label.format(frames=frames), f"{rate:,.0f} fr/s", ">= 60,000", rate >= 60_000)
         ok &= report("  gaps / decode errors", f"{c.gaps} / {c.decode_errors}", "0", c.gaps == 0 and c.frames == frames)
     return ok
 
