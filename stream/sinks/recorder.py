@@ -30,6 +30,7 @@ from __future__ import annotations
 import os
 import re
 import time
+from array import array
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -75,7 +76,9 @@ class _Take:
         self.frames = 0
         self.lines: list[str] = []
         self.keys: list[str] = []
-        self.seqs: list[NDArray] = []  # the seq of every frame written, in order (int32: 0.5 MB an hour at 120 Hz)
+        # the seq of every frame written, in order, packed (8 bytes a frame: 3.5 MB an hour at 120 Hz; a
+        # list of one small array per batch took 15 times that, 100 MB in the 16-stream soak)
+        self.seqs = array("q")
         self.key_seqs: list[int] = []
         self.flushed = time.monotonic()
         header = _rotation_hierarchy(msg, self.both) if msg.rotations else _hierarchy(msg)
@@ -85,7 +88,7 @@ class _Take:
         self.keys_fd = os.open(self.keys_path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_APPEND, 0o644)
 
     def add(self, seq: NDArray, positions: NDArray, rotations: NDArray | None = None) -> None:
-        self.seqs.append(np.asarray(seq, dtype=np.int64))
+        self.seqs.frombytes(np.ascontiguousarray(seq, dtype=np.int64).tobytes())
         if self.rotations and rotations is not None and self.both:
             values = _translation_rotation_channels(self.msg.skeleton, positions, rotations)
         elif self.rotations and rotations is not None:
@@ -269,7 +272,7 @@ class Recorder:
         from replay.formats.bvh import read_bvh
         from replay.formats.gltf import write_gltf
 
-        seqs = np.concatenate(take.seqs) if take.seqs else np.zeros(0, dtype=np.int64)
+        seqs = np.frombuffer(take.seqs, dtype=np.int64) if len(take.seqs) else np.zeros(0, dtype=np.int64)
         index = np.searchsorted(seqs, np.unique(take.key_seqs))
         keys = index[(index < len(seqs)) & (seqs[np.minimum(index, len(seqs) - 1)] == np.unique(take.key_seqs))]
         if not len(keys):

@@ -124,10 +124,13 @@ def in_box(y: NDArray, frame: tuple[NDArray, NDArray]) -> NDArray:
     return np.clip((y - centre) / size, -1.1 * POSE_BOX, 1.1 * POSE_BOX)
 
 
+_RGB = np.array(_COLOURS, dtype=float)  # (64, 3) the cluster colours, for whole arrays of labels
+
+
 def aged_colours(labels: NDArray, floor: float = 0.4) -> NDArray:
     """RGBA colours (n, 4) uint8 of points by cluster, oldest (first) fading towards the background:
     the newest at full strength, the oldest at ``floor`` of it."""
-    rgb = np.array([cluster_colour(int(c)) for c in range(64)], dtype=float)[np.asarray(labels) % 64]
+    rgb = _RGB[np.asarray(labels) % len(_RGB)]
     rgb[np.asarray(labels) < 0] = GHOST
     n = len(rgb)
     keep = floor + (1.0 - floor) * (np.arange(n) / max(1, n - 1))

@@ -64,7 +64,7 @@ def sender(endpoint: str, stream: str, frames, garbage) -> None:
         def frames(self, *args) -> None:  # after a stall, the frames due at once
             zmq.frames(*args)
             before = frames.value
-            frames.value += len(args[-1])
+            frames.value += len(args[5])  # (stream, instance, seq, fps, skeleton_id, positions, rotations)
             if frames.value // GARBAGE_EVERY > before // GARBAGE_EVERY:
                 zmq.socket.send_multipart(bad[(frames.value // GARBAGE_EVERY) % len(bad)])
                 garbage.value += 1
