@@ -7,7 +7,7 @@ STAMP := $(VENV)/.installed-stamp
 # the shared mocap set (README: Data and credits); the tests read the same variable
 KFM_DATA ?= ../shared/data
 
-.PHONY: test demo bench eval fuzz lint blender screenshots golden clean
+.PHONY: test test-slow demo bench eval fuzz lint blender screenshots golden clean
 
 $(STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
@@ -16,9 +16,16 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 # pytest exits 5 when it collects no tests: that is a failure, not a pass
+# make test: every test but the slow ones (a viewer, Blender, signals, the demo, every shared clip
+# against the optimum's reference), a few minutes; make test-slow: those (CI runs both)
 test: $(STAMP)
-	$(BIN)/python -m pytest; status=$$?; \
+	$(BIN)/python -m pytest -m "not slow"; status=$$?; \
 	if [ $$status -eq 5 ]; then echo "make test: pytest collected no tests" >&2; exit 1; fi; \
+	exit $$status
+
+test-slow: $(STAMP)
+	$(BIN)/python -m pytest -m slow; status=$$?; \
+	if [ $$status -eq 5 ]; then echo "make test-slow: pytest collected no tests" >&2; exit 1; fi; \
 	exit $$status
 
 demo: $(STAMP)
