@@ -390,3 +390,38 @@ def test_the_view_geometry_bones_strip_ground_and_fading():
     shades = [fade(GHOST, age, 4) for age in range(4)]
     assert shades[0] == GHOST and all(np.sum(a) > np.sum(b) for a, b in zip(shades, shades[1:]))
     assert shades[-1] == tuple(round(b + 0.2 * (c - b)) for c, b in zip(GHOST, BACKGROUND))
+
+
+@pytest.mark.slow
+def test_the_demo_keeps_serving_its_recording_until_ctrl_c():
+    import signal
+    import urllib.request
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        grpc_port = s.getsockname()[1]
+    demo = subprocess.Popen(
+        [KFM, "demo", "--speed", "0", "--rerun", "serve", str(grpc_port)],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=no_display(),
+    )
+    try:
+        said = ""
+        while "served until Ctrl-C" not in said:  # the frames are done, and the server goes on
+            line = demo.stderr.readline()
+            assert line, f"the demo ended: {said[-500:]}"
+            said += line
+        web = re.search(r"web viewer at (http://127\.0\.0\.1:\d+/)", said).group(1)
+        with urllib.request.urlopen(web, timeout=30) as page:
+            assert page.status == 200
+        assert demo.poll() is None
+        demo.send_signal(signal.SIGINT)
+        assert demo.wait(10) == 0
+    finally:
+        if demo.poll() is None:
+            demo.kill()
+        demo.stderr.close()
+    left = subprocess.run(["pgrep", "-f", f"--port {grpc_port}"], capture_output=True, text=True)
+    assert left.stdout.strip() == ""  # the viewer server ended with the demo

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+import threading
 
 from replay import load_motion
 from stream.cli.common import (
@@ -110,4 +111,10 @@ def run(args: argparse.Namespace) -> int:
         print(f"kfm demo: saved {arg}; {open_hint(str(arg))}", file=sys.stderr)
     elif where:
         print(f"kfm: {where}", file=sys.stderr)
+    if mode == "serve" and rec is not None:  # the frames are done; the browser may still be on its way
+        print("kfm demo: the recording is served until Ctrl-C", file=sys.stderr, flush=True)
+        try:
+            threading.Event().wait()
+        except KeyboardInterrupt:  # (SIGTERM too): the server ends with us
+            pass
     return 0
