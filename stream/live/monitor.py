@@ -39,6 +39,7 @@ import math
 import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field, fields
+from typing import NamedTuple
 
 import numpy as np
 
@@ -106,6 +107,16 @@ class _Observer:
 
     def refit(self, seq, centres) -> None:
         self.sink.refit(self.stream, seq, centres)
+
+
+class _Which(NamedTuple):
+    """Frames a problem line names: ``frame 5``, or ``frames 5-68`` of a batch."""
+
+    seq: int
+    n: int
+
+    def __str__(self) -> str:
+        return f"frame {self.seq}" if self.n == 1 else f"frames {self.seq}-{self.seq + self.n - 1}"
 
 
 @dataclass
@@ -262,27 +273,8 @@ class Monitor:
             processor.observer = _Observer(self.view, msg.stream)
 
     def _frame(self, msg: FrameMessage, arrival: float, pending: dict[str, _Batch]) -> None:
-        s = self.streams.get(msg.stream)
-        if s is None or s.instance != msg.instance:
-            self.counts.no_skeleton += 1
-            self._problem("skeleton", f"stream {msg.stream!r}: frame {msg.seq} before its skeleton (waiting for it)")
-            return
-        if msg.skeleton_id != s.skeleton_id:
-            self.counts.unknown_skeleton += 1
-            self._problem(
-                "skeleton_id", f"stream {msg.stream!r}: frame {msg.seq} names unknown skeleton {msg.skeleton_id}"
-            )
-            return
-        if msg.positions.shape[0] != s.processor.skeleton.n_joints:
-            self.counts.decode_errors += 1
-            self._problem(
-                "decode",
-                f"stream {msg.stream!r}: frame {msg.seq} has {msg.positions.shape[0]} joints, "
-                f"the skeleton {s.processor.skeleton.n_joints}",
-            )
-            return
-        if (msg.rotations is not None) != s.rotations:
-            self._mismatched(s, f"frame {msg.seq}", msg.rotations is not None)
+        s = self._accepting(msg, 1, msg.positions.shape[0])
+        if s is None:
             return
         if msg.seq <= s.last_seq:
             self.counts.late += 1
@@ -293,42 +285,13 @@ class Monitor:
         s.last_seq = msg.seq
         pending.setdefault(msg.stream, _Batch()).one(msg.positions, msg.seq, arrival, msg.rotations)
 
-    def _mismatched(self, s: _Stream, what: str, carried: bool) -> None:
-        """A frame with rotations when the skeleton said none, or without when it said so."""
-        self.counts.decode_errors += 1
-        says = "says its frames carry rotations" if s.rotations else "says nothing of rotations"
-        self._problem(
-            "decode", f"stream {s.name!r}: {what} {'has' if carried else 'lacks'} rotations; its skeleton {says}"
-        )
-
     def _frames(self, msg: FramesMessage, arrival: float, pending: dict[str, _Batch]) -> None:
         """A batched message: the checks of :meth:`_frame` once for all its frames (the ones not
         after the last processed are late, the rest go on)."""
         n = len(msg.positions)
         first, last = msg.seq, msg.seq + n - 1
-        s = self.streams.get(msg.stream)
-        if s is None or s.instance != msg.instance:
-            self.counts.no_skeleton += n
-            self._problem(
-                "skeleton", f"stream {msg.stream!r}: frames {first}-{last} before its skeleton (waiting for it)"
-            )
-            return
-        if msg.skeleton_id != s.skeleton_id:
-            self.counts.unknown_skeleton += n
-            self._problem(
-                "skeleton_id", f"stream {msg.stream!r}: frames {first}-{last} name unknown skeleton {msg.skeleton_id}"
-            )
-            return
-        if msg.positions.shape[1] != s.processor.skeleton.n_joints:
-            self.counts.decode_errors += 1
-            self._problem(
-                "decode",
-                f"stream {msg.stream!r}: frames {first}-{last} have {msg.positions.shape[1]} joints, "
-                f"the skeleton {s.processor.skeleton.n_joints}",
-            )
-            return
-        if (msg.rotations is not None) != s.rotations:
-            self._mismatched(s, f"frames {first}-{last}", msg.rotations is not None)
+        s = self._accepting(msg, n, msg.positions.shape[1])
+        if s is None:
             return
         skip = max(0, min(n, s.last_seq - first + 1))
         if skip:
@@ -345,6 +308,38 @@ class Monitor:
         seq = np.arange(first + skip, last + 1, dtype=np.int64)
         q = None if msg.rotations is None else msg.rotations[skip:]
         pending.setdefault(msg.stream, _Batch()).block(msg.positions[skip:], seq, np.full(len(seq), arrival), q)
+
+    def _accepting(self, msg: FrameMessage | FramesMessage, n: int, joints: int) -> _Stream | None:
+        """The stream that takes ``msg``'s ``n`` frames of ``joints`` joints, or None when they are
+        refused (counted and said): no skeleton for them yet, another skeleton, other joints, or
+        rotations that are not what the skeleton said."""
+        s = self.streams.get(msg.stream)
+        what = _Which(msg.seq, n)  # said only when refused
+        if s is None or s.instance != msg.instance:
+            self.counts.no_skeleton += n
+            self._problem("skeleton", f"stream {msg.stream!r}: {what} before its skeleton (waiting for it)")
+            return None
+        if msg.skeleton_id != s.skeleton_id:
+            self.counts.unknown_skeleton += n
+            name = "names" if n == 1 else "name"
+            self._problem("skeleton_id", f"stream {msg.stream!r}: {what} {name} unknown skeleton {msg.skeleton_id}")
+            return None
+        if joints != s.processor.skeleton.n_joints:
+            self.counts.decode_errors += 1
+            has = "has" if n == 1 else "have"
+            self._problem(
+                "decode",
+                f"stream {msg.stream!r}: {what} {has} {joints} joints, the skeleton {s.processor.skeleton.n_joints}",
+            )
+            return None
+        carried = msg.rotations is not None
+        if carried != s.rotations:
+            self.counts.decode_errors += 1
+            says = "says its frames carry rotations" if s.rotations else "says nothing of rotations"
+            has = "has" if carried else "lacks"
+            self._problem("decode", f"stream {msg.stream!r}: {what} {has} rotations; its skeleton {says}")
+            return None
+        return s
 
     def _end(self, msg: EndMessage) -> None:
         s = self.streams.get(msg.stream)
