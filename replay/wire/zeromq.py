@@ -90,26 +90,7 @@ def encode_frame(
 ) -> list[bytes]:
     """ZeroMQ parts of one frame; ``positions`` (J, 3) go out as float32, and ``rotations`` (J, 4),
     local unit quaternions, as a fourth part when given."""
-    p = np.ascontiguousarray(positions, dtype=_F32)
-    header = {
-        "v": PROTOCOL_VERSION,
-        "type": "frame",
-        "stream": stream,
-        "instance": int(instance),
-        "seq": int(seq),
-        "time": seq / fps,
-        "fps": float(fps),
-        "skeleton_id": int(skeleton_id),
-        "joints": int(p.shape[0]),
-    }
-    return _with_rotations([f"mocap.frame.{stream}".encode()], header, p, rotations)
-
-
-def _with_rotations(parts: list[bytes], header: dict, p: NDArray, rotations: NDArray | None) -> list[bytes]:
-    if rotations is None:
-        return [*parts, _json(header), p.tobytes()]
-    header["rotations"] = True
-    return [*parts, _json(header), p.tobytes(), np.ascontiguousarray(rotations, dtype=_F32).tobytes()]
+    return _frame_parts(stream, instance, seq, fps, skeleton_id, positions, rotations, None)
 
 
 def encode_frames(
@@ -123,20 +104,28 @@ def encode_frames(
 ) -> list[bytes]:
     """ZeroMQ parts of ``len(positions)`` consecutive frames from ``seq`` (positions (n, J, 3), as float32;
     ``rotations`` (n, J, 4) when given) in one message; n at most :data:`~replay.wire.messages.MAX_BATCH`."""
+    return _frame_parts(stream, instance, seq, fps, skeleton_id, positions, rotations, len(positions))
+
+
+def _frame_parts(stream, instance, seq, fps, skeleton_id, positions, rotations, count: int | None) -> list[bytes]:
+    """A ``frame`` message (``count`` None) or a ``frames`` message of ``count`` frames: topic, header
+    (a batch's ``count`` after its ``seq``), positions and, when given, rotations."""
     p = np.ascontiguousarray(positions, dtype=_F32)
-    header = {
-        "v": BATCH_VERSION,
-        "type": "frames",
+    header: dict = {
+        "v": PROTOCOL_VERSION if count is None else BATCH_VERSION,
+        "type": "frame" if count is None else "frames",
         "stream": stream,
         "instance": int(instance),
         "seq": int(seq),
-        "count": int(p.shape[0]),
-        "time": seq / fps,
-        "fps": float(fps),
-        "skeleton_id": int(skeleton_id),
-        "joints": int(p.shape[1]),
     }
-    return _with_rotations([f"mocap.frame.{stream}".encode()], header, p, rotations)
+    if count is not None:
+        header["count"] = int(count)
+    header |= {"time": seq / fps, "fps": float(fps), "skeleton_id": int(skeleton_id), "joints": int(p.shape[-2])}
+    parts = [f"mocap.frame.{stream}".encode()]
+    if rotations is None:
+        return [*parts, _json(header), p.tobytes()]
+    header["rotations"] = True
+    return [*parts, _json(header), p.tobytes(), np.ascontiguousarray(rotations, dtype=_F32).tobytes()]
 
 
 def encode_end(stream: str, instance: int, seq: int) -> list[bytes]:
