@@ -332,14 +332,19 @@ def _block(payload: bytes, count: int, joints: int) -> NDArray[np.float32]:
     return p
 
 
+def _off_unit(q: NDArray) -> tuple[NDArray, NDArray[np.bool_]]:
+    """Squared lengths of quaternions (n, J, 4), and which are not of unit length (or not finite)."""
+    length = np.einsum("njc,njc->nj", q, q, dtype=np.float64)
+    return length, ~(np.abs(length - 1.0) <= 2 * UNIT_TOLERANCE)  # nan compares False
+
+
 def _rotations(payload: bytes, joints: int, count: int | None = None) -> NDArray[np.float32]:
     """Local rotations (J, 4), or (count, J, 4) for a batch: finite unit quaternions."""
     n = 1 if count is None else count
     if len(payload) != 16 * joints * n:
         raise ProtocolError(f"rotations of {len(payload)} bytes, expected {16 * joints * n} for {n} x {joints} joints")
     q = np.frombuffer(payload, dtype=_F32).reshape(n, joints, 4)
-    length = np.einsum("njc,njc->nj", q, q, dtype=np.float64)
-    bad = ~(np.abs(length - 1.0) <= 2 * UNIT_TOLERANCE)  # nan compares False
+    length, bad = _off_unit(q)
     if bad.any():
         f, j = (int(i[0]) for i in np.nonzero(bad))
         where = f"joint {j}" if count is None else f"frame {f} of {count}, joint {j}"

@@ -44,7 +44,6 @@ from replay.wire.messages import (
     MAX_SEQ,
     MAX_SKELETON_HEADER,
     PROTOCOL_VERSION,
-    UNIT_TOLERANCE,
     EndMessage,
     FrameMessage,
     FramesMessage,
@@ -56,6 +55,7 @@ from replay.wire.messages import (
     _header,
     _int,
     _json,
+    _off_unit,
     _positions,
     _rotations,
     _short,
@@ -258,8 +258,7 @@ def _frames_together(messages: list, run: list[int], out: list) -> bool:
         if len(block) != 16 * joints * len(run) or any(len(messages[i][3]) != 16 * joints for i in run):
             return False
         q = np.frombuffer(block, dtype=_F32).reshape(len(run), joints, 4)
-        length = np.einsum("njc,njc->nj", q, q, dtype=np.float64)
-        if not (np.abs(length - 1.0) <= 2 * UNIT_TOLERANCE).all():
+        if _off_unit(q)[1].any():
             return False  # one by one: each bad frame's own error
     for k, (i, (stream, instance, seq, time, skeleton_id, _)) in enumerate(zip(run, fields)):
         out[i] = (

@@ -174,61 +174,43 @@ def _rotation_hierarchy(msg: SkeletonMessage, both: bool = False) -> str:
     return bvh_hierarchy(recorded) + f"MOTION\n{_COUNT}{0:<{_WIDTH}d}\nFrame Time: {1.0 / msg.fps:.9f}\n"
 
 
+def _unit(rotations: NDArray) -> NDArray:
+    """Quaternions (..., 4) as float64 of unit length again (float32 on the wire)."""
+    q = rotations.astype(np.float64)
+    return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def _zxy_degrees(q: NDArray) -> NDArray:
+    """BVH's ``Zrotation Xrotation Yrotation`` angles (..., 3), degrees, of unit quaternions (..., 4)."""
+    import warnings
+
+    from replay.kinematics import quat_to_euler
+
+    with warnings.catch_warnings():  # a joint straight up gimbal-locks: the angles still rebuild it
+        warnings.simplefilter("ignore", UserWarning)
+        return quat_to_euler(q.reshape(-1, 4), "ZXY").reshape(q.shape[:-1] + (3,))
+
+
 def _rotation_channels(positions: NDArray, rotations: NDArray, rotated: NDArray) -> NDArray:
     """Channel values (n, 3 + 3 R) of a rotation take: the root's position, then the ``ZXY`` Euler
     angles (degrees) of the R joints with rotation channels, in order."""
-    import warnings
-
-    from replay.kinematics import quat_to_euler
-
-    n = len(positions)
-    q = rotations[:, rotated].astype(np.float64).reshape(-1, 4)
-    q /= np.linalg.norm(q, axis=1, keepdims=True)  # float32 on the wire: unit again
-    with warnings.catch_warnings():  # a joint straight up gimbal-locks: the angles still rebuild it
-        warnings.simplefilter("ignore", UserWarning)
-        angles = quat_to_euler(q, "ZXY").reshape(n, -1)
+    angles = _zxy_degrees(_unit(rotations[:, rotated])).reshape(len(positions), -1)
     return np.concatenate([positions[:, 0].astype(np.float64), angles], axis=1)
 
 
-def _world(skeleton: Skeleton, rotations: NDArray) -> NDArray:
-    """World rotations (n, J, 4) of local ones."""
-    from replay.kinematics import forward_kinematics
-
-    q = rotations.astype(np.float64)
-    q /= np.linalg.norm(q, axis=-1, keepdims=True)
-    offsets = np.broadcast_to(skeleton.offsets, q.shape[:2] + (3,))
-    return forward_kinematics(skeleton.parents, offsets, q)[1]
-
-
-def _local_translations(skeleton: Skeleton, positions: NDArray, rotations: NDArray) -> NDArray:
-    """Each joint's translation (n, J, 3) in its parent's frame (the root's: its position)."""
-    from replay.kinematics import quat_conj, quat_rotate
-
-    p = positions.astype(np.float64)
-    parents = skeleton.parents
-    world = _world(skeleton, rotations)
-    t = p.copy()
-    t[:, 1:] = quat_rotate(quat_conj(world[:, parents[1:]]), p[:, 1:] - p[:, parents[1:]])
-    return t
-
-
 def _translation_rotation_channels(skeleton: Skeleton, positions: NDArray, rotations: NDArray) -> NDArray:
-    """Channel values of a take with every joint's translation: per joint its translation (3) and,
-    unless an end site, its ``ZXY`` angles (3)."""
-    import warnings
+    """Channel values of a take with every joint's translation: per joint its translation (3) in
+    its parent's frame (the root's: its position) and, unless an end site, its ``ZXY`` angles (3)."""
+    from replay.kinematics import forward_kinematics, quat_conj, quat_rotate
 
-    from replay.kinematics import quat_to_euler
-
-    n, J = positions.shape[:2]
-    t = _local_translations(skeleton, positions, rotations)
-    q = rotations.astype(np.float64).reshape(-1, 4)
-    q /= np.linalg.norm(q, axis=1, keepdims=True)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)
-        angles = quat_to_euler(q, "ZXY").reshape(n, J, 3)
+    J, parents = skeleton.n_joints, skeleton.parents
+    q = _unit(rotations)
+    world = forward_kinematics(parents, np.broadcast_to(skeleton.offsets, q.shape[:2] + (3,)), q)[1]
+    t = positions.astype(np.float64)
+    t[:, 1:] = quat_rotate(quat_conj(world[:, parents[1:]]), t[:, 1:] - t[:, parents[1:]])
     keep = np.ones((J, 6), dtype=bool)
     keep[skeleton.end_site, 3:] = False  # an end site: its translation only
-    return np.concatenate([t, angles], axis=2)[:, keep]
+    return np.concatenate([t, _zxy_degrees(q)], axis=2)[:, keep]
 
 
 @dataclass(frozen=True)
