@@ -64,12 +64,7 @@ class _Residual:
     def __init__(self, X: NDArray) -> None:
         T = len(X)
         tau = np.arange(T, dtype=np.float64) - (T - 1) / 2.0
-
-        def cum(a: NDArray) -> NDArray:
-            return np.concatenate([np.zeros((1,) + a.shape[1:]), np.cumsum(a, axis=0)])
-
-        self.p1, self.pt, self.ptt = cum(np.ones(T)), cum(tau), cum(tau * tau)
-        self.pxx, self.px, self.ptx = cum(np.einsum("nd,nd->n", X, X)), cum(X), cum(tau[:, None] * X)
+        self.p1, self.pt, self.ptt, self.pxx, self.px, self.ptx = prefix_sums(X, tau)
         self.tau = tau
 
     def __call__(self, i: NDArray, j: NDArray) -> tuple[NDArray, NDArray]:
