@@ -89,9 +89,19 @@ def strip_layout(poses: NDArray[np.floating], spacing: float) -> NDArray[np.floa
 def fade(colour: tuple[int, int, int], age: int, count: int, floor: float = 0.2) -> tuple[int, int, int]:
     """``colour`` faded towards :data:`BACKGROUND` with ``age`` (0 = newest, full strength) out of
     ``count`` ghosts; the oldest keeps ``floor`` of its strength."""
-    keep = 1.0 - (1.0 - floor) * (age / max(1, count - 1))
-    c = np.asarray(BACKGROUND) + keep * (np.asarray(colour) - np.asarray(BACKGROUND))
-    return (int(round(c[0])), int(round(c[1])), int(round(c[2])))
+    c = _faded(np.asarray(colour, dtype=float), np.asarray(_strength(age, count, floor)))
+    return (int(c[0]), int(c[1]), int(c[2]))
+
+
+def _strength(age, count: int, floor: float):
+    """What a colour keeps at ``age`` (0 = newest) of ``count``: 1 down to ``floor`` for the oldest."""
+    return 1.0 - (1.0 - floor) * (age / max(1, count - 1))
+
+
+def _faded(rgb: NDArray, keep: NDArray) -> NDArray:
+    """Colours (..., 3) keeping ``keep`` (...) of their strength over :data:`BACKGROUND`, rounded."""
+    background = np.asarray(BACKGROUND, dtype=float)
+    return np.round(background + np.asarray(keep)[..., None] * (rgb - background))
 
 
 #: The pose space is drawn in a box of these half-sizes, wide as its panel is (the first PCA
@@ -133,8 +143,7 @@ def aged_colours(labels: NDArray, floor: float = 0.4) -> NDArray:
     rgb = _RGB[np.asarray(labels) % len(_RGB)]
     rgb[np.asarray(labels) < 0] = GHOST
     n = len(rgb)
-    keep = floor + (1.0 - floor) * (np.arange(n) / max(1, n - 1))
     out = np.empty((n, 4), dtype=np.uint8)
-    out[:, :3] = np.round(np.asarray(BACKGROUND) + keep[:, None] * (rgb - np.asarray(BACKGROUND)))
+    out[:, :3] = _faded(rgb, _strength(np.arange(n)[::-1], n, floor))  # the last is the newest
     out[:, 3] = 255
     return out
