@@ -114,97 +114,81 @@ def recordings(folder: Path) -> dict[str, Path]:
     return {"demo": demo, "compare": cmp, "two": two}
 
 
+@contextmanager
+def saving_monitor(path: Path, config):
+    """A monitor serving in this process (``config``, ZeroMQ in on a free port) whose Rerun sink
+    saves to ``path``: yields (the serving thread, its bound endpoints); on leaving, once every
+    stream it has seen has ended, the recording is complete."""
+    import rerun as rr
+
+    from stream.server import LoopConfig, ServingThread
+    from stream.sources import ZmqConfig
+    from stream.view.background import BackgroundSink
+    from stream.view.sink import RerunSink
+    from stream.view.viewer import close_recording
+
+    rec = rr.RecordingStream("kfm")
+    rec.save(str(path))
+    sink = BackgroundSink(RerunSink(rec))
+    serving = ServingThread(
+        config, [ZmqConfig("tcp://127.0.0.1:0")], loop=LoopConfig(until_end=True, stats_every=0), view=sink
+    )
+    yield serving, serving.start(60.0)
+    assert serving.join(120.0), "the monitor did not see every stream end"
+    serving.stop()
+    sink.flush()
+    sink.send_blueprint()
+    sink.close()
+    assert close_recording(rec, 30.0)
+
+
 def two_performers(path: Path) -> None:
     """Two replays into one monitor whose Rerun sink saves to ``path``: the demo walk as ``alice``
     and, as ``bob``, a Bandai Namco kick from the shared set (in a bare clone, the shipped CMU
     trial, which is the demo's walk in another format)."""
     import threading
 
-    import rerun as rr
+    from conftest import DATA
 
     from replay import load_motion
     from replay.data import DEMO_CLIP
     from replay.playback import Replayer, ZmqSender
     from stream.live.processor import ProcessorConfig
-    from stream.server import LoopConfig, ServingThread
-    from stream.sources import ZmqConfig
-    from stream.view.background import BackgroundSink
-    from stream.view.sink import RerunSink
-    from stream.view.viewer import close_recording
-
-    rec = rr.RecordingStream("kfm")
-    rec.save(str(path))
-    sink = BackgroundSink(RerunSink(rec))
-    serving = ServingThread(
-        ProcessorConfig(candidates=True),
-        [ZmqConfig("tcp://127.0.0.1:0")],
-        loop=LoopConfig(until_end=True, stats_every=0),
-        view=sink,
-    )
-    bound = serving.start(60.0)
-    from conftest import DATA
 
     kick = DATA / "bvh" / "bandai_1_kick_normal_001.bvh"
     bob = kick if kick.is_file() else ROOT / "tests" / "data" / "cmu" / "16_15.amc"
     clips = {"alice": load_motion(DEMO_CLIP), "bob": load_motion(bob)}
-    senders = {name: ZmqSender(bound["zmq"]) for name in clips}
-    for sender in senders.values():
-        assert sender.wait_for_subscriber(60.0)
-    threads = [
-        threading.Thread(target=Replayer(clips[name], senders[name], stream=name, speed=8.0).run) for name in clips
-    ]
-    # bob starts once the monitor has alice, so bob is the newer stream, whose tab the view shows
-    threads[0].start()
-    deadline = time.monotonic() + 60.0
-    while "alice" not in serving.monitor.streams:
-        assert time.monotonic() < deadline, "the monitor never saw alice"
-        time.sleep(0.01)
-    threads[1].start()
-    for t in threads:
-        t.join(120.0)
-    for sender in senders.values():
-        sender.close()
-    assert serving.join(60.0), "the monitor did not see both streams end"
-    serving.stop()
-    sink.flush()
-    sink.send_blueprint()
-    sink.close()
-    assert close_recording(rec, 30.0)
+    with saving_monitor(path, ProcessorConfig(candidates=True)) as (serving, bound):
+        senders = {name: ZmqSender(bound["zmq"]) for name in clips}
+        for sender in senders.values():
+            assert sender.wait_for_subscriber(60.0)
+        threads = [
+            threading.Thread(target=Replayer(clips[name], senders[name], stream=name, speed=8.0).run) for name in clips
+        ]
+        # bob starts once the monitor has alice, so bob is the newer stream, whose tab the view shows
+        threads[0].start()
+        deadline = time.monotonic() + 60.0
+        while "alice" not in serving.monitor.streams:
+            assert time.monotonic() < deadline, "the monitor never saw alice"
+            time.sleep(0.01)
+        threads[1].start()
+        for t in threads:
+            t.join(120.0)
+        for sender in senders.values():
+            sender.close()
 
 
 def performance(clip: Path, path: Path, clusters: int = 8, speed: float = 8.0) -> None:
     """One clip replayed into a monitor whose Rerun sink saves to ``path`` (stream ``performer``)."""
-    import rerun as rr
-
     from replay import load_motion
     from replay.playback import Replayer, ZmqSender
     from stream.live.processor import ProcessorConfig
-    from stream.server import LoopConfig, ServingThread
-    from stream.sources import ZmqConfig
-    from stream.view.background import BackgroundSink
-    from stream.view.sink import RerunSink
-    from stream.view.viewer import close_recording
 
-    rec = rr.RecordingStream("kfm")
-    rec.save(str(path))
-    sink = BackgroundSink(RerunSink(rec))
-    serving = ServingThread(
-        ProcessorConfig(k=clusters, candidates=True),
-        [ZmqConfig("tcp://127.0.0.1:0")],
-        loop=LoopConfig(until_end=True, stats_every=0),
-        view=sink,
-    )
-    bound = serving.start(60.0)
-    sender = ZmqSender(bound["zmq"])
-    assert sender.wait_for_subscriber(60.0)
-    Replayer(load_motion(clip), sender, stream="performer", speed=speed).run()
-    sender.close()
-    assert serving.join(120.0), "the monitor did not see the stream end"
-    serving.stop()
-    sink.flush()
-    sink.send_blueprint()
-    sink.close()
-    assert close_recording(rec, 30.0)
+    with saving_monitor(path, ProcessorConfig(k=clusters, candidates=True)) as (_, bound):
+        sender = ZmqSender(bound["zmq"])
+        assert sender.wait_for_subscriber(60.0)
+        Replayer(load_motion(clip), sender, stream="performer", speed=speed).run()
+        sender.close()
 
 
 def coverage(png: Path | str) -> float:
