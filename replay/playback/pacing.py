@@ -77,8 +77,11 @@ class Replayer:
         self.loop = loop
         self.limit = frames
         self.instance = instance if instance is not None else random.SystemRandom().randrange(1, 2**31)
-        # a joint with translation channels below the root moves off its rest offset: the header says so
-        fixed = bool(np.allclose(motion.translations[:, 1:], motion.skeleton.offsets[1:], rtol=0, atol=1e-9))
+        # with rotations: a joint with translation channels below the root moves off its rest offset,
+        # which the header says
+        fixed = not rotations or bool(
+            np.allclose(motion.translations[:, 1:], motion.skeleton.offsets[1:], rtol=0, atol=1e-9)
+        )
         self.header = skeleton_header(
             stream, self.instance, motion.skeleton, motion.fps, motion.unit, motion.metres_per_unit, rotations, fixed
         )
