@@ -75,6 +75,8 @@ def test_extract_json_to_stdout_prints_the_json_alone():
         (["monitor", "--rerun", "save", "/nonexistent/x.rrd"], "cannot save /nonexistent/x.rrd: /nonexistent is not"),
         (["demo", "--save", "/nonexistent/d.rrd"], "cannot save /nonexistent/d.rrd"),
         (["monitor", "--rerun", "serve", "http"], "--rerun serve: port 'http' is not a number"),
+        (["monitor", "--rerun", "serve", "9876:web"], "--rerun serve: port 'web' is not a number"),
+        (["demo", "--rerun", "serve", "9876:9876"], "--rerun serve 9876:9876: the gRPC server and the web viewer need"),
         (["monitor", "--rerun", "connect", "localhost:9876"], "--rerun connect: bad URL"),
         (["monitor", "--rerun", "bogus"], "--rerun: unknown mode 'bogus'"),
     ],

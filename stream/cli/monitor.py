@@ -21,7 +21,7 @@ from stream.cli.common import (
     udp_address,
     zmq_endpoint,
 )
-from stream.cli.viewing import close_rerun, rerun_sink
+from stream.cli.viewing import RERUN_HELP, close_rerun, rerun_sink
 from stream.live.events import LiveEvent
 from stream.live.ports import AdapterConfig
 from stream.server import LoopConfig
@@ -127,7 +127,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--rerun",
         nargs="+",
         metavar="MODE",
-        help="show it in Rerun: spawn [PORT] | save PATH | serve [PORT] | connect [URL] | none (the default)",
+        help=f"show it in Rerun: {RERUN_HELP} (the default: none)",
     )
     p.set_defaults(run=run)
 

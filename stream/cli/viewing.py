@@ -10,7 +10,7 @@ from stream.view.viewer import ABANDONED  # recordings rerun would wait for at e
 
 __all__ = ["ABANDONED", "RERUN_HELP", "close_rerun", "open_viewer", "rerun_mode", "rerun_sink"]
 
-RERUN_HELP = "spawn [PORT] | save PATH | serve [PORT] | connect [URL] | none"
+RERUN_HELP = "spawn [PORT] | save PATH | serve [PORT[:WEB_PORT]] | connect [URL] | none"
 
 
 def rerun_mode(spec: list[str] | None, default=("none", None)) -> tuple[str, str | None]:

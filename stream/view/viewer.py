@@ -20,6 +20,7 @@ __all__ = [
     "open_recording",
     "stop_served",
     "viewer_executable",
+    "web_viewer_url",
 ]
 
 RERUN_MODES = ("none", "spawn", "save", "serve", "connect")
@@ -228,8 +229,9 @@ def open_recording(mode: str, arg: str | None = None, application_id: str = "kfm
     """A ``RecordingStream`` for ``--rerun MODE [ARG]`` (None for ``none``), and a line saying where it goes.
 
     ``spawn [PORT]`` starts a native viewer (the ``rerun`` installed with the package) or uses one already
-    listening on PORT (default 9876); ``save PATH`` writes an .rrd; ``serve [PORT]`` hosts a gRPC server and a web
-    viewer, both on 127.0.0.1; ``connect URL`` streams to a running viewer (default: the local one).
+    listening on PORT (default 9876); ``save PATH`` writes an .rrd; ``serve [PORT[:WEB_PORT]]`` hosts a gRPC
+    server and a web viewer (on 9090, or a free port when that is taken), both on 127.0.0.1; ``connect URL``
+    streams to a running viewer (default: the local one).
     ValueError for a bad argument; :class:`ViewerUnavailable` when a viewer cannot be started or reached
     (within :data:`START_TIMEOUT`): the caller decides whether to go on without it.
     """
@@ -279,9 +281,14 @@ def open_recording(mode: str, arg: str | None = None, application_id: str = "kfm
     # server and the web viewer on 127.0.0.1, and the recording streams to it
     import atexit
 
-    port = _port(arg, "serve")
-    # the web viewer on its usual port, or, if something holds that (a viewer of the user's), a free one
-    web = WEB_VIEWER_PORT if not _listening("127.0.0.1", WEB_VIEWER_PORT) else _free_port()
+    grpc, _, web_arg = (arg or "").partition(":")
+    port = _port(grpc, "serve")
+    if web_arg:
+        web = _port(web_arg, "serve")
+    else:  # the web viewer on its usual port, or, if something holds that (a viewer of the user's), a free one
+        web = WEB_VIEWER_PORT if not _listening("127.0.0.1", WEB_VIEWER_PORT) else _free_port()
+    if web == port:
+        raise ValueError(f"--rerun serve {arg}: the gRPC server and the web viewer need two ports")
     server = _start_viewer(["--serve-web", "--bind", "127.0.0.1", "--port", str(port), "--web-viewer-port", str(web)])
     _SERVED.append(server)
     if len(_SERVED) == 1:
@@ -290,4 +297,12 @@ def open_recording(mode: str, arg: str | None = None, application_id: str = "kfm
     url = f"rerun+http://127.0.0.1:{port}/proxy"
     rec = rr.RecordingStream(application_id)
     _connect(rec, url, bp)
-    return rec, (f"rerun: serving {url}; web viewer at http://127.0.0.1:{web}/?url={url} (until this process ends)")
+    return rec, f"rerun: serving {url}; web viewer at {web_viewer_url(web, url)} (until this process ends)"
+
+
+def web_viewer_url(web_port: int, grpc_url: str) -> str:
+    """The page to open for the web viewer on ``web_port`` showing ``grpc_url``: the URL quoted (a
+    ``+`` in a query is a space) and the dark theme, which the view's colours are chosen for."""
+    from urllib.parse import quote
+
+    return f"http://127.0.0.1:{web_port}/?url={quote(grpc_url, safe=':/')}&theme=dark"
