@@ -14,6 +14,8 @@ and the dim floor grid: an empty view measures 0.
 
 from __future__ import annotations
 
+import base64
+import re
 import socket
 import subprocess
 import sys
@@ -244,6 +246,117 @@ def pose_spaces(out: Path, folder: Path) -> None:
         print(f"{out / name}: the drawn points spread over {coverage(out / name):.0%} of the panel")
 
 
+#: Where the performer view is in the web viewer's page, as shares of its (width, height): left, top,
+#: right, bottom (the blueprint puts it at the top left; its title bar and the page's header are left out).
+PERFORMER_IN_PAGE = (0.01, 0.12, 0.58, 0.72)
+
+
+@contextmanager
+def serving_demo():
+    """``kfm demo --speed 0 --rerun serve GRPC:WEB`` on two free loopback ports, from when its frames are
+    done (it serves until Ctrl-C): yields (the web viewer URL it printed, all it said). Ctrl-C on leaving,
+    which must end it, exit 0."""
+    import os
+    import signal
+
+    with socket.socket() as a, socket.socket() as b:
+        a.bind(("127.0.0.1", 0))
+        b.bind(("127.0.0.1", 0))
+        grpc, web = a.getsockname()[1], b.getsockname()[1]
+    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    demo = subprocess.Popen(
+        [KFM, "demo", "--speed", "0", "--rerun", "serve", f"{grpc}:{web}"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=env,
+    )
+    try:
+        said = ""
+        while "served until Ctrl-C" not in said:
+            line = demo.stderr.readline()
+            if not line:
+                raise RuntimeError(f"kfm demo ended (exit {demo.wait(10)}): {said[-600:]}")
+            said += line
+        yield re.search(r"web viewer at (\S+)", said).group(1), said
+        demo.send_signal(signal.SIGINT)
+        assert demo.wait(30) == 0, demo.stderr.read()
+    finally:
+        if demo.poll() is None:
+            demo.kill()
+            demo.wait(10)
+        demo.stderr.close()
+
+
+#: The web viewer's recording as .rrd bytes, base64 (its WebHandle, which the page keeps as window._handle);
+#: null while it has none (save_recording throws).
+RECORDING_JS = """(() => {
+  let bytes;
+  try { bytes = window._handle.save_recording(); } catch (e) { return null; }
+  let text = "";
+  for (let i = 0; i < bytes.length; i += 32768) text += String.fromCharCode.apply(null, bytes.subarray(i, i + 32768));
+  return btoa(text);
+})()"""
+
+
+def performer_frames(rrd: Path | str, stream: str = "demo") -> int:
+    """How many frames of ``<stream>/performer`` a recording holds (0 in a file with no recording)."""
+    from rerun.chunk import RrdReader
+
+    reader, frames = RrdReader(str(rrd)), set()
+    if not reader.recordings():
+        return 0
+    for chunk in reader.stream():
+        if chunk.entity_path == f"/{stream}/performer" and not chunk.is_static:
+            frames.update(chunk.to_record_batch().column("frame").to_pylist())
+    return len(frames)
+
+
+def web_viewer_shot(url: str, folder: Path, frames: int, timeout: float = 240.0) -> tuple[Path, Path, Path]:
+    """Open ``url`` in headless Chromium (tests/browser.py) and wait, each within ``timeout`` seconds, for
+    the web viewer to start, for the recording it holds to have all ``frames`` performer frames, and for
+    the performer view to be drawn. Returns (a screenshot taken once the page had loaded, before the
+    viewer drew: the control; the screenshot; the viewer's recording saved as .rrd)."""
+    from browser import Chromium
+
+    loading, shot, rrd = folder / "web_loading.png", folder / "web_viewer.png", folder / "web_viewer.rrd"
+    with Chromium() as browser:
+        page = browser.open(url)
+        browser.wait_event(lambda e: e.get("method") == "Page.loadEventFired", timeout)
+        page.screenshot(loading)
+        page.wait_console("App started.", timeout)
+        deadline = time.monotonic() + timeout
+        while True:  # the recording arrives over gRPC in chunks
+            data = page.evaluate(RECORDING_JS)
+            if data is not None:
+                rrd.write_bytes(base64.b64decode(data))
+            have = 0 if data is None else performer_frames(rrd)
+            if have >= frames:
+                break
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"{url}: the web viewer holds {have} of {frames} frames after {timeout:g} s")
+            time.sleep(0.5)
+        while True:  # then the software renderer draws it
+            page.screenshot(shot)
+            if performer_ink(shot) > INKED:
+                return loading, shot, rrd
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"{url}: the performer view drew nothing within {timeout:g} s ({shot})")
+
+
+def performer_ink(png: Path | str) -> float:
+    """:func:`ink` of the web viewer's performer view (:data:`PERFORMER_IN_PAGE`) in a page screenshot."""
+    from PIL import Image
+
+    image = Image.open(png)
+    w, h = image.size
+    left, top, right, bottom = PERFORMER_IN_PAGE
+    with tempfile.TemporaryDirectory() as tmp:
+        crop = Path(tmp) / "performer.png"
+        image.crop((round(left * w), round(top * h), round(right * w), round(bottom * h))).save(crop)
+        return ink(crop)
+
+
 #: The pictures in docs/img: file -> (recording, frame).
 PICTURES = {
     "demo_120.png": ("demo", 120),
@@ -269,6 +382,11 @@ def main(out: Path) -> None:
             empty = [v for v, share in inks.items() if share <= INKED]
             print(f"{out / name}: {len(inks)} views, " + ("all drawn" if not empty else f"EMPTY: {empty}"))
         pose_spaces(out, folder)
+        with serving_demo() as (url, said):
+            frames = int(re.search(r"frames (\d+),", said).group(1))
+            _, shot, _ = web_viewer_shot(url, folder, frames)
+        save_small(shot, out / "web_viewer.png", width=1280)
+        print(f"{out / 'web_viewer.png'}: the web viewer in Chromium, performer view ink {performer_ink(shot):.3f}")
 
 
 if __name__ == "__main__":
