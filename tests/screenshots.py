@@ -259,10 +259,9 @@ def serving_demo():
     import os
     import signal
 
-    with socket.socket() as a, socket.socket() as b:
-        a.bind(("127.0.0.1", 0))
-        b.bind(("127.0.0.1", 0))
-        grpc, web = a.getsockname()[1], b.getsockname()[1]
+    from test_viewer import free_ports
+
+    grpc, web = free_ports(2)
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
     demo = subprocess.Popen(
         [KFM, "demo", "--speed", "0", "--rerun", "serve", f"{grpc}:{web}"],
@@ -299,24 +298,30 @@ RECORDING_JS = """(() => {
 })()"""
 
 
-def performer_frames(rrd: Path | str, stream: str = "demo") -> int:
-    """How many frames of ``<stream>/performer`` a recording holds (0 in a file with no recording)."""
+def served_counts(rrd: Path | str, stream: str = "demo") -> tuple[int, int]:
+    """How many frames of ``<stream>/performer`` and keyframe lines of ``<stream>/log`` a recording
+    holds ((0, 0) in a file with no recording)."""
     from rerun.chunk import RrdReader
 
-    reader, frames = RrdReader(str(rrd)), set()
+    reader, frames, keys = RrdReader(str(rrd)), set(), 0
     if not reader.recordings():
-        return 0
+        return 0, 0
     for chunk in reader.stream():
-        if chunk.entity_path == f"/{stream}/performer" and not chunk.is_static:
+        if chunk.is_static:
+            continue
+        if chunk.entity_path == f"/{stream}/performer":
             frames.update(chunk.to_record_batch().column("frame").to_pylist())
-    return len(frames)
+        elif chunk.entity_path == f"/{stream}/log":
+            keys += chunk.to_record_batch().num_rows
+    return len(frames), keys
 
 
-def web_viewer_shot(url: str, folder: Path, frames: int, timeout: float = 240.0) -> tuple[Path, Path, Path]:
+def web_viewer_shot(url: str, folder: Path, frames: int, keys: int, timeout: float = 240.0) -> tuple[Path, Path, Path]:
     """Open ``url`` in headless Chromium (tests/browser.py) and wait, each within ``timeout`` seconds, for
-    the web viewer to start, for the recording it holds to have all ``frames`` performer frames, and for
-    the performer view to be drawn. Returns (a screenshot taken once the page had loaded, before the
-    viewer drew: the control; the screenshot; the viewer's recording saved as .rrd)."""
+    the web viewer to start, for the recording it holds to have all ``frames`` performer frames and
+    ``keys`` keyframe lines (:func:`served_counts`), and for the performer view to be drawn. Returns (a
+    screenshot taken once the page had loaded, before the viewer drew: the control; the screenshot; the
+    viewer's recording saved as .rrd)."""
     from browser import Chromium
 
     loading, shot, rrd = folder / "web_loading.png", folder / "web_viewer.png", folder / "web_viewer.rrd"
@@ -330,11 +335,13 @@ def web_viewer_shot(url: str, folder: Path, frames: int, timeout: float = 240.0)
             data = page.evaluate(RECORDING_JS)
             if data is not None:
                 rrd.write_bytes(base64.b64decode(data))
-            have = 0 if data is None else performer_frames(rrd)
-            if have >= frames:
+            have = (0, 0) if data is None else served_counts(rrd)
+            if have >= (frames, keys):
                 break
             if time.monotonic() > deadline:
-                raise TimeoutError(f"{url}: the web viewer holds {have} of {frames} frames after {timeout:g} s")
+                raise TimeoutError(
+                    f"{url}: the web viewer holds (frames, keys) {have} of {(frames, keys)} after {timeout:g} s"
+                )
             time.sleep(0.5)
         while True:  # then the software renderer draws it
             page.screenshot(shot)
@@ -383,8 +390,11 @@ def main(out: Path) -> None:
             print(f"{out / name}: {len(inks)} views, " + ("all drawn" if not empty else f"EMPTY: {empty}"))
         pose_spaces(out, folder)
         with serving_demo() as (url, said):
-            frames = int(re.search(r"frames (\d+),", said).group(1))
-            _, shot, _ = web_viewer_shot(url, folder, frames)
+            frames, keys = (
+                int(re.search(r"frames (\d+),", said).group(1)),
+                int(re.search(r"(\d+) keyframes", said).group(1)),
+            )
+            _, shot, _ = web_viewer_shot(url, folder, frames, keys)
         save_small(shot, out / "web_viewer.png", width=1280)
         print(f"{out / 'web_viewer.png'}: the web viewer in Chromium, performer view ink {performer_ink(shot):.3f}")
 

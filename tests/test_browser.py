@@ -7,8 +7,7 @@ import re
 
 import pytest
 from browser import CHROMIUM
-from screenshots import INKED, performer_frames, performer_ink, serving_demo, web_viewer_shot
-from test_viewer import read_rrd
+from screenshots import INKED, performer_ink, served_counts, serving_demo, web_viewer_shot
 
 pytestmark = [
     pytest.mark.slow,
@@ -25,14 +24,12 @@ def test_the_served_demo_opens_in_chromium_connects_and_draws_the_performer(tmp_
         assert url == web_viewer_url(port, served)  # quoted, dark theme
         frames = int(re.search(r"frames (\d+),", said).group(1))
         keys = int(re.search(r"(\d+) keyframes", said).group(1))
-        loading, shot, rrd = web_viewer_shot(url, tmp_path, frames)
+        loading, shot, rrd = web_viewer_shot(url, tmp_path, frames, keys)
     # the viewer reports the recording it was streamed: the monitor's, every frame and every key
     from rerun.chunk import RrdReader
 
     assert [r.application_id for r in RrdReader(str(rrd)).recordings()] == ["kfm"]
-    assert performer_frames(rrd) == frames == 471
-    logged = read_rrd(rrd)["/demo/log"]
-    assert sum(b.num_rows for b in logged) == keys
+    assert served_counts(rrd) == (frames, keys) and frames == 471
     # drawn: the performer view has content, where the page before the viewer started had none
     assert performer_ink(loading) <= INKED < performer_ink(shot), (performer_ink(loading), performer_ink(shot))
     print(f"{shot}: performer view ink {performer_ink(shot):.3f}")

@@ -40,6 +40,18 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def free_ports(n: int) -> list[int]:
+    """``n`` different free loopback ports (held together while the kernel picks them)."""
+    sockets = [socket.socket() for _ in range(n)]
+    try:
+        for s in sockets:
+            s.bind(("127.0.0.1", 0))
+        return [s.getsockname()[1] for s in sockets]
+    finally:
+        for s in sockets:
+            s.close()
+
+
 def no_display() -> dict:
     return {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
 
@@ -280,10 +292,8 @@ def test_the_processor_never_imports_rerun():
 def test_serve_binds_loopback_and_ends_with_the_monitor():
     import urllib.request
 
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        grpc_port = s.getsockname()[1]
-    mocap = f"tcp://127.0.0.1:{grpc_port + 1 if grpc_port < 65000 else grpc_port - 1}"
+    grpc_port, web_port, mocap_port = free_ports(3)
+    mocap = f"tcp://127.0.0.1:{mocap_port}"
     mon = subprocess.Popen(
         [
             KFM,
@@ -297,7 +307,7 @@ def test_serve_binds_loopback_and_ends_with_the_monitor():
             "0",
             "--rerun",
             "serve",
-            str(grpc_port),
+            f"{grpc_port}:{web_port}",
         ],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
@@ -307,7 +317,8 @@ def test_serve_binds_loopback_and_ends_with_the_monitor():
     try:
         line = mon.stderr.readline()
         assert f"serving rerun+http://127.0.0.1:{grpc_port}/proxy" in line
-        web = re.search(r"web viewer at (http://127\.0\.0\.1:\d+/)", line).group(1)  # 9090, unless a viewer holds it
+        web = f"http://127.0.0.1:{web_port}/"  # the port given, not 9090 (which a user's own viewer may hold)
+        assert f"web viewer at {web}?url=rerun%2Bhttp://127.0.0.1:{grpc_port}/proxy&theme=dark" in line
         deadline = time.monotonic() + 60
         while True:  # the web viewer answers on loopback once its server is up
             try:
@@ -397,11 +408,9 @@ def test_the_demo_keeps_serving_its_recording_until_ctrl_c():
     import signal
     import urllib.request
 
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        grpc_port = s.getsockname()[1]
+    grpc_port, web_port = free_ports(2)
     demo = subprocess.Popen(
-        [KFM, "demo", "--speed", "0", "--rerun", "serve", str(grpc_port)],
+        [KFM, "demo", "--speed", "0", "--rerun", "serve", f"{grpc_port}:{web_port}"],
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,
         text=True,
@@ -413,7 +422,7 @@ def test_the_demo_keeps_serving_its_recording_until_ctrl_c():
             line = demo.stderr.readline()
             assert line, f"the demo ended: {said[-500:]}"
             said += line
-        web = re.search(r"web viewer at (http://127\.0\.0\.1:\d+/)", said).group(1)
+        web = re.search(rf"web viewer at (http://127\.0\.0\.1:{web_port}/)", said).group(1)
         with urllib.request.urlopen(web, timeout=30) as page:
             assert page.status == 200
         assert demo.poll() is None
