@@ -131,7 +131,7 @@ def saving_monitor(path: Path, config):
 
     rec = rr.RecordingStream("kfm")
     rec.save(str(path))
-    sink = BackgroundSink(RerunSink(rec))
+    sink = BackgroundSink(RerunSink(rec, config))
     serving = ServingThread(
         config, [ZmqConfig("tcp://127.0.0.1:0")], loop=LoopConfig(until_end=True, stats_every=0), view=sink
     )
@@ -180,13 +180,13 @@ def two_performers(path: Path) -> None:
             sender.close()
 
 
-def performance(clip: Path, path: Path, clusters: int = 8, speed: float = 8.0) -> None:
-    """One clip replayed into a monitor whose Rerun sink saves to ``path`` (stream ``performer``)."""
+def performance(clip: Path, path: Path, clusters: int = 8, speed: float = 8.0, selector: str = "error") -> None:
+    """One clip replayed into a monitor (``selector``) whose Rerun sink saves to ``path`` (stream ``performer``)."""
     from replay import load_motion
     from replay.playback import Replayer, ZmqSender
     from stream.live.processor import ProcessorConfig
 
-    with saving_monitor(path, ProcessorConfig(k=clusters, candidates=True)) as (_, bound):
+    with saving_monitor(path, ProcessorConfig(k=clusters, candidates=True, selector=selector)) as (_, bound):
         sender = ZmqSender(bound["zmq"])
         assert sender.wait_for_subscriber(60.0)
         Replayer(load_motion(clip), sender, stream="performer", speed=speed).run()

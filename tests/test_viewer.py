@@ -93,7 +93,8 @@ def test_demo_recording_holds_what_the_monitor_saw(demo):
         "/demo/pose_space/frames",
         "/demo/pose_space/centres",
         "/demo/pose_space/trail",
-        "/demo/series/score",
+        "/demo/series/error",
+        "/demo/series/price",
         "/demo/series/motion_energy",
         "/demo/series/pca_dims",
         "/demo/series/latency_ms",
@@ -144,6 +145,28 @@ def test_demo_recording_holds_what_the_monitor_saw(demo):
     for s in seqs:  # each key's frame is in its cluster's lane
         assert lanes[s] == [float(keys[s][1])]
     assert sorted(column(data["/demo/series/keyframe"], "frame")) == seqs
+    # the selection plot shows the error selector's own signal: each frame's reconstruction error by the
+    # committed keys, in cm, as rebuilt independently from the clip and the keys; the keys sit at no error
+    from replay import load_motion
+    from replay.data import DEMO_CLIP
+    from stream.selection.interpolation import interpolate
+    from stream.view.selection import SIGNALS
+
+    assert "/demo/series/score" not in data  # the cosine score is the thesis rule's signal, not this one's
+    m = load_motion(DEMO_CLIP)
+    joints = ~m.skeleton.end_site
+    off = (m.positions - interpolate(m.positions, np.array(seqs)))[:, joints]
+    expected = np.sqrt((off**2).sum(axis=2).mean(axis=1)) * 100 * m.metres_per_unit
+    error = by_frame(data["/demo/series/error"], "Scalars:scalars")
+    assert sorted(error) == list(range(471))
+    np.testing.assert_allclose([error[f][0] for f in range(471)], expected, atol=1e-3)
+    assert max(error[s][0] for s in seqs) < 1e-3 < max(v[0] for v in error.values())
+    assert all(v == [0.0] for v in column(data["/demo/series/keyframe"], "Scalars:scalars"))
+    price = column(data["/demo/series/price"], "Scalars:scalars")  # a second at 1% of the body height
+    assert len({v[0] for v in price}) == 1 and 1.0 < price[0][0] < 2.5
+    from test_selection_plot import titles
+
+    assert titles(path) == [SIGNALS["error"].title]
     # candidates (the demo announces them): a cross where each was announced (every key was one first),
     # the faint ghosts of those pending re-logged at each announcement and verdict
     announced = sorted(column(data["/demo/series/candidate"], "frame"))

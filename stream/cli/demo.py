@@ -62,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
     mode, arg = rerun_mode(args.rerun, default=default)
     config = processor_config(args)
     rec, where = open_viewer(mode, arg, blueprint_streams=["demo"])
-    sink = BackgroundSink(RerunSink(rec)) if rec is not None else None  # logging off the processing path
+    sink = BackgroundSink(RerunSink(rec, config)) if rec is not None else None  # logging off the processing path
     events: list[LiveEvent] = []
     served = ServingThread(
         config,

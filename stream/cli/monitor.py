@@ -197,7 +197,7 @@ def run(args: argparse.Namespace) -> int:
         for e in events:
             print(json.dumps({k: v for k, v in e.to_json().items() if k != "pose"}), flush=True)
 
-    rec, view = rerun_sink(args)
+    rec, view = rerun_sink(args, config)
     stop = threading.Event()  # set by Ctrl-C or SIGTERM: serve() then winds down (what is queued, counted)
     interrupted = False
     try:

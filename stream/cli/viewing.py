@@ -21,8 +21,9 @@ def rerun_mode(spec: list[str] | None, default=("none", None)) -> tuple[str, str
     return spec[0], (spec[1] if len(spec) > 1 else None)
 
 
-def rerun_sink(args: argparse.Namespace):
-    """The recording and sink for ``--rerun MODE [ARG]``; (None, None) for none."""
+def rerun_sink(args: argparse.Namespace, config=None):
+    """The recording and sink for ``--rerun MODE [ARG]``; (None, None) for none. ``config``: the monitor's
+    ProcessorConfig (the selection plot shows its selector's signal)."""
     mode, arg = rerun_mode(args.rerun)
     if mode == "none":
         return None, None
@@ -31,7 +32,7 @@ def rerun_sink(args: argparse.Namespace):
     rec, where = open_viewer(mode, arg)
     from stream.view.background import BackgroundSink
 
-    return rec, (BackgroundSink(RerunSink(rec)) if rec is not None else None)
+    return rec, (BackgroundSink(RerunSink(rec, config)) if rec is not None else None)
 
 
 def open_viewer(mode: str, arg: str | None, required: bool = False, **kwargs):

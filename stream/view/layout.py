@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from stream.view.figures import GHOST, LIVE, POSE_BOX, bones
+from stream.view.selection import SIGNALS, Signal
 
 __all__ = [
     "GHOSTS",
@@ -32,6 +33,7 @@ STRIP = 8  # key poses in the film strip
 STRIP_SPACING = 1.1  # between them, in body heights
 SERIES_SECONDS = 10.0  # of the time series shown
 PATH_SECONDS = 10.0  # of floor path behind the performer
+MARKS = ("keyframe", "candidate", "retracted")  # on the selection plot, over the selector's signal
 
 
 #: Bone and joint radii, in metres.
@@ -42,10 +44,11 @@ LIVE_BONE, LIVE_JOINT, GHOST_BONE, KEY_BONE, STRIP_BONE = 0.022, 0.03, 0.01, 0.0
 POSE_EYE: tuple[float, float, float] | None = (0.6, 0.55, 2.75)
 
 
-def _stream_layout(stream: str, height: float, fps: float):
+def _stream_layout(stream: str, height: float, fps: float, signal: Signal):
     """One stream's tab: the performer and the film strip under it; pose space, the time series and
     the log beside them. ``height``: the performer's, in metres, to place the cameras; ``fps``: the
-    stream's rate, for the series' window of the last ``SERIES_SECONDS`` on either timeline."""
+    stream's rate, for the series' window of the last ``SERIES_SECONDS`` on either timeline;
+    ``signal``: what the selection plot shows."""
     import rerun.blueprint as rrb
 
     h = height
@@ -68,6 +71,8 @@ def _stream_layout(stream: str, height: float, fps: float):
             origin=f"/{stream}/series",
             contents=[f"/{stream}/series/{e}" for e in entities],
             time_ranges=window,
+            # a legend only where the plot has more than one series: the title names a single one
+            plot_legend=rrb.PlotLegend(visible=len(entities) > 1),
         )
 
     performer = rrb.Spatial3DView(
@@ -89,23 +94,20 @@ def _stream_layout(stream: str, height: float, fps: float):
     )
     # one plot per unit, so that no signal is a flat line beside another's scale
     series = rrb.Vertical(
-        plot(
-            "selection: cosine score, keys (dots) and candidates (crosses)",
-            "score",
-            "keyframe",
-            "candidate",
-            "retracted",
-        ),
+        plot(signal.title, signal.entity, *(["price"] if signal.entity == "error" else []), *MARKS),
         plot("cluster", "cluster"),
         plot("motion energy, m/s", "motion_energy"),
-        rrb.Horizontal(
+        # the health row, in two so that every title and its unit can be read beside its plot
+        rrb.Grid(
             plot("latency, ms", "latency_ms"),
-            plot("candidate after its frame, ms", "candidate_ms"),
-            plot("retracts per key", "retracts_per_key"),
+            plot("candidate delay, ms", "candidate_ms"),
             plot("rate, frames/s", "frames_per_s"),
-            plot("PCA dims", "pca_dims"),
+            plot("retracts per key", "retracts_per_key"),
+            plot("PCA dimensions", "pca_dims"),
+            grid_columns=3,
             name="health",
         ),
+        row_shares=[3, 2, 2, 3],
         name="time series",
     )
     return rrb.Horizontal(
@@ -129,14 +131,20 @@ def _stream_layout(stream: str, height: float, fps: float):
     )
 
 
-def blueprint(streams: list[str], heights: dict[str, float] | None = None, rates: dict[str, float] | None = None):
+def blueprint(
+    streams: list[str],
+    heights: dict[str, float] | None = None,
+    rates: dict[str, float] | None = None,
+    signal: Signal = SIGNALS["error"],
+):
     """The layout: a tab per stream, each the same (:func:`_stream_layout`); the newest tab active.
     ``heights``: each performer's height in metres (default 1.7), to place the cameras; ``rates``:
-    each stream's frames per second (default 120)."""
+    each stream's frames per second (default 120); ``signal``: the live selector's, which the
+    selection plot shows (stream.view.selection.SIGNALS; the default selector's by default)."""
     import rerun.blueprint as rrb
 
     heights, rates = heights or {}, rates or {}
-    tabs = [_stream_layout(s, heights.get(s, 1.7), rates.get(s, 120.0)) for s in streams or ["mocap"]]
+    tabs = [_stream_layout(s, heights.get(s, 1.7), rates.get(s, 120.0), signal) for s in streams or ["mocap"]]
     return rrb.Blueprint(rrb.Tabs(*tabs, active_tab=len(tabs) - 1), collapse_panels=True)
 
 
@@ -197,6 +205,8 @@ def log_styles(rr, rec, stream: str, names: tuple[str, ...], colours: list) -> N
     rec.log(f"{stream}/pose_space/bounds", box, static=True)
     for name, colour in (
         ("score", (80, 160, 255)),
+        ("error", (80, 160, 255)),
+        ("price", (150, 150, 150)),
         ("motion_energy", (120, 220, 120)),
         ("pca_dims", (200, 200, 80)),
         ("latency_ms", (255, 120, 80)),

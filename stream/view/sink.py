@@ -36,7 +36,10 @@ Entity tree, per stream ``<s>``, in metres, +Y up, on timelines ``frame`` (seque
     <s>/pose_space/bounds        that box, static: the view frames it on any clip
     <s>/pose_space/trail         the current frame's recent path
     <s>/pose_space/centres       K-means centres, labelled by cluster id, on the same scale
-    <s>/series/score             the cosine score; <s>/series/keyframe the keys, in their cluster's colour;
+    <s>/series/error, price      the error selector's signal (stream.view.selection): each frame's
+                                 reconstruction error by the committed keys and the key price, cm
+    <s>/series/score             the thesis rule's: the cosine score
+    <s>/series/keyframe          the keys on the selection plot, in their cluster's colour;
                                  <s>/series/candidate each candidate as a cross where it was announced,
                                  <s>/series/retracted a grey cross over it when it is withdrawn
     <s>/series/cluster           the cluster lanes: each frame at its cluster id's height, in its colour
@@ -47,13 +50,12 @@ Entity tree, per stream ``<s>``, in metres, +Y up, on timelines ``frame`` (seque
 from __future__ import annotations
 
 import time
-from collections import deque
-from dataclasses import dataclass, field
-from typing import NamedTuple
 
 import numpy as np
 
+from stream.live.config import ProcessorConfig
 from stream.live.events import CandidateEvent, KeyframeEvent, LiveEvent, RetractEvent
+from stream.live.selector import ErrorParams
 from stream.view.figures import (
     GHOST,
     aged_colours,
@@ -82,6 +84,8 @@ from stream.view.layout import (
     segments,
     strip_figure,
 )
+from stream.view.selection import SIGNALS, KeyedError
+from stream.view.state import Frames, Key, Scores, StreamView, Timing
 
 __all__ = ["FLUSH_HZ", "RerunSink"]
 
@@ -90,77 +94,27 @@ FLUSH_HZ = 30.0  # buffered frames go out at most this often (every frame is log
 _CLUSTER_RGBA = np.array([(r << 24) | (g << 16) | (b << 8) | 255 for r, g, b in cluster_colours()], dtype=np.uint32)
 
 
-class _Frames(NamedTuple):
-    """A processed batch waiting to be sent: seq (n,), positions (n, J, 3), the first three PCA
-    coordinates (n, 3), clusters (n,), the PCA dimension in use."""
-
-    seq: np.ndarray
-    positions: np.ndarray
-    y3: np.ndarray
-    labels: np.ndarray
-    pca_dims: float
-
-
-class _Timing(NamedTuple):
-    seq: np.ndarray
-    latency_ms: np.ndarray
-    rate: np.ndarray  # frames per second of each frame's batch
-
-
-class _Scores(NamedTuple):
-    seq: np.ndarray
-    scores: np.ndarray
-
-
-class _Key(NamedTuple):
-    """A keyframe as the view keeps it: frame, time in s, cluster, pose (J, 3) in metres."""
-
-    seq: int
-    time: float
-    cluster: int
-    pose: np.ndarray
-
-
-@dataclass
-class _StreamView:
-    """One stream's state in the view: its rate, scale and bones, what waits to be sent, what is shown."""
-
-    fps: float
-    scale: float  # metres per file unit
-    pairs: np.ndarray  # (B, 2) bones
-    height: float | None = None  # metres, from the first frame
-    keys: int = 0
-    retracts: int = 0
-    pending: dict = field(default_factory=dict)  # candidate id -> _Key, announced and not yet settled
-    candidate_score: dict = field(default_factory=dict)  # candidate id -> the value its cross was drawn at
-    recent_keys: deque = field(default_factory=lambda: deque(maxlen=max(GHOSTS, STRIP)))
-    recent_y: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
-    recent_label: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=int))
-    path: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
-    box: tuple | None = None  # the pose space's current centre and half-sizes (figures.pose_frame)
-    centres: np.ndarray | None = None  # (k, 3) the latest K-means centres, unscaled
-    last_pos: np.ndarray | None = None
-    frames: list[_Frames] = field(default_factory=list)
-    buffered: int = 0  # frames in ``frames``
-    timing: list[_Timing] = field(default_factory=list)
-    scores: list[_Scores] = field(default_factory=list)
-    flushed: float = 0.0
-
-
 class RerunSink:
-    """Logs streams to ``recording`` (a ``rerun.RecordingStream``; never the global one)."""
+    """Logs streams to ``recording`` (a ``rerun.RecordingStream``; never the global one). ``config``: the
+    monitor's processor configuration, whose selector's signal the selection plot shows (default: the
+    default selector's)."""
 
-    def __init__(self, recording) -> None:
+    def __init__(self, recording, config: ProcessorConfig | None = None) -> None:
         import rerun as rr
 
         self.rr = rr
         self.rec = recording
-        self.streams: dict[str, _StreamView] = {}
+        self.streams: dict[str, StreamView] = {}
         self.colours = cluster_colours()
+        config = config or ProcessorConfig()
+        self.signal = SIGNALS[config.selector]
+        params = config.selector_params
+        self.key_error = params.key_error if isinstance(params, ErrorParams) else None
 
     def send_blueprint(self) -> None:
         heights = {s: v.height for s, v in self.streams.items() if v.height is not None}
-        self.rec.send_blueprint(blueprint(list(heights), heights, {s: self.streams[s].fps for s in heights}))
+        rates = {s: self.streams[s].fps for s in heights}
+        self.rec.send_blueprint(blueprint(list(heights), heights, rates, self.signal))
 
     def skeleton(self, stream: str, skeleton, fps: float, metres_per_unit: float) -> None:
         log_styles(self.rr, self.rec, stream, skeleton.names, self.colours)
@@ -168,8 +122,9 @@ class RerunSink:
         if stream in self.streams:  # a new instance or skeleton: same tab
             self._flush(stream)
             height = self.streams[stream].height
-        self.streams[stream] = _StreamView(
-            fps=fps, scale=metres_per_unit, pairs=bone_pairs(skeleton.parents), height=height
+        errors = KeyedError(np.flatnonzero(~skeleton.end_site)) if self.key_error is not None else None
+        self.streams[stream] = StreamView(
+            fps=fps, scale=metres_per_unit, pairs=bone_pairs(skeleton.parents), height=height, errors=errors
         )
 
     def frames(
@@ -181,18 +136,26 @@ class RerunSink:
         y3 = np.zeros((len(seq), 3))
         y3[:, : min(3, y.shape[1])] = y[:, :3]
         st.frames.append(
-            _Frames(np.array(seq), np.array(positions, dtype=np.float32), y3, np.array(labels), float(pca_dims))
+            Frames(np.array(seq), np.array(positions, dtype=np.float32), y3, np.array(labels), float(pca_dims))
         )
         st.buffered += len(seq)
+        if st.errors is not None:
+            self._errors(st, *st.errors.frames(seq, positions))
         self._maybe_flush(stream)
+
+    def _errors(self, st: StreamView, seq: np.ndarray, error: np.ndarray) -> None:
+        """Reconstruction errors (file units) of frames the keys now rebuild, buffered as the signal in cm."""
+        if len(seq):
+            st.scores.append(Scores(seq, error * (100.0 * st.scale)))
 
     def timing(self, stream: str, seq: np.ndarray, latency_ms: np.ndarray, rate: float) -> None:
         """Processing latency per frame, and the frames per second the batch was processed at."""
-        self.streams[stream].timing.append(_Timing(np.array(seq), np.array(latency_ms), np.full(len(seq), rate)))
+        self.streams[stream].timing.append(Timing(np.array(seq), np.array(latency_ms), np.full(len(seq), rate)))
 
     def scores(self, stream: str, seq: np.ndarray, scores: np.ndarray) -> None:
-        """Cosine scores, known one frame after their frame."""
-        self.streams[stream].scores.append(_Scores(np.array(seq), np.array(scores)))
+        """Cosine scores, known one frame after their frame: the signal unless the selector has its own."""
+        if self.signal.entity == "score":
+            self.streams[stream].scores.append(Scores(np.array(seq), np.array(scores)))
 
     def _maybe_flush(self, stream: str) -> None:
         now = time.perf_counter()
@@ -223,7 +186,7 @@ class RerunSink:
         if st.scores:
             self._flush_scores(stream, st)
 
-    def _flush_frames(self, stream: str, st: _StreamView) -> None:
+    def _flush_frames(self, stream: str, st: StreamView) -> None:
         """The buffered frames: the performer and its bones in columns, the series they feed, then
         the snapshots (pose space, the floor path); the stream's tab at its first frames."""
         fps = st.fps
@@ -251,7 +214,7 @@ class RerunSink:
             self.send_blueprint()
 
     def _send_performer(
-        self, stream: str, st: _StreamView, times: list, positions: np.ndarray, ground: np.ndarray
+        self, stream: str, st: StreamView, times: list, positions: np.ndarray, ground: np.ndarray
     ) -> None:
         """Frames (n, J, 3) in metres: the ground point's transform, the joints and the bones relative to it."""
         rr, rec = self.rr, self.rec
@@ -275,7 +238,7 @@ class RerunSink:
         )
 
     def _send_frame_series(
-        self, stream: str, st: _StreamView, times: list, positions: np.ndarray, labels: np.ndarray, dims: np.ndarray
+        self, stream: str, st: StreamView, times: list, positions: np.ndarray, labels: np.ndarray, dims: np.ndarray
     ) -> None:
         """The per-frame series: motion energy, the PCA dimension, the cluster lanes."""
         rr, rec = self.rr, self.rec
@@ -296,7 +259,7 @@ class RerunSink:
             ],
         )
 
-    def _flush_timing(self, stream: str, st: _StreamView) -> None:
+    def _flush_timing(self, stream: str, st: StreamView) -> None:
         rr, rec = self.rr, self.rec
         seq = np.concatenate([b.seq for b in st.timing])
         latency = np.concatenate([b.latency_ms for b in st.timing])
@@ -312,19 +275,22 @@ class RerunSink:
                 columns=rr.Scalars.columns(scalars=rate[ok]),
             )
 
-    def _flush_scores(self, stream: str, st: _StreamView) -> None:
+    def _flush_scores(self, stream: str, st: StreamView) -> None:
         seq = np.concatenate([b.seq for b in st.scores])
         scores = np.concatenate([b.scores for b in st.scores])
         st.scores.clear()
         ok = ~np.isnan(scores)
         if ok.any():
-            self.rec.send_columns(
-                f"{stream}/series/score",
-                indexes=self._columns(seq[ok], st.fps),
-                columns=self.rr.Scalars.columns(scalars=scores[ok]),
-            )
+            indexes = self._columns(seq[ok], st.fps)
+            columns = self.rr.Scalars.columns(scalars=scores[ok])
+            self.rec.send_columns(f"{stream}/series/{self.signal.entity}", indexes=indexes, columns=columns)
+            if self.key_error is not None and st.height is not None:  # the price: a second at this error
+                price = np.full(int(ok.sum()), 100.0 * self.key_error * st.height)
+                self.rec.send_columns(
+                    f"{stream}/series/price", indexes=indexes, columns=self.rr.Scalars.columns(scalars=price)
+                )
 
-    def _send_pose_space(self, stream: str, st: _StreamView) -> None:
+    def _send_pose_space(self, stream: str, st: StreamView) -> None:
         """The recent frames, their trail and the centres, divided by the current spread."""
         rr, rec = self.rr, self.rec
         st.box = pose_frame(st.recent_y, st.box)
@@ -365,7 +331,9 @@ class RerunSink:
             if e.candidate is not None and st.pending.pop(e.candidate, None) is not None:
                 st.candidate_score.pop(e.candidate, None)
                 self._candidates(e.stream, st)
-            st.recent_keys.append(_Key(int(e.seq), float(e.time), int(e.cluster), np.asarray(e.pose) * st.scale))
+            if st.errors is not None:
+                self._errors(st, *st.errors.key(e.seq, np.asarray(e.pose)))
+            st.recent_keys.append(Key(int(e.seq), float(e.time), int(e.cluster), np.asarray(e.pose) * st.scale))
             st.keys += 1
             self._ghosts(e.stream, st)
             self._strip(e.stream, st)
@@ -379,17 +347,17 @@ class RerunSink:
             )
             rec.log(
                 f"{e.stream}/series/keyframe",
-                rr.Scalars(0.0 if e.score is None else e.score),
+                rr.Scalars(self._mark(e.score)),
                 rr.SeriesPoints(colors=[cluster_colour(e.cluster)]),
             )
             rec.log(f"{e.stream}/series/retracts_per_key", rr.Scalars(st.retracts / st.keys))
 
-    def _candidate(self, e: CandidateEvent | RetractEvent, st: _StreamView) -> None:
-        """A candidate appears (a faint ghost, a cross on the score plot) or is withdrawn."""
+    def _candidate(self, e: CandidateEvent | RetractEvent, st: StreamView) -> None:
+        """A candidate appears (a faint ghost, a cross on the selection plot) or is withdrawn."""
         rr, rec = self.rr, self.rec
         if isinstance(e, CandidateEvent):
-            value = 0.0 if e.score is None else e.score
-            st.pending[e.id] = _Key(int(e.seq), float(e.time), int(e.cluster), np.asarray(e.pose) * st.scale)
+            value = self._mark(e.score)
+            st.pending[e.id] = Key(int(e.seq), float(e.time), int(e.cluster), np.asarray(e.pose) * st.scale)
             st.candidate_score[e.id] = value
             rec.log(
                 f"{e.stream}/series/candidate", rr.Scalars(value), rr.SeriesPoints(colors=[cluster_colour(e.cluster)])
@@ -401,7 +369,11 @@ class RerunSink:
             rec.log(f"{e.stream}/series/retracted", rr.Scalars(st.candidate_score.pop(e.id, 0.0)))
         self._candidates(e.stream, st)
 
-    def _candidates(self, stream: str, st: _StreamView) -> None:
+    def _mark(self, score: float | None) -> float:
+        """Where a key or candidate sits on the selection plot: at its cosine score, or at no error."""
+        return 0.0 if score is None or self.signal.entity == "error" else score
+
+    def _candidates(self, stream: str, st: StreamView) -> None:
         """The pending candidates, faint: one entity re-logged at every change."""
         if not st.pending:
             self.rec.log(f"{stream}/candidates", self.rr.Clear(recursive=False))
@@ -418,7 +390,7 @@ class RerunSink:
             ),
         )
 
-    def _ghosts(self, stream: str, st: _StreamView) -> None:
+    def _ghosts(self, stream: str, st: StreamView) -> None:
         """The last GHOSTS keys where they happened, newest first: the current one in its cluster's
         colour, older ones grey and fading; one entity re-logged at each key, so the view never piles up."""
         recent = list(st.recent_keys)[-GHOSTS:][::-1]
@@ -434,7 +406,7 @@ class RerunSink:
             ),
         )
 
-    def _strip(self, stream: str, st: _StreamView) -> None:
+    def _strip(self, stream: str, st: StreamView) -> None:
         """The film strip: the last STRIP key poses side by side, oldest first, each in its cluster's
         colour and labelled with its time and cluster (one entity for the bones, one for the labels)."""
         rr = self.rr

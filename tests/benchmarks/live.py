@@ -86,7 +86,7 @@ class Monitoring:
             from stream.view.viewer import open_recording
 
             self.rec, _ = open_recording("save", rrd)
-            self.sink = BackgroundSink(RerunSink(self.rec))
+            self.sink = BackgroundSink(RerunSink(self.rec, config()))
         vmc = source == "vmc"
         self.lsl = f"kfm-bench-{os.getpid()}-{time.monotonic_ns()}" if source == "lsl" else None
         if vmc:
