@@ -51,7 +51,7 @@ class BrowserError(RuntimeError):
 class Chromium:
     """One headless Chromium, its profile in a temporary folder, ended on exit."""
 
-    def __init__(self, width: int = 1280, height: int = 800):
+    def __init__(self, width: int = 1600, height: int = 900):
         if CHROMIUM is None:
             raise BrowserError("no chromium here (Debian: apt-get install chromium)")
         self.width, self.height = width, height

@@ -395,7 +395,7 @@ def main(out: Path) -> None:
                 int(re.search(r"(\d+) keyframes", said).group(1)),
             )
             _, shot, _ = web_viewer_shot(url, folder, frames, keys)
-        save_small(shot, out / "web_viewer.png", width=1280)
+        save_small(shot, out / "web_viewer.png")
         print(f"{out / 'web_viewer.png'}: the web viewer in Chromium, performer view ink {performer_ink(shot):.3f}")
 
 

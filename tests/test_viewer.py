@@ -131,7 +131,7 @@ def test_demo_recording_holds_what_the_monitor_saw(demo):
     for n, s in enumerate(seqs):
         shown = seqs[max(0, n - STRIP + 1) : n + 1]
         labels = by_frame(data["/demo/strip/labels"], "Points3D:labels")[s]
-        assert labels == [f"{keys[k][0]:.2f} s · cluster {keys[k][1]}" for k in shown]
+        assert labels == [f"{keys[k][0]:.2f} s · {keys[k][1]}" for k in shown]
         xs = [x for x, _, _ in by_frame(data["/demo/strip/labels"], "Points3D:positions")[s]]
         assert np.all(np.diff(xs) > 0) and len(
             by_frame(data["/demo/strip/bones"], "LineStrips3D:strips")[s]

@@ -81,7 +81,7 @@ def log_comparison(
     for name, keys in sets.items():
         colour = COLOURS[name]
         strip = strip_layout(metres[keys.indices], SPACING * h)
-        labels = [f"{f / motion.fps:.2f} s · cluster {c}" for f, c in zip(keys.indices, keys.clusters, strict=True)]
+        labels = [f"{f / motion.fps:.2f} s · {c}" for f, c in zip(keys.indices, keys.clusters, strict=True)]
         figure, names = strip_figure(rr, strip, pairs, [colour] * len(strip), labels, h)
         rec.log(f"{name}/strip/bones", figure, static=True)
         rec.log(f"{name}/strip/labels", names, static=True)

@@ -100,7 +100,7 @@ def _stream_layout(stream: str, height: float, fps: float, signal: Signal):
         # the health row, in two so that every title and its unit can be read beside its plot
         rrb.Grid(
             plot("latency, ms", "latency_ms"),
-            plot("candidate delay, ms", "candidate_ms"),
+            plot("candidates, ms", "candidate_ms"),
             plot("rate, frames/s", "frames_per_s"),
             plot("retracts per key", "retracts_per_key"),
             plot("PCA dimensions", "pca_dims"),
@@ -210,7 +210,7 @@ def log_styles(rr, rec, stream: str, names: tuple[str, ...], colours: list) -> N
         ("motion_energy", (120, 220, 120)),
         ("pca_dims", (200, 200, 80)),
         ("latency_ms", (255, 120, 80)),
-        ("frames_per_s", (160, 160, 160)),
+        ("frames_per_s", (200, 200, 200)),
         ("candidate_ms", (255, 190, 90)),
         ("retracts_per_key", (200, 120, 200)),
     ):

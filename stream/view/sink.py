@@ -414,7 +414,7 @@ class RerunSink:
         height = st.height or 1.7
         poses = strip_layout(np.stack([k.pose for k in keys]), STRIP_SPACING * height)
         colours = [cluster_colour(k.cluster) for k in keys]
-        labels = [f"{k.time:.2f} s · cluster {k.cluster}" for k in keys]
+        labels = [f"{k.time:.2f} s · {k.cluster}" for k in keys]  # short: the strip is narrow in a browser
         figure, names = strip_figure(rr, poses, st.pairs, colours, labels, height)
         self.rec.log(f"{stream}/strip/bones", figure)
         self.rec.log(f"{stream}/strip/labels", names)
