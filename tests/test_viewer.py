@@ -427,6 +427,48 @@ def test_the_view_geometry_bones_strip_ground_and_fading():
 
 
 @pytest.mark.slow
+def test_the_monitor_serves_until_ctrl_c():
+    import signal
+    import urllib.request
+
+    grpc_port, web_port, mocap_port = free_ports(3)
+    mon = subprocess.Popen(
+        [KFM, "monitor", "--zmq", f"tcp://127.0.0.1:{mocap_port}", "--events", "", "--stats-every", "0"]
+        + ["--rerun", "serve", f"{grpc_port}:{web_port}"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+        text=True,
+        env=no_display(),
+    )
+    try:
+        said = ""
+        while "listening on" not in said:  # the URL comes first, then the sources it listens on
+            line = mon.stderr.readline()
+            assert line, f"the monitor ended: {said[-500:]}"
+            said += line
+        assert f"web viewer at http://127.0.0.1:{web_port}/?url=rerun%2Bhttp://127.0.0.1:{grpc_port}/proxy" in said
+        r = subprocess.run(
+            [KFM, "replay", str(ROOT / "replay" / "data" / "cmu_16_15_mb75.bvh")]
+            + ["--zmq", f"tcp://127.0.0.1:{mocap_port}", "--speed", "0"],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert r.returncode == 0, r.stderr
+        with urllib.request.urlopen(f"http://127.0.0.1:{web_port}/", timeout=30) as page:
+            assert page.status == 200  # the stream has ended; the monitor, and its server, go on
+        assert mon.poll() is None
+        mon.send_signal(signal.SIGINT)
+        assert mon.wait(30) == 0
+    finally:
+        if mon.poll() is None:
+            mon.kill()
+        mon.stderr.close()
+    left = subprocess.run(["pgrep", "-f", f"--port {grpc_port}"], capture_output=True, text=True)
+    assert left.stdout.strip() == ""  # the viewer server ended with the monitor
+
+
+@pytest.mark.slow
 def test_the_demo_keeps_serving_its_recording_until_ctrl_c():
     import signal
     import urllib.request
