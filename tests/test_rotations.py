@@ -216,3 +216,57 @@ def test_the_khronos_validator_passes_a_takes_gltf(tmp_path):
     )
     (report,) = [json.loads(line) for line in r.stdout.splitlines()]
     assert report["numErrors"] == 0 and report["numWarnings"] == 0, report
+
+
+def _events(motion, rotations: bool) -> list:
+    events: list = []
+    serving = ServingThread(
+        ProcessorConfig(candidates=True),
+        [ZmqConfig("tcp://127.0.0.1:0")],
+        loop=LoopConfig(until_end=True, stats_every=0),
+        also=events.extend,
+    )
+    bound = serving.start(TIMEOUT)
+    sender = ZmqSender(bound["zmq"], block=True)
+    assert sender.wait_for_subscriber(TIMEOUT)
+    Replayer(motion, sender, stream="take", speed=0, rotations=rotations).run()
+    sender.close()
+    assert serving.join(TIMEOUT), "the monitor did not see the end"
+    serving.stop()
+    return events
+
+
+def test_key_and_candidate_events_carry_the_key_frames_rotations_when_the_stream_does():
+    from stream.live.events import CandidateEvent, KeyframeEvent
+
+    m = load_motion(DEMO_CLIP)
+    with_q, without = _events(m, rotations=True), _events(m, rotations=False)
+    posed = [e for e in with_q if isinstance(e, (KeyframeEvent, CandidateEvent))]
+    assert sum(isinstance(e, KeyframeEvent) for e in posed) >= 5 and any(isinstance(e, CandidateEvent) for e in posed)
+    for e in posed:  # the source's local rotations at the key frame, as sent (float32), to 6 decimals
+        np.testing.assert_allclose(np.array(e.pose_rotations), m.rotations[e.seq], atol=1.5e-6)
+        doc = e.to_json()
+        assert list(doc)[-1] == "pose_rotations" and len(doc["pose_rotations"]) == m.skeleton.n_joints
+    key = next(e for e in posed if isinstance(e, KeyframeEvent))
+    assert KeyframeEvent.from_json(key.to_json()) == key  # read back by a subscriber
+    # without rotations the events are as before: no such key, and the same keys otherwise
+    assert all("pose_rotations" not in e.to_json() for e in without)
+    skip = ("latency_ms", "instance", "pose_rotations")  # each replay is its own instance
+    strip = lambda es: [{k: v for k, v in e.to_json().items() if k not in skip} for e in es]  # noqa: E731
+    assert strip(with_q) == strip(without)
+
+
+def test_a_keyframe_events_rotations_are_checked_when_read():
+    from stream.live.events import KeyframeEvent
+
+    doc = {
+        "stream": "s", "instance": 0, "seq": 3, "time": 0.025, "cluster": 1, "score": None, "segment_start": 0,
+        "segment_end": 3, "latency_frames": 2, "latency_ms": 1.0, "pose": [[0, 1, 2], [3, 4, 5]],
+    }  # fmt: skip
+    assert KeyframeEvent.from_json(doc).pose_rotations is None
+    good = KeyframeEvent.from_json(doc | {"pose_rotations": [[0, 0, 0, 1], [0.6, 0, 0, 0.8]]})
+    assert good.pose_rotations == ((0.0, 0.0, 0.0, 1.0), (0.6, 0.0, 0.0, 0.8))
+    assert good.to_json()["pose_rotations"] == [[0.0, 0.0, 0.0, 1.0], [0.6, 0.0, 0.0, 0.8]]
+    for bad in ([[0, 0, 0, 1]], [[0, 0, 1], [0, 0, 1]], [[0, 0, 0, "1"], [0, 0, 0, 1]], "q"):
+        with pytest.raises(ValueError, match="pose_rotations must be a list of \\[x, y, z, w\\] rows, one per joint"):
+            KeyframeEvent.from_json(doc | {"pose_rotations": bad})

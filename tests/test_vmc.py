@@ -282,8 +282,9 @@ def _monitor_vmc(**cfg) -> tuple[ServingThread, list]:
 
 def _strip(events) -> list[dict]:
     """What must be equal: every field but the stream's name and instance, the pose (float32) and
-    the score (a cosine of float32 differences), which are compared to their precision."""
-    skip = ("latency_ms", "stream", "instance", "pose", "score")
+    the score (a cosine of float32 differences), which are compared to their precision, and the key's
+    rotations, which only the live stream carries."""
+    skip = ("latency_ms", "stream", "instance", "pose", "score", "pose_rotations")
     return [{k: v for k, v in e.to_json().items() if k not in skip} for e in events]
 
 
@@ -305,6 +306,10 @@ def test_replay_to_monitor_over_vmc_gives_the_keyframes_of_the_same_humanoid_cli
     direct = KeyframeProcessor(skeleton, 120.0, "walk")
     expected = direct.learn_many(positions.astype(np.float32)) + direct.flush()
     assert len(expected) >= 5 and _strip(events) == _strip(expected)  # the same keys, clusters, segments
+    # VMC carries the bones' rotations, and so do the key events: one unit quaternion per joint
+    for e in events:
+        q = np.array(e.pose_rotations)
+        assert q.shape == (len(bones), 4) and np.allclose(np.linalg.norm(q, axis=1), 1.0, atol=1e-5)
     score = lambda es: np.array([np.nan if e.score is None else e.score for e in es])  # noqa: E731
     # the score is a cosine between differences of frames 1/120 s apart, which float32 rounding of the
     # local transforms moves a little (measured: at most 0.005 on this clip)

@@ -14,7 +14,11 @@ frames it stands for (sequence numbers); ``latency_frames`` frames from the keyf
 the arrival of the frame that decided it; ``latency_ms`` wall time from the keyframe's arrival to
 the event; ``pose`` the key pose, (J, 3) world positions in file units, rounded to 0.1 mm-ish
 (4 decimals); ``candidate`` the id of the :class:`CandidateEvent` it confirms (None when
-candidates are off) and ``moved`` how far the key moved since that candidate (frames).
+candidates are off) and ``moved`` how far the key moved since that candidate (frames). When the
+stream's frames carry rotations (its skeleton says ``rotations: "local-xyzw"``), a last key
+``pose_rotations`` holds the key frame's local joint rotations, (J, 4) unit quaternions (x, y, z, w)
+as they arrived, rounded to 6 decimals; streams without rotations leave it out, so their events are
+as before.
 
 A :class:`CandidateEvent` announces a provisional key and a :class:`RetractEvent` withdraws one
 (``candidate.<stream>``, a ``type`` key first): see :mod:`stream.live.candidates`.
@@ -54,13 +58,13 @@ class KeyframeEvent:
     pose: tuple[tuple[float, ...], ...]
     candidate: int | None = None
     moved: int = 0
+    pose_rotations: tuple[tuple[float, ...], ...] | None = None
     arrival: float = field(default=math.nan, compare=False)
 
     def to_json(self) -> dict:
-        """The wire object (a dict in the schema's key order; ``pose`` as lists)."""
-        doc = {f.name: getattr(self, f.name) for f in fields(self) if f.name != "arrival"}
-        doc["pose"] = [list(row) for row in self.pose]
-        return doc
+        """The wire object (a dict in the schema's key order; ``pose`` as lists; ``pose_rotations``
+        only when the stream carries rotations)."""
+        return _wire(self, {})
 
     @classmethod
     def from_json(cls, doc: dict) -> KeyframeEvent:
@@ -69,8 +73,8 @@ class KeyframeEvent:
             raise ValueError("a keyframe event is a JSON object")
         values = {}
         for f in fields(cls):
-            if f.name in ("arrival", "candidate", "moved") and f.name not in doc:
-                continue  # not in version 1
+            if f.name in ("arrival", "candidate", "moved", "pose_rotations") and f.name not in doc:
+                continue  # not in version 1, or (pose_rotations) a stream without rotations
             if f.name not in doc:
                 raise ValueError(f"keyframe event without {f.name!r}")
             values[f.name] = doc[f.name]
@@ -92,7 +96,32 @@ class KeyframeEvent:
         ):
             raise ValueError("keyframe event: pose must be a list of [x, y, z] rows")
         values["pose"] = tuple(tuple(float(v) for v in row) for row in pose)
+        q = values.get("pose_rotations")
+        if q is not None:
+            if (
+                not isinstance(q, list)
+                or len(q) != len(pose)
+                or not all(isinstance(row, list) and len(row) == 4 and all(_number(v) for v in row) for row in q)
+            ):
+                raise ValueError("keyframe event: pose_rotations must be a list of [x, y, z, w] rows, one per joint")
+            values["pose_rotations"] = tuple(tuple(float(v) for v in row) for row in q)
         return cls(**values)
+
+
+def _number(v) -> bool:
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _wire(event, doc: dict) -> dict:
+    """``doc`` followed by the event's fields in order, ``pose`` and ``pose_rotations`` as lists, the
+    latter left out when None (a stream without rotations), ``arrival`` never (not on the wire)."""
+    doc.update({f.name: getattr(event, f.name) for f in fields(event) if f.name != "arrival"})
+    doc["pose"] = [list(row) for row in event.pose]
+    if event.pose_rotations is None:
+        del doc["pose_rotations"]
+    else:
+        doc["pose_rotations"] = [list(row) for row in event.pose_rotations]
+    return doc
 
 
 @dataclass(frozen=True, slots=True)
@@ -114,14 +143,13 @@ class CandidateEvent:
     latency_frames: int
     latency_ms: float
     pose: tuple[tuple[float, ...], ...]
+    pose_rotations: tuple[tuple[float, ...], ...] | None = None
     arrival: float = field(default=math.nan, compare=False)
 
     def to_json(self) -> dict:
-        """The wire object: ``type: "candidate"`` then the fields in order (``pose`` as lists)."""
-        doc: dict = {"type": "candidate"}
-        doc.update({f.name: getattr(self, f.name) for f in fields(self) if f.name != "arrival"})
-        doc["pose"] = [list(row) for row in self.pose]
-        return doc
+        """The wire object: ``type: "candidate"`` then the fields in order (``pose`` as lists;
+        ``pose_rotations`` only when the stream carries rotations)."""
+        return _wire(self, {"type": "candidate"})
 
 
 @dataclass(frozen=True, slots=True)

@@ -254,6 +254,7 @@ class Monitor:
                 max_bytes=min(MAX_PROCESSOR_BYTES, MEMORY_BUDGET - used),
                 clock=self.clock,
                 fitter=self.fitter,
+                rotations=msg.rotations,
             )
         except ValueError as e:
             self.counts.refused += 1
@@ -359,7 +360,7 @@ class Monitor:
             positions, seq, arrival, rotations = b.arrays()
             for tap in self.taps:
                 tap.frames(name, seq, positions, rotations)
-            events = self._guarded(s, lambda: s.processor.learn_many(positions, seq, arrival))
+            events = self._guarded(s, lambda: s.processor.learn_many(positions, seq, arrival, rotations))
             if events is None:
                 continue
             done = self.clock()

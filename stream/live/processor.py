@@ -100,6 +100,8 @@ class KeyframeProcessor:
 
     ``clock()`` gives seconds (default :func:`time.perf_counter`): the arrival
     time of frames given none, and the end of an event's ``latency_ms``.
+    ``rotations``: the stream's frames carry local rotations, which ``learn_many``
+    takes and the key and candidate events carry (``pose_rotations``).
     """
 
     def __init__(
@@ -112,6 +114,7 @@ class KeyframeProcessor:
         max_bytes: int = MAX_PROCESSOR_BYTES,
         clock: Callable[[], float] = time.perf_counter,
         fitter: Fitter | None = None,
+        rotations: bool = False,
     ) -> None:
         self.config = c = config or ProcessorConfig()
         self.skeleton = skeleton
@@ -126,7 +129,7 @@ class KeyframeProcessor:
         ring_size = self.latency_frames + lookback + self.refit_every + self.warmup + RING_SLACK
         batch = max(self.warmup, self.refit_every)
         # the two buffers that grow with rate and joints: the rows since the last refit, the ring of frames
-        self.memory_bytes = 8 * d * batch + FrameRing.bytes_for(ring_size, skeleton.n_joints)
+        self.memory_bytes = 8 * d * batch + FrameRing.bytes_for(ring_size, skeleton.n_joints, rotations)
         if d == 0:
             raise ValueError(f"its {skeleton.n_joints} joints give no LRI features (too few joints)")
         if self.memory_bytes > max_bytes:
@@ -154,7 +157,7 @@ class KeyframeProcessor:
         self._tail_x = np.zeros((0, d))
         self._tail_seq = np.zeros(0, dtype=np.int64)
         self._tail_label = np.zeros(0, dtype=np.intp)
-        self.ring = FrameRing(ring_size, skeleton.n_joints)
+        self.ring = FrameRing(ring_size, skeleton.n_joints, rotations)
         self.last_seq = -1
         self.frames = 0
         self.events = 0
@@ -186,10 +189,11 @@ class KeyframeProcessor:
             np.asarray(positions)[None], None if seq is None else [seq], None if arrival is None else [arrival]
         )
 
-    def learn_many(self, positions: NDArray, seq=None, arrival=None) -> list[LiveEvent]:
+    def learn_many(self, positions: NDArray, seq=None, arrival=None, rotations=None) -> list[LiveEvent]:
         """Frames (n, J, 3) in increasing ``seq`` order (default: consecutive after the
-        last); ``arrival`` (n,) clock seconds, default now. Returns events, in the order
-        they were decided."""
+        last); ``arrival`` (n,) clock seconds, default now; ``rotations`` (n, J, 4) local
+        unit quaternions, kept for the events by a processor made with ``rotations=True``.
+        Returns events, in the order they were decided."""
         positions = np.asarray(positions, dtype=np.float32)
         n = len(positions)
         if n == 0:
@@ -216,7 +220,7 @@ class KeyframeProcessor:
             if self._next is not None:
                 j = min(j, i + self._next[1])
             # chunks are short enough that the ring keeps pending keyframes
-            self.ring.put(seq[i:j], positions[i:j], arrival[i:j])
+            self.ring.put(seq[i:j], positions[i:j], arrival[i:j], None if rotations is None else rotations[i:j])
             x = self.lri(positions[i:j].astype(np.float64))  # chunk by chunk: small arrays stay in cache
             self._fit_rows[self._fit_n : self._fit_n + (j - i)] = x
             self._fit_n += j - i
@@ -373,6 +377,7 @@ class KeyframeProcessor:
                     pose=self._pose(slot),
                     candidate=d.candidate,
                     moved=int(d.moved),
+                    pose_rotations=self._pose_rotations(slot),
                     arrival=arrival,
                 )
             )
@@ -407,8 +412,14 @@ class KeyframeProcessor:
             latency_frames,
             latency_ms,
             self._pose(slot),
+            self._pose_rotations(slot),
             arrival,
         )
 
     def _pose(self, slot: int) -> tuple[tuple[float, ...], ...]:
         return tuple(map(tuple, self.ring.positions[slot].astype(float).round(4).tolist()))
+
+    def _pose_rotations(self, slot: int) -> tuple[tuple[float, ...], ...] | None:
+        """The frame's local rotations (J, 4), rounded to 6 decimals; None when the stream has none."""
+        q = self.ring.rotations
+        return None if q is None else tuple(map(tuple, q[slot].astype(float).round(6).tolist()))

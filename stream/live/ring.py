@@ -12,31 +12,37 @@ class FrameRing:
     """The last ``size`` frames: frame ``seq`` lives in slot ``seq % size``.
 
     ``positions`` (size, J, 3) float32 in file units as they arrived;
-    ``arrival`` (size,) clock seconds; ``seq`` (size,) the frame in each slot
-    (-1: none yet); ``label`` (size,) its cluster and ``score`` (size,) its
-    cosine turn, once known (-1 and NaN: not yet).
+    ``rotations`` (size, J, 4) float32 local unit quaternions (x, y, z, w) when
+    the stream carries them (``rotations=True``), else None; ``arrival`` (size,)
+    clock seconds; ``seq`` (size,) the frame in each slot (-1: none yet);
+    ``label`` (size,) its cluster and ``score`` (size,) its cosine turn, once
+    known (-1 and NaN: not yet).
     """
 
-    def __init__(self, size: int, n_joints: int) -> None:
+    def __init__(self, size: int, n_joints: int, rotations: bool = False) -> None:
         self.size = size
         self.positions = np.zeros((size, n_joints, 3), dtype=np.float32)
+        self.rotations = np.zeros((size, n_joints, 4), dtype=np.float32) if rotations else None
         self.arrival = np.zeros(size)
         self.seq = np.full(size, -1, dtype=np.int64)
         self.label = np.full(size, -1, dtype=np.intp)
         self.score = np.full(size, np.nan)
 
     @staticmethod
-    def bytes_for(size: int, n_joints: int) -> int:
-        """What a ring of ``size`` frames of ``n_joints`` holds in its position buffer."""
-        return 12 * n_joints * size
+    def bytes_for(size: int, n_joints: int, rotations: bool = False) -> int:
+        """What a ring of ``size`` frames of ``n_joints`` holds in its position (and rotation) buffers."""
+        return (28 if rotations else 12) * n_joints * size
 
     def slots(self, seq: NDArray) -> NDArray:
         return seq % self.size
 
-    def put(self, seq: NDArray, positions: NDArray, arrival: NDArray) -> None:
-        """Frames (n,) with positions (n, J, 3) and arrival times (n,)."""
+    def put(self, seq: NDArray, positions: NDArray, arrival: NDArray, rotations: NDArray | None = None) -> None:
+        """Frames (n,) with positions (n, J, 3), arrival times (n,) and, in a ring that keeps them,
+        rotations (n, J, 4)."""
         slot = seq % self.size
         self.positions[slot] = positions
+        if self.rotations is not None and rotations is not None:
+            self.rotations[slot] = rotations
         self.arrival[slot] = arrival
         self.seq[slot] = seq
         self.label[slot], self.score[slot] = -1, np.nan
@@ -51,4 +57,5 @@ class FrameRing:
 
     @property
     def nbytes(self) -> int:
-        return sum(a.nbytes for a in (self.positions, self.arrival, self.seq, self.label, self.score))
+        arrays = (self.positions, self.rotations, self.arrival, self.seq, self.label, self.score)
+        return sum(a.nbytes for a in arrays if a is not None)
