@@ -270,3 +270,68 @@ def test_a_keyframe_events_rotations_are_checked_when_read():
     for bad in ([[0, 0, 0, 1]], [[0, 0, 1], [0, 0, 1]], [[0, 0, 0, "1"], [0, 0, 0, 1]], "q"):
         with pytest.raises(ValueError, match="pose_rotations must be a list of \\[x, y, z, w\\] rows, one per joint"):
             KeyframeEvent.from_json(doc | {"pose_rotations": bad})
+
+
+def test_osc_frames_with_rotations_golden_bytes_and_counts():
+    from replay.wire import SkeletonAssembler, osc
+
+    dgram = wire.frame_osc("walk", 7, 12, 120.0, 99, POS, ROT)
+    # the last argument: a blob of 32 bytes (big-endian size, as OSC has it), the float32 rotations
+    assert b",sifbiib\0" in dgram and dgram.endswith(
+        struct.pack(">i", 32) + struct.pack("<8f", 0, 0, 0, 1, 0.6, 0, 0, 0.8)
+    )
+    msg = wire.decode_osc(dgram, SkeletonAssembler())
+    np.testing.assert_array_equal(msg.rotations, ROT.astype(np.float32))
+    assert wire.decode_osc(wire.frame_osc("walk", 7, 12, 120.0, 99, POS), SkeletonAssembler()).rotations is None
+    # a batch of small frames: one /mocap/frames with the rotations' blob after the count
+    dgrams = wire.frames_osc("walk", 7, 12, 120.0, 99, np.stack([POS] * 5), np.stack([ROT] * 5))
+    assert len(dgrams) == 1 and b",sifbiiib\0" in dgrams[0] and osc.frames_in(dgrams[0]) == 5
+    batch = wire.decode_osc(dgrams[0], SkeletonAssembler())
+    assert isinstance(batch, FramesMessage) and batch.rotations.shape == (5, 2, 4) and batch.seq == 12
+    # 31 joints with rotations: one frame per datagram, each within the safe size
+    m = load_motion(DEMO_CLIP)
+    each = wire.frames_osc("walk", 7, 0, m.fps, 99, m.positions[:4], m.rotations[:4])
+    assert len(each) == 4 and all(len(d) <= wire.OSC_SAFE_DATAGRAM and osc.frames_in(d) == 1 for d in each)
+    # over 50 joints a frame with rotations does not fit (without them it does)
+    many = np.zeros((60, 3))
+    wire.frame_osc("walk", 7, 0, 120.0, 99, many)
+    with pytest.raises(ValueError, match="a frame of 60 joints with rotations takes 1740 bytes, over 1472"):
+        wire.frame_osc("walk", 7, 0, 120.0, 99, many, np.tile([0.0, 0, 0, 1], (60, 1)))
+
+
+def test_osc_rotations_are_checked():
+    from replay.wire import SkeletonAssembler
+
+    bad = ROT.copy()
+    bad[1] = [0.6, 0.0, 0.0, 0.9]
+    with pytest.raises(ProtocolError, match=r"rotations: joint 1 is not a unit quaternion \(length 1.082\)"):
+        wire.decode_osc(wire.frame_osc("walk", 7, 12, 120.0, 99, POS, bad), SkeletonAssembler())
+    with pytest.raises(ProtocolError, match="rotations of 16 bytes, expected 32 for 1 x 2 joints"):
+        wire.decode_osc(wire.frame_osc("walk", 7, 12, 120.0, 99, POS, ROT[:1]), SkeletonAssembler())
+
+
+def test_a_take_over_osc_with_rotations_is_a_rotation_bvh_of_its_source(tmp_path):
+    from replay.playback import OscSender
+    from stream.sources import OscConfig
+
+    source = load_motion(DEMO_CLIP)
+    serving = ServingThread(
+        sources=[OscConfig(0)],
+        sinks=[RecorderConfig(str(tmp_path))],
+        loop=LoopConfig(until_end=True, stats_every=0),
+    )
+    bound = serving.start(TIMEOUT)
+    sender = OscSender("127.0.0.1", int(bound["osc_port"]))
+    Replayer(source, sender, stream="take", speed=4.0, rotations=True).run()  # paced: UDP has no back-pressure
+    sender.close()
+    assert serving.join(TIMEOUT), "the monitor did not see the end"
+    serving.stop()
+    counts = serving.monitor.counts
+    assert counts.frames == source.n_frames and counts.decode_errors == 0
+    take = read_bvh(tmp_path / "take.bvh")
+    assert take.skeleton.channels[1] == ("Zrotation", "Xrotation", "Yrotation")  # a rotation BVH
+    s = source.skeleton
+    assert np.abs(take.positions[:, : s.n_joints] - source.positions).max() <= 1e-5 * source.height
+    moving = ~s.end_site
+    dots = np.abs(np.einsum("tjc,tjc->tj", take.rotations[:, : s.n_joints][:, moving], source.rotations[:, moving]))
+    assert dots.min() >= 1 - 1e-6

@@ -90,11 +90,11 @@ class OscSender:
             self.socket.sendto(dgram, self.address)
 
     def frame(self, stream, instance, seq, fps, skeleton_id, positions, rotations=None) -> None:
-        self.socket.sendto(osc.frame_osc(stream, instance, seq, fps, skeleton_id, positions), self.address)
+        self.socket.sendto(osc.frame_osc(stream, instance, seq, fps, skeleton_id, positions, rotations), self.address)
 
     def frames(self, stream, instance, seq, fps, skeleton_id, positions, rotations=None) -> None:
-        """As many frames in each datagram as fit the safe size (positions only)."""
-        for dgram in osc.frames_osc(stream, instance, seq, fps, skeleton_id, positions):
+        """As many frames in each datagram as fit the safe size (with their rotations, if given)."""
+        for dgram in osc.frames_osc(stream, instance, seq, fps, skeleton_id, positions, rotations):
             self.socket.sendto(dgram, self.address)
 
     def end(self, stream, instance, seq) -> None:

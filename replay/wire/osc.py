@@ -22,6 +22,13 @@ The mocap messages, for programs that speak OSC rather than ZeroMQ:
   one datagram, as many as fit within the safe size (3 frames of 31 joints), frame i at
   ``time + i / fps`` with the stream's skeleton's rate.
 - ``/mocap/end`` ``s i i``: stream, instance, seq.
+
+When the stream's skeleton says its frames carry rotations (``"rotations": "local-xyzw"``), each
+``/mocap/frame`` and ``/mocap/frames`` ends with one more blob, the frames' local rotations: float32
+(J, 4) or (count, J, 4) unit quaternions x y z w, little-endian (``s i f b i i b``, ``s i f b i i i
+b``). A frame then takes ``28 J + 52`` bytes plus the stream name (NUL-padded to 4): 31 joints take
+928 bytes with a four-letter name, one frame per datagram; more than 50 joints do not fit, and ``kfm
+replay --osc`` sends those as positions only.
 """
 
 from __future__ import annotations
@@ -55,6 +62,7 @@ from replay.wire.messages import (
     _header,
     _int,
     _positions,
+    _rotations,
     _short,
     _skeleton_from_header,
     _text,
@@ -223,34 +231,47 @@ def skeleton_osc(header: dict, limit: int = OSC_SAFE_DATAGRAM) -> list[bytes]:
     ]
 
 
-def frame_osc(stream: str, instance: int, seq: int, fps: float, skeleton_id: int, positions: NDArray) -> bytes:
-    """The datagram of one frame."""
+def frame_osc(
+    stream: str, instance: int, seq: int, fps: float, skeleton_id: int, positions: NDArray, rotations=None
+) -> bytes:
+    """The datagram of one frame (positions (J, 3), rotations (J, 4) when the stream carries them);
+    ValueError when it would not fit the safe size."""
     blob = np.ascontiguousarray(positions, dtype=_F32).tobytes()
-    dgram = message(
-        "/mocap/frame",
-        [("s", stream), ("i", int(seq)), ("f", seq / fps), ("b", blob), ("i", int(instance)), ("i", int(skeleton_id))],
-    )
+    args: list[tuple[str, str | bytes | int | float]] = [("s", stream), ("i", int(seq)), ("f", seq / fps)]
+    args += [("b", blob), ("i", int(instance)), ("i", int(skeleton_id))]
+    if rotations is not None:
+        args.append(("b", np.ascontiguousarray(rotations, dtype=_F32).tobytes()))
+    dgram = message("/mocap/frame", args)
     if len(dgram) > OSC_SAFE_DATAGRAM:
-        raise ValueError(f"a frame of {len(positions)} joints takes {len(dgram)} bytes, over {OSC_SAFE_DATAGRAM}")
+        what = "with rotations " if rotations is not None else ""
+        raise ValueError(f"a frame of {len(positions)} joints {what}takes {len(dgram)} bytes, over {OSC_SAFE_DATAGRAM}")
     return dgram
 
 
-def frames_osc(stream: str, instance: int, seq: int, fps: float, skeleton_id: int, positions: NDArray) -> list[bytes]:
-    """Datagrams of consecutive frames from ``seq`` (positions (n, J, 3)): as many frames in each as
-    keep it within the safe size (a frame alone, ``/mocap/frame``, when only one fits or is left)."""
+def frames_osc(
+    stream: str, instance: int, seq: int, fps: float, skeleton_id: int, positions: NDArray, rotations=None
+) -> list[bytes]:
+    """Datagrams of consecutive frames from ``seq`` (positions (n, J, 3), rotations (n, J, 4) or None):
+    as many frames in each as keep it within the safe size (a frame alone, ``/mocap/frame``, when only
+    one fits or is left)."""
     p = np.ascontiguousarray(positions, dtype=_F32)
+    q = None if rotations is None else np.ascontiguousarray(rotations, dtype=_F32)
     n, joints = p.shape[:2]
-    empty = message("/mocap/frames", [("s", stream), ("i", 0), ("f", 0.0), ("b", b""), ("i", 0), ("i", 0), ("i", 0)])
-    per = max(1, (OSC_SAFE_DATAGRAM - len(empty)) // (12 * joints))
+    tail = [] if q is None else [("b", b"")]
+    fields = [("s", stream), ("i", 0), ("f", 0.0), ("b", b""), ("i", 0), ("i", 0), ("i", 0)]
+    empty = message("/mocap/frames", [*fields, *tail])  # type: ignore[list-item]
+    per = max(1, (OSC_SAFE_DATAGRAM - len(empty)) // ((12 if q is None else 28) * joints))
     out = []
     for lo in range(0, n, per):
         block = p[lo : lo + per]
         s = seq + lo
         if len(block) == 1:
-            out.append(frame_osc(stream, instance, s, fps, skeleton_id, block[0]))
+            out.append(frame_osc(stream, instance, s, fps, skeleton_id, block[0], None if q is None else q[lo]))
             continue
         args: list[tuple[str, str | bytes | int | float]] = [("s", stream), ("i", int(s)), ("f", s / fps)]
         args += [("b", block.tobytes()), ("i", int(instance)), ("i", int(skeleton_id)), ("i", len(block))]
+        if q is not None:
+            args.append(("b", q[lo : lo + per].tobytes()))
         out.append(message("/mocap/frames", args))
     return out
 
@@ -306,11 +327,11 @@ class SkeletonAssembler:
         return _skeleton_from_header(h)
 
 
-_OSC_TAGS = {
-    b"/mocap/frame": b",sifbii",
-    b"/mocap/frames": b",sifbiii",
-    b"/mocap/skeleton": b",siiiis",
-    b"/mocap/end": b",sii",
+_OSC_TAGS = {  # each message's type tags: without rotations, and with them
+    b"/mocap/frame": (b",sifbii", b",sifbiib"),
+    b"/mocap/frames": (b",sifbiii", b",sifbiiib"),
+    b"/mocap/skeleton": (b",siiiis",),
+    b"/mocap/end": (b",sii",),
 }
 
 
@@ -322,12 +343,12 @@ def decode_osc(dgram: bytes, assembler: SkeletonAssembler) -> Message | None:
     tags = rest.lstrip(b"\0").partition(b"\0")[0]
     if not raw_address.startswith(b"/") or not tags.startswith(b","):
         raise ProtocolError("not an OSC message: no address and type tags")
-    if _OSC_TAGS.get(raw_address) != tags:
+    if tags not in _OSC_TAGS.get(raw_address, ()):
         text = f"{raw_address.decode('latin-1')} {tags.decode('latin-1')}"
         raise ProtocolError(f"unexpected OSC message {' '.join(text.split())[:80]}")
     address, args = _message(bytes(dgram))
     if address == "/mocap/frame":
-        stream, seq, time, blob, instance, skeleton_id = args
+        stream, seq, time, blob, instance, skeleton_id = args[:6]
         assert isinstance(blob, bytes)
         if len(blob) % 12 or not 0 < len(blob) <= 12 * MAX_JOINTS:
             raise ProtocolError(f"frame blob of {len(blob)} bytes is not 1 to {MAX_JOINTS} joints of 12 bytes")
@@ -343,7 +364,9 @@ def decode_osc(dgram: bytes, assembler: SkeletonAssembler) -> Message | None:
             fields = _frame_fields(h)
         except ProtocolError as e:
             raise ProtocolError(f"bad /mocap/frame: {e}") from None
-        return FrameMessage(*fields[:5], _positions(blob, fields[5]))
+        positions = _positions(blob, fields[5])
+        q = _rotations(args[6], fields[5]) if len(args) == 7 else None  # type: ignore[arg-type]
+        return FrameMessage(*fields[:5], positions, q)
     if address == "/mocap/frames":
         return _frames(args, assembler)
     if address == "/mocap/skeleton":
@@ -357,7 +380,7 @@ def decode_osc(dgram: bytes, assembler: SkeletonAssembler) -> Message | None:
 
 def _frames(args: list, assembler: SkeletonAssembler) -> FramesMessage:
     """A ``/mocap/frames`` datagram's frames; the rate is the stream's, from its skeleton."""
-    stream, seq, time, blob, instance, skeleton_id, count = args
+    stream, seq, time, blob, instance, skeleton_id, count = args[:7]
     assert isinstance(blob, bytes)
     if type(count) is not int or not 1 <= count <= MAX_BATCH:
         raise ProtocolError(f"bad /mocap/frames: count {_short(count)}: expected a whole number from 1 to {MAX_BATCH}")
@@ -368,13 +391,21 @@ def _frames(args: list, assembler: SkeletonAssembler) -> FramesMessage:
         fields = _frame_fields(h)
     except ProtocolError as e:
         raise ProtocolError(f"bad /mocap/frames: {e}") from None
-    return FramesMessage(*fields[:4], math.nan, fields[4], _block(blob, count, len(blob) // (12 * count)))
+    joints = len(blob) // (12 * count)
+    q = _rotations(args[7], joints, count) if len(args) == 8 else None  # type: ignore[arg-type]
+    return FramesMessage(*fields[:4], math.nan, fields[4], _block(blob, count, joints), q)
 
 
 def frames_in(dgram: bytes) -> int:
     """How many frames a datagram holds, without checking it (for counting what was left unread): a
     ``/mocap/frames`` datagram's count (its last argument), 1 for ``/mocap/frame``, else 0."""
     if dgram.startswith(b"/mocap/frames\0"):
-        count = struct.unpack_from(">i", dgram, len(dgram) - 4)[0] if len(dgram) >= 4 else 1
-        return count if 1 <= count <= MAX_BATCH else 1
+        if b",sifbiiib\0" in dgram[:40]:  # the count comes before the rotations' blob: read the message
+            try:
+                count = _message(bytes(dgram))[1][6]
+            except ProtocolError:
+                return 1
+        else:
+            count = struct.unpack_from(">i", dgram, len(dgram) - 4)[0] if len(dgram) >= 4 else 1
+        return count if type(count) is int and 1 <= count <= MAX_BATCH else 1
     return int(dgram.startswith(b"/mocap/frame\0"))

@@ -75,8 +75,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--no-rotations",
         action="store_true",
-        help="over ZeroMQ, send joint positions only (by default each frame carries every joint's local "
-        "rotation too, which a recording keeps as a rotation BVH; OSC, VMC and LSL carry positions)",
+        help="over ZeroMQ or OSC, send joint positions only (by default each frame carries every joint's local "
+        "rotation too, which a recording keeps as a rotation BVH; VMC carries its bones' own, LSL positions)",
     )
     p.add_argument(
         "--wait",
@@ -133,6 +133,12 @@ def run(args: argparse.Namespace) -> int:
             wire.frame_osc(args.stream, 0, 0, m.fps, 0, m.positions[0])
         except ValueError as e:
             raise UsageError(f"{args.file}: {e}; use --zmq") from None
+        if not args.no_rotations:
+            try:
+                wire.frame_osc(args.stream, 0, 0, m.fps, 0, m.positions[0], m.rotations[0])
+            except ValueError as e:
+                print(f"kfm replay: note: {e}: sending positions only (--zmq carries rotations)", file=sys.stderr)
+                args.no_rotations = True
     else:
         import zmq
 
@@ -148,7 +154,7 @@ def run(args: argparse.Namespace) -> int:
         loop=args.loop,
         frames=args.frames,
         batch=args.batch,
-        rotations=isinstance(sender, ZmqSender) and not args.no_rotations,
+        rotations=isinstance(sender, (ZmqSender, OscSender)) and not args.no_rotations,
     )
     where = f"LSL outlet {args.lsl!r}" if args.lsl else (args.vmc or args.osc or args.zmq)
     print(
