@@ -143,6 +143,8 @@ def seeds(target: str) -> list[bytes]:
             [wire.frame_osc("walk", 7, 3, 120.0, 99, np.zeros((2, 3)))],
             [wire.end_osc("walk", 7, 3)],
             wire.frames_osc("walk", 7, 3, 120.0, 99, np.zeros((3, 2, 3))),
+            [wire.frame_osc("walk", 7, 3, 120.0, 99, np.zeros((2, 3)), np.tile([0.0, 0, 0, 1], (2, 1)))],
+            wire.frames_osc("walk", 7, 3, 120.0, 99, np.zeros((3, 2, 3)), np.tile([0.0, 0, 0, 1], (3, 2, 1))),
         ]
         return [b"\0" + SPLIT.join(m) for m in zmq] + [b"\1" + SPLIT.join(d) for d in osc]
     raise KeyError(target)
