@@ -42,21 +42,37 @@ def ink(png: Path | str) -> float:
 
 @contextmanager
 def viewer():
-    """A headless Rerun viewer on a free loopback port, quit on exit."""
+    """A headless Rerun viewer on a free port bound to 127.0.0.1 (``ViewerClient.spawn`` would listen
+    on every interface), and a client of it; the viewer's process group ended on exit."""
+    import os
+    import signal
+
     import rerun.experimental as rx
 
-    from stream.view.viewer import viewer_executable
+    from stream.view.viewer import _wait_listening, viewer_executable
 
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         port = s.getsockname()[1]
-    client = rx.ViewerClient.spawn(
-        headless=True, port=port, hide_welcome_screen=True, executable_path=viewer_executable()
+    args = ["--headless", "--bind", "127.0.0.1", "--port", str(port), "--hide-welcome-screen", "--memory-limit", "75%"]
+    server = subprocess.Popen(
+        [viewer_executable(), *args],
+        env={**os.environ, "RERUN_APP_ONLY": "true"},  # as the SDK spawns it: no analytics prompt
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+        start_new_session=True,  # the rerun script runs the viewer binary as its child: one group to end
     )
     try:
-        yield client
+        _wait_listening("127.0.0.1", port, 60.0, server)
+        yield rx.ViewerClient(f"rerun+http://127.0.0.1:{port}/proxy")
     finally:
-        client.quit()
+        if server.poll() is None:
+            os.killpg(server.pid, signal.SIGTERM)
+            try:
+                server.wait(10)
+            except subprocess.TimeoutExpired:
+                os.killpg(server.pid, signal.SIGKILL)
+                server.wait(10)
 
 
 def show(client, rrd: Path | str, frame: int, settle: float = 20.0) -> None:
@@ -259,7 +275,7 @@ def serving_demo():
     import os
     import signal
 
-    from test_viewer import free_ports
+    from test_viewer import end_serving, free_ports
 
     grpc, web = free_ports(2)
     env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
@@ -281,10 +297,9 @@ def serving_demo():
         demo.send_signal(signal.SIGINT)
         assert demo.wait(30) == 0, demo.stderr.read()
     finally:
-        if demo.poll() is None:
-            demo.kill()
-            demo.wait(10)
+        left = end_serving(demo, grpc)  # however the caller left: no viewer server outlives the demo
         demo.stderr.close()
+    assert left == "", f"the demo left its viewer server running: {left}"
 
 
 #: The web viewer's recording as .rrd bytes, base64 (its WebHandle, which the page keeps as window._handle);

@@ -52,6 +52,26 @@ def free_ports(n: int) -> list[int]:
             s.close()
 
 
+def end_serving(proc: subprocess.Popen, grpc_port: int) -> str:
+    """End a command that serves (``--rerun serve``) whatever state a test left it in: Ctrl-C, which
+    ends its viewer server too, else killed. Returns the viewer servers of ``grpc_port`` still running
+    after it had ended (what the command should have ended itself: pgrep's lines), and ends those, since
+    a killed command cannot."""
+    import signal
+
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(30)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(10)
+    left = subprocess.run(["pgrep", "-f", f"--port {grpc_port} "], capture_output=True, text=True).stdout.strip()
+    for pid in left.split():
+        subprocess.run(["kill", pid], capture_output=True)
+    return left
+
+
 def no_display() -> dict:
     return {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
 
@@ -361,12 +381,10 @@ def test_serve_binds_loopback_and_ends_with_the_monitor():
         mon.wait(60)
         assert mon.returncode == 0
     finally:
-        if mon.poll() is None:
-            mon.kill()
+        left = end_serving(mon, grpc_port)
         mon.stdout.close()
         mon.stderr.close()
-    left = subprocess.run(["pgrep", "-f", f"--port {grpc_port}"], capture_output=True, text=True)
-    assert left.stdout.strip() == ""  # the viewer server ended with the monitor
+    assert left == ""  # the viewer server ended with the monitor
 
 
 def test_the_background_sink_keeps_order_copies_what_it_is_handed_and_reports_a_failure():
@@ -461,11 +479,9 @@ def test_the_monitor_serves_until_ctrl_c():
         mon.send_signal(signal.SIGINT)
         assert mon.wait(30) == 0
     finally:
-        if mon.poll() is None:
-            mon.kill()
+        left = end_serving(mon, grpc_port)
         mon.stderr.close()
-    left = subprocess.run(["pgrep", "-f", f"--port {grpc_port}"], capture_output=True, text=True)
-    assert left.stdout.strip() == ""  # the viewer server ended with the monitor
+    assert left == ""  # the viewer server ended with the monitor
 
 
 @pytest.mark.slow
@@ -494,8 +510,6 @@ def test_the_demo_keeps_serving_its_recording_until_ctrl_c():
         demo.send_signal(signal.SIGINT)
         assert demo.wait(10) == 0
     finally:
-        if demo.poll() is None:
-            demo.kill()
+        left = end_serving(demo, grpc_port)
         demo.stderr.close()
-    left = subprocess.run(["pgrep", "-f", f"--port {grpc_port}"], capture_output=True, text=True)
-    assert left.stdout.strip() == ""  # the viewer server ended with the demo
+    assert left == ""  # the viewer server ended with the demo
