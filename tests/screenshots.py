@@ -351,7 +351,7 @@ def web_viewer_shot(url: str, folder: Path, frames: int, keys: int, timeout: flo
             if data is not None:
                 rrd.write_bytes(base64.b64decode(data))
             have = (0, 0) if data is None else served_counts(rrd)
-            if have >= (frames, keys):
+            if have[0] >= frames and have[1] >= keys:
                 break
             if time.monotonic() > deadline:
                 raise TimeoutError(
