@@ -77,13 +77,31 @@ def test_the_thesis_rules_recording_plots_its_cosine_score_and_its_blueprint_say
     assert titles(path) == [SIGNALS["thesis"].title]  # the layout the sink sent names this selector's signal
 
 
-def titles(path) -> list[str]:
-    """The selection plot's titles in the last layout (blueprint) a recording holds."""
+def titles(path, which: int = -1) -> list[str]:
+    """The selection plot's titles in a layout (blueprint) a recording holds: the last by default."""
     from rerun.chunk import RrdReader
 
     reader = RrdReader(str(path))
     names = []
-    for chunk in reader.stream(store=reader.blueprints()[-1]):
+    for chunk in reader.stream(store=reader.blueprints()[which]):
         batch = chunk.to_record_batch()
         names += [v for c in batch.schema.names if "name" in c.lower() for v in batch.column(c).to_pylist()]
     return [n[0] for n in names if n and isinstance(n[0], str) and n[0].startswith("selection")]
+
+
+@pytest.mark.slow
+def test_every_layout_of_a_thesis_demo_titles_its_plot_so_the_first_too(tmp_path):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from rerun.chunk import RrdReader
+
+    path = tmp_path / "demo.rrd"
+    kfm = str(Path(sys.executable).parent / "kfm")
+    args = [kfm, "demo", "--selector", "thesis", "--speed", "0", "--rerun", "save", str(path)]
+    r = subprocess.run(args, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    layouts = len(RrdReader(str(path)).blueprints())
+    assert layouts >= 2  # the one the recording opened with, and the sink's
+    assert all(titles(path, k) == [SIGNALS["thesis"].title] for k in range(layouts))

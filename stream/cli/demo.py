@@ -61,7 +61,7 @@ def run(args: argparse.Namespace) -> int:
     default = ("spawn", None) if display else ("save", args.save)
     mode, arg = rerun_mode(args.rerun, default=default)
     config = processor_config(args)
-    rec, where = open_viewer(mode, arg, blueprint_streams=["demo"])
+    rec, where = open_viewer(mode, arg, blueprint_streams=["demo"], selector=config.selector)
     sink = BackgroundSink(RerunSink(rec, config)) if rec is not None else None  # logging off the processing path
     events: list[LiveEvent] = []
     served = ServingThread(

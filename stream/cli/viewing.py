@@ -29,7 +29,7 @@ def rerun_sink(args: argparse.Namespace, config=None):
         return None, None
     from stream.view.sink import RerunSink
 
-    rec, where = open_viewer(mode, arg)
+    rec, where = open_viewer(mode, arg, **({} if config is None else {"selector": config.selector}))
     from stream.view.background import BackgroundSink
 
     return rec, (BackgroundSink(RerunSink(rec, config)) if rec is not None else None)

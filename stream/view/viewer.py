@@ -225,13 +225,16 @@ def _connect(rec, url: str, bp) -> None:
         raise failed[0]
 
 
-def open_recording(mode: str, arg: str | None = None, application_id: str = "kfm", blueprint_streams=None):
+def open_recording(
+    mode: str, arg: str | None = None, application_id: str = "kfm", blueprint_streams=None, selector: str = "error"
+):
     """A ``RecordingStream`` for ``--rerun MODE [ARG]`` (None for ``none``), and a line saying where it goes.
 
     ``spawn [PORT]`` starts a native viewer (the ``rerun`` installed with the package) or uses one already
     listening on PORT (default 9876); ``save PATH`` writes an .rrd; ``serve [PORT[:WEB_PORT]]`` hosts a gRPC
     server and a web viewer (on 9090, or a free port when that is taken), both on 127.0.0.1; ``connect URL``
-    streams to a running viewer (default: the local one).
+    streams to a running viewer (default: the local one). The first layout has a tab per
+    ``blueprint_streams`` and the selection plot of ``selector`` (the sink's replaces it).
     ValueError for a bad argument; :class:`ViewerUnavailable` when a viewer cannot be started or reached
     (within :data:`START_TIMEOUT`): the caller decides whether to go on without it.
     """
@@ -244,7 +247,9 @@ def open_recording(mode: str, arg: str | None = None, application_id: str = "kfm
 
     import rerun as rr
 
-    bp = blueprint(blueprint_streams or [])
+    from stream.view.selection import SIGNALS
+
+    bp = blueprint(blueprint_streams or [], signal=SIGNALS[selector])  # the sink sends its own at the first frames
     if mode == "save":
         if not arg:
             raise ValueError("--rerun save needs a PATH")
