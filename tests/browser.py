@@ -21,6 +21,7 @@ import json
 import os
 import select
 import shutil
+import signal
 import subprocess
 import tempfile
 import time
@@ -67,6 +68,7 @@ class Chromium:
                 stdin=subprocess.DEVNULL,
                 stdout=log,
                 stderr=log,
+                start_new_session=True,  # its zygote, renderer and GPU processes: one group to end
             )
         os.close(to_browser)
         os.close(from_browser)
@@ -81,8 +83,18 @@ class Chromium:
         self.close()
 
     def close(self) -> None:
+        """Ask the browser to close, then end whatever of its process group is left, then remove the
+        profile (its helper processes write to it until they have ended)."""
         if self._process.poll() is None:
-            self._process.kill()
+            try:
+                self.call("Browser.close", timeout=10)
+                self._process.wait(10)
+            except (BrowserError, OSError, subprocess.TimeoutExpired):
+                pass
+        try:
+            os.killpg(self._process.pid, signal.SIGKILL)  # what is left of the group, if anything
+        except ProcessLookupError:
+            pass
         self._process.wait(30)
         os.close(self._out)
         os.close(self._in)
