@@ -272,34 +272,16 @@ def serving_demo():
     """``kfm demo --speed 0 --rerun serve GRPC:WEB`` on two free loopback ports, from when its frames are
     done (it serves until Ctrl-C): yields (the web viewer URL it printed, all it said). Ctrl-C on leaving,
     which must end it, exit 0."""
-    import os
     import signal
 
-    from test_viewer import end_serving, free_ports
+    from test_viewer import free_ports, serving
 
     grpc, web = free_ports(2)
-    env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
-    demo = subprocess.Popen(
-        [KFM, "demo", "--speed", "0", "--rerun", "serve", f"{grpc}:{web}"],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-        env=env,
-    )
-    try:
-        said = ""
-        while "served until Ctrl-C" not in said:
-            line = demo.stderr.readline()
-            if not line:
-                raise RuntimeError(f"kfm demo ended (exit {demo.wait(10)}): {said[-600:]}")
-            said += line
+    args = ["demo", "--speed", "0", "--rerun", "serve", f"{grpc}:{web}"]
+    with serving(args, "served until Ctrl-C", grpc) as (demo, said):  # however the caller leaves: no server left
         yield re.search(r"web viewer at (\S+)", said).group(1), said
         demo.send_signal(signal.SIGINT)
         assert demo.wait(30) == 0, demo.stderr.read()
-    finally:
-        left = end_serving(demo, grpc)  # however the caller left: no viewer server outlives the demo
-        demo.stderr.close()
-    assert left == "", f"the demo left its viewer server running: {left}"
 
 
 #: The web viewer's recording as .rrd bytes, base64 (its WebHandle, which the page keeps as window._handle);

@@ -99,19 +99,24 @@ def test_a_stream_keeps_to_what_its_skeleton_said():
     assert any("frame 1 lacks rotations; its skeleton says its frames carry rotations" in w for w in warnings)
 
 
-def _record(motion, tmp_path, rotations: bool, export_gltf: bool = False):
-    serving = ServingThread(
-        sources=[ZmqConfig("tcp://127.0.0.1:0")],
-        sinks=[RecorderConfig(str(tmp_path), export_gltf=export_gltf)],
-        loop=LoopConfig(until_end=True, stats_every=0),
+def _replayed(motion, rotations: bool, **serving) -> ServingThread:
+    """``motion`` replayed as stream ``take`` over ZeroMQ, unpaced, into a monitor serving in this
+    process (ServingThread with ``serving``), which has seen the stream end and stopped."""
+    served = ServingThread(
+        sources=[ZmqConfig("tcp://127.0.0.1:0")], loop=LoopConfig(until_end=True, stats_every=0), **serving
     )
-    bound = serving.start(TIMEOUT)
+    bound = served.start(TIMEOUT)
     sender = ZmqSender(bound["zmq"], block=True)
     assert sender.wait_for_subscriber(TIMEOUT)
     Replayer(motion, sender, stream="take", speed=0, rotations=rotations).run()
     sender.close()
-    assert serving.join(TIMEOUT), "the monitor did not see the end"
-    serving.stop()
+    assert served.join(TIMEOUT), "the monitor did not see the end"
+    served.stop()
+    return served
+
+
+def _record(motion, tmp_path, rotations: bool, export_gltf: bool = False):
+    serving = _replayed(motion, rotations, sinks=[RecorderConfig(str(tmp_path), export_gltf=export_gltf)])
     assert serving.monitor.counts.frames == motion.n_frames and serving.monitor.counts.decode_errors == 0
     return read_bvh(tmp_path / "take.bvh")
 
@@ -220,19 +225,7 @@ def test_the_khronos_validator_passes_a_takes_gltf(tmp_path):
 
 def _events(motion, rotations: bool) -> list:
     events: list = []
-    serving = ServingThread(
-        ProcessorConfig(candidates=True),
-        [ZmqConfig("tcp://127.0.0.1:0")],
-        loop=LoopConfig(until_end=True, stats_every=0),
-        also=events.extend,
-    )
-    bound = serving.start(TIMEOUT)
-    sender = ZmqSender(bound["zmq"], block=True)
-    assert sender.wait_for_subscriber(TIMEOUT)
-    Replayer(motion, sender, stream="take", speed=0, rotations=rotations).run()
-    sender.close()
-    assert serving.join(TIMEOUT), "the monitor did not see the end"
-    serving.stop()
+    _replayed(motion, rotations, config=ProcessorConfig(candidates=True), also=events.extend)
     return events
 
 

@@ -9,6 +9,7 @@ import socket
 import subprocess
 import sys
 import time
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -70,6 +71,27 @@ def end_serving(proc: subprocess.Popen, grpc_port: int) -> str:
     for pid in left.split():
         subprocess.run(["kill", pid], capture_output=True)
     return left
+
+
+@contextmanager
+def serving(args: list[str], until: str, grpc_port: int):
+    """``kfm ARGS``, a command that serves (``--rerun serve GRPC_PORT:...``), from when it has said
+    ``until``: yields (the process, all it said). On leaving, however the caller left, it is ended
+    (:func:`end_serving`); then no viewer server of ``grpc_port`` may have outlived it."""
+    proc = subprocess.Popen(
+        [KFM, *args], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=no_display()
+    )
+    try:
+        said = ""
+        while until not in said:
+            line = proc.stderr.readline()
+            assert line, f"kfm {args[0]} ended: {said[-500:]}"
+            said += line
+        yield proc, said
+    finally:
+        left = end_serving(proc, grpc_port)
+        proc.stderr.close()
+    assert left == "", f"kfm {args[0]} left its viewer server running: {left}"
 
 
 def no_display() -> dict:
@@ -450,20 +472,9 @@ def test_the_monitor_serves_until_ctrl_c():
     import urllib.request
 
     grpc_port, web_port, mocap_port = free_ports(3)
-    mon = subprocess.Popen(
-        [KFM, "monitor", "--zmq", f"tcp://127.0.0.1:{mocap_port}", "--events", "", "--stats-every", "0"]
-        + ["--rerun", "serve", f"{grpc_port}:{web_port}"],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-        env=no_display(),
-    )
-    try:
-        said = ""
-        while "listening on" not in said:  # the URL comes first, then the sources it listens on
-            line = mon.stderr.readline()
-            assert line, f"the monitor ended: {said[-500:]}"
-            said += line
+    args = ["monitor", "--zmq", f"tcp://127.0.0.1:{mocap_port}", "--events", "", "--stats-every", "0"]
+    # the URL comes first, then the sources it listens on
+    with serving([*args, "--rerun", "serve", f"{grpc_port}:{web_port}"], "listening on", grpc_port) as (mon, said):
         assert f"web viewer at http://127.0.0.1:{web_port}/?url=rerun%2Bhttp://127.0.0.1:{grpc_port}/proxy" in said
         r = subprocess.run(
             [KFM, "replay", str(ROOT / "replay" / "data" / "cmu_16_15_mb75.bvh")]
@@ -478,10 +489,7 @@ def test_the_monitor_serves_until_ctrl_c():
         assert mon.poll() is None
         mon.send_signal(signal.SIGINT)
         assert mon.wait(30) == 0
-    finally:
-        left = end_serving(mon, grpc_port)
-        mon.stderr.close()
-    assert left == ""  # the viewer server ended with the monitor
+    # (serving checked that the viewer server ended with the monitor)
 
 
 @pytest.mark.slow
@@ -490,26 +498,13 @@ def test_the_demo_keeps_serving_its_recording_until_ctrl_c():
     import urllib.request
 
     grpc_port, web_port = free_ports(2)
-    demo = subprocess.Popen(
-        [KFM, "demo", "--speed", "0", "--rerun", "serve", f"{grpc_port}:{web_port}"],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.PIPE,
-        text=True,
-        env=no_display(),
-    )
-    try:
-        said = ""
-        while "served until Ctrl-C" not in said:  # the frames are done, and the server goes on
-            line = demo.stderr.readline()
-            assert line, f"the demo ended: {said[-500:]}"
-            said += line
+    args = ["demo", "--speed", "0", "--rerun", "serve", f"{grpc_port}:{web_port}"]
+    # "served until Ctrl-C": the frames are done, and the server goes on
+    with serving(args, "served until Ctrl-C", grpc_port) as (demo, said):
         web = re.search(rf"web viewer at (http://127\.0\.0\.1:{web_port}/)", said).group(1)
         with urllib.request.urlopen(web, timeout=30) as page:
             assert page.status == 200
         assert demo.poll() is None
         demo.send_signal(signal.SIGINT)
         assert demo.wait(10) == 0
-    finally:
-        left = end_serving(demo, grpc_port)
-        demo.stderr.close()
-    assert left == ""  # the viewer server ended with the demo
+    # (serving checked that the viewer server ended with the demo)
