@@ -38,7 +38,7 @@ def test_keyed_error_is_the_interpolation_error_whatever_order_frames_and_keys_c
         while waiting and waiting[0] <= seq[-1]:
             take(tracker.key(waiting[0], positions[waiting[0]]))
             waiting.pop(0)
-        assert len(tracker._seq) <= 17 + 70  # only the frames since the last key are held
+        assert sum(len(w[0]) for w in tracker._waiting) <= 17 + 70  # only the frames since the last key are held
     assert sorted(got) == list(range(200))
     np.testing.assert_allclose([got[f] for f in range(200)], rebuilt_error(positions, keys, joints), atol=1e-12)
     assert max(got[k] for k in keys) == 0.0

@@ -46,18 +46,19 @@ class KeyedError:
 
     def __init__(self, joints: NDArray) -> None:
         self.joints = np.asarray(joints, dtype=np.intp)  # (J',) the joints the selector counts
-        self._seq = np.zeros(0, dtype=np.int64)  # frames waiting for the key after them
-        self._pos = np.zeros((0, len(self.joints), 3))
+        # frames waiting for the key after them: batches of (seq (n,), positions (n, J', 3)), joined only
+        # when a key can rebuild some (once per key, not at every batch)
+        self._waiting: list[tuple[NDArray, NDArray]] = []
         self._keys = np.zeros(0, dtype=np.int64)  # the latest keys: the one before the oldest waiting frame on
         self._poses = np.zeros((0, len(self.joints), 3))
         self._newest = -1  # the newest frame given
 
     def frames(self, seq: NDArray, positions: NDArray) -> tuple[NDArray, NDArray]:
         """Frames (n,) (n, J, 3) in sequence order; returns (seq, error) of those that can be rebuilt now."""
-        self._seq = np.concatenate([self._seq, np.asarray(seq, dtype=np.int64)])
         if len(seq):
             self._newest = int(seq[-1])
-        self._pos = np.concatenate([self._pos, np.asarray(positions, dtype=np.float64)[:, self.joints]])
+            pos = np.asarray(positions, dtype=np.float64)[:, self.joints]
+            self._waiting.append((np.asarray(seq, dtype=np.int64), pos))
         return self._ready()
 
     def key(self, seq: int, pose: NDArray) -> tuple[NDArray, NDArray]:
@@ -67,11 +68,13 @@ class KeyedError:
         return self._ready()
 
     def _ready(self) -> tuple[NDArray, NDArray]:
-        if not len(self._keys) or not len(self._seq):
-            return np.zeros(0, dtype=np.int64), np.zeros(0)
-        done = self._seq <= self._keys[-1]
-        seq, pos = self._seq[done], self._pos[done]
-        self._seq, self._pos = self._seq[~done], self._pos[~done]
+        if not len(self._keys) or not self._waiting or self._waiting[0][0][0] > self._keys[-1]:
+            return np.zeros(0, dtype=np.int64), np.zeros(0)  # no waiting frame has a key at or after it
+        waiting = np.concatenate([w[0] for w in self._waiting])
+        positions = np.concatenate([w[1] for w in self._waiting])
+        done = waiting <= self._keys[-1]
+        seq, pos = waiting[done], positions[done]
+        self._waiting = [(waiting[~done], positions[~done])] if not done.all() else []
         # each frame between the last key at or before it and the first key after it (held before the first)
         right = np.clip(np.searchsorted(self._keys, seq, side="left"), 0, len(self._keys) - 1)
         left = np.clip(np.searchsorted(self._keys, seq, side="right") - 1, 0, len(self._keys) - 1)
@@ -80,7 +83,7 @@ class KeyedError:
         rebuilt = (1.0 - a) * self._poses[left] + a * self._poses[right]
         error = np.sqrt(((pos - rebuilt) ** 2).sum(axis=2).mean(axis=1))
         # keep the keys from the last one before the next frame to rebuild (waiting, or still to come) on
-        following = self._seq[0] if len(self._seq) else self._newest + 1
+        following = self._waiting[0][0][0] if self._waiting else self._newest + 1
         first = max(int(np.searchsorted(self._keys, following, side="right")) - 1, 0)
         self._keys, self._poses = self._keys[first:], self._poses[first:]
         return seq, error
