@@ -112,8 +112,8 @@ def run(args: argparse.Namespace) -> int:
     elif where:
         print(f"kfm: {where}", file=sys.stderr)
     if mode == "serve" and rec is not None:  # the frames are done; the browser may still be on its way
-        print("kfm demo: the recording is served until Ctrl-C", file=sys.stderr, flush=True)
-        try:
+        try:  # said inside: a Ctrl-C that comes as soon as it is said still ends the demo cleanly
+            print("kfm demo: the recording is served until Ctrl-C", file=sys.stderr, flush=True)
             threading.Event().wait()
         except KeyboardInterrupt:  # (SIGTERM too): the server ends with us
             pass
