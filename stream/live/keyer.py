@@ -237,12 +237,7 @@ class Keyer:
             if head is not None and s - origin_seq <= self.max_span and head[c] <= value:
                 F[r], bp[r], anc[r], aseq[r] = self.key_cost + head[c], -1, r, s
             elif value < np.inf:
-                p = start + best
-                F[r], bp[r] = self.key_cost + value, p
-                if p == self._root:
-                    anc[r], aseq[r] = r, s
-                else:
-                    anc[r], aseq[r] = anc[p], aseq[p]
+                self._key(r, start + best, value)
             else:  # cannot happen: the previous sample is always a live predecessor (below)
                 continue
             # commit every key on the chosen path that is due (one, unless frames were lost), so
@@ -257,10 +252,25 @@ class Keyer:
                 first = max(first, self._root)
                 head = None
                 start = max(start, self._root)
-                chosen = self._choose(start, r, self._open(start, r, C[start - c0 : r - c0, c], due_by))
+                cand = self._open(start, r, C[start - c0 : r - c0, c], due_by)
+                if F[r] == np.inf:
+                    # r's own best path skipped the committed key, so the commit ended it: r is
+                    # keyed anew on the paths through that key (the committed key's node is one),
+                    # so that it stays a live predecessor and the stream's last sample can end a path
+                    best = int(np.argmin(cand))
+                    self._key(r, start + best, float(cand[best]))
+                chosen = self._choose(start, r, cand)
             if self.tracker is not None:
                 out.verdicts += self.tracker.step(s, self._provisional(chosen), committed, self.commit_after)
         return out
+
+    def _key(self, r: int, p: int, value: float) -> None:
+        """A key at node ``r`` after the key at node ``p``, at a cost of ``value`` before its own."""
+        self._F[r], self._bp[r] = self.key_cost + value, p
+        if p == self._root:
+            self._anc[r], self._aseq[r] = r, self._seq[r]
+        else:
+            self._anc[r], self._aseq[r] = self._anc[p], self._aseq[p]
 
     def _open(self, start: int, r: int, costs: NDArray, due_by: int) -> NDArray:
         """``F[n] + C(n, r)`` for the nodes n in [start, r) (``costs``: C(n, r)); +inf for the
