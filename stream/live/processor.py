@@ -320,7 +320,7 @@ class KeyframeProcessor:
         # older (if two) was pushed already and only gives the difference vector
         ready = slice(1 if t == 2 else 0, len(y) - 1)
         self.ring.mark(seqs[ready], labels[ready], scores[ready])
-        self.ring.label[seqs[-1] % self.ring.size] = labels[-1]  # the newest frame: its label, not yet its score
+        self.ring.label[self.ring.slot(int(seqs[-1]))] = labels[-1]  # the newest frame: its label, not yet its score
         decided: list[Decision] = []
         if self.selector.labelled:
             decided = self.selector.push(seqs[ready], labels[ready], scores[ready], self.ring)
@@ -338,7 +338,7 @@ class KeyframeProcessor:
         assert self.selector is not None
         wait = self._fitted_at if self.selector.labelled else -1  # labelled decisions come with the first model
         for d in decided:
-            slot = d.seq % ring.size
+            slot = ring.slot(d.seq)
             assert ring.seq[slot] == d.seq, "keyframe left the ring before it was emitted"
             at = int(max(d.decided if isinstance(d, Closed) else d.at, wait))
             latency_frames = at - int(d.seq)
@@ -391,7 +391,7 @@ class KeyframeProcessor:
         assert self.selector is not None
         if isinstance(d, Closed) and self.selector.labelled:  # decided on labelled frames
             return int(d.cluster), None if math.isnan(d.score) else round(float(d.score), 6)
-        slot = d.seq % self.ring.size
+        slot = self.ring.slot(d.seq)
         if self._fitted_at < 0 or at < self._fitted_at:
             return -1, None
         score = float(self.ring.score[slot]) if d.seq < at else math.nan
@@ -400,7 +400,7 @@ class KeyframeProcessor:
     def _candidate(
         self, v: Verdict, cluster: int, score: float | None, latency_frames: int, latency_ms: float, arrival: float
     ):
-        slot = v.seq % self.ring.size
+        slot = self.ring.slot(v.seq)
         return CandidateEvent(
             self.stream,
             self.instance,

@@ -241,6 +241,8 @@ class ErrorSelector:
     def push(
         self, seq: NDArray, labels: NDArray, scores: NDArray, ring: FrameRing, last: bool = False
     ) -> list[Decision]:
+        if self._pushed < 0 and self._last_key < 0 and len(seq):
+            self._last_key = int(seq[0]) - 1  # the first segment starts at the first frame (a restart's too)
         sampled = self.sampled(seq)
         if last and len(seq) and (not len(sampled) or sampled[-1] != seq[-1]):
             sampled = np.r_[sampled, seq[-1]]  # the last frame is a sample: the reconstruction ends there
@@ -262,7 +264,7 @@ class ErrorSelector:
         return decisions
 
     def _closed(self, key: int, decided: int, ring: FrameRing, confirm: Verdict | None = None) -> Closed:
-        slot = key % ring.size
+        slot = ring.slot(key)
         c = Closed(key, float(ring.score[slot]), int(ring.label[slot]), self._last_key + 1, key, decided)
         self._last_key = key
         return c if confirm is None else replace(c, candidate=confirm.id, moved=confirm.moved)
