@@ -165,6 +165,34 @@ def _cross(a: NDArray, b: NDArray) -> NDArray:
     return a[_NEXT] * b[_PREV] - a[_PREV] * b[_NEXT]
 
 
+# The contractions over the three components are written out as elementwise sums, in a fixed
+# order: einsum's kernels add them in an order that depends on the array's shape, so a frame's
+# features would differ in the last bit with the number of frames computed with it (and a fit on
+# a few frames, where an SVD's sign rests on a near tie, with them): features are bitwise the same
+# however frames are batched.
+
+
+def _apply(m: NDArray, v: NDArray) -> NDArray:
+    """``sum_k m[i, k] v[k]``: (3, 3, ...) matrices applied to (3, ...) vectors, (3, ...)."""
+    return m[:, 0] * v[0] + m[:, 1] * v[1] + m[:, 2] * v[2]
+
+
+def _products(a: NDArray, b: NDArray) -> NDArray:
+    """``sum_k a[r, k] b[c, k]``: the dot products of the columns of (3, 3, ...) frames, (3, 3, ...)."""
+    return a[:, None, 0] * b[None, :, 0] + a[:, None, 1] * b[None, :, 1] + a[:, None, 2] * b[None, :, 2]
+
+
+def _fan_steps(owner: NDArray) -> list[tuple[NDArray, NDArray]]:
+    """The fan pairs (their ``owner`` joint rows, grouped and in order) as steps: step m adds every
+    joint's m-th pair, ``(rows, pair columns)``."""
+    steps = []
+    rank = np.arange(len(owner)) - np.searchsorted(owner, owner)  # each pair's place in its joint's fan
+    for m in range(int(rank.max()) + 1 if len(owner) else 0):
+        cols = np.flatnonzero(rank == m)
+        steps.append((owner[cols], cols))
+    return steps
+
+
 def _perpendicular(a: NDArray) -> NDArray:
     """Some unit vector perpendicular to each ``a`` (3, ...): a deterministic last resort."""
     use_x = np.abs(a[0]) < 0.9
@@ -241,8 +269,7 @@ class LRI:
         self._fan_owner = np.array(owner, dtype=np.intp)
         self._fan_a = np.array(first, dtype=np.intp)
         self._fan_b = np.array(second, dtype=np.intp)
-        self._fan_sum = np.zeros((len(branch), len(owner)))
-        self._fan_sum[self._fan_owner, np.arange(len(owner))] = 1.0
+        self._fan_steps = _fan_steps(self._fan_owner)
 
         # two-neighbour joints, grouped by depth (parents first)
         depth = tree_depth(parent)
@@ -365,7 +392,10 @@ class LRI:
         U = _unit(x[:, self._e_to] - x[:, self._e_from], self._e_fallback)
         N = np.zeros((3, nv, t))
         if len(self._branch):
-            fan = np.einsum("bp,cpt->cbt", self._fan_sum, _cross(U[:, self._fan_ea], U[:, self._fan_eb]))
+            pairs = _cross(U[:, self._fan_ea], U[:, self._fan_eb])
+            fan = np.zeros((3, len(self._branch), t))
+            for rows, cols in self._fan_steps:  # each joint's pairs added in order, frame by frame alike
+                fan[:, rows] += pairs[:, cols]
             N[:, self._branch] = _unit(fan, lambda: _perpendicular(U[:, self._bone_e[self._branch]]))
         if len(self._chain_roots):
             a = U[:, self._root_ea]
@@ -394,9 +424,7 @@ class LRI:
             reach = self.blend + size
             for sl in self._slices:  # one step per depth: a joint needs its parent's normal first
                 ai = a[:, sl]
-                m = _unit(
-                    np.einsum("ijct,jct->ict", carry[:, :, sl], N[:, self._chain_p[sl]]), lambda: _perpendicular(ai)
-                )
+                m = _unit(_apply(carry[:, :, sl], N[:, self._chain_p[sl]]), lambda: _perpendicular(ai))
                 ni = n[:, sl]
                 if self.blend > 0:
                     N[:, self._chain_v[sl]] = _unit(ni + reach[sl] * m, m)
@@ -427,10 +455,11 @@ class LRI:
         F = np.stack([b1, b2, N])  # (column, component, V, T)
         t = x.shape[2]
         # vec(F_ref^T F_i): entry (r, c) is the dot product of column r of F_ref with column c of F_i
-        parts = [np.einsum("rkvt,ckvt->vrct", F[:, :, self._coef_ref], F[:, :, self._coef]).reshape(-1, t)]
+        ref = F[:, :, self._coef_ref]
+        parts = [_products(ref, F[:, :, self._coef]).transpose(2, 0, 1, 3).reshape(-1, t)]
         if len(self._leaves):
-            parts.append(np.einsum("rkvt,kvt->vrt", F[:, :, self._leaf_nb], U[:, self._leaf_e]).reshape(-1, t))
+            parts.append(_apply(F[:, :, self._leaf_nb], U[:, self._leaf_e]).transpose(1, 0, 2).reshape(-1, t))
         if self.edges:
             rel = x[:, self._coef] - x[:, self._coef_ref]
-            parts.append(np.einsum("rkvt,kvt->vrt", F[:, :, self._coef_ref], rel).reshape(-1, t))
+            parts.append(_apply(ref, rel).transpose(1, 0, 2).reshape(-1, t))
         return np.ascontiguousarray(np.concatenate(parts, axis=0).T)
