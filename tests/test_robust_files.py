@@ -282,3 +282,50 @@ def test_a_repeated_joint_name_is_an_error_at_its_line():
     text = tiny_bvh().replace("JOINT b\n", "JOINT a\n", 1)
     e = error_of(lambda: parse_bvh(text, "dup.bvh"))
     assert e.line == 6 and e.reason == "joint name 'a' appears twice"
+
+
+# -- byte-order marks: Notepad and .NET begin UTF-8 files with one, PowerShell writes UTF-16 -------------
+
+BOMS = {"utf-8": b"\xef\xbb\xbf", "utf-16-le": b"\xff\xfe", "utf-16-be": b"\xfe\xff"}
+
+
+def with_bom(source, target, codec: str):
+    """``source``'s text written to ``target`` in ``codec``, behind that codec's byte-order mark."""
+    target.write_bytes(BOMS[codec] + source.read_bytes().decode("latin-1").encode(codec))
+    return target
+
+
+@pytest.mark.parametrize("codec", list(BOMS))
+def test_a_bvh_with_a_byte_order_mark_reads_as_without(tmp_path, codec):
+    plain = read_bvh(DEMO_CLIP)
+    m = read_bvh(with_bom(DEMO_CLIP, tmp_path / "bom.bvh", codec))
+    assert m.skeleton.names == plain.skeleton.names and m.fps == plain.fps
+    np.testing.assert_array_equal(m.positions, plain.positions)
+
+
+@pytest.mark.parametrize("codec", list(BOMS))
+@pytest.mark.parametrize("marked", ["asf", "amc", "both"])
+def test_an_asf_and_amc_with_a_byte_order_mark_read_as_without(tmp_path, codec, marked):
+    from tests.conftest import CMU_AMC, CMU_ASF
+
+    plain = read_amc(CMU_AMC, CMU_ASF)
+    asf = with_bom(CMU_ASF, tmp_path / "16.asf", codec) if marked != "amc" else CMU_ASF
+    amc = with_bom(CMU_AMC, tmp_path / "16_15.amc", codec) if marked != "asf" else CMU_AMC
+    m = read_amc(amc, asf)
+    assert m.skeleton.names == plain.skeleton.names
+    np.testing.assert_array_equal(m.positions, plain.positions)
+
+
+def test_a_bom_is_taken_off_only_at_the_start(tmp_path):
+    """A mark inside the file is a character like any other: the reader names it with its line."""
+    text = DEMO_CLIP.read_text().replace("MOTION", "\ufeffMOTION", 1)
+    (tmp_path / "inner.bvh").write_text(text, encoding="utf-8")
+    e = error_of(lambda: read_bvh(tmp_path / "inner.bvh"))
+    assert "\\ufeffMOTION" in e.reason and text.splitlines()[e.line - 1].startswith("\ufeffMOTION")
+
+
+def test_a_bone_map_with_a_byte_order_mark_loads(tmp_path):
+    from replay.bonemap import load_bone_map
+
+    (tmp_path / "map.json").write_bytes(BOMS["utf-8"] + b'{"RootJoint": "Hips"}')
+    assert load_bone_map(tmp_path / "map.json") == {"RootJoint": "Hips"}

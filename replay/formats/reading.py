@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import codecs
 import os
 from pathlib import Path
 
@@ -12,16 +13,33 @@ from replay.errors import MocapFormatError
 from replay.kinematics import forward_kinematics_components
 from replay.skeleton import UNITS, Motion, Skeleton, body_height, guess_unit
 
-__all__ = ["motion_from_local", "read_text"]
+__all__ = ["decode_text", "motion_from_local", "read_text"]
 
 
 def read_text(path: str | os.PathLike) -> str:
-    """A text file's contents: UTF-8, or Latin-1 where it is not valid UTF-8 (old exports);
-    a file that cannot be read is a :class:`~replay.errors.MocapFormatError`."""
+    """A text file's contents (:func:`decode_text`); a file that cannot be read is a
+    :class:`~replay.errors.MocapFormatError`."""
     try:
         data = Path(path).read_bytes()
     except OSError as e:
         raise MocapFormatError(path, e.strerror or str(e)) from None
+    return decode_text(data)
+
+
+#: Byte-order marks Windows tools begin text files with, and the codec each one names.
+_BOMS = ((codecs.BOM_UTF8, "utf-8"), (codecs.BOM_UTF16_LE, "utf-16-le"), (codecs.BOM_UTF16_BE, "utf-16-be"))
+
+
+def decode_text(data: bytes) -> str:
+    """Text from a file's bytes: UTF-8, or Latin-1 where it is not valid UTF-8 (old exports);
+    a byte-order mark (UTF-8, as Notepad and .NET write it, or UTF-16, as PowerShell does) is
+    taken off and names the encoding."""
+    for bom, codec in _BOMS:
+        if data.startswith(bom):
+            data = data[len(bom) :]
+            if codec != "utf-8":
+                return data.decode(codec, errors="replace")  # a bad pair is a character the parser names
+            break
     try:
         return data.decode("utf-8")
     except UnicodeDecodeError:

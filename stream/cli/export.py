@@ -9,6 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
+from replay.formats.reading import decode_text
 from stream.cli.common import UsageError, add_count_args, add_motion_args, key_count, load, method_name, note_once
 
 __all__ = ["add_parser", "keys_from_file", "run"]
@@ -63,8 +64,8 @@ def _check(keys: list, n_frames: int, where: str) -> np.ndarray:
 def keys_from_file(path: str, motion_file: str, n_frames: int, method: str | None = None) -> np.ndarray:
     """The keyframes a file holds, checked against the motion (UsageError naming the problem)."""
     try:
-        text = Path(path).read_text()
-    except (OSError, UnicodeDecodeError) as e:
+        text = decode_text(Path(path).read_bytes())
+    except OSError as e:
         raise UsageError(f"{path}: {getattr(e, 'strerror', None) or e}") from None
     if path.endswith(".jsonl"):
         keys = []
