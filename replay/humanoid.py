@@ -1,26 +1,20 @@
-"""The humanoid: Unity's HumanBodyBones, a recorded skeleton's joints mapped onto them, and the
-mapped bones' local transforms. Pure: no sockets, no wire format (VMC sends these bones:
+"""The humanoid: Unity's HumanBodyBones and the mapped bones' local transforms (which joint stands
+for which bone: :mod:`replay.bonemap`). Pure: no sockets, no wire format (VMC sends these bones:
 :mod:`replay.wire.vmc`).
 
-A recorded skeleton is sent as the humanoid bones its joints map to (:data:`JOINT_NAMES`, which a
-file can extend: :func:`load_bone_map`); a bone's local transform is taken between the world
-transforms of its joint and of its parent bone's joint, so joints between two mapped ones (CMU's
-``LHipJoint``, ``Neck1``) fold into the child's transform and world positions are exact. Rotations
-are relative to the skeleton's rest pose (the file's zero pose: identity), which is what a
-receiver whose avatar was rigged in the same rest pose expects; retargeting to an avatar with
-another rest pose is not done here.
+A recorded skeleton is sent as the humanoid bones its joints map to; a bone's local transform is
+taken between the world transforms of its joint and of its parent bone's joint, so joints between
+two mapped ones (CMU's ``LHipJoint``, ``Neck1``) fold into the child's transform and world
+positions are exact. Rotations are relative to the skeleton's rest pose (the file's zero pose:
+identity), which is what a receiver whose avatar was rigged in the same rest pose expects;
+retargeting to an avatar with another rest pose is not done here.
 """
 
 from __future__ import annotations
 
-import json
-import os
-from pathlib import Path
-
 import numpy as np
 from numpy.typing import NDArray
 
-from replay.errors import MocapFormatError
 from replay.kinematics import forward_kinematics, quat_conj, quat_mul, quat_rotate
 from replay.skeleton import Motion
 
@@ -28,12 +22,9 @@ __all__ = [
     "HUMAN_BONES",
     "HUMAN_PARENT",
     "IDENTITY",
-    "JOINT_NAMES",
     "apply_root",
-    "bone_map",
     "human_parent",
     "humanoid_transforms",
-    "load_bone_map",
 ]
 
 _SIDES = ("Left", "Right")
@@ -67,90 +58,6 @@ def _tree() -> dict[str, str | None]:
 #: ancestor it has. Parents come before their children in this order.
 HUMAN_PARENT: dict[str, str | None] = _tree()
 HUMAN_BONES: tuple[str, ...] = tuple(HUMAN_PARENT)
-
-
-def _joint_names() -> dict[str, tuple[str, ...]]:
-    names: dict[str, tuple[str, ...]] = {
-        "Hips": ("hips", "root"),
-        "Spine": ("lowerback", "spine"),
-        "Chest": ("upperback", "spine", "chest", "spine1"),
-        "UpperChest": ("thorax", "spine1", "chest2", "spine2"),
-        "Neck": ("lowerneck", "neck"),
-        "Head": ("head",),
-    }
-    for side, s in (("Left", "l"), ("Right", "r")):
-        low = side.lower()
-        names[f"{side}Shoulder"] = (f"{s}clavicle", f"{low}collar", f"shoulder_{s}", f"{low}shoulder")
-        names[f"{side}UpperArm"] = (f"{s}humerus", f"{low}arm", f"upperarm_{s}", f"{low}shoulder")
-        names[f"{side}LowerArm"] = (f"{s}radius", f"{low}forearm", f"lowerarm_{s}", f"{low}elbow")
-        names[f"{side}Hand"] = (f"{s}wrist", f"{low}hand", f"hand_{s}", f"{low}wrist")
-        names[f"{side}UpperLeg"] = (f"{s}femur", f"{low}upleg", f"upperleg_{s}", f"{low}hip", f"{low}upperleg")
-        names[f"{side}LowerLeg"] = (f"{s}tibia", f"{low}leg", f"lowerleg_{s}", f"{low}knee", f"{low}lowerleg")
-        names[f"{side}Foot"] = (f"{s}foot", f"{low}foot", f"foot_{s}", f"{low}ankle")
-        names[f"{side}Toes"] = (f"{s}toes", f"{low}toebase", f"{low}toe", f"toes_{s}", f"{low}toes")
-    return names
-
-
-#: For each humanoid bone, the joint names (lower case; a Mixamo ``mixamorig:`` prefix is ignored)
-#: that stand for it in the common skeletons, in order of preference: CMU's BVH and ASF (and the
-#: MotionBuilder export of the demo clip), LAFAN1 and Mixamo, Bandai Namco. Each joint stands for
-#: at most one bone, so ``spine`` is CMU's chest (after ``lowerback``) and LAFAN1's spine.
-JOINT_NAMES: dict[str, tuple[str, ...]] = _joint_names()
-
-
-def load_bone_map(path: str | os.PathLike) -> dict[str, str]:
-    """A JSON object ``{"joint name": "HumanBodyBone", ...}`` that names joints the table does
-    not know (or overrides it); a :class:`MocapFormatError` says what is wrong."""
-    try:
-        doc = json.loads(Path(path).read_text())
-    except OSError as e:
-        raise MocapFormatError(path, e.strerror or str(e)) from None
-    except ValueError as e:
-        raise MocapFormatError(path, f"not JSON: {e}") from None
-    if not isinstance(doc, dict) or not all(isinstance(k, str) and isinstance(v, str) for k, v in doc.items()):
-        raise MocapFormatError(path, 'expected a JSON object {"joint name": "HumanBodyBone", ...}')
-    unknown = [v for v in doc.values() if v not in HUMAN_PARENT]
-    if unknown:
-        raise MocapFormatError(path, f"{unknown[0]!r} is not a HumanBodyBones name")
-    return doc
-
-
-def bone_map(names: tuple[str, ...], parents: NDArray, extra: dict[str, str] | None = None) -> list[tuple[str, int]]:
-    """(bone, joint) pairs, in :data:`HUMAN_BONES` order, for a skeleton's joint ``names`` and
-    ``parents``: ``extra`` (joint name -> bone) first, then :data:`JOINT_NAMES`. The hips must be
-    found, and each bone's joint must descend from its parent bone's (ValueError otherwise)."""
-    key = [n.lower().removeprefix("mixamorig:") for n in names]
-    used: set[int] = set()
-    found: dict[str, int] = {}
-    for joint, bone in (extra or {}).items():
-        if joint in names:
-            found[bone] = names.index(joint)
-            used.add(found[bone])
-    for bone in HUMAN_BONES:
-        if bone in found:
-            continue
-        for candidate in JOINT_NAMES.get(bone, ()):
-            j = next((j for j, k in enumerate(key) if k == candidate and j not in used), None)
-            if j is not None:
-                found[bone] = j
-                used.add(j)
-                break
-    if "Hips" not in found:
-        raise ValueError(f"no joint stands for the hips among {', '.join(names[:6])}, ...; name it in a bone map")
-
-    def ancestors(j: int) -> set[int]:
-        out = set()
-        while j >= 0:
-            out.add(j)
-            j = int(parents[j])
-        return out
-
-    pairs = [(bone, found[bone]) for bone in HUMAN_BONES if bone in found]
-    for bone, j in pairs[1:]:
-        up = human_parent(bone, set(found))
-        if up is not None and found[up] not in ancestors(j) - {j}:
-            raise ValueError(f"{bone} is joint {names[j]!r}, which does not descend from {up}'s {names[found[up]]!r}")
-    return pairs
 
 
 def human_parent(bone: str, present: set[str]) -> str | None:

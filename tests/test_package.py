@@ -100,6 +100,8 @@ FORBIDDEN = {
     "replay/skeleton.py": ("replay.wire", "replay.playback"),
     "replay/kinematics.py": ("replay.wire", "replay.playback"),
     "replay/humanoid.py": ("replay.wire", "replay.playback"),
+    "replay/bonemap.py": ("replay.wire", "replay.playback"),
+    "replay/body.py": ("replay.wire", "replay.playback", "replay.formats"),
     "replay/wire": ("replay.playback", "zmq", "socket", "pythonosc"),
     # library runs: evaluation and extraction on workers; no live adapters, no viewer, no command line
     "stream/batch": ("stream.sources", "stream.sinks", "stream.view", "stream.cli", "stream.server"),

@@ -18,8 +18,8 @@ import numpy as np
 import pytest
 
 from replay import MocapFormatError, load_motion, read_bvh
+from replay.bonemap import bone_map
 from replay.data import DEMO_CLIP
-from replay.humanoid import bone_map
 from replay.playback import Replayer, VmcSender, ZmqSender
 from stream.server import LoopConfig, ServingThread
 from stream.sinks import RecorderConfig

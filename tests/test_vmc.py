@@ -18,8 +18,9 @@ import pytest
 from conftest import CMU_AMC, DATA, HAVE_SHARED
 
 from replay import load_motion
+from replay.bonemap import bone_map, load_bone_map
 from replay.data import DEMO_CLIP
-from replay.humanoid import HUMAN_BONES, bone_map, human_parent, humanoid_transforms, load_bone_map
+from replay.humanoid import HUMAN_BONES, human_parent, humanoid_transforms
 from replay.kinematics import forward_kinematics
 from replay.playback import Replayer, VmcSender
 from replay.skeleton import Motion, Skeleton
@@ -80,10 +81,11 @@ def test_a_bone_map_file_names_joints_and_its_errors_name_the_file(walk, tmp_pat
     good = tmp_path / "map.json"
     good.write_text(json.dumps({"lowerneck": "Neck"}))
     assert load_bone_map(good) == {"lowerneck": "Neck"}
-    names = tuple("pelvis" if n == "root" else n for n in walk.skeleton.names)
-    with pytest.raises(ValueError, match="no joint stands for the hips"):
-        bone_map(names, walk.skeleton.parents)
-    assert dict(bone_map(names, walk.skeleton.parents, {"pelvis": "Hips"}))["Hips"] == 0
+    names = tuple("body_origin" if n == "root" else n for n in walk.skeleton.names)
+    assert dict(bone_map(names, walk.skeleton.parents))["Hips"] == 0  # the hierarchy's pass finds it
+    with pytest.raises(ValueError, match="no joint stands for the hips among a, b, c"):
+        bone_map(("a", "b", "c"), np.array([-1, 0, 1]))  # neither the names nor the hierarchy say a body
+    assert dict(bone_map(("a", "b", "c"), np.array([-1, 0, 1]), {"b": "Hips"}))["Hips"] == 1
     bad = tmp_path / "bad.json"
     bad.write_text(json.dumps({"root": "Pelvis"}))
     with pytest.raises(Exception, match="bad.json.*'Pelvis' is not a HumanBodyBones name"):

@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 
-from replay import humanoid
+from replay import bonemap, humanoid
 from replay.skeleton import Motion
 from replay.wire import osc, vmc, zeromq
 from replay.wire.endpoints import DEFAULT_ZMQ, HWM
@@ -106,13 +106,14 @@ class OscSender:
 
 class VmcSender:
     """A motion as VMC over UDP to ``host:port``: one bundle per frame with the local transforms
-    of the humanoid bones its joints map to (:func:`replay.humanoid.bone_map`, extended by
+    of the humanoid bones its joints map to (:func:`replay.bonemap.map_skeleton`, extended by
     ``extra``); frame ``seq`` is the motion's frame ``seq % n_frames``. VMC has no skeleton or
     end message: receivers learn the bones from the frames (and see a stream end when it falls
     silent)."""
 
     def __init__(self, motion: Motion, host: str, port: int, extra: dict[str, str] | None = None) -> None:
-        pairs = humanoid.bone_map(motion.skeleton.names, motion.skeleton.parents, extra)
+        self.map = bonemap.map_skeleton(motion.skeleton, extra, motion.positions[0] if motion.n_frames else None)
+        pairs = self.map.pairs
         self.bones = tuple(b for b, _ in pairs)
         self.joints = tuple(j for _, j in pairs)
         self.positions, self.rotations = humanoid.humanoid_transforms(motion, pairs)

@@ -107,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError("--lsl needs pylsl: pip install 'keyframe-mocap[lsl]'") from None
         sender: OscSender | ZmqSender | VmcSender | LslSender = lsl_sender
     elif args.vmc:
-        from replay.humanoid import load_bone_map
+        from replay.bonemap import load_bone_map
         from replay.playback import VmcSender
 
         extra = load_bone_map(args.bone_map) if args.bone_map else None
@@ -121,6 +121,19 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"{args.file}: {e}") from None
         bones = vmc_sender.bones
         print(f"kfm replay: as VMC, {len(bones)} bones: {' '.join(bones)}", file=sys.stderr)
+        if vmc_sender.map.missing:
+            missing = vmc_sender.map.missing
+            print(
+                f"kfm replay: note: no joint of {args.file} stands for {', '.join(missing)}: the avatar's body is not "
+                "whole (name those joints in --bone-map FILE.json)",
+                file=sys.stderr,
+            )
+        if vmc_sender.map.guessed_sides:
+            print(
+                f"kfm replay: note: {args.file}'s joint names do not say left from right: told by its rest pose "
+                "(toes forward, head up)",
+                file=sys.stderr,
+            )
         sender = vmc_sender
     elif args.osc:
         try:

@@ -1,0 +1,345 @@
+"""Which joint of a recorded skeleton stands for which humanoid bone (Unity's HumanBodyBones,
+:mod:`replay.humanoid`). Pure: names, parents and a pose in, (bone, joint) pairs out.
+
+Three passes, each only for the bones the ones before left:
+
+1. the names a user gives (a bone map file, :func:`load_bone_map`);
+2. the joint names of the common rigs (:data:`JOINT_NAMES`: CMU's BVH and ASF, the MotionBuilder
+   export of the demo clip, LaFAN1, Mixamo, Bandai Namco), then the same words in any of the
+   usual spellings: a side as a prefix or suffix (``l``/``r``, ``L_``/``R_``, ``Left``/``Right``,
+   ``.L``/``.R``, ``_l``/``_r``), a namespace (``mixamorig:``, ``Skeleton1_``) or a ``Joint`` word
+   around it, and the anatomical words (hip, knee, ankle, shoulder, elbow, wrist; thigh, shin;
+   Motive's ``Ab``, ``UArm``, ``FArm``): :data:`WORDS`;
+3. the hierarchy itself (:func:`replay.body.topology`): the pelvis where the body branches, its two legs and
+   its spine up to where the arms and the neck branch (the neck: the branch that rises), each
+   limb's bones by where its fingers branch or by its longest segments, the sides from the names
+   along the chain or, without them, from a pose (the toes point forward, the head up).
+
+:func:`map_skeleton` also says which of the body's :data:`CORE_BONES` no joint stands for, so
+that a sender can say so instead of sending a body without legs.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+from replay.body import limb_bones, sides_by_pose, topology
+from replay.errors import MocapFormatError
+from replay.formats.reading import decode_text
+from replay.humanoid import HUMAN_BONES, HUMAN_PARENT, human_parent
+from replay.skeleton import Skeleton
+
+__all__ = [
+    "CORE_BONES",
+    "JOINT_NAMES",
+    "WORDS",
+    "BoneMap",
+    "bone_map",
+    "load_bone_map",
+    "map_skeleton",
+    "read_name",
+]
+
+_SIDES = ("Left", "Right")
+
+
+def _joint_names() -> dict[str, tuple[str, ...]]:
+    names: dict[str, tuple[str, ...]] = {
+        "Hips": ("hips", "root"),
+        "Spine": ("lowerback", "spine"),
+        "Chest": ("upperback", "spine", "chest", "spine1"),
+        "UpperChest": ("thorax", "spine1", "chest2", "spine2"),
+        "Neck": ("lowerneck", "neck"),
+        "Head": ("head",),
+    }
+    for side, s in (("Left", "l"), ("Right", "r")):
+        low = side.lower()
+        names[f"{side}Shoulder"] = (f"{s}clavicle", f"{low}collar", f"shoulder_{s}", f"{low}shoulder")
+        names[f"{side}UpperArm"] = (f"{s}humerus", f"{low}arm", f"upperarm_{s}", f"{low}shoulder")
+        names[f"{side}LowerArm"] = (f"{s}radius", f"{low}forearm", f"lowerarm_{s}", f"{low}elbow")
+        names[f"{side}Hand"] = (f"{s}wrist", f"{low}hand", f"hand_{s}", f"{low}wrist")
+        names[f"{side}UpperLeg"] = (f"{s}femur", f"{low}upleg", f"upperleg_{s}", f"{low}hip", f"{low}upperleg")
+        names[f"{side}LowerLeg"] = (f"{s}tibia", f"{low}leg", f"lowerleg_{s}", f"{low}knee", f"{low}lowerleg")
+        names[f"{side}Foot"] = (f"{s}foot", f"{low}foot", f"foot_{s}", f"{low}ankle")
+        names[f"{side}Toes"] = (f"{s}toes", f"{low}toebase", f"{low}toe", f"toes_{s}", f"{low}toes")
+    return names
+
+
+#: For each humanoid bone, the joint names (lower case; a Mixamo ``mixamorig:`` prefix is ignored)
+#: that stand for it in the common skeletons, in order of preference: CMU's BVH and ASF (and the
+#: MotionBuilder export of the demo clip), LAFAN1 and Mixamo, Bandai Namco. Each joint stands for
+#: at most one bone, so ``spine`` is CMU's chest (after ``lowerback``) and LAFAN1's spine.
+JOINT_NAMES: dict[str, tuple[str, ...]] = _joint_names()
+
+#: The words a joint's name is made of (side and namespace taken off, lower case, no separators)
+#: and the bone each names: a limb's word with a side (``Left`` or ``Right`` put before it), a
+#: trunk's without. ``shoulder`` is the collar bone where the same side has an upper arm of its
+#: own, else the upper arm (``lShoulder``, ``lElbow``, ``lWrist``); ``hip`` with a side is the
+#: thigh, without one the pelvis.
+WORDS: dict[str, str] = {
+    **dict.fromkeys(("hips", "hip", "pelvis", "root", "rootjoint"), "Hips"),
+    **dict.fromkeys(("spine", "spine0", "lowerback", "ab", "abdomen", "abdomen1", "waist", "torso0"), "Spine"),
+    **dict.fromkeys(("chest", "spine1", "upperback", "torso", "chest1", "abdomen2"), "Chest"),
+    **dict.fromkeys(("upperchest", "chest2", "spine2", "thorax", "spine3"), "UpperChest"),
+    **dict.fromkeys(("neck", "neck0", "lowerneck", "neck1"), "Neck"),
+    **dict.fromkeys(("head", "head0", "skull"), "Head"),
+}
+_LIMB_WORDS: dict[str, str] = {
+    **dict.fromkeys(("clavicle", "collar", "clav", "collarbone", "shoulderblade", "scapula"), "Shoulder"),
+    **dict.fromkeys(("shoulder",), "Shoulder?"),  # resolved by the side's other joints (above)
+    **dict.fromkeys(("upperarm", "arm", "humerus", "uparm", "uarm", "armupper", "bicep", "shldr"), "UpperArm"),
+    **dict.fromkeys(("lowerarm", "forearm", "elbow", "radius", "loarm", "farm", "armlower", "ulna"), "LowerArm"),
+    **dict.fromkeys(("hand", "wrist", "palm"), "Hand"),
+    **dict.fromkeys(("upperleg", "upleg", "thigh", "femur", "hip", "legupper", "uleg", "thigh1"), "UpperLeg"),
+    **dict.fromkeys(("lowerleg", "leg", "knee", "shin", "calf", "tibia", "loleg", "legLower", "lleg"), "LowerLeg"),
+    **dict.fromkeys(("foot", "ankle", "heel"), "Foot"),
+    **dict.fromkeys(("toes", "toe", "toebase", "ball", "toe0", "toes0", "forefoot"), "Toes"),
+}
+_LIMB_WORDS = {k.lower(): v for k, v in _LIMB_WORDS.items()}
+#: Words around a joint's own name that say nothing of the bone.
+_FILLER = re.compile(r"^(?:joint|jnt|bone|bn|def|mixamorig|bip\d*|skeleton\d*|char\d*|character\d*)$")
+
+#: The bones without which a humanoid body is not whole (a sender says which are missing).
+CORE_BONES: tuple[str, ...] = (
+    "Hips",
+    "Spine",
+    "Head",
+    *(f"{s}{b}" for s in _SIDES for b in ("UpperArm", "LowerArm", "Hand", "UpperLeg", "LowerLeg", "Foot")),
+)
+
+
+def _words(name: str) -> list[str]:
+    """A joint name's words, lower case: namespaces (``a:b``) off, split at separators and at
+    case changes (``LeftUpLeg`` -> left, up, leg; ``lHip`` -> l, hip; ``LThigh`` -> l, thigh)."""
+    name = name.rsplit(":", 1)[-1]
+    words = []
+    for part in re.split(r"[^A-Za-z0-9]+", name):
+        words += re.findall(r"[A-Z]+(?=[A-Z][a-z])|[A-Z]?[a-z]+\d*|[A-Z]+\d*|\d+", part)
+    return [w.lower() for w in words if w]
+
+
+def read_name(name: str) -> tuple[str | None, str | None]:
+    """(side, bone word) of a joint name: side ``"Left"``, ``"Right"`` or None; the bone its
+    words name (:data:`WORDS`; a limb's word without the side) or None."""
+    words = [w for w in _words(name) if not _FILLER.match(w)]
+    side = None
+    for i in (0, -1):  # a side word first or last
+        if words and words[i] in ("l", "r", "left", "right"):
+            side = "Left" if words[i][0] == "l" else "Right"
+            words.pop(i)
+            break
+    compact = "".join(words)
+    if side is None:
+        for word, s in (("left", "Left"), ("right", "Right")):
+            if compact.startswith(word) and compact[len(word) :] in _LIMB_WORDS:
+                side, compact = s, compact[len(word) :]
+            elif compact.endswith(word) and compact[: -len(word)] in _LIMB_WORDS:
+                side, compact = s, compact[: -len(word)]
+        if side is None and len(compact) > 1 and compact[0] in "lr" and compact[1:] in _LIMB_WORDS:
+            side, compact = ("Left" if compact[0] == "l" else "Right"), compact[1:]
+    if side is not None:
+        return side, _LIMB_WORDS.get(compact)
+    if compact in WORDS:
+        return None, WORDS[compact]
+    # a joint named for the two segments it joins (pelvis_lowerback): the one it begins
+    if len(words) > 1 and words[-1] in WORDS:
+        return None, WORDS[words[-1]]
+    return None, None
+
+
+@dataclass(frozen=True)
+class BoneMap:
+    """``pairs``: (bone, joint) in :data:`~replay.humanoid.HUMAN_BONES` order; ``missing``: the
+    :data:`CORE_BONES` no joint stands for; ``guessed_sides``: left and right were told apart by
+    a pose, not by names."""
+
+    pairs: list[tuple[str, int]]
+    missing: tuple[str, ...]
+    guessed_sides: bool = False
+
+    @property
+    def bones(self) -> tuple[str, ...]:
+        return tuple(b for b, _ in self.pairs)
+
+
+def load_bone_map(path: str | os.PathLike) -> dict[str, str]:
+    """A JSON object ``{"joint name": "HumanBodyBone", ...}`` that names joints the table does
+    not know (or overrides it); a :class:`MocapFormatError` says what is wrong."""
+    try:
+        doc = json.loads(decode_text(Path(path).read_bytes()))
+    except OSError as e:
+        raise MocapFormatError(path, e.strerror or str(e)) from None
+    except ValueError as e:
+        raise MocapFormatError(path, f"not JSON: {e}") from None
+    if not isinstance(doc, dict) or not all(isinstance(k, str) and isinstance(v, str) for k, v in doc.items()):
+        raise MocapFormatError(path, 'expected a JSON object {"joint name": "HumanBodyBone", ...}')
+    unknown = [v for v in doc.values() if v not in HUMAN_PARENT]
+    if unknown:
+        raise MocapFormatError(path, f"{unknown[0]!r} is not a HumanBodyBones name")
+    return doc
+
+
+def map_skeleton(skeleton: Skeleton, extra: dict[str, str] | None = None, pose: NDArray | None = None) -> BoneMap:
+    """The humanoid bones of ``skeleton``'s joints, by the three passes of the module docstring;
+    ``pose`` (J, 3), a frame's joint positions, places the body for the hierarchy's pass (which
+    way is up, forward and left) where the rest pose would not (rigs whose zero pose has every bone
+    along one axis)."""
+    rest = _positions(skeleton, None)
+    return _map(skeleton.names, skeleton.parents, extra, rest if pose is None else pose, skeleton.end_site, rest)
+
+
+def _positions(skeleton: Skeleton, pose: NDArray | None) -> NDArray:
+    """Joint positions (J, 3): ``pose``, or the rest pose (the offsets summed down the tree)."""
+    if pose is not None:
+        return np.asarray(pose, dtype=np.float64)
+    out = np.zeros((skeleton.n_joints, 3))
+    for j, p in enumerate(skeleton.parents):
+        out[j] = skeleton.offsets[j] + (out[p] if p >= 0 else 0.0)
+    return out
+
+
+def bone_map(
+    names: tuple[str, ...],
+    parents: NDArray,
+    extra: dict[str, str] | None = None,
+    positions: NDArray | None = None,
+    end_site: NDArray | None = None,
+) -> list[tuple[str, int]]:
+    """(bone, joint) pairs, in :data:`HUMAN_BONES` order, for a skeleton's joint ``names`` and
+    ``parents`` (and, where known, its joints' ``positions`` (J, 3) in a pose and its ``end_site``
+    (J,) flags, which the hierarchy's pass uses): ``extra`` (joint name -> bone) first. The hips
+    must be found, and each bone's joint must descend from its parent bone's (ValueError otherwise)."""
+    return _map(names, parents, extra, positions, end_site).pairs
+
+
+def _map(names, parents, extra, positions, end_site, rest=None) -> BoneMap:
+    parents = np.asarray(parents)
+    if end_site is None:
+        end_site = np.array([n.lower().endswith("_end") for n in names], dtype=bool)
+    found: dict[str, int] = {}
+    for joint, bone in (extra or {}).items():
+        if joint in names:
+            found[bone] = names.index(joint)
+    given = set(found)
+    _by_names(names, found)
+    guessed = False
+    if not _whole(found):
+        guessed = _by_topology(names, parents, positions, end_site, found, given, rest)
+    if "Hips" not in found:
+        raise ValueError(f"no joint stands for the hips among {', '.join(names[:6])}, ...; name it in a bone map")
+    for bone in HUMAN_BONES[1:]:  # parents first: a bone dropped here is absent for its children
+        if bone not in found:
+            continue
+        j = found[bone]
+        up = human_parent(bone, set(found))
+        if up is not None and found[up] not in _ancestors(parents, j) - {j}:
+            if bone in given:
+                raise ValueError(
+                    f"{bone} is joint {names[j]!r}, which does not descend from {up}'s {names[found[up]]!r}"
+                )
+            del found[bone]  # a name read wrong: the bone is left out (and said missing if it is a core one)
+    pairs = [(bone, found[bone]) for bone in HUMAN_BONES if bone in found]
+    missing = tuple(b for b in CORE_BONES if b not in found)
+    return BoneMap(pairs, missing, guessed and any(b.startswith(_SIDES) for b in found))
+
+
+def _whole(found: dict[str, int]) -> bool:
+    return all(b in found for b in CORE_BONES)
+
+
+def _ancestors(parents: NDArray, j: int) -> set[int]:
+    out = set()
+    while j >= 0:
+        out.add(j)
+        j = int(parents[j])
+    return out
+
+
+def _by_names(names: tuple[str, ...], found: dict[str, int]) -> None:
+    """The name passes: the common rigs' exact names, then the words of :func:`read_name`."""
+    used = set(found.values())
+    key = [n.lower().removeprefix("mixamorig:") for n in names]
+    for bone in HUMAN_BONES:
+        if bone in found:
+            continue
+        for candidate in JOINT_NAMES.get(bone, ()):
+            j = next((j for j, k in enumerate(key) if k == candidate and j not in used), None)
+            if j is not None:
+                found[bone] = j
+                used.add(j)
+                break
+    read = [read_name(n) for n in names]
+    for which in _SIDES:  # "shoulder" is the collar only where the side has an upper arm of its own
+        arm = any(s == which and w == "UpperArm" for s, w in read) or f"{which}UpperArm" in found
+        read = [(s, ("Shoulder" if arm else "UpperArm") if s == which and w == "Shoulder?" else w) for s, w in read]
+    for j, (side, word) in enumerate(read):
+        if word is None or j in used:
+            continue
+        bone = word if side is None else f"{side}{word}"
+        if bone in HUMAN_PARENT and bone not in found:
+            found[bone] = j
+            used.add(j)
+
+
+def _side_of(names: tuple[str, ...], chain: list[int]) -> str | None:
+    sides = [s for s, _ in (read_name(names[j]) for j in chain) if s is not None]
+    return max(set(sides), key=sides.count) if sides else None
+
+
+def _by_topology(names, parents, positions, end_site, found: dict[str, int], given: set[str], rest=None) -> bool:
+    """Fill the bones the names left from :func:`replay.body.topology`; True if a side was told by the pose.
+    Where the names found no spine, the hierarchy's spine replaces the trunk the names found
+    (SMPL's ``Spine1`` is its lowest spine joint, CMU's its chest)."""
+    body = topology(parents, positions, end_site)
+    if body is None:
+        return False
+    if "Spine" not in found:
+        for bone in ("Chest", "UpperChest"):
+            if bone in found and bone not in given and found[bone] in body.spine:
+                del found[bone]
+    at = None if positions is None else np.asarray(positions, dtype=np.float64)
+    poses = [p for p in (rest, at) if p is not None]
+    trunk: list[tuple[str, int]] = [("Hips", body.hips)]
+    spine = body.spine
+    trunk.append(("Spine", spine[0]))
+    if len(spine) >= 2:
+        trunk.append(("Chest", spine[len(spine) // 2] if len(spine) >= 4 else spine[1]))
+    if len(spine) >= 3:
+        trunk.append(("UpperChest", spine[-1]))
+    neck = body.neck
+    trunk += [("Head", neck[-1])] if len(neck) == 1 else [("Neck", neck[0]), ("Head", neck[-1])]
+    guessed = False
+    limbs = body.limbs
+    sides: list[list[str]] = []
+    for pair in (limbs[:2], limbs[2:]):
+        first, second = (_side_of(names, c) for c in pair)
+        if first and second and first != second:
+            sides.append([first, second])
+        elif first or second:
+            one = first or _other(str(second))
+            sides.append([one, _other(one)])
+        else:
+            sides.append(sides_by_pose(pair, poses, body))
+            guessed = True
+    proposals = list(trunk)
+    for k, chain in enumerate(limbs):
+        side = sides[k // 2][k % 2]
+        branched = len(body.fingers[k]) >= 2
+        proposals += [(side + b, j) for b, j in limb_bones(chain, at, k < 2, branched)]
+    used = set(found.values())
+    for bone, j in proposals:
+        if bone not in found and j not in used:
+            found[bone] = j
+            used.add(j)
+    return guessed
+
+
+def _other(side: str) -> str:
+    return "Right" if side == "Left" else "Left"
