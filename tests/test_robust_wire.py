@@ -138,7 +138,7 @@ def test_a_skeleton_the_processor_cannot_take_is_refused_and_counted():
     assert monitor.counts.refused == 2 and "MiB of buffers" in lines[-1]
 
 
-def test_a_stream_whose_processor_fails_is_dropped_counted_and_restarted_by_its_next_skeleton():
+def test_a_stream_whose_processor_fails_is_counted_and_restarted_from_its_next_frame():
     skeleton, frames, _ = _valid_messages(200)
     lines: list[str] = []
     monitor = Monitor(ProcessorConfig(), warn=lines.append)
@@ -147,11 +147,21 @@ def test_a_stream_whose_processor_fails_is_dropped_counted_and_restarted_by_its_
     def broken(*args, **kwargs):
         raise FloatingPointError("injected")
 
-    monitor.streams["walk"].processor.learn_many = broken
-    handle_zmq(monitor, [(f, 0.0) for f in frames[100:110]])
-    assert monitor.counts.errors == 1 and "walk" not in monitor.streams and "injected" in lines[-1]
-    handle_zmq(monitor, [(f, 0.0) for f in frames[110:120]] + [(skeleton, 0.0)] + [(f, 0.0) for f in frames[120:]])
-    assert monitor.counts.no_skeleton == 10 and monitor.streams["walk"].frames == 80
+    first = monitor.streams["walk"].processor
+    first.learn_many = broken
+    handle_zmq(monitor, [(f, 0.0) for f in frames[100:110]])  # one batch: it fails whole
+    c = monitor.counts
+    assert (c.errors, c.restarts) == (1, 1) and monitor.streams["walk"].processor is not first
+    assert lines[-1] == (
+        "stream 'walk': processing failed (FloatingPointError: injected); frames 100-109 lost, "
+        "restarted from the next with the skeleton it has"
+    )
+    # no skeleton needed: the next frames go to the new processor
+    handle_zmq(monitor, [(f, 0.0) for f in frames[110:]])
+    assert (
+        c.no_skeleton == 0 and monitor.streams["walk"].frames == 190 and monitor.streams["walk"].processor.frames == 90
+    )
+    assert "restarts 1" in monitor.summary()
 
 
 def test_monitor_soak_against_garbage_over_loopback_stays_up_with_exact_counts():
@@ -222,3 +232,60 @@ def test_monitor_soak_against_garbage_over_loopback_stays_up_with_exact_counts()
     assert counts["frames"] == "471" and counts["decode_errors"] == str(len(reach)), (summary, len(stray))
     assert counts["ended"] == "1" and counts["gaps"] == "0" and counts["errors"] == "0"
     assert "Traceback" not in err
+
+
+def test_a_fault_in_one_streams_processor_costs_it_the_open_segment_and_leaves_the_others_untouched():
+    """Three performers; the middle one's processor raises once mid-take. Its committed keys stand, its
+    keys resume from the next frames with no new skeleton, and the other two give exactly the events they
+    give without the fault."""
+    m = load_motion(DEMO_CLIP)
+    n, fault = 3 * m.n_frames, 700  # the walk three times over; the batch holding frame 700 fails
+    headers = {s: wire.skeleton_header(s, 1, m.skeleton, m.fps, m.unit, m.metres_per_unit) for s in "abc"}
+
+    def run(inject: bool):
+        monitor = Monitor(ProcessorConfig(max_latency=0.5))
+        events = monitor.handle([(wire.decode_zmq(wire.encode_skeleton(h)), 0.0) for h in headers.values()])
+        if inject:
+            real = monitor.streams["b"].processor.learn_many
+
+            def faulty(positions, seq=None, *args):
+                if seq is not None and seq[0] <= fault <= seq[-1]:
+                    raise IndexError("injected")
+                return real(positions, seq, *args)
+
+            monitor.streams["b"].processor.learn_many = faulty
+        for lo in range(0, n, 8):  # batches of 8 frames, as a busy socket delivers them
+            items = []
+            for s, h in headers.items():
+                seq = np.arange(lo, min(lo + 8, n))
+                positions = m.positions[seq % m.n_frames].astype(np.float32)
+                frames = wire.FramesMessage(s, 1, lo, lo / m.fps, m.fps, h["skeleton_id"], positions)
+                items.append((frames, 0.0))
+            events += monitor.handle(items)
+        for s in headers:
+            events += monitor.handle([(wire.EndMessage(s, 1, n - 1), 0.0)])
+        return monitor, events
+
+    def keys(events, stream):
+        return [
+            {k: v for k, v in e.to_json().items() if k not in ("latency_ms", "arrival")}
+            for e in events
+            if e.stream == stream
+        ]
+
+    clean, reference = run(False)
+    faulted, events = run(True)
+    assert (faulted.counts.errors, faulted.counts.restarts, faulted.counts.no_skeleton) == (1, 1, 0)
+    for s in "ac":
+        assert keys(events, s) == keys(reference, s)
+    ref_b = [e["seq"] for e in keys(reference, "b")]
+    got_b = [e["seq"] for e in keys(events, "b")]
+    before = [k for k in got_b if k < fault - 8]  # committed before the fault: they stand
+    assert before == [k for k in ref_b if k <= before[-1]]
+    after = [k for k in got_b if k > fault]
+    assert after and after[0] < fault + 8 + 60 and after[-1] == n - 1  # resumed within the bound, to the end
+    span = int(ProcessorConfig().selector_params.max_span * m.fps)
+    assert np.diff(after).max() <= span
+    lost = [k for k in ref_b if before[-1] < k <= fault + 8]  # the open segment's keys
+    print(f"\nkeys of b: {len(ref_b)} without the fault, {len(got_b)} with; lost {lost}, first after {after[0]}")
+    assert len(lost) <= 3, lost

@@ -22,8 +22,11 @@ dropped without being counted:
   more than :data:`MAX_STREAMS` streams or :data:`MEMORY_BUDGET` bytes of
   buffers in all; the stream's frames then count as ``no_skeleton``;
 - ``errors``: a stream's processor raised while learning (an input it
-  cannot handle, or a bug): the line is printed, the stream is dropped and
-  starts over with its next skeleton (a sender re-sends it every second);
+  cannot handle, or a bug): the line is printed with the error, and
+- ``restarts``: the stream's processor is made anew from the skeleton it has
+  and takes the frames after the batch that failed (VMC and LSL senders send
+  no skeleton of their own, so waiting for one would lose the take): those
+  frames and the keys of the open segment are lost, committed keys stand;
 - ``unprocessed``: frames still waiting in a source when the monitor stopped
   (:func:`stream.server.serve` winds down: it processes what is queued first,
   for a bounded time, and counts what it could not).
@@ -68,6 +71,7 @@ class Counts:
     resets: int = 0
     refused: int = 0
     errors: int = 0
+    restarts: int = 0
     ended: int = 0
     events: int = 0
     candidates: int = 0
@@ -84,6 +88,7 @@ class _Stream:
     instance: int
     skeleton_id: int
     processor: KeyframeProcessor
+    header: SkeletonMessage  # the skeleton it was made from (a restart makes the processor anew from it)
     rotations: bool = False  # its frames carry local rotations
     last_seq: int = -1
     ended: bool = False
@@ -243,19 +248,8 @@ class Monitor:
             self.counts.refused += 1
             self._problem("refused", f"stream {msg.stream!r}: refused, the monitor runs {MAX_STREAMS} streams already")
             return
-        used = sum(t.processor.memory_bytes for name, t in self.streams.items() if name != msg.stream)
         try:
-            processor = KeyframeProcessor(
-                msg.skeleton,
-                msg.fps,
-                msg.stream,
-                self.config,
-                instance=msg.instance,
-                max_bytes=min(MAX_PROCESSOR_BYTES, MEMORY_BUDGET - used),
-                clock=self.clock,
-                fitter=self.fitter,
-                rotations=msg.rotations,
-            )
+            processor = self._processor(msg)
         except ValueError as e:
             self.counts.refused += 1
             self._problem("refused", f"stream {msg.stream!r}: skeleton refused: {e}")
@@ -266,12 +260,30 @@ class Monitor:
                 f"stream {msg.stream!r}: new {'skeleton' if s.instance == msg.instance else 'replay'}"
                 f" (instance {msg.instance}), starting over"
             )
-        self.streams[msg.stream] = _Stream(msg.stream, msg.instance, msg.skeleton_id, processor, msg.rotations)
+        self.streams[msg.stream] = _Stream(msg.stream, msg.instance, msg.skeleton_id, processor, msg, msg.rotations)
         for tap in self.taps:
             tap.skeleton(msg)
         if self.view is not None:
             self.view.skeleton(msg.stream, msg.skeleton, msg.fps, msg.metres_per_unit)
             processor.observer = _Observer(self.view, msg.stream)
+
+    def _processor(self, msg: SkeletonMessage) -> KeyframeProcessor:
+        """A processor for ``msg``'s stream, within what the other streams leave of the memory budget."""
+        used = sum(t.processor.memory_bytes for name, t in self.streams.items() if name != msg.stream)
+        processor = KeyframeProcessor(
+            msg.skeleton,
+            msg.fps,
+            msg.stream,
+            self.config,
+            instance=msg.instance,
+            max_bytes=min(MAX_PROCESSOR_BYTES, MEMORY_BUDGET - used),
+            clock=self.clock,
+            fitter=self.fitter,
+            rotations=msg.rotations,
+        )
+        if self.view is not None:
+            processor.observer = _Observer(self.view, msg.stream)
+        return processor
 
     def _frame(self, msg: FrameMessage, arrival: float, pending: dict[str, _Batch]) -> None:
         s = self._accepting(msg, 1, msg.positions.shape[0])
@@ -360,7 +372,8 @@ class Monitor:
             positions, seq, arrival, rotations = b.arrays()
             for tap in self.taps:
                 tap.frames(name, seq, positions, rotations)
-            events = self._guarded(s, lambda: s.processor.learn_many(positions, seq, arrival, rotations))
+            lost = _Which(int(seq[0]), int(seq[-1] - seq[0] + 1))
+            events = self._guarded(s, lambda: s.processor.learn_many(positions, seq, arrival, rotations), lost)
             if events is None:
                 continue
             done = self.clock()
@@ -377,18 +390,27 @@ class Monitor:
             self.counts.frames += n
             self._emit(s, events)
 
-    def _guarded(self, s: _Stream, work):
-        """``work()``, or None when the stream's processor raised: counted, printed, the stream dropped."""
+    def _guarded(self, s: _Stream, work, lost: _Which | None = None):
+        """``work()``, or None when the stream's processor raised: counted and said in one line, and
+        the stream's processor made anew from its skeleton, to take the frames after the ``lost``
+        ones (None: the stream's end, after which there are none)."""
         try:
             return work()
         except Exception as e:  # the monitor outlives any one stream's failure
             self.counts.errors += 1
-            self._problem(
-                "errors",
-                f"stream {s.name!r}: processing failed ({type(e).__name__}: {e}); dropped until its next skeleton",
-            )
-            if self.streams.get(s.name) is s:
-                del self.streams[s.name]
+            what = f"stream {s.name!r}: processing failed ({type(e).__name__}: {e})"
+            if lost is None:
+                self._problem("errors", f"{what} at its end; its last keys are lost")
+                return None
+            try:
+                s.processor = self._processor(s.header)
+            except ValueError as refused:  # the budget the other streams left has shrunk since
+                self._problem("errors", f"{what}; not restarted ({refused}): dropped until its next skeleton")
+                if self.streams.get(s.name) is s:
+                    del self.streams[s.name]
+                return None
+            self.counts.restarts += 1
+            self._problem("errors", f"{what}; {lost} lost, restarted from the next with the skeleton it has")
             return None
 
     def _emit(self, s: _Stream, events: list[LiveEvent]) -> None:
