@@ -286,7 +286,10 @@ class ServingThread:
     def _run(self) -> None:
         import zmq
 
+        from stream.live.model import warm_up
+
         try:
+            warm_up()  # before it says it has started: its first frames do not wait for scikit-learn's import
             sources, sinks = open_adapters(self.sources, self.sinks, zmq.Context.instance(), self._log)
             taps = [s for s in sinks if isinstance(s, FrameTap)]
             self._monitor = Monitor(self.config, taps=taps, view=self.view, warn=self._log, fitter=self.fitter)
