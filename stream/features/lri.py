@@ -71,12 +71,12 @@ from numpy.typing import NDArray
 
 from replay.kinematics import tree_depth
 from replay.skeleton import Skeleton, body_root
+from stream.features.vec3 import EPS, apply, cross, dot, fan_steps, perpendicular, products, unit
 
 __all__ = ["BLEND", "LRI", "feature_graph", "feature_joints"]
 
 #: ``lambda`` of the straight-limb blend (see the module docstring).
 BLEND = 1.0
-_EPS = 1e-12
 
 
 def feature_graph(
@@ -102,7 +102,7 @@ def feature_graph(
     for j in range(root + 1, n):
         below[j] = below[skeleton.parents[j]]
     candidate = below if end_sites else below & ~skeleton.end_site
-    scale = max(float(np.linalg.norm(skeleton.offsets, axis=1).max()), _EPS)
+    scale = max(float(np.linalg.norm(skeleton.offsets, axis=1).max()), EPS)
     tol = 1e-6 * scale
     vertex_of = np.full(n, -1, dtype=np.intp)  # joint -> the vertex it is (or was merged into)
     joints: list[int] = []
@@ -143,77 +143,7 @@ def feature_joints(skeleton: Skeleton, end_sites: bool = False, zero_length: boo
     return feature_graph(skeleton, end_sites, zero_length)[0]
 
 
-# Vectors are stored component-major, (3, n, T): component, vertex, frame,
-# so that gathering vertices is contiguous and dot and cross products are a
-# few whole-array operations.
-
-
-_NEXT = np.array([1, 2, 0])
-_PREV = np.array([2, 0, 1])
-
-
-_SUM = np.add.reduce  # the ufunc itself: ndarray.sum adds a Python layer that costs a microsecond a call
-
-
-def _dot(a: NDArray, b: NDArray) -> NDArray:
-    """(3, ...) . (3, ...) -> (...)."""
-    return _SUM(a * b, axis=0)
-
-
-def _cross(a: NDArray, b: NDArray) -> NDArray:
-    """(3, ...) x (3, ...) -> (3, ...); the permuted form is a few whole-array operations."""
-    return a[_NEXT] * b[_PREV] - a[_PREV] * b[_NEXT]
-
-
-# The contractions over the three components are written out as elementwise sums, in a fixed
-# order: einsum's kernels add them in an order that depends on the array's shape, so a frame's
-# features would differ in the last bit with the number of frames computed with it (and a fit on
-# a few frames, where an SVD's sign rests on a near tie, with them): features are bitwise the same
-# however frames are batched.
-
-
-def _apply(m: NDArray, v: NDArray) -> NDArray:
-    """``sum_k m[i, k] v[k]``: (3, 3, ...) matrices applied to (3, ...) vectors, (3, ...)."""
-    return m[:, 0] * v[0] + m[:, 1] * v[1] + m[:, 2] * v[2]
-
-
-def _products(a: NDArray, b: NDArray) -> NDArray:
-    """``sum_k a[r, k] b[c, k]``: the dot products of the columns of (3, 3, ...) frames, (3, 3, ...)."""
-    return a[:, None, 0] * b[None, :, 0] + a[:, None, 1] * b[None, :, 1] + a[:, None, 2] * b[None, :, 2]
-
-
-def _fan_steps(owner: NDArray) -> list[tuple[NDArray, NDArray]]:
-    """The fan pairs (their ``owner`` joint rows, grouped and in order) as steps: step m adds every
-    joint's m-th pair, ``(rows, pair columns)``."""
-    steps = []
-    rank = np.arange(len(owner)) - np.searchsorted(owner, owner)  # each pair's place in its joint's fan
-    for m in range(int(rank.max()) + 1 if len(owner) else 0):
-        cols = np.flatnonzero(rank == m)
-        steps.append((owner[cols], cols))
-    return steps
-
-
-def _perpendicular(a: NDArray) -> NDArray:
-    """Some unit vector perpendicular to each ``a`` (3, ...): a deterministic last resort."""
-    use_x = np.abs(a[0]) < 0.9
-    axis = np.stack([use_x * 1.0, ~use_x * 1.0, np.zeros_like(a[0])])
-    c = _cross(a, axis)
-    n = np.sqrt(_dot(c, c))
-    return np.where(
-        n > _EPS, c / np.where(n > _EPS, n, 1.0), np.array([0.0, 0.0, 1.0]).reshape((3,) + (1,) * (a.ndim - 1))
-    )
-
-
-def _unit(v: NDArray, fallback) -> NDArray:
-    """``v / |v|`` over the first axis; where ``|v|`` is ~0, ``fallback``: an array
-    broadcastable to ``v``, or a function of nothing that returns one (called
-    only when needed)."""
-    n = np.sqrt(_SUM(v * v, axis=0))
-    out = v / np.maximum(n, _EPS)
-    if n.size and np.minimum.reduce(n, axis=None) < _EPS:
-        fb = fallback() if callable(fallback) else fallback
-        out = np.where(n < _EPS, np.broadcast_to(fb, v.shape), out)
-    return out
+# Vectors are stored component-major, (3, n, T): stream/features/vec3.py.
 
 
 @dataclass(frozen=True, eq=False)
@@ -269,7 +199,7 @@ class LRI:
         self._fan_owner = np.array(owner, dtype=np.intp)
         self._fan_a = np.array(first, dtype=np.intp)
         self._fan_b = np.array(second, dtype=np.intp)
-        self._fan_steps = _fan_steps(self._fan_owner)
+        self._fan_steps = fan_steps(self._fan_owner)
 
         # two-neighbour joints, grouped by depth (parents first)
         depth = tree_depth(parent)
@@ -348,7 +278,7 @@ class LRI:
         rest = self._rest
         d = rest[self._e_to] - rest[self._e_from]
         n = np.linalg.norm(d, axis=1, keepdims=True)
-        d = np.where(n > _EPS, d / np.where(n > _EPS, n, 1.0), np.array([0.0, 1.0, 0.0]))
+        d = np.where(n > EPS, d / np.where(n > EPS, n, 1.0), np.array([0.0, 1.0, 0.0]))
         self._e_fallback = d.T[:, :, None]  # (3, E, 1)
 
     @property
@@ -367,7 +297,7 @@ class LRI:
     def _angular_order(rest: NDArray, k: int, ring: list[int]) -> list[int]:
         """Neighbours sorted by angle around the joint in the rest pose's best-fit plane."""
         e = rest[ring] - rest[k]
-        e = e / np.maximum(np.linalg.norm(e, axis=1, keepdims=True), _EPS)
+        e = e / np.maximum(np.linalg.norm(e, axis=1, keepdims=True), EPS)
         _, s, vt = np.linalg.svd(e)  # best-fit plane through the joint
         if len(s) < 2 or s[1] < 1e-6:
             return ring  # collinear rest pose: keep the file's order
@@ -389,27 +319,27 @@ class LRI:
         """``b1``, ``b2``, ``N`` (each (3, V, T)) of all feature joints (zero for leaves),
         and the unit edge directions ``U`` (3, E, T)."""
         _, nv, t = x.shape
-        U = _unit(x[:, self._e_to] - x[:, self._e_from], self._e_fallback)
+        U = unit(x[:, self._e_to] - x[:, self._e_from], self._e_fallback)
         N = np.zeros((3, nv, t))
         if len(self._branch):
-            pairs = _cross(U[:, self._fan_ea], U[:, self._fan_eb])
+            pairs = cross(U[:, self._fan_ea], U[:, self._fan_eb])
             fan = np.zeros((3, len(self._branch), t))
             for rows, cols in self._fan_steps:  # each joint's pairs added in order, frame by frame alike
                 fan[:, rows] += pairs[:, cols]
-            N[:, self._branch] = _unit(fan, lambda: _perpendicular(U[:, self._bone_e[self._branch]]))
+            N[:, self._branch] = unit(fan, lambda: perpendicular(U[:, self._bone_e[self._branch]]))
         if len(self._chain_roots):
             a = U[:, self._root_ea]
-            N[:, self._chain_roots] = _unit(_cross(a, U[:, self._root_eb]), lambda: _perpendicular(a))
+            N[:, self._chain_roots] = unit(cross(a, U[:, self._root_eb]), lambda: perpendicular(a))
         if len(self._chain_v):
             a = U[:, self._chain_in]  # incoming bone of every chain joint
-            n = _cross(a, U[:, self._chain_out])  # bend normals, all at once
-            size = np.sqrt(_dot(n, n))
+            n = cross(a, U[:, self._chain_out])  # bend normals, all at once
+            size = np.sqrt(dot(n, n))
             ap = U[:, self._chain_parent_in]  # the parent's incoming bone, for the transport
             # the linear map that carries the parent's normal to each joint, built for all joints at
             # once: the smallest rotation from the parent's bone to this one (c I + [w]x + w w^T / (1 + c)),
             # or, below a branching joint, the projection off this bone (I - a a^T)
-            c = _dot(ap, a)
-            w = _cross(ap, a)
+            c = dot(ap, a)
+            w = cross(ap, a)
             k = 1.0 / np.maximum(1.0 + c, 1e-9)
             eye = np.eye(3)[:, :, None, None]
             rot = c * eye + w[:, None] * w[None] * k
@@ -424,12 +354,12 @@ class LRI:
             reach = self.blend + size
             for sl in self._slices:  # one step per depth: a joint needs its parent's normal first
                 ai = a[:, sl]
-                m = _unit(_apply(carry[:, :, sl], N[:, self._chain_p[sl]]), lambda: _perpendicular(ai))
+                m = unit(apply(carry[:, :, sl], N[:, self._chain_p[sl]]), lambda: perpendicular(ai))
                 ni = n[:, sl]
                 if self.blend > 0:
-                    N[:, self._chain_v[sl]] = _unit(ni + reach[sl] * m, m)
+                    N[:, self._chain_v[sl]] = unit(ni + reach[sl] * m, m)
                 else:  # the plain bend normal, for comparison: flips through straight
-                    N[:, self._chain_v[sl]] = _unit(ni, m)
+                    N[:, self._chain_v[sl]] = unit(ni, m)
 
         b1 = np.zeros((3, nv, t))
         b2 = np.zeros((3, nv, t))
@@ -437,9 +367,9 @@ class LRI:
         if len(fr):
             normal = N[:, fr]
             e = U[:, self._ref_e]
-            u = _unit(e - _dot(e, normal) * normal, lambda: _perpendicular(normal))
+            u = unit(e - dot(e, normal) * normal, lambda: perpendicular(normal))
             b1[:, fr] = u
-            b2[:, fr] = _cross(normal, u)
+            b2[:, fr] = cross(normal, u)
         return b1, b2, N, U
 
     def frames(self, positions: NDArray) -> NDArray:
@@ -456,10 +386,10 @@ class LRI:
         t = x.shape[2]
         # vec(F_ref^T F_i): entry (r, c) is the dot product of column r of F_ref with column c of F_i
         ref = F[:, :, self._coef_ref]
-        parts = [_products(ref, F[:, :, self._coef]).transpose(2, 0, 1, 3).reshape(-1, t)]
+        parts = [products(ref, F[:, :, self._coef]).transpose(2, 0, 1, 3).reshape(-1, t)]
         if len(self._leaves):
-            parts.append(_apply(F[:, :, self._leaf_nb], U[:, self._leaf_e]).transpose(1, 0, 2).reshape(-1, t))
+            parts.append(apply(F[:, :, self._leaf_nb], U[:, self._leaf_e]).transpose(1, 0, 2).reshape(-1, t))
         if self.edges:
             rel = x[:, self._coef] - x[:, self._coef_ref]
-            parts.append(_apply(ref, rel).transpose(1, 0, 2).reshape(-1, t))
+            parts.append(apply(ref, rel).transpose(1, 0, 2).reshape(-1, t))
         return np.ascontiguousarray(np.concatenate(parts, axis=0).T)
