@@ -20,7 +20,18 @@ from numpy.typing import NDArray
 from replay.skeleton import Motion
 from stream.selection.selectors import greedy, minimax, optimal, uniform
 
-__all__ = ["ALIASES", "Method", "REGISTRY", "canonical", "get", "keyframes_document", "register", "stream_keys"]
+__all__ = [
+    "ALIASES",
+    "Method",
+    "REGISTRY",
+    "canonical",
+    "get",
+    "keyframes_document",
+    "pick_with_ends",
+    "register",
+    "stream_keys",
+    "with_ends",
+]
 
 #: ``pick(motion, k, joints, config) -> keys``: joints are the ones measured (not end sites), config the
 #: live processor's (None: its defaults); offline methods ignore config, live ones ignore k.
@@ -80,19 +91,29 @@ def stream_keys(motion: Motion, selector: str = "error", config=None, commit_rul
     return np.unique(np.array([e.seq for e in events if isinstance(e, KeyframeEvent)], dtype=np.intp))
 
 
-def keyframes_document(m: Motion, method: str, k: int, seed: int = 0, file: str = "") -> dict:
+def keyframes_document(m: Motion, method: str, k: int, seed: int = 0, file: str = "", ends: bool = False) -> dict:
     """The document ``kfm extract --json`` writes for one motion: its keyframes by ``method``
-    (``seq``, ``time``; the thesis methods add ``cluster``, ``cluster_size`` and ``score``)."""
+    (``seq``, ``time``; the thesis methods add ``cluster``, ``cluster_size`` and ``score``); with
+    ``ends`` the first and last frame are keys (:func:`pick_with_ends`; ``"ends": true``, and a
+    thesis method's end keys that are not its own carry no cluster)."""
     if method.startswith("thesis-"):
         from stream.selection.clustering import extract_keyframes
 
         features = method.split("-", 1)[1]
         result = extract_keyframes(m, k=k, features=features, seed=seed)
-        doc = result.to_json(file, m)
-        return {"method": method, **doc}
+        doc = {"method": method, **result.to_json(file, m)}
+        if ends and m.n_frames:
+            own = {key["seq"] for key in doc["keyframes"]}
+            extra = [{"seq": s, "time": round(s / m.fps, 6)} for s in sorted({0, m.n_frames - 1} - own)]
+            doc["keyframes"] = sorted(doc["keyframes"] + extra, key=lambda key: key["seq"])
+            doc["ends"] = True
+        return doc
     joints = np.flatnonzero(~m.skeleton.end_site)
-    keys = np.asarray(get(method).pick(m, k, joints, None), dtype=np.intp)
-    return {
+    if ends:
+        keys = pick_with_ends(method, m, k, joints)
+    else:
+        keys = np.asarray(get(method).pick(m, k, joints, None), dtype=np.intp)
+    doc = {
         "method": method,
         "file": file,
         "frames": m.n_frames,
@@ -101,6 +122,9 @@ def keyframes_document(m: Motion, method: str, k: int, seed: int = 0, file: str 
         "k": int(len(keys)),
         "keyframes": [{"seq": int(i), "time": round(float(i / m.fps), 6)} for i in keys],
     }
+    if ends:
+        doc["ends"] = True
+    return doc
 
 
 def _thesis(features: str) -> Pick:
@@ -113,6 +137,24 @@ def _thesis(features: str) -> Pick:
 
 
 register(Method("optimal", lambda m, k, j, c: optimal(m.positions[:, j], k), summary="the exact least-squares keys"))
+
+
+def pick_with_ends(name: str, motion: Motion, k: int, joints: NDArray, config=None) -> NDArray:
+    """Method ``name``'s keys with the first and last frame among them, as an animation tool wants
+    its keys: for ``optimal`` the exact k keys of least error that hold both ends (the optimum
+    placed for the frames between); for any other method its keys and the two ends (uniform,
+    greedy and minimax hold them already)."""
+    if name == "optimal":
+        return optimal(motion.positions[:, joints], k, ends=True)
+    keys = np.asarray(get(name).pick(motion, k, joints, config), dtype=np.intp)
+    return with_ends(keys, motion.n_frames)
+
+
+def with_ends(keys: NDArray, n_frames: int) -> NDArray:
+    """``keys`` (sorted frame indices) and the first and last of ``n_frames`` frames."""
+    return np.unique(np.r_[np.asarray(keys, dtype=np.intp), 0, n_frames - 1]) if n_frames else np.asarray(keys)
+
+
 register(Method("uniform", lambda m, k, j, c: uniform(m.positions, k), summary="evenly spaced"))
 register(Method("greedy", lambda m, k, j, c: greedy(m.positions[:, j], k), summary="Lim-Thalmann curve simplification"))
 register(Method("minimax", lambda m, k, j, c: minimax(m.positions[:, j], k), summary="Salient-Poses-style minimax"))

@@ -112,7 +112,7 @@ def test_the_keyed_glb_plays_back_as_the_rotation_space_reconstruction(source, t
     (tmp_path / "keys.json").write_text(
         json.dumps({"frames": m.n_frames, "keyframes": [{"index": int(k)} for k in keys]})
     )
-    r = kfm("export", str(source), "-o", str(out), "--keys", str(tmp_path / "keys.json"))
+    r = kfm("export", str(source), "-o", str(out), "--keys", str(tmp_path / "keys.json"), "--no-ends")
     assert r.returncode == 0, r.stderr
     doc, binary = read_glb(out)
     times = accessor(doc, binary, doc["animations"][0]["samplers"][0]["input"])
@@ -237,7 +237,7 @@ def test_blender_keys_exactly_the_key_frames_and_plays_the_rotation_space_error(
     (tmp_path / "keys.json").write_text(
         json.dumps({"frames": m.n_frames, "keyframes": [{"index": int(k)} for k in keys]})
     )
-    assert kfm("export", str(source), "-o", str(keyed), "--keys", str(tmp_path / "keys.json")).returncode == 0
+    assert kfm("export", str(source), "-o", str(keyed), "--keys", str(tmp_path / "keys.json"), "--no-ends").returncode == 0
     assert kfm("export", str(source), "-o", str(dense), "--all-frames").returncode == 0
     seen = blender(keyed, m.fps, m.n_frames)
     expected = np.round(keys / m.fps * seen["scene_fps"], 6)

@@ -126,3 +126,17 @@ def test_every_shared_clip_gives_the_tables_keys(path):
     p = body(path)
     T = len(p)
     _same_as_the_table(p, sorted({max(2, round(r * T)) for r in (0.025, 0.05, 0.1)}))
+
+
+@pytest.mark.parametrize("T", [2, 3, 6, 11, 14])
+def test_with_both_ends_held_brute_force_agrees_on_tiny_clips(T):
+    """kfm export's keys: the least error among the key sets that hold the first and the last frame."""
+    rng = np.random.default_rng(T)
+    p = np.cumsum(rng.normal(size=(T, 4, 3)), axis=0)
+    for k in range(2, T + 1):
+        keys = optimal(p, k, ends=True)
+        assert keys[0] == 0 and keys[-1] == T - 1 and len(keys) == k
+        inner = itertools.combinations(range(1, T - 1), k - 2)
+        best = min(total_squared_error(p, np.array([0, *c, T - 1])) for c in inner)
+        assert total_squared_error(p, keys) == pytest.approx(best, rel=1e-9, abs=1e-9)
+    assert list(optimal(p[:1], 3, ends=True)) == [0]

@@ -68,7 +68,10 @@ def extract_clip(path: str, settings: dict[str, Any]) -> dict[str, Any]:
             k = int(min(m.n_frames, max(2, round(settings["ratio"] * m.n_frames))))
         elif k > m.n_frames:
             raise ValueError(f"-k {k} is more than its {m.n_frames} frames")
-        return {"result": keyframes_document(m, settings["method"], k, seed=settings["seed"], file=path)}
+        doc = keyframes_document(
+            m, settings["method"], k, seed=settings["seed"], file=path, ends=settings.get("ends", False)
+        )
+        return {"result": doc}
 
     return _guarded(work, path)
 

@@ -40,6 +40,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help=f"the method that picks the keyframes, one of {', '.join(REGISTRY)} (default optimal); with --keys "
         "from kfm evaluate --json, whose keys to take",
     )
+    p.add_argument(
+        "--ends",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="key the first and last frame too, so the animation spans the whole clip (default on: the "
+        "optimum is then placed for the frames between; --no-ends: the keys alone)",
+    )
     p.add_argument("--selector", type=method_name, dest="selector", help=argparse.SUPPRESS)  # the earlier --method
     add_count_args(p)
     p.set_defaults(run=run)
@@ -111,7 +118,7 @@ def run(args: argparse.Namespace) -> int:
     import time
 
     from replay.formats.gltf import write_gltf
-    from stream.methods import get
+    from stream.methods import get, pick_with_ends, with_ends
 
     m = load(args)
     out = Path(args.output)
@@ -129,15 +136,20 @@ def run(args: argparse.Namespace) -> int:
         keys, how = np.arange(m.n_frames), "every frame"
     elif args.keys:
         keys, how = keys_from_file(args.keys, args.file, m.n_frames, args.method), f"the keys of {args.keys}"
+        if args.ends:
+            keys, how = with_ends(keys, m.n_frames), how + " and the two ends"
     else:
         name = args.method or "optimal"
         k = key_count(args, m.n_frames, args.file)
         joints = np.flatnonzero(~m.skeleton.end_site)
         try:
-            keys = np.asarray(get(name).pick(m, k, joints, None), dtype=np.intp)
+            if args.ends:
+                keys = pick_with_ends(name, m, k, joints)
+            else:
+                keys = np.asarray(get(name).pick(m, k, joints, None), dtype=np.intp)
         except ValueError as e:
             raise UsageError(f"{args.file}: {e}") from None
-        how = f"{name}'s keys"
+        how = f"{name}'s keys" + (" with the first and last frame" if args.ends else "")
     size = write_gltf(out, m, keys)
     print(
         f"kfm export: {out} ({size:,} bytes): {len(keys)} keys of {m.n_frames} frames, {how}, "

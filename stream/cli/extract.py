@@ -37,7 +37,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "extract",
         help="the keyframes of a motion file (the exact optimum by default, the thesis' rule by --method)",
         description="Pick keyframes with a method: by default the exact k frames that rebuild the motion best "
-        "by interpolating between them (optimal); thesis-lri is the thesis' rule (features, PCA to 95%% of "
+        "by interpolating between them (optimal); thesis-lri is the thesis' rule (features, PCA to 95% of "
         "the variance, K-means, in each cluster the frame where the motion turns most).",
     )
     add_motion_args(p)
@@ -54,6 +54,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     add_count_args(p)
     p.add_argument("--features", choices=FEATURES, help=argparse.SUPPRESS)  # the earlier flag: --method thesis-F
     add_seed_arg(p)  # the thesis methods'; the live ones, error and thesis, take the live processor's defaults
+    p.add_argument(
+        "--ends",
+        action="store_true",
+        help="the first and last frame are keys (as kfm export keys them): the optimum with both held, "
+        "or another method's keys and the two ends",
+    )
     p.add_argument("--json", metavar="OUT", help="write the keyframes as JSON ('-' for stdout)")
     p.add_argument("--poses-bvh", metavar="OUT", help="write the key poses as a BVH, one frame per keyframe")
     add_batch_args(p)
@@ -72,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
     method = args.method
     k = key_count(args, m.n_frames, args.file)
     try:
-        doc = keyframes_document(m, method, k, seed=args.seed, file=str(args.file))
+        doc = keyframes_document(m, method, k, seed=args.seed, file=str(args.file), ends=args.ends)
     except ValueError as e:
         raise UsageError(f"{args.file}: {e}") from None
     keys = doc["keyframes"]
@@ -129,6 +135,8 @@ def run_many(args: argparse.Namespace) -> int:
         "asf": args.asf,
         "fps": args.fps,
     }
+    if args.ends:  # only when given: a run without it hashes as before, so --out reuses it
+        settings["ends"] = True
 
     def on_clip(outcome) -> None:
         if outcome.error is not None:

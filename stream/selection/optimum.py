@@ -260,8 +260,12 @@ def _windows(residual: _Residual, T: int, bound: float) -> NDArray:
     return lo
 
 
-def optimal_path(positions: NDArray, k_max: int, counts: Iterable[int] | None = None) -> OptimalPath:
-    """Exact optima for the key ``counts`` asked (default every count 1..``k_max``), each at most T.
+def optimal_path(
+    positions: NDArray, k_max: int, counts: Iterable[int] | None = None, first: bool = False
+) -> OptimalPath:
+    """Exact optima for the key ``counts`` asked (default every count 1..``k_max``), each at most T;
+    with ``first``, among the key sets that start at the first frame (``keys(k, to_end=True)``:
+    that end at the last too).
 
     ``positions`` (T, J, 3) (or (T, D)). The fewer and the larger the counts, the narrower the band
     of segments the programme looks at: a count of 1 or 2 on a long clip looks at every pair."""
@@ -276,6 +280,8 @@ def optimal_path(positions: NDArray, k_max: int, counts: Iterable[int] | None = 
     prefix = prefix_sums(X, tau)
     j = np.arange(T)
     head = held(prefix, np.zeros(T, dtype=np.intp), j, X)  # frames before key j hold its pose
+    if first:  # the first key is the first frame
+        head = np.where(j == 0, 0.0, np.inf)
     tail = held(prefix, j + 1, np.full(T, T), X)  # and after it
     # a first band: a few mean key intervals of the fewest keys asked for
     W = min(max(T - 1, 1), max(16, 4 * math.ceil(T / wanted[0])))
@@ -309,6 +315,10 @@ def _error(X: NDArray, keys: NDArray) -> float:
     return float(((X - ((1.0 - a) * X[k0] + a * X[k1])) ** 2).sum())
 
 
-def optimal(positions: NDArray, k: int) -> NDArray:
-    """The exact k keys of least total squared reconstruction error."""
-    return optimal_path(positions, k, counts=[k]).keys(k)
+def optimal(positions: NDArray, k: int, ends: bool = False) -> NDArray:
+    """The exact k keys of least total squared reconstruction error; with ``ends``, of the key sets
+    that hold the first and the last frame (k >= 2; a one-frame clip has the one key)."""
+    if not ends or len(positions) <= 1:
+        return optimal_path(positions, k, counts=[k]).keys(k)
+    k = max(2, int(k))
+    return optimal_path(positions, k, counts=[k], first=True).keys(k, to_end=True)
