@@ -323,20 +323,23 @@ def test_cli_replay_monitor_listen():
     monitor = _kfm(
         "monitor", "--zmq", "tcp://127.0.0.1:0", "--events", "tcp://127.0.0.1:0", "--until-end", "--stats-every", "0"
     )
-    listen = replay = None
+    listen = final = posed = replay = None
     try:
         line = monitor.stderr.readline()
         assert "listening on" in line, line
         mocap, events = re.search(r"zmq (tcp://\S+), events (tcp://\S+)", line).groups()
         listen = _kfm("listen", events, "--count", "12", "--timeout", str(TIMEOUT), "--no-pose")
         final = _kfm("listen", events, "--final-only", "--count", "3", "--timeout", str(TIMEOUT), "--no-pose")
-        for p in (listen, final):
+        posed = _kfm("listen", events, "--final-only", "--count", "2", "--timeout", str(TIMEOUT), "--pose")
+        for p in (listen, final, posed):
             assert "kfm listen: subscribed" in p.stderr.readline()
         replay = _kfm("replay", DEMO_CLIP, "--zmq", mocap, "--stream", "walk", "--speed", "4", "--loop")
         out, err = listen.communicate(timeout=TIMEOUT + 10)
         assert listen.returncode == 0, err
         docs = [json.loads(x) for x in out.splitlines()]
+        # a line without the pose: neither its positions nor the local rotations the replay sent
         assert len(docs) == 12 and all(d["stream"] == "walk" and "pose" not in d for d in docs)
+        assert not any("pose_rotations" in d for d in docs)
         # candidates come first, then the keyframes that confirm them (the monitor's default)
         announced = {d["id"] for d in docs if d.get("type") == "candidate"}
         confirmed = [d["candidate"] for d in docs if "type" not in d]
@@ -345,6 +348,10 @@ def test_cli_replay_monitor_listen():
         assert final.returncode == 0, err
         docs = [json.loads(x) for x in out.splitlines()]
         assert len(docs) == 3 and all("type" not in d and d["candidate"] is not None for d in docs)
+        out, err = posed.communicate(timeout=TIMEOUT + 10)
+        docs = [json.loads(x) for x in out.splitlines()]
+        assert posed.returncode == 0 and len(docs) == 2, err
+        assert all(len(d["pose"]) == len(d["pose_rotations"]) == 38 for d in docs)  # --pose: both
         replay.send_signal(signal.SIGINT)  # Ctrl-C: a clean end, with an end-of-stream message
         r_out, r_err = replay.communicate(timeout=TIMEOUT)
         assert replay.returncode == 0 and "Traceback" not in r_err and "kfm replay: sent" in r_err
@@ -353,7 +360,7 @@ def test_cli_replay_monitor_listen():
         summary = m_err.strip().splitlines()[-1]
         assert "ended 1" in summary and "gaps 0" in summary and "decode_errors 0" in summary
     finally:
-        for p in (q for q in (monitor, listen, replay) if q is not None):
+        for p in (q for q in (monitor, listen, final, posed, replay) if q is not None):
             if p.poll() is None:
                 p.kill()
                 p.wait(30)
@@ -394,3 +401,20 @@ def test_a_monitor_thread_that_cannot_bind_says_so_at_once():
         assert second.stop(1.0)
     finally:
         first.stop()
+
+
+def test_listen_tells_a_timeout_from_success_by_its_exit_status():
+    """--count N --timeout S with nothing running: 0 events, exit 1 (2 is a usage error), said in its line."""
+    r = subprocess.run(
+        [KFM, "listen", f"tcp://127.0.0.1:{free_port()}", "--count", "1", "--timeout", "0.5"],
+        capture_output=True,
+        text=True,
+        timeout=TIMEOUT,
+    )
+    assert r.returncode == 1 and r.stdout == ""
+    assert r.stderr.splitlines()[-1].startswith("kfm listen: 0 events in ")
+    assert r.stderr.splitlines()[-1].endswith("; timed out before --count 1 (exit 1)")
+    r = subprocess.run(
+        [KFM, "listen", f"tcp://127.0.0.1:{free_port()}", "--timeout", "0.5"], capture_output=True, text=True, timeout=TIMEOUT
+    )
+    assert r.returncode == 0  # no count asked: the timeout is the end asked for

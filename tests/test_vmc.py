@@ -428,7 +428,7 @@ def test_the_cli_sends_vmc_and_the_monitor_takes_it(tmp_path):
         deadline = time.monotonic() + TIMEOUT
         while "listening" not in line and time.monotonic() < deadline:
             line = monitor.stderr.readline()
-        assert f"vmc_port {port}" in line, line
+        assert f"vmc udp://127.0.0.1:{port}" in line, line
         r = subprocess.run(
             [KFM, "replay", str(DEMO_CLIP), "--vmc", f"127.0.0.1:{port}", "--speed", "4"],
             capture_output=True,

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
+import json
 import math
 import sys
 from pathlib import Path
@@ -16,6 +17,8 @@ from stream.live.config import ProcessorConfig
 from stream.live.selector import ErrorParams, SelectorParams, ThesisParams
 
 __all__ = [
+    "POSE_FIELDS",
+    "event_line",
     "DEFAULTS",
     "FPS",
     "NON_NEGATIVE",
@@ -112,6 +115,18 @@ def load(args: argparse.Namespace) -> Motion:
         print(f"kfm: note: --fps {args.fps:g} overrides the file's {m.fps:g} fps", file=sys.stderr)
         m = dataclasses.replace(m, fps=args.fps)
     return m
+
+
+#: The fields of an event that hold a whole pose: (J, 3) positions and (J, 4) local rotations.
+POSE_FIELDS = ("pose", "pose_rotations")
+
+
+def event_line(doc: dict, pose: bool = False) -> str:
+    """An event's JSON object as one line, without its pose fields unless ``pose``: a CMU clip's
+    are 38 positions and 38 quaternions, which bury the fields a reader looks for."""
+    if not pose:
+        doc = {k: v for k, v in doc.items() if k not in POSE_FIELDS}
+    return json.dumps(doc)
 
 
 def endpoint_hint(endpoint: str) -> str:

@@ -4,14 +4,16 @@ candidates and their retractions unless ``--final-only``."""
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 import time
 
 from replay.wire.endpoints import DEFAULT_EVENTS
-from stream.cli.common import NON_NEGATIVE, POSITIVE_INT, UsageError, endpoint_hint, zmq_endpoint
+from stream.cli.common import NON_NEGATIVE, POSITIVE_INT, UsageError, endpoint_hint, event_line, zmq_endpoint
 
-__all__ = ["add_parser", "run"]
+__all__ = ["TIMED_OUT", "add_parser", "run"]
+
+#: The exit status when --timeout ends the wait before --count events came (2 is a usage error).
+TIMED_OUT = 1
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -41,8 +43,18 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--final-only", action="store_true", help="only committed keyframes (topic keyframe.), no candidates"
     )
     p.add_argument("--count", type=POSITIVE_INT, metavar="N", help="exit after N events")
-    p.add_argument("--timeout", type=NON_NEGATIVE, metavar="S", help="exit after S seconds")
-    p.add_argument("--pose", action="store_true", help="print each event's pose too (its (J, 3) joint positions)")
+    p.add_argument(
+        "--timeout",
+        type=NON_NEGATIVE,
+        metavar="S",
+        help="exit after S seconds; with --count, fewer than N events by then is exit status 1",
+    )
+    p.add_argument(
+        "--pose",
+        action="store_true",
+        help="print each event's pose too: its (J, 3) joint positions and, when the stream carries them, "
+        "its (J, 4) local rotations (pose, pose_rotations)",
+    )
     p.add_argument("--no-pose", action="store_true", help=argparse.SUPPRESS)  # the earlier default: now the default
     p.set_defaults(run=run)
 
@@ -71,6 +83,7 @@ def run(args: argparse.Namespace) -> int:
         flush=True,
     )
     seen = 0
+    interrupted = False
     kinds: dict[str, int] = {}
     t0 = time.monotonic()
     deadline = None if args.timeout is None else t0 + args.timeout
@@ -86,22 +99,23 @@ def run(args: argparse.Namespace) -> int:
             if doc is None:
                 print(f"kfm listen: skipped a message that is not JSON on topic {topic[:60]!r}", file=sys.stderr)
                 continue
-            if not args.pose:
-                doc.pop("pose", None)
-            print(json.dumps(doc), flush=True)
+            print(event_line(doc, args.pose), flush=True)
             seen += 1
             kind = doc.get("type", "keyframe")
             kinds[kind] = kinds.get(kind, 0) + 1
     except KeyboardInterrupt:
-        pass
+        interrupted = True
     finally:
         sub.close()
     parts = ", ".join(f"{n} {k}{'s' * (n != 1)}" for k, n in kinds.items())
-    print(
-        f"kfm listen: {seen} event{'s' * (seen != 1)}{f' ({parts})' if parts else ''} in {time.monotonic() - t0:.1f} s",
-        file=sys.stderr,
+    short = args.count is not None and seen < args.count and not interrupted
+    said = (
+        f"kfm listen: {seen} event{'s' * (seen != 1)}{f' ({parts})' if parts else ''} in {time.monotonic() - t0:.1f} s"
     )
-    return 0
+    if short:  # a script waiting for N events tells a timeout from success by the status
+        said += f"; timed out before --count {args.count} (exit {TIMED_OUT})"
+    print(said, file=sys.stderr)
+    return TIMED_OUT if short else 0
 
 
 def _nobody_hint(endpoint: str) -> str:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 
 from replay.wire.endpoints import DEFAULT_EVENTS, DEFAULT_ZMQ
@@ -16,6 +15,7 @@ from stream.cli.common import (
     add_processor_args,
     add_selector_args,
     endpoint_hint,
+    event_line,
     note_once,
     processor_config,
     udp_address,
@@ -114,7 +114,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="S",
         help=f"seconds between count lines (0: at exit; default {LoopConfig.stats_every:g})",
     )
-    p.add_argument("--print-events", action="store_true", help="also print events (without poses) as JSON lines")
+    p.add_argument(
+        "--print-events",
+        action="store_true",
+        help="also print events as JSON lines (without their poses: kfm listen --pose has them)",
+    )
     p.add_argument("--until-end", action="store_true", help="exit when every stream seen has ended")
     p.add_argument(
         "--idle-exit",
@@ -184,7 +188,7 @@ def run(args: argparse.Namespace) -> int:
 
     from stream.live.monitor import Monitor
     from stream.live.ports import FrameTap
-    from stream.server import bound, open_adapters, serve
+    from stream.server import open_adapters, serve
 
     source_configs, sink_configs = adapter_configs(args)
     config = processor_config(args)
@@ -195,7 +199,7 @@ def run(args: argparse.Namespace) -> int:
 
     def print_events(events: list[LiveEvent]) -> None:
         for e in events:
-            print(json.dumps({k: v for k, v in e.to_json().items() if k != "pose"}), flush=True)
+            print(event_line(e.to_json()), flush=True)
 
     rec, view = rerun_sink(args, config)
     stop = threading.Event()  # set by Ctrl-C or SIGTERM: serve() then winds down (what is queued, counted)
@@ -207,14 +211,32 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(_socket_problem(e, source_configs, sink_configs)) from None
         taps = [s for s in sinks if isinstance(s, FrameTap)]
         monitor = Monitor(config, taps=taps, view=view, warn=warn)
-        where = bound([*sources, *sinks])
-        warn(f"listening on {', '.join(f'{k} {v}' for k, v in where.items())}")
+        warn(f"listening on {listening([*sources, *sinks])}")
         serve(monitor, sources, sinks, loop, stop, also=print_events if args.print_events else None)
     except KeyboardInterrupt:  # before the loop started
         interrupted = True
     finally:
         close_rerun(rec, view, timeout=0.5 if interrupted or stop.is_set() else None)
     return 0
+
+
+#: How the start line names each adapter: as its flag does.
+_WORDS = {"osc_port": "osc", "vmc_port": "vmc", "events_osc": "events-osc", "events_lsl": "events-lsl"}
+
+
+def listening(adapters) -> str:
+    """Where each adapter is, as a user names it: ``zmq tcp://127.0.0.1:5570, vmc udp://127.0.0.1:39539,
+    events tcp://127.0.0.1:5571, ...`` (UDP sockets as udp:// URLs, LSL streams and folders by name)."""
+    out = []
+    for a in adapters:
+        address = a.address
+        sock = getattr(a, "socket", None)
+        if isinstance(address, int) and sock is not None:  # a bound UDP port
+            address = f"udp://{sock.getsockname()[0]}:{address}"
+        elif isinstance(address, tuple):  # where a UDP sender sends
+            address = f"udp://{address[0]}:{address[1]}"
+        out.append(f"{_WORDS.get(a.name, a.name)} {address}")
+    return ", ".join(out)
 
 
 def _socket_problem(e: Exception, sources: list[AdapterConfig], sinks: list[AdapterConfig]) -> str:
