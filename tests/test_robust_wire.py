@@ -130,12 +130,16 @@ def test_a_skeleton_the_processor_cannot_take_is_refused_and_counted():
     lines: list[str] = []
     monitor = Monitor(ProcessorConfig(), warn=lines.append)
     handle_zmq(monitor, [(wire.encode_skeleton(header), 0.0), (frame, 0.0)])
-    assert monitor.counts.refused == 1 and monitor.counts.no_skeleton == 1 and "no LRI features" in lines[0]
+    # the skeleton and the frame after it: both refused, the frame said with the reason, not as waiting
+    assert monitor.counts.refused == 2 and monitor.counts.no_skeleton == 0 and "no LRI features" in lines[0]
+    assert lines[1] == f"stream 'tiny': frame 0 refused with its skeleton (skeleton refused: {lines[0].split(': ', 2)[2]})"
+    handle_zmq(monitor, [(wire.encode_skeleton(header), 0.0)] * 3)  # its re-sends: counted once already
+    assert monitor.counts.refused == 2 and len(lines) == 2
     parents = np.r_[-1, 0, np.arange(0, 3998)]  # two chains from the root
     offsets = np.where(np.arange(4000)[:, None] % 2 == 0, [1.0, 1, 0], [-1.0, 1, 0])
     big = Skeleton(tuple(f"j{k}" for k in range(4000)), parents, offsets, ((),) * 4000, np.zeros(4000, dtype=bool))
     handle_zmq(monitor, [(wire.encode_skeleton(wire.skeleton_header("big", 1, big, 10_000.0, "m", 1.0)), 0.0)])
-    assert monitor.counts.refused == 2 and "MiB of buffers" in lines[-1]
+    assert monitor.counts.refused == 3 and "MiB of buffers" in lines[-1]
 
 
 def test_a_stream_whose_processor_fails_is_counted_and_restarted_from_its_next_frame():

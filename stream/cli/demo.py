@@ -17,6 +17,7 @@ from stream.cli.common import (
 )
 from stream.cli.viewing import RERUN_HELP, close_rerun, open_viewer, rerun_mode
 from stream.live.events import KeyframeEvent, LiveEvent
+from stream.live.selector import LatencyError
 
 __all__ = ["add_parser", "run"]
 
@@ -39,7 +40,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--rerun", nargs="+", metavar="MODE", help=f"{RERUN_HELP} (default: spawn with a display, else save)"
     )
-    add_processor_args(p, shown=False)
+    add_processor_args(p)
     add_selector_args(p)
     p.set_defaults(run=run)
 
@@ -61,6 +62,10 @@ def run(args: argparse.Namespace) -> int:
     default = ("spawn", None) if display else ("save", args.save)
     mode, arg = rerun_mode(args.rerun, default=default)
     config = processor_config(args)
+    try:  # a bound the clip's rate cannot keep: refused now, not after a replay the monitor refuses
+        config.frames(m.fps)
+    except LatencyError as refused:
+        raise UsageError(f"{DEMO_CLIP.name}: {refused}") from None
     rec, where = open_viewer(mode, arg, blueprint_streams=["demo"], selector=config.selector)
     sink = BackgroundSink(RerunSink(rec, config)) if rec is not None else None  # logging off the processing path
     events: list[LiveEvent] = []

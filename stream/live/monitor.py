@@ -17,10 +17,11 @@ dropped without being counted:
 - ``late``: frames whose seq is not after the last one processed
   (out of order or repeated);
 - ``gaps``: frames missing between two processed ones (by seq);
-- ``refused``: valid skeletons the monitor cannot take: too few joints for
-  features, buffers over the processor's limit (many joints at a high rate),
-  more than :data:`MAX_STREAMS` streams or :data:`MEMORY_BUDGET` bytes of
-  buffers in all; the stream's frames then count as ``no_skeleton``;
+- ``refused``: valid skeletons the monitor cannot take (each once, not its
+  re-sends): too few joints for features, buffers over the processor's limit
+  (many joints at a high rate), a delay bound the rate cannot keep, more than
+  :data:`MAX_STREAMS` streams or :data:`MEMORY_BUDGET` bytes of buffers in all;
+  and the frames of a stream whose skeleton was refused, said with the reason;
 - ``errors``: a stream's processor raised while learning (an input it
   cannot handle, or a bug): the line is printed with the error, and
 - ``restarts``: the stream's processor is made anew from the skeleton it has
@@ -41,8 +42,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, field, fields
-from typing import NamedTuple
+from dataclasses import dataclass, fields
 
 import numpy as np
 
@@ -50,6 +50,7 @@ from replay.wire import EndMessage, FrameMessage, FramesMessage, ProtocolError, 
 from stream.live.events import CandidateEvent, KeyframeEvent, LiveEvent
 from stream.live.histogram import LatencyHistogram
 from stream.live.model import Fitter, ThreadFitter
+from stream.live.pending import Batch, Which
 from stream.live.ports import FrameTap, Item, ViewSink
 from stream.live.processor import MAX_PROCESSOR_BYTES, KeyframeProcessor, ProcessorConfig
 
@@ -114,61 +115,6 @@ class _Observer:
         self.sink.refit(self.stream, seq, centres)
 
 
-class _Which(NamedTuple):
-    """Frames a problem line names: ``frame 5``, or ``frames 5-68`` of a batch."""
-
-    seq: int
-    n: int
-
-    def __str__(self) -> str:
-        return f"frame {self.seq}" if self.n == 1 else f"frames {self.seq}-{self.seq + self.n - 1}"
-
-
-@dataclass
-class _Batch:
-    """Frames of one stream gathered from one drain of the sockets: single frames as they come, and
-    blocks (a batched message's frames, or the single frames before it) as arrays."""
-
-    positions: list = field(default_factory=list)
-    seq: list = field(default_factory=list)
-    arrival: list = field(default_factory=list)
-    rotations: list = field(default_factory=list)
-    blocks: list = field(default_factory=list)  # (positions (n, J, 3), seq (n,), arrival (n,), rotations)
-    n: int = 0
-
-    def one(self, positions, seq: int, arrival: float, rotations) -> None:
-        self.positions.append(positions)
-        self.seq.append(seq)
-        self.arrival.append(arrival)
-        self.rotations.append(rotations)
-        self.n += 1
-
-    def block(self, positions, seq, arrival, rotations) -> None:
-        self._close()
-        self.blocks.append((positions, seq, arrival, rotations))
-        self.n += len(seq)
-
-    def _close(self) -> None:
-        if self.seq:
-            q = None if self.rotations[0] is None else np.stack(self.rotations)
-            self.blocks.append((np.stack(self.positions), np.array(self.seq), np.array(self.arrival), q))
-            self.positions, self.seq, self.arrival, self.rotations = [], [], [], []
-
-    def arrays(self):
-        """(positions (n, J, 3), seq (n,), arrival (n,), rotations (n, J, 4) or None) in arrival
-        order (a stream's frames all carry rotations, or none do)."""
-        self._close()
-        if len(self.blocks) == 1:
-            return self.blocks[0]
-        p, seq, arrival, q = zip(*self.blocks)
-        return (
-            np.concatenate(p),
-            np.concatenate(seq),
-            np.concatenate(arrival),
-            None if q[0] is None else np.concatenate(q),
-        )
-
-
 class Monitor:
     """Many streams, one processor each. :meth:`handle` takes decoded items and returns the live
     events they made (keyframes, candidates and retractions), in order; ``warn(line)`` hears of
@@ -199,6 +145,7 @@ class Monitor:
         self.latency = LatencyHistogram()
         self.streams: dict[str, _Stream] = {}
         self._warned: dict[str, int] = {}
+        self._refused: dict[str, tuple[int, int, str]] = {}  # stream -> (instance, skeleton id, why)
         self._out: list[LiveEvent] = []
 
     # -- input ------------------------------------------------------------------------------------
@@ -207,7 +154,7 @@ class Monitor:
         """Decoded messages and decode errors as ``(item, arrival)`` pairs, in arrival order; the
         live events they made, in the order they were decided. An error is counted in
         ``decode_errors`` and its line said."""
-        pending: dict[str, _Batch] = {}
+        pending: dict[str, Batch] = {}
         for msg, arrival in items:
             if isinstance(msg, FrameMessage):
                 self._frame(msg, arrival, pending)
@@ -244,16 +191,18 @@ class Monitor:
         s = self.streams.get(msg.stream)
         if s is not None and s.instance == msg.instance and s.skeleton_id == msg.skeleton_id:
             return  # the periodic re-send
+        refused = self._refused.get(msg.stream)
+        if s is None and refused is not None and refused[:2] == (msg.instance, msg.skeleton_id):
+            return  # the re-send of a skeleton refused already
         if s is None and len(self.streams) >= MAX_STREAMS:
-            self.counts.refused += 1
-            self._problem("refused", f"stream {msg.stream!r}: refused, the monitor runs {MAX_STREAMS} streams already")
+            self._refuse(msg, f"the monitor runs {MAX_STREAMS} streams already")
             return
         try:
             processor = self._processor(msg)
         except ValueError as e:
-            self.counts.refused += 1
-            self._problem("refused", f"stream {msg.stream!r}: skeleton refused: {e}")
+            self._refuse(msg, f"skeleton refused: {e}")
             return
+        self._refused.pop(msg.stream, None)
         if s is not None:
             self.counts.resets += 1
             self.warn(
@@ -266,6 +215,11 @@ class Monitor:
         if self.view is not None:
             self.view.skeleton(msg.stream, msg.skeleton, msg.fps, msg.metres_per_unit)
             processor.observer = _Observer(self.view, msg.stream)
+
+    def _refuse(self, msg: SkeletonMessage, why: str) -> None:
+        self.counts.refused += 1
+        self._refused[msg.stream] = (msg.instance, msg.skeleton_id, why)
+        self._problem("refused", f"stream {msg.stream!r}: {why}")
 
     def _processor(self, msg: SkeletonMessage) -> KeyframeProcessor:
         """A processor for ``msg``'s stream, within what the other streams leave of the memory budget."""
@@ -285,7 +239,7 @@ class Monitor:
             processor.observer = _Observer(self.view, msg.stream)
         return processor
 
-    def _frame(self, msg: FrameMessage, arrival: float, pending: dict[str, _Batch]) -> None:
+    def _frame(self, msg: FrameMessage, arrival: float, pending: dict[str, Batch]) -> None:
         s = self._accepting(msg, 1, msg.positions.shape[0])
         if s is None:
             return
@@ -296,9 +250,9 @@ class Monitor:
         if s.last_seq >= 0 and msg.seq > s.last_seq + 1:
             self.counts.gaps += msg.seq - s.last_seq - 1
         s.last_seq = msg.seq
-        pending.setdefault(msg.stream, _Batch()).one(msg.positions, msg.seq, arrival, msg.rotations)
+        pending.setdefault(msg.stream, Batch()).one(msg.positions, msg.seq, arrival, msg.rotations)
 
-    def _frames(self, msg: FramesMessage, arrival: float, pending: dict[str, _Batch]) -> None:
+    def _frames(self, msg: FramesMessage, arrival: float, pending: dict[str, Batch]) -> None:
         """A batched message: the checks of :meth:`_frame` once for all its frames (the ones not
         after the last processed are late, the rest go on)."""
         n = len(msg.positions)
@@ -320,14 +274,19 @@ class Monitor:
         s.last_seq = last
         seq = np.arange(first + skip, last + 1, dtype=np.int64)
         q = None if msg.rotations is None else msg.rotations[skip:]
-        pending.setdefault(msg.stream, _Batch()).block(msg.positions[skip:], seq, np.full(len(seq), arrival), q)
+        pending.setdefault(msg.stream, Batch()).block(msg.positions[skip:], seq, np.full(len(seq), arrival), q)
 
     def _accepting(self, msg: FrameMessage | FramesMessage, n: int, joints: int) -> _Stream | None:
         """The stream that takes ``msg``'s ``n`` frames of ``joints`` joints, or None when they are
         refused (counted and said): no skeleton for them yet, another skeleton, other joints, or
         rotations that are not what the skeleton said."""
         s = self.streams.get(msg.stream)
-        what = _Which(msg.seq, n)  # said only when refused
+        what = Which(msg.seq, n)  # said only when refused
+        refused = self._refused.get(msg.stream)
+        if s is None and refused is not None and refused[0] == msg.instance:
+            self.counts.refused += n  # its skeleton came, and was refused: said once with the reason
+            self._problem("refused-frames", f"stream {msg.stream!r}: {what} refused with its skeleton ({refused[2]})")
+            return None
         if s is None or s.instance != msg.instance:
             self.counts.no_skeleton += n
             self._problem("skeleton", f"stream {msg.stream!r}: {what} before its skeleton (waiting for it)")
@@ -366,13 +325,13 @@ class Monitor:
         for tap in self.taps:
             tap.end(msg.stream)
 
-    def _process(self, pending: dict[str, _Batch]) -> None:
+    def _process(self, pending: dict[str, Batch]) -> None:
         for name, b in pending.items():
             s = self.streams[name]
             positions, seq, arrival, rotations = b.arrays()
             for tap in self.taps:
                 tap.frames(name, seq, positions, rotations)
-            lost = _Which(int(seq[0]), int(seq[-1] - seq[0] + 1))
+            lost = Which(int(seq[0]), int(seq[-1] - seq[0] + 1))
             events = self._guarded(s, lambda: s.processor.learn_many(positions, seq, arrival, rotations), lost)
             if events is None:
                 continue
@@ -390,7 +349,7 @@ class Monitor:
             self.counts.frames += n
             self._emit(s, events)
 
-    def _guarded(self, s: _Stream, work, lost: _Which | None = None):
+    def _guarded(self, s: _Stream, work, lost: Which | None = None):
         """``work()``, or None when the stream's processor raised: counted and said in one line, and
         the stream's processor made anew from its skeleton, to take the frames after the ``lost``
         ones (None: the stream's end, after which there are none)."""
