@@ -3,16 +3,24 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed-stamp
+PACKAGE_STAMP := $(VENV)/.package-stamp
+# setuptools' editable build prints a warning box whatever --quiet says: its warnings are for its developers
+QUIET_PIP := PYTHONWARNINGS=ignore $(BIN)/python -m pip install --quiet
 
 # the shared mocap set (README: Data and credits); the tests read the same variable
 KFM_DATA ?= ../shared/data
 
 .PHONY: test test-slow demo bench eval fuzz lint blender screenshots golden clean
 
-$(STAMP): pyproject.toml
+# the package alone (make demo), then its test extras (make test and the rest)
+$(PACKAGE_STAMP): pyproject.toml
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV)
-	$(BIN)/python -m pip install --quiet --upgrade pip
-	$(BIN)/python -m pip install --quiet -e '.[test]'
+	$(QUIET_PIP) --upgrade pip
+	$(QUIET_PIP) -e .
+	touch $(PACKAGE_STAMP)
+
+$(STAMP): $(PACKAGE_STAMP)
+	$(QUIET_PIP) -e '.[test]'
 	touch $(STAMP)
 
 # pytest exits 5 when it collects no tests: that is a failure, not a pass
@@ -28,7 +36,7 @@ test-slow: $(STAMP)
 	if [ $$status -eq 5 ]; then echo "make test-slow: pytest collected no tests" >&2; exit 1; fi; \
 	exit $$status
 
-demo: $(STAMP)
+demo: $(PACKAGE_STAMP)
 	$(BIN)/kfm demo
 
 # every benchmark runs, and writes its table into docs/benchmarks.md; a missed goal fails the target at the end
@@ -62,14 +70,14 @@ screenshots: $(STAMP)
 # an input that fails is saved under tests/data/fuzz-crashes/ and `make test` replays it from then on
 FUZZ_SECONDS ?= 60
 fuzz: $(STAMP)
-	$(BIN)/python -m pip install --quiet -e '.[fuzz]'
+	$(QUIET_PIP) -e '.[fuzz]'
 	status=0; for target in bvh asfamc wire; do $(BIN)/python tests/fuzz/run.py $$target $(FUZZ_SECONDS) || status=1; done; \
 	exit $$status
 
 # ruff (lint and format) over the code and the tests, mypy over both packages
 LINT_PATHS := replay stream tests examples
 lint: $(STAMP)
-	$(BIN)/python -m pip install --quiet -e '.[lint]'
+	$(QUIET_PIP) -e '.[lint]'
 	$(BIN)/ruff check $(LINT_PATHS)
 	$(BIN)/ruff format --check $(LINT_PATHS)
 	$(BIN)/mypy replay stream

@@ -4,9 +4,9 @@
 Another program needs only this: subscribe to topics starting with "keyframe.",
 read [topic, JSON] messages, and the pose is a (J, 3) list in the event.
 
-    kfm monitor &                               # events on tcp://127.0.0.1:5571
-    kfm replay replay/data/cmu_16_15_mb75.bvh --loop &
-    python examples/subscribe_zmq.py --count 5
+    kfm monitor --until-end &                   # events on tcp://127.0.0.1:5571; ends with the clip
+    kfm replay replay/data/cmu_16_15_mb75.bvh &
+    python examples/subscribe_zmq.py --count 5; wait
 """
 
 import argparse

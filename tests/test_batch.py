@@ -108,21 +108,26 @@ def test_a_broken_clip_is_one_line_in_the_summary_and_the_others_go_on(library, 
     broken = tmp_path / "broken.bvh"
     broken.write_text("HIERARCHY\nROOT Hips\n{\n  OFFSET 0 0\n")
     out = tmp_path / "out"
+    # a path that is not there is an error before any work: one line, exit 2, nothing written
     r = kfm("evaluate", library / "a", broken, tmp_path / "gone.bvh", "-k", "4", "--methods", "uniform", "--out", out)
+    assert r.returncode == 2 and r.stderr.strip() == f"kfm: error: {tmp_path / 'gone.bvh'}: no such file or folder"
+    assert not out.exists()
+    r = kfm("evaluate", tmp_path / "missing/", "-k", "4")
+    assert r.returncode == 2 and "missing: no such file or folder" in r.stderr and "computed" not in r.stderr
+    r = kfm("evaluate", library / "a", broken, "-k", "4", "--methods", "uniform", "--out", out)
     assert r.returncode == 2
     # each failed clip is one line, not an error of the run (which goes on): "kfm: FILE: reason"
-    errors = [line for line in r.stderr.splitlines() if "broken.bvh" in line or "gone.bvh" in line]
-    assert len(errors) == 2 and all(line.startswith("kfm: ") and "kfm: error:" not in line for line in errors)
-    assert f"kfm: {tmp_path / 'gone.bvh'}: no such file" in r.stderr
+    errors = [line for line in r.stderr.splitlines() if "broken.bvh" in line]
+    assert len(errors) == 1 and all(line.startswith("kfm: ") and "kfm: error:" not in line for line in errors)
     summary = json.loads((out / "summary.json").read_text())
-    assert (summary["computed"], summary["failed"]) == (1, 2)
-    assert {Path(f["file"]).name for f in summary["failures"]} == {"broken.bvh", "gone.bvh"}
+    assert (summary["computed"], summary["failed"]) == (1, 1)
+    assert {Path(f["file"]).name for f in summary["failures"]} == {"broken.bvh"}
     assert set(summary["summary"]) == {"optimal", "uniform"}
     assert len(results(out)) == 1  # failures are not stored: the next run tries them again
     with open(out / "results.csv", newline="") as f:
         rows = list(csv.DictReader(f))
     assert [r["method"] for r in rows if r["file"].endswith("walk.bvh")] == ["optimal", "uniform"]
-    assert [r["error"] != "" for r in rows if not r["file"].endswith("walk.bvh")] == [True, True]
+    assert [r["error"] != "" for r in rows if not r["file"].endswith("walk.bvh")] == [True]
 
 
 def test_library_flags_are_checked(library, tmp_path):

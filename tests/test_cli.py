@@ -157,3 +157,58 @@ def test_every_command_spells_and_describes_the_shared_flags_alike():
     for command in sub.choices:  # and each --help runs
         r = kfm(command, "--help")
         assert r.returncode == 0 and r.stdout.startswith(f"usage: kfm {command}")
+
+
+# -- a newcomer's second hour -----------------------------------------------------------------------
+
+
+def test_the_demo_refuses_a_bound_it_cannot_keep_at_once_naming_the_least():
+    """Before: kfm demo --max-latency 0.001 ran 65 s and said '0 keyframes; ... no_skeleton 471', exit 0."""
+    import time
+
+    t0 = time.monotonic()
+    r = kfm("demo", "--max-latency", "0.001", "--rerun", "none")
+    assert r.returncode == 2 and time.monotonic() - t0 < 30
+    assert r.stderr.strip() == (
+        "kfm: error: cmu_16_15_mb75.bvh: --max-latency 0.001 s is shorter than the error selector can keep at "
+        "120 Hz: the least is 0.009 s (1 frame)"
+    )
+    assert "--max-latency" in kfm("demo", "--help").stdout  # and it says it takes the flag
+
+
+def test_help_says_what_it_means():
+    r = kfm("extract", "--help")
+    assert "95% of" in r.stdout.replace("\n", " ") and "%%" not in r.stdout
+
+
+def test_an_inch_files_height_is_in_words(tmp_path):
+    """Before: '(the file is in in)'."""
+    from dataclasses import replace
+
+    from replay.formats.bvh import write_bvh
+
+    m = load_motion(DEMO_CLIP)  # centimetres; the same walk in inches
+    inches = replace(m.skeleton, offsets=m.skeleton.offsets / 2.54)
+    m = replace(m, skeleton=inches, positions=m.positions / 2.54, translations=m.translations / 2.54, height=0.0)
+    write_bvh(tmp_path / "inches.bvh", m)
+    assert load_motion(tmp_path / "inches.bvh").unit == "in"
+    r = kfm("evaluate", tmp_path / "inches.bvh", "-k", "4", "--methods", "uniform")
+    assert r.returncode == 0, r.stderr
+    assert "(the file is in inches)" in r.stdout and "is in in)" not in r.stdout
+
+
+def test_a_first_and_a_resumed_evaluation_print_their_clips_in_one_sorted_order(tmp_path):
+    clips = tmp_path / "clips"
+    clips.mkdir()
+    m = load_motion(DEMO_CLIP)
+    from replay.formats.bvh import write_bvh
+
+    for name, part in (("c_last", slice(0, 200)), ("a_first", slice(100, 300)), ("b_mid", slice(200, 471))):
+        write_bvh(clips / f"{name}.bvh", m.frames(part))
+    out = tmp_path / "out"
+    orders = []
+    for _ in range(2):  # the second run reuses every result
+        r = kfm("evaluate", clips, "-k", "4", "--methods", "uniform", "--out", out, "--jobs", "2")
+        assert r.returncode == 0, r.stderr
+        orders.append([line.split(":")[0] for line in r.stdout.splitlines() if ": " in line and " frames at " in line])
+    assert orders[0] == orders[1] == sorted(orders[0]) and len(orders[0]) == 3

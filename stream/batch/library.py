@@ -32,12 +32,14 @@ class Clip:
 
 
 def find_clips(paths: Sequence[str]) -> list[Clip]:
-    """The clips named by ``paths``: files as given (a missing one is reported when read), the
-    .bvh and .amc files under folders, the matches of globs (``**`` spans folders); each once,
-    in the order named (folders and globs sorted). ValueError, one line, for a folder or glob
-    with no motion files."""
+    """The clips named by ``paths``: files as given, the .bvh and .amc files under folders, the
+    matches of globs (``**`` spans folders; a leading ``~`` is the home folder, as a shell would
+    expand it outside quotes); each once, in the order named (folders and globs sorted).
+    ValueError, one line, for a path that is not there (before any work: a file that cannot be
+    read is reported when read) and for a folder or glob with no motion files."""
     files: list[Path] = []
     for p in paths:
+        p = os.path.expanduser(p)
         path = Path(p)
         if path.is_dir():
             found = sorted(f for f in path.rglob("*") if f.suffix.lower() in MOTION_SUFFIXES and f.is_file())
@@ -49,6 +51,8 @@ def find_clips(paths: Sequence[str]) -> list[Clip]:
             if not matched:
                 raise ValueError(f"{p}: no .bvh or .amc files match")
             files += matched
+        elif not path.exists():
+            raise ValueError(f"{p}: no such file or folder")
         else:
             files.append(path)
     seen: set[Path] = set()

@@ -126,14 +126,18 @@ def run(args: argparse.Namespace) -> int:
     if args.latencies:  # only then: the settings of a run without them hash as before, so --out reuses it
         settings["latencies"] = sorted(set(args.latencies))
 
+    tables: dict[str, str] = {}
+
     def on_clip(outcome) -> None:
         if outcome.error is not None:  # one clip's: the run goes on
             print(f"kfm: {outcome.error}", file=sys.stderr)
         elif not args.quiet and args.json != "-":  # with --json -, stdout is the JSON alone
             result = ClipResult.from_json(outcome.result)
-            print(clip_table(result.file, result), flush=True)
+            tables[result.file] = clip_table(result.file, result)
 
     batch = run_library(args, "evaluate", settings, on_clip)
+    for file in sorted(tables):  # in one order whatever order they finished in, resumed or not
+        print(tables[file], flush=True)
     run = evaluation_of(batch)
     if run.clips and args.json != "-":
         if not args.quiet:

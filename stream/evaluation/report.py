@@ -25,12 +25,22 @@ def _f(x, spec=".3g"):
     return "-" if x is None else format(x, spec)
 
 
+#: A file's unit as a sentence names it.
+UNIT_WORDS = {
+    "m": "metres",
+    "cm": "centimetres",
+    "mm": "millimetres",
+    "in": "inches",
+    "cmu": "CMU units (inches / 0.45)",
+}
+
+
 def clip_table(name: str, clip: ClipResult) -> str:
     """One clip: a row per method; distances in mm when the file's unit is known (:data:`COLUMNS`)."""
     scale, unit = (1000.0 * clip.metres_per_unit, "mm") if clip.metres_per_unit else (1.0, clip.unit)
     height = f"{_f(clip.height * scale if clip.height else None, '.4g')} {unit}"
     if unit == "mm" and clip.unit not in ("m", "mm"):
-        height += f" (the file is in {clip.unit})"
+        height += f" (the file is in {UNIT_WORDS.get(clip.unit, clip.unit)})"
     lines = [
         f"{name}: {clip.frames} frames at {clip.fps:g} fps, height {height}, k={clip.k}",
         f"  {'method':<17}{'keys':>6}{f'MPJPE {unit}':>10}{'% height':>10}{f'RMSE {unit}':>10}{f'worst {unit}':>10}"
