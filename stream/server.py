@@ -27,6 +27,7 @@ from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any
 
+from replay.wire import FrameMessage, FramesMessage
 from stream.live.config import ProcessorConfig
 from stream.live.events import LiveEvent
 from stream.live.model import Fitter
@@ -43,8 +44,13 @@ __all__ = [
     "serve",
 ]
 
-_DRAIN = 5_000  # messages taken from one socket before the batch is handled (a stop is seen between batches)
-_WIND_DOWN_BATCH = 500  # ... while winding down: small, so that its deadline is kept
+# What one turn of the loop takes from one source before it is handled (a stop is seen between
+# turns): at most this many messages, and no more once it holds this many frames, since a batched
+# message carries up to 1,024 (5,000 messages of 64 frames once made a turn of 8 s on a busy machine)
+_DRAIN = 5_000
+_DRAIN_FRAMES = 8_192
+_WIND_DOWN_BATCH, _WIND_DOWN_FRAMES = 500, 1_024  # ... while winding down: small, so that its deadline is kept
+_RECEIVE_STEP = 32  # messages a source is asked for at once while a turn gathers
 #: At a stop: how long what is queued is still processed, and then how long what is left is read
 #: (and counted) until the sources are quiet.
 DRAIN_SECONDS = 1.0
@@ -151,7 +157,7 @@ def _run(monitor: Monitor, sources: Sequence[Source], poller, publish, loop: Loo
     while not stop.is_set():
         waiting = dict(poller.poll(100))
         for source in _ready(sources, waiting):
-            publish(monitor.handle(source.receive(_DRAIN)))
+            publish(monitor.handle(gather(source, _DRAIN, _DRAIN_FRAMES)))
             last_input = time.perf_counter()
         now = time.perf_counter()
         for source in sources:  # time-based work: silent senders end
@@ -201,6 +207,20 @@ def _ready(sources: Sequence[Source], waiting: dict) -> list[Source]:
     return out
 
 
+def gather(source: Source, messages: int, frames: int) -> list:
+    """What ``source`` has waiting, up to ``messages`` items, and no more once they hold ``frames``
+    frames: the work of one turn, bounded in frames whatever the senders' batching."""
+    items: list = []
+    held = 0
+    while len(items) < messages and held < frames:
+        got = source.receive(min(_RECEIVE_STEP, messages - len(items)))
+        if not got:
+            break
+        items += got
+        held += sum(len(m.positions) if isinstance(m, FramesMessage) else isinstance(m, FrameMessage) for m, _ in got)
+    return items
+
+
 def _wind_down(monitor: Monitor, sources: Sequence[Source], poller, publish, hurry: threading.Event) -> None:
     """Process what is queued for up to DRAIN_SECONDS, end every open stream, then read what is
     still waiting until the sources are quiet (up to COUNT_SECONDS: a sender that goes on sending
@@ -211,7 +231,7 @@ def _wind_down(monitor: Monitor, sources: Sequence[Source], poller, publish, hur
         if not ready:
             break  # quiet: nothing queued, nothing arriving
         for source in ready:
-            publish(monitor.handle(source.receive(_WIND_DOWN_BATCH)))
+            publish(monitor.handle(gather(source, _WIND_DOWN_BATCH, _WIND_DOWN_FRAMES)))
     publish(monitor.end_all())
     deadline = time.perf_counter() + COUNT_SECONDS
     while True:

@@ -96,7 +96,9 @@ class _Take:
         else:
             values = positions.astype(np.float64)
             values[:, 1:] -= positions[:, self.parents[1:]]
-        self.lines += [" ".join(f"{v:.6f}" for v in row) for row in values.reshape(len(values), -1)]
+        rows = values.reshape(len(values), -1)
+        line = " ".join(["%.6f"] * rows.shape[1])  # a row formatted at once: half the time of a value at a time
+        self.lines += [line % tuple(row) for row in rows.tolist()]
         if time.monotonic() - self.flushed >= FLUSH_EVERY:
             self.flush()
 
