@@ -237,7 +237,8 @@ def test_blender_keys_exactly_the_key_frames_and_plays_the_rotation_space_error(
     (tmp_path / "keys.json").write_text(
         json.dumps({"frames": m.n_frames, "keyframes": [{"index": int(k)} for k in keys]})
     )
-    assert kfm("export", str(source), "-o", str(keyed), "--keys", str(tmp_path / "keys.json"), "--no-ends").returncode == 0
+    keys_file = str(tmp_path / "keys.json")
+    assert kfm("export", str(source), "-o", str(keyed), "--keys", keys_file, "--no-ends").returncode == 0
     assert kfm("export", str(source), "-o", str(dense), "--all-frames").returncode == 0
     seen = blender(keyed, m.fps, m.n_frames)
     expected = np.round(keys / m.fps * seen["scene_fps"], 6)

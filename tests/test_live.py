@@ -415,6 +415,9 @@ def test_listen_tells_a_timeout_from_success_by_its_exit_status():
     assert r.stderr.splitlines()[-1].startswith("kfm listen: 0 events in ")
     assert r.stderr.splitlines()[-1].endswith("; timed out before --count 1 (exit 1)")
     r = subprocess.run(
-        [KFM, "listen", f"tcp://127.0.0.1:{free_port()}", "--timeout", "0.5"], capture_output=True, text=True, timeout=TIMEOUT
+        [KFM, "listen", f"tcp://127.0.0.1:{free_port()}", "--timeout", "0.5"],
+        capture_output=True,
+        text=True,
+        timeout=TIMEOUT,
     )
     assert r.returncode == 0  # no count asked: the timeout is the end asked for

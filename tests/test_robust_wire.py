@@ -132,7 +132,8 @@ def test_a_skeleton_the_processor_cannot_take_is_refused_and_counted():
     handle_zmq(monitor, [(wire.encode_skeleton(header), 0.0), (frame, 0.0)])
     # the skeleton and the frame after it: both refused, the frame said with the reason, not as waiting
     assert monitor.counts.refused == 2 and monitor.counts.no_skeleton == 0 and "no LRI features" in lines[0]
-    assert lines[1] == f"stream 'tiny': frame 0 refused with its skeleton (skeleton refused: {lines[0].split(': ', 2)[2]})"
+    reason = lines[0].split(": ", 2)[2]
+    assert lines[1] == f"stream 'tiny': frame 0 refused with its skeleton (skeleton refused: {reason})"
     handle_zmq(monitor, [(wire.encode_skeleton(header), 0.0)] * 3)  # its re-sends: counted once already
     assert monitor.counts.refused == 2 and len(lines) == 2
     parents = np.r_[-1, 0, np.arange(0, 3998)]  # two chains from the root
