@@ -351,7 +351,8 @@ def test_cli_replay_monitor_listen():
         out, err = posed.communicate(timeout=TIMEOUT + 10)
         docs = [json.loads(x) for x in out.splitlines()]
         assert posed.returncode == 0 and len(docs) == 2, err
-        assert all(len(d["pose"]) == len(d["pose_rotations"]) == 38 for d in docs)  # --pose: both
+        joints = load_motion(DEMO_CLIP).skeleton.n_joints
+        assert all(len(d["pose"]) == len(d["pose_rotations"]) == joints for d in docs)  # --pose: both
         replay.send_signal(signal.SIGINT)  # Ctrl-C: a clean end, with an end-of-stream message
         r_out, r_err = replay.communicate(timeout=TIMEOUT)
         assert replay.returncode == 0 and "Traceback" not in r_err and "kfm replay: sent" in r_err
