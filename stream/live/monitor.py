@@ -218,6 +218,8 @@ class Monitor:
 
     def _refuse(self, msg: SkeletonMessage, why: str) -> None:
         self.counts.refused += 1
+        if len(self._refused) >= MAX_STREAMS:  # bounded whatever a peer names: the oldest is forgotten
+            del self._refused[next(iter(self._refused))]
         self._refused[msg.stream] = (msg.instance, msg.skeleton_id, why)
         self._problem("refused", f"stream {msg.stream!r}: {why}")
 
