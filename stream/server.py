@@ -157,7 +157,7 @@ def _run(monitor: Monitor, sources: Sequence[Source], poller, publish, loop: Loo
     while not stop.is_set():
         waiting = dict(poller.poll(100))
         for source in _ready(sources, waiting):
-            publish(monitor.handle(gather(source, _DRAIN, _DRAIN_FRAMES)))
+            publish(monitor.handle(_gather(source, _DRAIN, _DRAIN_FRAMES)))
             last_input = time.perf_counter()
         now = time.perf_counter()
         for source in sources:  # time-based work: silent senders end
@@ -207,7 +207,7 @@ def _ready(sources: Sequence[Source], waiting: dict) -> list[Source]:
     return out
 
 
-def gather(source: Source, messages: int, frames: int) -> list:
+def _gather(source: Source, messages: int, frames: int) -> list:
     """What ``source`` has waiting, up to ``messages`` items, and no more once they hold ``frames``
     frames: the work of one turn, bounded in frames whatever the senders' batching."""
     items: list = []
@@ -231,7 +231,7 @@ def _wind_down(monitor: Monitor, sources: Sequence[Source], poller, publish, hur
         if not ready:
             break  # quiet: nothing queued, nothing arriving
         for source in ready:
-            publish(monitor.handle(gather(source, _WIND_DOWN_BATCH, _WIND_DOWN_FRAMES)))
+            publish(monitor.handle(_gather(source, _WIND_DOWN_BATCH, _WIND_DOWN_FRAMES)))
     publish(monitor.end_all())
     deadline = time.perf_counter() + COUNT_SECONDS
     while True:
