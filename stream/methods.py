@@ -27,7 +27,7 @@ __all__ = [
     "canonical",
     "get",
     "keyframes_document",
-    "pick_with_ends",
+    "pick_keys",
     "register",
     "stream_keys",
     "with_ends",
@@ -94,7 +94,7 @@ def stream_keys(motion: Motion, selector: str = "error", config=None, commit_rul
 def keyframes_document(m: Motion, method: str, k: int, seed: int = 0, file: str = "", ends: bool = False) -> dict:
     """The document ``kfm extract --json`` writes for one motion: its keyframes by ``method``
     (``seq``, ``time``; the thesis methods add ``cluster``, ``cluster_size`` and ``score``); with
-    ``ends`` the first and last frame are keys (:func:`pick_with_ends`; ``"ends": true``, and a
+    ``ends`` the first and last frame are keys (:func:`pick_keys`; ``"ends": true``, and a
     thesis method's end keys that are not its own carry no cluster)."""
     if method.startswith("thesis-"):
         from stream.selection.clustering import extract_keyframes
@@ -109,10 +109,7 @@ def keyframes_document(m: Motion, method: str, k: int, seed: int = 0, file: str 
             doc["ends"] = True
         return doc
     joints = np.flatnonzero(~m.skeleton.end_site)
-    if ends:
-        keys = pick_with_ends(method, m, k, joints)
-    else:
-        keys = np.asarray(get(method).pick(m, k, joints, None), dtype=np.intp)
+    keys = pick_keys(method, m, k, joints, ends=ends)
     doc = {
         "method": method,
         "file": file,
@@ -139,15 +136,15 @@ def _thesis(features: str) -> Pick:
 register(Method("optimal", lambda m, k, j, c: optimal(m.positions[:, j], k), summary="the exact least-squares keys"))
 
 
-def pick_with_ends(name: str, motion: Motion, k: int, joints: NDArray, config=None) -> NDArray:
-    """Method ``name``'s keys with the first and last frame among them, as an animation tool wants
-    its keys: for ``optimal`` the exact k keys of least error that hold both ends (the optimum
-    placed for the frames between); for any other method its keys and the two ends (uniform,
-    greedy and minimax hold them already)."""
-    if name == "optimal":
+def pick_keys(name: str, motion: Motion, k: int, joints: NDArray, config=None, ends: bool = False) -> NDArray:
+    """Method ``name``'s sorted keys of ``motion``. With ``ends`` the first and last frame are among
+    them, as an animation tool wants its keys: for ``optimal`` the exact k keys of least error that
+    hold both ends (the optimum placed for the frames between); for any other method its keys and
+    the two ends (uniform, greedy and minimax hold them already)."""
+    if ends and name == "optimal":
         return optimal(motion.positions[:, joints], k, ends=True)
     keys = np.asarray(get(name).pick(motion, k, joints, config), dtype=np.intp)
-    return with_ends(keys, motion.n_frames)
+    return with_ends(keys, motion.n_frames) if ends else keys
 
 
 def with_ends(keys: NDArray, n_frames: int) -> NDArray:

@@ -118,7 +118,7 @@ def run(args: argparse.Namespace) -> int:
     import time
 
     from replay.formats.gltf import write_gltf
-    from stream.methods import get, pick_with_ends, with_ends
+    from stream.methods import pick_keys, with_ends
 
     m = load(args)
     out = Path(args.output)
@@ -143,10 +143,7 @@ def run(args: argparse.Namespace) -> int:
         k = key_count(args, m.n_frames, args.file)
         joints = np.flatnonzero(~m.skeleton.end_site)
         try:
-            if args.ends:
-                keys = pick_with_ends(name, m, k, joints)
-            else:
-                keys = np.asarray(get(name).pick(m, k, joints, None), dtype=np.intp)
+            keys = pick_keys(name, m, k, joints, ends=args.ends)
         except ValueError as e:
             raise UsageError(f"{args.file}: {e}") from None
         how = f"{name}'s keys" + (" with the first and last frame" if args.ends else "")
