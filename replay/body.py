@@ -82,18 +82,19 @@ def topology(parents: NDArray, positions: NDArray | None = None, end_site: NDArr
     return Body(hips, spine, neck, limbs, fingers)
 
 
-def limb_bones(chain: list[int], rest: NDArray | None, leg: bool, branched: bool) -> list[tuple[str, int]]:
+def limb_bones(chain: list[int], at: NDArray | None, leg: bool, branched: bool) -> list[tuple[str, int]]:
     """A limb chain's bones: an arm that ends where its fingers branch (``branched``) ends at its
-    hand; otherwise the chain's two longest consecutive segments are the upper and lower limb."""
+    hand; otherwise the chain's two longest consecutive segments, by joint positions ``at`` (J, 3),
+    are the upper and lower limb."""
     names = ("UpperLeg", "LowerLeg", "Foot", "Toes") if leg else ("UpperArm", "LowerArm", "Hand")
     if len(chain) < 3:
         return []
     if not leg and branched:  # the chain stopped where the fingers branch: its last joint is the hand
         upper = len(chain) - 3
-    elif rest is None:  # a leg ends at its toes, an arm at its hand
+    elif at is None:  # a leg ends at its toes, an arm at its hand
         upper = max(len(chain) - (3 if not leg else 4), 0)
     else:
-        seg = np.linalg.norm(np.diff(rest[chain], axis=0), axis=1)  # joint i to joint i + 1
+        seg = np.linalg.norm(np.diff(at[chain], axis=0), axis=1)  # joint i to joint i + 1
         pair = seg[:-1] + seg[1:]
         upper = int(np.argmax(pair)) if len(pair) else 0
     out = [(b, chain[upper + k]) for k, b in enumerate(names) if upper + k < len(chain)]

@@ -34,6 +34,7 @@ from replay.body import limb_bones, sides_by_pose, topology
 from replay.errors import MocapFormatError
 from replay.formats.reading import decode_text
 from replay.humanoid import HUMAN_BONES, HUMAN_PARENT, human_parent
+from replay.kinematics import IDENTITY_QUAT, forward_kinematics
 from replay.skeleton import Skeleton
 
 __all__ = [
@@ -98,11 +99,10 @@ _LIMB_WORDS: dict[str, str] = {
     **dict.fromkeys(("lowerarm", "forearm", "elbow", "radius", "loarm", "farm", "armlower", "ulna"), "LowerArm"),
     **dict.fromkeys(("hand", "wrist", "palm"), "Hand"),
     **dict.fromkeys(("upperleg", "upleg", "thigh", "femur", "hip", "legupper", "uleg", "thigh1"), "UpperLeg"),
-    **dict.fromkeys(("lowerleg", "leg", "knee", "shin", "calf", "tibia", "loleg", "legLower", "lleg"), "LowerLeg"),
+    **dict.fromkeys(("lowerleg", "leg", "knee", "shin", "calf", "tibia", "loleg", "leglower", "lleg"), "LowerLeg"),
     **dict.fromkeys(("foot", "ankle", "heel"), "Foot"),
     **dict.fromkeys(("toes", "toe", "toebase", "ball", "toe0", "toes0", "forefoot"), "Toes"),
 }
-_LIMB_WORDS = {k.lower(): v for k, v in _LIMB_WORDS.items()}
 #: Words around a joint's own name that say nothing of the bone.
 _FILLER = re.compile(r"^(?:joint|jnt|bone|bn|def|mixamorig|bip\d*|skeleton\d*|char\d*|character\d*)$")
 
@@ -191,18 +191,10 @@ def map_skeleton(skeleton: Skeleton, extra: dict[str, str] | None = None, pose: 
     ``pose`` (J, 3), a frame's joint positions, places the body for the hierarchy's pass (which
     way is up, forward and left) where the rest pose would not (rigs whose zero pose has every bone
     along one axis)."""
-    rest = _positions(skeleton, None)
-    return _map(skeleton.names, skeleton.parents, extra, rest if pose is None else pose, skeleton.end_site, rest)
-
-
-def _positions(skeleton: Skeleton, pose: NDArray | None) -> NDArray:
-    """Joint positions (J, 3): ``pose``, or the rest pose (the offsets summed down the tree)."""
-    if pose is not None:
-        return np.asarray(pose, dtype=np.float64)
-    out = np.zeros((skeleton.n_joints, 3))
-    for j, p in enumerate(skeleton.parents):
-        out[j] = skeleton.offsets[j] + (out[p] if p >= 0 else 0.0)
-    return out
+    identity = np.broadcast_to(IDENTITY_QUAT, (1, skeleton.n_joints, 4))
+    rest = forward_kinematics(skeleton.parents, skeleton.offsets[None], identity)[0][0]  # (J, 3), the zero pose
+    at = rest if pose is None else np.asarray(pose, dtype=np.float64)
+    return _map(skeleton.names, skeleton.parents, extra, at, skeleton.end_site, rest)
 
 
 def bone_map(
@@ -306,6 +298,8 @@ def _by_topology(names, parents, positions, end_site, found: dict[str, int], giv
                 del found[bone]
     at = None if positions is None else np.asarray(positions, dtype=np.float64)
     poses = [p for p in (rest, at) if p is not None]
+    if len(poses) == 2 and poses[1] is poses[0]:  # no frame given: the rest pose is the one pose
+        poses = poses[:1]
     trunk: list[tuple[str, int]] = [("Hips", body.hips)]
     spine = body.spine
     trunk.append(("Spine", spine[0]))
