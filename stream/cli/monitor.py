@@ -21,6 +21,7 @@ from stream.cli.common import (
     udp_address,
     zmq_endpoint,
 )
+from stream.cli.studio import add_monitor_args, studio_sources
 from stream.cli.viewing import RERUN_HELP, close_rerun, rerun_sink
 from stream.live.events import LiveEvent
 from stream.live.ports import AdapterConfig
@@ -40,7 +41,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--zmq",
         metavar="HOST:PORT",
         type=zmq_endpoint,
-        help=f"listen for mocap over ZeroMQ here (default {DEFAULT_ZMQ.split('//')[1]} unless --osc, --vmc or --lsl; "
+        help=f"listen for mocap over ZeroMQ here (default {DEFAULT_ZMQ.split('//')[1]} unless another input is given; "
         "port 0: any free one, said at start; a ZeroMQ URL such as ipc://PATH too)",
     )
     p.add_argument(
@@ -95,7 +96,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--bind",
         metavar="ADDR",
         default="127.0.0.1",
-        help="where the UDP inputs (OSC, VMC) listen (default 127.0.0.1; 0.0.0.0 for senders on the LAN)",
+        help="where the UDP inputs (OSC, VMC, MVN, Rokoko, Neuron, NatNet's replies) listen (default 127.0.0.1; "
+        "0.0.0.0 for senders on the LAN)",
     )
     p.add_argument(
         "--events",
@@ -106,6 +108,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "'' for none)",
     )
     p.add_argument("--events-osc", metavar="HOST:PORT", help="also send /keyframe OSC messages there")
+    add_monitor_args(p)
     add_processor_args(p)
     p.add_argument(
         "--stats-every",
@@ -154,7 +157,8 @@ def adapter_configs(args: argparse.Namespace) -> tuple[list[AdapterConfig], list
             note_once(f"{old} PORT is now {new} [HOST:]PORT, as kfm replay spells it")
     osc = args.osc or args.osc_old
     vmc = args.vmc or args.vmc_old
-    udp_only = osc is not None or vmc is not None or args.lsl is not None
+    studio = studio_sources(args)
+    udp_only = osc is not None or vmc is not None or args.lsl is not None or bool(studio)
     sources: list[AdapterConfig] = []
     sinks: list[AdapterConfig] = []
     zmq_in = args.zmq if args.zmq else (None if udp_only else DEFAULT_ZMQ)
@@ -166,6 +170,7 @@ def adapter_configs(args: argparse.Namespace) -> tuple[list[AdapterConfig], list
         sources.append(VmcConfig(vmc[1], vmc[0] or args.bind, args.vmc_stream, args.vmc_fps))
     if args.lsl is not None:
         sources.append(LslConfig(args.lsl or None, args.skeleton))
+    sources += studio
     if args.events:
         sinks.append(ZmqEventsConfig(args.events))
     if args.events_osc:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from typing import Any
 
 from replay.playback.pacing import DEFAULT_BATCH
 from replay.wire.endpoints import DEFAULT_ZMQ
@@ -18,8 +19,16 @@ from stream.cli.common import (
     load,
     zmq_endpoint,
 )
+from stream.cli.studio import add_replay_args, replay_sender
 
 __all__ = ["add_parser", "run"]
+
+STUDIO_WORDS = {
+    "natnet": "NatNet (Motive)",
+    "mvn": "Xsens MVN",
+    "rokoko": "Rokoko Studio Live",
+    "neuron": "Axis Neuron BVH",
+}
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -50,10 +59,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="NAME",
         help="send as a Lab Streaming Layer outlet NAME instead (type MoCap, x/y/z per joint in metres)",
     )
+    add_replay_args(where, p)
     p.add_argument(
         "--bone-map",
         metavar="FILE.json",
-        help='with --vmc: {"joint name": "HumanBodyBone", ...} for joints the built-in table does not know',
+        help='with --vmc and the studios\' systems: {"joint name": "HumanBodyBone", ...} for joints the built-in '
+        "table does not know",
     )
     p.add_argument(
         "--speed",
@@ -94,8 +105,12 @@ def run(args: argparse.Namespace) -> int:
     from replay.wire.endpoints import parse_host_port
 
     m = load(args)
-    if args.bone_map and not args.vmc:
-        raise UsageError("--bone-map is for --vmc")
+    humanoid = args.vmc or args.natnet or args.mvn or args.rokoko or args.neuron
+    if args.bone_map and not humanoid:
+        raise UsageError("--bone-map is for --vmc, --natnet, --mvn, --rokoko and --neuron")
+    from replay.bonemap import load_bone_map
+
+    studio = replay_sender(args, m, load_bone_map(args.bone_map) if args.bone_map else None)
     if args.batch > MAX_BATCH:
         raise UsageError(f"--batch {args.batch}: at most {MAX_BATCH} frames go in one message")
     if args.lsl:
@@ -105,9 +120,15 @@ def run(args: argparse.Namespace) -> int:
             lsl_sender = LslSender(m, args.lsl)
         except (ImportError, RuntimeError):
             raise UsageError("--lsl needs pylsl: pip install 'keyframe-mocap[lsl]'") from None
-        sender: OscSender | ZmqSender | VmcSender | LslSender = lsl_sender
+        sender: Any = lsl_sender
+    elif studio is not None:
+        sender = studio
+        kind = next(f for f in ("natnet", "mvn", "rokoko", "neuron") if getattr(args, f))
+        print(
+            f"kfm replay: as {STUDIO_WORDS[kind]}, {len(studio.body.bones)} bones: {' '.join(studio.body.bones)}",
+            file=sys.stderr,
+        )
     elif args.vmc:
-        from replay.bonemap import load_bone_map
         from replay.playback import VmcSender
 
         extra = load_bone_map(args.bone_map) if args.bone_map else None
@@ -169,7 +190,9 @@ def run(args: argparse.Namespace) -> int:
         batch=args.batch,
         rotations=isinstance(sender, (ZmqSender, OscSender)) and not args.no_rotations,
     )
-    where = f"LSL outlet {args.lsl!r}" if args.lsl else (args.vmc or args.osc or args.zmq)
+    where = f"LSL outlet {args.lsl!r}" if args.lsl else (humanoid or args.osc or args.zmq)
+    if args.natnet:
+        where = f"udp://{studio.address[0]}:{studio.address[1]}"  # type: ignore[union-attr]
     print(
         f"kfm replay: {args.file} as stream {args.stream!r} (instance {replayer.instance}) to {where}, "
         f"{m.n_frames} frames at {m.fps:g} fps x {args.speed:g}{', looping' if args.loop else ''}",

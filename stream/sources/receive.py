@@ -29,7 +29,9 @@ def bind_udp(host: str, port: int) -> socket.socket:
     return sock
 
 
-def take(receive: Callable[[], object], empty: type[BaseException], limit: int) -> list:
+def take(
+    receive: Callable[[], object], empty: type[BaseException] | tuple[type[BaseException], ...], limit: int
+) -> list:
     """Up to ``limit`` ``(message, arrival)`` pairs from a non-blocking ``receive`` that raises ``empty``
     when nothing more is waiting."""
     batch: list = []
