@@ -66,12 +66,13 @@ golden: $(STAMP)
 screenshots: $(STAMP)
 	$(BIN)/python tests/screenshots.py docs/img
 
-# coverage-guided fuzzing (atheris) of the BVH reader, the ASF/AMC reader and the wire decoders, FUZZ_SECONDS each;
+# coverage-guided fuzzing (atheris) of the BVH reader, the ASF/AMC reader, the wire decoders and the studios' protocols
+# (NatNet, MVN, Rokoko, Axis Neuron), FUZZ_SECONDS each;
 # an input that fails is saved under tests/data/fuzz-crashes/ and `make test` replays it from then on
 FUZZ_SECONDS ?= 60
 fuzz: $(STAMP)
 	$(QUIET_PIP) -e '.[fuzz]'
-	status=0; for target in bvh asfamc wire; do $(BIN)/python tests/fuzz/run.py $$target $(FUZZ_SECONDS) || status=1; done; \
+	status=0; for target in bvh asfamc wire natnet mvn rokoko neuron; do $(BIN)/python tests/fuzz/run.py $$target $(FUZZ_SECONDS) || status=1; done; \
 	exit $$status
 
 # ruff (lint and format) over the code and the tests, mypy over both packages

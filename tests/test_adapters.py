@@ -15,6 +15,7 @@ import time
 import numpy as np
 import pytest
 import zmq
+from studio_garbage import GARBAGE, VALID
 from wire_garbage import osc_garbage, zmq_garbage
 
 from replay import load_motion, wire
@@ -26,7 +27,7 @@ from stream.live.ports import EventSink, FrameTap, Source
 from stream.live.processor import KeyframeProcessor
 from stream.sinks import LslMarkersConfig, OscEventsConfig, RecorderConfig, ZmqEventsConfig
 from stream.sinks.recorder import Recorder
-from stream.sources import LslConfig, OscConfig, VmcConfig, ZmqConfig
+from stream.sources import LslConfig, MvnConfig, NatNetConfig, NeuronConfig, OscConfig, RokokoConfig, VmcConfig, ZmqConfig
 
 TIMEOUT = 30.0
 HAVE_LSL = importlib.util.find_spec("pylsl") is not None
@@ -41,7 +42,21 @@ SOURCES = {
     "osc": lambda tmp: OscConfig(0),
     "vmc": lambda tmp: VmcConfig(0),
     "lsl": lambda tmp: LslConfig(_name("in")),
+    "natnet": lambda tmp: NatNetConfig(command_port=_silent_server()),
+    "mvn": lambda tmp: MvnConfig(0),
+    "rokoko": lambda tmp: RokokoConfig(0),
+    "neuron": lambda tmp: NeuronConfig(0),
 }
+STUDIO = ("natnet", "mvn", "rokoko", "neuron")
+_SILENT: list[socket.socket] = []
+
+
+def _silent_server() -> int:
+    """A port of ours that a NatNet source may send its requests to (kept open, never answering)."""
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    _SILENT.append(s)
+    return s.getsockname()[1]
 
 
 def _open(config, warned: list[str]):
@@ -70,8 +85,10 @@ def test_a_source_opens_says_where_has_nothing_when_idle_and_closes_twice(source
     assert isinstance(opened.name, str) and opened.name
     if kind == "zmq":
         assert opened.address.startswith("tcp://127.0.0.1:") and not opened.address.endswith(":0")
-    elif kind in ("osc", "vmc"):
+    elif kind in ("osc", "vmc", "mvn", "rokoko", "neuron"):
         assert isinstance(opened.address, int) and opened.address > 0  # the port the kernel chose
+    elif kind == "natnet":
+        assert opened.address.startswith("127.0.0.1:")  # the server it asks
     else:
         assert opened.address
     assert opened.receive(100) == []
@@ -97,14 +114,21 @@ def _garbage_in(kind: str, opened) -> int:
             pub.send_multipart(parts)
         pub.close()
         return len(messages)
+    port = opened.address
     datagrams = list(osc_garbage().values())
+    first: list[bytes] = []
+    if kind in STUDIO:
+        datagrams = list(GARBAGE[kind]().values())
+        port = opened.socket.getsockname()[1]
+        if kind == "natnet":  # the server's version first: a frame before it is not read, only counted
+            first = VALID["natnet"]()[:2]
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        for d in datagrams:
-            s.sendto(d, ("127.0.0.1", opened.address))
+        for d in first + datagrams:
+            s.sendto(d, ("127.0.0.1", port))
     return len(datagrams)
 
 
-@pytest.mark.parametrize("kind", ["zmq", "osc", "vmc"])
+@pytest.mark.parametrize("kind", ["zmq", "osc", "vmc", *STUDIO])
 def test_every_malformed_input_is_one_protocol_error_item_that_the_monitor_counts(kind, tmp_path):
     warned: list[str] = []
     opened = _open(SOURCES[kind](tmp_path), warned)

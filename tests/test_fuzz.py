@@ -117,6 +117,13 @@ def test_mutated_wire_messages_give_a_protocol_error_or_a_valid_message(data):
     TARGETS["wire"](data)
 
 
+@FUZZ
+@given(data=st.sampled_from(["natnet", "mvn", "rokoko", "neuron"]).flatmap(lambda t: mutated(t).map(lambda d: (t, d))))
+def test_mutated_studio_datagrams_give_a_protocol_error_or_valid_messages(data):
+    target, body = data
+    TARGETS[target](body)
+
+
 @settings(max_examples=300, deadline=None)
 @given(kind=st.sampled_from([b"\0", b"\1"]), body=st.binary(max_size=600))
 def test_random_bytes_on_the_wire_give_a_protocol_error(kind, body):

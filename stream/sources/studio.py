@@ -59,7 +59,7 @@ def _parents(names: tuple[str, ...], parent: dict) -> list[int]:
 class _Receiver:
     system = ""
 
-    def __init__(self, fps: float | None, warn: Warn | None) -> None:
+    def __init__(self, fps: float | None = None, warn: Warn | None = None) -> None:
         self.warn = warn or (lambda line: None)
         self.bodies = BodyStreams(self.system, fps, self.warn)
         self._said: set[str] = set()

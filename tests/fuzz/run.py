@@ -2,7 +2,7 @@
 
     python tests/fuzz/run.py TARGET SECONDS
 
-TARGET is one of tests/fuzz/targets.py's (bvh, asfamc, wire). The corpus starts from the target's seeds
+TARGET is one of tests/fuzz/targets.py's (bvh, asfamc, wire, natnet, mvn, rokoko, neuron). The corpus starts from the target's seeds
 in a temporary folder; an input that raises anything but the clean error, takes over 10 s or over 2 GiB
 is saved under tests/data/fuzz-crashes/TARGET/ (libFuzzer's crash-*, timeout-*, oom-* files), where
 ``make test`` replays it. Prints the inputs tried and the outcome.
@@ -19,11 +19,18 @@ import atheris
 HERE = Path(__file__).resolve().parent
 sys.path[:0] = [str(HERE.parent), str(HERE.parents[1])]
 
-with atheris.instrument_imports(include=["replay"]):
+with atheris.instrument_imports(include=["replay", "stream.sources"]):
     import replay.formats.asfamc  # noqa: F401
     import replay.formats.bvh  # noqa: F401
     import replay.limits  # noqa: F401
     import replay.wire  # noqa: F401
+    import replay.wire.mvn  # noqa: F401
+    import replay.wire.natnet  # noqa: F401
+    import replay.wire.neuron  # noqa: F401
+    import replay.wire.rokoko  # noqa: F401
+    import stream.sources.bodies  # noqa: F401
+    import stream.sources.natnet  # noqa: F401
+    import stream.sources.studio  # noqa: F401
 
 from fuzz.targets import TARGETS, seeds  # noqa: E402
 

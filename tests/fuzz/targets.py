@@ -5,7 +5,9 @@ fuzzer (``make fuzz``: tests/fuzz/run.py, atheris) and the replay of saved crash
 (tests/data/fuzz-crashes/<target>/), so a crash found once stays a regression test.
 
 Input framing: ``asfamc`` takes the ASF and the AMC text separated by :data:`SPLIT`; ``wire`` takes a
-first byte (even: ZeroMQ, odd: OSC) and, for ZeroMQ, message parts separated by :data:`SPLIT`.
+first byte (even: ZeroMQ, odd: OSC) and, for ZeroMQ, message parts separated by :data:`SPLIT`; the
+studios' protocols (``natnet``, ``mvn``, ``rokoko``, ``neuron``) take datagrams separated by :data:`SPLIT`,
+fed in order to the protocol's receiver.
 """
 
 from __future__ import annotations
@@ -98,7 +100,54 @@ def wire(data: bytes) -> None:
         assert msg is None or isinstance(msg, EndMessage)
 
 
-TARGETS = {"bvh": bvh, "asfamc": asfamc, "wire": wire}
+def _studio(kind: str, data: bytes) -> None:
+    """Datagrams (separated by SPLIT) into the protocol's sans-IO receiver: each a clean error or
+    read, and every message it makes valid."""
+    from replay.wire import FrameMessage, ProtocolError, SkeletonMessage
+    from stream.sources.natnet import NatNetReceiver
+    from stream.sources.studio import MvnReceiver, NeuronReceiver, RokokoReceiver
+
+    make = {"natnet": NatNetReceiver, "mvn": MvnReceiver, "rokoko": RokokoReceiver, "neuron": NeuronReceiver}
+    receiver = make[kind](fps=120.0)
+    out = []
+    for k, datagram in enumerate(data.split(SPLIT)[:64]):
+        try:
+            if kind == "natnet":
+                receiver.datagram(datagram, float(k))
+            else:
+                receiver.datagram(datagram, ("10.0.0.1", 9), float(k))
+        except ProtocolError as e:
+            assert "\n" not in str(e) and len(str(e)) < 400
+        out += receiver.messages()
+    receiver.tick(1e9)
+    out += receiver.messages()
+    for msg, _ in out:
+        if isinstance(msg, FrameMessage):
+            assert np.isfinite(msg.positions).all() and msg.seq >= 0 and math.isfinite(msg.time)
+            if msg.rotations is not None:
+                assert np.allclose(np.linalg.norm(msg.rotations, axis=-1), 1.0, atol=3e-3)
+        elif isinstance(msg, SkeletonMessage):
+            assert np.isfinite(msg.skeleton.offsets).all() and math.isfinite(msg.fps)
+
+
+def natnet(data: bytes) -> None:
+    _studio("natnet", data)
+
+
+def mvn(data: bytes) -> None:
+    _studio("mvn", data)
+
+
+def rokoko(data: bytes) -> None:
+    _studio("rokoko", data)
+
+
+def neuron(data: bytes) -> None:
+    _studio("neuron", data)
+
+
+TARGETS = {"bvh": bvh, "asfamc": asfamc, "wire": wire, "natnet": natnet, "mvn": mvn, "rokoko": rokoko, "neuron": neuron}
+STUDIO = ("natnet", "mvn", "rokoko", "neuron")
 
 
 def seeds(target: str) -> list[bytes]:
@@ -147,4 +196,12 @@ def seeds(target: str) -> list[bytes]:
             wire.frames_osc("walk", 7, 3, 120.0, 99, np.zeros((3, 2, 3)), np.tile([0.0, 0, 0, 1], (3, 2, 1))),
         ]
         return [b"\0" + SPLIT.join(m) for m in zmq] + [b"\1" + SPLIT.join(d) for d in osc]
+    if target in STUDIO:
+        import sys
+
+        sys.path.insert(0, str(here))
+        from studio_garbage import VALID
+
+        valid = VALID[target]()
+        return [SPLIT.join(valid), SPLIT.join(valid[:1] + valid[-1:] * 3), *valid]
     raise KeyError(target)
