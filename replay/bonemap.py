@@ -9,7 +9,7 @@ Three passes, each only for the bones the ones before left:
    usual spellings: a side as a prefix or suffix (``l``/``r``, ``L_``/``R_``, ``Left``/``Right``,
    ``.L``/``.R``, ``_l``/``_r``), a namespace (``mixamorig:``, ``Skeleton1_``) or a ``Joint`` word
    around it, and the anatomical words (hip, knee, ankle, shoulder, elbow, wrist; thigh, shin;
-   Motive's ``Ab``, ``UArm``, ``FArm``): :data:`WORDS`;
+   Motive's ``Ab``, ``UArm``, ``FArm``; Xsens MVN's vertebrae ``L5``, ``L3``, ``T8``): :data:`WORDS`;
 3. the hierarchy itself (:func:`replay.body.topology`): the pelvis where the body branches, its two legs and
    its spine up to where the arms and the neck branch (the neck: the branch that rises), each
    limb's bones by where its fingers branch or by its longest segments, the sides from the names
@@ -86,9 +86,9 @@ JOINT_NAMES: dict[str, tuple[str, ...]] = _joint_names()
 #: thigh, without one the pelvis.
 WORDS: dict[str, str] = {
     **dict.fromkeys(("hips", "hip", "pelvis", "root", "rootjoint"), "Hips"),
-    **dict.fromkeys(("spine", "spine0", "lowerback", "ab", "abdomen", "abdomen1", "waist", "torso0"), "Spine"),
-    **dict.fromkeys(("chest", "spine1", "upperback", "torso", "chest1", "abdomen2"), "Chest"),
-    **dict.fromkeys(("upperchest", "chest2", "spine2", "thorax", "spine3"), "UpperChest"),
+    **dict.fromkeys(("spine", "spine0", "lowerback", "ab", "abdomen", "abdomen1", "waist", "torso0", "l5"), "Spine"),
+    **dict.fromkeys(("chest", "spine1", "upperback", "torso", "chest1", "abdomen2", "l3"), "Chest"),
+    **dict.fromkeys(("upperchest", "chest2", "spine2", "thorax", "spine3", "t8"), "UpperChest"),
     **dict.fromkeys(("neck", "neck0", "lowerneck", "neck1"), "Neck"),
     **dict.fromkeys(("head", "head0", "skull"), "Head"),
 }

@@ -11,7 +11,10 @@ import numpy as np
 from replay.wire import mvn, natnet, neuron, rokoko
 
 V41 = (4, 1, 0, 0)
-_BONES = [natnet.BoneDescription("Bob_Hip", 1, 0, (0.0, 1.0, 0.0)), natnet.BoneDescription("Bob_Ab", 2, 1, (0.0, 0.1, 0.0))]
+_BONES = [
+    natnet.BoneDescription("Bob_Hip", 1, 0, (0.0, 1.0, 0.0)),
+    natnet.BoneDescription("Bob_Ab", 2, 1, (0.0, 0.1, 0.0)),
+]
 SKELETONS = [natnet.SkeletonDescription("Bob", 1, tuple(_BONES))]
 
 
@@ -40,7 +43,9 @@ def natnet_garbage() -> dict[str, bytes]:
         "old version": natnet.encode_server_info("Motive", (2, 0, 0, 0), (2, 10, 0, 0)),
         "truncated frame": natnet.packet(natnet.NAT_FRAMEOFDATA, frame[4:-9]),
         "huge count": natnet.packet(natnet.NAT_FRAMEOFDATA, struct.pack("<ii", 1, 2**30) + b"\0" * 40),
-        "description size wrong": natnet.packet(natnet.NAT_MODELDEF, struct.pack("<iii", 1, 2, 400) + b"Bob\0" + b"\0" * 8),
+        "description size wrong": natnet.packet(
+            natnet.NAT_MODELDEF, struct.pack("<iii", 1, 2, 400) + b"Bob\0" + b"\0" * 8
+        ),
     }
 
 
@@ -113,7 +118,9 @@ def neuron_garbage() -> dict[str, bytes]:
         "bad token": b"\0\0" + good[2:],
         "count disagrees": good[:-4],
         "58 bones, not 59": neuron.encode(0, "A", 1, np.zeros((58, 3)), np.tile([0.0, 0, 0, 1], (58, 1))),
-        "no displacement, no skeleton": neuron.encode(0, "A", 1, np.zeros((59, 3)), np.tile([0.0, 0, 0, 1], (59, 1)), False),
+        "no displacement, no skeleton": neuron.encode(
+            0, "A", 1, np.zeros((59, 3)), np.tile([0.0, 0, 0, 1], (59, 1)), False
+        ),
         "nan": good[:-4] + struct.pack("<f", float("nan")),
     }
 

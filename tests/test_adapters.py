@@ -27,7 +27,16 @@ from stream.live.ports import EventSink, FrameTap, Source
 from stream.live.processor import KeyframeProcessor
 from stream.sinks import LslMarkersConfig, OscEventsConfig, RecorderConfig, ZmqEventsConfig
 from stream.sinks.recorder import Recorder
-from stream.sources import LslConfig, MvnConfig, NatNetConfig, NeuronConfig, OscConfig, RokokoConfig, VmcConfig, ZmqConfig
+from stream.sources import (
+    LslConfig,
+    MvnConfig,
+    NatNetConfig,
+    NeuronConfig,
+    OscConfig,
+    RokokoConfig,
+    VmcConfig,
+    ZmqConfig,
+)
 
 TIMEOUT = 30.0
 HAVE_LSL = importlib.util.find_spec("pylsl") is not None

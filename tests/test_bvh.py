@@ -140,6 +140,41 @@ def test_write_then_read_reproduces_the_poses(name):
     np.testing.assert_allclose(back.positions, m.positions[frames], atol=1e-4 * m.height)
 
 
+def test_a_skeleton_listed_breadth_first_is_written_depth_first_with_its_columns_in_step():
+    """A skeleton's joints need only come after their parents (a NatNet skeleton comes level by
+    level); the file lists them depth first, and each joint's channel values go with it."""
+    from dataclasses import replace
+
+    from replay import load_motion
+    from replay.data import DEMO_CLIP
+    from replay.skeleton import Skeleton
+
+    m = load_motion(DEMO_CLIP)
+    s = m.skeleton
+    depth = np.zeros(s.n_joints, dtype=int)
+    for j in range(1, s.n_joints):
+        depth[j] = depth[s.parents[j]] + 1
+    order = np.argsort(depth, kind="stable")  # breadth first: level by level
+    assert not np.array_equal(order, np.arange(s.n_joints))
+    where = np.argsort(order)
+    parents = np.array([-1] + [where[s.parents[j]] for j in order[1:]])
+    bfs = Skeleton(
+        tuple(s.names[j] for j in order),
+        parents,
+        s.offsets[order],
+        tuple(s.channels[j] for j in order),
+        s.end_site[order],
+    )
+    motion = replace(m, skeleton=bfs, positions=m.positions[:, order], rotations=m.rotations[:, order])
+    motion = replace(motion, translations=m.translations[:, order])
+    out = io.StringIO()
+    write_bvh(out, motion, frames=np.arange(0, m.n_frames, 50))
+    back = parse_bvh(out.getvalue(), "bfs.bvh")
+    np.testing.assert_allclose(
+        back.positions[:, [back.skeleton.index(n) for n in s.names]], m.positions[::50], atol=1e-4 * m.height
+    )
+
+
 def _error(text: str) -> MocapFormatError:
     with pytest.raises(MocapFormatError) as info:
         parse_bvh(text, "bad.bvh")

@@ -223,11 +223,20 @@ def test_rokoko_reads_the_documented_sample_and_its_lz4_form():
                 {
                     "name": "Dimitris",
                     "color": {"r": 255, "g": 0, "b": 0},
-                    "meta": {"hasGloves": True, "hasLeftGlove": True, "hasRightGlove": True, "hasBody": True, "hasFace": True},
+                    "meta": {
+                        "hasGloves": True,
+                        "hasLeftGlove": True,
+                        "hasRightGlove": True,
+                        "hasBody": True,
+                        "hasFace": True,
+                    },
                     "dimensions": {"totalHeight": 180, "hipHeight": 100},
                     "body": {
                         "hip": {"position": {"x": 0, "y": 0, "z": 0}, "rotation": {"x": 0, "y": 0, "z": 0, "w": 1}},
-                        "spine": {"position": {"x": 0.1, "y": 0.2, "z": 0.3}, "rotation": {"x": 0.5, "y": 0.5, "z": 0.5, "w": 0.5}},
+                        "spine": {
+                            "position": {"x": 0.1, "y": 0.2, "z": 0.3},
+                            "rotation": {"x": 0.5, "y": 0.5, "z": 0.5, "w": 0.5},
+                        },
                     },
                     "face": {"leftEyeBlink": 0},
                 }
@@ -310,7 +319,11 @@ def test_mvn_decodes_datagrams_built_from_the_specification_tables():
     r = MvnReceiver(warn=warned.append)
     r.datagram(_mvn_header(12, 0, 0, 0, 3, 0, 0, len(meta)) + meta, ("10.0.0.3", 50000), 0.0)
     for k in range(3):
-        r.datagram(_mvn_header(2, 41 + k, 3, 1500 + round(k * 1000 / 120), 3, 2, 1, len(payload)) + payload, ("10.0.0.3", 50000), k)
+        r.datagram(
+            _mvn_header(2, 41 + k, 3, 1500 + round(k * 1000 / 120), 3, 2, 1, len(payload)) + payload,
+            ("10.0.0.3", 50000),
+            k,
+        )
     r.tick(100.0)  # silent: ended, its rate from the time codes (whole ms at 120 Hz)
     frames, skeletons, _ = _split(r.messages())
     assert skeletons[0].stream == "Ann" and skeletons[0].skeleton.names == ("Pelvis", "L5")
@@ -429,3 +442,136 @@ def test_every_malformed_datagram_is_one_line_and_the_receiver_goes_on(kind):
         assert "\n" not in str(e.value) and len(str(e.value)) < 300, name
     feed(valid[-1], 1.0)  # and the next good one is read
     assert before > 0 and len(_split(r.messages())[0]) >= 1
+
+
+# -- the humanoid map, the recorder, the command line ---------------------------------------------
+
+
+def test_each_systems_own_bone_names_map_to_the_humanoid_bones_its_sender_names():
+    from replay.bonemap import map_skeleton
+    from replay.humanoid import human_parent
+    from replay.playback.studio import MOTIVE_NAMES, MVN_NAMES, NEURON_NAMES, ROKOKO_NAMES
+    from replay.skeleton import Skeleton
+    from stream.sources.studio import _parents
+
+    def mapped(names, parents) -> dict[str, str]:
+        n = len(names)
+        sk = Skeleton(names, np.array(parents), np.zeros((n, 3)), tuple(() for _ in names), np.zeros(n, dtype=bool))
+        m = map_skeleton(sk)
+        assert not m.missing and not m.guessed_sides
+        return {names[j]: b for b, j in m.pairs}
+
+    humanoid = tuple(MOTIVE_NAMES)
+    motive = tuple(f"Skeleton_{MOTIVE_NAMES[b]}" for b in humanoid)
+    parents = [-1] + [humanoid.index(human_parent(b, set(humanoid))) for b in humanoid[1:]]
+    assert mapped(motive, parents) == {f"Skeleton_{v}": k for k, v in MOTIVE_NAMES.items()}
+    segments = tuple(mvn.SEGMENTS.values())
+    tree = {mvn.SEGMENTS[i]: mvn.SEGMENTS.get(p) for i, p in mvn.PARENT.items()}
+    assert mapped(segments, _parents(segments, tree)) == {v: k for k, v in MVN_NAMES.items()}
+    body = tuple(j for j in rokoko.BODY if "Thumb" not in j and "Index" not in j and "Middle" not in j)
+    body = tuple(j for j in body if "Ring" not in j and "Little" not in j)
+    assert mapped(body, _parents(body, rokoko.PARENT)) == {v: k for k, v in ROKOKO_NAMES.items()}
+    assert mapped(neuron.BONES, _parents(neuron.BONES, neuron.PARENT)) == {v: k for k, v in NEURON_NAMES.items()}
+
+
+@pytest.mark.parametrize("kind", ["natnet", "rokoko"])
+def test_a_take_recorded_through_a_studio_source_is_a_rig_of_the_source_motion(kind, walk, tmp_path):
+    """The monitor with a recorder tap: the BVH it writes has rotation channels, and read back its
+    bones are where the sender put them."""
+    from replay import read_bvh
+    from stream.live.monitor import Monitor
+    from stream.sinks.recorder import Recorder
+
+    warned: list[str] = []
+    source, sender = _open(kind, walk, warned)
+    try:
+        serve = sender.serve if kind == "natnet" else None
+        items = _pump(source, lambda k: sender.frame("walk", 1, k, walk.fps, 0, None), walk.n_frames, serve)
+        items += source.tick(time.perf_counter() + 10)
+    finally:
+        source.close()
+        sender.close()
+    recorder = Recorder(tmp_path, warned.append)
+    monitor = Monitor(taps=[recorder], warn=warned.append)
+    monitor.handle(items)
+    recorder.close()
+    assert monitor.counts.frames == walk.n_frames and monitor.counts.ended == 1, warned
+    (path,) = tmp_path.glob("*.bvh")
+    take = read_bvh(path)
+    assert take.n_frames == walk.n_frames and all("Xrotation" in c for c in take.skeleton.channels[:1])
+    names = [(f"Skeleton_{b}" if kind == "natnet" else b) for b in sender.body.bones]
+    got = take.positions[:, [take.skeleton.index(n) for n in names]] * take.metres_per_unit
+    assert np.abs(got - sender.body.world_pos).max() / (walk.height * walk.metres_per_unit) < 1e-3
+
+
+def _line_with(process, text: str) -> str:
+    deadline = time.monotonic() + TIMEOUT
+    line = ""
+    while text not in line and time.monotonic() < deadline:
+        line = process.stderr.readline()
+        assert line or process.poll() is None, "the process ended"
+    return line
+
+
+def test_one_monitor_takes_a_natnet_stage_and_a_vmc_avatar_at_once(tmp_path):
+    import re
+    import subprocess
+
+    from test_vmc import KFM
+
+    server = subprocess.Popen(
+        [KFM, "replay", str(DEMO_CLIP), "--natnet", "0", "--wait", str(TIMEOUT), "--speed", "2"],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    monitor = None
+    try:
+        port = re.search(r"to udp://127\.0\.0\.1:(\d+)", _line_with(server, "to udp://")).group(1)
+        monitor = subprocess.Popen(
+            [KFM, "monitor", "--natnet", f"127.0.0.1:{port}", "--vmc", "0", "--events", "", "--until-end"]
+            + ["--print-events", "--stats-every", "0"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+        )
+        vmc = re.search(r"vmc udp://127\.0\.0\.1:(\d+)", _line_with(monitor, "listening")).group(1)
+        r = subprocess.run(
+            [KFM, "replay", str(DEMO_CLIP), "--vmc", f"127.0.0.1:{vmc}", "--speed", "2"],
+            capture_output=True,
+            text=True,
+            timeout=TIMEOUT,
+        )
+        assert r.returncode == 0, r.stderr
+        served = server.communicate(timeout=TIMEOUT)[1]
+        assert server.returncode == 0, served
+        out, err = monitor.communicate(timeout=TIMEOUT)
+    finally:
+        for p in (server, monitor):
+            if p is not None:
+                p.kill()
+                p.communicate()
+    streams = {json.loads(x)["stream"] for x in out.splitlines()}
+    assert streams == {"Skeleton", "vmc-127.0.0.1"}, err
+    assert "ended 2" in err and "decode_errors 0" in err and "NatNet 4.1" in err, err
+
+
+@pytest.mark.parametrize(
+    "argv, says",
+    [
+        (["monitor", "--natnet-multicast"], "--natnet-multicast is for --natnet"),
+        (["monitor", "--neuron-skeleton", "x.bvh"], "--neuron-skeleton and --neuron-fps are for --neuron"),
+        (["monitor", "--natnet", "host:99999"], "the port from 1 to 65535"),
+        (["replay", str(DEMO_CLIP), "--rokoko-lz4"], "--rokoko-lz4 is for --rokoko"),
+        (["replay", str(DEMO_CLIP), "--mvn", "nowhere"], "--mvn"),
+        (["replay", str(DEMO_CLIP), "--natnet", "0", "--natnet-version", "2.9"], "invalid choice"),
+    ],
+)
+def test_studio_flags_that_do_not_go_together_are_refused_with_a_line(argv, says):
+    import subprocess
+
+    from test_vmc import KFM
+
+    r = subprocess.run(
+        [KFM, *argv, "--help-not"] if False else [KFM, *argv], capture_output=True, text=True, timeout=TIMEOUT
+    )
+    assert r.returncode == 2 and says in r.stderr, r.stderr

@@ -34,7 +34,7 @@ from replay.kinematics import IDENTITY_QUAT, euler_components, quat_to_euler
 from replay.limits import MAX_JOINTS, ascii_float, ascii_int, check_size, fps_problem, number_problem, within_bounds
 from replay.skeleton import Motion, Skeleton
 
-__all__ = ["bvh_hierarchy", "parse_bvh", "read_bvh", "write_bvh"]
+__all__ = ["bvh_hierarchy", "file_columns", "parse_bvh", "read_bvh", "write_bvh"]
 
 _CHANNEL = re.compile(r"^([XYZ])(position|rotation)$", re.IGNORECASE)
 
@@ -371,13 +371,30 @@ def bvh_hierarchy(skeleton: Skeleton) -> str:
     return "".join(out)
 
 
+def file_columns(skeleton: Skeleton) -> NDArray:
+    """Where the file's channel columns come from: channel values laid out joint by joint in index
+    order, ``values[:, file_columns(skeleton)]`` are in the order :func:`bvh_hierarchy` writes the
+    joints (depth first). The identity for a skeleton whose index order is already depth first."""
+    children: list[list[int]] = [[] for _ in skeleton.names]
+    for j, p in enumerate(skeleton.parents[1:], 1):
+        children[int(p)].append(j)
+    counts = np.array([len(c) for c in skeleton.channels], dtype=np.intp)
+    start = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    order, stack = [], [0]
+    while stack:
+        j = stack.pop()
+        order.append(j)
+        stack += reversed(children[j])
+    return np.concatenate([np.arange(start[j], start[j] + counts[j]) for j in order] + [np.zeros(0, dtype=np.intp)])
+
+
 def write_bvh(path_or_file, motion: Motion, frames: NDArray | None = None) -> None:
     """Write ``motion`` (or only the given frame indices) as BVH with its hierarchy."""
     skeleton = motion.skeleton
     index = np.arange(motion.n_frames) if frames is None else np.asarray(frames, dtype=np.intp)
     out = io.StringIO()
     out.write(bvh_hierarchy(skeleton))
-    values = local_to_channels(skeleton, motion.translations[index], motion.rotations[index])
+    values = local_to_channels(skeleton, motion.translations[index], motion.rotations[index])[:, file_columns(skeleton)]
     out.write(f"MOTION\nFrames: {len(index)}\nFrame Time: {1.0 / motion.fps:.8f}\n")
     if values.shape[1]:
         np.savetxt(out, values, fmt="%.6f")

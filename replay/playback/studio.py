@@ -191,11 +191,11 @@ class NeuronSender(_Udp):
         t[:, rows], q[:, rows] = self.body.local_pos, self.body.local_rot
         self.translations, self.rotations = t, q
         self.name, self.displacement = name, displacement
+        self.values = neuron.frame_values(t, q, displacement)  # every frame's floats at once: no Euler per frame
 
     def frame(self, stream, instance, seq, fps, skeleton_id, positions, rotations=None) -> None:
-        i = seq % len(self.translations)
-        data = neuron.encode(0, self.name, seq, self.translations[i], self.rotations[i], self.displacement)
-        self.socket.sendto(data, self.address)
+        i = seq % len(self.values)
+        self.socket.sendto(neuron.encode_values(0, self.name, seq, self.values[i], self.displacement), self.address)
 
 
 class NatNetServer:

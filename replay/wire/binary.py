@@ -13,6 +13,16 @@ from replay.wire.messages import ProtocolError
 
 __all__ = ["Reader"]
 
+_STRUCTS: dict[str, struct.Struct] = {}
+
+
+def _struct(fmt: str) -> struct.Struct:
+    """One compiled struct per format (making one costs more than the read)."""
+    s = _STRUCTS.get(fmt)
+    if s is None:
+        s = _STRUCTS[fmt] = struct.Struct(fmt)
+    return s
+
 
 class Reader:
     """Reads ``data`` front to back in byte order ``order`` (``"<"`` little-endian, ``">"`` big);
@@ -20,25 +30,30 @@ class Reader:
 
     def __init__(self, data: bytes | memoryview, what: str, order: str = "<", at: int = 0) -> None:
         self.data = memoryview(data)
+        self.size = len(self.data)
         self.what, self.order, self.at = what, order, at
 
     @property
     def left(self) -> int:
-        return len(self.data) - self.at
+        return self.size - self.at
 
     def fail(self, field: str, why: str) -> ProtocolError:
         return ProtocolError(f"{self.what}: {field} at byte {self.at}: {why}")
 
     def _take(self, n: int, field: str) -> memoryview:
-        if n < 0 or n > self.left:
-            raise self.fail(field, f"needs {n} bytes, {self.left} left")
-        out = self.data[self.at : self.at + n]
-        self.at += n
-        return out
+        at = self.at
+        if n < 0 or at + n > self.size:
+            raise self.fail(field, f"needs {n} bytes, {self.size - at} left")
+        self.at = at + n
+        return self.data[at : at + n]
 
     def unpack(self, fmt: str, field: str) -> tuple:
-        s = struct.Struct(self.order + fmt)
-        return s.unpack(self._take(s.size, field))
+        s = _struct(self.order + fmt)
+        at = self.at
+        if at + s.size > self.size:
+            raise self.fail(field, f"needs {s.size} bytes, {self.size - at} left")
+        self.at = at + s.size
+        return s.unpack_from(self.data, at)
 
     def u8(self, field: str) -> int:
         return self.unpack("B", field)[0]

@@ -27,7 +27,18 @@ from numpy.typing import NDArray
 from replay.kinematics import euler_to_quat, quat_to_euler
 from replay.wire.messages import ProtocolError
 
-__all__ = ["BONES", "DEFAULT_PORT", "HEADER", "PARENT", "NeuronFrame", "decode", "encode", "floats_for"]
+__all__ = [
+    "BONES",
+    "DEFAULT_PORT",
+    "HEADER",
+    "PARENT",
+    "NeuronFrame",
+    "decode",
+    "encode",
+    "encode_values",
+    "floats_for",
+    "frame_values",
+]
 
 DEFAULT_PORT = 7002
 HEADER = struct.Struct("<H4BHBBI32sIIIIH")
@@ -115,19 +126,30 @@ def decode(data: bytes, bones: int | None = None) -> NeuronFrame:
     return NeuronFrame(avatar, label, frame, bool(disp), translations, rotations)
 
 
+def frame_values(translations: NDArray, rotations: NDArray, displacement: bool = True) -> NDArray:
+    """The floats of frames (..., count): local ``translations`` (..., J, 3) metres and ``rotations``
+    (..., J, 4) x y z w as centimetres and Y X Z degrees (without displacement: the root's
+    translation alone)."""
+    q = np.asarray(rotations, dtype=np.float64)
+    angles = quat_to_euler(q.reshape(-1, 4), "YXZ").reshape(q.shape[:-1] + (3,))
+    t = np.asarray(translations, dtype=np.float64) * 100.0
+    lead = t.shape[:-2]
+    if displacement:
+        return np.concatenate([t, angles], axis=-1).reshape(lead + (-1,))
+    return np.concatenate([t[..., 0, :], angles.reshape(lead + (-1,))], axis=-1)
+
+
+def encode_values(avatar: int, name: str, frame: int, values: NDArray, displacement: bool = True) -> bytes:
+    """A datagram of one frame's floats (:func:`frame_values`)."""
+    label = name.encode()[:31].ljust(32, b"\0")
+    n = len(values)
+    head = HEADER.pack(TOKEN1, 0, 0, 0, 1, n, int(displacement), 0, avatar, label, frame & 0xFFFFFFFF, 0, 0, 0, TOKEN2)
+    return head + np.asarray(values, dtype="<f4").tobytes()
+
+
 def encode(
     avatar: int, name: str, frame: int, translations: NDArray, rotations: NDArray, displacement: bool = True
 ) -> bytes:
     """A datagram: local ``translations`` (J, 3) metres and ``rotations`` (J, 4) x y z w of a
     hierarchy's bones (without displacement only the root's translation goes)."""
-    angles = quat_to_euler(rotations, "YXZ")
-    t = np.asarray(translations, dtype=np.float64) * 100.0
-    if displacement:
-        values = np.concatenate([t, angles], axis=1).ravel()
-    else:
-        values = np.concatenate([t[0], angles.ravel()])
-    label = name.encode()[:31].ljust(32, b"\0")
-    head = HEADER.pack(
-        TOKEN1, 0, 0, 0, 1, len(values), int(displacement), 0, avatar, label, frame & 0xFFFFFFFF, 0, 0, 0, TOKEN2
-    )
-    return head + values.astype("<f4").tobytes()
+    return encode_values(avatar, name, frame, frame_values(translations, rotations, displacement), displacement)

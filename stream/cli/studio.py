@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 
 from replay.wire import mvn, natnet, neuron, rokoko
-from stream.cli.common import UsageError, udp_address
+from stream.cli.common import FPS, UsageError, udp_address
 
 __all__ = ["add_monitor_args", "add_replay_args", "replay_sender", "studio_sources"]
 
@@ -64,6 +64,13 @@ def add_monitor_args(p: argparse.ArgumentParser) -> None:
             help=f"also (or only) take {what} on this UDP port ({port} if no value)",
         )
     p.add_argument(
+        "--neuron-fps",
+        type=FPS,
+        metavar="HZ",
+        help="with --neuron: its broadcast's frame rate (its datagrams carry no clock; default: estimated from "
+        "a quarter of a second of arrivals, and said)",
+    )
+    p.add_argument(
         "--neuron-skeleton",
         metavar="FILE.bvh",
         help="with --neuron: the actor's BVH exported from Axis (needed for data without displacement; "
@@ -77,8 +84,8 @@ def studio_sources(args: argparse.Namespace) -> list:
 
     if args.natnet_multicast and not args.natnet:
         raise UsageError("--natnet-multicast is for --natnet SERVER")
-    if args.neuron_skeleton and args.neuron is None:
-        raise UsageError("--neuron-skeleton is for --neuron")
+    if (args.neuron_skeleton or args.neuron_fps) and args.neuron is None:
+        raise UsageError("--neuron-skeleton and --neuron-fps are for --neuron")
     out: list = []
     if args.natnet:
         server, port = args.natnet
@@ -92,7 +99,7 @@ def studio_sources(args: argparse.Namespace) -> list:
             from replay import load_motion
 
             load_motion(args.neuron_skeleton)  # a bad file is one line and exit 2 now, not in the loop
-        out.append(NeuronConfig(args.neuron[1], args.neuron[0] or args.bind, skeleton=args.neuron_skeleton))
+        out.append(NeuronConfig(args.neuron[1], args.neuron[0] or args.bind, args.neuron_fps, args.neuron_skeleton))
     return out
 
 

@@ -39,7 +39,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from replay.formats.bvh import bvh_hierarchy
+from replay.formats.bvh import bvh_hierarchy, file_columns
 from replay.skeleton import Skeleton
 from replay.wire import SkeletonMessage
 from stream.live.events import KeyframeEvent, LiveEvent, event_text
@@ -81,7 +81,9 @@ class _Take:
         self.seqs = array("q")
         self.key_seqs: list[int] = []
         self.flushed = time.monotonic()
-        header = _rotation_hierarchy(msg, self.both) if msg.rotations else _hierarchy(msg)
+        header, columns = _rotation_hierarchy(msg, self.both) if msg.rotations else _hierarchy(msg)
+        # the hierarchy is written depth first: a skeleton listed otherwise has its columns reordered
+        self.columns = None if np.array_equal(columns, np.arange(len(columns))) else columns
         self.fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
         os.write(self.fd, header.encode())
         self.count_at = header.index(_COUNT) + len(_COUNT)
@@ -97,6 +99,8 @@ class _Take:
             values = positions.astype(np.float64)
             values[:, 1:] -= positions[:, self.parents[1:]]
         rows = values.reshape(len(values), -1)
+        if self.columns is not None:
+            rows = rows[:, self.columns]
         line = " ".join(["%.6f"] * rows.shape[1])  # a row formatted at once: half the time of a value at a time
         self.lines += [line % tuple(row) for row in rows.tolist()]
         if time.monotonic() - self.flushed >= FLUSH_EVERY:
@@ -133,7 +137,7 @@ def _joint_names(names: tuple[str, ...]) -> list[str]:
 _POSITION = ("Xposition", "Yposition", "Zposition")
 
 
-def _hierarchy(msg: SkeletonMessage) -> str:
+def _hierarchy(msg: SkeletonMessage) -> tuple[str, NDArray]:
     """The recording's header: the stream's skeleton with position channels on every joint (end
     sites too) and a zero ``End Site`` under each leaf, then ``MOTION`` with room for the count."""
     s = msg.skeleton
@@ -146,14 +150,20 @@ def _hierarchy(msg: SkeletonMessage) -> str:
         tuple(_POSITION for _ in s.names) + tuple(() for _ in range(tips)),
         np.concatenate([np.zeros(s.n_joints, dtype=bool), np.ones(tips, dtype=bool)]),
     )
-    return bvh_hierarchy(recorded) + f"MOTION\n{_COUNT}{0:<{_WIDTH}d}\nFrame Time: {1.0 / msg.fps:.9f}\n"
+    return _header(recorded, msg.fps)
+
+
+def _header(recorded: Skeleton, fps: float) -> tuple[str, NDArray]:
+    """The take's header, and where each of its columns comes from in rows laid out in joint order."""
+    text = bvh_hierarchy(recorded) + f"MOTION\n{_COUNT}{0:<{_WIDTH}d}\nFrame Time: {1.0 / fps:.9f}\n"
+    return text, file_columns(recorded)
 
 
 _ROOT_CHANNELS = ("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation")
 _ROTATION = ("Zrotation", "Xrotation", "Yrotation")
 
 
-def _rotation_hierarchy(msg: SkeletonMessage, both: bool = False) -> str:
+def _rotation_hierarchy(msg: SkeletonMessage, both: bool = False) -> tuple[str, NDArray]:
     """A rotation take's header: the root's position and every joint's rotation channels, the
     skeleton's end sites as ``End Site`` blocks, a zero ``End Site`` under any other leaf. With
     ``both``, every joint has translation channels before its rotations (an end site: a joint with
@@ -173,7 +183,7 @@ def _rotation_hierarchy(msg: SkeletonMessage, both: bool = False) -> str:
         channels + tuple(() for _ in tips),
         np.concatenate([end, np.ones(len(tips), dtype=bool)]),
     )
-    return bvh_hierarchy(recorded) + f"MOTION\n{_COUNT}{0:<{_WIDTH}d}\nFrame Time: {1.0 / msg.fps:.9f}\n"
+    return _header(recorded, msg.fps)
 
 
 def _unit(rotations: NDArray) -> NDArray:

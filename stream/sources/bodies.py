@@ -17,10 +17,10 @@ Out come frames with world positions and each bone's local rotation (the skeleto
 ``offsets_fixed: false``: a body's bones need not stay at their rest offsets, so a recording of it
 has translation channels on every joint), numbered by the sender's counter where it sends one, so
 that a lost datagram is a gap the monitor counts. The rate is the one given, else estimated from
-the first :data:`~stream.sources.vmc.RATE_FRAMES` frames' sender times (or arrivals) and taken as
-the common rate near it; frames wait for it. A stream silent for :data:`IDLE_END` seconds has
-ended; a counter that jumps back, or ahead by more than :data:`MAX_JUMP` frames, starts a new
-instance (the sender restarted).
+the first :data:`~stream.sources.vmc.RATE_FRAMES` frames' sender times (or, for a sender without a
+clock, a quarter of a second of arrivals) and taken as the common rate near it; frames wait for it.
+A stream silent for :data:`IDLE_END` seconds has ended; a counter that jumps back, or ahead by
+more than :data:`MAX_JUMP` frames, starts a new instance (the sender restarted).
 """
 
 from __future__ import annotations
@@ -45,6 +45,10 @@ __all__ = ["IDLE_END", "MAX_JUMP", "MAX_STREAMS", "BodyStreams"]
 MAX_STREAMS = 64
 #: A counter ahead by more than this many frames is a restarted sender, not lost datagrams.
 MAX_JUMP = 100_000
+#: Seconds of arrivals a rate is estimated from when the sender has no clock of its own.
+ARRIVAL_SPAN = 0.25
+#: Frames held for a rate at most (then it is estimated from what there is).
+MAX_HELD = 4096
 
 
 @dataclass
@@ -63,6 +67,7 @@ class _Stream:
     last: float = 0.0  # arrival of its latest frame
     # frames not yet sent: (kind, a, b, arrival, sender time, counter)
     held: list = field(default_factory=list)
+    given: tuple | None = None  # the objects the receiver described the body with, as given
 
 
 def _check(what: str, array: NDArray, shape: tuple[int, ...]) -> NDArray:
@@ -106,7 +111,18 @@ class BodyStreams:
         return s
 
     def body(self, key: Any, name: str, names, parents, offsets: NDArray | None, arrival: float) -> None:
-        """Stream ``key`` (named ``name`` when new) has this body; a changed one is a new skeleton."""
+        """Stream ``key`` (named ``name`` when new) has this body; a changed one is a new skeleton.
+        A receiver that gives the very same objects again (each frame of a body it keeps) costs a lookup."""
+        s = self.streams.get(key)
+        if (
+            s is not None
+            and s.given is not None
+            and s.given[0] is names
+            and s.given[1] is parents
+            and s.given[2] is offsets
+        ):
+            return
+        given = (names, parents, offsets)
         names = tuple(names)
         j = len(names)
         if not 1 <= j <= MAX_JOINTS:
@@ -124,13 +140,16 @@ class BodyStreams:
         if offsets is not None:
             offsets = _check(f"{self.system} {name[:60]!r} offsets", offsets, (j, 3))
         s = self._stream(key, name)
+        s.given = None
         same = s.names == names and np.array_equal(s.parents, parents)
         if same and (offsets is None or (s.offsets is not None and np.allclose(s.offsets, offsets, atol=1e-6))):
+            s.given = given
             return
         self._flush(s)  # frames of the old body go out on the old skeleton
         if s.names:
             self.warn(f"{self.system} stream {s.name!r}: a new body of {j} bones (was {len(s.names)}), new skeleton")
         s.names, s.parents, s.offsets, s.skeleton = names, parents, offsets, None
+        s.given = given
 
     def local(self, key, translations, rotations, arrival: float, time: float | None = None, counter=None) -> None:
         """One frame of stream ``key``'s local bone transforms (metres; the root's to the world)."""
@@ -198,7 +217,7 @@ class BodyStreams:
         if s.fps is None:
             if self.fixed_fps is not None:
                 s.fps = float(self.fixed_fps)
-            elif len(s.held) >= RATE_FRAMES or (final and len(s.held) >= 2):
+            elif (len(s.held) >= RATE_FRAMES and self._spanned(s)) or (final and len(s.held) >= 2):
                 s.fps = self._estimate(s)
             elif final:
                 self.warn(f"{self.system} stream {s.name!r}: ended after 1 frame, too few to know its rate")
@@ -278,6 +297,13 @@ class BodyStreams:
             s.name, s.instance, header["skeleton_id"], s.fps, "m", 1.0, skeleton, with_rotations, not with_rotations
         )
         self._out.append((s.skeleton, arrival))
+
+    def _spanned(self, s: _Stream) -> bool:
+        """Enough frames to time: by the sender's clock, :data:`RATE_FRAMES`; by arrival, also
+        :data:`ARRIVAL_SPAN` seconds of them (a burst after a stall says nothing of the rate)."""
+        if all(f[4] is not None for f in s.held):
+            return True
+        return s.held[-1][3] - s.held[0][3] >= ARRIVAL_SPAN or len(s.held) >= MAX_HELD
 
     def _estimate(self, s: _Stream) -> float:
         sent = [f[4] for f in s.held]

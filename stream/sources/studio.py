@@ -76,6 +76,9 @@ class _Receiver:
         self.bodies.tick(now)
 
 
+_MVN_TREE = {mvn.SEGMENTS[i]: mvn.SEGMENTS.get(p) for i, p in mvn.PARENT.items()}
+
+
 class MvnReceiver(_Receiver):
     system = "MVN"
 
@@ -83,6 +86,7 @@ class MvnReceiver(_Receiver):
         super().__init__(fps, warn)
         self.meta: dict[tuple, str] = {}  # (host, character) -> name
         self.names: dict[tuple, dict[int, str]] = {}  # (host, character) -> segment names (scale datagram)
+        self._bodies: dict[tuple, tuple] = {}  # ((host, character), segment IDs) -> (names, parents, named)
 
     def datagram(self, data: bytes, sender: Any, arrival: float) -> None:
         d = mvn.decode(data)
@@ -121,6 +125,11 @@ class MvnReceiver(_Receiver):
 class RokokoReceiver(_Receiver):
     system = "Rokoko"
 
+    def __init__(self, fps: float | None = None, warn: Warn | None = None) -> None:
+        super().__init__(fps, warn)
+        self._parents: dict[tuple, list[int]] = {}  # a joint set -> its parents (one object per set)
+        self._joints: dict[tuple, tuple] = {}  # a joint set -> the one tuple object that stands for it
+
     def datagram(self, data: bytes, sender: Any, arrival: float) -> None:
         scene = rokoko.decode(data)
         if scene.props:
@@ -136,7 +145,13 @@ class RokokoReceiver(_Receiver):
             if actor.joints[0] != "hip":
                 raise ProtocolError(f"Rokoko actor {actor.name[:40]!r}: a body without its hip")
             key = (_host(sender), actor.name)
-            self.bodies.body(key, actor.name, actor.joints, _parents(actor.joints, rokoko.PARENT), None, arrival)
+            parents = self._parents.get(actor.joints)
+            if parents is None:
+                if len(self._parents) >= 64:  # bounded: the joint sets are the sender's to choose
+                    self._parents.clear()
+                parents = self._parents[actor.joints] = _parents(actor.joints, rokoko.PARENT)
+            joints = self._joints.setdefault(actor.joints, actor.joints) if len(self._joints) < 64 else actor.joints
+            self.bodies.body(key, actor.name, joints, parents, None, arrival)
             self.bodies.rate(key, scene.fps)
             self.bodies.world(key, actor.positions, actor.rotations, arrival, scene.timestamp)
 

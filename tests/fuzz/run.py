@@ -2,10 +2,10 @@
 
     python tests/fuzz/run.py TARGET SECONDS
 
-TARGET is one of tests/fuzz/targets.py's (bvh, asfamc, wire, natnet, mvn, rokoko, neuron). The corpus starts from the target's seeds
-in a temporary folder; an input that raises anything but the clean error, takes over 10 s or over 2 GiB
-is saved under tests/data/fuzz-crashes/TARGET/ (libFuzzer's crash-*, timeout-*, oom-* files), where
-``make test`` replays it. Prints the inputs tried and the outcome.
+TARGET is one of tests/fuzz/targets.py's (bvh, asfamc, wire, natnet, mvn, rokoko, neuron). The corpus
+starts from the target's seeds in a temporary folder; an input that raises anything but the clean error,
+takes over 10 s or over 2 GiB is saved under tests/data/fuzz-crashes/TARGET/ (libFuzzer's crash-*,
+timeout-*, oom-* files), where ``make test`` replays it. Prints the inputs tried and the outcome.
 """
 
 from __future__ import annotations
