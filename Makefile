@@ -47,6 +47,7 @@ bench: $(STAMP)
 	$(BIN)/python tests/benchmarks/live.py --selector thesis || status=1; \
 	$(BIN)/python tests/benchmarks/batch.py || status=1; \
 	$(BIN)/python tests/benchmarks/soak.py || status=1; \
+	$(BIN)/python tests/benchmarks/studio.py || status=1; \
 	exit $$status
 
 # every selector on every shared clip at 5% keyframes, the table and examples/evaluation.png; the live

@@ -131,7 +131,8 @@ def test_argument_errors_exit_2():
 
 def test_every_command_spells_and_describes_the_shared_flags_alike():
     # one vocabulary: a flag that several commands take means the same in each, and says so in the
-    # same words (defaults aside); only the direction of --osc and --vmc differs (send vs listen)
+    # same words (defaults aside); only the direction of the transports differs (replay sends, or serves
+    # NatNet on a port; monitor listens, or asks a NatNet server)
     import argparse
     import re
 
@@ -149,7 +150,7 @@ def test_every_command_spells_and_describes_the_shared_flags_alike():
     shared = {flag: rows for flag, rows in flags.items() if len(rows) > 1 and flag not in ("-h", "--help")}
     assert set(same_words) <= set(shared)
     for flag, rows in shared.items():
-        if flag not in ("--osc", "--vmc"):
+        if flag not in ("--osc", "--vmc", "--natnet", "--mvn", "--rokoko", "--neuron"):
             assert len({a.metavar for _, a in rows}) == 1, (flag, [(c, a.metavar) for c, a in rows])
         if flag in same_words:
             texts = {re.sub(r"\s*\(default[^)]*\)", "", a.help) for _, a in rows}

@@ -575,3 +575,56 @@ def test_studio_flags_that_do_not_go_together_are_refused_with_a_line(argv, says
         [KFM, *argv, "--help-not"] if False else [KFM, *argv], capture_output=True, text=True, timeout=TIMEOUT
     )
     assert r.returncode == 2 and says in r.stderr, r.stderr
+
+
+MULTICAST_SCRIPT = """
+import select, sys, time
+sys.path.insert(0, {tests!r})
+from replay import load_motion
+from replay.data import DEMO_CLIP
+from replay.playback.studio import NatNetServer
+from replay.wire import FrameMessage
+from stream.sources import NatNetConfig
+
+walk = load_motion(DEMO_CLIP)
+server = NatNetServer(walk, "127.0.0.1", 0, multicast="239.255.42.99")
+source = NatNetConfig(command_port=server.port, multicast="239.255.42.99", interface="127.0.0.1").open(None, print)
+deadline = time.monotonic() + 30
+while not server.wait_for_subscriber(0.05):
+    assert time.monotonic() < deadline
+    source.receive(100)
+    source.tick(time.perf_counter())
+items = []
+for k in range(40):
+    server.frame("walk", 1, k, walk.fps, 0, None)
+while sum(isinstance(m, FrameMessage) for m, _ in items) < 40 and time.monotonic() < deadline:
+    select.select([source.socket], [], [], 1.0)
+    items += source.receive(1000) + source.tick(time.perf_counter())
+    server.serve()
+print("frames", sum(isinstance(m, FrameMessage) for m, _ in items), "clients", len(server.clients))
+"""
+
+
+@pytest.mark.slow
+def test_natnet_frames_multicast_to_motives_group_arrive_in_a_namespace_of_their_own():
+    """Motive's default: the frames to 239.255.42.99:1511. Run in a network namespace of its own
+    (its loopback up, multicast on it), so nothing leaves the machine and the fixed port is its own."""
+    import shutil
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    if not (shutil.which("unshare") and shutil.which("ip")):
+        pytest.skip("needs unshare and ip (iproute2)")
+    setup = "ip link set lo up && ip link set lo multicast on && ip route add 239.0.0.0/8 dev lo"
+    code = MULTICAST_SCRIPT.format(tests=str(Path(__file__).parent))
+    r = subprocess.run(
+        ["unshare", "--net", "--map-root-user", "sh", "-c", f'{setup} && exec {sys.executable} -c "$0"', code],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    if r.returncode and "unshare" in r.stderr and "Operation not permitted" in r.stderr:
+        pytest.skip(f"no network namespaces here: {r.stderr.strip()}")
+    assert r.returncode == 0, r.stderr
+    assert "frames 40 clients 1" in r.stdout, r.stdout + r.stderr

@@ -202,25 +202,40 @@ class NatNetServer:
     """Motive as far as a NatNet client can tell: a command socket on ``host:port`` that answers
     ``NAT_CONNECT`` (server info, NatNet ``version``) and ``NAT_REQUEST_MODELDEF`` (one skeleton
     ``name`` of the motion's humanoid bones, Motive's names), and sends each frame in unicast to
-    every client that connected (the address its requests came from), at most :data:`MAX_CLIENTS`;
-    ``others``: frames hold a rigid body, markers and devices besides, as a stage's do."""
+    every client that connected (the address its requests came from), at most :data:`MAX_CLIENTS`,
+    or with ``multicast`` (a group) to that group's ``data_port`` instead, out of ``host``'s
+    interface with a TTL of 1 (the local network); ``others``: frames hold a rigid body, markers and
+    devices besides, as a stage's do."""
 
     MAX_CLIENTS = 16
 
     def __init__(
-        self, motion: Motion, host: str, port: int, name="Skeleton", version=(4, 1, 0, 0), others=False, extra=None
+        self,
+        motion: Motion,
+        host: str,
+        port: int,
+        name="Skeleton",
+        version=(4, 1, 0, 0),
+        others=False,
+        extra=None,
+        multicast: str | None = None,
+        data_port: int = natnet.DATA_PORT,
     ):
         self.body = _Body(motion, MOTIVE_NAMES, extra)
         self.version, self.others = tuple(version), others
         self.socket = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         try:
             self.socket.bind((host, port))
+            if multicast:
+                self.socket.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_IF, socket.inet_aton(host))
+                self.socket.setsockopt(socket.IPPROTO_IP, socket.IP_MULTICAST_TTL, 1)
         except OSError:
             self.socket.close()
             raise
         self.socket.setblocking(False)
         self.port = self.socket.getsockname()[1]
         self.address = (host, self.port)
+        self.group = None if multicast is None else (multicast, data_port)
         self.clients: dict[tuple, float] = {}
         self.described: set[tuple] = set()  # clients that asked for the data descriptions
         ids = np.arange(1, len(self.body.bones) + 1)
@@ -247,7 +262,10 @@ class NatNetServer:
             if kind == natnet.NAT_CONNECT:
                 if client in self.clients or len(self.clients) < self.MAX_CLIENTS:
                     self.clients[client] = time.monotonic()
-                info = natnet.encode_server_info("Motive (kfm replay)", (3, 1, 0, 0), self.version)
+                data_port = natnet.DATA_PORT if self.group is None else self.group[1]
+                info = natnet.encode_server_info(
+                    "Motive (kfm replay)", (3, 1, 0, 0), self.version, data_port, self.group is not None
+                )
                 self._send(info, client)
             elif kind == natnet.NAT_REQUEST_MODELDEF:
                 self._send(self.model, client)
@@ -283,6 +301,9 @@ class NatNetServer:
         i = seq % len(self.body.local_pos)
         skeleton = (1, self.bone_ids, self.body.local_pos[i], self.body.local_rot[i])
         data = natnet.encode_frame(seq, [skeleton], seq / fps, self.version, self.others)
+        if self.group is not None:
+            self.socket.sendto(data, self.group)
+            return
         for client in list(self.clients):
             self._send(data, client)
 

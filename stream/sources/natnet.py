@@ -14,8 +14,9 @@ frames' timestamps; their frame numbers number the frames, so a lost one is a ga
 
 :class:`NatNetSource` is the socket: one UDP socket that sends the requests to the server's
 command port and receives the replies and, in unicast, the frames (Motive sends them where the
-requests come from); with ``multicast`` it is bound to the data port on that group instead, joined
-on ``interface``.
+requests come from); with ``multicast`` it is bound to the data port (on every address: a socket
+bound to one address does not see the group's datagrams) and joins the group on ``interface``, and
+Motive's replies to its requests come to that port too.
 """
 
 from __future__ import annotations
@@ -235,7 +236,9 @@ class NatNetSource:
             self.socket.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, UDP_BUFFER)
             if config.multicast:
                 self.socket.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # other clients on this machine
-                self.socket.bind((config.multicast, config.data_port))
+                # the group's frames and the replies to this socket's own requests (sent from this port)
+                # both come to the data port: bound on every address, as multicast needs
+                self.socket.bind(("", config.data_port))
                 group = socket.inet_aton(config.multicast) + socket.inet_aton(config.interface)
                 self.socket.setsockopt(socket.IPPROTO_IP, socket.IP_ADD_MEMBERSHIP, group)
             else:
