@@ -628,3 +628,20 @@ def test_natnet_frames_multicast_to_motives_group_arrive_in_a_namespace_of_their
         pytest.skip(f"no network namespaces here: {r.stderr.strip()}")
     assert r.returncode == 0, r.stderr
     assert "frames 40 clients 1" in r.stdout, r.stdout + r.stderr
+
+
+def test_several_characters_and_actors_in_one_scene_are_several_streams():
+    p = np.array([[0.0, 1.0, 0.0], [0.0, 1.1, 0.0]])
+    q = np.tile([0.0, 0.0, 0.0, 1.0], (2, 1))
+    r = MvnReceiver(fps=120.0)
+    for k in range(3):
+        for character in (0, 1):
+            r.datagram(mvn.encode_pose(k, k / 120, character, np.array([1, 2]), p + character, q), ("10.0.0.5", 1), k)
+    frames, skeletons, _ = _split(r.messages())
+    assert sorted(s.stream for s in skeletons) == ["mvn-0", "mvn-1"] and len(frames) == 6
+    rokoko_receiver = RokokoReceiver()
+    actors = [("Ann", ("hip", "spine"), p, q), ("Bob", ("hip", "spine"), p + 1, q)]
+    for k in range(3):
+        rokoko_receiver.datagram(rokoko.encode(60, k / 60, actors), ("10.0.0.6", 1), k / 60)
+    frames, skeletons, _ = _split(rokoko_receiver.messages())
+    assert sorted(s.stream for s in skeletons) == ["Ann", "Bob"] and {f.stream for f in frames} == {"Ann", "Bob"}

@@ -103,10 +103,11 @@ def paced(kind: str, motion, frames: int) -> tuple[bool, str, str]:
             line = server.stderr.readline()
             assert line, "kfm replay --natnet ended"
         port = int(re.search(r"to udp://127\.0\.0\.1:(\d+)", line).group(1))
-        sources: list = [NatNetConfig(command_port=port)]
+        sources: list = [NatNetConfig(command_port=port, fps=120.0)]
     else:
-        config = {"mvn": MvnConfig(0), "rokoko": RokokoConfig(0), "neuron": NeuronConfig(0, fps=120.0)}[kind]
-        sources = [config]
+        # the clip's rate given, as the VMC row does: the steady state's latency, not the first 30 frames'
+        # wait for an estimate (a quarter of a second at 120 Hz, once per stream)
+        sources = [{"mvn": MvnConfig, "rokoko": RokokoConfig, "neuron": NeuronConfig}[kind](0, fps=120.0)]
     serving = ServingThread(None, sources, [RecorderConfig(folder)], LoopConfig(until_end=True, stats_every=0))
     bound = serving.start(60)
     if server is None:
