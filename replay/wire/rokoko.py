@@ -21,7 +21,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from replay.limits import MAX_FPS, MIN_FPS
+from replay.limits import MAX_FPS, MAX_VALUE, MIN_FPS
 from replay.wire.messages import ProtocolError
 
 __all__ = ["BODY", "DEFAULT_PORT", "PARENT", "Actor", "Scene", "decode", "encode"]
@@ -75,8 +75,9 @@ class Scene(NamedTuple):
 
 
 def _number(v, what: str) -> float:
-    if type(v) not in (int, float) or not np.isfinite(v):
-        raise ProtocolError(f"Rokoko: {what} {str(v)[:30]!r} is not a finite number")
+    """A JSON number within +-MAX_VALUE (a huge integer, which JSON allows, is refused, not overflowed)."""
+    if type(v) not in (int, float) or not -MAX_VALUE <= v <= MAX_VALUE:  # nan compares False
+        raise ProtocolError(f"Rokoko: {what} {str(v)[:30]!r} is not a number within +-{MAX_VALUE:g}")
     return float(v)
 
 
