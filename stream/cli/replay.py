@@ -214,9 +214,11 @@ def run(args: argparse.Namespace) -> int:
         sender.close(linger=2.0 if interrupted else None)
     if progress:
         sys.stderr.write("\n")
+    # VMC, LSL and the studios' systems carry no skeleton message of the project's own
+    skeletons = f"{stats.skeletons} skeleton messages, " if isinstance(sender, (ZmqSender, OscSender)) else ""
     print(
         f"kfm replay: sent {stats.frames} frames in {stats.elapsed:.3f} s ({stats.rate:,.0f} fr/s), "
-        f"{stats.skeletons} skeleton messages, max lag {stats.max_lag * 1000:.2f} ms",
+        f"{skeletons}max lag {stats.max_lag * 1000:.2f} ms",
         file=sys.stderr,
     )
     return 0

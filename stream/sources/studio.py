@@ -75,12 +75,19 @@ class _Receiver:
     def tick(self, now: float) -> None:
         self.bodies.tick(now)
 
+    def frames_in(self, data: bytes) -> int:
+        """How many frames a datagram left unread at shutdown held (for the count that says so)."""
+        return 1
+
 
 _MVN_TREE = {mvn.SEGMENTS[i]: mvn.SEGMENTS.get(p) for i, p in mvn.PARENT.items()}
 
 
 class MvnReceiver(_Receiver):
     system = "MVN"
+
+    def frames_in(self, data: bytes) -> int:
+        return int(bytes(data[:6]) in (b"MXTP02", b"MXTP03"))  # not the meta and scale datagrams
 
     def __init__(self, fps: float | None = None, warn: Warn | None = None) -> None:
         super().__init__(fps, warn)
@@ -260,7 +267,7 @@ class UdpBodySource:
 
     def leftover(self) -> int:
         held = self.receiver.bodies.held()
-        return held + count_left(lambda: self.socket.recvfrom(1 << 16), BlockingIOError, lambda d: True)
+        return held + count_left(lambda: self.socket.recv(1 << 16), BlockingIOError, self.receiver.frames_in)
 
     def close(self) -> None:
         self.socket.close()
