@@ -32,6 +32,8 @@ __all__ = [
     "euler_to_quat",
     "forward_kinematics",
     "forward_kinematics_components",
+    "forward_positions",
+    "quat_matrices",
     "quat_conj",
     "quat_mul",
     "quat_rotate",
@@ -190,3 +192,34 @@ def forward_kinematics(parents: NDArray, translations: NDArray, rotations: NDArr
         np.ascontiguousarray(np.transpose(rotations, (2, 1, 0)), dtype=np.float64),
     )
     return np.ascontiguousarray(positions.transpose(2, 1, 0)), np.ascontiguousarray(world.transpose(2, 1, 0))
+
+
+def quat_matrices(q: NDArray) -> NDArray:
+    """Rotation matrices (..., 3, 3) of unit quaternions (..., 4), in numpy (no scipy call)."""
+    x, y, z, w = np.moveaxis(np.asarray(q, dtype=np.float64), -1, 0)
+    xx, yy, zz, xy, xz, yz, wx, wy, wz = x * x, y * y, z * z, x * y, x * z, y * z, w * x, w * y, w * z
+    rows = [
+        [1 - 2 * (yy + zz), 2 * (xy - wz), 2 * (xz + wy)],
+        [2 * (xy + wz), 1 - 2 * (xx + zz), 2 * (yz - wx)],
+        [2 * (xz - wy), 2 * (yz + wx), 1 - 2 * (xx + yy)],
+    ]
+    return np.stack([np.stack(r, axis=-1) for r in rows], axis=-2)
+
+
+def forward_positions(parents: NDArray, levels: list[NDArray], translations: NDArray, rotations: NDArray) -> NDArray:
+    """World positions (n, J, 3) of local transforms, as :func:`forward_kinematics` gives them, by
+    rotation matrices a tree level at a time (``levels``: :func:`depth_levels`, computed once per
+    skeleton): for a few frames at once (a live datagram's), where forward_kinematics' cost is its
+    per-call overhead (a frame of a 59-bone body: about 0.1 ms here, against 1.5 ms)."""
+    parents = np.asarray(parents)
+    t = np.asarray(translations, dtype=np.float64)
+    local = quat_matrices(rotations)
+    world = np.empty_like(local)
+    positions = np.empty_like(t)
+    root = levels[0]
+    world[:, root], positions[:, root] = local[:, root], t[:, root]
+    for level in levels[1:]:
+        up = world[:, parents[level]]
+        positions[:, level] = positions[:, parents[level]] + (up @ t[:, level, :, None])[..., 0]
+        world[:, level] = up @ local[:, level]
+    return positions

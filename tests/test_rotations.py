@@ -328,3 +328,23 @@ def test_a_take_over_osc_with_rotations_is_a_rotation_bvh_of_its_source(tmp_path
     moving = ~s.end_site
     dots = np.abs(np.einsum("tjc,tjc->tj", take.rotations[:, : s.n_joints][:, moving], source.rotations[:, moving]))
     assert dots.min() >= 1 - 1e-6
+
+
+def test_forward_positions_by_matrices_equal_forward_kinematics():
+    """The live path's forward kinematics (rotation matrices, a level at a time) gives the positions
+    the component-major one does, for any tree and any number of frames."""
+    from replay.kinematics import depth_levels, forward_kinematics, forward_positions, quat_matrices
+
+    rng = np.random.default_rng(3)
+    for n, j in ((1, 1), (1, 59), (3, 21), (40, 31)):
+        parents = np.array([-1] + [int(rng.integers(0, k)) for k in range(1, j)])
+        t = rng.normal(size=(n, j, 3))
+        q = rng.normal(size=(n, j, 4))
+        q /= np.linalg.norm(q, axis=-1, keepdims=True)
+        expected, _ = forward_kinematics(parents, t, q)
+        np.testing.assert_allclose(forward_positions(parents, depth_levels(parents), t, q), expected, atol=1e-12)
+    from scipy.spatial.transform import Rotation
+
+    np.testing.assert_allclose(
+        quat_matrices(q), Rotation.from_quat(q.reshape(-1, 4)).as_matrix().reshape(q.shape[:-1] + (3, 3)), atol=1e-12
+    )

@@ -32,7 +32,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from replay.kinematics import forward_kinematics, quat_conj, quat_mul, quat_rotate
+from replay.kinematics import depth_levels, forward_positions, quat_conj, quat_mul, quat_rotate
 from replay.limits import MAX_FPS, MAX_JOINTS, MAX_VALUE
 from replay.skeleton import Skeleton
 from replay.wire import EndMessage, FrameMessage, ProtocolError, SkeletonMessage, skeleton_header
@@ -68,6 +68,7 @@ class _Stream:
     # frames not yet sent: (kind, a, b, arrival, sender time, counter)
     held: list = field(default_factory=list)
     given: tuple | None = None  # the objects the receiver described the body with, as given
+    levels: list = field(default_factory=list)  # the tree's levels (forward kinematics a level at a time)
 
 
 def _check(what: str, array: NDArray, shape: tuple[int, ...]) -> NDArray:
@@ -149,6 +150,7 @@ class BodyStreams:
         if s.names:
             self.warn(f"{self.system} stream {s.name!r}: a new body of {j} bones (was {len(s.names)}), new skeleton")
         s.names, s.parents, s.offsets, s.skeleton = names, parents, offsets, None
+        s.levels = depth_levels(parents)
         s.given = given
 
     def local(self, key, translations, rotations, arrival: float, time: float | None = None, counter=None) -> None:
@@ -233,7 +235,7 @@ class BodyStreams:
         rotations: NDArray | None = b
         if kind == "local":
             assert b is not None  # local frames always have rotations
-            positions, _ = forward_kinematics(s.parents, a, b)
+            positions = forward_positions(s.parents, s.levels, a, b)
         else:
             positions, rotations = a, None if b is None else self._locals(s, b)
         if s.skeleton is None:

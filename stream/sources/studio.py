@@ -173,13 +173,12 @@ class NeuronReceiver(_Receiver):
     ):
         super().__init__(fps, warn)
         self.skeleton, self.metres_per_unit = skeleton, metres_per_unit
+        self.body: tuple = (neuron.BONES, np.array(_parents(neuron.BONES, neuron.PARENT)), None)
+        if skeleton is not None:
+            self.body = (skeleton.names, skeleton.parents, skeleton.offsets * metres_per_unit)
 
     def datagram(self, data: bytes, sender: Any, arrival: float) -> None:
-        if self.skeleton is not None:
-            names, parents = self.skeleton.names, self.skeleton.parents
-            offsets = self.skeleton.offsets * self.metres_per_unit
-        else:
-            names, parents, offsets = neuron.BONES, np.array(_parents(neuron.BONES, neuron.PARENT)), None
+        names, parents, offsets = self.body  # the same objects each time: the body is described once
         f = neuron.decode(data, len(names))
         if not f.displacement and offsets is None:
             raise ProtocolError(

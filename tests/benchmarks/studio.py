@@ -32,9 +32,9 @@ def _names(kind: str, body) -> list[str]:
     return [f"Skeleton_{b}" for b in body.bones] if kind == "natnet" else list(body.bones)
 
 
-def decode_cost(kind: str, motion, frames: int = 2000) -> float:
+def decode_cost(kind: str, motion, frames: int = 2000, run: int = 1) -> float:
     """Microseconds per frame of the sans-IO receiver (decode, checks, messages), fed datagrams in
-    runs of 10 as a receive call would."""
+    runs of ``run``: 1 as a paced stream's receive calls take them, more when they queue up."""
     from replay.playback import studio
     from replay.wire import mvn, natnet, neuron, rokoko
     from stream.sources.natnet import NatNetReceiver
@@ -78,7 +78,7 @@ def decode_cost(kind: str, motion, frames: int = 2000) -> float:
     t0 = time.perf_counter()
     for k, d in enumerate(datagrams):
         feed(d, k / 120)
-        if k % 10 == 9:
+        if k % run == run - 1:
             r.messages()
     r.messages()
     return (time.perf_counter() - t0) / frames * 1e6
@@ -164,13 +164,15 @@ def main() -> int:
     frames = int((5 if args.quick else 20) * 120)
     ok = True
     for kind in SYSTEMS:
-        cost = decode_cost(kind, motion)
+        cost, queued = decode_cost(kind, motion), decode_cost(kind, motion, run=32)
         good, value, counts = paced(kind, motion, frames)
         ok &= RECORD.report(
             f"{kind} at 120 Hz, {frames / 120:g} s: frames/s, latency p50 / p99; take vs file", value,
             "every frame, < 0.1% / 0.1 deg", good,
         )  # fmt: skip
-        RECORD.report(f"  {kind}: decode per frame; counts", f"{cost:.0f} us; {counts}")
+        RECORD.report(
+            f"  {kind}: decode per frame, one at a time / 32 queued; counts", f"{cost:.0f} / {queued:.0f} us; {counts}"
+        )
     if not args.quick:
         RECORD.write()
     return 0 if ok else 1
