@@ -164,7 +164,9 @@ def main() -> int:
     frames = int((5 if args.quick else 20) * 120)
     ok = True
     for kind in SYSTEMS:
-        cost, queued = decode_cost(kind, motion), decode_cost(kind, motion, run=32)
+        # the best of three: the receiver's own cost, not the machine's other work
+        cost = min(decode_cost(kind, motion) for _ in range(3))
+        queued = min(decode_cost(kind, motion, run=32) for _ in range(3))
         good, value, counts = paced(kind, motion, frames)
         ok &= RECORD.report(
             f"{kind} at 120 Hz, {frames / 120:g} s: frames/s, latency p50 / p99; take vs file", value,
