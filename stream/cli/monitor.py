@@ -26,6 +26,7 @@ from stream.cli.viewing import RERUN_HELP, close_rerun, rerun_sink
 from stream.live.events import LiveEvent
 from stream.live.ports import AdapterConfig
 from stream.server import LoopConfig
+from stream.sinks.tcp import DEFAULT_PORT as TCP_EVENTS_PORT
 
 __all__ = ["add_parser", "run"]
 
@@ -108,6 +109,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "'' for none)",
     )
     p.add_argument("--events-osc", metavar="HOST:PORT", help="also send /keyframe OSC messages there")
+    p.add_argument(
+        "--events-tcp",
+        type=udp_address,
+        nargs="?",
+        const=(None, TCP_EVENTS_PORT),
+        metavar="[HOST:]PORT",
+        help=f"also serve the skeletons and events as JSON lines over TCP here ({TCP_EVENTS_PORT} if no value; "
+        "what Blender's add-on and other standard-library clients read)",
+    )
     add_monitor_args(p)
     add_processor_args(p)
     p.add_argument(
@@ -143,7 +153,7 @@ def adapter_configs(args: argparse.Namespace) -> tuple[list[AdapterConfig], list
     """The flags as the configs of the sources and the sinks they ask for (UsageError for flags
     that do not go together)."""
     from replay.wire.endpoints import parse_host_port
-    from stream.sinks import LslMarkersConfig, OscEventsConfig, RecorderConfig, ZmqEventsConfig
+    from stream.sinks import LslMarkersConfig, OscEventsConfig, RecorderConfig, TcpEventsConfig, ZmqEventsConfig
     from stream.sources import LslConfig, OscConfig, VmcConfig, ZmqConfig
 
     if (args.lsl is not None or args.events_lsl) and not _have_pylsl():
@@ -181,6 +191,8 @@ def adapter_configs(args: argparse.Namespace) -> tuple[list[AdapterConfig], list
         sinks.append(OscEventsConfig(port, host))
     if args.events_lsl:
         sinks.append(LslMarkersConfig(args.events_lsl))
+    if args.events_tcp is not None:
+        sinks.append(TcpEventsConfig(args.events_tcp[1], args.events_tcp[0] or "127.0.0.1"))
     if args.record:
         sinks.append(RecorderConfig(args.record, args.export_gltf))
     return sources, sinks
@@ -227,6 +239,7 @@ def run(args: argparse.Namespace) -> int:
 
 #: How the start line names each adapter: as its flag does.
 _WORDS = {"osc_port": "osc", "vmc_port": "vmc", "events_osc": "events-osc", "events_lsl": "events-lsl"}
+_WORDS |= {"events_tcp": "events-tcp"}
 
 
 def listening(adapters) -> str:
