@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
+from replay.bonenames import HUMAN_BONES, HUMAN_PARENT, human_parent
 from replay.kinematics import forward_kinematics, quat_conj, quat_mul, quat_rotate
 from replay.skeleton import Motion
 
@@ -26,47 +27,6 @@ __all__ = [
     "human_parent",
     "humanoid_transforms",
 ]
-
-_SIDES = ("Left", "Right")
-_FINGERS = ("Thumb", "Index", "Middle", "Ring", "Little")
-_PHALANGES = ("Proximal", "Intermediate", "Distal")
-
-
-def _tree() -> dict[str, str | None]:
-    parent: dict[str, str | None] = {"Hips": None, "Spine": "Hips", "Chest": "Spine", "UpperChest": "Chest"}
-    parent.update(Neck="UpperChest", Head="Neck", LeftEye="Head", RightEye="Head", Jaw="Head")
-    for side in _SIDES:
-        parent[f"{side}Shoulder"] = "UpperChest"
-        parent[f"{side}UpperArm"] = f"{side}Shoulder"
-        parent[f"{side}LowerArm"] = f"{side}UpperArm"
-        parent[f"{side}Hand"] = f"{side}LowerArm"
-        for finger in _FINGERS:
-            up = f"{side}Hand"
-            for phalanx in _PHALANGES:
-                parent[f"{side}{finger}{phalanx}"] = up
-                up = f"{side}{finger}{phalanx}"
-    for side in _SIDES:
-        parent[f"{side}UpperLeg"] = "Hips"
-        parent[f"{side}LowerLeg"] = f"{side}UpperLeg"
-        parent[f"{side}Foot"] = f"{side}LowerLeg"
-        parent[f"{side}Toes"] = f"{side}Foot"
-    return parent
-
-
-#: Unity's HumanBodyBones (55) and each one's parent in the full humanoid tree; a rig without a
-#: bone (UpperChest, the shoulders, toes, fingers are optional) hangs its children on the nearest
-#: ancestor it has. Parents come before their children in this order.
-HUMAN_PARENT: dict[str, str | None] = _tree()
-HUMAN_BONES: tuple[str, ...] = tuple(HUMAN_PARENT)
-
-
-def human_parent(bone: str, present: set[str]) -> str | None:
-    """The nearest ancestor of ``bone`` among the ``present`` bones (None for the hips)."""
-    up = HUMAN_PARENT[bone]
-    while up is not None and up not in present:
-        up = HUMAN_PARENT[up]
-    return up
-
 
 #: The rotation that turns nothing (scalar last).
 IDENTITY = np.array([0.0, 0.0, 0.0, 1.0])

@@ -101,6 +101,8 @@ FORBIDDEN = {
     "replay/kinematics.py": ("replay.wire", "replay.playback"),
     "replay/humanoid.py": ("replay.wire", "replay.playback"),
     "replay/bonemap.py": ("replay.wire", "replay.playback"),
+    # the names alone, for Blender's own Python too (the live-link add-on ships it): the standard library only
+    "replay/bonenames.py": ("numpy", "scipy", "replay", "stream"),
     "replay/body.py": ("replay.wire", "replay.playback", "replay.formats"),
     "replay/wire": ("replay.playback", "zmq", "socket", "pythonosc"),
     # library runs: evaluation and extraction on workers; no live adapters, no viewer, no command line
