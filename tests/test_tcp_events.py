@@ -158,6 +158,36 @@ def test_a_client_that_never_reads_is_dropped_events_not_the_monitor_and_one_tha
     assert elapsed < 60  # not blocked by the stuck client (each send is non-blocking)
 
 
+def test_what_is_still_queued_when_the_monitor_stops_reaches_a_client_that_reads(walk):
+    tap = TcpEventsConfig(0).open()
+    client = Reader(tap.port)
+    client.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    got: list[dict] = []
+    try:
+        monitor = Monitor(taps=[tap])
+        _feed(monitor, tap, _items(walk, frames=1)[:1])  # the client taken
+        (server_side,) = [c.sock for c in tap.clients]
+        server_side.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4096)
+        events = _feed(monitor, tap, _items(walk, instance=4))
+        queued = sum(len(c.out) for c in tap.clients)
+        reading = threading.Thread(
+            target=lambda: got.extend(client.lines(lambda out: out and out[-1]["type"] == "end"))
+        )
+        reading.start()
+        t0 = time.monotonic()
+        tap.close()  # sends what is queued first, for 2 s at most
+        closing = time.monotonic() - t0
+        reading.join(TIMEOUT)
+    finally:
+        client.close()
+    assert queued > 0 and closing < 10
+    assert [x for x in got if x["type"] not in ("skeleton", "end")] == [
+        json.loads(json.dumps({"type": "keyframe", **e.to_json()} if isinstance(e, KeyframeEvent) else e.to_json()))
+        for e in events
+    ]
+    assert got[-1] == {"type": "end", "stream": "walk", "instance": 4}
+
+
 def test_the_example_client_reads_with_the_standard_library_alone(walk):
     tree = ast.parse((EXAMPLES / "tcp_events.py").read_text())
     imported = {a.name.split(".")[0] for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}

@@ -23,7 +23,9 @@ frame while a stream plays), at most :data:`MAX_CLIENTS`; one that closes or fai
 from __future__ import annotations
 
 import json
+import select
 import socket
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -140,10 +142,16 @@ class TcpEvents:
         self._queue(_line({"type": "end", "stream": stream, "instance": instance}), always=True)
         self._send()
 
-    def close(self) -> None:
+    def close(self, timeout: float = 2.0) -> None:
+        """Send what is queued for ``timeout`` seconds at most (a stream's last keys and its end),
+        then close every connection."""
         if self._closed:
             return
         self._closed = True
+        deadline = time.monotonic() + timeout
+        while (waiting := [c.sock for c in self.clients if c.out]) and (left := deadline - time.monotonic()) > 0:
+            select.select([], waiting, [], left)
+            self._send()
         for c in list(self.clients):
             self._drop(c, "the monitor stopped")
         self.listener.close()
