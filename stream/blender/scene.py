@@ -76,7 +76,12 @@ class Curves:
     def key(self, owner, path: str, values, frame: float, group: str = "") -> None:
         """Key ``owner``'s property ``path`` (a pose bone's or an object's) at ``frame``: ``values``."""
         holder = owner.id_data  # the object whose action holds the curves
-        if not hasattr(bpy.types.Action, "fcurve_ensure_for_datablock"):  # pragma: no cover - Blender < 4.4
+        if holder.animation_data is None:
+            holder.animation_data_create()
+        action = holder.animation_data.action
+        if action is None:
+            action = holder.animation_data.action = bpy.data.actions.new(f"{holder.name} keys")
+        if not hasattr(action, "fcurve_ensure_for_datablock"):  # pragma: no cover - Blender < 4.4
             setattr(owner, path, values)
             owner.keyframe_insert(path, frame=frame, group=group or None)
             return
@@ -85,11 +90,6 @@ class Curves:
             key = (holder.as_pointer(), full, index)
             curve = self.curves.get(key)
             if curve is None:
-                if holder.animation_data is None:
-                    holder.animation_data_create()
-                if holder.animation_data.action is None:
-                    holder.animation_data.action = bpy.data.actions.new(f"{holder.name} keys")
-                action = holder.animation_data.action
                 curve = action.fcurve_ensure_for_datablock(holder, full, index=index, group_name=group or holder.name)
                 self.curves[key] = curve
             curve.keyframe_points.insert(frame, float(value), options={"FAST"})
