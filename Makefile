@@ -10,7 +10,7 @@ QUIET_PIP := PYTHONWARNINGS=ignore $(BIN)/python -m pip install --quiet
 # the shared mocap set (README: Data and credits); the tests read the same variable
 KFM_DATA ?= ../shared/data
 
-.PHONY: test test-slow demo bench eval fuzz lint blender screenshots golden clean
+.PHONY: test test-slow demo bench eval fuzz lint blender addon blender-picture screenshots golden clean
 
 # the package alone (make demo), then its test extras (make test and the rest)
 $(PACKAGE_STAMP): pyproject.toml
@@ -48,6 +48,7 @@ bench: $(STAMP)
 	$(BIN)/python tests/benchmarks/batch.py || status=1; \
 	$(BIN)/python tests/benchmarks/soak.py || status=1; \
 	$(BIN)/python tests/benchmarks/studio.py || status=1; \
+	$(BIN)/python tests/benchmarks/blender_link.py || status=1; \
 	exit $$status
 
 # every selector on every shared clip at 5% keyframes, the table and examples/evaluation.png; the live
@@ -92,6 +93,14 @@ $(BLENDER_VENV)/.installed-stamp:
 	test -x $(BLENDER_VENV)/bin/python || $(PYTHON) -m venv $(BLENDER_VENV)
 	$(BLENDER_VENV)/bin/python -m pip install --quiet 'bpy==5.0.1'
 	touch $@
+
+# the Blender live-link add-on, one zip that Blender installs (Preferences > Add-ons > Install from Disk)
+addon: $(PACKAGE_STAMP)
+	$(BIN)/python -m stream.blender.bundle build/kfm_live_link.zip
+
+# docs/blender.md's picture: the clip keyed live in Blender, rendered by its Workbench engine
+blender-picture: $(STAMP) blender
+	$(BIN)/python tests/blender_picture.py docs/img/blender_live_link.png
 
 clean:
 	rm -rf $(VENV) $(BLENDER_VENV) build *.egg-info .pytest_cache
