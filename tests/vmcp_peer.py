@@ -23,6 +23,23 @@ from vmcp.protocol import time as vmc_time
 from vmcp.typing import Bone, CoordinateVector, Quaternion, Timestamp
 
 
+def _deep_buffers() -> None:
+    """Give the receiving sockets 8 MB of kernel buffer (SO_RCVBUFFORCE where allowed): on a busy
+    machine osc4py3's reading thread can be off the CPU for longer than the default buffer lasts."""
+    import socket
+
+    from osc4py3 import oscchannel
+
+    for channel in oscchannel.all_channels.values():
+        sock = getattr(channel, "udpsock", None)
+        if sock is None:
+            continue
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUFFORCE, 8 << 20)
+        except (OSError, AttributeError):
+            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 8 << 20)
+
+
 def receive(port: int, count: int, seconds: float) -> None:
     got: dict[str, list] = {}
 
@@ -33,6 +50,7 @@ def receive(port: int, count: int, seconds: float) -> None:
     osc = OSC(backend)
     with osc.open():
         on_receive(osc.create_receiver("127.0.0.1", port, "kfm").open(), BoneTransformEvent, received)
+        _deep_buffers()
         print("ready", flush=True)
         deadline = time.monotonic() + seconds
         while time.monotonic() < deadline and sum(map(len, got.values())) < count:
