@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 import struct
 
+import lz4.frame
 import numpy as np
 
 from replay.wire import mvn, natnet, neuron, rokoko
@@ -99,6 +100,9 @@ def rokoko_garbage() -> dict[str, bytes]:
         "no hip": with_(lambda d: d["scene"]["actors"][0]["body"].pop("hip")),
         "rotation not unit": with_(lambda d: d["scene"]["actors"][0]["body"]["hip"]["rotation"].update(w=9.0)),
         "bad lz4": rokoko.LZ4_MAGIC + b"\x40\x40garbage",
+        # Python's JSON parser recurses once per bracket (found by the fuzz test, LZ4 inside); within a datagram
+        "nested too deeply": b"[" * 60_000,
+        "nested too deeply, lz4": lz4.frame.compress(b"[" * 60_000),
         "nameless actor": with_(lambda d: d["scene"]["actors"][0].pop("name")),
     }
 

@@ -79,7 +79,13 @@ def _server(lines: list[bytes]):
 
 def test_the_link_counts_what_is_not_a_line_it_knows_and_says_when_the_monitor_goes():
     good = {"type": "end", "stream": "walk", "instance": 1}
-    lines = [b"not json\n", b"[1,2]\n", b'{"type":"frame","stream":"walk"}\n', b'{"type":"end"}\n']
+    lines = [
+        b"not json\n",
+        b"[1,2]\n",
+        b'{"type":"frame","stream":"walk"}\n',
+        b'{"type":"end"}\n',
+        b"[" * 100_000 + b"\n",
+    ]
     listener, thread = _server([*lines, json.dumps(good).encode(), b"\n"])  # the last line in two writes
     with listener:
         link = Link("127.0.0.1", listener.getsockname()[1])
@@ -89,7 +95,7 @@ def test_the_link_counts_what_is_not_a_line_it_knows_and_says_when_the_monitor_g
             assert time.monotonic() < deadline
             link.wait(1.0)
             got += link.take()
-    assert [doc for _, doc in got] == [good] and link.bad == 4 and link.lines == 1
+    assert [doc for _, doc in got] == [good] and link.bad == 5 and link.lines == 1
     assert link.status.endswith("closed the connection")
 
 

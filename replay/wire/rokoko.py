@@ -105,6 +105,8 @@ def decode(data: bytes) -> Scene:
         doc = json.loads(data)
     except (UnicodeDecodeError, ValueError) as e:
         raise ProtocolError(f"Rokoko: not JSON ({str(e)[:60]})") from None
+    except RecursionError:  # the parser recurses per bracket
+        raise ProtocolError("Rokoko: JSON nested too deeply") from None
     if not isinstance(doc, dict) or doc.get("version") != 3:
         version = doc.get("version") if isinstance(doc, dict) else None
         raise ProtocolError(

@@ -138,7 +138,7 @@ class Link:
             return
         try:
             doc = json.loads(line)
-        except ValueError:
+        except (ValueError, RecursionError):  # not JSON, or nested deeper than the parser recurses
             self.bad += 1
             return
         if not isinstance(doc, dict) or doc.get("type") not in KINDS or not isinstance(doc.get("stream"), str):
