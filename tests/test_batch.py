@@ -63,6 +63,7 @@ def test_clips_are_found_by_file_folder_and_glob_once_each_with_names_that_never
         find_clips([str(library / "*.amc")])
 
 
+@pytest.mark.slow
 def test_a_library_on_a_local_cluster_gives_what_one_process_gives_and_resumes(library, tmp_path):
     one, two = tmp_path / "one", tmp_path / "two"
     r1 = kfm("extract", library, "-k", "4", "--jobs", "1", "--out", one)

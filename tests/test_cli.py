@@ -198,6 +198,7 @@ def test_an_inch_files_height_is_in_words(tmp_path):
     assert "(the file is in inches)" in r.stdout and "is in in)" not in r.stdout
 
 
+@pytest.mark.slow
 def test_a_first_and_a_resumed_evaluation_print_their_clips_in_one_sorted_order(tmp_path):
     clips = tmp_path / "clips"
     clips.mkdir()

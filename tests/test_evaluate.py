@@ -68,6 +68,7 @@ def test_summary_medians_and_means():
     assert s.stats["mpjpe_rot_pct"] == Stat(None, None, None)  # no clip has it
 
 
+@pytest.mark.slow
 @needs_shared
 def test_cli_folder_bad_file_json_and_plot(tmp_path):
     bad = tmp_path / "broken.bvh"

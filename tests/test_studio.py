@@ -513,6 +513,7 @@ def _line_with(process, text: str) -> str:
     return line
 
 
+@pytest.mark.slow
 def test_one_monitor_takes_a_natnet_stage_and_a_vmc_avatar_at_once(tmp_path):
     import re
     import subprocess
