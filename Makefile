@@ -25,9 +25,10 @@ $(STAMP): $(PACKAGE_STAMP)
 
 # pytest exits 5 when it collects no tests: that is a failure, not a pass
 # make test: every test but the slow ones (a viewer, Blender, signals, the demo, every shared clip
-# against the optimum's reference), a few minutes; make test-slow: those (CI runs both)
+# against the optimum's reference), on two workers (pytest-xdist), a few minutes; make test-slow: those, one at a
+# time (their timings are measured), CI runs both
 test: $(STAMP)
-	$(BIN)/python -m pytest -m "not slow"; status=$$?; \
+	$(BIN)/python -m pytest -m "not slow" -n 2; status=$$?; \
 	if [ $$status -eq 5 ]; then echo "make test: pytest collected no tests" >&2; exit 1; fi; \
 	exit $$status
 
