@@ -303,6 +303,7 @@ class Session:
             self.bound[stream] = obj
         rig = self.rigs.pop(stream, None)
         if rig is not None:
+            rig.curves.finish()  # the keys it has stay, finished
             self._rig(scene, rig.doc)
 
     def _frame(self, scene, seconds: float) -> float:
