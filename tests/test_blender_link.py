@@ -137,7 +137,9 @@ def _live(spec: dict, tmp_path: Path, frames: int | None = None) -> tuple[dict, 
     try:
         deadline = time.monotonic() + TIMEOUT  # Blender has connected when a connection waits to be taken
         while not select.select([tap.listener], [], [], 1.0)[0]:
-            assert time.monotonic() < deadline and blender.poll() is None, blender.stderr.read()[-3000:]
+            if blender.poll() is not None:  # it ended without connecting: what it said
+                raise AssertionError(blender.communicate()[1][-3000:])
+            assert time.monotonic() < deadline, "Blender did not connect"
         sender = ZmqSender(bound["zmq"])
         assert sender.wait_for_subscriber(60.0)
         Replayer(clip, sender, stream="walk", speed=1.0, rotations=True, loop=frames is not None, frames=frames).run()
