@@ -32,17 +32,23 @@ def body(path) -> np.ndarray:
 def test_the_band_holds_the_direct_sums_and_the_bound_stays_under_them():
     p = body(DEMO_CLIP)[::3][:80]
     X = _flat(p)
-    W = 79
-    Cb = _Band(X, W).full
+    band = _Band(X, np.zeros(len(X), dtype=np.intp))  # every start of every end
+    rows = {j: (C[j - j0], w) for (j0, j1, w), C in zip(band.blocks, band.kept) for j in range(j0, j1)}
+
+    def cost(i, j):
+        row, w = rows[j]
+        return row[w - (j - i)]
+
     R = _Residual(X)
     for i, j in [(0, 1), (0, 2), (5, 9), (3, 79), (40, 41), (10, 60)]:
         a = ((np.arange(i, j + 1) - i) / (j - i))[:, None]
         direct = ((X[i : j + 1] - (X[i] + a * (X[j] - X[i]))) ** 2).sum()
-        assert Cb[j, W - (j - i)] == pytest.approx(direct, rel=1e-6, abs=1e-4)  # float32, as the table was
-    assert Cb[5, W - 1] == 0.0 and np.isinf(Cb[5, : W - 5]).all()  # neighbours; nothing before frame 0
+        assert cost(i, j) == pytest.approx(direct, rel=1e-6, abs=1e-4)  # float32, as the table was
+    row, w = rows[5]
+    assert row[w - 1] == 0.0 and np.isinf(row[: w - 5]).all()  # neighbours; nothing before frame 0
     i, j = np.triu_indices(len(X), 1)
     r, slack = R(i, j)
-    costs = Cb[j, W - (j - i)]
+    costs = np.array([cost(a, b) for a, b in zip(i, j)])
     assert np.all(r - slack <= costs * (1 + 1e-6) + 1e-3)  # a line through the inner frames fits at least as well
     # and a segment's bound only grows as it takes in more frames
     for end in (30, 79):
@@ -105,11 +111,11 @@ def test_a_band_too_large_to_keep_is_recomputed_level_by_level_to_the_same_numbe
     p = walk(300, seed=6)
     counts = [3, 12, 40]
     kept = optimal_path(p, max(counts), counts=counts)
-    assert kept.trace.band.full is not None
+    assert kept.trace.band.kept is not None
     monkeypatch.setattr(optimum, "BAND_BYTES", 4096)  # no band kept: each level computes its rows
     monkeypatch.setattr(optimum, "BACK_POINTER_BYTES", 1000)  # and the trace recomputes levels too
     again = optimal_path(p, max(counts), counts=counts)
-    assert again.trace.band.full is None and again.trace.off is None
+    assert again.trace.band.kept is None and again.trace.off is None
     for k in counts:
         assert np.array_equal(again.keys(k), kept.keys(k)) and again.cost[k] == kept.cost[k]
         assert np.array_equal(again.keys(k, to_end=True), kept.keys(k, to_end=True))
@@ -140,3 +146,20 @@ def test_with_both_ends_held_brute_force_agrees_on_tiny_clips(T):
         best = min(total_squared_error(p, np.array([0, *c, T - 1])) for c in inner)
         assert total_squared_error(p, keys) == pytest.approx(best, rel=1e-9, abs=1e-9)
     assert list(optimal(p[:1], 3, ends=True)) == [0]
+
+
+def test_few_keys_on_a_long_clip_are_bounded_by_keys_on_a_grid_and_still_the_tables():
+    p = walk(2 * optimum.GRID_KEYS + 400, J=3, seed=7)
+    for k in (2, 3, 9):
+        _same_as_the_table(p, [k])
+
+
+@pytest.mark.slow
+@needs_shared
+@pytest.mark.parametrize("path", ALL_FILES, ids=lambda p: p.name)
+def test_every_shared_clip_gives_the_tables_keys_for_few_keys(path):
+    """The counts a user asks for first, each alone: few keys (on the longer clips bounded by keys
+    on a grid) look at the widest band."""
+    p = body(path)
+    for k in (2, 5, 10, 20, 50):
+        _same_as_the_table(p, [min(k, len(p))])

@@ -36,7 +36,8 @@ import numpy as np
 from numpy.lib.stride_tricks import sliding_window_view
 from numpy.typing import NDArray
 
-from stream.selection.segment_cost import combine, factors, held, prefix_sums, products
+from stream.selection.segment_cost import Prefix, factors, held, pair_costs, prefix_sums
+from stream.selection.window_cost import SlabFactors, slab_factors, window_costs
 
 __all__ = ["BACK_POINTER_BYTES", "BAND_BYTES", "MAX_OPTIMAL_FRAMES", "OptimalPath", "optimal", "optimal_path"]
 
@@ -46,8 +47,12 @@ MAX_OPTIMAL_FRAMES = 1_000_000
 BACK_POINTER_BYTES = 256 << 20
 #: The band of segment costs kept in memory before each level computes its rows again instead.
 BAND_BYTES = 512 << 20
+#: Keys on this many frames of a grid bound the optimum of few keys on a long clip, counts up to
+#: :data:`GRID_COUNTS` (beyond, the programme on a narrow band bounds it).
+GRID_KEYS = 1024
+GRID_COUNTS = 64
+_EPOCH_FRAMES = 1 << 13  # ends whose costs share their frames' factors (times from their first)
 _PAIRS_PER_BLOCK = 1 << 19  # pairs whose costs are computed at once (a few MB of temporaries each)
-_ROWS_PER_STEP = 1 << 15  # frames whose window minimum is taken at once
 
 
 def _flat(positions: NDArray) -> NDArray:
@@ -88,68 +93,98 @@ class _Residual:
 
 
 class _Band:
-    """``C[j - W + c, j]`` for each end j and its W starts before it (c = W - 1 is j - 1, whose cost
-    is exactly 0; inf before the first frame), as float32 rows of ends. Kept as one (T, W) array
-    when that takes at most :data:`BAND_BYTES`; beyond, each level computes its rows again, block
-    by block (time k times the band's, memory one block): the same blocks, so the same numbers."""
+    """``C[i, j]`` for each end j and the starts of its window (``first[j]`` <= i < j, and a few
+    more), as float32 blocks of rows of ends. A block of ends j0 <= j < j1 has one width w (its
+    widest window), and row j holds the starts j - w, ..., j - 1 (inf before the first frame;
+    the last, neighbours, exactly 0). Kept when the blocks take at most :data:`BAND_BYTES`;
+    beyond, each level computes its rows again, block by block (time k times the band's, memory
+    one block): the same blocks, so the same numbers.
 
-    def __init__(self, X: NDArray, W: int) -> None:
-        self.X, self.W, self.T = X, W, len(X)
-        self.block = max(16, min(W, 4096, _PAIRS_PER_BLOCK // max(W, 1)))
-        self.full: NDArray | None = None
-        if self.T * W * 4 <= BAND_BYTES:
-            self.full = np.full((self.T, W), np.inf, dtype=np.float32)
-            for j0 in range(1, self.T, self.block):
-                self.full[j0 : j0 + self.block] = self._costs(j0)
+    The costs come from the factors of an epoch's frames, with times counted from the epoch's
+    first start (so the prefix sums stay small whatever the clip's length), a few tiles of ends at
+    a time (:func:`stream.selection.window_cost.window_costs`).
 
-    def _costs(self, j0: int) -> NDArray:
-        """The rows of the block of ends that starts at ``j0`` (one of 1, 1 + block, ...)."""
-        X, W = self.X, self.W
-        j1 = min(self.T, j0 + self.block)
-        s0 = max(0, j0 - W)
-        Xs = X[s0:j1]
-        tau = np.arange(len(Xs), dtype=np.float64)  # this block's own time origin
-        f = factors(Xs, tau, prefix_sums(Xs, tau), np.arange(len(Xs)))
-        cols = np.arange(j0, j1) - s0
-        cross, xb_pxt, xb_xt = products(f.left, f.right[cols], f.right2[cols])  # (slab, block)
-        i = np.arange(j0, j1)[:, None] - W + np.arange(W)[None, :]  # (block, W) starts
-        ok = i >= 0
-        li, lj = np.where(ok, i - s0, 0), np.arange(j1 - j0)[:, None]
-        C = combine(cross[li, lj], xb_pxt[li, lj], xb_xt[li, lj], f.scal[li], f.cscal[cols][:, None, :])
-        C = np.where(ok, C, np.inf).astype(np.float32)
-        C[:, W - 1] = 0.0  # neighbours: nothing between them, exactly 0
-        return C
+    ``first`` (T,) must not decrease (the windows of a bound on R do not: R grows with the end)."""
 
-    def rows(self, lo: int, hi: int) -> Iterable[tuple[int, NDArray]]:
-        """(r, the rows of ends r, r + 1, ...) covering the ends ``lo`` <= j < ``hi``."""
-        if self.full is not None:
-            for r in range(lo, hi, _ROWS_PER_STEP):
-                yield r, self.full[r : min(hi, r + _ROWS_PER_STEP)]
-            return
-        if lo < 1:  # the first frame ends no segment
-            yield 0, np.full((1, self.W), np.inf, dtype=np.float32)
-            lo = 1
-        for j0 in range(1 + (lo - 1) // self.block * self.block, hi, self.block):
-            C = self._costs(j0)
+    def __init__(self, X: NDArray, first: NDArray) -> None:
+        self.X, self.T = X, len(X)
+        self.first = first
+        span = np.arange(self.T) - first  # each end's window
+        epoch = max(_EPOCH_FRAMES, 2 * int(span.max(initial=1)))
+        self.blocks: list[tuple[int, int, int]] = []  # (j0, j1, w)
+        j0 = 1
+        while j0 < self.T:
+            n = min(4096, epoch - j0 % epoch)  # a block stays in its epoch
+            while n > 16 and n * int(span[j0 : j0 + n].max()) > _PAIRS_PER_BLOCK:
+                n //= 2
+            j1 = min(self.T, j0 + n)
+            self.blocks.append((j0, j1, int(span[j0:j1].max())))
+            j0 = j1
+        self.epoch = epoch
+        self.origin = {}  # each epoch's first start (negative: frames before the clip, zeros)
+        for j0, _, w in self.blocks:
+            e = j0 // epoch
+            self.origin[e] = min(self.origin.get(e, j0 - w), j0 - w)
+        self._factors: tuple[int, SlabFactors] | None = None
+        self.width = max((w for _, _, w in self.blocks), default=1)
+        self.pairs = sum((j1 - j0) * w for j0, j1, w in self.blocks)
+        self.kept: list[NDArray] | None = None
+        if self.pairs * 4 <= BAND_BYTES:
+            self.kept = [self._costs(*b) for b in self.blocks]
+        self._factors = None
+
+    def _slab(self, e: int) -> SlabFactors:
+        """The factors of epoch e's frames (the last epoch's kept)."""
+        if self._factors is None or self._factors[0] != e:
+            o, end = self.origin[e], min(self.T, (e + 1) * self.epoch)
+            x = self.X[max(o, 0) : end]
+            if o < 0:
+                x = np.concatenate([np.zeros((-o, x.shape[1])), x])
+            self._factors = (e, slab_factors(x))
+        return self._factors[1]
+
+    def _costs(self, j0: int, j1: int, w: int) -> NDArray:
+        """The block's rows, (j1 - j0, w) float32."""
+        f = self._slab(j0 // self.epoch)
+        o = self.origin[j0 // self.epoch]
+        out = np.empty((j1 - j0, w), dtype=np.float32)
+        rows = max(16, w)  # a tile's matrix of ends by starts is (rows, rows + w - 1)
+        for t0 in range(j0, j1, rows):
+            t1 = min(j1, t0 + rows)
+            out[t0 - j0 : t1 - j0] = window_costs(f, t0 - o, t1 - o, w)
+        if j0 < w:  # starts before the first frame
+            out[np.arange(w)[None, :] < (w - np.arange(j0, j1))[:, None]] = np.inf
+        return out
+
+    def reach(self, last: int) -> int:
+        """The ends whose windows can start at or before frame ``last``: those before this."""
+        return int(np.searchsorted(self.first, last, side="right"))
+
+    def rows(self, lo: int, hi: int) -> Iterable[tuple[int, int, NDArray]]:
+        """(r, w, rows of ends r, r + 1, ..., each of the w starts before it) covering the ends
+        ``lo`` <= j < ``hi``."""
+        for b, (j0, j1, w) in enumerate(self.blocks):
+            if j1 <= lo or j0 >= hi:
+                continue
+            C = self.kept[b] if self.kept is not None else self._costs(j0, j1, w)
             r = max(lo, j0)
-            yield r, C[r - j0 : min(hi, j0 + self.block) - j0]
+            yield r, w, C[r - j0 : min(hi, j1) - j0]
 
 
 def _level(E: NDArray, band: _Band, lo: int, hi: int, out_off: NDArray | None) -> NDArray:
-    """``E_m`` from ``E = E_(m-1)`` (T,) float32 over the band: the minimum over each end's window
+    """``E_m`` from ``E = E_(m-1)`` (T,) float32 over the band: the minimum over each end's starts
     (first start first), for ends ``lo`` <= j < ``hi`` (inf elsewhere); the offsets to the chosen
     starts into ``out_off``."""
-    T, W = band.T, band.W
-    padded = np.concatenate([np.full(W, np.inf, dtype=np.float32), E])
-    windows = sliding_window_view(padded, W)  # windows[j, c] = E[j - W + c]
-    new = np.full(T, np.inf, dtype=np.float32)
-    for r, C in band.rows(lo, hi):
-        top = r + len(C)
-        vals = windows[r:top] + C
+    pad = band.width
+    padded = np.concatenate([np.full(pad, np.inf, dtype=np.float32), E])
+    new = np.full(band.T, np.inf, dtype=np.float32)
+    for r, w, C in band.rows(lo, hi):
+        n = len(C)
+        vals = sliding_window_view(padded, w)[r + pad - w : r + pad - w + n] + C  # E[j - w + c] + C[j, c]
         a = np.argmin(vals, axis=1)
-        new[r:top] = vals[np.arange(top - r), a]
+        new[r : r + n] = vals[np.arange(n), a]
         if out_off is not None:
-            out_off[r:top] = W - a
+            out_off[r : r + n] = w - a
     return new
 
 
@@ -158,9 +193,9 @@ class _Trace:
     would not fit in :data:`BACK_POINTER_BYTES`, every s-th level's errors to recompute them from."""
 
     def __init__(self, band: _Band, k_max: int) -> None:
-        T, W = band.T, band.W
+        T = band.T
         self.band, self.T = band, T
-        self.dtype = np.uint16 if W < 2**16 else np.uint32
+        self.dtype = np.uint16 if band.width < 2**16 else np.uint32
         per_level = T * np.dtype(self.dtype).itemsize
         fits = (k_max + 1) * per_level <= BACK_POINTER_BYTES
         self.every = 0 if fits else max(2, math.isqrt(k_max))
@@ -224,7 +259,7 @@ def _run(
     With ``bounds`` (k_max + 1,), a level m's states whose error passes ``bounds[m]`` are dropped
     (no path through them can be asked for), and the next level stops a band's width past the
     last one kept."""
-    T, W = band.T, band.W
+    T = band.T
     trace = _Trace(band, k_max)
     cost = np.full(k_max + 1, np.inf)
     to_end = np.full(k_max + 1, np.inf)
@@ -241,7 +276,7 @@ def _run(
         if bounds is not None:
             E[E > bounds[m]] = np.inf
             kept = np.flatnonzero(np.isfinite(E))
-            hi = min(T, int(kept[-1]) + W + 1) if len(kept) else m + 1
+            hi = band.reach(int(kept[-1])) if len(kept) else m + 1
         trace.keep(m, E)
     return cost, to_end, last, trace
 
@@ -283,25 +318,59 @@ def optimal_path(
     if first:  # the first key is the first frame
         head = np.where(j == 0, 0.0, np.inf)
     tail = held(prefix, j + 1, np.full(T, T), X)  # and after it
-    # a first band: a few mean key intervals of the fewest keys asked for
-    W = min(max(T - 1, 1), max(16, 4 * math.ceil(T / wanted[0])))
     residual = _Residual(X)
-    cost, to_end, last, trace = _run(_Band(X, W), head, tail, k_max)
-    # the errors of real keys, with float32's rounding: no optimal path for a count asked (ending
-    # anywhere, or at the last frame) costs more
-    upper = {c: max(cost[c], to_end[c]) * (1 + 1e-3) + 1e-9 for c in wanted}
-    need = int(np.max(j - _windows(residual, T, max(upper.values())))) if T > 1 else 1
-    if need > W:  # a segment the first band left out may be on an optimal path: again, wide enough
+    # a first bound on each count's error, from the errors of real keys (with float32's rounding:
+    # no optimal path for a count asked, ending anywhere or at the last frame, costs more)
+    W = min(max(T - 1, 1), max(16, 4 * math.ceil(T / wanted[0])))  # a few mean intervals of the fewest keys
+    first: NDArray | None = None
+    if 3 * W >= T and wanted[-1] <= GRID_COUNTS and T > 2 * GRID_KEYS:
+        # few keys on a long clip: a first band would hold most pairs; keys on a grid bound them
+        upper = _grid_upper(X, prefix, head, tail, wanted)
+    else:  # the programme itself on a first, narrow band
+        first = np.maximum(j - W, 0)
+        cost, to_end, last, trace = _run(_Band(X, first), head, tail, k_max)
+        upper = {c: max(cost[c], to_end[c]) for c in wanted}
+    upper = {c: u * (1 + 1e-3) + 1e-9 for c, u in upper.items()}
+    # the starts each end's segment can have within that bound, the least kept for later ends too
+    w = np.minimum.accumulate(_windows(residual, T, max(upper.values()))[::-1])[::-1]
+    if first is None or np.any(w < first):  # a segment the first band left out may be on an optimal path
         # level m's states on an optimal path of a count c >= m cost at most that count's bound
         bounds = np.array([max(u for c, u in upper.items() if c >= m) for m in range(k_max + 1)])
-        del trace  # the first band and its back-pointers: not held beside the second's
-        cost, to_end, last, trace = _run(_Band(X, min(T - 1, need)), head, tail, k_max, bounds)
+        trace = None  # the first band and its back-pointers: not held beside the second's
+        cost, to_end, last, trace = _run(_Band(X, w), head, tail, k_max, bounds)
     # each count's error in float64 from its keys (the programme's sums are float32's)
     exact, exact_end = np.full(k_max + 1, np.nan), np.full(k_max + 1, np.nan)
     for c in wanted:
         exact[c] = _error(X, trace.keys(c, int(last[c])))
         exact_end[c] = _error(X, trace.keys(c, T - 1))
     return OptimalPath(exact, exact_end, last, wanted, trace)
+
+
+def _grid_upper(X: NDArray, prefix: Prefix, head: NDArray, tail: NDArray, wanted: tuple[int, ...]) -> dict[int, float]:
+    """Each count's least error (ending anywhere, or at the last frame: the larger of the two)
+    among the keys on a grid of about :data:`GRID_KEYS` frames (the last one included), in float64
+    from those keys: an upper bound of the optimum's."""
+    T = len(X)
+    g = np.unique(np.r_[np.arange(0, T, math.ceil(T / GRID_KEYS)), T - 1])
+    f = factors(X, np.arange(T, dtype=np.float64), prefix, g)
+    C = pair_costs(f.left, f.scal, f.right, f.right2, f.cscal)  # (G, G), every frame between counted
+    E, back = head[g], np.zeros((wanted[-1] + 1, len(g)), dtype=np.intp)
+    upper = {}
+    for m in range(1, wanted[-1] + 1):
+        if m > 1:
+            vals = E[:, None] + C
+            back[m] = np.argmin(vals, axis=0)
+            E = vals[back[m], np.arange(len(g))]
+        if m in wanted:
+            ends = (int(np.argmin(E + tail[g])), len(g) - 1)
+            errors = []
+            for end in ends:
+                keys = [end]
+                for level in range(m, 1, -1):
+                    keys.append(int(back[level, keys[-1]]))
+                errors.append(_error(X, g[keys[::-1]]) if np.isfinite(E[end]) else np.inf)
+            upper[m] = max(errors)
+    return upper
 
 
 def _error(X: NDArray, keys: NDArray) -> float:

@@ -1,0 +1,87 @@
+"""The squared error of rebuilding frames by linear interpolation between two keys, for every end
+of a run of consecutive frames and the w starts just before it, laid out as rows of ends: the
+band the exact optimum (:mod:`stream.selection.optimum`) takes its minima over. Pure numpy.
+
+It is the cost of :mod:`stream.selection.segment_cost` with the times 0, 1, 2, ... of the frames
+of a slab, so that the span ``L = t - b`` fixes ``sum u^2 = L (L + 1) (2 L + 1) / 6`` and ``sum u
+= L (L + 1) / 2``; collecting terms, for a start b and an end t::
+
+    C(b, t) = P2 - (2 / L) P1 + (L + 1 - 2 g) x_b . x_t + g (|x_t|^2 + |x_b|^2),
+    g = (L + 1) (2 L + 1) / (6 L),
+
+where ``P1 = sum over the frames b..t of (tau_s - tau_b) (x_s - x_b) . x_t`` and ``P2 = sum of
+|x_s|^2 - 2 x_b . x_s + |x_b|^2`` minus its ``(L + 1) |x_b|^2``, each one matrix product of a
+start's row of factors and an end's. In rows of ends (row j, column c the start j - w + c) L is
+the column's, so the rest is a handful of passes over the band, the products read through strided
+views of the matrices of ends by starts, no gather.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from numpy.lib.stride_tricks import as_strided
+from numpy.typing import NDArray
+
+from stream.selection.segment_cost import prefix_sums
+
+__all__ = ["SlabFactors", "slab_factors", "window_costs"]
+
+
+class SlabFactors(NamedTuple):
+    """The factors of a slab's frames (n of them, at times 0..n-1): as a start, ``left1`` (n, 3 D
+    + 3) and ``left2`` (n, D + 2); as an end, ``right1`` (n, 3 D + 3) and ``right2`` (2 n, D + 2)
+    (the ends' P2 factors, then their poses padded); ``sq`` (n,) each pose's squared norm."""
+
+    left1: NDArray
+    left2: NDArray
+    right1: NDArray
+    right2: NDArray
+    sq: NDArray
+
+
+def slab_factors(x: NDArray) -> SlabFactors:
+    """The factors of poses ``x`` (n, D), the frames of a slab at times 0, 1, ..., n - 1."""
+    n, D = x.shape
+    tau = np.arange(n, dtype=np.float64)
+    p = prefix_sums(x, tau)
+    t = tau[:, None]
+    sq = np.einsum("nd,nd->n", x, x)
+    xb_px = np.einsum("nd,nd->n", x, p.px[:-1])
+    ones = np.ones((n, 1))
+    row = np.einsum("nd,nd->n", p.ptx[:-1], x) - tau * xb_px
+    left1 = np.hstack([x, t * x, p.ptx[:-1] - t * p.px[:-1], t, ones, row[:, None]])
+    left2 = np.hstack([x, ones, (2.0 * xb_px - p.pxx[:-1])[:, None]])
+    px1, ptx1 = p.px[1:], p.ptx[1:]  # the sums through each frame
+    col_x = np.einsum("nd,nd->n", px1, x)
+    col_t = np.einsum("nd,nd->n", ptx1, x)
+    right1 = np.hstack([-ptx1, px1, -x, -col_x[:, None], col_t[:, None], ones])
+    right2 = np.vstack([np.hstack([-2.0 * px1, p.pxx[1:, None], ones]), np.hstack([x, np.zeros((n, 2))])])
+    return SlabFactors(left1, left2, right1, right2, sq)
+
+
+def _skew(a: NDArray, w: int) -> NDArray:
+    """Rows r of ``a`` (n, n + w - 1), columns r .. r + w - 1: (n, w), a view."""
+    return as_strided(a, shape=(len(a), w), strides=(a.strides[0] + a.strides[1], a.strides[1]), writeable=False)
+
+
+def window_costs(f: SlabFactors, e0: int, e1: int, w: int) -> NDArray:
+    """``C[j, c]`` = the cost of start ``j - w + c`` and end j, for the slab's ends ``e0`` <= j <
+    ``e1`` (indices into the slab, ``e0 >= w``) and their w starts before them: (e1 - e0, w)
+    float64, the last column (neighbours) exactly 0."""
+    n = e1 - e0
+    starts = slice(e0 - w, e1 - 1)  # every start of every row
+    P1 = f.right1[e0:e1] @ f.left1[starts].T  # (n, n + w - 1): row r, column r + c is start e0 + r - w + c
+    m = len(f.sq)
+    both = np.vstack([f.right2[e0:e1], f.right2[m + e0 : m + e1]]) @ f.left2[starts].T
+    L = np.arange(w, 0, -1, dtype=np.float64)  # the span of column c
+    g = (L + 1.0) * (2.0 * L + 1.0) / (6.0 * L)
+    sqb = as_strided(f.sq[starts], shape=(n, w), strides=(f.sq.strides[0],) * 2, writeable=False)
+    C = _skew(P1, w) * (-2.0 / L)
+    C += _skew(both[:n], w)
+    C += _skew(both[n:], w) * (L + 1.0 - 2.0 * g)
+    C += (sqb + f.sq[e0:e1, None]) * g
+    np.maximum(C, 0.0, out=C)
+    C[:, w - 1] = 0.0
+    return C
