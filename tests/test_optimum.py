@@ -163,3 +163,20 @@ def test_every_shared_clip_gives_the_tables_keys_for_few_keys(path):
     p = body(path)
     for k in (2, 5, 10, 20, 50):
         _same_as_the_table(p, [min(k, len(p))])
+
+
+def test_levels_recomputed_with_the_grids_bound_drop_the_same_states(monkeypatch):
+    """Few keys on a long clip (the grid's bound, states dropped as the levels go): a band computed
+    again at each level and back-pointers recomputed from every s-th level give the same keys."""
+    p = walk(2 * optimum.GRID_KEYS + 200, J=3, seed=8)
+    counts = [2, 7, 30]
+    kept = optimal_path(p, max(counts), counts=counts)
+    assert kept.trace.bounds is not None and kept.trace.low.max() > 0  # the second run, states dropped
+    monkeypatch.setattr(optimum, "BAND_BYTES", 4096)
+    monkeypatch.setattr(optimum, "BACK_POINTER_BYTES", 1000)
+    again = optimal_path(p, max(counts), counts=counts)
+    assert again.trace.band.kept is None and again.trace.off is None
+    for k in counts:
+        assert np.array_equal(again.keys(k), kept.keys(k)) and again.cost[k] == kept.cost[k]
+        assert np.array_equal(again.keys(k, to_end=True), kept.keys(k, to_end=True))
+    _same_as_the_table(p, counts)

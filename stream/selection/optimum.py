@@ -12,18 +12,27 @@ exactly, to the pairs that can be on an optimal path:
   frames (``R[i, j]``: the chord is one such line), and that residual only grows as the segment
   takes in more frames. So a segment on an optimal path for k keys has ``R[i, j] <= cost_k``,
   and for each end j the starts that can be are a window ``[w(j), j)``.
-- An upper bound of ``cost_k`` comes from the programme itself run on a first, narrow band of
-  windows (its answer is the error of real keys); the windows that bound allows are then checked
-  to lie within that band, and if one does not, the programme runs again on the wider band.
+- An upper bound of ``cost_k`` is the error of real keys: for few keys on a long clip (counts up
+  to :data:`GRID_COUNTS`), the best keys on a grid of :data:`GRID_KEYS` frames, every frame
+  counted between them; otherwise the programme itself run on a first, narrow band of windows, and
+  if a window that bound allows does not lie within that band, the programme runs again on the
+  windows.
+- As the levels go, the states no path asked for can go through are dropped: an error past the
+  bound, or a key too early to reach a last key (whose held tail is within the bound) with the
+  keys left (:func:`_run`).
 
-The costs of the band are computed block by block, each block's frames with times counted from
-the block's first (so the prefix sums stay small whatever the clip's length), and kept as float32
-as the earlier table was; the minimum over a window is taken in float32 as it was, first index
-first, so the answer is the earlier implementation's, key for key. Memory is the band (T x W
-float32) and one small back-pointer per level and frame (the offset to the previous key); when
-those would pass :data:`BACK_POINTER_BYTES`, only every s-th level's errors are kept and the levels
-between are recomputed as the keys are traced back. Time is O(T W (D + k)) with W a few times the
-clip's mean key interval.
+The band's costs come a tile of ends at a time from two matrix products, read in rows of ends
+through strided views (:mod:`stream.selection.window_cost`), each epoch's frames with times counted
+from its first start (so the prefix sums stay small whatever the clip's length), and are kept as
+float32 as the earlier table was; the minimum over a window is taken in float32 as it was, first
+index first, so the answer is the earlier implementation's, key for key (tested on every shared
+clip). The poses are turned onto the directions they span first, which changes no cost. Memory is
+the band (each block of ends as wide as its widest window, float32) and one small back-pointer per
+level and frame (the offset to the previous key); when those would pass
+:data:`BACK_POINTER_BYTES`, only every s-th level's errors are kept and the levels between are
+recomputed as the keys are traced back. Time is O(P D + k P') for the band's P pairs and the P'
+that the levels keep; few keys on a long clip make P most of the T^2 / 2 pairs, and a band past
+:data:`BAND_BYTES` is computed again at each level.
 """
 
 from __future__ import annotations
@@ -49,16 +58,29 @@ BACK_POINTER_BYTES = 256 << 20
 BAND_BYTES = 512 << 20
 #: Keys on this many frames of a grid bound the optimum of few keys on a long clip, counts up to
 #: :data:`GRID_COUNTS` (beyond, the programme on a narrow band bounds it).
-GRID_KEYS = 1024
+GRID_KEYS = 256
 GRID_COUNTS = 64
 _EPOCH_FRAMES = 1 << 13  # ends whose costs share their frames' factors (times from their first)
 _PAIRS_PER_BLOCK = 1 << 19  # pairs whose costs are computed at once (a few MB of temporaries each)
 
 
 def _flat(positions: NDArray) -> NDArray:
+    """(T, D) poses, centred: smaller numbers in the prefix sums."""
     X = np.asarray(positions, dtype=np.float64)
     X = X.reshape(len(X), -1)
-    return X - X.mean(axis=0)  # centred: smaller numbers in the prefix sums
+    return X - X.mean(axis=0)
+
+
+def _spanned(X: NDArray) -> NDArray:
+    """Poses ``X`` (T, D) turned onto the directions they span: a rotation leaves every distance,
+    so every cost, as it was (to rounding), and the directions no frame moves in (joints that
+    coincide, as end sites and their bones do in many rigs) are dropped, so every product is over
+    fewer numbers. The errors reported are the unturned poses'."""
+    if len(X) <= X.shape[1]:
+        return X
+    scale, turn = np.linalg.eigh(X.T @ X)
+    spanned = scale > scale[-1] * 1e-12  # beyond the rounding of a direction no frame moves in
+    return X @ turn[:, spanned]
 
 
 class _Residual:
@@ -121,7 +143,7 @@ class _Band:
             self.blocks.append((j0, j1, int(span[j0:j1].max())))
             j0 = j1
         self.epoch = epoch
-        self.origin = {}  # each epoch's first start (negative: frames before the clip, zeros)
+        self.origin: dict[int, int] = {}  # each epoch's first start (negative: frames before the clip, zeros)
         for j0, _, w in self.blocks:
             e = j0 // epoch
             self.origin[e] = min(self.origin.get(e, j0 - w), j0 - w)
@@ -201,12 +223,20 @@ class _Trace:
         self.every = 0 if fits else max(2, math.isqrt(k_max))
         self.off = np.zeros((k_max + 1, T), dtype=self.dtype) if fits else None
         self.saved: dict[int, NDArray] = {}
-        self.hi: dict[int, int] = {}  # each level's ends computed: those before this
+        self.ends: dict[int, tuple[int, int]] = {}  # each level's ends computed: lo <= j < hi
+        self.bounds: NDArray | None = None  # each level's states above it are dropped
+        self.low = np.zeros(k_max + 1, dtype=np.intp)  # and those before it
 
-    def level(self, m: int, E: NDArray, hi: int) -> NDArray:
-        """E_m from E_(m-1) for the ends before ``hi``, keeping what the trace needs."""
-        self.hi[m] = hi
-        return _level(E, self.band, m - 1, hi, None if self.off is None else self.off[m])
+    def level(self, m: int, E: NDArray, lo: int, hi: int) -> NDArray:
+        """E_m from E_(m-1) for the ends ``lo`` <= j < ``hi``, keeping what the trace needs."""
+        self.ends[m] = lo, hi
+        return _level(E, self.band, lo, hi, None if self.off is None else self.off[m])
+
+    def prune(self, m: int, E: NDArray) -> None:
+        """Drop level m's states that no path asked for can go through (see :func:`_run`)."""
+        E[: self.low[m]] = np.inf
+        if self.bounds is not None:
+            E[E > self.bounds[m]] = np.inf
 
     def keep(self, m: int, E: NDArray) -> None:
         """Level m's errors as the next level takes them: the first level's and every s-th one's."""
@@ -226,7 +256,9 @@ class _Trace:
             rows = np.zeros((m - base + 1, self.T), dtype=self.dtype)
             E = self.saved[base]
             for level in range(base + 1, m + 1):
-                E = _level(E, self.band, level - 1, self.hi[level], rows[level - base])
+                if level > base + 1:
+                    self.prune(level - 1, E)
+                E = _level(E, self.band, *self.ends[level], rows[level - base])
             for level in range(m, base, -1):
                 out.append(out[-1] - int(rows[level - base, out[-1]]))
             m = base
@@ -256,11 +288,22 @@ def _run(
     band: _Band, head: NDArray, tail: NDArray, k_max: int, bounds: NDArray | None = None
 ) -> tuple[NDArray, NDArray, NDArray, _Trace]:
     """The programme over a band: (cost, cost_to_end, last), each (k_max + 1,), and its trace.
-    With ``bounds`` (k_max + 1,), a level m's states whose error passes ``bounds[m]`` are dropped
-    (no path through them can be asked for), and the next level stops a band's width past the
-    last one kept."""
+
+    With ``bounds`` (k_max + 1,; each count's bound, no smaller for fewer keys), the states no path
+    asked for can go through are dropped as the levels go: a level m's states whose error passes
+    ``bounds[m]``; and those too early to reach the end with the keys left: a last key j has
+    ``tail(j) <= bounds[1]``, so it is at or after ``L_0``, the first such frame, and a key r keys
+    before it at or after ``L_r = first(L_(r-1))`` (a window's start does not decrease with its
+    end), so level m's states start at ``L_(k_max - m)``. The next level's ends stop where the
+    windows of the last state kept end."""
     T = band.T
     trace = _Trace(band, k_max)
+    if bounds is not None:
+        trace.bounds = bounds
+        low = [int(np.argmax(tail <= bounds[1])) if np.any(tail <= bounds[1]) else T - 1]
+        while len(low) < k_max:
+            low.append(int(band.first[low[-1]]))
+        trace.low[1:] = low[::-1]  # level m: L_(k_max - m)
     cost = np.full(k_max + 1, np.inf)
     to_end = np.full(k_max + 1, np.inf)
     last = np.zeros(k_max + 1, dtype=np.intp)
@@ -268,13 +311,13 @@ def _run(
     hi = T
     for m in range(1, k_max + 1):
         if m > 1:
-            E = trace.level(m, E, hi)
+            E = trace.level(m, E, max(m - 1, int(trace.low[m])), hi)
         total = E.astype(np.float64) + tail
         last[m] = int(np.argmin(total))
         cost[m] = float(total[last[m]])
         to_end[m] = float(E[T - 1])
         if bounds is not None:
-            E[E > bounds[m]] = np.inf
+            trace.prune(m, E)
             kept = np.flatnonzero(np.isfinite(E))
             hi = band.reach(int(kept[-1])) if len(kept) else m + 1
         trace.keep(m, E)
@@ -310,7 +353,8 @@ def optimal_path(
     k_max = max(1, min(int(k_max), T))
     wanted = tuple(sorted({min(max(1, int(c)), T) for c in (counts if counts is not None else range(1, k_max + 1))}))
     k_max = max(k_max, wanted[-1]) if wanted else k_max
-    X = _flat(positions)
+    poses = _flat(positions)
+    X = _spanned(poses)
     tau = np.arange(T, dtype=np.float64)
     prefix = prefix_sums(X, tau)
     j = np.arange(T)
@@ -321,28 +365,27 @@ def optimal_path(
     residual = _Residual(X)
     # a first bound on each count's error, from the errors of real keys (with float32's rounding:
     # no optimal path for a count asked, ending anywhere or at the last frame, costs more)
-    W = min(max(T - 1, 1), max(16, 4 * math.ceil(T / wanted[0])))  # a few mean intervals of the fewest keys
-    first: NDArray | None = None
-    if 3 * W >= T and wanted[-1] <= GRID_COUNTS and T > 2 * GRID_KEYS:
-        # few keys on a long clip: a first band would hold most pairs; keys on a grid bound them
+    narrow: NDArray | None = None  # the first band's windows, when the programme bounds itself
+    if wanted[-1] <= GRID_COUNTS and T > 2 * GRID_KEYS:
+        # few keys on a long clip: a first band would be wide; keys on a grid bound them for less
         upper = _grid_upper(X, prefix, head, tail, wanted)
-    else:  # the programme itself on a first, narrow band
-        first = np.maximum(j - W, 0)
-        cost, to_end, last, trace = _run(_Band(X, first), head, tail, k_max)
+    else:  # the programme itself on a first band, a few mean key intervals of the fewest keys wide
+        narrow = np.maximum(j - min(max(T - 1, 1), max(16, 4 * math.ceil(T / wanted[0]))), 0)
+        cost, to_end, last, trace = _run(_Band(X, narrow), head, tail, k_max)
         upper = {c: max(cost[c], to_end[c]) for c in wanted}
     upper = {c: u * (1 + 1e-3) + 1e-9 for c, u in upper.items()}
     # the starts each end's segment can have within that bound, the least kept for later ends too
     w = np.minimum.accumulate(_windows(residual, T, max(upper.values()))[::-1])[::-1]
-    if first is None or np.any(w < first):  # a segment the first band left out may be on an optimal path
+    if narrow is None or np.any(w < narrow):  # a segment the first band left out may be on an optimal path
         # level m's states on an optimal path of a count c >= m cost at most that count's bound
         bounds = np.array([max(u for c, u in upper.items() if c >= m) for m in range(k_max + 1)])
-        trace = None  # the first band and its back-pointers: not held beside the second's
+        trace = None  # type: ignore[assignment]  # the first band: not held beside the second
         cost, to_end, last, trace = _run(_Band(X, w), head, tail, k_max, bounds)
     # each count's error in float64 from its keys (the programme's sums are float32's)
     exact, exact_end = np.full(k_max + 1, np.nan), np.full(k_max + 1, np.nan)
     for c in wanted:
-        exact[c] = _error(X, trace.keys(c, int(last[c])))
-        exact_end[c] = _error(X, trace.keys(c, T - 1))
+        exact[c] = _error(poses, trace.keys(c, int(last[c])))
+        exact_end[c] = _error(poses, trace.keys(c, T - 1))
     return OptimalPath(exact, exact_end, last, wanted, trace)
 
 
