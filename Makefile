@@ -44,6 +44,8 @@ demo: $(PACKAGE_STAMP)
 bench: $(STAMP)
 	status=0; \
 	$(BIN)/python tests/benchmarks/run.py || status=1; \
+	$(BIN)/python tests/benchmarks/optimum.py || status=1; \
+	$(BIN)/python tests/benchmarks/candidates.py || status=1; \
 	$(BIN)/python tests/benchmarks/live.py || status=1; \
 	$(BIN)/python tests/benchmarks/live.py --selector thesis || status=1; \
 	$(BIN)/python tests/benchmarks/batch.py || status=1; \

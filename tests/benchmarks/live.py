@@ -217,44 +217,6 @@ def bench_paced(seconds: float, rrd: str | None = None) -> bool:
     )
 
 
-def bench_candidates() -> bool:
-    """Candidates on the shared set's 120 Hz clips, in-process (latency in stream time, from the key
-    frame's arrival to the frame that announced it): at each --max-latency, p50 / p99, the share of
-    candidates confirmed within two sampled frames (8 frames) of where they were announced, and
-    retracts per committed key; at the default bound, the same against the announcement delay."""
-    from replay import load_motion
-    from stream.live.events import CandidateEvent, KeyframeEvent, RetractEvent
-    from stream.live.processor import KeyframeProcessor, ProcessorConfig
-
-    clips = [m for m in (load_motion(f) for f in sorted(DATA.glob("**/*.bvh")) + sorted(DATA.glob("**/*.amc")))]
-    clips = [m for m in clips if m.fps == 120]
-    ok = True
-    for bound, delay in ((0.25, 0.025), (0.5, 0.025), (1.0, 0.0), (1.0, 0.025), (1.0, 0.1)):
-        latency, near, candidates, retracts, keys = [], 0, 0, 0, 0
-        for m in clips:
-            cfg = ProcessorConfig(selector=SELECTOR, max_latency=bound, candidates=True, candidate_delay=delay)
-            p = KeyframeProcessor(m.skeleton, m.fps, "c", cfg)
-            for e in p.learn_many(m.positions) + p.flush():
-                if isinstance(e, CandidateEvent):
-                    candidates += 1
-                    latency.append(e.latency_frames / m.fps * 1000)
-                elif isinstance(e, RetractEvent):
-                    retracts += 1
-                elif isinstance(e, KeyframeEvent):
-                    keys += 1
-                    near += abs(e.moved) <= 8
-        lat = np.array(latency)
-        good = bound > 0.25 or np.percentile(lat, 99) <= 100
-        ok &= report(
-            f"candidates, {len(clips)} clips at 120 Hz, --max-latency {bound:g}, --candidate-delay {delay:g}: "
-            "latency p50 / p99, confirmed within 2 samples, retracts per key",
-            f"{np.median(lat):.0f} / {np.percentile(lat, 99):.0f} ms, {near / candidates:.0%}, {retracts / keys:.2f}",
-            "p99 <= 100 ms, >= 80%" if bound <= 0.25 else "",
-            bool(good and (bound > 0.25 or near / candidates >= 0.8)),
-        )
-    return ok
-
-
 def bench_source(source: str, hz: float, seconds: float) -> bool:
     """One replay paced at ``hz`` frames per second into the monitor over ``source`` (zmq, vmc or
     lsl): the rate it sustained and the latency it added (arrival -> processed; for LSL, from the
@@ -344,7 +306,6 @@ def main(argv=None) -> int:
         print(f"no benchmark data: {CLIP}", file=sys.stderr)
         return 2
     ok = bench_in_process()
-    ok &= bench_candidates()
     ok &= bench_end_to_end(50_000 if args.quick else 200_000)
     ok &= bench_paced(5 if args.quick else 20)
     import tempfile

@@ -97,10 +97,16 @@ def long_clip(n_frames: int) -> np.ndarray:
     return np.concatenate(parts * reps)[:n_frames]
 
 
+def peak_mb() -> float:
+    """This process's peak resident memory since it started (VmHWM: the getrusage figure of a
+    child carries its parent's peak over the exec)."""
+    with open("/proc/self/status") as f:
+        return next(int(line.split()[1]) for line in f if line.startswith("VmHWM:")) / 1024
+
+
 def optimum_child(n_frames: int) -> None:
     """One optimum at 5% keys in this process; print its time (s) and this process's peak RSS (MB)."""
     import json
-    import resource
 
     from stream.selection.optimum import optimal_path
 
@@ -110,8 +116,8 @@ def optimum_child(n_frames: int) -> None:
     path = optimal_path(p, k, counts=[k])
     t = time.perf_counter() - t0
     assert len(path.keys(k)) == k
-    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    print(json.dumps({"seconds": t, "peak_mb": rss, "band": path.trace.band.W}))
+    rss = peak_mb()
+    print(json.dumps({"seconds": t, "peak_mb": rss, "band": path.trace.band.width}))
 
 
 def bench_optimal() -> bool:
