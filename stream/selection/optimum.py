@@ -42,7 +42,7 @@ from collections.abc import Iterable
 from dataclasses import dataclass
 
 import numpy as np
-from numpy.lib.stride_tricks import sliding_window_view
+from numpy.lib.stride_tricks import as_strided
 from numpy.typing import NDArray
 
 from stream.selection.segment_cost import Prefix, factors, held, pair_costs, prefix_sums
@@ -150,6 +150,7 @@ class _Band:
         self._factors: tuple[int, SlabFactors] | None = None
         self.width = max((w for _, _, w in self.blocks), default=1)
         self.pairs = sum((j1 - j0) * w for j0, j1, w in self.blocks)
+        self.block_pairs = max(((j1 - j0) * w for j0, j1, w in self.blocks), default=1)
         self.kept: list[NDArray] | None = None
         if self.pairs * 4 <= BAND_BYTES:
             self.kept = [self._costs(*b) for b in self.blocks]
@@ -198,13 +199,18 @@ def _level(E: NDArray, band: _Band, lo: int, hi: int, out_off: NDArray | None) -
     (first start first), for ends ``lo`` <= j < ``hi`` (inf elsewhere); the offsets to the chosen
     starts into ``out_off``."""
     pad = band.width
-    padded = np.concatenate([np.full(pad, np.inf, dtype=np.float32), E])
+    inf = np.full(pad, np.inf, dtype=np.float32)
+    padded = np.concatenate([inf, E, inf])
+    item = padded.strides[0]
+    windows = as_strided(padded, shape=(band.T + pad, pad), strides=(item, item), writeable=False)  # E[q - pad + c]
     new = np.full(band.T, np.inf, dtype=np.float32)
+    buffer = np.empty(band.block_pairs, dtype=np.float32)  # one block's sums, reused: no page faults a block
     for r, w, C in band.rows(lo, hi):
         n = len(C)
-        vals = sliding_window_view(padded, w)[r + pad - w : r + pad - w + n] + C  # E[j - w + c] + C[j, c]
+        vals = buffer[: n * w].reshape(n, w)
+        np.add(windows[r + pad - w : r + pad - w + n, :w], C, out=vals)  # E[j - w + c] + C[j, c]
         a = np.argmin(vals, axis=1)
-        new[r : r + n] = vals[np.arange(n), a]
+        new[r : r + n] = vals.ravel()[np.arange(0, n * w, w) + a]
         if out_off is not None:
             out_off[r : r + n] = w - a
     return new
