@@ -168,11 +168,14 @@ def test_what_is_still_queued_when_the_monitor_stops_reaches_a_client_that_reads
         _feed(monitor, tap, _items(walk, frames=1)[:1])  # the client taken
         (server_side,) = [c.sock for c in tap.clients]
         server_side.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4096)
-        events = _feed(monitor, tap, _items(walk, instance=4))
-        queued = sum(len(c.out) for c in tap.clients)
-        reading = threading.Thread(
-            target=lambda: got.extend(client.lines(lambda out: out and out[-1]["type"] == "end"))
-        )
+        events: list = []
+        for instance in range(4, 24):  # takes until the kernel's buffers are full and lines wait in ours
+            events += _feed(monitor, tap, _items(walk, instance=instance))
+            queued = sum(len(c.out) for c in tap.clients)
+            if queued:
+                break
+        end = {"type": "end", "stream": "walk", "instance": instance}
+        reading = threading.Thread(target=lambda: got.extend(client.lines(lambda out: out and out[-1] == end)))
         reading.start()
         t0 = time.monotonic()
         tap.close()  # sends what is queued first, for 2 s at most
@@ -185,7 +188,7 @@ def test_what_is_still_queued_when_the_monitor_stops_reaches_a_client_that_reads
         json.loads(json.dumps({"type": "keyframe", **e.to_json()} if isinstance(e, KeyframeEvent) else e.to_json()))
         for e in events
     ]
-    assert got[-1] == {"type": "end", "stream": "walk", "instance": 4}
+    assert got[-1] == end
 
 
 def test_the_example_client_reads_with_the_standard_library_alone(walk):
