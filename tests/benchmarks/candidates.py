@@ -86,21 +86,29 @@ def main(argv: list[str] | None = None) -> int:
             cache[id(m), k] = math.sqrt(optimal_path(p, k, counts=[k]).cost[k] / p[:, :, 0].size)
         return cache[id(m), k]
 
+    from stream.live.config import ProcessorConfig
+
+    default = ProcessorConfig().max_latency
+    ok = True
     points = []
     for bound in BOUNDS:
         r = at_bound(motions, bound, optimum)
         lat, ratios = r["latency"], r["ratios"]
         p99 = float(np.percentile(lat, 99))
         points.append((bound, p99, float(np.median(ratios))))
-        report(
-            f"--max-latency {bound:g}: candidates p50 / p99, confirmed within 2 samples, retracts per key; "
+        confirmed = r["near"] / r["keys"]
+        ok &= report(
+            f"--max-latency {bound:g}{' (the default)' if bound == default else ''}: candidates p50 / p99, "
+            "confirmed within 2 samples, retracts per key; "
             f"keys' RMSE over the optimum's, median (p90) of {len(motions)} clips",
-            f"{np.median(lat):.0f} / {p99:.0f} ms, {r['near'] / r['keys']:.0%}, {r['retracts'] / r['keys']:.2f}; "
+            f"{np.median(lat):.0f} / {p99:.0f} ms, {confirmed:.0%}, {r['retracts'] / r['keys']:.2f}; "
             f"{np.median(ratios):.3f} ({np.percentile(ratios, 90):.3f})",
+            "p99 <= 100 ms, >= 80%" if bound == default else "",  # the issue's goal, at the default bound
+            bound != default or (p99 <= 100 and confirmed >= 0.8),
         )
     plot(points, args.plot)
     RECORD.write()
-    return 0
+    return 0 if ok else 1
 
 
 def plot(points: list[tuple[float, float, float]], out: str) -> None:
