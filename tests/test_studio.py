@@ -646,3 +646,18 @@ def test_several_characters_and_actors_in_one_scene_are_several_streams():
         rokoko_receiver.datagram(rokoko.encode(60, k / 60, actors), ("10.0.0.6", 1), k / 60)
     frames, skeletons, _ = _split(rokoko_receiver.messages())
     assert sorted(s.stream for s in skeletons) == ["Ann", "Bob"] and {f.stream for f in frames} == {"Ann", "Bob"}
+
+
+def test_a_signalling_nan_among_the_floats_is_refused_as_not_finite():
+    """Any four bytes can spell a signalling NaN, whose conversion to float64 raises numpy's
+    floating-point warning (an error in the tests): each binary decoder refuses it with its line
+    instead (found by the hypothesis fuzz test on an MVN datagram)."""
+    snan = np.array([0x7F8CCCCD], dtype=np.uint32)
+    pose = mvn.encode_pose(1, 0.0, 0, [1, 2], np.array([[1.5, 0, 0], [0, 1, 0]]), np.tile([0.0, 0, 0, 1], (2, 1)))
+    values = neuron.frame_values(np.full((59, 3), 1.5), np.tile([0.0, 0, 0, 1], (59, 1)))
+    frame = neuron.encode_values(0, "Ann", 1, values)
+    for decode, data, order in ((mvn.decode, pose, ">"), (neuron.decode, frame, "<")):
+        decode(data)  # valid as sent
+        bad = data[:-4] + snan.astype(order + "u4").tobytes()  # each ends with floats: the last one a NaN
+        with pytest.raises(ProtocolError, match="must be finite"):
+            decode(bad)

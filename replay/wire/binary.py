@@ -11,7 +11,7 @@ from numpy.typing import NDArray
 
 from replay.wire.messages import ProtocolError
 
-__all__ = ["Reader"]
+__all__ = ["Reader", "widen"]
 
 _STRUCTS: dict[str, struct.Struct] = {}
 
@@ -112,7 +112,7 @@ class Reader:
 
     def floats(self, n: int, field: str) -> NDArray:
         """``n`` float32 values as float64, each finite."""
-        values = self.array(np.dtype("f4"), n, field).astype(np.float64)
+        values = widen(self.array(np.dtype("f4"), n, field))
         if not np.isfinite(values).all():
             raise self.fail(field, "values must be finite")
         return values
@@ -120,3 +120,11 @@ class Reader:
     def end(self, field: str = "the end") -> None:
         if self.left:
             raise self.fail(field, f"{self.left} bytes left over")
+
+
+def widen(values: NDArray) -> NDArray:
+    """float32 values as float64. A signalling NaN (any bytes can spell one) becomes a quiet NaN
+    without the floating-point warning its conversion raises: the caller's finiteness check, which
+    every decoder makes next, is what refuses it."""
+    with np.errstate(invalid="ignore"):
+        return values.astype(np.float64)

@@ -29,7 +29,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from replay.wire.binary import Reader
+from replay.wire.binary import Reader, widen
 from replay.wire.messages import ProtocolError
 
 __all__ = [
@@ -127,8 +127,8 @@ def decode(data: bytes) -> Datagram:
         ids = a["id"].astype(np.int64)
         if len(set(ids.tolist())) != len(ids) or not all(i in SEGMENTS for i in ids.tolist()):
             raise r.fail("segment IDs", f"{sorted(set(ids.tolist()))[:8]}: expected distinct IDs from 1 to 23")
-        p = a["pos"].astype(np.float64)
-        q = a["quat"].astype(np.float64) if kind == 2 else None
+        p = widen(a["pos"])
+        q = widen(a["quat"]) if kind == 2 else None
         if not np.isfinite(p).all() or (q is not None and not np.isfinite(q).all()):
             raise r.fail("items", "values must be finite")
         positions, rotations = y_up(p, q)

@@ -25,6 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from replay.kinematics import euler_to_quat, quat_to_euler
+from replay.wire.binary import widen
 from replay.wire.messages import ProtocolError
 
 __all__ = [
@@ -105,7 +106,7 @@ def decode(data: bytes, bones: int | None = None) -> NeuronFrame:
         raise ProtocolError(f"Axis Neuron: displacement {disp} and reference {ref} must be 0 or 1")
     if not 6 <= count <= MAX_FLOATS or len(data) != HEADER.size + 4 * count:
         raise ProtocolError(f"Axis Neuron: the header says {count} floats, {(len(data) - HEADER.size) / 4:g} came")
-    values = np.frombuffer(data, dtype="<f4", count=count, offset=HEADER.size).astype(np.float64)
+    values = widen(np.frombuffer(data, dtype="<f4", count=count, offset=HEADER.size))
     if not np.isfinite(values).all() or np.abs(values).max() > 1e7:
         raise ProtocolError("Axis Neuron: values must be finite")
     if ref:
