@@ -104,25 +104,9 @@ def peak_mb() -> float:
         return next(int(line.split()[1]) for line in f if line.startswith("VmHWM:")) / 1024
 
 
-def optimum_child(n_frames: int) -> None:
-    """One optimum at 5% keys in this process; print its time (s) and this process's peak RSS (MB)."""
-    import json
-
-    from stream.selection.optimum import optimal_path
-
-    p = long_clip(n_frames)
-    k = round(0.05 * n_frames)
-    t0 = time.perf_counter()
-    path = optimal_path(p, k, counts=[k])
-    t = time.perf_counter() - t0
-    assert len(path.keys(k)) == k
-    rss = peak_mb()
-    print(json.dumps({"seconds": t, "peak_mb": rss, "band": path.trace.band.width}))
-
-
 def bench_optimal() -> bool:
     """The exact optimum at 5% keyframes: the shared set's longest clip, and longer ones each in a
-    process of its own (so that its peak memory is its own)."""
+    process of its own (so that its peak memory is its own: optimum.py's child)."""
     import json
     import subprocess
 
@@ -142,11 +126,11 @@ def bench_optimal() -> bool:
         t = best_of(fn, 3)
         report(f"{name}: same clip and k", f"{t * 1e3:.0f} ms", "", True)
     for n, seconds, megabytes in ((20_000, 30, None), (50_000, None, 1024)):
-        out = subprocess.run(
-            [sys.executable, __file__, "--optimum-frames", str(n)], capture_output=True, text=True, check=True
-        )
-        r = json.loads(out.stdout.splitlines()[-1])
-        label = f"optimal: {n:,} frames (CMU joined), k={round(0.05 * n)}"
+        k = round(0.05 * n)
+        child = [sys.executable, str(Path(__file__).with_name("optimum.py")), "--child", str(n), str(k)]
+        r = json.loads(subprocess.run(child, capture_output=True, text=True, check=True).stdout.splitlines()[-1])
+        assert len(r["keys"]) == k
+        label = f"optimal: {n:,} frames (CMU joined), k={k}"
         if seconds is not None:
             ok &= report(label, f"{r['seconds']:.1f} s", f"<= {seconds} s", r["seconds"] <= seconds)
         else:
@@ -187,11 +171,7 @@ def bench_keyer(repeat: int) -> bool:
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--repeat", type=int, default=7, help="runs per timing (the best counts), default 7")
-    parser.add_argument("--optimum-frames", type=int, help=argparse.SUPPRESS)  # bench_optimal's child
     args = parser.parse_args(argv)
-    if args.optimum_frames:
-        optimum_child(args.optimum_frames)
-        return 0
     if not CLIP.is_file():
         print(f"no benchmark data: {CLIP}", file=sys.stderr)
         return 2
