@@ -62,10 +62,10 @@ def body(m) -> np.ndarray:
 
 
 def rmse(m, keys: np.ndarray) -> float:
-    from stream.selection.selectors import total_squared_error
+    """The keys' RMSE over the body's joints, as ``kfm evaluate`` measures it."""
+    from stream.evaluation.metrics import reconstruction_error
 
-    p = body(m)
-    return math.sqrt(total_squared_error(p, keys) / p[:, :, 0].size)
+    return reconstruction_error(m.positions, keys, m.height, np.flatnonzero(~m.skeleton.end_site)).rmse
 
 
 def main(argv: list[str] | None = None) -> int:
