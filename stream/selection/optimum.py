@@ -306,7 +306,8 @@ def _run(
     trace = _Trace(band, k_max)
     if bounds is not None:
         trace.bounds = bounds
-        low = [int(np.argmax(tail <= bounds[1])) if np.any(tail <= bounds[1]) else T - 1]
+        ends = np.flatnonzero(tail <= bounds[1])  # the frames a last key can be
+        low = [int(ends[0]) if len(ends) else T - 1]
         while len(low) < k_max:
             low.append(int(band.first[low[-1]]))
         trace.low[1:] = low[::-1]  # level m: L_(k_max - m)
