@@ -62,11 +62,13 @@ _QUIET = 0.05  # seconds without a message that count as quiet
 class LoopConfig:
     """The loop's own settings: ``stats_every`` seconds between count lines (0: only at exit);
     stop once every stream seen has ended (``until_end``), or after ``idle_exit`` seconds without
-    input (from the start, until input comes)."""
+    input (from the start, until input comes). ``end_at_stop``: a stop ends every open stream (its
+    last keys published); False when another monitor goes on with them (:mod:`stream.cluster`)."""
 
     stats_every: float = 5.0
     until_end: bool = False
     idle_exit: float | None = None
+    end_at_stop: bool = True
 
 
 def open_adapters(
@@ -138,7 +140,7 @@ def serve(
         running = True
         with _stop_on_signals(stop, hurry):
             _run(monitor, sources, poller, publish, loop, stop, log, turned)
-            _wind_down(monitor, sources, poller, publish, hurry)
+            _wind_down(monitor, sources, poller, publish, hurry, loop.end_at_stop)
     finally:
         if running:
             log(f"kfm monitor: {monitor.summary()}")
@@ -221,7 +223,9 @@ def _gather(source: Source, messages: int, frames: int) -> list:
     return items
 
 
-def _wind_down(monitor: Monitor, sources: Sequence[Source], poller, publish, hurry: threading.Event) -> None:
+def _wind_down(
+    monitor: Monitor, sources: Sequence[Source], poller, publish, hurry: threading.Event, end: bool = True
+) -> None:
     """Process what is queued for up to DRAIN_SECONDS, end every open stream, then read what is
     still waiting until the sources are quiet (up to COUNT_SECONDS: a sender that goes on sending
     is said to) and count its frames."""
@@ -232,7 +236,8 @@ def _wind_down(monitor: Monitor, sources: Sequence[Source], poller, publish, hur
             break  # quiet: nothing queued, nothing arriving
         for source in ready:
             publish(monitor.handle(_gather(source, _WIND_DOWN_BATCH, _WIND_DOWN_FRAMES)))
-    publish(monitor.end_all())
+    if end:
+        publish(monitor.end_all())
     deadline = time.perf_counter() + COUNT_SECONDS
     while True:
         ready = _ready(sources, dict(poller.poll(int(_QUIET * 1000))))

@@ -83,7 +83,15 @@ def _imports(path: Path) -> set[str]:
 
 
 # what each sub-package may not import (the data flow: replay -> features -> selection -> live -> adapters)
-ADAPTERS = ("stream.sources", "stream.sinks", "stream.view", "stream.cli", "stream.server", "stream.batch")
+ADAPTERS = (
+    "stream.sources",
+    "stream.sinks",
+    "stream.view",
+    "stream.cli",
+    "stream.server",
+    "stream.batch",
+    "stream.cluster",
+)
 FORBIDDEN = {
     "replay": ("stream",),
     "stream/features": ("stream.selection", "stream.live", "stream.evaluation", *ADAPTERS),
@@ -93,6 +101,18 @@ FORBIDDEN = {
     # adapters know the core's ports and the wire, not the monitor or the loop that runs them
     "stream/sources": ("stream.sinks", "stream.view", "stream.cli", "stream.server", "stream.live.monitor"),
     "stream/sinks": ("stream.sources", "stream.view", "stream.cli", "stream.server", "stream.live.monitor"),
+    # the monitors on NATS: a source and a sink of their own, beside the others
+    "stream/cluster": (
+        "stream.sources",
+        "stream.sinks",
+        "stream.view",
+        "stream.cli",
+        "stream.server",
+        "stream.live.monitor",
+    ),
+    # who runs what, and what a takeover hands the processors: pure
+    "stream/cluster/assign.py": ("nats", "replay.playback", "socket", "asyncio", "stream.live"),
+    "stream/cluster/takes.py": ("nats", "replay.playback", "socket", "asyncio", "stream.live"),
     "stream/live/ports.py": ("stream.live.monitor", "stream.live.processor", "stream.server"),
     "stream/live/selector.py": ("stream.live.config", "stream.live.processor"),
     # the recorded motion's math and formats know no wire; the wire no sockets
@@ -104,12 +124,12 @@ FORBIDDEN = {
     # the names alone, for Blender's own Python too (the live-link add-on ships it): the standard library only
     "replay/bonenames.py": ("numpy", "scipy", "replay", "stream"),
     "replay/body.py": ("replay.wire", "replay.playback", "replay.formats"),
-    "replay/wire": ("replay.playback", "zmq", "socket", "pythonosc"),
+    "replay/wire": ("replay.playback", "zmq", "socket", "pythonosc", "nats", "asyncio"),
     # library runs: evaluation and extraction on workers; no live adapters, no viewer, no command line
     "stream/batch": ("stream.sources", "stream.sinks", "stream.view", "stream.cli", "stream.server"),
 }
 # and no socket library or viewer in the math and the sans-IO core
-NO_IO = ("zmq", "pythonosc", "rerun", "socket", "distributed", "dask")
+NO_IO = ("zmq", "pythonosc", "rerun", "socket", "distributed", "dask", "nats")
 for pure in ("stream/features", "stream/selection", "stream/live", "stream/evaluation"):
     FORBIDDEN[pure] += NO_IO
 

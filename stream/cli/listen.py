@@ -7,8 +7,10 @@ import argparse
 import sys
 import time
 
+from replay.playback.nats import DEFAULT_NATS
 from replay.wire.endpoints import DEFAULT_EVENTS
 from stream.cli.common import NON_NEGATIVE, POSITIVE_INT, UsageError, endpoint_hint, event_line, zmq_endpoint
+from stream.cli.nats import NATS_HELP, nats_url
 
 __all__ = ["TIMED_OUT", "add_parser", "run"]
 
@@ -42,6 +44,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--final-only", action="store_true", help="only committed keyframes (topic keyframe.), no candidates"
     )
+    p.add_argument(
+        "--nats",
+        type=nats_url,
+        nargs="?",
+        const=DEFAULT_NATS,
+        metavar="URL",
+        help=f"read the events the monitors keep on {NATS_HELP}: every one kept, then the new ones (docs/scale.md)",
+    )
+    p.add_argument("--new", action="store_true", help="with --nats: only the events published from now on")
     p.add_argument("--count", type=POSITIVE_INT, metavar="N", help="exit after N events")
     p.add_argument(
         "--timeout",
@@ -64,6 +75,12 @@ def run(args: argparse.Namespace) -> int:
 
     from stream.sinks.zeromq import EventSubscriber
 
+    if args.new and not args.nats:
+        raise UsageError("--new is for --nats")
+    if args.nats:
+        if args.endpoint or args.events or args.topic:
+            raise UsageError("--nats reads the events from NATS: leave out the ZeroMQ endpoint and --topic")
+        return _listen(args, _nats_reader(args), f"{args.nats}, {'new' if args.new else 'every kept'} event")
     if args.endpoint and args.events and args.endpoint != args.events:
         raise UsageError(f"two endpoints: {args.endpoint} and --events {args.events}; give one")
     args.endpoint = args.endpoint or args.events or DEFAULT_EVENTS
@@ -75,10 +92,26 @@ def run(args: argparse.Namespace) -> int:
     except zmq.ZMQError as e:
         raise UsageError(f"{args.endpoint}: {e}{endpoint_hint(args.endpoint)}") from None
     shown = ", ".join(repr(t) for t in topics)
+    return _listen(args, sub, f"{args.endpoint}, topic{'s' * (len(topics) > 1)} {shown}", _nobody_hint(args.endpoint))
+
+
+def _nats_reader(args: argparse.Namespace):
+    from stream.cli.nats import needs_nats
+
+    needs_nats()
+    from stream.cluster import EventReader
+
+    try:
+        return EventReader(args.nats, args.final_only, args.new)
+    except ConnectionError as e:
+        raise UsageError(f"--nats: {e}") from None
+
+
+def _listen(args: argparse.Namespace, sub, where: str, hint: str = "") -> int:
+    """Print what ``sub`` receives (``receive(timeout)`` -> (topic, doc) or None) until --count or --timeout."""
     how_long = "" if args.timeout is None else f" for up to {args.timeout:g} s"
     print(
-        f"kfm listen: subscribed to {args.endpoint}, topic{'s' * (len(topics) > 1)} {shown}; waiting for events"
-        f"{how_long}{_nobody_hint(args.endpoint)}",
+        f"kfm listen: subscribed to {where}; waiting for events{how_long}{hint}",
         file=sys.stderr,
         flush=True,
     )

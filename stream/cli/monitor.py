@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from replay.playback.nats import DEFAULT_NATS
 from replay.wire.endpoints import DEFAULT_EVENTS, DEFAULT_ZMQ
 from replay.wire.vmc import DEFAULT_PORT as VMC_PORT
 from stream.cli.common import (
@@ -21,6 +22,7 @@ from stream.cli.common import (
     udp_address,
     zmq_endpoint,
 )
+from stream.cli.nats import NATS_HELP, add_nats_args, nats_url, needs_nats, retention
 from stream.cli.studio import add_monitor_args, studio_sources
 from stream.cli.viewing import RERUN_HELP, close_rerun, rerun_sink
 from stream.live.events import LiveEvent
@@ -104,9 +106,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--events",
         metavar="HOST:PORT",
         type=zmq_endpoint,
-        default=DEFAULT_EVENTS,
-        help=f"publish the events over ZeroMQ here (default {DEFAULT_EVENTS.split('//')[1]}; port 0: any free one; "
-        "'' for none)",
+        help=f"publish the events over ZeroMQ here (default {DEFAULT_EVENTS.split('//')[1]}, none with --nats; "
+        "port 0: any free one; '' for none)",
     )
     p.add_argument("--events-osc", metavar="HOST:PORT", help="also send /keyframe OSC messages there")
     p.add_argument(
@@ -118,6 +119,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help=f"also serve the skeletons and events as JSON lines over TCP here ({TCP_EVENTS_PORT} if no value; "
         "what Blender's add-on and other standard-library clients read)",
     )
+    p.add_argument(
+        "--nats",
+        type=nats_url,
+        nargs="?",
+        const=DEFAULT_NATS,
+        metavar="URL",
+        help=f"take streams from {NATS_HELP}, sharing them with the other monitors there, and publish the "
+        "events there too (docs/scale.md)",
+    )
+    add_nats_args(p, lease=True)
     add_monitor_args(p)
     add_processor_args(p)
     p.add_argument(
@@ -168,7 +179,11 @@ def adapter_configs(args: argparse.Namespace) -> tuple[list[AdapterConfig], list
     osc = args.osc or args.osc_old
     vmc = args.vmc or args.vmc_old
     studio = studio_sources(args)
-    udp_only = osc is not None or vmc is not None or args.lsl is not None or bool(studio)
+    if args.nats:
+        needs_nats()
+    elif args.partitions is not None or args.nats_retain is not None:
+        raise UsageError("--partitions and --nats-retain are for --nats")
+    udp_only = osc is not None or vmc is not None or args.lsl is not None or bool(studio) or bool(args.nats)
     sources: list[AdapterConfig] = []
     sinks: list[AdapterConfig] = []
     zmq_in = args.zmq if args.zmq else (None if udp_only else DEFAULT_ZMQ)
@@ -181,8 +196,14 @@ def adapter_configs(args: argparse.Namespace) -> tuple[list[AdapterConfig], list
     if args.lsl is not None:
         sources.append(LslConfig(args.lsl or None, args.skeleton))
     sources += studio
-    if args.events:
-        sinks.append(ZmqEventsConfig(args.events))
+    if args.nats:
+        from stream.cluster import NatsConfig, NatsEventsConfig
+
+        sources.append(NatsConfig(args.nats, args.partitions, args.lease, retention(args)))
+        sinks.append(NatsEventsConfig(args.nats))
+    events = args.events if args.events is not None else ("" if args.nats else DEFAULT_EVENTS)
+    if events:
+        sinks.append(ZmqEventsConfig(events))
     if args.events_osc:
         try:
             host, port = parse_host_port(args.events_osc)
@@ -209,7 +230,8 @@ def run(args: argparse.Namespace) -> int:
 
     source_configs, sink_configs = adapter_configs(args)
     config = processor_config(args)
-    loop = LoopConfig(stats_every=args.stats_every, until_end=args.until_end, idle_exit=args.idle_exit)
+    # over NATS a stop hands the streams to the other monitors instead of ending them
+    loop = LoopConfig(args.stats_every, args.until_end, args.idle_exit, end_at_stop=not args.nats)
 
     def warn(line: str) -> None:
         print(f"kfm monitor: {line}", file=sys.stderr, flush=True)
@@ -224,8 +246,12 @@ def run(args: argparse.Namespace) -> int:
     try:
         try:
             sources, sinks = open_adapters(source_configs, sink_configs, zmq.Context.instance(), warn)
+        except ConnectionError as e:  # no NATS server there
+            raise UsageError(f"--nats: {e}; start nats-server -js there, or give its URL") from None
         except (OSError, zmq.ZMQError) as e:
             raise UsageError(_socket_problem(e, source_configs, sink_configs)) from None
+        except ValueError as e:  # the NATS frames stream is not as the flags say
+            raise UsageError(f"--nats {args.nats}: {e}") from None
         taps = [s for s in sinks if isinstance(s, FrameTap)]
         monitor = Monitor(config, taps=taps, view=view, warn=warn)
         warn(f"listening on {listening([*sources, *sinks])}")

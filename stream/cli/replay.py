@@ -6,6 +6,7 @@ import argparse
 import sys
 from typing import Any
 
+from replay.playback.nats import DEFAULT_NATS
 from replay.playback.pacing import DEFAULT_BATCH
 from replay.wire.endpoints import DEFAULT_ZMQ
 from replay.wire.messages import MAX_BATCH
@@ -19,6 +20,7 @@ from stream.cli.common import (
     load,
     zmq_endpoint,
 )
+from stream.cli.nats import NATS_HELP, add_nats_args, nats_url, replay_over_nats
 from stream.cli.studio import add_replay_args, replay_sender
 
 __all__ = ["add_parser", "run"]
@@ -59,6 +61,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="NAME",
         help="send as a Lab Streaming Layer outlet NAME instead (type MoCap, x/y/z per joint in metres)",
     )
+    where.add_argument(
+        "--nats",
+        type=nats_url,
+        nargs="?",
+        const=DEFAULT_NATS,
+        metavar="URL",
+        help=f"publish to {NATS_HELP}, where monitors anywhere share the streams (docs/scale.md)",
+    )
     add_replay_args(where, p)
     p.add_argument(
         "--bone-map",
@@ -75,6 +85,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--loop", action="store_true", help="start over at the end, until Ctrl-C")
     p.add_argument("--frames", type=POSITIVE_INT, metavar="N", help="stop after N frames")
     p.add_argument("--stream", default="mocap", help="stream name (default mocap)")
+    p.add_argument(
+        "--streams",
+        type=POSITIVE_INT,
+        metavar="N",
+        help="with --nats: send the file as N streams side by side, named <stream>-00, <stream>-01, ..",
+    )
+    add_nats_args(p)
     p.add_argument(
         "--batch",
         type=POSITIVE_INT,
@@ -104,7 +121,13 @@ def run(args: argparse.Namespace) -> int:
     from replay.playback import OscSender, Replayer, ZmqSender, terminal_progress
     from replay.wire.endpoints import parse_host_port
 
+    if not args.nats and (args.streams is not None or args.partitions is not None or args.nats_retain is not None):
+        raise UsageError("--streams, --partitions and --nats-retain are for --nats")
+    if args.batch > MAX_BATCH:
+        raise UsageError(f"--batch {args.batch}: at most {MAX_BATCH} frames go in one message")
     m = load(args)
+    if args.nats:
+        return replay_over_nats(args, m)
     humanoid = args.vmc or args.natnet or args.mvn or args.rokoko or args.neuron
     if args.bone_map and not humanoid:
         raise UsageError("--bone-map is for --vmc, --natnet, --mvn, --rokoko and --neuron")

@@ -28,6 +28,8 @@ dropped without being counted:
   and takes the frames after the batch that failed (VMC and LSL senders send
   no skeleton of their own, so waiting for one would lose the take): those
   frames and the keys of the open segment are lost, committed keys stand;
+- ``released``: streams a source gave up (another monitor runs them now: :mod:`stream.cluster`),
+  forgotten without being ended;
 - ``unprocessed``: frames still waiting in a source when the monitor stopped
   (:func:`stream.server.serve` winds down: it processes what is queued first,
   for a bounded time, and counts what it could not).
@@ -51,7 +53,7 @@ from stream.live.events import CandidateEvent, KeyframeEvent, LiveEvent
 from stream.live.histogram import LatencyHistogram
 from stream.live.model import Fitter, ThreadFitter
 from stream.live.pending import Batch, Which
-from stream.live.ports import FrameTap, Item, ViewSink
+from stream.live.ports import FrameTap, Item, Release, ViewSink
 from stream.live.processor import MAX_PROCESSOR_BYTES, KeyframeProcessor, ProcessorConfig
 
 __all__ = ["MAX_STREAMS", "MEMORY_BUDGET", "Counts", "LatencyHistogram", "Monitor"]
@@ -77,6 +79,7 @@ class Counts:
     events: int = 0
     candidates: int = 0
     retracts: int = 0
+    released: int = 0
     unprocessed: int = 0
 
     def as_dict(self) -> dict:
@@ -170,6 +173,10 @@ class Monitor:
                 self._end(msg)
             elif isinstance(msg, ProtocolError):
                 self._bad(msg)
+            elif isinstance(msg, Release):
+                self._process(pending)
+                pending = {}
+                self._release(msg.streams)
         self._process(pending)
         return self._take()
 
@@ -314,6 +321,17 @@ class Monitor:
             self._problem("decode", f"stream {msg.stream!r}: {what} {has} rotations; its skeleton {says}")
             return None
         return s
+
+    def _release(self, streams: Sequence[str]) -> None:
+        """Forget ``streams`` without ending them: the taps hear they end here, no events."""
+        for name in streams:
+            s = self.streams.pop(name, None)
+            if s is None:
+                continue
+            self.counts.released += 1
+            if not s.ended:
+                for tap in self.taps:
+                    tap.end(name)
 
     def _end(self, msg: EndMessage) -> None:
         s = self.streams.get(msg.stream)

@@ -10,7 +10,7 @@ it decoded (:data:`Item` values), the loop hands them to :meth:`Monitor.handle
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from typing import Any, Protocol, TypeVar, runtime_checkable
+from typing import Any, NamedTuple, Protocol, TypeVar, runtime_checkable
 
 from numpy.typing import NDArray
 
@@ -18,11 +18,21 @@ from replay.skeleton import Skeleton
 from replay.wire import Message, ProtocolError, SkeletonMessage
 from stream.live.events import LiveEvent
 
-__all__ = ["AdapterConfig", "EventSink", "FrameTap", "Item", "Source", "ViewSink", "Warn"]
+__all__ = ["AdapterConfig", "EventSink", "FrameTap", "Item", "Release", "Source", "ViewSink", "Warn"]
+
+
+class Release(NamedTuple):
+    """Not a message on the wire: a source says these ``streams`` are no longer its own (another
+    monitor runs them now, :mod:`stream.cluster`). The monitor forgets their processors without
+    ending them: no last keys, their frames go on elsewhere."""
+
+    streams: tuple[str, ...]
+
 
 #: What a source hands the monitor: a decoded message, or the error that says why a message was
-#: not one, with its arrival time (clock seconds: perf_counter, or the sender's LSL time).
-Item = tuple[Message | ProtocolError, float]
+#: not one (or a :class:`Release`), with its arrival time (clock seconds: perf_counter, or the
+#: sender's LSL time).
+Item = tuple[Message | ProtocolError | Release, float]
 #: Where an adapter says what the user should know (one line, no newline).
 Warn = Callable[[str], None]
 
