@@ -11,7 +11,9 @@ events stored, each once.
 from __future__ import annotations
 
 import json
+import os
 import random
+import signal
 import subprocess
 import sys
 import threading
@@ -296,3 +298,243 @@ def test_replay_and_listen_say_in_one_line_when_no_server_answers(tmp_path):
             assert run.returncode == 2, run.stderr
             lines = run.stderr.strip().splitlines()
             assert len(lines) == 1 and f"no NATS server answers at {url}" in lines[0], run.stderr
+
+
+class MonitorProcess:
+    """``kfm monitor --nats URL`` as a process of its own; its stderr lines kept (read on a thread),
+    waited on by :meth:`wait_for` (event-driven, bounded)."""
+
+    def __init__(self, url: str, *flags: str) -> None:
+        self.process = subprocess.Popen(
+            [sys.executable, "-m", "stream.cli", "monitor", "--nats", url, "--stats-every", "0", *flags],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.PIPE,
+            text=True,
+            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+        )
+        self.lines: list[str] = []
+        self._said = threading.Condition()
+        self._reader = threading.Thread(target=self._read, daemon=True)
+        self._reader.start()
+
+    def _read(self) -> None:
+        for line in self.process.stderr:  # type: ignore[union-attr]
+            with self._said:
+                self.lines.append(line.rstrip())
+                self._said.notify_all()
+        with self._said:
+            self.lines.append("<exit>")
+            self._said.notify_all()
+
+    def wait_for(self, text: str, timeout: float = 60.0) -> bool:
+        with self._said:
+            return self._said.wait_for(lambda: any(text in line for line in self.lines), timeout)
+
+    def said(self, text: str) -> list[str]:
+        with self._said:
+            return [line for line in self.lines if text in line]
+
+    def stop(self, sig: int = signal.SIGTERM, timeout: float = 30.0) -> int:
+        if self.process.poll() is None:
+            self.process.send_signal(sig)
+        try:
+            code = self.process.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self.process.kill()
+            code = self.process.wait(10)
+        self._reader.join(10)
+        self.process.stderr.close()  # type: ignore[union-attr]
+        return code
+
+
+def cli_config():
+    """The processor config ``kfm monitor`` runs with no flags (candidates on)."""
+    from stream.cli import build_parser
+    from stream.cli.common import processor_config
+
+    return processor_config(build_parser().parse_args(["monitor"]))
+
+
+def lease_holders(url: str) -> dict[str, list[int]]:
+    """Monitor id -> the partitions it holds a lease on, as the leases bucket says now."""
+    from replay.playback.nats import NatsLink
+
+    link = NatsLink(url, "kfm-test-leases")
+
+    async def read():
+        from nats.js.errors import NoKeysError
+
+        kv = await link.js.key_value("kfm-leases")
+        try:
+            keys = await kv.keys()
+        except NoKeysError:
+            return {}
+        out: dict[str, list[int]] = {}
+        for key in keys:
+            entry = await kv.get(key)
+            out.setdefault(entry.value.decode(), []).append(int(key[1:]))
+        return out
+
+    try:
+        return link.call(read(), 20.0)
+    finally:
+        link.close()
+
+
+def wait_for_last_keys(url: str, streams: list[str], last: int, timeout: float) -> set[str]:
+    """Read the events as they are stored until every stream's last keyframe (its segment ending at
+    frame ``last``) is among them, or ``timeout``; the streams still without one."""
+    import time
+
+    from stream.cluster import EventReader
+
+    waiting = set(streams)
+    reader = EventReader(url, final_only=True)
+    deadline = time.monotonic() + timeout
+    try:
+        while waiting and time.monotonic() < deadline:
+            got = reader.receive(min(1.0, max(deadline - time.monotonic(), 0.01)))
+            if got is not None and got[1] is not None and got[1]["segment_end"] == last:
+                waiting.discard(got[1]["stream"])
+    finally:
+        reader.close()
+    return waiting
+
+
+@needs_server
+@pytest.mark.slow
+def test_three_monitors_one_killed_mid_take_and_every_key_once_as_one_monitor_decides_it():
+    streams, frames = 24, 1200  # 10 s takes at 120 Hz
+    names = [f"perf-{i:02d}" for i in range(streams)]
+    with NatsServer() as server:
+        monitors = [MonitorProcess(server.url, "--partitions", "16") for _ in range(3)]
+        replay = None
+        try:
+            for m in monitors:
+                assert m.wait_for("listening on"), m.lines
+            replay = subprocess.Popen(
+                [sys.executable, "-m", "stream.cli", "replay", str(CLIP), "--nats", server.url]
+                + ["--streams", str(streams), "--stream", "perf", "--loop", "--frames", str(frames)],
+                stderr=subprocess.PIPE,
+                text=True,
+            )
+            # mid-take: once every stream has keys, kill (SIGKILL) a monitor that holds partitions
+            from stream.cluster import EventReader
+
+            reader = EventReader(server.url, final_only=True)
+            seen: set[str] = set()
+            try:
+                while len(seen) < streams:
+                    got = reader.receive(30.0)
+                    assert got is not None, "no keys within 30 s"
+                    seen.add(got[1]["stream"])  # type: ignore[index]
+            finally:
+                reader.close()
+            holders = lease_holders(server.url)
+            victim = next(m for m in monitors if any(k.split("-")[-2] == str(m.process.pid) for k in holders))
+            victim.stop(signal.SIGKILL)
+            assert replay.poll() is None, "the take ended before the kill: not mid-take"
+            _, err = replay.communicate(timeout=120)
+            assert replay.returncode == 0, err
+            missing = wait_for_last_keys(server.url, names, frames - 1, 60.0)
+            assert not missing, f"no last key for {sorted(missing)}"
+            survivors = [m for m in monitors if m is not victim]
+            assert any(m.said("took partition") for m in survivors), [m.lines for m in survivors]
+        finally:
+            if replay is not None and replay.poll() is None:
+                replay.kill()
+                replay.communicate()
+            codes = [m.stop() for m in monitors]
+        assert codes.count(0) == 2, codes
+        config = cli_config()
+        for name in names:
+            assert stored_events(server.url, name) == reference_events(server.url, name, config), name
+
+
+def _replay(url: str, streams: int, frames: int, *flags: str) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "stream.cli", "replay", str(CLIP), "--nats", url, "--stream", "perf"]
+        + ["--streams", str(streams), "--loop", "--frames", str(frames), *flags],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def _keys_from_every(url: str, names: list[str], timeout: float = 30.0) -> None:
+    """Wait until every stream has a key stored (the takes are under way)."""
+    from stream.cluster import EventReader
+
+    reader = EventReader(url, final_only=True)
+    seen: set[str] = set()
+    try:
+        while len(seen) < len(names):
+            got = reader.receive(timeout)
+            assert got is not None, f"no keys within {timeout:g} s; keys from {sorted(seen)}"
+            seen.add(got[1]["stream"])  # type: ignore[index]
+    finally:
+        reader.close()
+
+
+@needs_server
+@pytest.mark.slow
+def test_the_server_killed_and_started_again_mid_take_loses_and_doubles_no_key():
+    streams, frames = 4, 1200
+    names = [f"perf-{i:02d}" for i in range(streams)]
+    with NatsServer() as server:
+        monitors = [MonitorProcess(server.url) for _ in range(2)]
+        replay = None
+        try:
+            for m in monitors:
+                assert m.wait_for("listening on"), m.lines
+            replay = _replay(server.url, streams, frames)
+            _keys_from_every(server.url, names)
+            server.kill()
+            assert replay.poll() is None, "the take ended before the restart: not mid-take"
+            server.start()  # the same port and store
+            _, err = replay.communicate(timeout=120)
+            assert replay.returncode == 0, err
+            assert "sent again" in err and " 0 sent again" not in err, err  # the replay waited the server out
+            missing = wait_for_last_keys(server.url, names, frames - 1, 60.0)
+            assert not missing, f"no last key for {sorted(missing)}: {[m.lines for m in monitors]}"
+        finally:
+            if replay is not None and replay.poll() is None:
+                replay.kill()
+                replay.communicate()
+            codes = [m.stop() for m in monitors]
+        assert codes == [0, 0], codes
+        config = cli_config()
+        for name in names:
+            assert stored_events(server.url, name) == reference_events(server.url, name, config), name
+
+
+@needs_server
+@pytest.mark.slow
+def test_a_take_longer_than_what_jetstream_keeps_is_rebuilt_from_what_is_left_and_says_so():
+    frames = 1200
+    with NatsServer() as server:
+        first = MonitorProcess(server.url, "--nats-retain", "1.5")  # the frames stream keeps 1.5 s
+        second = replay = None
+        try:
+            assert first.wait_for("listening on"), first.lines
+            replay = _replay(server.url, 1, frames)
+            _keys_from_every(server.url, ["perf-00"])
+            first.stop(signal.SIGKILL)
+            second = MonitorProcess(server.url)
+            assert second.wait_for("took partition", 60), second.lines
+            assert second.wait_for("before the first frame JetStream still keeps", 10), second.lines
+            _, err = replay.communicate(timeout=120)
+            assert replay.returncode == 0, err
+            assert not wait_for_last_keys(server.url, ["perf-00"], frames - 1, 60.0), second.lines
+        finally:
+            if replay is not None and replay.poll() is None:
+                replay.kill()
+                replay.communicate()
+            first.stop()
+            if second is not None:
+                assert second.stop() == 0
+        (line,) = second.said("nats: stream 'perf-00'")
+        assert "rebuilt from there, so its keys may differ" in line and "--nats-retain" in line
+        assert second.said("truncated 1 (takes rebuilt from after their start")
+        assert second.said("no_skeleton")  # its frames before the next skeleton re-send: counted, not lost silently
+        events = stored_events(server.url, "perf-00")  # each stored once
+        assert events[-1]["segment_end"] == frames - 1

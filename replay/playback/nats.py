@@ -120,6 +120,17 @@ async def ensure_streams(
     :class:`Retention`'s), or their limits set to ``retention`` when given. Returns the frames
     stream's partition count (None without ``frames``); ValueError when ``partitions`` is not the
     one it has (it is fixed when the stream is made)."""
+    from nats.js.errors import APIError, BadRequestError, NotFoundError
+
+    try:
+        return await _ensure(js, partitions, retention, frames)
+    except (BadRequestError, NotFoundError):
+        raise
+    except APIError as e:  # the server refused the streams' settings: said as they are
+        raise ValueError(f"JetStream refused the streams: {e.description}") from None
+
+
+async def _ensure(js, partitions: int | None, retention: Retention | None, frames: bool) -> int | None:
     from nats.js.api import StorageType, StreamConfig, SubjectTransform
     from nats.js.errors import BadRequestError, NotFoundError
 
@@ -133,14 +144,14 @@ async def ensure_streams(
             storage=StorageType.FILE,
             max_age=limits.max_age,
             max_bytes=limits.max_bytes,
-            duplicate_window=DUPLICATE_WINDOW,
+            duplicate_window=min(DUPLICATE_WINDOW, limits.max_age),  # the server wants it within the age
         ),
         subjects.EVENTS_STREAM: StreamConfig(
             name=subjects.EVENTS_STREAM,
             subjects=["kfm.events.>"],
             storage=StorageType.FILE,
             max_age=limits.events_max_age,
-            duplicate_window=DUPLICATE_WINDOW,
+            duplicate_window=min(DUPLICATE_WINDOW, limits.events_max_age),
         ),
     }
     if not frames:
@@ -160,6 +171,7 @@ async def ensure_streams(
                 config.max_bytes,
             ):
                 info.config.max_age, info.config.max_bytes = config.max_age, config.max_bytes
+                info.config.duplicate_window = config.duplicate_window
                 info = await js.update_stream(info.config)
         if name == subjects.FRAMES_STREAM:
             transform = info.config.subject_transform

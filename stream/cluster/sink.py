@@ -166,6 +166,10 @@ class NatsEventSink:
 
     def close(self) -> None:
         self.link.close()
+        self.warn(
+            f"nats: events published {self.published}, not sent again {self.suppressed}, dropped by the server as "
+            f"duplicates {self.duplicates}, lost {self.lost}"
+        )
 
 
 class EventReader:

@@ -27,6 +27,7 @@ import threading
 import time
 from collections import deque
 from dataclasses import dataclass, field
+from typing import Any
 
 from replay.playback.nats import DEFAULT_NATS, NatsLink, Retention, ensure_streams
 from replay.wire import ProtocolError, decode_zmq
@@ -90,15 +91,17 @@ class NatsSource:
         self._rx, self._tx = socket.socketpair()
         self._rx.setblocking(False)
         self._closing = False
+        self._poke = asyncio.Event()  # set from the loop thread (through the link's loop): a round now
         self.truncated = 0  # takes rebuilt from after their start: their first frames were no longer kept
         self.takeovers = 0
+        self.rebuilt = 0  # messages handed to the processors again: the open takes of partitions taken over
+        self._maintainer: Any = None  # started by the loop's first turn (a monitor still starting holds no lease)
         try:
             self.partitions = self.link.call(ensure_streams(self.link.js, config.partitions, config.retention), 10.0)
             self.lease = self.link.call(self._buckets(), 10.0)
         except BaseException:
             self.close()
             raise
-        self._maintainer = self.link.spawn(self._maintain())
 
     # -- the loop thread ------------------------------------------------------------------------------
 
@@ -106,7 +109,8 @@ class NatsSource:
         return self._rx
 
     def receive(self, limit: int) -> list[Item]:
-        self._commit()
+        if self._maintainer is None:  # the loop runs: from now on it answers releases in time
+            self._maintainer = self.link.spawn(self._maintain())
         try:
             while self._rx.recv(4096):
                 pass
@@ -124,29 +128,37 @@ class NatsSource:
             part.release_sent = True
             items.append((Release(tuple(sorted(part.log.streams))), now))
             self._released_now.append(part)
-        for p, seq, subject, data in raws:
-            held = self._held.get(p)
-            if held is None or held.leaving:
-                continue  # given up: the next owner processes it from the checkpoint
+        for part, seq, subject, data in raws:
+            if part.leaving or self._held.get(part.p) is not part:
+                continue  # fetched for a run of this partition given up since: its next owner processes it
             try:
                 stream = subjects.stream_of(subject)
                 msg: object = decode_zmq(subjects.unpack(data))
             except ProtocolError as e:
                 stream, msg = subject, ProtocolError(f"NATS sequence {seq}: {e}")
-            if held.log.accept(seq, stream, msg):
+            if part.log.accept(seq, stream, msg):
                 items.append((msg, now))  # type: ignore[arg-type]
         return items
 
     def tick(self, now: float) -> list[Item]:
+        """After every turn of the loop (what it received is processed and published by now): the
+        checkpoints move on and releases are confirmed."""
+        if self._maintainer is None:
+            self._maintainer = self.link.spawn(self._maintain())
         self._commit()
         return []
 
     def _commit(self) -> None:
-        """What was returned before has been processed (the loop handles a batch before it asks
-        again): each partition's checkpoint is where its log stands, and releases are confirmed."""
+        """Everything returned so far has been processed: each partition's checkpoint is where its
+        log stands, and the releases returned are confirmed."""
+        opened = False
         with self._lock:
             for part in self._held.values():
                 part.snapshot = part.log.checkpoint()
+                known = part.written.open if part.written is not None else {}
+                opened |= any(known.get(s) != take for s, take in part.snapshot.open.items())
+        if opened:  # a take began: its start is saved now, so that a takeover knows it whatever happens next
+            self.link.loop.call_soon_threadsafe(self._poke.set)
         for part in self._released_now:
             self.link.loop.call_soon_threadsafe(part.released.set)
         self._released_now = []
@@ -166,7 +178,8 @@ class NatsSource:
         if self._closing:
             return
         self._closing = True
-        if hasattr(self, "_maintainer"):
+        started = hasattr(self, "lease")  # the buckets are there
+        if started:
             self._commit()
             try:
                 self.link.call(self._leave(), 5.0)
@@ -175,6 +188,11 @@ class NatsSource:
         self.link.close()
         self._rx.close()
         self._tx.close()
+        if started:
+            self.warn(
+                f"nats: {self.takeovers} partition{'s' * (self.takeovers != 1)} taken over, {self.rebuilt} messages "
+                f"rebuilt, truncated {self.truncated} (takes rebuilt from after their start: frames no longer kept)"
+            )
 
     # -- the link's thread ----------------------------------------------------------------------------
 
@@ -202,6 +220,7 @@ class NatsSource:
     async def _maintain(self) -> None:
         failures = 0
         while not self._closing:
+            self._poke.clear()
             try:
                 await self._round()
                 failures = 0
@@ -209,29 +228,36 @@ class NatsSource:
                 failures += 1
                 if failures == 1:
                     self.warn(f"nats: {type(e).__name__}: {e}; retrying")
-            await asyncio.sleep(self.lease / 3)
+            try:  # the next round in lease / 3 s, or at once when a take begins
+                await asyncio.wait_for(self._poke.wait(), self.lease / 3)
+            except asyncio.TimeoutError:
+                pass
 
     async def _round(self) -> None:
         from nats.js.errors import KeyWrongLastSequenceError, NoKeysError
 
         await self._monitors.put(self.id, b"alive")
+        running = [part for part in self._held.values() if not part.leaving]
+        for part in running:  # the leases first: nothing below may delay them
+            try:
+                part.lease = await self._leases.update(_key(part.p), self.id.encode(), last=part.lease)
+            except KeyWrongLastSequenceError:
+                self.warn(f"nats: partition {part.p}'s lease lapsed and passed to another monitor; given up")
+                self._drop(part, hand_over=False)
         try:
             alive = await self._monitors.keys()
         except NoKeysError:
             alive = []
         want = wanted(self.id, alive, self.partitions)
-        for part in list(self._held.values()):
-            if part.leaving:
-                continue
+        for part in [part for part in running if not part.leaving]:
             if part.p not in want:
-                await self._give_up(part, hand_over=True)
+                self._drop(part, hand_over=True)  # another monitor wins it now: handed over
                 continue
             try:
-                part.lease = await self._leases.update(_key(part.p), self.id.encode(), last=part.lease)
                 await self._save(part)
-            except KeyWrongLastSequenceError:
-                self.warn(f"nats: partition {part.p}'s lease passed to another monitor; given up")
-                await self._give_up(part, hand_over=False)
+            except KeyWrongLastSequenceError:  # written by another monitor meanwhile: start again from that
+                self.warn(f"nats: partition {part.p}'s checkpoint was written by another monitor; taken over again")
+                self._drop(part, hand_over=False, again=True)
         for p in sorted(want - set(self._held)):
             try:
                 revision = await self._leases.create(_key(p), self.id.encode())
@@ -249,6 +275,7 @@ class NatsSource:
             checkpoint, saved = None, None
         log = PartitionLog(checkpoint)
         start = log.start()
+
         info = await self.link.js.stream_info(subjects.FRAMES_STREAM)
         first = info.state.first_seq
         for stream, (instance, begun) in sorted(log.open.items()):
@@ -299,7 +326,7 @@ class NatsSource:
                         continue
                     size = _FETCH if len(msgs) == size else 1
                     if msgs:
-                        batch = [(part.p, m.metadata.sequence.stream, m.subject, m.data) for m in msgs]
+                        batch = [(part, m.metadata.sequence.stream, m.subject, m.data) for m in msgs]
                         seq = batch[-1][1] + 1
                         self._push(batch)
             except asyncio.CancelledError:
@@ -320,30 +347,42 @@ class NatsSource:
         if wake:
             self._tx.send(b"x")
 
-    async def _give_up(self, part: _Partition, hand_over: bool) -> None:
-        """Stop running ``part``: the loop releases its streams first; when handing over, its
-        checkpoint is written and its lease deleted, so its next owner starts at once."""
+    def _drop(self, part: _Partition, hand_over: bool, again: bool = False) -> None:
+        """Stop running ``part`` in the background (the round goes on renewing the other leases)."""
         with self._lock:
             part.leaving = True
         try:
             self._tx.send(b"x")  # the loop hands the monitor the Release
         except OSError:
             pass
+        asyncio.ensure_future(self._give_up(part, hand_over, again))
+
+    async def _give_up(self, part: _Partition, hand_over: bool, again: bool = False) -> None:
+        """Stop running ``part`` (marked leaving): the loop releases its streams first; when handing
+        over (the lease still ours), its checkpoint is written and its lease deleted, so that its next
+        owner starts at once; ``again``: take it over again at once, from the checkpoint stored."""
+        with self._lock:
+            part.leaving = True
         if not self._closing:
             try:
                 await asyncio.wait_for(part.released.wait(), 5.0)
             except asyncio.TimeoutError:
-                hand_over = False  # the loop did not confirm: let the lease lapse instead of guessing
+                hand_over = again = False  # the loop did not confirm: let the lease lapse instead of guessing
         if part.task is not None:
             part.task.cancel()
         if hand_over:
-            await self._save(part)
             try:
+                part.lease = await self._leases.update(_key(part.p), self.id.encode(), last=part.lease)
+                await self._save(part)
                 await self._leases.delete(_key(part.p), last=part.lease)
-            except Exception:
+            except Exception:  # the lease lapsed meanwhile, or the server is away: its next owner waits for it
                 pass
         with self._lock:
-            self._held.pop(part.p, None)
+            if self._held.get(part.p) is part:
+                del self._held[part.p]
+        self.rebuilt += part.log.rebuilt
+        if again and not self._closing:
+            await self._take(part.p, part.lease)
 
     async def _save(self, part: _Partition) -> None:
         with self._lock:
@@ -357,8 +396,10 @@ class NatsSource:
         part.written = snapshot
 
     async def _leave(self) -> None:
-        self._maintainer.cancel()
+        if self._maintainer is not None:
+            self._maintainer.cancel()
         for part in list(self._held.values()):
+            part.leaving = True
             await self._give_up(part, hand_over=True)
         try:
             await self._monitors.delete(self.id)
