@@ -404,7 +404,7 @@ def wait_for_last_keys(url: str, streams: list[str], last: int, timeout: float) 
 @needs_server
 @pytest.mark.slow
 def test_three_monitors_one_killed_mid_take_and_every_key_once_as_one_monitor_decides_it():
-    streams, frames = 24, 1200  # 10 s takes at 120 Hz
+    streams, frames = 24, 2400  # 20 s takes at 120 Hz: still under way when the first keys come on a busy machine
     names = [f"perf-{i:02d}" for i in range(streams)]
     with NatsServer() as server:
         monitors = [MonitorProcess(server.url, "--partitions", "16") for _ in range(3)]
@@ -418,18 +418,7 @@ def test_three_monitors_one_killed_mid_take_and_every_key_once_as_one_monitor_de
                 stderr=subprocess.PIPE,
                 text=True,
             )
-            # mid-take: once every stream has keys, kill (SIGKILL) a monitor that holds partitions
-            from stream.cluster import EventReader
-
-            reader = EventReader(server.url, final_only=True)
-            seen: set[str] = set()
-            try:
-                while len(seen) < streams:
-                    got = reader.receive(30.0)
-                    assert got is not None, "no keys within 30 s"
-                    seen.add(got[1]["stream"])  # type: ignore[index]
-            finally:
-                reader.close()
+            _first_keys(server.url, 10)  # mid-take: once keys come, kill (SIGKILL) a monitor that holds partitions
             holders = lease_holders(server.url)
             victim = next(m for m in monitors if any(k.split("-")[-2] == str(m.process.pid) for k in holders))
             victim.stop(signal.SIGKILL)
@@ -441,9 +430,7 @@ def test_three_monitors_one_killed_mid_take_and_every_key_once_as_one_monitor_de
             survivors = [m for m in monitors if m is not victim]
             assert any(m.said("took partition") for m in survivors), [m.lines for m in survivors]
         finally:
-            if replay is not None and replay.poll() is None:
-                replay.kill()
-                replay.communicate()
+            _end(replay)
             codes = [m.stop() for m in monitors]
         assert codes.count(0) == 2, codes
         config = cli_config()
@@ -460,17 +447,22 @@ def _replay(url: str, streams: int, frames: int, *flags: str) -> subprocess.Pope
     )
 
 
-def _keys_from_every(url: str, names: list[str], timeout: float = 30.0) -> None:
-    """Wait until every stream has a key stored (the takes are under way)."""
+def _end(replay: subprocess.Popen | None) -> None:
+    """The replay ended (killed if it still runs) and its pipe closed."""
+    if replay is not None:
+        if replay.poll() is None:
+            replay.kill()
+        replay.communicate()
+
+
+def _first_keys(url: str, n: int, timeout: float = 60.0) -> None:
+    """Wait until ``n`` keyframes are stored, from any streams."""
     from stream.cluster import EventReader
 
     reader = EventReader(url, final_only=True)
-    seen: set[str] = set()
     try:
-        while len(seen) < len(names):
-            got = reader.receive(timeout)
-            assert got is not None, f"no keys within {timeout:g} s; keys from {sorted(seen)}"
-            seen.add(got[1]["stream"])  # type: ignore[index]
+        for _ in range(n):
+            assert reader.receive(timeout) is not None, f"fewer than {n} keys within {timeout:g} s"
     finally:
         reader.close()
 
@@ -478,7 +470,7 @@ def _keys_from_every(url: str, names: list[str], timeout: float = 30.0) -> None:
 @needs_server
 @pytest.mark.slow
 def test_the_server_killed_and_started_again_mid_take_loses_and_doubles_no_key():
-    streams, frames = 4, 1200
+    streams, frames = 4, 2400
     names = [f"perf-{i:02d}" for i in range(streams)]
     with NatsServer() as server:
         monitors = [MonitorProcess(server.url) for _ in range(2)]
@@ -487,7 +479,7 @@ def test_the_server_killed_and_started_again_mid_take_loses_and_doubles_no_key()
             for m in monitors:
                 assert m.wait_for("listening on"), m.lines
             replay = _replay(server.url, streams, frames)
-            _keys_from_every(server.url, names)
+            _first_keys(server.url, 4)
             server.kill()
             assert replay.poll() is None, "the take ended before the restart: not mid-take"
             server.start()  # the same port and store
@@ -497,9 +489,7 @@ def test_the_server_killed_and_started_again_mid_take_loses_and_doubles_no_key()
             missing = wait_for_last_keys(server.url, names, frames - 1, 60.0)
             assert not missing, f"no last key for {sorted(missing)}: {[m.lines for m in monitors]}"
         finally:
-            if replay is not None and replay.poll() is None:
-                replay.kill()
-                replay.communicate()
+            _end(replay)
             codes = [m.stop() for m in monitors]
         assert codes == [0, 0], codes
         config = cli_config()
@@ -510,31 +500,30 @@ def test_the_server_killed_and_started_again_mid_take_loses_and_doubles_no_key()
 @needs_server
 @pytest.mark.slow
 def test_a_take_longer_than_what_jetstream_keeps_is_rebuilt_from_what_is_left_and_says_so():
-    frames = 1200
+    frames = 2400
     with NatsServer() as server:
         first = MonitorProcess(server.url, "--nats-retain", "1.5")  # the frames stream keeps 1.5 s
         second = replay = None
         try:
             assert first.wait_for("listening on"), first.lines
             replay = _replay(server.url, 1, frames)
-            _keys_from_every(server.url, ["perf-00"])
+            _first_keys(server.url, 1)
             first.stop(signal.SIGKILL)
             second = MonitorProcess(server.url)
-            assert second.wait_for("took partition", 60), second.lines
-            assert second.wait_for("before the first frame JetStream still keeps", 10), second.lines
+            assert second.wait_for("keys may differ from an uninterrupted monitor's", 60), second.lines
             _, err = replay.communicate(timeout=120)
             assert replay.returncode == 0, err
             assert not wait_for_last_keys(server.url, ["perf-00"], frames - 1, 60.0), second.lines
         finally:
-            if replay is not None and replay.poll() is None:
-                replay.kill()
-                replay.communicate()
+            _end(replay)
             first.stop()
             if second is not None:
                 assert second.stop() == 0
-        (line,) = second.said("nats: stream 'perf-00'")
-        assert "rebuilt from there, so its keys may differ" in line and "--nats-retain" in line
-        assert second.said("truncated 1 (takes rebuilt from after their start")
+        line = second.said("keys may differ from an uninterrupted monitor's")[0]
+        assert "no longer keeps" in line or "before the first frame JetStream still keeps" in line, line
+        assert "--nats-retain" in line
+        (summary,) = second.said("takes rebuilt from after their start")
+        assert int(summary.split("truncated ")[1].split()[0]) >= 1, summary
         assert second.said("no_skeleton")  # its frames before the next skeleton re-send: counted, not lost silently
         events = stored_events(server.url, "perf-00")  # each stored once
         assert events[-1]["segment_end"] == frames - 1

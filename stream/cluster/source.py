@@ -39,7 +39,6 @@ from stream.live.ports import Item, Release, Warn
 __all__ = ["NatsConfig", "NatsSource"]
 
 MONITORS, LEASES, CHECKPOINTS = "kfm-monitors", "kfm-leases", "kfm-checkpoints"
-_FETCH = 512  # messages asked for at once
 _HIGH = 16_384  # fetched messages waiting for the loop before fetching pauses (bounded memory)
 
 
@@ -71,6 +70,7 @@ class _Partition:
     leaving: bool = False
     release_sent: bool = False
     released: asyncio.Event = field(default_factory=asyncio.Event)
+    gone: asyncio.Event = field(default_factory=asyncio.Event)  # its consumer stops
     task: asyncio.Future | None = None
 
 
@@ -238,32 +238,43 @@ class NatsSource:
 
         await self._monitors.put(self.id, b"alive")
         running = [part for part in self._held.values() if not part.leaving]
-        for part in running:  # the leases first: nothing below may delay them
+
+        async def renew(part: _Partition) -> None:
             try:
                 part.lease = await self._leases.update(_key(part.p), self.id.encode(), last=part.lease)
             except KeyWrongLastSequenceError:
                 self.warn(f"nats: partition {part.p}'s lease lapsed and passed to another monitor; given up")
                 self._drop(part, hand_over=False)
-        try:
-            alive = await self._monitors.keys()
-        except NoKeysError:
-            alive = []
-        want = wanted(self.id, alive, self.partitions)
-        for part in [part for part in running if not part.leaving]:
-            if part.p not in want:
-                self._drop(part, hand_over=True)  # another monitor wins it now: handed over
-                continue
+
+        async def save(part: _Partition) -> None:
             try:
                 await self._save(part)
             except KeyWrongLastSequenceError:  # written by another monitor meanwhile: start again from that
                 self.warn(f"nats: partition {part.p}'s checkpoint was written by another monitor; taken over again")
                 self._drop(part, hand_over=False, again=True)
-        for p in sorted(want - set(self._held)):
+
+        async def claim(p: int) -> None:
             try:
                 revision = await self._leases.create(_key(p), self.id.encode())
             except KeyWrongLastSequenceError:
-                continue  # still held by its last owner: its lease has not lapsed yet
+                return  # still held by its last owner: its lease has not lapsed yet
             await self._take(p, revision)
+
+        await asyncio.gather(*(renew(part) for part in running))  # the leases first: nothing may delay them
+        try:
+            alive = await self._monitors.keys()
+        except NoKeysError:
+            alive = []
+        want = wanted(self.id, alive, self.partitions)
+        kept = []
+        for part in running:
+            if part.leaving:
+                continue
+            if part.p in want:
+                kept.append(part)
+            else:
+                self._drop(part, hand_over=True)  # another monitor wins it now: handed over
+        await asyncio.gather(*(save(part) for part in kept), *(claim(p) for p in sorted(want - set(self._held))))
 
     async def _take(self, p: int, lease: int) -> None:
         from nats.js.errors import KeyNotFoundError
@@ -278,14 +289,21 @@ class NatsSource:
 
         info = await self.link.js.stream_info(subjects.FRAMES_STREAM)
         first = info.state.first_seq
-        for stream, (instance, begun) in sorted(log.open.items()):
-            if begun < first:
-                self.truncated += 1
-                self.warn(
-                    f"nats: stream {stream!r} (instance {instance}): its take began at sequence {begun}, before the "
-                    f"first frame JetStream still keeps ({first}): rebuilt from there, so its keys may differ from "
-                    "an uninterrupted monitor's (keep more: --nats-retain)"
-                )
+        cut = [(stream, take) for stream, take in sorted(log.open.items()) if take[1] < first]
+        for stream, (instance, begun) in cut:
+            self.truncated += 1
+            self.warn(
+                f"nats: stream {stream!r} (instance {instance}): its take began at sequence {begun}, before the "
+                f"first frame JetStream still keeps ({first}): rebuilt from there, so its keys may differ from "
+                "an uninterrupted monitor's (keep more: --nats-retain)"
+            )
+        if not cut and first > start and info.state.messages:
+            self.truncated += 1
+            self.warn(
+                f"nats: partition {p}: JetStream no longer keeps sequences {start} to {first - 1}, which no monitor "
+                "had processed: takes begun there are rebuilt from the first frame kept (their first frames counted "
+                "as no_skeleton), so their keys may differ from an uninterrupted monitor's (keep more: --nats-retain)"
+            )
         part = _Partition(p, log, lease, saved)
         with self._lock:
             self._held[p] = part
@@ -296,49 +314,38 @@ class NatsSource:
         part.task = asyncio.ensure_future(self._consume(part, max(start, 1)))
 
     async def _consume(self, part: _Partition, seq: int) -> None:
-        """Fetch the partition's messages from ``seq`` on, into the loop's queue, until given up; a
-        consumer lost (a server restart) is made again from the next sequence."""
-        from nats.js.api import AckPolicy, ConsumerConfig, DeliverPolicy
+        """The partition's messages from ``seq`` on, pushed by the server into the loop's queue, until
+        given up: JetStream's ordered consumer, which makes itself again from the next message when it
+        misses one or falls silent (a server restart), and waits while the loop is behind."""
+        from nats.js.api import ConsumerConfig, DeliverPolicy
 
-        while not part.leaving:
-            sub = None
+        async def take(msg) -> None:
+            self._push([(part, msg.metadata.sequence.stream, msg.subject, msg.data)])
+            while len(self._raw) > _HIGH and not part.leaving:
+                await asyncio.sleep(0.005)  # the loop is behind: the server waits too (flow control)
+
+        sub = None
+        while sub is None and not part.leaving:
             try:
-                config = ConsumerConfig(
-                    deliver_policy=DeliverPolicy.BY_START_SEQUENCE,
-                    opt_start_seq=seq,
-                    ack_policy=AckPolicy.NONE,
-                    inactive_threshold=30.0,
+                config = ConsumerConfig(deliver_policy=DeliverPolicy.BY_START_SEQUENCE, opt_start_seq=seq)
+                sub = await self.link.js.subscribe(
+                    subjects.partition_subjects(part.p),
+                    stream=subjects.FRAMES_STREAM,
+                    cb=take,
+                    ordered_consumer=True,
+                    config=config,
+                    idle_heartbeat=0.5,
                 )
-                sub = await self.link.js.pull_subscribe(
-                    subjects.partition_subjects(part.p), stream=subjects.FRAMES_STREAM, config=config
-                )
-                # a pull for n messages waits until n came: one at a time while they come one at a time
-                # (live, no delay), many at once while many wait (a rebuild, catching up)
-                size = 1
-                while not part.leaving:
-                    if len(self._raw) > _HIGH:
-                        await asyncio.sleep(0.005)  # the loop is behind: wait for room (flow control)
-                        continue
-                    try:
-                        msgs = await sub.fetch(size, timeout=0.5)
-                    except asyncio.TimeoutError:
-                        size = 1
-                        continue
-                    size = _FETCH if len(msgs) == size else 1
-                    if msgs:
-                        batch = [(part, m.metadata.sequence.stream, m.subject, m.data) for m in msgs]
-                        seq = batch[-1][1] + 1
-                        self._push(batch)
-            except asyncio.CancelledError:
-                raise
-            except Exception:  # the connection or the consumer lost: again from the next message
+            except Exception:  # the server away: again shortly
                 await asyncio.sleep(0.2)
-            finally:
-                if sub is not None:
-                    try:
-                        await sub.unsubscribe()
-                    except Exception:
-                        pass
+        try:
+            await part.gone.wait()
+        finally:
+            if sub is not None:
+                try:
+                    await sub.unsubscribe()
+                except Exception:
+                    pass
 
     def _push(self, batch: list) -> None:
         with self._lock:
@@ -368,8 +375,12 @@ class NatsSource:
                 await asyncio.wait_for(part.released.wait(), 5.0)
             except asyncio.TimeoutError:
                 hand_over = again = False  # the loop did not confirm: let the lease lapse instead of guessing
+        part.gone.set()
         if part.task is not None:
-            part.task.cancel()
+            try:
+                await asyncio.wait_for(part.task, 2.0)
+            except Exception:  # its consumer could not say goodbye (the server away): it times out there
+                part.task.cancel()
         if hand_over:
             try:
                 part.lease = await self._leases.update(_key(part.p), self.id.encode(), last=part.lease)
