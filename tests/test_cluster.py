@@ -10,9 +10,7 @@ events stored, each once.
 
 from __future__ import annotations
 
-import json
 import os
-import random
 import signal
 import subprocess
 import sys
@@ -22,7 +20,7 @@ from pathlib import Path
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from natsserver import NatsServer, server_binary, stored
+from natsserver import NatsServer, reference_events, server_binary, stored_events
 
 from replay import load_motion
 from replay.wire import EndMessage, FrameMessage, ProtocolError, SkeletonMessage, decode_zmq
@@ -214,37 +212,6 @@ def test_events_after_the_last_one_stored_go_out_and_the_rest_not():
 # -- a real server --------------------------------------------------------------------------------
 
 
-def _comparable(doc: dict) -> dict:
-    """An event's wire object without its wall-clock latency (which no two runs share)."""
-    return {k: v for k, v in doc.items() if k != "latency_ms"}
-
-
-def reference_events(url: str, stream: str, config) -> list[dict]:
-    """What one uninterrupted monitor decides on ``stream``'s frames as JetStream keeps them, fed
-    in batches of random sizes (the processor is deterministic whatever the batching)."""
-    from stream.live.model import InlineFitter
-    from stream.live.monitor import Monitor
-
-    msgs = [decode_zmq(wire.unpack(data)) for _, data, _ in stored(url, wire.FRAMES_STREAM, f"kfm.frames.*.{stream}")]
-    monitor = Monitor(config, fitter=InlineFitter())
-    rng = random.Random(stream)
-    out, i = [], 0
-    while i < len(msgs):
-        n = rng.randint(1, 64)
-        out += monitor.handle([(m, 0.0) for m in msgs[i : i + n]])
-        i += n
-    assert monitor.counts.gaps == monitor.counts.late == monitor.counts.decode_errors == 0
-    return [_comparable(e.to_json()) for e in out]
-
-
-def stored_events(url: str, stream: str) -> list[dict]:
-    """``stream``'s events as JetStream keeps them, in order; each message id once."""
-    kept = stored(url, wire.EVENTS_STREAM, f"kfm.events.{stream}.*")
-    ids = [h["Nats-Msg-Id"] for _, _, h in kept]
-    assert len(set(ids)) == len(ids), f"{stream}: an event stored twice"
-    return [_comparable(json.loads(data)) for _, data, _ in kept]
-
-
 @needs_server
 def test_a_monitor_on_nats_stores_each_event_once_as_one_monitor_decides_them():
     from replay.playback import Replayer
@@ -362,7 +329,7 @@ def lease_holders(url: str) -> dict[str, list[int]]:
     link = NatsLink(url, "kfm-test-leases")
 
     async def read():
-        from nats.js.errors import NoKeysError
+        from nats.js.errors import KeyNotFoundError, NoKeysError
 
         kv = await link.js.key_value("kfm-leases")
         try:
@@ -371,7 +338,10 @@ def lease_holders(url: str) -> dict[str, list[int]]:
             return {}
         out: dict[str, list[int]] = {}
         for key in keys:
-            entry = await kv.get(key)
+            try:
+                entry = await kv.get(key)
+            except KeyNotFoundError:  # handed over since it was listed
+                continue
             out.setdefault(entry.value.decode(), []).append(int(key[1:]))
         return out
 
@@ -527,3 +497,62 @@ def test_a_take_longer_than_what_jetstream_keeps_is_rebuilt_from_what_is_left_an
         assert second.said("no_skeleton")  # its frames before the next skeleton re-send: counted, not lost silently
         events = stored_events(server.url, "perf-00")  # each stored once
         assert events[-1]["segment_end"] == frames - 1
+
+
+@pytest.mark.parametrize("selector", ["error", "thesis"])
+@pytest.mark.parametrize("max_latency", [0.1, 0.35, 1.0])
+def test_the_frame_that_decides_an_event_never_goes_back_along_a_take(selector, max_latency):
+    """What the events sink relies on to tell a rebuilt take (its events go back) from one that goes
+    on: ``seq + latency_frames`` never decreases along a take, whatever the selector and bound."""
+    from replay.playback import Replayer
+    from stream.live.config import ProcessorConfig
+    from stream.live.model import InlineFitter
+    from stream.live.monitor import Monitor
+
+    class Collect:
+        def __init__(self) -> None:
+            self.msgs: list = []
+
+        def skeleton(self, header) -> None:
+            from replay.wire import zeromq
+
+            self.msgs.append(decode_zmq(zeromq.encode_skeleton(header)))
+
+        def frames(self, stream, instance, seq, fps, sid, positions, rotations=None) -> None:
+            from replay.wire import zeromq
+
+            self.msgs.append(decode_zmq(zeromq.encode_frames(stream, instance, seq, fps, sid, positions, rotations)))
+
+        def frame(self, stream, instance, seq, fps, sid, positions, rotations=None) -> None:
+            from replay.wire import zeromq
+
+            self.msgs.append(decode_zmq(zeromq.encode_frame(stream, instance, seq, fps, sid, positions, rotations)))
+
+        def end(self, stream, instance, seq) -> None:
+            self.msgs.append(EndMessage(stream, instance, seq))
+
+    sink = Collect()
+    Replayer(load_motion(CLIP), sink, stream="walk", speed=0, batch=7).run()
+    config = ProcessorConfig(selector=selector, max_latency=max_latency, candidates=True)
+    events = Monitor(config, fitter=InlineFitter()).handle([(m, 0.0) for m in sink.msgs])
+    at = [e.seq + e.latency_frames for e in events]
+    assert len(events) > 5 and at == sorted(at)
+
+
+@needs_server
+def test_the_limits_given_are_set_on_the_streams_and_the_others_left_as_they_are():
+    from replay.playback.nats import MAX_BYTES, NatsLink, Retention, ensure_streams
+
+    with NatsServer() as server:
+        link = NatsLink(server.url, "kfm-test-limits")
+        try:
+            assert link.call(ensure_streams(link.js, 4, Retention(max_age=30.0)), 10) == 4
+            info = link.call(link.js.stream_info(wire.FRAMES_STREAM), 10)
+            assert (info.config.max_age, info.config.max_bytes) == (30.0, MAX_BYTES)
+            assert link.call(ensure_streams(link.js, None, Retention(max_bytes=1 << 20)), 10) == 4
+            info = link.call(link.js.stream_info(wire.FRAMES_STREAM), 10)
+            assert (info.config.max_age, info.config.max_bytes) == (30.0, 1 << 20)
+            with pytest.raises(ValueError, match="has 4 partitions, fixed when it was made; not 8"):
+                link.call(ensure_streams(link.js, 8), 10)
+        finally:
+            link.close()

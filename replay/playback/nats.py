@@ -20,7 +20,17 @@ from typing import Any
 from replay.wire import nats as subjects
 from replay.wire import zeromq
 
-__all__ = ["DEFAULT_NATS", "DEFAULT_PARTITIONS", "NatsLink", "NatsSender", "Retention", "ensure_streams"]
+__all__ = [
+    "DEFAULT_NATS",
+    "DEFAULT_PARTITIONS",
+    "EVENTS_MAX_AGE",
+    "MAX_AGE",
+    "MAX_BYTES",
+    "NatsLink",
+    "NatsSender",
+    "Retention",
+    "ensure_streams",
+]
 
 #: Where NATS listens by default (nats-server's own default port, on this machine).
 DEFAULT_NATS = "nats://127.0.0.1:4222"
@@ -33,17 +43,24 @@ DUPLICATE_WINDOW = 120.0
 @dataclass(frozen=True)
 class Retention:
     """What JetStream keeps of the frames: up to ``max_age`` seconds and ``max_bytes`` bytes (the
-    oldest go first), and of the events up to ``events_max_age`` seconds. A monitor that takes a
-    stream over rebuilds it from its take's first frame, so a take longer than what is kept is
-    rebuilt from where the kept frames start (said and counted: docs/scale.md)."""
+    oldest go first), and of the events up to ``events_max_age`` seconds; None: the default when the
+    stream is made (:data:`MAX_AGE`, :data:`MAX_BYTES`, :data:`EVENTS_MAX_AGE`), and an existing
+    stream's own limit left as it is. A monitor that takes a stream over rebuilds it from its take's
+    first frame, so a take longer than what is kept is rebuilt from where the kept frames start
+    (said and counted: docs/scale.md)."""
 
-    max_age: float = 3600.0
-    max_bytes: int = 8 << 30
-    events_max_age: float = 86400.0
+    max_age: float | None = None
+    max_bytes: int | None = None
+    events_max_age: float | None = None
 
     def __post_init__(self) -> None:
-        if not (self.max_age > 0 and self.events_max_age > 0 and self.max_bytes > 0):
-            raise ValueError("the retention's ages and bytes must be positive")
+        for value in (self.max_age, self.max_bytes, self.events_max_age):
+            if value is not None and not value > 0:
+                raise ValueError("the retention's ages and bytes must be positive")
+
+
+#: What the frames stream keeps when it is made without limits given: an hour, 8 GiB; the events a day.
+MAX_AGE, MAX_BYTES, EVENTS_MAX_AGE = 3600.0, 8 << 30, 86400.0
 
 
 class NatsLink:
@@ -54,6 +71,7 @@ class NatsLink:
     def __init__(self, url: str, name: str, timeout: float = 5.0) -> None:
         import nats
 
+        _reachable(url, timeout)
         self.url = url
         self.loop = asyncio.new_event_loop()
         self._thread = threading.Thread(target=self.loop.run_forever, name=f"nats-{name}", daemon=True)
@@ -112,6 +130,20 @@ class NatsLink:
             self.loop.close()
 
 
+def _reachable(url: str, timeout: float) -> None:
+    """ConnectionError at once, with the reason, when nothing accepts a TCP connection at ``url``
+    (the client would go on retrying a refused first connection until its timeout)."""
+    import socket
+    from urllib.parse import urlsplit
+
+    where = urlsplit(url if "://" in url else f"nats://{url}")
+    try:
+        with socket.create_connection((where.hostname or "127.0.0.1", where.port or 4222), timeout):
+            pass
+    except OSError as e:
+        raise ConnectionError(f"no NATS server answers at {url} ({e.strerror or e})") from None
+
+
 async def ensure_streams(
     js, partitions: int | None = None, retention: Retention | None = None, frames: bool = True
 ) -> int | None:
@@ -135,6 +167,8 @@ async def _ensure(js, partitions: int | None, retention: Retention | None, frame
     from nats.js.errors import BadRequestError, NotFoundError
 
     limits = retention or Retention()
+    age = limits.max_age or MAX_AGE
+    events_age = limits.events_max_age or EVENTS_MAX_AGE
     source, destination = subjects.partition_transform(partitions or DEFAULT_PARTITIONS)
     wanted = {
         subjects.FRAMES_STREAM: StreamConfig(
@@ -142,16 +176,16 @@ async def _ensure(js, partitions: int | None, retention: Retention | None, frame
             subjects=[source],
             subject_transform=SubjectTransform(src=source, dest=destination),
             storage=StorageType.FILE,
-            max_age=limits.max_age,
-            max_bytes=limits.max_bytes,
-            duplicate_window=min(DUPLICATE_WINDOW, limits.max_age),  # the server wants it within the age
+            max_age=age,
+            max_bytes=limits.max_bytes or MAX_BYTES,
+            duplicate_window=min(DUPLICATE_WINDOW, age),  # the server wants it within the age
         ),
         subjects.EVENTS_STREAM: StreamConfig(
             name=subjects.EVENTS_STREAM,
             subjects=["kfm.events.>"],
             storage=StorageType.FILE,
-            max_age=limits.events_max_age,
-            duplicate_window=min(DUPLICATE_WINDOW, limits.events_max_age),
+            max_age=events_age,
+            duplicate_window=min(DUPLICATE_WINDOW, events_age),
         ),
     }
     if not frames:
@@ -166,12 +200,14 @@ async def _ensure(js, partitions: int | None, retention: Retention | None, frame
             except BadRequestError:  # another one made it meanwhile
                 info = await js.stream_info(name)
         else:
-            if retention is not None and (info.config.max_age, info.config.max_bytes) != (
-                config.max_age,
-                config.max_bytes,
-            ):
-                info.config.max_age, info.config.max_bytes = config.max_age, config.max_bytes
-                info.config.duplicate_window = config.duplicate_window
+            given = {"max_age": limits.max_age, "max_bytes": limits.max_bytes}
+            if name == subjects.EVENTS_STREAM:
+                given = {"max_age": limits.events_max_age}
+            changed = {k: v for k, v in given.items() if v is not None and getattr(info.config, k) != v}
+            if changed:  # the limits given, set on the stream there; the others left as they are
+                for k, v in changed.items():
+                    setattr(info.config, k, v)
+                info.config.duplicate_window = min(DUPLICATE_WINDOW, info.config.max_age or DUPLICATE_WINDOW)
                 info = await js.update_stream(info.config)
         if name == subjects.FRAMES_STREAM:
             transform = info.config.subject_transform

@@ -181,8 +181,8 @@ def adapter_configs(args: argparse.Namespace) -> tuple[list[AdapterConfig], list
     studio = studio_sources(args)
     if args.nats:
         needs_nats()
-    elif args.partitions is not None or args.nats_retain is not None:
-        raise UsageError("--partitions and --nats-retain are for --nats")
+    elif args.partitions is not None or args.nats_retain is not None or args.nats_retain_bytes is not None:
+        raise UsageError("--partitions, --nats-retain and --nats-retain-bytes are for --nats")
     udp_only = osc is not None or vmc is not None or args.lsl is not None or bool(studio) or bool(args.nats)
     sources: list[AdapterConfig] = []
     sinks: list[AdapterConfig] = []

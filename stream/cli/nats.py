@@ -7,7 +7,7 @@ import argparse
 import sys
 import threading
 
-from replay.playback.nats import DEFAULT_NATS, DEFAULT_PARTITIONS, Retention
+from replay.playback.nats import DEFAULT_NATS, DEFAULT_PARTITIONS, MAX_AGE, MAX_BYTES, Retention
 from stream.cli.common import POSITIVE, POSITIVE_INT, UsageError
 
 __all__ = ["add_nats_args", "nats_url", "replay_over_nats", "retention", "needs_nats"]
@@ -41,9 +41,16 @@ def add_nats_args(p: argparse.ArgumentParser, lease: bool = False) -> None:
         "--nats-retain",
         type=POSITIVE,
         metavar="S",
-        help=f"with --nats: keep S seconds of frames in JetStream (default {Retention.max_age:g} when the stream "
+        help=f"with --nats: keep S seconds of frames in JetStream (default {MAX_AGE:g} when the stream "
         "is made; given, it sets the stream's limit); a take longer than that cannot be rebuilt whole by a monitor "
         "that takes it over",
+    )
+    p.add_argument(
+        "--nats-retain-bytes",
+        type=POSITIVE_INT,
+        metavar="N",
+        help=f"with --nats: keep at most N bytes of frames (default {MAX_BYTES} when the stream is made; "
+        "given, it sets the stream's limit); the oldest go first",
     )
     if lease:
         p.add_argument(
@@ -64,10 +71,10 @@ def needs_nats() -> None:
 
 
 def retention(args: argparse.Namespace) -> Retention | None:
-    """The limits the flags set (None: leave the stream's as they are)."""
-    if args.nats_retain is None:
+    """The limits the flags set (None: leave the stream's as they are; a limit not given stays as it is)."""
+    if args.nats_retain is None and args.nats_retain_bytes is None:
         return None
-    return Retention(max_age=args.nats_retain)
+    return Retention(max_age=args.nats_retain, max_bytes=args.nats_retain_bytes)
 
 
 def replay_over_nats(args: argparse.Namespace, motion) -> int:

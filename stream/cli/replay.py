@@ -121,8 +121,13 @@ def run(args: argparse.Namespace) -> int:
     from replay.playback import OscSender, Replayer, ZmqSender, terminal_progress
     from replay.wire.endpoints import parse_host_port
 
-    if not args.nats and (args.streams is not None or args.partitions is not None or args.nats_retain is not None):
-        raise UsageError("--streams, --partitions and --nats-retain are for --nats")
+    if not args.nats and (
+        args.streams is not None
+        or args.partitions is not None
+        or args.nats_retain is not None
+        or args.nats_retain_bytes is not None
+    ):
+        raise UsageError("--streams, --partitions, --nats-retain and --nats-retain-bytes are for --nats")
     if args.batch > MAX_BATCH:
         raise UsageError(f"--batch {args.batch}: at most {MAX_BATCH} frames go in one message")
     m = load(args)

@@ -71,6 +71,7 @@ class _Partition:
     release_sent: bool = False
     released: asyncio.Event = field(default_factory=asyncio.Event)
     gone: asyncio.Event = field(default_factory=asyncio.Event)  # its consumer stops
+    taken: float = 0.0  # when it was taken over (perf_counter s); 0 once its rebuild is done, or none
     task: asyncio.Future | None = None
 
 
@@ -136,6 +137,12 @@ class NatsSource:
                 msg: object = decode_zmq(subjects.unpack(data))
             except ProtocolError as e:
                 stream, msg = subject, ProtocolError(f"NATS sequence {seq}: {e}")
+            if part.taken and seq >= part.log.replay_until:  # the open takes are rebuilt: said once
+                self.warn(
+                    f"nats: partition {part.p}: {part.log.rebuilt} messages of its open takes rebuilt in "
+                    f"{now - part.taken:.2f} s"
+                )
+                part.taken = 0.0
             if part.log.accept(seq, stream, msg):
                 items.append((msg, now))  # type: ignore[arg-type]
         return items
@@ -308,6 +315,7 @@ class NatsSource:
         with self._lock:
             self._held[p] = part
         if checkpoint is not None:
+            part.taken = time.perf_counter() if log.open else 0.0
             self.takeovers += 1
             opened = f", rebuilding {len(log.open)} open take{'s' * (len(log.open) != 1)}" if log.open else ""
             self.warn(f"nats: took partition {p} over from sequence {start}{opened}")
