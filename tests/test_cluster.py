@@ -499,15 +499,9 @@ def test_a_take_longer_than_what_jetstream_keeps_is_rebuilt_from_what_is_left_an
         assert events[-1]["segment_end"] == frames - 1
 
 
-@pytest.mark.parametrize("selector", ["error", "thesis"])
-@pytest.mark.parametrize("max_latency", [0.1, 0.35, 1.0])
-def test_the_frame_that_decides_an_event_never_goes_back_along_a_take(selector, max_latency):
-    """What the events sink relies on to tell a rebuilt take (its events go back) from one that goes
-    on: ``seq + latency_frames`` never decreases along a take, whatever the selector and bound."""
+def clip_messages(batch: int) -> list:
+    """The shipped clip as the messages a replay sends (``batch`` frames to a message), decoded."""
     from replay.playback import Replayer
-    from stream.live.config import ProcessorConfig
-    from stream.live.model import InlineFitter
-    from stream.live.monitor import Monitor
 
     class Collect:
         def __init__(self) -> None:
@@ -532,9 +526,21 @@ def test_the_frame_that_decides_an_event_never_goes_back_along_a_take(selector, 
             self.msgs.append(EndMessage(stream, instance, seq))
 
     sink = Collect()
-    Replayer(load_motion(CLIP), sink, stream="walk", speed=0, batch=7).run()
+    Replayer(load_motion(CLIP), sink, stream="walk", speed=0, batch=batch).run()
+    return sink.msgs
+
+
+@pytest.mark.parametrize("selector", ["error", "thesis"])
+@pytest.mark.parametrize("max_latency", [0.1, 0.35, 1.0])
+def test_the_frame_that_decides_an_event_never_goes_back_along_a_take(selector, max_latency):
+    """What the events sink relies on to tell a rebuilt take (its events go back) from one that goes
+    on: ``seq + latency_frames`` never decreases along a take, whatever the selector and bound."""
+    from stream.live.config import ProcessorConfig
+    from stream.live.model import InlineFitter
+    from stream.live.monitor import Monitor
+
     config = ProcessorConfig(selector=selector, max_latency=max_latency, candidates=True)
-    events = Monitor(config, fitter=InlineFitter()).handle([(m, 0.0) for m in sink.msgs])
+    events = Monitor(config, fitter=InlineFitter()).handle([(m, 0.0) for m in clip_messages(7)])
     at = [e.seq + e.latency_frames for e in events]
     assert len(events) > 5 and at == sorted(at)
 
@@ -556,3 +562,19 @@ def test_the_limits_given_are_set_on_the_streams_and_the_others_left_as_they_are
                 link.call(ensure_streams(link.js, 8), 10)
         finally:
             link.close()
+
+
+def test_a_released_stream_is_forgotten_without_its_last_keys():
+    from stream.live.config import ProcessorConfig
+    from stream.live.model import InlineFitter
+    from stream.live.monitor import Monitor
+    from stream.live.ports import Release
+
+    msgs = clip_messages(1)
+    monitor = Monitor(ProcessorConfig(), fitter=InlineFitter())
+    assert monitor.handle([(m, 0.0) for m in msgs[:300]])  # keys so far
+    assert monitor.handle([(Release(("walk", "other")), 0.0)]) == []  # no last keys: it goes on elsewhere
+    assert monitor.counts.released == 1 and "walk" not in monitor.streams and monitor.counts.ended == 0
+    frames = [m for m in msgs[300:320] if isinstance(m, FrameMessage)]
+    monitor.handle([(m, 0.0) for m in frames])  # no stale processor takes them: they wait for a skeleton
+    assert monitor.counts.no_skeleton == len(frames) > 0
