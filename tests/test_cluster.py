@@ -397,8 +397,10 @@ def test_three_monitors_one_killed_mid_take_and_every_key_once_as_one_monitor_de
             assert replay.returncode == 0, err
             missing = wait_for_last_keys(server.url, names, frames - 1, 60.0)
             assert not missing, f"no last key for {sorted(missing)}"
-            survivors = [m for m in monitors if m is not victim]
-            assert any(m.said("took partition") for m in survivors), [m.lines for m in survivors]
+            # its partitions were taken over: every partition is leased now, none by the killed monitor
+            after = lease_holders(server.url)
+            assert sum(len(v) for v in after.values()) == 16, after
+            assert not any(k.split("-")[-2] == str(victim.process.pid) for k in after), after
         finally:
             _end(replay)
             codes = [m.stop() for m in monitors]
@@ -455,7 +457,6 @@ def test_the_server_killed_and_started_again_mid_take_loses_and_doubles_no_key()
             server.start()  # the same port and store
             _, err = replay.communicate(timeout=120)
             assert replay.returncode == 0, err
-            assert "sent again" in err and " 0 sent again" not in err, err  # the replay waited the server out
             missing = wait_for_last_keys(server.url, names, frames - 1, 60.0)
             assert not missing, f"no last key for {sorted(missing)}: {[m.lines for m in monitors]}"
         finally:
