@@ -7,10 +7,9 @@ import argparse
 import sys
 import time
 
-from replay.playback.nats import DEFAULT_NATS
 from replay.wire.endpoints import DEFAULT_EVENTS
 from stream.cli.common import NON_NEGATIVE, POSITIVE_INT, UsageError, endpoint_hint, event_line, zmq_endpoint
-from stream.cli.nats import NATS_HELP, nats_url
+from stream.cli.nats import NATS_HELP, add_nats_flag
 
 __all__ = ["TIMED_OUT", "add_parser", "run"]
 
@@ -44,13 +43,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--final-only", action="store_true", help="only committed keyframes (topic keyframe.), no candidates"
     )
-    p.add_argument(
-        "--nats",
-        type=nats_url,
-        nargs="?",
-        const=DEFAULT_NATS,
-        metavar="URL",
-        help=f"read the events the monitors keep on {NATS_HELP}: every one kept, then the new ones (docs/scale.md)",
+    add_nats_flag(
+        p,
+        f"read the events the monitors keep on {NATS_HELP}: every one kept, then the new ones (docs/scale.md)",
     )
     p.add_argument("--new", action="store_true", help="with --nats: only the events published from now on")
     p.add_argument("--count", type=POSITIVE_INT, metavar="N", help="exit after N events")

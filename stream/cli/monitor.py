@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import sys
 
-from replay.playback.nats import DEFAULT_NATS
 from replay.wire.endpoints import DEFAULT_EVENTS, DEFAULT_ZMQ
 from replay.wire.vmc import DEFAULT_PORT as VMC_PORT
 from stream.cli.common import (
@@ -22,7 +21,7 @@ from stream.cli.common import (
     udp_address,
     zmq_endpoint,
 )
-from stream.cli.nats import NATS_HELP, add_nats_args, nats_url, needs_nats, retention
+from stream.cli.nats import NATS_HELP, add_nats_args, add_nats_flag, needs_nats, retention
 from stream.cli.studio import add_monitor_args, studio_sources
 from stream.cli.viewing import RERUN_HELP, close_rerun, rerun_sink
 from stream.live.events import LiveEvent
@@ -119,13 +118,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help=f"also serve the skeletons and events as JSON lines over TCP here ({TCP_EVENTS_PORT} if no value; "
         "what Blender's add-on and other standard-library clients read)",
     )
-    p.add_argument(
-        "--nats",
-        type=nats_url,
-        nargs="?",
-        const=DEFAULT_NATS,
-        metavar="URL",
-        help=f"take streams from {NATS_HELP}, sharing them with the other monitors there, and publish the "
+    add_nats_flag(
+        p,
+        f"take streams from {NATS_HELP}, sharing them with the other monitors there, and publish the "
         "events there too (docs/scale.md)",
     )
     add_nats_args(p, lease=True)

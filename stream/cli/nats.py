@@ -10,7 +10,7 @@ import threading
 from replay.playback.nats import DEFAULT_NATS, DEFAULT_PARTITIONS, MAX_AGE, MAX_BYTES, Retention
 from stream.cli.common import POSITIVE, POSITIVE_INT, UsageError
 
-__all__ = ["add_nats_args", "nats_url", "replay_over_nats", "retention", "needs_nats"]
+__all__ = ["add_nats_args", "add_nats_flag", "nats_url", "replay_over_nats", "retention", "needs_nats"]
 
 NATS_HELP = f"NATS JetStream at this URL (nats://HOST:PORT; {DEFAULT_NATS} if no value)"
 
@@ -25,6 +25,11 @@ def nats_url(text: str) -> str:
     except ValueError as e:
         raise argparse.ArgumentTypeError(str(e)) from None
     return f"nats://{host}:{port}"
+
+
+def add_nats_flag(where, help: str) -> None:
+    """``--nats [URL]`` on a parser or a group of mutually exclusive flags, saying ``help``."""
+    where.add_argument("--nats", type=nats_url, nargs="?", const=DEFAULT_NATS, metavar="URL", help=help)
 
 
 def add_nats_args(p: argparse.ArgumentParser, lease: bool = False) -> None:

@@ -6,7 +6,6 @@ import argparse
 import sys
 from typing import Any
 
-from replay.playback.nats import DEFAULT_NATS
 from replay.playback.pacing import DEFAULT_BATCH
 from replay.wire.endpoints import DEFAULT_ZMQ
 from replay.wire.messages import MAX_BATCH
@@ -20,7 +19,7 @@ from stream.cli.common import (
     load,
     zmq_endpoint,
 )
-from stream.cli.nats import NATS_HELP, add_nats_args, nats_url, replay_over_nats
+from stream.cli.nats import NATS_HELP, add_nats_args, add_nats_flag, replay_over_nats
 from stream.cli.studio import add_replay_args, replay_sender
 
 __all__ = ["add_parser", "run"]
@@ -61,13 +60,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="NAME",
         help="send as a Lab Streaming Layer outlet NAME instead (type MoCap, x/y/z per joint in metres)",
     )
-    where.add_argument(
-        "--nats",
-        type=nats_url,
-        nargs="?",
-        const=DEFAULT_NATS,
-        metavar="URL",
-        help=f"publish to {NATS_HELP}, where monitors anywhere share the streams (docs/scale.md)",
+    add_nats_flag(
+        where,
+        f"publish to {NATS_HELP}, where monitors anywhere share the streams (docs/scale.md)",
     )
     add_replay_args(where, p)
     p.add_argument(

@@ -101,6 +101,15 @@ def replay(senders, names: list[str], frames: int) -> list:
 SKIP = 3.0  # s: keys decided this early in the take are left out (a monitor's first refits, its warm-up)
 
 
+def keep(got, received: list, last_keys: set, frames: int) -> None:
+    """A key event a subscriber got (``(topic, doc)`` or None), kept with its arrival time; its stream
+    among ``last_keys`` when it is the take's last."""
+    if got is not None and got[1] is not None:
+        received.append((time.perf_counter(), got[1]))
+        if got[1]["segment_end"] == frames - 1:
+            last_keys.add(got[1]["stream"])
+
+
 def latencies(received: list[tuple[float, dict]], starts: dict[str, float]) -> np.ndarray:
     """Seconds from each key's deciding frame's due time to its arrival here (keys decided in the
     first :data:`SKIP` seconds left out)."""
@@ -160,11 +169,7 @@ def over_nats(url: str, streams: int, frames: int, kill_at: float | None = None,
             victim = monitors[0]
             victim.stop(signal.SIGKILL)
             killed_at = time.perf_counter()
-        got = reader.receive(1.0)
-        if got is not None and got[1] is not None:
-            received.append((time.perf_counter(), got[1]))
-            if got[1]["segment_end"] == frames - 1:
-                last_keys.add(got[1]["stream"])
+        keep(reader.receive(1.0), received, last_keys, frames)
     for t in threads:
         t.join(60)
     sender.close()
@@ -236,11 +241,7 @@ def over_zmq(streams: int, frames: int) -> dict:
     end = time.perf_counter() + frames / FPS + 120.0
     while len(last_keys) < streams and time.perf_counter() < end:
         for sub in subs:
-            got = sub.receive(0.05)
-            if got is not None and got[1] is not None:
-                received.append((time.perf_counter(), got[1]))
-                if got[1]["segment_end"] == frames - 1:
-                    last_keys.add(got[1]["stream"])
+            keep(sub.receive(0.05), received, last_keys, frames)
     for t in threads:
         t.join(60)
     for s in senders:
