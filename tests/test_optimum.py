@@ -16,7 +16,8 @@ from optimum_reference import reference_path
 import stream.selection.optimum as optimum
 from replay import load_motion
 from replay.data import DEMO_CLIP
-from stream.selection.optimum import _Band, _flat, _Residual, optimal, optimal_path
+from stream.selection.band import Band
+from stream.selection.optimum import _flat, _Residual, optimal, optimal_path
 from stream.selection.selectors import total_squared_error
 
 
@@ -32,7 +33,7 @@ def body(path) -> np.ndarray:
 def test_the_band_holds_the_direct_sums_and_the_bound_stays_under_them():
     p = body(DEMO_CLIP)[::3][:80]
     X = _flat(p)
-    band = _Band(X, np.zeros(len(X), dtype=np.intp))  # every start of every end
+    band = Band(X, np.zeros(len(X), dtype=np.intp), optimum.BAND_BYTES)  # every start of every end
     rows = {j: (C[j - j0], w) for (j0, j1, w), C in zip(band.blocks, band.kept) for j in range(j0, j1)}
 
     def cost(i, j):
@@ -180,3 +181,25 @@ def test_levels_recomputed_with_the_grids_bound_drop_the_same_states(monkeypatch
         assert np.array_equal(again.keys(k), kept.keys(k)) and again.cost[k] == kept.cost[k]
         assert np.array_equal(again.keys(k, to_end=True), kept.keys(k, to_end=True))
     _same_as_the_table(p, counts)
+
+
+@pytest.mark.parametrize("first", [False, True])
+def test_levels_run_a_block_at_a_time_give_the_kept_bands_numbers(monkeypatch, first):
+    """A band too large to keep beside back-pointers that fit: each block's costs computed once for
+    every level (:func:`stream.selection.optimum._by_block`) give the same keys, errors and ends as
+    the band kept whole."""
+    p = walk(2 * optimum.GRID_KEYS + 300, J=3, seed=9)
+    counts = [2, 5, 16, 40]
+    kept = optimal_path(p, max(counts), counts=counts, first=first)
+    assert kept.trace.band.kept is not None
+    calls = []
+    by_block = optimum._by_block
+    monkeypatch.setattr(optimum, "_by_block", lambda *a: calls.append(1) or by_block(*a))
+    monkeypatch.setattr(optimum, "BAND_BYTES", 4096)
+    again = optimal_path(p, max(counts), counts=counts, first=first)
+    assert calls and again.trace.band.kept is None and again.trace.off is not None
+    assert np.array_equal(again.cost[1:], kept.cost[1:], equal_nan=True)
+    assert np.array_equal(again.cost_to_end[1:], kept.cost_to_end[1:], equal_nan=True)
+    for k in counts:
+        assert np.array_equal(again.keys(k), kept.keys(k))
+        assert np.array_equal(again.keys(k, to_end=True), kept.keys(k, to_end=True))

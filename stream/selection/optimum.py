@@ -31,8 +31,10 @@ the band (each block of ends as wide as its widest window, float32) and one smal
 level and frame (the offset to the previous key); when those would pass
 :data:`BACK_POINTER_BYTES`, only every s-th level's errors are kept and the levels between are
 recomputed as the keys are traced back. Time is O(P D + k P') for the band's P pairs and the P'
-that the levels keep; few keys on a long clip make P most of the T^2 / 2 pairs, and a band past
-:data:`BAND_BYTES` is computed again at each level.
+that the levels keep; few keys on a long clip make P most of the T^2 / 2 pairs. A band past
+:data:`BAND_BYTES` is not kept: its blocks are computed one at a time, each once for every level
+when every level's errors fit in :data:`BACK_POINTER_BYTES` (:func:`_by_block`), otherwise again at
+each level.
 """
 
 from __future__ import annotations
@@ -45,8 +47,8 @@ import numpy as np
 from numpy.lib.stride_tricks import as_strided
 from numpy.typing import NDArray
 
+from stream.selection.band import Band
 from stream.selection.segment_cost import Prefix, factors, held, pair_costs, prefix_sums
-from stream.selection.window_cost import SlabFactors, slab_factors, window_costs
 
 __all__ = ["BACK_POINTER_BYTES", "BAND_BYTES", "MAX_OPTIMAL_FRAMES", "OptimalPath", "optimal", "optimal_path"]
 
@@ -60,8 +62,6 @@ BAND_BYTES = 512 << 20
 #: :data:`GRID_COUNTS` (beyond, the programme on a narrow band bounds it).
 GRID_KEYS = 256
 GRID_COUNTS = 64
-_EPOCH_FRAMES = 1 << 13  # ends whose costs share their frames' factors (times from their first)
-_PAIRS_PER_BLOCK = 1 << 19  # pairs whose costs are computed at once (a few MB of temporaries each)
 
 
 def _flat(positions: NDArray) -> NDArray:
@@ -114,87 +114,7 @@ class _Residual:
         return np.maximum(r, 0.0), slack
 
 
-class _Band:
-    """``C[i, j]`` for each end j and the starts of its window (``first[j]`` <= i < j, and a few
-    more), as float32 blocks of rows of ends. A block of ends j0 <= j < j1 has one width w (its
-    widest window), and row j holds the starts j - w, ..., j - 1 (inf before the first frame;
-    the last, neighbours, exactly 0). Kept when the blocks take at most :data:`BAND_BYTES`;
-    beyond, each level computes its rows again, block by block (time k times the band's, memory
-    one block): the same blocks, so the same numbers.
-
-    The costs come from the factors of an epoch's frames, with times counted from the epoch's
-    first start (so the prefix sums stay small whatever the clip's length), a few tiles of ends at
-    a time (:func:`stream.selection.window_cost.window_costs`).
-
-    ``first`` (T,) must not decrease (the windows of a bound on R do not: R grows with the end)."""
-
-    def __init__(self, X: NDArray, first: NDArray) -> None:
-        self.X, self.T = X, len(X)
-        self.first = first
-        span = np.arange(self.T) - first  # each end's window
-        epoch = max(_EPOCH_FRAMES, 2 * int(span.max(initial=1)))
-        self.blocks: list[tuple[int, int, int]] = []  # (j0, j1, w)
-        j0 = 1
-        while j0 < self.T:
-            n = min(4096, epoch - j0 % epoch)  # a block stays in its epoch
-            while n > 16 and n * int(span[j0 : j0 + n].max()) > _PAIRS_PER_BLOCK:
-                n //= 2
-            j1 = min(self.T, j0 + n)
-            self.blocks.append((j0, j1, int(span[j0:j1].max())))
-            j0 = j1
-        self.epoch = epoch
-        self.origin: dict[int, int] = {}  # each epoch's first start (negative: frames before the clip, zeros)
-        for j0, _, w in self.blocks:
-            e = j0 // epoch
-            self.origin[e] = min(self.origin.get(e, j0 - w), j0 - w)
-        self._factors: tuple[int, SlabFactors] | None = None
-        self.width = max((w for _, _, w in self.blocks), default=1)
-        self.pairs = sum((j1 - j0) * w for j0, j1, w in self.blocks)
-        self.block_pairs = max(((j1 - j0) * w for j0, j1, w in self.blocks), default=1)
-        self.kept: list[NDArray] | None = None
-        if self.pairs * 4 <= BAND_BYTES:
-            self.kept = [self._costs(*b) for b in self.blocks]
-        self._factors = None
-
-    def _slab(self, e: int) -> SlabFactors:
-        """The factors of epoch e's frames (the last epoch's kept)."""
-        if self._factors is None or self._factors[0] != e:
-            o, end = self.origin[e], min(self.T, (e + 1) * self.epoch)
-            x = self.X[max(o, 0) : end]
-            if o < 0:
-                x = np.concatenate([np.zeros((-o, x.shape[1])), x])
-            self._factors = (e, slab_factors(x))
-        return self._factors[1]
-
-    def _costs(self, j0: int, j1: int, w: int) -> NDArray:
-        """The block's rows, (j1 - j0, w) float32."""
-        f = self._slab(j0 // self.epoch)
-        o = self.origin[j0 // self.epoch]
-        out = np.empty((j1 - j0, w), dtype=np.float32)
-        rows = max(16, w)  # a tile's matrix of ends by starts is (rows, rows + w - 1)
-        for t0 in range(j0, j1, rows):
-            t1 = min(j1, t0 + rows)
-            out[t0 - j0 : t1 - j0] = window_costs(f, t0 - o, t1 - o, w)
-        if j0 < w:  # starts before the first frame
-            out[np.arange(w)[None, :] < (w - np.arange(j0, j1))[:, None]] = np.inf
-        return out
-
-    def reach(self, last: int) -> int:
-        """The ends whose windows can start at or before frame ``last``: those before this."""
-        return int(np.searchsorted(self.first, last, side="right"))
-
-    def rows(self, lo: int, hi: int) -> Iterable[tuple[int, int, NDArray]]:
-        """(r, w, rows of ends r, r + 1, ..., each of the w starts before it) covering the ends
-        ``lo`` <= j < ``hi``."""
-        for b, (j0, j1, w) in enumerate(self.blocks):
-            if j1 <= lo or j0 >= hi:
-                continue
-            C = self.kept[b] if self.kept is not None else self._costs(j0, j1, w)
-            r = max(lo, j0)
-            yield r, w, C[r - j0 : min(hi, j1) - j0]
-
-
-def _level(E: NDArray, band: _Band, lo: int, hi: int, out_off: NDArray | None) -> NDArray:
+def _level(E: NDArray, band: Band, lo: int, hi: int, out_off: NDArray | None) -> NDArray:
     """``E_m`` from ``E = E_(m-1)`` (T,) float32 over the band: the minimum over each end's starts
     (first start first), for ends ``lo`` <= j < ``hi`` (inf elsewhere); the offsets to the chosen
     starts into ``out_off``."""
@@ -220,7 +140,7 @@ class _Trace:
     """The back-pointers of every level (each frame's offset to the previous key), or, when they
     would not fit in :data:`BACK_POINTER_BYTES`, every s-th level's errors to recompute them from."""
 
-    def __init__(self, band: _Band, k_max: int) -> None:
+    def __init__(self, band: Band, k_max: int) -> None:
         T = band.T
         self.band, self.T = band, T
         self.dtype = np.uint16 if band.width < 2**16 else np.uint32
@@ -291,7 +211,7 @@ class OptimalPath:
 
 
 def _run(
-    band: _Band, head: NDArray, tail: NDArray, k_max: int, bounds: NDArray | None = None
+    band: Band, head: NDArray, tail: NDArray, k_max: int, bounds: NDArray | None = None
 ) -> tuple[NDArray, NDArray, NDArray, _Trace]:
     """The programme over a band: (cost, cost_to_end, last), each (k_max + 1,), and its trace.
 
@@ -314,6 +234,10 @@ def _run(
     cost = np.full(k_max + 1, np.inf)
     to_end = np.full(k_max + 1, np.inf)
     last = np.zeros(k_max + 1, dtype=np.intp)
+    if bounds is not None and band.kept is None and trace.off is not None:
+        if (k_max + 1) * (T + 2 * band.width) * 4 <= BACK_POINTER_BYTES:  # every level's errors fit
+            _by_block(band, head, tail, trace, cost, to_end, last)
+            return cost, to_end, last, trace
     E = head.astype(np.float32)
     hi = T
     for m in range(1, k_max + 1):
@@ -329,6 +253,57 @@ def _run(
             hi = band.reach(int(kept[-1])) if len(kept) else m + 1
         trace.keep(m, E)
     return cost, to_end, last, trace
+
+
+def _by_block(
+    band: Band, head: NDArray, tail: NDArray, trace: _Trace, cost: NDArray, to_end: NDArray, last: NDArray
+) -> None:
+    """:func:`_run`'s levels with ``bounds``, a block of ends at a time: each block's costs computed
+    once for every level (levels 2, 3, ... in turn: a row's starts are earlier ends, whose errors at
+    the level below are all known by then), where a level computing its rows again would compute
+    the band k times. The same sums and minima (first start first) give the same errors, and the
+    same back-pointers for every state kept. A block's columns whose starts no row finds a state
+    kept at the level below (every start before that level's first one kept, or after its last) are
+    left out of that level's sums. Fills ``cost``, ``to_end`` and ``last`` (k_max + 1,)."""
+    T, k_max, pad = band.T, len(cost) - 1, band.width
+    off, bounds = trace.off, trace.bounds
+    assert off is not None and bounds is not None
+    padded = np.full((k_max + 1, T + 2 * pad), np.inf, dtype=np.float32)
+    E = padded[:, pad : pad + T]  # E[m]: level m's errors, states dropped
+    item = padded.strides[1]
+    first, final = np.full(k_max + 1, T), np.full(k_max + 1, -1)  # each level's first and last state kept
+    total = head.astype(np.float64) + tail
+    last[1], cost[1], to_end[1] = int(np.argmin(total)), float(total.min()), float(head[T - 1])
+    E[1] = head
+    trace.prune(1, E[1])
+    kept = np.flatnonzero(np.isfinite(E[1]))
+    first[1], final[1] = (kept[0], kept[-1]) if len(kept) else (T, -1)
+    buffer = np.empty(band.block_pairs, dtype=np.float32)
+    for j0, j1, w in band.blocks:
+        C = band.costs(j0, j1, w)
+        for m in range(2, k_max + 1):
+            r = max(j0, m - 1, int(trace.low[m]))
+            c0, c1 = max(0, first[m - 1] - (j1 - 1) + w), min(w, final[m - 1] - r + w + 1)
+            if r >= j1 or c0 >= c1:
+                continue
+            n = j1 - r
+            windows = as_strided(padded[m - 1, r + pad - w + c0 :], shape=(n, c1 - c0), strides=(item, item))
+            vals = buffer[: n * (c1 - c0)].reshape(n, c1 - c0)
+            np.add(windows, C[r - j0 :, c0:c1], out=vals)
+            a = np.argmin(vals, axis=1)
+            new = vals.ravel()[np.arange(0, vals.size, c1 - c0) + a]
+            off[m, r:j1] = w - c0 - a
+            sums = new.astype(np.float64) + tail[r:j1]
+            best = int(np.argmin(sums))
+            if sums[best] < cost[m]:
+                cost[m], last[m] = float(sums[best]), r + best
+            if j1 == T:
+                to_end[m] = float(new[-1])
+            new[new > bounds[m]] = np.inf
+            E[m, r:j1] = new
+            kept = np.flatnonzero(np.isfinite(new))
+            if len(kept):
+                first[m], final[m] = min(first[m], r + kept[0]), r + kept[-1]
 
 
 def _windows(residual: _Residual, T: int, bound: float) -> NDArray:
@@ -378,7 +353,7 @@ def optimal_path(
         upper = _grid_upper(X, prefix, head, tail, wanted)
     else:  # the programme itself on a first band, a few mean key intervals of the fewest keys wide
         narrow = np.maximum(j - min(max(T - 1, 1), max(16, 4 * math.ceil(T / wanted[0]))), 0)
-        cost, to_end, last, trace = _run(_Band(X, narrow), head, tail, k_max)
+        cost, to_end, last, trace = _run(Band(X, narrow, BAND_BYTES), head, tail, k_max)
         upper = {c: max(cost[c], to_end[c]) for c in wanted}
     upper = {c: u * (1 + 1e-3) + 1e-9 for c, u in upper.items()}
     # the starts each end's segment can have within that bound, the least kept for later ends too
@@ -387,7 +362,7 @@ def optimal_path(
         # level m's states on an optimal path of a count c >= m cost at most that count's bound
         bounds = np.array([max(u for c, u in upper.items() if c >= m) for m in range(k_max + 1)])
         trace = None  # type: ignore[assignment]  # the first band: not held beside the second
-        cost, to_end, last, trace = _run(_Band(X, w), head, tail, k_max, bounds)
+        cost, to_end, last, trace = _run(Band(X, w, BAND_BYTES), head, tail, k_max, bounds)
     # each count's error in float64 from its keys (the programme's sums are float32's)
     exact, exact_end = np.full(k_max + 1, np.nan), np.full(k_max + 1, np.nan)
     for c in wanted:

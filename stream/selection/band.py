@@ -1,0 +1,98 @@
+"""The band of segment costs the exact optimum (:mod:`stream.selection.optimum`) takes its minima
+over: for each end, the costs of the starts in its window, computed a block of ends at a time
+(:mod:`stream.selection.window_cost`). Pure numpy."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from stream.selection.window_cost import SlabFactors, slab_factors, window_costs
+
+__all__ = ["Band"]
+
+_EPOCH_FRAMES = 1 << 13  # ends whose costs share their frames' factors (times from their first)
+_PAIRS_PER_BLOCK = 1 << 19  # pairs whose costs are computed at once (a few MB of temporaries each)
+_ROWS = 64  # but at least as many ends (fewer make the matrix products slower per pair)
+
+
+class Band:
+    """``C[i, j]`` for each end j and the starts of its window (``first[j]`` <= i < j, and a few
+    more), as float32 blocks of rows of ends. A block of ends j0 <= j < j1 has one width w (its
+    widest window), and row j holds the starts j - w, ..., j - 1 (inf before the first frame;
+    the last, neighbours, exactly 0). Kept when the blocks take at most ``keep_bytes``; beyond,
+    the levels are run a block of ends at a time, or each level computes its rows again, block by
+    block (:mod:`stream.selection.optimum`): the same blocks, so the same numbers.
+
+    The costs come from the factors of an epoch's frames, with times counted from the epoch's
+    first start (so the prefix sums stay small whatever the clip's length), a few tiles of ends at
+    a time (:func:`stream.selection.window_cost.window_costs`).
+
+    ``first`` (T,) must not decrease (the windows of a bound on R do not: R grows with the end)."""
+
+    def __init__(self, X: NDArray, first: NDArray, keep_bytes: int) -> None:
+        self.X, self.T = X, len(X)
+        self.first = first
+        span = np.arange(self.T) - first  # each end's window
+        epoch = max(_EPOCH_FRAMES, 2 * int(span.max(initial=1)))
+        self.blocks: list[tuple[int, int, int]] = []  # (j0, j1, w)
+        j0 = 1
+        while j0 < self.T:
+            n = min(4096, epoch - j0 % epoch)  # a block stays in its epoch
+            while n > _ROWS and n * int(span[j0 : j0 + n].max()) > _PAIRS_PER_BLOCK:
+                n //= 2
+            j1 = min(self.T, j0 + n)
+            self.blocks.append((j0, j1, int(span[j0:j1].max())))
+            j0 = j1
+        self.epoch = epoch
+        self.origin: dict[int, int] = {}  # each epoch's first start (negative: frames before the clip, zeros)
+        for j0, _, w in self.blocks:
+            e = j0 // epoch
+            self.origin[e] = min(self.origin.get(e, j0 - w), j0 - w)
+        self._factors: tuple[int, SlabFactors] | None = None
+        self.width = max((w for _, _, w in self.blocks), default=1)
+        self.pairs = sum((j1 - j0) * w for j0, j1, w in self.blocks)
+        self.block_pairs = max(((j1 - j0) * w for j0, j1, w in self.blocks), default=1)
+        self.kept: list[NDArray] | None = None
+        if self.pairs * 4 <= keep_bytes:
+            self.kept = [self.costs(*b) for b in self.blocks]
+        self._factors = None
+
+    def _slab(self, e: int) -> SlabFactors:
+        """The factors of epoch e's frames (the last epoch's kept)."""
+        if self._factors is None or self._factors[0] != e:
+            o, end = self.origin[e], min(self.T, (e + 1) * self.epoch)
+            x = self.X[max(o, 0) : end]
+            if o < 0:
+                x = np.concatenate([np.zeros((-o, x.shape[1])), x])
+            self._factors = (e, slab_factors(x))
+        return self._factors[1]
+
+    def costs(self, j0: int, j1: int, w: int) -> NDArray:
+        """The block's rows, (j1 - j0, w) float32."""
+        f = self._slab(j0 // self.epoch)
+        o = self.origin[j0 // self.epoch]
+        out = np.empty((j1 - j0, w), dtype=np.float32)
+        rows = max(16, w)  # a tile's matrix of ends by starts is (rows, rows + w - 1)
+        for t0 in range(j0, j1, rows):
+            t1 = min(j1, t0 + rows)
+            out[t0 - j0 : t1 - j0] = window_costs(f, t0 - o, t1 - o, w)
+        if j0 < w:  # starts before the first frame
+            out[np.arange(w)[None, :] < (w - np.arange(j0, j1))[:, None]] = np.inf
+        return out
+
+    def reach(self, last: int) -> int:
+        """The ends whose windows can start at or before frame ``last``: those before this."""
+        return int(np.searchsorted(self.first, last, side="right"))
+
+    def rows(self, lo: int, hi: int) -> Iterable[tuple[int, int, NDArray]]:
+        """(r, w, rows of ends r, r + 1, ..., each of the w starts before it) covering the ends
+        ``lo`` <= j < ``hi``."""
+        for b, (j0, j1, w) in enumerate(self.blocks):
+            if j1 <= lo or j0 >= hi:
+                continue
+            C = self.kept[b] if self.kept is not None else self.costs(j0, j1, w)
+            r = max(lo, j0)
+            yield r, w, C[r - j0 : min(hi, j1) - j0]
