@@ -8,7 +8,8 @@ import pytest
 
 from replay import load_motion
 from replay.data import DEMO_CLIP
-from stream.live.events import KeyframeEvent
+from stream.live.config import ProcessorConfig
+from stream.live.events import CandidateEvent, KeyframeEvent, RetractEvent, event_from_json, event_kind, event_topic
 from stream.live.processor import KeyframeProcessor
 from stream.sinks.zeromq import event_parts
 
@@ -69,3 +70,51 @@ def test_from_json_names_the_bad_field(events, change, message):
     change(doc)
     with pytest.raises(ValueError, match=message):
         KeyframeEvent.from_json(doc)
+
+
+@pytest.fixture(scope="module")
+def all_kinds() -> list:
+    """The demo clip's events with candidates on (keyframes and candidates: its candidates are all
+    confirmed), and a retraction."""
+    m = load_motion(DEMO_CLIP)
+    p = KeyframeProcessor(m.skeleton, m.fps, "walk", ProcessorConfig(candidates=True, max_latency=0.25))
+    return p.learn_many(m.positions) + p.flush() + [RetractEvent("walk", 0, 16, 40, 40 / m.fps, 9, 1.25)]
+
+
+def test_every_kind_survives_the_wire_by_one_codec(all_kinds):
+    kinds = {type(e) for e in all_kinds}
+    assert kinds == {KeyframeEvent, CandidateEvent, RetractEvent}
+    for e in all_kinds:
+        doc = json.loads(json.dumps(e.to_json()))
+        assert event_kind(doc) == e.kind and type(e).from_json(doc) == e
+        back = event_from_json(doc)
+        assert back == e and type(back) is type(e)
+        topic = event_topic(doc)
+        assert topic == ("keyframe.walk" if isinstance(e, KeyframeEvent) else "candidate.walk")
+        assert event_parts(doc)[0] == topic.encode()
+
+
+@pytest.mark.parametrize(
+    "doc,message",
+    [
+        ({"type": "frame", "stream": "walk"}, "not a live event: type 'frame'"),
+        ([1, 2], "a live event is a JSON object"),
+        ({"type": "retract", "stream": "walk", "instance": 0, "id": 2.0}, "retract event without 'seq'"),
+        (
+            {"type": "retract", "stream": "walk", "instance": 0, "id": 2.0, "seq": 3}
+            | {"time": 0.1, "latency_frames": 1, "latency_ms": 0.5},
+            "retract event: id must be a whole number, not 2.0",
+        ),
+    ],
+)
+def test_the_codec_names_what_is_wrong(doc, message):
+    with pytest.raises(ValueError, match=message):
+        event_from_json(doc)
+
+
+def test_a_candidates_bad_field_is_named(all_kinds):
+    doc = next(e for e in all_kinds if isinstance(e, CandidateEvent)).to_json()
+    with pytest.raises(ValueError, match="candidate event: score must be a finite number"):
+        event_from_json(doc | {"score": float("inf")})
+    with pytest.raises(ValueError, match="candidate event: pose must be a list"):
+        CandidateEvent.from_json(doc | {"pose": "none"})

@@ -197,6 +197,15 @@ def test_keys_from_a_recording_and_from_an_evaluation(walk, tmp_path):
     jsonl = tmp_path / "walk.keys.jsonl"
     jsonl.write_text("".join(json.dumps({"seq": s}) + "\n" for s in (0, 100, 470)))
     assert kfm("export", str(DEMO_CLIP), "-o", str(tmp_path / "a.glb"), "--keys", str(jsonl)).returncode == 0
+    # a kfm listen capture: candidates and retractions among the keys (same frames, other kinds), no poses
+    lines = [{"type": "candidate", "id": 0, "seq": 100}, {"seq": 0}, {"seq": 100, "candidate": 0}]
+    lines += [{"type": "candidate", "id": 1, "seq": 200}, {"type": "retract", "id": 1, "seq": 200}, {"seq": 470}]
+    jsonl.write_text("".join(json.dumps({"stream": "walk", **d}) + "\n" for d in lines))
+    r = kfm("export", str(DEMO_CLIP), "-o", str(tmp_path / "a.glb"), "--keys", str(jsonl))
+    assert r.returncode == 0 and "3 keys of 471 frames" in r.stderr, r.stderr
+    jsonl.write_text(json.dumps({"type": "frame", "seq": 3}) + "\n")
+    r = kfm("export", str(DEMO_CLIP), "-o", str(tmp_path / "a.glb"), "--keys", str(jsonl))
+    assert r.returncode == 2 and "walk.keys.jsonl:1: not a keyframe event" in r.stderr, r.stderr
     evaluation = tmp_path / "eval.json"
     r = kfm("evaluate", str(DEMO_CLIP), "-k", "6", "--methods", "uniform", "--json", str(evaluation))
     assert r.returncode == 0, r.stderr

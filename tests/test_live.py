@@ -422,3 +422,35 @@ def test_listen_tells_a_timeout_from_success_by_its_exit_status():
         timeout=TIMEOUT,
     )
     assert r.returncode == 0  # no count asked: the timeout is the end asked for
+
+
+def test_listen_skips_what_is_not_a_live_event_and_says_why():
+    """A publisher of something else on the events' topics: kfm listen names what is wrong with
+    each such message, prints the real events and counts what it skipped."""
+    import zmq
+
+    from stream.live.events import RetractEvent
+
+    pub = zmq.Context.instance().socket(zmq.PUB)
+    pub.setsockopt(zmq.LINGER, 0)
+    pub.bind("tcp://127.0.0.1:0")
+    good = RetractEvent("walk", 0, 3, 40, 1 / 3, 9, 1.25).to_json()
+    bad = {"type": "candidate", "stream": "walk", "instance": 0, "id": "three"}
+    listen = _kfm("listen", pub.getsockopt(zmq.LAST_ENDPOINT).decode(), "--count", "2", "--timeout", TIMEOUT)
+    try:
+        deadline = time.monotonic() + TIMEOUT
+        while listen.poll() is None and time.monotonic() < deadline:  # until it has two events
+            for doc in (bad, good):  # a bad one before each good one: one is skipped before the second
+                pub.send_multipart([b"candidate.walk", json.dumps(doc).encode()])
+            try:
+                listen.wait(0.05)
+            except subprocess.TimeoutExpired:
+                pass
+        out, err = listen.communicate(timeout=TIMEOUT)
+    finally:
+        listen.kill()
+        pub.close()
+    assert listen.returncode == 0, err
+    assert [json.loads(line) for line in out.splitlines()] == [good, good]
+    assert "that is not a live event: candidate event without 'seq'" in err, err
+    assert re.search(r"kfm listen: 2 events \(2 retracts\) in [\d.]+ s; \d+ messages? skipped", err), err

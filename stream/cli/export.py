@@ -11,6 +11,7 @@ import numpy as np
 
 from replay.formats.reading import decode_text
 from stream.cli.common import UsageError, add_count_args, add_motion_args, key_count, load, method_name, note_once
+from stream.live.events import event_kind
 
 __all__ = ["add_parser", "keys_from_file", "run"]
 
@@ -79,10 +80,13 @@ def keys_from_file(path: str, motion_file: str, n_frames: int, method: str | Non
         for number, line in enumerate(text.splitlines(), 1):
             if not line.strip():
                 continue
+            # only the key's frame is needed: a kfm listen capture leaves out the poses, a file
+            # written by hand may hold nothing but seq; its candidates and retractions are not keys
             try:
                 doc = json.loads(line)
-                keys.append(doc["seq"])
-            except (ValueError, KeyError, TypeError):
+                if event_kind(doc) == "keyframe":
+                    keys.append(doc["seq"])
+            except (ValueError, KeyError, TypeError, AttributeError):
                 raise UsageError(f"{path}:{number}: not a keyframe event (a JSON object with a seq)") from None
         return _check(keys, n_frames, path)
     try:

@@ -10,6 +10,7 @@ import time
 from replay.wire.endpoints import DEFAULT_EVENTS
 from stream.cli.common import NON_NEGATIVE, POSITIVE_INT, UsageError, endpoint_hint, event_line, zmq_endpoint
 from stream.cli.nats import NATS_HELP, add_nats_flag
+from stream.live.events import event_from_json
 
 __all__ = ["TIMED_OUT", "add_parser", "run"]
 
@@ -110,7 +111,7 @@ def _listen(args: argparse.Namespace, sub, where: str, hint: str = "") -> int:
         file=sys.stderr,
         flush=True,
     )
-    seen = 0
+    seen = skipped = 0
     interrupted = False
     kinds: dict[str, int] = {}
     t0 = time.monotonic()
@@ -126,10 +127,19 @@ def _listen(args: argparse.Namespace, sub, where: str, hint: str = "") -> int:
             topic, doc = got
             if doc is None:
                 print(f"kfm listen: skipped a message that is not JSON on topic {topic[:60]!r}", file=sys.stderr)
+                skipped += 1
+                continue
+            try:
+                kind = event_from_json(doc).kind
+            except ValueError as e:
+                print(
+                    f"kfm listen: skipped a message on topic {topic[:60]!r} that is not a live event: {e}",
+                    file=sys.stderr,
+                )
+                skipped += 1
                 continue
             print(event_line(doc, args.pose), flush=True)
             seen += 1
-            kind = doc.get("type", "keyframe")
             kinds[kind] = kinds.get(kind, 0) + 1
     except KeyboardInterrupt:
         interrupted = True
@@ -140,6 +150,8 @@ def _listen(args: argparse.Namespace, sub, where: str, hint: str = "") -> int:
     said = (
         f"kfm listen: {seen} event{'s' * (seen != 1)}{f' ({parts})' if parts else ''} in {time.monotonic() - t0:.1f} s"
     )
+    if skipped:
+        said += f"; {skipped} message{'s' * (skipped != 1)} skipped"
     if short:  # a script waiting for N events tells a timeout from success by the status
         said += f"; timed out before --count {args.count} (exit {TIMED_OUT})"
     print(said, file=sys.stderr)

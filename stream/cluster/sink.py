@@ -23,20 +23,13 @@ from typing import Any
 
 from replay.playback.nats import DEFAULT_NATS, NatsLink, ensure_streams
 from replay.wire import nats as subjects
-from stream.live.events import CandidateEvent, KeyframeEvent, LiveEvent, event_text
+from stream.live.events import LiveEvent, event_text
 from stream.live.ports import Warn
 
-__all__ = ["EventPlaces", "EventReader", "NatsEventSink", "NatsEventsConfig", "kind_of"]
+__all__ = ["EventPlaces", "EventReader", "NatsEventSink", "NatsEventsConfig"]
 
 #: How long one publication is retried (a server restarting) before its events are said lost.
 PUBLISH_PATIENCE = 60.0
-
-
-def kind_of(event: LiveEvent) -> str:
-    """``keyframe``, ``candidate`` or ``retract``."""
-    if isinstance(event, KeyframeEvent):
-        return "keyframe"
-    return "candidate" if isinstance(event, CandidateEvent) else "retract"
 
 
 class EventPlaces:
@@ -110,7 +103,7 @@ class NatsEventSink:
                 "Kfm-Index": str(index),
             }
             body = event_text(e.to_json()).encode()
-            lanes.setdefault(e.stream, []).append((subjects.event_subject(e.stream, kind_of(e)), body, headers))
+            lanes.setdefault(e.stream, []).append((subjects.event_subject(e.stream, e.kind), body, headers))
         if lanes:
             try:
                 self.link.call(self._publish(lanes), PUBLISH_PATIENCE + 5.0)

@@ -33,8 +33,19 @@ from __future__ import annotations
 import json
 import math
 from dataclasses import dataclass, field, fields
+from typing import ClassVar
 
-__all__ = ["CandidateEvent", "KeyframeEvent", "LiveEvent", "RetractEvent", "event_text"]
+__all__ = [
+    "KINDS",
+    "CandidateEvent",
+    "KeyframeEvent",
+    "LiveEvent",
+    "RetractEvent",
+    "event_from_json",
+    "event_kind",
+    "event_text",
+    "event_topic",
+]
 
 
 def event_text(doc: dict) -> str:
@@ -45,6 +56,7 @@ def event_text(doc: dict) -> str:
 
 @dataclass(frozen=True, slots=True)
 class KeyframeEvent:
+    kind: ClassVar[str] = "keyframe"
     stream: str
     instance: int
     seq: int
@@ -69,43 +81,7 @@ class KeyframeEvent:
     @classmethod
     def from_json(cls, doc: dict) -> KeyframeEvent:
         """An event from its wire object; ValueError names a missing or ill-typed field."""
-        if not isinstance(doc, dict):
-            raise ValueError("a keyframe event is a JSON object")
-        values = {}
-        for f in fields(cls):
-            if f.name in ("arrival", "candidate", "moved", "pose_rotations") and f.name not in doc:
-                continue  # not in version 1, or (pose_rotations) a stream without rotations
-            if f.name not in doc:
-                raise ValueError(f"keyframe event without {f.name!r}")
-            values[f.name] = doc[f.name]
-        whole = ["instance", "seq", "cluster", "segment_start", "segment_end", "latency_frames", "moved"]
-        if values.get("candidate") is not None:
-            whole.append("candidate")
-        for name in whole:
-            if name in values and type(values[name]) is not int:
-                raise ValueError(f"keyframe event: {name} must be a whole number, not {values[name]!r}")
-        for name in ("time", "latency_ms") + (("score",) if values["score"] is not None else ()):
-            v = values[name]
-            if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
-                raise ValueError(f"keyframe event: {name} must be a finite number, not {v!r}")
-        if type(values["stream"]) is not str:
-            raise ValueError("keyframe event: stream must be a string")
-        pose = values["pose"]
-        if not isinstance(pose, list) or not all(
-            isinstance(row, list) and len(row) == 3 and all(isinstance(v, (int, float)) for v in row) for row in pose
-        ):
-            raise ValueError("keyframe event: pose must be a list of [x, y, z] rows")
-        values["pose"] = tuple(tuple(float(v) for v in row) for row in pose)
-        q = values.get("pose_rotations")
-        if q is not None:
-            if (
-                not isinstance(q, list)
-                or len(q) != len(pose)
-                or not all(isinstance(row, list) and len(row) == 4 and all(_number(v) for v in row) for row in q)
-            ):
-                raise ValueError("keyframe event: pose_rotations must be a list of [x, y, z, w] rows, one per joint")
-            values["pose_rotations"] = tuple(tuple(float(v) for v in row) for row in q)
-        return cls(**values)
+        return _read(cls, doc)
 
 
 def _number(v) -> bool:
@@ -133,6 +109,7 @@ class CandidateEvent:
     later :class:`KeyframeEvent` with ``candidate == id`` confirms it, or a
     :class:`RetractEvent` withdraws it."""
 
+    kind: ClassVar[str] = "candidate"
     stream: str
     instance: int
     id: int
@@ -151,6 +128,12 @@ class CandidateEvent:
         ``pose_rotations`` only when the stream carries rotations)."""
         return _wire(self, {"type": "candidate"})
 
+    @classmethod
+    def from_json(cls, doc: dict) -> CandidateEvent:
+        """A candidate from its wire object (its ``type`` key included); ValueError names a missing
+        or ill-typed field."""
+        return _read(cls, doc)
+
 
 @dataclass(frozen=True, slots=True)
 class RetractEvent:
@@ -158,6 +141,7 @@ class RetractEvent:
     committed keys passed it, or its delay bound did; ``latency_frames`` and ``latency_ms`` from
     its frame's arrival to the retraction."""
 
+    kind: ClassVar[str] = "retract"
     stream: str
     instance: int
     id: int
@@ -173,6 +157,88 @@ class RetractEvent:
         doc.update({f.name: getattr(self, f.name) for f in fields(self) if f.name != "arrival"})
         return doc
 
+    @classmethod
+    def from_json(cls, doc: dict) -> RetractEvent:
+        """A retraction from its wire object (its ``type`` key included); ValueError names a missing
+        or ill-typed field."""
+        return _read(cls, doc)
+
 
 #: Everything the processor emits, in the order it decided it.
 LiveEvent = KeyframeEvent | CandidateEvent | RetractEvent
+
+#: Each kind's type, by its name (a wire object's ``type``; a keyframe's object has none).
+KINDS: dict[str, type[KeyframeEvent] | type[CandidateEvent] | type[RetractEvent]] = {
+    "keyframe": KeyframeEvent,
+    "candidate": CandidateEvent,
+    "retract": RetractEvent,
+}
+
+
+def event_kind(doc: dict) -> str:
+    """A wire object's kind: its ``type`` (``candidate``, ``retract``; a line of ``kfm monitor
+    --events-tcp`` says ``keyframe`` too), ``keyframe`` without one. ValueError for another."""
+    kind = doc.get("type", "keyframe")
+    if kind not in KINDS:
+        raise ValueError(f"not a live event: type {kind!r}")
+    return kind
+
+
+def event_topic(doc: dict) -> str:
+    """The ZeroMQ topic of an event's wire object: ``keyframe.<stream>`` for a committed keyframe,
+    ``candidate.<stream>`` for a candidate and for its retraction (so ``keyframe.`` subscribers get
+    the committed keys only)."""
+    return f"{'keyframe' if event_kind(doc) == 'keyframe' else 'candidate'}.{doc['stream']}"
+
+
+def event_from_json(doc: dict) -> LiveEvent:
+    """Any live event from its wire object, by its kind (:func:`event_kind`); ValueError names what is
+    wrong with it."""
+    if not isinstance(doc, dict):
+        raise ValueError("a live event is a JSON object")
+    return KINDS[event_kind(doc)].from_json(doc)
+
+
+# fields each kind may leave out (before version 2, or a stream without rotations), and the types of the rest
+_OPTIONAL = {"arrival", "candidate", "moved", "pose_rotations"}
+_WHOLE = {"instance", "seq", "id", "cluster", "segment_start", "segment_end", "latency_frames", "moved"}
+_NUMBERS = {"time", "latency_ms"}
+
+
+def _read(cls, doc: dict):
+    """An event of type ``cls`` from its wire object: each field checked, ``pose`` and
+    ``pose_rotations`` as tuples; ValueError naming the field (``<kind> event: ...``)."""
+    what = f"{cls.kind} event"
+    if not isinstance(doc, dict):
+        raise ValueError(f"a {what} is a JSON object")
+    values = {}
+    for f in fields(cls):
+        if f.name in _OPTIONAL and f.name not in doc:
+            continue
+        if f.name not in doc:
+            raise ValueError(f"{what} without {f.name!r}")
+        values[f.name] = doc[f.name]
+    for name, v in values.items():
+        if (name in _WHOLE or (name == "candidate" and v is not None)) and type(v) is not int:
+            raise ValueError(f"{what}: {name} must be a whole number, not {v!r}")
+        if (name in _NUMBERS or (name == "score" and v is not None)) and not _number(v):
+            raise ValueError(f"{what}: {name} must be a finite number, not {v!r}")
+    if type(values["stream"]) is not str:
+        raise ValueError(f"{what}: stream must be a string")
+    if "pose" in values:
+        pose = values["pose"]
+        if not isinstance(pose, list) or not all(
+            isinstance(row, list) and len(row) == 3 and all(isinstance(v, (int, float)) for v in row) for row in pose
+        ):
+            raise ValueError(f"{what}: pose must be a list of [x, y, z] rows")
+        values["pose"] = tuple(tuple(float(v) for v in row) for row in pose)
+        q = values.get("pose_rotations")
+        if q is not None:
+            if (
+                not isinstance(q, list)
+                or len(q) != len(pose)
+                or not all(isinstance(row, list) and len(row) == 4 and all(_number(v) for v in row) for row in q)
+            ):
+                raise ValueError(f"{what}: pose_rotations must be a list of [x, y, z, w] rows, one per joint")
+            values["pose_rotations"] = tuple(tuple(float(v) for v in row) for row in q)
+    return cls(**values)

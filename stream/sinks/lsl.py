@@ -15,7 +15,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
-from stream.live.events import KeyframeEvent, LiveEvent, event_text
+from stream.live.events import LiveEvent, event_text
 from stream.live.ports import Warn
 
 __all__ = ["LslMarkerSender", "LslMarkersConfig"]
@@ -47,7 +47,7 @@ class LslMarkerSender:
             # the key frame's arrival (an LSL source's sample time); an event read back from the wire
             # has none, and its latency counts back to it
             stamp = e.arrival if math.isfinite(e.arrival) else now - e.latency_ms / 1000.0
-            if isinstance(e, KeyframeEvent):
+            if e.kind == "keyframe":
                 self.outlet.push_sample([event_text(e.to_json())], stamp)
                 continue
             if self.candidates is None:

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from replay.wire import osc
-from stream.live.events import LiveEvent
+from stream.live.events import LiveEvent, event_kind
 from stream.live.ports import Warn
 
 __all__ = ["OscEventSender", "OscEventsConfig", "event_datagram", "event_datagrams"]
@@ -32,15 +32,15 @@ def event_datagrams(event: dict[str, Any]) -> list[bytes]:
     confirms a candidate, ``/candidate/confirm``: stream, candidate id, frame, frames moved);
     ``/candidate`` (stream, id, frame, time, cluster, score: NaN if unknown); ``/candidate/retract``
     (stream, id, frame)."""
-    kind = event.get("type")
-    if kind is None:
+    kind = event_kind(event)
+    if kind == "keyframe":
         out = [event_datagram(event)]
         if event.get("candidate") is not None:
             args = [("s", event["stream"]), ("i", int(event["candidate"])), ("i", int(event["seq"]))]
             out.append(osc.message("/candidate/confirm", [*args, ("i", int(event["moved"]))]))
         return out
     args = [("s", event["stream"]), ("i", int(event["id"])), ("i", int(event["seq"]))]
-    if kind != "candidate":
+    if kind == "retract":
         return [osc.message("/candidate/retract", args)]
     more = [("f", float(event["time"])), ("i", int(event["cluster"])), ("f", _score(event))]
     return [osc.message("/candidate", [*args, *more])]

@@ -33,7 +33,7 @@ from typing import Any
 from numpy.typing import NDArray
 
 from replay.wire import SkeletonMessage, skeleton_header
-from stream.live.events import KeyframeEvent, LiveEvent
+from stream.live.events import LiveEvent
 from stream.live.ports import Warn
 
 __all__ = ["DEFAULT_PORT", "MAX_CLIENTS", "TcpEvents", "TcpEventsConfig", "skeleton_line"]
@@ -63,8 +63,8 @@ def _line(doc: dict) -> bytes:
 
 def event_line(event: LiveEvent) -> bytes:
     doc = event.to_json()
-    if isinstance(event, KeyframeEvent):
-        doc = {"type": "keyframe", **doc}
+    if event.kind == "keyframe":  # the other kinds' objects start with their type
+        doc = {"type": event.kind, **doc}
     return json.dumps(doc, separators=(",", ":")).encode() + b"\n"  # a score may be NaN: null on the wire
 
 
