@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import resource
 import shutil
@@ -160,15 +161,20 @@ def bench_end_to_end(frames: int) -> bool:
 
 
 class Slow:
-    """Counts the frames whose processing latency is over 5 ms, after the start-up (the first fit)."""
+    """Counts the frames whose processing latency is over 5 ms, after the start-up: the frames
+    handled after the one whose arrival made the first fit (the frames before it wait for that fit
+    at once, as the model's start-up). That frame's latency is ``start_up`` (s), reported apart."""
 
     def __init__(self, monitor) -> None:
         self.over = 0
+        self.start_up = math.nan
         add = monitor.latency.add
 
         def counted(seconds) -> None:
-            if any(s.processor.refits for s in monitor.streams.values()):
+            if not math.isnan(self.start_up):
                 self.over += int((np.asarray(seconds) > 0.005).sum())
+            elif any(s.processor.refits for s in monitor.streams.values()):
+                self.start_up = float(np.max(seconds))  # this batch made the first fit
             add(seconds)
 
         monitor.latency.add = counted
@@ -184,7 +190,7 @@ def bench_paced(seconds: float, rrd: str | None = None) -> bool:
     m = mon.finish([mon.replay("--speed", "1", "--frames", str(frames), "--stream", "paced")])
     p50, p99 = m.latency.quantile(0.5), m.latency.quantile(0.99)
     proc = next(iter(m.streams.values())).processor
-    measured = f"{p50 * 1e3:.3f} / {p99 * 1e3:.3f} ms, {slow.over} over 5 ms"
+    measured = f"{p50 * 1e3:.3f} / {p99 * 1e3:.3f} ms, {slow.over} over 5 ms (the first fit's frame: {slow.start_up * 1e3:.1f} ms)"
     waits = f"{proc.refits} refits, {proc.fit_waits} waited"
     if mon.candidate_ms:
         c = np.array(mon.candidate_ms)
