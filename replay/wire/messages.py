@@ -40,6 +40,23 @@ __all__ = [
     "ProtocolError",
     "SkeletonMessage",
     "skeleton_header",
+    # the pieces every decoder of these messages shares (replay.wire.zeromq, replay.wire.osc)
+    "BAD_POSITIONS",
+    "F32",
+    "block_from",
+    "decode_json",
+    "frame_fields",
+    "frames_fields",
+    "int_field",
+    "json_bytes",
+    "number_field",
+    "off_unit",
+    "parse_header",
+    "positions_from",
+    "rotations_from",
+    "shorten",
+    "skeleton_from_header",
+    "text_field",
 ]
 
 PROTOCOL_VERSION = 1
@@ -67,7 +84,7 @@ OSC_SAFE_DATAGRAM = 1472
 ROTATIONS = "local-xyzw"
 #: How far from 1 a rotation's length may be (float32 quaternions written from unit float64 ones).
 UNIT_TOLERANCE = 1e-3
-_F32 = np.dtype("<f4")
+F32 = np.dtype("<f4")
 
 
 class ProtocolError(ValueError):
@@ -121,7 +138,7 @@ class EndMessage(NamedTuple):
 Message = SkeletonMessage | FrameMessage | FramesMessage | EndMessage
 
 
-def _json(obj) -> bytes:
+def json_bytes(obj) -> bytes:
     return json.dumps(obj, separators=(",", ":"), allow_nan=False).encode()
 
 
@@ -147,7 +164,7 @@ def skeleton_header(
         "unit": unit,
         "metres_per_unit": float(metres_per_unit),
     }
-    skeleton_id = zlib.crc32(_json(body)) & 0x7FFFFFFF
+    skeleton_id = zlib.crc32(json_bytes(body)) & 0x7FFFFFFF
     header = {
         "v": PROTOCOL_VERSION,
         "type": "skeleton",
@@ -167,33 +184,33 @@ def skeleton_header(
 # Decoding: every failure is a ProtocolError naming the field ------------------------------------
 
 
-def _int(h: dict, key: str, low: int, high: int) -> int:
+def int_field(h: dict, key: str, low: int, high: int) -> int:
     v = h.get(key)
     if type(v) is not int or not low <= v <= high:
-        raise ProtocolError(f"{key} {_short(v)}: expected a whole number from {low} to {high}")
+        raise ProtocolError(f"{key} {shorten(v)}: expected a whole number from {low} to {high}")
     return v
 
 
-def _number(h: dict, key: str, low: float, high: float) -> float:
+def number_field(h: dict, key: str, low: float, high: float) -> float:
     v = h.get(key)
     if not isinstance(v, (int, float)) or isinstance(v, bool) or not low <= v <= high:  # nan compares False
-        raise ProtocolError(f"{key} {_short(v)}: expected a number from {low:g} to {high:g}")
+        raise ProtocolError(f"{key} {shorten(v)}: expected a number from {low:g} to {high:g}")
     return float(v)
 
 
-def _text(h: dict, key: str, longest: int = MAX_NAME) -> str:
+def text_field(h: dict, key: str, longest: int = MAX_NAME) -> str:
     v = h.get(key)
     if type(v) is not str or not 0 < len(v) <= longest:
-        raise ProtocolError(f"{key} {_short(v)}: expected a string of 1 to {longest} characters")
+        raise ProtocolError(f"{key} {shorten(v)}: expected a string of 1 to {longest} characters")
     return v
 
 
-def _short(v) -> str:
+def shorten(v) -> str:
     text = repr(v)
     return text if len(text) <= 40 else text[:37] + "..."
 
 
-def _skeleton_from_header(h: dict) -> SkeletonMessage:
+def skeleton_from_header(h: dict) -> SkeletonMessage:
     try:
         return _skeleton_fields(h)
     except ProtocolError as e:
@@ -201,16 +218,16 @@ def _skeleton_from_header(h: dict) -> SkeletonMessage:
 
 
 def _skeleton_fields(h: dict) -> SkeletonMessage:
-    stream = _text(h, "stream")
-    instance, skeleton_id = _int(h, "instance", 0, MAX_ID), _int(h, "skeleton_id", 0, MAX_ID)
+    stream = text_field(h, "stream")
+    instance, skeleton_id = int_field(h, "instance", 0, MAX_ID), int_field(h, "skeleton_id", 0, MAX_ID)
     fps = h.get("fps")
     if not isinstance(fps, (int, float)) or isinstance(fps, bool):
-        raise ProtocolError(f"fps {_short(fps)}: not a number")
+        raise ProtocolError(f"fps {shorten(fps)}: not a number")
     problem = fps_problem(fps)
     if problem:
         raise ProtocolError(problem)
-    unit = _text(h, "unit", 32)
-    metres_per_unit = _number(h, "metres_per_unit", 1e-9, 1e9)
+    unit = text_field(h, "unit", 32)
+    metres_per_unit = number_field(h, "metres_per_unit", 1e-9, 1e9)
     names, parents, offsets, end_site = (h.get(k) for k in ("names", "parents", "offsets", "end_site"))
     if type(names) is not list or not 0 < len(names) <= MAX_JOINTS:
         raise ProtocolError(f"names: expected a list of 1 to {MAX_JOINTS} joint names")
@@ -240,10 +257,10 @@ def _skeleton_fields(h: dict) -> SkeletonMessage:
         raise ProtocolError(f"end_site: expected {j} booleans")
     rotations = h.get("rotations")
     if rotations is not None and rotations != ROTATIONS:
-        raise ProtocolError(f"rotations {_short(rotations)}: expected {ROTATIONS!r} (or no rotations key)")
+        raise ProtocolError(f"rotations {shorten(rotations)}: expected {ROTATIONS!r} (or no rotations key)")
     fixed = h.get("offsets_fixed", True)
     if type(fixed) is not bool:
-        raise ProtocolError(f"offsets_fixed {_short(fixed)}: expected true or false")
+        raise ProtocolError(f"offsets_fixed {shorten(fixed)}: expected true or false")
     skeleton = Skeleton(
         tuple(names), np.array(parents, dtype=np.intp), rest, tuple(() for _ in names), np.array(end_site, dtype=bool)
     )
@@ -252,28 +269,28 @@ def _skeleton_fields(h: dict) -> SkeletonMessage:
     )
 
 
-def _frame_fields(h: dict) -> tuple[str, int, int, float, int, int]:
+def frame_fields(h: dict) -> tuple[str, int, int, float, int, int]:
     """(stream, instance, seq, time, skeleton_id, joints) of a frame header."""
     return (
-        _text(h, "stream"),
-        _int(h, "instance", 0, MAX_ID),
-        _int(h, "seq", 0, MAX_SEQ),
-        _number(h, "time", 0.0, 1e300),
-        _int(h, "skeleton_id", 0, MAX_ID),
-        _int(h, "joints", 1, MAX_JOINTS),
+        text_field(h, "stream"),
+        int_field(h, "instance", 0, MAX_ID),
+        int_field(h, "seq", 0, MAX_SEQ),
+        number_field(h, "time", 0.0, 1e300),
+        int_field(h, "skeleton_id", 0, MAX_ID),
+        int_field(h, "joints", 1, MAX_JOINTS),
     )
 
 
-def _frames_fields(h: dict) -> tuple[str, int, int, float, float, int, int, int]:
+def frames_fields(h: dict) -> tuple[str, int, int, float, float, int, int, int]:
     """(stream, instance, seq, time, fps, skeleton_id, joints, count) of a batched frames header."""
-    stream, instance, seq, time, skeleton_id, joints = _frame_fields(h)
-    count = _int(h, "count", 1, MAX_BATCH)
+    stream, instance, seq, time, skeleton_id, joints = frame_fields(h)
+    count = int_field(h, "count", 1, MAX_BATCH)
     if seq + count - 1 > MAX_SEQ:
         raise ProtocolError(f"seq {seq} and count {count}: the last frame's seq passes {MAX_SEQ}")
     if 12 * joints * count > MAX_BATCH_BYTES:
         raise ProtocolError(f"{count} frames of {joints} joints: over {MAX_BATCH_BYTES} bytes of positions")
     if h.get("v") != BATCH_VERSION:
-        raise ProtocolError(f"protocol version {_short(h.get('v'))}: batched frames are version {BATCH_VERSION}")
+        raise ProtocolError(f"protocol version {shorten(h.get('v'))}: batched frames are version {BATCH_VERSION}")
     fps = h.get("fps")
     problem = fps_problem(fps)  # type: ignore[arg-type]
     if problem:
@@ -285,14 +302,14 @@ def _refuse_constant(name: str):
     raise ValueError(f"{name} is not a JSON number")
 
 
-_DECODE = json.JSONDecoder(parse_constant=_refuse_constant).decode
+decode_json = json.JSONDecoder(parse_constant=_refuse_constant).decode
 
 
-def _header(part: bytes, limit: int = MAX_SKELETON_HEADER) -> dict:
+def parse_header(part: bytes, limit: int = MAX_SKELETON_HEADER) -> dict:
     if len(part) > limit:
         raise ProtocolError(f"header of {len(part)} bytes, over the limit of {limit}")
     try:
-        h = _DECODE(bytes(part).decode())
+        h = decode_json(bytes(part).decode())
     except UnicodeDecodeError:
         raise ProtocolError("header is not JSON (not UTF-8 text)") from None
     except ValueError as e:  # JSONDecodeError, NaN or Infinity, an integer of over 4300 digits
@@ -303,48 +320,48 @@ def _header(part: bytes, limit: int = MAX_SKELETON_HEADER) -> dict:
         raise ProtocolError("header is not a JSON object")
     v = h.get("v")
     if type(v) is not int or v not in (PROTOCOL_VERSION, BATCH_VERSION):
-        raise ProtocolError(f"protocol version {_short(v)}, expected {PROTOCOL_VERSION} or {BATCH_VERSION}")
+        raise ProtocolError(f"protocol version {shorten(v)}, expected {PROTOCOL_VERSION} or {BATCH_VERSION}")
     return h
 
 
-_BAD_POSITIONS = f"positions contain nan or inf, or values beyond +-{MAX_VALUE:g}"
+BAD_POSITIONS = f"positions contain nan or inf, or values beyond +-{MAX_VALUE:g}"
 
 
-def _positions(payload: bytes, joints: int) -> NDArray[np.float32]:
+def positions_from(payload: bytes, joints: int) -> NDArray[np.float32]:
     if len(payload) != 12 * joints:
         raise ProtocolError(f"payload of {len(payload)} bytes, expected {12 * joints} for {joints} joints")
-    p = np.frombuffer(payload, dtype=_F32).reshape(joints, 3)
+    p = np.frombuffer(payload, dtype=F32).reshape(joints, 3)
     if not within_bounds(p[None])[0]:
-        raise ProtocolError(_BAD_POSITIONS)
+        raise ProtocolError(BAD_POSITIONS)
     return p
 
 
-def _block(payload: bytes, count: int, joints: int) -> NDArray[np.float32]:
+def block_from(payload: bytes, count: int, joints: int) -> NDArray[np.float32]:
     """Positions (count, J, 3) of a batched message; every frame finite and within bounds."""
     if len(payload) != 12 * joints * count:
         raise ProtocolError(
             f"payload of {len(payload)} bytes, expected {12 * joints * count} for {count} frames of {joints} joints"
         )
-    p = np.frombuffer(payload, dtype=_F32).reshape(count, joints, 3)
+    p = np.frombuffer(payload, dtype=F32).reshape(count, joints, 3)
     bad = np.flatnonzero(~within_bounds(p))
     if len(bad):
-        raise ProtocolError(f"frame {int(bad[0])} of {count}: {_BAD_POSITIONS}")
+        raise ProtocolError(f"frame {int(bad[0])} of {count}: {BAD_POSITIONS}")
     return p
 
 
-def _off_unit(q: NDArray) -> tuple[NDArray, NDArray[np.bool_]]:
+def off_unit(q: NDArray) -> tuple[NDArray, NDArray[np.bool_]]:
     """Squared lengths of quaternions (n, J, 4), and which are not of unit length (or not finite)."""
     length = np.einsum("njc,njc->nj", q, q, dtype=np.float64)
     return length, ~(np.abs(length - 1.0) <= 2 * UNIT_TOLERANCE)  # nan compares False
 
 
-def _rotations(payload: bytes, joints: int, count: int | None = None) -> NDArray[np.float32]:
+def rotations_from(payload: bytes, joints: int, count: int | None = None) -> NDArray[np.float32]:
     """Local rotations (J, 4), or (count, J, 4) for a batch: finite unit quaternions."""
     n = 1 if count is None else count
     if len(payload) != 16 * joints * n:
         raise ProtocolError(f"rotations of {len(payload)} bytes, expected {16 * joints * n} for {n} x {joints} joints")
-    q = np.frombuffer(payload, dtype=_F32).reshape(n, joints, 4)
-    length, bad = _off_unit(q)
+    q = np.frombuffer(payload, dtype=F32).reshape(n, joints, 4)
+    length, bad = off_unit(q)
     if bad.any():
         f, j = (int(i[0]) for i in np.nonzero(bad))
         where = f"joint {j}" if count is None else f"frame {f} of {count}, joint {j}"

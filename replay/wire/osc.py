@@ -43,7 +43,7 @@ from numpy.typing import NDArray
 
 from replay.limits import MAX_JOINTS
 from replay.wire.messages import (
-    _F32,
+    F32,
     MAX_ASSEMBLING,
     MAX_BATCH,
     MAX_ID,
@@ -57,15 +57,15 @@ from replay.wire.messages import (
     Message,
     ProtocolError,
     SkeletonMessage,
-    _block,
-    _frame_fields,
-    _header,
-    _int,
-    _positions,
-    _rotations,
-    _short,
-    _skeleton_from_header,
-    _text,
+    block_from,
+    frame_fields,
+    int_field,
+    parse_header,
+    positions_from,
+    rotations_from,
+    shorten,
+    skeleton_from_header,
+    text_field,
 )
 
 __all__ = [
@@ -236,11 +236,11 @@ def frame_osc(
 ) -> bytes:
     """The datagram of one frame (positions (J, 3), rotations (J, 4) when the stream carries them);
     ValueError when it would not fit the safe size."""
-    blob = np.ascontiguousarray(positions, dtype=_F32).tobytes()
+    blob = np.ascontiguousarray(positions, dtype=F32).tobytes()
     args: list[tuple[str, str | bytes | int | float]] = [("s", stream), ("i", int(seq)), ("f", seq / fps)]
     args += [("b", blob), ("i", int(instance)), ("i", int(skeleton_id))]
     if rotations is not None:
-        args.append(("b", np.ascontiguousarray(rotations, dtype=_F32).tobytes()))
+        args.append(("b", np.ascontiguousarray(rotations, dtype=F32).tobytes()))
     dgram = message("/mocap/frame", args)
     if len(dgram) > OSC_SAFE_DATAGRAM:
         what = "with rotations " if rotations is not None else ""
@@ -254,8 +254,8 @@ def frames_osc(
     """Datagrams of consecutive frames from ``seq`` (positions (n, J, 3), rotations (n, J, 4) or None):
     as many frames in each as keep it within the safe size (a frame alone, ``/mocap/frame``, when only
     one fits or is left)."""
-    p = np.ascontiguousarray(positions, dtype=_F32)
-    q = None if rotations is None else np.ascontiguousarray(rotations, dtype=_F32)
+    p = np.ascontiguousarray(positions, dtype=F32)
+    q = None if rotations is None else np.ascontiguousarray(rotations, dtype=F32)
     n, joints = p.shape[:2]
     tail = [] if q is None else [("b", b"")]
     fields = [("s", stream), ("i", 0), ("f", 0.0), ("b", b""), ("i", 0), ("i", 0), ("i", 0)]
@@ -298,7 +298,7 @@ class SkeletonAssembler:
         if not 0 <= part < parts <= 1024:
             raise ProtocolError(f"skeleton part {part} of {parts}")
         if not 0 < len(stream) <= MAX_NAME or not (0 <= instance <= MAX_ID and 0 <= skeleton_id <= MAX_ID):
-            raise ProtocolError(f"skeleton part: bad stream name or ids ({_short(stream)}, {instance}, {skeleton_id})")
+            raise ProtocolError(f"skeleton part: bad stream name or ids ({shorten(stream)}, {instance}, {skeleton_id})")
         key = (instance, skeleton_id)
         held = self._parts.get(stream)
         if held is None or held[0] != key or held[2] != parts:
@@ -311,20 +311,20 @@ class SkeletonAssembler:
             self._parts[stream] = held
             if dropped is not None:
                 raise ProtocolError(
-                    f"more than {MAX_ASSEMBLING} skeletons in assembly: dropped stream {_short(dropped)}'s parts"
+                    f"more than {MAX_ASSEMBLING} skeletons in assembly: dropped stream {shorten(dropped)}'s parts"
                 )
         held[1][part] = text
         if sum(map(len, held[1].values())) > MAX_SKELETON_HEADER:
             del self._parts[stream]
-            raise ProtocolError(f"skeleton parts of stream {_short(stream)} exceed {MAX_SKELETON_HEADER} characters")
+            raise ProtocolError(f"skeleton parts of stream {shorten(stream)} exceed {MAX_SKELETON_HEADER} characters")
         if len(held[1]) < parts:
             return None
         del self._parts[stream]
         joined = "".join(held[1][k] for k in range(parts))
-        h = _header(joined.encode())
+        h = parse_header(joined.encode())
         if h.get("type") != "skeleton":
             raise ProtocolError("skeleton parts do not join into a skeleton message")
-        return _skeleton_from_header(h)
+        return skeleton_from_header(h)
 
 
 _OSC_TAGS = {  # each message's type tags: without rotations, and with them
@@ -361,11 +361,11 @@ def decode_osc(dgram: bytes, assembler: SkeletonAssembler) -> Message | None:
             "joints": len(blob) // 12,
         }
         try:
-            fields = _frame_fields(h)
+            fields = frame_fields(h)
         except ProtocolError as e:
             raise ProtocolError(f"bad /mocap/frame: {e}") from None
-        positions = _positions(blob, fields[5])
-        q = _rotations(args[6], fields[5]) if len(args) == 7 else None  # type: ignore[arg-type]
+        positions = positions_from(blob, fields[5])
+        q = rotations_from(args[6], fields[5]) if len(args) == 7 else None  # type: ignore[arg-type]
         return FrameMessage(*fields[:5], positions, q)
     if address == "/mocap/frames":
         return _frames(args, assembler)
@@ -373,7 +373,7 @@ def decode_osc(dgram: bytes, assembler: SkeletonAssembler) -> Message | None:
         return assembler.add(*args)  # type: ignore[arg-type]
     h = {"stream": args[0], "instance": args[1], "seq": args[2]}
     try:
-        return EndMessage(_text(h, "stream"), _int(h, "instance", 0, MAX_ID), _int(h, "seq", 0, MAX_SEQ))
+        return EndMessage(text_field(h, "stream"), int_field(h, "instance", 0, MAX_ID), int_field(h, "seq", 0, MAX_SEQ))
     except ProtocolError as e:
         raise ProtocolError(f"bad /mocap/end: {e}") from None
 
@@ -383,17 +383,17 @@ def _frames(args: list, assembler: SkeletonAssembler) -> FramesMessage:
     stream, seq, time, blob, instance, skeleton_id, count = args[:7]
     assert isinstance(blob, bytes)
     if type(count) is not int or not 1 <= count <= MAX_BATCH:
-        raise ProtocolError(f"bad /mocap/frames: count {_short(count)}: expected a whole number from 1 to {MAX_BATCH}")
+        raise ProtocolError(f"bad /mocap/frames: count {shorten(count)}: expected a whole number from 1 to {MAX_BATCH}")
     if len(blob) % (12 * count) or not 0 < len(blob) // count <= 12 * MAX_JOINTS:
         raise ProtocolError(f"frames blob of {len(blob)} bytes is not {count} frames of 1 to {MAX_JOINTS} joints")
     h = {"stream": stream, "seq": seq, "time": time, "instance": instance, "skeleton_id": skeleton_id, "joints": 1}
     try:
-        fields = _frame_fields(h)
+        fields = frame_fields(h)
     except ProtocolError as e:
         raise ProtocolError(f"bad /mocap/frames: {e}") from None
     joints = len(blob) // (12 * count)
-    q = _rotations(args[7], joints, count) if len(args) == 8 else None  # type: ignore[arg-type]
-    return FramesMessage(*fields[:4], math.nan, fields[4], _block(blob, count, joints), q)
+    q = rotations_from(args[7], joints, count) if len(args) == 8 else None  # type: ignore[arg-type]
+    return FramesMessage(*fields[:4], math.nan, fields[4], block_from(blob, count, joints), q)
 
 
 def frames_in(dgram: bytes) -> int:

@@ -34,10 +34,9 @@ from numpy.typing import NDArray
 
 from replay.limits import within_bounds
 from replay.wire.messages import (
-    _BAD_POSITIONS,
-    _DECODE,
-    _F32,
+    BAD_POSITIONS,
     BATCH_VERSION,
+    F32,
     MAX_BATCH,
     MAX_HEADER,
     MAX_ID,
@@ -49,18 +48,19 @@ from replay.wire.messages import (
     FramesMessage,
     ProtocolError,
     SkeletonMessage,
-    _block,
-    _frame_fields,
-    _frames_fields,
-    _header,
-    _int,
-    _json,
-    _off_unit,
-    _positions,
-    _rotations,
-    _short,
-    _skeleton_from_header,
-    _text,
+    block_from,
+    decode_json,
+    frame_fields,
+    frames_fields,
+    int_field,
+    json_bytes,
+    off_unit,
+    parse_header,
+    positions_from,
+    rotations_from,
+    shorten,
+    skeleton_from_header,
+    text_field,
 )
 
 __all__ = [
@@ -76,7 +76,7 @@ __all__ = [
 
 def encode_skeleton(header: dict) -> list[bytes]:
     """ZeroMQ parts of a skeleton message from :func:`skeleton_header`."""
-    return [f"mocap.skeleton.{header['stream']}".encode(), _json(header)]
+    return [f"mocap.skeleton.{header['stream']}".encode(), json_bytes(header)]
 
 
 def encode_frame(
@@ -110,7 +110,7 @@ def encode_frames(
 def _frame_parts(stream, instance, seq, fps, skeleton_id, positions, rotations, count: int | None) -> list[bytes]:
     """A ``frame`` message (``count`` None) or a ``frames`` message of ``count`` frames: topic, header
     (a batch's ``count`` after its ``seq``), positions and, when given, rotations."""
-    p = np.ascontiguousarray(positions, dtype=_F32)
+    p = np.ascontiguousarray(positions, dtype=F32)
     header: dict = {
         "v": PROTOCOL_VERSION if count is None else BATCH_VERSION,
         "type": "frame" if count is None else "frames",
@@ -123,15 +123,15 @@ def _frame_parts(stream, instance, seq, fps, skeleton_id, positions, rotations, 
     header |= {"time": seq / fps, "fps": float(fps), "skeleton_id": int(skeleton_id), "joints": int(p.shape[-2])}
     parts = [f"mocap.frame.{stream}".encode()]
     if rotations is None:
-        return [*parts, _json(header), p.tobytes()]
+        return [*parts, json_bytes(header), p.tobytes()]
     header["rotations"] = True
-    return [*parts, _json(header), p.tobytes(), np.ascontiguousarray(rotations, dtype=_F32).tobytes()]
+    return [*parts, json_bytes(header), p.tobytes(), np.ascontiguousarray(rotations, dtype=F32).tobytes()]
 
 
 def encode_end(stream: str, instance: int, seq: int) -> list[bytes]:
     """ZeroMQ parts of an end-of-stream message (``seq`` is the last frame's)."""
     header = {"v": PROTOCOL_VERSION, "type": "end", "stream": stream, "instance": int(instance), "seq": int(seq)}
-    return [f"mocap.end.{stream}".encode(), _json(header)]
+    return [f"mocap.end.{stream}".encode(), json_bytes(header)]
 
 
 _TOPIC_PREFIX = {
@@ -150,38 +150,40 @@ def decode_zmq(parts: list[bytes]) -> SkeletonMessage | FrameMessage | FramesMes
         )
     topic = bytes(parts[0])
     kind_hint = topic[:15]
-    h = _header(parts[1], MAX_SKELETON_HEADER if kind_hint.startswith(b"mocap.skeleton.") else MAX_HEADER)
+    h = parse_header(parts[1], MAX_SKELETON_HEADER if kind_hint.startswith(b"mocap.skeleton.") else MAX_HEADER)
     kind = h.get("type")
     if type(kind) is not str or kind not in _TOPIC_PREFIX:
-        raise ProtocolError(f"unknown message type {_short(kind)}")
+        raise ProtocolError(f"unknown message type {shorten(kind)}")
     if not topic.startswith(_TOPIC_PREFIX[kind]):
         raise ProtocolError(f"topic {topic[:60]!r} does not match message type {kind!r}")
     if kind == "skeleton":
-        return _skeleton_from_header(h)
+        return skeleton_from_header(h)
     if kind == "end":
         try:
-            return EndMessage(_text(h, "stream"), _int(h, "instance", 0, MAX_ID), _int(h, "seq", 0, MAX_SEQ))
+            return EndMessage(
+                text_field(h, "stream"), int_field(h, "instance", 0, MAX_ID), int_field(h, "seq", 0, MAX_SEQ)
+            )
         except ProtocolError as e:
             raise ProtocolError(f"bad end header: {e}") from None
     with_rotations = h.get("rotations", False)
     if with_rotations is not True and with_rotations is not False:
-        raise ProtocolError(f"rotations {_short(with_rotations)}: expected true or false")
+        raise ProtocolError(f"rotations {shorten(with_rotations)}: expected true or false")
     if len(parts) != 3 + with_rotations:
         expected = "4 (the header says rotations follow)" if with_rotations else "3"
         raise ProtocolError(f"frame has {len(parts)} parts, expected {expected}")
     if kind == "frames":
         try:
-            stream, instance, seq, time, fps, skeleton_id, joints, count = _frames_fields(h)
+            stream, instance, seq, time, fps, skeleton_id, joints, count = frames_fields(h)
         except ProtocolError as e:
             raise ProtocolError(f"bad frames header: {e}") from None
-        q = _rotations(parts[3], joints, count) if with_rotations else None
-        return FramesMessage(stream, instance, seq, time, fps, skeleton_id, _block(parts[2], count, joints), q)
+        q = rotations_from(parts[3], joints, count) if with_rotations else None
+        return FramesMessage(stream, instance, seq, time, fps, skeleton_id, block_from(parts[2], count, joints), q)
     try:
-        stream, instance, seq, time, skeleton_id, joints = _frame_fields(h)
+        stream, instance, seq, time, skeleton_id, joints = frame_fields(h)
     except ProtocolError as e:
         raise ProtocolError(f"bad frame header: {e}") from None
-    q = _rotations(parts[3], joints) if with_rotations else None
-    return FrameMessage(stream, instance, seq, time, skeleton_id, _positions(parts[2], joints), q)
+    q = rotations_from(parts[3], joints) if with_rotations else None
+    return FrameMessage(stream, instance, seq, time, skeleton_id, positions_from(parts[2], joints), q)
 
 
 #: How encode_frames' header starts: such a message is one block already, decoded alone (another
@@ -228,7 +230,7 @@ def decode_zmq_many(messages: list[list[bytes]]) -> list:
 def _frames_together(messages: list, run: list[int], out: list) -> bool:
     """Decode a run of frames at once; False (nothing written) if any of them is unusual."""
     try:
-        headers = _DECODE("[" + ",".join(bytes(messages[i][1]).decode() for i in run) + "]")
+        headers = decode_json("[" + ",".join(bytes(messages[i][1]).decode() for i in run) + "]")
     except (UnicodeDecodeError, ValueError, RecursionError):
         return False
     if len(headers) != len(run):
@@ -241,7 +243,7 @@ def _frames_together(messages: list, run: list[int], out: list) -> bool:
         if len(messages[i]) != 3 + with_rotations or h.get("rotations", False) is not with_rotations:
             return False
         try:
-            fields.append(_frame_fields(h))
+            fields.append(frame_fields(h))
         except ProtocolError:
             return False
     joints = fields[0][5]
@@ -250,21 +252,21 @@ def _frames_together(messages: list, run: list[int], out: list) -> bool:
     payload = b"".join(bytes(messages[i][2]) for i in run)
     if len(payload) != 12 * joints * len(run) or any(len(messages[i][2]) != 12 * joints for i in run):
         return False
-    positions = np.frombuffer(payload, dtype=_F32).reshape(len(run), joints, 3)
+    positions = np.frombuffer(payload, dtype=F32).reshape(len(run), joints, 3)
     ok = within_bounds(positions)
     q: NDArray | list = [None] * len(run)
     if with_rotations:
         block = b"".join(bytes(messages[i][3]) for i in run)
         if len(block) != 16 * joints * len(run) or any(len(messages[i][3]) != 16 * joints for i in run):
             return False
-        q = np.frombuffer(block, dtype=_F32).reshape(len(run), joints, 4)
-        if _off_unit(q)[1].any():
+        q = np.frombuffer(block, dtype=F32).reshape(len(run), joints, 4)
+        if off_unit(q)[1].any():
             return False  # one by one: each bad frame's own error
     for k, (i, (stream, instance, seq, time, skeleton_id, _)) in enumerate(zip(run, fields)):
         out[i] = (
             FrameMessage(stream, instance, seq, time, skeleton_id, positions[k], q[k])
             if ok[k]
-            else ProtocolError(_BAD_POSITIONS)
+            else ProtocolError(BAD_POSITIONS)
         )
     return True
 
@@ -276,7 +278,7 @@ def frames_in(parts: list) -> int:
         return 0
     if len(parts) >= 3 and bytes(memoryview(parts[1])[:8]) == _BATCHED:
         try:
-            count = _DECODE(bytes(memoryview(parts[1])).decode()).get("count")
+            count = decode_json(bytes(memoryview(parts[1])).decode()).get("count")
         except (UnicodeDecodeError, ValueError, RecursionError, AttributeError):
             return 1
         return count if type(count) is int and 1 <= count <= MAX_BATCH else 1

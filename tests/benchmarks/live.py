@@ -190,7 +190,8 @@ def bench_paced(seconds: float, rrd: str | None = None) -> bool:
     m = mon.finish([mon.replay("--speed", "1", "--frames", str(frames), "--stream", "paced")])
     p50, p99 = m.latency.quantile(0.5), m.latency.quantile(0.99)
     proc = next(iter(m.streams.values())).processor
-    measured = f"{p50 * 1e3:.3f} / {p99 * 1e3:.3f} ms, {slow.over} over 5 ms (the first fit's frame: {slow.start_up * 1e3:.1f} ms)"
+    measured = f"{p50 * 1e3:.3f} / {p99 * 1e3:.3f} ms, {slow.over} over 5 ms"
+    measured += f" (the first fit's frame: {slow.start_up * 1e3:.1f} ms)"
     waits = f"{proc.refits} refits, {proc.fit_waits} waited"
     if mon.candidate_ms:
         c = np.array(mon.candidate_ms)
