@@ -101,87 +101,99 @@ class _Tokens:
         return " ".join(parts)
 
 
-def _parse_hierarchy(tok: _Tokens):
-    names: list[str] = []
-    parents: list[int] = []
-    offsets: list[list[float]] = []
-    channels: list[tuple[str, ...]] = []
-    end_site: list[bool] = []
+class _Joints:
+    """The joints of a hierarchy as it is read, in file order (a joint's parent comes before it)."""
 
-    tok.expect("HIERARCHY")
-    line, word = tok.next("ROOT")
-    if word.upper() != "ROOT":
-        raise tok.error(f"expected 'ROOT', found {word!r}", line)
+    def __init__(self, tok: _Tokens) -> None:
+        self.tok = tok
+        self.names: list[str] = []
+        self.parents: list[int] = []
+        self.offsets: list[list[float]] = []
+        self.channels: list[tuple[str, ...]] = []
+        self.end_site: list[bool] = []
+        self.taken: set[str] = set()
 
-    def open_joint(parent: int, is_end: bool, name: str) -> int:
-        """Read a joint's header (through its CHANNELS); its children follow."""
-        index = len(names)
+    def open(self, parent: int, is_end: bool, name: str) -> int:
+        """Read a joint's header (through its CHANNELS); its children follow. Its index."""
+        tok = self.tok
+        index = len(self.names)
         if index == MAX_JOINTS:
             raise tok.error(f"more than {MAX_JOINTS} joints")
-        names.append(name)
-        parents.append(parent)
+        self.names.append(name)
+        self.parents.append(parent)
+        self.taken.add(name)
         tok.expect("{")
         tok.expect("OFFSET")
-        offsets.append([tok.number("OFFSET") for _ in range(3)])
-        chans: tuple[str, ...] = ()
-        if not is_end:
-            line, word = tok.next("CHANNELS")
-            if word.upper() != "CHANNELS":
-                raise tok.error(f"expected 'CHANNELS' for joint {name!r}, found {word!r}", line)
-            line, count = tok.next("a channel count")
-            n = ascii_int(count)
-            if n is None or n > 6:
-                raise tok.error(f"channel count must be a whole number from 0 to 6, not {count!r}", line)
-            found = []
-            for _ in range(n):
-                line, c = tok.next("a channel name")
-                m = _CHANNEL.match(c)
-                if not m:
-                    raise tok.error(f"joint {name!r}: unknown channel {c!r} (CHANNELS says {count})", line)
-                found.append(m.group(1).upper() + m.group(2).lower())
-            if len(set(found)) != len(found):
-                raise tok.error(f"joint {name!r}: repeated channel", line)
-            chans = tuple(found)
-        channels.append(chans)
-        end_site.append(is_end)
+        self.offsets.append([tok.number("OFFSET") for _ in range(3)])
+        self.channels.append(() if is_end else _channels(tok, name))
+        self.end_site.append(is_end)
         return index
 
-    # an explicit stack of open joints, so that nesting depth is bounded by the file, not by Python's stack
-    stack = [open_joint(-1, False, tok.name())]
-    taken = {names[0]}
-    while stack:
-        index = stack[-1]
-        name, is_end = names[index], end_site[index]
-        line, word = tok.next("'}'")
+    def child(self, index: int, line: int, word: str) -> int:
+        """The child that ``word`` (on ``line``) opens inside joint ``index``: a JOINT or an End Site."""
+        tok, name = self.tok, self.names[index]
         key = word.upper()
-        if word == "}":
-            stack.pop()
-        elif is_end:
-            raise tok.error(f"End Site of {names[parents[index]]!r}: expected '}}', found {word!r}", line)
-        elif key == "JOINT":
+        if self.end_site[index]:
+            raise tok.error(f"End Site of {self.names[self.parents[index]]!r}: expected '}}', found {word!r}", line)
+        if key == "JOINT":
             joint_name = tok.name()
-            if joint_name in taken:
+            if joint_name in self.taken:
                 raise tok.error(f"joint name {joint_name!r} appears twice", line)
-            taken.add(joint_name)
-            stack.append(open_joint(index, False, joint_name))
-        elif key == "END":
+            return self.open(index, False, joint_name)
+        if key == "END":
             if (tok.peek() or "").upper() == "SITE":
                 tok.next("Site")
             base = f"{name}_End"
             end_name, n = base, 1
-            while end_name in taken:
+            while end_name in self.taken:
                 n += 1
                 end_name = f"{base}{n}"
-            taken.add(end_name)
-            stack.append(open_joint(index, True, end_name))
+            return self.open(index, True, end_name)
+        raise tok.error(f"joint {name!r}: expected JOINT, End Site or '}}', found {word!r}", line)
+
+
+def _channels(tok: _Tokens, name: str) -> tuple[str, ...]:
+    """A joint's ``CHANNELS n c1 .. cn``: the names, each as ``Xposition`` or ``Zrotation``."""
+    line, word = tok.next("CHANNELS")
+    if word.upper() != "CHANNELS":
+        raise tok.error(f"expected 'CHANNELS' for joint {name!r}, found {word!r}", line)
+    line, count = tok.next("a channel count")
+    n = ascii_int(count)
+    if n is None or n > 6:
+        raise tok.error(f"channel count must be a whole number from 0 to 6, not {count!r}", line)
+    found = []
+    for _ in range(n):
+        line, c = tok.next("a channel name")
+        m = _CHANNEL.match(c)
+        if not m:
+            raise tok.error(f"joint {name!r}: unknown channel {c!r} (CHANNELS says {count})", line)
+        found.append(m.group(1).upper() + m.group(2).lower())
+    if len(set(found)) != len(found):
+        raise tok.error(f"joint {name!r}: repeated channel", line)
+    return tuple(found)
+
+
+def _parse_hierarchy(tok: _Tokens):
+    """``HIERARCHY`` through the root's closing brace: (names, parents, offsets, channels, end_site)."""
+    tok.expect("HIERARCHY")
+    line, word = tok.next("ROOT")
+    if word.upper() != "ROOT":
+        raise tok.error(f"expected 'ROOT', found {word!r}", line)
+    joints = _Joints(tok)
+    # an explicit stack of open joints, so that nesting depth is bounded by the file, not by Python's stack
+    stack = [joints.open(-1, False, tok.name())]
+    while stack:
+        line, word = tok.next("'}'")
+        if word == "}":
+            stack.pop()
         else:
-            raise tok.error(f"joint {name!r}: expected JOINT, End Site or '}}', found {word!r}", line)
+            stack.append(joints.child(stack[-1], line, word))
     if tok.peek() is not None:
         line, word = tok.next("")
         if word.upper() == "ROOT":
             raise tok.error("more than one ROOT is not supported", line)
         raise tok.error(f"unexpected {word!r} after the hierarchy", line)
-    return names, parents, offsets, channels, end_site
+    return joints.names, joints.parents, joints.offsets, joints.channels, joints.end_site
 
 
 def _motion_header(lines: list[str], start: int, path: str) -> tuple[int, float, int, int]:

@@ -282,6 +282,24 @@ def decode_frame(payload: bytes | memoryview, version: tuple[int, ...]) -> Frame
     r = Reader(payload, "NatNet frame")
     frame = r.i32("frame number")
     others: set[str] = set()
+    _markers_and_bodies(r, v, others)
+    skeletons = _skeletons(r, v)
+    _after_skeletons(r, v, others)
+    r.skip(8, "timecode")
+    timestamp = r.f64("timestamp")
+    r.skip(24, "high-resolution timestamps")
+    params = r.i16("frame flags")
+    if not np.isfinite(timestamp):
+        raise r.fail("timestamp", "not finite")
+    for s in skeletons:
+        if not (np.isfinite(s.bones["pos"]).all() and np.isfinite(s.bones["rot"]).all()):
+            raise r.fail("skeleton bones", f"skeleton {s.id}: values must be finite")
+    return FrameOfData(frame, tuple(skeletons), timestamp, frozenset(others), bool(params & 0x02))
+
+
+def _markers_and_bodies(r: Reader, v: tuple[int, int], others: set[str]) -> None:
+    """The sections before the skeletons, skipped: marker sets, unlabeled markers, rigid bodies (the
+    names of those that held something added to ``others``)."""
     n, size = _section(r, v, "marker sets", 5)
     start = r.at
     for _ in range(n):
@@ -298,6 +316,10 @@ def decode_frame(payload: bytes | memoryview, version: tuple[int, ...]) -> Frame
     r.skip(BONE.itemsize * n, "rigid bodies")
     if n:
         others.add("rigid bodies")
+
+
+def _skeletons(r: Reader, v: tuple[int, int]) -> list[SkeletonData]:
+    """The skeletons section: each skeleton's id and bones."""
     n, size = _section(r, v, "skeletons", 8)
     start = r.at
     skeletons = []
@@ -306,6 +328,12 @@ def decode_frame(payload: bytes | memoryview, version: tuple[int, ...]) -> Frame
         bones = r.count("skeleton bones", BONE.itemsize)
         skeletons.append(SkeletonData(ident, r.array(BONE, bones, "bones")))
     _sized(r, size, start, "skeletons")
+    return skeletons
+
+
+def _after_skeletons(r: Reader, v: tuple[int, int], others: set[str]) -> None:
+    """The sections after the skeletons, skipped: assets (4.1 on), labeled markers, force plates and
+    devices (the names of those that held something added to ``others``)."""
     if v >= (4, 1):
         n, size = _section(r, v, "assets", 12)
         start = r.at
@@ -328,16 +356,6 @@ def decode_frame(payload: bytes | memoryview, version: tuple[int, ...]) -> Frame
         _sized(r, size, start, what)
         if n:
             others.add(what)
-    r.skip(8, "timecode")
-    timestamp = r.f64("timestamp")
-    r.skip(24, "high-resolution timestamps")
-    params = r.i16("frame flags")
-    if not np.isfinite(timestamp):
-        raise r.fail("timestamp", "not finite")
-    for s in skeletons:
-        if not (np.isfinite(s.bones["pos"]).all() and np.isfinite(s.bones["rot"]).all()):
-            raise r.fail("skeleton bones", f"skeleton {s.id}: values must be finite")
-    return FrameOfData(frame, tuple(skeletons), timestamp, frozenset(others), bool(params & 0x02))
 
 
 def encode_frame(

@@ -90,17 +90,36 @@ def _vector(d, keys: str, what: str) -> list[float]:
 def decode(data: bytes) -> Scene:
     """One datagram (JSON or LZ4-framed JSON); ProtocolError for anything malformed."""
     compressed = data[:4] == LZ4_MAGIC
-    if compressed:
-        try:
-            from lz4 import frame
-        except ImportError:
-            raise ProtocolError("Rokoko: an LZ4 datagram, and the lz4 package is missing: pip install lz4") from None
-        try:
-            data = frame.LZ4FrameDecompressor().decompress(data, max_length=MAX_JSON)
-        except RuntimeError as e:
-            raise ProtocolError(f"Rokoko: not a valid LZ4 frame ({str(e)[:60]})") from None
-        if len(data) >= MAX_JSON:
-            raise ProtocolError(f"Rokoko: more than {MAX_JSON} bytes once decompressed")
+    doc = _document(_decompress(data) if compressed else data)
+    fps = _number(doc.get("fps"), "fps")
+    if not MIN_FPS <= fps <= MAX_FPS:
+        raise ProtocolError(f"Rokoko: fps {fps:g} is outside {MIN_FPS:g} to {MAX_FPS:g}")
+    scene = doc.get("scene")
+    if not isinstance(scene, dict) or not isinstance(scene.get("actors", []), list):
+        raise ProtocolError("Rokoko: no scene object with a list of actors")
+    timestamp = _number(scene.get("timestamp", 0.0), "scene.timestamp")
+    actors = tuple(_actor(a) for a in scene.get("actors", [])[:64])
+    props = scene.get("props", [])
+    return Scene(fps, timestamp, actors, len(props) if isinstance(props, list) else 0, compressed)
+
+
+def _decompress(data: bytes) -> bytes:
+    """An LZ4 frame's JSON, at most ``MAX_JSON`` bytes."""
+    try:
+        from lz4 import frame
+    except ImportError:
+        raise ProtocolError("Rokoko: an LZ4 datagram, and the lz4 package is missing: pip install lz4") from None
+    try:
+        data = frame.LZ4FrameDecompressor().decompress(data, max_length=MAX_JSON)
+    except RuntimeError as e:
+        raise ProtocolError(f"Rokoko: not a valid LZ4 frame ({str(e)[:60]})") from None
+    if len(data) >= MAX_JSON:
+        raise ProtocolError(f"Rokoko: more than {MAX_JSON} bytes once decompressed")
+    return data
+
+
+def _document(data: bytes) -> dict:
+    """The JSON object of version 3 that ``data`` holds."""
     try:
         doc = json.loads(data)
     except (UnicodeDecodeError, ValueError) as e:
@@ -112,46 +131,34 @@ def decode(data: bytes) -> Scene:
         raise ProtocolError(
             f"Rokoko: JSON version {str(version)[:20]}, expected 3 (Studio's custom streaming, JSON v3)"
         )
-    fps = _number(doc.get("fps"), "fps")
-    if not MIN_FPS <= fps <= MAX_FPS:
-        raise ProtocolError(f"Rokoko: fps {fps:g} is outside {MIN_FPS:g} to {MAX_FPS:g}")
-    scene = doc.get("scene")
-    if not isinstance(scene, dict) or not isinstance(scene.get("actors", []), list):
-        raise ProtocolError("Rokoko: no scene object with a list of actors")
-    timestamp = _number(scene.get("timestamp", 0.0), "scene.timestamp")
-    actors = []
-    for a in scene.get("actors", [])[:64]:
-        if not isinstance(a, dict) or type(a.get("name")) is not str or not a["name"]:
-            raise ProtocolError("Rokoko: an actor without a name")
-        body = a.get("body") or {}
-        if not isinstance(body, dict):
-            raise ProtocolError(f"Rokoko actor {a['name'][:40]!r}: body is not an object")
-        joints = tuple(j for j in BODY if j in body)
-        p = np.array(
-            [
-                _vector(body[j].get("position") if isinstance(body[j], dict) else None, "xyz", f"{j}.position")
-                for j in joints
-            ]
-        )
-        q = np.array(
-            [
-                _vector(body[j].get("rotation") if isinstance(body[j], dict) else None, "xyzw", f"{j}.rotation")
-                for j in joints
-            ]
-        )
-        unknown = tuple(sorted(k[:40] for k in body if k not in PARENT))[:16]
-        actors.append(
-            Actor(
-                a["name"][:128],
-                joints,
-                p.reshape(-1, 3) * _MIRROR_P,
-                q.reshape(-1, 4) * _MIRROR_Q,
-                unknown,
-                "face" in a,
-            )
-        )
-    props = scene.get("props", [])
-    return Scene(fps, timestamp, tuple(actors), len(props) if isinstance(props, list) else 0, compressed)
+    return doc
+
+
+def _actor(a) -> Actor:
+    """One actor of the scene: its body's joints (those of ``BODY`` it has), their world positions
+    and rotations turned into our frame."""
+    if not isinstance(a, dict) or type(a.get("name")) is not str or not a["name"]:
+        raise ProtocolError("Rokoko: an actor without a name")
+    body = a.get("body") or {}
+    if not isinstance(body, dict):
+        raise ProtocolError(f"Rokoko actor {a['name'][:40]!r}: body is not an object")
+    joints = tuple(j for j in BODY if j in body)
+    p = np.array(
+        [
+            _vector(body[j].get("position") if isinstance(body[j], dict) else None, "xyz", f"{j}.position")
+            for j in joints
+        ]
+    )
+    q = np.array(
+        [
+            _vector(body[j].get("rotation") if isinstance(body[j], dict) else None, "xyzw", f"{j}.rotation")
+            for j in joints
+        ]
+    )
+    unknown = tuple(sorted(k[:40] for k in body if k not in PARENT))[:16]
+    return Actor(
+        a["name"][:128], joints, p.reshape(-1, 3) * _MIRROR_P, q.reshape(-1, 4) * _MIRROR_Q, unknown, "face" in a
+    )
 
 
 def encode(

@@ -124,13 +124,17 @@ def run_batch(
     else:
         engine, workers = _run_on_dask(task, todo, settings, jobs, scheduler, finish)
     ordered = [outcomes[c.name] for c in clips]
-    counts = {
-        "clips": len(ordered),
-        "computed": sum(1 for o in ordered if not o.reused and o.error is None),
-        "reused": sum(1 for o in ordered if o.reused),
-        "failed": sum(1 for o in ordered if o.error is not None),
+    return BatchRun(kind, settings, ordered, time.monotonic() - t0, engine, workers, _counts(ordered), store)
+
+
+def _counts(outcomes: list[ClipOutcome]) -> dict[str, int]:
+    """The clips, and those computed, reused and failed."""
+    return {
+        "clips": len(outcomes),
+        "computed": sum(1 for o in outcomes if not o.reused and o.error is None),
+        "reused": sum(1 for o in outcomes if o.reused),
+        "failed": sum(1 for o in outcomes if o.error is not None),
     }
-    return BatchRun(kind, settings, ordered, time.monotonic() - t0, engine, workers, counts, store)
 
 
 def _reachable(scheduler: str) -> None:

@@ -181,16 +181,19 @@ class LRI:
         self.parent = parent
         children = [list(np.flatnonzero(parent == k)) for k in range(nv)]
         neighbours = [([int(parent[k])] if parent[k] >= 0 else []) + [int(c) for c in children[k]] for k in range(nv)]
-        degree = np.array([len(n) for n in neighbours])
-        self.degree = degree
+        self.degree = np.array([len(n) for n in neighbours])
+        self._rest = self._rest_positions()
+        self._fans(neighbours)
+        self._chains(neighbours, children)
+        self._references(neighbours, children)
+        self._build_tables()
 
-        rest = self._rest = self._rest_positions()
-
-        # branching joints: fan pairs in rest-pose angular order
-        branch = np.flatnonzero(degree >= 3)
+    def _fans(self, neighbours: list[list[int]]) -> None:
+        """Branching joints (three or more neighbours): their fan pairs in rest-pose angular order."""
+        branch = np.flatnonzero(self.degree >= 3)
         owner, first, second = [], [], []
         for row, k in enumerate(branch):
-            ring = self._angular_order(rest, int(k), neighbours[int(k)])
+            ring = self._angular_order(self._rest, int(k), neighbours[int(k)])
             for a, b in zip(ring, ring[1:] + ring[:1]):
                 owner.append(row)
                 first.append(a)
@@ -201,9 +204,11 @@ class LRI:
         self._fan_b = np.array(second, dtype=np.intp)
         self._fan_steps = fan_steps(self._fan_owner)
 
-        # two-neighbour joints, grouped by depth (parents first)
+    def _chains(self, neighbours: list[list[int]], children: list) -> None:
+        """Two-neighbour joints, grouped by depth (parents first); those at the root apart."""
+        parent, degree = self.parent, self.degree
         depth = tree_depth(parent)
-        chain = [k for k in range(nv) if degree[k] == 2]
+        chain = [k for k in range(len(self.joints)) if degree[k] == 2]
         self._chain_roots = np.array([k for k in chain if parent[k] < 0], dtype=np.intp)
         self._chain_root_nb = np.array([neighbours[k] for k in self._chain_roots], dtype=np.intp).reshape(-1, 2)
         self._levels: list[_Level] = []
@@ -214,7 +219,11 @@ class LRI:
             transport = [degree[p] == 2 and parent[p] >= 0 for p in ps]
             self._levels.append(_Level(np.array(vs), np.array(ps), np.array(cs), np.array(transport)[:, None]))
 
-        # reference neighbour of each framed joint
+    def _references(self, neighbours: list[list[int]], children: list) -> None:
+        """The reference neighbour of each framed joint (two or more neighbours): its parent if
+        framed, else its first framed child; and the leaves' one neighbour."""
+        parent, degree = self.parent, self.degree
+        nv = len(self.joints)
         framed = degree >= 2
         ref = np.full(nv, -1, dtype=np.intp)
         for j in range(nv):
@@ -230,8 +239,6 @@ class LRI:
         self._ref = ref
         self._leaves = np.flatnonzero(degree == 1)
         self._leaf_nb = np.array([neighbours[k][0] for k in self._leaves], dtype=np.intp)
-
-        self._build_tables()
 
     def _build_tables(self) -> None:
         """Index tables for :meth:`_frames`: every edge direction it needs is gathered,

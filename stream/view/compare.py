@@ -21,6 +21,7 @@ Entity tree (metres, +Y up; ``<set>`` is ``lri``, ``original`` or ``cartesian``)
 from __future__ import annotations
 
 import numpy as np
+from numpy.typing import NDArray
 
 from replay.skeleton import Motion
 from stream.selection.clustering import Keyframes
@@ -48,7 +49,6 @@ def log_comparison(
     seq = np.arange(n)
     t = seq / motion.fps
     times = [rr.TimeColumn("frame", sequence=seq), rr.TimeColumn("stream_time", duration=t)]
-    joints = motion.skeleton.n_joints
     sets = {"lri": lri, "cartesian": cartesian}
     held = {name: (t // hold).astype(int) % len(keys.indices) for name, keys in sets.items()}
     frames = {"lri": lri.indices[held["lri"]], "original": seq % motion.n_frames}
@@ -56,50 +56,65 @@ def log_comparison(
     rec.log("/", rr.ViewCoordinates.RIGHT_HAND_Y_UP, static=True)
     rec.log("path", rr.LineStrips3D([ground_point(metres)], radii=0.008, colors=[(90, 110, 150)]), static=True)
     for name, colour in COLOURS.items():
-        pos = metres[frames[name]]
-        ground = ground_point(pos)
-        local = pos - ground[:, None]
-        rec.send_columns(f"{name}/performer", indexes=times, columns=rr.Transform3D.columns(translation=ground))
-        rec.log(
-            f"{name}/performer/skeleton",
-            rr.Points3D.from_fields(radii=[0.03], colors=[colour], show_labels=False),
-            static=True,
-        )
-        rec.send_columns(
-            f"{name}/performer/skeleton",
-            indexes=times,
-            columns=rr.Points3D.columns(positions=local.reshape(-1, 3)).partition(np.full(n, joints)),
-        )
-        rec.log(f"{name}/performer/bones", rr.LineStrips3D.from_fields(radii=[0.022], colors=[colour]), static=True)
-        rec.send_columns(
-            f"{name}/performer/bones",
-            indexes=times,
-            columns=rr.LineStrips3D.columns(strips=segments(bones(local, pairs).reshape(-1, 2, 3))).partition(
-                np.full(n, len(pairs))
-            ),
-        )
+        _log_performer(rr, rec, name, colour, metres[frames[name]], pairs, times)
     for name, keys in sets.items():
-        colour = COLOURS[name]
-        strip = strip_layout(metres[keys.indices], SPACING * h)
-        labels = [f"{f / motion.fps:.2f} s · {c}" for f, c in zip(keys.indices, keys.clusters, strict=True)]
-        figure, names = strip_figure(rr, strip, pairs, [colour] * len(strip), labels, h)
-        rec.log(f"{name}/strip/bones", figure, static=True)
-        rec.log(f"{name}/strip/labels", names, static=True)
-        x = held[name] * SPACING * h  # a bar on the floor under the key being held
-        bar = np.zeros((n, 2, 3))
-        bar[:, 0, 0], bar[:, 1, 0] = x - 0.3 * h, x + 0.3 * h
-        rec.log(f"{name}/strip/now", rr.LineStrips3D.from_fields(radii=[0.02], colors=[(255, 255, 255)]), static=True)
-        rec.send_columns(
-            f"{name}/strip/now",
-            indexes=times,
-            columns=rr.LineStrips3D.columns(strips=segments(bar)).partition(np.ones(n, int)),
-        )
-        rec.log(
-            f"{name}/keys",
-            rr.TextDocument(f"{name}: keyframes {', '.join(map(str, keys.indices))} (PCA {keys.pca_dims} dims)"),
-            static=True,
-        )
+        _log_strip(rr, rec, name, keys, metres, motion.fps, pairs, held[name], h, times)
     rec.send_blueprint(_blueprint(h, sets))
+
+
+def _log_performer(rr, rec, name: str, colour, pos: NDArray, pairs: NDArray, times: list) -> None:
+    """One set's performer: poses ``pos`` (n, J, 3) in metres, one per frame of ``times``, moved along
+    the ground and drawn as joints and bones in ``colour``."""
+    n, joints = pos.shape[:2]
+    ground = ground_point(pos)
+    local = pos - ground[:, None]
+    rec.send_columns(f"{name}/performer", indexes=times, columns=rr.Transform3D.columns(translation=ground))
+    rec.log(
+        f"{name}/performer/skeleton",
+        rr.Points3D.from_fields(radii=[0.03], colors=[colour], show_labels=False),
+        static=True,
+    )
+    rec.send_columns(
+        f"{name}/performer/skeleton",
+        indexes=times,
+        columns=rr.Points3D.columns(positions=local.reshape(-1, 3)).partition(np.full(n, joints)),
+    )
+    rec.log(f"{name}/performer/bones", rr.LineStrips3D.from_fields(radii=[0.022], colors=[colour]), static=True)
+    rec.send_columns(
+        f"{name}/performer/bones",
+        indexes=times,
+        columns=rr.LineStrips3D.columns(strips=segments(bones(local, pairs).reshape(-1, 2, 3))).partition(
+            np.full(n, len(pairs))
+        ),
+    )
+
+
+def _log_strip(
+    rr, rec, name: str, keys: Keyframes, metres: NDArray, fps: float, pairs: NDArray, held: NDArray, h: float, times
+) -> None:
+    """One set's strip: its key poses in a row, labelled with their time and cluster, a bar under
+    the key ``held`` (n,) at each frame, and the list of its keys. ``h`` the body's height (m)."""
+    colour = COLOURS[name]
+    n = len(held)
+    strip = strip_layout(metres[keys.indices], SPACING * h)
+    labels = [f"{f / fps:.2f} s · {c}" for f, c in zip(keys.indices, keys.clusters, strict=True)]
+    figure, names = strip_figure(rr, strip, pairs, [colour] * len(strip), labels, h)
+    rec.log(f"{name}/strip/bones", figure, static=True)
+    rec.log(f"{name}/strip/labels", names, static=True)
+    x = held * SPACING * h  # a bar on the floor under the key being held
+    bar = np.zeros((n, 2, 3))
+    bar[:, 0, 0], bar[:, 1, 0] = x - 0.3 * h, x + 0.3 * h
+    rec.log(f"{name}/strip/now", rr.LineStrips3D.from_fields(radii=[0.02], colors=[(255, 255, 255)]), static=True)
+    rec.send_columns(
+        f"{name}/strip/now",
+        indexes=times,
+        columns=rr.LineStrips3D.columns(strips=segments(bar)).partition(np.ones(n, int)),
+    )
+    rec.log(
+        f"{name}/keys",
+        rr.TextDocument(f"{name}: keyframes {', '.join(map(str, keys.indices))} (PCA {keys.pca_dims} dims)"),
+        static=True,
+    )
 
 
 def _blueprint(h: float, sets: dict[str, Keyframes]):

@@ -51,7 +51,54 @@ def _stream_layout(stream: str, height: float, fps: float, signal: Signal):
     ``signal``: what the selection plot shows."""
     import rerun.blueprint as rrb
 
-    h = height
+    performer, strip = _bodies(rrb, stream, height)
+    return rrb.Horizontal(
+        rrb.Vertical(performer, strip, row_shares=[3, 1]),
+        rrb.Vertical(
+            rrb.Spatial3DView(
+                name="pose space",
+                origin=f"/{stream}/pose_space",
+                line_grid=False,
+                # the coordinates are scaled to fill a box of POSE_BOX (figures.pose_frame): the eye frames it
+                eye_controls=None
+                if POSE_EYE is None
+                else rrb.EyeControls3D(position=POSE_EYE, look_target=(0.0, 0.0, 0.0), eye_up=(0.0, 1.0, 0.0)),
+            ),
+            _series(rrb, stream, fps, signal),
+            rrb.TextLogView(name="keyframes", origin=f"/{stream}/log"),
+            row_shares=[2, 3, 1],
+        ),
+        column_shares=[3, 2],
+        name=stream,
+    )
+
+
+def _bodies(rrb, stream: str, h: float):
+    """The performer's view, its camera following the root's ground point, and the film strip's,
+    for a performer ``h`` metres tall."""
+    performer = rrb.Spatial3DView(
+        name="performer",
+        origin=f"/{stream}/performer",  # the root's ground point: the camera follows the performer
+        contents=[f"/{stream}/performer/**", f"/{stream}/ghosts/**", f"/{stream}/candidates/**", f"/{stream}/world/**"],
+        eye_controls=rrb.EyeControls3D(
+            position=(1.0 * h, 0.75 * h, 1.8 * h), look_target=(0.0, 0.5 * h, 0.0), eye_up=(0.0, 1.0, 0.0)
+        ),
+    )
+    middle = STRIP_SPACING * h * (STRIP - 1) / 2  # the strip's centre
+    strip = rrb.Spatial3DView(
+        name="keyframe strip",
+        origin=f"/{stream}/strip",
+        line_grid=False,
+        eye_controls=rrb.EyeControls3D(
+            position=(middle, 0.55 * h, 1.9 * h), look_target=(middle, 0.45 * h, 0.0), eye_up=(0.0, 1.0, 0.0)
+        ),
+    )
+    return performer, strip
+
+
+def _series(rrb, stream: str, fps: float, signal: Signal):
+    """The time series, one plot per unit (so that no signal is a flat line beside another's
+    scale), each showing the last ``SERIES_SECONDS`` on either timeline."""
     window = [
         rrb.VisibleTimeRange(
             "stream_time",
@@ -75,25 +122,7 @@ def _stream_layout(stream: str, height: float, fps: float, signal: Signal):
             plot_legend=rrb.PlotLegend(visible=len(entities) > 1),
         )
 
-    performer = rrb.Spatial3DView(
-        name="performer",
-        origin=f"/{stream}/performer",  # the root's ground point: the camera follows the performer
-        contents=[f"/{stream}/performer/**", f"/{stream}/ghosts/**", f"/{stream}/candidates/**", f"/{stream}/world/**"],
-        eye_controls=rrb.EyeControls3D(
-            position=(1.0 * h, 0.75 * h, 1.8 * h), look_target=(0.0, 0.5 * h, 0.0), eye_up=(0.0, 1.0, 0.0)
-        ),
-    )
-    middle = STRIP_SPACING * h * (STRIP - 1) / 2  # the strip's centre
-    strip = rrb.Spatial3DView(
-        name="keyframe strip",
-        origin=f"/{stream}/strip",
-        line_grid=False,
-        eye_controls=rrb.EyeControls3D(
-            position=(middle, 0.55 * h, 1.9 * h), look_target=(middle, 0.45 * h, 0.0), eye_up=(0.0, 1.0, 0.0)
-        ),
-    )
-    # one plot per unit, so that no signal is a flat line beside another's scale
-    series = rrb.Vertical(
+    return rrb.Vertical(
         plot(signal.title, signal.entity, *(["price"] if signal.entity == "error" else []), *MARKS),
         plot("cluster", "cluster"),
         plot("motion energy, m/s", "motion_energy"),
@@ -109,25 +138,6 @@ def _stream_layout(stream: str, height: float, fps: float, signal: Signal):
         ),
         row_shares=[3, 2, 2, 3],
         name="time series",
-    )
-    return rrb.Horizontal(
-        rrb.Vertical(performer, strip, row_shares=[3, 1]),
-        rrb.Vertical(
-            rrb.Spatial3DView(
-                name="pose space",
-                origin=f"/{stream}/pose_space",
-                line_grid=False,
-                # the coordinates are scaled to fill a box of POSE_BOX (figures.pose_frame): the eye frames it
-                eye_controls=None
-                if POSE_EYE is None
-                else rrb.EyeControls3D(position=POSE_EYE, look_target=(0.0, 0.0, 0.0), eye_up=(0.0, 1.0, 0.0)),
-            ),
-            series,
-            rrb.TextLogView(name="keyframes", origin=f"/{stream}/log"),
-            row_shares=[2, 3, 1],
-        ),
-        column_shares=[3, 2],
-        name=stream,
     )
 
 

@@ -263,27 +263,40 @@ def open_recording(
         host, port, url = _grpc_address(arg)
         if not _listening(host, port, timeout=1.0):
             raise ViewerUnavailable(f"no Rerun viewer listening at {url}")
-        rec = rr.RecordingStream(application_id)
-        _connect(rec, url, bp)
-        return rec, f"rerun: connected to {url}"
-    if mode == "spawn":
-        port = _port(arg, "spawn")
-        if not _listening("127.0.0.1", port):
-            if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-                raise ViewerUnavailable(
-                    "no display for a viewer window here (no DISPLAY or WAYLAND_DISPLAY): use --rerun save FILE.rrd "
-                    "and open it later, or --rerun serve to watch in a browser"
-                )
-            viewer = _start_viewer(
-                ["--port", str(port), "--bind", "127.0.0.1", "--memory-limit", "75%", "--expect-data-soon"]
+        said = f"rerun: connected to {url}"
+    elif mode == "spawn":
+        url = _spawned(arg)
+        said = f"rerun: viewer at {url}"
+    else:
+        url, web = _served(arg)
+        said = f"rerun: serving {url}; web viewer at {web_viewer_url(web, url)} (until this process ends)"
+    rec = rr.RecordingStream(application_id)
+    _connect(rec, url, bp)
+    return rec, said
+
+
+def _spawned(arg: str | None) -> str:
+    """``--rerun spawn [PORT]``: the URL of a native viewer on PORT, started unless one listens there."""
+    import os
+
+    port = _port(arg, "spawn")
+    if not _listening("127.0.0.1", port):
+        if not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+            raise ViewerUnavailable(
+                "no display for a viewer window here (no DISPLAY or WAYLAND_DISPLAY): use --rerun save FILE.rrd "
+                "and open it later, or --rerun serve to watch in a browser"
             )
-            _wait_listening("127.0.0.1", port, START_TIMEOUT, viewer)
-        url = f"rerun+http://127.0.0.1:{port}/proxy"
-        rec = rr.RecordingStream(application_id)
-        _connect(rec, url, bp)
-        return rec, f"rerun: viewer at {url}"
-    # serve: rr.serve_web_viewer binds every interface; the rerun CLI takes --bind, so it hosts both the gRPC
-    # server and the web viewer on 127.0.0.1, and the recording streams to it
+        viewer = _start_viewer(
+            ["--port", str(port), "--bind", "127.0.0.1", "--memory-limit", "75%", "--expect-data-soon"]
+        )
+        _wait_listening("127.0.0.1", port, START_TIMEOUT, viewer)
+    return f"rerun+http://127.0.0.1:{port}/proxy"
+
+
+def _served(arg: str | None) -> tuple[str, int]:
+    """``--rerun serve [PORT[:WEB_PORT]]``: (the gRPC URL, the web viewer's port) of a server started
+    for this process. rr.serve_web_viewer binds every interface; the rerun CLI takes --bind, so it
+    hosts both the gRPC server and the web viewer on 127.0.0.1, and the recording streams to it."""
     import atexit
 
     grpc, _, web_arg = (arg or "").partition(":")
@@ -299,10 +312,7 @@ def open_recording(
     if len(_SERVED) == 1:
         atexit.register(stop_served)
     _wait_listening("127.0.0.1", port, START_TIMEOUT, server)
-    url = f"rerun+http://127.0.0.1:{port}/proxy"
-    rec = rr.RecordingStream(application_id)
-    _connect(rec, url, bp)
-    return rec, f"rerun: serving {url}; web viewer at {web_viewer_url(web, url)} (until this process ends)"
+    return f"rerun+http://127.0.0.1:{port}/proxy", web
 
 
 def web_viewer_url(web_port: int, grpc_url: str) -> str:
