@@ -139,7 +139,7 @@ def saving_monitor(path: Path, config):
     stream it has seen has ended, the recording is complete."""
     import rerun as rr
 
-    from stream.server import LoopConfig, ServingThread
+    from stream.loop import LoopConfig, ServingThread
     from stream.sources import ZmqConfig
     from stream.view.background import BackgroundSink
     from stream.view.sink import RerunSink

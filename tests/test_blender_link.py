@@ -30,7 +30,7 @@ from stream.blender import bundle
 from stream.blender.link import Link
 from stream.live.config import ProcessorConfig
 from stream.live.events import KeyframeEvent
-from stream.server import LoopConfig, ServingThread
+from stream.loop import LoopConfig, ServingThread
 from stream.sinks import TcpEventsConfig
 from stream.sources import ZmqConfig
 

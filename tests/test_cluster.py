@@ -218,7 +218,7 @@ def test_a_monitor_on_nats_stores_each_event_once_as_one_monitor_decides_them():
     from replay.playback.nats import NatsSender
     from stream.cluster import NatsConfig, NatsEventsConfig
     from stream.live.config import ProcessorConfig
-    from stream.server import LoopConfig, ServingThread
+    from stream.loop import LoopConfig, ServingThread
 
     config = ProcessorConfig(candidates=True)
     motion = load_motion(CLIP)

@@ -23,7 +23,7 @@ from replay.data import DEMO_CLIP
 from replay.playback import OscSender, Replayer, ZmqSender
 from stream.live.monitor import Monitor
 from stream.live.processor import KeyframeProcessor, ProcessorConfig
-from stream.server import LoopConfig, ServingThread
+from stream.loop import LoopConfig, ServingThread
 from stream.sinks import OscEventsConfig
 from stream.sources import OscConfig, ZmqConfig
 
@@ -43,7 +43,7 @@ def free_port(kind=socket.SOCK_STREAM) -> int:
 
 
 class Served:
-    """A monitor serving in a thread (stream.server.ServingThread); ``bound`` has its endpoints once started."""
+    """A monitor serving in a thread (stream.loop.ServingThread); ``bound`` has its endpoints once started."""
 
     def __init__(self, sources, sinks=(), config: ProcessorConfig | None = None, until_end: bool = True) -> None:
         self.warnings: list[str] = []

@@ -22,7 +22,7 @@ from replay.skeleton import Skeleton  # noqa: E402
 from replay.wire import ProtocolError  # noqa: E402
 from replay.wire.lsl import describe, match_channels, read_channels, read_skeleton  # noqa: E402
 from stream import KeyframeProcessor  # noqa: E402
-from stream.server import LoopConfig, ServingThread  # noqa: E402
+from stream.loop import LoopConfig, ServingThread  # noqa: E402
 from stream.sinks import LslMarkersConfig, RecorderConfig  # noqa: E402
 from stream.sources import LslConfig  # noqa: E402
 

@@ -88,7 +88,7 @@ ADAPTERS = (
     "stream.sinks",
     "stream.view",
     "stream.cli",
-    "stream.server",
+    "stream.loop",
     "stream.batch",
     "stream.cluster",
 )
@@ -99,21 +99,21 @@ FORBIDDEN = {
     "stream/live": ("stream.evaluation", *ADAPTERS),
     "stream/evaluation": ADAPTERS,
     # adapters know the core's ports and the wire, not the monitor or the loop that runs them
-    "stream/sources": ("stream.sinks", "stream.view", "stream.cli", "stream.server", "stream.live.monitor"),
-    "stream/sinks": ("stream.sources", "stream.view", "stream.cli", "stream.server", "stream.live.monitor"),
+    "stream/sources": ("stream.sinks", "stream.view", "stream.cli", "stream.loop", "stream.live.monitor"),
+    "stream/sinks": ("stream.sources", "stream.view", "stream.cli", "stream.loop", "stream.live.monitor"),
     # the monitors on NATS: a source and a sink of their own, beside the others
     "stream/cluster": (
         "stream.sources",
         "stream.sinks",
         "stream.view",
         "stream.cli",
-        "stream.server",
+        "stream.loop",
         "stream.live.monitor",
     ),
     # who runs what, and what a takeover hands the processors: pure
     "stream/cluster/assign.py": ("nats", "replay.playback", "socket", "asyncio", "stream.live"),
     "stream/cluster/takes.py": ("nats", "replay.playback", "socket", "asyncio", "stream.live"),
-    "stream/live/ports.py": ("stream.live.monitor", "stream.live.processor", "stream.server"),
+    "stream/live/ports.py": ("stream.live.monitor", "stream.live.processor", "stream.loop"),
     "stream/live/selector.py": ("stream.live.config", "stream.live.processor"),
     # the recorded motion's math and formats know no wire; the wire no sockets
     "replay/formats": ("replay.wire", "replay.playback", "zmq", "socket"),
@@ -126,7 +126,7 @@ FORBIDDEN = {
     "replay/body.py": ("replay.wire", "replay.playback", "replay.formats"),
     "replay/wire": ("replay.playback", "zmq", "socket", "pythonosc", "nats", "asyncio"),
     # library runs: evaluation and extraction on workers; no live adapters, no viewer, no command line
-    "stream/batch": ("stream.sources", "stream.sinks", "stream.view", "stream.cli", "stream.server"),
+    "stream/batch": ("stream.sources", "stream.sinks", "stream.view", "stream.cli", "stream.loop"),
 }
 # and no socket library or viewer in the math and the sans-IO core
 NO_IO = ("zmq", "pythonosc", "rerun", "socket", "distributed", "dask", "nats")

@@ -21,7 +21,7 @@ from replay import MocapFormatError, load_motion, read_bvh
 from replay.bonemap import bone_map
 from replay.data import DEMO_CLIP
 from replay.playback import Replayer, VmcSender, ZmqSender
-from stream.server import LoopConfig, ServingThread
+from stream.loop import LoopConfig, ServingThread
 from stream.sinks import RecorderConfig
 from stream.sinks.recorder import repair_bvh
 from stream.sources import VmcConfig, ZmqConfig

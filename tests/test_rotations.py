@@ -22,7 +22,7 @@ from replay.wire import FrameMessage, FramesMessage, ProtocolError
 from stream.live.model import InlineFitter
 from stream.live.monitor import Monitor
 from stream.live.processor import ProcessorConfig
-from stream.server import LoopConfig, ServingThread
+from stream.loop import LoopConfig, ServingThread
 from stream.sinks import RecorderConfig
 from stream.sources import ZmqConfig
 

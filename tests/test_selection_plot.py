@@ -1,5 +1,5 @@
 """The selection plot shows the live selector's own signal: the error selector's reconstruction error
-by the committed keys (stream.view.selection.KeyedError) and its key price, the thesis rule's cosine score."""
+by the committed keys (stream.view.signals.KeyedError) and its key price, the thesis rule's cosine score."""
 
 from __future__ import annotations
 
@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from stream.selection.interpolation import interpolate
-from stream.view.selection import SIGNALS, KeyedError
+from stream.view.signals import SIGNALS, KeyedError
 
 
 def rebuilt_error(positions, keys, joints):

@@ -192,7 +192,7 @@ def test_demo_recording_holds_what_the_monitor_saw(demo):
     from replay import load_motion
     from replay.data import DEMO_CLIP
     from stream.selection.interpolation import interpolate
-    from stream.view.selection import SIGNALS
+    from stream.view.signals import SIGNALS
 
     assert "/demo/series/score" not in data  # the cosine score is the thesis rule's signal, not this one's
     m = load_motion(DEMO_CLIP)

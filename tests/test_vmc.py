@@ -28,7 +28,7 @@ from replay.wire import FrameMessage, ProtocolError, SkeletonMessage
 from replay.wire.osc import read_packet
 from replay.wire.vmc import frame_bundle, unity_to_right_handed, vmc_message
 from stream import KeyframeProcessor
-from stream.server import LoopConfig, ServingThread
+from stream.loop import LoopConfig, ServingThread
 from stream.sources import VmcConfig
 from stream.sources.vmc import VmcReceiver, common_rate
 

@@ -50,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
 
     from replay.data import DEMO_CLIP
     from replay.playback import Replayer, ZmqSender
-    from stream.server import LoopConfig, ServingThread
+    from stream.loop import LoopConfig, ServingThread
     from stream.sinks import ZmqEventsConfig
     from stream.sources import ZmqConfig
     from stream.view.background import BackgroundSink

@@ -26,7 +26,7 @@ from stream.cli.studio import add_monitor_args, studio_sources
 from stream.cli.viewing import RERUN_HELP, close_rerun, rerun_sink
 from stream.live.events import LiveEvent
 from stream.live.ports import AdapterConfig
-from stream.server import LoopConfig
+from stream.loop import LoopConfig
 from stream.sinks.tcp import DEFAULT_PORT as TCP_EVENTS_PORT
 
 __all__ = ["add_parser", "run"]
@@ -221,7 +221,7 @@ def run(args: argparse.Namespace) -> int:
 
     from stream.live.monitor import Monitor
     from stream.live.ports import FrameTap
-    from stream.server import open_adapters, serve
+    from stream.loop import open_adapters, serve
 
     source_configs, sink_configs = adapter_configs(args)
     config = processor_config(args)

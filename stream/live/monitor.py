@@ -2,7 +2,7 @@
 
 No sockets, no callbacks set from outside, in the manner of h11: :meth:`Monitor.handle` takes
 what the sources decoded, ``(message or ProtocolError, arrival)`` items (:data:`~stream.live.ports.Item`),
-and returns the live events they made; the loop (:mod:`stream.server`) publishes them. Tests and
+and returns the live events they made; the loop (:mod:`stream.loop`) publishes them. Tests and
 the socket loop drive the same code. Its frame taps (a recorder) and its view are given to the
 constructor, and so are its ``warn`` and its ``clock``.
 
@@ -31,7 +31,7 @@ dropped without being counted:
 - ``released``: streams a source gave up (another monitor runs them now: :mod:`stream.cluster`),
   forgotten without being ended;
 - ``unprocessed``: frames still waiting in a source when the monitor stopped
-  (:func:`stream.server.serve` winds down: it processes what is queued first,
+  (:func:`stream.loop.serve` winds down: it processes what is queued first,
   for a bounded time, and counts what it could not).
 
 Whatever a peer sends, the monitor goes on: decoders raise only

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from stream.view.figures import GHOST, LIVE, POSE_BOX, bones
-from stream.view.selection import SIGNALS, Signal
+from stream.view.signals import SIGNALS, Signal
 
 __all__ = [
     "GHOSTS",
@@ -150,7 +150,7 @@ def blueprint(
     """The layout: a tab per stream, each the same (:func:`_stream_layout`); the newest tab active.
     ``heights``: each performer's height in metres (default 1.7), to place the cameras; ``rates``:
     each stream's frames per second (default 120); ``signal``: the live selector's, which the
-    selection plot shows (stream.view.selection.SIGNALS; the default selector's by default)."""
+    selection plot shows (stream.view.signals.SIGNALS; the default selector's by default)."""
     import rerun.blueprint as rrb
 
     heights, rates = heights or {}, rates or {}

@@ -36,7 +36,7 @@ Entity tree, per stream ``<s>``, in metres, +Y up, on timelines ``frame`` (seque
     <s>/pose_space/bounds        that box, static: the view frames it on any clip
     <s>/pose_space/trail         the current frame's recent path
     <s>/pose_space/centres       K-means centres, labelled by cluster id, on the same scale
-    <s>/series/error, price      the error selector's signal (stream.view.selection): each frame's
+    <s>/series/error, price      the error selector's signal (stream.view.signals): each frame's
                                  reconstruction error by the committed keys and the key price, cm
     <s>/series/score             the thesis rule's: the cosine score
     <s>/series/keyframe          the keys on the selection plot, in their cluster's colour;
@@ -84,7 +84,7 @@ from stream.view.layout import (
     segments,
     strip_figure,
 )
-from stream.view.selection import SIGNALS, KeyedError
+from stream.view.signals import SIGNALS, KeyedError
 from stream.view.state import Frames, Key, Scores, StreamView, Timing
 
 __all__ = ["FLUSH_HZ", "RerunSink"]

@@ -10,7 +10,7 @@ from typing import NamedTuple
 import numpy as np
 
 from stream.view.layout import GHOSTS, STRIP
-from stream.view.selection import KeyedError
+from stream.view.signals import KeyedError
 
 __all__ = ["Frames", "Key", "Scores", "StreamView", "Timing"]
 

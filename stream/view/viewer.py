@@ -247,7 +247,7 @@ def open_recording(
 
     import rerun as rr
 
-    from stream.view.selection import SIGNALS
+    from stream.view.signals import SIGNALS
 
     bp = blueprint(blueprint_streams or [], signal=SIGNALS[selector])  # the sink sends its own at the first frames
     if mode == "save":

@@ -34,7 +34,7 @@ def paced(client: str, seconds: float) -> tuple[float, float, int, int]:
     5 ms, events dropped."""
     from replay.data import DEMO_CLIP
     from stream.live.config import ProcessorConfig
-    from stream.server import LoopConfig, ServingThread
+    from stream.loop import LoopConfig, ServingThread
     from stream.sinks import TcpEventsConfig
     from stream.sources import ZmqConfig
 

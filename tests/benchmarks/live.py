@@ -76,7 +76,7 @@ class Monitoring:
 
     def __init__(self, rrd: str | None = None, source: str = "zmq") -> None:
         from stream.live.events import CandidateEvent
-        from stream.server import LoopConfig, ServingThread
+        from stream.loop import LoopConfig, ServingThread
         from stream.sinks import ZmqEventsConfig
         from stream.sources import LslConfig, VmcConfig, ZmqConfig
 

@@ -113,7 +113,7 @@ class Stage:
 
 def soak(streams: int, minutes: float, kill_every: float) -> bool:
     from stream.live.processor import ProcessorConfig, warm_up
-    from stream.server import LoopConfig, ServingThread
+    from stream.loop import LoopConfig, ServingThread
     from stream.sinks import RecorderConfig
     from stream.sources import ZmqConfig
 

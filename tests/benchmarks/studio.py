@@ -89,7 +89,7 @@ def paced(kind: str, motion, frames: int) -> tuple[bool, str, str]:
     from replay import read_bvh
     from replay.kinematics import forward_kinematics
     from replay.playback import studio
-    from stream.server import LoopConfig, ServingThread
+    from stream.loop import LoopConfig, ServingThread
     from stream.sinks import RecorderConfig
     from stream.sources import MvnConfig, NatNetConfig, NeuronConfig, RokokoConfig
 
