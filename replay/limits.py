@@ -1,4 +1,4 @@
-"""What a motion file or a wire message may declare: the bounds, and numbers as ASCII decimal.
+"""What a motion file or a wire message may declare: the bounds.
 
 One place for the limits that the readers (:mod:`replay.formats.bvh`, :mod:`replay.formats.asfamc`),
 the wire codec (:mod:`replay.wire`) and the command line enforce, so that
@@ -17,15 +17,12 @@ could overflow it:
   few bytes per frame would otherwise ask for memory that grows with the
   square of its size.
 
-Numbers are ASCII decimal only: ``12``, ``-0.5``, ``.25``, ``1e-3``; not
-``nan``, ``inf``, ``1_000``, ``0x10`` or other scripts' digits (which
-Python's ``int`` and ``float`` would take).
+A file's numbers are read by :func:`replay.formats.reading.ascii_float` (ASCII decimal only).
 """
 
 from __future__ import annotations
 
 import math
-import re
 
 import numpy as np
 from numpy.typing import NDArray
@@ -39,11 +36,8 @@ __all__ = [
     "MAX_JOINTS",
     "MAX_VALUE",
     "MIN_FPS",
-    "ascii_float",
-    "ascii_int",
     "check_size",
     "fps_problem",
-    "number_problem",
     "within_bounds",
 ]
 
@@ -53,38 +47,6 @@ MAX_VALUE = 1e9
 MAX_JOINTS = 4096
 JOINT_FRAMES_PER_BYTE = 1.0
 JOINT_FRAMES_FREE = 200_000
-
-_FLOAT = re.compile(r"[+-]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][+-]?[0-9]{1,4})?\Z")
-_INT = re.compile(r"[0-9]{1,18}\Z")
-
-
-def ascii_float(word: str) -> float | None:
-    """``word`` as a float if it is an ASCII decimal number, finite and within
-    :data:`MAX_VALUE`; else None."""
-    if not _FLOAT.match(word):
-        return None
-    x = float(word)
-    return x if abs(x) <= MAX_VALUE else None
-
-
-def ascii_int(word: str) -> int | None:
-    """``word`` as a non-negative int if it is ASCII digits (at most 18 of them); else None."""
-    return int(word) if _INT.match(word) else None
-
-
-def number_problem(word: str) -> str:
-    """Why :func:`ascii_float` refuses ``word``: one phrase for an error message."""
-    try:
-        x = float(word)
-    except (ValueError, OverflowError):
-        return f"non-numeric value {word!r}"
-    if not word.isascii() or "_" in word:
-        return f"non-numeric value {word!r} (numbers are ASCII decimal)"
-    if not math.isfinite(x):
-        return f"non-finite value {word!r}"
-    if abs(x) > MAX_VALUE:
-        return f"value {word} is beyond +-{MAX_VALUE:g}"
-    return f"{word!r} is not a plain decimal number"
 
 
 def within_bounds(values: NDArray) -> NDArray[np.bool_]:

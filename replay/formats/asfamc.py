@@ -30,9 +30,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from replay.errors import MocapFormatError
-from replay.formats.reading import motion_from_local, read_text
+from replay.formats.reading import ascii_float, ascii_int, motion_from_local, number_problem, read_text
 from replay.kinematics import IDENTITY_QUAT, euler_to_quat, quat_conj, quat_mul
-from replay.limits import MAX_JOINTS, ascii_float, ascii_int, check_size, number_problem, within_bounds
+from replay.limits import MAX_JOINTS, check_size, within_bounds
 from replay.skeleton import Motion, Skeleton
 
 __all__ = ["AMC_DEFAULT_FPS", "Asf", "parse_asf", "read_amc", "read_asf"]

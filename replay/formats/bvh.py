@@ -29,9 +29,9 @@ import numpy as np
 from numpy.typing import NDArray
 
 from replay.errors import MocapFormatError
-from replay.formats.reading import motion_from_local, read_text
+from replay.formats.reading import ascii_float, ascii_int, motion_from_local, number_problem, read_text
 from replay.kinematics import IDENTITY_QUAT, euler_components, quat_to_euler
-from replay.limits import MAX_JOINTS, ascii_float, ascii_int, check_size, fps_problem, number_problem, within_bounds
+from replay.limits import MAX_JOINTS, check_size, fps_problem, within_bounds
 from replay.skeleton import Motion, Skeleton
 
 __all__ = ["bvh_hierarchy", "file_columns", "parse_bvh", "read_bvh", "write_bvh"]

@@ -1,9 +1,16 @@
-"""What the file readers share: a file's text, and the motion from its local transforms."""
+"""What the file readers share: a file's text, its numbers, and the motion from its local transforms.
+
+Numbers are ASCII decimal only: ``12``, ``-0.5``, ``.25``, ``1e-3``; not ``nan``, ``inf``,
+``1_000``, ``0x10`` or other scripts' digits (which Python's ``int`` and ``float`` would take), and
+within :data:`replay.limits.MAX_VALUE`.
+"""
 
 from __future__ import annotations
 
 import codecs
+import math
 import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -11,9 +18,43 @@ from numpy.typing import NDArray
 
 from replay.errors import MocapFormatError
 from replay.kinematics import forward_kinematics_components
+from replay.limits import MAX_VALUE
 from replay.skeleton import UNITS, Motion, Skeleton, body_height, guess_unit
 
-__all__ = ["decode_text", "motion_from_local", "read_text"]
+__all__ = ["ascii_float", "ascii_int", "decode_text", "motion_from_local", "number_problem", "read_text"]
+
+
+_FLOAT = re.compile(r"[+-]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][+-]?[0-9]{1,4})?\Z")
+_INT = re.compile(r"[0-9]{1,18}\Z")
+
+
+def ascii_float(word: str) -> float | None:
+    """``word`` as a float if it is an ASCII decimal number, finite and within
+    :data:`MAX_VALUE`; else None."""
+    if not _FLOAT.match(word):
+        return None
+    x = float(word)
+    return x if abs(x) <= MAX_VALUE else None
+
+
+def ascii_int(word: str) -> int | None:
+    """``word`` as a non-negative int if it is ASCII digits (at most 18 of them); else None."""
+    return int(word) if _INT.match(word) else None
+
+
+def number_problem(word: str) -> str:
+    """Why :func:`ascii_float` refuses ``word``: one phrase for an error message."""
+    try:
+        x = float(word)
+    except (ValueError, OverflowError):
+        return f"non-numeric value {word!r}"
+    if not word.isascii() or "_" in word:
+        return f"non-numeric value {word!r} (numbers are ASCII decimal)"
+    if not math.isfinite(x):
+        return f"non-finite value {word!r}"
+    if abs(x) > MAX_VALUE:
+        return f"value {word} is beyond +-{MAX_VALUE:g}"
+    return f"{word!r} is not a plain decimal number"
 
 
 def read_text(path: str | os.PathLike) -> str:
