@@ -20,10 +20,10 @@ import pytest
 from replay import MocapFormatError, load_motion, read_bvh
 from replay.bonemap import bone_map
 from replay.data import DEMO_CLIP
+from replay.formats.bvh import repair_bvh
 from replay.playback import Replayer, VmcSender, ZmqSender
 from stream.loop import LoopConfig, ServingThread
 from stream.sinks import RecorderConfig
-from stream.sinks.recorder import repair_bvh
 from stream.sources import VmcConfig, ZmqConfig
 
 KFM = shutil.which("kfm", path=str(Path(sys.executable).parent)) or "kfm"

@@ -1,4 +1,5 @@
-"""Biovision BVH: read a file into a :class:`~replay.skeleton.Motion`, write one back.
+"""Biovision BVH: read a file into a :class:`~replay.skeleton.Motion`, write one back, or write one as
+its frames come (:class:`BvhWriter`, what ``kfm monitor --record`` uses).
 
 The reader follows the format, not one exporter:
 
@@ -21,7 +22,6 @@ from __future__ import annotations
 
 import io
 import os
-import re
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -29,171 +29,18 @@ import numpy as np
 from numpy.typing import NDArray
 
 from replay.errors import MocapFormatError
+from replay.formats.bvh_hierarchy import parse_hierarchy
 from replay.formats.reading import ascii_float, ascii_int, motion_from_local, number_problem, read_text
 from replay.kinematics import IDENTITY_QUAT, euler_components, quat_to_euler
-from replay.limits import MAX_JOINTS, check_size, fps_problem, within_bounds
+from replay.limits import check_size, fps_problem, within_bounds
 from replay.skeleton import Motion, Skeleton
 
-__all__ = ["bvh_hierarchy", "file_columns", "parse_bvh", "read_bvh", "write_bvh"]
-
-_CHANNEL = re.compile(r"^([XYZ])(position|rotation)$", re.IGNORECASE)
+__all__ = ["BvhWriter", "bvh_hierarchy", "file_columns", "parse_bvh", "read_bvh", "repair_bvh", "write_bvh"]
 
 
 def read_bvh(path: str | os.PathLike, fps: float | None = None) -> Motion:
     """Read a BVH file. ``fps`` overrides the file's ``Frame Time``."""
     return parse_bvh(read_text(path), str(path), fps=fps)
-
-
-class _Tokens:
-    """Whitespace tokens of the hierarchy with their line numbers."""
-
-    def __init__(self, lines: list[str], path: str) -> None:
-        self.lines = lines
-        self.path = path
-        self.items: list[tuple[int, str]] = []
-        self.motion_line: int | None = None  # index into lines of the MOTION keyword
-        for i, line in enumerate(lines):
-            words = line.split()
-            if words and words[0].upper() == "MOTION":
-                self.motion_line = i
-                break
-            self.items.extend((i + 1, w) for w in words)
-        self.pos = 0
-
-    def error(self, reason: str, line: int | None = None) -> MocapFormatError:
-        if line is None:
-            line = self.items[self.pos][0] if self.pos < len(self.items) else len(self.lines)
-        return MocapFormatError(self.path, reason, line)
-
-    def peek(self) -> str | None:
-        return self.items[self.pos][1] if self.pos < len(self.items) else None
-
-    def next(self, what: str) -> tuple[int, str]:
-        if self.pos >= len(self.items):
-            where = "before MOTION" if self.motion_line is not None else "at end of file"
-            raise self.error(f"expected {what} {where}")
-        item = self.items[self.pos]
-        self.pos += 1
-        return item
-
-    def expect(self, word: str) -> int:
-        line, tok = self.next(repr(word))
-        if tok.upper() != word.upper():
-            raise self.error(f"expected {word!r}, found {tok!r}", line)
-        return line
-
-    def number(self, what: str) -> float:
-        line, tok = self.next(what)
-        x = ascii_float(tok)
-        if x is None:
-            raise self.error(f"{what}: {number_problem(tok)}", line)
-        return x
-
-    def name(self) -> str:
-        """A joint name: the rest of its line, without a trailing ``{``."""
-        line, first = self.next("a joint name")
-        parts = [first]
-        while self.pos < len(self.items) and self.items[self.pos][0] == line and self.items[self.pos][1] != "{":
-            parts.append(self.items[self.pos][1])
-            self.pos += 1
-        if first == "{":
-            raise self.error("missing joint name", line)
-        return " ".join(parts)
-
-
-class _Joints:
-    """The joints of a hierarchy as it is read, in file order (a joint's parent comes before it)."""
-
-    def __init__(self, tok: _Tokens) -> None:
-        self.tok = tok
-        self.names: list[str] = []
-        self.parents: list[int] = []
-        self.offsets: list[list[float]] = []
-        self.channels: list[tuple[str, ...]] = []
-        self.end_site: list[bool] = []
-        self.taken: set[str] = set()
-
-    def open(self, parent: int, is_end: bool, name: str) -> int:
-        """Read a joint's header (through its CHANNELS); its children follow. Its index."""
-        tok = self.tok
-        index = len(self.names)
-        if index == MAX_JOINTS:
-            raise tok.error(f"more than {MAX_JOINTS} joints")
-        self.names.append(name)
-        self.parents.append(parent)
-        self.taken.add(name)
-        tok.expect("{")
-        tok.expect("OFFSET")
-        self.offsets.append([tok.number("OFFSET") for _ in range(3)])
-        self.channels.append(() if is_end else _channels(tok, name))
-        self.end_site.append(is_end)
-        return index
-
-    def child(self, index: int, line: int, word: str) -> int:
-        """The child that ``word`` (on ``line``) opens inside joint ``index``: a JOINT or an End Site."""
-        tok, name = self.tok, self.names[index]
-        key = word.upper()
-        if self.end_site[index]:
-            raise tok.error(f"End Site of {self.names[self.parents[index]]!r}: expected '}}', found {word!r}", line)
-        if key == "JOINT":
-            joint_name = tok.name()
-            if joint_name in self.taken:
-                raise tok.error(f"joint name {joint_name!r} appears twice", line)
-            return self.open(index, False, joint_name)
-        if key == "END":
-            if (tok.peek() or "").upper() == "SITE":
-                tok.next("Site")
-            base = f"{name}_End"
-            end_name, n = base, 1
-            while end_name in self.taken:
-                n += 1
-                end_name = f"{base}{n}"
-            return self.open(index, True, end_name)
-        raise tok.error(f"joint {name!r}: expected JOINT, End Site or '}}', found {word!r}", line)
-
-
-def _channels(tok: _Tokens, name: str) -> tuple[str, ...]:
-    """A joint's ``CHANNELS n c1 .. cn``: the names, each as ``Xposition`` or ``Zrotation``."""
-    line, word = tok.next("CHANNELS")
-    if word.upper() != "CHANNELS":
-        raise tok.error(f"expected 'CHANNELS' for joint {name!r}, found {word!r}", line)
-    line, count = tok.next("a channel count")
-    n = ascii_int(count)
-    if n is None or n > 6:
-        raise tok.error(f"channel count must be a whole number from 0 to 6, not {count!r}", line)
-    found = []
-    for _ in range(n):
-        line, c = tok.next("a channel name")
-        m = _CHANNEL.match(c)
-        if not m:
-            raise tok.error(f"joint {name!r}: unknown channel {c!r} (CHANNELS says {count})", line)
-        found.append(m.group(1).upper() + m.group(2).lower())
-    if len(set(found)) != len(found):
-        raise tok.error(f"joint {name!r}: repeated channel", line)
-    return tuple(found)
-
-
-def _parse_hierarchy(tok: _Tokens):
-    """``HIERARCHY`` through the root's closing brace: (names, parents, offsets, channels, end_site)."""
-    tok.expect("HIERARCHY")
-    line, word = tok.next("ROOT")
-    if word.upper() != "ROOT":
-        raise tok.error(f"expected 'ROOT', found {word!r}", line)
-    joints = _Joints(tok)
-    # an explicit stack of open joints, so that nesting depth is bounded by the file, not by Python's stack
-    stack = [joints.open(-1, False, tok.name())]
-    while stack:
-        line, word = tok.next("'}'")
-        if word == "}":
-            stack.pop()
-        else:
-            stack.append(joints.child(stack[-1], line, word))
-    if tok.peek() is not None:
-        line, word = tok.next("")
-        if word.upper() == "ROOT":
-            raise tok.error("more than one ROOT is not supported", line)
-        raise tok.error(f"unexpected {word!r} after the hierarchy", line)
-    return joints.names, joints.parents, joints.offsets, joints.channels, joints.end_site
 
 
 def _motion_header(lines: list[str], start: int, path: str) -> tuple[int, float, int, int]:
@@ -276,13 +123,10 @@ def parse_bvh(text: str, path: str = "<string>", fps: float | None = None) -> Mo
     lines there are; frames x joints bounded by the text's length.
     """
     lines = text.splitlines()
-    tok = _Tokens(lines, path)
-    if not tok.items:
-        raise MocapFormatError(path, "empty file, expected HIERARCHY", 1)
-    names, parents, offsets, channels, end_site = _parse_hierarchy(tok)
-    if tok.motion_line is None:
+    (names, parents, offsets, channels, end_site), motion_line = parse_hierarchy(lines, path)
+    if motion_line is None:
         raise MocapFormatError(path, "no MOTION section", len(lines))
-    frames, dt, first, frames_line = _motion_header(lines, tok.motion_line, path)
+    frames, dt, first, frames_line = _motion_header(lines, motion_line, path)
     width = sum(len(c) for c in channels)
     values = _parse_values(lines, first, width, frames, path, frames_line)
     check_size(path, frames, len(names), len(text), first)
@@ -415,3 +259,67 @@ def write_bvh(path_or_file, motion: Motion, frames: NDArray | None = None) -> No
         path_or_file.write(text)
     else:
         Path(path_or_file).write_text(text)
+
+
+_COUNT = "Frames: "
+_WIDTH = 12  # digits a streamed file's count has room for, updated in place
+
+
+class BvhWriter:
+    """A BVH file written as its frames come: the hierarchy of ``skeleton`` and a ``Frames:`` count
+    first, then, at each :meth:`flush`, the rows added since in one ``write`` of whole lines, and the
+    count updated in place after them. A file cut off between the two (SIGKILL) has a count behind
+    its lines, which :func:`repair_bvh` fixes. The file must not exist yet."""
+
+    def __init__(self, path: str | os.PathLike, skeleton: Skeleton, fps: float) -> None:
+        header = bvh_hierarchy(skeleton) + f"MOTION\n{_COUNT}{0:<{_WIDTH}d}\nFrame Time: {1.0 / fps:.9f}\n"
+        columns = file_columns(skeleton)
+        # the hierarchy is written depth first: a skeleton listed otherwise has its columns reordered
+        self.columns = None if np.array_equal(columns, np.arange(len(columns))) else columns
+        self.count_at = header.index(_COUNT) + len(_COUNT)
+        self.frames = 0  # rows written
+        self.lines: list[str] = []  # rows added, not yet written
+        self.fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+        os.write(self.fd, header.encode())
+
+    def add(self, values: NDArray) -> None:
+        """Rows of channel values (n, C), the joints in the skeleton's index order."""
+        rows = values.reshape(len(values), -1)
+        if self.columns is not None:
+            rows = rows[:, self.columns]
+        line = " ".join(["%.6f"] * rows.shape[1])  # a row formatted at once: half the time of a value at a time
+        self.lines += [line % tuple(row) for row in rows.tolist()]
+
+    def flush(self) -> None:
+        """Write the rows added, then their count."""
+        if self.lines:
+            os.write(self.fd, ("\n".join(self.lines) + "\n").encode())  # whole lines, in one write
+            self.frames += len(self.lines)
+            self.lines = []
+            os.pwrite(self.fd, f"{self.frames:<{_WIDTH}d}".encode(), self.count_at)
+
+    def close(self) -> None:
+        self.flush()
+        os.close(self.fd)
+
+
+def repair_bvh(path: str | os.PathLike) -> tuple[int, int]:
+    """Make a BVH file's ``Frames:`` count its whole data lines (a partial last line is cut), as a
+    :class:`BvhWriter` cut off leaves it. Returns (the count it had, the count it has)."""
+    data = Path(path).read_bytes()
+    at = data.find(b"\nMOTION")
+    count = data.find(_COUNT.encode(), at)
+    if at < 0 or count < 0:
+        raise ValueError(f"{path}: not a BVH file (no MOTION section)")
+    start = data.index(b"\n", data.index(b"Frame Time", count)) + 1
+    body = data[start:]
+    whole = body[: body.rfind(b"\n") + 1] if body.endswith(b"\n") is False else body
+    lines = whole.count(b"\n")
+    field_at = count + len(_COUNT)
+    field_end = data.index(b"\n", field_at)
+    old = int(data[field_at:field_end].split()[0] or b"0")
+    with open(path, "r+b") as f:
+        f.seek(field_at)
+        f.write(f"{lines:<{field_end - field_at}d}".encode())
+        f.truncate(start + len(whole))
+    return old, lines

@@ -21,7 +21,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from stream.sinks.recorder import repair_bvh
+    from replay.formats.bvh import repair_bvh
 
     for f in args.files:
         try:

@@ -20,9 +20,10 @@ the skeleton's rest offsets and units the stream's; the BVH's channels say which
 Frames are written once a second (and at the end) in one ``write`` of whole lines, then the
 ``Frames:`` count is updated in place: after Ctrl-C or SIGTERM the file is complete; after SIGKILL
 at most the last second is missing and, if the process died between the two writes, the count is
-behind the lines, which ``kfm repair FILE.bvh`` fixes. A stream's new instance or skeleton starts a
-new file (``NAME-2.bvh``, ...): nothing is overwritten. With ``export_gltf``, a stream that ends
-(or the monitor) also gets ``NAME.glb``: the recording keyed at its keyframes (:mod:`replay.formats.gltf`).
+behind the lines, which ``kfm repair FILE.bvh`` fixes (:class:`replay.formats.bvh.BvhWriter` writes
+it). A stream's new instance or skeleton starts a new file (``NAME-2.bvh``, ...): nothing is
+overwritten. With ``export_gltf``, a stream that ends (or the monitor) also gets ``NAME.glb``: the
+recording keyed at its keyframes (:mod:`replay.formats.gltf`).
 """
 
 from __future__ import annotations
@@ -39,18 +40,16 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from replay.formats.bvh import bvh_hierarchy, file_columns
+from replay.formats.bvh import BvhWriter
 from replay.skeleton import Skeleton
 from replay.wire import SkeletonMessage
 from stream.live.events import KeyframeEvent, LiveEvent, event_text
 from stream.live.ports import Warn
 
-__all__ = ["FLUSH_EVERY", "Recorder", "RecorderConfig", "repair_bvh"]
+__all__ = ["FLUSH_EVERY", "Recorder", "RecorderConfig"]
 
 #: Seconds between writes of a stream's frames (what SIGKILL can lose).
 FLUSH_EVERY = 1.0
-_COUNT = "Frames: "
-_WIDTH = 12  # digits the count has room for, updated in place
 
 
 def _safe(name: str) -> str:
@@ -73,20 +72,14 @@ class _Take:
         self.rotations = msg.rotations
         self.rotated = np.flatnonzero(~msg.skeleton.end_site)  # the joints with rotation channels
         self.both = msg.rotations and not msg.offsets_fixed  # every joint's translation channels too
-        self.frames = 0
-        self.lines: list[str] = []
         self.keys: list[str] = []
         # the seq of every frame written, in order, packed (8 bytes a frame: 3.5 MB an hour at 120 Hz; a
         # list of one small array per batch took 15 times that, 100 MB in the 16-stream soak)
         self.seqs = array("q")
         self.key_seqs: list[int] = []
         self.flushed = time.monotonic()
-        header, columns = _rotation_hierarchy(msg, self.both) if msg.rotations else _hierarchy(msg)
-        # the hierarchy is written depth first: a skeleton listed otherwise has its columns reordered
-        self.columns = None if np.array_equal(columns, np.arange(len(columns))) else columns
-        self.fd = os.open(self.path, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
-        os.write(self.fd, header.encode())
-        self.count_at = header.index(_COUNT) + len(_COUNT)
+        recorded = _rotation_skeleton(msg, self.both) if msg.rotations else _position_skeleton(msg)
+        self.bvh = BvhWriter(self.path, recorded, msg.fps)
         self.keys_fd = os.open(self.keys_path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | os.O_APPEND, 0o644)
 
     def add(self, seq: NDArray, positions: NDArray, rotations: NDArray | None = None) -> None:
@@ -98,20 +91,12 @@ class _Take:
         else:
             values = positions.astype(np.float64)
             values[:, 1:] -= positions[:, self.parents[1:]]
-        rows = values.reshape(len(values), -1)
-        if self.columns is not None:
-            rows = rows[:, self.columns]
-        line = " ".join(["%.6f"] * rows.shape[1])  # a row formatted at once: half the time of a value at a time
-        self.lines += [line % tuple(row) for row in rows.tolist()]
+        self.bvh.add(values)
         if time.monotonic() - self.flushed >= FLUSH_EVERY:
             self.flush()
 
     def flush(self) -> None:
-        if self.lines:
-            os.write(self.fd, ("\n".join(self.lines) + "\n").encode())  # whole lines, in one write
-            self.frames += len(self.lines)
-            self.lines = []
-            os.pwrite(self.fd, f"{self.frames:<{_WIDTH}d}".encode(), self.count_at)
+        self.bvh.flush()
         if self.keys:
             os.write(self.keys_fd, "".join(self.keys).encode())
             self.keys = []
@@ -119,7 +104,7 @@ class _Take:
 
     def close(self) -> None:
         self.flush()
-        os.close(self.fd)
+        self.bvh.close()
         os.close(self.keys_fd)
 
 
@@ -137,34 +122,27 @@ def _joint_names(names: tuple[str, ...]) -> list[str]:
 _POSITION = ("Xposition", "Yposition", "Zposition")
 
 
-def _hierarchy(msg: SkeletonMessage) -> tuple[str, NDArray]:
-    """The recording's header: the stream's skeleton with position channels on every joint (end
-    sites too) and a zero ``End Site`` under each leaf, then ``MOTION`` with room for the count."""
+def _position_skeleton(msg: SkeletonMessage) -> Skeleton:
+    """A positions take's skeleton: the stream's with position channels on every joint (end sites
+    too) and a zero ``End Site`` under each leaf."""
     s = msg.skeleton
     leaves = [j for j in range(s.n_joints) if not np.any(s.parents == j)]
     tips = len(leaves)
-    recorded = Skeleton(
+    return Skeleton(
         tuple(_joint_names(s.names)) + tuple(f"end site {k}" for k in range(tips)),  # tips' names are not written
         np.concatenate([s.parents, np.array(leaves, dtype=np.intp)]),
         np.concatenate([s.offsets, np.zeros((tips, 3))]),
         tuple(_POSITION for _ in s.names) + tuple(() for _ in range(tips)),
         np.concatenate([np.zeros(s.n_joints, dtype=bool), np.ones(tips, dtype=bool)]),
     )
-    return _header(recorded, msg.fps)
-
-
-def _header(recorded: Skeleton, fps: float) -> tuple[str, NDArray]:
-    """The take's header, and where each of its columns comes from in rows laid out in joint order."""
-    text = bvh_hierarchy(recorded) + f"MOTION\n{_COUNT}{0:<{_WIDTH}d}\nFrame Time: {1.0 / fps:.9f}\n"
-    return text, file_columns(recorded)
 
 
 _ROOT_CHANNELS = ("Xposition", "Yposition", "Zposition", "Zrotation", "Xrotation", "Yrotation")
 _ROTATION = ("Zrotation", "Xrotation", "Yrotation")
 
 
-def _rotation_hierarchy(msg: SkeletonMessage, both: bool = False) -> tuple[str, NDArray]:
-    """A rotation take's header: the root's position and every joint's rotation channels, the
+def _rotation_skeleton(msg: SkeletonMessage, both: bool = False) -> Skeleton:
+    """A rotation take's skeleton: the root's position and every joint's rotation channels, the
     skeleton's end sites as ``End Site`` blocks, a zero ``End Site`` under any other leaf. With
     ``both``, every joint has translation channels before its rotations (an end site: a joint with
     translations only)."""
@@ -176,14 +154,13 @@ def _rotation_hierarchy(msg: SkeletonMessage, both: bool = False) -> tuple[str, 
         channels = tuple(_POSITION if s.end_site[j] else _ROOT_CHANNELS for j in range(s.n_joints))
     else:
         channels = tuple(() if end[j] else _ROOT_CHANNELS if j == 0 else _ROTATION for j in range(s.n_joints))
-    recorded = Skeleton(
+    return Skeleton(
         tuple(_joint_names(s.names)) + tuple(f"end site {k}" for k in range(len(tips))),
         np.concatenate([s.parents, np.array(tips, dtype=np.intp)]),
         np.concatenate([s.offsets, np.zeros((len(tips), 3))]),
         channels + tuple(() for _ in tips),
         np.concatenate([end, np.ones(len(tips), dtype=bool)]),
     )
-    return _header(recorded, msg.fps)
 
 
 def _unit(rotations: NDArray) -> NDArray:
@@ -324,25 +301,3 @@ class Recorder:
         for stream, take in list(self.takes.items()):
             self._finish(stream, take)
         self.takes.clear()
-
-
-def repair_bvh(path: str | os.PathLike) -> tuple[int, int]:
-    """Make a recording's ``Frames:`` count its whole data lines (a partial last line is cut).
-    Returns (the count it had, the count it has)."""
-    data = Path(path).read_bytes()
-    at = data.find(b"\nMOTION")
-    count = data.find(_COUNT.encode(), at)
-    if at < 0 or count < 0:
-        raise ValueError(f"{path}: not a BVH file (no MOTION section)")
-    start = data.index(b"\n", data.index(b"Frame Time", count)) + 1
-    body = data[start:]
-    whole = body[: body.rfind(b"\n") + 1] if body.endswith(b"\n") is False else body
-    lines = whole.count(b"\n")
-    field_at = count + len(_COUNT)
-    field_end = data.index(b"\n", field_at)
-    old = int(data[field_at:field_end].split()[0] or b"0")
-    with open(path, "r+b") as f:
-        f.seek(field_at)
-        f.write(f"{lines:<{field_end - field_at}d}".encode())
-        f.truncate(start + len(whole))
-    return old, lines
