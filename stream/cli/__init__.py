@@ -49,10 +49,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     signal.signal(signal.SIGINT, _interrupt)
     signal.signal(signal.SIGTERM, _interrupt)
     status = _run(args)
-    if viewing.ABANDONED:  # a viewer holds the recording's gRPC client: exit without waiting for it
-        from stream.view.viewer import stop_served
-
-        stop_served()  # os._exit skips the atexit handlers that would
+    if viewing.VIEWERS.abandoned:  # a viewer holds the recording's gRPC client: exit without waiting for it
+        viewing.VIEWERS.close()  # os._exit skips the atexit handler that would
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(status)

@@ -6,9 +6,9 @@ import argparse
 import sys
 
 from stream.cli.common import UsageError
-from stream.view.viewer import ABANDONED  # recordings rerun would wait for at exit (it imports rerun lazily)
+from stream.view.viewer import VIEWERS  # what the viewers leave behind (it imports rerun lazily)
 
-__all__ = ["ABANDONED", "RERUN_HELP", "close_rerun", "open_viewer", "rerun_mode", "rerun_sink"]
+__all__ = ["RERUN_HELP", "VIEWERS", "close_rerun", "open_viewer", "rerun_mode", "rerun_sink"]
 
 RERUN_HELP = "spawn [PORT] | save PATH | serve [PORT[:WEB_PORT]] | connect [URL] | none"
 

@@ -11,14 +11,14 @@ import time
 from stream.view.layout import blueprint
 
 __all__ = [
-    "ABANDONED",
     "CLOSE_TIMEOUT",
     "RERUN_MODES",
+    "VIEWERS",
+    "Viewers",
     "ViewerUnavailable",
     "close_recording",
     "open_hint",
     "open_recording",
-    "stop_served",
     "viewer_executable",
     "web_viewer_url",
 ]
@@ -30,9 +30,44 @@ WEB_VIEWER_PORT = 9090
 #: How long a viewer gets to start listening, and to take what is left at exit.
 START_TIMEOUT = 10.0
 CLOSE_TIMEOUT = 1.0
-#: Recordings whose gRPC client was left blocked (a viewer that never answered): rerun's own exit
-#: handler would wait for them for ever, so a process that has any must end with :func:`os._exit`.
-ABANDONED: list = []
+
+
+class Viewers:
+    """What this process's viewers leave behind, in one place: ``abandoned``, the recordings whose
+    gRPC client was left blocked (a viewer that never answered: rerun's own exit handler would wait
+    for them for ever, so a process that has any must end with :func:`os._exit`), and the rerun
+    servers of ``serve`` mode, which :meth:`close` ends (registered at exit with the first one, and
+    called by a caller that exits with :func:`os._exit`, which skips the exit handlers)."""
+
+    def __init__(self) -> None:
+        self.abandoned: list = []
+        self.served: list = []
+
+    def abandon(self, rec) -> None:
+        self.abandoned.append(rec)
+
+    def serving(self, server) -> None:
+        """``server`` (a rerun process, leader of its group) is ended with this process."""
+        import atexit
+
+        self.served.append(server)
+        if len(self.served) == 1:
+            atexit.register(self.close)
+
+    def close(self) -> None:
+        """End the servers (the rerun script runs the viewer binary as a child: the whole process
+        group, SIGTERM, not waited for)."""
+        import os
+        import signal
+
+        while self.served:
+            server = self.served.pop()
+            if server.poll() is None:
+                os.killpg(server.pid, signal.SIGTERM)
+
+
+#: This process's viewers (:class:`Viewers`).
+VIEWERS = Viewers()
 
 
 class ViewerUnavailable(Exception):
@@ -157,21 +192,6 @@ def _port(arg: str | None, mode: str) -> int:
     return port
 
 
-_SERVED: list = []  # the `serve` mode's rerun processes, ended with us
-
-
-def stop_served() -> None:
-    """End the rerun servers of ``serve`` mode (the rerun script runs the viewer binary as a child: the
-    whole process group). Registered at exit, and called by a caller that exits with :func:`os._exit`."""
-    import os
-    import signal
-
-    while _SERVED:
-        server = _SERVED.pop()
-        if server.poll() is None:
-            os.killpg(server.pid, signal.SIGTERM)
-
-
 def close_recording(rec, timeout: float = CLOSE_TIMEOUT) -> bool:
     """Flush and disconnect within about ``timeout`` seconds. False when that did not finish in time: the
     gRPC client of a viewer that went away waits 5 s for it, of one that never answers for ever (even at
@@ -195,7 +215,7 @@ def close_recording(rec, timeout: float = CLOSE_TIMEOUT) -> bool:
     worker.start()
     worker.join(timeout + 0.5)
     if not ok:
-        ABANDONED.append(rec)
+        VIEWERS.abandon(rec)
     return bool(ok)
 
 
@@ -219,7 +239,7 @@ def _connect(rec, url: str, bp) -> None:
 
     threading.Thread(target=connect, name="rerun-connect", daemon=True).start()
     if not done.wait(START_TIMEOUT):
-        ABANDONED.append(rec)
+        VIEWERS.abandon(rec)
         raise ViewerUnavailable(f"the viewer at {url} did not take the connection within {START_TIMEOUT:g} s")
     if failed:
         raise failed[0]
@@ -297,8 +317,6 @@ def _served(arg: str | None) -> tuple[str, int]:
     """``--rerun serve [PORT[:WEB_PORT]]``: (the gRPC URL, the web viewer's port) of a server started
     for this process. rr.serve_web_viewer binds every interface; the rerun CLI takes --bind, so it
     hosts both the gRPC server and the web viewer on 127.0.0.1, and the recording streams to it."""
-    import atexit
-
     grpc, _, web_arg = (arg or "").partition(":")
     port = _port(grpc, "serve")
     if web_arg:
@@ -308,9 +326,7 @@ def _served(arg: str | None) -> tuple[str, int]:
     if web == port:
         raise ValueError(f"--rerun serve {arg}: the gRPC server and the web viewer need two ports")
     server = _start_viewer(["--serve-web", "--bind", "127.0.0.1", "--port", str(port), "--web-viewer-port", str(web)])
-    _SERVED.append(server)
-    if len(_SERVED) == 1:
-        atexit.register(stop_served)
+    VIEWERS.serving(server)
     _wait_listening("127.0.0.1", port, START_TIMEOUT, server)
     return f"rerun+http://127.0.0.1:{port}/proxy", web
 
