@@ -79,7 +79,8 @@ def open_adapters(
 ) -> tuple[list[Source], list[EventSink | FrameTap]]:
     """Every config opened (the sinks first, then the sources, each in order), each with ``warn``;
     if one fails, those already open are closed and its error raised. The frame taps among the
-    sinks (a recorder) are for the monitor's ``taps``."""
+    sinks (a recorder) are for the monitor's ``taps``, the view among them (a
+    :class:`~stream.view.adapter.RerunConfig`'s) for its ``view``; :func:`serve` closes them all."""
     opened: list[Any] = []
     try:
         for config in [*sinks, *sources]:
@@ -317,7 +318,8 @@ class ServingThread:
             warm_up()  # before it says it has started: its first frames do not wait for scikit-learn's import
             sources, sinks = open_adapters(self.sources, self.sinks, zmq.Context.instance(), self._log)
             taps = [s for s in sinks if isinstance(s, FrameTap)]
-            self._monitor = Monitor(self.config, taps=taps, view=self.view, warn=self._log, fitter=self.fitter)
+            view = self.view or next((s for s in sinks if isinstance(s, ViewSink)), None)  # a RerunConfig's
+            self._monitor = Monitor(self.config, taps=taps, view=view, warn=self._log, fitter=self.fitter)
             self.bound.update(bound([*sources, *sinks]))
             self._started.set()
             serve(self._monitor, sources, sinks, self.loop, self._stop, self._log, self._also, self._turn)

@@ -232,3 +232,47 @@ def test_the_recorder_as_a_bare_tap_of_the_monitor_writes_every_frame_and_key(tm
     )
     keys = [json.loads(line) for line in (tmp_path / "walk.keys.jsonl").read_text().splitlines()]
     assert keys == [e.to_json() for e in events if isinstance(e, KeyframeEvent)] and len(keys) >= 5
+
+
+def test_the_view_opens_from_its_config_takes_every_call_and_closes_twice_in_bounded_time(tmp_path):
+    """The Rerun view as an adapter: a RerunConfig opens the background sink (saving to an .rrd here),
+    the monitor feeds it as its view, and closing it (twice) writes every frame, within its bound."""
+    from rerun.chunk import RrdReader
+
+    from stream.live.ports import ViewSink
+    from stream.loop import open_adapters
+    from stream.view.adapter import RerunConfig
+
+    m = load_motion(DEMO_CLIP)
+    rrd = tmp_path / "view.rrd"
+    warned: list[str] = []
+    _, (view,) = open_adapters([], [RerunConfig("save", str(rrd))], None, warned.append)
+    assert isinstance(view, ViewSink) and not isinstance(view, (EventSink, FrameTap))
+    assert view.name == "rerun" and view.address == f"save {rrd}" and warned == [view.where]
+    monitor = Monitor(view=view, warn=warned.append)
+    header = wire.skeleton_header("walk", 3, m.skeleton, m.fps, m.unit, m.metres_per_unit)
+    frames = [
+        wire.FrameMessage("walk", 3, k, k / m.fps, header["skeleton_id"], p)
+        for k, p in enumerate(m.positions.astype(np.float32))
+    ]
+    monitor.handle([(wire.decode_zmq(wire.encode_skeleton(header)), 0.0)] + [(f, 0.0) for f in frames])
+    t0 = time.monotonic()
+    view.close()
+    view.close()
+    assert time.monotonic() - t0 < view.drain_timeout + 3 * view.close_timeout
+    logged = sum(
+        c.num_rows
+        for c in RrdReader(str(rrd)).stream()
+        if c.entity_path == "/walk/performer/skeleton" and not c.is_static
+    )
+    assert logged == m.n_frames and len(warned) == 1, warned
+    # a viewer that is not there: one line, and a view that shows nothing
+    said: list[str] = []
+    with socket.socket() as held:  # a port of ours that nothing listens on: connections are refused
+        held.bind(("127.0.0.1", 0))
+        url = f"rerun+http://127.0.0.1:{held.getsockname()[1]}/proxy"
+        none = RerunConfig("connect", url).open(None, said.append)
+    assert len(said) == 1 and said[0].endswith("going on without the viewer") and none.recording is None
+    none.frames("walk", np.arange(2), np.zeros((2, 3, 3)), np.zeros((2, 1)), np.zeros(2), 1)
+    none.close()
+    none.close()

@@ -46,7 +46,7 @@ def run(args: argparse.Namespace) -> int:
     # its own application id: a viewer keeps one active blueprint per application
     rec, where = open_viewer(mode, arg, required=True, application_id="kfm compare")
     log_comparison(rec, m, lri, cart, loops=args.loops)
-    close_rerun(rec, None)
+    close_rerun(rec)
     print(f"LRI keyframes:       {' '.join(map(str, lri.indices))} (PCA {lri.pca_dims} dims)")
     print(f"Cartesian keyframes: {' '.join(map(str, cart.indices))} (PCA {cart.pca_dims} dims)")
     if mode == "save":

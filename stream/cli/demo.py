@@ -15,7 +15,7 @@ from stream.cli.common import (
     add_selector_args,
     processor_config,
 )
-from stream.cli.viewing import RERUN_HELP, close_rerun, open_viewer, rerun_mode
+from stream.cli.viewing import RERUN_HELP, rerun_mode
 from stream.live.events import KeyframeEvent, LiveEvent
 from stream.live.selector import LatencyError
 
@@ -53,9 +53,8 @@ def run(args: argparse.Namespace) -> int:
     from stream.loop import LoopConfig, ServingThread
     from stream.sinks import ZmqEventsConfig
     from stream.sources import ZmqConfig
-    from stream.view.background import BackgroundSink
-    from stream.view.sink import RerunSink
-    from stream.view.viewer import open_hint
+    from stream.view.adapter import RerunConfig
+    from stream.view.viewer import RerunArgumentError, open_hint
 
     m = load_motion(DEMO_CLIP)
     display = bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
@@ -66,8 +65,11 @@ def run(args: argparse.Namespace) -> int:
         config.frames(m.fps)
     except LatencyError as refused:
         raise UsageError(f"{DEMO_CLIP.name}: {refused}") from None
-    rec, where = open_viewer(mode, arg, blueprint_streams=["demo"], selector=config.selector)
-    sink = BackgroundSink(RerunSink(rec, config)) if rec is not None else None  # logging off the processing path
+    try:  # the view, logging off the processing path; closed within a bound at the end
+        sink = RerunConfig(mode, arg, config, streams=("demo",)).open(None, _say)
+    except RerunArgumentError as bad:
+        raise UsageError(str(bad)) from None
+    rec, where = sink.recording, sink.where
     events: list[LiveEvent] = []
     served = ServingThread(
         config,
@@ -96,12 +98,13 @@ def run(args: argparse.Namespace) -> int:
         sender = None
         served.join(60)  # for the monitor to see the end of the stream
         served.stop()
-        close_rerun(rec, sink)
+        sink.close()
     except BaseException:  # Ctrl-C, SIGTERM or an error: end everything within a bounded time
         if sender is not None:
             sender.close(linger=0)
         served.stop(1.0)
-        close_rerun(rec, None, timeout=0.2)
+        sink.close_timeout = sink.drain_timeout = 0.2
+        sink.close()
         raise
     keys = [e for e in events if isinstance(e, KeyframeEvent)]
     print(f"{'seq':>6} {'time (s)':>9} {'cluster':>8} {'score':>7} {'segment':>11} {'latency':>8}")
@@ -123,3 +126,7 @@ def run(args: argparse.Namespace) -> int:
         except KeyboardInterrupt:  # (SIGTERM too): the server ends with us
             pass
     return 0
+
+
+def _say(line: str) -> None:
+    print(f"kfm: {line}", file=sys.stderr, flush=True)

@@ -23,7 +23,7 @@ from stream.cli.common import (
 )
 from stream.cli.nats import NATS_HELP, add_nats_args, add_nats_flag, needs_nats, retention
 from stream.cli.studio import add_monitor_args, studio_sources
-from stream.cli.viewing import RERUN_HELP, close_rerun, rerun_sink
+from stream.cli.viewing import RERUN_HELP, rerun_mode
 from stream.live.events import LiveEvent
 from stream.live.ports import AdapterConfig
 from stream.loop import LoopConfig
@@ -220,11 +220,17 @@ def run(args: argparse.Namespace) -> int:
     import zmq
 
     from stream.live.monitor import Monitor
-    from stream.live.ports import FrameTap
+    from stream.live.ports import FrameTap, ViewSink
     from stream.loop import open_adapters, serve
+    from stream.view.adapter import RerunConfig
+    from stream.view.viewer import RerunArgumentError
 
     source_configs, sink_configs = adapter_configs(args)
     config = processor_config(args)
+    mode, arg = rerun_mode(args.rerun)
+    if mode != "none":  # the view: a sink like the others, opened first and closed by the loop within a bound
+        # (half a second for the viewer at the end: a stop must end the monitor within 2 s)
+        sink_configs.insert(0, RerunConfig(mode, arg, config, close_timeout=0.5))
     # over NATS a stop hands the streams to the other monitors instead of ending them
     loop = LoopConfig(args.stats_every, args.until_end, args.idle_exit, end_at_stop=not args.nats)
 
@@ -235,12 +241,14 @@ def run(args: argparse.Namespace) -> int:
         for e in events:
             print(event_line(e.to_json()), flush=True)
 
-    rec, view = rerun_sink(args, config)
     stop = threading.Event()  # set by Ctrl-C or SIGTERM: serve() then winds down (what is queued, counted)
-    interrupted = False
+    sources: list = []
+    sinks: list = []
     try:
         try:
             sources, sinks = open_adapters(source_configs, sink_configs, zmq.Context.instance(), warn)
+        except RerunArgumentError as e:
+            raise UsageError(str(e)) from None
         except ConnectionError as e:  # no NATS server there
             raise UsageError(f"--nats: {e}; start nats-server -js there, or give its URL") from None
         except (OSError, zmq.ZMQError) as e:
@@ -248,13 +256,13 @@ def run(args: argparse.Namespace) -> int:
         except ValueError as e:  # the NATS frames stream is not as the flags say
             raise UsageError(f"--nats {args.nats}: {e}") from None
         taps = [s for s in sinks if isinstance(s, FrameTap)]
+        view = next((s for s in sinks if isinstance(s, ViewSink)), None)
         monitor = Monitor(config, taps=taps, view=view, warn=warn)
         warn(f"listening on {listening([*sources, *sinks])}")
         serve(monitor, sources, sinks, loop, stop, also=print_events if args.print_events else None)
-    except KeyboardInterrupt:  # before the loop started
-        interrupted = True
-    finally:
-        close_rerun(rec, view, timeout=0.5 if interrupted or stop.is_set() else None)
+    except KeyboardInterrupt:  # before the loop started, or as it closed: what is open is closed (twice is harmless)
+        for adapter in [*sources, *sinks]:
+            adapter.close()
     return 0
 
 

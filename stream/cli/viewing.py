@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-import argparse
 import sys
 
 from stream.cli.common import UsageError
 from stream.view.viewer import VIEWERS  # what the viewers leave behind (it imports rerun lazily)
 
-__all__ = ["RERUN_HELP", "VIEWERS", "close_rerun", "open_viewer", "rerun_mode", "rerun_sink"]
+__all__ = ["RERUN_HELP", "VIEWERS", "close_rerun", "open_viewer", "rerun_mode"]
 
 RERUN_HELP = "spawn [PORT] | save PATH | serve [PORT[:WEB_PORT]] | connect [URL] | none"
 
@@ -19,20 +18,6 @@ def rerun_mode(spec: list[str] | None, default=("none", None)) -> tuple[str, str
     if len(spec) > 2:
         raise UsageError(f"--rerun takes a mode and at most one argument, not {' '.join(spec)}")
     return spec[0], (spec[1] if len(spec) > 1 else None)
-
-
-def rerun_sink(args: argparse.Namespace, config=None):
-    """The recording and sink for ``--rerun MODE [ARG]``; (None, None) for none. ``config``: the monitor's
-    ProcessorConfig (the selection plot shows its selector's signal)."""
-    mode, arg = rerun_mode(args.rerun)
-    if mode == "none":
-        return None, None
-    from stream.view.sink import RerunSink
-
-    rec, where = open_viewer(mode, arg, **({} if config is None else {"selector": config.selector}))
-    from stream.view.background import BackgroundSink
-
-    return rec, (BackgroundSink(RerunSink(rec, config)) if rec is not None else None)
 
 
 def open_viewer(mode: str, arg: str | None, required: bool = False, **kwargs):
@@ -54,15 +39,13 @@ def open_viewer(mode: str, arg: str | None, required: bool = False, **kwargs):
     return rec, where
 
 
-def close_rerun(rec, sink, timeout: float | None = None) -> None:
-    """Send what is buffered and close, within a bounded time whatever the viewer does."""
+def close_rerun(rec, timeout: float | None = None) -> None:
+    """Send what is buffered and close a recording a command logs to itself (kfm compare), within a
+    bounded time whatever the viewer does (a live view closes itself: stream.view.background)."""
     from stream.view.viewer import CLOSE_TIMEOUT, close_recording
 
     if rec is None:
         return
-    if sink is not None:
-        sink.flush()
-        sink.send_blueprint()
     timeout = CLOSE_TIMEOUT if timeout is None else timeout
     if not close_recording(rec, timeout):
         print(

@@ -136,10 +136,13 @@ class FrameTap(Protocol):
     def close(self) -> None: ...
 
 
+@runtime_checkable
 class ViewSink(Protocol):
     """Everything a viewer shows of each stream: its skeleton, every labelled frame and score,
     each refit, the processing latency and the events. Positions are (n, J, 3) in file units,
-    ``y`` (n, pca_dims) PCA coordinates, times in ms."""
+    ``y`` (n, pca_dims) PCA coordinates, times in ms. Opened from its config like the other sinks
+    (:class:`stream.view.adapter.RerunConfig`), the monitor is given it as its ``view`` and the
+    loop closes it with the sinks, within a bound."""
 
     def skeleton(self, stream: str, skeleton: Skeleton, fps: float, metres_per_unit: float) -> None: ...
 
@@ -154,3 +157,5 @@ class ViewSink(Protocol):
     def timing(self, stream: str, seq: NDArray, latency_ms: NDArray, rate: float) -> None: ...
 
     def events(self, events: list[LiveEvent]) -> None: ...
+
+    def close(self) -> None: ...

@@ -13,6 +13,7 @@ from stream.view.layout import blueprint
 __all__ = [
     "CLOSE_TIMEOUT",
     "RERUN_MODES",
+    "RerunArgumentError",
     "VIEWERS",
     "Viewers",
     "ViewerUnavailable",
@@ -72,6 +73,11 @@ VIEWERS = Viewers()
 
 class ViewerUnavailable(Exception):
     """The viewer could not be started or reached; ``str()`` is one line."""
+
+
+class RerunArgumentError(ValueError):
+    """A ``--rerun MODE [ARG]`` that cannot be: an unknown mode, a bad port or URL, a folder that
+    cannot be written; ``str()`` is one line naming it."""
 
 
 def viewer_executable() -> str:
@@ -166,9 +172,9 @@ def _grpc_address(url: str | None) -> tuple[str, int, str]:
     try:
         port = u.port or VIEWER_PORT
     except ValueError:
-        raise ValueError(f"--rerun connect: bad URL {url!r}; expected rerun+http://HOST:PORT/proxy") from None
+        raise RerunArgumentError(f"--rerun connect: bad URL {url!r}; expected rerun+http://HOST:PORT/proxy") from None
     if u.scheme not in ("rerun+http", "rerun+https", "rerun") or not u.hostname:
-        raise ValueError(f"--rerun connect: bad URL {url!r}; expected rerun+http://HOST:PORT/proxy")
+        raise RerunArgumentError(f"--rerun connect: bad URL {url!r}; expected rerun+http://HOST:PORT/proxy")
     return u.hostname, port, url
 
 
@@ -186,9 +192,9 @@ def _port(arg: str | None, mode: str) -> int:
     try:
         port = int(arg)
     except ValueError:
-        raise ValueError(f"--rerun {mode}: port {arg!r} is not a number") from None
+        raise RerunArgumentError(f"--rerun {mode}: port {arg!r} is not a number") from None
     if not 0 < port < 65536:
-        raise ValueError(f"--rerun {mode}: port {port} out of range")
+        raise RerunArgumentError(f"--rerun {mode}: port {port} out of range")
     return port
 
 
@@ -255,13 +261,13 @@ def open_recording(
     server and a web viewer (on 9090, or a free port when that is taken), both on 127.0.0.1; ``connect URL``
     streams to a running viewer (default: the local one). The first layout has a tab per
     ``blueprint_streams`` and the selection plot of ``selector`` (the sink's replaces it).
-    ValueError for a bad argument; :class:`ViewerUnavailable` when a viewer cannot be started or reached
-    (within :data:`START_TIMEOUT`): the caller decides whether to go on without it.
+    :class:`RerunArgumentError` (a ValueError) for a bad argument; :class:`ViewerUnavailable` when a viewer
+    cannot be started or reached (within :data:`START_TIMEOUT`): the caller decides whether to go on without it.
     """
     if mode == "none":
         return None, ""
     if mode not in RERUN_MODES:
-        raise ValueError(f"--rerun: unknown mode {mode!r}; one of {', '.join(RERUN_MODES)}")
+        raise RerunArgumentError(f"--rerun: unknown mode {mode!r}; one of {', '.join(RERUN_MODES)}")
     import os
     from pathlib import Path
 
@@ -272,10 +278,10 @@ def open_recording(
     bp = blueprint(blueprint_streams or [], signal=SIGNALS[selector])  # the sink sends its own at the first frames
     if mode == "save":
         if not arg:
-            raise ValueError("--rerun save needs a PATH")
+            raise RerunArgumentError("--rerun save needs a PATH")
         folder = Path(arg).resolve().parent
         if not folder.is_dir() or not os.access(folder, os.W_OK):
-            raise ValueError(f"cannot save {arg}: {folder} is not a writable folder")
+            raise RerunArgumentError(f"cannot save {arg}: {folder} is not a writable folder")
         rec = rr.RecordingStream(application_id)
         rec.save(arg, default_blueprint=bp)
         return rec, f"rerun: saving to {arg} ({open_hint(arg)})"
@@ -324,7 +330,7 @@ def _served(arg: str | None) -> tuple[str, int]:
     else:  # the web viewer on its usual port, or, if something holds that (a viewer of the user's), a free one
         web = WEB_VIEWER_PORT if not _listening("127.0.0.1", WEB_VIEWER_PORT) else _free_port()
     if web == port:
-        raise ValueError(f"--rerun serve {arg}: the gRPC server and the web viewer need two ports")
+        raise RerunArgumentError(f"--rerun serve {arg}: the gRPC server and the web viewer need two ports")
     server = _start_viewer(["--serve-web", "--bind", "127.0.0.1", "--port", str(port), "--web-viewer-port", str(web)])
     VIEWERS.serving(server)
     _wait_listening("127.0.0.1", port, START_TIMEOUT, server)
