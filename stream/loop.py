@@ -326,6 +326,8 @@ class ServingThread:
         except BaseException as e:  # handed to start() or join(), in the caller's thread
             self.error = e
         finally:
+            if self._monitor is not None:
+                self._monitor.close()
             self._started.set()
             self._turn()
 

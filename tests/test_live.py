@@ -454,3 +454,28 @@ def test_listen_skips_what_is_not_a_live_event_and_says_why():
     assert [json.loads(line) for line in out.splitlines()] == [good, good]
     assert "that is not a live event: candidate event without 'seq'" in err, err
     assert re.search(r"kfm listen: 2 events \(2 retracts\) in [\d.]+ s; \d+ messages? skipped", err), err
+
+
+def test_a_monitor_closes_the_refit_thread_it_made_and_not_one_it_was_given():
+    from stream.live.model import ThreadFitter
+
+    m = load_motion(DEMO_CLIP)
+    header = wire.skeleton_header("walk", 1, m.skeleton, m.fps, m.unit, m.metres_per_unit)
+    items = [(wire.decode_zmq(wire.encode_skeleton(header)), 0.0)]
+    items += [
+        (wire.FrameMessage("walk", 1, k, k / m.fps, header["skeleton_id"], p), 0.0)
+        for k, p in enumerate(m.positions.astype(np.float32))
+    ]
+    given = ThreadFitter()
+    for fitter in (None, given):
+        monitor = Monitor(fitter=fitter)
+        monitor.handle(items)  # refits ran on the fitter's thread
+        (thread,) = monitor.fitter._pool._threads
+        monitor.close()
+        monitor.close()
+        if fitter is given:
+            assert thread.is_alive()  # the caller's to close
+        else:
+            thread.join(TIMEOUT)
+            assert not thread.is_alive()
+    given.close()

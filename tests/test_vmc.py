@@ -26,11 +26,10 @@ from replay.playback import Replayer, VmcSender
 from replay.skeleton import Motion, Skeleton
 from replay.wire import FrameMessage, ProtocolError, SkeletonMessage
 from replay.wire.osc import read_packet
-from replay.wire.vmc import frame_bundle, unity_to_right_handed, vmc_message
+from replay.wire.vmc import VmcDecoder, common_rate, frame_bundle, unity_to_right_handed, vmc_message
 from stream import KeyframeProcessor
 from stream.loop import LoopConfig, ServingThread
 from stream.sources import VmcConfig
-from stream.sources.vmc import VmcReceiver, common_rate
 
 KFM = shutil.which("kfm", path=str(Path(sys.executable).parent)) or "kfm"
 TIMEOUT = 60.0
@@ -207,7 +206,7 @@ def test_every_malformed_packet_is_one_protocol_error(packet, reason):
 # -- the sans-IO receiver ----------------------------------------------------------------------------
 
 
-def _feed(receiver: VmcReceiver, packets, sender=("127.0.0.1", 5555), t0=0.0, dt=1 / 120):
+def _feed(receiver: VmcDecoder, packets, sender=("127.0.0.1", 5555), t0=0.0, dt=1 / 120):
     for k, p in enumerate(packets):
         receiver.datagram(p, sender, t0 + k * dt)
     return receiver.messages()
@@ -218,7 +217,7 @@ def test_the_receiver_rebuilds_the_skeleton_and_positions_and_states_the_rate(wa
     sender.close()
     bones, expected = humanoid(walk)
     notes: list[str] = []
-    receiver = VmcReceiver(warn=notes.append)
+    receiver = VmcDecoder(warn=notes.append)
     packets = [frame_bundle(sender.bones, sender.positions[i], sender.rotations[i], i / walk.fps) for i in range(200)]
     # arrival jitters; the sender's own /VMC/Ext/T times give the rate
     rng = np.random.default_rng(0)
@@ -233,12 +232,12 @@ def test_the_receiver_rebuilds_the_skeleton_and_positions_and_states_the_rate(wa
     assert [f.seq for f in frames] == list(range(200))
     np.testing.assert_allclose(np.stack([f.positions for f in frames]), expected[:200], atol=2e-6)
     assert any("120.00 fps by its /VMC/Ext/T times, taken as 120" in n for n in notes), notes
-    receiver.tick(1e6)  # silence: the stream ends after its last frame
-    assert [type(m).__name__ for m, _ in receiver.messages()] == ["EndMessage"]
+    ended = receiver.tick(1e6)  # silence: the stream ends after its last frame
+    assert [type(m).__name__ for m, _ in ended] == ["EndMessage"] and receiver.messages() == []
 
 
 def test_without_bundles_a_frame_ends_at_its_marker_and_missing_bones_keep_their_last_value():
-    receiver = VmcReceiver(stream="solo", fps=60.0)
+    receiver = VmcDecoder(stream="solo", fps=60.0)
     hips = lambda y: _osc("/VMC/Ext/Bone/Pos", ",sfffffff", "Hips", 0.0, y, 0.0, 0.0, 0.0, 0.0, 1.0)  # noqa: E731
     spine = _osc("/VMC/Ext/Bone/Pos", ",sfffffff", "Spine", 0.0, 0.1, 0.0, 0.0, 0.0, 0.0, 1.0)
     ok = _osc("/VMC/Ext/OK", ",i", 1)
@@ -254,7 +253,7 @@ def test_without_bundles_a_frame_ends_at_its_marker_and_missing_bones_keep_their
 
 
 def test_bones_without_hips_are_refused_and_a_second_sender_gets_its_own_stream():
-    receiver = VmcReceiver(stream="a", fps=30.0)
+    receiver = VmcDecoder(stream="a", fps=30.0)
     arm = _osc("/VMC/Ext/Bone/Pos", ",sfffffff", "LeftHand", 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0)
     with pytest.raises(ProtocolError, match="without the Hips"):
         receiver.datagram(_bundle(arm), ("127.0.0.1", 1), 0.0)
@@ -448,12 +447,22 @@ def test_the_cli_sends_vmc_and_the_monitor_takes_it(tmp_path):
 def test_a_restarted_sender_keeps_its_stream_name_and_another_bone_set_gets_its_own():
     sender = VmcSender(load_motion(DEMO_CLIP), "127.0.0.1", 9)  # never sends: builds the packets
     sender.close()
-    receiver = VmcReceiver(fps=120.0)
+    receiver = VmcDecoder(fps=120.0)
     names = []
     for port, bones in ((5555, sender.bones), (6666, sender.bones), (7777, sender.bones[:-2])):
         frame = frame_bundle(bones, sender.positions[0][: len(bones)], sender.rotations[0][: len(bones)], 0.0)
         for i in range(40):
             receiver.datagram(frame, ("127.0.0.1", port), i / 120)
-        receiver.tick(100.0)  # silent: ended, as a sender that was killed
-        names += [m.stream for m, _ in receiver.messages() if isinstance(m, SkeletonMessage)]
+        made = receiver.tick(100.0)  # silent: ended, as a sender that was killed; what it made
+        names += [m.stream for m, _ in made if isinstance(m, SkeletonMessage)]
     assert names == ["vmc-127.0.0.1", "vmc-127.0.0.1", "vmc-127.0.0.1-2"]
+
+
+def test_feed_gives_a_datagrams_messages_and_a_malformed_one_as_its_protocol_error():
+    decoder = VmcDecoder(stream="a", fps=30.0)
+    out = decoder.feed(_bundle(_osc(*BONE)), ("127.0.0.1", 2), 0.5)
+    assert [type(m).__name__ for m, _ in out] == ["SkeletonMessage", "FrameMessage"] and {t for _, t in out} == {0.5}
+    arm = _osc("/VMC/Ext/Bone/Pos", ",sfffffff", "LeftHand", 0.0, 1.0, 0.0, 0.0, 0.0, 0.0, 1.0)
+    ((error, at),) = decoder.feed(_bundle(arm), ("127.0.0.1", 3), 0.75)
+    assert isinstance(error, ProtocolError) and "without the Hips" in str(error) and at == 0.75
+    assert decoder.feed(b"not osc", ("127.0.0.1", 2), 1.0)[-1][0].__class__ is ProtocolError

@@ -259,7 +259,10 @@ def run(args: argparse.Namespace) -> int:
         view = next((s for s in sinks if isinstance(s, ViewSink)), None)
         monitor = Monitor(config, taps=taps, view=view, warn=warn)
         warn(f"listening on {listening([*sources, *sinks])}")
-        serve(monitor, sources, sinks, loop, stop, also=print_events if args.print_events else None)
+        try:
+            serve(monitor, sources, sinks, loop, stop, also=print_events if args.print_events else None)
+        finally:
+            monitor.close()
     except KeyboardInterrupt:  # before the loop started, or as it closed: what is open is closed (twice is harmless)
         for adapter in [*sources, *sinks]:
             adapter.close()

@@ -139,6 +139,7 @@ class Monitor:
         clock: Callable[[], float] = time.perf_counter,
     ) -> None:
         self.config = config or ProcessorConfig()
+        self._own_fitter = fitter is None  # a fitter made here is closed here
         self.fitter = fitter or ThreadFitter()
         self.view = view
         self.taps = tuple(taps)
@@ -424,6 +425,12 @@ class Monitor:
             if not s.ended:
                 self._end(EndMessage(s.name, s.instance, s.last_seq))
         return self._take()
+
+    def close(self) -> None:
+        """Stop the refit thread it made (not one it was given), without waiting for a refit under
+        way (its result is not needed). Twice is harmless."""
+        if self._own_fitter and isinstance(self.fitter, ThreadFitter):
+            self.fitter.close()
 
     def all_ended(self) -> bool:
         return bool(self.streams) and all(s.ended for s in self.streams.values())

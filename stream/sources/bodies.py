@@ -17,7 +17,7 @@ Out come frames with world positions and each bone's local rotation (the skeleto
 ``offsets_fixed: false``: a body's bones need not stay at their rest offsets, so a recording of it
 has translation channels on every joint), numbered by the sender's counter where it sends one, so
 that a lost datagram is a gap the monitor counts. The rate is the one given, else estimated from
-the first :data:`~stream.sources.vmc.RATE_FRAMES` frames' sender times (or, for a sender without a
+the first :data:`~replay.wire.vmc.RATE_FRAMES` frames' sender times (or, for a sender without a
 clock, a quarter of a second of arrivals) and taken as the common rate near it; frames wait for it.
 A stream silent for :data:`IDLE_END` seconds has ended; a counter that jumps back, or ahead by
 more than :data:`MAX_JUMP` frames, starts a new instance (the sender restarted).
@@ -36,8 +36,8 @@ from replay.kinematics import depth_levels, forward_positions, quat_conj, quat_m
 from replay.limits import MAX_FPS, MAX_JOINTS, MAX_VALUE
 from replay.skeleton import Skeleton
 from replay.wire import EndMessage, FrameMessage, ProtocolError, SkeletonMessage, skeleton_header
+from replay.wire.vmc import IDLE_END, RATE_FRAMES, common_rate
 from stream.live.ports import Item, Warn
-from stream.sources.vmc import IDLE_END, RATE_FRAMES, common_rate
 
 __all__ = ["IDLE_END", "MAX_JUMP", "MAX_STREAMS", "BodyStreams"]
 
