@@ -154,7 +154,10 @@ def test_a_client_that_never_reads_is_dropped_events_not_the_monitor_and_one_tha
     assert len([x for x in got if x["type"] not in ("skeleton", "end")]) == len(events)  # the reader missed none
     stuck_client_dropped = tap.dropped
     assert stuck_client_dropped > 0 and any("reads too slowly" in w for w in warned)
-    assert any("gone" in w for w in warned) and sum("reads too slowly" in w for w in warned) <= 6
+    # said once per burst of drops, not per event: a burst ends when the kernel takes some bytes (it
+    # takes a few between takes, more often on a busy machine: 5 lines of 75 drops idle, 7 loaded)
+    slow = sum("reads too slowly" in w for w in warned)
+    assert any("gone" in w for w in warned) and 5 * slow < stuck_client_dropped, (slow, stuck_client_dropped)
     assert elapsed < 60  # not blocked by the stuck client (each send is non-blocking)
 
 
