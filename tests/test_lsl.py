@@ -180,7 +180,9 @@ def test_a_stream_without_a_skeleton_and_samples_with_nan_are_one_line_each_and_
         broken = metres[10].copy()
         broken[4] = np.nan
         described.push_chunk([*metres[:10].tolist(), broken.tolist(), *metres[11:21].tolist()])
-        assert serving.wait_until(lambda m: counts.frames == 20 and counts.decode_errors == 2, TIMEOUT), (counts, notes)
+        # (its own frames: this monitor takes every MoCap stream, another test's too when they run side by side)
+        took = lambda m: good in m.streams and m.streams[good].frames == 20  # noqa: E731
+        assert serving.wait_until(lambda m: took(m) and counts.decode_errors == 2, TIMEOUT), (counts, notes)
         assert any("1 samples with NaN or inf, not used" in n for n in notes), notes
     finally:
         serving.stop()
@@ -273,3 +275,30 @@ def test_an_lsl_stream_is_recorded_as_it_comes_and_reads_back(walk, tmp_path):
     np.testing.assert_allclose(back, walk.positions * walk.metres_per_unit, atol=1e-5)  # metres, 6 decimals
     keys = [json.loads(x) for x in (tmp_path / f"{name}.keys.jsonl").read_text().splitlines()]
     assert keys == [e.to_json() for e in events] and len(keys) >= 5
+
+
+def test_the_decoder_turns_a_streams_info_and_samples_into_messages_without_a_socket(walk):
+    """The sans-IO half: a stream's info (no outlet, no network) gives its skeleton message, its
+    samples the frames, a NaN sample one ProtocolError before them; the end names the last frame."""
+    from replay.wire.lsl import LslDecoder
+    from replay.wire.messages import FrameMessage
+
+    info = pylsl.StreamInfo("walk", "MoCap", 3 * walk.skeleton.n_joints, walk.fps, "float32", "uid-1")
+    describe(info.desc(), walk.skeleton, walk.metres_per_unit)
+    decoder = LslDecoder(info.name(), info.channel_count(), info.nominal_srate(), info.desc(), info.uid())
+    assert decoder.skeleton.skeleton.names == walk.skeleton.names and decoder.skeleton.fps == walk.fps
+    metres = (walk.positions * walk.metres_per_unit).reshape(walk.n_frames, -1)
+    samples = metres[:5].copy()
+    samples[2, 4] = np.nan
+    out = decoder.feed(samples, np.arange(5) * 0.01 + 7.0)
+    assert isinstance(out[0][0], ProtocolError) and "1 samples with NaN or inf" in str(out[0][0])
+    frames = [m for m, _ in out[1:]]
+    assert all(isinstance(f, FrameMessage) for f in frames) and [f.seq for f in frames] == [0, 1, 2, 3]
+    assert [t for _, t in out[1:]] == [7.0, 7.01, 7.03, 7.04] and [f.time for f in frames] == [7.0, 7.01, 7.03, 7.04]
+    np.testing.assert_allclose(frames[2].positions, metres[3].reshape(-1, 3), atol=1e-6)
+    assert decoder.end().seq == 3
+    with pytest.raises(ProtocolError, match="no skeleton in its description"):
+        bare = pylsl.StreamInfo("bare", "MoCap", 7, 120.0, "float32", "uid-2")
+        LslDecoder(bare.name(), 7, 120.0, bare.desc(), bare.uid())
+    with pytest.raises(ProtocolError, match="mocap needs a regular one"):
+        LslDecoder("irregular", 7, 0.0, bare.desc(), "uid-3", irregular=pylsl.IRREGULAR_RATE)

@@ -17,12 +17,17 @@ prints its own INFO and ERR lines on stderr (a stream that ends is "Stream trans
 off ... re-connecting"), and the commands say what matters themselves, so unless the user's
 liblsl configuration sets a log level, liblsl is told to print only fatal errors. Otherwise this
 module only reads and writes the description through the ``XMLElement`` interface pylsl gives.
+
+Receiving, :class:`LslDecoder` (sans-IO): a stream's info (name, channels, rate, description, uid)
+gives its skeleton message, and each chunk of samples with their timestamps its frame messages
+(the timestamp is the frame's time and its arrival); :mod:`stream.sources.lsl` only pulls samples.
 """
 
 from __future__ import annotations
 
 import os
 import tempfile
+import zlib
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -30,13 +35,14 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from replay.limits import MAX_JOINTS, MAX_VALUE
+from replay.limits import MAX_FPS, MAX_JOINTS, MAX_VALUE, MIN_FPS
 from replay.skeleton import Skeleton
-from replay.wire.messages import ProtocolError
+from replay.wire.messages import EndMessage, FrameMessage, ProtocolError, SkeletonMessage, skeleton_header
 
 __all__ = [
     "AXES",
     "MOCAP_TYPE",
+    "LslDecoder",
     "describe",
     "liblsl_config",
     "load_pylsl",
@@ -184,3 +190,93 @@ def match_channels(channels: list[tuple[str, str, str]], skeleton: Skeleton) -> 
             "(a channel names its joint by its <marker>, or by a label such as Hips_X)"
         )
     return columns
+
+
+def _reduced(skeleton: Skeleton, keep: NDArray[np.bool_]) -> Skeleton:
+    """The skeleton without the joints not kept (end sites only: leaves)."""
+    index = np.cumsum(keep) - 1
+    parents = [int(index[p]) if p >= 0 else -1 for p in skeleton.parents[keep]]
+    names = tuple(n for n, k in zip(skeleton.names, keep) if k)
+    return Skeleton(names, np.array(parents), skeleton.offsets[keep], tuple(() for _ in names), skeleton.end_site[keep])
+
+
+class LslDecoder:
+    """One LSL mocap stream, sans-IO: made from its info, :meth:`feed` turns its samples into frames.
+
+    ``name``, ``channel_count``, ``fps`` (its nominal rate; ``irregular``: pylsl's value for an
+    irregular one), ``desc`` (its description's ``XMLElement``) and ``uid`` are the stream info's;
+    ``skeleton`` (with ``scale``, its metres per unit) the hierarchy for a stream whose description
+    has none, its joints matched to the channels by name (end sites the stream has no channels for
+    are left out, positions in metres). ProtocolError, one line, for a stream that cannot be taken.
+    :attr:`skeleton` is its skeleton message; the instance comes from the uid (a restarted outlet
+    is a new instance)."""
+
+    def __init__(
+        self,
+        name: str,
+        channel_count: int,
+        fps: float,
+        desc: Any,
+        uid: str,
+        skeleton: Skeleton | None = None,
+        scale: float = 1.0,
+        irregular: float = 0.0,
+    ) -> None:
+        if fps == irregular or not MIN_FPS <= fps <= MAX_FPS:
+            raise ProtocolError(f"LSL stream {name!r}: a rate of {fps:g} Hz; mocap needs a regular one")
+        described = read_skeleton(desc, channel_count)
+        self.columns: NDArray[np.intp] | None = None
+        if described is None:
+            described, self.columns = self._matched(name, channel_count, desc, skeleton, scale)
+        instance = zlib.crc32(uid.encode()) & 0x7FFFFFFF
+        header = skeleton_header(name, instance, described, fps, "m", 1.0)
+        self.skeleton = SkeletonMessage(name, instance, header["skeleton_id"], float(fps), "m", 1.0, described)
+        self.seq = 0
+
+    @staticmethod
+    def _matched(
+        name: str, count: int, desc: Any, given: Skeleton | None, scale: float
+    ) -> tuple[Skeleton, NDArray[np.intp]]:
+        """``given``'s joints on the stream's channels: the skeleton (in metres) and each joint's columns."""
+        if given is None:
+            raise ProtocolError(
+                f"LSL stream {name!r}: {count} channels and no skeleton in its description; "
+                "name one with --skeleton FILE.bvh"
+            )
+        channels = read_channels(desc)
+        if len(channels) != count:
+            channels = [(f"channel{k}", "", "") for k in range(count)]
+        keep = np.ones(given.n_joints, dtype=bool)
+        try:
+            columns = match_channels(channels, given)
+        except ValueError:
+            keep = ~given.end_site  # end sites the stream has no channels for are left out
+            try:
+                columns = match_channels(channels, _reduced(given, keep))
+            except ValueError as e:
+                raise ProtocolError(f"LSL stream {name!r}: {e}") from None
+        s = _reduced(given, keep)
+        return Skeleton(s.names, s.parents, s.offsets * scale, s.channels, s.end_site), columns
+
+    def feed(self, samples: Any, stamps: Any) -> list[tuple[FrameMessage | ProtocolError, float]]:
+        """Samples (n, channels) and their LSL timestamps (n,): a frame each, in order, its time and
+        arrival its timestamp; samples with NaN, inf or values past the bounds are not used, said
+        first as one ProtocolError."""
+        s = self.skeleton
+        values = np.asarray(samples, dtype=np.float64)
+        joints = s.skeleton.n_joints
+        frames = values[:, self.columns] if self.columns is not None else values.reshape(len(values), joints, 3)
+        good = np.isfinite(frames).all(axis=(1, 2)) & (np.abs(frames) <= MAX_VALUE).all(axis=(1, 2))
+        out: list[tuple[FrameMessage | ProtocolError, float]] = []
+        if not good.all():
+            bad = int((~good).sum())
+            out.append((ProtocolError(f"LSL stream {s.stream!r}: {bad} samples with NaN or inf, not used"), 0.0))
+        for p, t in zip(frames[good].astype(np.float32), np.asarray(stamps, dtype=np.float64)[good]):
+            out.append((FrameMessage(s.stream, s.instance, self.seq, float(t), s.skeleton_id, p), float(t)))
+            self.seq += 1
+        return out
+
+    def end(self) -> EndMessage | None:
+        """The stream's end message (None if it sent no frame)."""
+        s = self.skeleton
+        return EndMessage(s.stream, s.instance, self.seq - 1) if self.seq else None

@@ -23,16 +23,11 @@ from __future__ import annotations
 import queue
 import socket
 import threading
-import zlib
 from dataclasses import dataclass
 from typing import Any
 
-import numpy as np
-from numpy.typing import NDArray
-
-from replay.limits import MAX_FPS, MAX_VALUE, MIN_FPS
 from replay.skeleton import Skeleton
-from replay.wire import EndMessage, FrameMessage, ProtocolError, SkeletonMessage, lsl, skeleton_header
+from replay.wire import ProtocolError, lsl
 from stream.live.ports import Item, Warn
 
 __all__ = ["IDLE_END", "LslConfig", "LslSource"]
@@ -42,14 +37,6 @@ IDLE_END = 2.0
 #: Samples taken at once, and seconds an inlet waits for one before looking at its stop flag.
 CHUNK = 1024
 PULL_WAIT = 0.1
-
-
-def _reduced(skeleton: Skeleton, keep: NDArray[np.bool_]) -> Skeleton:
-    """The skeleton without the joints not kept (end sites only: leaves)."""
-    index = np.cumsum(keep) - 1
-    parents = [int(index[p]) if p >= 0 else -1 for p in skeleton.parents[keep]]
-    names = tuple(n for n, k in zip(skeleton.names, keep) if k)
-    return Skeleton(names, np.array(parents), skeleton.offsets[keep], tuple(() for _ in names), skeleton.end_site[keep])
 
 
 class _Inlet:
@@ -62,47 +49,20 @@ class _Inlet:
         self.last = 0.0  # LSL time of its latest sample (0: none yet)
         self.ended = False
 
-    def _setup(self, inlet: Any) -> tuple[SkeletonMessage, NDArray[np.intp] | None]:
-        from replay.wire.lsl import load_pylsl
-
-        pylsl = load_pylsl()
-
+    def _decoder(self, inlet: Any) -> lsl.LslDecoder:
         full = inlet.info(timeout=5.0)
-        name, count, fps = full.name(), full.channel_count(), full.nominal_srate()
-        if fps == pylsl.IRREGULAR_RATE or not MIN_FPS <= fps <= MAX_FPS:
-            raise ProtocolError(f"LSL stream {name!r}: a rate of {fps:g} Hz; mocap needs a regular one")
-        skeleton = lsl.read_skeleton(full.desc(), count)
-        columns = None
-        if skeleton is None:
-            given = self.source.skeleton
-            if given is None:
-                raise ProtocolError(
-                    f"LSL stream {name!r}: {count} channels and no skeleton in its description; "
-                    "name one with --skeleton FILE.bvh"
-                )
-            channels = lsl.read_channels(full.desc())
-            if len(channels) != count:
-                channels = [(f"channel{k}", "", "") for k in range(count)]
-            keep = np.ones(given.n_joints, dtype=bool)
-            try:
-                columns = lsl.match_channels(channels, given)
-            except ValueError:
-                keep = ~given.end_site  # end sites the stream has no channels for are left out
-                try:
-                    columns = lsl.match_channels(channels, _reduced(given, keep))
-                except ValueError as e:
-                    raise ProtocolError(f"LSL stream {name!r}: {e}") from None
-            skeleton = _reduced(given, keep)
-            skeleton = Skeleton(
-                skeleton.names,
-                skeleton.parents,
-                skeleton.offsets * self.source.skeleton_scale,
-                skeleton.channels,
-                skeleton.end_site,
-            )
-        instance = zlib.crc32(full.uid().encode()) & 0x7FFFFFFF
-        header = skeleton_header(name, instance, skeleton, fps, "m", 1.0)
-        return SkeletonMessage(name, instance, header["skeleton_id"], float(fps), "m", 1.0, skeleton), columns
+        src = self.source
+        irregular = lsl.load_pylsl().IRREGULAR_RATE
+        return lsl.LslDecoder(
+            full.name(),
+            full.channel_count(),
+            full.nominal_srate(),
+            full.desc(),
+            full.uid(),
+            src.skeleton,
+            src.skeleton_scale,
+            irregular,
+        )
 
     def _run(self) -> None:
         from replay.wire.lsl import load_pylsl
@@ -111,24 +71,23 @@ class _Inlet:
 
         try:
             inlet = pylsl.StreamInlet(self.info, max_buflen=30, processing_flags=pylsl.proc_clocksync)
-            skeleton, columns = self._setup(inlet)
+            decoder = self._decoder(inlet)
         except ProtocolError as e:
             self.source.put(("bad", e))
             return
         except Exception as e:  # liblsl's own errors (a stream that went away while it was opened)
             self.source.put(("bad", ProtocolError(f"LSL stream {self.info.name()!r}: {type(e).__name__}: {e}")))
             return
+        name = decoder.skeleton.stream
         try:
             # the first clock offset takes a moment to measure: before the data flows, so that no
             # sample waits for it; then subscribe (a sender waiting for a consumer starts now)
             inlet.time_correction(timeout=5.0)
             inlet.open_stream(timeout=5.0)
         except Exception as e:
-            self.source.put(("bad", ProtocolError(f"LSL stream {skeleton.stream!r}: {type(e).__name__}: {e}")))
+            self.source.put(("bad", ProtocolError(f"LSL stream {name!r}: {type(e).__name__}: {e}")))
             return
-        self.source.put(("message", skeleton, pylsl.local_clock()))
-        joints = skeleton.skeleton.n_joints
-        seq = 0
+        self.source.put(("skeleton", decoder, pylsl.local_clock()))
         while not self.stop.is_set():
             try:
                 # block for one sample (a chunk pull with a timeout waits for a full chunk), then take
@@ -139,24 +98,10 @@ class _Inlet:
                 more, later = inlet.pull_chunk(timeout=0.0, max_samples=CHUNK)
             except pylsl.LostError:
                 break
-            samples, stamps = [first, *more], [stamp, *later]
-            values = np.asarray(samples, dtype=np.float64)
-            frames = values[:, columns] if columns is not None else values.reshape(len(values), joints, 3)
-            good = np.isfinite(frames).all(axis=(1, 2)) & (np.abs(frames) <= MAX_VALUE).all(axis=(1, 2))
-            if not good.all():
-                bad = int((~good).sum())
-                self.source.put(
-                    ("bad", ProtocolError(f"LSL stream {skeleton.stream!r}: {bad} samples with NaN or inf, not used"))
-                )
-            out = []
-            for p, t in zip(frames[good].astype(np.float32), np.asarray(stamps)[good]):
-                frame = FrameMessage(skeleton.stream, skeleton.instance, seq, float(t), skeleton.skeleton_id, p)
-                out.append((frame, float(t)))
-                seq += 1
-            self.last = float(stamps[-1])
-            self.source.put(("frames", out))
+            self.last = later[-1] if later else stamp
+            self.source.put(("samples", decoder, [first, *more], [stamp, *later]))  # decoded in the loop's thread
         self.ended = True
-        self.source.put(("end", EndMessage(skeleton.stream, skeleton.instance, max(seq - 1, 0)) if seq else None))
+        self.source.put(("end", decoder))
 
 
 class LslSource:
@@ -212,14 +157,15 @@ class LslSource:
             except queue.Empty:
                 break
             taken += 1
-            if item[0] == "bad":
-                out.append((item[1], 0.0))
-            elif item[0] == "message":
-                out.append((item[1], item[2]))
-            elif item[0] == "frames":
-                out += item[1]
-            elif item[0] == "end" and item[1] is not None:
-                out.append((item[1], 0.0))
+            kind, *rest = item
+            if kind == "bad":
+                out.append((rest[0], 0.0))
+            elif kind == "skeleton":
+                out.append((rest[0].skeleton, rest[1]))
+            elif kind == "samples":
+                out += rest[0].feed(rest[1], rest[2])
+            elif kind == "end" and (end := rest[0].end()) is not None:
+                out.append((end, 0.0))
         return out
 
     def tick(self, now: float) -> list[Item]:
@@ -246,7 +192,7 @@ class LslSource:
                 item = self._queue.get_nowait()
             except queue.Empty:
                 return frames
-            frames += len(item[1]) if item[0] == "frames" else 0
+            frames += len(item[2]) if item[0] == "samples" else 0
 
     def close(self) -> None:
         for inlet in self._inlets.values():
