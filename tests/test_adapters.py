@@ -137,16 +137,24 @@ def _garbage_in(kind: str, opened) -> int:
     return len(datagrams)
 
 
-@pytest.mark.parametrize("kind", ["zmq", "osc", "vmc", *STUDIO])
+@pytest.mark.parametrize("kind", ["zmq", "osc", "vmc", "lsl", *STUDIO])
 def test_every_malformed_input_is_one_protocol_error_item_that_the_monitor_counts(kind, tmp_path):
+    if kind == "lsl" and not HAVE_LSL:
+        pytest.skip("pylsl (liblsl) is in the test extra")
     warned: list[str] = []
     opened = _open(SOURCES[kind](tmp_path), warned)
+    outlets: list = []
     try:
-        sent = _garbage_in(kind, opened)
+        sent = _lsl_garbage(opened.address, outlets) if kind == "lsl" else _garbage_in(kind, opened)
         items: list = []
         deadline = time.monotonic() + TIMEOUT
-        while len(items) < sent and time.monotonic() < deadline and _wait(opened, deadline - time.monotonic()):
-            items += opened.receive(1000)
+        while len(items) < sent and time.monotonic() < deadline:
+            if kind == "lsl":  # the source looks for new streams as it ticks (every half second)
+                items += opened.tick(time.perf_counter())
+            if _wait(opened, 0.5 if kind == "lsl" else deadline - time.monotonic()):
+                items += opened.receive(1000)
+            elif kind != "lsl":
+                break
         errors = [m for m, _ in items if isinstance(m, ProtocolError)]
         assert len(errors) == len(items) == sent, [str(m) for m, _ in items if not isinstance(m, ProtocolError)]
         assert all("\n" not in str(e) for e in errors)
@@ -155,6 +163,18 @@ def test_every_malformed_input_is_one_protocol_error_item_that_the_monitor_count
         assert monitor.counts.decode_errors == sent and monitor.counts.frames == 0
     finally:
         opened.close()
+        outlets.clear()
+
+
+def _lsl_garbage(name: str, outlets: list) -> int:
+    """LSL MoCap streams named ``name`` that cannot be taken (no skeleton in the description and none
+    given; an irregular rate), kept open in ``outlets``; how many."""
+    import pylsl
+
+    outlets.append(pylsl.StreamOutlet(pylsl.StreamInfo(name, "MoCap", 7, 120.0, "float32", f"{name}-bare")))
+    irregular = pylsl.StreamInfo(name, "MoCap", 6, pylsl.IRREGULAR_RATE, "float32", f"{name}-irregular")
+    outlets.append(pylsl.StreamOutlet(irregular))
+    return len(outlets)
 
 
 def _events() -> list[KeyframeEvent]:
