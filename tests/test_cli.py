@@ -214,3 +214,22 @@ def test_a_first_and_a_resumed_evaluation_print_their_clips_in_one_sorted_order(
         assert r.returncode == 0, r.stderr
         orders.append([line.split(":")[0] for line in r.stdout.splitlines() if ": " in line and " frames at " in line])
     assert orders[0] == orders[1] == sorted(orders[0]) and len(orders[0]) == 3
+
+
+@pytest.mark.parametrize("command", ["monitor", "demo"])
+@pytest.mark.parametrize("selector", ["error", "thesis"])
+def test_every_processor_flags_default_is_the_command_lines_config(command, selector):
+    """A default has one home: the flags left out give exactly stream.live.config.CLI_DEFAULTS (the
+    library's defaults, candidates on), the selector's parameters its defaults."""
+    from dataclasses import replace
+
+    from stream.cli import build_parser
+    from stream.cli.common import processor_config
+    from stream.live.config import CLI_DEFAULTS, ProcessorConfig
+
+    args = build_parser().parse_args([command, "--selector", selector])
+    config = processor_config(args)
+    wanted = CLI_DEFAULTS.with_selector(selector)
+    assert replace(config, params=None) == replace(wanted, params=None)
+    assert config.selector_params == wanted.selector_params
+    assert replace(CLI_DEFAULTS, candidates=False) == ProcessorConfig()  # the one difference, on purpose

@@ -1,5 +1,5 @@
 """What every ``kfm`` command shares: one-line usage errors, typed flags, loading a motion, the
-live processor's flags (their defaults are :class:`~stream.live.config.ProcessorConfig`'s)."""
+live processor's flags (their defaults are :data:`~stream.live.config.CLI_DEFAULTS`)."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from pathlib import Path
 from replay import Motion, load_motion
 from replay.formats.asfamc import AMC_DEFAULT_FPS
 from replay.limits import MAX_FPS, MIN_FPS
-from stream.live.config import ProcessorConfig
+from stream.live.config import CLI_DEFAULTS, ProcessorConfig
 from stream.live.selector import ErrorParams, SelectorParams, ThesisParams
 
 __all__ = [
@@ -50,9 +50,9 @@ __all__ = [
     "zmq_endpoint",
 ]
 
-#: The live processor's defaults, which the flags show and use (one place: ProcessorConfig and
-#: each selector's parameters).
-DEFAULTS = ProcessorConfig()
+#: The live processor's defaults, which the flags show and use (one place: the command line's
+#: config, stream.live.config.CLI_DEFAULTS, and each selector's parameters).
+DEFAULTS = CLI_DEFAULTS
 ERROR_DEFAULTS = ErrorParams()
 THESIS_DEFAULTS = ThesisParams()
 
@@ -266,7 +266,7 @@ def add_selector_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--selector",
         choices=SELECTORS,
-        default="error",
+        default=DEFAULTS.selector,
         help="which frames become keyframes: 'error' (least reconstruction error, the default) or "
         "'thesis' (per cluster run, where the motion turns most)",
     )
@@ -323,7 +323,7 @@ def add_processor_args(p: argparse.ArgumentParser, shown: bool = True) -> None:
     p.add_argument(
         "--candidates",
         action=argparse.BooleanOptionalAction,
-        default=True,
+        default=DEFAULTS.candidates,
         help=say(
             "announce each expected key as a candidate (candidate.<stream>) before it is committed, then confirm "
             "or retract it (default on; the committed keys are the same either way)"

@@ -8,7 +8,7 @@ from dataclasses import dataclass, replace
 
 from stream.live.selector import LIVE_SELECTORS, LatencyError, SelectorKind, SelectorParams
 
-__all__ = ["ProcessorConfig"]
+__all__ = ["CLI_DEFAULTS", "ProcessorConfig"]
 
 
 @dataclass(frozen=True)
@@ -106,3 +106,9 @@ class ProcessorConfig:
         if self.kind.labelled:
             warmup = max(min(warmup, latency + 1), self.k, 2)
         return refit_every, warmup, latency
+
+
+#: The defaults of the command line (``kfm monitor``, ``kfm demo``): these, but candidates announced
+#: (a tool listening live wants the keys early; a library caller asks for them). Every processor
+#: flag's default is this config's (tests/test_cli.py checks it), so a default has one home.
+CLI_DEFAULTS = ProcessorConfig(candidates=True)
