@@ -39,6 +39,29 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         description="Receive mocap streams, run one live keyframe processor per stream, publish "
         "keyframe events. Counts print every --stats-every seconds and at exit.",
     )
+    _input_flags(p)
+    _output_flags(p)
+    add_nats_flag(
+        p,
+        f"take streams from {NATS_HELP}, sharing them with the other monitors there, and publish the "
+        "events there too (docs/scale.md)",
+    )
+    add_nats_args(p, lease=True)
+    add_monitor_args(p)
+    add_processor_args(p)
+    _loop_flags(p)
+    add_selector_args(p)
+    p.add_argument(
+        "--rerun",
+        nargs="+",
+        metavar="MODE",
+        help=f"show it in Rerun: {RERUN_HELP} (the default: none)",
+    )
+    p.set_defaults(run=run)
+
+
+def _input_flags(p: argparse.ArgumentParser) -> None:
+    """Where the monitor takes streams from: ZeroMQ, OSC, VMC, LSL."""
     p.add_argument(
         "--zmq",
         metavar="HOST:PORT",
@@ -83,6 +106,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="FILE",
         help="with --lsl: the hierarchy (a .bvh or .amc) for streams whose description has none",
     )
+
+
+def _output_flags(p: argparse.ArgumentParser) -> None:
+    """Where the events (and recordings) go, and where the UDP inputs listen."""
     p.add_argument("--events-lsl", metavar="NAME", help="also send keyframe events as an LSL marker stream NAME")
     p.add_argument(
         "--record",
@@ -118,14 +145,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         help=f"also serve the skeletons and events as JSON lines over TCP here ({TCP_EVENTS_PORT} if no value; "
         "what Blender's add-on and other standard-library clients read)",
     )
-    add_nats_flag(
-        p,
-        f"take streams from {NATS_HELP}, sharing them with the other monitors there, and publish the "
-        "events there too (docs/scale.md)",
-    )
-    add_nats_args(p, lease=True)
-    add_monitor_args(p)
-    add_processor_args(p)
+
+
+def _loop_flags(p: argparse.ArgumentParser) -> None:
+    """How long the loop runs and what it says."""
     p.add_argument(
         "--stats-every",
         type=NON_NEGATIVE,
@@ -145,14 +168,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="S",
         help="exit after S seconds without input (counted from the start until input comes)",
     )
-    add_selector_args(p)
-    p.add_argument(
-        "--rerun",
-        nargs="+",
-        metavar="MODE",
-        help=f"show it in Rerun: {RERUN_HELP} (the default: none)",
-    )
-    p.set_defaults(run=run)
 
 
 def adapter_configs(args: argparse.Namespace) -> tuple[list[AdapterConfig], list[AdapterConfig]]:
