@@ -216,11 +216,12 @@ def _gather(source: Source, messages: int, frames: int) -> list:
     items: list = []
     held = 0
     while len(items) < messages and held < frames:
-        got = source.receive(min(_RECEIVE_STEP, messages - len(items)))
-        if not got:
-            break
+        step = min(_RECEIVE_STEP, messages - len(items))
+        got = source.receive(step)
         items += got
         held += sum(len(m.positions) if isinstance(m, FramesMessage) else isinstance(m, FrameMessage) for m, _ in got)
+        if len(got) < step:  # it had no more waiting (or kept some back): asking again now costs a receive
+            break
     return items
 
 

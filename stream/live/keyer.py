@@ -53,7 +53,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from stream.live.candidates import CandidateTracker, Verdict
-from stream.selection.segment_cost import Prefix, factors, held, pair_costs, prefix_sums
+from stream.selection.segment_cost import Prefix, factors, held, pair_costs
 
 __all__ = ["COMMIT_RULES", "Keyer", "KeyerOutput"]
 
@@ -155,8 +155,12 @@ class Keyer:
         self._seq[lo:hi] = seq
         self._x[lo:hi] = xr
         self._tau[lo:hi] = tau
-        for total, chunk in zip(self._prefix(), prefix_sums(xr, tau)):  # the running sums go on
-            total[lo + 1 : hi + 1] = total[lo] + chunk[1:]
+        # the running sums go on: each the chunk's own cumulative sums (prefix_sums' after its zero)
+        # added to the total so far
+        sq = np.einsum("nd,nd->n", xr, xr)
+        parts = (np.ones(m), tau, tau * tau, sq, xr, tau[:, None] * xr)
+        for total, part in zip(self._prefix(), parts):
+            total[lo + 1 : hi + 1] = total[lo] + np.cumsum(part, axis=0)
         self._n = hi
         self._add_nodes(np.arange(lo, hi))
         return lo, hi

@@ -285,10 +285,10 @@ class KeyframeProcessor:
         future = self._next[0]
         self._next = None
         if counted and not future.done():  # type: ignore[attr-defined]
-            t0 = time.perf_counter()
+            t0 = self.clock()
             self.state = future.result()  # type: ignore[attr-defined]
             self.fit_waits += 1
-            self.fit_wait_s += time.perf_counter() - t0
+            self.fit_wait_s += self.clock() - t0
         else:
             self.state = future.result()  # type: ignore[attr-defined]
         if self.observer is not None:
