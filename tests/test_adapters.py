@@ -9,6 +9,7 @@ from __future__ import annotations
 import importlib.util
 import json
 import os
+import select
 import socket
 import time
 
@@ -25,7 +26,7 @@ from stream.live.events import KeyframeEvent
 from stream.live.monitor import Monitor
 from stream.live.ports import EventSink, FrameTap, Source
 from stream.live.processor import KeyframeProcessor
-from stream.sinks import LslMarkersConfig, OscEventsConfig, RecorderConfig, ZmqEventsConfig
+from stream.sinks import LslMarkersConfig, OscEventsConfig, RecorderConfig, TcpEventsConfig, ZmqEventsConfig
 from stream.sinks.recorder import Recorder
 from stream.sources import (
     LslConfig,
@@ -225,6 +226,18 @@ def test_every_sink_publishes_what_it_is_given_and_closes_twice(tmp_path):
     assert recorder.address == str(tmp_path / "takes") and (tmp_path / "takes").is_dir()
     recorder.close()
     recorder.close()
+    # TCP: a tap too (skeletons and ends besides the events); a client reads the events as lines
+    tcp = TcpEventsConfig(0).open(None, print)
+    assert isinstance(tcp, FrameTap) and not isinstance(tcp, EventSink) and tcp.name and tcp.port > 0
+    with socket.create_connection(("127.0.0.1", tcp.port), timeout=TIMEOUT) as client:
+        assert select.select([tcp.listener], [], [], TIMEOUT)[0]  # the connection waits to be accepted
+        tcp.events(events)  # accepted as the loop would: on its next call
+        reader = client.makefile("rb")
+        lines = [json.loads(reader.readline()) for _ in events]
+        reader.close()
+    assert [d["seq"] for d in lines] == [e.seq for e in events] and {d["type"] for d in lines} == {"keyframe"}
+    tcp.close()
+    tcp.close()
 
 
 def test_the_recorder_as_a_bare_tap_of_the_monitor_writes_every_frame_and_key(tmp_path):
