@@ -438,6 +438,14 @@ def test_the_background_sink_keeps_order_copies_what_it_is_handed_and_reports_a_
     with pytest.raises(RuntimeError, match="the viewer broke"):
         sink.flush()
     sink.close()
+    # a failure at the end is said, and the sink closed all the same (in bounded time)
+    said: list[str] = []
+    failing = BackgroundSink(inner, warn=said.append)
+    failing.scores("s", np.array([0]), np.array([0.5]))
+    failing.close()
+    failing.close()
+    assert said == ["rerun: the view stopped logging: RuntimeError: the viewer broke"]
+    assert not failing._thread.is_alive()
 
 
 def test_the_view_geometry_bones_strip_ground_and_fading():

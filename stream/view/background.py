@@ -34,9 +34,10 @@ DRAIN_TIMEOUT = 10.0
 class BackgroundSink:
     """Wraps a view sink (a :class:`~stream.view.sink.RerunSink`) so its work runs on a worker thread,
     started with the first call. Opened by :class:`~stream.view.adapter.RerunConfig`, it also holds
-    the recording it logs to (``recording``), and :meth:`close` ends both within ``close_timeout``
-    seconds, said to ``warn`` when the viewer did not take what was left: an adapter like the
-    others (``name``, ``address``: where the recording goes)."""
+    the recording it logs to (``recording``), and :meth:`close` ends both in bounded time (the queue
+    within ``drain_timeout`` s, the recording within ``close_timeout`` s), said to ``warn`` when the
+    viewer did not take what was left: an adapter like the others (``name``, ``address``: where the
+    recording goes)."""
 
     name = "rerun"
 
@@ -137,7 +138,11 @@ class BackgroundSink:
             return
         self._closed = True
         t = self.close_timeout
-        done = self.flush(timeout=self.drain_timeout)
+        try:
+            done = self.flush(timeout=self.drain_timeout)
+        except Exception as e:  # a call that failed on the worker: said, and the rest is closed all the same
+            self.warn(f"rerun: the view stopped logging: {type(e).__name__}: {e}")
+            done = True
         if done and self.sink is not None and hasattr(self.sink, "send_blueprint"):
             self.sink.send_blueprint()
         if self._thread is not None:
