@@ -189,7 +189,7 @@ def test_levels_run_a_block_at_a_time_give_the_kept_bands_numbers(monkeypatch, f
     every level (:func:`stream.selection.optimum._by_block`) give the same keys, errors and ends as
     the band kept whole."""
     p = walk(2 * optimum.GRID_KEYS + 300, J=3, seed=9)
-    counts = [2, 5, 16, 40]
+    counts = [1, 2, 5, 16, 40]
     kept = optimal_path(p, max(counts), counts=counts, first=first)
     assert kept.trace.band.kept is not None
     calls = []

@@ -127,13 +127,20 @@ def _level(E: NDArray, band: Band, lo: int, hi: int, out_off: NDArray | None) ->
     buffer = np.empty(band.block_pairs, dtype=np.float32)  # one block's sums, reused: no page faults a block
     for r, w, C in band.rows(lo, hi):
         n = len(C)
-        vals = buffer[: n * w].reshape(n, w)
-        np.add(windows[r + pad - w : r + pad - w + n, :w], C, out=vals)  # E[j - w + c] + C[j, c]
-        a = np.argmin(vals, axis=1)
-        new[r : r + n] = vals.ravel()[np.arange(0, n * w, w) + a]
+        new[r : r + n], a = _least(windows[r + pad - w : r + pad - w + n, :w], C, buffer)  # E[j - w + c] + C[j, c]
         if out_off is not None:
             out_off[r : r + n] = w - a
     return new
+
+
+def _least(windows: NDArray, C: NDArray, buffer: NDArray) -> tuple[NDArray, NDArray]:
+    """Each row's least ``windows + C`` (n, w), float32, the first column of the least first, and
+    those columns (n,); the sums are made in ``buffer`` (at least n * w)."""
+    n, w = C.shape
+    vals = buffer[: n * w].reshape(n, w)
+    np.add(windows, C, out=vals)
+    a = np.argmin(vals, axis=1)
+    return vals.ravel()[np.arange(0, n * w, w) + a], a
 
 
 class _Trace:
@@ -272,9 +279,10 @@ def _by_block(
     E = padded[:, pad : pad + T]  # E[m]: level m's errors, states dropped
     item = padded.strides[1]
     first, final = np.full(k_max + 1, T), np.full(k_max + 1, -1)  # each level's first and last state kept
-    total = head.astype(np.float64) + tail
-    last[1], cost[1], to_end[1] = int(np.argmin(total)), float(total.min()), float(head[T - 1])
-    E[1] = head
+    E[1] = head  # as float32, as _run's first level
+    total = E[1].astype(np.float64) + tail
+    last[1] = int(np.argmin(total))
+    cost[1], to_end[1] = float(total[last[1]]), float(E[1, T - 1])
     trace.prune(1, E[1])
     kept = np.flatnonzero(np.isfinite(E[1]))
     first[1], final[1] = (kept[0], kept[-1]) if len(kept) else (T, -1)
@@ -288,10 +296,7 @@ def _by_block(
                 continue
             n = j1 - r
             windows = as_strided(padded[m - 1, r + pad - w + c0 :], shape=(n, c1 - c0), strides=(item, item))
-            vals = buffer[: n * (c1 - c0)].reshape(n, c1 - c0)
-            np.add(windows, C[r - j0 :, c0:c1], out=vals)
-            a = np.argmin(vals, axis=1)
-            new = vals.ravel()[np.arange(0, vals.size, c1 - c0) + a]
+            new, a = _least(windows, C[r - j0 :, c0:c1], buffer)
             off[m, r:j1] = w - c0 - a
             sums = new.astype(np.float64) + tail[r:j1]
             best = int(np.argmin(sums))
