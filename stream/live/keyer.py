@@ -53,7 +53,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from stream.live.candidates import CandidateTracker, Verdict
-from stream.selection.segment_cost import Prefix, factors, held, pair_costs
+from stream.selection.segment_cost import Prefix, factors, held, pair_costs, summands
 
 __all__ = ["COMMIT_RULES", "Keyer", "KeyerOutput"]
 
@@ -155,11 +155,8 @@ class Keyer:
         self._seq[lo:hi] = seq
         self._x[lo:hi] = xr
         self._tau[lo:hi] = tau
-        # the running sums go on: each the chunk's own cumulative sums (prefix_sums' after its zero)
-        # added to the total so far
-        sq = np.einsum("nd,nd->n", xr, xr)
-        parts = (np.ones(m), tau, tau * tau, sq, xr, tau[:, None] * xr)
-        for total, part in zip(self._prefix(), parts):
+        # the running sums go on: the chunk's own cumulative sums (prefix_sums' after its zero) added on
+        for total, part in zip(self._prefix(), summands(xr, tau)):
             total[lo + 1 : hi + 1] = total[lo] + np.cumsum(part, axis=0)
         self._n = hi
         self._add_nodes(np.arange(lo, hi))

@@ -22,7 +22,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["Factors", "Prefix", "combine", "factors", "held", "pair_costs", "prefix_sums", "products"]
+__all__ = ["Factors", "Prefix", "combine", "factors", "held", "pair_costs", "prefix_sums", "products", "summands"]
 
 
 class Prefix(NamedTuple):
@@ -52,15 +52,15 @@ class Factors(NamedTuple):
     cscal: NDArray
 
 
+def summands(x: NDArray, tau: NDArray) -> tuple[NDArray, ...]:
+    """What each frame adds to the :class:`Prefix` sums, in its order: 1, tau, tau^2, |x|^2 (n,),
+    x and tau x (n, D); the prefix sums are their cumulative sums after a zero."""
+    return np.ones(len(x)), tau, tau * tau, np.einsum("nd,nd->n", x, x), x, tau[:, None] * x
+
+
 def prefix_sums(x: NDArray, tau: NDArray) -> Prefix:
     """Prefix sums of poses ``x`` (n, D) at times ``tau`` (n,)."""
-
-    def cum(a):
-        return np.concatenate([np.zeros((1,) + a.shape[1:]), np.cumsum(a, axis=0)])
-
-    return Prefix(
-        cum(np.ones(len(x))), cum(tau), cum(tau * tau), cum(np.einsum("nd,nd->n", x, x)), cum(x), cum(tau[:, None] * x)
-    )
+    return Prefix(*(np.concatenate([np.zeros((1,) + a.shape[1:]), np.cumsum(a, axis=0)]) for a in summands(x, tau)))
 
 
 def factors(x: NDArray, tau: NDArray, prefix: Prefix, rows: NDArray) -> Factors:
