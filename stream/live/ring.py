@@ -8,9 +8,6 @@ from numpy.typing import NDArray
 __all__ = ["FrameRing"]
 
 
-_NONE, _FIRST = np.zeros(0, dtype=np.intp), np.zeros(1, dtype=np.intp)
-
-
 class FrameRing:
     """The last ``size`` frames that arrived, in slots by arrival (the ``i``-th frame put is in slot
     ``i % size``), found by their sequence number: :meth:`slots`. By arrival, not by ``seq``, so
@@ -65,10 +62,9 @@ class FrameRing:
             return
         seq = np.asarray(seq, dtype=np.int64)
         held = self.seq[(self._put - 1) % self.size] if self._put else -2
-        if n == 1:  # a frame at a time (live): the same as below, without diff's cost
-            starts = _NONE if seq[0] == held + 1 else _FIRST
-        else:
-            starts = np.flatnonzero(np.diff(seq, prepend=held) != 1)  # a new run after each lost stretch
+        previous = np.empty_like(seq)  # each frame's predecessor put (np.diff's prepend costs twice this)
+        previous[0], previous[1:] = held, seq[:-1]
+        starts = np.flatnonzero(seq - previous != 1)  # a new run after each lost stretch
         if len(starts):
             self._run_seq = np.r_[self._run_seq, seq[starts]]
             self._run_put = np.r_[self._run_put, self._put + starts]
