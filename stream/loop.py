@@ -41,6 +41,7 @@ __all__ = [
     "ServingThread",
     "bound",
     "open_adapters",
+    "roles",
     "serve",
 ]
 
@@ -90,6 +91,12 @@ def open_adapters(
             adapter.close()
         raise
     return opened[len(sinks) :], opened[: len(sinks)]
+
+
+def roles(sinks: Sequence[Any]) -> tuple[list[FrameTap], ViewSink | None]:
+    """What the monitor is given of the opened sinks: the frame taps (a recorder) for its ``taps``,
+    the view (a :class:`~stream.view.adapter.RerunConfig`'s) for its ``view``."""
+    return [s for s in sinks if isinstance(s, FrameTap)], next((s for s in sinks if isinstance(s, ViewSink)), None)
 
 
 def bound(adapters: Sequence[Source | EventSink | FrameTap]) -> dict[str, object]:
@@ -318,8 +325,8 @@ class ServingThread:
         try:
             warm_up()  # before it says it has started: its first frames do not wait for scikit-learn's import
             sources, sinks = open_adapters(self.sources, self.sinks, zmq.Context.instance(), self._log)
-            taps = [s for s in sinks if isinstance(s, FrameTap)]
-            view = self.view or next((s for s in sinks if isinstance(s, ViewSink)), None)  # a RerunConfig's
+            taps, opened_view = roles(sinks)
+            view = self.view or opened_view
             self._monitor = Monitor(self.config, taps=taps, view=view, warn=self._log, fitter=self.fitter)
             self.bound.update(bound([*sources, *sinks]))
             self._started.set()

@@ -235,8 +235,7 @@ def run(args: argparse.Namespace) -> int:
     import zmq
 
     from stream.live.monitor import Monitor
-    from stream.live.ports import FrameTap, ViewSink
-    from stream.loop import open_adapters, serve
+    from stream.loop import open_adapters, roles, serve
     from stream.view.adapter import RerunConfig
     from stream.view.viewer import RerunArgumentError
 
@@ -270,8 +269,7 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(_socket_problem(e, source_configs, sink_configs)) from None
         except ValueError as e:  # the NATS frames stream is not as the flags say
             raise UsageError(f"--nats {args.nats}: {e}") from None
-        taps = [s for s in sinks if isinstance(s, FrameTap)]
-        view = next((s for s in sinks if isinstance(s, ViewSink)), None)
+        taps, view = roles(sinks)
         monitor = Monitor(config, taps=taps, view=view, warn=warn)
         warn(f"listening on {listening([*sources, *sinks])}")
         try:

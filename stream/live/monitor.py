@@ -139,8 +139,8 @@ class Monitor:
         clock: Callable[[], float] = time.perf_counter,
     ) -> None:
         self.config = config or ProcessorConfig()
-        self._own_fitter = fitter is None  # a fitter made here is closed here
-        self.fitter = fitter or ThreadFitter()
+        self._made = ThreadFitter() if fitter is None else None  # a fitter made here is closed here
+        self.fitter = fitter or self._made
         self.view = view
         self.taps = tuple(taps)
         self.warn = warn or (lambda line: None)
@@ -429,8 +429,8 @@ class Monitor:
     def close(self) -> None:
         """Stop the refit thread it made (not one it was given), without waiting for a refit under
         way (its result is not needed). Twice is harmless."""
-        if self._own_fitter and isinstance(self.fitter, ThreadFitter):
-            self.fitter.close()
+        if self._made is not None:
+            self._made.close()
 
     def all_ended(self) -> bool:
         return bool(self.streams) and all(s.ended for s in self.streams.values())

@@ -54,7 +54,7 @@ class VmcSource:
         return out
 
     def tick(self, now: float) -> list[Item]:
-        return list(self.decoder.tick(now))
+        return list(self.decoder.tick(now))  # a list of Items (the decoder's are narrower)
 
     def leftover(self) -> int:
         # every datagram waiting is a frame (a bundle), and so is each frame held while a rate is estimated

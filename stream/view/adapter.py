@@ -49,6 +49,6 @@ class RerunConfig:
         say(where)
         address = f"{self.mode} {self.arg}" if self.arg else self.mode
         view = RerunSink(rec, self.processor)
-        opened = BackgroundSink(view, recording=rec, address=address, close_timeout=self.close_timeout, warn=say)
-        opened.where = where
-        return opened
+        return BackgroundSink(
+            view, recording=rec, address=address, where=where, close_timeout=self.close_timeout, warn=say
+        )

@@ -47,13 +47,14 @@ class BackgroundSink:
         size: int = QUEUE_CALLS,
         recording: Any = None,
         address: str = "",
+        where: str = "",
         close_timeout: float = 1.0,
         warn: Callable[[str], None] | None = None,
         drain_timeout: float = DRAIN_TIMEOUT,
     ) -> None:
         self.sink = sink
         self.recording, self.address = recording, address
-        self.where = ""  # the line that said where the recording goes (RerunConfig.open)
+        self.where = where  # the line that said where the recording goes (RerunConfig.open)
         self.close_timeout, self.drain_timeout = close_timeout, drain_timeout
         self.warn = warn or (lambda line: None)
         self._queue: queue.Queue = queue.Queue(maxsize=size)
