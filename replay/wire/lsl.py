@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from replay.limits import MAX_FPS, MAX_JOINTS, MAX_VALUE, MIN_FPS
+from replay.limits import MAX_FPS, MAX_JOINTS, MAX_VALUE, MIN_FPS, within_bounds
 from replay.skeleton import Skeleton
 from replay.wire.messages import EndMessage, FrameMessage, ProtocolError, SkeletonMessage, skeleton_header
 
@@ -266,7 +266,7 @@ class LslDecoder:
         values = np.asarray(samples, dtype=np.float64)
         joints = s.skeleton.n_joints
         frames = values[:, self.columns] if self.columns is not None else values.reshape(len(values), joints, 3)
-        good = np.isfinite(frames).all(axis=(1, 2)) & (np.abs(frames) <= MAX_VALUE).all(axis=(1, 2))
+        good = within_bounds(frames)
         out: list[tuple[FrameMessage | ProtocolError, float]] = []
         if not good.all():
             bad = int((~good).sum())
