@@ -178,9 +178,9 @@ class VmcDecoder:
     """Sans-IO VMC: :meth:`feed` takes a datagram and gives what it made (a malformed one: its
     ProtocolError, as an item), :meth:`tick` ends silent senders and gives their end messages
     (:meth:`datagram` and :meth:`messages` are the two halves of :meth:`feed`). A stream is named by
-    its sender's host and bone set, so a sender that restarts (on a new port) keeps its name: ``vmc-
-    HOST`` for a host's first bone set, ``vmc-HOST-2``, ... for others; ``stream`` names the first
-    instead (others ``NAME-2``, ...). ``fps`` fixes the rate."""
+    its sender's host and bone set, so a sender that restarts (on a new port) keeps its name:
+    ``vmc-HOST`` for a host's first bone set, ``vmc-HOST-2``, ... for others; ``stream`` names the
+    first instead (others ``NAME-2``, ...). ``fps`` fixes the rate."""
 
     def __init__(
         self, stream: str | None = None, fps: float | None = None, warn: Callable[[str], None] | None = None
