@@ -3,8 +3,9 @@
 :func:`serve` takes adapters already open (each made by its config: :mod:`stream.sources`,
 :mod:`stream.sinks`) and a monitor, and runs them: whatever is waiting in a source is read,
 decoded by the source, handed to :meth:`Monitor.handle <stream.live.monitor.Monitor.handle>` as
-one batch, and the events it returns are published to every sink, so a monitor that falls behind
-catches up with bigger, cheaper batches instead of dropping frames. :func:`open_adapters` opens
+one batch, and what it returns is handed to each adapter by its role (:class:`stream.roles.Roles`:
+the events to every event sink, frames to the taps, what the view draws to the view), so a monitor
+that falls behind catches up with bigger, cheaper batches instead of dropping frames. :func:`open_adapters` opens
 configs (closing what it opened if one fails); :class:`ServingThread` does all of it on a thread
 of its own, for a monitor inside another program. Nothing opens a socket it was not asked for.
 
@@ -30,9 +31,11 @@ from typing import Any
 from replay.wire import FrameMessage, FramesMessage
 from stream.live.config import ProcessorConfig
 from stream.live.events import LiveEvent
-from stream.live.model import Fitter
+from stream.live.model import Fitter, ThreadFitter
 from stream.live.monitor import Monitor
+from stream.live.observations import Output
 from stream.live.ports import AdapterConfig, EventSink, FrameTap, Source, ViewSink, Warn
+from stream.roles import Roles
 
 __all__ = [
     "COUNT_SECONDS",
@@ -41,7 +44,6 @@ __all__ = [
     "ServingThread",
     "bound",
     "open_adapters",
-    "roles",
     "serve",
 ]
 
@@ -79,9 +81,9 @@ def open_adapters(
     warn: Warn,
 ) -> tuple[list[Source], list[EventSink | FrameTap]]:
     """Every config opened (the sinks first, then the sources, each in order), each with ``warn``;
-    if one fails, those already open are closed and its error raised. The frame taps among the
-    sinks (a recorder) are for the monitor's ``taps``, the view among them (a
-    :class:`~stream.view.adapter.RerunConfig`'s) for its ``view``; :func:`serve` closes them all."""
+    if one fails, those already open are closed and its error raised. Each takes its share of the
+    monitor's output by its role (:meth:`Roles.of <stream.roles.Roles.of>`); :func:`serve` closes
+    them all."""
     opened: list[Any] = []
     try:
         for config in [*sinks, *sources]:
@@ -91,12 +93,6 @@ def open_adapters(
             adapter.close()
         raise
     return opened[len(sinks) :], opened[: len(sinks)]
-
-
-def roles(sinks: Sequence[Any]) -> tuple[list[FrameTap], ViewSink | None]:
-    """What the monitor is given of the opened sinks: the frame taps (a recorder) for its ``taps``,
-    the view (a :class:`~stream.view.adapter.RerunConfig`'s) for its ``view``."""
-    return [s for s in sinks if isinstance(s, FrameTap)], next((s for s in sinks if isinstance(s, ViewSink)), None)
 
 
 def bound(adapters: Sequence[Source | EventSink | FrameTap]) -> dict[str, object]:
@@ -113,13 +109,14 @@ def serve(
     log: Callable[[str], None] | None = None,
     also: Callable[[list[LiveEvent]], None] | None = None,
     after: Callable[[], None] | None = None,
+    roles: Roles | None = None,
 ) -> Monitor:
-    """Run ``sources`` into ``monitor`` and its events out to the event sinks among ``sinks`` until
-    ``stop`` is set (or the loop's exit condition), then wind down and close every adapter,
-    ``sinks`` and the frame taps among them (which the monitor was given) included: they are the
-    loop's once given. Returns the monitor. ``log(line)`` gets the count lines; ``also(events)``
-    every batch of events after the sinks; ``after()`` is called after every turn of the loop
-    (what was waiting handled), so that another thread can wait on the monitor's counts."""
+    """Run ``sources`` into ``monitor`` and what it returns out to ``roles`` (default: the roles of
+    ``sinks``, problems to ``log``) until ``stop`` is set (or the loop's exit condition), then wind
+    down and close every adapter in ``sinks``: they are the loop's once given. Returns the monitor.
+    ``log(line)`` gets the count lines; ``also(events)`` every batch of events after the sinks;
+    ``after()`` is called after every turn of the loop (what was waiting handled), so that another
+    thread can wait on the monitor's counts."""
     import zmq
 
     from stream.live.model import warm_up
@@ -132,15 +129,13 @@ def serve(
     for source in sources:
         poller.register(source.pollable(), zmq.POLLIN)
 
-    publishers = [s for s in sinks if isinstance(s, EventSink)]
+    roles = Roles.of(sinks, log) if roles is None else roles
     turned = after or (lambda: None)
 
-    def publish(events: list[LiveEvent]) -> None:
-        if events:
-            for sink in publishers:
-                sink.publish(events)
-            if also is not None:
-                also(events)
+    def publish(out: Output) -> None:
+        roles.deliver(out)
+        if out.events and also is not None:
+            also(out.events)
 
     running = False
     try:
@@ -148,7 +143,7 @@ def serve(
         running = True
         with _stop_on_signals(stop, hurry):
             _run(monitor, sources, poller, publish, loop, stop, log, turned)
-            _wind_down(monitor, sources, poller, publish, hurry, loop.end_at_stop)
+            _wind_down(monitor, sources, poller, publish, hurry, roles.warn, loop.end_at_stop)
     finally:
         if running:
             log(f"kfm monitor: {monitor.summary()}")
@@ -233,7 +228,7 @@ def _gather(source: Source, messages: int, frames: int) -> list:
 
 
 def _wind_down(
-    monitor: Monitor, sources: Sequence[Source], poller, publish, hurry: threading.Event, end: bool = True
+    monitor: Monitor, sources: Sequence[Source], poller, publish, hurry: threading.Event, warn: Warn, end: bool = True
 ) -> None:
     """Process what is queued for up to DRAIN_SECONDS, end every open stream, then read what is
     still waiting until the sources are quiet (up to COUNT_SECONDS: a sender that goes on sending
@@ -253,7 +248,7 @@ def _wind_down(
         if not ready:
             return
         if time.perf_counter() >= deadline:
-            monitor.warn(f"frames were still arriving {COUNT_SECONDS:g} s after the stop: those are not counted")
+            warn(f"frames were still arriving {COUNT_SECONDS:g} s after the stop: those are not counted")
             return
         for source in ready:
             monitor.counts.unprocessed += source.leftover()
@@ -281,8 +276,10 @@ def _stop_on_signals(stop: threading.Event, hurry: threading.Event):
 class ServingThread:
     """A monitor on sockets, on a daemon thread, for a monitor inside another program (the demo,
     tests, benchmarks): in its thread it opens the ``sources`` and ``sinks`` configs, makes the
-    :class:`~stream.live.monitor.Monitor` (with ``config``, the sinks that are frame taps as its
-    taps, ``view``, ``fitter``, and ``log`` as its warn) and :func:`serve` s them with ``loop``.
+    :class:`~stream.live.monitor.Monitor` (with ``config`` and ``fitter``, default a
+    :class:`~stream.live.model.ThreadFitter` of its own, closed when it ends) and :func:`serve` s
+    them with ``loop``, each adapter taking its role's share (``view``, if given, is the view, and
+    ``log`` hears the problems).
     :meth:`start` returns where they bound once they are open (or raises what opening raised);
     :attr:`monitor` is the monitor from then on; :meth:`join` waits for it to end by itself
     (``until_end``, ``idle_exit``); :meth:`stop` ends it. Every wait is bounded."""
@@ -322,20 +319,21 @@ class ServingThread:
 
         from stream.live.model import warm_up
 
+        made = None  # the refit thread it made, if it was given no fitter: its own, closed when it ends
         try:
             warm_up()  # before it says it has started: its first frames do not wait for scikit-learn's import
             sources, sinks = open_adapters(self.sources, self.sinks, zmq.Context.instance(), self._log)
-            taps, opened_view = roles(sinks)
-            view = self.view or opened_view
-            self._monitor = Monitor(self.config, taps=taps, view=view, warn=self._log, fitter=self.fitter)
+            roles = Roles.of(sinks, self._log, self.view)
+            fitter = self.fitter or (made := ThreadFitter())
+            self._monitor = Monitor(self.config, watched=roles.watching, fitter=fitter)
             self.bound.update(bound([*sources, *sinks]))
             self._started.set()
-            serve(self._monitor, sources, sinks, self.loop, self._stop, self._log, self._also, self._turn)
+            serve(self._monitor, sources, sinks, self.loop, self._stop, self._log, self._also, self._turn, roles)
         except BaseException as e:  # handed to start() or join(), in the caller's thread
             self.error = e
         finally:
-            if self._monitor is not None:
-                self._monitor.close()
+            if made is not None:
+                made.close()
             self._started.set()
             self._turn()
 

@@ -165,7 +165,7 @@ def reference_events(url: str, stream: str, config) -> list[dict]:
     out, i = [], 0
     while i < len(msgs):
         n = rng.randint(1, 64)
-        out += monitor.handle([(m, 0.0) for m in msgs[i : i + n]])
+        out += monitor.handle([(m, 0.0) for m in msgs[i : i + n]]).events
         i += n
     assert monitor.counts.gaps == monitor.counts.late == monitor.counts.decode_errors == 0
     return [_comparable(e.to_json()) for e in out]

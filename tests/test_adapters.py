@@ -24,8 +24,10 @@ from replay.data import DEMO_CLIP
 from replay.wire import ProtocolError
 from stream.live.events import KeyframeEvent
 from stream.live.monitor import Monitor
+from stream.live.observations import Emitted, Ended, Problem
 from stream.live.ports import EventSink, FrameTap, Source
 from stream.live.processor import KeyframeProcessor
+from stream.roles import Roles
 from stream.sinks import LslMarkersConfig, OscEventsConfig, RecorderConfig, TcpEventsConfig, ZmqEventsConfig
 from stream.sinks.recorder import Recorder
 from stream.sources import (
@@ -159,8 +161,10 @@ def test_every_malformed_input_is_one_protocol_error_item_that_the_monitor_count
         errors = [m for m, _ in items if isinstance(m, ProtocolError)]
         assert len(errors) == len(items) == sent, [str(m) for m, _ in items if not isinstance(m, ProtocolError)]
         assert all("\n" not in str(e) for e in errors)
-        monitor = Monitor(warn=warned.append)
-        assert monitor.handle(items) == []
+        monitor = Monitor()
+        out = monitor.handle(items)
+        assert out.events == [] and len(out.problems) == min(sent, Monitor.WARN_FIRST)
+        assert out.observations == [Problem(line) for line in out.problems]  # nothing for a tap or a view
         assert monitor.counts.decode_errors == sent and monitor.counts.frames == 0
     finally:
         opened.close()
@@ -245,15 +249,23 @@ def test_the_recorder_as_a_bare_tap_of_the_monitor_writes_every_frame_and_key(tm
     m = load_motion(DEMO_CLIP)
     warned: list[str] = []
     recorder = Recorder(tmp_path, warned.append)
-    monitor = Monitor(taps=[recorder], warn=warned.append)
+    monitor = Monitor()
+    roles = Roles.of([recorder], warned.append)
     header = wire.skeleton_header("walk", 3, m.skeleton, m.fps, m.unit, m.metres_per_unit)
     skeleton = wire.decode_zmq(wire.encode_skeleton(header))
     frames = [
         wire.FrameMessage("walk", 3, k, k / m.fps, header["skeleton_id"], p)
         for k, p in enumerate(m.positions.astype(np.float32))
     ]
-    events = monitor.handle([(skeleton, 0.0)] + [(f, 0.0) for f in frames[:200]])
-    events += monitor.handle([(f, 0.0) for f in frames[200:]] + [(wire.EndMessage("walk", 3, m.n_frames - 1), 0.0)])
+    events = []
+    for items in ([(skeleton, 0.0)] + [(f, 0.0) for f in frames[:200]], [(f, 0.0) for f in frames[200:]]):
+        out = monitor.handle(items)
+        roles.deliver(out)
+        events += out.events
+    out = monitor.handle([(wire.EndMessage("walk", 3, m.n_frames - 1), 0.0)])
+    assert isinstance(out.observations[-1], Ended) and isinstance(out.observations[-2], Emitted)  # keys, then end
+    roles.deliver(out)
+    events += out.events
     recorder.close()
     assert monitor.counts.frames == m.n_frames and monitor.counts.ended == 1 and not warned
     from replay import read_bvh
@@ -282,13 +294,14 @@ def test_the_view_opens_from_its_config_takes_every_call_and_closes_twice_in_bou
     _, (view,) = open_adapters([], [RerunConfig("save", str(rrd))], None, warned.append)
     assert isinstance(view, ViewSink) and not isinstance(view, (EventSink, FrameTap))
     assert view.name == "rerun" and view.address == f"save {rrd}" and warned == [view.where]
-    monitor = Monitor(view=view, warn=warned.append)
+    roles = Roles.of([view], warned.append)
+    monitor = Monitor(watched=roles.watching)
     header = wire.skeleton_header("walk", 3, m.skeleton, m.fps, m.unit, m.metres_per_unit)
     frames = [
         wire.FrameMessage("walk", 3, k, k / m.fps, header["skeleton_id"], p)
         for k, p in enumerate(m.positions.astype(np.float32))
     ]
-    monitor.handle([(wire.decode_zmq(wire.encode_skeleton(header)), 0.0)] + [(f, 0.0) for f in frames])
+    roles.deliver(monitor.handle([(wire.decode_zmq(wire.encode_skeleton(header)), 0.0)] + [(f, 0.0) for f in frames]))
     t0 = time.monotonic()
     view.close()
     view.close()

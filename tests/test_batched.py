@@ -143,7 +143,7 @@ def _monitor_events(messages, per_handle: int) -> list[dict]:
     decoded = wire.decode_zmq_many(messages)
     events = []
     for lo in range(0, len(decoded), per_handle):  # as the loop hands over what one drain read
-        events += monitor.handle([(d, 0.0) for d in decoded[lo : lo + per_handle]])
+        events += monitor.handle([(d, 0.0) for d in decoded[lo : lo + per_handle]]).events
     assert monitor.counts.frames == len(sizes_of(messages)) and monitor.counts.decode_errors == monitor.counts.gaps == 0
     return [{k: v for k, v in e.to_json().items() if k != "latency_ms"} for e in events]
 
@@ -257,7 +257,7 @@ def test_batches_over_real_sockets_give_the_same_events():
                 poll = source.pollable()
                 ready = poll.poll(500) if kind == "zmq" else select.select([poll], [], [], 0.5)[0]
                 if ready:
-                    events += monitor.handle(source.receive(256))
+                    events += monitor.handle(source.receive(256)).events
         finally:
             thread.join(60)
             source.close()

@@ -541,7 +541,7 @@ def test_the_frame_that_decides_an_event_never_goes_back_along_a_take(selector, 
     from stream.live.monitor import Monitor
 
     config = ProcessorConfig(selector=selector, max_latency=max_latency, candidates=True)
-    events = Monitor(config, fitter=InlineFitter()).handle([(m, 0.0) for m in clip_messages(7)])
+    events = Monitor(config, fitter=InlineFitter()).handle([(m, 0.0) for m in clip_messages(7)]).events
     at = [e.seq + e.latency_frames for e in events]
     assert len(events) > 5 and at == sorted(at)
 
@@ -569,12 +569,14 @@ def test_a_released_stream_is_forgotten_without_its_last_keys():
     from stream.live.config import ProcessorConfig
     from stream.live.model import InlineFitter
     from stream.live.monitor import Monitor
+    from stream.live.observations import Ended
     from stream.live.ports import Release
 
     msgs = clip_messages(1)
     monitor = Monitor(ProcessorConfig(), fitter=InlineFitter())
-    assert monitor.handle([(m, 0.0) for m in msgs[:300]])  # keys so far
-    assert monitor.handle([(Release(("walk", "other")), 0.0)]) == []  # no last keys: it goes on elsewhere
+    assert monitor.handle([(m, 0.0) for m in msgs[:300]]).events  # keys so far
+    out = monitor.handle([(Release(("walk", "other")), 0.0)])
+    assert out.events == [] and out.observations == [Ended("walk")]  # no last keys: it goes on elsewhere
     assert monitor.counts.released == 1 and "walk" not in monitor.streams and monitor.counts.ended == 0
     frames = [m for m in msgs[300:320] if isinstance(m, FrameMessage)]
     monitor.handle([(m, 0.0) for m in frames])  # no stale processor takes them: they wait for a skeleton

@@ -456,23 +456,21 @@ def test_listen_skips_what_is_not_a_live_event_and_says_why():
     assert re.search(r"kfm listen: 2 events \(2 retracts\) in [\d.]+ s; \d+ messages? skipped", err), err
 
 
-def test_a_monitor_closes_the_refit_thread_it_made_and_not_one_it_was_given():
-    from stream.live.model import ThreadFitter
+def test_the_loops_owner_closes_the_refit_thread_it_made_and_not_one_it_was_given():
+    """The core owns no thread (its refits run in the caller's by default); a ServingThread given no
+    fitter makes a refit thread and closes it when it ends, and leaves one it was given to its owner."""
+    from stream.live.model import InlineFitter, ThreadFitter
 
-    m = load_motion(DEMO_CLIP)
-    header = wire.skeleton_header("walk", 1, m.skeleton, m.fps, m.unit, m.metres_per_unit)
-    items = [(wire.decode_zmq(wire.encode_skeleton(header)), 0.0)]
-    items += [
-        (wire.FrameMessage("walk", 1, k, k / m.fps, header["skeleton_id"], p), 0.0)
-        for k, p in enumerate(m.positions.astype(np.float32))
-    ]
+    assert isinstance(Monitor().fitter, InlineFitter)
     given = ThreadFitter()
     for fitter in (None, given):
-        monitor = Monitor(fitter=fitter)
-        monitor.handle(items)  # refits ran on the fitter's thread
-        (thread,) = monitor.fitter._pool._threads
-        monitor.close()
-        monitor.close()
+        serving = ServingThread(ProcessorConfig(), [ZmqConfig("tcp://127.0.0.1:0")], fitter=fitter)
+        serving.start(TIMEOUT)
+        used = serving.monitor.fitter
+        assert isinstance(used, ThreadFitter) and (used is given) == (fitter is given)
+        used.submit(lambda: None).result(TIMEOUT)  # its worker started
+        (thread,) = used._pool._threads
+        assert serving.stop(TIMEOUT)
         if fitter is given:
             assert thread.is_alive()  # the caller's to close
         else:

@@ -99,7 +99,7 @@ def monitor_run(case: Case, batched: bool):
     m = Monitor(case.config, fitter=InlineFitter())
     header = skeleton_header("s", 1, WALK.skeleton, case.fps, WALK.unit, WALK.metres_per_unit)
     sk = SkeletonMessage("s", 1, header["skeleton_id"], case.fps, WALK.unit, WALK.metres_per_unit, WALK.skeleton)
-    events = m.handle([(sk, 0.0)])
+    events = m.handle([(sk, 0.0)]).events
     frames = [FRAMES[(case.start + s) % len(FRAMES)] for s in case.arrivals]
     cuts = case.cuts if batched else ()
     for lo, hi in zip((0, *cuts), (*cuts, len(frames))):
@@ -117,8 +117,8 @@ def monitor_run(case: Case, batched: bool):
                 block = np.stack(frames[i:j])
                 items.append((FramesMessage("s", 1, seq, seq / case.fps, case.fps, sk.skeleton_id, block), 0.0))
             i = j
-        events += m.handle(items)
-    events += m.handle([(EndMessage("s", 1, max(case.arrivals)), 0.0)])
+        events += m.handle(items).events
+    events += m.handle([(EndMessage("s", 1, max(case.arrivals)), 0.0)]).events
     return events, m.counts
 
 

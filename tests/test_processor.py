@@ -10,25 +10,8 @@ from replay import load_motion
 from stream import KeyframeProcessor, ProcessorConfig
 from stream.live.events import KeyframeEvent
 from stream.live.model import ThreadFitter
+from stream.live.observations import Labelled, Refitted
 from stream.live.processor import SELECTORS
-
-
-class Watch:
-    """An observer that records the model after every refit, through the processor's public model."""
-
-    def __init__(self, processor, probe):
-        self.processor, self.probe = processor, probe  # raw features of fixed frames, labelled by every model
-        self.history = []  # (components, labels of the probe) after each refit
-
-    def refit(self, seq, centres):
-        model = self.processor.state  # the model that labels the frames from now on
-        self.history.append((model.components.copy(), model.assign(model.project(self.probe))))
-
-    def frames(self, *args):
-        pass
-
-    def scores(self, *args):
-        pass
 
 
 @pytest.fixture(scope="module")
@@ -41,12 +24,15 @@ def jumping():
 def test_refits_keep_signs_and_cluster_ids(jumping):
     m = jumping
     lri_probe = KeyframeProcessor(m.skeleton, m.fps).lri(m.positions[::40])
-    p = KeyframeProcessor(m.skeleton, m.fps)
-    p.observer = watch = Watch(p, lri_probe)
-    p.learn_many(m.positions)
-    assert p.refits == len(watch.history) >= 15
+    p = KeyframeProcessor(m.skeleton, m.fps, watched=True)
+    history = []  # (components, labels of the probe) after each refit: the model from then on
+    for k in range(0, m.n_frames, 60):  # in runs shorter than a hand-over: each refit seen with its model
+        p.learn_many(m.positions[k : k + 60])
+        if any(isinstance(o, Refitted) for o in p.observed()):
+            history.append((p.state.components.copy(), p.state.assign(p.state.project(lri_probe))))
+    assert p.refits == len(history) >= 15
     agree = []
-    for (old_comps, old_labels), (comps, labels) in zip(watch.history, watch.history[1:]):
+    for (old_comps, old_labels), (comps, labels) in zip(history, history[1:]):
         n = min(len(old_comps), len(comps))
         # each component keeps the sign it had: no flips between partial fits
         assert np.all(np.einsum("ij,ij->i", old_comps[:n], comps[:n]) >= 0)
@@ -125,20 +111,13 @@ class SlowFitter(ThreadFitter):
 def labelled(processor, positions):
     """Every frame's label as it was labelled, and the events, fed frame by frame."""
     labels, events = [], []
-
-    class Labels:
-        def frames(self, seq, positions, y, labels_, pca_dims):
-            labels.extend(zip(seq.tolist(), labels_.tolist()))
-
-        def scores(self, *args):
-            pass
-
-        def refit(self, seq, centres):
-            labels.append(("refit", seq))
-
-    processor.observer = Labels()
     for frame in positions:
         events += processor.learn_one(frame)
+        for o in processor.observed():
+            if isinstance(o, Labelled):
+                labels.extend(zip(o.seq.tolist(), o.labels.tolist()))
+            elif isinstance(o, Refitted):
+                labels.append(("refit", o.seq))
     return labels, events + processor.flush()
 
 
@@ -149,11 +128,11 @@ def test_the_hand_over_frame_is_fixed_whatever_the_fit_takes(jumping):
     # or one slower than that delay (the processor then waits for it there), labels every frame alike
     m = jumping.frames(slice(0, 1400))
     config = ProcessorConfig(selector="thesis", candidates=True)
-    inline = KeyframeProcessor(m.skeleton, m.fps, "s", config)
+    inline = KeyframeProcessor(m.skeleton, m.fps, "s", config, watched=True)
     a = labelled(inline, m.positions)
-    threaded = KeyframeProcessor(m.skeleton, m.fps, "s", config, fitter=ThreadFitter())
+    threaded = KeyframeProcessor(m.skeleton, m.fps, "s", config, fitter=ThreadFitter(), watched=True)
     b = labelled(threaded, m.positions)
-    slow = KeyframeProcessor(m.skeleton, m.fps, "s", config, fitter=SlowFitter(0.4))
+    slow = KeyframeProcessor(m.skeleton, m.fps, "s", config, fitter=SlowFitter(0.4), watched=True)
     c = labelled(slow, m.positions)
     strip = lambda es: [{k: v for k, v in e.to_json().items() if k != "latency_ms"} for e in es]  # noqa: E731
     assert a[0] == b[0] == c[0] and strip(a[1]) == strip(b[1]) == strip(c[1])

@@ -89,18 +89,22 @@ def test_monitor_counts_each_bad_message_once_and_processes_every_valid_frame():
             k += 1
     batch += garbage[k:] + [end]
     lines: list[str] = []
-    monitor = Monitor(ProcessorConfig(), warn=lines.append)
+    monitor = Monitor(ProcessorConfig())
     for start in range(0, len(batch), 37):  # in drains of any size
-        handle_zmq(monitor, [(parts, 0.0) for parts in batch[start : start + 37]])
+        handle_zmq(monitor, [(parts, 0.0) for parts in batch[start : start + 37]], lines)
     c = monitor.counts
     assert c.frames == 300 and c.decode_errors == len(garbage) and c.ended == 1
     assert (c.no_skeleton, c.late, c.gaps, c.errors, c.refused) == (0, 0, 0, 0, 0)
     assert all("\n" not in line for line in lines) and len(lines) <= 2 * Monitor.WARN_FIRST
 
 
-def handle_zmq(monitor: Monitor, batch: list) -> list:
-    """``(parts, arrival)`` pairs decoded as the ZeroMQ source decodes them, handled by ``monitor``."""
-    return monitor.handle(decode_items(batch))
+def handle_zmq(monitor: Monitor, batch: list, lines: list[str] | None = None) -> list:
+    """``(parts, arrival)`` pairs decoded as the ZeroMQ source decodes them, handled by ``monitor``:
+    its events, and the problems it said added to ``lines``."""
+    out = monitor.handle(decode_items(batch))
+    if lines is not None:
+        lines += out.problems
+    return out.events
 
 
 def test_monitor_counts_malformed_osc_and_goes_on():
@@ -128,33 +132,33 @@ def test_a_skeleton_the_processor_cannot_take_is_refused_and_counted():
     header = wire.skeleton_header("tiny", 1, tiny, 120.0, "m", 1.0)
     frame = wire.encode_frame("tiny", 1, 0, 120.0, header["skeleton_id"], np.zeros((2, 3)))
     lines: list[str] = []
-    monitor = Monitor(ProcessorConfig(), warn=lines.append)
-    handle_zmq(monitor, [(wire.encode_skeleton(header), 0.0), (frame, 0.0)])
+    monitor = Monitor(ProcessorConfig())
+    handle_zmq(monitor, [(wire.encode_skeleton(header), 0.0), (frame, 0.0)], lines)
     # the skeleton and the frame after it: both refused, the frame said with the reason, not as waiting
     assert monitor.counts.refused == 2 and monitor.counts.no_skeleton == 0 and "no LRI features" in lines[0]
     reason = lines[0].split(": ", 2)[2]
     assert lines[1] == f"stream 'tiny': frame 0 refused with its skeleton (skeleton refused: {reason})"
-    handle_zmq(monitor, [(wire.encode_skeleton(header), 0.0)] * 3)  # its re-sends: counted once already
+    handle_zmq(monitor, [(wire.encode_skeleton(header), 0.0)] * 3, lines)  # its re-sends: counted once already
     assert monitor.counts.refused == 2 and len(lines) == 2
     parents = np.r_[-1, 0, np.arange(0, 3998)]  # two chains from the root
     offsets = np.where(np.arange(4000)[:, None] % 2 == 0, [1.0, 1, 0], [-1.0, 1, 0])
     big = Skeleton(tuple(f"j{k}" for k in range(4000)), parents, offsets, ((),) * 4000, np.zeros(4000, dtype=bool))
-    handle_zmq(monitor, [(wire.encode_skeleton(wire.skeleton_header("big", 1, big, 10_000.0, "m", 1.0)), 0.0)])
+    handle_zmq(monitor, [(wire.encode_skeleton(wire.skeleton_header("big", 1, big, 10_000.0, "m", 1.0)), 0.0)], lines)
     assert monitor.counts.refused == 3 and "MiB of buffers" in lines[-1]
 
 
 def test_a_stream_whose_processor_fails_is_counted_and_restarted_from_its_next_frame():
     skeleton, frames, _ = _valid_messages(200)
     lines: list[str] = []
-    monitor = Monitor(ProcessorConfig(), warn=lines.append)
-    handle_zmq(monitor, [(skeleton, 0.0)] + [(f, 0.0) for f in frames[:100]])
+    monitor = Monitor(ProcessorConfig())
+    handle_zmq(monitor, [(skeleton, 0.0)] + [(f, 0.0) for f in frames[:100]], lines)
 
     def broken(*args, **kwargs):
         raise FloatingPointError("injected")
 
     first = monitor.streams["walk"].processor
     first.learn_many = broken
-    handle_zmq(monitor, [(f, 0.0) for f in frames[100:110]])  # one batch: it fails whole
+    handle_zmq(monitor, [(f, 0.0) for f in frames[100:110]], lines)  # one batch: it fails whole
     c = monitor.counts
     assert (c.errors, c.restarts) == (1, 1) and monitor.streams["walk"].processor is not first
     assert lines[-1] == (
@@ -162,7 +166,7 @@ def test_a_stream_whose_processor_fails_is_counted_and_restarted_from_its_next_f
         "restarted from the next with the skeleton it has"
     )
     # no skeleton needed: the next frames go to the new processor
-    handle_zmq(monitor, [(f, 0.0) for f in frames[110:]])
+    handle_zmq(monitor, [(f, 0.0) for f in frames[110:]], lines)
     assert (
         c.no_skeleton == 0 and monitor.streams["walk"].frames == 190 and monitor.streams["walk"].processor.frames == 90
     )
@@ -249,7 +253,7 @@ def test_a_fault_in_one_streams_processor_costs_it_the_open_segment_and_leaves_t
 
     def run(inject: bool):
         monitor = Monitor(ProcessorConfig(max_latency=0.5))
-        events = monitor.handle([(wire.decode_zmq(wire.encode_skeleton(h)), 0.0) for h in headers.values()])
+        events = monitor.handle([(wire.decode_zmq(wire.encode_skeleton(h)), 0.0) for h in headers.values()]).events
         if inject:
             real = monitor.streams["b"].processor.learn_many
 
@@ -266,9 +270,9 @@ def test_a_fault_in_one_streams_processor_costs_it_the_open_segment_and_leaves_t
                 positions = m.positions[seq % m.n_frames].astype(np.float32)
                 frames = wire.FramesMessage(s, 1, lo, lo / m.fps, m.fps, h["skeleton_id"], positions)
                 items.append((frames, 0.0))
-            events += monitor.handle(items)
+            events += monitor.handle(items).events
         for s in headers:
-            events += monitor.handle([(wire.EndMessage(s, 1, n - 1), 0.0)])
+            events += monitor.handle([(wire.EndMessage(s, 1, n - 1), 0.0)]).events
         return monitor, events
 
     def keys(events, stream):

@@ -92,9 +92,7 @@ def test_a_stream_keeps_to_what_its_skeleton_said():
     items += [FrameMessage("walk", 1, 0, 0.0, sid, m.positions[0].astype(np.float32), q[0])]
     items += [FrameMessage("walk", 1, 1, 0.0, sid, m.positions[1].astype(np.float32))]  # lacks them
     items += [FramesMessage("walk", 1, 2, 0.0, m.fps, sid, m.positions[2:5].astype(np.float32), q[2:5])]
-    warnings: list[str] = []
-    monitor.warn = warnings.append
-    monitor.handle([(i, 0.0) for i in items])
+    warnings = monitor.handle([(i, 0.0) for i in items]).problems
     assert (monitor.counts.frames, monitor.counts.decode_errors) == (4, 1)
     assert any("frame 1 lacks rotations; its skeleton says its frames carry rotations" in w for w in warnings)
 

@@ -480,6 +480,7 @@ def test_a_take_recorded_through_a_studio_source_is_a_rig_of_the_source_motion(k
     bones are where the sender put them."""
     from replay import read_bvh
     from stream.live.monitor import Monitor
+    from stream.roles import Roles
     from stream.sinks.recorder import Recorder
 
     warned: list[str] = []
@@ -492,8 +493,8 @@ def test_a_take_recorded_through_a_studio_source_is_a_rig_of_the_source_motion(k
         source.close()
         sender.close()
     recorder = Recorder(tmp_path, warned.append)
-    monitor = Monitor(taps=[recorder], warn=warned.append)
-    monitor.handle(items)
+    monitor = Monitor()
+    Roles.of([recorder], warned.append).deliver(monitor.handle(items))
     recorder.close()
     assert monitor.counts.frames == walk.n_frames and monitor.counts.ended == 1, warned
     (path,) = tmp_path.glob("*.bvh")

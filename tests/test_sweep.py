@@ -26,11 +26,11 @@ def test_the_clip_that_once_failed_keeps_every_bound_offline_and_live(bound):
     m = load_motion(path)
     monitor = Monitor(ProcessorConfig(max_latency=bound))
     header = wire.skeleton_header("bow", 1, m.skeleton, m.fps, m.unit, m.metres_per_unit)
-    events = monitor.handle([(wire.decode_zmq(wire.encode_skeleton(header)), 0.0)])
+    events = monitor.handle([(wire.decode_zmq(wire.encode_skeleton(header)), 0.0)]).events
     for k in range(m.n_frames):  # frame by frame, as a socket brings them
         frame = wire.FrameMessage("bow", 1, k, k / m.fps, header["skeleton_id"], m.positions[k].astype(np.float32))
-        events += monitor.handle([(frame, 0.0)])
-    events += monitor.handle([(wire.EndMessage("bow", 1, m.n_frames - 1), 0.0)])
+        events += monitor.handle([(frame, 0.0)]).events
+    events += monitor.handle([(wire.EndMessage("bow", 1, m.n_frames - 1), 0.0)]).events
     keys = [e for e in events if isinstance(e, KeyframeEvent)]
     assert monitor.counts.errors == 0 and keys[-1].seq == m.n_frames - 1
     assert max(e.latency_frames for e in keys) <= int(bound * m.fps + 1e-9)

@@ -22,6 +22,7 @@ from replay.data import DEMO_CLIP
 from stream.live.events import KeyframeEvent
 from stream.live.monitor import Monitor
 from stream.live.ports import EventSink, FrameTap
+from stream.roles import Roles
 from stream.sinks import TcpEventsConfig
 
 TIMEOUT = 30.0
@@ -66,10 +67,14 @@ class Reader:
 
 
 def _feed(monitor, tap, items):
-    """Hand the items to the monitor in runs, and let the tap take its new connections."""
+    """Hand the items to the monitor in runs, and its output to the tap, as the loop does (the tap
+    takes its new connections as it is handed them)."""
     events = []
+    roles = Roles(taps=(tap,))
     for k in range(0, len(items), 50):
-        events += monitor.handle(items[k : k + 50])
+        out = monitor.handle(items[k : k + 50])
+        roles.deliver(out)
+        events += out.events
     return events
 
 
@@ -79,7 +84,7 @@ def test_a_client_reads_the_skeleton_then_every_event_as_the_zeromq_sink_gives_i
     assert tap.address.startswith("tcp://127.0.0.1:")
     client = Reader(tap.port)
     try:
-        monitor = Monitor(taps=[tap])
+        monitor = Monitor()
         monitor.handle([])  # nothing yet: the client is taken at the monitor's next input
         events = _feed(monitor, tap, _items(walk))
         got = client.lines(lambda out: out and out[-1]["type"] == "end")
@@ -107,7 +112,7 @@ def test_a_client_reads_the_skeleton_then_every_event_as_the_zeromq_sink_gives_i
 
 def test_a_late_client_gets_the_open_streams_skeletons_first_and_a_changed_one_again(walk):
     tap = TcpEventsConfig(0).open()
-    monitor = Monitor(taps=[tap])
+    monitor = Monitor()
     items = _items(walk, frames=100)
     _feed(monitor, tap, items[:50])  # a stream open, no client yet
     late = Reader(tap.port)
@@ -130,7 +135,7 @@ def test_a_client_that_never_reads_is_dropped_events_not_the_monitor_and_one_tha
     stuck.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
     reader = Reader(tap.port)
     gone = Reader(tap.port)
-    monitor = Monitor(taps=[tap])
+    monitor = Monitor()
     got: list[dict] = []
     reading = threading.Thread(
         target=lambda: got.extend(reader.lines(lambda out: sum(x["type"] == "end" for x in out) == 6))
@@ -167,7 +172,7 @@ def test_what_is_still_queued_when_the_monitor_stops_reaches_a_client_that_reads
     client.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
     got: list[dict] = []
     try:
-        monitor = Monitor(taps=[tap])
+        monitor = Monitor()
         _feed(monitor, tap, _items(walk, frames=1)[:1])  # the client taken
         (server_side,) = [c.sock for c in tap.clients]
         server_side.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 4096)
@@ -203,7 +208,7 @@ def test_the_example_client_reads_with_the_standard_library_alone(walk):
         [sys.executable, EXAMPLES / "tcp_events.py", "--port", str(tap.port)], stdout=subprocess.PIPE, text=True
     )
     try:
-        monitor = Monitor(taps=[tap])
+        monitor = Monitor()
         deadline = time.monotonic() + TIMEOUT
         # the example connects when it is up (readable: a connection waits); the monitor takes it with its input
         while not select.select([tap.listener], [], [], 1.0)[0]:

@@ -234,8 +234,10 @@ def run(args: argparse.Namespace) -> int:
 
     import zmq
 
+    from stream.live.model import ThreadFitter
     from stream.live.monitor import Monitor
-    from stream.loop import open_adapters, roles, serve
+    from stream.loop import open_adapters, serve
+    from stream.roles import Roles
     from stream.view.adapter import RerunConfig
     from stream.view.viewer import RerunArgumentError
 
@@ -269,13 +271,14 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(_socket_problem(e, source_configs, sink_configs)) from None
         except ValueError as e:  # the NATS frames stream is not as the flags say
             raise UsageError(f"--nats {args.nats}: {e}") from None
-        taps, view = roles(sinks)
-        monitor = Monitor(config, taps=taps, view=view, warn=warn)
+        roles = Roles.of(sinks, warn)
+        fitter = ThreadFitter()  # the refits, off the frame path: the loop's thread, closed with it
+        monitor = Monitor(config, watched=roles.watching, fitter=fitter)
         warn(f"listening on {listening([*sources, *sinks])}")
         try:
-            serve(monitor, sources, sinks, loop, stop, also=print_events if args.print_events else None)
+            serve(monitor, sources, sinks, loop, stop, also=print_events if args.print_events else None, roles=roles)
         finally:
-            monitor.close()
+            fitter.close()
     except KeyboardInterrupt:  # before the loop started, or as it closed: what is open is closed (twice is harmless)
         for adapter in [*sources, *sinks]:
             adapter.close()

@@ -1,10 +1,14 @@
 """The monitor's core: route decoded messages to one processor per stream, count everything.
 
-No sockets, no callbacks set from outside, in the manner of h11: :meth:`Monitor.handle` takes
-what the sources decoded, ``(message or ProtocolError, arrival)`` items (:data:`~stream.live.ports.Item`),
-and returns the live events they made; the loop (:mod:`stream.loop`) publishes them. Tests and
-the socket loop drive the same code. Its frame taps (a recorder) and its view are given to the
-constructor, and so are its ``warn`` and its ``clock``.
+No sockets, no callbacks, in the manner of h11: :meth:`Monitor.handle` takes what the sources
+decoded, ``(message or ProtocolError, arrival)`` items (:data:`~stream.live.ports.Item`), and
+returns what they made as values, an :class:`~stream.live.observations.Output`: the live events,
+and in order everything else the adapters take (the skeletons and frames it accepted, which a
+recorder writes; what a viewer shows, when the monitor is ``watched``; the lines the user should
+read). The loop (:mod:`stream.loop`) hands each adapter its share (:class:`stream.roles.Roles`).
+Tests and the socket loop drive the same code. Its one clock is the one it is given, and its
+refits run on the fitter it is given (in the caller's thread by default: a thread belongs to
+whoever runs the loop, who closes it).
 
 A stream's processor is created when its skeleton arrives and replaced when
 the stream's instance id (a new replay) or skeleton changes. Nothing is
@@ -51,9 +55,10 @@ import numpy as np
 from replay.wire import EndMessage, FrameMessage, FramesMessage, ProtocolError, SkeletonMessage
 from stream.live.events import CandidateEvent, KeyframeEvent, LiveEvent
 from stream.live.histogram import LatencyHistogram
-from stream.live.model import Fitter, ThreadFitter
+from stream.live.model import Fitter, InlineFitter
+from stream.live.observations import Accepted, Arrived, Emitted, Ended, Output, Problem, Timed
 from stream.live.pending import Batch, Which
-from stream.live.ports import FrameTap, Item, Release, ViewSink
+from stream.live.ports import Item, Release
 from stream.live.processor import MAX_PROCESSOR_BYTES, KeyframeProcessor, ProcessorConfig
 
 __all__ = ["MAX_STREAMS", "MEMORY_BUDGET", "Counts", "LatencyHistogram", "Monitor"]
@@ -102,62 +107,42 @@ class _Stream:
     last_time: float = math.nan  # when its latest frames were processed
 
 
-class _Observer:
-    """Forwards one stream's processor callbacks to the viewer sink."""
-
-    def __init__(self, sink: ViewSink, stream: str) -> None:
-        self.sink, self.stream = sink, stream
-
-    def frames(self, seq, positions, y, labels, pca_dims) -> None:
-        self.sink.frames(self.stream, seq, positions, y, labels, pca_dims)
-
-    def scores(self, seq, scores) -> None:
-        self.sink.scores(self.stream, seq, scores)
-
-    def refit(self, seq, centres) -> None:
-        self.sink.refit(self.stream, seq, centres)
-
-
 class Monitor:
-    """Many streams, one processor each. :meth:`handle` takes decoded items and returns the live
-    events they made (keyframes, candidates and retractions), in order; ``warn(line)`` hears of
-    every problem (rate-limited); ``taps`` see every accepted frame before it is processed (a
-    recorder), ``view`` everything a viewer shows; ``clock()`` gives seconds (perf_counter: the
-    sources' arrival stamps) for the processing latency; ``fitter`` runs every stream's refits
-    (default: one worker thread, off the frame path)."""
+    """Many streams, one processor each. :meth:`handle` takes decoded items and returns an
+    :class:`~stream.live.observations.Output`: the live events they made (keyframes, candidates and
+    retractions, in order) and the observations, problems included (rate-limited). ``watched``:
+    its processors also say what a viewer shows (labelled frames, scores, refits), and it times
+    every batch; ``clock()`` gives seconds (perf_counter: the sources' arrival stamps) for the
+    processing latency; ``fitter`` runs every stream's refits (default: in the caller's thread;
+    the loop's owner gives a :class:`~stream.live.model.ThreadFitter`, off the frame path)."""
 
-    WARN_FIRST = 10  # problems of one kind printed in full before they are only counted
+    WARN_FIRST = 10  # problems of one kind said in full before they are only counted
 
     def __init__(
         self,
         config: ProcessorConfig | None = None,
         *,
-        taps: Sequence[FrameTap] = (),
-        view: ViewSink | None = None,
-        warn: Callable[[str], None] | None = None,
+        watched: bool = False,
         fitter: Fitter | None = None,
         clock: Callable[[], float] = time.perf_counter,
     ) -> None:
         self.config = config or ProcessorConfig()
-        self._made = ThreadFitter() if fitter is None else None  # a fitter made here is closed here
-        self.fitter = fitter or self._made
-        self.view = view
-        self.taps = tuple(taps)
-        self.warn = warn or (lambda line: None)
+        self.fitter = fitter or InlineFitter()
+        self.watched = watched
         self.clock = clock
         self.counts = Counts()
         self.latency = LatencyHistogram()
         self.streams: dict[str, _Stream] = {}
         self._warned: dict[str, int] = {}
         self._refused: dict[str, tuple[int, int, str]] = {}  # stream -> (instance, skeleton id, why)
-        self._out: list[LiveEvent] = []
+        self._output = Output()
 
     # -- input ------------------------------------------------------------------------------------
 
-    def handle(self, items: Iterable[Item]) -> list[LiveEvent]:
-        """Decoded messages and decode errors as ``(item, arrival)`` pairs, in arrival order; the
-        live events they made, in the order they were decided. An error is counted in
-        ``decode_errors`` and its line said."""
+    def handle(self, items: Iterable[Item]) -> Output:
+        """Decoded messages and decode errors as ``(item, arrival)`` pairs, in arrival order; what
+        they made: the live events, in the order they were decided, and the observations. An error
+        is counted in ``decode_errors`` and its line is a :class:`~stream.live.observations.Problem`."""
         pending: dict[str, Batch] = {}
         for msg, arrival in items:
             if isinstance(msg, FrameMessage):
@@ -181,9 +166,12 @@ class Monitor:
         self._process(pending)
         return self._take()
 
-    def _take(self) -> list[LiveEvent]:
-        out, self._out = self._out, []
+    def _take(self) -> Output:
+        out, self._output = self._output, Output()
         return out
+
+    def _observe(self, observation) -> None:
+        self._output.observations.append(observation)
 
     def _bad(self, error: ProtocolError) -> None:
         self.counts.decode_errors += 1
@@ -193,7 +181,9 @@ class Monitor:
         n = self._warned.get(kind, 0) + 1
         self._warned[kind] = n
         if n <= self.WARN_FIRST:
-            self.warn(line if n < self.WARN_FIRST else f"{line} (further {kind} problems are only counted)")
+            self._observe(
+                Problem(line if n < self.WARN_FIRST else f"{line} (further {kind} problems are only counted)")
+            )
 
     def _skeleton(self, msg: SkeletonMessage) -> None:
         s = self.streams.get(msg.stream)
@@ -213,16 +203,10 @@ class Monitor:
         self._refused.pop(msg.stream, None)
         if s is not None:
             self.counts.resets += 1
-            self.warn(
-                f"stream {msg.stream!r}: new {'skeleton' if s.instance == msg.instance else 'replay'}"
-                f" (instance {msg.instance}), starting over"
-            )
+            what = "skeleton" if s.instance == msg.instance else "replay"
+            self._observe(Problem(f"stream {msg.stream!r}: new {what} (instance {msg.instance}), starting over"))
         self.streams[msg.stream] = _Stream(msg.stream, msg.instance, msg.skeleton_id, processor, msg, msg.rotations)
-        for tap in self.taps:
-            tap.skeleton(msg)
-        if self.view is not None:
-            self.view.skeleton(msg.stream, msg.skeleton, msg.fps, msg.metres_per_unit)
-            processor.observer = _Observer(self.view, msg.stream)
+        self._observe(Accepted(msg))
 
     def _refuse(self, msg: SkeletonMessage, why: str) -> None:
         self.counts.refused += 1
@@ -244,9 +228,8 @@ class Monitor:
             clock=self.clock,
             fitter=self.fitter,
             rotations=msg.rotations,
+            watched=self.watched,
         )
-        if self.view is not None:
-            processor.observer = _Observer(self.view, msg.stream)
         return processor
 
     def _frame(self, msg: FrameMessage, arrival: float, pending: dict[str, Batch]) -> None:
@@ -324,15 +307,14 @@ class Monitor:
         return s
 
     def _release(self, streams: Sequence[str]) -> None:
-        """Forget ``streams`` without ending them: the taps hear they end here, no events."""
+        """Forget ``streams`` without ending them: they end here (for the taps), with no events."""
         for name in streams:
             s = self.streams.pop(name, None)
             if s is None:
                 continue
             self.counts.released += 1
             if not s.ended:
-                for tap in self.taps:
-                    tap.end(name)
+                self._observe(Ended(name))
 
     def _end(self, msg: EndMessage) -> None:
         s = self.streams.get(msg.stream)
@@ -340,28 +322,30 @@ class Monitor:
             return
         s.ended = True
         self.counts.ended += 1
-        events = self._guarded(s, s.processor.flush)
+        processor = s.processor
+        events = self._guarded(s, processor.flush)
+        self._output.observations += processor.observed()
         if events is not None:
-            self._emit(s, events)  # the last keyframes, before the taps hear of the end
-        for tap in self.taps:
-            tap.end(msg.stream)
+            self._emit(s, events)  # the last keyframes, before the end
+        self._observe(Ended(msg.stream))
 
     def _process(self, pending: dict[str, Batch]) -> None:
         for name, b in pending.items():
             s = self.streams[name]
             positions, seq, arrival, rotations = b.arrays()
-            for tap in self.taps:
-                tap.frames(name, seq, positions, rotations)
+            self._observe(Arrived(name, seq, positions, rotations))
             lost = Which(int(seq[0]), int(seq[-1] - seq[0] + 1))
-            events = self._guarded(s, lambda: s.processor.learn_many(positions, seq, arrival, rotations), lost)
+            processor = s.processor
+            events = self._guarded(s, lambda: processor.learn_many(positions, seq, arrival, rotations), lost)
+            self._output.observations += processor.observed()
             if events is None:
                 continue
             done = self.clock()
             latency = done - arrival
             self.latency.add(latency)
-            if self.view is not None:
+            if self.watched:
                 rate = b.n / (done - s.last_time) if s.frames else math.nan
-                self.view.timing(name, seq, latency * 1e3, rate)
+                self._observe(Timed(name, seq, latency * 1e3, rate))
             if s.frames == 0:
                 s.first_time = float(arrival[0])
             s.last_time = done
@@ -401,11 +385,8 @@ class Monitor:
             self.counts.events += keys
             self.counts.candidates += candidates
             self.counts.retracts += len(events) - keys - candidates
-            self._out += events
-            for tap in self.taps:
-                tap.events(events)
-            if self.view is not None:
-                self.view.events(events)
+            self._output.events += events
+            self._observe(Emitted(events))
 
     # -- reporting ----------------------------------------------------------------------------------
 
@@ -418,19 +399,13 @@ class Monitor:
         parts.append(f"streams {len(self.streams)}")
         return ", ".join(parts)
 
-    def end_all(self) -> list[LiveEvent]:
-        """End every stream still open, as if its sender had said so: the taps hear of its end (a
-        recorder finishes its take); returns their last events."""
+    def end_all(self) -> Output:
+        """End every stream still open, as if its sender had said so (a recorder finishes its take):
+        their last events, and their ends."""
         for s in list(self.streams.values()):
             if not s.ended:
                 self._end(EndMessage(s.name, s.instance, s.last_seq))
         return self._take()
-
-    def close(self) -> None:
-        """Stop the refit thread it made (not one it was given), without waiting for a refit under
-        way (its result is not needed). Twice is harmless."""
-        if self._made is not None:
-            self._made.close()
 
     def all_ended(self) -> bool:
         return bool(self.streams) and all(s.ended for s in self.streams.values())

@@ -47,7 +47,6 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from typing import Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -58,6 +57,7 @@ from stream.live.candidates import CANDIDATE, Verdict
 from stream.live.config import ProcessorConfig
 from stream.live.events import CandidateEvent, KeyframeEvent, LiveEvent, RetractEvent
 from stream.live.model import Fitter, InlineFitter, ModelState, OnlineModel, warm_up
+from stream.live.observations import Labelled, Observation, Refitted, Scored
 from stream.live.ring import FrameRing
 from stream.live.segments import Closed
 from stream.live.selector import LIVE_SELECTORS, Decision, LiveSelector
@@ -67,7 +67,6 @@ __all__ = [
     "MAX_PROCESSOR_BYTES",
     "KeyframeProcessor",
     "ProcessorConfig",
-    "ProcessorObserver",
     "RING_SLACK",
     "SELECTORS",
     "warm_up",
@@ -83,16 +82,6 @@ RING_SLACK = 8
 _UNKNOWN = np.zeros(0)  # the labels and scores handed to a selector that reads them from the ring
 
 
-class ProcessorObserver(Protocol):
-    """What a viewer sees of one processor: every labelled frame, every score, every refit."""
-
-    def frames(self, seq: NDArray, positions: NDArray, y: NDArray, labels: NDArray, pca_dims: int) -> None: ...
-
-    def scores(self, seq: NDArray, scores: NDArray) -> None: ...
-
-    def refit(self, seq: int, centres: NDArray) -> None: ...
-
-
 class KeyframeProcessor:
     """One stream's live keyframe picker. ``learn_many`` / ``learn_one`` feed
     it frames in sequence order and return the events they complete;
@@ -102,6 +91,8 @@ class KeyframeProcessor:
     time of frames given none, and the end of an event's ``latency_ms``.
     ``rotations``: the stream's frames carry local rotations, which ``learn_many``
     takes and the key and candidate events carry (``pose_rotations``).
+    ``watched``: it also keeps what a viewer shows of it (every labelled frame, every score, every
+    refit) as :mod:`~stream.live.observations` values, which :meth:`observed` hands over.
     """
 
     def __init__(
@@ -115,6 +106,7 @@ class KeyframeProcessor:
         clock: Callable[[], float] = time.perf_counter,
         fitter: Fitter | None = None,
         rotations: bool = False,
+        watched: bool = False,
     ) -> None:
         self.config = c = config or ProcessorConfig()
         self.skeleton = skeleton
@@ -161,7 +153,8 @@ class KeyframeProcessor:
         self.last_seq = -1
         self.frames = 0
         self.events = 0
-        self.observer: ProcessorObserver | None = None
+        self.watched = watched
+        self._seen: list[Observation] = []
 
     @property
     def pca_dims(self) -> int:
@@ -182,6 +175,12 @@ class KeyframeProcessor:
         return self._fit_rows.nbytes + self.ring.nbytes + backlog + self._tail_x.nbytes + self._tail_seq.nbytes
 
     # -- public API -----------------------------------------------------------------------
+
+    def observed(self) -> list[Observation]:
+        """What a viewer shows of the frames learnt since the last call, in order (always [] for a
+        processor that is not ``watched``)."""
+        out, self._seen = self._seen, []
+        return out
 
     def learn_one(self, positions: NDArray, seq: int | None = None, arrival: float | None = None) -> list[LiveEvent]:
         """One frame (J, 3); ``seq`` defaults to the next one."""
@@ -291,8 +290,8 @@ class KeyframeProcessor:
             self.fit_wait_s += self.clock() - t0
         else:
             self.state = future.result()  # type: ignore[attr-defined]
-        if self.observer is not None:
-            self.observer.refit(seq, self.state.centres)
+        if self.watched:
+            self._seen.append(Refitted(self.stream, seq, self.state.centres))
 
     def _label_backlog(self) -> list[LiveEvent]:
         if not self._backlog:
@@ -324,10 +323,10 @@ class KeyframeProcessor:
         decided: list[Decision] = []
         if self.selector.labelled:
             decided = self.selector.push(seqs[ready], labels[ready], scores[ready], self.ring)
-        if self.observer is not None:
+        if self.watched:
             positions = self.ring.positions[self.ring.slots(seq)]
-            self.observer.frames(seq, positions, y[t:], labels[t:], self.state.pca_dims)
-            self.observer.scores(seqs[ready], scores[ready])
+            self._seen.append(Labelled(self.stream, seq, positions, y[t:], labels[t:], self.state.pca_dims))
+            self._seen.append(Scored(self.stream, seqs[ready], scores[ready]))
         self._tail_x, self._tail_seq, self._tail_label = xs[-2:], seqs[-2:], labels[-2:]
         return self._events(decided)
 
