@@ -8,6 +8,7 @@ import argparse
 
 from replay import load_motion
 from stream import KeyframeProcessor, ProcessorConfig
+from stream.live.config import ModelConfig
 
 
 def main(argv=None):
@@ -18,7 +19,7 @@ def main(argv=None):
     args = parser.parse_args(argv)
 
     motion = load_motion(args.file)
-    processor = KeyframeProcessor(motion.skeleton, motion.fps, "file", ProcessorConfig(k=args.k))
+    processor = KeyframeProcessor(motion.skeleton, motion.fps, "file", ProcessorConfig(model=ModelConfig(k=args.k)))
 
     def show(events):
         for e in events:

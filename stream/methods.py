@@ -81,11 +81,11 @@ def stream_keys(motion: Motion, selector: str = "error", config=None, commit_rul
     from stream.live.selector import ErrorParams
 
     # candidates do not change the committed keys
-    config = replace(config or ProcessorConfig(), candidates=False).with_selector(selector)
+    config = replace(config or ProcessorConfig(), candidates=None).with_selector(selector)
     if commit_rule is not None:
-        params = config.selector_params
+        params = config.selector
         assert isinstance(params, ErrorParams), "a commit rule is the error selector's"
-        config = config.with_selector(selector, replace(params, commit_rule=commit_rule))
+        config = replace(config, selector=replace(params, commit_rule=commit_rule))
     proc = KeyframeProcessor(motion.skeleton, motion.fps, config=config)
     events = proc.learn_many(motion.positions) + proc.flush()
     return np.unique(np.array([e.seq for e in events if isinstance(e, KeyframeEvent)], dtype=np.intp))

@@ -17,6 +17,9 @@ import json
 import sys
 from pathlib import Path
 
+from stream.live.config import CandidateConfig
+from stream.live.selector import params_of
+
 HERE = Path(__file__).resolve().parent
 GOLDEN = HERE / "data" / "golden"
 ROOT = HERE.parent
@@ -32,7 +35,9 @@ def events(selector: str) -> list[dict]:
     from stream.live.processor import KeyframeProcessor, ProcessorConfig
 
     m = load_motion(CLIPS["walk-bvh"])
-    p = KeyframeProcessor(m.skeleton, m.fps, "walk", ProcessorConfig(selector=selector, candidates=True))
+    p = KeyframeProcessor(
+        m.skeleton, m.fps, "walk", ProcessorConfig(selector=params_of(selector), candidates=CandidateConfig())
+    )
     out = []
     for frame in m.positions:
         out += p.learn_one(frame)

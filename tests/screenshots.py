@@ -26,6 +26,9 @@ from pathlib import Path
 
 import numpy as np
 
+from stream.live.config import CandidateConfig, ModelConfig
+from stream.live.selector import params_of
+
 ROOT = Path(__file__).resolve().parents[1]
 KFM = str(Path(sys.executable).parent / "kfm")
 #: A view shows something when more than this share of its pixels is ink (an empty view: 0).
@@ -176,7 +179,7 @@ def two_performers(path: Path) -> None:
     kick = DATA / "bvh" / "bandai_1_kick_normal_001.bvh"
     bob = kick if kick.is_file() else ROOT / "tests" / "data" / "cmu" / "16_15.amc"
     clips = {"alice": load_motion(DEMO_CLIP), "bob": load_motion(bob)}
-    with saving_monitor(path, ProcessorConfig(candidates=True)) as (serving, bound):
+    with saving_monitor(path, ProcessorConfig(candidates=CandidateConfig())) as (serving, bound):
         senders = {name: ZmqSender(bound["zmq"]) for name in clips}
         for sender in senders.values():
             assert sender.wait_for_subscriber(60.0)
@@ -202,7 +205,9 @@ def performance(clip: Path, path: Path, clusters: int = 8, speed: float = 8.0, s
     from replay.playback import Replayer, ZmqSender
     from stream.live.processor import ProcessorConfig
 
-    with saving_monitor(path, ProcessorConfig(k=clusters, candidates=True, selector=selector)) as (_, bound):
+    with saving_monitor(
+        path, ProcessorConfig(model=ModelConfig(k=clusters), candidates=CandidateConfig(), selector=params_of(selector))
+    ) as (_, bound):
         sender = ZmqSender(bound["zmq"])
         assert sender.wait_for_subscriber(60.0)
         Replayer(load_motion(clip), sender, stream="performer", speed=speed).run()

@@ -25,7 +25,7 @@ if str(ROOT) not in sys.path:
     sys.path.insert(0, str(ROOT))
 
 from stream.live.config import ProcessorConfig  # noqa: E402
-from stream.live.selector import LIVE_SELECTORS  # noqa: E402
+from stream.live.selector import LIVE_SELECTORS, params_of  # noqa: E402
 
 
 @dataclass(frozen=True)
@@ -43,8 +43,8 @@ class Outcome:
 def bounds(fps: float, selector: str, step: float = 0.05, top: float = 2.0) -> list[float]:
     """The bounds a clip at ``fps`` is swept over: ``step`` to ``top`` by ``step``, and the least
     bound the selector keeps at that rate (its least frame count over the rate)."""
-    config = ProcessorConfig(selector=selector)
-    least = config.kind.least_latency(config.selector_params, fps, config.k) / fps
+    config = ProcessorConfig(selector=params_of(selector))
+    least = config.kind.least_latency(config.selector, fps, config.model.k) / fps
     grid = [round(step * i, 6) for i in range(1, int(round(top / step)) + 1)]
     return sorted(set(grid) | {least})
 
@@ -61,7 +61,7 @@ def sweep_clip(path: str, selector: str, step: float = 0.05, top: float = 2.0) -
     runs = refused = 0
     for bound in bounds(motion.fps, selector, step, top):
         runs += 1
-        config = ProcessorConfig(selector=selector, max_latency=bound)
+        config = ProcessorConfig(selector=params_of(selector), max_latency=bound)
         try:
             proc = KeyframeProcessor(motion.skeleton, motion.fps, config=config)
         except LatencyError:

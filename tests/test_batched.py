@@ -19,9 +19,11 @@ from replay.playback import Replayer
 from replay.wire import MAX_BATCH, FrameMessage, FramesMessage, ProtocolError, SkeletonAssembler
 from replay.wire.osc import frames_in as osc_frames_in
 from replay.wire.zeromq import frames_in
+from stream.live.config import CandidateConfig
 from stream.live.model import InlineFitter
 from stream.live.monitor import Monitor
 from stream.live.processor import ProcessorConfig
+from stream.live.selector import ErrorParams
 
 POS = np.array([[[1.0, 2.0, 3.0], [-0.5, 0.25, 100.0]], [[4.0, 5.0, 6.0], [7.0, 8.0, 9.0]]])
 
@@ -139,7 +141,7 @@ def sizes_of(messages) -> list[int]:
 
 
 def _monitor_events(messages, per_handle: int) -> list[dict]:
-    monitor = Monitor(ProcessorConfig(selector="error", candidates=True), fitter=InlineFitter())
+    monitor = Monitor(ProcessorConfig(selector=ErrorParams(), candidates=CandidateConfig()), fitter=InlineFitter())
     decoded = wire.decode_zmq_many(messages)
     events = []
     for lo in range(0, len(decoded), per_handle):  # as the loop hands over what one drain read
@@ -249,7 +251,7 @@ def test_batches_over_real_sockets_give_the_same_events():
 
         thread = threading.Thread(target=replay)
         thread.start()
-        monitor = Monitor(ProcessorConfig(selector="error", candidates=True), fitter=InlineFitter())
+        monitor = Monitor(ProcessorConfig(selector=ErrorParams(), candidates=CandidateConfig()), fitter=InlineFitter())
         events: list = []
         deadline = time.monotonic() + 60
         try:

@@ -28,7 +28,7 @@ from replay.data import DEMO_CLIP
 from replay.playback import Replayer, ZmqSender
 from stream.blender import bundle
 from stream.blender.link import Link
-from stream.live.config import ProcessorConfig
+from stream.live.config import CandidateConfig, ProcessorConfig
 from stream.live.events import KeyframeEvent
 from stream.loop import LoopConfig, ServingThread
 from stream.sinks import TcpEventsConfig
@@ -115,7 +115,7 @@ def _live(spec: dict, tmp_path: Path, frames: int | None = None) -> tuple[dict, 
     events: list = []
 
     serving = ServingThread(
-        ProcessorConfig(candidates=True),
+        ProcessorConfig(candidates=CandidateConfig()),
         [ZmqConfig("tcp://127.0.0.1:0")],
         [TcpEventsConfig(0)],
         loop=LoopConfig(until_end=True, stats_every=0),

@@ -220,16 +220,19 @@ def test_a_first_and_a_resumed_evaluation_print_their_clips_in_one_sorted_order(
 @pytest.mark.parametrize("selector", ["error", "thesis"])
 def test_every_processor_flags_default_is_the_command_lines_config(command, selector):
     """A default has one home: the flags left out give exactly stream.live.config.CLI_DEFAULTS (the
-    library's defaults, candidates on), the selector's parameters its defaults."""
+    library's defaults, candidates on), the selector's parameters its defaults, and each flag shown
+    says its default as the config has it."""
     from dataclasses import replace
 
     from stream.cli import build_parser
     from stream.cli.common import processor_config
-    from stream.live.config import CLI_DEFAULTS, ProcessorConfig
+    from stream.live.config import CLI_DEFAULTS, ModelConfig, ProcessorConfig
+    from stream.live.selector import params_of
 
     args = build_parser().parse_args([command, "--selector", selector])
-    config = processor_config(args)
-    wanted = CLI_DEFAULTS.with_selector(selector)
-    assert replace(config, params=None) == replace(wanted, params=None)
-    assert config.selector_params == wanted.selector_params
-    assert replace(CLI_DEFAULTS, candidates=False) == ProcessorConfig()  # the one difference, on purpose
+    assert processor_config(args) == CLI_DEFAULTS.with_selector(selector)
+    assert CLI_DEFAULTS.with_selector(selector).selector == params_of(selector)
+    assert replace(CLI_DEFAULTS, candidates=None) == ProcessorConfig()  # the one difference, on purpose
+    # and a flag given lands in its own nested config, nowhere else
+    args = build_parser().parse_args([command, "--clusters", "5", "--refit", "3", "--no-candidates"])
+    assert processor_config(args) == ProcessorConfig(model=ModelConfig(k=5, refit=3.0))

@@ -28,7 +28,9 @@ from replay.wire import nats as wire
 from stream.cluster.assign import owner, wanted
 from stream.cluster.sink import EventPlaces
 from stream.cluster.takes import Checkpoint, PartitionLog
+from stream.live.config import CandidateConfig
 from stream.live.events import KeyframeEvent, RetractEvent
+from stream.live.selector import params_of
 
 ROOT = Path(__file__).resolve().parents[1]
 CLIP = ROOT / "replay" / "data" / "cmu_16_15_mb75.bvh"  # 31 joints, 120 Hz, 471 frames
@@ -220,7 +222,7 @@ def test_a_monitor_on_nats_stores_each_event_once_as_one_monitor_decides_them():
     from stream.live.config import ProcessorConfig
     from stream.loop import LoopConfig, ServingThread
 
-    config = ProcessorConfig(candidates=True)
+    config = ProcessorConfig(candidates=CandidateConfig())
     motion = load_motion(CLIP)
     with NatsServer() as server:
         serving = ServingThread(
@@ -540,7 +542,7 @@ def test_the_frame_that_decides_an_event_never_goes_back_along_a_take(selector, 
     from stream.live.model import InlineFitter
     from stream.live.monitor import Monitor
 
-    config = ProcessorConfig(selector=selector, max_latency=max_latency, candidates=True)
+    config = ProcessorConfig(selector=params_of(selector), max_latency=max_latency, candidates=CandidateConfig())
     events = Monitor(config, fitter=InlineFitter()).handle([(m, 0.0) for m in clip_messages(7)]).events
     at = [e.seq + e.latency_frames for e in events]
     assert len(events) > 5 and at == sorted(at)

@@ -8,7 +8,7 @@ import pytest
 
 from replay import load_motion
 from replay.data import DEMO_CLIP
-from stream.live.config import ProcessorConfig
+from stream.live.config import CandidateConfig, ProcessorConfig
 from stream.live.events import CandidateEvent, KeyframeEvent, RetractEvent, event_from_json, event_kind, event_topic
 from stream.live.processor import KeyframeProcessor
 from stream.sinks.zeromq import event_parts
@@ -77,7 +77,7 @@ def all_kinds() -> list:
     """The demo clip's events with candidates on (keyframes and candidates: its candidates are all
     confirmed), and a retraction."""
     m = load_motion(DEMO_CLIP)
-    p = KeyframeProcessor(m.skeleton, m.fps, "walk", ProcessorConfig(candidates=True, max_latency=0.25))
+    p = KeyframeProcessor(m.skeleton, m.fps, "walk", ProcessorConfig(candidates=CandidateConfig(), max_latency=0.25))
     return p.learn_many(m.positions) + p.flush() + [RetractEvent("walk", 0, 16, 40, 40 / m.fps, 9, 1.25)]
 
 

@@ -11,7 +11,7 @@ from replay import load_motion
 from stream import KeyframeProcessor, ProcessorConfig
 from stream.live.candidates import CANDIDATE, CONFIRM, RETRACT, CandidateTracker
 from stream.live.keyer import COMMIT_RULES, Keyer
-from stream.live.selector import ErrorParams, ThesisParams, key_price
+from stream.live.selector import LIVE_SELECTORS, ErrorParams, ThesisParams, key_price, params_of
 from stream.selection.selectors import optimal_path, total_squared_error, uniform
 
 
@@ -135,7 +135,7 @@ def test_processor_selectors(slash):
     m, p = slash
     events = {}
     for selector in ("error", "thesis"):
-        c = ProcessorConfig(selector=selector)
+        c = ProcessorConfig(selector=params_of(selector))
         proc = KeyframeProcessor(m.skeleton, m.fps, config=c)
         events[selector] = proc.learn_many(m.positions) + proc.flush()
         for e in events[selector]:
@@ -145,20 +145,21 @@ def test_processor_selectors(slash):
     assert total_squared_error(p, keys) < 1.1**2 * optimal_path(p, len(keys)).cost[len(keys)]
     thesis = np.unique([e.seq for e in events["thesis"]])
     assert total_squared_error(p, thesis) > 1.5**2 * optimal_path(p, len(thesis)).cost[len(thesis)]
-    with pytest.raises(ValueError, match="unknown selector"):
-        ProcessorConfig(selector="best")
+    with pytest.raises(ValueError, match="unknown selector 'best'; expected one of error, thesis"):
+        params_of("best")
+    with pytest.raises(ValueError, match="selector: a selector's parameters"):
+        ProcessorConfig(selector="thesis")  # type: ignore[arg-type]  # a name is not its parameters
 
 
 def test_each_selector_owns_its_parameters():
-    error = ProcessorConfig(params=ErrorParams(key_error=0.02))
-    assert error.selector_params == ErrorParams(key_error=0.02)
-    assert ProcessorConfig(selector="thesis").selector_params == ThesisParams()
-    with pytest.raises(ValueError, match="the thesis selector takes ThesisParams, not ErrorParams"):
-        ProcessorConfig(selector="thesis", params=ErrorParams())
+    error = ProcessorConfig(selector=ErrorParams(key_error=0.02))
+    assert error.kind is LIVE_SELECTORS["error"] and error.selector.name == "error"
+    thesis = ProcessorConfig(selector=ThesisParams(persist=5))
+    assert thesis.kind is LIVE_SELECTORS["thesis"] and ProcessorConfig().selector == params_of("error")
     # another selector gets its own defaults; the same one keeps what it was given
-    assert error.with_selector("thesis").selector_params == ThesisParams()
-    assert error.with_selector("thesis").with_selector("error").params is None
-    assert error.with_selector("error").selector_params.key_error == 0.02
+    assert error.with_selector("thesis").selector == ThesisParams()
+    assert error.with_selector("thesis").with_selector("error").selector == ErrorParams()
+    assert error.with_selector("error") is error and thesis.with_selector("thesis").selector.persist == 5
     with pytest.raises(ValueError, match="unknown commit rule 'late'"):
         ErrorParams(commit_rule="late")
     with pytest.raises(ValueError, match="max_span must be longer than max_latency"):

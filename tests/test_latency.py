@@ -5,6 +5,7 @@ with one line naming the least this rate allows. Fed frame by frame, as a socket
 from __future__ import annotations
 
 import re
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -12,8 +13,9 @@ import pytest
 from replay import load_motion
 from replay.data import DEMO_CLIP
 from stream import KeyframeProcessor, ProcessorConfig
+from stream.live.config import CandidateConfig
 from stream.live.events import CandidateEvent, KeyframeEvent, RetractEvent
-from stream.live.selector import LatencyError
+from stream.live.selector import LatencyError, ThesisParams, params_of
 
 WALK = load_motion(DEMO_CLIP)  # 120 Hz, 471 frames
 
@@ -37,7 +39,7 @@ def frame_by_frame(positions, fps, config):
 @pytest.mark.parametrize("selector", ["error", "thesis"])
 def test_every_event_keeps_the_bound_or_the_bound_is_refused(selector, bound, fps):
     positions, rate = at_rate(fps)
-    config = ProcessorConfig(selector=selector, max_latency=bound, candidates=True)
+    config = ProcessorConfig(selector=params_of(selector), max_latency=bound, candidates=CandidateConfig())
     limit = int(bound * rate + 1e-9)
     try:
         events = frame_by_frame(positions, rate, config)
@@ -46,7 +48,7 @@ def test_every_event_keeps_the_bound_or_the_bound_is_refused(selector, bound, fp
         assert "\n" not in str(e) and f"at {rate:g} Hz" in str(e)
         least = float(re.search(r"the least is ([\d.]+) s", str(e)).group(1))
         assert least > bound
-        events = frame_by_frame(positions, rate, ProcessorConfig(selector=selector, max_latency=least))
+        events = frame_by_frame(positions, rate, ProcessorConfig(selector=params_of(selector), max_latency=least))
         limit = int(least * rate + 1e-9)
         assert events
     keys = [(e, at) for e, at in events if isinstance(e, KeyframeEvent)]
@@ -64,7 +66,7 @@ def test_the_refusal_names_the_least_bound_for_the_thesis_rule():
     with pytest.raises(
         LatencyError, match=r"^--max-latency 0\.1 s is shorter than the thesis selector can keep at 30 Hz"
     ):
-        KeyframeProcessor(WALK.skeleton, rate, "walk", ProcessorConfig(selector="thesis", max_latency=0.1))
+        KeyframeProcessor(WALK.skeleton, rate, "walk", ProcessorConfig(selector=ThesisParams(), max_latency=0.1))
     with pytest.raises(LatencyError, match=r"under|least is 0\.034 s"):
         KeyframeProcessor(WALK.skeleton, rate, "walk", ProcessorConfig(max_latency=0.02))
 
@@ -80,9 +82,9 @@ def test_keys_decided_before_the_first_model_have_no_cluster_yet():
 
 @pytest.mark.parametrize("selector", ["error", "thesis"])
 def test_candidates_leave_the_committed_keys_unchanged_and_precede_them(selector):
-    config = ProcessorConfig(selector=selector, max_latency=0.25)
+    config = ProcessorConfig(selector=params_of(selector), max_latency=0.25)
     plain = frame_by_frame(WALK.positions, WALK.fps, config)
-    with_candidates = frame_by_frame(WALK.positions, WALK.fps, ProcessorConfig(**{**vars(config), "candidates": True}))
+    with_candidates = frame_by_frame(WALK.positions, WALK.fps, replace(config, candidates=CandidateConfig()))
     assert all(isinstance(e, KeyframeEvent) and e.candidate is None for e, _ in plain)
     committed = [(e, at) for e, at in with_candidates if isinstance(e, KeyframeEvent)]
     # the same keys, decided at the same frames, with the same fields but the candidate they confirm

@@ -29,12 +29,12 @@ from hypothesis import strategies as st
 from replay import load_motion
 from replay.data import DEMO_CLIP
 from replay.wire import EndMessage, FrameMessage, FramesMessage, SkeletonMessage, skeleton_header
-from stream.live.config import ProcessorConfig
+from stream.live.config import CandidateConfig, ProcessorConfig
 from stream.live.events import CandidateEvent, KeyframeEvent, RetractEvent
 from stream.live.keyer import Keyer
 from stream.live.model import InlineFitter
 from stream.live.monitor import Monitor
-from stream.live.selector import ErrorParams, LatencyError
+from stream.live.selector import ErrorParams, LatencyError, params_of
 
 WALK = load_motion(DEMO_CLIP)
 FRAMES = WALK.positions.astype(np.float32)  # (471, 38, 3)
@@ -55,17 +55,18 @@ class Case:
 
 
 def least_bound(config: ProcessorConfig, fps: float) -> float:
-    return config.kind.least_latency(config.selector_params, fps, config.k) / fps
+    return config.kind.least_latency(config.selector, fps, config.model.k) / fps
 
 
 @st.composite
 def cases(draw, longest: int) -> Case:
     fps = draw(st.one_of(st.sampled_from(RATES), st.floats(10.0, 300.0).map(lambda f: round(f, 3))))
     selector = draw(st.sampled_from(["error", "thesis"]))
-    params = None
+    params = params_of(selector)
     if selector == "error":
         params = ErrorParams(commit_rule=draw(st.sampled_from(["open", "newest"])))
-    base = ProcessorConfig(selector=selector, params=params, candidates=draw(st.booleans()))
+    candidates = CandidateConfig() if draw(st.booleans()) else None
+    base = ProcessorConfig(selector=params, candidates=candidates)
     least = least_bound(base, fps)
     bound = draw(
         st.one_of(
@@ -149,7 +150,7 @@ def check(case: Case) -> None:
     stride = max(int(round(case.fps / 30.0)), 1)
     keys = [e for e in whole if isinstance(e, KeyframeEvent)]
     # the thesis rule needs a model, fitted on at least k frames: a shorter stream has no clusters, no keys
-    assert keys or (case.config.selector == "thesis" and len(processed) < case.config.k)
+    assert keys or (case.config.selector.name == "thesis" and len(processed) < case.config.model.k)
     assert [e.seq for e in keys] == sorted({e.seq for e in keys})
     for e in keys:
         assert e.seq in arrived and e.latency_frames >= 0
@@ -170,7 +171,7 @@ def check(case: Case) -> None:
             assert cid in announced and cid not in settled
             settled.add(cid)
     assert settled == set(announced)
-    if case.config.candidates:
+    if case.config.candidates is not None:
         assert all(e.candidate is not None for e in keys)
     else:
         assert not announced

@@ -11,7 +11,8 @@ import pytest
 from replay import load_motion
 from replay.data import DEMO_CLIP
 from stream import KeyframeProcessor, ProcessorConfig
-from stream.live.selector import LIVE_SELECTORS
+from stream.live.config import ModelConfig
+from stream.live.selector import LIVE_SELECTORS, params_of
 from stream.methods import REGISTRY, Method, get, register
 
 
@@ -49,7 +50,7 @@ def _strip(events) -> list[dict]:
 @pytest.mark.parametrize("selector", list(LIVE_SELECTORS))
 def test_every_live_selector_is_deterministic_untouching_batching_independent_and_its_config_pickles(walk, selector):
     m, _ = walk
-    config = ProcessorConfig(selector=selector, seed=3)
+    config = ProcessorConfig(selector=params_of(selector), model=ModelConfig(seed=3))
     shipped = pickle.loads(pickle.dumps(config))  # a config crosses process boundaries (batch runs) as it is
     assert shipped == config
     before = m.positions.copy()

@@ -8,10 +8,12 @@ from conftest import DATA, needs_shared, require_shared
 
 from replay import load_motion
 from stream import KeyframeProcessor, ProcessorConfig
+from stream.live.config import CandidateConfig, ModelConfig
 from stream.live.events import KeyframeEvent
 from stream.live.model import ThreadFitter
 from stream.live.observations import Labelled, Refitted
 from stream.live.processor import SELECTORS
+from stream.live.selector import ThesisParams, params_of
 
 
 @pytest.fixture(scope="module")
@@ -61,7 +63,7 @@ def test_state_is_bounded(jumping):
 def test_events_do_not_depend_on_batching(jumping, selector, bound):
     # keyframes, candidates and their verdicts alike: one call, or 41 uneven pieces
     m = jumping.frames(slice(0, 1500))
-    config = ProcessorConfig(selector=selector, max_latency=bound, candidates=True)
+    config = ProcessorConfig(selector=params_of(selector), max_latency=bound, candidates=CandidateConfig())
     whole = KeyframeProcessor(m.skeleton, m.fps, "s", config)
     a = whole.learn_many(m.positions) + whole.flush()
     assert {type(e).__name__ for e in a} >= {"KeyframeEvent", "CandidateEvent"}
@@ -86,9 +88,9 @@ def test_short_streams_and_bad_input(jumping):
     with pytest.raises(ValueError, match="increasing seq"):
         p.learn_many(m.positions[:2], seq=[5, 5])
     with pytest.raises(ValueError, match="must be positive"):
-        ProcessorConfig(refit=0)
+        ProcessorConfig(model=ModelConfig(refit=0))
     with pytest.raises(ValueError, match="variance"):
-        ProcessorConfig(variance=1.5)
+        ProcessorConfig(model=ModelConfig(variance=1.5))
 
 
 class SlowFitter(ThreadFitter):
@@ -127,7 +129,7 @@ def test_the_hand_over_frame_is_fixed_whatever_the_fit_takes(jumping):
     # a refit's model takes effect at the refit frame plus a fixed delay, so a fit on a worker thread,
     # or one slower than that delay (the processor then waits for it there), labels every frame alike
     m = jumping.frames(slice(0, 1400))
-    config = ProcessorConfig(selector="thesis", candidates=True)
+    config = ProcessorConfig(selector=ThesisParams(), candidates=CandidateConfig())
     inline = KeyframeProcessor(m.skeleton, m.fps, "s", config, watched=True)
     a = labelled(inline, m.positions)
     threaded = KeyframeProcessor(m.skeleton, m.fps, "s", config, fitter=ThreadFitter(), watched=True)

@@ -22,6 +22,7 @@ from replay.data import DEMO_CLIP
 from replay.wire import ProtocolError, SkeletonAssembler
 from stream.live.monitor import Monitor
 from stream.live.processor import ProcessorConfig
+from stream.live.selector import ErrorParams
 from stream.sources.osc import OscDecoder
 from stream.sources.zeromq import decode_items
 
@@ -293,7 +294,7 @@ def test_a_fault_in_one_streams_processor_costs_it_the_open_segment_and_leaves_t
     assert before == [k for k in ref_b if k <= before[-1]]
     after = [k for k in got_b if k > fault]
     assert after and after[0] < fault + 8 + 60 and after[-1] == n - 1  # resumed within the bound, to the end
-    span = int(ProcessorConfig().selector_params.max_span * m.fps)
+    span = int(ErrorParams().max_span * m.fps)
     assert np.diff(after).max() <= span
     lost = [k for k in ref_b if before[-1] < k <= fault + 8]  # the open segment's keys
     print(f"\nkeys of b: {len(ref_b)} without the fault, {len(got_b)} with; lost {lost}, first after {after[0]}")

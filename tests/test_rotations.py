@@ -19,6 +19,7 @@ from replay import load_motion, read_bvh, wire
 from replay.data import DEMO_CLIP
 from replay.playback import Replayer, ZmqSender
 from replay.wire import FrameMessage, FramesMessage, ProtocolError
+from stream.live.config import CandidateConfig
 from stream.live.model import InlineFitter
 from stream.live.monitor import Monitor
 from stream.live.processor import ProcessorConfig
@@ -223,7 +224,7 @@ def test_the_khronos_validator_passes_a_takes_gltf(tmp_path):
 
 def _events(motion, rotations: bool) -> list:
     events: list = []
-    _replayed(motion, rotations, config=ProcessorConfig(candidates=True), also=events.extend)
+    _replayed(motion, rotations, config=ProcessorConfig(candidates=CandidateConfig()), also=events.extend)
     return events
 
 

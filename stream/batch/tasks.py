@@ -87,7 +87,7 @@ def evaluate_clip(path: str, settings: dict[str, Any]) -> dict[str, Any]:
         from stream.live.selector import ErrorParams
 
         params = ErrorParams(key_error=settings["key_error"])
-        config = ProcessorConfig(max_latency=settings["max_latency"], params=params)
+        config = ProcessorConfig(selector=params, max_latency=settings["max_latency"])
         result = evaluate_file(
             path,
             settings["k"],

@@ -13,7 +13,7 @@ from pathlib import Path
 from replay import Motion, load_motion
 from replay.formats.asfamc import AMC_DEFAULT_FPS
 from replay.limits import MAX_FPS, MIN_FPS
-from stream.live.config import CLI_DEFAULTS, ProcessorConfig
+from stream.live.config import CLI_DEFAULTS, CandidateConfig, ProcessorConfig
 from stream.live.selector import ErrorParams, SelectorParams, ThesisParams
 
 __all__ = [
@@ -53,6 +53,8 @@ __all__ = [
 #: The live processor's defaults, which the flags show and use (one place: the command line's
 #: config, stream.live.config.CLI_DEFAULTS, and each selector's parameters).
 DEFAULTS = CLI_DEFAULTS
+MODEL_DEFAULTS = DEFAULTS.model
+CANDIDATE_DEFAULTS = DEFAULTS.candidates or CandidateConfig()  # --candidate-delay's, whether they are on or not
 ERROR_DEFAULTS = ErrorParams()
 THESIS_DEFAULTS = ThesisParams()
 
@@ -202,7 +204,7 @@ def add_latency_args(p: argparse.ArgumentParser, help_max_latency: str | None = 
 
 
 def add_seed_arg(p: argparse.ArgumentParser, shown: bool = True) -> None:
-    p.add_argument("--seed", type=SEED, default=DEFAULTS.seed, help=HELP["seed"] if shown else argparse.SUPPRESS)
+    p.add_argument("--seed", type=SEED, default=MODEL_DEFAULTS.seed, help=HELP["seed"] if shown else argparse.SUPPRESS)
 
 
 SPEED_HELP = "time scale: 2 plays twice as fast, 0 as fast as possible"
@@ -249,14 +251,10 @@ def processor_config(args: argparse.Namespace):
         else ErrorParams(key_error=args.key_error, commit_rule=args.commit)
     )
     return ProcessorConfig(
-        k=clusters,
-        refit=args.refit,
+        model=dataclasses.replace(MODEL_DEFAULTS, k=clusters, refit=args.refit, seed=args.seed),
+        selector=params,
+        candidates=CandidateConfig(args.candidate_delay) if args.candidates else None,
         max_latency=args.max_latency,
-        seed=args.seed,
-        selector=args.selector,
-        params=params,
-        candidates=args.candidates,
-        candidate_delay=args.candidate_delay,
     )
 
 
@@ -266,7 +264,7 @@ def add_selector_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--selector",
         choices=SELECTORS,
-        default=DEFAULTS.selector,
+        default=DEFAULTS.selector.name,
         help="which frames become keyframes: 'error' (least reconstruction error, the default) or "
         "'thesis' (per cluster run, where the motion turns most)",
     )
@@ -297,17 +295,17 @@ def add_processor_args(p: argparse.ArgumentParser, shown: bool = True) -> None:
     p.add_argument(
         "--clusters",
         type=POSITIVE_INT,
-        default=DEFAULTS.k,
+        default=MODEL_DEFAULTS.k,
         metavar="K",
-        help=f"K-means clusters per stream, which label every frame and key (default {DEFAULTS.k})",
+        help=f"K-means clusters per stream, which label every frame and key (default {MODEL_DEFAULTS.k})",
     )
     p.add_argument("-k", type=POSITIVE_INT, dest="k_clusters", help=argparse.SUPPRESS)  # the earlier spelling
     p.add_argument(
         "--refit",
         type=POSITIVE,
-        default=DEFAULTS.refit,
+        default=MODEL_DEFAULTS.refit,
         metavar="S",
-        help=say(f"seconds of stream between model updates (default {DEFAULTS.refit:g})"),
+        help=say(f"seconds of stream between model updates (default {MODEL_DEFAULTS.refit:g})"),
     )
     p.add_argument(
         "--max-latency", type=POSITIVE, default=DEFAULTS.max_latency, metavar="S", help=say(HELP["max-latency"])
@@ -323,7 +321,7 @@ def add_processor_args(p: argparse.ArgumentParser, shown: bool = True) -> None:
     p.add_argument(
         "--candidates",
         action=argparse.BooleanOptionalAction,
-        default=DEFAULTS.candidates,
+        default=DEFAULTS.candidates is not None,
         help=say(
             "announce each expected key as a candidate (candidate.<stream>) before it is committed, then confirm "
             "or retract it (default on; the committed keys are the same either way)"
@@ -332,9 +330,9 @@ def add_processor_args(p: argparse.ArgumentParser, shown: bool = True) -> None:
     p.add_argument(
         "--candidate-delay",
         type=NON_NEGATIVE,
-        default=DEFAULTS.candidate_delay,
+        default=CANDIDATE_DEFAULTS.delay,
         metavar="S",
         help=say(
-            f"seconds an expected key must stay expected before it is announced (default {DEFAULTS.candidate_delay:g})"
+            f"seconds an expected key must stay expected before it is announced (default {CANDIDATE_DEFAULTS.delay:g})"
         ),
     )

@@ -298,7 +298,7 @@ def evaluate_files(
     writes (:meth:`~stream.evaluation.results.Evaluation.to_json`).
     """
     config = stream_config or ProcessorConfig()
-    error_params = config.with_selector("error").selector_params
+    error_params = config.with_selector("error").selector
     assert isinstance(error_params, ErrorParams)
     methods, curve_ratios = tuple(methods), tuple(curve_ratios)
     clips: list[ClipResult] = []

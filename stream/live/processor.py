@@ -7,10 +7,11 @@ and the thesis' cosine score on consecutive difference vectors,
 ``S(y_t - y_(t-1), y_(t+1) - y_t)``, known once frame ``t + 1`` is in.
 
 Which frames become keyframe events is the choice of a
-:class:`~stream.live.selector.LiveSelector` named by ``config.selector``:
-``"error"`` (the default: least reconstruction error for the keys' number,
-handed each frame as it arrives) or ``"thesis"`` (the thesis' rule made causal,
-handed each frame once it is labelled and scored). Either way an event carries
+:class:`~stream.live.selector.LiveSelector` named by ``config.selector``, its parameters:
+``"error"`` (:class:`~stream.live.selector.ErrorParams`, the default: least reconstruction
+error for the keys' number, handed each frame as it arrives) or ``"thesis"``
+(:class:`~stream.live.selector.ThesisParams`: the thesis' rule made causal, handed each frame
+once it is labelled and scored). Either way an event carries
 the key frame's cluster and score (-1 and None when the key was decided before
 the first model), and with ``config.candidates`` the selector's provisional keys
 come first as :class:`~stream.live.events.CandidateEvent` values, each later
@@ -117,7 +118,7 @@ class KeyframeProcessor:
         self.lri = LRI(skeleton)
         d = self.lri.n_features
         self.refit_every, self.warmup, self.latency_frames = c.frames(self.fps)
-        lookback = c.kind.lookback(c.selector_params)
+        lookback = c.kind.lookback(c.selector)
         ring_size = self.latency_frames + lookback + self.refit_every + self.warmup + RING_SLACK
         batch = max(self.warmup, self.refit_every)
         # the two buffers that grow with rate and joints: the rows since the last refit, the ring of frames
@@ -129,12 +130,13 @@ class KeyframeProcessor:
                 f"{skeleton.n_joints} joints at {self.fps:g} Hz need {self.memory_bytes / 2**20:.0f} MiB "
                 f"of buffers, over the limit of {max_bytes / 2**20:.0f} MiB"
             )
-        stride = max(int(round(self.fps / c.fit_rate)), 1)
-        self.model = OnlineModel(d, c.k, min(c.max_components, self.warmup), c.variance, c.seed, batch, stride)
+        m = c.model
+        stride = max(int(round(self.fps / m.fit_rate)), 1)
+        self.model = OnlineModel(d, m.k, min(m.max_components, self.warmup), m.variance, m.seed, batch, stride)
         self.state: ModelState | None = None  # the model frames are labelled with (None: before the first fit)
         self.fitter = fitter or InlineFitter()
         # frames from a refit to the frame its model takes effect at (0: at once)
-        self.handover = max(0, min(self.refit_every - 1, int(round(c.handover * self.fps))))
+        self.handover = max(0, min(self.refit_every - 1, int(round(m.handover * self.fps))))
         self._next: tuple[object, int] | None = None  # (the pending fit's future, frames until it takes effect)
         self.fit_waits = 0  # hand-overs whose fit was not done in time
         self.fit_wait_s = 0.0  # and how long they waited
@@ -162,7 +164,7 @@ class KeyframeProcessor:
 
     @property
     def centres(self) -> NDArray:
-        return np.zeros((self.config.k, 0)) if self.state is None else self.state.centres
+        return np.zeros((self.config.model.k, 0)) if self.state is None else self.state.centres
 
     @property
     def refits(self) -> int:
@@ -205,9 +207,9 @@ class KeyframeProcessor:
         arrival = np.full(n, self.clock()) if arrival is None else np.asarray(arrival, dtype=np.float64)
         if self.selector is None:
             c = self.config
-            delay = c.candidate_delay if c.candidates else None
+            delay = None if c.candidates is None else c.candidates.delay
             self.selector = c.kind.for_stream(
-                self.skeleton, self.fps, c.selector_params, self.latency_frames, positions[0], delay
+                self.skeleton, self.fps, c.selector, self.latency_frames, positions[0], delay
             )
         self.last_seq = int(seq[-1])
         self.frames += n
@@ -247,7 +249,7 @@ class KeyframeProcessor:
     def flush(self) -> list[LiveEvent]:
         """End of stream: label what waits, close the open segment."""
         events: list[LiveEvent] = []
-        if self.state is None and self._fit_n >= max(self.config.k, 2):
+        if self.state is None and self._fit_n >= max(self.config.model.k, 2):
             self._fitted_at = self.last_seq
             self._refit(self.last_seq, at_once=True)  # a stream shorter than the warm-up: fit on what there is
             events += self._label_backlog()

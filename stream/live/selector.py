@@ -22,16 +22,17 @@ frame's arrival. Two are registered in :data:`LIVE_SELECTORS`:
 
 Each selector owns its parameters, a frozen value beside it (:class:`ErrorParams`: the price
 of a key, the longest span, the sampling rate, the commitment rule; :class:`ThesisParams`: the
-persistence), which :class:`~stream.live.config.ProcessorConfig` holds as ``params``. A new
-selector is a class with ``Params``, ``labelled``, ``least_latency``, ``for_stream``, ``push`` and
-``flush`` (:class:`SelectorKind`, :class:`LiveSelector`) registered here by name; the processor
-does not change.
+persistence), which :class:`~stream.live.config.ProcessorConfig` holds as its ``selector``: the
+parameters' type names the selector (their ``name``). A new selector is a class with ``Params``
+(with a ``name``), ``labelled``, ``least_latency``, ``for_stream``, ``push`` and ``flush``
+(:class:`SelectorKind`, :class:`LiveSelector`) registered here by that name; the processor does not
+change.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
-from typing import Protocol
+from typing import ClassVar, Protocol
 
 import numpy as np
 from numpy.typing import NDArray
@@ -52,6 +53,7 @@ __all__ = [
     "SelectorKind",
     "SelectorParams",
     "ThesisParams",
+    "params_of",
     "ThesisSelector",
     "key_price",
 ]
@@ -94,6 +96,7 @@ class ErrorParams:
     (:data:`~stream.live.keyer.COMMIT_RULES`: ``"open"``, the default, charges a path
     ``open_rate`` keys per second since its last key; ``"newest"`` is the earlier rule)."""
 
+    name: ClassVar[str] = "error"  # the selector these are the parameters of
     key_error: float = 0.01
     max_span: float = 4.0
     key_rate: float = 30.0
@@ -116,6 +119,7 @@ class ErrorParams:
 class ThesisParams:
     """The thesis selector's parameters. ``persist``: frames a cluster change must hold."""
 
+    name: ClassVar[str] = "thesis"
     persist: int = 3
 
     def __post_init__(self) -> None:
@@ -327,5 +331,12 @@ class ThesisSelector:
         return out
 
 
-#: The live selectors by name (``ProcessorConfig.selector``).
+#: The live selectors by name (their parameters' ``name``: ``ProcessorConfig.selector.name``).
 LIVE_SELECTORS: dict[str, SelectorKind] = {"error": ErrorSelector, "thesis": ThesisSelector}
+
+
+def params_of(name: str) -> SelectorParams:
+    """The default parameters of the selector called ``name``, which name it in a config."""
+    if name not in LIVE_SELECTORS:
+        raise ValueError(f"unknown selector {name!r}; expected one of {', '.join(LIVE_SELECTORS)}")
+    return LIVE_SELECTORS[name].Params()

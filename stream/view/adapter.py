@@ -36,7 +36,7 @@ class RerunConfig:
         from stream.view.sink import RerunSink
 
         say = warn or (lambda line: None)
-        selector = {} if self.processor is None else {"selector": self.processor.selector}
+        selector = {} if self.processor is None else {"selector": self.processor.selector.name}
         try:
             rec, where = open_recording(self.mode, self.arg, blueprint_streams=list(self.streams), **selector)
         except ViewerUnavailable as e:

@@ -107,8 +107,8 @@ class RerunSink:
         self.streams: dict[str, StreamView] = {}
         self.colours = cluster_colours()
         config = config or ProcessorConfig()
-        self.signal = SIGNALS[config.selector]
-        params = config.selector_params
+        self.signal = SIGNALS[config.selector.name]
+        params = config.selector
         self.key_error = params.key_error if isinstance(params, ErrorParams) else None
 
     def send_blueprint(self) -> None:

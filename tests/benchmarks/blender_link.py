@@ -20,6 +20,8 @@ from pathlib import Path
 import numpy as np
 from record import Record
 
+from stream.live.config import CandidateConfig
+
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "tests"))
 KFM = shutil.which("kfm", path=str(Path(sys.executable).parent)) or "kfm"
@@ -39,7 +41,7 @@ def paced(client: str, seconds: float) -> tuple[float, float, int, int]:
     from stream.sources import ZmqConfig
 
     serving = ServingThread(
-        ProcessorConfig(candidates=True),
+        ProcessorConfig(candidates=CandidateConfig()),
         [ZmqConfig("tcp://127.0.0.1:0")],
         [TcpEventsConfig(0, backlog=256 << 10)],
         loop=LoopConfig(until_end=True, stats_every=0),

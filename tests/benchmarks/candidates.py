@@ -18,6 +18,9 @@ import numpy as np
 from record import Record
 from run import DATA, ROOT
 
+from stream.live.config import CandidateConfig
+from stream.live.selector import ErrorParams
+
 RECORD = Record("candidates", "`tests/benchmarks/candidates.py`, in-process, stream time", width=46)
 report = RECORD.report
 BOUNDS = (0.1, 0.15, 0.2, 0.25, 0.35, 0.5, 0.75, 1.0)
@@ -41,7 +44,7 @@ def at_bound(motions: list, bound: float, optimum) -> dict:
     near = retracts = keys = 0
     ratios = []
     for m in motions:
-        cfg = ProcessorConfig(selector="error", max_latency=bound, candidates=True)
+        cfg = ProcessorConfig(selector=ErrorParams(), max_latency=bound, candidates=CandidateConfig())
         p = KeyframeProcessor(m.skeleton, m.fps, "c", cfg)
         committed = []
         for e in p.learn_many(m.positions) + p.flush():

@@ -17,6 +17,9 @@ from pathlib import Path
 import numpy as np
 from record import Record
 
+from stream.live.config import CandidateConfig
+from stream.live.selector import params_of
+
 ROOT = Path(__file__).resolve().parents[2]
 DATA = Path(os.environ.get("KFM_DATA", ROOT.parent / "shared" / "data"))
 CLIP = DATA / "bvh" / "cmu_13_29.bvh"  # 31 joints with channels, 4593 frames at 120 Hz
@@ -42,7 +45,7 @@ def config():
     from stream.live.processor import ProcessorConfig
 
     # as kfm monitor runs: candidates on (its default)
-    return ProcessorConfig(selector=SELECTOR, candidates=True)
+    return ProcessorConfig(selector=params_of(SELECTOR), candidates=CandidateConfig())
 
 
 def bench_in_process() -> bool:

@@ -24,6 +24,8 @@ from pathlib import Path
 import numpy as np
 from record import Record
 
+from stream.live.config import CandidateConfig
+
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "tests"))
 DATA = Path(os.environ.get("KFM_DATA", ROOT.parent / "shared" / "data"))
@@ -130,7 +132,7 @@ def soak(streams: int, minutes: float, kill_every: float) -> bool:
                     per_stream[e.stream] = per_stream.get(e.stream, 0) + 1
 
         serving = ServingThread(
-            ProcessorConfig(candidates=True),
+            ProcessorConfig(candidates=CandidateConfig()),
             [ZmqConfig("tcp://127.0.0.1:0")],
             [RecorderConfig(takes)],
             LoopConfig(stats_every=0),
