@@ -26,12 +26,13 @@ from replay.data import DEMO_CLIP
 from replay.kinematics import forward_kinematics
 from replay.playback.studio import MvnSender, NatNetServer, NeuronSender, RokokoSender
 from replay.wire import EndMessage, FrameMessage, ProtocolError, SkeletonMessage, mvn, natnet, neuron, rokoko
+from replay.wire.natnet_client import NatNetDecoder
+from replay.wire.studio import MvnDecoder, NeuronDecoder, RokokoDecoder
 from stream.sources import MvnConfig, NatNetConfig, NeuronConfig, RokokoConfig
-from stream.sources.natnet import NatNetReceiver
-from stream.sources.studio import MvnReceiver, NeuronReceiver, RokokoReceiver
 
 TIMEOUT = 30.0
 VERSIONS = [(3, 0, 0, 0), (3, 1, 0, 0), (4, 0, 0, 0), (4, 1, 0, 0), (4, 2, 0, 0)]
+MOTIVE = ("127.0.0.1", natnet.COMMAND_PORT)  # where a NatNet client's datagrams come from
 
 
 @pytest.fixture(scope="module")
@@ -264,7 +265,7 @@ def test_rokoko_reads_the_documented_sample_and_its_lz4_form():
         np.testing.assert_allclose(actor.positions[1], [-0.1, 0.2, 0.3])
         np.testing.assert_allclose(actor.rotations[1], [0.5, -0.5, -0.5, 0.5])
     warned: list[str] = []
-    r = RokokoReceiver(warn=warned.append)
+    r = RokokoDecoder(warn=warned.append)
     for k in range(3):
         sample["scene"]["timestamp"] = k / 60
         r.datagram(json.dumps(sample).encode(), ("10.0.0.2", 14043), float(k))
@@ -316,7 +317,7 @@ def test_mvn_decodes_datagrams_built_from_the_specification_tables():
     p = mvn.decode(_mvn_header(3, 42, 1, 1508, 3, 1, 0, len(points)) + points)
     assert p.rotations is None and p.positions.tolist() == [[0.0, 1.0, 0.0]]
     warned: list[str] = []
-    r = MvnReceiver(warn=warned.append)
+    r = MvnDecoder(warn=warned.append)
     r.datagram(_mvn_header(12, 0, 0, 0, 3, 0, 0, len(meta)) + meta, ("10.0.0.3", 50000), 0.0)
     for k in range(3):
         r.datagram(
@@ -324,8 +325,7 @@ def test_mvn_decodes_datagrams_built_from_the_specification_tables():
             ("10.0.0.3", 50000),
             k,
         )
-    r.tick(100.0)  # silent: ended, its rate from the time codes (whole ms at 120 Hz)
-    frames, skeletons, _ = _split(r.messages())
+    frames, skeletons, _ = _split(r.tick(100.0))  # silent: ended, its rate from the time codes (whole ms at 120 Hz)
     assert skeletons[0].stream == "Ann" and skeletons[0].skeleton.names == ("Pelvis", "L5")
     assert [f.seq for f in frames] == [0, 1, 2] and any("prop" in w for w in warned) and skeletons[0].fps == 120
 
@@ -367,7 +367,7 @@ def test_neuron_decodes_datagrams_laid_out_as_the_manual_says():
     assert not g.displacement and g.translations.shape == (1, 3)
     np.testing.assert_allclose(np.abs(np.sum(g.rotations * expected, axis=1)), 1.0, atol=1e-6)
     with pytest.raises(ProtocolError, match="needs the actor's skeleton"):
-        NeuronReceiver().datagram(_neuron_header(len(flat), 0, 0, 0, b"", 1) + flat.astype("<f4").tobytes(), "h", 0.0)
+        NeuronDecoder().datagram(_neuron_header(len(flat), 0, 0, 0, b"", 1) + flat.astype("<f4").tobytes(), "h", 0.0)
 
 
 def test_neuron_without_displacement_takes_the_actors_bvh(walk, tmp_path):
@@ -379,12 +379,11 @@ def test_neuron_without_displacement_takes_the_actors_bvh(walk, tmp_path):
     names, parents = neuron.BONES, np.array([-1] + [neuron.BONES.index(neuron.PARENT[b]) for b in neuron.BONES[1:]])
     offsets = sender.translations[0] * 100  # centimetres, as Axis writes them
     skeleton = Skeleton(names, parents, offsets, tuple(() for _ in names), np.zeros(len(names), dtype=bool))
-    r = NeuronReceiver(skeleton=skeleton)
+    r = NeuronDecoder(skeleton=skeleton)
     for k in range(3):
         t, q = sender.translations[k], sender.rotations[k]
         r.datagram(neuron.encode(0, "Avatar", k, t, q, displacement=False), ("10.0.0.4", 7002), float(k))
-    r.tick(100.0)
-    frames, skeletons, errors = _split(r.messages())
+    frames, skeletons, errors = _split(r.tick(100.0))
     assert not errors and len(frames) == 3
     rows = [names.index(b) for b in sender.body.bones]
     for k, f in enumerate(frames):
@@ -396,16 +395,16 @@ def test_neuron_without_displacement_takes_the_actors_bvh(walk, tmp_path):
 
 def test_a_new_natnet_description_rebuilds_that_stream_and_a_global_skeleton_is_read_as_global():
     warned: list[str] = []
-    r = NatNetReceiver(fps=120.0, warn=warned.append)
-    r.datagram(natnet.encode_server_info("Motive", (3, 1, 0, 0), V41), 0.0)
-    r.datagram(natnet.encode_model(SKELETONS, V41), 0.0)
-    r.datagram(natnet_frame(0), 0.0)
+    r = NatNetDecoder(fps=120.0, warn=warned.append)
+    r.datagram(natnet.encode_server_info("Motive", (3, 1, 0, 0), V41), MOTIVE, 0.0)
+    r.datagram(natnet.encode_model(SKELETONS, V41), MOTIVE, 0.0)
+    r.datagram(natnet_frame(0), MOTIVE, 0.0)
     grown = natnet.SkeletonDescription(
         "Bob", 1, SKELETONS[0].bones + (natnet.BoneDescription("Bob_Chest", 3, 2, (0.0, 0.2, 0.0)),)
     )
-    r.datagram(natnet.encode_model([grown], V41), 0.1)
+    r.datagram(natnet.encode_model([grown], V41), MOTIVE, 0.1)
     three = np.array([[0.0, 1.0, 0.0], [0.0, 1.1, 0.0], [0.0, 1.3, 0.0]])  # world positions: Motive's "Global"
-    r.datagram(natnet_frame(1, positions=three), 0.1)
+    r.datagram(natnet_frame(1, positions=three), MOTIVE, 0.1)
     frames, skeletons, errors = _split(r.messages())
     assert not errors
     assert [s.skeleton.names for s in skeletons] == [("Bob_Hip", "Bob_Ab"), ("Bob_Hip", "Bob_Ab", "Bob_Chest")]
@@ -416,32 +415,32 @@ def test_a_new_natnet_description_rebuilds_that_stream_and_a_global_skeleton_is_
 
 def test_natnet_frames_before_the_server_info_or_a_description_are_counted_in_a_line():
     warned: list[str] = []
-    r = NatNetReceiver(fps=120.0, warn=warned.append)
-    r.datagram(natnet_frame(0), 0.0)
-    r.datagram(natnet.encode_server_info("Motive", (3, 1, 0, 0), V41), 0.0)
-    r.datagram(natnet_frame(1), 0.0)
-    r.datagram(natnet_frame(2), 0.0)
+    r = NatNetDecoder(fps=120.0, warn=warned.append)
+    r.datagram(natnet_frame(0), MOTIVE, 0.0)
+    r.datagram(natnet.encode_server_info("Motive", (3, 1, 0, 0), V41), MOTIVE, 0.0)
+    r.datagram(natnet_frame(1), MOTIVE, 0.0)
+    r.datagram(natnet_frame(2), MOTIVE, 0.0)
     assert r.requests(5.0)[0] == natnet.request(natnet.NAT_REQUEST_MODELDEF)
-    r.datagram(natnet.encode_model(SKELETONS, V41), 0.0)
+    r.datagram(natnet.encode_model(SKELETONS, V41), MOTIVE, 0.0)
     assert any("1 frame(s) came before the server's version" in w for w in warned)
     assert any("2 frame(s) of skeleton 'Bob' came before its description" in w for w in warned)
 
 
 @pytest.mark.parametrize("kind", sorted(GARBAGE))
-def test_every_malformed_datagram_is_one_line_and_the_receiver_goes_on(kind):
-    make = {"natnet": NatNetReceiver, "mvn": MvnReceiver, "rokoko": RokokoReceiver, "neuron": NeuronReceiver}[kind]
+def test_every_malformed_datagram_is_one_line_and_the_decoder_goes_on(kind):
+    make = {"natnet": NatNetDecoder, "mvn": MvnDecoder, "rokoko": RokokoDecoder, "neuron": NeuronDecoder}[kind]
     r = make(fps=120.0)
-    feed = (lambda d, t: r.datagram(d, t)) if kind == "natnet" else (lambda d, t: r.datagram(d, ("10.0.0.9", 1), t))
+    sender = ("10.0.0.9", 1)
     valid = VALID[kind]()
-    for d in valid:
-        feed(d, 0.0)
-    before = len(_split(r.messages())[0])
+    before = [item for d in valid for item in r.feed(d, sender, 0.0)]
     for name, data in GARBAGE[kind]().items():
         with pytest.raises(ProtocolError) as e:
-            feed(data, 0.0)
+            r.datagram(data, sender, 0.0)
         assert "\n" not in str(e.value) and len(str(e.value)) < 300, name
-    feed(valid[-1], 1.0)  # and the next good one is read
-    assert before > 0 and len(_split(r.messages())[0]) >= 1
+        (item,) = r.feed(data, sender, 0.0)  # fed, it is one item: its error, and nothing else of it
+        assert isinstance(item[0], ProtocolError) and str(item[0]) == str(e.value), name
+    after = r.feed(valid[-1], sender, 1.0) + r.tick(1.0)  # and the next good one is read
+    assert len(_split(before)[0]) > 0 and len(_split(after)[0]) >= 1
 
 
 # -- the humanoid map, the recorder, the command line ---------------------------------------------
@@ -452,7 +451,7 @@ def test_each_systems_own_bone_names_map_to_the_humanoid_bones_its_sender_names(
     from replay.humanoid import human_parent
     from replay.playback.studio import MOTIVE_NAMES, MVN_NAMES, NEURON_NAMES, ROKOKO_NAMES
     from replay.skeleton import Skeleton
-    from stream.sources.studio import _parents
+    from replay.wire.bodies import parents_among as _parents
 
     def mapped(names, parents) -> dict[str, str]:
         n = len(names)
@@ -635,13 +634,13 @@ def test_natnet_frames_multicast_to_motives_group_arrive_in_a_namespace_of_their
 def test_several_characters_and_actors_in_one_scene_are_several_streams():
     p = np.array([[0.0, 1.0, 0.0], [0.0, 1.1, 0.0]])
     q = np.tile([0.0, 0.0, 0.0, 1.0], (2, 1))
-    r = MvnReceiver(fps=120.0)
+    r = MvnDecoder(fps=120.0)
     for k in range(3):
         for character in (0, 1):
             r.datagram(mvn.encode_pose(k, k / 120, character, np.array([1, 2]), p + character, q), ("10.0.0.5", 1), k)
     frames, skeletons, _ = _split(r.messages())
     assert sorted(s.stream for s in skeletons) == ["mvn-0", "mvn-1"] and len(frames) == 6
-    rokoko_receiver = RokokoReceiver()
+    rokoko_receiver = RokokoDecoder()
     actors = [("Ann", ("hip", "spine"), p, q), ("Bob", ("hip", "spine"), p + 1, q)]
     for k in range(3):
         rokoko_receiver.datagram(rokoko.encode(60, k / 60, actors), ("10.0.0.6", 1), k / 60)

@@ -37,8 +37,8 @@ def decode_cost(kind: str, motion, frames: int = 2000, run: int = 1) -> float:
     runs of ``run``: 1 as a paced stream's receive calls take them, more when they queue up."""
     from replay.playback import studio
     from replay.wire import mvn, natnet, neuron, rokoko
-    from stream.sources.natnet import NatNetReceiver
-    from stream.sources.studio import MvnReceiver, NeuronReceiver, RokokoReceiver
+    from replay.wire.natnet_client import NatNetDecoder
+    from replay.wire.studio import MvnDecoder, NeuronDecoder, RokokoDecoder
 
     if kind == "natnet":
         s = studio.NatNetServer(motion, "127.0.0.1", 0)
@@ -48,10 +48,12 @@ def decode_cost(kind: str, motion, frames: int = 2000, run: int = 1) -> float:
             natnet.encode_frame(k, [(1, s.bone_ids, b.local_pos[k], b.local_rot[k])], k / 120, s.version)
             for k in range(frames)
         ]
-        r = NatNetReceiver(fps=120.0)
-        r.datagram(natnet.encode_server_info("Motive", (3, 1, 0, 0), s.version), 0.0)
-        r.datagram(s.model, 0.0)
-        feed = r.datagram
+        r = NatNetDecoder(fps=120.0)
+        r.datagram(natnet.encode_server_info("Motive", (3, 1, 0, 0), s.version), ("127.0.0.1", 1510), 0.0)
+        r.datagram(s.model, ("127.0.0.1", 1510), 0.0)
+
+        def feed(d, t):
+            r.datagram(d, ("127.0.0.1", 1510), t)
     else:
         sender = {"mvn": studio.MvnSender, "rokoko": studio.RokokoSender, "neuron": studio.NeuronSender}[kind](
             motion, "127.0.0.1", 9
@@ -62,15 +64,15 @@ def decode_cost(kind: str, motion, frames: int = 2000, run: int = 1) -> float:
             datagrams = [
                 mvn.encode_pose(k, k / 120, 0, sender.ids, b.world_pos[k], b.world_rot[k]) for k in range(frames)
             ]
-            r = MvnReceiver(fps=120.0)
+            r = MvnDecoder(fps=120.0)
         elif kind == "rokoko":
             datagrams = [
                 rokoko.encode(120, k / 120, [("A", b.bones, b.world_pos[k], b.world_rot[k])]) for k in range(frames)
             ]
-            r = RokokoReceiver(fps=120.0)
+            r = RokokoDecoder(fps=120.0)
         else:
             datagrams = [neuron.encode_values(0, "A", k, sender.values[k], True) for k in range(frames)]
-            r = NeuronReceiver(fps=120.0)
+            r = NeuronDecoder(fps=120.0)
 
         def feed(d, t):
             r.datagram(d, ("127.0.0.1", 9), t)

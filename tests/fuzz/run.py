@@ -24,11 +24,13 @@ with atheris.instrument_imports(include=["replay", "stream.sources"]):
     import replay.formats.bvh  # noqa: F401
     import replay.limits  # noqa: F401
     import replay.wire  # noqa: F401
+    import replay.wire.bodies  # noqa: F401
     import replay.wire.mvn  # noqa: F401
     import replay.wire.natnet  # noqa: F401
+    import replay.wire.natnet_client  # noqa: F401
     import replay.wire.neuron  # noqa: F401
     import replay.wire.rokoko  # noqa: F401
-    import stream.sources.bodies  # noqa: F401
+    import replay.wire.studio  # noqa: F401
     import stream.sources.natnet  # noqa: F401
     import stream.sources.studio  # noqa: F401
 

@@ -104,23 +104,18 @@ def _studio(kind: str, data: bytes) -> None:
     """Datagrams (separated by SPLIT) into the protocol's sans-IO receiver: each a clean error or
     read, and every message it makes valid."""
     from replay.wire import FrameMessage, ProtocolError, SkeletonMessage
-    from stream.sources.natnet import NatNetReceiver
-    from stream.sources.studio import MvnReceiver, NeuronReceiver, RokokoReceiver
+    from replay.wire.natnet_client import NatNetDecoder
+    from replay.wire.studio import MvnDecoder, NeuronDecoder, RokokoDecoder
 
-    make = {"natnet": NatNetReceiver, "mvn": MvnReceiver, "rokoko": RokokoReceiver, "neuron": NeuronReceiver}
-    receiver = make[kind](fps=120.0)
+    make = {"natnet": NatNetDecoder, "mvn": MvnDecoder, "rokoko": RokokoDecoder, "neuron": NeuronDecoder}
+    decoder = make[kind](fps=120.0)
     out = []
     for k, datagram in enumerate(data.split(SPLIT)[:64]):
-        try:
-            if kind == "natnet":
-                receiver.datagram(datagram, float(k))
-            else:
-                receiver.datagram(datagram, ("10.0.0.1", 9), float(k))
-        except ProtocolError as e:
+        out += decoder.feed(datagram, ("10.0.0.1", 9), float(k))
+    out += decoder.tick(1e9)
+    for e, _ in out:
+        if isinstance(e, ProtocolError):
             assert "\n" not in str(e) and len(str(e)) < 400
-        out += receiver.messages()
-    receiver.tick(1e9)
-    out += receiver.messages()
     for msg, _ in out:
         if isinstance(msg, FrameMessage):
             assert np.isfinite(msg.positions).all() and msg.seq >= 0 and math.isfinite(msg.time)

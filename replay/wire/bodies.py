@@ -1,9 +1,10 @@
 """Streams of bodies whose senders describe each frame by its bones' transforms: the part of the
-studio systems' sources (NatNet, Xsens MVN, Rokoko Studio Live, Axis Neuron) that is the same for
-each. Sans-IO: a protocol's receiver hands it decoded bodies and frames, it gives the project's own
-skeleton, frame and end messages, which the monitor handles as it does those of any source.
+studio systems' decoders (NatNet, Xsens MVN, Rokoko Studio Live, Axis Neuron) that is the same for
+each. Sans-IO: a protocol's decoder (:class:`BodyDecoder`) hands it decoded bodies and frames, it
+gives the project's own skeleton, frame and end messages, which the monitor handles as it does
+those of any source.
 
-A receiver says, per stream (a hashable ``key`` of its choosing: a sender and an actor):
+A decoder says, per stream (a hashable ``key`` of its choosing: a sender and an actor):
 
 - :meth:`BodyStreams.body`: the bones' names, parents (parents first) and rest offsets in metres,
   right-handed Y up, or no offsets (they are then the first frame's); a different body later is a
@@ -26,6 +27,7 @@ more than :data:`MAX_JUMP` frames, starts a new instance (the sender restarted).
 from __future__ import annotations
 
 import random
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -35,11 +37,15 @@ from numpy.typing import NDArray
 from replay.kinematics import depth_levels, forward_positions, quat_conj, quat_mul, quat_rotate
 from replay.limits import MAX_FPS, MAX_JOINTS, MAX_VALUE
 from replay.skeleton import Skeleton
-from replay.wire import EndMessage, FrameMessage, ProtocolError, SkeletonMessage, skeleton_header
+from replay.wire.messages import EndMessage, FrameMessage, Message, ProtocolError, SkeletonMessage, skeleton_header
 from replay.wire.vmc import IDLE_END, RATE_FRAMES, common_rate
-from stream.live.ports import Item, Warn
 
-__all__ = ["IDLE_END", "MAX_JUMP", "MAX_STREAMS", "BodyStreams"]
+__all__ = ["IDLE_END", "MAX_JUMP", "MAX_STREAMS", "BodyDecoder", "BodyStreams", "Decoded", "host_of", "parents_among"]
+
+#: What a decoder gives: a message, or the error that says why a datagram was not one, with its
+#: arrival time (perf_counter seconds).
+Decoded = tuple[Message | ProtocolError, float]
+Warn = Callable[[str], None]
 
 #: Streams followed at once (more are refused, one error each).
 MAX_STREAMS = 64
@@ -96,7 +102,7 @@ class BodyStreams:
         self.system, self.fixed_fps = system, fps
         self.warn = warn or (lambda line: None)
         self.streams: dict[Any, _Stream] = {}
-        self._out: list[Item] = []
+        self._out: list[Decoded] = []
 
     def _stream(self, key: Any, name: str) -> _Stream:
         s = self.streams.get(key)
@@ -189,7 +195,7 @@ class BodyStreams:
         s.held.append(frame)
         s.last = frame[3]
 
-    def messages(self) -> list[Item]:
+    def messages(self) -> list[Decoded]:
         """What the frames since the last call made, as (message, arrival) pairs in order."""
         for s in self.streams.values():
             self._flush(s)
@@ -328,3 +334,66 @@ class BodyStreams:
 
 def _instance() -> int:
     return random.SystemRandom().randrange(1, 2**31)
+
+
+def host_of(sender: Any) -> str:
+    """A sender's host: the first of a (host, port) pair, else the sender as text."""
+    return sender[0] if isinstance(sender, tuple) else str(sender)
+
+
+def parents_among(names: tuple[str, ...], parent: dict) -> list[int]:
+    """Each name's nearest ancestor among ``names`` (``parent``: the full tree), -1 for the root."""
+    out = []
+    for name in names:
+        up = parent.get(name)
+        while up is not None and up not in names:
+            up = parent.get(up)
+        out.append(-1 if up is None else names.index(up))
+    return out
+
+
+class BodyDecoder:
+    """A studio system's sans-IO decoder: :meth:`feed` takes a datagram and gives what it made (a
+    malformed one: its ProtocolError, as an item), :meth:`tick` ends silent streams and gives what
+    that made; :meth:`datagram` (the protocol's own, in each subclass) and :meth:`messages` are
+    the two halves of :meth:`feed`. Its :class:`BodyStreams` are ``bodies``; ``system`` names the
+    protocol in lines; ``fps`` fixes the rate; lines the user should read go to ``warn``, each
+    notice once."""
+
+    system = ""
+
+    def __init__(self, fps: float | None = None, warn: Warn | None = None) -> None:
+        self.warn = warn or (lambda line: None)
+        self.bodies = BodyStreams(self.system, fps, self.warn)
+        self._said: set[str] = set()
+
+    def _once(self, line: str) -> None:
+        if line not in self._said and len(self._said) < 256:
+            self._said.add(line)
+            self.warn(line)
+
+    def datagram(self, data: bytes, sender: Any, arrival: float) -> None:
+        """One datagram from ``sender`` (a (host, port) pair); ProtocolError when it is malformed."""
+        raise NotImplementedError
+
+    def feed(self, data: bytes, sender: Any, arrival: float) -> list[Decoded]:
+        """One datagram from ``sender`` at ``arrival``: the (message, arrival) pairs it made, in
+        order, and its ProtocolError last when it was malformed (nothing of it used)."""
+        try:
+            self.datagram(data, sender, arrival)
+        except ProtocolError as e:
+            return [*self.messages(), (e, arrival)]
+        return self.messages()
+
+    def messages(self) -> list[Decoded]:
+        """What the datagrams since the last call made, in order."""
+        return self.bodies.messages()
+
+    def tick(self, now: float) -> list[Decoded]:
+        """End the streams silent for :data:`IDLE_END` seconds: what that made."""
+        self.bodies.tick(now)
+        return self.bodies.messages()
+
+    def frames_in(self, data: bytes) -> int:
+        """How many frames a datagram left unread at shutdown held (for the count that says so)."""
+        return 1
