@@ -140,6 +140,28 @@ def test_write_then_read_reproduces_the_poses(name):
     np.testing.assert_allclose(back.positions, m.positions[frames], atol=1e-4 * m.height)
 
 
+def test_the_whole_file_and_the_streamed_one_are_the_same_bvh_but_the_counts_padding(tmp_path):
+    """BVH is written one way: write_bvh gives the bytes BvhWriter streams, frames added in runs,
+    but for the room the streamed count keeps to be updated in place."""
+    from replay import load_motion
+    from replay.data import DEMO_CLIP
+    from replay.formats.bvh import BvhWriter, local_to_channels
+
+    m = load_motion(DEMO_CLIP)
+    whole = tmp_path / "whole.bvh"
+    write_bvh(whole, m)
+    writer = BvhWriter(tmp_path / "streamed.bvh", m.skeleton, m.fps)
+    values = local_to_channels(m.skeleton, m.translations, m.rotations)
+    for lo in range(0, m.n_frames, 7):
+        writer.add(values[lo : lo + 7])
+        if lo % 3 == 0:
+            writer.flush()
+    writer.close()
+    streamed = (tmp_path / "streamed.bvh").read_text()
+    assert re.sub(r"Frames: (\d+) +\n", r"Frames: \1\n", streamed) == whole.read_text()
+    assert f"Frames: {m.n_frames} " in streamed and f"Frames: {m.n_frames}\n" in whole.read_text()
+
+
 def test_a_skeleton_listed_breadth_first_is_written_depth_first_with_its_columns_in_step():
     """A skeleton's joints need only come after their parents (a NatNet skeleton comes level by
     level); the file lists them depth first, and each joint's channel values go with it."""

@@ -20,7 +20,6 @@ Every problem raises :class:`~replay.errors.MocapFormatError` with the line.
 
 from __future__ import annotations
 
-import io
 import os
 from collections.abc import Iterator
 from pathlib import Path
@@ -245,20 +244,29 @@ def file_columns(skeleton: Skeleton) -> NDArray:
 
 
 def write_bvh(path_or_file, motion: Motion, frames: NDArray | None = None) -> None:
-    """Write ``motion`` (or only the given frame indices) as BVH with its hierarchy."""
+    """Write ``motion`` (or only the given frame indices) as BVH with its hierarchy: the header and
+    the rows as :class:`BvhWriter` writes them, with the count known at once."""
     skeleton = motion.skeleton
     index = np.arange(motion.n_frames) if frames is None else np.asarray(frames, dtype=np.intp)
-    out = io.StringIO()
-    out.write(bvh_hierarchy(skeleton))
     values = local_to_channels(skeleton, motion.translations[index], motion.rotations[index])[:, file_columns(skeleton)]
-    out.write(f"MOTION\nFrames: {len(index)}\nFrame Time: {1.0 / motion.fps:.8f}\n")
-    if values.shape[1]:
-        np.savetxt(out, values, fmt="%.6f")
-    text = out.getvalue()
+    rows = _rows(values) if values.shape[1] else []
+    text = _header(skeleton, motion.fps, str(len(index))) + "".join(line + "\n" for line in rows)
     if hasattr(path_or_file, "write"):
         path_or_file.write(text)
     else:
         Path(path_or_file).write_text(text)
+
+
+def _header(skeleton: Skeleton, fps: float, count: str) -> str:
+    """The hierarchy and the MOTION section's two lines, with ``count`` as the frame count's field."""
+    return bvh_hierarchy(skeleton) + f"MOTION\n{_COUNT}{count}\nFrame Time: {1.0 / fps:.9f}\n"
+
+
+def _rows(values: NDArray) -> list[str]:
+    """Rows of channel values (n, C) in file order as BVH data lines (no newline), 6 decimals."""
+    rows = values.reshape(len(values), -1)
+    line = " ".join(["%.6f"] * rows.shape[1])  # a row formatted at once: half the time of a value at a time
+    return [line % tuple(row) for row in rows.tolist()]
 
 
 _COUNT = "Frames: "
@@ -272,7 +280,7 @@ class BvhWriter:
     its lines, which :func:`repair_bvh` fixes. The file must not exist yet."""
 
     def __init__(self, path: str | os.PathLike, skeleton: Skeleton, fps: float) -> None:
-        header = bvh_hierarchy(skeleton) + f"MOTION\n{_COUNT}{0:<{_WIDTH}d}\nFrame Time: {1.0 / fps:.9f}\n"
+        header = _header(skeleton, fps, f"{0:<{_WIDTH}d}")
         columns = file_columns(skeleton)
         # the hierarchy is written depth first: a skeleton listed otherwise has its columns reordered
         self.columns = None if np.array_equal(columns, np.arange(len(columns))) else columns
@@ -285,10 +293,7 @@ class BvhWriter:
     def add(self, values: NDArray) -> None:
         """Rows of channel values (n, C), the joints in the skeleton's index order."""
         rows = values.reshape(len(values), -1)
-        if self.columns is not None:
-            rows = rows[:, self.columns]
-        line = " ".join(["%.6f"] * rows.shape[1])  # a row formatted at once: half the time of a value at a time
-        self.lines += [line % tuple(row) for row in rows.tolist()]
+        self.lines += _rows(rows if self.columns is None else rows[:, self.columns])
 
     def flush(self) -> None:
         """Write the rows added, then their count."""
