@@ -81,6 +81,11 @@ MAX_PROCESSOR_BYTES = 256 << 20
 #: two frames of the tail, and rounding of the frame counts, with room to spare.
 RING_SLACK = 8
 _UNKNOWN = np.zeros(0)  # the labels and scores handed to a selector that reads them from the ring
+#: About how many frames' LRI features are computed in one call: the chunks between refits and
+#: hand-overs are often 30 frames, and a call per chunk made LRI a sixth of the processor's time.
+#: Blocks are whole refit intervals (so a chunk never straddles two: 480 frames at 120 Hz); at
+#: 1,024 frames the arrays left the cache and the processor was slower than with a call per chunk.
+_LRI_FRAMES = 512
 
 
 class KeyframeProcessor:
@@ -110,14 +115,11 @@ class KeyframeProcessor:
         watched: bool = False,
     ) -> None:
         self.config = c = config or ProcessorConfig()
-        self.skeleton = skeleton
-        self.fps = float(fps)
-        self.stream = stream
-        self.instance = instance
-        self.clock = clock
+        self.skeleton, self.fps, self.stream, self.instance, self.clock = skeleton, float(fps), stream, instance, clock
         self.lri = LRI(skeleton)
         d = self.lri.n_features
         self.refit_every, self.warmup, self.latency_frames = c.frames(self.fps)
+        self._lri_block = self.refit_every * max(1, _LRI_FRAMES // self.refit_every)
         lookback = c.kind.lookback(c.selector)
         ring_size = self.latency_frames + lookback + self.refit_every + self.warmup + RING_SLACK
         batch = max(self.warmup, self.refit_every)
@@ -153,10 +155,9 @@ class KeyframeProcessor:
         self._tail_label = np.zeros(0, dtype=np.intp)
         self.ring = FrameRing(ring_size, skeleton.n_joints, rotations)
         self.last_seq = -1
-        self.frames = 0
-        self.events = 0
+        self.frames = self.events = 0
         self.watched = watched
-        self._seen: list[Observation] = []
+        self._seen: list[Observation] = []  # what a viewer shows, when watched
 
     @property
     def pca_dims(self) -> int:
@@ -215,6 +216,8 @@ class KeyframeProcessor:
         self.frames += n
         events: list[LiveEvent] = []
         i = 0
+        lo = hi = 0  # the frames whose features are in `block` (each frame's are its own: blocks change no bit)
+        block = _UNKNOWN
         while i < n:  # split at refits and hand-overs, which fall at fixed frame counts
             target = self.refit_every if self.state is not None else self.warmup
             j = min(n, i + target - self._fit_n)
@@ -222,7 +225,10 @@ class KeyframeProcessor:
                 j = min(j, i + self._next[1])
             # chunks are short enough that the ring keeps pending keyframes
             self.ring.put(seq[i:j], positions[i:j], arrival[i:j], None if rotations is None else rotations[i:j])
-            x = self.lri(positions[i:j].astype(np.float64))  # chunk by chunk: small arrays stay in cache
+            if j > hi:  # a block at a time: small arrays stay in cache, few calls
+                lo, hi = i, min(n, i + max(self._lri_block, j - i))
+                block = self.lri(positions[lo:hi].astype(np.float64))
+            x = block[i - lo : j - lo]
             self._fit_rows[self._fit_n : self._fit_n + (j - i)] = x
             self._fit_n += j - i
             if self.state is not None:
