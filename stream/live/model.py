@@ -221,7 +221,7 @@ class OnlineModel:
         z = (rows - self.mean) / self.scale
         if self._ipca is None:
             self._ipca = IncrementalPCA(n_components=min(self.n_components, len(z)))
-        self._ipca.partial_fit(z)
+        self._ipca.partial_fit(z, check_input=False)  # z: float64, finite, its own (it is centred in place)
         comps = self._ipca.components_.copy()
         if len(self.components):
             signs = np.sign(np.einsum("ij,ij->i", comps, self.components))
@@ -249,6 +249,7 @@ class OnlineModel:
                 n_init=1,
                 init=init,
                 batch_size=self.batch_size,
+                compute_labels=False,  # the batch's labels and inertia after each step: not used
             )
         self._kmeans.partial_fit(self.project(rows))
         self.centres = self._kmeans.cluster_centers_.copy()
