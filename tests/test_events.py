@@ -54,6 +54,27 @@ def test_an_event_survives_the_wire_unchanged(events):
         assert back == e and hash(back) == hash(e)
 
 
+def test_the_wire_text_is_the_standard_librarys_but_for_the_spelling_of_small_exponents(events):
+    """event_text (orjson) and json.dumps give the same values, and the same text once each number
+    is spelt as the standard library spells it (orjson writes -0.000039 for -3.9e-05)."""
+    import re
+
+    from stream.live.events import event_text
+
+    def spelt(text: str) -> str:
+        return re.sub(
+            r"-?\d+(\.\d+)?(e-?\d+)?",
+            lambda m: json.dumps(float(m.group())) if "." in m.group() or "e" in m.group() else m.group(),
+            text,
+        )
+
+    for e in events:
+        doc = e.to_json()
+        ours, theirs = event_text(doc), json.dumps(doc, separators=(",", ":"), allow_nan=False)
+        assert json.loads(ours) == json.loads(theirs) == doc
+        assert spelt(ours) == spelt(theirs)
+
+
 @pytest.mark.parametrize(
     "change,message",
     [

@@ -23,7 +23,7 @@ from typing import Any
 
 from replay.playback.nats import DEFAULT_NATS, NatsLink, ensure_streams
 from replay.wire import nats as subjects
-from stream.live.events import LiveEvent, event_text
+from stream.live.events import LiveEvent, event_bytes
 from stream.live.ports import Warn
 
 __all__ = ["EventPlaces", "EventReader", "NatsEventSink", "NatsEventsConfig"]
@@ -102,7 +102,7 @@ class NatsEventSink:
                 "Kfm-At": str(at),
                 "Kfm-Index": str(index),
             }
-            body = event_text(e.to_json()).encode()
+            body = event_bytes(e.to_json())
             lanes.setdefault(e.stream, []).append((subjects.event_subject(e.stream, e.kind), body, headers))
         if lanes:
             try:

@@ -10,7 +10,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from replay.wire.endpoints import DEFAULT_EVENTS, HWM
-from stream.live.events import LiveEvent, event_text, event_topic
+from stream.live.events import LiveEvent, event_bytes, event_topic
 from stream.live.ports import Warn
 
 __all__ = ["EventSubscriber", "ZmqEventPublisher", "ZmqEventsConfig", "event_parts"]
@@ -20,7 +20,7 @@ def event_parts(event: dict[str, Any]) -> list[bytes]:
     """The ZeroMQ parts of a live event's wire object (``to_json()``): topic ``keyframe.<stream>``
     (a keyframe) or ``candidate.<stream>`` (an object with a ``type``: a candidate or a retraction),
     and the object as compact JSON."""
-    return [event_topic(event).encode(), event_text(event).encode()]
+    return [event_topic(event).encode(), event_bytes(event)]
 
 
 @dataclass(frozen=True)
