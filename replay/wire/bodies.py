@@ -27,7 +27,7 @@ more than :data:`MAX_JUMP` frames, starts a new instance (the sender restarted).
 from __future__ import annotations
 
 import random
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -379,11 +379,20 @@ class BodyDecoder:
     def feed(self, data: bytes, sender: Any, arrival: float) -> list[Decoded]:
         """One datagram from ``sender`` at ``arrival``: the (message, arrival) pairs it made, in
         order, and its ProtocolError last when it was malformed (nothing of it used)."""
-        try:
-            self.datagram(data, sender, arrival)
-        except ProtocolError as e:
-            return [*self.messages(), (e, arrival)]
-        return self.messages()
+        return self.feed_many([(data, sender, arrival)])
+
+    def feed_many(self, datagrams: Iterable[tuple[bytes, Any, float]]) -> list[Decoded]:
+        """``(data, sender, arrival)`` datagrams in arrival order: what they made, each malformed
+        one's ProtocolError in its place. The frames held between errors are turned into messages
+        together (one forward kinematics for a socket's backlog, not one per datagram)."""
+        out: list[Decoded] = []
+        for data, sender, arrival in datagrams:
+            try:
+                self.datagram(data, sender, arrival)
+            except ProtocolError as e:
+                out += self.messages()
+                out.append((e, arrival))
+        return out + self.messages()
 
     def messages(self) -> list[Decoded]:
         """What the datagrams since the last call made, in order."""

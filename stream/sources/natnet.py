@@ -80,11 +80,8 @@ class NatNetSource:
         return self.socket
 
     def receive(self, limit: int) -> list[Item]:
-        out: list[Item] = []
-        for (data, _), arrival in take(
-            lambda: self.socket.recvfrom(1 << 16), (BlockingIOError, ConnectionRefusedError), limit
-        ):
-            out.extend(self.decoder.feed(data, self.server, arrival))
+        received = take(lambda: self.socket.recvfrom(1 << 16), (BlockingIOError, ConnectionRefusedError), limit)
+        out: list[Item] = list(self.decoder.feed_many((data, self.server, arrival) for (data, _), arrival in received))
         self._send(time.perf_counter())  # the descriptions asked for as soon as the server has answered
         return out
 

@@ -88,10 +88,8 @@ class UdpBodySource:
         return self.socket
 
     def receive(self, limit: int) -> list[Item]:
-        out: list[Item] = []
-        for (data, sender), arrival in take(lambda: self.socket.recvfrom(1 << 16), BlockingIOError, limit):
-            out.extend(self.decoder.feed(data, sender, arrival))
-        return out
+        received = take(lambda: self.socket.recvfrom(1 << 16), BlockingIOError, limit)
+        return list(self.decoder.feed_many((data, sender, arrival) for (data, sender), arrival in received))
 
     def tick(self, now: float) -> list[Item]:
         return list(self.decoder.tick(now))  # a list of Items (the decoder's are narrower)
