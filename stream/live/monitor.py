@@ -56,7 +56,7 @@ from replay.wire import EndMessage, FrameMessage, FramesMessage, ProtocolError, 
 from stream.live.events import CandidateEvent, KeyframeEvent, LiveEvent
 from stream.live.histogram import LatencyHistogram
 from stream.live.model import Fitter, InlineFitter
-from stream.live.observations import Accepted, Arrived, Emitted, Ended, Output, Problem, Timed
+from stream.live.observations import Accepted, Arrived, Emitted, Ended, Observation, Output, Problem, Timed
 from stream.live.pending import Batch, Which
 from stream.live.ports import Item, Release
 from stream.live.processor import MAX_PROCESSOR_BYTES, KeyframeProcessor, ProcessorConfig
@@ -170,7 +170,7 @@ class Monitor:
         out, self._output = self._output, Output()
         return out
 
-    def _observe(self, observation) -> None:
+    def _observe(self, observation: Observation) -> None:
         self._output.observations.append(observation)
 
     def _bad(self, error: ProtocolError) -> None:

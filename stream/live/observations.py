@@ -125,11 +125,6 @@ class Output:
     events: list[LiveEvent] = field(default_factory=list)
     observations: list[Observation] = field(default_factory=list)
 
-    def __iadd__(self, other: Output) -> Output:
-        self.events += other.events
-        self.observations += other.observations
-        return self
-
     @property
     def problems(self) -> list[str]:
         """The lines of its :class:`Problem` observations."""
