@@ -10,7 +10,6 @@ events stored, each once.
 
 from __future__ import annotations
 
-import os
 import signal
 import subprocess
 import sys
@@ -20,6 +19,7 @@ from pathlib import Path
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from monitorproc import MonitorProcess
 from natsserver import NatsServer, reference_events, server_binary, stored_events
 
 from replay import load_motion
@@ -269,53 +269,6 @@ def test_replay_and_listen_say_in_one_line_when_no_server_answers(tmp_path):
             assert len(lines) == 1 and f"no NATS server answers at {url}" in lines[0], run.stderr
 
 
-class MonitorProcess:
-    """``kfm monitor --nats URL`` as a process of its own; its stderr lines kept (read on a thread),
-    waited on by :meth:`wait_for` (event-driven, bounded)."""
-
-    def __init__(self, url: str, *flags: str) -> None:
-        self.process = subprocess.Popen(
-            [sys.executable, "-m", "stream.cli", "monitor", "--nats", url, "--stats-every", "0", *flags],
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE,
-            text=True,
-            env={**os.environ, "PYTHONUNBUFFERED": "1"},
-        )
-        self.lines: list[str] = []
-        self._said = threading.Condition()
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
-
-    def _read(self) -> None:
-        for line in self.process.stderr:  # type: ignore[union-attr]
-            with self._said:
-                self.lines.append(line.rstrip())
-                self._said.notify_all()
-        with self._said:
-            self.lines.append("<exit>")
-            self._said.notify_all()
-
-    def wait_for(self, text: str, timeout: float = 60.0) -> bool:
-        with self._said:
-            return self._said.wait_for(lambda: any(text in line for line in self.lines), timeout)
-
-    def said(self, text: str) -> list[str]:
-        with self._said:
-            return [line for line in self.lines if text in line]
-
-    def stop(self, sig: int = signal.SIGTERM, timeout: float = 30.0) -> int:
-        if self.process.poll() is None:
-            self.process.send_signal(sig)
-        try:
-            code = self.process.wait(timeout)
-        except subprocess.TimeoutExpired:
-            self.process.kill()
-            code = self.process.wait(10)
-        self._reader.join(10)
-        self.process.stderr.close()  # type: ignore[union-attr]
-        return code
-
-
 def cli_config():
     """The processor config ``kfm monitor`` runs with no flags (candidates on)."""
     from stream.cli import build_parser
@@ -379,7 +332,7 @@ def test_three_monitors_one_killed_mid_take_and_every_key_once_as_one_monitor_de
     streams, frames = 24, 2400  # 20 s takes at 120 Hz: still under way when the first keys come on a busy machine
     names = [f"perf-{i:02d}" for i in range(streams)]
     with NatsServer() as server:
-        monitors = [MonitorProcess(server.url, "--partitions", "16") for _ in range(3)]
+        monitors = [MonitorProcess("--nats", server.url, "--partitions", "16") for _ in range(3)]
         replay = None
         try:
             for m in monitors:
@@ -447,7 +400,7 @@ def test_the_server_killed_and_started_again_mid_take_loses_and_doubles_no_key()
     streams, frames = 4, 2400
     names = [f"perf-{i:02d}" for i in range(streams)]
     with NatsServer() as server:
-        monitors = [MonitorProcess(server.url) for _ in range(2)]
+        monitors = [MonitorProcess("--nats", server.url) for _ in range(2)]
         replay = None
         try:
             for m in monitors:
@@ -475,14 +428,14 @@ def test_the_server_killed_and_started_again_mid_take_loses_and_doubles_no_key()
 def test_a_take_longer_than_what_jetstream_keeps_is_rebuilt_from_what_is_left_and_says_so():
     frames = 2400
     with NatsServer() as server:
-        first = MonitorProcess(server.url, "--nats-retain", "1.5")  # the frames stream keeps 1.5 s
+        first = MonitorProcess("--nats", server.url, "--nats-retain", "1.5")  # the frames stream keeps 1.5 s
         second = replay = None
         try:
             assert first.wait_for("listening on"), first.lines
             replay = _replay(server.url, 1, frames)
             _first_keys(server.url, 1)
             first.stop(signal.SIGKILL)
-            second = MonitorProcess(server.url)
+            second = MonitorProcess("--nats", server.url)
             assert second.wait_for("keys may differ from an uninterrupted monitor's", 60), second.lines
             _, err = replay.communicate(timeout=120)
             assert replay.returncode == 0, err

@@ -23,7 +23,6 @@ import argparse
 import os
 import re
 import signal
-import subprocess
 import sys
 import threading
 import time
@@ -34,52 +33,11 @@ from record import Record
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT / "tests"))
+from monitorproc import MonitorProcess  # noqa: E402
+
 CLIP = ROOT / "replay" / "data" / "cmu_16_15_mb75.bvh"  # 31 joints, 120 Hz
 RECORD = Record("cluster", "`tests/benchmarks/cluster.py`")
 FPS = 120.0
-
-
-class Monitor:
-    """``kfm monitor`` as a process; its stderr lines kept with their arrival times."""
-
-    def __init__(self, *flags: str) -> None:
-        self.process = subprocess.Popen(
-            [sys.executable, "-m", "stream.cli", "monitor", "--stats-every", "0", *flags],
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.PIPE,
-            text=True,
-            env={**os.environ, "PYTHONUNBUFFERED": "1"},
-        )
-        self.lines: list[tuple[float, str]] = []
-        self._said = threading.Condition()
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
-
-    def _read(self) -> None:
-        for line in self.process.stderr:  # type: ignore[union-attr]
-            with self._said:
-                self.lines.append((time.perf_counter(), line.rstrip()))
-                self._said.notify_all()
-
-    def wait_for(self, text: str, timeout: float = 60.0) -> str | None:
-        with self._said:
-            self._said.wait_for(lambda: any(text in line for _, line in self.lines), timeout)
-            return next((line for _, line in self.lines if text in line), None)
-
-    def first(self, text: str, after: float = 0.0) -> float | None:
-        with self._said:
-            return next((t for t, line in self.lines if text in line and t >= after), None)
-
-    def stop(self, sig: int = signal.SIGTERM) -> None:
-        if self.process.poll() is None:
-            self.process.send_signal(sig)
-        try:
-            self.process.wait(60)
-        except subprocess.TimeoutExpired:
-            self.process.kill()
-            self.process.wait(10)
-        self._reader.join(10)
-        self.process.stderr.close()  # type: ignore[union-attr]
 
 
 def replay(senders, names: list[str], frames: int) -> list:
@@ -149,7 +107,7 @@ def over_nats(url: str, streams: int, frames: int, kill_at: float | None = None,
     from stream.cli.common import processor_config
     from stream.cluster import EventReader
 
-    monitors = [Monitor("--nats", url, "--partitions", "16") for _ in range(2)]
+    monitors = [MonitorProcess("--nats", url, "--partitions", "16") for _ in range(2)]
     for m in monitors:
         assert m.wait_for("listening on"), m.lines
     settle(url, len(monitors), 16)
@@ -195,7 +153,7 @@ def over_nats(url: str, streams: int, frames: int, kill_at: float | None = None,
         out["lease_wait"] = (took - killed_at) if took else float("nan")
         rebuilds = [
             float(m.group(1))
-            for t, line in survivor.lines
+            for t, line in zip(survivor.times, survivor.lines)
             if t > killed_at
             for m in [re.search(r"rebuilt in ([\d.]+) s", line)]
             if m
@@ -205,7 +163,7 @@ def over_nats(url: str, streams: int, frames: int, kill_at: float | None = None,
     for m in monitors:
         if m is not victim:
             m.stop()
-    out["lines"] = [line for m in monitors for _, line in m.lines if "latency p50" in line or "nats: " in line]
+    out["lines"] = [line for m in monitors for line in m.lines if "latency p50" in line or "nats: " in line]
     config = processor_config(build_parser().parse_args(["monitor"]))
     equal = duplicated = 0
     for name in names:
@@ -223,7 +181,7 @@ def over_zmq(streams: int, frames: int) -> dict:
     from replay.playback import ZmqSender
     from stream.sinks.zeromq import EventSubscriber
 
-    monitors = [Monitor("--zmq", "127.0.0.1:0", "--events", "127.0.0.1:0") for _ in range(2)]
+    monitors = [MonitorProcess("--zmq", "127.0.0.1:0", "--events", "127.0.0.1:0") for _ in range(2)]
     endpoints = []
     for m in monitors:
         line = m.wait_for("listening on")
@@ -251,7 +209,7 @@ def over_zmq(streams: int, frames: int) -> dict:
     for m in monitors:
         m.stop()
     starts = {name: r.stats.started for name, r in zip(names, replayers)}
-    lines = [line for m in monitors for _, line in m.lines if "latency p50" in line]
+    lines = [line for m in monitors for line in m.lines if "latency p50" in line]
     return {"latency": latencies(received, starts), "last_keys": len(last_keys), "lines": lines}
 
 
