@@ -4,10 +4,11 @@
 :mod:`stream.sinks`) and a monitor, and runs them: whatever is waiting in a source is read,
 decoded by the source, handed to :meth:`Monitor.handle <stream.live.monitor.Monitor.handle>` as
 one batch, and what it returns is handed to each adapter by its role (:class:`stream.roles.Roles`:
-the events to every event sink, frames to the taps, what the view draws to the view), so a monitor
-that falls behind catches up with bigger, cheaper batches instead of dropping frames. :func:`open_adapters` opens
-configs (closing what it opened if one fails); :class:`ServingThread` does all of it on a thread
-of its own, for a monitor inside another program. Nothing opens a socket it was not asked for.
+the events to every event sink, frames to the taps, what the view draws to the view), so a
+monitor that falls behind catches up with bigger, cheaper batches instead of dropping frames.
+:func:`open_adapters` opens configs (closing what it opened if one fails); :class:`ServingThread`
+does all of it on a thread of its own, for a monitor inside another program. Nothing opens a
+socket it was not asked for.
 
 Stopping (Ctrl-C, SIGTERM, ``stop``, ``until_end``, ``idle_exit``) winds down in bounded
 time and loses nothing silently: what is already queued in every source is processed for up
@@ -130,6 +131,7 @@ def serve(
         poller.register(source.pollable(), zmq.POLLIN)
 
     roles = Roles.of(sinks, log) if roles is None else roles
+    monitor.watched = monitor.watched or roles.watching  # a view is given: its streams say what it shows
     turned = after or (lambda: None)
 
     def publish(out: Output) -> None:
