@@ -302,6 +302,7 @@ class ServingThread:
         self.bound: dict = {}
         self.error: BaseException | None = None
         self._monitor: Monitor | None = None
+        self._roles: Roles | None = None
         self._stop = threading.Event()
         self._started = threading.Event()
         self._turned = threading.Condition()
@@ -316,6 +317,13 @@ class ServingThread:
             raise RuntimeError("the monitor is made when the thread starts: call start() first")
         return self._monitor
 
+    @property
+    def roles(self) -> Roles:
+        """The opened adapters by role (its taps, its view, its event sinks), once :meth:`start` has returned."""
+        if self._roles is None:
+            raise RuntimeError("the adapters are opened when the thread starts: call start() first")
+        return self._roles
+
     def _run(self) -> None:
         import zmq
 
@@ -325,7 +333,7 @@ class ServingThread:
         try:
             warm_up()  # before it says it has started: its first frames do not wait for scikit-learn's import
             sources, sinks = open_adapters(self.sources, self.sinks, zmq.Context.instance(), self._log)
-            roles = Roles.of(sinks, self._log, self.view)
+            self._roles = roles = Roles.of(sinks, self._log, self.view)
             fitter = self.fitter or (made := ThreadFitter())
             self._monitor = Monitor(self.config, watched=roles.watching, fitter=fitter)
             self.bound.update(bound([*sources, *sinks]))

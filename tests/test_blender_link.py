@@ -122,7 +122,7 @@ def _live(spec: dict, tmp_path: Path, frames: int | None = None) -> tuple[dict, 
         also=events.extend,
     )
     bound = serving.start(60.0)
-    (tap,) = [t for t in serving.monitor.taps if hasattr(t, "listener")]
+    (tap,) = [t for t in serving.roles.taps if hasattr(t, "listener")]
     timeout = TIMEOUT + (frames or 0) / clip.fps
     spec = {"zip": str(bundle.build(tmp_path / "kfm_live_link.zip")), "port": tap.port, "timeout": timeout, **spec}
     (tmp_path / "spec.json").write_text(json.dumps(spec))

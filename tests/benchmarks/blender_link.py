@@ -47,7 +47,7 @@ def paced(client: str, seconds: float) -> tuple[float, float, int, int]:
         loop=LoopConfig(until_end=True, stats_every=0),
     )
     bound = serving.start(60.0)
-    (tap,) = [t for t in serving.monitor.taps if hasattr(t, "listener")]
+    (tap,) = [t for t in serving.roles.taps if hasattr(t, "listener")]
     stuck, reader = None, None
     if client == "stuck":
         stuck = socket.socket()
