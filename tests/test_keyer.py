@@ -160,6 +160,8 @@ def test_each_selector_owns_its_parameters():
     assert error.with_selector("thesis").selector == ThesisParams()
     assert error.with_selector("thesis").with_selector("error").selector == ErrorParams()
     assert error.with_selector("error") is error and thesis.with_selector("thesis").selector.persist == 5
+    with pytest.raises(ValueError, match="unknown selector 'best'"):
+        error.with_selector("best")
     with pytest.raises(ValueError, match="unknown commit rule 'late'"):
         ErrorParams(commit_rule="late")
     with pytest.raises(ValueError, match="max_span must be longer than max_latency"):

@@ -7,7 +7,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, replace
 
-from stream.live.selector import LIVE_SELECTORS, ErrorParams, LatencyError, SelectorKind, SelectorParams, ThesisParams
+from stream.live.selector import LIVE_SELECTORS, ErrorParams, LatencyError, SelectorKind, SelectorParams, params_of
 
 __all__ = ["CLI_DEFAULTS", "CandidateConfig", "ModelConfig", "ProcessorConfig"]
 
@@ -75,16 +75,19 @@ class ProcessorConfig:
     max_latency: float = 1.0
 
     def __post_init__(self) -> None:
-        if not isinstance(self.selector, (ErrorParams, ThesisParams)):
-            raise ValueError(f"selector: a selector's parameters (ErrorParams or ThesisParams), not {self.selector!r}")
+        known = tuple(kind.Params for kind in LIVE_SELECTORS.values())  # the registered selectors'
+        if not isinstance(self.selector, known):
+            names = " or ".join(k.__name__ for k in known)
+            raise ValueError(f"selector: a selector's parameters ({names}), not {self.selector!r}")
         if not self.max_latency > 0:
             raise ValueError("max_latency must be positive")
         self.selector.check(self.max_latency)
 
     def with_selector(self, name: str) -> ProcessorConfig:
-        """This config with the selector called ``name``: these parameters if they are its, or its defaults."""
-        kind = LIVE_SELECTORS[name]
-        return self if isinstance(self.selector, kind.Params) else replace(self, selector=kind.Params())
+        """This config with the selector called ``name``: these parameters if they are its, or its
+        defaults (ValueError for a name no selector has)."""
+        defaults = params_of(name)
+        return self if isinstance(self.selector, type(defaults)) else replace(self, selector=defaults)
 
     @property
     def kind(self) -> SelectorKind:
