@@ -1,21 +1,8 @@
 """Bodies from Xsens MVN, Rokoko Studio Live and Axis Neuron: each a UDP port that the application
 sends to, read by one socket adapter for the three (:class:`UdpBodySource`), which hands each
 datagram to its protocol's sans-IO decoder (:mod:`replay.wire.studio`: :class:`MvnDecoder`,
-:class:`RokokoDecoder`, :class:`NeuronDecoder`).
-
-- **MVN** (:mod:`replay.wire.mvn`): a stream per sender and character, named by the character's
-  meta data (``name:``) when it came first, else ``mvn-ID``; its segments as MVN names them (or as
-  its scale datagram's null pose does), world positions and quaternions (type 02) or positions
-  only (type 03); props and finger segments are skipped, said once; the sample counter numbers
-  the frames, the time code times them.
-- **Rokoko** (:mod:`replay.wire.rokoko`): a stream per sender and actor, named as the actor; the
-  body's joints (with gloves, the fingers too), world transforms; faces and props are skipped,
-  said once; the rate is the ``fps`` Studio says.
-- **Axis Neuron** (:mod:`replay.wire.neuron`): a stream per sender and avatar, named as the avatar;
-  the standard 59-bone hierarchy, its offsets from the first frame's displacement, or the actor's
-  BVH exported from Axis (``skeleton``: needed for data without displacement); local transforms;
-  the frame index numbers the frames.
-"""
+:class:`RokokoDecoder`, :class:`NeuronDecoder`; what each makes of its system's streams is said
+there). Each config's ``port`` defaults to its system's own, ``host`` to 127.0.0.1."""
 
 from __future__ import annotations
 
