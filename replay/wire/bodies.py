@@ -37,14 +37,11 @@ from numpy.typing import NDArray
 from replay.kinematics import depth_levels, forward_positions, quat_conj, quat_mul, quat_rotate
 from replay.limits import MAX_FPS, MAX_JOINTS, MAX_VALUE
 from replay.skeleton import Skeleton
-from replay.wire.messages import EndMessage, FrameMessage, Message, ProtocolError, SkeletonMessage, skeleton_header
+from replay.wire.messages import Decoded, EndMessage, FrameMessage, ProtocolError, SkeletonMessage, skeleton_header
 from replay.wire.vmc import IDLE_END, RATE_FRAMES, common_rate
 
-__all__ = ["IDLE_END", "MAX_JUMP", "MAX_STREAMS", "BodyDecoder", "BodyStreams", "Decoded", "host_of", "parents_among"]
+__all__ = ["IDLE_END", "MAX_JUMP", "MAX_STREAMS", "BodyDecoder", "BodyStreams", "parents_among"]
 
-#: What a decoder gives: a message, or the error that says why a datagram was not one, with its
-#: arrival time (perf_counter seconds).
-Decoded = tuple[Message | ProtocolError, float]
 Warn = Callable[[str], None]
 
 #: Streams followed at once (more are refused, one error each).
@@ -334,11 +331,6 @@ class BodyStreams:
 
 def _instance() -> int:
     return random.SystemRandom().randrange(1, 2**31)
-
-
-def host_of(sender: Any) -> str:
-    """A sender's host: the first of a (host, port) pair, else the sender as text."""
-    return sender[0] if isinstance(sender, tuple) else str(sender)
 
 
 def parents_among(names: tuple[str, ...], parent: dict) -> list[int]:

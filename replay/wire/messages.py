@@ -37,6 +37,7 @@ __all__ = [
     "FrameMessage",
     "FramesMessage",
     "Message",
+    "Decoded",
     "ProtocolError",
     "SkeletonMessage",
     "skeleton_header",
@@ -136,6 +137,9 @@ class EndMessage(NamedTuple):
 
 #: What a decoder gives.
 Message = SkeletonMessage | FrameMessage | FramesMessage | EndMessage
+#: What a sans-IO decoder's feed gives: a message, or the error that says why a datagram was not
+#: one, with its arrival time (perf_counter seconds).
+Decoded = tuple[Message | ProtocolError, float]
 
 
 def json_bytes(obj) -> bytes:

@@ -52,7 +52,15 @@ from replay.kinematics import forward_kinematics, quat_mul
 from replay.limits import MAX_FPS, MAX_VALUE, MIN_FPS
 from replay.skeleton import Skeleton
 from replay.wire import osc
-from replay.wire.messages import EndMessage, FrameMessage, Message, ProtocolError, SkeletonMessage, skeleton_header
+from replay.wire.messages import (
+    Decoded,
+    EndMessage,
+    FrameMessage,
+    Message,
+    ProtocolError,
+    SkeletonMessage,
+    skeleton_header,
+)
 from replay.wire.osc import bundle, message
 
 __all__ = [
@@ -62,6 +70,7 @@ __all__ = [
     "RATE_FRAMES",
     "VmcDecoder",
     "common_rate",
+    "host_of",
     "frame_bundle",
     "unity_to_right_handed",
     "vmc_message",
@@ -147,6 +156,11 @@ def where(sender: Any) -> str:
     return f"{sender[0]}:{sender[1]}" if isinstance(sender, tuple) and len(sender) == 2 else str(sender)
 
 
+def host_of(sender: Any) -> str:
+    """A sender's host: the first of a (host, port) pair, else the sender as text."""
+    return sender[0] if isinstance(sender, tuple) else str(sender)
+
+
 class _Sender:
     """One sender's state: the latest transform of every bone, the frames waiting to be sent."""
 
@@ -193,7 +207,7 @@ class VmcDecoder:
         self._names: dict[tuple, str] = {}  # (host, bones) -> its stream name, kept across restarts
 
     def _name(self, sender: Any, bones: tuple[str, ...]) -> str:
-        host = sender[0] if isinstance(sender, tuple) else str(sender)
+        host = host_of(sender)
         key = (host, bones)
         name = self._names.get(key)
         if name is None:
@@ -333,7 +347,7 @@ class VmcDecoder:
         out, self._out = self._out, []
         return out
 
-    def feed(self, data: bytes, sender: Any, arrival: float) -> list[tuple[Message | ProtocolError, float]]:
+    def feed(self, data: bytes, sender: Any, arrival: float) -> list[Decoded]:
         """One datagram from ``sender`` at ``arrival``: the (message, arrival) pairs it made, in
         order, and its ProtocolError last when it was malformed (nothing of it used)."""
         try:

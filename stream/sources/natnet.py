@@ -18,9 +18,12 @@ from typing import Any
 from replay.wire import natnet as nn
 from replay.wire.natnet_client import NatNetDecoder
 from stream.live.ports import Item, Warn
-from stream.sources.receive import UDP_BUFFER, take
+from stream.sources.receive import UDP_BUFFER, count_left, take
 
 __all__ = ["NatNetConfig", "NatNetSource"]
+
+#: What a read of the socket raises when nothing is waiting (or the server's port refused a request).
+_EMPTY = (BlockingIOError, ConnectionRefusedError)
 
 
 @dataclass(frozen=True)
@@ -80,7 +83,7 @@ class NatNetSource:
         return self.socket
 
     def receive(self, limit: int) -> list[Item]:
-        received = take(lambda: self.socket.recvfrom(1 << 16), (BlockingIOError, ConnectionRefusedError), limit)
+        received = take(lambda: self.socket.recvfrom(1 << 16), _EMPTY, limit)
         out: list[Item] = list(self.decoder.feed_many((data, self.server, arrival) for (data, _), arrival in received))
         self._send(time.perf_counter())  # the descriptions asked for as soon as the server has answered
         return out
@@ -90,13 +93,9 @@ class NatNetSource:
         return list(self.decoder.tick(now))  # a list of Items (the decoder's are narrower)
 
     def leftover(self) -> int:
-        frames = self.decoder.bodies.held()
-        while True:
-            try:
-                data = self.socket.recv(1 << 16)
-            except (BlockingIOError, ConnectionRefusedError):
-                return frames
-            frames += self.decoder.frames_in(data)
+        return self.decoder.bodies.held() + count_left(
+            lambda: self.socket.recv(1 << 16), _EMPTY, self.decoder.frames_in
+        )
 
     def close(self) -> None:
         self.socket.close()

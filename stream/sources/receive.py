@@ -44,7 +44,11 @@ def take(
     return batch
 
 
-def count_left(receive: Callable[[], T], empty: type[BaseException], frames_in: Callable[[T], int]) -> int:
+def count_left(
+    receive: Callable[[], T],
+    empty: type[BaseException] | tuple[type[BaseException], ...],
+    frames_in: Callable[[T], int],
+) -> int:
     """Read a non-blocking ``receive`` until ``empty``; how many frames the messages held."""
     frames = 0
     while True:
