@@ -136,8 +136,8 @@ def serve(
 
     def publish(out: Output) -> None:
         roles.deliver(out)
-        if out.events and also is not None:
-            also(out.events)
+        if also is not None and (events := out.events):
+            also(events)
 
     running = False
     try:

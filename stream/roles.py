@@ -93,6 +93,7 @@ class Roles:
                 view.refit(o.stream, o.seq, o.centres)
             elif isinstance(o, Timed):
                 view.timing(o.stream, o.seq, o.latency_ms, o.rate)
-        if out.events:
+        events = out.events
+        if events:
             for sink in self.publishers:
-                sink.publish(out.events)
+                sink.publish(events)

@@ -385,7 +385,6 @@ class Monitor:
             self.counts.events += keys
             self.counts.candidates += candidates
             self.counts.retracts += len(events) - keys - candidates
-            self._output.events += events
             self._observe(Emitted(events))
 
     # -- reporting ----------------------------------------------------------------------------------

@@ -95,7 +95,7 @@ class Timed:
 
 @dataclass(frozen=True, slots=True)
 class Emitted:
-    """Live events, in the order they were decided (the same events :attr:`Output.events` holds)."""
+    """Live events, in the order they were decided (:attr:`Output.events` gathers them)."""
 
     events: list[LiveEvent]
 
@@ -119,11 +119,15 @@ Observation = Accepted | Arrived | Labelled | Scored | Refitted | Timed | Emitte
 
 @dataclass(slots=True)
 class Output:
-    """What one call into the monitor produced: the live events (what the event sinks publish), and
-    every observation in order (what the taps, the view and the terminal take)."""
+    """What one call into the monitor produced: every observation in order (what the taps, the view
+    and the terminal take), and from them the live events (what the event sinks publish)."""
 
-    events: list[LiveEvent] = field(default_factory=list)
     observations: list[Observation] = field(default_factory=list)
+
+    @property
+    def events(self) -> list[LiveEvent]:
+        """The events of its :class:`Emitted` observations, in order."""
+        return [e for o in self.observations if isinstance(o, Emitted) for e in o.events]
 
     @property
     def problems(self) -> list[str]:
