@@ -335,7 +335,7 @@ class ServingThread:
             sources, sinks = open_adapters(self.sources, self.sinks, zmq.Context.instance(), self._log)
             self._roles = roles = Roles.of(sinks, self._log, self.view)
             fitter = self.fitter or (made := ThreadFitter())
-            self._monitor = Monitor(self.config, watched=roles.watching, fitter=fitter)
+            self._monitor = Monitor(self.config, fitter=fitter)  # watched by serve when the roles hold a view
             self.bound.update(bound([*sources, *sinks]))
             self._started.set()
             serve(self._monitor, sources, sinks, self.loop, self._stop, self._log, self._also, self._turn, roles)

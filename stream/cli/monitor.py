@@ -273,7 +273,7 @@ def run(args: argparse.Namespace) -> int:
             raise UsageError(f"--nats {args.nats}: {e}") from None
         roles = Roles.of(sinks, warn)
         fitter = ThreadFitter()  # the refits, off the frame path: the loop's thread, closed with it
-        monitor = Monitor(config, watched=roles.watching, fitter=fitter)
+        monitor = Monitor(config, fitter=fitter)  # serve makes it watched when the roles hold a view
         warn(f"listening on {listening([*sources, *sinks])}")
         try:
             serve(monitor, sources, sinks, loop, stop, also=print_events if args.print_events else None, roles=roles)
