@@ -33,7 +33,7 @@ from typing import Any
 from numpy.typing import NDArray
 
 from replay.wire import SkeletonMessage, skeleton_header
-from stream.live.events import LiveEvent
+from stream.live.events import LiveEvent, event_bytes
 from stream.live.ports import Warn
 
 __all__ = ["DEFAULT_PORT", "MAX_CLIENTS", "TcpEvents", "TcpEventsConfig", "skeleton_line"]
@@ -65,7 +65,7 @@ def event_line(event: LiveEvent) -> bytes:
     doc = event.to_json()
     if event.kind == "keyframe":  # the other kinds' objects start with their type
         doc = {"type": event.kind, **doc}
-    return json.dumps(doc, separators=(",", ":")).encode() + b"\n"  # a score may be NaN: null on the wire
+    return event_bytes(doc) + b"\n"  # as every sink writes an event (a NaN would be null on the wire)
 
 
 class _Client:
