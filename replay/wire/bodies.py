@@ -27,7 +27,7 @@ more than :data:`MAX_JUMP` frames, starts a new instance (the sender restarted).
 from __future__ import annotations
 
 import random
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -37,12 +37,19 @@ from numpy.typing import NDArray
 from replay.kinematics import depth_levels, forward_positions, quat_conj, quat_mul, quat_rotate
 from replay.limits import MAX_FPS, MAX_JOINTS, MAX_VALUE
 from replay.skeleton import Skeleton
-from replay.wire.messages import Decoded, EndMessage, FrameMessage, ProtocolError, SkeletonMessage, skeleton_header
+from replay.wire.messages import (
+    Decoded,
+    EndMessage,
+    FrameMessage,
+    ProtocolError,
+    SkeletonMessage,
+    Warn,
+    skeleton_header,
+)
 from replay.wire.vmc import IDLE_END, RATE_FRAMES, common_rate
 
 __all__ = ["IDLE_END", "MAX_JUMP", "MAX_STREAMS", "BodyDecoder", "BodyStreams", "parents_among"]
 
-Warn = Callable[[str], None]
 
 #: Streams followed at once (more are refused, one error each).
 MAX_STREAMS = 64

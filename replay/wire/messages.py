@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import zlib
+from collections.abc import Callable
 from typing import NamedTuple
 
 import numpy as np
@@ -38,6 +39,7 @@ __all__ = [
     "FramesMessage",
     "Message",
     "Decoded",
+    "Warn",
     "ProtocolError",
     "SkeletonMessage",
     "skeleton_header",
@@ -140,6 +142,8 @@ Message = SkeletonMessage | FrameMessage | FramesMessage | EndMessage
 #: What a sans-IO decoder's feed gives: a message, or the error that says why a datagram was not
 #: one, with its arrival time (perf_counter seconds).
 Decoded = tuple[Message | ProtocolError, float]
+#: Where a decoder or an adapter says what the user should know (one line, no newline).
+Warn = Callable[[str], None]
 
 
 def json_bytes(obj) -> bytes:

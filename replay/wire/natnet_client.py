@@ -21,8 +21,8 @@ from typing import Any
 import numpy as np
 
 from replay.wire import natnet as nn
-from replay.wire.bodies import BodyDecoder, Warn
-from replay.wire.messages import ProtocolError
+from replay.wire.bodies import BodyDecoder
+from replay.wire.messages import ProtocolError, Warn
 
 __all__ = ["RETRY", "NatNetDecoder"]
 

@@ -25,8 +25,8 @@ import numpy as np
 
 from replay.skeleton import Skeleton
 from replay.wire import mvn, neuron, rokoko
-from replay.wire.bodies import BodyDecoder, Warn, parents_among
-from replay.wire.messages import ProtocolError
+from replay.wire.bodies import BodyDecoder, parents_among
+from replay.wire.messages import ProtocolError, Warn
 from replay.wire.vmc import host_of
 
 __all__ = ["MvnDecoder", "NeuronDecoder", "RokokoDecoder"]

@@ -40,7 +40,6 @@ from __future__ import annotations
 
 import math
 import random
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -59,6 +58,7 @@ from replay.wire.messages import (
     Message,
     ProtocolError,
     SkeletonMessage,
+    Warn,
     skeleton_header,
 )
 from replay.wire.osc import bundle, message
@@ -196,9 +196,7 @@ class VmcDecoder:
     ``vmc-HOST`` for a host's first bone set, ``vmc-HOST-2``, ... for others; ``stream`` names the
     first instead (others ``NAME-2``, ...). ``fps`` fixes the rate."""
 
-    def __init__(
-        self, stream: str | None = None, fps: float | None = None, warn: Callable[[str], None] | None = None
-    ) -> None:
+    def __init__(self, stream: str | None = None, fps: float | None = None, warn: Warn | None = None) -> None:
         self.stream, self.fixed_fps = stream, fps
         self.warn = warn or (lambda line: None)
         self.senders: dict[Any, _Sender] = {}

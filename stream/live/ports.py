@@ -9,13 +9,14 @@ it decoded (:data:`Item` values), the loop hands them to :meth:`Monitor.handle
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from typing import Any, NamedTuple, Protocol, TypeVar, runtime_checkable
 
 from numpy.typing import NDArray
 
 from replay.skeleton import Skeleton
 from replay.wire import Message, ProtocolError, SkeletonMessage
+from replay.wire.messages import Warn
 from stream.live.events import LiveEvent
 
 __all__ = ["AdapterConfig", "EventSink", "FrameTap", "Item", "Release", "Source", "ViewSink", "Warn"]
@@ -33,8 +34,6 @@ class Release(NamedTuple):
 #: not one (or a :class:`Release`), with its arrival time (clock seconds: perf_counter, or the
 #: sender's LSL time).
 Item = tuple[Message | ProtocolError | Release, float]
-#: Where an adapter says what the user should know (one line, no newline).
-Warn = Callable[[str], None]
 
 A = TypeVar("A", covariant=True)
 
