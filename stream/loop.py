@@ -135,8 +135,8 @@ def serve(
     turned = after or (lambda: None)
 
     def publish(out: Output) -> None:
-        roles.deliver(out)
-        if also is not None and (events := out.events):
+        events = roles.deliver(out)
+        if events and also is not None:
             also(events)
 
     running = False

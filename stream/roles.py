@@ -13,6 +13,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
+from stream.live.events import LiveEvent
 from stream.live.observations import (
     Accepted,
     Arrived,
@@ -59,9 +60,9 @@ class Roles:
         """Someone takes what a viewer shows: the monitor is to be ``watched``."""
         return self.view is not None
 
-    def deliver(self, out: Output) -> None:
+    def deliver(self, out: Output) -> list[LiveEvent]:
         """Every observation to the adapters whose role takes it, in order; then the events to
-        every event sink."""
+        every event sink. Returns those events."""
         taps, view = self.taps, self.view
         for o in out.observations:
             if isinstance(o, Arrived):
@@ -97,3 +98,4 @@ class Roles:
         if events:
             for sink in self.publishers:
                 sink.publish(events)
+        return events
