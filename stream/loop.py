@@ -306,6 +306,8 @@ class ServingThread:
         self._stop = threading.Event()
         self._started = threading.Event()
         self._turned = threading.Condition()
+        self._checks: list[Callable[[], None]] = []  # the waiters' conditions, checked between turns
+        self._ended = False  # set, under the condition's lock, before the last check
         self._also = also
         self._log = log or (lambda line: None)
         self._thread = threading.Thread(target=self._run, name="kfm-monitor", daemon=True)
@@ -345,19 +347,45 @@ class ServingThread:
             if made is not None:
                 made.close()
             self._started.set()
-            self._turn()
+            self._turn(last=True)
 
-    def _turn(self) -> None:
+    def _turn(self, last: bool = False) -> None:
+        """After every turn of the loop, in its thread: the waiters' conditions are checked here,
+        between turns, so that none sees a turn half done (counts raised, their lines not yet said)."""
         with self._turned:
+            self._ended = self._ended or last
+            for check in self._checks:
+                check()
             self._turned.notify_all()
 
     def wait_until(self, condition: Callable[[Monitor], bool], timeout: float) -> bool:
-        """Wait up to ``timeout`` s for ``condition(monitor)`` (checked after every turn of the
-        loop: no polling); True once it holds, False if it did not in time or the loop ended."""
+        """Wait up to ``timeout`` s for ``condition(monitor)``, checked in the loop's thread after
+        every turn (no polling, never in the middle of one); True once it holds, False if it did
+        not in time or the loop ended first. An error the condition raised is raised here."""
         monitor = self.monitor
+        held: list[bool] = []
+        failed: list[BaseException] = []
+
+        def check() -> None:
+            if not held and not failed:
+                try:
+                    if condition(monitor):
+                        held.append(True)
+                except Exception as e:  # the caller's, raised in the caller's thread
+                    failed.append(e)
+
         with self._turned:
-            self._turned.wait_for(lambda: condition(monitor) or not self._thread.is_alive(), timeout)
-        return condition(monitor)
+            if self._ended:  # nothing turns any more: the state is final
+                check()
+            else:
+                self._checks.append(check)
+                try:
+                    self._turned.wait_for(lambda: held or failed or self._ended, timeout)
+                finally:
+                    self._checks.remove(check)
+        if failed:
+            raise failed[0]
+        return bool(held)
 
     def start(self, timeout: float = 60.0) -> dict:
         """Start serving; where the adapters bound (``tcp://127.0.0.1:0`` gets a free port)."""
