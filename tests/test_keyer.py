@@ -182,3 +182,17 @@ def test_a_long_gap_does_not_stall_it(slash):
     assert (keys > 300).sum() > 5 and keys[-1] == len(p) - 1  # it goes on after the gap
     late = [d - s for s, d in out if s >= 300 and d != len(p) - 1]
     assert late and max(late) == 15  # away from the gap the bound holds exactly again
+
+
+def test_frames_lost_across_more_than_max_span_do_not_end_every_path():
+    """The state a property test of random streams with lost frames found: a gap longer than
+    ``max_span`` left the previous sample, whose first key was due and not committed, as the only
+    predecessor, so no path went on and the buffer overflowed. The path chosen after the previous
+    sample reaches back further, and is live."""
+    rng = np.random.default_rng(0)
+    x = np.cumsum(rng.normal(size=(179, 6)), axis=0)
+    seq = np.cumsum(rng.choice([1, 1, 1, 2, 5], size=179))
+    k = Keyer(6, 2.0, 2, 3, 1.0)
+    keys = k.push(x, seq).keys + k.flush().keys
+    assert len(keys) > 20 and keys == sorted(keys)
+    assert all(0 <= decided - key <= 2 + 4 for key, decided in keys)  # the bound, plus the frames lost

@@ -232,6 +232,11 @@ class Keyer:
             # extending it could only emit that key late (the root's aseq is never due)
             due_by = -1 if self._prev is None else self._prev - self.commit_after
             cand = self._open(start, r, C[start - c0 : r - c0, c], due_by)
+            if start > first and not np.any(cand < np.inf):
+                # frames lost across more than max_span: the previous sample, the only one in the
+                # span, is dead; the path chosen after it is live and reaches back further
+                start = first
+                cand = self._open(start, r, C[start - c0 : r - c0, c], due_by)
             best = int(np.argmin(cand)) if len(cand) else -1
             value = cand[best] if best >= 0 else np.inf
             self._prev = s
@@ -239,7 +244,7 @@ class Keyer:
                 F[r], bp[r], anc[r], aseq[r] = self.key_cost + head[c], -1, r, s
             elif value < np.inf:
                 self._key(r, start + best, value)
-            else:  # cannot happen: the previous sample is always a live predecessor (below)
+            else:  # cannot happen: the path chosen after the previous sample is live (below)
                 continue
             # commit every key on the chosen path that is due (one, unless frames were lost), so
             # that r's first key is never due at the next sample: r stays a live predecessor
