@@ -120,7 +120,7 @@ def serve(
     thread can wait on the monitor's counts."""
     import zmq
 
-    from stream.live.model import warm_up
+    from stream.live.processor import warm_up
 
     loop = loop or LoopConfig()
     stop = stop or threading.Event()
@@ -329,11 +329,11 @@ class ServingThread:
     def _run(self) -> None:
         import zmq
 
-        from stream.live.model import warm_up
+        from stream.live.processor import warm_up
 
         made = None  # the refit thread it made, if it was given no fitter: its own, closed when it ends
         try:
-            warm_up()  # before it says it has started: its first frames do not wait for scikit-learn's import
+            warm_up()  # before it says it has started: its first frames do not wait for scikit-learn, numba
             sources, sinks = open_adapters(self.sources, self.sinks, zmq.Context.instance(), self._log)
             self._roles = roles = Roles.of(sinks, self._log, self.view)
             fitter = self.fitter or (made := ThreadFitter())

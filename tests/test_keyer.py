@@ -9,6 +9,7 @@ from conftest import DATA, needs_shared, require_shared
 
 from replay import load_motion
 from stream import KeyframeProcessor, ProcessorConfig
+from stream.live import recursion
 from stream.live.candidates import CANDIDATE, CONFIRM, RETRACT, CandidateTracker
 from stream.live.keyer import COMMIT_RULES, Keyer
 from stream.live.selector import LIVE_SELECTORS, ErrorParams, ThesisParams, key_price, params_of
@@ -184,15 +185,16 @@ def test_a_long_gap_does_not_stall_it(slash):
     assert late and max(late) == 15  # away from the gap the bound holds exactly again
 
 
-def test_frames_lost_across_more_than_max_span_do_not_end_every_path():
-    """The state a property test of random streams with lost frames found: a gap longer than
+@pytest.mark.parametrize("compiled", [False, True] if recursion.AVAILABLE else [False])
+def test_frames_lost_across_more_than_max_span_do_not_end_every_path(compiled):
+    """The state the compiled loop's property test found in both loops: a gap longer than
     ``max_span`` left the previous sample, whose first key was due and not committed, as the only
     predecessor, so no path went on and the buffer overflowed. The path chosen after the previous
     sample reaches back further, and is live."""
     rng = np.random.default_rng(0)
     x = np.cumsum(rng.normal(size=(179, 6)), axis=0)
     seq = np.cumsum(rng.choice([1, 1, 1, 2, 5], size=179))
-    k = Keyer(6, 2.0, 2, 3, 1.0)
+    k = Keyer(6, 2.0, 2, 3, 1.0, compiled=compiled)
     keys = k.push(x, seq).keys + k.flush().keys
     assert len(keys) > 20 and keys == sorted(keys)
     assert all(0 <= decided - key <= 2 + 4 for key, decided in keys)  # the bound, plus the frames lost

@@ -41,8 +41,10 @@ caller samples: the error selector feeds every ``stride``-th frame).
 
 The recursion is sequential in t: :meth:`Keyer.push` computes every segment cost a
 chunk of samples needs as one matrix product (each sample's factors are computed
-once, when it arrives), then takes one vectorised minimum per sample. Keys, their
-decision samples and the verdicts do not depend on how samples are batched.
+once, when it arrives), then takes one vectorised minimum per sample; with numba
+installed, that loop over the chunk's samples runs compiled (:mod:`stream.live.recursion`:
+the same bits). Keys, their decision samples and the verdicts do not depend on how
+samples are batched, nor on which loop ran.
 """
 
 from __future__ import annotations
@@ -52,6 +54,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
+from stream.live import recursion
 from stream.live.candidates import CandidateTracker, Verdict
 from stream.selection.segment_cost import Prefix, factors, held, pair_costs, summands
 
@@ -86,7 +89,8 @@ class Keyer:
     ``tracker``, :meth:`push` and :meth:`flush` also return its verdicts. Without lost
     frames, a key is committed at the first sample ``commit_after`` or more frames after
     it: with samples every ``stride`` frames and ``commit_after`` a multiple of it, exactly
-    ``commit_after`` after it.
+    ``commit_after`` after it. ``compiled``: run the per-sample loop compiled
+    (:mod:`stream.live.recursion`; default: when numba is there) or with numpy (False).
     """
 
     def __init__(
@@ -98,7 +102,10 @@ class Keyer:
         open_charge: float = 0.0,
         rule: str = "open",
         tracker: CandidateTracker | None = None,
+        compiled: bool | None = None,
     ) -> None:
+        if compiled and not recursion.AVAILABLE:
+            raise ValueError("compiled=True needs numba (pip install numba), and KFM_NUMBA not 0")
         if not key_cost > 0 or commit_after < 1 or max_span <= commit_after or open_charge < 0:
             raise ValueError("key_cost must be positive, commit_after >= 1, max_span > commit_after, open_charge >= 0")
         if rule not in COMMIT_RULES:
@@ -109,6 +116,7 @@ class Keyer:
         self.open_charge = float(open_charge) if rule == "open" else 0.0
         self.rule = rule
         self.tracker = tracker
+        self.compiled = recursion.AVAILABLE if compiled is None else bool(compiled)
         self.D = D = int(n_dims)
         cap = 2 * (self.max_span + self.commit_after + _CHUNK) + 8
         # every sample: its seq, pose (relative to the origin pose), time, and prefix sums over rows
@@ -222,6 +230,8 @@ class Keyer:
         origin_seq = self._origin[0] if self._origin is not None else 0  # set by the samples appended
         F, bp, anc, aseq, nseq = self._F, self._bp, self._anc, self._aseq, self._seq
         starts = np.searchsorted(nseq[c0:n1], nseq[n0:n1] - self.max_span) + c0  # segments <= max_span
+        if self.compiled:
+            return self._run_compiled((n0, n1, c0), C, head, origin_seq, starts)
         out = KeyerOutput([], [])
         for c, r in enumerate(range(n0, n1)):
             s = int(nseq[r])
@@ -268,6 +278,28 @@ class Keyer:
                 chosen = self._choose(start, r, cand)
             if self.tracker is not None:
                 out.verdicts += self.tracker.step(s, self._provisional(chosen), committed, self.commit_after)
+        return out
+
+    def _run_compiled(self, span: tuple[int, int, int], C: NDArray, head, origin_seq: int, starts) -> KeyerOutput:
+        """The loop of :meth:`_push` compiled (:func:`stream.live.recursion.run`), then the
+        tracker stepped through its samples in order, as the numpy loop steps it."""
+        n0, n1, c0 = span
+        flags = (int(self._prev is not None), int(head is not None))
+        bounds = (self.commit_after, self.max_span, origin_seq, int(self.rule == "newest"), _NEVER)
+        ints = (n0, n1, c0, self._root, self._prev or 0, *flags, *bounds)
+        arrays = (self._seq, self._tau, np.ascontiguousarray(C), np.zeros(0) if head is None else head, starts)
+        state = (self._F, self._bp, self._anc, self._aseq)
+        root, prev, commits, samples, keys, ends = recursion.run(state, ints, (self.key_cost, self.open_charge), arrays)
+        self.committed += len(commits)
+        self._root, self._prev = root, prev  # the last sample's seq, as the numpy loop leaves it
+        pairs = commits.tolist()
+        out = KeyerOutput([(a, b) for a, b in pairs], [])
+        if self.tracker is not None:
+            done = begin = 0
+            for (s, upto, _, _), end in zip(samples.tolist(), ends.tolist()):
+                committed = [a for a, _ in pairs[done:upto]]
+                out.verdicts += self.tracker.step(s, keys[begin:end].tolist(), committed, self.commit_after)
+                done, begin = upto, end
         return out
 
     def _key(self, r: int, p: int, value: float) -> None:

@@ -57,8 +57,10 @@ from stream.features.lri import LRI
 from stream.live.candidates import CANDIDATE, Verdict
 from stream.live.config import ProcessorConfig
 from stream.live.events import CandidateEvent, KeyframeEvent, LiveEvent, RetractEvent
-from stream.live.model import Fitter, InlineFitter, ModelState, OnlineModel, warm_up
+from stream.live.model import Fitter, InlineFitter, ModelState, OnlineModel
+from stream.live.model import warm_up as _import_sklearn
 from stream.live.observations import Labelled, Observation, Refitted, Scored
+from stream.live.recursion import compile_now
 from stream.live.ring import FrameRing
 from stream.live.segments import Closed
 from stream.live.selector import LIVE_SELECTORS, Decision, LiveSelector
@@ -74,6 +76,16 @@ __all__ = [
 ]
 
 SELECTORS = tuple(LIVE_SELECTORS)
+
+
+def warm_up() -> None:
+    """Import scikit-learn (:func:`stream.live.model.warm_up`) and load the keyer's compiled loop
+    (:func:`stream.live.recursion.compile_now`) now, about a second, so that a live stream's first
+    frames do not wait for them."""
+    _import_sklearn()
+    compile_now()
+
+
 #: Largest buffers one processor may allocate (31 joints at 120 Hz take about 1 MiB).
 MAX_PROCESSOR_BYTES = 256 << 20
 #: Frames the ring holds beyond the longest wait of a pending keyframe (its latency, the

@@ -1,0 +1,115 @@
+"""The keyer's compiled loop (numba) against its numpy loop: the same keys, verdicts and state, bit for
+bit, on random streams with lost frames, at any parameters and batching, and the same events from the
+processor on real clips; numba optional, and off with KFM_NUMBA=0."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from conftest import DATA
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from replay import load_motion
+from replay.data import DEMO_CLIP
+from stream.live import keyer as keyer_module
+from stream.live import recursion
+from stream.live.candidates import CandidateTracker
+from stream.live.config import CandidateConfig, ProcessorConfig
+from stream.live.keyer import Keyer
+from stream.live.processor import KeyframeProcessor
+
+needs_numba = pytest.mark.skipif(not recursion.AVAILABLE, reason="numba is not installed (the fast extra)")
+SETTINGS = {"deadline": None, "derandomize": True, "suppress_health_check": list(HealthCheck), "database": None}
+
+
+def state(k: Keyer) -> tuple:
+    n = k._n
+    return (
+        k._root,
+        k._prev,
+        k.committed,
+        k._F[:n].tolist(),
+        k._bp[:n].tolist(),
+        k._anc[:n].tolist(),
+        k._aseq[:n].tolist(),
+    )
+
+
+def both(x, seq, cuts, **params):
+    """Each loop's keys, verdicts and state after every push (and the flush)."""
+    runs = []
+    for compiled in (False, True):
+        tracker = CandidateTracker(params.pop("announce", 2), params.pop("tolerance", 3)) if "track" in params else None
+        k = Keyer(x.shape[1], **{p: v for p, v in params.items() if p != "track"}, tracker=tracker, compiled=compiled)
+        trail = []
+        for lo, hi in zip(cuts[:-1], cuts[1:]):
+            out = k.push(x[lo:hi], seq[lo:hi])
+            trail.append((out.keys, out.verdicts, state(k)))
+        out = k.flush()
+        trail.append((out.keys, out.verdicts))
+        runs.append(trail)
+    return runs
+
+
+@needs_numba
+@settings(max_examples=300, **SETTINGS)
+@given(
+    st.integers(0, 2**32 - 1),
+    st.integers(1, 400),
+    st.integers(1, 40),
+    st.integers(1, 6),
+    st.floats(0.01, 1000.0),
+    st.floats(0.0, 5.0),
+    st.sampled_from(["open", "newest"]),
+    st.lists(st.integers(0, 400), max_size=8),
+    st.booleans(),
+)
+def test_the_compiled_loop_is_the_numpy_loop_bit_for_bit(seed, n, commit, span, cost, charge, rule, cuts, track):
+    rng = np.random.default_rng(seed)
+    x = np.cumsum(rng.normal(size=(n, 6)), axis=0)
+    seq = np.cumsum(rng.choice([1, 1, 1, 2, 5, 40], size=n))  # lost frames, short and long gaps
+    cuts = [0, *sorted({c % n for c in cuts} - {0}), n]
+    params = dict(key_cost=cost, commit_after=commit, max_span=commit * span + 1, open_charge=charge, rule=rule)
+    numpy_run, compiled_run = both(x, seq, cuts, **params, **({"track": True} if track else {}))
+    assert compiled_run == numpy_run
+
+
+@needs_numba
+def test_the_processor_gives_the_same_events_with_either_loop(monkeypatch):
+    """Every field but the wall-clock latency, on real clips fed whole and a few frames at a time."""
+    clips = [DEMO_CLIP]
+    if DATA.is_dir():
+        clips += [DATA / "bvh" / name for name in ("cmu_13_29.bvh", "bandai_1_dance-short_normal_001.bvh")]
+    made = Keyer.__init__
+
+    def events(motion, compiled: bool, step: int) -> list[dict]:
+        monkeypatch.setattr(Keyer, "__init__", lambda self, *a, **k: made(self, *a, **{**k, "compiled": compiled}))
+        p = KeyframeProcessor(motion.skeleton, motion.fps, "s", ProcessorConfig(candidates=CandidateConfig()))
+        out = [e for i in range(0, motion.n_frames, step) for e in p.learn_many(motion.positions[i : i + step])]
+        return [{k: v for k, v in e.to_json().items() if k != "latency_ms"} for e in out + p.flush()]
+
+    for clip in clips:
+        m = load_motion(clip)
+        expected = events(m, False, m.n_frames)
+        assert len(expected) > 20
+        assert events(m, True, m.n_frames) == expected, clip
+        assert events(m, True, 7) == expected, clip
+
+
+def test_numba_is_optional_and_can_be_turned_off():
+    code = "from stream.live import recursion, keyer; print(recursion.AVAILABLE, keyer.Keyer(3, 1.0, 2, 5).compiled)"
+    env = {**os.environ, "KFM_NUMBA": "0"}
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True, timeout=120)
+    assert out.stdout.split() == ["False", "False"], out.stderr
+
+
+def test_asking_for_the_compiled_loop_without_numba_says_why(monkeypatch):
+    monkeypatch.setattr(recursion, "AVAILABLE", False)
+    with pytest.raises(ValueError, match="compiled=True needs numba"):
+        Keyer(3, 1.0, 2, 5, compiled=True)
+    assert not keyer_module.Keyer(3, 1.0, 2, 5).compiled
