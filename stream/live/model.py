@@ -6,14 +6,17 @@ the current basis, take the nearest centre. A refit:
 
 - the running mean and variance take the whole batch in (Chan et al.'s
   parallel update, :class:`RunningMoments`);
-- ``IncrementalPCA.partial_fit`` on the batch, standardised (after the
+- incremental PCA on the batch, standardised (after the
   first fit, on every ``stride``-th row: neighbouring frames at 120 Hz are
   near duplicates); the dimension used is re-chosen to keep ``variance``
   of the variance; each component's sign is aligned with the previous basis;
 - the K-means centres are carried into the new basis through feature space
-  (so they stay where they were in pose space) and
-  ``MiniBatchKMeans.partial_fit`` (``reassignment_ratio=0``: no centre is
-  re-seeded at random) moves them, so cluster ids stay stable.
+  (so they stay where they were in pose space) and a mini-batch K-means step
+  (no centre is re-seeded at random) moves them, so cluster ids stay stable.
+
+Both learners are scikit-learn's ``IncrementalPCA`` and ``MiniBatchKMeans``
+(``reassignment_ratio=0``) computed without their per-call overhead, to the bit
+(:mod:`stream.live.learners`).
 
 A refit produces a :class:`ModelState`, an immutable snapshot the processor labels with
 (``project``, ``assign``), so the next refit can run elsewhere (a worker thread) while frames
@@ -33,6 +36,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from stream.features.reduction import components_for, scale_of
+from stream.live.learners import IncrementalPca, MiniBatchCentres
 
 __all__ = [
     "Fitter",
@@ -60,8 +64,7 @@ def one_thread() -> Any:
     One controller per process, made once: making one inspects every loaded library."""
     if not _CONTROLLER:
         # load the libraries first: a controller only knows the thread pools loaded before it
-        import sklearn.cluster  # noqa: F401
-        import sklearn.decomposition  # noqa: F401
+        import sklearn.cluster  # noqa: F401  (the K-means++ start)
         from threadpoolctl import ThreadpoolController
 
         _CONTROLLER.append(ThreadpoolController())
@@ -155,16 +158,13 @@ class OnlineModel:
     """Standardise -> PCA -> K-means, learnt batch by batch from raw features (n, D).
 
     ``k`` clusters; at most ``n_components`` PCA components, of which the
-    first ``pca_dims`` (keeping ``variance``) are used; ``seed`` for
-    MiniBatchKMeans, whose batch size is ``batch_size`` rows; after the first
-    fit the PCA and K-means see every ``stride``-th row of a batch.
+    first ``pca_dims`` (keeping ``variance``) are used; ``seed`` for the
+    K-means++ start; after the first fit the PCA and K-means see every
+    ``stride``-th row of a batch.
     """
 
-    def __init__(
-        self, n_features: int, k: int, n_components: int, variance: float, seed: int, batch_size: int, stride: int
-    ) -> None:
-        self.k, self.variance, self.seed = k, variance, seed
-        self.batch_size, self.stride = batch_size, stride
+    def __init__(self, n_features: int, k: int, n_components: int, variance: float, seed: int, stride: int) -> None:
+        self.k, self.variance, self.seed, self.stride = k, variance, seed, stride
         self.n_components = min(n_features, n_components)
         self.moments = RunningMoments(n_features)
         self.mean = np.zeros(n_features)  # the standardisation in use: (x - mean) / scale
@@ -175,8 +175,8 @@ class OnlineModel:
         self.centres = np.zeros((k, 0))  # (k, pca_dims)
         self.fitted = False
         self.refits = 0
-        self._ipca: Any = None
-        self._kmeans: Any = None
+        self._ipca: IncrementalPca | None = None
+        self._kmeans: MiniBatchCentres | None = None
 
     def project(self, x: NDArray) -> NDArray:
         """PCA coordinates (n, pca_dims) of raw features (n, D)."""
@@ -190,10 +190,7 @@ class OnlineModel:
     def learn(self, rows: NDArray) -> ModelState:
         """One refit on a batch of raw features (n, D), finite (checked by the caller): the new
         state. Only the fitting thread touches this object; labelling uses the states it returns."""
-        import sklearn
-
-        # the rows are finite and the parameters fixed: skip scikit-learn's per-call validation
-        with one_thread(), sklearn.config_context(assume_finite=True, skip_parameter_validation=True):
+        with one_thread():
             self._learn(rows)
         return self.state()
 
@@ -209,9 +206,6 @@ class OnlineModel:
         )
 
     def _learn(self, rows: NDArray) -> None:
-        from sklearn.cluster import MiniBatchKMeans
-        from sklearn.decomposition import IncrementalPCA
-
         old = (self.mean.copy(), self.scale.copy(), self.pca_mean.copy(), self.components[: self.pca_dims].copy())
         self.moments.update(rows)
         self.mean = self.moments.mean
@@ -220,8 +214,9 @@ class OnlineModel:
             rows = rows[:: self.stride]  # the first fit takes every row
         z = (rows - self.mean) / self.scale
         if self._ipca is None:
-            self._ipca = IncrementalPCA(n_components=min(self.n_components, len(z)))
-        self._ipca.partial_fit(z, check_input=False)  # z: float64, finite, its own (it is centred in place)
+            self._ipca = IncrementalPca(min(self.n_components, len(z)))
+        self._ipca.partial_fit(z)  # z: float64, finite, its own (it is centred in place)
+        assert self._ipca.components_ is not None
         comps = self._ipca.components_.copy()
         if len(self.components):
             signs = np.sign(np.einsum("ij,ij->i", comps, self.components))
@@ -236,22 +231,16 @@ class OnlineModel:
             x_centres = (self.centres @ comps0 + pmean0) * scale0 + mean0
             self.pca_dims = dims
             carried = self.project(x_centres)
+            assert self._kmeans.cluster_centers_ is not None
             if carried.shape[1] == self._kmeans.cluster_centers_.shape[1]:
                 self._kmeans.cluster_centers_ = carried
             else:  # the dimension changed: a new model that starts from the carried centres
                 self._kmeans, init = None, carried
         self.pca_dims = dims
         if self._kmeans is None:
-            self._kmeans = MiniBatchKMeans(
-                n_clusters=self.k,
-                random_state=self.seed,
-                reassignment_ratio=0.0,
-                n_init=1,
-                init=init,
-                batch_size=self.batch_size,
-                compute_labels=False,  # the batch's labels and inertia after each step: not used
-            )
+            self._kmeans = MiniBatchCentres(self.k, self.seed, init)
         self._kmeans.partial_fit(self.project(rows))
+        assert self._kmeans.cluster_centers_ is not None
         self.centres = self._kmeans.cluster_centers_.copy()
         self.fitted = True
         self.refits += 1

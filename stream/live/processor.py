@@ -146,7 +146,7 @@ class KeyframeProcessor:
             )
         m = c.model
         stride = max(int(round(self.fps / m.fit_rate)), 1)
-        self.model = OnlineModel(d, m.k, min(m.max_components, self.warmup), m.variance, m.seed, batch, stride)
+        self.model = OnlineModel(d, m.k, min(m.max_components, self.warmup), m.variance, m.seed, stride)
         self.state: ModelState | None = None  # the model frames are labelled with (None: before the first fit)
         self.fitter = fitter or InlineFitter()
         # frames from a refit to the frame its model takes effect at (0: at once)
