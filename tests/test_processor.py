@@ -7,6 +7,7 @@ import pytest
 from conftest import DATA, needs_shared, require_shared
 
 from replay import load_motion
+from replay.data import DEMO_CLIP
 from stream import KeyframeProcessor, ProcessorConfig
 from stream.live.config import CandidateConfig, ModelConfig
 from stream.live.events import KeyframeEvent
@@ -143,3 +144,51 @@ def test_the_hand_over_frame_is_fixed_whatever_the_fit_takes(jumping):
     assert inline.handover == 30 and inline.fit_waits == 0  # inline fits are done before their hand-over
     assert slow.fit_waits == len(refits) - 1 and slow.fit_wait_s > 0.2 * slow.fit_waits  # it waited, counted
     assert sum(isinstance(e, KeyframeEvent) for e in a[1]) > 10
+
+
+class CountingFitter(ThreadFitter):
+    """A worker-thread fitter that counts the fits handed to it."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.fits = 0
+
+    def submit(self, fit):
+        self.fits += 1
+        return super().submit(fit)
+
+
+def test_a_fit_whose_hand_over_is_in_hand_runs_in_the_callers_thread():
+    """Fed in one call, the processor would wait for every refit within it: it fits them itself and
+    gives the worker none; fed frame by frame, every refit after the first goes to the worker; the
+    events are the same."""
+    m = load_motion(DEMO_CLIP)
+    config = ProcessorConfig(candidates=CandidateConfig())
+    whole = KeyframeProcessor(m.skeleton, m.fps, "s", config, fitter=CountingFitter())
+    a = whole.learn_many(m.positions) + whole.flush()
+    paced = KeyframeProcessor(m.skeleton, m.fps, "s", config, fitter=CountingFitter())
+    b = [e for frame in m.positions for e in paced.learn_one(frame)] + paced.flush()
+    strip = lambda es: [{k: v for k, v in e.to_json().items() if k != "latency_ms"} for e in es]  # noqa: E731
+    assert strip(a) == strip(b) and len(a) > 5
+    assert whole.refits == paced.refits >= 2
+    assert whole.fitter.fits == 0 and paced.fitter.fits == paced.refits - 1  # the first fit is needed at once
+
+
+def test_threads_that_learn_at_once_share_the_one_thread_limit():
+    """The first in sets BLAS to one thread, the last out restores it, whichever leaves first."""
+    from threadpoolctl import threadpool_info
+
+    from stream.live.model import one_thread
+
+    def blas() -> set[int]:
+        return {p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"}
+
+    before = blas()
+    a, b = one_thread(), one_thread()
+    a.__enter__()
+    b.__enter__()
+    assert blas() == {1}
+    a.__exit__(None, None, None)
+    assert blas() == {1}  # b still learns
+    b.__exit__(None, None, None)
+    assert blas() == before

@@ -27,8 +27,10 @@ No clock, I/O or viewer here.
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import threading
+from collections.abc import Callable, Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -50,25 +52,50 @@ __all__ = [
 ]
 
 _CONTROLLER: list[Any] = []
+_MAKING, _LIMIT = threading.Lock(), threading.Lock()
+_WHOLE_PROCESS: list[Any] = []  # warm_up's limit
+_HOLDERS: list[Any] = []  # the limit in force, then one entry per thread learning under it
 
 
 def warm_up() -> None:
-    """Import scikit-learn and set up the thread controller now (about a second), so
-    that the first refit of a live stream does not stall it."""
-    one_thread()
+    """Import scikit-learn and set up the thread controller now (about a second), so that the
+    first refit of a live stream does not stall it; and run BLAS and OpenMP on one thread from
+    now on, in this process. A live process's matrices are all small: on two cores, with a second
+    BLAS thread the keyer's products ran end to end at 19,000 to 24,000 frames/s against 43,000
+    on one (the refits are limited apart, :func:`one_thread`)."""
+    _WHOLE_PROCESS.append(_controller().limit(limits=1))  # kept: never restored
 
 
-def one_thread() -> Any:
+def _controller() -> Any:
+    """The process's thread-pool controller, made once: making one inspects every loaded library."""
+    with _MAKING:
+        if not _CONTROLLER:
+            # load the libraries first: a controller only knows the thread pools loaded before it
+            import sklearn.cluster  # noqa: F401  (the K-means++ start)
+            from threadpoolctl import ThreadpoolController
+
+            _CONTROLLER.append(ThreadpoolController())
+    return _CONTROLLER[0]
+
+
+@contextmanager
+def one_thread() -> Iterator[None]:
     """BLAS and OpenMP on one thread while the model learns (a context manager): the matrices
     are small, and on two cores threads made refits four times slower (4,400 vs 18,000 frames/s).
-    One controller per process, made once: making one inspects every loaded library."""
-    if not _CONTROLLER:
-        # load the libraries first: a controller only knows the thread pools loaded before it
-        import sklearn.cluster  # noqa: F401  (the K-means++ start)
-        from threadpoolctl import ThreadpoolController
-
-        _CONTROLLER.append(ThreadpoolController())
-    return _CONTROLLER[0].limit(limits=1)
+    Threads that learn at once share the limit: the first in sets it, the last out restores what
+    was there (a processor may fit in its caller's thread while the refit thread fits another
+    stream's)."""
+    with _LIMIT:
+        if not _HOLDERS:
+            _HOLDERS.append(_controller().limit(limits=1))
+        _HOLDERS.append(None)
+    try:
+        yield
+    finally:
+        with _LIMIT:
+            _HOLDERS.pop()
+            if len(_HOLDERS) == 1:
+                _HOLDERS.pop().restore_original_limits()
 
 
 class RunningMoments:

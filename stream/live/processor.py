@@ -76,6 +76,7 @@ __all__ = [
 ]
 
 SELECTORS = tuple(LIVE_SELECTORS)
+_INLINE = InlineFitter()
 
 
 def warm_up() -> None:
@@ -258,7 +259,7 @@ class KeyframeProcessor:
                     self._refit(int(seq[j - 1]), at_once=True)  # start-up: the backlog waits for it
                     events += self._label_backlog()
                 else:
-                    self._refit(int(seq[j - 1]))
+                    self._refit(int(seq[j - 1]), in_hand=n - j >= self.handover)
             if not self.selector.labelled:  # on arrival: after labelling, so the key frames' labels are known
                 events += self._events(self.selector.push(seq[i:j], _UNKNOWN, _UNKNOWN, self.ring))
             i = j
@@ -288,13 +289,17 @@ class KeyframeProcessor:
 
     # -- the model ------------------------------------------------------------------------------
 
-    def _refit(self, seq: int, at_once: bool = False) -> None:
+    def _refit(self, seq: int, at_once: bool = False, in_hand: bool = False) -> None:
         """Start a refit on the rows since the last one (copied: the buffer fills again meanwhile);
-        its model takes effect after ``handover`` more frames, or now."""
+        its model takes effect after ``handover`` more frames, or now. A fit that is needed now, or
+        whose hand-over frame is in hand already, runs in this thread: the processor would wait for
+        it within this call anyway (at ``--speed 0``, every refit), and handing it to a worker would
+        only add the switches between threads."""
         rows = self._fit_rows[: self._fit_n].copy()
         self._fit_n = 0
         model = self.model
-        self._next = (self.fitter.submit(lambda: model.learn(rows)), self.handover)
+        fitter = _INLINE if at_once or in_hand else self.fitter
+        self._next = (fitter.submit(lambda: model.learn(rows)), self.handover)
         if at_once or self.handover == 0:
             self._hand_over(seq, counted=not at_once)
 
