@@ -98,15 +98,23 @@ def _number(v) -> bool:
     return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
 
 
+_NAMES: dict[type, tuple[str, ...]] = {}  # each event class's wire fields, in order
+
+
 def _wire(event, doc: dict) -> dict:
-    """``doc`` followed by the event's fields in order, ``pose`` and ``pose_rotations`` as lists, the
-    latter left out when None (a stream without rotations), ``arrival`` never (not on the wire)."""
-    doc.update({f.name: getattr(event, f.name) for f in fields(event) if f.name != "arrival"})
-    doc["pose"] = [list(row) for row in event.pose]
-    if event.pose_rotations is None:
-        del doc["pose_rotations"]
-    else:
-        doc["pose_rotations"] = [list(row) for row in event.pose_rotations]
+    """``doc`` followed by the event's fields in order, ``pose`` and ``pose_rotations`` (when it has
+    them) as lists, the latter left out when None (a stream without rotations), ``arrival`` never
+    (not on the wire)."""
+    names = _NAMES.get(type(event))
+    if names is None:
+        names = _NAMES[type(event)] = tuple(f.name for f in fields(event) if f.name != "arrival")
+    doc.update(zip(names, map(event.__getattribute__, names)))
+    if "pose" in doc:
+        doc["pose"] = list(map(list, event.pose))
+        if event.pose_rotations is None:
+            del doc["pose_rotations"]
+        else:
+            doc["pose_rotations"] = list(map(list, event.pose_rotations))
     return doc
 
 
@@ -163,9 +171,7 @@ class RetractEvent:
 
     def to_json(self) -> dict:
         """The wire object: ``type: "retract"`` then the fields in order."""
-        doc: dict = {"type": "retract"}
-        doc.update({f.name: getattr(self, f.name) for f in fields(self) if f.name != "arrival"})
-        return doc
+        return _wire(self, {"type": "retract"})
 
     @classmethod
     def from_json(cls, doc: dict) -> RetractEvent:
