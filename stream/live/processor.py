@@ -356,55 +356,52 @@ class KeyframeProcessor:
         return self._events(decided)
 
     def _events(self, decided: list[Decision]) -> list[LiveEvent]:
+        if not decided:
+            return []
         now = self.clock()
         events: list[LiveEvent] = []
         ring = self.ring
         assert self.selector is not None
         wait = self._fitted_at if self.selector.labelled else -1  # labelled decisions come with the first model
-        for d in decided:
-            slot = ring.slot(d.seq)
+        slots = [ring.slot(d.seq) for d in decided]
+        # the poses of the keys and candidates, rounded together: one array operation for them all
+        posed = [slot for d, slot in zip(decided, slots) if not isinstance(d, Verdict) or d.kind == CANDIDATE]
+        poses, rotations = iter(self._poses(posed)), iter(self._pose_rotations(posed))
+        for d, slot in zip(decided, slots):
             assert ring.seq[slot] == d.seq, "keyframe left the ring before it was emitted"
             at = int(max(d.decided if isinstance(d, Closed) else d.at, wait))
             latency_frames = at - int(d.seq)
             latency_ms = round((now - ring.arrival[slot]) * 1000.0, 3)
             arrival = float(ring.arrival[slot])
             cluster, score = self._known(d, at)
-            if isinstance(d, Verdict):
-                if d.kind == CANDIDATE:
-                    events.append(self._candidate(d, cluster, score, latency_frames, latency_ms, arrival))
-                else:
-                    events.append(
-                        RetractEvent(
-                            self.stream,
-                            self.instance,
-                            d.id,
-                            d.seq,
-                            d.seq / self.fps,
-                            latency_frames,
-                            latency_ms,
-                            arrival,
-                        )
+            t = d.seq / self.fps
+            if isinstance(d, Verdict) and d.kind == CANDIDATE:
+                pose, rots = next(poses), next(rotations)
+                said = (cluster, score, latency_frames, latency_ms, pose, rots, arrival)
+                events.append(CandidateEvent(self.stream, self.instance, d.id, d.seq, t, *said))
+            elif isinstance(d, Verdict):
+                late = (latency_frames, latency_ms, arrival)
+                events.append(RetractEvent(self.stream, self.instance, d.id, d.seq, t, *late))
+            else:
+                events.append(
+                    KeyframeEvent(
+                        stream=self.stream,
+                        instance=self.instance,
+                        seq=int(d.seq),
+                        time=t,
+                        cluster=cluster,
+                        score=score,
+                        segment_start=int(d.start),
+                        segment_end=int(d.end),
+                        latency_frames=latency_frames,
+                        latency_ms=latency_ms,
+                        pose=next(poses),
+                        candidate=d.candidate,
+                        moved=int(d.moved),
+                        pose_rotations=next(rotations),
+                        arrival=arrival,
                     )
-                continue
-            events.append(
-                KeyframeEvent(
-                    stream=self.stream,
-                    instance=self.instance,
-                    seq=int(d.seq),
-                    time=d.seq / self.fps,
-                    cluster=cluster,
-                    score=score,
-                    segment_start=int(d.start),
-                    segment_end=int(d.end),
-                    latency_frames=latency_frames,
-                    latency_ms=latency_ms,
-                    pose=self._pose(slot),
-                    candidate=d.candidate,
-                    moved=int(d.moved),
-                    pose_rotations=self._pose_rotations(slot),
-                    arrival=arrival,
                 )
-            )
         self.events += sum(isinstance(e, KeyframeEvent) for e in events)
         return events
 
@@ -421,29 +418,14 @@ class KeyframeProcessor:
         score = float(self.ring.score[slot]) if d.seq < at else math.nan
         return int(self.ring.label[slot]), None if math.isnan(score) else round(score, 6)
 
-    def _candidate(
-        self, v: Verdict, cluster: int, score: float | None, latency_frames: int, latency_ms: float, arrival: float
-    ):
-        slot = self.ring.slot(v.seq)
-        return CandidateEvent(
-            self.stream,
-            self.instance,
-            v.id,
-            v.seq,
-            v.seq / self.fps,
-            cluster,
-            score,
-            latency_frames,
-            latency_ms,
-            self._pose(slot),
-            self._pose_rotations(slot),
-            arrival,
-        )
+    def _poses(self, slots: list[int]) -> list[tuple[tuple[float, ...], ...]]:
+        """The frames' positions (J, 3) in file units, rounded to 4 decimals."""
+        rows = self.ring.positions[slots].astype(float).round(4).tolist()
+        return [tuple(map(tuple, p)) for p in rows]
 
-    def _pose(self, slot: int) -> tuple[tuple[float, ...], ...]:
-        return tuple(map(tuple, self.ring.positions[slot].astype(float).round(4).tolist()))
-
-    def _pose_rotations(self, slot: int) -> tuple[tuple[float, ...], ...] | None:
-        """The frame's local rotations (J, 4), rounded to 6 decimals; None when the stream has none."""
+    def _pose_rotations(self, slots: list[int]) -> list[tuple[tuple[float, ...], ...] | None]:
+        """The frames' local rotations (J, 4), rounded to 6 decimals; None when the stream has none."""
         q = self.ring.rotations
-        return None if q is None else tuple(map(tuple, q[slot].astype(float).round(6).tolist()))
+        if q is None:
+            return [None] * len(slots)
+        return [tuple(map(tuple, p)) for p in q[slots].astype(float).round(6).tolist()]
