@@ -45,6 +45,7 @@ and retractions when they are on); ``to_json()`` is the wire protocol's object.
 
 from __future__ import annotations
 
+import gc
 import math
 import time
 from collections.abc import Callable
@@ -82,9 +83,13 @@ _INLINE = InlineFitter()
 def warm_up() -> None:
     """Import scikit-learn (:func:`stream.live.model.warm_up`) and load the keyer's compiled loop
     (:func:`stream.live.recursion.compile_now`) now, about a second, so that a live stream's first
-    frames do not wait for them."""
+    frames do not wait for them; then move every object made so far into the garbage collector's
+    permanent generation (``gc.freeze``). The imports leave about 170,000 objects the collector
+    would scan at each full collection: one every 100,000 frames or so of events, 70 to 80 ms each
+    (a stall of that length at 120 Hz), 1 ms once they are frozen."""
     _import_sklearn()
     compile_now()
+    gc.freeze()
 
 
 #: Largest buffers one processor may allocate (31 joints at 120 Hz take about 1 MiB).
