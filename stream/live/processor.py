@@ -368,17 +368,18 @@ class KeyframeProcessor:
         ring = self.ring
         assert self.selector is not None
         wait = self._fitted_at if self.selector.labelled else -1  # labelled decisions come with the first model
-        slots = [ring.slot(d.seq) for d in decided]
-        # the poses of the keys and candidates, rounded together: one array operation for them all
-        posed = [slot for d, slot in zip(decided, slots) if not isinstance(d, Verdict) or d.kind == CANDIDATE]
+        # what the events say of their frames, gathered at once: one array operation each
+        seqs = np.array([d.seq for d in decided], dtype=np.int64)
+        slots = ring.slots(seqs)
+        assert np.array_equal(ring.seq[slots], seqs), "keyframe left the ring before it was emitted"
+        known = zip(ring.arrival[slots].tolist(), ring.label[slots].tolist(), ring.score[slots].tolist())
+        posed = [slot for d, slot in zip(decided, slots.tolist()) if not isinstance(d, Verdict) or d.kind == CANDIDATE]
         poses, rotations = iter(self._poses(posed)), iter(self._pose_rotations(posed))
-        for d, slot in zip(decided, slots):
-            assert ring.seq[slot] == d.seq, "keyframe left the ring before it was emitted"
+        for d, (arrival, label, frame_score) in zip(decided, known):
             at = int(max(d.decided if isinstance(d, Closed) else d.at, wait))
             latency_frames = at - int(d.seq)
-            latency_ms = round((now - ring.arrival[slot]) * 1000.0, 3)
-            arrival = float(ring.arrival[slot])
-            cluster, score = self._known(d, at)
+            latency_ms = round((now - arrival) * 1000.0, 3)
+            cluster, score = self._known(d, at, label, frame_score)
             t = d.seq / self.fps
             if isinstance(d, Verdict) and d.kind == CANDIDATE:
                 pose, rots = next(poses), next(rotations)
@@ -410,18 +411,17 @@ class KeyframeProcessor:
         self.events += sum(isinstance(e, KeyframeEvent) for e in events)
         return events
 
-    def _known(self, d: Decision, at: int) -> tuple[int, float | None]:
-        """The cluster and score of a decision's frame as they were known when frame ``at`` arrived:
-        (-1, None) before the first model; the score once the frame after it had arrived too (so
-        they do not depend on how frames were batched)."""
+    def _known(self, d: Decision, at: int, label: int, score: float) -> tuple[int, float | None]:
+        """The cluster and score of a decision's frame (its ``label`` and ``score`` in the ring now) as
+        they were known when frame ``at`` arrived: (-1, None) before the first model; the score once
+        the frame after it had arrived too (so they do not depend on how frames were batched)."""
         assert self.selector is not None
         if isinstance(d, Closed) and self.selector.labelled:  # decided on labelled frames
             return int(d.cluster), None if math.isnan(d.score) else round(float(d.score), 6)
-        slot = self.ring.slot(d.seq)
         if self._fitted_at < 0 or at < self._fitted_at:
             return -1, None
-        score = float(self.ring.score[slot]) if d.seq < at else math.nan
-        return int(self.ring.label[slot]), None if math.isnan(score) else round(score, 6)
+        score = score if d.seq < at else math.nan
+        return label, None if math.isnan(score) else round(score, 6)
 
     def _poses(self, slots: list[int]) -> list[tuple[tuple[float, ...], ...]]:
         """The frames' positions (J, 3) in file units, rounded to 4 decimals."""
