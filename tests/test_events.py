@@ -139,3 +139,19 @@ def test_a_candidates_bad_field_is_named(all_kinds):
         event_from_json(doc | {"score": float("inf")})
     with pytest.raises(ValueError, match="candidate event: pose must be a list"):
         CandidateEvent.from_json(doc | {"pose": "none"})
+
+
+def test_the_wire_object_with_tuples_gives_the_same_bytes(all_kinds):
+    """What the sinks write (``to_json(lists=False)``: the pose rows left tuples) is the same JSON as
+    the wire object with lists, with and without rotations."""
+    from dataclasses import replace
+
+    from stream.live.events import event_bytes
+
+    posed = [e for e in all_kinds if not isinstance(e, RetractEvent)]
+    rotated = [replace(e, pose_rotations=tuple((0.0, 0.0, 0.6, 0.8) for _ in e.pose)) for e in posed]
+    for e in all_kinds + rotated:
+        doc = e.to_json(lists=False)
+        assert list(doc) == list(e.to_json())
+        assert event_bytes(doc) == event_bytes(e.to_json())
+        assert event_from_json(json.loads(event_bytes(doc))) == e

@@ -102,7 +102,7 @@ class NatsEventSink:
                 "Kfm-At": str(at),
                 "Kfm-Index": str(index),
             }
-            body = event_bytes(e.to_json())
+            body = event_bytes(e.to_json(lists=False))
             lanes.setdefault(e.stream, []).append((subjects.event_subject(e.stream, e.kind), body, headers))
         if lanes:
             try:

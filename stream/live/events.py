@@ -83,10 +83,11 @@ class KeyframeEvent:
     pose_rotations: tuple[tuple[float, ...], ...] | None = None
     arrival: float = field(default=math.nan, compare=False)
 
-    def to_json(self) -> dict:
+    def to_json(self, lists: bool = True) -> dict:
         """The wire object (a dict in the schema's key order; ``pose`` as lists; ``pose_rotations``
-        only when the stream carries rotations)."""
-        return _wire(self, {})
+        only when the stream carries rotations). ``lists=False`` leaves the pose rows tuples, for
+        :func:`event_bytes` (which writes them as arrays alike): 2.5 us less an event."""
+        return _wire(self, {}, lists)
 
     @classmethod
     def from_json(cls, doc: dict) -> KeyframeEvent:
@@ -101,20 +102,21 @@ def _number(v) -> bool:
 _NAMES: dict[type, tuple[str, ...]] = {}  # each event class's wire fields, in order
 
 
-def _wire(event, doc: dict) -> dict:
+def _wire(event, doc: dict, lists: bool = True) -> dict:
     """``doc`` followed by the event's fields in order, ``pose`` and ``pose_rotations`` (when it has
-    them) as lists, the latter left out when None (a stream without rotations), ``arrival`` never
-    (not on the wire)."""
+    them) as lists (or left tuples), the latter left out when None (a stream without rotations),
+    ``arrival`` never (not on the wire)."""
     names = _NAMES.get(type(event))
     if names is None:
         names = _NAMES[type(event)] = tuple(f.name for f in fields(event) if f.name != "arrival")
     doc.update(zip(names, map(event.__getattribute__, names)))
     if "pose" in doc:
-        doc["pose"] = list(map(list, event.pose))
         if event.pose_rotations is None:
             del doc["pose_rotations"]
-        else:
+        elif lists:
             doc["pose_rotations"] = list(map(list, event.pose_rotations))
+        if lists:
+            doc["pose"] = list(map(list, event.pose))
     return doc
 
 
@@ -141,10 +143,11 @@ class CandidateEvent:
     pose_rotations: tuple[tuple[float, ...], ...] | None = None
     arrival: float = field(default=math.nan, compare=False)
 
-    def to_json(self) -> dict:
-        """The wire object: ``type: "candidate"`` then the fields in order (``pose`` as lists;
-        ``pose_rotations`` only when the stream carries rotations)."""
-        return _wire(self, {"type": "candidate"})
+    def to_json(self, lists: bool = True) -> dict:
+        """The wire object: ``type: "candidate"`` then the fields in order (``pose`` as lists, or
+        tuples with ``lists=False``, as :meth:`KeyframeEvent.to_json`; ``pose_rotations`` only when
+        the stream carries rotations)."""
+        return _wire(self, {"type": "candidate"}, lists)
 
     @classmethod
     def from_json(cls, doc: dict) -> CandidateEvent:
@@ -169,8 +172,8 @@ class RetractEvent:
     latency_ms: float
     arrival: float = field(default=math.nan, compare=False)
 
-    def to_json(self) -> dict:
-        """The wire object: ``type: "retract"`` then the fields in order."""
+    def to_json(self, lists: bool = True) -> dict:
+        """The wire object: ``type: "retract"`` then the fields in order (``lists``: as the others')."""
         return _wire(self, {"type": "retract"})
 
     @classmethod

@@ -48,11 +48,11 @@ class LslMarkerSender:
             # has none, and its latency counts back to it
             stamp = e.arrival if math.isfinite(e.arrival) else now - e.latency_ms / 1000.0
             if e.kind == "keyframe":
-                self.outlet.push_sample([event_text(e.to_json())], stamp)
+                self.outlet.push_sample([event_text(e.to_json(lists=False))], stamp)
                 continue
             if self.candidates is None:
                 self.candidates = _outlet(f"{self.address}-candidates")
-            self.candidates.push_sample([event_text(e.to_json())], stamp)
+            self.candidates.push_sample([event_text(e.to_json(lists=False))], stamp)
 
     def close(self) -> None:
         self.outlet = None  # the outlet goes with its last reference

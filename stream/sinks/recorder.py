@@ -294,7 +294,7 @@ class Recorder:
                 continue  # a take's keys are the committed ones
             take = self.takes.get(e.stream)
             if take is not None:
-                take.keys.append(event_text(e.to_json()) + "\n")
+                take.keys.append(event_text(e.to_json(lists=False)) + "\n")
                 take.key_seqs.append(e.seq)
 
     def close(self) -> None:

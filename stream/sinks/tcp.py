@@ -62,7 +62,7 @@ def _line(doc: dict) -> bytes:
 
 
 def event_line(event: LiveEvent) -> bytes:
-    doc = event.to_json()
+    doc = event.to_json(lists=False)
     if event.kind == "keyframe":  # the other kinds' objects start with their type
         doc = {"type": event.kind, **doc}
     return event_bytes(doc) + b"\n"  # as every sink writes an event (a NaN would be null on the wire)

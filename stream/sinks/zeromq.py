@@ -54,7 +54,7 @@ class ZmqEventPublisher:
 
     def publish(self, events: Sequence[LiveEvent]) -> None:
         for e in events:
-            self.socket.send_multipart(event_parts(e.to_json()))
+            self.socket.send_multipart(event_parts(e.to_json(lists=False)))
 
     def close(self) -> None:
         self.socket.close()
