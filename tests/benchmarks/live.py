@@ -48,7 +48,9 @@ def config():
     return ProcessorConfig(selector=params_of(SELECTOR), candidates=CandidateConfig())
 
 
-def bench_in_process() -> bool:
+def bench_in_process() -> tuple[bool, float]:
+    """The processor in this process on the clip in one batch (best of 3), then frame by frame;
+    returns whether the goals were met and the frames/s of one batch."""
     from replay import read_bvh
     from stream.live.processor import KeyframeProcessor, warm_up
 
@@ -71,7 +73,8 @@ def bench_in_process() -> bool:
         p.learn_one(m.positions[i])
         t.append(time.perf_counter() - t0)
     t = np.array(t) * 1e3
-    return ok & report("in-process, frame by frame: p50 / p99", f"{np.median(t):.3f} / {np.percentile(t, 99):.3f} ms")
+    ok &= report("in-process, frame by frame: p50 / p99", f"{np.median(t):.3f} / {np.percentile(t, 99):.3f} ms")
+    return ok, best
 
 
 class Monitoring:
@@ -142,7 +145,10 @@ class Monitoring:
         return self.monitor
 
 
-def bench_end_to_end(frames: int) -> bool:
+def bench_end_to_end(frames: int, in_process: float) -> bool:
+    """The monitor fed by kfm replay at --speed 0; its goal is 0.85 of ``in_process`` (frames/s of
+    the processor in this process, measured just before), so that the wire, the decoding and the
+    sinks cost at most 15% of the processor's own time."""
     ok = True
     runs = (  # kfm replay's defaults (frames due together in one message, rotations on), then one change each
         ("end to end over ZeroMQ, --speed 0, {frames:,} frames (rotations on)", ()),
@@ -158,7 +164,9 @@ def bench_end_to_end(frames: int) -> bool:
         if k:
             report(label, f"{rate:,.0f} fr/s", "", True)
             continue
-        ok &= report(label.format(frames=frames), f"{rate:,.0f} fr/s", ">= 60,000", rate >= 60_000)
+        ratio = rate / in_process
+        measured = f"{rate:,.0f} fr/s, {ratio:.2f} of in-process"
+        ok &= report(label.format(frames=frames), measured, ">= 0.85 of in-process", ratio >= 0.85)
         ok &= report("  gaps / decode errors", f"{c.gaps} / {c.decode_errors}", "0", c.gaps == 0 and c.frames == frames)
     return ok
 
@@ -315,8 +323,8 @@ def main(argv=None) -> int:
     if not CLIP.is_file():
         print(f"no benchmark data: {CLIP}", file=sys.stderr)
         return 2
-    ok = bench_in_process()
-    ok &= bench_end_to_end(50_000 if args.quick else 200_000)
+    ok, in_process = bench_in_process()
+    ok &= bench_end_to_end(50_000 if args.quick else 200_000, in_process)
     ok &= bench_paced(5 if args.quick else 20)
     import tempfile
 
