@@ -58,7 +58,7 @@ from stream.live import recursion
 from stream.live.candidates import CandidateTracker, Verdict
 from stream.selection.segment_cost import Prefix, factors, held, pair_costs, summands
 
-__all__ = ["COMMIT_RULES", "Keyer", "KeyerOutput"]
+__all__ = ["COMMIT_RULES", "Keyer", "KeyerOutput", "compile_now"]
 
 _CHUNK = 64
 _NEVER = np.iinfo(np.int64).max
@@ -369,3 +369,11 @@ class Keyer:
         self.committed += len(keys)
         self._n, self._root, self._origin, self._prev = 0, -1, None, None
         return out
+
+
+def compile_now() -> None:
+    """Compile (or load from numba's cache) the keyer's compiled loop now, on a tiny stream, so
+    that a live stream's first samples do not wait for it; nothing without numba."""
+    if recursion.AVAILABLE:
+        keyer = Keyer(3, key_cost=1.0, commit_after=2, max_span=4, compiled=True)
+        keyer.push(np.arange(18.0).reshape(6, 3) ** 2, np.arange(6))

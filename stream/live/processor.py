@@ -58,10 +58,10 @@ from stream.features.lri import LRI
 from stream.live.candidates import CANDIDATE, Verdict
 from stream.live.config import ProcessorConfig
 from stream.live.events import CandidateEvent, KeyframeEvent, LiveEvent, RetractEvent
+from stream.live.keyer import compile_now
 from stream.live.model import Fitter, InlineFitter, ModelState, OnlineModel
 from stream.live.model import warm_up as _import_sklearn
 from stream.live.observations import Labelled, Observation, Refitted, Scored
-from stream.live.recursion import compile_now
 from stream.live.ring import FrameRing
 from stream.live.segments import Closed
 from stream.live.selector import LIVE_SELECTORS, Decision, LiveSelector
@@ -82,7 +82,7 @@ _INLINE = InlineFitter()
 
 def warm_up() -> None:
     """Import scikit-learn (:func:`stream.live.model.warm_up`) and load the keyer's compiled loop
-    (:func:`stream.live.recursion.compile_now`) now, about a second, so that a live stream's first
+    (:func:`stream.live.keyer.compile_now`) now, about a second, so that a live stream's first
     frames do not wait for them; then move every object made so far into the garbage collector's
     permanent generation (``gc.freeze``). The imports leave about 170,000 objects the collector
     would scan at each full collection: one every 100,000 frames or so of events, 70 to 80 ms each

@@ -12,7 +12,7 @@ with lost frames, and compare every event.
 numba is optional (``pip install 'keyframe-mocap[fast]'``): without it, or with ``KFM_NUMBA=0``
 in the environment, :data:`AVAILABLE` is false and the keyer runs its numpy loop. The first use
 in a process loads the compiled loop from numba's cache (compiled once per machine, a few
-seconds; :func:`compile_now` does it ahead, as the live loop's warm-up does).
+seconds; :func:`stream.live.keyer.compile_now` does it ahead, as the live loop's warm-up does).
 
 No clock, I/O or viewer here.
 """
@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["AVAILABLE", "compile_now", "run"]
+__all__ = ["AVAILABLE", "run"]
 
 
 def _numba() -> Any:
@@ -209,14 +209,3 @@ def run(state: tuple[NDArray, ...], ints: tuple[int, ...], reals: tuple[float, f
     root, prev, commits, samples = _loop(state, ints, reals, *arrays)
     keys, ends = _paths(state[1], arrays[0], samples)
     return int(root), int(prev), commits, samples, keys, ends
-
-
-def compile_now() -> None:
-    """Compile (or load from numba's cache) the loop now, on a tiny stream, so that a live
-    stream's first samples do not wait for it."""
-    if not AVAILABLE:
-        return
-    from stream.live.keyer import Keyer
-
-    keyer = Keyer(3, key_cost=1.0, commit_after=2, max_span=4, compiled=True)
-    keyer.push(np.arange(18.0).reshape(6, 3) ** 2, np.arange(6))
