@@ -52,9 +52,15 @@ __all__ = [
 ]
 
 _CONTROLLER: list[Any] = []
-_MAKING, _LIMIT = threading.Lock(), threading.Lock()
-_WHOLE_PROCESS: list[Any] = []  # warm_up's limit
-_HOLDERS: list[Any] = []  # the limit in force, then one entry per thread learning under it
+_LOCK = threading.Lock()
+
+
+class _Limit:
+    """Who holds BLAS at one thread: warm_up for the rest of the process, or the threads learning now."""
+
+    whole_process = False
+    learning = 0  # threads inside one_thread
+    limiter: Any = None  # what restores the limits from before the first of them
 
 
 def warm_up() -> None:
@@ -63,18 +69,21 @@ def warm_up() -> None:
     now on, in this process. A live process's matrices are all small: on two cores, with a second
     BLAS thread the keyer's products ran end to end at 19,000 to 24,000 frames/s against 43,000
     on one (the refits are limited apart, :func:`one_thread`)."""
-    _WHOLE_PROCESS.append(_controller().limit(limits=1))  # kept: never restored
+    with _LOCK:
+        if not _Limit.whole_process:
+            _controller().limit(limits=1)  # kept: never restored
+            _Limit.whole_process = True
 
 
 def _controller() -> Any:
-    """The process's thread-pool controller, made once: making one inspects every loaded library."""
-    with _MAKING:
-        if not _CONTROLLER:
-            # load the libraries first: a controller only knows the thread pools loaded before it
-            import sklearn.cluster  # noqa: F401  (the K-means++ start)
-            from threadpoolctl import ThreadpoolController
+    """The process's thread-pool controller, made once (under the lock): making one inspects every
+    loaded library."""
+    if not _CONTROLLER:
+        # load the libraries first: a controller only knows the thread pools loaded before it
+        import sklearn.cluster  # noqa: F401  (the K-means++ start)
+        from threadpoolctl import ThreadpoolController
 
-            _CONTROLLER.append(ThreadpoolController())
+        _CONTROLLER.append(ThreadpoolController())
     return _CONTROLLER[0]
 
 
@@ -84,18 +93,20 @@ def one_thread() -> Iterator[None]:
     are small, and on two cores threads made refits four times slower (4,400 vs 18,000 frames/s).
     Threads that learn at once share the limit: the first in sets it, the last out restores what
     was there (a processor may fit in its caller's thread while the refit thread fits another
-    stream's)."""
-    with _LIMIT:
-        if not _HOLDERS:
-            _HOLDERS.append(_controller().limit(limits=1))
-        _HOLDERS.append(None)
+    stream's), unless :func:`warm_up` has set it for good meanwhile."""
+    with _LOCK:
+        if _Limit.learning == 0 and not _Limit.whole_process:
+            _Limit.limiter = _controller().limit(limits=1)
+        _Limit.learning += 1
     try:
         yield
     finally:
-        with _LIMIT:
-            _HOLDERS.pop()
-            if len(_HOLDERS) == 1:
-                _HOLDERS.pop().restore_original_limits()
+        with _LOCK:
+            _Limit.learning -= 1
+            if _Limit.learning == 0 and _Limit.limiter is not None:
+                if not _Limit.whole_process:
+                    _Limit.limiter.restore_original_limits()
+                _Limit.limiter = None
 
 
 class RunningMoments:
