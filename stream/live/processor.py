@@ -78,6 +78,7 @@ __all__ = [
 
 SELECTORS = tuple(LIVE_SELECTORS)
 _INLINE = InlineFitter()
+_FROZEN: list[bool] = []  # warm_up froze the collector's view once
 
 
 def warm_up() -> None:
@@ -86,10 +87,14 @@ def warm_up() -> None:
     frames do not wait for them; then move every object made so far into the garbage collector's
     permanent generation (``gc.freeze``). The imports leave about 170,000 objects the collector
     would scan at each full collection: one every 100,000 frames or so of events, 70 to 80 ms each
-    (a stall of that length at 120 Hz), 1 ms once they are frozen."""
+    (a stall of that length at 120 Hz), 1 ms once they are frozen. Once per process: objects frozen
+    are never collected as cycles, so a process that warms up again (a test suite, a notebook)
+    does not freeze what it made since."""
     _import_sklearn()
     compile_now()
-    gc.freeze()
+    if not _FROZEN:
+        gc.freeze()
+        _FROZEN.append(True)
 
 
 #: Largest buffers one processor may allocate (31 joints at 120 Hz take about 1 MiB).
