@@ -20,28 +20,15 @@ No clock, I/O or viewer here.
 
 from __future__ import annotations
 
-import os
-from typing import Any
-
 import numpy as np
 from numpy.typing import NDArray
 
+from stream import jit
+
 __all__ = ["AVAILABLE", "run"]
 
-
-def _numba() -> Any:
-    if os.environ.get("KFM_NUMBA", "1") == "0":
-        return None
-    try:
-        import numba
-    except ImportError:
-        return None
-    return numba
-
-
-_NB = _numba()
-#: Whether the compiled loop is there (numba installed and not turned off by ``KFM_NUMBA=0``).
-AVAILABLE = _NB is not None
+#: Whether the compiled loop is there (:data:`stream.jit.AVAILABLE`).
+AVAILABLE = jit.AVAILABLE
 
 _INF = np.inf
 
@@ -198,10 +185,9 @@ def _paths(bp, nseq, samples):
 
 
 if AVAILABLE:  # compiled in this order: each function calls only those before it
-    _jit = _NB.njit(cache=True)
-    _argmin, _any_finite, _open, _choose = _jit(_argmin), _jit(_any_finite), _jit(_open), _jit(_choose)
-    _key, _commit = _jit(_key), _jit(_commit)
-    _loop, _paths = _jit(_loop), _jit(_paths)
+    _argmin, _any_finite, _open, _choose, _key, _commit, _loop, _paths = jit.compiled(
+        _argmin, _any_finite, _open, _choose, _key, _commit, _loop, _paths
+    )
 
 
 def run(state: tuple[NDArray, ...], ints: tuple[int, ...], reals: tuple[float, float], arrays: tuple[NDArray, ...]):
