@@ -10,7 +10,7 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import DATA
+from conftest import ALL_FILES, CMU_AMC, DATA, file_id
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -113,3 +113,46 @@ def test_asking_for_the_compiled_loop_without_numba_says_why(monkeypatch):
     with pytest.raises(ValueError, match="compiled=True needs numba"):
         Keyer(3, 1.0, 2, 5, compiled=True)
     assert not keyer_module.Keyer(3, 1.0, 2, 5).compiled
+
+
+# -- the LRI of one frame --------------------------------------------------------------------------------
+
+
+def one_by_one(lri, positions) -> np.ndarray:
+    return np.concatenate([lri(positions[i : i + 1]) for i in range(len(positions))])
+
+
+def array_path(lri, positions) -> np.ndarray:
+    """LRI's array path for each frame alone (the compiled one turned off)."""
+    one, lri._one = lri._one, None
+    try:
+        return one_by_one(lri, positions)
+    finally:
+        lri._one = one
+
+
+@needs_numba
+@pytest.mark.parametrize("path", [DEMO_CLIP, CMU_AMC, *ALL_FILES], ids=file_id)
+def test_one_frames_lri_compiled_is_the_array_paths_bit_for_bit(path):
+    """Every skeleton of the shared set and the shipped clips: a lone frame's features from the compiled
+    loop have the array path's bits (signed zeros too), on the file's frames and on degenerate poses
+    (every joint at one point; a limb folded back; random points), and the batched path's values."""
+    from stream.features.lri import LRI
+
+    m = load_motion(path)
+    lri = LRI(m.skeleton)
+    assert lri._one is not None
+    rng = np.random.default_rng(0)
+    frames = m.positions[:: max(1, m.n_frames // 40)][:40].astype(np.float64)
+    odd = np.stack(
+        [
+            np.zeros_like(frames[0]),
+            frames[0] * [1.0, 0.0, 0.0],  # every joint on a line
+            rng.normal(size=frames[0].shape) * 30.0,
+            np.round(frames[0] / 50.0) * 50.0,  # coincident joints, right angles
+        ]
+    )
+    for poses in (frames, odd):
+        a, b = one_by_one(lri, poses), array_path(lri, poses)
+        assert a.shape == b.shape and np.array_equal(a.view(np.int64), b.view(np.int64))
+    assert np.array_equal(one_by_one(lri, frames), lri(frames))  # and the batch's values

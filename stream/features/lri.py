@@ -71,12 +71,17 @@ from numpy.typing import NDArray
 
 from replay.kinematics import tree_depth
 from replay.skeleton import Skeleton, body_root
+from stream.features import lri_frame
 from stream.features.vec3 import EPS, apply, cross, dot, fan_steps, perpendicular, products, unit
 
 __all__ = ["BLEND", "LRI", "feature_graph", "feature_joints"]
 
 #: ``lambda`` of the straight-limb blend (see the module docstring).
 BLEND = 1.0
+
+
+def _ints(arrays) -> list[NDArray]:
+    return [np.ascontiguousarray(a, dtype=np.intp) for a in arrays]
 
 
 def feature_graph(
@@ -187,6 +192,7 @@ class LRI:
         self._chains(neighbours, children)
         self._references(neighbours, children)
         self._build_tables()
+        self._one = self.frame_tables() if lri_frame.AVAILABLE and not edges else None
 
     def _fans(self, neighbours: list[list[int]]) -> None:
         """Branching joints (three or more neighbours): their fan pairs in rest-pose angular order."""
@@ -385,8 +391,29 @@ class LRI:
         b1, b2, N, _ = self._frames(self._vertices(positions))
         return np.stack([b1, b2, N], axis=-1).transpose(2, 1, 0, 3)  # (3, V, T, 3) -> (T, V, 3, 3)
 
+    def frame_tables(self) -> tuple:
+        """The index tables :func:`stream.features.lri_frame.features` computes one frame from:
+        the edges and fans, the chains (with their transport flags and depth bounds), the frames'
+        references and the leaves."""
+        slices = self._slices
+        bounds = [sl.start for sl in slices] + [slices[-1].stop] if slices else [0]
+        fallback = np.ascontiguousarray(self._e_fallback[:, :, 0].T)  # (E, 3)
+        edges = (*_ints((self._e_from, self._e_to)), fallback)
+        edges += tuple(_ints((self._bone_e, self._branch, self._fan_owner, self._fan_ea, self._fan_eb)))
+        chains = _ints(
+            (self._chain_roots, self._root_ea, self._root_eb, self._chain_v, self._chain_p, self._chain_in)
+            + (self._chain_out, self._chain_parent_in)
+        )
+        chains += [np.ascontiguousarray(self._chain_transport, dtype=np.bool_), np.array(bounds, dtype=np.intp)]
+        refs = (self._framed, self._ref_e, self._coef, self._coef_ref, self._leaves, self._leaf_nb, self._leaf_e)
+        return edges, tuple(chains), tuple(_ints(refs))
+
     def __call__(self, positions: NDArray) -> NDArray:
-        """LRI features (T, D) of positions (T, J, 3)."""
+        """LRI features (T, D) of positions (T, J, 3). One frame alone is computed by a compiled
+        loop when numba is there (:mod:`stream.features.lri_frame`: the same bits)."""
+        if self._one is not None and len(positions) == 1 and np.ndim(positions) == 3:
+            x = np.asarray(positions[0], dtype=np.float64)[self.joints]
+            return lri_frame.features(x, self._one, self.blend, self.n_features)[None]
         x = self._vertices(positions)
         b1, b2, N, U = self._frames(x)
         F = np.stack([b1, b2, N])  # (column, component, V, T)
