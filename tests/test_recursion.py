@@ -156,3 +156,15 @@ def test_one_frames_lri_compiled_is_the_array_paths_bit_for_bit(path):
         a, b = one_by_one(lri, poses), array_path(lri, poses)
         assert a.shape == b.shape and np.array_equal(a.view(np.int64), b.view(np.int64))
     assert np.array_equal(one_by_one(lri, frames), lri(frames))  # and the batch's values
+
+
+@needs_numba
+def test_the_warm_up_compiles_both_loops_before_the_first_frame():
+    """A live process's first frame and first sample find their loops compiled (or loaded) already."""
+    code = (
+        "from stream.live.processor import warm_up; warm_up()\n"
+        "from stream.live import recursion; from stream.features import lri_frame\n"
+        "print(len(recursion._loop.signatures), len(recursion._paths.signatures), len(lri_frame._features.signatures))"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert out.stdout.split() == ["1", "1", "1"], out.stderr

@@ -74,7 +74,7 @@ from replay.skeleton import Skeleton, body_root
 from stream.features import lri_frame
 from stream.features.vec3 import EPS, apply, cross, dot, fan_steps, perpendicular, products, unit
 
-__all__ = ["BLEND", "LRI", "feature_graph", "feature_joints"]
+__all__ = ["BLEND", "LRI", "compile_now", "feature_graph", "feature_joints"]
 
 #: ``lambda`` of the straight-limb blend (see the module docstring).
 BLEND = 1.0
@@ -427,3 +427,20 @@ class LRI:
             rel = x[:, self._coef] - x[:, self._coef_ref]
             parts.append(apply(ref, rel).transpose(1, 0, 2).reshape(-1, t))
         return np.ascontiguousarray(np.concatenate(parts, axis=0).T)
+
+
+def compile_now() -> None:
+    """Compile (or load from numba's cache) the lone frame's loop now, on a seven-joint skeleton
+    with a branch, chains and leaves, so that a live stream's first frame does not wait for it;
+    nothing without numba."""
+    if not lri_frame.AVAILABLE:
+        return
+    parents = np.array([-1, 0, 1, 0, 3, 0, 5])
+    offsets = np.array([[0, 0, 0], [0, 10, 0], [0, 10, 1], [5, -1, 0], [0, -10, 1], [-5, -1, 0], [0, -10, 1]], float)
+    rot = ("Zrotation", "Xrotation", "Yrotation")
+    channels = (("Xposition", "Yposition", "Zposition", *rot),) + (rot,) * 6
+    skeleton = Skeleton(tuple("abcdefg"), parents, offsets, channels, np.zeros(7, dtype=bool))
+    rest = np.zeros((7, 3))
+    for j in range(1, 7):
+        rest[j] = rest[parents[j]] + offsets[j]
+    LRI(skeleton)(rest[None])

@@ -55,6 +55,7 @@ from numpy.typing import NDArray
 
 from replay.skeleton import Skeleton
 from stream.features.lri import LRI
+from stream.features.lri import compile_now as compile_lri
 from stream.live.candidates import CANDIDATE, Verdict
 from stream.live.config import ProcessorConfig
 from stream.live.events import CandidateEvent, KeyframeEvent, LiveEvent, RetractEvent
@@ -82,8 +83,9 @@ _FROZEN: list[bool] = []  # warm_up froze the collector's view once
 
 
 def warm_up() -> None:
-    """Import scikit-learn (:func:`stream.live.model.warm_up`) and load the keyer's compiled loop
-    (:func:`stream.live.keyer.compile_now`) now, about a second, so that a live stream's first
+    """Import scikit-learn (:func:`stream.live.model.warm_up`) and load the compiled loops (the
+    keyer's and a lone frame's LRI: :func:`stream.live.keyer.compile_now`,
+    :func:`stream.features.lri.compile_now`) now, about a second, so that a live stream's first
     frames do not wait for them; then move every object made so far into the garbage collector's
     permanent generation (``gc.freeze``). The imports leave about 170,000 objects the collector
     would scan at each full collection: one every 100,000 frames or so of events, 70 to 80 ms each
@@ -92,6 +94,7 @@ def warm_up() -> None:
     does not freeze what it made since."""
     _import_sklearn()
     compile_now()
+    compile_lri()
     if not _FROZEN:
         gc.freeze()
         _FROZEN.append(True)
