@@ -141,9 +141,11 @@ def serve(
 
     running = False
     try:
-        warm_up()
-        running = True
+        # a signal during the warm-up (imports, numba's compiles: a second or two) stops the loop
+        # once it is warm, instead of raising inside an import or a compile
         with _stop_on_signals(stop, hurry):
+            warm_up()
+            running = True
             _run(monitor, sources, poller, publish, loop, stop, log, turned)
             _wind_down(monitor, sources, poller, publish, hurry, roles.warn, loop.end_at_stop)
     finally:

@@ -83,3 +83,25 @@ def test_a_burst_then_a_signal_every_frame_processed_or_counted(tmp_path, record
         assert take.n_frames == last["frames"]  # the take holds every processed frame
         keys = (tmp_path / "walk.keys.jsonl").read_text().splitlines()
         assert len(keys) == last["events"] > 0
+
+
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+def test_a_signal_during_the_warm_up_stops_the_monitor_once_it_is_warm(sig):
+    """The monitor says where it listens, then warms up (imports, numba's compiles: a second or two).
+    A signal then sets its stop instead of raising inside an import or a compile, where a library
+    once swallowed it (the monitor then ran on, deaf to it): it winds down and says its counts."""
+    monitor = subprocess.Popen(
+        [KFM, "monitor", "--zmq", "tcp://127.0.0.1:0", "--events", "", "--stats-every", "0"],
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        listening(monitor)
+        monitor.send_signal(sig)  # at once: the warm-up follows the line
+        err = monitor.communicate(timeout=TIMEOUT)[1]
+    finally:
+        if monitor.poll() is None:
+            monitor.kill()
+            monitor.wait(30)
+    assert monitor.returncode == 0 and "Traceback" not in err, err
+    assert counts(err.strip().splitlines()[-1])["frames"] == 0, err
