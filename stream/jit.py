@@ -3,37 +3,29 @@
 ``pip install 'keyframe-mocap[fast]'`` installs it; ``KFM_NUMBA=0`` in the environment turns it off.
 Each compiled loop has a numpy twin that gives the same bits, and runs when :data:`AVAILABLE` is
 false: :mod:`stream.live.recursion` (the keyer's loop) and :mod:`stream.features.lri_frame` (the
-LRI features of one frame). Compiled functions are cached by numba beside their module.
+LRI features of one frame). numba is imported, and the loops compiled or loaded from its cache
+(beside their module), at their first use, which the live warm-up makes: a command that never runs
+them (``kfm extract``, ``kfm replay``) does not pay numba's import.
 """
 
 from __future__ import annotations
 
+import importlib.util
 import os
-from collections.abc import Callable
 from typing import Any
 
-__all__ = ["AVAILABLE", "compiled"]
+__all__ = ["AVAILABLE", "compile_in"]
+
+#: Whether numba is installed and not turned off by ``KFM_NUMBA=0`` (found without importing it).
+AVAILABLE = os.environ.get("KFM_NUMBA", "1") != "0" and importlib.util.find_spec("numba") is not None
 
 
-def _numba() -> Any:
-    if os.environ.get("KFM_NUMBA", "1") == "0":
-        return None
-    try:
-        import numba
-    except ImportError:
-        return None
-    return numba
+def compile_in(namespace: dict[str, Any], names: tuple[str, ...]) -> None:
+    """Replace each function ``namespace[name]`` by itself compiled (``njit``, cached, no fast-math:
+    IEEE operations in the order written). Called once, before the first call of any of them, so
+    that each finds the others compiled."""
+    import numba
 
-
-_NB = _numba()
-#: Whether numba is installed and not turned off by ``KFM_NUMBA=0``.
-AVAILABLE = _NB is not None
-
-
-def compiled(*functions: Callable) -> tuple[Callable, ...]:
-    """The functions compiled (``njit``, cached, no fast-math: IEEE operations in the order written),
-    in order, so that each may call those before it; the functions themselves without numba."""
-    if _NB is None:
-        return functions
-    jit = _NB.njit(cache=True)
-    return tuple(jit(f) for f in functions)
+    jit = numba.njit(cache=True)
+    for name in names:
+        namespace[name] = jit(namespace[name])

@@ -184,13 +184,18 @@ def _features(x, t, blend, n_features):
     return out
 
 
-if AVAILABLE:  # compiled in this order: each function calls only those before it
-    _unit, _perpendicular, _put_unit, _put_unit_perp, _cross_into, _chain_joint, _frames, _features = jit.compiled(
-        _unit, _perpendicular, _put_unit, _put_unit_perp, _cross_into, _chain_joint, _frames, _features
-    )
+_COMPILED: list[bool] = []  # compiled in this process already
+_KERNELS = ("_unit", "_perpendicular", "_put_unit", "_put_unit_perp", "_cross_into", "_chain_joint", "_frames")
+
+
+def _compile() -> None:
+    if not _COMPILED:
+        jit.compile_in(globals(), (*_KERNELS, "_features"))
+        _COMPILED.append(True)
 
 
 def features(x: NDArray, tables: tuple, blend: float, n_features: int) -> NDArray:
     """The LRI features (D,) of one frame's feature joints ``x`` (V, 3), float64, from the
     tables :class:`~stream.features.lri.LRI` builds (:meth:`~stream.features.lri.LRI.frame_tables`)."""
+    _compile()
     return _features(np.ascontiguousarray(x, dtype=np.float64), tables, float(blend), int(n_features))
