@@ -111,13 +111,15 @@ def serve(
     also: Callable[[list[LiveEvent]], None] | None = None,
     after: Callable[[], None] | None = None,
     roles: Roles | None = None,
+    started: Callable[[], None] | None = None,
 ) -> Monitor:
     """Run ``sources`` into ``monitor`` and what it returns out to ``roles`` (default: the roles of
     ``sinks``, problems to ``log``) until ``stop`` is set (or the loop's exit condition), then wind
     down and close every adapter in ``sinks``: they are the loop's once given. Returns the monitor.
     ``log(line)`` gets the count lines; ``also(events)`` every batch of events after the sinks;
     ``after()`` is called after every turn of the loop (what was waiting handled), so that another
-    thread can wait on the monitor's counts."""
+    thread can wait on the monitor's counts; ``started()`` once signals stop the loop (in the main
+    thread), before the warm-up: a signal from whoever was told then is never lost."""
     import zmq
 
     from stream.live.processor import warm_up
@@ -144,6 +146,8 @@ def serve(
         # a signal during the warm-up (imports, numba's compiles: a second or two) stops the loop
         # once it is warm, instead of raising inside an import or a compile
         with _stop_on_signals(stop, hurry):
+            if started is not None:
+                started()
             warm_up()
             running = True
             _run(monitor, sources, poller, publish, loop, stop, log, turned)

@@ -274,9 +274,18 @@ def run(args: argparse.Namespace) -> int:
         roles = Roles.of(sinks, warn)
         fitter = ThreadFitter()  # the refits, off the frame path: the loop's thread, closed with it
         monitor = Monitor(config, fitter=fitter)  # serve makes it watched when the roles hold a view
-        warn(f"listening on {listening([*sources, *sinks])}")
+        said = f"listening on {listening([*sources, *sinks])}"  # said once a signal stops the loop
         try:
-            serve(monitor, sources, sinks, loop, stop, also=print_events if args.print_events else None, roles=roles)
+            serve(
+                monitor,
+                sources,
+                sinks,
+                loop,
+                stop,
+                also=print_events if args.print_events else None,
+                roles=roles,
+                started=lambda: warn(said),
+            )
         finally:
             fitter.close()
     except KeyboardInterrupt:  # before the loop started, or as it closed: what is open is closed (twice is harmless)
