@@ -175,9 +175,11 @@ def test_a_fit_whose_hand_over_is_in_hand_runs_in_the_callers_thread():
 
 
 def test_threads_that_learn_at_once_share_the_one_thread_limit():
-    """The first in sets BLAS to one thread, the last out restores it, whichever leaves first."""
+    """The first in sets BLAS to one thread (even in a warmed-up process, where another library's limits
+    may have undone warm_up's), the last out restores it, whichever leaves first."""
     from threadpoolctl import threadpool_info
 
+    from stream.live import model
     from stream.live.model import one_thread
 
     def blas() -> set[int]:
@@ -191,4 +193,22 @@ def test_threads_that_learn_at_once_share_the_one_thread_limit():
     a.__exit__(None, None, None)
     assert blas() == {1}  # b still learns
     b.__exit__(None, None, None)
-    assert blas() == before
+    assert blas() == ({1} if model._Limit.whole_process else before)  # a warmed-up process keeps one thread
+
+
+def test_a_refit_limits_blas_even_after_another_library_undid_the_warm_up():
+    """warm_up sets one BLAS thread for the process; a library that restores its own limits later
+    can undo that (a scikit-learn fit in one thread while another warms up): a refit still runs on one."""
+    from threadpoolctl import ThreadpoolController, threadpool_info
+
+    from stream.live import model
+
+    def blas() -> set[int]:
+        return {p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"}
+
+    model.warm_up()
+    ThreadpoolController().limit(limits=2)  # undone, and not restored
+    assert blas() == {2}
+    with model.one_thread():
+        assert blas() == {1}
+    assert blas() == {1}  # and the process is left as warm_up set it

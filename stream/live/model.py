@@ -70,9 +70,8 @@ def warm_up() -> None:
     BLAS thread the keyer's products ran end to end at 19,000 to 24,000 frames/s against 43,000
     on one (the refits are limited apart, :func:`one_thread`)."""
     with _LOCK:
-        if not _Limit.whole_process:
-            _controller().limit(limits=1)  # kept: never restored
-            _Limit.whole_process = True
+        _controller().limit(limits=1)  # kept: never restored (set again if something has undone it)
+        _Limit.whole_process = True
 
 
 def _controller() -> Any:
@@ -93,9 +92,9 @@ def one_thread() -> Iterator[None]:
     are small, and on two cores threads made refits four times slower (4,400 vs 18,000 frames/s).
     Threads that learn at once share the limit: the first in sets it, the last out restores what
     was there (a processor may fit in its caller's thread while the refit thread fits another
-    stream's), unless :func:`warm_up` has set it for good meanwhile."""
+    stream's), unless :func:`warm_up` has set it for good."""
     with _LOCK:
-        if _Limit.learning == 0 and not _Limit.whole_process:
+        if _Limit.learning == 0:  # set even after warm_up: another library's limits may have undone it
             _Limit.limiter = _controller().limit(limits=1)
         _Limit.learning += 1
     try:
