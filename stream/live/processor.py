@@ -433,12 +433,15 @@ class KeyframeProcessor:
 
     def _poses(self, slots: list[int]) -> list[tuple[tuple[float, ...], ...]]:
         """The frames' positions (J, 3) in file units, rounded to 4 decimals."""
-        rows = self.ring.positions[slots].astype(float).round(4).tolist()
-        return [tuple(map(tuple, p)) for p in rows]
+        return _rows(self.ring.positions, slots, 4)
 
     def _pose_rotations(self, slots: list[int]) -> list[tuple[tuple[float, ...], ...] | None]:
         """The frames' local rotations (J, 4), rounded to 6 decimals; None when the stream has none."""
         q = self.ring.rotations
-        if q is None:
-            return [None] * len(slots)
-        return [tuple(map(tuple, p)) for p in q[slots].astype(float).round(6).tolist()]
+        return [None] * len(slots) if q is None else list(_rows(q, slots, 6))
+
+
+def _rows(frames: NDArray, slots: list[int], decimals: int) -> list[tuple[tuple[float, ...], ...]]:
+    """Frames ``slots`` of ``frames`` (n, J, k), in float64 rounded to ``decimals``, as tuples of rows:
+    one array operation for them all."""
+    return [tuple(map(tuple, f)) for f in frames[slots].astype(float).round(decimals).tolist()]
