@@ -13,6 +13,7 @@ import os
 from pathlib import Path
 
 import pytest
+from hypothesis import HealthCheck
 
 #: liblsl's configuration for every test and every process a test starts (inherited): machine scope,
 #: no IPv6, localhost the only known peer, so no LSL packet leaves the machine. Set before pylsl loads.
@@ -31,6 +32,8 @@ HAVE_SHARED = bool(BVH_FILES and AMC_FILES)
 SHIPPED = Path(__file__).resolve().parent / "data" / "cmu"
 CMU_ASF = SHIPPED / "16.asf"
 CMU_AMC = SHIPPED / "16_15.amc"
+#: The property tests' hypothesis settings: the same examples on every run, no deadline, no database.
+HYPOTHESIS = {"deadline": None, "derandomize": True, "suppress_health_check": list(HealthCheck), "database": None}
 
 needs_shared = pytest.mark.skipif(not HAVE_SHARED, reason=f"needs the shared mocap set at {DATA} (or KFM_DATA)")
 

@@ -7,8 +7,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import sklearn
-from conftest import DATA, require_shared
-from hypothesis import HealthCheck, given, settings
+from conftest import DATA, HYPOTHESIS, require_shared
+from hypothesis import given, settings
 from hypothesis import strategies as st
 from sklearn.cluster import MiniBatchKMeans
 from sklearn.decomposition import IncrementalPCA
@@ -20,8 +20,6 @@ from stream.live.config import CandidateConfig, ProcessorConfig
 from stream.live.learners import IncrementalPca, MiniBatchCentres
 from stream.live.model import one_thread
 from stream.live.processor import KeyframeProcessor
-
-SETTINGS = {"deadline": None, "derandomize": True, "suppress_health_check": list(HealthCheck), "database": None}
 
 
 def same(a, b) -> bool:
@@ -51,7 +49,7 @@ def compare(batches: list[np.ndarray], n_components: int, k: int, seed: int, ini
             assert same(km_ours.counts, km_theirs._counts)
 
 
-@settings(max_examples=60, **SETTINGS)
+@settings(max_examples=60, **HYPOTHESIS)
 @given(
     st.integers(0, 2**32 - 1),
     st.lists(st.integers(8, 120), min_size=1, max_size=6),

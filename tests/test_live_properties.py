@@ -23,7 +23,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from conftest import HYPOTHESIS
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from replay import load_motion
@@ -177,17 +178,14 @@ def check(case: Case) -> None:
         assert not announced
 
 
-SETTINGS = {"deadline": None, "derandomize": True, "suppress_health_check": list(HealthCheck), "database": None}
-
-
-@settings(max_examples=100, **SETTINGS)
+@settings(max_examples=100, **HYPOTHESIS)
 @given(cases(longest=700))
 def test_the_live_core_keeps_its_promises_on_any_stream(case):
     check(case)
 
 
 @pytest.mark.slow
-@settings(max_examples=500, **SETTINGS)
+@settings(max_examples=500, **HYPOTHESIS)
 @given(cases(longest=4000))
 def test_the_live_core_keeps_its_promises_on_any_stream_wide(case):
     check(case)
@@ -217,7 +215,7 @@ def keyer_check(seed: int, n: int, commit: int, cost: float, rule: str, stride: 
     assert outs[0] == outs[1]  # batching changes nothing
 
 
-@settings(max_examples=400, **SETTINGS)
+@settings(max_examples=400, **HYPOTHESIS)
 @given(
     st.integers(0, 2**32 - 1),
     st.integers(1, 300),

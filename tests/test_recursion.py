@@ -10,8 +10,8 @@ import sys
 
 import numpy as np
 import pytest
-from conftest import ALL_FILES, CMU_AMC, DATA, file_id
-from hypothesis import HealthCheck, given, settings
+from conftest import ALL_FILES, CMU_AMC, DATA, HYPOTHESIS, file_id
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from replay import load_motion
@@ -24,7 +24,6 @@ from stream.live.keyer import Keyer
 from stream.live.processor import KeyframeProcessor
 
 needs_numba = pytest.mark.skipif(not recursion.AVAILABLE, reason="numba is not installed (the fast extra)")
-SETTINGS = {"deadline": None, "derandomize": True, "suppress_health_check": list(HealthCheck), "database": None}
 
 
 def state(k: Keyer) -> tuple:
@@ -57,7 +56,7 @@ def both(x, seq, cuts, **params):
 
 
 @needs_numba
-@settings(max_examples=300, **SETTINGS)
+@settings(max_examples=300, **HYPOTHESIS)
 @given(
     st.integers(0, 2**32 - 1),
     st.integers(1, 400),
