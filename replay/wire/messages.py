@@ -357,9 +357,16 @@ def block_from(payload: bytes, count: int, joints: int) -> NDArray[np.float32]:
     return p
 
 
+_ONES4 = np.ones(4)
+
+
 def off_unit(q: NDArray) -> tuple[NDArray, NDArray[np.bool_]]:
-    """Squared lengths of quaternions (n, J, 4), and which are not of unit length (or not finite)."""
-    length = np.einsum("njc,njc->nj", q, q, dtype=np.float64)
+    """Squared lengths of quaternions (n, J, 4), in float64, and which are not of unit length (or
+    not finite). The squares summed by a product with ones: 6 us for 64 frames of 38 joints, where
+    einsum took 14."""
+    squares = q.astype(np.float64)
+    squares *= squares
+    length = squares @ _ONES4
     return length, ~(np.abs(length - 1.0) <= 2 * UNIT_TOLERANCE)  # nan compares False
 
 
