@@ -72,7 +72,10 @@ class FrameRing:
             gone = int(np.searchsorted(self._run_put, self._put + n - self.size, side="right")) - 1
             if gone > 0:
                 self._run_seq, self._run_put = self._run_seq[gone:], self._run_put[gone:]
-        slot = (self._put + np.arange(n)) % self.size
+        start = self._put % self.size
+        # a slice while the frames do not wrap round the ring (all but one put in size / n): a third
+        # of the time of an index array
+        slot = slice(start, start + n) if start + n <= self.size else (start + np.arange(n)) % self.size
         self._put += n
         self.positions[slot] = positions
         if self.rotations is not None and rotations is not None:
