@@ -63,6 +63,7 @@ from stream.live.keyer import compile_now
 from stream.live.model import Fitter, InlineFitter, ModelState, OnlineModel
 from stream.live.model import warm_up as _import_sklearn
 from stream.live.observations import Labelled, Observation, Refitted, Scored
+from stream.live.poses import event_poses
 from stream.live.ring import FrameRing
 from stream.live.segments import Closed
 from stream.live.selector import LIVE_SELECTORS, Decision, LiveSelector
@@ -382,7 +383,7 @@ class KeyframeProcessor:
         assert np.array_equal(ring.seq[slots], seqs), "keyframe left the ring before it was emitted"
         known = zip(ring.arrival[slots].tolist(), ring.label[slots].tolist(), ring.score[slots].tolist())
         posed = [slot for d, slot in zip(decided, slots.tolist()) if not isinstance(d, Verdict) or d.kind == CANDIDATE]
-        poses, rotations = iter(self._poses(posed)), iter(self._pose_rotations(posed))
+        poses = iter(event_poses(ring.positions, ring.rotations, posed))
         for d, (arrival, label, frame_score) in zip(decided, known):
             at = int(max(d.decided if isinstance(d, Closed) else d.at, wait))
             latency_frames = at - int(d.seq)
@@ -390,13 +391,14 @@ class KeyframeProcessor:
             cluster, score = self._known(d, at, label, frame_score)
             t = d.seq / self.fps
             if isinstance(d, Verdict) and d.kind == CANDIDATE:
-                pose, rots = next(poses), next(rotations)
+                pose, rots = next(poses)
                 said = (cluster, score, latency_frames, latency_ms, pose, rots, arrival)
                 events.append(CandidateEvent(self.stream, self.instance, d.id, d.seq, t, *said))
             elif isinstance(d, Verdict):
                 late = (latency_frames, latency_ms, arrival)
                 events.append(RetractEvent(self.stream, self.instance, d.id, d.seq, t, *late))
             else:
+                pose, rots = next(poses)
                 events.append(
                     KeyframeEvent(
                         stream=self.stream,
@@ -409,10 +411,10 @@ class KeyframeProcessor:
                         segment_end=int(d.end),
                         latency_frames=latency_frames,
                         latency_ms=latency_ms,
-                        pose=next(poses),
+                        pose=pose,
                         candidate=d.candidate,
                         moved=int(d.moved),
-                        pose_rotations=next(rotations),
+                        pose_rotations=rots,
                         arrival=arrival,
                     )
                 )
@@ -430,18 +432,3 @@ class KeyframeProcessor:
             return -1, None
         score = score if d.seq < at else math.nan
         return label, None if math.isnan(score) else round(score, 6)
-
-    def _poses(self, slots: list[int]) -> list[tuple[tuple[float, ...], ...]]:
-        """The frames' positions (J, 3) in file units, rounded to 4 decimals."""
-        return _rows(self.ring.positions, slots, 4)
-
-    def _pose_rotations(self, slots: list[int]) -> list[tuple[tuple[float, ...], ...] | None]:
-        """The frames' local rotations (J, 4), rounded to 6 decimals; None when the stream has none."""
-        q = self.ring.rotations
-        return [None] * len(slots) if q is None else list(_rows(q, slots, 6))
-
-
-def _rows(frames: NDArray, slots: list[int], decimals: int) -> list[tuple[tuple[float, ...], ...]]:
-    """Frames ``slots`` of ``frames`` (n, J, k), in float64 rounded to ``decimals``, as tuples of rows:
-    one array operation for them all."""
-    return [tuple(map(tuple, f)) for f in frames[slots].astype(float).round(decimals).tolist()]
