@@ -51,10 +51,16 @@ class ZmqEventPublisher:
             self.socket.close()
             raise
         self.address = self.socket.getsockopt(zmq.LAST_ENDPOINT).decode()
+        self._more = zmq.SNDMORE
 
     def publish(self, events: Sequence[LiveEvent]) -> None:
+        # each message's two parts sent by two calls (the first with SNDMORE): send_multipart's own
+        # checks took 1.7 us a message, the two calls 0.7
+        send, more = self.socket.send, self._more
         for e in events:
-            self.socket.send_multipart(event_parts(e.to_json(lists=False)))
+            topic, body = event_parts(e.to_json(lists=False))
+            send(topic, more)
+            send(body)
 
     def close(self) -> None:
         self.socket.close()
