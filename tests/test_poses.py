@@ -12,7 +12,8 @@ from hypothesis.extra import numpy as hnp
 from replay.limits import MAX_VALUE
 from stream.live.poses import event_poses
 
-floats = st.floats(-MAX_VALUE, MAX_VALUE, width=32) | st.sampled_from([float(np.float32(v)) for v in (0.0, -0.0, 1e-5, -4.99995e-5, 0.5e-4, 2.5e-7, 0.00015)])
+EDGES = (0.0, -0.0, 1e-5, -4.99995e-5, 0.5e-4, 2.5e-7, 0.00015)  # near halves of the last decimal
+floats = st.floats(-MAX_VALUE, MAX_VALUE, width=32) | st.sampled_from([float(np.float32(v)) for v in EDGES])
 
 
 def rounded(frames: np.ndarray, slots: list[int], decimals: int) -> list:
@@ -44,5 +45,5 @@ def test_poses_are_np_round_of_each_frame_to_the_bit(data, joints, n, with_rotat
 
 
 def test_a_negative_value_rounded_to_zero_keeps_its_sign():
-    (pose, rots), = event_poses(np.full((1, 1, 3), -1e-5, np.float32), np.full((1, 1, 4), -1e-7, np.float32), [0])
+    ((pose, rots),) = event_poses(np.full((1, 1, 3), -1e-5, np.float32), np.full((1, 1, 4), -1e-7, np.float32), [0])
     assert str(pose[0][0]) == "-0.0" and str(rots[0][0]) == "-0.0"
