@@ -19,6 +19,7 @@ recording finished), and what is still waiting then is read without processing a
 
 from __future__ import annotations
 
+import gc
 import signal
 import socket
 import sys
@@ -170,7 +171,8 @@ def _run(monitor: Monitor, sources: Sequence[Source], poller, publish, loop: Loo
     while not stop.is_set():
         waiting = dict(poller.poll(100))
         for source in _ready(sources, waiting):
-            publish(monitor.handle(_gather(source, _DRAIN, _DRAIN_FRAMES)))
+            with _collector_paused():
+                publish(monitor.handle(_gather(source, _DRAIN, _DRAIN_FRAMES)))
             last_input = time.perf_counter()
         now = time.perf_counter()
         for source in sources:  # time-based work: silent senders end
@@ -181,6 +183,22 @@ def _run(monitor: Monitor, sources: Sequence[Source], poller, publish, loop: Loo
             break
         if loop.idle_exit is not None and now - last_input >= loop.idle_exit:
             break
+
+
+@contextmanager
+def _collector_paused():
+    """The cyclic garbage collector held off for one turn, if it was on. A turn makes tens of
+    thousands of small objects (its events' poses are a tuple per joint) that die when it ends, by
+    reference counting; collected during the turn, they were visited once each for nothing (0.5 us
+    a frame at --speed 0). The collector runs between turns, on what outlives them."""
+    if not gc.isenabled():
+        yield
+        return
+    gc.disable()
+    try:
+        yield
+    finally:
+        gc.enable()
 
 
 class _CountLines:

@@ -98,6 +98,38 @@ def test_in_process_and_over_zeromq_give_the_same_events():
         assert np.array(e.pose).shape == (m.skeleton.n_joints, 3)
 
 
+def test_a_turn_runs_with_the_collector_held_off_and_leaves_it_as_it_was():
+    import gc
+
+    from stream.loop import _collector_paused
+
+    m = demo()
+    seen: list[bool] = []
+    loop = LoopConfig(until_end=True, stats_every=0)
+    serving = ServingThread(
+        None, [ZmqConfig("tcp://127.0.0.1:0")], (), loop, also=lambda _: seen.append(gc.isenabled())
+    )
+    sender = ZmqSender(serving.start(TIMEOUT)["zmq"])
+    assert sender.wait_for_subscriber(TIMEOUT)
+    Replayer(m, sender, stream="walk", speed=0).run()
+    assert serving.join(TIMEOUT)
+    serving.stop()
+    sender.close(linger=0)
+    assert seen and not any(seen)  # every batch of events was delivered within a turn
+    assert gc.isenabled()
+    gc.disable()  # a program that turned it off itself keeps it off
+    try:
+        with _collector_paused():
+            assert not gc.isenabled()
+        assert not gc.isenabled()
+    finally:
+        gc.enable()
+    with pytest.raises(KeyError):
+        with _collector_paused():
+            raise KeyError
+    assert gc.isenabled()
+
+
 def test_faults_are_counted_and_no_valid_frame_is_lost():
     import zmq
 
