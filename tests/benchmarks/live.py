@@ -48,23 +48,32 @@ def config():
     return ProcessorConfig(selector=params_of(SELECTOR), candidates=CandidateConfig())
 
 
-def bench_in_process() -> tuple[bool, float]:
-    """The processor in this process on the clip in one batch (best of 3), then frame by frame;
-    returns whether the goals were met and the frames/s of one batch."""
+def one_batch(m, rotations: bool = False) -> float:
+    """Frames/s of a new processor given the clip ``m`` in one call (its rotations kept for the
+    events with ``rotations``, as the monitor keeps a stream's)."""
+    from stream.live.processor import KeyframeProcessor
+
+    p = KeyframeProcessor(m.skeleton, m.fps, "bench", config(), rotations=rotations)
+    q = m.rotations.astype(np.float32) if rotations else None
+    t0 = time.perf_counter()
+    p.learn_many(m.positions, None, None, q)
+    return m.n_frames / (time.perf_counter() - t0)
+
+
+def bench_in_process() -> bool:
+    """The processor in this process on the clip in one batch (best of 3), with its rotations (best
+    of 3), then frame by frame; returns whether the goals were met."""
     from replay import read_bvh
     from stream.live.processor import KeyframeProcessor, warm_up
 
     warm_up()
     m = read_bvh(CLIP)
-    best = 0.0
-    for _ in range(3):
-        p = KeyframeProcessor(m.skeleton, m.fps, "bench", config())
-        t0 = time.perf_counter()
-        p.learn_many(m.positions)
-        best = max(best, m.n_frames / (time.perf_counter() - t0))
+    best = max(one_batch(m) for _ in range(3))
     ok = report(
         f"in-process, one batch ({m.n_frames} frames, 31-joint CMU)", f"{best:,.0f} fr/s", ">= 60,000", best >= 60_000
     )
+    rotations = max(one_batch(m, True) for _ in range(3))
+    report("  the same, with the clip's rotations kept for the events", f"{rotations:,.0f} fr/s")
     p = KeyframeProcessor(m.skeleton, m.fps, "bench", config())
     p.learn_many(m.positions[:600])
     t = []
@@ -74,7 +83,7 @@ def bench_in_process() -> tuple[bool, float]:
         t.append(time.perf_counter() - t0)
     t = np.array(t) * 1e3
     ok &= report("in-process, frame by frame: p50 / p99", f"{np.median(t):.3f} / {np.percentile(t, 99):.3f} ms")
-    return ok, best
+    return ok
 
 
 class Monitoring:
@@ -145,29 +154,40 @@ class Monitoring:
         return self.monitor
 
 
-def bench_end_to_end(frames: int, in_process: float) -> bool:
-    """The monitor fed by kfm replay at --speed 0; its goal is 0.85 of ``in_process`` (frames/s of
-    the processor in this process, measured just before), so that the wire, the decoding and the
-    sinks cost at most 15% of the processor's own time."""
-    ok = True
+def bench_end_to_end(frames: int, rounds: int = 5) -> bool:
+    """The monitor fed by kfm replay at --speed 0, in ``rounds`` runs of ``frames`` frames, each
+    beside the processor in this process on the clip (best of 3, just before it): the goal is that
+    the wire, the decoding and the sinks cost at most 15% of the processor's own time, end to end
+    at least 0.85 of in-process. The row gives the median of the rounds' ratios: this machine's
+    speed moves by 10 to 20% within seconds, and one long run against the best of three short
+    ones read anything from 0.76 to 1.03 here."""
+    from replay import read_bvh
+
+    m = read_bvh(CLIP)
+    rates, ratios, gaps, errors, counted = [], [], 0, 0, 0
+    for _ in range(rounds):
+        in_process = max(one_batch(m) for _ in range(3))
+        mon = Monitoring()
+        done = mon.finish([mon.replay("--speed", "0", "--loop", "--frames", str(frames), "--stream", "fast")])
+        c, s = done.counts, done.streams["fast"]
+        rates.append(c.frames / (s.last_time - s.first_time))
+        ratios.append(rates[-1] / in_process)
+        gaps, errors, counted = gaps + c.gaps, errors + c.decode_errors, counted + c.frames
+    ratio = float(np.median(ratios))
+    label = f"end to end over ZeroMQ, --speed 0, {rounds} x {frames:,} frames (rotations on)"
+    each = ", ".join(f"{r:.2f}" for r in ratios)
+    measured = f"{max(rates):,.0f} fr/s; {ratio:.2f} of in-process (the rounds: {each})"
+    ok = report(label, measured, ">= 0.85 of in-process", ratio >= 0.85)
+    ok &= report("  gaps / decode errors", f"{gaps} / {errors}", "0", gaps == 0 and counted == rounds * frames)
     runs = (  # kfm replay's defaults (frames due together in one message, rotations on), then one change each
-        ("end to end over ZeroMQ, --speed 0, {frames:,} frames (rotations on)", ()),
         ("  the same, positions only (--no-rotations)", ("--no-rotations",)),
         ("  the same, one frame per message (--batch 1)", ("--batch", "1")),
     )
-    for k, (label, extra) in enumerate(runs):
+    for label, extra in runs:
         mon = Monitoring()
-        m = mon.finish([mon.replay("--speed", "0", "--loop", "--frames", str(frames), "--stream", "fast", *extra)])
-        c = m.counts
-        s = m.streams["fast"]
-        rate = c.frames / (s.last_time - s.first_time)
-        if k:
-            report(label, f"{rate:,.0f} fr/s", "", True)
-            continue
-        ratio = rate / in_process
-        measured = f"{rate:,.0f} fr/s, {ratio:.2f} of in-process"
-        ok &= report(label.format(frames=frames), measured, ">= 0.85 of in-process", ratio >= 0.85)
-        ok &= report("  gaps / decode errors", f"{c.gaps} / {c.decode_errors}", "0", c.gaps == 0 and c.frames == frames)
+        done = mon.finish([mon.replay("--speed", "0", "--loop", "--frames", str(frames), "--stream", "fast", *extra)])
+        c, s = done.counts, done.streams["fast"]
+        report(label, f"{c.frames / (s.last_time - s.first_time):,.0f} fr/s")
     return ok
 
 
@@ -323,8 +343,8 @@ def main(argv=None) -> int:
     if not CLIP.is_file():
         print(f"no benchmark data: {CLIP}", file=sys.stderr)
         return 2
-    ok, in_process = bench_in_process()
-    ok &= bench_end_to_end(50_000 if args.quick else 200_000, in_process)
+    ok = bench_in_process()
+    ok &= bench_end_to_end(20_000 if args.quick else 50_000, 3 if args.quick else 5)
     ok &= bench_paced(5 if args.quick else 20)
     import tempfile
 
