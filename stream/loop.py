@@ -190,7 +190,9 @@ def _collector_paused():
     """The cyclic garbage collector held off for one turn, if it was on. A turn makes tens of
     thousands of small objects (its events' poses are a tuple per joint) that die when it ends, by
     reference counting; collected during the turn, they were visited once each for nothing (0.5 us
-    a frame at --speed 0). The collector runs between turns, on what outlives them."""
+    a frame at --speed 0). The collector runs between turns, on what outlives them. It is one per
+    process: another thread's garbage waits for the turn's end too (a turn is bounded, by
+    _DRAIN_FRAMES)."""
     if not gc.isenabled():
         yield
         return
