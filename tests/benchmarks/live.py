@@ -160,18 +160,22 @@ def bench_end_to_end(frames: int, rounds: int = 5) -> bool:
     the wire, the decoding and the sinks cost at most 15% of the processor's own time, end to end
     at least 0.85 of in-process. The row gives the median of the rounds' ratios: this machine's
     speed moves by 10 to 20% within seconds, and one long run against the best of three short
-    ones read anything from 0.76 to 1.03 here."""
+    ones read anything from 0.76 to 1.03 here. Each round also measures the processor with the
+    clip's rotations kept for the events, as the monitor keeps them: against it, the ratio is what
+    the wire, the decoding and the sinks cost alone."""
     from replay import read_bvh
 
     m = read_bvh(CLIP)
-    rates, ratios, gaps, errors, counted = [], [], 0, 0, 0
+    rates, ratios, alike, gaps, errors, counted = [], [], [], 0, 0, 0
     for _ in range(rounds):
         in_process = max(one_batch(m) for _ in range(3))
+        with_rotations = max(one_batch(m, True) for _ in range(3))
         mon = Monitoring()
         done = mon.finish([mon.replay("--speed", "0", "--loop", "--frames", str(frames), "--stream", "fast")])
         c, s = done.counts, done.streams["fast"]
         rates.append(c.frames / (s.last_time - s.first_time))
         ratios.append(rates[-1] / in_process)
+        alike.append(rates[-1] / with_rotations)
         gaps, errors, counted = gaps + c.gaps, errors + c.decode_errors, counted + c.frames
     ratio = float(np.median(ratios))
     label = f"end to end over ZeroMQ, --speed 0, {rounds} x {frames:,} frames (rotations on)"
@@ -179,6 +183,8 @@ def bench_end_to_end(frames: int, rounds: int = 5) -> bool:
     measured = f"{max(rates):,.0f} fr/s; {ratio:.2f} of in-process (the rounds: {each})"
     ok = report(label, measured, ">= 0.85 of in-process", ratio >= 0.85)
     ok &= report("  gaps / decode errors", f"{gaps} / {errors}", "0", gaps == 0 and counted == rounds * frames)
+    each = ", ".join(f"{r:.2f}" for r in alike)
+    report("  against in-process with the rotations kept too", f"{np.median(alike):.2f} (the rounds: {each})")
     runs = (  # kfm replay's defaults (frames due together in one message, rotations on), then one change each
         ("  the same, positions only (--no-rotations)", ("--no-rotations",)),
         ("  the same, one frame per message (--batch 1)", ("--batch", "1")),
