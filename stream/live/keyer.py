@@ -165,7 +165,8 @@ class Keyer:
         self._tau[lo:hi] = tau
         # the running sums go on: the chunk's own cumulative sums (prefix_sums' after its zero) added on
         for total, part in zip(self._prefix(), summands(xr, tau)):
-            total[lo + 1 : hi + 1] = total[lo] + np.cumsum(part, axis=0)
+            # one sample (a paced stream's): its own sum is itself, the cumsum's copy without the call
+            total[lo + 1 : hi + 1] = total[lo] + (part if m == 1 else np.cumsum(part, axis=0))
         self._n = hi
         self._add_nodes(np.arange(lo, hi))
         return lo, hi

@@ -73,37 +73,22 @@ def factors(x: NDArray, tau: NDArray, prefix: Prefix, rows: NDArray) -> Factors:
     left[:, :D], left[:, D : 2 * D], left[:, 2 * D :] = xb, tb * xb, ptxb - tb * pxb
     sq = np.einsum("nd,nd->n", xb, xb)
     xb_pxb = np.einsum("nd,nd->n", xb, pxb)
-    scal = np.stack(
-        [
-            tb[:, 0],
-            prefix.p1[rows],
-            prefix.pt[rows],
-            prefix.ptt[rows],
-            prefix.pxx[rows],
-            sq,
-            xb_pxb,
-            np.einsum("nd,nd->n", ptxb, xb) - tb[:, 0] * xb_pxb,
-        ],
-        axis=1,
-    )
+    # the columns written into arrays made once (np.stack's copies, without its checks: a keyer's
+    # sample makes one row of each)
+    scal = np.empty((n, 8))
+    scal[:, 0], scal[:, 1], scal[:, 2], scal[:, 3] = tb[:, 0], prefix.p1[rows], prefix.pt[rows], prefix.ptt[rows]
+    scal[:, 4], scal[:, 5], scal[:, 6] = prefix.pxx[rows], sq, xb_pxb
+    scal[:, 7] = np.einsum("nd,nd->n", ptxb, xb) - tb[:, 0] * xb_pxb
     nx = rows + 1
     px_t, ptx_t = prefix.px[nx], prefix.ptx[nx]
     right = np.empty((n, 3 * D))
     right[:, :D], right[:, D : 2 * D], right[:, 2 * D :] = -ptx_t, px_t, -xb
-    right2 = np.stack([px_t, xb], axis=1)
-    cscal = np.stack(
-        [
-            tb[:, 0],
-            prefix.p1[nx],
-            prefix.pt[nx],
-            prefix.ptt[nx],
-            prefix.pxx[nx],
-            np.einsum("nd,nd->n", ptx_t, xb),
-            np.einsum("nd,nd->n", px_t, xb),
-            sq,
-        ],
-        axis=1,
-    )
+    right2 = np.empty((n, 2, D))
+    right2[:, 0], right2[:, 1] = px_t, xb
+    cscal = np.empty((n, 8))
+    cscal[:, 0], cscal[:, 1], cscal[:, 2], cscal[:, 3] = tb[:, 0], prefix.p1[nx], prefix.pt[nx], prefix.ptt[nx]
+    cscal[:, 4], cscal[:, 5] = prefix.pxx[nx], np.einsum("nd,nd->n", ptx_t, xb)
+    cscal[:, 6], cscal[:, 7] = np.einsum("nd,nd->n", px_t, xb), sq
     return Factors(left, scal, right, right2, cscal)
 
 
