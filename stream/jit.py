@@ -20,12 +20,20 @@ __all__ = ["AVAILABLE", "compile_in"]
 AVAILABLE = os.environ.get("KFM_NUMBA", "1") != "0" and importlib.util.find_spec("numba") is not None
 
 
+_DONE: set[str] = set()  # the modules whose loops are compiled in this process
+
+
 def compile_in(namespace: dict[str, Any], names: tuple[str, ...]) -> None:
-    """Replace each function ``namespace[name]`` by itself compiled (``njit``, cached, no fast-math:
-    IEEE operations in the order written). Called once, before the first call of any of them, so
-    that each finds the others compiled."""
+    """Replace each function ``namespace[name]`` (a module's globals) by itself compiled (``njit``,
+    cached, no fast-math: IEEE operations in the order written), before the first call of any of
+    them, so that each finds the others compiled. Once per module: a loop's entry calls it every
+    time, and later calls return at once."""
+    module = namespace["__name__"]
+    if module in _DONE:
+        return
     import numba
 
     jit = numba.njit(cache=True)
     for name in names:
         namespace[name] = jit(namespace[name])
+    _DONE.add(module)

@@ -46,8 +46,7 @@ def _perpendicular(a0, a1, a2):
     c2 = a0 * x1 - a1 * x0
     n = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
     if n > EPS:
-        d = n if n > EPS else 1.0
-        return c0 / d, c1 / d, c2 / d
+        return c0 / n, c1 / n, c2 / n
     return 0.0, 0.0, 1.0
 
 
@@ -184,18 +183,21 @@ def _features(x, t, blend, n_features):
     return out
 
 
-_COMPILED: list[bool] = []  # compiled in this process already
-_KERNELS = ("_unit", "_perpendicular", "_put_unit", "_put_unit_perp", "_cross_into", "_chain_joint", "_frames")
-
-
-def _compile() -> None:
-    if not _COMPILED:
-        jit.compile_in(globals(), (*_KERNELS, "_features"))
-        _COMPILED.append(True)
+#: compiled in this order: each calls only those before it
+_KERNELS = (
+    "_unit",
+    "_perpendicular",
+    "_put_unit",
+    "_put_unit_perp",
+    "_cross_into",
+    "_chain_joint",
+    "_frames",
+    "_features",
+)
 
 
 def features(x: NDArray, tables: tuple, blend: float, n_features: int) -> NDArray:
     """The LRI features (D,) of one frame's feature joints ``x`` (V, 3), float64, from the
     tables :class:`~stream.features.lri.LRI` builds (:meth:`~stream.features.lri.LRI.frame_tables`)."""
-    _compile()
+    jit.compile_in(globals(), _KERNELS)
     return _features(np.ascontiguousarray(x, dtype=np.float64), tables, float(blend), int(n_features))

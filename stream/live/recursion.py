@@ -184,19 +184,14 @@ def _paths(bp, nseq, samples):
     return keys, ends
 
 
-_COMPILED: list[bool] = []  # compiled in this process already
-
-
-def _compile() -> None:
-    if not _COMPILED:
-        jit.compile_in(globals(), ("_argmin", "_any_finite", "_open", "_choose", "_key", "_commit", "_loop", "_paths"))
-        _COMPILED.append(True)
+#: compiled in this order: each calls only those before it
+_KERNELS = ("_argmin", "_any_finite", "_open", "_choose", "_key", "_commit", "_loop", "_paths")
 
 
 def run(state: tuple[NDArray, ...], ints: tuple[int, ...], reals: tuple[float, float], arrays: tuple[NDArray, ...]):
     """The compiled loop (see :func:`_loop`; ``arrays``: nseq, tau, C, head, starts) and the
     provisional keys of each sample handled (:func:`_paths`)."""
-    _compile()
+    jit.compile_in(globals(), _KERNELS)
     root, prev, commits, samples = _loop(state, ints, reals, *arrays)
     keys, ends = _paths(state[1], arrays[0], samples)
     return int(root), int(prev), commits, samples, keys, ends
