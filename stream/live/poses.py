@@ -8,6 +8,8 @@ into rows (a flat list per frame, grouped by ``zip``: no list per joint). The ro
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -44,17 +46,11 @@ def event_poses(positions: NDArray, rotations: NDArray | None, slots: list[int])
     return [(_grouped(f[:width], 3), _grouped(f[width:], 4)) for f in rows.tolist()]
 
 
-_SCALES: dict[int, NDArray] = {}
-
-
+@functools.cache
 def _scales(joints: int) -> NDArray:
-    """Each value's power of ten in a row of ``joints`` positions then as many rotations."""
-    s = _SCALES.get(joints)
-    if s is None:
-        s = _SCALES[joints] = np.r_[
-            np.full(3 * joints, 10.0**POSITION_DECIMALS), np.full(4 * joints, 10.0**ROTATION_DECIMALS)
-        ]
-    return s
+    """Each value's power of ten in a row of ``joints`` positions then as many rotations (made once
+    per skeleton size)."""
+    return np.r_[np.full(3 * joints, 10.0**POSITION_DECIMALS), np.full(4 * joints, 10.0**ROTATION_DECIMALS)]
 
 
 def _grouped(values: list[float], size: int) -> Pose:
