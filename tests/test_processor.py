@@ -174,16 +174,18 @@ def test_a_fit_whose_hand_over_is_in_hand_runs_in_the_callers_thread():
     assert whole.fitter.fits == 0 and paced.fitter.fits == paced.refits - 1  # the first fit is needed at once
 
 
+def blas() -> set[int]:
+    """The thread counts of the BLAS libraries loaded in this process."""
+    from threadpoolctl import threadpool_info
+
+    return {p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"}
+
+
 def test_threads_that_learn_at_once_share_the_one_thread_limit():
     """The first in sets BLAS to one thread (even in a warmed-up process, where another library's limits
     may have undone warm_up's), the last out restores it, whichever leaves first."""
-    from threadpoolctl import threadpool_info
-
     from stream.live import model
     from stream.live.model import one_thread
-
-    def blas() -> set[int]:
-        return {p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"}
 
     before = blas()
     a, b = one_thread(), one_thread()
@@ -199,12 +201,9 @@ def test_threads_that_learn_at_once_share_the_one_thread_limit():
 def test_a_refit_limits_blas_even_after_another_library_undid_the_warm_up():
     """warm_up sets one BLAS thread for the process; a library that restores its own limits later
     can undo that (a scikit-learn fit in one thread while another warms up): a refit still runs on one."""
-    from threadpoolctl import ThreadpoolController, threadpool_info
+    from threadpoolctl import ThreadpoolController
 
     from stream.live import model
-
-    def blas() -> set[int]:
-        return {p["num_threads"] for p in threadpool_info() if p["user_api"] == "blas"}
 
     model.warm_up()
     ThreadpoolController().limit(limits=2)  # undone, and not restored
