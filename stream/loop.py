@@ -120,7 +120,8 @@ def serve(
     ``log(line)`` gets the count lines; ``also(events)`` every batch of events after the sinks;
     ``after()`` is called after every turn of the loop (what was waiting handled), so that another
     thread can wait on the monitor's counts; ``started()`` once signals stop the loop (in the main
-    thread), before the warm-up: a signal from whoever was told then is never lost."""
+    thread) and the warm-up is done: a signal from whoever was told then is never lost, and is
+    acted on at once."""
     import zmq
 
     from stream.live.processor import warm_up
@@ -144,12 +145,13 @@ def serve(
 
     running = False
     try:
-        # a signal during the warm-up (imports, numba's compiles: a second or two) stops the loop
-        # once it is warm, instead of raising inside an import or a compile
+        # a signal during the warm-up (imports, numba's compiles: a second or two) sets stop, which
+        # the warm-up looks at between its steps, instead of raising inside an import or a compile;
+        # started() comes once it is warm, so a signal sent on being told stops the loop at once
         with _stop_on_signals(stop, hurry):
+            warm_up(stop)
             if started is not None:
                 started()
-            warm_up()
             running = True
             _run(monitor, sources, poller, publish, loop, stop, log, turned)
             _wind_down(monitor, sources, poller, publish, hurry, roles.warn, loop.end_at_stop)

@@ -86,10 +86,11 @@ def test_a_burst_then_a_signal_every_frame_processed_or_counted(tmp_path, record
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
-def test_a_signal_during_the_warm_up_stops_the_monitor_once_it_is_warm(sig):
-    """The monitor says where it listens, then warms up (imports, numba's compiles: a second or two).
-    A signal then sets its stop instead of raising inside an import or a compile, where a library
-    once swallowed it (the monitor then ran on, deaf to it): it winds down and says its counts."""
+def test_a_signal_on_the_listening_line_stops_the_monitor(sig):
+    """The monitor says where it listens once it has taken signals and warmed up (imports, numba's
+    compiles: a second or two). A signal sent on that line sets its stop: it winds down and says its
+    counts. (Said before the warm-up, the signal once came inside an import, where a library
+    swallowed it, and the monitor ran on, deaf to it.)"""
     monitor = subprocess.Popen(
         [KFM, "monitor", "--zmq", "tcp://127.0.0.1:0", "--events", "", "--stats-every", "0"],
         stderr=subprocess.PIPE,
@@ -97,7 +98,7 @@ def test_a_signal_during_the_warm_up_stops_the_monitor_once_it_is_warm(sig):
     )
     try:
         listening(monitor)
-        monitor.send_signal(sig)  # at once: the warm-up follows the line
+        monitor.send_signal(sig)  # at once
         err = monitor.communicate(timeout=TIMEOUT)[1]
     finally:
         if monitor.poll() is None:

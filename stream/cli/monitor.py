@@ -274,7 +274,7 @@ def run(args: argparse.Namespace) -> int:
         roles = Roles.of(sinks, warn)
         fitter = ThreadFitter()  # the refits, off the frame path: the loop's thread, closed with it
         monitor = Monitor(config, fitter=fitter)  # serve makes it watched when the roles hold a view
-        said = f"listening on {listening([*sources, *sinks])}"  # said once a signal stops the loop
+        said = f"listening on {listening([*sources, *sinks])}"  # said once warm, a signal stopping the loop
         try:
             serve(
                 monitor,

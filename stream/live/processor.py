@@ -47,6 +47,7 @@ from __future__ import annotations
 
 import gc
 import math
+import threading
 import time
 from collections.abc import Callable
 
@@ -83,7 +84,7 @@ _INLINE = InlineFitter()
 _FROZEN: list[bool] = []  # warm_up froze the collector's view once
 
 
-def warm_up() -> None:
+def warm_up(until: threading.Event | None = None) -> None:
     """Import scikit-learn (:func:`stream.live.model.warm_up`) and load the compiled loops (the
     keyer's and a lone frame's LRI: :func:`stream.live.keyer.compile_now`,
     :func:`stream.features.lri.compile_now`) now, about a second, so that a live stream's first
@@ -92,10 +93,16 @@ def warm_up() -> None:
     would scan at each full collection: one every 100,000 frames or so of events, 70 to 80 ms each
     (a stall of that length at 120 Hz), 1 ms once they are frozen. Once per process: objects frozen
     are never collected as cycles, so a process that warms up again (a test suite, a notebook)
-    does not freeze what it made since."""
-    _import_sklearn()
-    compile_now()
-    compile_lri()
+    does not freeze what it made since. With ``until``, it stops between those steps once that is
+    set: a monitor told to stop while it warms up ends without the rest (what it still processes
+    then loads what it needs as it goes)."""
+    for step in (_import_sklearn, compile_now, compile_lri, _freeze):
+        if until is not None and until.is_set():
+            return
+        step()
+
+
+def _freeze() -> None:
     if not _FROZEN:
         gc.freeze()
         _FROZEN.append(True)
