@@ -1,6 +1,6 @@
 """``kfm monitor`` as a process of its own, for the tests and benchmarks that run several (the
-cluster's): its stderr lines kept with their arrival times, read on a thread, waited on
-event-driven and bounded."""
+cluster's): its stderr lines kept with their arrival times, read on a thread
+(:class:`piped.PipeLines`), waited on event-driven and bounded."""
 
 from __future__ import annotations
 
@@ -8,8 +8,8 @@ import os
 import signal
 import subprocess
 import sys
-import threading
-import time
+
+from piped import PipeLines
 
 __all__ = ["EXIT", "MonitorProcess"]
 
@@ -28,38 +28,29 @@ class MonitorProcess:
             text=True,
             env={**os.environ, "PYTHONUNBUFFERED": "1"},
         )
-        self.lines: list[str] = []
-        self.times: list[float] = []
-        self._said = threading.Condition()
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
+        self._stderr = PipeLines(self.process.stderr)  # type: ignore[arg-type]
 
-    def _read(self) -> None:
-        for line in self.process.stderr:  # type: ignore[union-attr]
-            self._keep(line.rstrip())
-        self._keep(EXIT)
+    @property
+    def lines(self) -> list[str]:
+        lines = [line.rstrip() for line in self._stderr.lines]
+        return lines + [EXIT] if self._stderr.closed else lines
 
-    def _keep(self, line: str) -> None:
-        with self._said:
-            self.lines.append(line)
-            self.times.append(time.perf_counter())
-            self._said.notify_all()
+    @property
+    def times(self) -> list[float]:
+        return list(self._stderr.times)
 
     def wait_for(self, text: str, timeout: float = 60.0) -> str | None:
-        """The first line holding ``text``, waited for up to ``timeout`` s (None: not in time)."""
-        with self._said:
-            self._said.wait_for(lambda: any(text in line for line in self.lines), timeout)
-            return next((line for line in self.lines if text in line), None)
+        """The first line holding ``text``, waited for up to ``timeout`` s (None: not in time, or it exited)."""
+        line = self._stderr.wait_for(text, timeout)
+        return None if line is None else line.rstrip()
 
     def said(self, text: str) -> list[str]:
         """The lines so far holding ``text``."""
-        with self._said:
-            return [line for line in self.lines if text in line]
+        return [line.rstrip() for line in self._stderr.said(text)]
 
     def first(self, text: str, after: float = 0.0) -> float | None:
         """When the first line holding ``text`` read at ``after`` or later was read."""
-        with self._said:
-            return next((t for t, line in zip(self.times, self.lines) if text in line and t >= after), None)
+        return next((t for t, line in zip(self.times, self.lines) if text in line and t >= after), None)
 
     def stop(self, sig: int = signal.SIGTERM, timeout: float = 30.0) -> int:
         """Signal it (SIGTERM: it winds down), wait up to ``timeout`` s (then kill it); its exit code."""
@@ -70,6 +61,6 @@ class MonitorProcess:
         except subprocess.TimeoutExpired:
             self.process.kill()
             code = self.process.wait(10)
-        self._reader.join(10)
+        self._stderr.join(10)
         self.process.stderr.close()  # type: ignore[union-attr]
         return code

@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 import pytest
+from piped import PipeLines
 
 from replay.data import DEMO_CLIP
 
@@ -180,17 +181,14 @@ def test_a_viewer_that_never_answers_neither_stalls_the_monitor_nor_its_exit(sil
         stderr=subprocess.PIPE,
         text=True,
     )
+    said = PipeLines(monitor.stderr)  # read whole: a readline() then communicate() loses what was read ahead
     try:
-        line = head = ""
-        while "listening on" not in line:
-            line = monitor.stderr.readline()
-            head += line
-            assert line, "the monitor ended before listening"
-        endpoint = re.search(r"zmq (tcp://[^\s,]+)", line).group(1)
+        endpoint = re.search(r"zmq (tcp://[^\s,]+)", said.line_with("listening on", TIMEOUT)).group(1)
         r = kfm("replay", DEMO_CLIP, "--zmq", endpoint, "--speed", "0")
         assert r.returncode == 0, r.stderr
         t0 = time.monotonic()
-        err = head + monitor.communicate(timeout=TIMEOUT)[1]
+        monitor.wait(TIMEOUT)
+        err = said.rest(TIMEOUT)
         assert time.monotonic() - t0 < 15
     finally:
         if monitor.poll() is None:

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from piped import PipeLines
 from wire_garbage import FRAME_HEADER, PAYLOAD, osc_garbage, skeleton_header, zmq_garbage
 
 from replay import load_motion, wire
@@ -208,9 +209,9 @@ def test_monitor_soak_against_garbage_over_loopback_stays_up_with_exact_counts()
         text=True,
     )
     ctx = zmq.Context()
+    said = PipeLines(monitor.stderr)  # nothing read ahead lost, as readline() then communicate() loses it
     try:
-        line = monitor.stderr.readline()
-        endpoint = re.search(r"zmq (tcp://[^\s,]+)", line).group(1)
+        endpoint = re.search(r"zmq (tcp://[^\s,]+)", said.line_with("listening on", TIMEOUT)).group(1)
         pub = ctx.socket(zmq.XPUB)
         pub.setsockopt(zmq.LINGER, 5000)
         pub.connect(endpoint)
@@ -230,7 +231,8 @@ def test_monitor_soak_against_garbage_over_loopback_stays_up_with_exact_counts()
         for g in garbage[k:]:
             pub.send_multipart(g)
         pub.send_multipart(end)
-        _, err = monitor.communicate(timeout=TIMEOUT)
+        monitor.wait(TIMEOUT)
+        err = said.rest(TIMEOUT)
     finally:
         if monitor.poll() is None:
             monitor.kill()

@@ -504,20 +504,12 @@ def test_a_take_recorded_through_a_studio_source_is_a_rig_of_the_source_motion(k
     assert np.abs(got - sender.body.world_pos).max() / (walk.height * walk.metres_per_unit) < 1e-3
 
 
-def _line_with(process, text: str) -> str:
-    deadline = time.monotonic() + TIMEOUT
-    line = ""
-    while text not in line and time.monotonic() < deadline:
-        line = process.stderr.readline()
-        assert line or process.poll() is None, "the process ended"
-    return line
-
-
 @pytest.mark.slow
 def test_one_monitor_takes_a_natnet_stage_and_a_vmc_avatar_at_once(tmp_path):
     import re
     import subprocess
 
+    from piped import PipeLines
     from test_vmc import KFM
 
     server = subprocess.Popen(
@@ -527,7 +519,8 @@ def test_one_monitor_takes_a_natnet_stage_and_a_vmc_avatar_at_once(tmp_path):
     )
     monitor = None
     try:
-        port = re.search(r"to udp://127\.0\.0\.1:(\d+)", _line_with(server, "to udp://")).group(1)
+        served = PipeLines(server.stderr)
+        port = re.search(r"to udp://127\.0\.0\.1:(\d+)", served.line_with("to udp://", TIMEOUT)).group(1)
         monitor = subprocess.Popen(
             [KFM, "monitor", "--natnet", f"127.0.0.1:{port}", "--vmc", "0", "--events", "", "--until-end"]
             + ["--print-events", "--stats-every", "0"],
@@ -535,7 +528,10 @@ def test_one_monitor_takes_a_natnet_stage_and_a_vmc_avatar_at_once(tmp_path):
             stderr=subprocess.PIPE,
             text=True,
         )
-        vmc = re.search(r"vmc udp://127\.0\.0\.1:(\d+)", _line_with(monitor, "listening")).group(1)
+        # both pipes read whole on threads: "listening" and the server's version can come in one
+        # chunk, and a readline() then communicate() lost the second (CI)
+        printed, said = PipeLines(monitor.stdout), PipeLines(monitor.stderr)
+        vmc = re.search(r"vmc udp://127\.0\.0\.1:(\d+)", said.line_with("listening", TIMEOUT)).group(1)
         r = subprocess.run(
             [KFM, "replay", str(DEMO_CLIP), "--vmc", f"127.0.0.1:{vmc}", "--speed", "2"],
             capture_output=True,
@@ -543,14 +539,14 @@ def test_one_monitor_takes_a_natnet_stage_and_a_vmc_avatar_at_once(tmp_path):
             timeout=TIMEOUT,
         )
         assert r.returncode == 0, r.stderr
-        served = server.communicate(timeout=TIMEOUT)[1]
-        assert server.returncode == 0, served
-        out, err = monitor.communicate(timeout=TIMEOUT)
+        assert server.wait(TIMEOUT) == 0, served.rest(TIMEOUT)
+        assert monitor.wait(TIMEOUT) == 0, said.rest(TIMEOUT)
+        out, err = printed.rest(TIMEOUT), said.rest(TIMEOUT)
     finally:
         for p in (server, monitor):
             if p is not None:
                 p.kill()
-                p.communicate()
+                p.wait(TIMEOUT)
     streams = {json.loads(x)["stream"] for x in out.splitlines()}
     assert streams == {"Skeleton", "vmc-127.0.0.1"}, err
     assert "ended 2" in err and "decode_errors 0" in err and "NatNet 4.1" in err, err

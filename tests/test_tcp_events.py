@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from piped import PipeLines
 
 from replay import load_motion, wire
 from replay.data import DEMO_CLIP
@@ -234,16 +235,14 @@ def test_kfm_monitor_serves_them_on_the_port_it_says(tmp_path):
         stderr=subprocess.PIPE,
         text=True,
     )
+    said = PipeLines(monitor.stderr)  # nothing read ahead lost, as readline() then communicate() loses it
     try:
-        line = ""
-        deadline = time.monotonic() + TIMEOUT
-        while "listening" not in line and time.monotonic() < deadline:
-            line = monitor.stderr.readline()
+        line = said.line_with("listening", TIMEOUT)
         port = int(re.search(r"events-tcp tcp://127\.0\.0\.1:(\d+)", line).group(1))
         with socket.create_connection(("127.0.0.1", port), timeout=TIMEOUT):
             pass  # it listens there
-        _, err = monitor.communicate(timeout=TIMEOUT)
+        monitor.wait(TIMEOUT)
     finally:
         monitor.kill()
-        monitor.communicate()
-    assert monitor.returncode == 0, err
+        monitor.wait(TIMEOUT)
+    assert monitor.returncode == 0, said.rest(TIMEOUT)

@@ -10,12 +10,12 @@ import socket
 import struct
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
 import pytest
 from conftest import CMU_AMC, DATA, HAVE_SHARED
+from piped import PipeLines
 
 from replay import load_motion
 from replay.bonemap import bone_map, load_bone_map
@@ -422,11 +422,9 @@ def test_the_cli_sends_vmc_and_the_monitor_takes_it(tmp_path):
         stderr=subprocess.PIPE,
         text=True,
     )
+    printed, said = PipeLines(monitor.stdout), PipeLines(monitor.stderr)  # nothing read ahead lost
     try:
-        line = ""
-        deadline = time.monotonic() + TIMEOUT
-        while "listening" not in line and time.monotonic() < deadline:
-            line = monitor.stderr.readline()
+        line = said.line_with("listening", TIMEOUT)
         assert f"vmc udp://127.0.0.1:{port}" in line, line
         r = subprocess.run(
             [KFM, "replay", str(DEMO_CLIP), "--vmc", f"127.0.0.1:{port}", "--speed", "4"],
@@ -435,9 +433,11 @@ def test_the_cli_sends_vmc_and_the_monitor_takes_it(tmp_path):
             timeout=TIMEOUT,
         )
         assert r.returncode == 0 and "as VMC, " in r.stderr, r.stderr
-        out, err = monitor.communicate(timeout=TIMEOUT)
+        monitor.wait(TIMEOUT)
+        out, err = printed.rest(TIMEOUT), said.rest(TIMEOUT)
     finally:
         monitor.kill()
+        monitor.wait(TIMEOUT)
     events = [json.loads(x) for x in out.splitlines()]
     assert len(events) >= 5 and all(e["stream"] == "vmc-127.0.0.1" for e in events)
     assert "frames 471" in err and "taken as 120" in err, err
