@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import math
 import os
 import resource
@@ -15,9 +16,11 @@ import time
 from pathlib import Path
 
 import numpy as np
+from candidates import GOAL_MS, NEAR, PathLog, reach_row, soonest
 from record import Record
 
 from stream.live.config import CandidateConfig
+from stream.live.events import CandidateEvent, KeyframeEvent
 from stream.live.selector import params_of
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -73,7 +76,12 @@ def bench_in_process() -> bool:
         f"in-process, one batch ({m.n_frames} frames, 31-joint CMU)", f"{best:,.0f} fr/s", ">= 60,000", best >= 60_000
     )
     rotations = max(one_batch(m, True) for _ in range(3))
-    report("  the same, with the clip's rotations kept for the events", f"{rotations:,.0f} fr/s")
+    ok &= report(
+        "  the same, with the clip's rotations kept for the events",
+        f"{rotations:,.0f} fr/s",
+        ">= 60,000",
+        rotations >= 60_000,
+    )
     p = KeyframeProcessor(m.skeleton, m.fps, "bench", config())
     p.learn_many(m.positions[:600])
     t = []
@@ -90,7 +98,6 @@ class Monitoring:
     """A monitor serving in this process, fed by replay subprocesses."""
 
     def __init__(self, rrd: str | None = None, source: str = "zmq") -> None:
-        from stream.live.events import CandidateEvent
         from stream.loop import LoopConfig, ServingThread
         from stream.sinks import ZmqEventsConfig
         from stream.sources import LslConfig, VmcConfig, ZmqConfig
@@ -112,9 +119,11 @@ class Monitoring:
         else:
             sources = [LslConfig(self.lsl)] if self.lsl else [ZmqConfig("tcp://127.0.0.1:0")]
         self.candidate_ms: list[float] = []
+        self.moved: list[int] = []  # each keyframe's, from its candidate
 
         def events(batch) -> None:
             self.candidate_ms += [e.latency_ms for e in batch if isinstance(e, CandidateEvent)]
+            self.moved += [e.moved for e in batch if isinstance(e, KeyframeEvent)]
 
         self.serving = ServingThread(
             config(),
@@ -155,45 +164,61 @@ class Monitoring:
 
 
 def bench_end_to_end(frames: int, rounds: int = 5) -> bool:
-    """The monitor fed by kfm replay at --speed 0, in ``rounds`` runs of ``frames`` frames, each
-    beside the processor in this process on the clip (best of 3, just before it): the goal is that
-    the wire, the decoding and the sinks cost at most 15% of the processor's own time, end to end
-    at least 0.85 of in-process. The row gives the median of the rounds' ratios: this machine's
-    speed moves by 10 to 20% within seconds, and one long run against the best of three short
-    ones read anything from 0.76 to 1.03 here. Each round also measures the processor with the
-    clip's rotations kept for the events, as the monitor keeps them: against it, the ratio is what
-    the wire, the decoding and the sinks cost alone."""
+    """The monitor fed by kfm replay at --speed 0, in ``rounds`` rounds of ``frames`` frames, each
+    beside the processor in this process on the clip doing the same work (best of 3, just before
+    it): the goal is that the wire, the decoding and the sinks cost at most 15% of the processor's
+    own time, end to end at least 0.85 of in-process. kfm replay sends the clip's rotations, and the
+    monitor keeps a stream's rotations for its events, so each round compares that against the
+    processor given the rotations too, and ``--no-rotations`` against the processor given positions
+    only. A row also gives the first against the second's in-process rate, which counts what keeping
+    the rotations costs the processor as if the wire cost it. Each row gives the median of the
+    rounds' ratios: this machine's speed moves by 10 to 20% within seconds, and one long run against
+    the best of three short ones read anything from 0.76 to 1.03 here."""
     from replay import read_bvh
 
     m = read_bvh(CLIP)
-    rates, ratios, alike, gaps, errors, counted = [], [], [], 0, 0, 0
+    rates: dict[bool, list[float]] = {True: [], False: []}  # end to end, by rotations sent
+    ratios: dict[bool, list[float]] = {True: [], False: []}  # against in-process doing the same work
+    crossed, gaps, errors, counted = [], 0, 0, 0
     for _ in range(rounds):
-        in_process = max(one_batch(m) for _ in range(3))
-        with_rotations = max(one_batch(m, True) for _ in range(3))
-        mon = Monitoring()
-        done = mon.finish([mon.replay("--speed", "0", "--loop", "--frames", str(frames), "--stream", "fast")])
-        c, s = done.counts, done.streams["fast"]
-        rates.append(c.frames / (s.last_time - s.first_time))
-        ratios.append(rates[-1] / in_process)
-        alike.append(rates[-1] / with_rotations)
-        gaps, errors, counted = gaps + c.gaps, errors + c.decode_errors, counted + c.frames
-    ratio = float(np.median(ratios))
-    label = f"end to end over ZeroMQ, --speed 0, {rounds} x {frames:,} frames (rotations on)"
-    each = ", ".join(f"{r:.2f}" for r in ratios)
-    measured = f"{max(rates):,.0f} fr/s; {ratio:.2f} of in-process (the rounds: {each})"
-    ok = report(label, measured, ">= 0.85 of in-process", ratio >= 0.85)
-    ok &= report("  gaps / decode errors", f"{gaps} / {errors}", "0", gaps == 0 and counted == rounds * frames)
-    each = ", ".join(f"{r:.2f}" for r in alike)
-    report("  against in-process with the rotations kept too", f"{np.median(alike):.2f} (the rounds: {each})")
-    runs = (  # kfm replay's defaults (frames due together in one message, rotations on), then one change each
-        ("  the same, positions only (--no-rotations)", ("--no-rotations",)),
-        ("  the same, one frame per message (--batch 1)", ("--batch", "1")),
+        base = {}  # in-process frames/s, by rotations kept
+        for rotations in (True, False):
+            base[rotations] = in_process = max(one_batch(m, rotations) for _ in range(3))
+            mon = Monitoring()
+            extra = () if rotations else ("--no-rotations",)
+            done = mon.finish(
+                [mon.replay("--speed", "0", "--loop", "--frames", str(frames), "--stream", "fast", *extra)]
+            )
+            c, s = done.counts, done.streams["fast"]
+            rates[rotations].append(c.frames / (s.last_time - s.first_time))
+            ratios[rotations].append(rates[rotations][-1] / in_process)
+            gaps, errors, counted = gaps + c.gaps, errors + c.decode_errors, counted + c.frames
+        crossed.append(rates[True][-1] / base[False])
+
+    def row(label: str, rotations: bool) -> bool:
+        ratio = float(np.median(ratios[rotations]))
+        each = ", ".join(f"{r:.2f}" for r in ratios[rotations])
+        measured = f"{max(rates[rotations]):,.0f} fr/s; {ratio:.2f} of in-process (the rounds: {each})"
+        return report(label, measured, ">= 0.85 of in-process", ratio >= 0.85)
+
+    ok = row(
+        f"end to end over ZeroMQ, --speed 0, {rounds} x {frames:,} frames, rotations sent and kept, against "
+        "in-process with the clip's rotations kept too",
+        True,
     )
-    for label, extra in runs:
-        mon = Monitoring()
-        done = mon.finish([mon.replay("--speed", "0", "--loop", "--frames", str(frames), "--stream", "fast", *extra)])
-        c, s = done.counts, done.streams["fast"]
-        report(label, f"{c.frames / (s.last_time - s.first_time):,.0f} fr/s")
+    ok &= row("  the same, positions only (--no-rotations), against in-process on positions only", False)
+    ok &= report("  gaps / decode errors", f"{gaps} / {errors}", "0", gaps == 0 and counted == 2 * rounds * frames)
+    each = ", ".join(f"{r:.2f}" for r in crossed)
+    report(
+        "  rotations sent and kept, against in-process on positions only (the rotations' cost counted as the wire's)",
+        f"{np.median(crossed):.2f} (the rounds: {each})",
+    )
+    mon = Monitoring()
+    done = mon.finish(
+        [mon.replay("--speed", "0", "--loop", "--frames", str(frames), "--stream", "fast", "--batch", "1")]
+    )
+    c, s = done.counts, done.streams["fast"]
+    report("  the same, one frame per message (--batch 1)", f"{c.frames / (s.last_time - s.first_time):,.0f} fr/s")
     return ok
 
 
@@ -217,6 +242,24 @@ class Slow:
         monitor.latency.add = counted
 
 
+@functools.cache
+def reach(frames: int) -> tuple[np.ndarray, float]:
+    """What any candidate tracker of the selector's path could do on the clip's first ``frames``
+    frames, in stream time (``candidates.soonest``): each committed key's soonest possible
+    candidate (ms), and the share of keys that must have had one within 100 ms for the goal (80% less
+    the 1% of candidates a p99 lets come later, as a share of the keys)."""
+    from replay import read_bvh
+    from stream.live.processor import KeyframeProcessor
+
+    m = read_bvh(CLIP)
+    p = KeyframeProcessor(m.skeleton, m.fps, "reach", config())
+    with PathLog() as steps:
+        events = p.learn_many(m.positions[:frames]) + p.flush()
+    keys = [e.seq for e in events if isinstance(e, KeyframeEvent)]
+    announced = sum(isinstance(e, CandidateEvent) for e in events)
+    return soonest(steps, keys) / m.fps * 1000, 0.8 - 0.01 * announced / len(keys)
+
+
 def bench_paced(seconds: float, rrd: str | None = None) -> bool:
     """One replay paced at 120 Hz: per-frame latency, frames over 5 ms after start-up, the refits
     that were not done at their hand-over frame; with ``rrd``, through the Rerun sink (off the
@@ -230,21 +273,14 @@ def bench_paced(seconds: float, rrd: str | None = None) -> bool:
     measured = f"{p50 * 1e3:.3f} / {p99 * 1e3:.3f} ms, {slow.over} over 5 ms"
     measured += f" (the first fit's frame: {slow.start_up * 1e3:.1f} ms)"
     waits = f"{proc.refits} refits, {proc.fit_waits} waited"
-    if mon.candidate_ms:
-        c = np.array(mon.candidate_ms)
-        report(
-            "  candidates: latency from their frame's arrival, p50 / p99",
-            f"{np.median(c):.0f} / {np.percentile(c, 99):.0f} ms",
-            "p99 <= 100 ms",
-            bool(np.percentile(c, 99) <= 100),
-        )
     if rrd is None:
-        return report(
+        ok = report(
             f"paced at 120 Hz, {seconds:g} s: latency p50 / p99, frames over 5 ms ({waits})",
             measured,
             "p99 <= 1 ms, 0 over 5 ms",
             p99 <= 0.001 and slow.over == 0,
         )
+        return candidates_rows(mon, frames) and ok
     from rerun.chunk import RrdReader
 
     logged = sum(
@@ -252,13 +288,37 @@ def bench_paced(seconds: float, rrd: str | None = None) -> bool:
         for chunk in RrdReader(rrd).stream()
         if chunk.entity_path == "/paced/performer/skeleton" and not chunk.is_static
     )
-    return report(
+    ok = report(
         f"paced at 120 Hz, {seconds:g} s, with the Rerun sink (saving an .rrd): latency p50 / p99, frames over "
         f"5 ms, frames in the .rrd ({waits})",
         f"{measured}, {logged:,} of {frames:,}",
         "p99 <= 1.5 ms, 0 over 5 ms, every frame",
         p99 <= 0.0015 and slow.over == 0 and logged == frames == m.counts.frames,
     )
+    return candidates_rows(mon, frames) and ok
+
+
+def candidates_rows(mon: Monitoring, frames: int) -> bool:
+    """The candidates of a paced run: their latency from their frame's arrival (wall time) and, for
+    the error selector, the keys confirmed within two samples, against the goal, or what any tracker
+    of its path could do (:func:`reach`) where it is missed. The thesis rule names no key before it
+    commits it, so its candidates are its keys, announced as they commit: no goal of their own."""
+    if not mon.candidate_ms:
+        return True
+    c = np.array(mon.candidate_ms)
+    if SELECTOR != "error":
+        label = "  candidates (each key's, announced as it commits): latency from their frame's arrival, p50 / p99"
+        return report(label, f"{np.median(c):.0f} / {np.percentile(c, 99):.0f} ms")
+    confirmed = float(np.mean(np.abs(np.array(mon.moved)) <= NEAR))
+    met = bool(np.percentile(c, 99) <= GOAL_MS and confirmed >= 0.8)
+    soonest_ms, need = reach(frames)
+    ok = report(
+        "  candidates: latency from their frame's arrival, p50 / p99; keys confirmed within 2 samples",
+        f"{np.median(c):.0f} / {np.percentile(c, 99):.0f} ms, {confirmed:.0%}",
+        "p99 <= 100 ms, >= 80%; or out of reach, the curve",
+        met or bool(np.mean(soonest_ms <= GOAL_MS) < need),
+    )
+    return met or (reach_row(soonest_ms, need, report) and ok)
 
 
 def bench_source(source: str, hz: float, seconds: float) -> bool:
