@@ -9,11 +9,19 @@ test_studio). Here one thread reads every line, and the tests look at what it ha
 
 from __future__ import annotations
 
+import subprocess
 import threading
 import time
 from typing import IO
 
-__all__ = ["PipeLines"]
+__all__ = ["PipeLines", "piped"]
+
+
+def piped(proc: subprocess.Popen) -> tuple[PipeLines, PipeLines]:
+    """A child's stdout and stderr (both ``subprocess.PIPE``, text), each read by a
+    :class:`PipeLines`: neither waits on the other, and ``communicate()`` is not needed."""
+    assert proc.stdout is not None and proc.stderr is not None, "both pipes, please"
+    return PipeLines(proc.stdout), PipeLines(proc.stderr)
 
 
 class PipeLines:

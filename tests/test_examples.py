@@ -12,6 +12,7 @@ from pathlib import Path
 
 import pytest
 from conftest import CMU_AMC
+from piped import PipeLines
 from test_live import Served, free_port
 
 from replay import load_motion
@@ -77,20 +78,23 @@ def test_osc_receiver_gets_keyframes():
     receiver = subprocess.Popen(
         [*PY, EXAMPLES / "osc_receiver.py", "--port", str(port), "--count", "3"], stdout=subprocess.PIPE, text=True
     )
+    said = PipeLines(receiver.stdout)
     try:
-        assert "listening for /keyframe" in receiver.stdout.readline()  # bound: datagrams will not be lost
+        said.line_with("listening for /keyframe", 60)  # bound: datagrams will not be lost
         served = Served([ZmqConfig("tcp://127.0.0.1:0")], [OscEventsConfig(port)], until_end=False)
         stop = threading.Event()
         replay = _looping_replay(served.bound["zmq"], stop)
-        out, _ = receiver.communicate(timeout=120)
+        receiver.wait(120)
         stop.set()
         replay.join(30)
         served.stop()
     finally:
         if receiver.poll() is None:
             receiver.kill()
-        receiver.stdout.close()
+            receiver.wait(30)
     assert receiver.returncode == 0
+    head, _, out = said.rest(30).partition("\n")
+    assert "listening for /keyframe" in head  # its first line
     lines = out.strip().splitlines()
     assert len(lines) == 3 and all(line.startswith("/keyframe walk: frame ") for line in lines)
 

@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from piped import PipeLines, piped
 from test_events import SCHEMA
 
 from replay import load_motion, wire
@@ -352,21 +353,38 @@ def _kfm(*args, **kw):
 
 def test_cli_replay_monitor_listen():
     # port 0: the monitor takes fresh ports from the kernel and says which
-    monitor = _kfm(
-        "monitor", "--zmq", "tcp://127.0.0.1:0", "--events", "tcp://127.0.0.1:0", "--until-end", "--stats-every", "0"
-    )
-    listen = final = posed = replay = None
+    said: dict[subprocess.Popen, tuple[PipeLines, PipeLines]] = {}  # each process's stdout and stderr
+
+    def kfm(*args) -> subprocess.Popen:
+        proc = _kfm(*args)
+        said[proc] = piped(proc)
+        return proc
+
+    def ended(proc: subprocess.Popen, timeout: float) -> tuple[str, str]:
+        proc.wait(timeout)
+        out, err = said[proc]
+        return out.rest(TIMEOUT), err.rest(TIMEOUT)
+
     try:
-        line = monitor.stderr.readline()
-        assert "listening on" in line, line
+        monitor = kfm(
+            "monitor",
+            "--zmq",
+            "tcp://127.0.0.1:0",
+            "--events",
+            "tcp://127.0.0.1:0",
+            "--until-end",
+            "--stats-every",
+            "0",
+        )
+        line = said[monitor][1].line_with("listening on", TIMEOUT)
         mocap, events = re.search(r"zmq (tcp://\S+), events (tcp://\S+)", line).groups()
-        listen = _kfm("listen", events, "--count", "12", "--timeout", str(TIMEOUT), "--no-pose")
-        final = _kfm("listen", events, "--final-only", "--count", "3", "--timeout", str(TIMEOUT), "--no-pose")
-        posed = _kfm("listen", events, "--final-only", "--count", "2", "--timeout", str(TIMEOUT), "--pose")
+        listen = kfm("listen", events, "--count", "12", "--timeout", str(TIMEOUT), "--no-pose")
+        final = kfm("listen", events, "--final-only", "--count", "3", "--timeout", str(TIMEOUT), "--no-pose")
+        posed = kfm("listen", events, "--final-only", "--count", "2", "--timeout", str(TIMEOUT), "--pose")
         for p in (listen, final, posed):
-            assert "kfm listen: subscribed" in p.stderr.readline()
-        replay = _kfm("replay", DEMO_CLIP, "--zmq", mocap, "--stream", "walk", "--speed", "4", "--loop")
-        out, err = listen.communicate(timeout=TIMEOUT + 10)
+            said[p][1].line_with("kfm listen: subscribed", TIMEOUT)
+        replay = kfm("replay", DEMO_CLIP, "--zmq", mocap, "--stream", "walk", "--speed", "4", "--loop")
+        out, err = ended(listen, TIMEOUT + 10)
         assert listen.returncode == 0, err
         docs = [json.loads(x) for x in out.splitlines()]
         # a line without the pose: neither its positions nor the local rotations the replay sent
@@ -376,30 +394,29 @@ def test_cli_replay_monitor_listen():
         announced = {d["id"] for d in docs if d.get("type") == "candidate"}
         confirmed = [d["candidate"] for d in docs if "type" not in d]
         assert docs[0]["type"] == "candidate" and confirmed and set(confirmed) <= announced
-        out, err = final.communicate(timeout=TIMEOUT + 10)
+        out, err = ended(final, TIMEOUT + 10)
         assert final.returncode == 0, err
         docs = [json.loads(x) for x in out.splitlines()]
         assert len(docs) == 3 and all("type" not in d and d["candidate"] is not None for d in docs)
-        out, err = posed.communicate(timeout=TIMEOUT + 10)
+        out, err = ended(posed, TIMEOUT + 10)
         docs = [json.loads(x) for x in out.splitlines()]
         assert posed.returncode == 0 and len(docs) == 2, err
         joints = load_motion(DEMO_CLIP).skeleton.n_joints
         assert all(len(d["pose"]) == len(d["pose_rotations"]) == joints for d in docs)  # --pose: both
         replay.send_signal(signal.SIGINT)  # Ctrl-C: a clean end, with an end-of-stream message
-        r_out, r_err = replay.communicate(timeout=TIMEOUT)
+        _, r_err = ended(replay, TIMEOUT)
         assert replay.returncode == 0 and "Traceback" not in r_err and "kfm replay: sent" in r_err
-        m_out, m_err = monitor.communicate(timeout=TIMEOUT)
+        _, m_err = ended(monitor, TIMEOUT)
         assert monitor.returncode == 0, m_err
         summary = m_err.strip().splitlines()[-1]
         assert "ended 1" in summary and "gaps 0" in summary and "decode_errors 0" in summary
     finally:
-        for p in (q for q in (monitor, listen, final, posed, replay) if q is not None):
+        for p, pipes in said.items():
             if p.poll() is None:
                 p.kill()
                 p.wait(30)
-            for pipe in (p.stdout, p.stderr):
-                if pipe is not None:
-                    pipe.close()
+            for lines in pipes:
+                lines.join(30)
 
 
 @pytest.mark.parametrize("command", ["replay", "monitor", "listen"])

@@ -200,16 +200,6 @@ def test_a_viewer_that_never_answers_neither_stalls_the_monitor_nor_its_exit(sil
     assert "the viewer did not take the recording" in err or "did not take the connection within" in err
 
 
-def _started(proc: subprocess.Popen, marker: str) -> None:
-    deadline = time.monotonic() + TIMEOUT
-    while time.monotonic() < deadline:
-        line = proc.stderr.readline()
-        assert line, f"ended before {marker!r}"
-        if marker in line:
-            return
-    raise AssertionError(f"no {marker!r} within {TIMEOUT} s")
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 @pytest.mark.parametrize("mode", ["monitor", "monitor-silent-viewer", "demo-silent-viewer", "replay-loop", "listen"])
@@ -235,8 +225,9 @@ def test_every_command_ends_within_2_s_of_sigint_or_sigterm(mode, sig, silent_vi
     }
     args, marker = base[mode]
     proc = subprocess.Popen([KFM, *map(str, args)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    said = PipeLines(proc.stderr)
     try:
-        _started(proc, marker)
+        said.line_with(marker, TIMEOUT)
         t0 = time.monotonic()
         proc.send_signal(sig)
         proc.wait(TIMEOUT)
@@ -245,8 +236,7 @@ def test_every_command_ends_within_2_s_of_sigint_or_sigterm(mode, sig, silent_vi
         if proc.poll() is None:
             proc.kill()
             proc.wait(30)
-        rest = proc.stderr.read()
-        proc.stderr.close()
+    rest = said.rest(30)
     print(f"{mode} {sig!r}: ended {elapsed:.2f} s after the signal")
     assert elapsed < 2.0, (mode, elapsed, rest)
     assert "Traceback" not in rest, rest
@@ -269,8 +259,9 @@ def test_a_taken_port_names_the_likely_cause_and_the_flags_that_move_it():
         stderr=subprocess.PIPE,
         text=True,
     )
+    said = PipeLines(first.stderr)
     try:
-        assert "listening on" in first.stderr.readline()
+        said.line_with("listening on", TIMEOUT)
         line = one_line_error(kfm("monitor", "--zmq", f"127.0.0.1:{port}", "--events", ""))
         assert line == (
             f"kfm: error: cannot listen on 127.0.0.1:{port}: it is in use, most likely by another kfm monitor; "
@@ -280,4 +271,4 @@ def test_a_taken_port_names_the_likely_cause_and_the_flags_that_move_it():
     finally:
         first.terminate()
         first.wait(30)
-        first.stderr.close()
+        said.join(30)

@@ -11,6 +11,7 @@ import time
 from pathlib import Path
 
 import pytest
+from piped import PipeLines
 
 from replay import read_bvh
 from replay.data import DEMO_CLIP
@@ -23,14 +24,9 @@ def counts(line: str) -> dict[str, int]:
     return {k: int(v) for k, v in re.findall(r"(\w+) (\d+)(?:,|$)", line)}
 
 
-def listening(monitor: subprocess.Popen) -> str:
-    deadline = time.monotonic() + TIMEOUT
-    while time.monotonic() < deadline:
-        line = monitor.stderr.readline()
-        assert line, "the monitor ended before listening"
-        if "listening on" in line:
-            return re.search(r"zmq (tcp://[^\s,]+)", line).group(1)
-    raise AssertionError("the monitor did not listen")
+def listening(said: PipeLines) -> str:
+    """The endpoint a monitor's "listening on" line names, waited for (bounded)."""
+    return re.search(r"zmq (tcp://[^\s,]+)", said.line_with("listening on", TIMEOUT)).group(1)
 
 
 @pytest.mark.slow
@@ -42,8 +38,9 @@ def test_a_burst_then_a_signal_every_frame_processed_or_counted(tmp_path, record
     if record:
         args += ["--record", str(tmp_path)]
     monitor = subprocess.Popen(args, stderr=subprocess.PIPE, text=True)
+    said = PipeLines(monitor.stderr)
     try:
-        endpoint = listening(monitor)
+        endpoint = listening(said)
         replay = subprocess.run(
             [
                 KFM,
@@ -66,8 +63,9 @@ def test_a_burst_then_a_signal_every_frame_processed_or_counted(tmp_path, record
         assert replay.returncode == 0, replay.stderr
         t0 = time.monotonic()
         monitor.send_signal(sig)  # at once: the monitor is far behind such a burst
-        err = monitor.communicate(timeout=TIMEOUT)[1]
+        monitor.wait(TIMEOUT)
         took = time.monotonic() - t0
+        err = said.rest(TIMEOUT)
     finally:
         if monitor.poll() is None:
             monitor.kill()
@@ -96,10 +94,12 @@ def test_a_signal_on_the_listening_line_stops_the_monitor(sig):
         stderr=subprocess.PIPE,
         text=True,
     )
+    said = PipeLines(monitor.stderr)
     try:
-        listening(monitor)
+        listening(said)
         monitor.send_signal(sig)  # at once
-        err = monitor.communicate(timeout=TIMEOUT)[1]
+        monitor.wait(TIMEOUT)
+        err = said.rest(TIMEOUT)
     finally:
         if monitor.poll() is None:
             monitor.kill()

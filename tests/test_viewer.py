@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from piped import PipeLines
 
 ROOT = Path(__file__).resolve().parents[1]
 BIN = Path(sys.executable).parent
@@ -81,16 +82,13 @@ def serving(args: list[str], until: str, grpc_port: int):
     proc = subprocess.Popen(
         [KFM, *args], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=no_display()
     )
+    said = PipeLines(proc.stderr)
     try:
-        said = ""
-        while until not in said:
-            line = proc.stderr.readline()
-            assert line, f"kfm {args[0]} ended: {said[-500:]}"
-            said += line
-        yield proc, said
+        said.line_with(until, 60)
+        yield proc, said.text()
     finally:
         left = end_serving(proc, grpc_port)
-        proc.stderr.close()
+        said.join(30)
     assert left == "", f"kfm {args[0]} left its viewer server running: {left}"
 
 
@@ -379,8 +377,9 @@ def test_serve_binds_loopback_and_ends_with_the_monitor():
         text=True,
         env=no_display(),
     )
+    said = PipeLines(mon.stderr)
     try:
-        line = mon.stderr.readline()
+        line = said.line_with("serving rerun+http", 60)
         assert f"serving rerun+http://127.0.0.1:{grpc_port}/proxy" in line
         web = f"http://127.0.0.1:{web_port}/"  # the port given, not 9090 (which a user's own viewer may hold)
         assert f"web viewer at {web}?url=rerun%2Bhttp://127.0.0.1:{grpc_port}/proxy&theme=dark" in line
@@ -405,7 +404,7 @@ def test_serve_binds_loopback_and_ends_with_the_monitor():
     finally:
         left = end_serving(mon, grpc_port)
         mon.stdout.close()
-        mon.stderr.close()
+        said.join(30)
     assert left == ""  # the viewer server ended with the monitor
 
 

@@ -333,8 +333,9 @@ def test_vmcp_decodes_every_bone_of_every_frame_kfm_replay_sends(walk):
     sender.close()
     total = len(sender.bones) * walk.n_frames
     peer = subprocess.Popen([*PEER, "receive", str(port), str(total), "60"], stdout=subprocess.PIPE, text=True)
+    said = PipeLines(peer.stdout)
     try:
-        assert peer.stdout.readline().strip() == "ready"
+        said.line_with("ready", TIMEOUT)
         r = subprocess.run(
             [KFM, "replay", str(DEMO_CLIP), "--vmc", f"127.0.0.1:{port}", "--speed", "4", "--wait", "0"],
             capture_output=True,
@@ -342,9 +343,11 @@ def test_vmcp_decodes_every_bone_of_every_frame_kfm_replay_sends(walk):
             timeout=TIMEOUT,
         )
         assert r.returncode == 0, r.stderr
-        out, _ = peer.communicate(timeout=TIMEOUT)
+        peer.wait(TIMEOUT)
     finally:
         peer.kill()
+    head, _, out = said.rest(TIMEOUT).partition("\n")
+    assert head == "ready", head  # its first line
     got = json.loads(out)
     assert list(got) == list(sender.bones)
     for k, bone in enumerate(sender.bones):
