@@ -71,6 +71,34 @@ def test_cosine_turn_exact_values():
     assert cosine_turn(np.array([[0.0], [0.0], [1.0]]))[0] == 1.0  # a repeated point: undefined, counts as 1
 
 
+def _cosine_turn_picked(points):
+    """cosine_turn as it was: the defined pairs picked out first, then computed."""
+    v = np.diff(np.asarray(points, dtype=np.float64), axis=0)
+    a, b = v[:-1], v[1:]
+    na, nb = np.sqrt((a * a).sum(axis=1)), np.sqrt((b * b).sum(axis=1))
+    ok = (na > 1e-12) & (nb > 1e-12)
+    out = np.ones(len(a))
+    out[ok] = np.einsum("ij,ij->i", a[ok], b[ok]) / (na[ok] * nb[ok])
+    return out
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.integers(0, 12).flatmap(
+        lambda n: st.lists(
+            st.lists(st.sampled_from([0.0, 1.0, -2.5]) | st.floats(-1e3, 1e3, width=32), min_size=n, max_size=n),
+            min_size=0,
+            max_size=9,
+        ).map(lambda rows, n=n: np.array(rows, dtype=np.float64).reshape(len(rows), n))
+    )
+)
+def test_cosine_turn_gives_the_bits_it_gave_picking_the_defined_pairs_first(points):
+    # repeated rows make zero difference vectors (undefined: 1); dims 0 to 12, 0 to 9 points
+    got, want = cosine_turn(points), _cosine_turn_picked(points)
+    assert got.shape == want.shape and got.tobytes() == want.tobytes()
+    assert cosine_turn(points[:4]).tobytes() == _cosine_turn_picked(points[:4]).tobytes()  # a live frame's three
+
+
 def test_components_for_reaches_the_share():
     assert components_for(np.array([0.5, 0.3, 0.15, 0.05])) == 3
     assert components_for(np.array([0.5, 0.3, 0.14, 0.06])) == 4

@@ -64,7 +64,7 @@ class FrameRing:
         held = self.seq[(self._put - 1) % self.size] if self._put else -2
         previous = np.empty_like(seq)  # each frame's predecessor put (np.diff's prepend costs twice this)
         previous[0], previous[1:] = held, seq[:-1]
-        starts = np.flatnonzero(seq - previous != 1)  # a new run after each lost stretch
+        starts = (seq - previous != 1).nonzero()[0]  # a new run after each lost stretch (flatnonzero: 2x)
         if len(starts):
             self._run_seq = np.r_[self._run_seq, seq[starts]]
             self._run_put = np.r_[self._run_put, self._put + starts]
