@@ -96,7 +96,7 @@ def test_cosine_turn_gives_the_bits_it_gave_picking_the_defined_pairs_first(poin
     # repeated rows make zero difference vectors (undefined: 1); dims 0 to 12, 0 to 9 points
     got, want = cosine_turn(points), _cosine_turn_picked(points)
     assert got.shape == want.shape and got.tobytes() == want.tobytes()
-    assert cosine_turn(points[:4]).tobytes() == _cosine_turn_picked(points[:4]).tobytes()  # a live frame's three
+    assert cosine_turn(points[:3]).tobytes() == _cosine_turn_picked(points[:3]).tobytes()  # a live frame's three
 
 
 def test_components_for_reaches_the_share():
