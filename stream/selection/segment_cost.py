@@ -108,12 +108,18 @@ def products(left: NDArray, right: NDArray, right2: NDArray) -> tuple[NDArray, N
     return cross, two[:, :m], two[:, m:]
 
 
+def _factors_first(a: NDArray) -> NDArray:
+    """``a`` (..., 8) as (8, ...), a view: ``np.moveaxis(a, -1, 0)`` without its checks (1 us against
+    3.5, twice a keyer sample)."""
+    return a.transpose(a.ndim - 1, *range(a.ndim - 1))
+
+
 def combine(cross: NDArray, xb_pxt: NDArray, xb_xt: NDArray, scal: NDArray, cscal: NDArray) -> NDArray:
     """The costs from the :func:`products` of some pairs (any shape) and their starts' ``scal`` and
     ends' ``cscal`` (that shape, or one that broadcasts to it, with the 8 factors last); +inf where
     the end is not after the start."""
-    tb, p1b, ptb, pttb, pxxb, sqb, xb_pxb, row = np.moveaxis(scal, -1, 0)
-    tt, p1t, ptt, pttt, pxxt, col_t, col_x, sqt = np.moveaxis(cscal, -1, 0)
+    tb, p1b, ptb, pttb, pxxb, sqb, xb_pxb, row = _factors_first(scal)
+    tt, p1t, ptt, pttt, pxxt, col_t, col_x, sqt = _factors_first(cscal)
     n = p1t - p1b
     St = ptt - ptb
     yy = (pxxt - pxxb) - 2.0 * (xb_pxt - xb_pxb) + n * sqb  # sum |y|^2
