@@ -5,15 +5,22 @@ cluster's): its stderr lines kept with their arrival times, read on a thread
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
 
 from piped import PipeLines
 
-__all__ = ["EXIT", "MonitorProcess"]
+__all__ = ["EXIT", "MonitorProcess", "zmq_endpoint"]
 
 EXIT = "<exit>"  # the line kept when its stderr closes (it exited)
+
+
+def zmq_endpoint(said: PipeLines, timeout: float) -> str:
+    """The ZeroMQ endpoint a ``kfm monitor``'s "listening on" line names (port 0 there: the one
+    the kernel chose), the line waited for up to ``timeout`` s (AssertionError when it did not come)."""
+    return re.search(r"zmq (tcp://[^\s,]+)", said.line_with("listening on", timeout)).group(1)
 
 
 class MonitorProcess:

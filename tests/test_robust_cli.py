@@ -15,6 +15,7 @@ import time
 from pathlib import Path
 
 import pytest
+from monitorproc import zmq_endpoint
 from piped import PipeLines
 
 from replay.data import DEMO_CLIP
@@ -183,7 +184,7 @@ def test_a_viewer_that_never_answers_neither_stalls_the_monitor_nor_its_exit(sil
     )
     said = PipeLines(monitor.stderr)  # read whole: a readline() then communicate() loses what was read ahead
     try:
-        endpoint = re.search(r"zmq (tcp://[^\s,]+)", said.line_with("listening on", TIMEOUT)).group(1)
+        endpoint = zmq_endpoint(said, TIMEOUT)
         r = kfm("replay", DEMO_CLIP, "--zmq", endpoint, "--speed", "0")
         assert r.returncode == 0, r.stderr
         t0 = time.monotonic()

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from monitorproc import zmq_endpoint
 from piped import PipeLines
 from wire_garbage import FRAME_HEADER, PAYLOAD, osc_garbage, skeleton_header, zmq_garbage
 
@@ -211,7 +212,7 @@ def test_monitor_soak_against_garbage_over_loopback_stays_up_with_exact_counts()
     ctx = zmq.Context()
     said = PipeLines(monitor.stderr)  # nothing read ahead lost, as readline() then communicate() loses it
     try:
-        endpoint = re.search(r"zmq (tcp://[^\s,]+)", said.line_with("listening on", TIMEOUT)).group(1)
+        endpoint = zmq_endpoint(said, TIMEOUT)
         pub = ctx.socket(zmq.XPUB)
         pub.setsockopt(zmq.LINGER, 5000)
         pub.connect(endpoint)

@@ -11,6 +11,7 @@ import time
 from pathlib import Path
 
 import pytest
+from monitorproc import zmq_endpoint
 from piped import PipeLines
 
 from replay import read_bvh
@@ -24,11 +25,6 @@ def counts(line: str) -> dict[str, int]:
     return {k: int(v) for k, v in re.findall(r"(\w+) (\d+)(?:,|$)", line)}
 
 
-def listening(said: PipeLines) -> str:
-    """The endpoint a monitor's "listening on" line names, waited for (bounded)."""
-    return re.search(r"zmq (tcp://[^\s,]+)", said.line_with("listening on", TIMEOUT)).group(1)
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("record", [False, True], ids=["plain", "record"])
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
@@ -40,7 +36,7 @@ def test_a_burst_then_a_signal_every_frame_processed_or_counted(tmp_path, record
     monitor = subprocess.Popen(args, stderr=subprocess.PIPE, text=True)
     said = PipeLines(monitor.stderr)
     try:
-        endpoint = listening(said)
+        endpoint = zmq_endpoint(said, TIMEOUT)
         replay = subprocess.run(
             [
                 KFM,
@@ -96,7 +92,7 @@ def test_a_signal_on_the_listening_line_stops_the_monitor(sig):
     )
     said = PipeLines(monitor.stderr)
     try:
-        listening(said)
+        zmq_endpoint(said, TIMEOUT)
         monitor.send_signal(sig)  # at once
         monitor.wait(TIMEOUT)
         err = said.rest(TIMEOUT)

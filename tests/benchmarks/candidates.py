@@ -125,15 +125,28 @@ def at_bound(motions: list, bound: float, optimum) -> dict:
     }
 
 
+def needed(candidates: int, keys: int) -> float:
+    """The share of the keys that must have had a candidate within 100 ms for the goal: 80% less the
+    1% of ``candidates`` a p99 lets come later, as a share of the ``keys``."""
+    return 0.8 - 0.01 * candidates / keys
+
+
+def out_of_reach(soonest_ms: np.ndarray, need: float, sooner: int = 0) -> bool:
+    """Whether no tracker of the path meets the goal: fewer than ``need`` of the keys could have had
+    a candidate within 100 ms (:func:`soonest`, ms), and no real candidate came sooner than that
+    bound says any could (``sooner``: else the bound is wrong)."""
+    return bool(np.mean(soonest_ms <= GOAL_MS) < need) and sooner == 0
+
+
 def reach_row(soonest_ms: np.ndarray, need: float, report, sooner: int = 0) -> bool:
     """The row under the default bound's: how soon each committed key's candidate could have come
     on that path at best (:func:`soonest`), and the share of keys that could have had one within
     100 ms. That share bounds the share confirmed within two samples by a candidate announced within
-    100 ms, so under ``need`` (80% less the keys' share of the 1% of candidates a p99 lets come
-    later) no tracker of this path meets the goal (the issue's second form then holds: the bound
-    would have to change, and the curve chooses the default). ``sooner``: the keys whose candidate,
-    confirmed within two samples, came sooner than :func:`soonest` says any could (none, or the
-    bound is wrong and the row fails). Returns whether it is under."""
+    100 ms, so under ``need`` (:func:`needed`) no tracker of this path meets the goal (the issue's
+    second form then holds: the bound would have to change, and the curve chooses the default).
+    ``sooner``: the keys whose candidate, confirmed within two samples, came sooner than
+    :func:`soonest` says any could (none, or the bound is wrong and the row fails). Returns
+    :func:`out_of_reach`."""
     share = float(np.mean(soonest_ms <= GOAL_MS))
     p50, p90, p99 = np.percentile(soonest_ms, [50, 90, 99])
     return report(
@@ -141,7 +154,7 @@ def reach_row(soonest_ms: np.ndarray, need: float, report, sooner: int = 0) -> b
         "of it), p50 / p90 / p99; share of keys by 100 ms (a bound on those confirmed that soon)",
         f"{p50:.0f} / {p90:.0f} / {p99:.0f} ms; {share:.0%} ({sooner} candidates sooner)",
         f"< {need:.1%}: out of the path's reach, the curve chooses",
-        share < need and sooner == 0,
+        out_of_reach(soonest_ms, need, sooner),
     )
 
 
@@ -186,9 +199,9 @@ def main(argv: list[str] | None = None) -> int:
         points.append((bound, p99, float(np.median(ratios))))
         confirmed = r["near"] / r["keys"]
         met = p99 <= GOAL_MS and confirmed >= 0.8  # the issue's goal, at the default bound
-        need = 0.8 - 0.01 * len(lat) / r["keys"]  # keys that must have had a candidate within 100 ms
+        need = needed(len(lat), r["keys"])
         if bound == default and not met:  # its second form: out of this path's reach (the row below)
-            met = bool(np.mean(r["soonest"] <= GOAL_MS) < need) and r["sooner"] == 0
+            met = out_of_reach(r["soonest"], need, r["sooner"])
         ok &= report(
             f"--max-latency {bound:g}{' (the default)' if bound == default else ''}: candidates p50 / p99, "
             "confirmed within 2 samples, retracts per key; "

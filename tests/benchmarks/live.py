@@ -16,7 +16,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from candidates import GOAL_MS, NEAR, PathLog, reach_row, soonest
+from candidates import GOAL_MS, NEAR, PathLog, needed, out_of_reach, reach_row, soonest
 from record import Record
 
 from stream.live.config import CandidateConfig
@@ -184,14 +184,9 @@ def bench_end_to_end(frames: int, rounds: int = 5) -> bool:
         base = {}  # in-process frames/s, by rotations kept
         for rotations in (True, False):
             base[rotations] = in_process = max(one_batch(m, rotations) for _ in range(3))
-            mon = Monitoring()
-            extra = () if rotations else ("--no-rotations",)
-            done = mon.finish(
-                [mon.replay("--speed", "0", "--loop", "--frames", str(frames), "--stream", "fast", *extra)]
-            )
-            c, s = done.counts, done.streams["fast"]
-            rates[rotations].append(c.frames / (s.last_time - s.first_time))
-            ratios[rotations].append(rates[rotations][-1] / in_process)
+            c, rate = flat_out(Monitoring(), frames, *(() if rotations else ("--no-rotations",)))
+            rates[rotations].append(rate)
+            ratios[rotations].append(rate / in_process)
             gaps, errors, counted = gaps + c.gaps, errors + c.decode_errors, counted + c.frames
         crossed.append(rates[True][-1] / base[False])
 
@@ -213,13 +208,17 @@ def bench_end_to_end(frames: int, rounds: int = 5) -> bool:
         "  rotations sent and kept, against in-process on positions only (the rotations' cost counted as the wire's)",
         f"{np.median(crossed):.2f} (the rounds: {each})",
     )
-    mon = Monitoring()
-    done = mon.finish(
-        [mon.replay("--speed", "0", "--loop", "--frames", str(frames), "--stream", "fast", "--batch", "1")]
-    )
-    c, s = done.counts, done.streams["fast"]
-    report("  the same, one frame per message (--batch 1)", f"{c.frames / (s.last_time - s.first_time):,.0f} fr/s")
+    _, rate = flat_out(Monitoring(), frames, "--batch", "1")
+    report("  the same, one frame per message (--batch 1)", f"{rate:,.0f} fr/s")
     return ok
+
+
+def flat_out(mon: Monitoring, frames: int, *extra: str):
+    """``frames`` of the clip from kfm replay at --speed 0 (looped, with ``extra`` flags) into
+    ``mon``: its counts once done, and the frames/s it took them at."""
+    done = mon.finish([mon.replay("--speed", "0", "--loop", "--frames", str(frames), "--stream", "fast", *extra)])
+    s = done.streams["fast"]
+    return done.counts, done.counts.frames / (s.last_time - s.first_time)
 
 
 class Slow:
@@ -246,8 +245,8 @@ class Slow:
 def reach(frames: int) -> tuple[np.ndarray, float]:
     """What any candidate tracker of the selector's path could do on the clip's first ``frames``
     frames, in stream time (``candidates.soonest``): each committed key's soonest possible
-    candidate (ms), and the share of keys that must have had one within 100 ms for the goal (80% less
-    the 1% of candidates a p99 lets come later, as a share of the keys)."""
+    candidate (ms), and the share of keys that must have had one within 100 ms for the goal
+    (``candidates.needed``)."""
     from replay import read_bvh
     from stream.live.processor import KeyframeProcessor
 
@@ -257,7 +256,7 @@ def reach(frames: int) -> tuple[np.ndarray, float]:
         events = p.learn_many(m.positions[:frames]) + p.flush()
     keys = [e.seq for e in events if isinstance(e, KeyframeEvent)]
     announced = sum(isinstance(e, CandidateEvent) for e in events)
-    return soonest(steps, keys) / m.fps * 1000, 0.8 - 0.01 * announced / len(keys)
+    return soonest(steps, keys) / m.fps * 1000, needed(announced, len(keys))
 
 
 def bench_paced(seconds: float, rrd: str | None = None) -> bool:
@@ -316,7 +315,7 @@ def candidates_rows(mon: Monitoring, frames: int) -> bool:
         "  candidates: latency from their frame's arrival, p50 / p99; keys confirmed within 2 samples",
         f"{np.median(c):.0f} / {np.percentile(c, 99):.0f} ms, {confirmed:.0%}",
         "p99 <= 100 ms, >= 80%; or out of reach, the curve",
-        met or bool(np.mean(soonest_ms <= GOAL_MS) < need),
+        met or out_of_reach(soonest_ms, need),
     )
     return met or (reach_row(soonest_ms, need, report) and ok)
 
@@ -346,10 +345,7 @@ def bench_source(source: str, hz: float, seconds: float) -> bool:
 
 
 def bench_rerun_throughput(frames: int, rrd: str) -> bool:
-    mon = Monitoring(rrd)
-    m = mon.finish([mon.replay("--speed", "0", "--loop", "--frames", str(frames), "--stream", "fast")])
-    s = m.streams["fast"]
-    rate = m.counts.frames / (s.last_time - s.first_time)
+    _, rate = flat_out(Monitoring(rrd), frames)
     return report(
         f"  with the Rerun sink, --speed 0, {frames:,} frames", f"{rate:,.0f} fr/s", ">= 20,000", rate >= 20_000
     )
