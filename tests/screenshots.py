@@ -98,10 +98,12 @@ def show(client, rrd: Path | str, frame: int, settle: float = 20.0) -> None:
         raise TimeoutError(f"{rrd}: the viewer drew nothing at frame {frame} within {settle:g} s")
 
 
-def views_ink(client, folder: Path) -> dict[str, float]:
+def views_ink(client, folder: Path, settle: float = 0.0) -> dict[str, float]:
     """Each view on screen: its :func:`ink`, by ``"name @ origin"``, from a screenshot of that view
-    alone. Views in a tab that is not the active one are not on screen (the viewer says not found)."""
-    out = {}
+    alone. Views in a tab that is not the active one are not on screen (the viewer says not found).
+    ``settle``: for up to this many seconds, a view that measures empty is shot again (the viewer may
+    still be fetching its chunks when the window as a whole has stopped changing)."""
+    shots = {}
     for n, view in enumerate(client.get_state().views):
         png = folder / f"view{n}.png"
         try:
@@ -110,7 +112,14 @@ def views_ink(client, folder: Path) -> dict[str, float]:
             if "not found" in str(e):
                 continue
             raise
-        out[f"{view.name} @ {view.origin}"] = ink(png)
+        shots[f"{view.name} @ {view.origin}"] = (view.view_id, png)
+    out = {name: ink(png) for name, (_, png) in shots.items()}
+    deadline = time.monotonic() + settle
+    while time.monotonic() < deadline and (empty := [name for name, share in out.items() if share <= INKED]):
+        for name in empty:
+            view_id, png = shots[name]
+            client.save_screenshot(str(png), view_id)  # blocks until painted
+            out[name] = ink(png)
     return out
 
 

@@ -256,14 +256,24 @@ def test_the_rerun_cli_screenshots_a_recording(demo, tmp_path):
 def test_every_view_of_the_demo_has_content_in_a_real_viewer(demo, tmp_path):
     from screenshots import INKED, show, viewer, views_ink
 
+    from stream.view.layout import SERIES_SECONDS
+
     path, _ = demo
+    # the rate is the frames of a batch over the time since the last: none for the monitor's first
+    # batch, which holds every frame that came while it was busy at the start (on a busy machine,
+    # more than a second of them). A line needs two points in the window the plot shows
+    rated = np.array(column(read_rrd(path)["/demo/series/frames_per_s"], "frame"))
+    window = SERIES_SECONDS * 120
     with viewer() as client:
         show(client, path, 0)
         early = views_ink(client, tmp_path)
         for frame in (120, 300, 460):
             show(client, path, frame)
-            inks = views_ink(client, tmp_path)
+            inks = views_ink(client, tmp_path, settle=10.0)
             assert len(inks) == 12, inks
+            if ((rated <= frame) & (rated > frame - window)).sum() < 2:
+                assert frame < 460, f"no rate logged by frame 460: {rated[:5]}"
+                inks.pop("rate, frames/s @ /demo/series")
             empty = {view: share for view, share in inks.items() if share <= INKED}
             assert not empty, f"frame {frame}: empty views {empty}"
     # the measure sees an empty view: at frame 0 nothing has reached the pose space yet
@@ -289,7 +299,7 @@ def test_compare_shows_three_performers_and_two_strips(tmp_path):
     assert {"/lri/performer/skeleton", "/original/performer/skeleton", "/cartesian/performer/skeleton"} <= set(data)
     with viewer() as client:
         show(client, cmp, 300)
-        inks = views_ink(client, tmp_path)
+        inks = views_ink(client, tmp_path, settle=10.0)
     names = {view.split(" @ ")[0] for view in inks}
     strips = {name.split(":")[0]: name for name in names if "strip" in name}
     assert names - set(strips.values()) == {"LRI keyframes", "original", "Cartesian"}
@@ -312,7 +322,7 @@ def test_two_performers_get_a_tab_each_with_the_same_layout(tmp_path):
     with viewer() as client:
         show(client, rrd, 300)
         views = client.get_state().views
-        inks = views_ink(client, tmp_path)
+        inks = views_ink(client, tmp_path, settle=10.0)
     layout = {
         stream: sorted(v.name for v in views if v.origin.startswith(f"/{stream}/")) for stream in ("alice", "bob")
     }
