@@ -275,7 +275,7 @@ def test_every_view_of_the_demo_has_content_in_a_real_viewer(demo, tmp_path):
                 assert frame < 460, f"no rate logged by frame 460: {rated[:5]}"
                 inks.pop("rate, frames/s @ /demo/series")
             empty = {view: share for view, share in inks.items() if share <= INKED}
-            assert not empty, f"frame {frame}: empty views {empty}"
+            assert not empty, f"frame {frame}: empty views {empty}; rates logged from frames {rated[:3]}"
     # the measure sees an empty view: at frame 0 nothing has reached the pose space yet
     assert early["pose space @ /demo/pose_space"] <= INKED < inks["pose space @ /demo/pose_space"]
 
