@@ -26,7 +26,7 @@ from stream.live.observations import (
     Scored,
     Timed,
 )
-from stream.live.ports import EventSink, FrameTap, ViewSink, Warn
+from stream.live.ports import EventSink, FrameTap, TakeKeeper, ViewSink, Warn
 
 __all__ = ["Roles"]
 
@@ -62,7 +62,7 @@ class Roles:
 
     def deliver(self, out: Output) -> list[LiveEvent]:
         """Every observation to the adapters whose role takes it, in order; then the events to
-        every event sink. Returns those events."""
+        every event sink, and the streams released to the sinks that keep takes. Returns those events."""
         taps, view = self.taps, self.view
         for o in out.observations:
             if isinstance(o, Arrived):
@@ -98,4 +98,9 @@ class Roles:
         if events:
             for sink in self.publishers:
                 sink.publish(events)
+        released = [o.stream for o in out.observations if isinstance(o, Ended) and o.released]
+        for sink in self.publishers if released else ():
+            if isinstance(sink, TakeKeeper):
+                for stream in released:
+                    sink.released(stream)
         return events

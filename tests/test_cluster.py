@@ -254,6 +254,44 @@ def test_a_monitor_on_nats_stores_each_event_once_as_one_monitor_decides_them():
 
 
 @needs_server
+def test_a_stream_given_up_and_rebuilt_from_where_its_first_run_stopped_publishes_each_event_once():
+    """A monitor gives a stream up right after the frame that decided its first events and gets it
+    back later: the rebuild decides them again at that same frame (the same ``at``). Told of the
+    release, the sink reads where the take stands afresh; kept, it counted on from its first run's
+    index and stored the take's first events twice (seen on 1 of 2 loaded runs of the failover test)."""
+    from natsserver import _comparable
+
+    from stream.cluster import NatsEventsConfig
+    from stream.live.config import ProcessorConfig
+    from stream.live.model import InlineFitter
+    from stream.live.monitor import Monitor
+    from stream.live.ports import Release
+    from stream.roles import Roles
+
+    config = ProcessorConfig(candidates=CandidateConfig())
+    msgs = clip_messages(1)
+    reference = [_comparable(e.to_json()) for e in Monitor(config).handle([(m, 0.0) for m in msgs]).events]
+    with NatsServer() as server:
+        sink = NatsEventsConfig(server.url).open(None)
+        try:
+            roles, monitor = Roles.of([sink]), Monitor(config, fitter=InlineFitter())
+            fed: list = []
+            first: list = []
+            while not first:  # up to the first frame that decides events
+                first = roles.deliver(monitor.handle([(msgs[len(fed)], 0.0)]))
+                fed.append(first)
+            roles.deliver(monitor.handle([(Release(("walk",)), 0.0)]))
+            for m in msgs:  # back: rebuilt from the take's start
+                roles.deliver(monitor.handle([(m, 0.0)]))
+        finally:
+            sink.close()
+        stored = stored_events(server.url, "walk")
+    assert first and len(fed) < len(msgs) // 2
+    assert len(stored) == len(reference) and stored == reference
+    assert (sink.published, sink.suppressed, sink.duplicates) == (len(reference), len(first), 0)
+
+
+@needs_server
 def test_replay_and_listen_say_in_one_line_when_no_server_answers(tmp_path):
     import socket
 
@@ -531,7 +569,7 @@ def test_a_released_stream_is_forgotten_without_its_last_keys():
     monitor = Monitor(ProcessorConfig(), fitter=InlineFitter())
     assert monitor.handle([(m, 0.0) for m in msgs[:300]]).events  # keys so far
     out = monitor.handle([(Release(("walk", "other")), 0.0)])
-    assert out.events == [] and out.observations == [Ended("walk")]  # no last keys: it goes on elsewhere
+    assert out.events == [] and out.observations == [Ended("walk", released=True)]  # no last keys: it goes on elsewhere
     assert monitor.counts.released == 1 and "walk" not in monitor.streams and monitor.counts.ended == 0
     frames = [m for m in msgs[300:320] if isinstance(m, FrameMessage)]
     monitor.handle([(m, 0.0) for m in frames])  # no stale processor takes them: they wait for a skeleton

@@ -6,8 +6,12 @@ Each event goes to ``kfm.events.<stream>.<kind>`` (:mod:`replay.wire.nats`), ret
 events decided at that frame. The processor is deterministic, so a take rebuilt by another
 monitor decides the same events at the same places. Before publishing a take's events the sink
 reads the last event stored for its stream (again whenever the take starts over: a rebuild) and
-publishes only what comes after it; the message id ``<stream>.<instance>.<at>.<index>`` makes the
-server drop the same event sent twice within its duplicate window (two monitors during a hand-over).
+publishes only what comes after it. What it kept of a stream's take is forgotten when the monitor
+releases the stream: if the stream comes back, its take is rebuilt from its start and read afresh
+(kept, a take whose rebuild began where the last run had stopped, at the same ``at``, would count
+on from that run's index and publish its first events again). The message id
+``<stream>.<instance>.<at>.<index>`` makes the server drop the same event sent twice within its
+duplicate window (two monitors during a hand-over).
 
 :class:`EventReader` is the other end: every event kept, or the new ones, as ``kfm listen --nats``
 prints them.
@@ -58,6 +62,7 @@ class EventPlaces:
         return where, fresh
 
     def forget(self, stream: str) -> None:
+        """What was kept of ``stream``'s takes: gone (the monitor released it)."""
         for key in [k for k in self._takes if k[0] == stream]:
             del self._takes[key]
 
@@ -111,6 +116,11 @@ class NatsEventSink:
                 left = sum(len(v) for v in lanes.values())
                 self.lost += left
                 self.warn(f"nats: {left} events not stored ({type(e).__name__}: {e})")
+
+    def released(self, stream: str) -> None:
+        """The monitor gave ``stream`` up (its events so far published): if it comes back, its
+        take is rebuilt from the start, and read afresh."""
+        self.places.forget(stream)
 
     def _last(self, stream: str, instance: int) -> tuple[int, int] | None:
         """The place of the last event stored for ``stream``'s take ``instance`` (None: none)."""

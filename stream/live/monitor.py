@@ -314,7 +314,7 @@ class Monitor:
                 continue
             self.counts.released += 1
             if not s.ended:
-                self._observe(Ended(name))
+                self._observe(Ended(name, released=True))
 
     def _end(self, msg: EndMessage) -> None:
         s = self.streams.get(msg.stream)

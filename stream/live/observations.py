@@ -102,9 +102,11 @@ class Emitted:
 
 @dataclass(frozen=True, slots=True)
 class Ended:
-    """A stream ended (its sender said so, the monitor stopped, or another monitor took it)."""
+    """A stream ended (its sender said so, the monitor stopped, or another monitor took it:
+    ``released``, after a :class:`~stream.live.ports.Release`)."""
 
     stream: str
+    released: bool = False
 
 
 @dataclass(frozen=True, slots=True)

@@ -19,7 +19,7 @@ from replay.wire import Message, ProtocolError, SkeletonMessage
 from replay.wire.messages import Warn
 from stream.live.events import LiveEvent
 
-__all__ = ["AdapterConfig", "EventSink", "FrameTap", "Item", "Release", "Source", "ViewSink", "Warn"]
+__all__ = ["AdapterConfig", "EventSink", "FrameTap", "Item", "Release", "Source", "TakeKeeper", "ViewSink", "Warn"]
 
 
 class Release(NamedTuple):
@@ -104,6 +104,17 @@ class EventSink(Protocol):
     def close(self) -> None:
         """Close its sockets or files; a second call does nothing."""
         ...
+
+
+@runtime_checkable
+class TakeKeeper(Protocol):
+    """An event sink that keeps something of each take it publishes (the NATS events sink: where
+    each take's events stand, :class:`~stream.cluster.sink.EventPlaces`). Told when the monitor
+    gives a stream up (a :class:`Release`), after the events decided before that, so that what
+    it kept does not outlive the monitor's part in the take: if the stream comes back (rebuilt
+    from its take's start), it starts afresh."""
+
+    def released(self, stream: str) -> None: ...
 
 
 @runtime_checkable
