@@ -64,6 +64,7 @@ class Roles:
         """Every observation to the adapters whose role takes it, in order; then the events to
         every event sink, and the streams released to the sinks that keep takes. Returns those events."""
         taps, view = self.taps, self.view
+        released = []  # streams another monitor runs now: told to the sinks that keep takes, after the events
         for o in out.observations:
             if isinstance(o, Arrived):
                 for tap in taps:
@@ -84,6 +85,8 @@ class Roles:
             elif isinstance(o, Ended):
                 for tap in taps:
                     tap.end(o.stream)
+                if o.released:
+                    released.append(o.stream)
             elif view is None:
                 continue
             elif isinstance(o, Labelled):
@@ -98,9 +101,9 @@ class Roles:
         if events:
             for sink in self.publishers:
                 sink.publish(events)
-        released = [o.stream for o in out.observations if isinstance(o, Ended) and o.released]
-        for sink in self.publishers if released else ():
-            if isinstance(sink, TakeKeeper):
-                for stream in released:
-                    sink.released(stream)
+        if released:
+            for sink in self.publishers:
+                if isinstance(sink, TakeKeeper):
+                    for stream in released:
+                        sink.released(stream)
         return events

@@ -275,18 +275,17 @@ def test_a_stream_given_up_and_rebuilt_from_where_its_first_run_stopped_publishe
         sink = NatsEventsConfig(server.url).open(None)
         try:
             roles, monitor = Roles.of([sink]), Monitor(config, fitter=InlineFitter())
-            fed: list = []
-            first: list = []
+            fed, first = 0, []
             while not first:  # up to the first frame that decides events
-                first = roles.deliver(monitor.handle([(msgs[len(fed)], 0.0)]))
-                fed.append(first)
+                first = roles.deliver(monitor.handle([(msgs[fed], 0.0)]))
+                fed += 1
             roles.deliver(monitor.handle([(Release(("walk",)), 0.0)]))
             for m in msgs:  # back: rebuilt from the take's start
                 roles.deliver(monitor.handle([(m, 0.0)]))
         finally:
             sink.close()
         stored = stored_events(server.url, "walk")
-    assert first and len(fed) < len(msgs) // 2
+    assert first and fed < len(msgs) // 2
     assert len(stored) == len(reference) and stored == reference
     assert (sink.published, sink.suppressed, sink.duplicates) == (len(reference), len(first), 0)
 
