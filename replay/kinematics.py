@@ -10,7 +10,12 @@ Shapes::
 
 Inside, the hot loops work component-major, (4, J, T) and (3, J, T): one
 contiguous row per component, so a Hamilton product or a rotated vector is a
-handful of whole-array multiply-adds.
+handful of whole-array multiply-adds. The loops over a whole clip take its
+frames a block at a time (:func:`frame_blocks`), so that their temporaries are
+small: a clip-sized temporary is a fresh memory mapping, and faulting its pages
+in cost more than the arithmetic on it (measured: 3,900 page faults and 19 ms
+for the Euler angles of a 4,593-frame, 31-joint clip in one go, none and 12 ms
+by blocks of 264 frames). Each value is computed as before, to the bit.
 
 Quaternions follow scipy's ``Rotation`` (scalar last), which converts them to
 matrices and Euler angles. Building them from Euler angles and composing them
@@ -20,6 +25,10 @@ is plain numpy, because ``Rotation.from_euler`` with three axes and
 """
 
 from __future__ import annotations
+
+import os
+from collections.abc import Iterator
+from concurrent.futures import ThreadPoolExecutor
 
 import numpy as np
 from numpy.typing import NDArray
@@ -33,15 +42,34 @@ __all__ = [
     "forward_kinematics",
     "forward_kinematics_components",
     "forward_positions",
+    "frame_blocks",
     "quat_matrices",
     "quat_conj",
     "quat_mul",
     "quat_rotate",
     "quat_to_euler",
     "quat_to_matrix",
+    "world_positions",
 ]
 
 IDENTITY_QUAT = np.array([0.0, 0.0, 0.0, 1.0])
+
+#: Values per row of a block's temporaries (64 KB of float64): under glibc's 128 KB threshold for
+#: a fresh memory mapping, and within a core's L2 cache.
+BLOCK_VALUES = 8192
+
+#: Values from which :func:`euler_components` takes the sine on a second thread: a hand-over costs
+#: about 50 us, the sine of 8,192 values about 100 us here.
+THREADED_TRIG_VALUES = 8192
+_SINE: ThreadPoolExecutor | None = None
+_SINE_PID = 0
+
+
+def frame_blocks(frames: int, per_frame: int) -> Iterator[slice]:
+    """Slices of ``range(frames)`` that hold about :data:`BLOCK_VALUES` values of ``per_frame``
+    each (at least one frame a block)."""
+    step = max(1, BLOCK_VALUES // max(1, per_frame))
+    return (slice(t, min(t + step, frames)) for t in range(0, frames, step))
 
 
 def _mul(a, b) -> NDArray:
@@ -90,15 +118,31 @@ def quat_rotate(q: NDArray, v: NDArray) -> NDArray:
     return np.moveaxis(_rotate(np.moveaxis(q, -1, 0), np.moveaxis(v, -1, 0)), 0, -1)
 
 
-def euler_components(angles_deg: list[NDArray], axes: str) -> NDArray:
-    """Quaternion components (4, ...) of intrinsic rotations, one angle array per axis."""
-    shape = np.shape(angles_deg[0]) if len(axes) else ()
-    x, y, z, w = np.zeros(shape), np.zeros(shape), np.zeros(shape), np.ones(shape)
+def _cos_sin(half: NDArray) -> tuple[NDArray, NDArray]:
+    """``np.cos(half)`` and ``np.sin(half)``; for a large array the sine runs on a second thread
+    meanwhile (numpy's trigonometry lets go of the GIL, and it is most of an Euler conversion)."""
+    global _SINE, _SINE_PID
+    if half.size < THREADED_TRIG_VALUES:
+        return np.cos(half), np.sin(half)
+    if _SINE is None or _SINE_PID != os.getpid():  # a forked child has the executor, not its thread
+        _SINE, _SINE_PID = ThreadPoolExecutor(1, thread_name_prefix="replay-sine"), os.getpid()
+    sine = _SINE.submit(np.sin, half)
+    return np.cos(half), sine.result()
+
+
+def euler_components(angles_deg: NDArray | list[NDArray], axes: str) -> NDArray:
+    """Quaternion components (4, ...) of intrinsic rotations, one angle array (...) per axis:
+    ``angles_deg`` (len(axes), ...) in degrees."""
+    if not axes:
+        return IDENTITY_QUAT.copy()
+    half = np.deg2rad(np.asarray(angles_deg, dtype=np.float64))
+    half *= 0.5
+    cos, sin = _cos_sin(half)
     for k, axis in enumerate(axes.upper()):
-        half = np.deg2rad(angles_deg[k]) * 0.5
-        c, s = np.cos(half), np.sin(half)
+        c, s = cos[k], sin[k]
         if k == 0:  # the product so far is the identity
-            x, y, z, w = (s if axis == "X" else x, s if axis == "Y" else y, s if axis == "Z" else z, c)
+            zero = np.zeros(np.shape(c))
+            x, y, z, w = (s if axis == "X" else zero, s if axis == "Y" else zero, s if axis == "Z" else zero, c)
         elif axis == "X":
             x, y, z, w = c * x + s * w, c * y + s * z, c * z - s * y, c * w - s * x
         elif axis == "Y":
@@ -156,23 +200,52 @@ def depth_levels(parents: NDArray) -> list[NDArray]:
     return [np.flatnonzero(depth == d) for d in range(int(depth.max()) + 1)] if len(parents) else []
 
 
+def _levels(parents: NDArray) -> tuple[list[tuple[NDArray, NDArray]], int]:
+    """Each tree level's joints with their parents, and the widest level's size."""
+    levels = [(level, parents[level]) for level in depth_levels(parents)]
+    return levels, max((len(level) for level, _ in levels), default=1)
+
+
+def _forward_block(levels, t: NDArray, r: NDArray, positions: NDArray, world: NDArray) -> None:
+    """Forward kinematics of one block of frames: local ``t`` (3, J, n) and ``r`` (4, J, n) into
+    ``positions`` (3, J, n) and ``world`` (4, J, n), a tree level at a time."""
+    for level, p in levels:
+        if p[0] < 0:
+            positions[:, level] = t[:, level]
+            world[:, level] = r[:, level]
+        else:
+            wp = world[:, p]
+            positions[:, level] = positions[:, p] + _rotate(wp, t[:, level])
+            world[:, level] = _mul(wp, r[:, level])
+
+
 def forward_kinematics_components(
     parents: NDArray, translations: NDArray, rotations: NDArray
 ) -> tuple[NDArray, NDArray]:
-    """:func:`forward_kinematics` on component-major arrays: (3, J, T) and (4, J, T) in and out."""
-    parents = np.asarray(parents)
+    """:func:`forward_kinematics` on component-major arrays: (3, J, T) and (4, J, T) in and out,
+    a block of frames at a time."""
+    levels, widest = _levels(np.asarray(parents))  # a temporary is (widest, frames of a block)
     positions = np.empty(translations.shape, dtype=np.float64)
     world = np.empty(rotations.shape, dtype=np.float64)
-    for level in depth_levels(parents):
-        p = parents[level]
-        if p[0] < 0:
-            positions[:, level] = translations[:, level]
-            world[:, level] = rotations[:, level]
-        else:
-            wp = world[:, p]
-            positions[:, level] = positions[:, p] + _rotate(wp, translations[:, level])
-            world[:, level] = _mul(wp, rotations[:, level])
+    for b in frame_blocks(translations.shape[-1], widest):
+        _forward_block(levels, translations[..., b], rotations[..., b], positions[..., b], world[..., b])
     return positions, world
+
+
+def world_positions(parents: NDArray, translations: NDArray, rotations: NDArray) -> NDArray:
+    """World positions (T, J, 3) of component-major local transforms (3, J, T) and (4, J, T): the
+    positions of :func:`forward_kinematics_components`, to the bit, without keeping the world
+    rotations or a component-major copy (each block's are scratch, reused)."""
+    levels, widest = _levels(np.asarray(parents))
+    _, joints, frames = translations.shape
+    out = np.empty((frames, joints, 3))
+    step = next(frame_blocks(frames, widest), slice(0, 0)).stop
+    positions, world = np.empty((3, joints, step)), np.empty((4, joints, step))
+    for b in frame_blocks(frames, widest):
+        n = b.stop - b.start
+        _forward_block(levels, translations[..., b], rotations[..., b], positions[..., :n], world[..., :n])
+        out[b] = positions[..., :n].transpose(2, 1, 0)
+    return out
 
 
 def forward_kinematics(parents: NDArray, translations: NDArray, rotations: NDArray) -> tuple[NDArray, NDArray]:

@@ -51,8 +51,10 @@ JOINT_FRAMES_FREE = 200_000
 
 def within_bounds(values: NDArray) -> NDArray[np.bool_]:
     """Per row of ``values`` (n, ...), whether every entry is finite and within :data:`MAX_VALUE`."""
-    v = np.abs(values.reshape(len(values), -1))
-    return (v <= MAX_VALUE).all(axis=1)  # nan compares False
+    v = values.reshape(len(values), -1)
+    if v.size and -MAX_VALUE <= v.min() and v.max() <= MAX_VALUE:  # a nan is the least and the most
+        return np.ones(len(v), dtype=bool)  # every row, found without a temporary the size of values
+    return (np.abs(v) <= MAX_VALUE).all(axis=1)  # nan compares False
 
 
 def fps_problem(fps: float) -> str | None:

@@ -210,10 +210,12 @@ def body_height(skeleton: Skeleton, positions: NDArray, translations: NDArray) -
     leaves = is_leaf & inside
     if leaves.sum() < 2:
         return float(np.ptp(positions[..., 1], axis=1).max()) or 1.0
-    rise = np.median(positions[:, :, 1] - positions[:, root : root + 1, 1], axis=0)  # (J,)
     heads = np.flatnonzero(leaves & head_side) if (leaves & head_side).any() else np.flatnonzero(leaves)
     feet = np.flatnonzero(leaves & foot_side) if (leaves & foot_side).any() else np.flatnonzero(leaves)
-    head, foot = heads[np.argmax(rise[heads])], feet[np.argmin(rise[feet])]
+    rise = np.median(positions[:, heads, 1] - positions[:, root : root + 1, 1], axis=0)  # (heads,)
+    head = heads[np.argmax(rise)]
+    rise = np.median(positions[:, feet, 1] - positions[:, root : root + 1, 1], axis=0)  # (feet,)
+    foot = feet[np.argmin(rise)]
     height = float(chain[head] + chain[foot])
     return height if height > 0 else 1.0
 

@@ -30,7 +30,7 @@ from numpy.typing import NDArray
 from replay.errors import MocapFormatError
 from replay.formats.bvh_hierarchy import parse_hierarchy
 from replay.formats.reading import ascii_float, ascii_int, motion_from_local, number_problem, read_text
-from replay.kinematics import IDENTITY_QUAT, euler_components, quat_to_euler
+from replay.kinematics import IDENTITY_QUAT, euler_components, frame_blocks, quat_to_euler
 from replay.limits import check_size, fps_problem, within_bounds
 from replay.skeleton import Motion, Skeleton
 
@@ -90,7 +90,7 @@ def _find_bad_line(lines: list[str], first: int, width: int, path: str) -> Mocap
 def _parse_values(lines: list[str], first: int, width: int, frames: int, path: str, frames_line: int) -> NDArray:
     data = lines[first:]
     # every frame is one line: a count beyond the lines there are is an error before anything is allocated
-    rows = sum(1 for line in data if line.strip())
+    rows = len(data) - data.count("") - sum(map(str.isspace, data))  # the lines that are not blank
     if rows != frames:
         state = "truncated: " if rows < frames else ""
         raise MocapFormatError(path, f"{state}Frames says {frames}, the file has {rows} frames of data", frames_line)
@@ -160,24 +160,27 @@ def _layout(skeleton: Skeleton) -> Iterator[tuple[int, list[int], list[int], lis
 
 
 def channels_to_local(skeleton: Skeleton, values: NDArray) -> tuple[NDArray, NDArray]:
-    """Local translations (3, J, T) and rotations (4, J, T), component-major, from channel values (T, C)."""
+    """Local translations (3, J, T) and rotations (4, J, T), component-major, from channel values
+    (T, C); the Euler angles a block of frames at a time (:func:`~replay.kinematics.frame_blocks`)."""
     t = values.shape[0]
-    columns = np.ascontiguousarray(values.T)  # (C, T): one row per channel
     translations = np.empty((3, skeleton.n_joints, t))
     translations[:] = skeleton.offsets.T[:, :, None]
     rotations = np.empty((4, skeleton.n_joints, t))
-    rotations[:] = IDENTITY_QUAT[:, None, None]
     by_order: dict[str, tuple[list[int], list[list[int]]]] = {}
     for j, pos_cols, pos_axes, rot_cols, rot_axes in _layout(skeleton):
         if pos_cols:
-            translations[pos_axes, j] = columns[pos_cols]
+            translations[pos_axes, j] = values[:, pos_cols].T
         if rot_axes:
             joints, cols = by_order.setdefault(rot_axes, ([], []))
             joints.append(j)
             cols.append(rot_cols)
+        else:
+            rotations[:, j] = IDENTITY_QUAT[:, None]
     for axes, (joints, cols) in by_order.items():
-        angles = columns[np.array(cols).T]  # (len(axes), n, T)
-        rotations[:, joints] = euler_components(list(angles), axes)
+        index = np.array(cols).T  # (len(axes), n): the column of each axis' angle of each joint
+        for b in frame_blocks(t, len(joints)):  # a temporary is (n, frames)
+            angles = values[b].T[index]  # (len(axes), n, frames of the block)
+            rotations[:, joints, b] = euler_components(angles, axes)
     return translations, rotations
 
 

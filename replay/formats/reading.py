@@ -13,11 +13,10 @@ import os
 import re
 from pathlib import Path
 
-import numpy as np
 from numpy.typing import NDArray
 
 from replay.errors import MocapFormatError
-from replay.kinematics import forward_kinematics_components
+from replay.kinematics import world_positions
 from replay.limits import MAX_VALUE
 from replay.skeleton import UNITS, Motion, Skeleton, body_height, guess_unit
 
@@ -99,8 +98,7 @@ def motion_from_local(
     """A :class:`~replay.skeleton.Motion` from local translations (3, J, T) and rotations
     (4, J, T), component-major as the readers build them: forward kinematics, the body
     height, and the unit (guessed from the height when ``unit`` is None)."""
-    positions, _ = forward_kinematics_components(skeleton.parents, translations, rotations)
-    positions = np.ascontiguousarray(positions.transpose(2, 1, 0))
+    positions = world_positions(skeleton.parents, translations, rotations)
     translations, rotations = translations.transpose(2, 1, 0), rotations.transpose(2, 1, 0)  # (T, J, .) views
     height = body_height(skeleton, positions, translations) if len(positions) else 1.0
     guessed = unit is None
