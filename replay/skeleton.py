@@ -176,6 +176,19 @@ _HEAD = re.compile("head", re.IGNORECASE)
 _FOOT = re.compile("foot|toe|ankle", re.IGNORECASE)
 
 
+def _bone_lengths(translations: NDArray) -> NDArray:
+    """Each joint's median bone length over the frames (J,) of ``translations`` (T, J, 3): the
+    median of the norms, to the bit, where a joint whose translation never changes (a BVH joint
+    without position channels: all but the root, most often) takes its first frame's norm."""
+    if not len(translations):
+        return np.median(np.linalg.norm(translations, axis=-1), axis=0)
+    bone = np.linalg.norm(translations[0], axis=-1)
+    moving = ~(translations == translations[:1]).all(axis=(0, 2))
+    if moving.any():
+        bone[moving] = np.median(np.linalg.norm(translations[:, moving], axis=-1), axis=0)
+    return bone
+
+
 def body_height(skeleton: Skeleton, positions: NDArray, translations: NDArray) -> float:
     """Standing height measured along the bones, in file units.
 
@@ -192,7 +205,7 @@ def body_height(skeleton: Skeleton, positions: NDArray, translations: NDArray) -
     parents = skeleton.parents
     n = len(parents)
     root = body_root(skeleton)
-    bone = np.median(np.linalg.norm(translations, axis=-1), axis=0)  # (J,)
+    bone = _bone_lengths(translations)  # (J,)
     chain = np.zeros(n)
     inside = np.zeros(n, dtype=bool)
     inside[root] = True

@@ -7,7 +7,7 @@ import pytest
 from conftest import ALL_FILES, DATA, file_id, needs_shared
 
 from replay import Motion, Skeleton, body_height, load_motion
-from replay.skeleton import guess_unit
+from replay.skeleton import _bone_lengths, guess_unit
 
 
 def _skeleton(**kw):
@@ -70,6 +70,21 @@ def test_body_height_ignores_the_pose_and_scales_with_the_unit():
         )
     ]
     assert max(heights) == pytest.approx(min(heights), rel=1e-6)
+
+
+@pytest.mark.parametrize("frames", [1, 100, 101])
+@pytest.mark.parametrize("layout", ["frame-major", "component-major"])
+def test_the_bone_lengths_are_the_median_norms_to_the_bit(frames, layout):
+    rng = np.random.default_rng(frames)
+    t = np.broadcast_to(rng.normal(size=(1, 31, 3)) * 10, (frames, 31, 3)).copy()
+    t[:, [0, 7]] += rng.normal(size=(frames, 2, 3))  # two joints move (a root, a stretching bone)
+    if layout == "component-major":  # as the readers build them: (T, J, 3) views of (3, J, T)
+        t = np.ascontiguousarray(t.transpose(2, 1, 0)).transpose(2, 1, 0)
+    median = np.median(np.linalg.norm(t, axis=-1), axis=0)
+    assert _bone_lengths(t).tobytes() == median.tobytes()
+    still = t.copy()
+    still[:, 7] = t[0, 7]
+    assert _bone_lengths(still).tobytes() == np.median(np.linalg.norm(still, axis=-1), axis=0).tobytes()
 
 
 def test_unit_guess():
