@@ -13,9 +13,9 @@ contiguous row per component, so a Hamilton product or a rotated vector is a
 handful of whole-array multiply-adds. The loops over a whole clip take its
 frames a block at a time (:func:`frame_blocks`), so that their temporaries are
 small: a clip-sized temporary is a fresh memory mapping, and faulting its pages
-in cost more than the arithmetic on it (measured: 3,900 page faults and 19 ms
-for the Euler angles of a 4,593-frame, 31-joint clip in one go, none and 12 ms
-by blocks of 264 frames). Each value is computed as before, to the bit.
+in cost more than the arithmetic on it (measured here: the Euler angles of
+4,593 frames of 31 joints took 3,900 page faults and 19 ms in one go, none and
+12 ms by blocks of 264 frames). Each value is computed as before, to the bit.
 
 Quaternions follow scipy's ``Rotation`` (scalar last), which converts them to
 matrices and Euler angles. Building them from Euler angles and composing them
@@ -126,7 +126,10 @@ def _cos_sin(half: NDArray) -> tuple[NDArray, NDArray]:
         return np.cos(half), np.sin(half)
     if _SINE is None or _SINE_PID != os.getpid():  # a forked child has the executor, not its thread
         _SINE, _SINE_PID = ThreadPoolExecutor(1, thread_name_prefix="replay-sine"), os.getpid()
-    sine = _SINE.submit(np.sin, half)
+    try:
+        sine = _SINE.submit(np.sin, half)
+    except RuntimeError:  # the interpreter is shutting down: no new threads
+        return np.cos(half), np.sin(half)
     return np.cos(half), sine.result()
 
 
