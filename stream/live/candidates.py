@@ -23,6 +23,7 @@ frames were batched.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from operator import attrgetter
 
 __all__ = ["CANDIDATE", "CONFIRM", "RETRACT", "CandidateTracker", "Verdict"]
 
@@ -49,6 +50,9 @@ class _Pending:
         self.id, self.announced, self.seq = id, announced, announced
 
 
+_seq = attrgetter("seq")
+
+
 class CandidateTracker:
     """Candidates of one stream. ``announce_after`` and ``tolerance`` in frames (>= 0)."""
 
@@ -68,25 +72,30 @@ class CandidateTracker:
         return c
 
     def _confirm(self, key: int, at: int, out: list[Verdict]) -> None:
-        near = [c for c in self._pending if abs(c.seq - key) <= self.tolerance]
-        if near:
-            c = min(near, key=lambda c: (abs(c.seq - key), c.seq))
-            self._pending.remove(c)
+        tolerance, best, gap = self.tolerance, None, 0
+        for c in self._pending:  # the nearest, the earlier of two as near
+            d = c.seq - key if c.seq >= key else key - c.seq
+            if d <= tolerance and (best is None or d < gap):
+                best, gap = c, d
+        if best is not None:
+            self._pending.remove(best)
         else:
-            c = self._announce(key, at, out)
+            best = self._announce(key, at, out)
         self.confirmed += 1
-        out.append(Verdict(CONFIRM, c.id, key, at, key - c.announced))
-        self._retract(lambda p: p.seq <= key, at, out)  # passed by the committed key
+        out.append(Verdict(CONFIRM, best.id, key, at, key - best.announced))
+        self._retract_upto(key, at, out)  # passed by the committed key
 
-    def _retract(self, gone, at: int, out: list[Verdict]) -> None:
-        keep = []
-        for c in self._pending:
-            if gone(c):
-                self.retracted += 1
-                out.append(Verdict(RETRACT, c.id, c.seq, at))
-            else:
-                keep.append(c)
-        self._pending = keep
+    def _retract_upto(self, seq: int, at: int, out: list[Verdict]) -> None:
+        """Retract the pending candidates at ``seq`` or before: a prefix, as they are in seq order."""
+        pending = self._pending
+        n = 0
+        while n < len(pending) and pending[n].seq <= seq:
+            c = pending[n]
+            out.append(Verdict(RETRACT, c.id, c.seq, at))
+            n += 1
+        if n:
+            self.retracted += n
+            del pending[:n]
 
     def step(self, at: int, provisional: list[int], committed: list[int], commit_after: int) -> list[Verdict]:
         """After sample ``at``: the keys committed at it and the provisional keys still
@@ -94,22 +103,24 @@ class CandidateTracker:
         out: list[Verdict] = []
         for key in committed:
             self._confirm(key, at, out)
+        pending, tolerance = self._pending, self.tolerance
         # pending candidates follow the provisional keys (nearest first, each key once)
         taken: set[int] = set()
-        for c in self._pending:
-            best = None
+        if provisional:
+            for c in pending:
+                seq, best, gap = c.seq, None, 0
+                for p in provisional:
+                    d = p - seq if p >= seq else seq - p
+                    if d <= tolerance and (best is None or d < gap) and p not in taken:
+                        best, gap = p, d
+                if best is not None:
+                    c.seq = best
+                    taken.add(best)
             for p in provisional:
-                d = abs(p - c.seq)
-                if d <= self.tolerance and p not in taken and (best is None or d < abs(best - c.seq)):
-                    best = p
-            if best is not None:
-                c.seq = best
-                taken.add(best)
-        for p in provisional:
-            if p not in taken and at - p >= self.announce_after:
-                self._pending.append(self._announce(p, at, out))
-        self._pending.sort(key=lambda c: c.seq)
-        self._retract(lambda c: at - c.seq >= commit_after, at, out)  # past the bound, not committed
+                if at - p >= self.announce_after and p not in taken:
+                    pending.append(self._announce(p, at, out))
+            pending.sort(key=_seq)
+        self._retract_upto(at - commit_after, at, out)  # past the bound, not committed
         return out
 
     def finish(self, at: int, keys: list[int]) -> list[Verdict]:
@@ -117,5 +128,7 @@ class CandidateTracker:
         out: list[Verdict] = []
         for key in keys:
             self._confirm(key, at, out)
-        self._retract(lambda c: True, at, out)
+        self.retracted += len(self._pending)
+        out += [Verdict(RETRACT, c.id, c.seq, at) for c in self._pending]
+        self._pending = []
         return out
