@@ -61,8 +61,16 @@ BLOCK_VALUES = 8192
 #: Values from which :func:`euler_components` takes the sine on a second thread: a hand-over costs
 #: about 50 us, the sine of 8,192 values about 100 us here.
 THREADED_TRIG_VALUES = 8192
-_SINE: ThreadPoolExecutor | None = None
-_SINE_PID = 0
+_SINE: ThreadPoolExecutor | None = None  # made on first use
+
+
+def _forget_sine() -> None:
+    """In a forked child: the parent's executor came along without its thread, so make a new one."""
+    global _SINE
+    _SINE = None
+
+
+os.register_at_fork(after_in_child=_forget_sine)
 
 
 def frame_blocks(frames: int, per_frame: int) -> Iterator[slice]:
@@ -121,11 +129,11 @@ def quat_rotate(q: NDArray, v: NDArray) -> NDArray:
 def _cos_sin(half: NDArray) -> tuple[NDArray, NDArray]:
     """``np.cos(half)`` and ``np.sin(half)``; for a large array the sine runs on a second thread
     meanwhile (numpy's trigonometry lets go of the GIL, and it is most of an Euler conversion)."""
-    global _SINE, _SINE_PID
+    global _SINE
     if half.size < THREADED_TRIG_VALUES:
         return np.cos(half), np.sin(half)
-    if _SINE is None or _SINE_PID != os.getpid():  # a forked child has the executor, not its thread
-        _SINE, _SINE_PID = ThreadPoolExecutor(1, thread_name_prefix="replay-sine"), os.getpid()
+    if _SINE is None:
+        _SINE = ThreadPoolExecutor(1, thread_name_prefix="replay-sine")
     try:
         sine = _SINE.submit(np.sin, half)
     except RuntimeError:  # the interpreter is shutting down: no new threads
@@ -170,7 +178,7 @@ def euler_to_quat(angles_deg: NDArray, axes: str) -> NDArray:
     angles = np.asarray(angles_deg, dtype=np.float64)
     if not axes:
         return np.broadcast_to(IDENTITY_QUAT, angles.shape[:-1] + (4,)).copy()
-    return np.moveaxis(euler_components([angles[..., k] for k in range(len(axes))], axes), 0, -1)
+    return np.moveaxis(euler_components(np.moveaxis(angles, -1, 0), axes), 0, -1)
 
 
 def quat_to_euler(q: NDArray, axes: str) -> NDArray:
