@@ -305,14 +305,25 @@ def test_osc_in_from_oscsend_and_out_to_oscdump():
         dump.stdout.close()
 
 
+def run_queue_wait() -> float:
+    """Seconds this thread has spent runnable but waiting for a CPU (the kernel's schedstat
+    ``run_delay``); 0.0 where the kernel does not say."""
+    try:
+        with open("/proc/thread-self/schedstat") as f:
+            return int(f.read().split()[1]) * 1e-9
+    except (OSError, IndexError, ValueError):
+        return 0.0
+
+
 def test_replay_keeps_its_schedule():
     m = demo()
 
     class Clocked:
-        """Records when each frame left (a sink, not a socket)."""
+        """Records when each frame left (a sink, not a socket), and how long the sending thread
+        had waited for a CPU by then."""
 
         def __init__(self):
-            self.times = []
+            self.times, self.calls, self.waited = [], [], [run_queue_wait()]
 
         def wait_for_subscriber(self, timeout):
             return True
@@ -321,12 +332,15 @@ def test_replay_keeps_its_schedule():
             pass
 
         def frame(self, *args):
-            self.times.append(time.perf_counter())
+            self.frames(None, None, None, None, None, [None])
 
         def frames(
             self, stream, instance, seq, fps, skeleton_id, positions, rotations=None
         ):  # due together: sent at once
-            self.times += [time.perf_counter()] * len(positions)
+            now = time.perf_counter()
+            self.times += [now] * len(positions)
+            self.calls.append(now)
+            self.waited.append(run_queue_wait())
 
         def end(self, *args):
             pass
@@ -338,9 +352,20 @@ def test_replay_keeps_its_schedule():
     due = r.stats.started + np.arange(240) / (m.fps * 2.0)
     lag = t - due
     assert np.all(lag >= -1e-4)  # never early
-    # on time: 99% of frames within 5 ms (one descheduling of the process may delay a frame more,
-    # and the schedule then catches up), and no drift: the last frames are as punctual as the first
-    assert np.percentile(lag, 99) < 0.005 and np.median(lag[-10:]) < 0.005
+    # The lag the machine does not explain: a frame's lag less the time the sending thread waited
+    # for a CPU between the last send before the frame was due and the frame's own send (a busy
+    # machine, two `yes` beside the suite, keeps it off the CPU for a slice now and then). A
+    # schedule that slips (sleeping too long, from the wrong origin, a period per frame) is not
+    # waiting for a CPU, so it shows whole.
+    calls, waited = np.array(sink.calls), np.array(sink.waited)
+    sent = np.searchsorted(calls, t, side="left") + 1  # each frame's call, in `waited`
+    before = np.searchsorted(calls, due, side="right")  # the last call before it was due (0: the start)
+    unexplained = lag - (waited[sent] - waited[before])
+    # on time: 99% of frames within 5 ms, and no drift: the last frames are as punctual as the first
+    assert np.percentile(unexplained, 99) < 0.005 and np.median(unexplained[-10:]) < 0.005, (
+        f"lag p99 {np.percentile(lag, 99) * 1e3:.2f} ms, less the CPU waits "
+        f"{np.percentile(unexplained, 99) * 1e3:.2f} ms; waited {(waited[-1] - waited[0]) * 1e3:.1f} ms in all"
+    )
     fast = Clocked()
     stats = Replayer(m, fast, speed=0, frames=5000, loop=True).run()
     assert stats.frames == 5000 and stats.rate > 5000
