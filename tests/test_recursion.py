@@ -147,6 +147,7 @@ def test_one_frames_lri_compiled_is_the_array_paths_bit_for_bit(path):
         [
             np.zeros_like(frames[0]),
             frames[0] * [1.0, 0.0, 0.0],  # every joint on a line
+            frames[0] * [0.0, 1.0, 0.0],  # on the vertical: dot products of signed zeros
             rng.normal(size=frames[0].shape) * 30.0,
             np.round(frames[0] / 50.0) * 50.0,  # coincident joints, right angles
         ]
@@ -158,12 +159,34 @@ def test_one_frames_lri_compiled_is_the_array_paths_bit_for_bit(path):
 
 
 @needs_numba
+@pytest.mark.parametrize("path", [DEMO_CLIP, CMU_AMC, *ALL_FILES], ids=file_id)
+def test_the_compiled_blocks_lri_is_the_array_paths_bit_for_bit(path):
+    """The live processor's blocks (``LRI(compiled=True)``): the same bits as the array path on
+    the whole file, on degenerate poses, on a block of one pose repeated and on no frames."""
+    from stream.features.lri import LRI
+
+    m = load_motion(path)
+    compiled, plain = LRI(m.skeleton, compiled=True), LRI(m.skeleton)
+    assert compiled.compiled and not plain.compiled
+    rng = np.random.default_rng(1)
+    frames = m.positions.astype(np.float32).astype(np.float64)  # as the processor rounds them
+    # degenerate poses after a real one: the loop's scratch arrays carry nothing from frame to frame
+    odd = np.stack([frames[0], np.zeros_like(frames[0]), frames[0] * [0.0, 1.0, 0.0], rng.normal(size=frames[0].shape)])
+    for poses in (frames, odd, np.repeat(frames[:1], 3, axis=0), frames[:2]):
+        a, b = compiled(poses), plain(poses)
+        assert a.shape == b.shape == (len(poses), plain.n_features)
+        assert np.array_equal(a.view(np.int64), b.view(np.int64))
+    assert compiled(frames[:0]).shape == (0, plain.n_features)
+
+
+@needs_numba
 def test_the_warm_up_compiles_both_loops_before_the_first_frame():
     """A live process's first frame and first sample find their loops compiled (or loaded) already."""
     code = (
         "from stream.live.processor import warm_up; warm_up()\n"
         "from stream.live import recursion; from stream.features import lri_frame\n"
-        "print(len(recursion._loop.signatures), len(recursion._paths.signatures), len(lri_frame._features.signatures))"
+        "print(len(recursion._loop.signatures), len(recursion._paths.signatures),"
+        " len(lri_frame._features.signatures), len(lri_frame._features_many.signatures))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert out.stdout.split() == ["1", "1", "1"], out.stderr
+    assert out.stdout.split() == ["1", "1", "1", "1"], out.stderr

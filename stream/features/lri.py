@@ -166,7 +166,10 @@ class LRI:
 
     ``end_sites`` and ``zero_length`` keep joints :func:`feature_joints`
     leaves out; ``edges`` adds the 3 edge coefficients per framed joint;
-    ``blend`` is ``lambda`` of the straight-limb blend.
+    ``blend`` is ``lambda`` of the straight-limb blend. ``compiled``: blocks of frames go through
+    the compiled loop too when numba is there (the live processor's choice, which loads numba for
+    its keyer anyway; offline, where a clip is one block, numba's import would cost more than it
+    saves). A lone frame takes the compiled loop whenever numba is there.
     """
 
     def __init__(
@@ -177,6 +180,7 @@ class LRI:
         zero_length: bool = False,
         edges: bool = False,
         blend: float = BLEND,
+        compiled: bool = False,
     ) -> None:
         self.skeleton = skeleton
         self.joints, parent = feature_graph(skeleton, end_sites=end_sites, zero_length=zero_length)
@@ -193,6 +197,7 @@ class LRI:
         self._references(neighbours, children)
         self._build_tables()
         self._one = self.frame_tables() if lri_frame.AVAILABLE and not edges else None
+        self.compiled = compiled and self._one is not None
 
     def _fans(self, neighbours: list[list[int]]) -> None:
         """Branching joints (three or more neighbours): their fan pairs in rest-pose angular order."""
@@ -409,11 +414,15 @@ class LRI:
         return edges, tuple(chains), tuple(_ints(refs))
 
     def __call__(self, positions: NDArray) -> NDArray:
-        """LRI features (T, D) of positions (T, J, 3). One frame alone is computed by a compiled
-        loop when numba is there (:mod:`stream.features.lri_frame`: the same bits)."""
-        if self._one is not None and len(positions) == 1 and np.ndim(positions) == 3:
-            x = np.asarray(positions[0], dtype=np.float64)[self.joints]
-            return lri_frame.features(x, self._one, self.blend, self.n_features)[None]
+        """LRI features (T, D) of positions (T, J, 3). A lone frame, and with ``compiled`` every
+        block, is computed by a compiled loop when numba is there (:mod:`stream.features.lri_frame`:
+        the same bits)."""
+        if self._one is not None and np.ndim(positions) == 3:
+            if len(positions) == 1:
+                x = np.asarray(positions[0], dtype=np.float64)[self.joints]
+                return lri_frame.features(x, self._one, self.blend, self.n_features)[None]
+            if self.compiled:
+                return lri_frame.features_many(positions, self.joints, self._one, self.blend, self.n_features)
         x = self._vertices(positions)
         b1, b2, N, U = self._frames(x)
         F = np.stack([b1, b2, N])  # (column, component, V, T)
@@ -430,7 +439,7 @@ class LRI:
 
 
 def compile_now() -> None:
-    """Compile (or load from numba's cache) the lone frame's loop now, on a seven-joint skeleton
+    """Compile (or load from numba's cache) the frames' loops now, on a seven-joint skeleton
     with a branch, chains and leaves, so that a live stream's first frame does not wait for it;
     nothing without numba."""
     if not lri_frame.AVAILABLE:
@@ -443,4 +452,5 @@ def compile_now() -> None:
     rest = np.zeros((7, 3))
     for j in range(1, 7):
         rest[j] = rest[parents[j]] + offsets[j]
-    LRI(skeleton)(rest[None])
+    lri = LRI(skeleton, compiled=True)
+    lri(rest[None]), lri(np.stack([rest, rest]))

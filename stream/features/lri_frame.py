@@ -4,7 +4,8 @@ overhead of some 150 numpy calls on arrays of a few joints.
 
 A live stream paced at 120 Hz hands the processor one frame at a time, and its features were the
 largest part of the frame's cost. Every step here is the array path's, per joint and in its order:
-the same products, sums (left to right, as :mod:`stream.features.vec3` writes them out), square
+the same products, sums (left to right, as :mod:`stream.features.vec3` writes them out; its ``dot``
+is numpy's reduction, which starts from +0, so a sum of negative zeros is +0 there and here), square
 roots and quotients, the same fallbacks for vanishing lengths, the same signed zeros. numba
 compiles it without fast-math, so nothing is reassociated or fused: the tests compare both paths
 bit for bit on every shared skeleton, on its frames and on degenerate poses.
@@ -22,7 +23,7 @@ from numpy.typing import NDArray
 from stream import jit
 from stream.features.vec3 import EPS
 
-__all__ = ["AVAILABLE", "features"]
+__all__ = ["AVAILABLE", "features", "features_many"]
 
 #: Whether the compiled loop is there (:data:`stream.jit.AVAILABLE`).
 AVAILABLE = jit.AVAILABLE
@@ -74,16 +75,17 @@ def _cross_into(out, i, a, ia, b, ib):
     out[i, 2] = a[ia, 0] * b[ib, 1] - a[ia, 1] * b[ib, 0]
 
 
-def _frames(x, t, blend, N, U):
-    """LRI._frames for one frame: fills the edge directions U (E, 3) and normals N (V, 3)."""
+def _frames(x, t, blend, N, U, fan, small, bend):
+    """LRI._frames for one frame: fills the edge directions U (E, 3) and normals N (V, 3); ``fan``
+    (branches, 3), ``small`` (3, 3) and ``bend`` (chain joints, 3) are scratch."""
     e_from, e_to, e_fallback, bone_e, branch, fan_owner, fan_ea, fan_eb = t[0]
     roots, root_ea, root_eb, chain_v, chain_p, chain_in, chain_out, chain_parent_in, transport, bounds = t[1]
     for e in range(len(e_from)):
         f, g = e_from[e], e_to[e]
         fb = e_fallback[e]
         _put_unit(U, e, x[g, 0] - x[f, 0], x[g, 1] - x[f, 1], x[g, 2] - x[f, 2], fb[0], fb[1], fb[2])
-    fan = np.zeros((len(branch), 3))
-    pair = np.empty((1, 3))
+    fan[:] = 0.0
+    pair = small[0:1]
     for p in range(len(fan_owner)):  # each joint's pairs in order
         _cross_into(pair, 0, U, fan_ea[p], U, fan_eb[p])
         o = fan_owner[p]
@@ -93,13 +95,12 @@ def _frames(x, t, blend, N, U):
     for r in range(len(branch)):
         b = bone_e[branch[r]]
         _put_unit_perp(N, branch[r], fan[r, 0], fan[r, 1], fan[r, 2], U[b, 0], U[b, 1], U[b, 2])
-    n = np.empty((1, 3))
+    n = small[1:2]
     for r in range(len(roots)):
         _cross_into(n, 0, U, root_ea[r], U, root_eb[r])
         a = root_ea[r]
         _put_unit_perp(N, roots[r], n[0, 0], n[0, 1], n[0, 2], U[a, 0], U[a, 1], U[a, 2])
-    bend = np.empty((len(chain_v), 3))
-    m = np.empty((1, 3))
+    m = small[2:3]
     for level in range(len(bounds) - 1):
         for j in range(bounds[level], bounds[level + 1]):
             _chain_joint(U, N, bend, m, j, chain_v, chain_p, chain_in, chain_out, chain_parent_in, transport, blend)
@@ -113,7 +114,7 @@ def _chain_joint(U, N, bend, m, j, chain_v, chain_p, chain_in, chain_out, chain_
     size = math.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
     a0, a1, a2 = U[ia, 0], U[ia, 1], U[ia, 2]
     p0, p1, p2 = U[ip, 0], U[ip, 1], U[ip, 2]
-    c = p0 * a0 + p1 * a1 + p2 * a2
+    c = 0.0 + p0 * a0 + p1 * a1 + p2 * a2  # vec3.dot: numpy's reduction starts from +0
     w0 = p1 * a2 - p2 * a1
     w1 = p2 * a0 - p0 * a2
     w2 = p0 * a1 - p1 * a0
@@ -146,28 +147,31 @@ def _chain_joint(U, N, bend, m, j, chain_v, chain_p, chain_in, chain_out, chain_
         _put_unit(N, v, n0, n1, n2, m0, m1, m2)
 
 
-def _features(x, t, blend, n_features):
-    """LRI.__call__ for one frame, without edge coefficients: (D,)."""
-    e_from = t[0][0]
-    nv = len(x)
-    U = np.zeros((len(e_from), 3))
+def _scratch(t, nv):
+    """The arrays one frame's features are computed in, reused frame after frame: every frame
+    writes the same rows of each (the rest stay zero), and ``_frames`` clears its fan sums."""
+    U = np.zeros((len(t[0][0]), 3))
     N = np.zeros((nv, 3))
-    _frames(x, t, blend, N, U)
-    framed, ref_e, coef, coef_ref, leaves, leaf_nb, leaf_e = t[2]
     F = np.zeros((3, nv, 3))  # column (b1, b2, N), joint, component
+    return U, N, F, np.zeros((len(t[0][4]), 3)), np.zeros((3, 3)), np.zeros((len(t[1][3]), 3))
+
+
+def _features_into(x, t, blend, out, U, N, F, fan, small, bend):
+    """LRI.__call__ for one frame, without edge coefficients, into ``out`` (D,)."""
+    _frames(x, t, blend, N, U, fan, small, bend)
+    framed, ref_e, coef, coef_ref, leaves, leaf_nb, leaf_e = t[2]
     for i in range(len(framed)):
         v = framed[i]
         g = ref_e[i]
         e0, e1, e2 = U[g, 0], U[g, 1], U[g, 2]
         q0, q1, q2 = N[v, 0], N[v, 1], N[v, 2]
-        d = e0 * q0 + e1 * q1 + e2 * q2
+        d = 0.0 + e0 * q0 + e1 * q1 + e2 * q2  # vec3.dot: numpy's reduction starts from +0
         _put_unit_perp(F[0], v, e0 - d * q0, e1 - d * q1, e2 - d * q2, q0, q1, q2)
         u = F[0, v]
         F[1, v, 0] = q1 * u[2] - q2 * u[1]
         F[1, v, 1] = q2 * u[0] - q0 * u[2]
         F[1, v, 2] = q0 * u[1] - q1 * u[0]
     F[2] = N
-    out = np.empty(n_features)
     at = 0
     for i in range(len(coef)):
         a, b = coef_ref[i], coef[i]
@@ -180,6 +184,30 @@ def _features(x, t, blend, n_features):
         for r in range(3):
             out[at] = F[r, a, 0] * U[g, 0] + F[r, a, 1] * U[g, 1] + F[r, a, 2] * U[g, 2]
             at += 1
+
+
+def _features(x, t, blend, n_features):
+    """LRI.__call__ for one frame, without edge coefficients: (D,)."""
+    out = np.empty(n_features)
+    U, N, F, fan, small, bend = _scratch(t, len(x))
+    _features_into(x, t, blend, out, U, N, F, fan, small, bend)
+    return out
+
+
+def _features_many(positions, joints, t, blend, n_features):
+    """:func:`_features` of the feature joints ``joints`` (V,) of each frame of ``positions``
+    (T, J, 3): (T, D), in one set of scratch arrays."""
+    out = np.empty((len(positions), n_features))
+    x = np.empty((len(joints), 3))
+    U, N, F, fan, small, bend = _scratch(t, len(joints))
+    for i in range(len(positions)):
+        for v in range(len(joints)):
+            x[v, 0], x[v, 1], x[v, 2] = (
+                positions[i, joints[v], 0],
+                positions[i, joints[v], 1],
+                positions[i, joints[v], 2],
+            )
+        _features_into(x, t, blend, out[i], U, N, F, fan, small, bend)
     return out
 
 
@@ -192,7 +220,10 @@ _KERNELS = (
     "_cross_into",
     "_chain_joint",
     "_frames",
+    "_scratch",
+    "_features_into",
     "_features",
+    "_features_many",
 )
 
 
@@ -201,3 +232,13 @@ def features(x: NDArray, tables: tuple, blend: float, n_features: int) -> NDArra
     tables :class:`~stream.features.lri.LRI` builds (:meth:`~stream.features.lri.LRI.frame_tables`)."""
     jit.compile_in(globals(), _KERNELS)
     return _features(np.ascontiguousarray(x, dtype=np.float64), tables, float(blend), int(n_features))
+
+
+def features_many(positions: NDArray, joints: NDArray, tables: tuple, blend: float, n_features: int) -> NDArray:
+    """:func:`features` of the feature joints ``joints`` (V,) of every frame of ``positions``
+    (T, J, 3), in one compiled loop: (T, D). The same bits as the array path on the whole block,
+    which takes about twice as long (23 to 25 ms against 12 for the 4,593 frames of
+    ``cmu_13_29.bvh`` in blocks of 480)."""
+    jit.compile_in(globals(), _KERNELS)
+    x = np.ascontiguousarray(positions, dtype=np.float64)
+    return _features_many(x, np.asarray(joints, dtype=np.intp), tables, float(blend), int(n_features))

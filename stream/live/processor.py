@@ -150,7 +150,7 @@ class KeyframeProcessor:
     ) -> None:
         self.config = c = config or ProcessorConfig()
         self.skeleton, self.fps, self.stream, self.instance, self.clock = skeleton, float(fps), stream, instance, clock
-        self.lri = LRI(skeleton)
+        self.lri = LRI(skeleton, compiled=True)  # the live warm-up loads its loops (numba) anyway
         d = self.lri.n_features
         self.refit_every, self.warmup, self.latency_frames = c.frames(self.fps)
         self._lri_block = self.refit_every * max(1, _LRI_FRAMES // self.refit_every)
