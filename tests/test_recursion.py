@@ -186,7 +186,7 @@ def test_the_warm_up_compiles_both_loops_before_the_first_frame():
         "from stream.live.processor import warm_up; warm_up()\n"
         "from stream.live import recursion; from stream.features import lri_frame\n"
         "print(len(recursion._loop.signatures), len(recursion._paths.signatures),"
-        " len(lri_frame._features.signatures), len(lri_frame._features_many.signatures))"
+        " len(lri_frame._features_many.signatures))"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
-    assert out.stdout.split() == ["1", "1", "1", "1"], out.stderr
+    assert out.stdout.split() == ["1", "1", "1"], out.stderr

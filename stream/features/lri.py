@@ -166,10 +166,9 @@ class LRI:
 
     ``end_sites`` and ``zero_length`` keep joints :func:`feature_joints`
     leaves out; ``edges`` adds the 3 edge coefficients per framed joint;
-    ``blend`` is ``lambda`` of the straight-limb blend. ``compiled``: blocks of frames go through
-    the compiled loop too when numba is there (the live processor's choice, which loads numba for
-    its keyer anyway; offline, where a clip is one block, numba's import would cost more than it
-    saves). A lone frame takes the compiled loop whenever numba is there.
+    ``blend`` is ``lambda`` of the straight-limb blend. With numba there, a lone frame and (with
+    ``compiled``: the live processor's choice) every block go through a compiled loop; offline a
+    clip is one block, and numba's import would cost more than it saves.
     """
 
     def __init__(
@@ -397,7 +396,7 @@ class LRI:
         return np.stack([b1, b2, N], axis=-1).transpose(2, 1, 0, 3)  # (3, V, T, 3) -> (T, V, 3, 3)
 
     def frame_tables(self) -> tuple:
-        """The index tables :func:`stream.features.lri_frame.features` computes one frame from:
+        """The index tables :func:`stream.features.lri_frame.features_many` computes frames from:
         the edges and fans, the chains (with their transport flags and depth bounds), the frames'
         references and the leaves."""
         slices = self._slices
@@ -414,15 +413,10 @@ class LRI:
         return edges, tuple(chains), tuple(_ints(refs))
 
     def __call__(self, positions: NDArray) -> NDArray:
-        """LRI features (T, D) of positions (T, J, 3). A lone frame, and with ``compiled`` every
-        block, is computed by a compiled loop when numba is there (:mod:`stream.features.lri_frame`:
-        the same bits)."""
-        if self._one is not None and np.ndim(positions) == 3:
-            if len(positions) == 1:
-                x = np.asarray(positions[0], dtype=np.float64)[self.joints]
-                return lri_frame.features(x, self._one, self.blend, self.n_features)[None]
-            if self.compiled:
-                return lri_frame.features_many(positions, self.joints, self._one, self.blend, self.n_features)
+        """LRI features (T, D) of positions (T, J, 3); a lone frame, and with ``compiled`` a block, by
+        the compiled loop when numba is there (:mod:`stream.features.lri_frame`: the same bits)."""
+        if self._one is not None and np.ndim(positions) == 3 and (self.compiled or len(positions) == 1):
+            return lri_frame.features_many(positions, self.joints, self._one, self.blend, self.n_features)
         x = self._vertices(positions)
         b1, b2, N, U = self._frames(x)
         F = np.stack([b1, b2, N])  # (column, component, V, T)
@@ -439,7 +433,7 @@ class LRI:
 
 
 def compile_now() -> None:
-    """Compile (or load from numba's cache) the frames' loops now, on a seven-joint skeleton
+    """Compile (or load from numba's cache) the frames' loop now, on a seven-joint skeleton
     with a branch, chains and leaves, so that a live stream's first frame does not wait for it;
     nothing without numba."""
     if not lri_frame.AVAILABLE:
@@ -452,5 +446,4 @@ def compile_now() -> None:
     rest = np.zeros((7, 3))
     for j in range(1, 7):
         rest[j] = rest[parents[j]] + offsets[j]
-    lri = LRI(skeleton, compiled=True)
-    lri(rest[None]), lri(np.stack([rest, rest]))
+    LRI(skeleton)(rest[None])  # a lone frame takes the loop blocks take

@@ -23,7 +23,7 @@ from numpy.typing import NDArray
 from stream import jit
 from stream.features.vec3 import EPS
 
-__all__ = ["AVAILABLE", "features", "features_many"]
+__all__ = ["AVAILABLE", "features_many"]
 
 #: Whether the compiled loop is there (:data:`stream.jit.AVAILABLE`).
 AVAILABLE = jit.AVAILABLE
@@ -186,17 +186,9 @@ def _features_into(x, t, blend, out, U, N, F, fan, small, bend):
             at += 1
 
 
-def _features(x, t, blend, n_features):
-    """LRI.__call__ for one frame, without edge coefficients: (D,)."""
-    out = np.empty(n_features)
-    U, N, F, fan, small, bend = _scratch(t, len(x))
-    _features_into(x, t, blend, out, U, N, F, fan, small, bend)
-    return out
-
-
 def _features_many(positions, joints, t, blend, n_features):
-    """:func:`_features` of the feature joints ``joints`` (V,) of each frame of ``positions``
-    (T, J, 3): (T, D), in one set of scratch arrays."""
+    """LRI.__call__ without edge coefficients: the features (T, D) of the feature joints ``joints``
+    (V,) of each frame of ``positions`` (T, J, 3), one frame at a time in one set of scratch arrays."""
     out = np.empty((len(positions), n_features))
     x = np.empty((len(joints), 3))
     U, N, F, fan, small, bend = _scratch(t, len(joints))
@@ -222,23 +214,16 @@ _KERNELS = (
     "_frames",
     "_scratch",
     "_features_into",
-    "_features",
     "_features_many",
 )
 
 
-def features(x: NDArray, tables: tuple, blend: float, n_features: int) -> NDArray:
-    """The LRI features (D,) of one frame's feature joints ``x`` (V, 3), float64, from the
-    tables :class:`~stream.features.lri.LRI` builds (:meth:`~stream.features.lri.LRI.frame_tables`)."""
-    jit.compile_in(globals(), _KERNELS)
-    return _features(np.ascontiguousarray(x, dtype=np.float64), tables, float(blend), int(n_features))
-
-
 def features_many(positions: NDArray, joints: NDArray, tables: tuple, blend: float, n_features: int) -> NDArray:
-    """:func:`features` of the feature joints ``joints`` (V,) of every frame of ``positions``
-    (T, J, 3), in one compiled loop: (T, D). The same bits as the array path on the whole block,
-    which takes about twice as long (23 to 25 ms against 12 for the 4,593 frames of
-    ``cmu_13_29.bvh`` in blocks of 480)."""
+    """The LRI features (T, D) of the feature joints ``joints`` (V,) of every frame of ``positions``
+    (T, J, 3), float64, from the tables :class:`~stream.features.lri.LRI` builds
+    (:meth:`~stream.features.lri.LRI.frame_tables`), in one compiled loop. The same bits as the
+    array path, which takes about twice as long on a block (23 to 25 ms against 12.6 for the 4,593
+    frames of ``cmu_13_29.bvh`` in blocks of 480) and 12 times on a lone frame (10 us)."""
     jit.compile_in(globals(), _KERNELS)
     x = np.ascontiguousarray(positions, dtype=np.float64)
     return _features_many(x, np.asarray(joints, dtype=np.intp), tables, float(blend), int(n_features))
