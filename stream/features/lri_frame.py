@@ -1,16 +1,18 @@
-"""The LRI features of one frame as a compiled scalar loop: the same bits as
+"""The LRI features of frames as a compiled scalar loop, one frame at a time: the same bits as
 :class:`stream.features.lri.LRI`'s array path, which spends most of a lone frame's 160 us on the
-overhead of some 150 numpy calls on arrays of a few joints.
+overhead of some 150 numpy calls on arrays of a few joints, and twice this loop's time on a block.
 
 A live stream paced at 120 Hz hands the processor one frame at a time, and its features were the
-largest part of the frame's cost. Every step here is the array path's, per joint and in its order:
-the same products, sums (left to right, as :mod:`stream.features.vec3` writes them out; its ``dot``
-is numpy's reduction, which starts from +0, so a sum of negative zeros is +0 there and here), square
-roots and quotients, the same fallbacks for vanishing lengths, the same signed zeros. numba
-compiles it without fast-math, so nothing is reassociated or fused: the tests compare both paths
-bit for bit on every shared skeleton, on its frames and on degenerate poses.
+largest part of the frame's cost; in a batch they were a sixth of the processor's. Every step here
+is the array path's, per joint and in its order: the same products, sums (left to right, as
+:mod:`stream.features.vec3` writes them out; its ``dot`` is numpy's reduction, which starts from
++0, so a sum of negative zeros is +0 there and here), square roots and quotients, the same
+fallbacks for vanishing lengths, the same signed zeros. numba compiles it without fast-math, so
+nothing is reassociated or fused: the tests compare both paths bit for bit on every shared
+skeleton, on its frames and on degenerate poses.
 
-Shapes: ``x`` (V, 3) float64, the feature joints' positions; the result (D,). No I/O here.
+Shapes: ``positions`` (T, J, 3) float64, of which the feature joints are taken; the result (T, D).
+No I/O here.
 """
 
 from __future__ import annotations
@@ -223,7 +225,7 @@ def features_many(positions: NDArray, joints: NDArray, tables: tuple, blend: flo
     (T, J, 3), float64, from the tables :class:`~stream.features.lri.LRI` builds
     (:meth:`~stream.features.lri.LRI.frame_tables`), in one compiled loop. The same bits as the
     array path, which takes about twice as long on a block (23 to 25 ms against 12.6 for the 4,593
-    frames of ``cmu_13_29.bvh`` in blocks of 480) and 12 times on a lone frame (10 us)."""
+    frames of ``cmu_13_29.bvh`` in blocks of 480); a lone frame takes 10 us here."""
     jit.compile_in(globals(), _KERNELS)
     x = np.ascontiguousarray(positions, dtype=np.float64)
     return _features_many(x, np.asarray(joints, dtype=np.intp), tables, float(blend), int(n_features))
