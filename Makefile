@@ -45,9 +45,12 @@ demo: $(PACKAGE_STAMP)
 cluster-demo: $(STAMP)
 	$(BIN)/python examples/cluster_demo.py
 
-# every benchmark runs, and writes its table into docs/benchmarks.md; a missed goal fails the target at the end
+# every benchmark runs, and writes its table into docs/benchmarks.md; a missed goal fails the target at the end.
+# Without OPENBLAS_CORETYPE and OPENBLAS_L2_SIZE, which some machines here set for old OpenBLAS builds
+# (the tests keep them): numpy's and scipy's OpenBLAS then pick their kernel for the CPU, as on a
+# user's machine, and each table's header names it.
 bench: $(STAMP)
-	status=0; \
+	unset OPENBLAS_CORETYPE OPENBLAS_L2_SIZE; status=0; \
 	$(BIN)/python tests/benchmarks/run.py || status=1; \
 	$(BIN)/python tests/benchmarks/optimum.py || status=1; \
 	$(BIN)/python tests/benchmarks/candidates.py || status=1; \

@@ -35,7 +35,8 @@ class Record:
 
         when = _dt.datetime.now(_dt.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
         machine = (
-            f"{platform.machine()}, {os.cpu_count()} cores, Python {sys.version.split()[0]}, numpy {np.__version__}"
+            f"{platform.machine()} ({cpu_model()}), {os.cpu_count()} cores, Python {sys.version.split()[0]}, "
+            f"numpy {np.__version__}, {blas_kernels()}"
         )
         lines = [
             f"<!-- bench:{self.name} -->",
@@ -52,3 +53,27 @@ class Record:
         text = pattern.sub(lambda _: block, text) if pattern.search(text) else text.rstrip() + "\n\n" + block + "\n"
         doc.write_text(text)
         print(f"wrote {doc.relative_to(doc.parents[1])} ({self.name})", flush=True)
+
+
+def cpu_model() -> str:
+    """The processor's name as Linux gives it ("unknown CPU" elsewhere)."""
+    try:
+        with open("/proc/cpuinfo") as f:
+            names = [line.split(":", 1)[1].strip() for line in f if line.startswith("model name")]
+    except OSError:
+        names = []
+    return names[0] if names else platform.processor() or "unknown CPU"
+
+
+def blas_kernels() -> str:
+    """The BLAS libraries loaded and the kernel each runs (threadpoolctl), e.g. "OpenBLAS 0.3.31
+    SkylakeX": a machine whose environment forces a kernel (OPENBLAS_CORETYPE) measures another."""
+    import scipy.linalg  # noqa: F401  (loads scipy's own OpenBLAS beside numpy's)
+    from threadpoolctl import threadpool_info
+
+    seen = []
+    for lib in threadpool_info():
+        if lib.get("user_api") == "blas":
+            name = "OpenBLAS" if lib.get("internal_api") == "openblas" else lib.get("internal_api", "BLAS")
+            seen.append(f"{name} {lib.get('version', '')} {lib.get('architecture', '')}".strip())
+    return ", ".join(dict.fromkeys(seen)) or "no BLAS found"
