@@ -177,6 +177,11 @@ def test_the_compiled_blocks_lri_is_the_array_paths_bit_for_bit(path):
         assert a.shape == b.shape == (len(poses), plain.n_features)
         assert np.array_equal(a.view(np.int64), b.view(np.int64))
     assert compiled(frames[:0]).shape == (0, plain.n_features)
+    # the loop reads joints by index, unchecked: a block or a frame short of joints is refused first
+    top = int(compiled.joints.max())  # the last feature joint
+    for short in (frames[:5, :top], frames[:1, :top], frames[:5, :, :2]):
+        with pytest.raises(ValueError, match="fewer joints|shape"):
+            compiled(short)
 
 
 @needs_numba

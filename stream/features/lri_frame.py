@@ -191,6 +191,11 @@ def _features_into(x, t, blend, out, U, N, F, fan, small, bend):
 def _features_many(positions, joints, t, blend, n_features):
     """LRI.__call__ without edge coefficients: the features (T, D) of the feature joints ``joints``
     (V,) of each frame of ``positions`` (T, J, 3), one frame at a time in one set of scratch arrays."""
+    if positions.shape[2] != 3:  # compiled code checks no index: refuse what would read past the array
+        raise ValueError("positions must have shape (T, J, 3)")
+    for v in range(len(joints)):
+        if joints[v] < 0 or joints[v] >= positions.shape[1]:
+            raise ValueError("positions hold fewer joints than the skeleton")
     out = np.empty((len(positions), n_features))
     x = np.empty((len(joints), 3))
     U, N, F, fan, small, bend = _scratch(t, len(joints))
