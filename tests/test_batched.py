@@ -267,3 +267,37 @@ def test_batches_over_real_sockets_give_the_same_events():
         got = [{k: v for k, v in e.to_json().items() if k != "latency_ms"} for e in events]
         assert got == expected, kind
     context.term()
+
+
+def _viewed_rates(times, sizes) -> tuple[np.ndarray, np.ndarray]:
+    """The rates a watched monitor reports for the demo clip in batches of ``sizes`` frames, each
+    processed at its time in ``times`` (s, its clock then), and those times."""
+    m = load_motion(DEMO_CLIP)
+    now = [0.0]
+    monitor = Monitor(ProcessorConfig(), fitter=InlineFitter(), watched=True, clock=lambda: now[0])
+    h = wire.skeleton_header("walk", 0, m.skeleton, m.fps, m.unit, m.metres_per_unit)
+    monitor.handle([(wire.decode_zmq(wire.encode_skeleton(h)), 0.0)])
+    rates, seq = [], 0
+    for t, n in zip(times, sizes):
+        now[0] = t
+        batch = FramesMessage(
+            "walk", 0, seq, seq / m.fps, m.fps, h["skeleton_id"], m.positions[seq % 400 : seq % 400 + n]
+        )
+        rates += [o.rate for o in monitor.handle([(batch, t)]).observations if type(o).__name__ == "Timed"]
+        seq += n
+    return np.array(rates), np.asarray(times, dtype=float)
+
+
+def test_the_viewed_rate_is_the_last_half_seconds_not_a_spike_between_two_batches():
+    # a frame every 1/120 s, but every other one processed a microsecond after the one before it (two
+    # messages read in one turn): one frame over the gap made 1,000,000 frames/s there, and the
+    # viewer's plot, scaled to that, drew its line along the axis
+    times = [(i - i % 2) / 120 + (i % 2) * 1e-6 for i in range(240)]
+    rates, t = _viewed_rates(times, [1] * 240)
+    steady = np.isfinite(rates)
+    assert not steady[t < 0.5].any() and steady[t >= 0.5 + 2 / 120].all()  # none until there is half a second
+    assert np.allclose(rates[steady], 120, rtol=0.05), rates[steady]
+    # a thousand batches a second and more: the record of recent batches fills before half a second
+    fast = np.arange(1500) / 5000  # 5,000 batches of 2 frames a second: 10,000 frames/s
+    rates, _ = _viewed_rates(fast, [2] * 1500)
+    assert np.isnan(rates[:1023]).all() and np.allclose(rates[1023:], 10_000, rtol=1e-6)

@@ -47,8 +47,9 @@ from __future__ import annotations
 
 import math
 import time
+from collections import deque
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -66,6 +67,8 @@ __all__ = ["MAX_STREAMS", "MEMORY_BUDGET", "Counts", "LatencyHistogram", "Monito
 #: Streams one monitor runs at once, and the buffers all their processors may hold together.
 MAX_STREAMS = 256
 MEMORY_BUDGET = 2 << 30
+#: Seconds of a stream's recent batches its viewed rate is measured over (:meth:`_Stream.rate`).
+RATE_SECONDS = 0.5
 
 
 @dataclass
@@ -105,6 +108,24 @@ class _Stream:
     events: int = 0
     first_time: float = math.nan  # arrival of its first processed frame (perf_counter s)
     last_time: float = math.nan  # when its latest frames were processed
+    # (when a batch was processed, the stream's frames by then) of its recent batches, when watched
+    recent: deque[tuple[float, int]] = field(default_factory=lambda: deque(maxlen=1024))
+
+    def rate(self, done: float, n: int) -> float:
+        """Frames per second over the last :data:`RATE_SECONDS` or a little more, for a batch of ``n``
+        frames processed at ``done``: the frames since the newest earlier batch at least that old,
+        over the time since it; nan until the stream's batches span that long (or fill the record of
+        them). Two batches processed
+        back to back (microseconds apart) made a rate of one batch over the gap between them spike to
+        thousands of frames/s, and the viewer's plot, scaled to the spike, lost its line."""
+        recent = self.recent
+        while len(recent) > 1 and done - recent[1][0] >= RATE_SECONDS:
+            recent.popleft()
+        then, before = recent[0] if recent else (done, 0)
+        recent.append((done, self.frames + n))
+        elapsed = done - then
+        steady = elapsed >= RATE_SECONDS or len(recent) == recent.maxlen  # 1,024 batches: a steady count too
+        return (self.frames + n - before) / elapsed if steady and elapsed > 0 else math.nan
 
 
 class Monitor:
@@ -344,8 +365,7 @@ class Monitor:
             latency = done - arrival
             self.latency.add(latency)
             if self.watched:
-                rate = b.n / (done - s.last_time) if s.frames else math.nan
-                self._observe(Timed(name, seq, latency * 1e3, rate))
+                self._observe(Timed(name, seq, latency * 1e3, s.rate(done, b.n)))
             if s.frames == 0:
                 s.first_time = float(arrival[0])
             s.last_time = done

@@ -84,8 +84,9 @@ class Refitted:
 
 @dataclass(frozen=True, slots=True)
 class Timed:
-    """A batch was processed: its frames' processing latency (n,) in ms, and the frames per second
-    since the stream's previous batch (nan for its first)."""
+    """A batch was processed: its frames' processing latency (n,) in ms, and the stream's frames per
+    second over its last half second of batches (nan until it has one: see ``_Stream.rate`` in
+    :mod:`stream.live.monitor`)."""
 
     stream: str
     seq: NDArray
