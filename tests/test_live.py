@@ -437,11 +437,14 @@ def test_cli_replay_monitor_listen():
         assert "ended 1" in summary and "gaps 0" in summary and "decode_errors 0" in summary
     finally:
         for p, pipes in said.items():
-            if p.poll() is None:
+            killed = p.poll() is None
+            if killed:
                 p.kill()
                 p.wait(30)
             for lines in pipes:
                 lines.join(30)
+            if killed:  # what it said before it had to be killed: shown with a failure's captured output
+                print(f"killed kfm {' '.join(map(str, p.args[1:3]))}; its stderr: {pipes[1].text()!r}")
 
 
 @pytest.mark.parametrize("command", ["replay", "monitor", "listen"])
