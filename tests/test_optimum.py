@@ -10,7 +10,7 @@ import itertools
 
 import numpy as np
 import pytest
-from conftest import ALL_FILES, needs_shared
+from conftest import ALL_FILES, DATA, needs_shared
 from optimum_reference import reference_path
 
 import stream.selection.optimum as optimum
@@ -203,3 +203,82 @@ def test_levels_run_a_block_at_a_time_give_the_kept_bands_numbers(monkeypatch, f
     for k in counts:
         assert np.array_equal(again.keys(k), kept.keys(k))
         assert np.array_equal(again.keys(k, to_end=True), kept.keys(k, to_end=True))
+
+
+def _pairs_computed(monkeypatch) -> list[int]:
+    """Counts the band's costs computed, pair by pair, from now on."""
+    computed = []
+    costs = Band.costs
+
+    def counted(self, j0, j1, w, c0=0, c1=None, out=None):
+        computed.append((j1 - j0) * ((w if c1 is None else c1) - c0))
+        return costs(self, j0, j1, w, c0, c1, out)
+
+    monkeypatch.setattr(Band, "costs", counted)
+    return computed
+
+
+@pytest.mark.parametrize("first", [False, True])
+def test_chunks_whose_sums_pass_the_bound_are_never_computed_and_the_keys_stay(monkeypatch, first):
+    """Levels a block at a time leave out every chunk of columns whose least error below plus its
+    residual floor passes the bound: fewer costs computed than the band holds, the same keys and
+    errors as the band kept whole, and the table's."""
+    p = walk(2 * optimum.GRID_KEYS + 300, J=3, seed=11)
+    counts = [2]
+    kept = optimal_path(p, max(counts), counts=counts, first=first)
+    monkeypatch.setattr(optimum, "BAND_BYTES", 4096)
+    monkeypatch.setattr(optimum, "CHUNK", 16)
+    computed = _pairs_computed(monkeypatch)
+    again = optimal_path(p, max(counts), counts=counts, first=first)
+    assert again.trace.band.kept is None and 0 < sum(computed) < 0.75 * again.trace.band.pairs  # 0.53 here
+    for k in counts:
+        assert np.array_equal(again.keys(k), kept.keys(k)) and again.cost[k] == kept.cost[k]
+        assert np.array_equal(again.keys(k, to_end=True), kept.keys(k, to_end=True))
+    if not first:
+        _same_as_the_table(p, counts)
+
+
+def test_without_the_ends_variant_the_keys_are_the_same_and_the_ends_refused():
+    p = walk(2 * optimum.GRID_KEYS + 300, J=3, seed=12)
+    both = optimal_path(p, 4, counts=[4])
+    anywhere = optimal_path(p, 4, counts=[4], to_end=False)
+    assert np.array_equal(anywhere.keys(4), both.keys(4)) and anywhere.cost[4] == both.cost[4]
+    assert np.isnan(anywhere.cost_to_end[4])
+    with pytest.raises(ValueError, match="without the key sets that end at the last frame"):
+        anywhere.keys(4, to_end=True)
+    assert np.array_equal(optimal(p, 4), both.keys(4))
+
+
+def test_keys_moved_near_the_grids_bound_the_optimum_closer(monkeypatch):
+    """The grid's keys, moved, are real keys (so no less than the optimum's error) and no worse
+    than the grid's own (on a coarse grid here, so that moving them finds better)."""
+    from stream.selection import grid_bound
+    from stream.selection.segment_cost import held, prefix_sums
+
+    monkeypatch.setattr(grid_bound, "GRID_KEYS", 64)
+
+    X = _flat(walk(3000, J=3, seed=13))
+    T, j = len(X), np.arange(len(X))
+    prefix = prefix_sums(X, np.arange(T, dtype=np.float64))
+    head, tail = held(prefix, np.zeros(T, dtype=np.intp), j, X), held(prefix, j + 1, np.full(T, T), X)
+    moved = grid_bound.grid_upper(X, prefix, head, tail, (2, 5), to_end=False)
+    unmoved = grid_bound.grid_upper(X, prefix, head, tail, (2, 5), to_end=False, move=False)
+    cost, _, _ = reference_path(X, 5)
+    for k in (2, 5):
+        assert cost[k] * (1 - 1e-6) <= moved[k] <= unmoved[k]
+    assert moved[5] < unmoved[5]
+
+
+@pytest.mark.slow
+@needs_shared
+def test_the_longest_shared_clip_a_block_at_a_time_gives_the_tables_keys(monkeypatch):
+    """The shared set's longest clip with its band too large to keep (as a 36,000-frame take's is):
+    chunks left out, the table's keys for few keys."""
+    p = body(DATA / "bvh" / "cmu_13_29.bvh")
+    monkeypatch.setattr(optimum, "BAND_BYTES", 1 << 20)
+    computed = _pairs_computed(monkeypatch)
+    for k in (2, 5, 10):
+        computed.clear()
+        path = optimal_path(p, k, counts=[k], to_end=False)
+        assert path.trace.band.kept is None and sum(computed) < path.trace.band.pairs
+        assert np.array_equal(path.keys(k), reference_path(p, k)[2](k)), k

@@ -130,7 +130,7 @@ class _Against:
         if on_method:
             on_method("optimal")
         counts = {c for c in counts if c >= 1}
-        self.path = optimal_path(p, max(counts), counts=counts)  # exact at these counts only: faster
+        self.path = optimal_path(p, max(counts), counts=counts, to_end=False)  # exact at these counts only: faster
         self.opt_rmse = {c: math.sqrt(max(self.path.cost[c], 0.0) / p[:, :, 0].size) for c in counts}
 
     def offline(self, method: str, k: int) -> MethodResult:

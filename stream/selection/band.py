@@ -11,7 +11,7 @@ from numpy.typing import NDArray
 
 from stream.selection.window_cost import SlabFactors, slab_factors, window_costs
 
-__all__ = ["Band"]
+__all__ = ["Band", "needed_columns"]
 
 _EPOCH_FRAMES = 1 << 13  # ends whose costs share their frames' factors (times from their first)
 _PAIRS_PER_BLOCK = 1 << 19  # pairs whose costs are computed at once (a few MB of temporaries each)
@@ -70,17 +70,22 @@ class Band:
             self._factors = (e, slab_factors(x))
         return self._factors[1]
 
-    def costs(self, j0: int, j1: int, w: int) -> NDArray:
-        """The block's rows, (j1 - j0, w) float32."""
+    def costs(
+        self, j0: int, j1: int, w: int, c0: int = 0, c1: int | None = None, out: NDArray | None = None
+    ) -> NDArray:
+        """The block's rows, (j1 - j0, w) float32; with ``c0``, ``c1`` only those columns, written
+        into ``out`` (j1 - j0, w) when given (its other columns left as they are)."""
+        c1 = w if c1 is None else c1
         f = self._slab(j0 // self.epoch)
         o = self.origin[j0 // self.epoch]
-        out = np.empty((j1 - j0, w), dtype=np.float32)
+        out = np.empty((j1 - j0, w), dtype=np.float32) if out is None else out
         rows = max(16, w)  # a tile's matrix of ends by starts is (rows, rows + w - 1)
         for t0 in range(j0, j1, rows):
             t1 = min(j1, t0 + rows)
-            out[t0 - j0 : t1 - j0] = window_costs(f, t0 - o, t1 - o, w)
+            out[t0 - j0 : t1 - j0, c0:c1] = window_costs(f, t0 - o, t1 - o, w, c0, c1)
         if j0 < w:  # starts before the first frame
-            out[np.arange(w)[None, :] < (w - np.arange(j0, j1))[:, None]] = np.inf
+            cols = np.arange(c0, c1)[None, :]
+            out[:, c0:c1][cols < (w - np.arange(j0, j1))[:, None]] = np.inf
         return out
 
     def reach(self, last: int) -> int:
@@ -96,3 +101,25 @@ class Band:
             C = self.kept[b] if self.kept is not None else self.costs(j0, j1, w)
             r = max(lo, j0)
             yield r, w, C[r - j0 : min(hi, j1) - j0]
+
+
+def needed_columns(
+    row: NDArray, lo: int, n: int, columns: tuple[int, int], floor: NDArray, bound: float, chunk: int
+) -> list[tuple[int, int]]:
+    """The runs of columns (ca, cb) within ``columns`` (c0, c1) a level of the optimum needs for rows
+    of n ends of a block: those of the chunks of ``chunk`` columns whose least error at the level
+    below (over the starts ``row[lo + c]`` .. ``row[lo + c + n - 1]`` of its columns c, ``row`` that
+    level's padded errors) plus their ``floor`` (chunks,) is within ``bound``. Every other chunk's
+    sums pass the bound, so no state it could give is kept."""
+    c0, c1 = columns
+    q0, q1 = c0 // chunk, -(-c1 // chunk)
+    span = row[lo + q0 * chunk : lo + q1 * chunk + n - 1]
+    bins = np.minimum.reduceat(span, np.arange(0, len(span), chunk))  # starts in bins of a chunk's width
+    reach = 1 + (n - 2 + chunk) // chunk  # the bins a chunk's rows take starts from
+    bins = np.concatenate([bins, np.full(q1 - q0 + reach - len(bins), np.inf, dtype=bins.dtype)])
+    least = bins[: q1 - q0].copy()
+    for o in range(1, reach):
+        np.minimum(least, bins[o : o + q1 - q0], out=least)
+    need = np.flatnonzero(least.astype(np.float64) + floor[q0:q1] <= bound * (1 + 1e-6)) + q0  # float32 rounds
+    runs = np.split(need, np.flatnonzero(np.diff(need) > 1) + 1) if len(need) else []
+    return [(max(c0, int(q[0]) * chunk), min(c1, (int(q[-1]) + 1) * chunk)) for q in runs]

@@ -13,10 +13,9 @@ exactly, to the pairs that can be on an optimal path:
   takes in more frames. So a segment on an optimal path for k keys has ``R[i, j] <= cost_k``,
   and for each end j the starts that can be are a window ``[w(j), j)``.
 - An upper bound of ``cost_k`` is the error of real keys: for few keys on a long clip (counts up
-  to :data:`GRID_COUNTS`), the best keys on a grid of :data:`GRID_KEYS` frames, every frame
-  counted between them; otherwise the programme itself run on a first, narrow band of windows, and
-  if a window that bound allows does not lie within that band, the programme runs again on the
-  windows.
+  to :data:`GRID_COUNTS`), the best on a grid, moved near where they are
+  (:mod:`stream.selection.grid_bound`); otherwise the programme itself on a first, narrow band of
+  windows, and if a window that bound allows is not within it, the programme runs again.
 - As the levels go, the states no path asked for can go through are dropped: an error past the
   bound, or a key too early to reach a last key (whose held tail is within the bound) with the
   keys left (:func:`_run`).
@@ -33,8 +32,8 @@ level and frame (the offset to the previous key); when those would pass
 recomputed as the keys are traced back. Time is O(P D + k P') for the band's P pairs and the P'
 that the levels keep; few keys on a long clip make P most of the T^2 / 2 pairs. A band past
 :data:`BAND_BYTES` is not kept: its blocks are computed one at a time, each once for every level
-when every level's errors fit in :data:`BACK_POINTER_BYTES` (:func:`_by_block`), otherwise again at
-each level.
+when every level's errors fit in :data:`BACK_POINTER_BYTES` (:func:`_by_block`, which computes only
+the chunks of a block a level can keep a state from), otherwise again at each level.
 """
 
 from __future__ import annotations
@@ -47,8 +46,9 @@ import numpy as np
 from numpy.lib.stride_tricks import as_strided
 from numpy.typing import NDArray
 
-from stream.selection.band import Band
-from stream.selection.segment_cost import Prefix, factors, held, pair_costs, prefix_sums
+from stream.selection.band import Band, needed_columns
+from stream.selection.grid_bound import GRID_KEYS, grid_upper, key_error
+from stream.selection.segment_cost import held, prefix_sums
 
 __all__ = ["BACK_POINTER_BYTES", "BAND_BYTES", "MAX_OPTIMAL_FRAMES", "OptimalPath", "optimal", "optimal_path"]
 
@@ -58,10 +58,11 @@ MAX_OPTIMAL_FRAMES = 1_000_000
 BACK_POINTER_BYTES = 256 << 20
 #: The band of segment costs kept in memory before each level computes its rows again instead.
 BAND_BYTES = 512 << 20
-#: Keys on this many frames of a grid bound the optimum of few keys on a long clip, counts up to
-#: :data:`GRID_COUNTS` (beyond, the programme on a narrow band bounds it).
-GRID_KEYS = 256
+#: Keys on a grid of :data:`GRID_KEYS` frames, moved near where they are, bound the optimum of few keys
+#: on a long clip, counts up to this (beyond, the programme on a narrow band bounds it).
 GRID_COUNTS = 64
+#: Columns of a block of the band whose costs are computed, or left out, together (:func:`_by_block`).
+CHUNK = 512
 
 
 def _flat(positions: NDArray) -> NDArray:
@@ -208,17 +209,25 @@ class OptimalPath:
     cost_to_end: NDArray
     last: NDArray  # (k_max + 1,) best last key with m keys
     counts: tuple[int, ...]  # the counts that are exact
+    ends_exact: bool  # whether the key sets that end at the last frame are exact too
     trace: _Trace
 
     def keys(self, k: int, to_end: bool = False) -> NDArray:
         k = min(k, len(self.cost) - 1)
         if k not in self.counts:
             raise ValueError(f"the optimum was computed for {len(self.counts)} key counts, not for {k}")
+        if to_end and not self.ends_exact:
+            raise ValueError("the optimum was computed without the key sets that end at the last frame")
         return self.trace.keys(k, self.trace.T - 1 if to_end else int(self.last[k]))
 
 
 def _run(
-    band: Band, head: NDArray, tail: NDArray, k_max: int, bounds: NDArray | None = None
+    band: Band,
+    head: NDArray,
+    tail: NDArray,
+    k_max: int,
+    bounds: NDArray | None = None,
+    residual: _Residual | None = None,
 ) -> tuple[NDArray, NDArray, NDArray, _Trace]:
     """The programme over a band: (cost, cost_to_end, last), each (k_max + 1,), and its trace.
 
@@ -241,9 +250,9 @@ def _run(
     cost = np.full(k_max + 1, np.inf)
     to_end = np.full(k_max + 1, np.inf)
     last = np.zeros(k_max + 1, dtype=np.intp)
-    if bounds is not None and band.kept is None and trace.off is not None:
+    if bounds is not None and residual is not None and band.kept is None and trace.off is not None:
         if (k_max + 1) * (T + 2 * band.width) * 4 <= BACK_POINTER_BYTES:  # every level's errors fit
-            _by_block(band, head, tail, trace, cost, to_end, last)
+            _by_block(band, head, tail, trace, residual, cost, to_end, last)
             return cost, to_end, last, trace
     E = head.astype(np.float32)
     hi = T
@@ -263,7 +272,14 @@ def _run(
 
 
 def _by_block(
-    band: Band, head: NDArray, tail: NDArray, trace: _Trace, cost: NDArray, to_end: NDArray, last: NDArray
+    band: Band,
+    head: NDArray,
+    tail: NDArray,
+    trace: _Trace,
+    residual: _Residual,
+    cost: NDArray,
+    to_end: NDArray,
+    last: NDArray,
 ) -> None:
     """:func:`_run`'s levels with ``bounds``, a block of ends at a time: each block's costs computed
     once for every level (levels 2, 3, ... in turn: a row's starts are earlier ends, whose errors at
@@ -271,7 +287,9 @@ def _by_block(
     the band k times. The same sums and minima (first start first) give the same errors, and the
     same back-pointers for every state kept. A block's columns whose starts no row finds a state
     kept at the level below (every start before that level's first one kept, or after its last) are
-    left out of that level's sums. Fills ``cost``, ``to_end`` and ``last`` (k_max + 1,)."""
+    left out of that level's sums, and so is every chunk of :data:`CHUNK` columns whose least
+    possible sum passes the level's bound (:func:`stream.selection.band.needed_columns`): its costs
+    are computed only when a level needs them. Fills ``cost``, ``to_end`` and ``last`` (k_max + 1,)."""
     T, k_max, pad = band.T, len(cost) - 1, band.width
     off, bounds = trace.off, trace.bounds
     assert off is not None and bounds is not None
@@ -286,18 +304,33 @@ def _by_block(
     trace.prune(1, E[1])
     kept = np.flatnonzero(np.isfinite(E[1]))
     first[1], final[1] = (kept[0], kept[-1]) if len(kept) else (T, -1)
-    buffer = np.empty(band.block_pairs, dtype=np.float32)
+    buffer, costs = np.empty(band.block_pairs, dtype=np.float32), np.empty(band.block_pairs, dtype=np.float32)
     for j0, j1, w in band.blocks:
-        C = band.costs(j0, j1, w)
+        C = costs[: (j1 - j0) * w].reshape(j1 - j0, w)
+        done = np.zeros(-(-w // CHUNK), dtype=bool)  # the chunks of columns computed
+        floor = _chunk_floor(residual, j0, j1, w)
         for m in range(2, k_max + 1):
             r = max(j0, m - 1, int(trace.low[m]))
             c0, c1 = max(0, first[m - 1] - (j1 - 1) + w), min(w, final[m - 1] - r + w + 1)
             if r >= j1 or c0 >= c1:
                 continue
             n = j1 - r
-            windows = as_strided(padded[m - 1, r + pad - w + c0 :], shape=(n, c1 - c0), strides=(item, item))
-            new, a = _least(windows, C[r - j0 :, c0:c1], buffer)
-            off[m, r:j1] = w - c0 - a
+            bound = bounds[m] - (float(tail[r:j1].min()) if m == k_max else 0.0)  # the last key's tail to come
+            new = None
+            for ca, cb in needed_columns(padded[m - 1], r - w + pad, n, (c0, c1), floor, bound, CHUNK):
+                for q in np.flatnonzero(~done[ca // CHUNK : -(-cb // CHUNK)]) + ca // CHUNK:
+                    band.costs(j0, j1, w, q * CHUNK, min(w, (q + 1) * CHUNK), out=C)
+                    done[q] = True
+                windows = as_strided(padded[m - 1, r + pad - w + ca :], shape=(n, cb - ca), strides=(item, item))
+                least, a = _least(windows, C[r - j0 :, ca:cb], buffer)
+                if new is None:
+                    new, at = least, a + ca
+                else:  # a later start only where strictly less: the first start of the least first
+                    better = least < new
+                    new[better], at[better] = least[better], a[better] + ca
+            if new is None:
+                continue
+            off[m, r:j1] = w - at
             sums = new.astype(np.float64) + tail[r:j1]
             best = int(np.argmin(sums))
             if sums[best] < cost[m]:
@@ -309,6 +342,20 @@ def _by_block(
             kept = np.flatnonzero(np.isfinite(new))
             if len(kept):
                 first[m], final[m] = min(first[m], r + kept[0]), r + kept[-1]
+
+
+def _chunk_floor(residual: _Residual, j0: int, j1: int, w: int) -> NDArray:
+    """For each chunk of :data:`CHUNK` columns of the block of ends ``j0`` <= j < ``j1`` (starts
+    ``j - w + c``), a floor under every cost in it: the residual R of the frames between its
+    latest start and the block's first end, which every one of its segments holds (R grows as a
+    segment takes in frames), less its rounding allowance. (chunks,) float64."""
+    latest = (j1 - 1) - w + np.minimum(np.arange(1, -(-w // CHUNK) + 1) * CHUNK, w) - 1
+    apart = latest + 1 < j0
+    floor = np.zeros(len(latest))
+    if np.any(apart):
+        r, slack = residual(latest[apart], np.full(int(apart.sum()), j0))
+        floor[apart] = np.maximum(r - slack, 0.0)
+    return floor
 
 
 def _windows(residual: _Residual, T: int, bound: float) -> NDArray:
@@ -326,11 +373,13 @@ def _windows(residual: _Residual, T: int, bound: float) -> NDArray:
 
 
 def optimal_path(
-    positions: NDArray, k_max: int, counts: Iterable[int] | None = None, first: bool = False
+    positions: NDArray, k_max: int, counts: Iterable[int] | None = None, first: bool = False, to_end: bool = True
 ) -> OptimalPath:
     """Exact optima for the key ``counts`` asked (default every count 1..``k_max``), each at most T;
     with ``first``, among the key sets that start at the first frame (``keys(k, to_end=True)``:
-    that end at the last too).
+    that end at the last too). Without ``to_end``, only the key sets that end anywhere are exact
+    (``cost_to_end`` is NaN and ``keys(k, to_end=True)`` refuses): their bound is then their own,
+    tighter, so fewer segments are looked at.
 
     ``positions`` (T, J, 3) (or (T, D)). The fewer and the larger the counts, the narrower the band
     of segments the programme looks at: a count of 1 or 2 on a long clip looks at every pair."""
@@ -355,11 +404,11 @@ def optimal_path(
     narrow: NDArray | None = None  # the first band's windows, when the programme bounds itself
     if wanted[-1] <= GRID_COUNTS and T > 2 * GRID_KEYS:
         # few keys on a long clip: a first band would be wide; keys on a grid bound them for less
-        upper = _grid_upper(X, prefix, head, tail, wanted)
+        upper = grid_upper(X, prefix, head, tail, wanted, to_end)
     else:  # the programme itself on a first band, a few mean key intervals of the fewest keys wide
         narrow = np.maximum(j - min(max(T - 1, 1), max(16, 4 * math.ceil(T / wanted[0]))), 0)
-        cost, to_end, last, trace = _run(Band(X, narrow, BAND_BYTES), head, tail, k_max)
-        upper = {c: max(cost[c], to_end[c]) for c in wanted}
+        cost, ends, last, trace = _run(Band(X, narrow, BAND_BYTES), head, tail, k_max)
+        upper = {c: max(cost[c], ends[c]) if to_end else cost[c] for c in wanted}
     upper = {c: u * (1 + 1e-3) + 1e-9 for c, u in upper.items()}
     # the starts each end's segment can have within that bound, the least kept for later ends too
     w = np.minimum.accumulate(_windows(residual, T, max(upper.values()))[::-1])[::-1]
@@ -367,57 +416,20 @@ def optimal_path(
         # level m's states on an optimal path of a count c >= m cost at most that count's bound
         bounds = np.array([max(u for c, u in upper.items() if c >= m) for m in range(k_max + 1)])
         trace = None  # type: ignore[assignment]  # the first band: not held beside the second
-        cost, to_end, last, trace = _run(Band(X, w, BAND_BYTES), head, tail, k_max, bounds)
+        cost, ends, last, trace = _run(Band(X, w, BAND_BYTES), head, tail, k_max, bounds, residual)
     # each count's error in float64 from its keys (the programme's sums are float32's)
     exact, exact_end = np.full(k_max + 1, np.nan), np.full(k_max + 1, np.nan)
     for c in wanted:
-        exact[c] = _error(poses, trace.keys(c, int(last[c])))
-        exact_end[c] = _error(poses, trace.keys(c, T - 1))
-    return OptimalPath(exact, exact_end, last, wanted, trace)
-
-
-def _grid_upper(X: NDArray, prefix: Prefix, head: NDArray, tail: NDArray, wanted: tuple[int, ...]) -> dict[int, float]:
-    """Each count's least error (ending anywhere, or at the last frame: the larger of the two)
-    among the keys on a grid of about :data:`GRID_KEYS` frames (the last one included), in float64
-    from those keys: an upper bound of the optimum's."""
-    T = len(X)
-    g = np.unique(np.r_[np.arange(0, T, math.ceil(T / GRID_KEYS)), T - 1])
-    f = factors(X, np.arange(T, dtype=np.float64), prefix, g)
-    C = pair_costs(f.left, f.scal, f.right, f.right2, f.cscal)  # (G, G), every frame between counted
-    E, back = head[g], np.zeros((wanted[-1] + 1, len(g)), dtype=np.intp)
-    upper = {}
-    for m in range(1, wanted[-1] + 1):
-        if m > 1:
-            vals = E[:, None] + C
-            back[m] = np.argmin(vals, axis=0)
-            E = vals[back[m], np.arange(len(g))]
-        if m in wanted:
-            ends = (int(np.argmin(E + tail[g])), len(g) - 1)
-            errors = []
-            for end in ends:
-                keys = [end]
-                for level in range(m, 1, -1):
-                    keys.append(int(back[level, keys[-1]]))
-                errors.append(_error(X, g[keys[::-1]]) if np.isfinite(E[end]) else np.inf)
-            upper[m] = max(errors)
-    return upper
-
-
-def _error(X: NDArray, keys: NDArray) -> float:
-    """Total squared error of poses X (T, D) rebuilt from ``keys`` (sorted): linear between them,
-    each end key's pose held beyond it."""
-    t = np.arange(len(X))
-    i = np.clip(np.searchsorted(keys, t, side="right") - 1, 0, len(keys) - 1)
-    k0, k1 = keys[i], keys[np.minimum(i + 1, len(keys) - 1)]
-    a = np.where(k1 > k0, (t - k0) / np.maximum(k1 - k0, 1), 0.0)[:, None]
-    a = np.where(t[:, None] < keys[0], 0.0, a)
-    return float(((X - ((1.0 - a) * X[k0] + a * X[k1])) ** 2).sum())
+        exact[c] = key_error(poses, trace.keys(c, int(last[c])))
+        if to_end:
+            exact_end[c] = key_error(poses, trace.keys(c, T - 1))
+    return OptimalPath(exact, exact_end, last, wanted, to_end, trace)
 
 
 def optimal(positions: NDArray, k: int, ends: bool = False) -> NDArray:
     """The exact k keys of least total squared reconstruction error; with ``ends``, of the key sets
     that hold the first and the last frame (k >= 2; a one-frame clip has the one key)."""
     if not ends or len(positions) <= 1:
-        return optimal_path(positions, k, counts=[k]).keys(k)
+        return optimal_path(positions, k, counts=[k], to_end=False).keys(k)
     k = max(2, int(k))
     return optimal_path(positions, k, counts=[k], first=True).keys(k, to_end=True)

@@ -66,22 +66,24 @@ def _skew(a: NDArray, w: int) -> NDArray:
     return as_strided(a, shape=(len(a), w), strides=(a.strides[0] + a.strides[1], a.strides[1]), writeable=False)
 
 
-def window_costs(f: SlabFactors, e0: int, e1: int, w: int) -> NDArray:
+def window_costs(f: SlabFactors, e0: int, e1: int, w: int, c0: int = 0, c1: int | None = None) -> NDArray:
     """``C[j, c]`` = the cost of start ``j - w + c`` and end j, for the slab's ends ``e0`` <= j <
-    ``e1`` (indices into the slab, ``e0 >= w``) and their w starts before them: (e1 - e0, w)
-    float64, the last column (neighbours) exactly 0."""
-    n = e1 - e0
-    starts = slice(e0 - w, e1 - 1)  # every start of every row
-    P1 = f.right1[e0:e1] @ f.left1[starts].T  # (n, n + w - 1): row r, column r + c is start e0 + r - w + c
+    ``e1`` (indices into the slab, ``e0 >= w``) and their w starts before them, the columns ``c0``
+    <= c < ``c1`` (default all): (e1 - e0, c1 - c0) float64, the last column (neighbours) exactly 0."""
+    c1 = w if c1 is None else c1
+    n, v = e1 - e0, c1 - c0
+    starts = slice(e0 - w + c0, e1 - w + c1 - 1)  # every start of every row
+    P1 = f.right1[e0:e1] @ f.left1[starts].T  # (n, n + v - 1): row r, column r + c is start e0 + r - w + c0 + c
     m = len(f.sq)
     both = np.vstack([f.right2[e0:e1], f.right2[m + e0 : m + e1]]) @ f.left2[starts].T
-    L = np.arange(w, 0, -1, dtype=np.float64)  # the span of column c
+    L = np.arange(w - c0, w - c1, -1, dtype=np.float64)  # the span of column c
     g = (L + 1.0) * (2.0 * L + 1.0) / (6.0 * L)
-    sqb = as_strided(f.sq[starts], shape=(n, w), strides=(f.sq.strides[0],) * 2, writeable=False)
-    C = _skew(P1, w) * (-2.0 / L)
-    C += _skew(both[:n], w)
-    C += _skew(both[n:], w) * (L + 1.0 - 2.0 * g)
+    sqb = as_strided(f.sq[starts], shape=(n, v), strides=(f.sq.strides[0],) * 2, writeable=False)
+    C = _skew(P1, v) * (-2.0 / L)
+    C += _skew(both[:n], v)
+    C += _skew(both[n:], v) * (L + 1.0 - 2.0 * g)
     C += (sqb + f.sq[e0:e1, None]) * g
     np.maximum(C, 0.0, out=C)
-    C[:, w - 1] = 0.0
+    if c1 == w:
+        C[:, v - 1] = 0.0
     return C

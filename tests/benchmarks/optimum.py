@@ -44,7 +44,7 @@ def child(n_frames: int, k: int) -> None:
 
     p = clip(n_frames)
     t0 = time.perf_counter()
-    path = optimal_path(p, k, counts=[k])
+    path = optimal_path(p, k, counts=[k], to_end=False)  # what kfm extract -k asks
     seconds = time.perf_counter() - t0
     print(json.dumps({"seconds": seconds, "peak_mb": peak_mb(), "keys": path.keys(k).tolist()}))
 
