@@ -16,8 +16,10 @@ from optimum_reference import reference_path
 import stream.selection.optimum as optimum
 from replay import load_motion
 from replay.data import DEMO_CLIP
+from stream.selection import priced
 from stream.selection.band import Band
-from stream.selection.optimum import _flat, _Residual, optimal, optimal_path
+from stream.selection.optimum import _flat, optimal, optimal_path
+from stream.selection.residual import Residual
 from stream.selection.selectors import total_squared_error
 
 
@@ -40,7 +42,7 @@ def test_the_band_holds_the_direct_sums_and_the_bound_stays_under_them():
         row, w = rows[j]
         return row[w - (j - i)]
 
-    R = _Residual(X)
+    R = Residual(X)
     for i, j in [(0, 1), (0, 2), (5, 9), (3, 79), (40, 41), (10, 60)]:
         a = ((np.arange(i, j + 1) - i) / (j - i))[:, None]
         direct = ((X[i : j + 1] - (X[i] + a * (X[j] - X[i]))) ** 2).sum()
@@ -282,3 +284,86 @@ def test_the_longest_shared_clip_a_block_at_a_time_gives_the_tables_keys(monkeyp
         path = optimal_path(p, k, counts=[k], to_end=False)
         assert path.trace.band.kept is None and sum(computed) < path.trace.band.pairs
         assert np.array_equal(path.keys(k), reference_path(p, k)[2](k)), k
+
+
+def test_the_suffix_at_a_price_is_the_least_error_after_a_key_plus_the_keys_price():
+    """Band.suffix: G(j) is, over every count r of further keys, the least error after key j
+    with r keys (a programme over the dense table here) plus r times the price; so the error
+    with r keys is never below G(j) - price r, which is what the levels drop states by."""
+    from stream.selection.segment_cost import held, prefix_sums
+
+    X = _flat(walk(40, J=2, seed=14))
+    T, j = len(X), np.arange(len(X))
+    band = Band(X, np.zeros(T, dtype=np.intp), optimum.BAND_BYTES)
+    C = np.full((T, T), np.inf)
+    for (j0, j1, w), rows in zip(band.blocks, band.kept):
+        for t in range(j0, j1):
+            s = np.arange(max(0, t - w), t)
+            C[s, t] = rows[t - j0, s - t + w]
+    tail = held(prefix_sums(X, j.astype(float)), j + 1, np.full(T, T), X)
+    rest = [tail]  # rest[r][j]: the least error after key j with r more keys
+    for _ in range(T):
+        rest.append(np.min(C + rest[-1][None, :], axis=1))
+    rest = np.array(rest)
+    for price in (0.0, 50.0, 3e3, 1e6):
+        G = band.suffix(tail, price)
+        r = np.arange(len(rest))[:, None]
+        assert G == pytest.approx(np.min(rest + price * r, axis=0), rel=1e-6, abs=1e-6)
+        assert np.all(rest >= G - price * r - 1e-6 * (1 + np.abs(G)))
+
+
+@pytest.mark.parametrize("T,counts", [(1500, [40]), (1200, [30, 90]), (800, [100, 160])])
+def test_states_dropped_by_the_keys_price_leave_the_tables_keys(monkeypatch, T, counts):
+    """Many keys: the first, narrow band gives a key's price; the second run drops the states that
+    price says cannot be on a path within the bound (its levels look at fewer ends than without),
+    and the keys are still the table's."""
+    p = walk(T, J=3, seed=T)
+    path = optimal_path(p, max(counts), counts=counts)
+    assert path.trace.suffix is not None
+    monkeypatch.setattr(optimum, "_suffix", lambda *a: None)
+    unpriced = optimal_path(p, max(counts), counts=counts)
+    ends = [sum(hi - lo for lo, hi in q.trace.ends.values()) for q in (path, unpriced)]
+    assert ends[0] < 0.8 * ends[1], ends
+    for k in counts:
+        assert np.array_equal(path.keys(k), unpriced.keys(k)) and path.cost[k] == unpriced.cost[k]
+    _same_as_the_table(p, counts)
+
+
+@pytest.mark.skipif(not priced.AVAILABLE, reason="keys at a price are a compiled pass (numba)")
+@pytest.mark.parametrize("T,counts,first", [(1500, [40], False), (1200, [30, 90], False), (900, [25], True)])
+def test_keys_at_a_price_bound_the_optimum_and_leave_the_tables_keys(monkeypatch, T, counts, first):
+    """Many keys on a long clip: the first bound from keys at a price (no programme on a first
+    band) is real keys' error, no less than the optimum's, and the keys are the first band's way's
+    and the table's."""
+    p = walk(T, J=3, seed=T + 1)
+    monkeypatch.setattr(optimum, "PRICED_FRAMES", 0)
+    bounds = []
+    priced_upper = optimum._priced_upper
+    monkeypatch.setattr(optimum, "_priced_upper", lambda *a: bounds.append(priced_upper(*a)) or bounds[-1])
+    path = optimal_path(p, max(counts), counts=counts, first=first)
+    assert bounds and bounds[0] is not None
+    for k in counts:
+        assert bounds[0][0][k] >= max(path.cost[k], path.cost_to_end[k]) * (1 - 1e-9)
+    monkeypatch.setattr(priced, "AVAILABLE", False)
+    banded = optimal_path(p, max(counts), counts=counts, first=first)
+    for k in counts:
+        assert np.array_equal(path.keys(k), banded.keys(k)) and path.cost[k] == banded.cost[k]
+        assert np.array_equal(path.keys(k, to_end=True), banded.keys(k, to_end=True))
+    if not first:
+        _same_as_the_table(p, counts)
+
+
+@pytest.mark.skipif(not priced.AVAILABLE, reason="keys at a price are a compiled pass (numba)")
+def test_keys_at_a_price_come_in_the_count_asked():
+    """The price is searched for until the count is the one asked (or the nearest above, keys
+    dropped to it): k sorted keys, whatever k."""
+    from stream.selection.segment_cost import held, prefix_sums
+
+    X = _flat(walk(600, J=2, seed=15))
+    T, j = len(X), np.arange(len(X))
+    px = prefix_sums(X, j.astype(float))
+    head, tail = held(px, np.zeros(T, dtype=np.intp), j, X), held(px, j + 1, np.full(T, T), X)
+    band = Band(X, np.maximum(j - 60, 0), optimum.BAND_BYTES)
+    for k in (2, 3, 10, 47, 100, 250):
+        keys, price = priced.priced_keys(band, head, tail, k)
+        assert len(keys) == k and np.all(np.diff(keys) > 0) and price > 0

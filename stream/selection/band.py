@@ -88,6 +88,19 @@ class Band:
             out[:, c0:c1][cols < (w - np.arange(j0, j1))[:, None]] = np.inf
         return out
 
+    def suffix(self, tail: NDArray, price: float) -> NDArray:
+        """``G`` (T,) float64: for each frame j as a key, the least error of the frames after it,
+        over the band's segments, when each further key costs ``price`` and the last one's tail is
+        ``tail`` (T,): ``G(j) = min(tail(j), min_t C[j, t] + price + G(t))``, the ends taken from
+        the last back, each row's starts updated at once (the band must be kept)."""
+        assert self.kept is not None
+        G = np.array(tail, dtype=np.float64)
+        for (j0, j1, w), C in zip(self.blocks[::-1], self.kept[::-1]):
+            for t in range(j1 - 1, j0 - 1, -1):
+                s = max(0, t - w)
+                np.minimum(G[s:t], C[t - j0, s - t + w :] + (G[t] + price), out=G[s:t])
+        return G
+
     def reach(self, last: int) -> int:
         """The ends whose windows can start at or before frame ``last``: those before this."""
         return int(np.searchsorted(self.first, last, side="right"))

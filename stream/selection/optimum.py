@@ -17,8 +17,9 @@ exactly, to the pairs that can be on an optimal path:
   (:mod:`stream.selection.grid_bound`); otherwise the programme itself on a first, narrow band of
   windows, and if a window that bound allows is not within it, the programme runs again.
 - As the levels go, the states no path asked for can go through are dropped: an error past the
-  bound, or a key too early to reach a last key (whose held tail is within the bound) with the
-  keys left (:func:`_run`).
+  bound, a key too early to reach a last key (whose held tail is within the bound) with the keys
+  left, or, after a first band, an error that with the least error after it at the first band's
+  price of a key passes the bound (:func:`_run`, :func:`_suffix`).
 
 The band's costs come a tile of ends at a time from two matrix products, read in rows of ends
 through strided views (:mod:`stream.selection.window_cost`), each epoch's frames with times counted
@@ -46,8 +47,10 @@ import numpy as np
 from numpy.lib.stride_tricks import as_strided
 from numpy.typing import NDArray
 
+from stream.selection import priced
 from stream.selection.band import Band, needed_columns
 from stream.selection.grid_bound import GRID_KEYS, grid_upper, key_error
+from stream.selection.residual import Residual, windows
 from stream.selection.segment_cost import held, prefix_sums
 
 __all__ = ["BACK_POINTER_BYTES", "BAND_BYTES", "MAX_OPTIMAL_FRAMES", "OptimalPath", "optimal", "optimal_path"]
@@ -61,6 +64,10 @@ BAND_BYTES = 512 << 20
 #: Keys on a grid of :data:`GRID_KEYS` frames, moved near where they are, bound the optimum of few keys
 #: on a long clip, counts up to this (beyond, the programme on a narrow band bounds it).
 GRID_COUNTS = 64
+#: Clips longer than this take their first bound for many keys from keys at a price, with numba
+#: (:mod:`stream.selection.priced`), not from the programme on a first band, whose 4 T^2 sums
+#: grow past numba's import (on 4,593 frames the band took 0.19 s in all, the price 0.55).
+PRICED_FRAMES = 10_000
 #: Columns of a block of the band whose costs are computed, or left out, together (:func:`_by_block`).
 CHUNK = 512
 
@@ -82,37 +89,6 @@ def _spanned(X: NDArray) -> NDArray:
     scale, turn = np.linalg.eigh(X.T @ X)
     spanned = scale > scale[-1] * 1e-12  # beyond the rounding of a direction no frame moves in
     return X @ turn[:, spanned]
-
-
-class _Residual:
-    """``R(i, j)``: the least-squares residual of a straight line (in time) through the frames
-    strictly between i and j, for arrays of pairs, from prefix sums (times centred on the clip's
-    middle, float64), and an allowance for their rounding."""
-
-    def __init__(self, X: NDArray) -> None:
-        T = len(X)
-        tau = np.arange(T, dtype=np.float64) - (T - 1) / 2.0
-        self.p1, self.pt, self.ptt, self.pxx, self.px, self.ptx = prefix_sums(X, tau)
-        self.tau = tau
-
-    def __call__(self, i: NDArray, j: NDArray) -> tuple[NDArray, NDArray]:
-        """(R, its rounding allowance), each (n,), for pairs ``i`` < ``j`` (n,)."""
-        a, b = i + 1, j
-        n = self.p1[b] - self.p1[a]
-        o = np.where(n > 0, self.tau[np.minimum(a, len(self.tau) - 1)], 0.0)  # times from the first inner frame
-        st = (self.pt[b] - self.pt[a]) - n * o
-        stt = (self.ptt[b] - self.ptt[a]) - 2.0 * o * (self.pt[b] - self.pt[a]) + n * o * o
-        sx = self.px[b] - self.px[a]
-        stx = (self.ptx[b] - self.ptx[a]) - o[:, None] * sx
-        sxx = self.pxx[b] - self.pxx[a]
-        det = n * stt - st * st
-        fit = stt * np.einsum("nd,nd->n", sx, sx) - 2.0 * st * np.einsum("nd,nd->n", sx, stx)
-        fit += n * np.einsum("nd,nd->n", stx, stx)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            r = np.where(n >= 3, sxx - fit / det, 0.0)
-        # the sums are of up to T numbers: their rounding, relative to what they sum, grows with T
-        slack = 1e-9 * (1.0 + len(self.tau) * 1e-6) * (sxx + 1.0)
-        return np.maximum(r, 0.0), slack
 
 
 def _level(E: NDArray, band: Band, lo: int, hi: int, out_off: NDArray | None) -> NDArray:
@@ -160,6 +136,7 @@ class _Trace:
         self.ends: dict[int, tuple[int, int]] = {}  # each level's ends computed: lo <= j < hi
         self.bounds: NDArray | None = None  # each level's states above it are dropped
         self.low = np.zeros(k_max + 1, dtype=np.intp)  # and those before it
+        self.suffix: tuple[NDArray, NDArray] | None = None  # (G, allow): and those past allow[m] - G
 
     def level(self, m: int, E: NDArray, lo: int, hi: int) -> NDArray:
         """E_m from E_(m-1) for the ends ``lo`` <= j < ``hi``, keeping what the trace needs."""
@@ -171,6 +148,9 @@ class _Trace:
         E[: self.low[m]] = np.inf
         if self.bounds is not None:
             E[E > self.bounds[m]] = np.inf
+        if self.suffix is not None:
+            G, allow = self.suffix
+            E[E > allow[m] - G] = np.inf
 
     def keep(self, m: int, E: NDArray) -> None:
         """Level m's errors as the next level takes them: the first level's and every s-th one's."""
@@ -227,7 +207,8 @@ def _run(
     tail: NDArray,
     k_max: int,
     bounds: NDArray | None = None,
-    residual: _Residual | None = None,
+    residual: Residual | None = None,
+    suffix: tuple[NDArray, NDArray] | None = None,
 ) -> tuple[NDArray, NDArray, NDArray, _Trace]:
     """The programme over a band: (cost, cost_to_end, last), each (k_max + 1,), and its trace.
 
@@ -236,10 +217,12 @@ def _run(
     ``bounds[m]``; and those too early to reach the end with the keys left: a last key j has
     ``tail(j) <= bounds[1]``, so it is at or after ``L_0``, the first such frame, and a key r keys
     before it at or after ``L_r = first(L_(r-1))`` (a window's start does not decrease with its
-    end), so level m's states start at ``L_(k_max - m)``. The next level's ends stop where the
-    windows of the last state kept end."""
+    end), so level m's states start at ``L_(k_max - m)``. With ``suffix`` (G, allow): also those
+    whose error passes ``allow[m] - G`` (:func:`_suffix`). The next level's ends start after the
+    first state kept and stop where the windows of the last state kept end."""
     T = band.T
     trace = _Trace(band, k_max)
+    trace.suffix = suffix
     if bounds is not None:
         trace.bounds = bounds
         ends = np.flatnonzero(tail <= bounds[1])  # the frames a last key can be
@@ -255,10 +238,10 @@ def _run(
             _by_block(band, head, tail, trace, residual, cost, to_end, last)
             return cost, to_end, last, trace
     E = head.astype(np.float32)
-    hi = T
+    lo, hi = 0, T
     for m in range(1, k_max + 1):
         if m > 1:
-            E = trace.level(m, E, max(m - 1, int(trace.low[m])), hi)
+            E = trace.level(m, E, max(m - 1, int(trace.low[m]), lo), hi)
         total = E.astype(np.float64) + tail
         last[m] = int(np.argmin(total))
         cost[m] = float(total[last[m]])
@@ -266,7 +249,7 @@ def _run(
         if bounds is not None:
             trace.prune(m, E)
             kept = np.flatnonzero(np.isfinite(E))
-            hi = band.reach(int(kept[-1])) if len(kept) else m + 1
+            lo, hi = (int(kept[0]) + 1, band.reach(int(kept[-1]))) if len(kept) else (T, m + 1)
         trace.keep(m, E)
     return cost, to_end, last, trace
 
@@ -276,7 +259,7 @@ def _by_block(
     head: NDArray,
     tail: NDArray,
     trace: _Trace,
-    residual: _Residual,
+    residual: Residual,
     cost: NDArray,
     to_end: NDArray,
     last: NDArray,
@@ -344,7 +327,7 @@ def _by_block(
                 first[m], final[m] = min(first[m], r + kept[0]), r + kept[-1]
 
 
-def _chunk_floor(residual: _Residual, j0: int, j1: int, w: int) -> NDArray:
+def _chunk_floor(residual: Residual, j0: int, j1: int, w: int) -> NDArray:
     """For each chunk of :data:`CHUNK` columns of the block of ends ``j0`` <= j < ``j1`` (starts
     ``j - w + c``), a floor under every cost in it: the residual R of the frames between its
     latest start and the block's first end, which every one of its segments holds (R grows as a
@@ -358,18 +341,38 @@ def _chunk_floor(residual: _Residual, j0: int, j1: int, w: int) -> NDArray:
     return floor
 
 
-def _windows(residual: _Residual, T: int, bound: float) -> NDArray:
-    """For every end j, the first start i whose segment can be on a path of error <= ``bound``:
-    the least i with R(i, j) <= bound (R only grows as i falls), by bisection for all j at once."""
-    j = np.arange(T)
-    lo, hi = np.zeros(T, dtype=np.intp), np.maximum(j - 1, 0)  # R(j - 1, j) = 0: hi always fits
-    while np.any(lo < hi):
-        mid = (lo + hi) // 2
-        r, slack = residual(mid, np.maximum(j, mid + 1))
-        fits = r - slack <= bound
-        hi = np.where(fits, mid, hi)
-        lo = np.where(fits, lo, mid + 1)
-    return lo
+def _priced_upper(
+    X: NDArray, band: Band, head: NDArray, tail: NDArray, wanted: tuple[int, ...], to_end: bool
+) -> tuple[dict[int, float], float] | None:
+    """Each count's bound from keys at a price on the (kept) ``band`` (:func:`priced_keys`), with
+    ``to_end`` the larger of theirs and theirs with the last key moved to the last frame, and the
+    price of the most keys; None without numba, or when a count is out of the prices' reach."""
+    if not priced.AVAILABLE or band.kept is None or wanted[0] < 2:
+        return None
+    upper, price = {}, 0.0
+    for c in wanted:
+        found = priced.priced_keys(band, head, tail, c)
+        if found is None:
+            return None
+        keys, price = found
+        upper[c] = key_error(X, keys)
+        if to_end:
+            upper[c] = max(upper[c], key_error(X, np.r_[keys[:-1], len(X) - 1]))
+    return upper, price
+
+
+def _suffix(band: Band, tail: NDArray, price: float, upper: dict[int, float], k_max: int) -> tuple[NDArray, NDArray]:
+    """(G, allow) that drop the states no path asked for can go through, by the keys' price: with
+    ``G(j)`` the least error after a key j when every further key costs ``price``
+    (:meth:`Band.suffix`), a path's error after j with r more keys is at least ``G(j) - price r``,
+    so a level m state j on a path of c keys within ``upper[c]`` has ``E_m(j) <= upper[c] + price
+    (c - m) - G(j)``: ``allow[m]`` (k_max + 1,) is the largest of those over the counts asked."""
+    G = band.suffix(tail, price)
+    allow = np.full(k_max + 1, -np.inf)
+    for c, u in upper.items():
+        m = np.arange(1, c + 1)
+        allow[1 : c + 1] = np.maximum(allow[1 : c + 1], u + price * (c - m))
+    return G, allow
 
 
 def optimal_path(
@@ -398,25 +401,36 @@ def optimal_path(
     if first:  # the first key is the first frame
         head = np.where(j == 0, 0.0, np.inf)
     tail = held(prefix, j + 1, np.full(T, T), X)  # and after it
-    residual = _Residual(X)
+    residual = Residual(X)
     # a first bound on each count's error, from the errors of real keys (with float32's rounding:
     # no optimal path for a count asked, ending anywhere or at the last frame, costs more)
     narrow: NDArray | None = None  # the first band's windows, when the programme bounds itself
+    price: float | None = None
     if wanted[-1] <= GRID_COUNTS and T > 2 * GRID_KEYS:
         # few keys on a long clip: a first band would be wide; keys on a grid bound them for less
         upper = grid_upper(X, prefix, head, tail, wanted, to_end)
     else:  # the programme itself on a first band, a few mean key intervals of the fewest keys wide
         narrow = np.maximum(j - min(max(T - 1, 1), max(16, 4 * math.ceil(T / wanted[0]))), 0)
-        cost, ends, last, trace = _run(Band(X, narrow, BAND_BYTES), head, tail, k_max)
-        upper = {c: max(cost[c], ends[c]) if to_end else cost[c] for c in wanted}
+        first_band = Band(X, narrow, BAND_BYTES)
+        found = _priced_upper(X, first_band, head, tail, wanted, to_end) if T > PRICED_FRAMES else None
+        if found is not None:  # keys at a price on that band: no programme run on it
+            upper, price = found
+            narrow = None  # the second run is the only one
+        else:
+            cost, ends, last, trace = _run(first_band, head, tail, k_max)
+            upper = {c: max(cost[c], ends[c]) if to_end else cost[c] for c in wanted}
+            price = max(cost[k_max - 1] - cost[k_max], 0.0) if k_max > 1 else None  # a key's worth there
+        del first_band
     upper = {c: u * (1 + 1e-3) + 1e-9 for c, u in upper.items()}
     # the starts each end's segment can have within that bound, the least kept for later ends too
-    w = np.minimum.accumulate(_windows(residual, T, max(upper.values()))[::-1])[::-1]
+    w = np.minimum.accumulate(windows(residual, T, max(upper.values()))[::-1])[::-1]
     if narrow is None or np.any(w < narrow):  # a segment the first band left out may be on an optimal path
         # level m's states on an optimal path of a count c >= m cost at most that count's bound
         bounds = np.array([max(u for c, u in upper.items() if c >= m) for m in range(k_max + 1)])
         trace = None  # type: ignore[assignment]  # the first band: not held beside the second
-        cost, ends, last, trace = _run(Band(X, w, BAND_BYTES), head, tail, k_max, bounds, residual)
+        band = Band(X, w, BAND_BYTES)
+        suffix = None if price is None or band.kept is None else _suffix(band, tail, price, upper, k_max)
+        cost, ends, last, trace = _run(band, head, tail, k_max, bounds, residual, suffix)
     # each count's error in float64 from its keys (the programme's sums are float32's)
     exact, exact_end = np.full(k_max + 1, np.nan), np.full(k_max + 1, np.nan)
     for c in wanted:
