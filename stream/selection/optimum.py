@@ -50,7 +50,7 @@ from numpy.typing import NDArray
 from stream.selection import priced
 from stream.selection.band import Band, needed_columns
 from stream.selection.grid_bound import GRID_KEYS, grid_upper, key_error
-from stream.selection.residual import Residual, windows
+from stream.selection.residual import Residual, chunk_floor, windows
 from stream.selection.segment_cost import held, prefix_sums
 
 __all__ = ["BACK_POINTER_BYTES", "BAND_BYTES", "MAX_OPTIMAL_FRAMES", "OptimalPath", "optimal", "optimal_path"]
@@ -291,7 +291,7 @@ def _by_block(
     for j0, j1, w in band.blocks:
         C = costs[: (j1 - j0) * w].reshape(j1 - j0, w)
         done = np.zeros(-(-w // CHUNK), dtype=bool)  # the chunks of columns computed
-        floor = _chunk_floor(residual, j0, j1, w)
+        floor = chunk_floor(residual, j0, j1, w, CHUNK)
         for m in range(2, k_max + 1):
             r = max(j0, m - 1, int(trace.low[m]))
             c0, c1 = max(0, first[m - 1] - (j1 - 1) + w), min(w, final[m - 1] - r + w + 1)
@@ -325,20 +325,6 @@ def _by_block(
             kept = np.flatnonzero(np.isfinite(new))
             if len(kept):
                 first[m], final[m] = min(first[m], r + kept[0]), r + kept[-1]
-
-
-def _chunk_floor(residual: Residual, j0: int, j1: int, w: int) -> NDArray:
-    """For each chunk of :data:`CHUNK` columns of the block of ends ``j0`` <= j < ``j1`` (starts
-    ``j - w + c``), a floor under every cost in it: the residual R of the frames between its
-    latest start and the block's first end, which every one of its segments holds (R grows as a
-    segment takes in frames), less its rounding allowance. (chunks,) float64."""
-    latest = (j1 - 1) - w + np.minimum(np.arange(1, -(-w // CHUNK) + 1) * CHUNK, w) - 1
-    apart = latest + 1 < j0
-    floor = np.zeros(len(latest))
-    if np.any(apart):
-        r, slack = residual(latest[apart], np.full(int(apart.sum()), j0))
-        floor[apart] = np.maximum(r - slack, 0.0)
-    return floor
 
 
 def _priced_upper(

@@ -10,7 +10,7 @@ from numpy.typing import NDArray
 
 from stream.selection.segment_cost import prefix_sums
 
-__all__ = ["Residual", "windows"]
+__all__ = ["Residual", "chunk_floor", "windows"]
 
 
 class Residual:
@@ -56,3 +56,17 @@ def windows(residual: Residual, T: int, bound: float) -> NDArray:
         hi = np.where(fits, mid, hi)
         lo = np.where(fits, lo, mid + 1)
     return lo
+
+
+def chunk_floor(residual: Residual, j0: int, j1: int, w: int, chunk: int) -> NDArray:
+    """For each chunk of ``chunk`` columns of the block of ends ``j0`` <= j < ``j1`` (starts
+    ``j - w + c``), a floor under every cost in it: the residual R of the frames between its
+    latest start and the block's first end, which every one of its segments holds (R grows as a
+    segment takes in frames), less its rounding allowance. (chunks,) float64."""
+    latest = (j1 - 1) - w + np.minimum(np.arange(1, -(-w // chunk) + 1) * chunk, w) - 1
+    apart = latest + 1 < j0
+    floor = np.zeros(len(latest))
+    if np.any(apart):
+        r, slack = residual(latest[apart], np.full(int(apart.sum()), j0))
+        floor[apart] = np.maximum(r - slack, 0.0)
+    return floor
