@@ -3,11 +3,12 @@ the error of real keys, the best on a grid of frames, then moved frame by frame 
 Pure numpy.
 
 The tighter the bound, the fewer segments the optimum has to look at: every pair whose least
-possible error passes it is left out. Keys on a grid of 256 frames are within a few percent of the
-optimum on the shared set's joined 36,000 frames (3% for 2 keys, 6% for 10); each key then moved
+possible error passes it is left out. On the shared set's joined 36,000 frames, the best keys on a
+grid of 256 frames are 2.7% above the optimum for 2 keys and 3.1% for 10 (for 2, in another basin:
+frames 1128 and 32007 against 2853 and 33058), on 1,024 frames 0.46% and 0.50%; each key then moved
 within a grid step of itself, the others' moves considered with it (a programme over one layer of
-frames per key), is within a few tenths of a percent. Any keys give a bound: how close it comes
-decides only the optimum's speed, never its keys.
+frames per key), they are the optimum's own error for both. Any keys give a bound: how close it
+comes decides only the optimum's speed, never its keys.
 """
 
 from __future__ import annotations
