@@ -18,9 +18,10 @@ import math
 import numpy as np
 from numpy.typing import NDArray
 
+from stream.selection.interpolation import total_squared_error
 from stream.selection.segment_cost import Prefix, factors, pair_costs, prefix_sums
 
-__all__ = ["GRID_KEYS", "grid_upper", "key_error"]
+__all__ = ["GRID_KEYS", "grid_upper"]
 
 #: Keys on this many frames of a grid bound the optimum of few keys on a long clip.
 GRID_KEYS = 1024
@@ -64,7 +65,9 @@ def grid_upper(
                 for level in range(m, 1, -1):
                     keys.append(int(back[level, keys[-1]]))
                 chosen = g[keys[::-1]]
-                errors.append(_moved(X, tau, head, tail, chosen, step, at_end) if move else key_error(X, chosen))
+                errors.append(
+                    _moved(X, tau, head, tail, chosen, step, at_end) if move else total_squared_error(X, chosen)
+                )
             upper[m] = max(errors)
     return upper
 
@@ -77,7 +80,7 @@ def _moved(X: NDArray, tau: NDArray, head: NDArray, tail: NDArray, keys: NDArray
     for radius, by in ((step, stride), (stride, 1)):
         moves = np.arange(0, radius + 1, by)
         keys = _best_near(X, tau, head, tail, keys, np.r_[-moves[:0:-1], moves], to_end)
-    return key_error(X, keys)
+    return total_squared_error(X, keys)
 
 
 def _best_near(
@@ -105,14 +108,3 @@ def _best_near(
     for back in backs[::-1]:
         out.append(int(back[out[-1]]))
     return np.array([layer[i] for layer, i in zip(layers, out[::-1])], dtype=np.intp)
-
-
-def key_error(X: NDArray, keys: NDArray) -> float:
-    """Total squared error of poses X (T, D) rebuilt from ``keys`` (sorted): linear between them,
-    each end key's pose held beyond it."""
-    t = np.arange(len(X))
-    i = np.clip(np.searchsorted(keys, t, side="right") - 1, 0, len(keys) - 1)
-    k0, k1 = keys[i], keys[np.minimum(i + 1, len(keys) - 1)]
-    a = np.where(k1 > k0, (t - k0) / np.maximum(k1 - k0, 1), 0.0)[:, None]
-    a = np.where(t[:, None] < keys[0], 0.0, a)
-    return float(((X - ((1.0 - a) * X[k0] + a * X[k1])) ** 2).sum())

@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["interpolate", "interpolate_transforms", "slerp"]
+__all__ = ["interpolate", "interpolate_transforms", "slerp", "total_squared_error"]
 
 
 def _brackets(n_frames: int, keys: NDArray) -> tuple[NDArray, NDArray, NDArray]:
@@ -32,11 +32,18 @@ def _brackets(n_frames: int, keys: NDArray) -> tuple[NDArray, NDArray, NDArray]:
 
 
 def interpolate(positions: NDArray, keys: NDArray) -> NDArray:
-    """The motion rebuilt from its key poses: (T, J, 3)."""
+    """The motion rebuilt from its key poses: (T, J, 3) (or any (T, ...): poses as rows (T, D) too)."""
     positions = np.asarray(positions, dtype=np.float64)
     k0, k1, a = _brackets(len(positions), keys)
-    a = a[:, None, None]
+    a = a.reshape((-1,) + (1,) * (positions.ndim - 1))
     return (1.0 - a) * positions[k0] + a * positions[k1]
+
+
+def total_squared_error(positions: NDArray, keys: NDArray) -> float:
+    """Sum over frames and joints of the squared distance between the linear
+    reconstruction from ``keys`` and the motion (file units squared)."""
+    p = np.asarray(positions, dtype=np.float64)
+    return float(((interpolate(p, keys) - p) ** 2).sum())
 
 
 def slerp(q0: NDArray, q1: NDArray, a: NDArray) -> NDArray:

@@ -49,7 +49,8 @@ from numpy.typing import NDArray
 
 from stream.selection import priced
 from stream.selection.band import Band, needed_columns
-from stream.selection.grid_bound import GRID_KEYS, grid_upper, key_error
+from stream.selection.grid_bound import GRID_KEYS, grid_upper
+from stream.selection.interpolation import total_squared_error
 from stream.selection.residual import Residual, chunk_floor, windows
 from stream.selection.segment_cost import held, prefix_sums
 
@@ -341,9 +342,9 @@ def _priced_upper(
         if found is None:
             return None
         keys, price = found
-        upper[c] = key_error(X, keys)
+        upper[c] = total_squared_error(X, keys)
         if to_end:
-            upper[c] = max(upper[c], key_error(X, np.r_[keys[:-1], len(X) - 1]))
+            upper[c] = max(upper[c], total_squared_error(X, np.r_[keys[:-1], len(X) - 1]))
     return upper, price
 
 
@@ -420,9 +421,9 @@ def optimal_path(
     # each count's error in float64 from its keys (the programme's sums are float32's)
     exact, exact_end = np.full(k_max + 1, np.nan), np.full(k_max + 1, np.nan)
     for c in wanted:
-        exact[c] = key_error(poses, trace.keys(c, int(last[c])))
+        exact[c] = total_squared_error(poses, trace.keys(c, int(last[c])))
         if to_end:
-            exact_end[c] = key_error(poses, trace.keys(c, T - 1))
+            exact_end[c] = total_squared_error(poses, trace.keys(c, T - 1))
     return OptimalPath(exact, exact_end, last, wanted, to_end, trace)
 
 

@@ -26,7 +26,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-from stream.selection.interpolation import interpolate
+from stream.selection.interpolation import total_squared_error
 from stream.selection.optimum import MAX_OPTIMAL_FRAMES, OptimalPath, optimal, optimal_path
 
 __all__ = [
@@ -46,13 +46,6 @@ def _flat(positions: NDArray) -> NDArray:
     X = np.asarray(positions, dtype=np.float64)
     X = X.reshape(len(X), -1)
     return X - X.mean(axis=0)  # centred: smaller numbers in the prefix sums
-
-
-def total_squared_error(positions: NDArray, keys: NDArray) -> float:
-    """Sum over frames and joints of the squared distance between the linear
-    reconstruction from ``keys`` and the motion (file units squared)."""
-    p = np.asarray(positions, dtype=np.float64)
-    return float(((interpolate(p, keys) - p) ** 2).sum())
 
 
 # -- baselines ---------------------------------------------------------------------------------
