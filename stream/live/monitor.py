@@ -115,9 +115,9 @@ class _Stream:
         """Frames per second over the last :data:`RATE_SECONDS` or a little more, for a batch of ``n``
         frames processed at ``done``: the frames since the newest earlier batch at least that old,
         over the time since it; nan until the stream's batches span that long (or fill the record of
-        them). Two batches processed
-        back to back (microseconds apart) made a rate of one batch over the gap between them spike to
-        thousands of frames/s, and the viewer's plot, scaled to the spike, lost its line."""
+        them). Two batches processed back to back (microseconds apart) made a rate of one batch over
+        the gap between them spike to thousands of frames/s, and the viewer's plot, scaled to the
+        spike, lost its line."""
         recent = self.recent
         while len(recent) > 1 and done - recent[1][0] >= RATE_SECONDS:
             recent.popleft()
