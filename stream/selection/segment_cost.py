@@ -60,7 +60,13 @@ def summands(x: NDArray, tau: NDArray) -> tuple[NDArray, ...]:
 
 def prefix_sums(x: NDArray, tau: NDArray) -> Prefix:
     """Prefix sums of poses ``x`` (n, D) at times ``tau`` (n,)."""
-    return Prefix(*(np.concatenate([np.zeros((1,) + a.shape[1:]), np.cumsum(a, axis=0)]) for a in summands(x, tau)))
+    sums = []
+    for a in summands(x, tau):
+        out = np.empty((len(a) + 1,) + a.shape[1:])
+        out[0] = 0.0
+        np.cumsum(a, axis=0, out=out[1:])  # into its place: no copy after the sum
+        sums.append(out)
+    return Prefix(*sums)
 
 
 def factors(x: NDArray, tau: NDArray, prefix: Prefix, rows: NDArray) -> Factors:

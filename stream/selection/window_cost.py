@@ -24,9 +24,10 @@ import numpy as np
 from numpy.lib.stride_tricks import as_strided
 from numpy.typing import NDArray
 
+from stream import jit
 from stream.selection.segment_cost import prefix_sums
 
-__all__ = ["SlabFactors", "slab_factors", "window_costs"]
+__all__ = ["SlabFactors", "slab_factors", "window_costs", "window_costs_into"]
 
 
 class SlabFactors(NamedTuple):
@@ -42,22 +43,34 @@ class SlabFactors(NamedTuple):
 
 
 def slab_factors(x: NDArray) -> SlabFactors:
-    """The factors of poses ``x`` (n, D), the frames of a slab at times 0, 1, ..., n - 1."""
+    """The factors of poses ``x`` (n, D), the frames of a slab at times 0, 1, ..., n - 1, each
+    written into its place in an array made once: a long clip's temporaries were fresh pages (on
+    36,000 frames 0.15 to 0.84 s where this takes 0.06)."""
     n, D = x.shape
     tau = np.arange(n, dtype=np.float64)
     p = prefix_sums(x, tau)
     t = tau[:, None]
     sq = np.einsum("nd,nd->n", x, x)
     xb_px = np.einsum("nd,nd->n", x, p.px[:-1])
-    ones = np.ones((n, 1))
     row = np.einsum("nd,nd->n", p.ptx[:-1], x) - tau * xb_px
-    left1 = np.hstack([x, t * x, p.ptx[:-1] - t * p.px[:-1], t, ones, row[:, None]])
-    left2 = np.hstack([x, ones, (2.0 * xb_px - p.pxx[:-1])[:, None]])
+    left1 = np.empty((n, 3 * D + 3))  # [x, t x, ptx - t px, t, 1, row]
+    left1[:, :D] = x
+    np.multiply(t, x, out=left1[:, D : 2 * D])
+    np.multiply(t, p.px[:-1], out=left1[:, 2 * D : 3 * D])
+    np.subtract(p.ptx[:-1], left1[:, 2 * D : 3 * D], out=left1[:, 2 * D : 3 * D])
+    left1[:, 3 * D], left1[:, 3 * D + 1], left1[:, 3 * D + 2] = tau, 1.0, row
+    left2 = np.empty((n, D + 2))  # [x, 1, 2 x . px - pxx]
+    left2[:, :D], left2[:, D], left2[:, D + 1] = x, 1.0, 2.0 * xb_px - p.pxx[:-1]
     px1, ptx1 = p.px[1:], p.ptx[1:]  # the sums through each frame
-    col_x = np.einsum("nd,nd->n", px1, x)
-    col_t = np.einsum("nd,nd->n", ptx1, x)
-    right1 = np.hstack([-ptx1, px1, -x, -col_x[:, None], col_t[:, None], ones])
-    right2 = np.vstack([np.hstack([-2.0 * px1, p.pxx[1:, None], ones]), np.hstack([x, np.zeros((n, 2))])])
+    right1 = np.empty((n, 3 * D + 3))  # [-ptx1, px1, -x, -px1 . x, ptx1 . x, 1]
+    np.negative(ptx1, out=right1[:, :D])
+    right1[:, D : 2 * D] = px1
+    np.negative(x, out=right1[:, 2 * D : 3 * D])
+    right1[:, 3 * D] = -np.einsum("nd,nd->n", px1, x)
+    right1[:, 3 * D + 1], right1[:, 3 * D + 2] = np.einsum("nd,nd->n", ptx1, x), 1.0
+    right2 = np.zeros((2 * n, D + 2))  # [-2 px1, pxx1, 1], then [x, 0, 0]
+    np.multiply(-2.0, px1, out=right2[:n, :D])
+    right2[:n, D], right2[:n, D + 1], right2[n:, :D] = p.pxx[1:], 1.0, x
     return SlabFactors(left1, left2, right1, right2, sq)
 
 
