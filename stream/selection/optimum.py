@@ -302,9 +302,11 @@ def _by_block(
             bound = bounds[m] - (float(tail[r:j1].min()) if m == k_max else 0.0)  # the last key's tail to come
             new = None
             for ca, cb in needed_columns(padded[m - 1], r - w + pad, n, (c0, c1), floor, bound, CHUNK):
-                for q in np.flatnonzero(~done[ca // CHUNK : -(-cb // CHUNK)]) + ca // CHUNK:
-                    band.costs(j0, j1, w, q * CHUNK, min(w, (q + 1) * CHUNK), out=C)
-                    done[q] = True
+                todo = np.flatnonzero(~done[ca // CHUNK : -(-cb // CHUNK)]) + ca // CHUNK
+                for run in np.split(todo, np.flatnonzero(np.diff(todo) > 1) + 1) if len(todo) else []:
+                    # a run of chunks at once: a wider product is faster per pair
+                    band.costs(j0, j1, w, int(run[0]) * CHUNK, min(w, (int(run[-1]) + 1) * CHUNK), out=C)
+                    done[run] = True
                 windows = as_strided(padded[m - 1, r + pad - w + ca :], shape=(n, cb - ca), strides=(item, item))
                 least, a = _least(windows, C[r - j0 :, ca:cb], buffer)
                 if new is None:
