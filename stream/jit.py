@@ -2,12 +2,13 @@
 
 ``pip install 'keyframe-mocap[fast]'`` installs it; ``KFM_NUMBA=0`` in the environment turns it off.
 Each compiled loop has a numpy twin that gives the same bits, and runs when :data:`AVAILABLE` is
-false: :mod:`stream.live.recursion` (the keyer's loop) and :mod:`stream.features.lri_frame` (the
-LRI features of one frame); :mod:`stream.selection.priced` (the exact optimum's bound for many keys
-on a long clip) has the optimum's programme on a band as its twin instead, the same keys. numba is
-imported, and the loops compiled or loaded from its cache (beside their module), at their first
-use, which the live warm-up makes: a command that never runs them (``kfm replay``, ``kfm extract``
-but for many keys on a clip of more than 10,000 frames) does not pay numba's import.
+false: :mod:`stream.live.recursion` (the keyer's loop), :mod:`stream.features.lri_frame` (the LRI
+features of one frame) and :mod:`stream.selection.window_cost` (the sums of the exact optimum's
+costs, on a band of at least 100M pairs); :mod:`stream.selection.priced` (the exact optimum's bound
+for many keys on a long clip) has the optimum's programme on a band as its twin instead, the same
+keys. numba is imported, and the loops compiled or loaded from its cache (beside their module), at
+their first use, which the live warm-up makes: a command that never runs them (``kfm replay``,
+``kfm extract`` on a clip of up to 10,000 frames) does not pay numba's import.
 """
 
 from __future__ import annotations

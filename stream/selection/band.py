@@ -9,13 +9,17 @@ from collections.abc import Iterable
 import numpy as np
 from numpy.typing import NDArray
 
-from stream.selection.window_cost import SlabFactors, slab_factors, window_costs
+from stream import jit
+from stream.selection.window_cost import SlabFactors, slab_factors, window_costs, window_costs_into
 
 __all__ = ["Band", "needed_columns"]
 
 _EPOCH_FRAMES = 1 << 13  # ends whose costs share their frames' factors (times from their first)
 _PAIRS_PER_BLOCK = 1 << 19  # pairs whose costs are computed at once (a few MB of temporaries each)
 _ROWS = 64  # but at least as many ends (fewer make the matrix products slower per pair)
+#: Bands of at least this many pairs make their costs' sums in one compiled pass, with numba (about
+#: 5 ns a pair less on a 2-core EPYC, paying back numba's import of about 0.5 s).
+COMPILED_PAIRS = 100_000_000
 
 
 class Band:
@@ -28,7 +32,8 @@ class Band:
 
     The costs come from the factors of an epoch's frames, with times counted from the epoch's
     first start (so the prefix sums stay small whatever the clip's length), a few tiles of ends at
-    a time (:func:`stream.selection.window_cost.window_costs`).
+    a time (:func:`stream.selection.window_cost.window_costs`; on a band of at least
+    :data:`COMPILED_PAIRS`, with numba, their sums in one compiled pass, the same bits).
 
     ``first`` (T,) must not decrease (the windows of a bound on R do not: R grows with the end)."""
 
@@ -55,6 +60,7 @@ class Band:
         self.width = max((w for _, _, w in self.blocks), default=1)
         self.pairs = sum((j1 - j0) * w for j0, j1, w in self.blocks)
         self.block_pairs = max(((j1 - j0) * w for j0, j1, w in self.blocks), default=1)
+        self.compiled = jit.AVAILABLE and self.pairs >= COMPILED_PAIRS
         self.kept: list[NDArray] | None = None
         if self.pairs * 4 <= keep_bytes:
             self.kept = [self.costs(*b) for b in self.blocks]
@@ -82,7 +88,10 @@ class Band:
         rows = max(16, w)  # a tile's matrix of ends by starts is (rows, rows + w - 1)
         for t0 in range(j0, j1, rows):
             t1 = min(j1, t0 + rows)
-            out[t0 - j0 : t1 - j0, c0:c1] = window_costs(f, t0 - o, t1 - o, w, c0, c1)
+            if self.compiled:
+                window_costs_into(f, t0 - o, t1 - o, w, c0, c1, out[t0 - j0 : t1 - j0, c0:c1])
+            else:
+                out[t0 - j0 : t1 - j0, c0:c1] = window_costs(f, t0 - o, t1 - o, w, c0, c1)
         if j0 < w:  # starts before the first frame
             cols = np.arange(c0, c1)[None, :]
             out[:, c0:c1][cols < (w - np.arange(j0, j1))[:, None]] = np.inf

@@ -79,18 +79,25 @@ def _skew(a: NDArray, w: int) -> NDArray:
     return as_strided(a, shape=(len(a), w), strides=(a.strides[0] + a.strides[1], a.strides[1]), writeable=False)
 
 
-def window_costs(f: SlabFactors, e0: int, e1: int, w: int, c0: int = 0, c1: int | None = None) -> NDArray:
-    """``C[j, c]`` = the cost of start ``j - w + c`` and end j, for the slab's ends ``e0`` <= j <
-    ``e1`` (indices into the slab, ``e0 >= w``) and their w starts before them, the columns ``c0``
-    <= c < ``c1`` (default all): (e1 - e0, c1 - c0) float64, the last column (neighbours) exactly 0."""
-    c1 = w if c1 is None else c1
-    n, v = e1 - e0, c1 - c0
+def _products(f: SlabFactors, e0: int, e1: int, w: int, c0: int, c1: int) -> tuple[NDArray, ...]:
+    """The two matrix products of :func:`window_costs` and each column's span L and g."""
     starts = slice(e0 - w + c0, e1 - w + c1 - 1)  # every start of every row
     P1 = f.right1[e0:e1] @ f.left1[starts].T  # (n, n + v - 1): row r, column r + c is start e0 + r - w + c0 + c
     m = len(f.sq)
     both = np.vstack([f.right2[e0:e1], f.right2[m + e0 : m + e1]]) @ f.left2[starts].T
     L = np.arange(w - c0, w - c1, -1, dtype=np.float64)  # the span of column c
     g = (L + 1.0) * (2.0 * L + 1.0) / (6.0 * L)
+    return P1, both, L, g
+
+
+def window_costs(f: SlabFactors, e0: int, e1: int, w: int, c0: int = 0, c1: int | None = None) -> NDArray:
+    """``C[j, c]`` = the cost of start ``j - w + c`` and end j, for the slab's ends ``e0`` <= j <
+    ``e1`` (indices into the slab, ``e0 >= w``) and their w starts before them, the columns ``c0``
+    <= c < ``c1`` (default all): (e1 - e0, c1 - c0) float64, the last column (neighbours) exactly 0."""
+    c1 = w if c1 is None else c1
+    n, v = e1 - e0, c1 - c0
+    starts = slice(e0 - w + c0, e1 - w + c1 - 1)
+    P1, both, L, g = _products(f, e0, e1, w, c0, c1)
     sqb = as_strided(f.sq[starts], shape=(n, v), strides=(f.sq.strides[0],) * 2, writeable=False)
     C = _skew(P1, v) * (-2.0 / L)
     C += _skew(both[:n], v)
@@ -100,3 +107,31 @@ def window_costs(f: SlabFactors, e0: int, e1: int, w: int, c0: int = 0, c1: int 
     if c1 == w:
         C[:, v - 1] = 0.0
     return C
+
+
+def _combine(
+    P1: NDArray, both: NDArray, k1: NDArray, k2: NDArray, g: NDArray, sqs: NDArray, sqe: NDArray, out: NDArray
+) -> None:
+    """:func:`window_costs`' sums after its products, one pass, each cost rounded to ``out``'s
+    float32 (n, v): the same operations in the same order, so the same bits."""
+    n, v = out.shape
+    for r in range(n):
+        for c in range(v):
+            x = P1[r, r + c] * k1[c]
+            x = x + both[r, r + c]
+            x = x + both[n + r, r + c] * k2[c]
+            x = x + (sqs[r + c] + sqe[r]) * g[c]
+            if x < 0.0:
+                x = 0.0
+            out[r, c] = x
+
+
+def window_costs_into(f: SlabFactors, e0: int, e1: int, w: int, c0: int, c1: int, out: NDArray) -> None:
+    """:func:`window_costs` written into ``out`` (e1 - e0, c1 - c0) float32, its sums one compiled
+    pass (:data:`stream.jit.AVAILABLE`) where numpy makes a temporary of each: the same bits."""
+    jit.compile_in(globals(), ("_combine",))
+    P1, both, L, g = _products(f, e0, e1, w, c0, c1)
+    sqs = f.sq[e0 - w + c0 : e1 - w + c1 - 1]
+    _combine(P1, both, -2.0 / L, L + 1.0 - 2.0 * g, g, sqs, f.sq[e0:e1], out)
+    if c1 == w:
+        out[:, c1 - c0 - 1] = 0.0
