@@ -59,7 +59,8 @@ def summands(x: NDArray, tau: NDArray) -> tuple[NDArray, ...]:
 
 
 def prefix_sums(x: NDArray, tau: NDArray) -> Prefix:
-    """Prefix sums of poses ``x`` (n, D) at times ``tau`` (n,)."""
+    """Prefix sums of poses ``x`` (n, D) at times ``tau`` (n,), both float64 (each sum is made in
+    its float64 array)."""
     sums = []
     for a in summands(x, tau):
         out = np.empty((len(a) + 1,) + a.shape[1:])
