@@ -96,3 +96,19 @@ def test_the_slabs_factors_are_the_sums_they_stand_for():
     np.testing.assert_array_equal(f.right2[:n, :D], -2.0 * p.px[1:])
     np.testing.assert_array_equal(f.right2[n:], np.c_[x, np.zeros((n, 2))])
     np.testing.assert_array_equal(f.left2[:, D + 1], 2.0 * np.einsum("nd,nd->n", x, p.px[:-1]) - p.pxx[:-1])
+
+
+@needs_numba
+def test_blocks_of_compiled_sums_in_runs_of_chunks_give_the_kept_bands_keys(monkeypatch):
+    """The band not kept, a block's chunks computed in runs into a wider array (the compiled pass
+    writing into a view of it): the same keys and errors as numpy's band kept whole."""
+    import stream.selection.optimum as optimum
+
+    p = walk(2 * optimum.GRID_KEYS + 300, J=3, seed=11)
+    kept = optimal_path(p, 2, counts=[2], to_end=False)
+    monkeypatch.setattr(band_module, "COMPILED_PAIRS", 0)
+    monkeypatch.setattr(optimum, "BAND_BYTES", 4096)
+    monkeypatch.setattr(optimum, "CHUNK", 16)
+    again = optimal_path(p, 2, counts=[2], to_end=False)
+    assert again.trace.band.kept is None and again.trace.band.compiled and not kept.trace.band.compiled
+    assert np.array_equal(again.keys(2), kept.keys(2)) and again.cost[2] == kept.cost[2]
