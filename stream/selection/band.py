@@ -12,7 +12,7 @@ from numpy.typing import NDArray
 from stream import jit
 from stream.selection.window_cost import SlabFactors, slab_factors, window_costs, window_costs_into
 
-__all__ = ["Band", "needed_columns"]
+__all__ = ["Band", "needed_columns", "runs"]
 
 _EPOCH_FRAMES = 1 << 13  # ends whose costs share their frames' factors (times from their first)
 _PAIRS_PER_BLOCK = 1 << 19  # pairs whose costs are computed at once (a few MB of temporaries each)
@@ -143,5 +143,9 @@ def needed_columns(
     for o in range(1, reach):
         np.minimum(least, bins[o : o + q1 - q0], out=least)
     need = np.flatnonzero(least.astype(np.float64) + floor[q0:q1] <= bound * (1 + 1e-6)) + q0  # float32 rounds
-    runs = np.split(need, np.flatnonzero(np.diff(need) > 1) + 1) if len(need) else []
-    return [(max(c0, int(q[0]) * chunk), min(c1, (int(q[-1]) + 1) * chunk)) for q in runs]
+    return [(max(c0, int(q[0]) * chunk), min(c1, (int(q[-1]) + 1) * chunk)) for q in runs(need)]
+
+
+def runs(indices: NDArray) -> list[NDArray]:
+    """Sorted ``indices`` split into runs of consecutive ones (none for none)."""
+    return np.split(indices, np.flatnonzero(np.diff(indices) > 1) + 1) if len(indices) else []

@@ -48,7 +48,7 @@ from numpy.lib.stride_tricks import as_strided
 from numpy.typing import NDArray
 
 from stream.selection import priced
-from stream.selection.band import Band, needed_columns
+from stream.selection.band import Band, needed_columns, runs
 from stream.selection.grid_bound import GRID_KEYS, grid_upper
 from stream.selection.interpolation import total_squared_error
 from stream.selection.residual import Residual, chunk_floor, windows
@@ -303,7 +303,7 @@ def _by_block(
             new = None
             for ca, cb in needed_columns(padded[m - 1], r - w + pad, n, (c0, c1), floor, bound, CHUNK):
                 todo = np.flatnonzero(~done[ca // CHUNK : -(-cb // CHUNK)]) + ca // CHUNK
-                for run in np.split(todo, np.flatnonzero(np.diff(todo) > 1) + 1) if len(todo) else []:
+                for run in runs(todo):
                     # a run of chunks at once: a wider product is faster per pair
                     band.costs(j0, j1, w, int(run[0]) * CHUNK, min(w, (int(run[-1]) + 1) * CHUNK), out=C)
                     done[run] = True
