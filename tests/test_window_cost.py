@@ -7,9 +7,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from optimum_reference import reference_path
+from test_optimum import body, walk
 
 import stream.selection.band as band_module
-from replay import load_motion
 from replay.data import DEMO_CLIP
 from stream import jit
 from stream.selection.band import Band
@@ -20,17 +20,12 @@ from stream.selection.window_cost import slab_factors, window_costs, window_cost
 needs_numba = pytest.mark.skipif(not jit.AVAILABLE, reason="numba is not installed (the fast extra)")
 
 
-def walk(T: int, J: int = 4, seed: int = 0) -> np.ndarray:
-    return np.cumsum(np.random.default_rng(seed).normal(size=(T, J, 3)), axis=0) * 10.0 + 50.0
-
-
 def bits(a: np.ndarray) -> np.ndarray:
     return np.ascontiguousarray(a).view(np.uint32 if a.dtype == np.float32 else np.uint64)
 
 
 def demo() -> np.ndarray:
-    m = load_motion(DEMO_CLIP)
-    return _spanned(_flat(m.positions[:, ~m.skeleton.end_site]))
+    return _spanned(_flat(body(DEMO_CLIP)))
 
 
 @needs_numba
